@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "quadpend_control"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="quadpend developers",
+    maintainer_email="quadpend@example.org",
+    description="PD, PD-PD and MPC + Kalman controllers, headless runner and the quadpend CLI",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "pd_attitude_node = quadpend_control.pd_attitude_node:main",
+            "mpc_node = quadpend_control.mpc_node:main",
+            "pd_position_node = quadpend_control.pd_position_node:main",
+            "quadpend = quadpend_control.cli:main",
+        ],
+    },
+)

@@ -1,0 +1,31 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "quadpend_sim"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        # config/ lives at the repository root, shared by every package; install it with this one
+        ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml"))),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="quadpend developers",
+    maintainer_email="quadpend@example.org",
+    description="Quadrotor + double pendulum simulator, trajectory and recording nodes",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "sim_node = quadpend_sim.sim_node:main",
+            "trajectory_node = quadpend_sim.trajectory_node:main",
+            "recorder_node = quadpend_sim.recorder_node:main",
+        ],
+    },
+)
