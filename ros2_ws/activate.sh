@@ -32,6 +32,11 @@ else
     # shellcheck disable=SC1091
     . "$_qp_ws/install/setup.bash"
   fi
+  # the `quadpend` command (an ament_python console script, installed beside the node executables)
+  case ":$PATH:" in
+    *":$_qp_ws/install/quadpend_control/lib/quadpend_control:"*) ;;
+    *) export PATH="$_qp_ws/install/quadpend_control/lib/quadpend_control:$PATH" ;;
+  esac
   export QUADPEND_ROOT="$(dirname "$_qp_ws")"
   export COLCON_DEFAULTS_FILE="$_qp_ws/colcon_defaults.yaml"
 fi

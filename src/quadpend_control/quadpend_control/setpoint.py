@@ -1,4 +1,4 @@
-"""The attitude setpoint the outer loop (MPC or PD-PD) sends the inner PD loop every tick (paper Figs. 3-4)."""
+"""The attitude setpoint the outer loop (MPC or PD-PD) sends the inner PD every tick (paper Figs. 3-4)."""
 
 from dataclasses import dataclass
 

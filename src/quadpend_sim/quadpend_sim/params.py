@@ -72,7 +72,7 @@ def _boolean(obj, prefix: str, name: str) -> bool:
 
 
 def field_descriptions(cls) -> dict[str, str]:
-    """Map field name -> description (with unit) of one of the settings dataclasses (for node declarations)."""
+    """Map field name -> description (with unit) of a settings dataclass (for node declarations)."""
     return {f.name: f.metadata["description"] for f in fields(cls)}
 
 
@@ -92,8 +92,12 @@ class VehicleParams:
     inertia_xx_kg_m2: float = _describe("roll moment of inertia Ixx, Table 1 (kg m^2)")
     inertia_yy_kg_m2: float = _describe("pitch moment of inertia Iyy, Table 1 (kg m^2)")
     inertia_zz_kg_m2: float = _describe("yaw moment of inertia Izz, Table 1 (kg m^2)")
-    thrust_coefficient_n_s2: float = _describe("rotor thrust coefficient b, thrust = b Omega^2, Table 1 (N s^2)")
-    drag_coefficient_n_m_s2: float = _describe("rotor drag coefficient d, yaw torque = d Omega^2, Table 1 (N m s^2)")
+    thrust_coefficient_n_s2: float = _describe(
+        "rotor thrust coefficient b, thrust = b Omega^2, Table 1 (N s^2)"
+    )
+    drag_coefficient_n_m_s2: float = _describe(
+        "rotor drag coefficient d, yaw torque = d Omega^2, Table 1 (N m s^2)"
+    )
     mass1_kg: float = _describe("first pendulum point mass m1, Table 2 (kg)")
     mass2_kg: float = _describe("second pendulum point mass m2, Table 2 (kg)")
     link1_length_m: float = _describe("length L1 of the massless link hinge -> m1, Table 2 (m)")
@@ -130,7 +134,9 @@ class VehicleParams:
 class PlantSettings:
     """How the plant integrates its equations of motion over one tick."""
 
-    integrator: str = _describe("'rk4' (fixed-step, rk4_substeps per tick) or 'euler' (one explicit step per tick, the paper's)")
+    integrator: str = _describe(
+        "'rk4' (fixed-step, rk4_substeps per tick) or 'euler' (one explicit step per tick, the paper's)"
+    )
     rk4_substeps: int = _describe("RK4 steps per tick, >= 1 (count)")
 
     def __post_init__(self) -> None:
@@ -172,7 +178,9 @@ class WindSettings:
         low = _positive(self, prefix, "gust_min_frequency_hz")
         high = _positive(self, prefix, "gust_max_frequency_hz")
         if high < low:
-            raise ConfigError(f"wind.gust_max_frequency_hz must be >= wind.gust_min_frequency_hz ({low!r}), got {high!r}")
+            raise ConfigError(
+                f"wind.gust_max_frequency_hz must be >= wind.gust_min_frequency_hz ({low!r}), got {high!r}"
+            )
         _integer(self, prefix, "gust_components", 1)
         _integer(self, prefix, "seed", 0)
 

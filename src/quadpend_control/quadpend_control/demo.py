@@ -1,0 +1,130 @@
+"""`quadpend demo` (the paper experiment end to end) and `quadpend results` (docs/results.md)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from quadpend_sim import config
+from quadpend_sim.errors import QuadpendError
+from quadpend_sim.metrics import format_metrics_table, swing_ratio
+
+from quadpend_control import headless
+
+VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
+
+# The scenarios of docs/results.md: (title, overlay files, --set overrides)
+SCENARIOS = (
+    ("Paper scenario (`config/paper.yaml`: RK4, R = diag(1, 1e2, 1e2))", (), ()),
+    ("Paper's literal MPC weights (`config/paper_literal.yaml`: R = diag(1, 1e4, 1e4))",
+     ("paper_literal.yaml",), ()),
+    ("Paper's explicit Euler integration at 0.01 s (`--set sim_node.plant.integrator=euler`)",
+     (), ("sim_node.plant.integrator=euler",)),
+)
+
+
+def _software_version() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        if rev.returncode == 0:
+            return rev.stdout.strip()
+    except OSError:
+        pass
+    from quadpend_control import __version__
+
+    return __version__
+
+
+def demo_command(argv: list[str]) -> int:
+    """Run both variants through the lockstep graph with recording, analyse, compare with the paper."""
+    from quadpend_control.launcher import run_graph
+
+    parser = argparse.ArgumentParser(prog="quadpend demo", description=demo_command.__doc__)
+    parser.add_argument("--out", type=Path, default=None,
+                        help="results directory (default results/<timestamp>); must not exist")
+    parser.add_argument("--config", action="append", default=[], type=Path, metavar="FILE")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or Path("results") / stamp
+    try:
+        if out.exists():
+            raise QuadpendError(f"{out} already exists; choose a new --out directory")
+        layers = config.load_config(args.config, args.overrides)
+        out.mkdir(parents=True)
+        bags = []
+        for outer, label in VARIANTS:
+            bag = out / f"bag_{outer}"
+            print(f"quadpend demo: flying {label} through the lockstep node graph, recording to {bag} ...",
+                  flush=True)
+            started = time.monotonic()
+            result = run_graph(outer, layers, record_dir=bag, run_dir=out / f"logs_{outer}",
+                               echo=lambda text: print("  " + text, flush=True))
+            if result.exit_code != 0:
+                raise QuadpendError(f"{label} run failed: {result.message}")
+            print(f"  {label} done in {time.monotonic() - started:.1f} s", flush=True)
+            bags.append(bag)
+        print("quadpend demo: analysing the bags (figures, report, animation) ...", flush=True)
+        from quadpend_sim.analysis import analyze
+
+        summary = analyze(bags, out / "report", labels=[label for _, label in VARIANTS])
+    except QuadpendError as error:
+        print(f"quadpend demo: {error}", file=sys.stderr)
+        return 1
+    table = summary.get("table_markdown") if isinstance(summary, dict) else None
+    if table:
+        print(table)
+    print(f"quadpend demo: results in {out} (report: {out / 'report' / 'report.md'})")
+    return 0
+
+
+def scenario_tables(config_dir: Path) -> list[tuple[str, str, dict]]:
+    """Headless metrics of both variants for every scenario: (title, markdown table, raw metrics)."""
+    out = []
+    for title, overlays, overrides in SCENARIOS:
+        layers = config.load_config([config_dir / name for name in overlays], overrides)
+        runs = {}
+        for outer, label in VARIANTS:
+            stack = headless.build_stack(layers, outer)
+            runs[label] = headless.metrics(headless.run(stack), stack.trajectory)
+        table = format_metrics_table(runs, include_paper=True)
+        ratio = swing_ratio(runs["PD-PD"], runs["MPC-PD"])
+        out.append((title, table + f"\n\nSwing reduction max|θ2| PD-PD / MPC-PD: **{ratio:.2f}×** "
+                    "(paper: 0.61 / 0.23 = 2.65×, claimed \"three fold\")\n", runs))
+    return out
+
+
+def results_command(argv: list[str]) -> int:
+    """Write docs/results.md from headless runs (which the graph reproduces exactly, see tests)."""
+    parser = argparse.ArgumentParser(prog="quadpend results", description=results_command.__doc__)
+    parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    parser.add_argument("--config-dir", type=Path, default=config.default_config_path().parent)
+    args = parser.parse_args(argv)
+    try:
+        sections = scenario_tables(args.config_dir)
+    except QuadpendError as error:
+        print(f"quadpend results: {error}", file=sys.stderr)
+        return 1
+    lines = [
+        "# Results",
+        "",
+        "Generated by `quadpend results` (software " + _software_version() + ", "
+        + _dt.date.today().isoformat() + "); do not edit by hand. Every number is a headless run of the",
+        "named configuration; the lockstep node graph reproduces the headless states to 1e-9 at every tick",
+        "(`tests/test_graph.py`), and `make demo` prints the same table from the recorded bags.",
+        "",
+        "T1z is the vertical force of link 1 on m1 (the paper's Fig. 9 sign, ≈ +(m1+m2)g at hover).",
+        "Path RMSE is the RMS distance to the parabola; tracking RMSE the RMS of ‖p(t) − p_d(t)‖ in X–Z.",
+        "",
+    ]
+    for title, table, _ in sections:
+        lines += [f"## {title}", "", table, ""]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    print(f"quadpend results: wrote {args.out}")
+    return 0

@@ -1,0 +1,97 @@
+"""Settings of the simulator node that are not plant physics (clock, start gate, fail-safe). No rclpy."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from quadpend_sim.errors import ConfigError
+
+CLOCK_MODES = ("realtime", "lockstep")
+
+
+def _describe(text: str):
+    return field(metadata={"description": text})
+
+
+@dataclass(frozen=True)
+class SimNodeSettings:
+    """How sim_node runs the plant."""
+
+    tick_s: float = _describe("simulation tick = state period = inner-loop period (s); the paper's 0.01 s")
+    duration_s: float = _describe("simulated time of one run (s); the paper's 32 s")
+    clock_mode: str = _describe("'realtime' (wall-clock timer) or 'lockstep' (publishes /clock, waits for each tick's command)")
+    lockstep_timeout_s: float = _describe("lockstep: wall time to wait for a tick's command before counting it missed (s)")
+    initial_state: tuple[float, ...] = _describe("initial 16-element state, layout of docs/architecture.md (SI, rad)")
+    visualization_every_ticks: int = _describe("publish pose, markers and flown path every N ticks; 0 = never (count)")
+    start_gate: tuple[str, ...] = _describe("'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0")
+    start_timeout_s: float = _describe("give up (exit 1) when the start gate is not met within this wall time (s)")
+    stale_command_ticks: int = _describe("ticks without a valid command before the fail-safe (hover thrust, zero torques) (count)")
+
+    def __post_init__(self) -> None:
+        for name in ("tick_s", "duration_s", "lockstep_timeout_s", "start_timeout_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.clock_mode not in CLOCK_MODES:
+            raise ConfigError(f"clock_mode must be one of {', '.join(map(repr, CLOCK_MODES))}, got {self.clock_mode!r}")
+        state = tuple(self.initial_state)
+        if len(state) != 16 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in state):
+            raise ConfigError(f"initial_state must be 16 finite numbers, got {list(state)!r}")
+        object.__setattr__(self, "initial_state", tuple(float(v) for v in state))
+        for name in ("visualization_every_ticks", "stale_command_ticks"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name} must be an integer >= 0, got {value!r}")
+        gate = tuple(self.start_gate)
+        for entry in gate:
+            parts = str(entry).rsplit(":", 2)
+            if len(parts) != 3 or parts[1] not in ("subscribers", "publishers") or not parts[2].isdigit():
+                raise ConfigError(f"start_gate entry must be 'topic:subscribers|publishers:N', got {entry!r}")
+        object.__setattr__(self, "start_gate", gate)
+
+
+@dataclass(frozen=True)
+class HorizonSettings:
+    """The MPC preview the trajectory node publishes and the MPC consumes (shared ``horizon.*`` keys)."""
+
+    steps: int = _describe("N, number of MPC steps; the preview has N + 1 points (count); the paper's 10")
+    dt_s: float = _describe("spacing of the preview points = MPC step (s); the paper's 0.1 s")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise ConfigError(f"horizon.steps must be an integer >= 1, got {self.steps!r}")
+        if isinstance(self.dt_s, bool) or not isinstance(self.dt_s, (int, float)) or not math.isfinite(self.dt_s) \
+                or self.dt_s <= 0:
+            raise ConfigError(f"horizon.dt_s must be a finite number > 0, got {self.dt_s!r}")
+
+
+@dataclass(frozen=True)
+class TrajectoryNodeSettings:
+    """What trajectory_node needs besides the trajectory itself."""
+
+    tick_s: float = _describe("simulation tick (s), for the stamps of the references")
+    planned_path_points: int = _describe("number of poses in the published planned path (count)")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.tick_s, bool) or not isinstance(self.tick_s, (int, float)) or not math.isfinite(self.tick_s) \
+                or self.tick_s <= 0:
+            raise ConfigError(f"tick_s must be a finite number > 0, got {self.tick_s!r}")
+        if isinstance(self.planned_path_points, bool) or not isinstance(self.planned_path_points, int) \
+                or self.planned_path_points < 2:
+            raise ConfigError(f"planned_path_points must be an integer >= 2, got {self.planned_path_points!r}")
+
+
+@dataclass(frozen=True)
+class RunModeSettings:
+    """The shared tick and clock mode every node of the graph needs (``/**`` keys)."""
+
+    tick_s: float = _describe("simulation tick (s)")
+    clock_mode: str = _describe("'realtime' (use the latest inputs) or 'lockstep' (match inputs by tick)")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.tick_s, bool) or not isinstance(self.tick_s, (int, float)) or not math.isfinite(self.tick_s) \
+                or self.tick_s <= 0:
+            raise ConfigError(f"tick_s must be a finite number > 0, got {self.tick_s!r}")
+        if self.clock_mode not in CLOCK_MODES:
+            raise ConfigError(f"clock_mode must be one of {', '.join(map(repr, CLOCK_MODES))}, got {self.clock_mode!r}")

@@ -1,0 +1,45 @@
+"""Match messages of several inputs by tick index (lockstep) or take the latest of each (realtime). No rclpy."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+
+class TickSynchronizer:
+    """Collects the inputs a node needs for one tick.
+
+    In ``lockstep`` mode :meth:`add` returns the tick and the matched messages once every input of that
+    tick has arrived (older partial ticks are dropped); in ``latest`` mode it returns as soon as the
+    ``trigger`` input arrives and every other input has arrived at least once (their latest values).
+    """
+
+    def __init__(self, inputs: Sequence[str], mode: str, trigger: str | None = None) -> None:
+        if mode not in ("lockstep", "latest"):
+            raise ValueError(f"mode must be 'lockstep' or 'latest', got {mode!r}")
+        self._inputs = tuple(inputs)
+        self._mode = mode
+        self._trigger = trigger or self._inputs[0]
+        self._pending: dict[int, dict[str, object]] = {}
+        self._latest: dict[str, object] = {}
+        self.dropped_ticks = 0
+        self.last_tick = -1
+
+    def add(self, name: str, tick: int, message) -> tuple[int, dict[str, object]] | None:
+        if self._mode == "latest":
+            self._latest[name] = message
+            if name == self._trigger and len(self._latest) == len(self._inputs):
+                self.last_tick = tick
+                return tick, dict(self._latest)
+            return None
+        if tick <= self.last_tick:
+            return None  # a duplicate or a message of a tick already served
+        slot = self._pending.setdefault(tick, {})
+        slot[name] = message
+        if len(slot) < len(self._inputs):
+            return None
+        for old in [t for t in self._pending if t < tick]:
+            del self._pending[old]
+            self.dropped_ticks += 1
+        del self._pending[tick]
+        self.last_tick = tick
+        return tick, slot

@@ -1,0 +1,47 @@
+"""Shared fixtures: repository paths, the paper configuration, and ROS 2 isolation.
+
+Every ROS test gets its own ROS_DOMAIN_ID, localhost-only discovery and a private ROS_LOG_DIR/ROS_HOME,
+both in this process (for in-process nodes) and in the environment handed to subprocesses.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO_ROOT / "config"
+PAPER_CONFIG = CONFIG_DIR / "paper.yaml"
+
+_domain_counter = itertools.count()
+
+
+def allocate_domain_id() -> int:
+    """A domain id in 1..100 that differs between tests of this run and, likely, between runs."""
+    return 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
+
+
+@pytest.fixture
+def ros_domain(tmp_path, monkeypatch) -> int:
+    """Isolate this test's ROS 2 traffic and logs; returns the domain id (also set in os.environ)."""
+    domain = allocate_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "ros_home"))
+    return domain
+
+
+@pytest.fixture
+def ros_env(ros_domain) -> dict:
+    """Environment for subprocesses of this test (inherits the isolation of ``ros_domain``)."""
+    return dict(os.environ)
+
+
+@pytest.fixture(scope="session")
+def paper_config_path() -> Path:
+    return PAPER_CONFIG

@@ -1,0 +1,49 @@
+"""Helpers for tests that run ROS 2 nodes: condition waits with timeouts and subprocess cleanup."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None,
+             what: str = "condition") -> None:
+    """Spin (if given) until ``condition()`` holds; AssertionError naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.01)
+
+
+@contextlib.contextmanager
+def running(cmd: list[str], env: dict, **kwargs) -> Iterator[subprocess.Popen]:
+    """Start ``cmd`` in its own process group; on exit SIGINT it, then SIGKILL after 5 s."""
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+    try:
+        yield proc
+    finally:
+        stop(proc)
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=timeout_s)
+    for stream in (proc.stdout, proc.stderr):
+        if stream is not None:
+            stream.close()

@@ -1,0 +1,192 @@
+"""Kalman filter (paper Eqs. 21-22) and perfect estimator of the MPC outer loop."""
+
+import copy
+import math
+from dataclasses import fields
+
+import numpy as np
+import pytest
+import yaml
+from conftest import PAPER_CONFIG
+from quadpend_control.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
+from quadpend_control.linearize import discretize_zoh, linearize_hover
+from quadpend_sim.dynamics import StateIndex
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.params import VehicleParams
+
+DT_MPC_S = 0.1
+
+
+def _config() -> dict:
+    with open(PAPER_CONFIG, encoding="utf-8") as f:
+        return yaml.safe_load(f)
+
+
+@pytest.fixture(scope="module")
+def model() -> tuple[np.ndarray, np.ndarray]:
+    params = VehicleParams(**_config()["/**"]["ros__parameters"]["vehicle"])
+    a, b = linearize_hover(params)
+    return discretize_zoh(a, b, DT_MPC_S)
+
+
+def _kalman_settings(**changes) -> KalmanSettings:
+    section = copy.deepcopy(_config()["mpc_node"]["ros__parameters"]["kalman"])
+    section = {f.name: section[f.name] for f in fields(KalmanSettings)}
+    section.update(changes)
+    return KalmanSettings(**section)
+
+
+def test_planar_indices_follow_the_architecture_layout():
+    assert PLANAR_INDICES == (
+        StateIndex.X,
+        StateIndex.Z,
+        StateIndex.THETA1,
+        StateIndex.THETA2,
+        StateIndex.VX,
+        StateIndex.VZ,
+        StateIndex.THETA1_RATE,
+        StateIndex.THETA2_RATE,
+    )
+    assert PLANAR_INDICES == (0, 2, 6, 7, 8, 10, 14, 15)
+
+
+def _simulate(model, settings: KalmanSettings, steps: int, seed: int):
+    """Linear model driven by the filter's own noise model; unmeasured measurement channels are junk."""
+    a_d, b_d = model
+    rng = np.random.default_rng(seed)
+    q_std = np.array(settings.process_noise_std)
+    r_std = np.array(settings.measurement_noise_std)
+    measured = list(settings.measured_indices)
+    x = rng.standard_normal(8) * np.array(settings.initial_std)
+    truth, measurements, inputs = [], [], []
+    u_prev = np.zeros(3)
+    for _ in range(steps):
+        m = rng.uniform(-1e3, 1e3, 16)  # must never be read
+        m[measured] = x[[PLANAR_INDICES.index(i) for i in measured]] + r_std * rng.standard_normal(
+            len(measured)
+        )
+        truth.append(x.copy())
+        measurements.append(m)
+        inputs.append(u_prev.copy())  # the input applied during the step that led to this measurement
+        u_prev = np.array([0.5, 0.0, 0.02]) * rng.standard_normal(3)
+        x = a_d @ x + b_d @ u_prev + q_std * rng.standard_normal(8)
+    return np.array(truth), np.array(measurements), np.array(inputs)
+
+
+def test_kalman_filter_converges_and_is_consistent_on_the_linear_model(model):
+    settings = _kalman_settings(initial_std=[1.0] * 8)
+    kf = PlanarKalmanFilter(*model, settings)
+    steps = 600
+    truth, measurements, inputs = _simulate(model, settings, steps, seed=3)
+    errors, nees, nis, innovations, traces = [], [], [], [], []
+    for k in range(steps):
+        estimate = kf.step(measurements[k], inputs[k])
+        p = kf.covariance
+        e = estimate - truth[k]
+        errors.append(e)
+        nees.append(e @ np.linalg.solve(p, e))
+        nis.append(kf.nis)
+        innovations.append(kf.innovation)
+        traces.append(np.trace(p))
+    errors = np.array(errors)[100:]
+    nees = np.array(nees)[100:]
+    nis = np.array(nis)[100:]
+    innovations = np.array(innovations)[100:]
+    # the covariance shrinks from its initial value and the actual errors agree with it:
+    # mean NEES ≈ 8 (χ² with 8 dof), mean NIS ≈ 4 (4 measured channels); the bands allow for correlation
+    assert traces[-1] < 0.01 * traces[0], (traces[0], traces[-1])
+    assert 6.0 < nees.mean() < 10.0, nees.mean()
+    assert 3.3 < nis.mean() < 4.7, nis.mean()
+    # filtering: measured positions better than the raw 0.01 m / rad measurements, velocities recovered
+    rmse = np.sqrt(np.mean(errors**2, axis=0))
+    assert np.all(rmse[:4] < 0.8 * np.array(settings.measurement_noise_std)), rmse
+    np.testing.assert_allclose(rmse, np.sqrt(np.diag(kf.covariance)), rtol=0.3)
+    # innovation whiteness: lag-1 autocorrelation of each channel within 3/sqrt(n)
+    n = len(innovations)
+    for channel in innovations.T:
+        c = channel - channel.mean()
+        rho1 = (c[1:] @ c[:-1]) / (c @ c)
+        assert abs(rho1) < 3.0 / math.sqrt(n), rho1
+
+
+def test_kalman_filter_equals_an_independent_implementation_of_eqs_21_22(model):
+    settings = _kalman_settings(
+        measured_indices=[0, 2, 6, 7, 8], measurement_noise_std=[0.01, 0.02, 0.005, 0.005, 0.05]
+    )
+    kf = PlanarKalmanFilter(*model, settings)
+    _, measurements, inputs = _simulate(model, settings, 50, seed=11)
+    a_d, b_d = model
+    h = np.zeros((5, 8))
+    for row, index in enumerate(settings.measured_indices):
+        h[row, PLANAR_INDICES.index(index)] = 1.0
+    q = np.diag(np.square(settings.process_noise_std))
+    r = np.diag(np.square(settings.measurement_noise_std))
+    x_hat, p = None, None
+    for k in range(50):
+        y = measurements[k][list(settings.measured_indices)]
+        if x_hat is None:
+            x_hat = h.T @ y
+            p = np.diag(np.square(settings.initial_std))
+        else:
+            x_prior = a_d @ x_hat + b_d @ inputs[k]  # Eq. 21
+            p_prior = a_d @ p @ a_d.T + q
+            s = h @ p_prior @ h.T + r  # Eq. 22
+            gain = p_prior @ h.T @ np.linalg.inv(s)
+            nu = y - h @ x_prior
+            x_hat = x_prior + gain @ nu
+            p = (np.eye(8) - gain @ h) @ p_prior
+            expected_nis = nu @ np.linalg.solve(s, nu)
+        estimate = kf.step(measurements[k], inputs[k])
+        np.testing.assert_allclose(estimate, x_hat, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(kf.covariance, p, rtol=1e-7, atol=1e-14)
+        if k > 0:
+            assert kf.nis == pytest.approx(expected_nis, rel=1e-8)
+
+
+def test_first_step_initialises_from_the_measured_channels(model):
+    kf = PlanarKalmanFilter(*model, _kalman_settings())
+    m = np.arange(16, dtype=float)
+    estimate = kf.step(m, np.zeros(3))
+    np.testing.assert_array_equal(estimate, [0.0, 2.0, 6.0, 7.0, 0.0, 0.0, 0.0, 0.0])
+    assert kf.nis == 0.0
+    kf.step(m, np.zeros(3))
+    assert kf.nis > 0.0
+    kf.reset()
+    np.testing.assert_array_equal(kf.step(m + 1.0, np.zeros(3))[:4], [1.0, 3.0, 7.0, 8.0])
+
+
+def test_perfect_estimator_reads_the_planar_state():
+    m = np.random.default_rng(0).standard_normal(16)
+    est = PerfectEstimator()
+    np.testing.assert_array_equal(est.step(m, np.zeros(3)), m[[0, 2, 6, 7, 8, 10, 14, 15]])
+    assert est.nis == 0.0
+
+
+@pytest.mark.parametrize("estimator", ["kalman", "perfect"])
+def test_non_finite_measurement_raises(model, estimator):
+    est = PlanarKalmanFilter(*model, _kalman_settings()) if estimator == "kalman" else PerfectEstimator()
+    m = np.zeros(16)
+    m[StateIndex.Z] = math.inf
+    with pytest.raises(InputError, match="inf"):
+        est.step(m, np.zeros(3))
+    with pytest.raises(InputError, match=r"\(15,\)"):
+        est.step(np.zeros(15), np.zeros(3))
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"measured_indices": [0, 4]}, "4"),
+        ({"measured_indices": [0, 0, 6, 7]}, r"\[0, 0, 6, 7\]"),
+        ({"measured_indices": []}, r"\[\]"),
+        ({"measured_indices": [0, 2.0, 6, 7]}, "2.0"),
+        ({"measurement_noise_std": [0.01, 0.01, 0.0, 0.01]}, r"\[0.01, 0.01, 0.0, 0.01\]"),
+        ({"measurement_noise_std": [0.01, 0.01]}, "got 2"),
+        ({"process_noise_std": [0.001] * 7 + [-0.001]}, "-0.001"),
+        ({"process_noise_std": [0.001] * 7 + [math.nan]}, "nan"),
+        ({"initial_std": "0.1"}, "'0.1'"),
+    ],
+)
+def test_kalman_settings_validation_names_the_value(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        _kalman_settings(**changes)

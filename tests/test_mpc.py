@@ -1,0 +1,447 @@
+"""Hover linearisation, ZOH discretisation, OSQP MPC and MPC outer loop against independent references."""
+
+import copy
+import math
+from dataclasses import fields
+
+import numpy as np
+import pytest
+import yaml
+from conftest import CONFIG_DIR, PAPER_CONFIG
+from quadpend_control.linearize import discretize_zoh, hover_input, linearize_hover
+from quadpend_control.mpc import LinearMPC, MPCSettings
+from quadpend_control.outer_loop import MPCOuterLoop
+from quadpend_control.pd_attitude import AttitudePD, AttitudePDSettings
+from quadpend_sim.dynamics import StateIndex
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.params import PlantSettings, VehicleParams
+from quadpend_sim.plant import Plant
+from quadpend_sim.trajectory import ParabolaTrajectory, TrajectorySettings
+
+TICK_S = 0.01
+DT_MPC_S = 0.1
+N = 10
+TIGHT_OSQP = {
+    "eps_abs": 1e-10,
+    "eps_rel": 1e-10,
+    "max_iter": 200000,
+    "check_termination": 25,
+    "polishing": False,
+    "warm_starting": True,
+}
+
+
+def _config() -> dict:
+    with open(PAPER_CONFIG, encoding="utf-8") as f:
+        return yaml.safe_load(f)
+
+
+@pytest.fixture(scope="module")
+def params() -> VehicleParams:
+    return VehicleParams(**_config()["/**"]["ros__parameters"]["vehicle"])
+
+
+@pytest.fixture(scope="module")
+def model(params) -> tuple[np.ndarray, np.ndarray]:
+    a, b = linearize_hover(params)
+    return discretize_zoh(a, b, DT_MPC_S)
+
+
+def _section(**changes) -> dict:
+    node_section = _config()["mpc_node"]["ros__parameters"]
+    section = copy.deepcopy({f.name: node_section[f.name] for f in fields(MPCSettings)})
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(section.get(key), dict):
+            section[key].update(value)
+        else:
+            section[key] = value
+    return section
+
+
+def _settings(**changes) -> MPCSettings:
+    return MPCSettings(**_section(**changes))
+
+
+def _mpc(params, model, horizon=N, **changes) -> LinearMPC:
+    a_d, b_d = model
+    return LinearMPC(a_d, b_d, horizon, _settings(**changes), params.hover_thrust_n, params.max_thrust_n)
+
+
+# ------------------------------------------------------------------------------------- linearisation
+
+
+def _hover_mass_stiffness(params: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hover mass, stiffness and input matrices of q = [x, z, θ1, θ2], derived here from paper Eq. 1.
+
+    Small angles: the masses sit at ``x + L1 θ1`` and ``x + L1 θ1 + L2 θ2`` (horizontally) and move with z, so
+    ``T = ½ M ż² + ½ m ẋ² + ½ m1 (ẋ + L1 θ̇1)² + ½ m2 (ẋ + L1 θ̇1 + L2 θ̇2)²`` and
+    ``V = ½ (m1 + m2) g L1 θ1² + ½ m2 g L2 θ2²``. The thrust acts on the quadrotor only: generalised force
+    ``[U1_hover θ_ref, ΔU1, 0, 0]`` (roll tilts it out of the plane: no planar effect).
+    """
+    m, m1, m2 = params.quad_mass_kg, params.mass1_kg, params.mass2_kg
+    l1, l2, g = params.link1_length_m, params.link2_length_m, params.gravity_m_s2
+    mu, total = m1 + m2, m + m1 + m2
+    mass = np.array(
+        [
+            [total, 0.0, mu * l1, m2 * l2],
+            [0.0, total, 0.0, 0.0],
+            [mu * l1, 0.0, mu * l1**2, m2 * l1 * l2],
+            [m2 * l2, 0.0, m2 * l1 * l2, m2 * l2**2],
+        ]
+    )
+    stiffness = np.diag([0.0, 0.0, mu * g * l1, m2 * g * l2])
+    forcing = np.zeros((4, 3))
+    forcing[0, 2] = total * g
+    forcing[1, 0] = 1.0
+    return mass, stiffness, forcing
+
+
+def test_linearisation_matches_the_hover_mass_and_stiffness_matrices(params):
+    a, b = linearize_hover(params)
+    mass, stiffness, forcing = _hover_mass_stiffness(params)
+    a_ref = np.zeros((8, 8))
+    a_ref[:4, 4:] = np.eye(4)
+    a_ref[4:, :4] = -np.linalg.solve(mass, stiffness)
+    b_ref = np.zeros((8, 3))
+    b_ref[4:] = np.linalg.solve(mass, forcing)
+    np.testing.assert_allclose(a, a_ref, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(b, b_ref, rtol=1e-7, atol=1e-7)
+    assert np.all(b[:, 1] == 0.0)  # φ_ref has no effect in the X-Z model
+
+
+def test_linearisation_eigenvalues_are_the_free_flying_swing_modes(params):
+    a, _ = linearize_hover(params)
+    mass, stiffness, _ = _hover_mass_stiffness(params)
+    omega_sq = np.sort(np.linalg.eigvals(np.linalg.solve(mass, stiffness)).real)
+    swing = np.sqrt(omega_sq[omega_sq > 1e-9])
+    eig = np.linalg.eigvals(a)
+    assert np.abs(eig.real).max() < 1e-6  # undamped
+    frequencies = np.sort(np.abs(eig.imag))[-4:]
+    np.testing.assert_allclose(frequencies, np.repeat(swing, 2), rtol=1e-8)
+    # for the record: 4.094 and 8.573 rad/s (0.65 and 1.36 Hz) with the paper's parameters
+    np.testing.assert_allclose(swing, [4.0941, 8.5727], atol=1e-3)
+
+
+def test_hover_input_is_eq_11(params):
+    np.testing.assert_array_equal(hover_input(params), [(1.0 + 0.3 + 0.3) * 9.81, 0.0, 0.0])
+
+
+def test_zoh_discretisation_matches_the_series_definition(params):
+    a, b = linearize_hover(params)
+    a_d, b_d = discretize_zoh(a, b, DT_MPC_S)
+    # e^{A dt} = Σ (A dt)^k / k!,  B_d = Σ A^k dt^{k+1} / (k+1)! B
+    term = np.eye(8)
+    a_series = np.eye(8)
+    integral = np.eye(8) * DT_MPC_S
+    for k in range(1, 60):
+        term = term @ a * DT_MPC_S / k
+        a_series = a_series + term
+        integral = integral + term * DT_MPC_S / (k + 1)
+    np.testing.assert_allclose(a_d, a_series, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(b_d, integral @ b, rtol=1e-10, atol=1e-12)
+    # double integrator (z channel): exact [[1, dt], [0, 1]] and [dt²/2, dt] / M
+    total = params.total_mass_kg
+    assert a_d[1, 5] == pytest.approx(DT_MPC_S, rel=1e-12)
+    assert b_d[1, 0] == pytest.approx(DT_MPC_S**2 / 2 / total, rel=1e-12)
+    assert b_d[5, 0] == pytest.approx(DT_MPC_S / total, rel=1e-12)
+
+
+def test_discretize_rejects_bad_step(params):
+    a, b = linearize_hover(params)
+    with pytest.raises(ConfigError, match=r"0\.0"):
+        discretize_zoh(a, b, 0.0)
+
+
+# ------------------------------------------------------------------------------------- MPC vs LQR
+
+
+def _batch_least_squares(a_d, b_d, q_diag, r_diag, p_terminal, x0, reference, horizon):
+    """Unconstrained minimiser of Eq. 13 by stacking X = Φ x0 + Γ U (numpy only)."""
+    nx, nu = b_d.shape
+    phi = np.vstack([np.linalg.matrix_power(a_d, i) for i in range(horizon + 1)])
+    gamma = np.zeros((nx * (horizon + 1), nu * horizon))
+    for i in range(1, horizon + 1):
+        for j in range(i):
+            gamma[nx * i : nx * (i + 1), nu * j : nu * (j + 1)] = np.linalg.matrix_power(a_d, i - 1 - j) @ b_d
+    w = np.zeros((nx * (horizon + 1), nx * (horizon + 1)))
+    for i in range(horizon):
+        w[nx * i : nx * (i + 1), nx * i : nx * (i + 1)] = np.diag(q_diag)
+    w[nx * horizon :, nx * horizon :] = p_terminal
+    r_bar = np.kron(np.eye(horizon), np.diag(r_diag))
+    residual = phi @ x0 - reference.ravel()
+    u = -np.linalg.solve(gamma.T @ w @ gamma + r_bar, gamma.T @ w @ residual)
+    x = phi @ x0 + gamma @ u
+    cost = (x - reference.ravel()) @ w @ (x - reference.ravel()) + u @ r_bar @ u
+    return u.reshape(horizon, nu), x.reshape(horizon + 1, nx), cost
+
+
+def test_unconstrained_mpc_equals_batch_least_squares(params, model):
+    mpc = _mpc(params, model, osqp=TIGHT_OSQP)
+    settings = mpc.settings
+    rng = np.random.default_rng(7)
+    x0 = np.array([0.05, -0.03, 0.02, -0.01, 0.01, 0.0, -0.02, 0.01])
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0] = 0.02 * np.arange(N + 1)  # a slowly moving target
+    reference[:, 4] = 0.2
+    reference[:, 1] = 0.01 * rng.standard_normal(N + 1)
+    result = mpc.solve(x0, reference)
+    u_ref, x_ref, cost_ref = _batch_least_squares(
+        *model,
+        settings.state_weights,
+        settings.input_weights,
+        np.diag(settings.state_weights),
+        x0,
+        reference,
+        N,
+    )
+    assert result.solved, result.status
+    # no constraint active, so the QP is the unconstrained problem
+    assert np.all(np.abs(u_ref[:, 2]) < 0.5 * settings.pitch_bounds_rad[1])
+    err = np.abs(result.input_sequence - u_ref).max()
+    assert err <= 1e-4 * np.abs(u_ref).max(), f"max input difference {err:.3g}"
+    np.testing.assert_allclose(result.predicted_states, x_ref, atol=1e-4 * np.abs(x_ref).max())
+    assert result.cost == pytest.approx(cost_ref, rel=1e-4)
+    np.testing.assert_array_equal(result.first_input, result.input_sequence[0])
+
+
+def _infinite_horizon_gain(a_d, b_d, q, r, iterations=5000):
+    """LQR gain by Riccati value iteration to convergence (independent of scipy's DARE solver)."""
+    p = q.copy()
+    for _ in range(iterations):
+        s = r + b_d.T @ p @ b_d
+        p_next = q + a_d.T @ p @ a_d - a_d.T @ p @ b_d @ np.linalg.solve(s, b_d.T @ p @ a_d)
+        if np.abs(p_next - p).max() < 1e-12 * np.abs(p).max():
+            p = p_next
+            break
+        p = p_next
+    return np.linalg.solve(r + b_d.T @ p @ b_d, b_d.T @ p @ a_d)
+
+
+@pytest.mark.parametrize(("terminal", "horizon"), [("dare", N), ("q", 150)])
+def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horizon):
+    mpc = _mpc(params, model, horizon=horizon, terminal_weight=terminal, osqp=TIGHT_OSQP)
+    q, r = np.diag(mpc.settings.state_weights), np.diag(mpc.settings.input_weights)
+    gain = _infinite_horizon_gain(*model, q, r)
+    x0 = np.array([0.1, -0.05, 0.02, -0.03, 0.0, 0.02, 0.0, 0.01])
+    result = mpc.solve(x0, np.zeros((horizon + 1, 8)))
+    expected = -gain @ x0
+    assert result.solved, result.status
+    assert abs(expected[2]) < 0.5 * mpc.settings.pitch_bounds_rad[1]  # unconstrained
+    err = np.abs(result.first_input - expected).max()
+    assert err <= 1e-4 * np.abs(expected).max(), f"first input {result.first_input} vs -K x0 {expected}"
+
+
+# ------------------------------------------------------------------------------------- constraints
+
+
+def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, model):
+    mpc = _mpc(params, model)
+    a_d, b_d = model
+    low, high = mpc.input_lower, mpc.input_upper
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0], reference[:, 1] = 8.0, 6.0  # 8 m forward, 6 m up
+    x = np.zeros(8)
+    inputs = []
+    for k in range(300):
+        if k == 100:
+            reference[:, 1] = -6.0  # then 12 m down: the thrust lower bound (U1 >= 0)
+        result = mpc.solve(x, reference)
+        assert result.solved, f"step {k}: {result.status}"
+        inputs.append(result.input_sequence)
+        x = a_d @ x + b_d @ result.first_input
+    inputs = np.array(inputs)
+    # OSQP meets the bounds to its primal tolerance (~1.6e-4 here); the MPC clips its output to them exactly
+    assert np.all(inputs >= low) and np.all(inputs <= high), (inputs.min((0, 1)), inputs.max((0, 1)))
+    tol = 1e-9
+    # the test has teeth: the pitch bound and both thrust bounds are reached
+    assert inputs[:, :, 2].max() > high[2] - tol and inputs[:, :, 2].min() < low[2] + tol
+    assert inputs[:, :, 0].max() > high[0] - tol and inputs[:, :, 0].min() < low[0] + tol
+    assert abs(x[0] - 8.0) < 0.1 and abs(x[1] + 6.0) < 0.1, x
+
+
+def test_bounds_follow_the_paper(params, model):
+    mpc = _mpc(params, model)
+    ten_degrees = math.radians(10.0)
+    np.testing.assert_allclose(mpc.input_lower, [-params.hover_thrust_n, -ten_degrees, -ten_degrees])
+    np.testing.assert_allclose(mpc.input_upper, [20.0 - params.hover_thrust_n, ten_degrees, ten_degrees])
+
+
+# ------------------------------------------------------------------------------------- failure path
+
+
+def test_solver_failure_returns_the_shifted_previous_plan(params, model):
+    mpc = _mpc(params, model)
+    x0 = np.array([0.3, 0.1, 0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0] = 2.0
+    good = mpc.solve(x0, reference)
+    assert good.solved
+    mpc.set_max_iter(1)
+    bad = mpc.solve(x0 + 0.01, reference)
+    assert not bad.solved
+    assert bad.status == "maximum iterations reached"
+    assert bad.iterations == 1
+    expected = np.vstack([good.input_sequence[1:], good.input_sequence[-1:]])
+    np.testing.assert_array_equal(bad.input_sequence, expected)
+    np.testing.assert_array_equal(bad.first_input, good.input_sequence[1])
+    # predicted states are the rollout of the fallback plan from the new state
+    a_d, b_d = model
+    x = x0 + 0.01
+    np.testing.assert_allclose(bad.predicted_states[0], x)
+    for k in range(N):
+        x = a_d @ x + b_d @ expected[k]
+        np.testing.assert_allclose(bad.predicted_states[k + 1], x, rtol=1e-12, atol=1e-12)
+    assert np.isfinite(bad.cost) and np.isfinite(bad.predicted_states).all()
+    # a second failure shifts again
+    worse = mpc.solve(x0, reference)
+    np.testing.assert_array_equal(worse.first_input, good.input_sequence[2])
+    mpc.set_max_iter(4000)
+    assert mpc.solve(x0, reference).solved
+
+
+def test_failure_without_a_previous_plan_holds_the_equilibrium(params, model):
+    mpc = _mpc(params, model, osqp={"max_iter": 1})
+    result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
+    assert not result.solved
+    np.testing.assert_array_equal(result.input_sequence, np.zeros((N, 3)))
+    assert np.isfinite(result.cost)
+
+
+def test_non_finite_state_or_reference_raises(params, model):
+    mpc = _mpc(params, model)
+    with pytest.raises(InputError, match="nan"):
+        mpc.solve(np.array([0, 0, math.nan, 0, 0, 0, 0, 0.0]), np.zeros((N + 1, 8)))
+    with pytest.raises(InputError, match=r"\(12, 8\)"):
+        mpc.solve(np.zeros(8), np.zeros((12, 8)))
+
+
+# ------------------------------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"state_weights": [1.0] * 7}, "got 7"),
+        ({"state_weights": [50.0, -50.0, 100, 100, 1, 1, 10, 10]}, "-50.0"),
+        ({"input_weights": [1.0, 0.0, 100.0]}, r"\[1.0, 0.0, 100.0\]"),
+        ({"input_weights": [1.0, 100.0]}, "got 2"),
+        ({"terminal_weight": "lqr"}, "'lqr'"),
+        ({"pitch_bounds_rad": [0.2, -0.2]}, r"\[0.2, -0.2\]"),
+        ({"roll_bounds_rad": [-2.0, 2.0]}, r"\[-2.0, 2.0\]"),
+        ({"min_thrust_n": -1.0}, "-1.0"),
+        ({"estimator": "ukf"}, "'ukf'"),
+        ({"osqp": {"eps_abs": 0.0}}, "0.0"),
+        ({"osqp": {"max_iter": 0}}, "max_iter.*0"),
+        ({"osqp": {"polishing": "no"}}, "'no'"),
+        ({"kalman": {"measured_indices": [0, 3]}}, "3"),
+        ({"kalman": {"measurement_noise_std": [0.01, 0.01, 0.01]}}, "3"),
+        ({"kalman": {"process_noise_std": [0.0] * 7 + [-1.0]}}, "-1.0"),
+        ({"kalman": {"typo_std": 1.0}}, "typo_std"),
+    ],
+)
+def test_settings_validation_names_the_value(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        _settings(**changes)
+
+
+@pytest.mark.parametrize("horizon", [0, -3, 2.5])
+def test_horizon_below_one_is_rejected(params, model, horizon):
+    with pytest.raises(ConfigError, match=str(horizon)):
+        _mpc(params, model, horizon=horizon)
+
+
+def test_model_of_wrong_size_is_rejected(params):
+    with pytest.raises(ConfigError, match=r"\(7, 7\)"):
+        LinearMPC(np.eye(7), np.zeros((7, 3)), N, _settings(), params.hover_thrust_n, params.max_thrust_n)
+
+
+def test_min_thrust_above_hover_is_rejected(params, model):
+    with pytest.raises(ConfigError, match=r"16\.0"):
+        _mpc(params, model, min_thrust_n=16.0)
+
+
+def test_paper_literal_overlay_sets_the_printed_input_weight():
+    with open(CONFIG_DIR / "paper_literal.yaml", encoding="utf-8") as f:
+        overlay = yaml.safe_load(f)
+    assert set(overlay) == {"mpc_node"}
+    section = _section(**overlay["mpc_node"]["ros__parameters"])
+    assert MPCSettings(**section).input_weights == (1.0, 1e4, 1e4)
+
+
+# ------------------------------------------------------------------------------------- outer loop
+
+
+def test_outer_loop_solves_every_tenth_tick_and_holds_in_between(params):
+    loop = MPCOuterLoop(params, _settings(), TICK_S, N, DT_MPC_S)
+    assert loop.steps_per_solve == 10
+    measurement = np.zeros(16)
+    horizon = np.zeros((N + 1, 8))
+    horizon[:, 0] = 1.0
+    results, setpoints = [], []
+    for tick in range(25):
+        setpoints.append(loop.step(tick, measurement, horizon, np.zeros(2)))
+        results.append(loop.last_result)
+    solve_ticks = [k for k in range(25) if k == 0 or results[k] is not results[k - 1]]
+    assert solve_ticks == [0, 10, 20]
+    assert all(setpoints[k] is setpoints[0] for k in range(10))
+    u = results[0].first_input
+    sp = setpoints[0]
+    assert sp.thrust_n == pytest.approx(params.hover_thrust_n + u[0])
+    assert (sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.has_z_reference) == (u[1], u[2], 0.0, False)
+    assert sp.pitch_rad > 0.0  # target ahead: pitch forward
+    loop.reset()
+    loop.step(7, measurement, horizon, np.zeros(2))  # first call after reset solves on any tick
+    assert loop.last_result is not None and loop.last_result is not results[-1]
+
+
+def test_outer_loop_rejects_a_non_multiple_mpc_step(params):
+    with pytest.raises(ConfigError, match=r"0\.105"):
+        MPCOuterLoop(params, _settings(), TICK_S, N, 0.105)
+
+
+def _fly_paper_parabola(params, settings: MPCSettings) -> dict:
+    section = _config()["trajectory_node"]["ros__parameters"]
+    trajectory = ParabolaTrajectory(
+        TrajectorySettings(**{f.name: section[f.name] for f in fields(TrajectorySettings)})
+    )
+    loop = MPCOuterLoop(params, settings, TICK_S, N, DT_MPC_S)
+    attitude = _config()["pd_attitude_node"]["ros__parameters"]
+    inner = AttitudePD(
+        AttitudePDSettings(**{f.name: attitude[f.name] for f in fields(AttitudePDSettings)}), params, TICK_S
+    )
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
+    theta2, error, pitch_sp = [], [], []
+    for k in range(3200):
+        t = k * TICK_S
+        state = plant.state
+        horizon = trajectory.planar_reference_horizon(t, DT_MPC_S, N)
+        sp = loop.step(k, state, horizon, np.zeros(2))
+        plant.step(inner.step(sp, state), TICK_S)
+        theta2.append(abs(state[StateIndex.THETA2]))
+        error.append(math.hypot(state[StateIndex.X] - horizon[0, 0], state[StateIndex.Z] - horizon[0, 1]))
+        pitch_sp.append(abs(sp.pitch_rad))
+    # the first seconds are thrust-limited (the reference climbs at 2.6 m/s after a 0.25 s ramp while
+    # U1 <= 20 N leaves 2.7 m/s² of vertical acceleration): judge tracking after t = 3 s
+    return {
+        "theta2": max(theta2),
+        "error_after_3s": max(error[300:]),
+        "pitch": max(pitch_sp),
+        "final": plant.state,
+    }
+
+
+@pytest.mark.parametrize(("estimator", "theta2_bound"), [("perfect", 0.25), ("kalman", 0.35)])
+def test_mpc_pd_flies_the_paper_parabola_swing_free(params, estimator, theta2_bound):
+    run = _fly_paper_parabola(params, _settings(estimator=estimator))
+    # paper Fig. 7: max θ2 = 0.23 rad (measured: 0.227 perfect, 0.289 Kalman; PD-PD 0.59, paper 0.61)
+    assert run["theta2"] < theta2_bound, run
+    assert run["error_after_3s"] < 0.6, run
+    assert run["pitch"] <= math.radians(10.0), run
+    assert abs(run["final"][StateIndex.X] - 15.1515) < 0.01 and abs(run["final"][StateIndex.THETA2]) < 0.01
+
+
+def test_paper_literal_weight_barely_pitches_and_lags(params):
+    run = _fly_paper_parabola(params, _settings(input_weights=[1.0, 1e4, 1e4], estimator="perfect"))
+    # measured: max pitch setpoint 0.052 rad (bound 0.1745), trails the reference by up to 2.0 m
+    assert run["pitch"] < 0.08, run
+    assert run["error_after_3s"] > 1.5, run

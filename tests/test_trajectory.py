@@ -1,0 +1,282 @@
+"""Tests of quadpend_sim.trajectory against analytic values, finite differences and brute force."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.trajectory import TIME_LAWS, ParabolaTrajectory, TrajectorySettings, parabola_distance
+from scipy.optimize import minimize_scalar
+
+A, B = 2.0, -0.066
+APEX_X = A / (2 * abs(B))
+
+
+def paper_settings(**changes) -> TrajectorySettings:
+    base = dict(parabola_linear_coeff=A, parabola_quadratic_coeff=B, time_law="trapezoid", start_x_m=0.0,
+                end_x_m=APEX_X, motion_start_s=0.0, motion_duration_s=12.0, ramp_time_s=0.25)
+    base.update(changes)
+    return TrajectorySettings(**base)
+
+
+def all_law_trajectories():
+    # motion starting at 1 s, so the hold before the motion is exercised too
+    return [ParabolaTrajectory(paper_settings(time_law=law, motion_start_s=1.0, start_x_m=0.5))
+            for law in TIME_LAWS]
+
+
+# ----------------------------------------------------------------------------------- settings
+
+def test_settings_accept_ints_and_store_floats():
+    s = paper_settings(start_x_m=0, motion_duration_s=12)
+    assert isinstance(s.start_x_m, float) and isinstance(s.motion_duration_s, float)
+    assert s.motion_duration_s == 12.0
+
+
+def test_unknown_time_law_names_it_and_lists_valid_ones():
+    with pytest.raises(ConfigError) as info:
+        paper_settings(time_law="sinusoid")
+    message = str(info.value)
+    assert "time_law" in message and "'sinusoid'" in message
+    for law in TIME_LAWS:
+        assert law in message
+
+
+@pytest.mark.parametrize("field, value", [
+    ("parabola_linear_coeff", math.nan),
+    ("parabola_quadratic_coeff", math.inf),
+    ("start_x_m", "0.0"),
+    ("end_x_m", True),
+    ("motion_start_s", -1.0),
+    ("motion_duration_s", 0.0),
+    ("ramp_time_s", 0.0),
+    ("ramp_time_s", 6.5),  # more than half the motion
+])
+def test_settings_reject_bad_values_naming_field_and_value(field, value):
+    with pytest.raises(ConfigError) as info:
+        paper_settings(**{field: value})
+    assert field in str(info.value) and repr(value) in str(info.value)
+
+
+def test_ramp_time_only_constrained_for_trapezoid():
+    paper_settings(time_law="minimum_jerk", ramp_time_s=0.0)
+    with pytest.raises(ConfigError, match="ramp_time_s"):
+        paper_settings(time_law="minimum_jerk", ramp_time_s=-0.1)
+
+
+def test_settings_fields_are_described():
+    for f in dataclasses.fields(TrajectorySettings):
+        assert f.metadata.get("description"), f.name
+        assert f.default is dataclasses.MISSING
+
+
+# ---------------------------------------------------------------------------------- time laws
+
+def test_trapezoid_matches_its_analytic_profile():
+    traj = ParabolaTrajectory(paper_settings())
+    cruise = APEX_X / (12.0 - 0.25)  # area of the velocity trapezoid = distance
+    accel = cruise / 0.25
+    pos, vel, acc = traj.sample(0.1)
+    assert pos[0] == pytest.approx(0.5 * accel * 0.01, rel=1e-12)
+    assert vel[0] == pytest.approx(accel * 0.1, rel=1e-12)
+    assert acc[0] == pytest.approx(accel, rel=1e-12)
+    pos, vel, acc = traj.sample(6.0)
+    assert pos[0] == pytest.approx(cruise * (6.0 - 0.125), rel=1e-12)
+    assert vel[0] == pytest.approx(cruise, rel=1e-12) and acc[0] == 0.0
+    pos, vel, acc = traj.sample(11.9)
+    assert pos[0] == pytest.approx(APEX_X - 0.5 * accel * 0.01, rel=1e-12)
+    assert vel[0] == pytest.approx(accel * 0.1, rel=1e-9) and acc[0] == pytest.approx(-accel, rel=1e-12)
+    for t in (12.0, 20.0, 32.0):  # hover at the apex until the end
+        pos, vel, acc = traj.sample(t)
+        np.testing.assert_allclose(pos, [APEX_X, 0.0, A * A / (4 * abs(B))], rtol=1e-12)
+        np.testing.assert_array_equal(vel, 0.0)
+        np.testing.assert_array_equal(acc, 0.0)
+    pos, vel, acc = traj.sample(0.0)
+    np.testing.assert_array_equal(pos, 0.0)
+    np.testing.assert_array_equal(vel, 0.0)
+
+
+def test_minimum_jerk_boundary_conditions_and_peaks():
+    traj = ParabolaTrajectory(paper_settings(time_law="minimum_jerk"))
+    distance, duration = APEX_X, 12.0
+    for t in (0.0, duration):
+        _, vel, acc = traj.sample(t)
+        assert vel[0] == 0.0 and acc[0] == pytest.approx(0.0, abs=1e-15)
+    assert traj.sample(duration / 2)[0][0] == pytest.approx(distance / 2, rel=1e-12)
+    t = np.linspace(0.0, duration, 120001)
+    _, vel, acc = traj.sample_many(t)
+    assert vel[:, 0].max() == pytest.approx(1.875 * distance / duration, rel=1e-9)
+    # quintic peak acceleration 10/sqrt(3) D/T^2 at tau = (3 - sqrt(3))/6
+    assert acc[:, 0].max() == pytest.approx(10 / math.sqrt(3) * distance / duration ** 2, rel=1e-6)
+
+
+def test_constant_speed_and_step():
+    traj = ParabolaTrajectory(paper_settings(time_law="constant_speed"))
+    assert traj.sample(3.0)[1][0] == pytest.approx(APEX_X / 12.0, rel=1e-12)
+    assert traj.sample(3.0)[0][0] == pytest.approx(APEX_X * 3.0 / 12.0, rel=1e-12)
+    assert traj.sample(12.5)[0][0] == APEX_X
+    step = ParabolaTrajectory(paper_settings(time_law="step", motion_start_s=2.0))
+    assert step.sample(1.99)[0][0] == 0.0
+    assert step.sample(2.0)[0][0] == APEX_X
+    np.testing.assert_array_equal(step.sample(5.0)[1], 0.0)
+
+
+@pytest.mark.parametrize("traj", all_law_trajectories(), ids=TIME_LAWS)
+def test_derivatives_match_finite_differences(traj):
+    """ẋ, ẍ and the chain-rule ż, z̈ against central differences of the sampled position and velocity."""
+    rng = np.random.default_rng(7)
+    law = traj.settings.time_law
+    knots = {"trapezoid": [1.0, 1.25, 12.75, 13.0], "constant_speed": [1.0, 13.0],
+             "minimum_jerk": [1.0, 13.0], "step": [1.0]}[law]
+    times = rng.uniform(0.0, 20.0, 400)
+    times = times[np.min(np.abs(times[:, None] - np.array(knots)), axis=1) > 1e-3]
+    h = 1e-5
+    pos_p, vel_p, _ = traj.sample_many(times + h)
+    pos_m, vel_m, _ = traj.sample_many(times - h)
+    pos, vel, acc = traj.sample_many(times)
+    np.testing.assert_allclose(vel, (pos_p - pos_m) / (2 * h), atol=1e-6)
+    np.testing.assert_allclose(acc, (vel_p - vel_m) / (2 * h), atol=1e-5)
+    np.testing.assert_allclose(pos[:, 2], A * pos[:, 0] + B * pos[:, 0] ** 2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(pos[:, 1], 0.0)
+
+
+@pytest.mark.parametrize("traj", all_law_trajectories(), ids=TIME_LAWS)
+def test_scalar_and_vectorised_sampling_agree(traj):
+    rng = np.random.default_rng(3)
+    # include the knots exactly: the branch conventions must agree there too
+    times = np.concatenate([rng.uniform(-1.0, 20.0, 200), [0.0, 1.0, 1.25, 7.0, 12.75, 13.0, 13.5]])
+    many = traj.sample_many(times)
+    for i, t in enumerate(times):
+        one = traj.sample(float(t))
+        for k in range(3):
+            np.testing.assert_allclose(one[k], many[k][i], rtol=1e-12, atol=1e-12,
+                                       err_msg=f"t={t}, component {k}")
+
+
+def test_velocity_integrates_to_position():
+    traj = ParabolaTrajectory(paper_settings())
+    t = np.linspace(0.0, 14.0, 140001)
+    pos, vel, _ = traj.sample_many(t)
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (vel[1:, 0] + vel[:-1, 0]) * np.diff(t))])
+    np.testing.assert_allclose(integral, pos[:, 0], atol=1e-6)
+
+
+def test_sampling_rejects_non_finite_times():
+    traj = ParabolaTrajectory(paper_settings())
+    with pytest.raises(InputError):
+        traj.sample(math.nan)
+    with pytest.raises(InputError):
+        traj.sample_many([0.0, math.inf])
+
+
+# ------------------------------------------------------------------------------------ horizon
+
+@pytest.mark.parametrize("steps", [10, 60])  # the scalar-loop branch and the vectorised branch
+def test_planar_reference_horizon_rows(steps):
+    traj = ParabolaTrajectory(paper_settings())
+    t0, dt = 11.43, 0.1
+    horizon = traj.planar_reference_horizon(t0, dt, steps)
+    assert horizon.shape == (steps + 1, 8)
+    for i in range(steps + 1):
+        pos, vel, _ = traj.sample(t0 + i * dt)
+        expected = [pos[0], pos[2], 0.0, 0.0, vel[0], vel[2], 0.0, 0.0]
+        np.testing.assert_allclose(horizon[i], expected, rtol=1e-12, atol=1e-12, err_msg=f"row {i}")
+
+
+def test_planar_reference_horizon_fills_out_array():
+    traj = ParabolaTrajectory(paper_settings())
+    out = np.full((11, 8), 99.0)
+    result = traj.planar_reference_horizon(0.5, 0.1, 10, out=out)
+    assert result is out
+    np.testing.assert_array_equal(out[:, [2, 3, 6, 7]], 0.0)
+    np.testing.assert_allclose(out, traj.planar_reference_horizon(0.5, 0.1, 10), rtol=0, atol=0)
+    with pytest.raises(InputError, match="shape"):
+        traj.planar_reference_horizon(0.5, 0.1, 10, out=np.zeros((10, 8)))
+
+
+@pytest.mark.parametrize("dt, steps", [(0.0, 10), (0.1, 0), (0.1, 2.5), (math.nan, 10)])
+def test_planar_reference_horizon_rejects_bad_arguments(dt, steps):
+    with pytest.raises(InputError):
+        ParabolaTrajectory(paper_settings()).planar_reference_horizon(0.0, dt, steps)
+
+
+# -------------------------------------------------------------------------------- path geometry
+
+def test_planned_path():
+    traj = ParabolaTrajectory(paper_settings())
+    path = traj.planned_path(101)
+    assert path.shape == (101, 3)
+    np.testing.assert_allclose(path[0], [0.0, 0.0, 0.0], atol=0)
+    np.testing.assert_allclose(path[-1], [APEX_X, 0.0, A * A / (4 * abs(B))], rtol=1e-12)
+    np.testing.assert_allclose(path[:, 2], A * path[:, 0] + B * path[:, 0] ** 2, rtol=1e-12)
+    assert np.all(np.diff(path[:, 0]) > 0)
+    assert traj.apex_x_m == pytest.approx(APEX_X, rel=1e-15)
+    assert traj.x_range_m == (0.0, APEX_X)
+    with pytest.raises(InputError):
+        traj.planned_path(1)
+
+
+def brute_force_distance(x: float, z: float, a: float, b: float) -> float:
+    """Dense grid over the only interval that can hold the foot point, then a bounded 1-D refinement."""
+    def dist(u):
+        return math.hypot(u - x, a * u + b * u * u - z)
+    bound = dist(x) + 1e-9  # the foot point is no farther from x than the curve point straight above/below
+    grid = np.linspace(x - bound, x + bound, 40001)
+    values = np.hypot(grid - x, a * grid + b * grid ** 2 - z)
+    i = int(np.argmin(values))
+    step = grid[1] - grid[0]
+    result = minimize_scalar(dist, bounds=(grid[i] - step, grid[i] + step), method="bounded",
+                             options={"xatol": 1e-13})
+    return min(float(result.fun), float(values[i]))
+
+
+@pytest.mark.parametrize("a, b", [(A, B), (0.5, 0.8), (-1.0, 2.0), (2.0, -1e-6), (0.0, -3.0)])
+def test_distance_matches_brute_force(a, b):
+    rng = np.random.default_rng(11)
+    scale = min(20.0, 5.0 / abs(b))
+    x = rng.uniform(-scale, scale, 150) - a / (2 * b)
+    z = rng.uniform(-scale, scale, 150) - a * a / (4 * b)
+    got = parabola_distance(x, z, a, b)
+    expected = np.array([brute_force_distance(xi, zi, a, b) for xi, zi in zip(x, z, strict=True)])
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_distance_in_the_three_root_region_and_on_the_axis():
+    # below the apex of z = 2x - 0.066x^2, deeper than the radius of curvature 1/(2|b|): two symmetric feet
+    apex_z = A * A / (4 * abs(B))
+    for depth in (1.0, 7.5757, 7.6, 20.0, 200.0):
+        expected = brute_force_distance(APEX_X, apex_z - depth, A, B)
+        got = float(parabola_distance(APEX_X, apex_z - depth, A, B))
+        assert got == pytest.approx(expected, rel=1e-9, abs=1e-9), depth
+    assert float(parabola_distance(APEX_X, apex_z - 1.0, A, B)) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_distance_of_points_on_and_normal_to_the_path():
+    traj = ParabolaTrajectory(paper_settings())
+    u = np.linspace(-5.0, 30.0, 71)
+    on = traj.distance_to_path_many(u, A * u + B * u * u)
+    np.testing.assert_allclose(on, 0.0, atol=1e-12)
+    # offset along the unit normal by less than the radius of curvature (>= 1/(2|b|) = 7.58 m): exact distance
+    slope = A + 2 * B * u
+    normal = np.stack([-slope, np.ones_like(u)]) / np.hypot(1.0, slope)
+    for offset in (-0.3, 0.05, 2.0):
+        px = u + offset * normal[0]
+        pz = A * u + B * u * u + offset * normal[1]
+        np.testing.assert_allclose(traj.distance_to_path_many(px, pz), abs(offset), rtol=1e-12)
+
+
+def test_distance_scalar_vectorised_line_and_tiny_curvature():
+    traj = ParabolaTrajectory(paper_settings())
+    d = traj.distance_to_path(3.0, 1.0)
+    assert isinstance(d, float)
+    assert d == pytest.approx(float(traj.distance_to_path_many(np.array([3.0]), np.array([1.0]))[0]), rel=0)
+    assert traj.distance_to_path_many(np.zeros((2, 3)), 1.0).shape == (2, 3)
+    # b = 0 is the line z = a x; a vanishing b tends to it
+    line_distance = abs(1.0 - 2.0 * 3.0) / math.sqrt(5.0)
+    assert float(parabola_distance(3.0, 1.0, 2.0, 0.0)) == pytest.approx(line_distance, rel=1e-15)
+    assert float(parabola_distance(3.0, 1.0, 2.0, 1e-35)) == pytest.approx(line_distance, rel=1e-12)
+    assert float(parabola_distance(3.0, 1.0, 2.0, 1e-9)) == pytest.approx(
+        brute_force_distance(3.0, 1.0, 2.0, 1e-9), rel=1e-9)

@@ -1,0 +1,211 @@
+"""The workspace: interfaces build and round-trip across processes, the environment is re-enterable,
+the bootstrap is idempotent and fails with one clear line on a missing prerequisite."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from conftest import REPO_ROOT
+from rosutil import running, wait_for
+
+rclpy = pytest.importorskip("rclpy")
+
+BOOTSTRAP = REPO_ROOT / "ros2_ws" / "bootstrap.sh"
+VENV = Path(os.environ.get("QUADPEND_VENV", REPO_ROOT / "ros2_ws" / ".venv"))
+
+PUBLISHER = textwrap.dedent(
+    """
+    import sys, rclpy
+    from rclpy.node import Node
+    from quadpend_msgs.msg import VehicleState
+    rclpy.init()
+    node = Node("roundtrip_publisher")
+    pub = node.create_publisher(VehicleState, "roundtrip_state", 10)
+    msg = VehicleState()
+    msg.tick = int(sys.argv[1])
+    msg.position.x, msg.position.y, msg.position.z = 1.25, -2.5, 1e-300
+    msg.pendulum_angles = [0.1234567890123, -3.0]
+    msg.applied_inputs = [15.696, 1e-3, -2e-3, 0.0]
+    msg.thrust_saturated = True
+    msg.header.frame_id = "world"
+    def tick():
+        pub.publish(msg)
+    node.create_timer(0.05, tick)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    """
+)
+
+SERVER = textwrap.dedent(
+    """
+    import rclpy
+    from rclpy.node import Node
+    from quadpend_msgs.srv import SampleTrajectory
+    from quadpend_msgs.msg import TrajectoryPoint
+    rclpy.init()
+    node = Node("roundtrip_server")
+    def handle(request, response):
+        response.points = [TrajectoryPoint(time_s=t) for t in request.times_s]
+        for p in response.points:
+            p.position.x = 2.0 * p.time_s
+        response.success = True
+        return response
+    node.create_service(SampleTrajectory, "roundtrip_sample", handle)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    """
+)
+
+
+@pytest.mark.ros
+def test_vehicle_state_round_trips_between_processes(ros_env, ros_domain):
+    from quadpend_msgs.msg import VehicleState
+
+    received: list[VehicleState] = []
+    tick_marker = 4_000_000_000 + ros_domain  # a payload only this test publishes
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("roundtrip_listener", context=context)
+        node.create_subscription(VehicleState, "roundtrip_state", received.append, 10)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        with running([sys.executable, "-c", PUBLISHER, str(tick_marker)], ros_env) as proc:
+            wait_for(lambda: bool(received) or proc.poll() is not None, 20.0,
+                     lambda: executor.spin_once(timeout_sec=0.05), "a VehicleState from the other process")
+            assert received, f"publisher exited: {proc.stderr.read()}"
+        msg = received[0]
+        assert msg.tick == tick_marker
+        assert (msg.position.x, msg.position.y, msg.position.z) == (1.25, -2.5, 1e-300)
+        assert list(msg.pendulum_angles) == [0.1234567890123, -3.0]
+        assert list(msg.applied_inputs) == [15.696, 1e-3, -2e-3, 0.0]
+        assert msg.thrust_saturated is True
+        assert msg.header.frame_id == "world"
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.ros
+def test_sample_trajectory_service_call_between_processes(ros_env):
+    from quadpend_msgs.srv import SampleTrajectory
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("roundtrip_client", context=context)
+        client = node.create_client(SampleTrajectory, "roundtrip_sample")
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        with running([sys.executable, "-c", SERVER], ros_env):
+            assert client.wait_for_service(timeout_sec=20.0), "service never appeared"
+            request = SampleTrajectory.Request(times_s=[0.0, 1.5, 31.99])
+            future = client.call_async(request)
+            executor.spin_until_future_complete(future, timeout_sec=10.0)
+            assert future.done(), "no response within 10 s"
+            response = future.result()
+        assert response.success
+        assert [p.time_s for p in response.points] == [0.0, 1.5, 31.99]
+        assert [p.position.x for p in response.points] == [0.0, 3.0, 63.98]
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_fresh_shell_finds_every_package_and_executable(tmp_path):
+    """A new login-like shell that sources only ros2_ws/activate.sh (under set -u) sees the whole index."""
+    script = textwrap.dedent(
+        f"""
+        set -eu
+        cd {REPO_ROOT}
+        . ros2_ws/activate.sh
+        python - <<'PY'
+        from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
+        import os
+        pkgs = get_packages_with_prefixes()
+        for name in ("quadpend_msgs", "quadpend_sim", "quadpend_control", "rclpy", "std_msgs", "nav_msgs"):
+            assert name in pkgs, name
+        for pkg, exe in [("quadpend_sim", "sim_node"), ("quadpend_sim", "trajectory_node"),
+                         ("quadpend_sim", "recorder_node"), ("quadpend_control", "pd_attitude_node"),
+                         ("quadpend_control", "mpc_node"), ("quadpend_control", "pd_position_node")]:
+            path = os.path.join(get_package_prefix(pkg), "lib", pkg, exe)
+            assert os.access(path, os.X_OK), path
+        import quadpend_msgs.msg, quadpend_msgs.srv
+        print("index-ok")
+        PY
+        command -v quadpend
+        """
+    )
+    env = {"HOME": str(tmp_path), "PATH": "/usr/local/bin:/usr/bin:/bin", "TERM": "dumb"}
+    if "QUADPEND_VENV" in os.environ:
+        env["QUADPEND_VENV"] = os.environ["QUADPEND_VENV"]
+    result = subprocess.run(["bash", "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr + result.stdout
+    assert "index-ok" in result.stdout
+
+
+def test_second_bootstrap_is_a_no_op():
+    before = (VENV / ".quadpend-setup-stamp").stat().st_mtime_ns
+    result = subprocess.run(["bash", str(BOOTSTRAP)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "" and result.stderr == "", "an up-to-date bootstrap must do and say nothing"
+    assert (VENV / ".quadpend-setup-stamp").stat().st_mtime_ns == before
+
+
+def test_interrupted_bootstrap_is_repaired():
+    marker = VENV / ".quadpend-setup-in-progress"
+    marker.touch()  # what an interrupted pip install leaves behind
+    result = subprocess.run(["bash", str(BOOTSTRAP)], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert "did not finish; repairing" in result.stdout
+    assert not marker.exists()
+    assert (VENV / ".quadpend-setup-stamp").exists()
+
+
+def _fake_path(tmp_path: Path, keep: list[str]) -> str:
+    """A PATH dir with only the named tools linked in (plus the shell basics)."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    for tool in [*keep, "bash", "sh", "dirname", "cat", "sha256sum", "cut", "uname", "grep", "head",
+                 "rm", "mkdir", "touch", "env"]:
+        found = shutil.which(tool)
+        if found:
+            (bindir / tool).symlink_to(found)
+    return str(bindir)
+
+
+@pytest.mark.parametrize(
+    ("missing", "expected"),
+    [("cmake", "missing CMake"), ("c++", "missing C++ compiler"), ("cc", "missing C compiler")],
+)
+def test_bootstrap_names_a_missing_prerequisite(tmp_path, missing, expected):
+    tools = [t for t in ("python3", "cc", "c++", "cmake", "make") if t != missing]
+    env = {"PATH": _fake_path(tmp_path, tools), "HOME": str(tmp_path), "QUADPEND_ROS": "wheels",
+           "QUADPEND_VENV": str(tmp_path / "venv"), "QUADPEND_PYTHON": sys.executable}
+    result = subprocess.run(["bash", str(BOOTSTRAP)], env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0] and "apt-get install" in lines[0], result.stderr
+    assert not (tmp_path / "venv").exists()
+
+
+def test_bootstrap_rejects_an_unsupported_python(tmp_path):
+    fake = tmp_path / "python3.9"
+    fake.write_text("#!/bin/sh\necho 3.9\n")
+    fake.chmod(0o755)
+    env = {"PATH": os.environ["PATH"], "HOME": str(tmp_path), "QUADPEND_ROS": "wheels",
+           "QUADPEND_VENV": str(tmp_path / "venv"), "QUADPEND_PYTHON": str(fake)}
+    result = subprocess.run(["bash", str(BOOTSTRAP)], env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip() == (
+        f"quadpend setup: unsupported Python 3.9 at {fake}: the ROS 2 Kilted wheels exist for 3.10-3.13 only "
+        "(set QUADPEND_PYTHON)"
+    )
