@@ -42,10 +42,13 @@ def run_command(argv: list[str]) -> int:
                         help="record every topic to a new rosbag2/MCAP bag directory DIR")
     parser.add_argument("--logs", type=Path, default=None, metavar="DIR", help="keep node logs in DIR")
     parser.add_argument("--timeout", type=float, default=None, metavar="S", help="stop the run after S wall seconds")
+    parser.add_argument("--wait-subscriber", action="append", default=[], metavar="TOPIC",
+                        help="lockstep: start only once one more subscriber (e.g. a visualiser) is on TOPIC")
     _config_args(parser)
     args = parser.parse_args(argv)
     try:
-        result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout)
+        result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout,
+                           extra_subscribers=tuple(args.wait_subscriber))
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
         return 1

@@ -53,8 +53,12 @@ def executable(package: str, name: str) -> str:
     return str(path)
 
 
-def start_gate(outer: str, recording: bool) -> list[str]:
-    """Subscriptions/publishers sim_node waits for before tick 0, so no node misses the first tick."""
+def start_gate(outer: str, recording: bool, extra_subscribers: tuple[str, ...] = ()) -> list[str]:
+    """Subscriptions/publishers sim_node waits for before tick 0, so no node misses the first tick.
+
+    ``extra_subscribers`` names topics that get one more expected subscriber each (a visualiser or a
+    test listener that must see the whole run).
+    """
     extra = 1 if recording else 0
     gate = [
         "control_inputs:publishers:1",
@@ -68,17 +72,26 @@ def start_gate(outer: str, recording: bool) -> list[str]:
         gate += ["reference:subscribers:1", "planned_path:subscribers:1", "diagnostics:subscribers:1"]
         if outer == "mpc":
             gate += ["mpc/diagnostics:subscribers:1", "mpc/predicted_path:subscribers:1"]
+    for topic in extra_subscribers:
+        for i, entry in enumerate(gate):
+            name, kind, count = entry.rsplit(":", 2)
+            if name == topic and kind == "subscribers":
+                gate[i] = f"{name}:{kind}:{int(count) + 1}"
+                break
+        else:
+            gate.append(f"{topic}:subscribers:1")
     return gate
 
 
-def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool) -> dict:
+def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool,
+            extra_subscribers: tuple[str, ...] = ()) -> dict:
     """Per-node flat parameters of the run (what each node will see), validated by the headless builder."""
     from quadpend_control.headless import build_stack
 
     layers = {name: dict(section) for name, section in layers.items()}
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
-    layers["sim_node"]["start_gate"] = start_gate(outer, recording)
+    layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
     build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
@@ -129,14 +142,14 @@ class GraphRun:
 
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
-                 echo=print) -> None:
+                 echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
         if outer not in OUTER:
             raise ConfigError(f"--outer must be one of {', '.join(map(repr, OUTER))}, got {outer!r}")
         if record_dir is not None and Path(record_dir).exists():
             raise ConfigError(f"--record {record_dir}: already exists; choose a new directory")
         self.outer = outer
         self.record_dir = Path(record_dir) if record_dir is not None else None
-        self.resolved = resolve(layers, outer, mode, self.record_dir is not None)
+        self.resolved = resolve(layers, outer, mode, self.record_dir is not None, tuple(extra_subscribers))
         self.run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.params_path = self.run_dir / "params.yaml"
@@ -258,8 +271,10 @@ class GraphRun:
 
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
-              run_dir: Path | None = None, timeout_s: float | None = None, echo=print) -> RunResult:
-    graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo)
+              run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
+              extra_subscribers: tuple[str, ...] = ()) -> RunResult:
+    graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
+                     extra_subscribers=extra_subscribers)
     try:
         graph.start()
     except BaseException:

@@ -285,6 +285,9 @@ class LinearMPC:
             check_termination=s.check_termination,
             polishing=s.polishing,
             warm_starting=s.warm_starting,
+            # OSQP's default (interval 0) adapts rho after a fraction of the measured setup *time*, which
+            # makes solves depend on machine load; a fixed iteration interval keeps runs bit-repeatable
+            adaptive_rho_interval=25,
         )
         self._previous_inputs: np.ndarray | None = None
         self.last_result: MPCResult | None = None

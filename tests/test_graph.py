@@ -1,0 +1,101 @@
+"""The node graph: lockstep runs reproduce the headless runner exactly; the outer node is swappable."""
+
+from __future__ import annotations
+
+import subprocess
+import threading
+
+import numpy as np
+import pytest
+from conftest import REPO_ROOT
+from rosutil import wait_for
+
+rclpy = pytest.importorskip("rclpy")
+
+from quadpend_control import headless  # noqa: E402
+from quadpend_control.launcher import GraphRun  # noqa: E402
+from quadpend_sim import config  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+class StateListener:
+    """Collects every `state` message of a run in this process (own context and spinning thread)."""
+
+    def __init__(self) -> None:
+        from quadpend_msgs.msg import VehicleState
+        from quadpend_sim.qos import STREAM_QOS
+        from quadpend_sim.ros_adapters import msg_to_state
+
+        self.states: dict[int, np.ndarray] = {}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("graph_test_listener", context=self.context)
+        self.node.create_subscription(
+            VehicleState, "state", lambda m: self.states.__setitem__(m.tick, msg_to_state(m)), STREAM_QOS)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # the context went down under the spinning thread
+            pass
+
+    def close(self) -> None:
+        rclpy.shutdown(context=self.context)
+        self.thread.join(timeout=5)
+
+
+@pytest.mark.parametrize("outer", ["pd", "mpc"])
+def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
+    """Every state of every tick of a 32 s paper run agrees with the in-process run to 1e-9."""
+    log = headless.run(headless.build_stack(config.load_config(), outer))
+    listener = StateListener()
+    try:
+        result = subprocess.run(["quadpend", "run", "--outer", outer, "--logs", str(tmp_path / "logs"),
+                                 "--wait-subscriber", "state"],
+                                env=ros_env, capture_output=True, text=True, timeout=240)
+        assert result.returncode == 0, result.stderr + result.stdout
+        final = len(log.time_s) - 1
+        wait_for(lambda: len(listener.states) == final + 1, 10.0, what=f"{final + 1} state messages")
+    finally:
+        listener.close()
+    sim_log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "0 missed ticks" in sim_log and "0 rejected commands" in sim_log, sim_log[-800:]
+    graph = np.array([listener.states[k] for k in range(final + 1)])
+    difference = np.abs(graph - log.state)
+    worst = np.unravel_index(np.argmax(difference), difference.shape)
+    assert difference.max() <= 1e-9, (
+        f"graph and headless differ by {difference.max():.3e} at tick {worst[0]}, state index {worst[1]}")
+
+
+def test_swapping_the_outer_loop_changes_only_the_outer_node(tmp_path):
+    """`--outer pd` and `--outer mpc` start the same nodes with the same parameters but for the outer one."""
+    layers = config.load_config()
+    mpc = GraphRun("mpc", layers, run_dir=tmp_path / "mpc")
+    pd = GraphRun("pd", layers, run_dir=tmp_path / "pd")
+    assert set(mpc.resolved) ^ set(pd.resolved) == {"mpc_node", "pd_position_node"}
+    for node in set(mpc.resolved) & set(pd.resolved):
+        assert mpc.resolved[node] == pd.resolved[node], node
+
+
+def test_a_bad_configuration_stops_before_any_node_starts(ros_env, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    vehicle:\n      max_thrust_n: 10.0\n")
+    result = subprocess.run(["quadpend", "run", "--config", str(bad), "--logs", str(tmp_path / "logs")],
+                            env=ros_env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        "quadpend run: cannot hover: limit 10.0 N < required 15.696 N (vehicle.max_thrust_n)".replace("10.0", "10")]
+    assert not (tmp_path / "logs").exists()
+
+
+def test_launch_file_exists_for_full_installs():
+    launch_ros = pytest.importorskip("launch_ros")  # only on a full ROS 2 install
+    assert launch_ros
+    path = REPO_ROOT / "src" / "quadpend_control" / "launch" / "paper.launch.py"
+    assert path.is_file()
