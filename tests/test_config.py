@@ -67,8 +67,12 @@ def base(tmp_path) -> Path:
 
 # ------------------------------------------------------------------------------- paper.yaml
 
-def test_default_config_path_is_the_source_tree_file():
-    assert default_config_path() == PAPER.resolve()
+def test_default_config_path_is_the_source_or_installed_paper_yaml():
+    """From source it is config/paper.yaml; from the colcon install it is the installed copy of it."""
+    found = default_config_path()
+    assert found.name == "paper.yaml"
+    assert found == PAPER.resolve() or found.parent.parts[-2:] == ("quadpend_sim", "config")
+    assert found.read_text() == PAPER.read_text(), "installed config differs from config/paper.yaml: rebuild"
 
 
 def test_paper_yaml_round_trip_into_the_settings_dataclasses():

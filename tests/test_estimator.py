@@ -74,7 +74,9 @@ def _simulate(model, settings: KalmanSettings, steps: int, seed: int):
 
 
 def test_kalman_filter_converges_and_is_consistent_on_the_linear_model(model):
-    settings = _kalman_settings(initial_std=[1.0] * 8)
+    # a noisy sensor (1 cm / 10 mrad) well above the process noise, so filtering must beat the raw sensor
+    settings = _kalman_settings(initial_std=[1.0] * 8, measurement_noise_std=[0.01] * 4,
+                                process_noise_std=[0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05])
     kf = PlanarKalmanFilter(*model, settings)
     steps = 600
     truth, measurements, inputs = _simulate(model, settings, steps, seed=3)

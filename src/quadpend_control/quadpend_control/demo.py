@@ -24,6 +24,11 @@ SCENARIOS = (
      ("paper_literal.yaml",), ()),
     ("Paper's explicit Euler integration at 0.01 s (`--set sim_node.plant.integrator=euler`)",
      (), ("sim_node.plant.integrator=euler",)),
+    ("True state instead of the Kalman estimate (`--set mpc_node.estimator=perfect`)",
+     (), ("mpc_node.estimator=perfect",)),
+    ("Kalman filter assuming a 1 cm / 10 mrad sensor (`--set mpc_node.kalman.measurement_noise_std=[0.01,0.01,0.01,0.01]`)",
+     (), ("mpc_node.kalman.measurement_noise_std=[0.01,0.01,0.01,0.01]",)),
+    ("DARE terminal weight (`--set mpc_node.terminal_weight=dare`)", (), ("mpc_node.terminal_weight=dare",)),
 )
 
 

@@ -152,10 +152,13 @@ class SimNode(Node):
         if not self.started:
             self.try_start()
             return
-        if time.monotonic() - self.last_publish_wall > self.settings.lockstep_timeout_s:
+        # the first command waits as long as the start gate: every node imports its message type support
+        # and builds its controller on the first message, which takes seconds on a loaded machine
+        timeout = self.settings.lockstep_timeout_s if self.command_tick >= 0 else self.settings.start_timeout_s
+        if time.monotonic() - self.last_publish_wall > timeout:
             self.missed_ticks += 1
             self.get_logger().warning(
-                f"no control_inputs for tick {self.core.tick} within {self.settings.lockstep_timeout_s} s; "
+                f"no control_inputs for tick {self.core.tick} within {timeout} s; "
                 f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
             self.step_and_publish()
 
