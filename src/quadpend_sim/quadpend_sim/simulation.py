@@ -76,19 +76,14 @@ class SimulationCore:
         self._initial = initial.copy()
         self._plant = Plant(vehicle, plant_settings, initial, wind)
         self._sensors = MeasurementModel(noise)
-        self._wind = wind if wind is not None and wind.enabled else None
         self.reset()
 
     def reset(self) -> None:
         self._plant.reset(self._initial)
         self._sensors.reset()
         self.tick = 0
-        hover = np.array([self.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
-        from quadpend_sim.rotors import RotorAllocator  # the plant's own starting allocation
-
-        start = RotorAllocator(self.vehicle).allocate(hover)
-        self._applied = start.applied_inputs
-        self._rotor_sq = start.rotor_speeds_sq
+        self._applied = self._plant.rotor_inputs  # the plant starts at the hover allocation
+        self._rotor_sq = self._plant.rotor_speeds_sq
         self._saturated = False
         self._outputs: TickOutputs | None = None
 
@@ -100,10 +95,7 @@ class SimulationCore:
         """The outputs of the current tick (computed once per tick: the noise stream advances once)."""
         if self._outputs is None or self._outputs.tick != self.tick:
             state = self._plant.state
-            wind = None
-            if self._wind is not None:
-                wind = self._plant_wind_forces(self._plant.time_s)
-            forces = link_forces(state, self._applied, self.vehicle, wind)
+            forces = link_forces(state, self._applied, self.vehicle, self._plant.wind_forces(self._plant.time_s))
             self._outputs = TickOutputs(
                 tick=self.tick,
                 time_s=self.tick * self.tick_s,
@@ -116,15 +108,12 @@ class SimulationCore:
             )
         return self._outputs
 
-    def _plant_wind_forces(self, t_s: float):
-        return self._plant._wind.forces_list(t_s) if self._plant._wind is not None else None
-
     def advance(self, commanded_inputs) -> None:
         """Apply ``U_k`` over one tick (InputError for a bad command, DivergenceError on blow-up)."""
         self.outputs()  # the tick's measurement must be drawn before the state moves on
         result = self._plant.step(commanded_inputs, self.tick_s)
-        self._applied = result.allocated_inputs
-        self._rotor_sq = self._plant._rotor_sq.copy()
+        self._applied = self._plant.rotor_inputs
+        self._rotor_sq = self._plant.rotor_speeds_sq
         self._saturated = result.saturated
         self.tick += 1
 
