@@ -99,3 +99,26 @@ def test_launch_file_exists_for_full_installs():
     assert launch_ros
     path = REPO_ROOT / "src" / "quadpend_control" / "launch" / "paper.launch.py"
     assert path.is_file()
+
+
+def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_env, tmp_path):
+    """32 s MPC-PD run with --record: per-topic bag counts equal what the nodes published, and the
+    metrics read back from the bag equal the headless run's."""
+    from quadpend_sim.bagtools import check_bag, read_run
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(tmp_path / "logs")],
+                            env=ros_env, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr + result.stdout
+    report = check_bag(bag)
+    assert report.closed_cleanly
+    counts = {t.name.lstrip("/"): t.count for t in report.topics}
+    ticks = 3201  # states of ticks 0..3200; every node answers each of them
+    for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs",
+                  "clock"):
+        assert counts[topic] == ticks, (topic, counts[topic])
+    assert counts["mpc/diagnostics"] == 321  # a solve every 10 ticks, 0..3200
+    assert counts["planned_path"] == 1
+    data = read_run(bag)
+    log = headless.run(headless.build_stack(config.load_config(), "mpc"))
+    assert np.abs(data.state.state - log.state).max() <= 1e-9

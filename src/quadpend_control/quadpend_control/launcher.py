@@ -182,7 +182,8 @@ class GraphRun:
         if self.record_dir is not None:
             info_path = self.run_dir / "run_info.yaml"
             info_path.write_text(self.run_info)
-            self._spawn(RECORDER, ["-p", f"output_dir:={self.record_dir}", "-p", f"run_info_path:={info_path}"])
+            self._spawn(RECORDER, ["-p", f"output_dir:={self.record_dir}", "-p", f"run_info_path:={info_path}",
+                                   "-p", f"ready_file:={self.run_dir / 'recorder.ready'}"])
             self._wait_recorder_ready()
         for spec in (TRAJECTORY, OUTER[self.outer], INNER, SIM):
             self._spawn(spec, [])
@@ -190,7 +191,7 @@ class GraphRun:
                   f"{len(self.nodes)} nodes (logs: {self.run_dir})")
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
-        """The recorder has created its bag and subscriptions (it writes ``<bag>.ready`` beside it)."""
+        """The recorder has opened its bag and created every subscription (it then writes ``ready_file``)."""
         marker = self.run_dir / "recorder.ready"
         deadline = time.monotonic() + timeout_s
         recorder = self.nodes[-1]
@@ -198,10 +199,9 @@ class GraphRun:
             if recorder.proc.poll() is not None:
                 raise LaunchError(f"recorder_node exited with status {recorder.proc.returncode} before it was "
                                   f"ready: {recorder.tail(3)}")
-            if self.record_dir is not None and self.record_dir.exists():
+            if marker.exists():
                 return
             time.sleep(0.05)
-        del marker
         raise LaunchError(f"recorder_node was not ready within {timeout_s} s")
 
     def supervise(self) -> RunResult:

@@ -31,7 +31,7 @@ from pathlib import Path
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from quadpend_sim.errors import BagError, ConfigError
 
@@ -49,7 +49,7 @@ _ZERO = QosTime(0, 0)
 
 @dataclass(frozen=True)
 class QosSpec:
-    """A QoS profile as rosbag2 metadata stores it (lower-case policy names, as in ``offered_qos_profiles``)."""
+    """A QoS profile as rosbag2 metadata stores it (lower-case policy names of ``offered_qos_profiles``)."""
 
     history: str
     depth: int
@@ -58,14 +58,22 @@ class QosSpec:
 
     def to_rosbags(self) -> Qos:
         """The rosbags :class:`~rosbags.interfaces.Qos` (deadline, lifespan, lease: 0 = default/infinite)."""
-        return Qos(QosHistory[self.history.upper()], self.depth, QosReliability[self.reliability.upper()],
-                   QosDurability[self.durability.upper()], _ZERO, _ZERO, QosLiveliness.SYSTEM_DEFAULT,
-                   _ZERO, False)
+        return Qos(
+            QosHistory[self.history.upper()],
+            self.depth,
+            QosReliability[self.reliability.upper()],
+            QosDurability[self.durability.upper()],
+            _ZERO,
+            _ZERO,
+            QosLiveliness.SYSTEM_DEFAULT,
+            _ZERO,
+            False,
+        )
 
 
 #: The profiles of quadpend_sim.qos, written without rclpy (tests check the two agree).
 OFFERED_QOS: dict[str, QosSpec] = {
-    "stream": QosSpec("keep_last", 50, "reliable", "volatile"),
+    "stream": QosSpec("keep_last", 50, "reliable", "transient_local"),
     "latched": QosSpec("keep_last", 1, "reliable", "transient_local"),
     "vis": QosSpec("keep_last", 10, "reliable", "volatile"),
     "clock": QosSpec("keep_last", 1, "reliable", "volatile"),
@@ -74,7 +82,7 @@ OFFERED_QOS: dict[str, QosSpec] = {
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """One topic of a run: name relative to the run's namespace (``/clock`` is absolute), type, QoS profile."""
+    """A topic of a run: name relative to the run's namespace (``/clock`` is absolute), type, QoS profile."""
 
     name: str
     msgtype: str
@@ -112,14 +120,16 @@ def select_topics(names) -> tuple[TopicSpec, ...]:
     for name in names:
         spec = _BY_NAME.get(name) or _BY_NAME.get(str(name).lstrip("/"))
         if spec is None:
-            raise ConfigError(f"topics: unknown topic {name!r}; known: all, "
-                              + ", ".join(s.name for s in RUN_TOPICS))
+            raise ConfigError(
+                f"topics: unknown topic {name!r}; known: all, " + ", ".join(s.name for s in RUN_TOPICS)
+            )
         if spec not in selected:
             selected.append(spec)
     return tuple(selected)
 
 
 # ------------------------------------------------------------------------------------------- types
+
 
 def _share_dir(package: str) -> Path | None:
     try:
@@ -177,12 +187,15 @@ def make_typestore():
         installed = _installed_hash(msgtype)
         ours = typestore.hash_rihs01(msgtype)
         if installed is not None and installed != ours:
-            raise BagError(f"{msgtype}: rosbags' definition ({store.name}) hashes to {ours}, the installed one "
-                           f"to {installed}; the bag would carry a wrong schema")
+            raise BagError(
+                f"{msgtype}: rosbags' definition ({store.name}) hashes to {ours}, the installed one "
+                f"to {installed}; the bag would carry a wrong schema"
+            )
     return typestore
 
 
 # ---------------------------------------------------------------------------------------- run info
+
 
 def software_version() -> str:
     """``quadpend_sim <version> (git <rev>[, modified]); rosbags <version>`` (git part only in a checkout)."""
@@ -193,11 +206,17 @@ def software_version() -> str:
     text = f"quadpend_sim {__version__}"
     here = Path(__file__).resolve().parent
     try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
-                             timeout=5)
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
         if rev.returncode == 0 and rev.stdout.strip():
-            dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                                   capture_output=True, text=True, timeout=5)
+            dirty = subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=here,
+                capture_output=True,
+                text=True,
+                timeout=5,
+            )
             text += f" (git {rev.stdout.strip()}{', modified' if dirty.stdout.strip() else ''})"
     except (OSError, subprocess.SubprocessError):
         pass
@@ -211,12 +230,20 @@ def software_version() -> str:
 def run_info_document(config_yaml: str, software_version_text: str, config_source: str) -> str:
     """The run-info YAML: ``quadpend_run_info`` (format), ``software_version``, ``config_source``,
     ``config_yaml`` (the resolved configuration, verbatim)."""
-    return yaml.safe_dump({"quadpend_run_info": RUN_INFO_FORMAT, "software_version": software_version_text,
-                           "config_source": config_source, "config_yaml": config_yaml},
-                          sort_keys=False, allow_unicode=True)
+    return yaml.safe_dump(
+        {
+            "quadpend_run_info": RUN_INFO_FORMAT,
+            "software_version": software_version_text,
+            "config_source": config_source,
+            "config_yaml": config_yaml,
+        },
+        sort_keys=False,
+        allow_unicode=True,
+    )
 
 
 # ------------------------------------------------------------------------------------------ writer
+
 
 class BagWriter:
     """A new rosbag2/MCAP bag: topics, raw CDR messages with receive timestamps, run info, flushing.
@@ -245,8 +272,15 @@ class BagWriter:
     the schemas and the channels of every topic added before the next flush.
     """
 
-    def __init__(self, path, *, config_yaml: str, software_version_text: str | None = None,
-                 config_source: str = "", start_time_ns: int | None = None) -> None:
+    def __init__(
+        self,
+        path,
+        *,
+        config_yaml: str,
+        software_version_text: str | None = None,
+        config_source: str = "",
+        start_time_ns: int | None = None,
+    ) -> None:
         self.path = Path(path)
         if self.path.exists() or self.path.is_symlink():
             raise BagError(f"{self.path} already exists; refusing to overwrite (choose a new bag directory)")
@@ -262,8 +296,10 @@ class BagWriter:
         # rosbags internals the flush relies on (pinned rosbags 0.11.9): fail loudly if they change
         if not all(hasattr(self._storage, name) for name in ("close_chunk", "chunk", "chunks", "bio")):
             self._writer.abort()
-            raise BagError("this rosbags version's MCAP writer lacks close_chunk/chunk/chunks/bio; "
-                           "bag_writer needs rosbags 0.11.x")
+            raise BagError(
+                "this rosbags version's MCAP writer lacks close_chunk/chunk/chunks/bio; "
+                "bag_writer needs rosbags 0.11.x"
+            )
         self._connections: dict[str, object] = {}
         self._chunks_flushed = 0
         self.closed = False
@@ -283,15 +319,16 @@ class BagWriter:
         if msgtype not in self.typestore.types:
             raise BagError(f"{self.path}: unknown message type {msgtype} for {topic}")
         try:
-            connection = self._writer.add_connection(topic, msgtype, typestore=self.typestore,
-                                                     offered_qos_profiles=[qos.to_rosbags()])
+            connection = self._writer.add_connection(
+                topic, msgtype, typestore=self.typestore, offered_qos_profiles=[qos.to_rosbags()]
+            )
         except WriterError as error:
             raise BagError(f"{self.path}: cannot add {topic}: {error}") from None
         self._connections[topic] = connection
         return connection
 
     def add_topic(self, topic: str, msgtype: str, qos: QosSpec):
-        """Register ``topic`` (fully qualified name) of ``msgtype`` with its publishers' QoS; returns the handle
+        """Register ``topic`` (fully qualified) of ``msgtype`` with its publishers' QoS; returns the handle
         :meth:`write` takes."""
         if topic == RUN_INFO_TOPIC:
             raise BagError(f"{self.path}: {RUN_INFO_TOPIC} is reserved for the run information")
@@ -326,8 +363,11 @@ class BagWriter:
     @property
     def counts(self) -> dict[str, int]:
         """Messages written per topic (without the run-info topic)."""
-        return {topic: self._writer.counts[conn.id] for topic, conn in self._connections.items()
-                if topic != RUN_INFO_TOPIC}
+        return {
+            topic: self._writer.counts[conn.id]
+            for topic, conn in self._connections.items()
+            if topic != RUN_INFO_TOPIC
+        }
 
     def close(self) -> None:
         """Write the MCAP summary and footer, then metadata.yaml. Safe to call twice."""

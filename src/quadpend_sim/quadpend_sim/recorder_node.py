@@ -51,7 +51,12 @@ _DRAIN_MAX_S = 2.0
 
 
 def _positive_number(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise ConfigError(f"recorder_node.{name} must be a finite number > 0, got {value!r}")
 
 
@@ -59,16 +64,31 @@ def _positive_number(name: str, value) -> None:
 class RecorderSettings:
     """The ``recorder_node`` section of config/paper.yaml."""
 
-    output_dir: str = field(metadata={"description": "bag directory to create, must not exist; '' = "
-                                                     "quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory (path)"})
-    topics: tuple[str, ...] = field(metadata={"description": "topics to record, relative to the namespace "
-                                                             "(docs/recording.md), or [all] (names)"})
+    output_dir: str = field(
+        metadata={
+            "description": "bag directory to create, must not exist; '' = "
+            "quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory (path)"
+        }
+    )
+    topics: tuple[str, ...] = field(
+        metadata={
+            "description": "topics to record, relative to the namespace (docs/recording.md), or [all] (names)"
+        }
+    )
     run_info: str = field(metadata={"description": "the run's resolved configuration as YAML text (text)"})
-    run_info_path: str = field(metadata={"description": "file holding the run's resolved configuration; "
-                                                        "at most one of run_info, run_info_path (path)"})
+    run_info_path: str = field(
+        metadata={
+            "description": "file holding the run's resolved configuration; "
+            "at most one of run_info, run_info_path (path)"
+        }
+    )
     queue_depth: int = field(metadata={"description": "history depth of each subscription, >= 1 (messages)"})
-    flush_period_s: float = field(metadata={"description": "close the MCAP chunk and flush the file this "
-                                                           "often; bounds the loss when killed (s)"})
+    flush_period_s: float = field(
+        metadata={
+            "description": "close the MCAP chunk and flush the file this "
+            "often; bounds the loss when killed (s)"
+        }
+    )
     status_period_s: float = field(metadata={"description": "period of recorder/status (s)"})
     ready_file: str = field(metadata={"description": "file written once recording; '' = none (path)"})
 
@@ -78,9 +98,15 @@ class RecorderSettings:
                 raise ConfigError(f"recorder_node.{name} must be a string, got {getattr(self, name)!r}")
         select_topics(self.topics)
         if self.run_info and self.run_info_path:
-            raise ConfigError("recorder_node: set run_info or run_info_path, not both "
-                              f"(run_info_path={self.run_info_path!r})")
-        if isinstance(self.queue_depth, bool) or not isinstance(self.queue_depth, int) or self.queue_depth < 1:
+            raise ConfigError(
+                "recorder_node: set run_info or run_info_path, not both "
+                f"(run_info_path={self.run_info_path!r})"
+            )
+        if (
+            isinstance(self.queue_depth, bool)
+            or not isinstance(self.queue_depth, int)
+            or self.queue_depth < 1
+        ):
             raise ConfigError(f"recorder_node.queue_depth must be an integer >= 1, got {self.queue_depth!r}")
         _positive_number("flush_period_s", self.flush_period_s)
         _positive_number("status_period_s", self.status_period_s)
@@ -97,14 +123,22 @@ def message_class(msgtype: str):
 
 def qos_spec(profile: QoSProfile) -> QosSpec:
     """The rosbag2 ``offered_qos_profiles`` entry of an rclpy profile."""
-    return QosSpec(profile.history.name.lower(), profile.depth, profile.reliability.name.lower(),
-                   profile.durability.name.lower())
+    return QosSpec(
+        profile.history.name.lower(),
+        profile.depth,
+        profile.reliability.name.lower(),
+        profile.durability.name.lower(),
+    )
 
 
 def subscription_qos(profile: QoSProfile, depth: int) -> QoSProfile:
     """The publisher's reliability and durability (so the two match) with a deeper keep-last history."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, profile.depth),
-                      reliability=profile.reliability, durability=profile.durability)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(depth, profile.depth),
+        reliability=profile.reliability,
+        durability=profile.durability,
+    )
 
 
 def default_output_dir() -> str:
@@ -123,10 +157,18 @@ class RecorderNode(Node):
         self.settings: RecorderSettings = self.params.build(RecorderSettings)
         specs = select_topics(self.settings.topics)
         config_yaml, source = self._run_info()
+        if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
+            raise ConfigError(
+                f"recorder_node.ready_file: directory of {self.settings.ready_file} does not exist"
+            )
         self.bag_path = Path(self.settings.output_dir or default_output_dir())
         clock = self.get_clock()
-        self.writer = BagWriter(self.bag_path, config_yaml=config_yaml, config_source=source,
-                                start_time_ns=clock.now().nanoseconds)
+        self.writer = BagWriter(
+            self.bag_path,
+            config_yaml=config_yaml,
+            config_source=source,
+            start_time_ns=clock.now().nanoseconds,
+        )
         self.finished = False
         self._recorded: dict[str, object] = {}
         try:
@@ -155,7 +197,9 @@ class RecorderNode(Node):
             try:
                 return path.read_text(), str(path)
             except OSError as error:
-                raise ConfigError(f"recorder_node.run_info_path: cannot read {path}: {error.strerror}") from None
+                raise ConfigError(
+                    f"recorder_node.run_info_path: cannot read {path}: {error.strerror}"
+                ) from None
         return "", "none given"
 
     def _subscribe(self, spec: TopicSpec, clock) -> None:
@@ -168,8 +212,12 @@ class RecorderNode(Node):
             write(connection, clock.now().nanoseconds, data)
 
         self._recorded[topic] = self.create_subscription(
-            message_class(spec.msgtype), spec.name, on_message,
-            subscription_qos(profile, self.settings.queue_depth), raw=True)
+            message_class(spec.msgtype),
+            spec.name,
+            on_message,
+            subscription_qos(profile, self.settings.queue_depth),
+            raw=True,
+        )
 
     @property
     def counts(self) -> dict[str, int]:
@@ -177,8 +225,12 @@ class RecorderNode(Node):
         return self.writer.counts
 
     def publish_status(self) -> None:
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="recorder_node",
-                                  message=f"recording to {self.bag_path}", hardware_id="quadpend_sim")
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name="recorder_node",
+            message=f"recording to {self.bag_path}",
+            hardware_id="quadpend_sim",
+        )
         counts = self.counts
         values = []
         for topic, subscription in self._recorded.items():
@@ -196,7 +248,9 @@ class RecorderNode(Node):
         if executor is not None:
             started = last_change = time.monotonic()
             total = sum(self.counts.values())
-            while time.monotonic() - last_change < _DRAIN_QUIET_S and time.monotonic() - started < _DRAIN_MAX_S:
+            while (
+                time.monotonic() - last_change < _DRAIN_QUIET_S and time.monotonic() - started < _DRAIN_MAX_S
+            ):
                 executor.spin_once(timeout_sec=_DRAIN_QUIET_S)
                 now_total = sum(self.counts.values())
                 if now_total != total:
@@ -211,6 +265,17 @@ class RecorderNode(Node):
         if self.context.ok():
             self.ready_pub.publish(Bool(data=False))
         return counts
+
+
+def _executor():
+    """rclpy's C++ events executor where available: it takes a raw message in ~20 us against ~110 us for the
+    SingleThreadedExecutor (measured here), which decides whether the recorder keeps up with a lockstep
+    run."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor()
+    return EventsExecutor()
 
 
 def main(args=None) -> int:
@@ -228,7 +293,7 @@ def main(args=None) -> int:
         except QuadpendError as error:
             print(f"recorder_node: {error}", file=sys.stderr)
             return 1
-        executor = SingleThreadedExecutor()
+        executor = _executor()
         executor.add_node(node)
         try:
             while not stop.is_set():
