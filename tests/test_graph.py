@@ -122,3 +122,51 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
     data = read_run(bag)
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
     assert np.abs(data.state.state - log.state).max() <= 1e-9
+
+
+def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_setpoints(ros_env, tmp_path):
+    """Open-loop re-evaluation: a new mpc_node fed the bag's measurement and reference_horizon computes
+    exactly the setpoints the recorded run applied."""
+    from quadpend_msgs.msg import AttitudeSetpoint
+    from quadpend_sim.bagtools import read_run
+    from quadpend_sim.qos import STREAM_QOS
+    from quadpend_sim.replay import replay
+    from rosutil import running
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--set", "duration_s=3.0",
+                             "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
+                            timeout=180)
+    assert result.returncode == 0, result.stderr + result.stdout
+    recorded = read_run(bag).setpoint
+
+    received: dict[int, tuple] = {}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("replay_listener", context=context)
+        node.create_subscription(AttitudeSetpoint, "attitude_setpoint", lambda m: received.__setitem__(
+            m.tick, (m.thrust_n, m.roll_rad, m.pitch_rad)), STREAM_QOS)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        spinner = threading.Thread(target=lambda: _spin(executor, context), daemon=True)
+        spinner.start()
+        mpc = REPO_ROOT / "ros2_ws" / "install" / "quadpend_control" / "lib" / "quadpend_control" / "mpc_node"
+        with running([str(mpc), "--ros-args", "-p", "use_sim_time:=true"], ros_env):
+            counts = replay(bag, rate=2.0, topics=["measurement", "reference_horizon"], wait_for_subscribers=1,
+                            wait_timeout_s=30.0, context=context)
+            assert counts["/measurement"] == 301
+            wait_for(lambda: len(received) == 301, 20.0, what="301 setpoints from the fresh mpc_node")
+    finally:
+        rclpy.shutdown(context=context)
+    replayed = np.array([received[int(k)] for k in recorded.tick])
+    original = np.column_stack([recorded.thrust_n, recorded.roll_rad, recorded.pitch_rad])
+    assert np.abs(replayed - original).max() <= 1e-12
+
+
+def _spin(executor, context) -> None:
+    try:
+        while context.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except Exception:  # the context went down under the spinning thread
+        pass
