@@ -65,6 +65,8 @@ sim_node:
       max_pendulum_angle_rad: 3.0
       max_tilt_rad: 1.2
       max_position_error_m: 50.0
+      # thrust pinned at a rotor limit this many ticks in a row (the paper runs saturate <= 157 ticks at the start)
+      max_saturated_ticks: 300
     plant:
       # RK4 with one step per 0.01 s tick: halving the step changes max|theta2| of a 32 s forced swing by
       # 2.3e-7 rad (< 1e-4 required); explicit Euler (the paper's scheme) multiplies a free swing's energy by
@@ -134,6 +136,10 @@ mpc_node:
     # Section 3.1 puts a Kalman filter (Eqs. 21-22) before the MPC: 'kalman'. 'perfect' reads the planar
     # state straight from the measurement (an upper bound; docs/control.md and docs/results.md compare them)
     estimator: kalman
+    # Kalman divergence (innovation test): this many consecutive updates with NIS above the limit
+    # re-initialise the filter from the measurement (the paper run peaks at NIS 124 while taking off)
+    kalman_nis_limit: 10000.0
+    kalman_nis_solves: 3
     kalman:
       # the paper gives no Q, R. Measure [x, z, theta1, theta2] (Eq. 8 without the attitude, which the
       # planar model does not carry); R models a 1 mm / 1 mrad sensor (the paper's sensors are exact);

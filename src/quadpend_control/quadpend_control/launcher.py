@@ -96,7 +96,16 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
         nodes.append(RECORDER[2])
-    return {name: config.node_parameters(layers, name) for name in nodes}
+    resolved = {name: config.node_parameters(layers, name) for name in nodes}
+    # the graph-only guards the headless runner does not build
+    from quadpend_sim.simulation import DivergenceLimits
+
+    from quadpend_control.watchdog import EstimatorGuardSettings
+
+    config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
+    if outer == "mpc":
+        config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
+    return resolved
 
 
 def params_file_text(resolved: dict) -> str:
@@ -244,9 +253,13 @@ class GraphRun:
         self._interrupted = True
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGINT every node (the recorder last, so it records everything), then SIGKILL stragglers."""
-        order = [n for n in self.nodes if n.name != RECORDER[1]] + [n for n in self.nodes if n.name == RECORDER[1]]
-        for group in (order[:-1], order[-1:]) if order and order[-1].name == RECORDER[1] else (order,):
+        """SIGINT the nodes in three waves, each after the previous one has exited: sim_node (no new tick
+        starts), then the controllers (whose answers to its last tick have long been delivered), then the
+        recorder (so it records everything); SIGKILL stragglers."""
+        waves = [[n for n in self.nodes if n.name == SIM[1]],
+                 [n for n in self.nodes if n.name not in (SIM[1], RECORDER[1])],
+                 [n for n in self.nodes if n.name == RECORDER[1]]]
+        for group in (wave for wave in waves if wave):
             for node in group:
                 if node.proc.poll() is None:
                     try:

@@ -24,8 +24,10 @@ from quadpend_control.mpc import MPCSettings
 from quadpend_control.outer_loop import MPCOuterLoop
 from quadpend_control.outer_node import OuterLoopNode
 from quadpend_control.setpoint import AttitudeSetpoint
+from quadpend_control.watchdog import EstimatorGuard, EstimatorGuardSettings
 
-SCHEMA = [(VehicleParams, "vehicle."), (MPCSettings, ""), (HorizonSettings, "horizon."), (RunModeSettings, "")]
+SCHEMA = [(VehicleParams, "vehicle."), (MPCSettings, ""), (HorizonSettings, "horizon."), (RunModeSettings, ""),
+          (EstimatorGuardSettings, "")]
 
 
 class MpcNode(OuterLoopNode):
@@ -48,6 +50,7 @@ class MpcNode(OuterLoopNode):
         horizon = self.params.build(HorizonSettings, "horizon.")
         self.loop = MPCOuterLoop(self.params.build(VehicleParams, "vehicle."), self.params.build(MPCSettings),
                                  self.mode.tick_s, horizon.steps, horizon.dt_s)
+        self.guard = EstimatorGuard(self.params.build(EstimatorGuardSettings))
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
@@ -57,6 +60,16 @@ class MpcNode(OuterLoopNode):
         result = self.loop.last_result
         if result is not None and result is not before:
             self.publish_solve(tick, result, started)
+            if self.guard.update(self.loop.nis):
+                # a filter that keeps rejecting the measurements feeds the MPC a wrong x0 for good: restart it
+                # at the next solve from the measurement (the held setpoint stays in force until then)
+                self.loop.estimator.reset()
+                self.get_logger().error(
+                    f"Kalman filter diverged at tick {tick}: NIS {self.loop.nis:.3g} > "
+                    f"{self.guard.settings.kalman_nis_limit:g} for {self.guard.settings.kalman_nis_solves} "
+                    f"updates; re-initialised from the measurement ({self.guard.resets} resets)")
+                self.publish_status(DiagnosticStatus.ERROR, "Kalman filter diverged: re-initialised",
+                                    {"failures": self.failures, "estimator_resets": self.guard.resets})
         return setpoint
 
     def publish_solve(self, tick: int, result, started: float) -> None:

@@ -24,6 +24,7 @@ from quadpend_sim.rotors import RotorAllocator
 from quadpend_sim.sim_settings import RunModeSettings
 from rclpy.node import Node
 
+from quadpend_control.outer_node import MatchGate, wall_timer
 from quadpend_control.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.watchdog import SetpointWatchdog, WatchdogSettings
 from quadpend_control.setpoint import AttitudeSetpoint
@@ -53,6 +54,16 @@ class PdAttitudeNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
+        self.match_gate = MatchGate(self)  # the first control_inputs wait until every subscriber is matched
+        self.deferred: list[tuple] = []  # answers held until control_inputs is matched, in order
+        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
+
+    def retry_deferred(self) -> None:
+        if self.match_gate.ready():
+            self.match_timer.cancel()
+            deferred, self.deferred = self.deferred, []
+            for item in deferred:
+                self.respond(*item)
 
     def build_controller(self, values: dict) -> None:
         self.controller = AttitudePD(self.params.build(AttitudePDSettings), self.vehicle, self.mode.tick_s)
@@ -97,6 +108,9 @@ class PdAttitudeNode(Node):
         self.respond(tick, measurement, setpoint)
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
+        if self.deferred or not self.match_gate.ready():
+            self.deferred.append((tick, measurement.copy(), setpoint))
+            return
         for old in [t for t in self.setpoints if t < tick]:
             del self.setpoints[old]
         inputs = self.controller.step(setpoint, measurement)

@@ -52,3 +52,43 @@ class SetpointWatchdog:
         return AttitudeSetpoint(thrust_n=vehicle.hover_thrust_n, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0,
                                 has_z_reference=True, z_ref_m=self._hold_z, z_rate_ref_m_s=0.0,
                                 z_accel_ref_m_s2=0.0)
+
+
+@dataclass(frozen=True)
+class EstimatorGuardSettings:
+    """When mpc_node declares its Kalman filter diverged (innovation test on the NIS of Eqs. 21-22)."""
+
+    kalman_nis_limit: float = field(metadata={
+        "description": "NIS above which a Kalman update counts as inconsistent; chi2(4) 99.99 % is 23.5, the paper "
+                       "run peaks at 124 during the take-off transient (dimensionless)"})
+    kalman_nis_solves: int = field(metadata={
+        "description": "consecutive inconsistent updates that declare the filter diverged and re-initialise it "
+                       "from the measurement (count)"})
+
+    def __post_init__(self) -> None:
+        value = self.kalman_nis_limit
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+            raise ConfigError(f"kalman_nis_limit must be a finite number > 0, got {value!r}")
+        object.__setattr__(self, "kalman_nis_limit", float(value))
+        value = self.kalman_nis_solves
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"kalman_nis_solves must be an integer >= 1, got {value!r}")
+
+
+class EstimatorGuard:
+    """Counts consecutive Kalman updates whose NIS exceeds the limit; ``update`` is True when it trips."""
+
+    def __init__(self, settings: EstimatorGuardSettings) -> None:
+        self.settings = settings
+        self.run = 0
+        self.resets = 0
+
+    def update(self, nis: float) -> bool:
+        """Feed one update's NIS (a non-finite NIS is inconsistent); True = diverged, reset the filter now."""
+        inconsistent = not np.isfinite(nis) or nis > self.settings.kalman_nis_limit
+        self.run = self.run + 1 if inconsistent else 0
+        if self.run >= self.settings.kalman_nis_solves:
+            self.run = 0
+            self.resets += 1
+            return True
+        return False

@@ -119,9 +119,10 @@ class ParameterBinding:
 def make_executor():
     """The executor every quadpend node spins in.
 
-    rclpy's EventsExecutor (rclpy.experimental) dispatches callbacks from native code and cuts the per-hop
-    latency of a lockstep tick several-fold against the SingleThreadedExecutor; ``QUADPEND_EXECUTOR=single``
-    selects the latter (for comparison in benchmarks, or should the experimental one misbehave).
+    ``QUADPEND_EXECUTOR=events`` selects rclpy's EventsExecutor (rclpy.experimental): it dispatches from
+    native code and makes a lockstep graph run 1.5x faster than the SingleThreadedExecutor, the default
+    (docs/performance.md). It is not the default yet: with it, a SIGKILLed publisher mid-run intermittently
+    leaves a reliable-transport gap in the recorder's copy of its topic (tests/test_faults.py).
     """
     import os
 
@@ -136,6 +137,20 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+# EventsExecutor.spin() and spin_until_future_complete(future) WITHOUT a timeout busy-loop on clock_gettime
+# and never dispatch a timer or message (rclpy Kilted wheels, measured: 100 % CPU, sim_node never published
+# tick 0); with a finite timeout both executors work. So every node waits in bounded slices.
+_SPIN_SLICE_S = 1.0
+
+
+def spin_until_done(executor, future) -> None:
+    """Spin ``executor`` until ``future`` completes (works around the EventsExecutor no-timeout hang)."""
+    import rclpy
+
+    while not future.done() and rclpy.ok():
+        executor.spin_until_future_complete(future, timeout_sec=_SPIN_SLICE_S)
+
+
 def run_node(factory, name: str, args=None) -> int:
     """``main()`` of a node: init, build (a QuadpendError prints one line, exit 1), spin, shut down.
 
@@ -145,6 +160,7 @@ def run_node(factory, name: str, args=None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.task import Future
 
     from quadpend_sim.errors import QuadpendError
 
@@ -158,10 +174,10 @@ def run_node(factory, name: str, args=None) -> int:
             executor = make_executor()
             executor.add_node(node)
             done = getattr(node, "done_future", None)
+            # a node without a done future spins until shutdown (SIGINT)
+            spin_until_done(executor, done if done is not None else Future())
             if done is not None:
-                executor.spin_until_future_complete(done)
                 return int(getattr(node, "exit_code", 0))
-            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     return 0

@@ -7,7 +7,8 @@ Clock modes (parameter ``clock_mode``):
   stamped tick k before integrating to k+1 (a wall-clock timeout logs and counts a missed tick and goes
   on with the held command). Runs are exactly repeatable and as fast as the graph answers.
 
-Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs). Publishes ``state`` and ``measurement``
+Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs) and ``reference`` (quadpend_msgs/TrajectoryReference,
+for the position-error divergence limit). Publishes ``state`` and ``measurement``
 (quadpend_msgs/VehicleState), ``pose`` (geometry_msgs/PoseStamped), ``markers``
 (visualization_msgs/MarkerArray), ``flown_path`` (nav_msgs/Path), ``diagnostics`` and, in lockstep,
 ``/clock``.
@@ -15,6 +16,8 @@ Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs). Publishes ``state``
 
 from __future__ import annotations
 
+import math
+import signal
 import sys
 import time
 
@@ -24,7 +27,7 @@ from rclpy.task import Future
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from quadpend_msgs.msg import ControlInputs, VehicleState
+from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
@@ -47,6 +50,7 @@ SCHEMA = [
 ]
 
 EXIT_DIVERGED = 3
+EXIT_SIGNALLED = 130
 
 
 class SimNode(Node):
@@ -73,6 +77,9 @@ class SimNode(Node):
         self.command = np.array([vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
         self.command_tick = -1
         self.rejected_commands = 0
+        self.rejected_references = 0
+        self.published_states = 0
+        self.reference_xz: tuple[float, float] | None = None  # latest valid reference, for the divergence check
         self.missed_ticks = 0
         self.stale_ticks = 0
         self.failsafe_active = False
@@ -92,24 +99,36 @@ class SimNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.lockstep else None
         self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS)
+        self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS)
 
         if self.lockstep:
             self.create_timer(0.02, self.lockstep_watchdog)
         else:
             self.create_timer(self.settings.tick_s, self.realtime_tick)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
+        self.stop_requested = False
         self.get_logger().info(
             f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at {1 / self.settings.tick_s:.0f} Hz, "
             f"{self.core.plant.settings.integrator} integrator")
 
     # --- start gate ----------------------------------------------------------------------------------
-    def gate_open(self) -> bool:
-        """All expected subscribers/publishers are on the graph (see ``start_gate``)."""
+    def unmet_gate(self) -> list[str]:
+        """The ``start_gate`` entries that do not hold yet, as 'entry (have N)'."""
+        unmet = []
         for entry in self.settings.start_gate:
             topic, kind, count = entry.rsplit(":", 2)
-            have = self.count_publishers(topic) if kind == "publishers" else self.count_subscribers(topic)
+            if kind == "publishers":
+                have = self.count_publishers(topic)
+            else:
+                have = self.count_subscribers(topic)
             if have < int(count):
-                return False
+                unmet.append(f"{entry} (have {have})")
+        return unmet
+
+    def gate_open(self) -> bool:
+        """All expected subscribers/publishers are on the graph (see ``start_gate``)."""
+        if self.unmet_gate():
+            return False
         own = {ra.TOPIC_STATE: self.state_pub, ra.TOPIC_MEASUREMENT: self.measurement_pub}
         for entry in self.settings.start_gate:
             topic, kind, count = entry.rsplit(":", 2)
@@ -122,13 +141,24 @@ class SimNode(Node):
             self.started = True
             self.publish_tick()
         elif time.monotonic() > self.start_deadline:
-            self.finish(1, f"start gate {list(self.settings.start_gate)} not met within "
-                           f"{self.settings.start_timeout_s} s")
+            self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
+                           f"{', '.join(self.unmet_gate()) or 'subscriptions of state/measurement not matched'}")
 
     # --- commands --------------------------------------------------------------------------------------
+    def on_reference(self, msg: TrajectoryReference) -> None:
+        x, z = msg.point.position.x, msg.point.position.z
+        if math.isfinite(x) and math.isfinite(z):
+            self.reference_xz = (x, z)
+            return
+        self.rejected_references += 1
+        self.get_logger().warning(f"reference of tick {msg.tick} is not finite ({x!r}, {z!r}); rejected "
+                                  f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
+
     def on_command(self, msg: ControlInputs) -> None:
         try:
             command = ra.msg_to_inputs(msg)
+            if command[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
+                raise InputError(f"control_inputs.thrust_n is {msg.thrust_n!r} < 0; rejected")
         except InputError as error:
             self.rejected_commands += 1
             self.get_logger().warning(f"{error} (holding the last valid command; {self.rejected_commands} rejected)",
@@ -146,8 +176,23 @@ class SimNode(Node):
             self.command = command
             self.command_tick = msg.tick
 
+    def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM end the run between ticks (see on_signal) instead of rclpy's KeyboardInterrupt, which
+        can land inside a message take (RuntimeError and a traceback) and skips the wait for the last acks."""
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self.on_signal)
+
+    def on_signal(self, signum, frame) -> None:
+        """Only a flag: the signal may arrive in the middle of a tick; the timers end the run between ticks."""
+        self.stop_requested = True
+
+    def stop_if_requested(self) -> bool:
+        if self.stop_requested and not self.done:
+            self.finish(EXIT_SIGNALLED, "stopped by a signal before the end")
+        return self.done
+
     def lockstep_watchdog(self) -> None:
-        if self.done:
+        if self.stop_if_requested():
             return
         if not self.started:
             self.try_start()
@@ -163,7 +208,7 @@ class SimNode(Node):
             self.step_and_publish()
 
     def realtime_tick(self) -> None:
-        if self.done:
+        if self.stop_if_requested():
             return
         if not self.started:
             self.try_start()
@@ -190,19 +235,17 @@ class SimNode(Node):
         return self.command
 
     def step_and_publish(self) -> None:
+        if self.stop_if_requested():
+            return
         if self.core.tick >= self.final_tick:
             self.finish(0, "run complete")
             return
         try:
             self.core.advance(self.applied_command())
-            out = self.core.outputs()
-            reference = None
-            self.core.check_divergence(self.limits, reference)
+            self.core.check_divergence(self.limits, self.reference_xz)
         except DivergenceError as error:
-            self.publish_diagnostics(DiagnosticStatus.ERROR, str(error))
             self.finish(EXIT_DIVERGED, f"diverged: {error}")
             return
-        del out
         self.publish_tick()
         if self.core.tick >= self.final_tick:
             self.finish(0, "run complete")
@@ -220,6 +263,7 @@ class SimNode(Node):
             rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated)
         self.state_pub.publish(ra.state_to_msg(out.state, out.tick, stamp, **common))
         self.measurement_pub.publish(ra.state_to_msg(out.measurement, out.tick, stamp, **common))
+        self.published_states += 1
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks
         if every > 0 and out.tick % every == 0:
@@ -265,6 +309,7 @@ class SimNode(Node):
         status.values = [
             KeyValue(key="tick", value=str(self.core.tick)),
             KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
+            KeyValue(key="rejected_references", value=str(self.rejected_references)),
             KeyValue(key="missed_ticks", value=str(self.missed_ticks)),
             KeyValue(key="stale_ticks", value=str(self.stale_ticks)),
             KeyValue(key="failsafe_active", value=str(self.failsafe_active).lower()),
@@ -273,6 +318,11 @@ class SimNode(Node):
         array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
         self.diagnostics_pub.publish(array)
 
+    def summary(self) -> str:
+        return (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
+                f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
+                f"ticks, {self.stale_ticks} fail-safe ticks")
+
     def finish(self, code: int, message: str) -> None:
         if self.done:
             return
@@ -280,9 +330,8 @@ class SimNode(Node):
         self.exit_code = code
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)
-        summary = (f"{message}: tick {self.core.tick}, {self.rejected_commands} rejected commands, "
-                   f"{self.missed_ticks} missed ticks, {self.stale_ticks} fail-safe ticks")
-        if code == 0:
+        summary = f"{message}: {self.summary()}"
+        if code in (0, EXIT_SIGNALLED):
             self.get_logger().info(summary)
         else:
             self.get_logger().error(summary)
@@ -292,7 +341,17 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(SimNode, "sim_node", args)
+    built: list[SimNode] = []
+
+    def factory() -> SimNode:
+        built.append(SimNode())
+        built[-1].install_signal_handlers()  # the process' main thread (not for nodes built inside tests)
+        return built[-1]
+
+    code = run_node(factory, "sim_node", args)
+    if built and not built[0].done:  # SIGINT/SIGTERM before the run ended: say where it stopped
+        print(f"sim_node: stopped by a signal before the end: {built[0].summary()}", file=sys.stderr, flush=True)
+    return code
 
 
 if __name__ == "__main__":

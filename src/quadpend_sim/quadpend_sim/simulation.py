@@ -7,7 +7,7 @@ produce identical state, measurement and link-force sequences from the same conf
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,15 +22,21 @@ from quadpend_sim.sensors import MeasurementModel
 class DivergenceLimits:
     """When a run is declared blown up (checked every tick by :meth:`SimulationCore.check_divergence`)."""
 
-    max_pendulum_angle_rad: float
-    max_tilt_rad: float
-    max_position_error_m: float
+    max_pendulum_angle_rad: float = field(metadata={"description": "|theta1| or |theta2| beyond this ends the run (rad)"})
+    max_tilt_rad: float = field(metadata={"description": "|roll| or |pitch| beyond this ends the run (rad)"})
+    max_position_error_m: float = field(metadata={
+        "description": "x-z distance from the latest reference beyond this ends the run (m)"})
+    max_saturated_ticks: int = field(metadata={
+        "description": "consecutive ticks of saturated thrust ('thrust pinned') that end the run; 0 = unchecked (count)"})
 
     def __post_init__(self) -> None:
         for name in ("max_pendulum_angle_rad", "max_tilt_rad", "max_position_error_m"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"divergence.{name} must be a finite number > 0, got {value!r}")
+        value = self.max_saturated_ticks
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ConfigError(f"divergence.max_saturated_ticks must be an integer >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,7 @@ class SimulationCore:
         self._applied = self._plant.rotor_inputs  # the plant starts at the hover allocation
         self._rotor_sq = self._plant.rotor_speeds_sq
         self._saturated = False
+        self.saturated_run_ticks = 0  # consecutive ticks ending now with saturated thrust
         self._outputs: TickOutputs | None = None
 
     @property
@@ -115,6 +122,7 @@ class SimulationCore:
         self._applied = self._plant.rotor_inputs
         self._rotor_sq = self._plant.rotor_speeds_sq
         self._saturated = result.saturated
+        self.saturated_run_ticks = self.saturated_run_ticks + 1 if result.saturated else 0
         self.tick += 1
 
     def check_divergence(self, limits: DivergenceLimits, reference_xz: tuple[float, float] | None = None) -> None:
@@ -131,6 +139,10 @@ class SimulationCore:
         if tilt > limits.max_tilt_rad:
             raise DivergenceError(
                 f"tilt {tilt:.3f} rad beyond the limit {limits.max_tilt_rad} rad at t = {self.tick * self.tick_s:.2f} s")
+        if 0 < limits.max_saturated_ticks <= self.saturated_run_ticks:
+            raise DivergenceError(
+                f"thrust saturated for {self.saturated_run_ticks} consecutive ticks (limit "
+                f"{limits.max_saturated_ticks}) at t = {self.tick * self.tick_s:.2f} s")
         if reference_xz is not None:
             error = math.hypot(state[0] - reference_xz[0], state[2] - reference_xz[1])
             if error > limits.max_position_error_m:

@@ -1,0 +1,492 @@
+"""Fault injection (issue 7): bad parameters at runtime, stale and bad inputs, controller faults, divergence,
+killed and failing processes, and two runs side by side. Each test injects one fault and checks what the
+stack does about it: the exit status and message, the fail-safe, and that the bag holds exactly what was
+published up to the fault (counts compared against an independent listener on the same topics)."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import threading
+
+import numpy as np
+import pytest
+import yaml
+from conftest import REPO_ROOT
+from rosutil import running, wait_for
+
+rclpy = pytest.importorskip("rclpy")
+
+from quadpend_sim.errors import DivergenceError  # noqa: E402
+
+from quadpend_sim import config  # noqa: E402
+
+pytestmark = pytest.mark.ros
+INSTALL = REPO_ROOT / "ros2_ws" / "install"
+HOVER_N = 15.696  # (1.2 + 0.2 + 0.2) kg * 9.81 m/s^2, config/paper.yaml
+
+
+def _exe(package: str, name: str) -> str:
+    return str(INSTALL / package / "lib" / package / name)
+
+
+class TickListener:
+    """Records the ticks of every message on some topics of a run (own context, spinning thread)."""
+
+    TYPES = {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
+
+    def __init__(self, topics=("state", "attitude_setpoint", "control_inputs"), domain: int | None = None) -> None:
+        from quadpend_sim.qos import STREAM_QOS
+
+        import quadpend_msgs.msg as msgs
+
+        self.ticks: dict[str, list[int]] = {t: [] for t in topics}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, **({} if domain is None else {"domain_id": domain}))
+        self.node = rclpy.create_node("fault_test_listener", context=self.context)
+        for topic in topics:
+            self.node.create_subscription(getattr(msgs, self.TYPES[topic]), topic,
+                                          lambda m, t=topic: self.ticks[t].append(int(m.tick)), STREAM_QOS)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # the context went down under the spinning thread
+            pass
+
+    def close(self) -> None:
+        rclpy.shutdown(context=self.context)
+        self.thread.join(timeout=5)
+
+
+def _bag_ticks(bag) -> dict[str, list[int]]:
+    """Ticks of the state / attitude_setpoint / control_inputs messages in a bag (works on unclosed bags)."""
+    from quadpend_sim.bagtools import read_raw
+    from rclpy.serialization import deserialize_message
+
+    import quadpend_msgs.msg as msgs
+
+    raw = read_raw(bag)
+    out: dict[str, list[int]] = {t: [] for t in TickListener.TYPES}
+    for _, topic, data in raw.messages:
+        name = topic.lstrip("/")
+        if name in out:
+            out[name].append(int(deserialize_message(data, getattr(msgs, TickListener.TYPES[name])).tick))
+    return out
+
+
+def _graph(tmp_path, outer="mpc", overrides=(), record=True):
+    from quadpend_control.launcher import GraphRun
+
+    layers = config.load_config(overrides=list(overrides))
+    return GraphRun(outer, layers, record_dir=tmp_path / "bag" if record else None, run_dir=tmp_path / "logs",
+                    echo=lambda _: None, extra_subscribers=tuple(TickListener.TYPES), timeout_s=120.0)
+
+
+def _node(graph, name):
+    return next(n for n in graph.nodes if n.name == name)
+
+
+def _assert_all_stopped(graph) -> None:
+    alive = [n.name for n in graph.nodes if n.proc.poll() is None]
+    assert not alive, f"still running after the run ended: {alive}"
+
+
+def _contiguous(ticks: list[int]) -> bool:
+    return sorted(ticks) == list(range(min(ticks), max(ticks) + 1)) if ticks else True
+
+
+def _assert_bag_equals_published(bag, listener) -> dict[str, list[int]]:
+    """The bag holds exactly the messages published: ``state`` tick by tick equal to the listener's.
+
+    sim_node does not start before its publishers are matched to every subscriber, so ``state`` must match
+    exactly. On the controllers' topics DDS can match a subscriber (the recorder or this listener) to the
+    publisher seconds late on a loaded machine (docs/reliability.md, known limits): there each side must be
+    one contiguous run of ticks ending at the same tick; a leading run missed by either side is tolerated
+    (with a warning); a gap, a lost tail or a duplicate fails.
+    """
+    import warnings
+
+    recorded = _bag_ticks(bag)
+    wait_for(lambda: len(listener.ticks["state"]) == len(recorded["state"])
+             and all(max(listener.ticks[t], default=-1) >= max(recorded[t], default=-1) for t in recorded), 10.0,
+             what=f"listener counts {[len(v) for v in listener.ticks.values()]} vs bag counts "
+                  f"{[len(v) for v in recorded.values()]}")
+    assert sorted(recorded["state"]) == sorted(listener.ticks["state"]) == list(range(len(recorded["state"])))
+    for topic, ticks in recorded.items():
+        heard = listener.ticks[topic]
+        assert len(set(ticks)) == len(ticks) and _contiguous(ticks), f"{topic}: bag has a gap or a duplicate"
+        assert len(set(heard)) == len(heard) and _contiguous(heard), f"{topic}: listener has a gap or a duplicate"
+        assert max(ticks, default=-1) == max(heard, default=-1), f"{topic}: the bag lost the tail"
+        if min(ticks, default=0) or min(heard, default=0):
+            warnings.warn(f"{topic}: a subscriber matched late (bag from tick {min(ticks, default=0)}, listener "
+                          f"from {min(heard, default=0)}; known limit)", stacklevel=2)
+    return recorded
+
+
+# --- configuration: runtime set-parameter rejection --------------------------------------------------------
+
+@pytest.fixture
+def default_context(ros_domain):
+    rclpy.init()
+    yield
+    rclpy.shutdown()
+
+
+SIM_BAD = [
+    ("vehicle.quad_mass_kg", -1.0, "quad_mass_kg"),
+    ("vehicle.link1_length_m", 0.0, "link1_length_m"),
+    ("vehicle.max_thrust_n", 10.0, "cannot hover"),
+    ("tick_s", 0.0, "tick_s must be"),
+    ("clock_mode", "warp", "clock_mode must be one of"),
+    ("divergence.max_saturated_ticks", -1, "max_saturated_ticks"),
+    ("plant.integrator", "leapfrog", "integrator"),
+    ("stale_command_ticks", "many", ""),  # wrong type: rejected by ROS' own type check
+]
+MPC_BAD = [
+    ("horizon.steps", 0, "horizon.steps must be an integer >= 1"),
+    ("input_weights", [1.0, 1.0], "input_weights"),
+    ("input_weights", [1.0, 0.0, 1.0], "input_weights"),
+    ("state_weights", [50.0, 50.0, -1.0, 100.0, 1.0, 1.0, 10.0, 10.0], "state_weights"),
+    ("roll_bounds_rad", [0.2, -0.2], "roll_bounds_rad"),
+    ("estimator", "magic", "estimator must be one of"),
+    ("kalman_nis_solves", 0, "kalman_nis_solves"),
+    ("kalman.measurement_noise_std", [0.001, 0.0, 0.001, 0.001], "measurement_noise_std"),
+]
+
+
+def _check_rejections(node, cases) -> int:
+    from rclpy.parameter import Parameter
+
+    for name, value, fragment in cases:
+        before = node.get_parameter(name).value
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful, (name, value)
+        assert result.reason and fragment in result.reason, (name, value, result.reason)
+        assert node.get_parameter(name).value == before  # a rejected value never takes effect
+    return len(cases)
+
+
+def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_context):
+    from quadpend_control.mpc_node import MpcNode
+    from quadpend_control.pd_attitude_node import PdAttitudeNode
+    from quadpend_sim.sim_node import SimNode
+    from rclpy.parameter import Parameter
+
+    sim, mpc, inner = SimNode(), MpcNode(), PdAttitudeNode()
+    try:
+        _check_rejections(sim, SIM_BAD)
+        _check_rejections(mpc, MPC_BAD)
+        _check_rejections(inner, [("setpoint_timeout_ticks", 0, "setpoint_timeout_ticks"),
+                                  ("kp", [130.0, 130.0, 130.0], "kp"), ("law", "magic", "law")])
+        # a good change is accepted and rebuilds the controller with it
+        loop = mpc.loop
+        assert mpc.set_parameters([Parameter("input_weights", value=[1.0, 10.0, 10.0])])[0].successful
+        assert mpc.loop is not loop and mpc.params.values["input_weights"] == [1.0, 10.0, 10.0]
+    finally:
+        for node in (sim, mpc, inner):
+            node.destroy_node()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("sim_node.divergence.max_tilt_rad=-1", "divergence.max_tilt_rad must be a finite number > 0, got -1.0"),
+    ("sim_node.divergence.max_saturated_ticks=-3", "divergence.max_saturated_ticks must be an integer >= 0, got -3"),
+    ("mpc_node.kalman_nis_limit=nan", "kalman_nis_limit must be a finite number > 0, got nan"),
+])
+def test_graph_only_guards_are_validated_before_any_node_starts(override, message, tmp_path):
+    from quadpend_control.launcher import GraphRun
+    from quadpend_sim.errors import ConfigError
+
+    with pytest.raises(ConfigError) as error:
+        GraphRun("mpc", config.load_config(overrides=[override]), run_dir=tmp_path / "logs")
+    assert str(error.value) == message
+    assert not (tmp_path / "logs").exists()
+
+
+# --- messages: stale commands, silent outer loop, bad inputs -----------------------------------------------
+
+def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env):
+    from quadpend_sim.qos import STREAM_QOS
+
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("stale_test", context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        states: list = []
+        node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
+        publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
+        cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=1.5",
+               "-p", "stale_command_ticks:=10"]
+        with running(cmd, ros_env) as proc:
+            wait_for(lambda: publisher.get_subscription_count() > 0, 30.0,
+                     lambda: executor.spin_once(timeout_sec=0.05), "sim_node to subscribe")
+            publisher.publish(ControlInputs(thrust_n=-5.0))  # out of range: rotors only push
+            publisher.publish(ControlInputs(thrust_n=math.inf))
+            wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                     "the 1.5 s realtime run to end")
+            output = proc.stderr.read() + proc.stdout.read()
+    finally:
+        rclpy.shutdown(context=context)
+    assert proc.returncode == 0, output
+    assert output.count("fail-safe (hover thrust, zero torques)") == 1, output
+    assert "thrust_n is -5.0 < 0; rejected" in output and "2 rejected commands" in output
+    fail_safe_ticks = int(output.split(" fail-safe ticks")[0].rsplit(", ", 1)[1])
+    assert fail_safe_ticks >= 150 - 10 - 1  # every tick after the first 10 (none was ever valid)
+    # the fail-safe holds hover: the vehicle never fell more than a few millimetres
+    assert states and min(s.position.z for s in states) > -0.01
+
+
+def _state_msg(tick: int, z: float = 1.0, nan: bool = False):
+    from quadpend_sim import ros_adapters as ra
+
+    state = np.zeros(16)
+    state[2] = math.nan if nan else z
+    zeros = (0.0, 0.0, 0.0)
+    return ra.state_to_msg(state, tick, ra.tick_stamp(tick, 10_000_000), mass1_position=zeros,
+                           mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros,
+                           tension1_n=0.0, tension2_n=0.0, applied_inputs=(HOVER_N, 0.0, 0.0, 0.0),
+                           rotor_speeds_sq=(0.0, 0.0, 0.0, 0.0), thrust_saturated=False)
+
+
+def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_env):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from quadpend_sim.qos import STREAM_QOS, VIS_QOS
+
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    inputs: dict[int, ControlInputs] = {}
+    diagnostics: list = []
+    try:
+        node = rclpy.create_node("silent_outer_test", context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        subs = [node.create_subscription(ControlInputs, "control_inputs", lambda m: inputs.__setitem__(m.tick, m),
+                                         STREAM_QOS),
+                node.create_subscription(DiagnosticArray, "diagnostics", diagnostics.append, VIS_QOS)]
+        publisher = node.create_publisher(VehicleState, "measurement", STREAM_QOS)
+        cmd = [_exe("quadpend_control", "pd_attitude_node"), "--ros-args", "-p", "clock_mode:=realtime"]
+        with running(cmd, ros_env):
+            spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
+            wait_for(lambda: publisher.get_subscription_count() > 0 and all(s.get_publisher_count() > 0 for s in subs),
+                     30.0, spin, "pd_attitude_node to connect")
+            publisher.publish(_state_msg(3, nan=True))  # rejected, counted
+            for tick in range(12):
+                publisher.publish(_state_msg(tick))
+                spin()
+            wait_for(lambda: 11 in inputs, 20.0, spin, "control_inputs of tick 11")
+            wait_for(lambda: diagnostics, 10.0, spin, "the diagnostics of the trip")
+    finally:
+        rclpy.shutdown(context=context)
+    timeout = 5  # setpoint_timeout_ticks of config/paper.yaml
+    assert sorted(inputs) == list(range(timeout + 1, 12))  # nothing before the timeout, then every tick
+    for msg in inputs.values():  # level attitude, altitude held at rest: exactly hover thrust, no torque
+        assert msg.thrust_n == pytest.approx(HOVER_N, abs=1e-9)
+        assert (msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m) == (0.0, 0.0, 0.0)
+    status = diagnostics[0].status[0]
+    assert status.message == "outer loop silent: safe setpoint"
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["rejected_inputs"] == "1"
+
+
+def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
+    from quadpend_control.watchdog import EstimatorGuard, EstimatorGuardSettings
+    from quadpend_sim.errors import ConfigError
+
+    guard = EstimatorGuard(EstimatorGuardSettings(kalman_nis_limit=100.0, kalman_nis_solves=3))
+    trips = [guard.update(v) for v in (1e3, 1e3, 1.0, 1e3, 1e3, math.nan, 1e3, 1e3, 1e3)]
+    assert trips == [False, False, False, False, False, True, False, False, True]
+    assert guard.resets == 2
+    with pytest.raises(ConfigError, match="kalman_nis_limit must be a finite number > 0, got -1"):
+        EstimatorGuardSettings(kalman_nis_limit=-1, kalman_nis_solves=3)
+
+
+def test_thrust_pinned_and_position_error_end_the_run():
+    from quadpend_sim.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+    from quadpend_sim.simulation import DivergenceLimits, SimulationCore
+
+    layers = config.load_config()
+    params = config.node_parameters(layers, "sim_node")
+    core = SimulationCore(config.build(VehicleParams, params, "vehicle."), config.build(PlantSettings, params, "plant."),
+                          config.build(NoiseSettings, params, "noise."), config.build(WindSettings, params, "wind."),
+                          np.zeros(16), 0.01)
+    limits = DivergenceLimits(max_pendulum_angle_rad=3.0, max_tilt_rad=1.2, max_position_error_m=50.0,
+                              max_saturated_ticks=5)
+    for _ in range(4):
+        core.advance([1000.0, 0.0, 0.0, 0.0])  # far above max_thrust_n: saturated
+        core.check_divergence(limits)
+    core.advance([1000.0, 0.0, 0.0, 0.0])
+    with pytest.raises(DivergenceError, match="thrust saturated for 5 consecutive ticks"):
+        core.check_divergence(limits)
+    core.advance([HOVER_N, 0.0, 0.0, 0.0])  # not saturated: the run of saturated ticks ends
+    core.check_divergence(limits)
+    z = core.plant.state[2]
+    with pytest.raises(DivergenceError, match="position error"):
+        core.check_divergence(limits, (0.0, z + 50.001))
+    core.check_divergence(limits, (0.0, z + 49.999))
+
+
+# --- divergence and process faults through the launcher -----------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("override, what", [("sim_node.divergence.max_pendulum_angle_rad=0.02", "theta"),
+                                            ("sim_node.divergence.max_position_error_m=0.01", "position error")])
+def test_divergence_ends_the_run_with_status_3_after_the_bag_is_complete(override, what, ros_env, tmp_path):
+    from quadpend_sim.bagtools import check_bag
+
+    listener = TickListener()
+    try:
+        graph = _graph(tmp_path, "pd", [override])
+        graph.start()
+        result = graph.supervise()
+        _assert_all_stopped(graph)
+        assert result.exit_code == 3, result.message
+        assert "sim_node ended with status 3" in result.message and f"diverged: {what}" in result.message
+        assert check_bag(tmp_path / "bag").closed_cleanly
+        recorded = _assert_bag_equals_published(tmp_path / "bag", listener)
+    finally:
+        listener.close()
+    published = int(result.message.split(" states published")[0].rsplit(", ", 1)[1])
+    assert len(recorded["state"]) == published > 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("victim", ["mpc_node", "recorder_node"])
+def test_sigkill_of_a_node_mid_flight_stops_the_run_and_keeps_the_bag(victim, ros_env, tmp_path):
+    from quadpend_sim.bagtools import check_bag
+
+    listener = TickListener()
+    try:
+        graph = _graph(tmp_path, "mpc", ["duration_s=20.0"])
+        graph.start()
+        try:
+            # past the recorder's 1 s flush period, so a killed recorder has flushed chunks to lose nothing of
+            wait_for(lambda: len(listener.ticks["state"]) >= 300, 120.0, what="300 ticks")
+            os.kill(_node(graph, victim).proc.pid, signal.SIGKILL)
+            result = graph.supervise()
+        finally:
+            graph.stop()
+        _assert_all_stopped(graph)
+        assert result.exit_code == 1
+        assert result.message.startswith(f"{victim} died (exit status -9); run stopped"), result.message
+        if victim == "mpc_node":  # the recorder outlived the fault: everything published is in the bag
+            assert check_bag(tmp_path / "bag").closed_cleanly
+            _assert_bag_equals_published(tmp_path / "bag", listener)
+        else:  # the killed recorder's bag is a readable prefix of what was published, up to its last flush
+            assert not check_bag(tmp_path / "bag").closed_cleanly
+            recorded = _bag_ticks(tmp_path / "bag")
+            assert recorded["state"] == list(range(len(recorded["state"])))
+            assert set(recorded["state"]) <= set(listener.ticks["state"])
+            for topic, ticks in recorded.items():  # controllers' topics: one contiguous run (see above)
+                assert len(set(ticks)) == len(ticks) and _contiguous(ticks), topic
+                assert max(ticks, default=-1) <= max(listener.ticks["state"]), topic
+            assert len(recorded["state"]) >= 100
+    finally:
+        listener.close()
+
+
+def _processes_using(path) -> list[str]:
+    """Command lines of live processes that mention ``path`` (the node processes of one run)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    cmdline = f.read().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if str(path) in cmdline:
+                found.append(cmdline)
+    return found
+
+
+@pytest.mark.slow
+def test_sigint_of_the_whole_run_stops_every_node_and_closes_the_bag(ros_env, tmp_path):
+    """Ctrl-C on `quadpend run` (SIGINT to its process group) mid-flight."""
+    from quadpend_sim.bagtools import check_bag
+
+    listener = TickListener()
+    try:
+        cmd = ["quadpend", "run", "--outer", "mpc", "--set", "duration_s=20.0", "--record", str(tmp_path / "bag"),
+               "--logs", str(tmp_path / "logs")]
+        for topic in TickListener.TYPES:
+            cmd += ["--wait-subscriber", topic]
+        with running(cmd, ros_env) as proc:
+            wait_for(lambda: len(listener.ticks["state"]) >= 200 or proc.poll() is not None, 120.0,
+                     what="200 ticks")
+            os.killpg(proc.pid, signal.SIGINT)
+            _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 130, stderr
+        assert stderr.strip().splitlines()[-1:] == [f"quadpend run: interrupted; all nodes stopped; bag: {tmp_path / 'bag'}"], stderr
+        assert not _processes_using(tmp_path / "logs")  # every node process of the run has ended
+        assert check_bag(tmp_path / "bag").closed_cleanly
+        recorded = _assert_bag_equals_published(tmp_path / "bag", listener)
+    finally:
+        listener.close()
+    assert 200 <= len(recorded["state"]) < 2001
+    sim_log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "stopped by a signal before the end: " in sim_log, sim_log
+    assert f"{len(recorded['state'])} states published" in sim_log.split("stopped by a signal before the end: ")[1]
+
+
+@pytest.mark.slow
+def test_a_node_that_fails_to_start_stops_the_run_with_its_reason(ros_env, tmp_path):
+    graph = _graph(tmp_path, "mpc", record=False)
+    document = yaml.safe_load(graph.params_path.read_text())
+    document["mpc_node"]["ros__parameters"]["kalman_nis_solves"] = 0  # passes the launcher, fails in the node
+    graph.params_path.write_text(yaml.safe_dump(document))
+    graph.start()
+    try:
+        result = graph.supervise()
+    finally:
+        graph.stop()
+    _assert_all_stopped(graph)
+    assert result.exit_code == 1
+    assert result.message.startswith("mpc_node died (exit status 1); run stopped"), result.message
+    assert "mpc_node: kalman_nis_solves must be an integer >= 1, got 0" in result.message
+
+
+@pytest.mark.slow
+def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain, tmp_path):
+    """Two recorded 2 s runs at once; a listener on each domain sees its own run's 201 states, once each."""
+    from quadpend_sim.bagtools import check_bag
+
+    domains = (ros_domain, ros_domain + 100)
+    listeners = [TickListener(("state",), domain) for domain in domains]
+    runs = []
+    try:
+        for i, domain in enumerate(domains):
+            env = dict(ros_env, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path / f"ros_log{i}"))
+            cmd = ["quadpend", "run", "--outer", "pd", "--set", "duration_s=2.0", "--record", str(tmp_path / f"bag{i}"),
+                   "--logs", str(tmp_path / f"logs{i}"), "--wait-subscriber", "state"]
+            runs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        outputs = [proc.communicate(timeout=180) for proc in runs]
+        for listener in listeners:
+            wait_for(lambda listener=listener: len(listener.ticks["state"]) >= 201, 10.0, what="201 states")
+    finally:
+        for proc in runs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        for listener in listeners:
+            listener.close()
+    for i, proc in enumerate(runs):
+        assert proc.returncode == 0, outputs[i]
+        # a listener, recorder or simulator that saw the other run would hold or answer twice as many messages
+        assert sorted(listeners[i].ticks["state"]) == list(range(201)), i
+        counts = {t.name.lstrip("/"): t.count for t in check_bag(tmp_path / f"bag{i}").topics}
+        assert counts["state"] == counts["measurement"] == 201, (i, counts)
+        log = (tmp_path / f"logs{i}" / "sim_node.log").read_text()
+        assert "201 states published, 0 rejected commands" in log and "0 missed ticks" in log, log

@@ -1,0 +1,229 @@
+"""Fuzzing (issue 7) with hypothesis: random parameter sets and message contents.
+
+The property everywhere: no crash and no hang (a per-example deadline); a value is either accepted (and
+then the object built from it is usable: finite outputs) or rejected with a one-line message naming what
+was wrong (ConfigError for parameters, InputError for messages). Any other exception fails the test.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis")
+rclpy = pytest.importorskip("rclpy")
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
+
+from quadpend_sim import config  # noqa: E402
+
+FUZZ = settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture],
+                derandomize=True, database=None)
+
+SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-300, 1e300, -1e300]
+floats = st.one_of(st.sampled_from(SPECIAL), st.floats(allow_nan=True, allow_infinity=True, width=64))
+values = st.one_of(
+    floats,
+    st.integers(min_value=-10**6, max_value=10**6),
+    st.booleans(),
+    st.text(max_size=8),
+    st.lists(st.one_of(floats, st.integers(-5, 5)), max_size=20),
+    st.lists(st.text(max_size=4), max_size=3),
+)
+
+
+def _schemas():
+    from quadpend_control import mpc_node, pd_attitude_node, pd_position_node
+    from quadpend_sim import sim_node, trajectory_node
+
+    return {"sim_node": sim_node.SCHEMA, "mpc_node": mpc_node.SCHEMA, "pd_attitude_node": pd_attitude_node.SCHEMA,
+            "pd_position_node": pd_position_node.SCHEMA, "trajectory_node": trajectory_node.SCHEMA}
+
+
+SCHEMAS = _schemas()
+LAYERS = config.load_config()
+PARAMS = {node: config.node_parameters(LAYERS, node) for node in SCHEMAS}
+COUNTS: dict[str, int] = {}
+
+
+def _count(what: str) -> None:
+    COUNTS[what] = COUNTS.get(what, 0) + 1
+
+
+def _assert_one_line_reason(error: Exception) -> None:
+    text = str(error)
+    assert text and "\n" not in text and "Traceback" not in text, repr(text)
+
+
+@FUZZ
+@given(node=st.sampled_from(sorted(SCHEMAS)), data=st.data())
+def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
+    """What ParameterBinding does at declaration and in its set-parameter callback, on random changes."""
+    params = dict(PARAMS[node])
+    keys = data.draw(st.lists(st.sampled_from(sorted(params)), min_size=1, max_size=3, unique=True))
+    for key in keys:
+        params[key] = data.draw(values)
+    try:
+        for cls, prefix in SCHEMAS[node]:
+            config.build(cls, params, prefix)
+    except ConfigError as error:
+        _assert_one_line_reason(error)
+        _count("rejected parameter sets")
+    else:
+        _count("accepted parameter sets")
+
+
+@FUZZ
+@given(node=st.sampled_from(["/**", "sim_node", "mpc_node", "pd_attitude_node", "pd_position_node"]),
+       key=st.one_of(st.sampled_from(["vehicle.quad_mass_kg", "horizon.steps", "input_weights", "duration_s",
+                                      "kp", "velocity_source", "plant.integrator", "divergence.max_tilt_rad",
+                                      "kalman_nis_solves", "no_such_key"]), st.text(min_size=1, max_size=12)),
+       value=values)
+def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, key, value, tmp_path):
+    """`quadpend run --config FILE` resolution (everything before a node starts) on random overlays."""
+    import yaml
+    from quadpend_control.launcher import resolve
+
+    nested: dict = {}
+    target = nested
+    parts = key.split(".")
+    for part in parts[:-1]:
+        target = target.setdefault(part, {})
+    target[parts[-1]] = value
+    path = tmp_path / "overlay.yaml"
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": nested}}))
+    try:
+        resolve(config.load_config([path]), "mpc", None, True)
+    except ConfigError as error:
+        _assert_one_line_reason(error)
+        _count("rejected YAML overlays")
+    else:
+        _count("accepted YAML overlays")
+
+
+@FUZZ
+@given(text=st.text(max_size=80))
+def test_garbage_yaml_files_are_one_line_errors(text, tmp_path):
+    path = tmp_path / "garbage.yaml"
+    path.write_text(text)
+    try:
+        config.load_config([path])
+    except ConfigError as error:
+        _assert_one_line_reason(error)
+        assert str(path) in str(error)
+        _count("rejected garbage files")
+    else:
+        _count("accepted garbage files")
+
+
+# --- messages, through the nodes' own callbacks --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def nodes():
+    """sim_node (realtime, so every command is taken) and pd_attitude_node in this process, never spun."""
+    import os
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["--ros-args", "-p", "clock_mode:=realtime"],
+               domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")) % 100 + 101)
+    from quadpend_control.pd_attitude_node import PdAttitudeNode
+    from quadpend_sim.sim_node import SimNode
+
+    original = rclpy.node.Node.__init__
+
+    def with_context(self, name, **kwargs):  # the node classes take no context argument
+        original(self, name, context=context, **kwargs)
+
+    rclpy.node.Node.__init__ = with_context
+    try:
+        built = {"sim": SimNode(), "inner": PdAttitudeNode()}
+    finally:
+        rclpy.node.Node.__init__ = original
+    yield built
+    for node in built.values():
+        node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+@FUZZ
+@given(thrust=floats, torques=st.lists(floats, min_size=3, max_size=3))
+def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, torques):
+    from quadpend_msgs.msg import ControlInputs
+
+    sim = nodes["sim"]
+    before = sim.rejected_commands, sim.command.copy()
+    msg = ControlInputs(thrust_n=thrust, roll_torque_n_m=torques[0], pitch_torque_n_m=torques[1],
+                        yaw_torque_n_m=torques[2])
+    sim.on_command(msg)
+    values = [thrust, *torques]
+    bad = not all(math.isfinite(v) for v in values) or thrust < 0
+    assert sim.rejected_commands == before[0] + bad
+    if bad:
+        assert np.array_equal(sim.command, before[1])  # the last valid command is held
+        _count("rejected control_inputs")
+    else:
+        assert np.array_equal(sim.command, np.array(values))
+        # the plant takes any finite command (the rotor allocation saturates it) and stays finite for a tick
+        sim.core.reset()
+        sim.core.advance(sim.command)
+        assert np.isfinite(sim.core.plant.state).all()
+        _count("accepted control_inputs")
+
+
+@FUZZ
+@given(fields=st.lists(floats, min_size=7, max_size=7), has_z=st.booleans(),
+       state=st.lists(st.one_of(st.sampled_from([math.nan, math.inf]), st.floats(-3.0, 3.0)), min_size=16,
+                      max_size=16))
+def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, fields, has_z, state):
+    from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
+    from quadpend_sim import ros_adapters as ra
+
+    inner = nodes["inner"]
+    sent: list[ControlInputs] = []
+    inner.inputs_pub.publish = sent.append  # capture what it would publish
+    before = inner.rejected_inputs
+    names = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "z_ref_m", "z_rate_ref_m_s", "z_accel_ref_m_s2")
+    setpoint = AttitudeSetpoint(tick=1, has_z_reference=has_z, **dict(zip(names, fields)))
+    inner.on_setpoint(setpoint)
+    zeros = (0.0, 0.0, 0.0)
+    msg = ra.state_to_msg(np.array(state), 1, ra.tick_stamp(1, 10_000_000), mass1_position=zeros,
+                          mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros,
+                          tension1_n=0.0, tension2_n=0.0, applied_inputs=(15.696, 0.0, 0.0, 0.0),
+                          rotor_speeds_sq=(0.0,) * 4, thrust_saturated=False)
+    inner.on_measurement(msg)
+    expected_rejections = (not all(math.isfinite(v) for v in fields)) + (not all(math.isfinite(v) for v in state))
+    assert inner.rejected_inputs == before + expected_rejections
+    for out in sent:  # whatever it answers is finite and within the rotors' reach
+        values = [out.thrust_n, out.roll_torque_n_m, out.pitch_torque_n_m, out.yaw_torque_n_m]
+        assert all(math.isfinite(v) for v in values) and 0.0 <= out.thrust_n <= inner.vehicle.max_thrust_n
+    _count("setpoint/measurement pairs")
+
+
+@FUZZ
+@given(points=st.lists(st.lists(floats, min_size=6, max_size=6), min_size=0, max_size=12))
+def test_random_reference_horizons_are_parsed_or_rejected(points):
+    from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint
+    from quadpend_sim import ros_adapters as ra
+
+    msg = ReferenceHorizon(points=[ra.trajectory_point(0.0, p[0:3], p[3:6], (0.0, 0.0, 0.0)) for p in points]
+                           or [TrajectoryPoint()])
+    try:
+        rows, accel = ra.horizon_to_planar(msg)
+    except InputError as error:
+        _assert_one_line_reason(error)
+        _count("rejected reference horizons")
+    else:
+        assert np.isfinite(rows).all() and np.isfinite(accel).all()
+        _count("accepted reference horizons")
+
+
+def test_zz_report_fuzz_counts(capsys):
+    """Prints what the fuzz tests above tried (for docs/reliability.md); runs after them in file order."""
+    with capsys.disabled():
+        print("\nfuzz counts:", dict(sorted(COUNTS.items())))
+    assert not COUNTS or sum(COUNTS.values()) > 0
