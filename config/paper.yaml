@@ -167,7 +167,7 @@ recorder_node:
     run_info: ""
     run_info_path: ""
     # subscription history depth: DDS acks into this buffer, so a burst is queued rather than overwritten
-    queue_depth: 1000
+    queue_depth: 4000
     # close the MCAP chunk and flush the file this often: a killed recorder loses at most this much
     flush_period_s: 1.0
     # publish recorder/status (per-topic counts and matched publishers) this often

@@ -329,7 +329,7 @@ def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, conte
         topics["/planned_path"]["topic_metadata"]["offered_qos_profiles"][0]["durability"]
         == "transient_local"
     )
-    assert topics["/state"]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == 50
+    assert topics["/state"]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == STREAM_QOS.depth
     assert {name: t["message_count"] for name, t in topics.items()} == {**expected, RUN_INFO_TOPIC: 1}
 
     for reader in (read_with_anyreader, read_with_mcap):

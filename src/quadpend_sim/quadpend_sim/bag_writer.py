@@ -73,10 +73,10 @@ class QosSpec:
 
 #: The profiles of quadpend_sim.qos, written without rclpy (tests check the two agree).
 OFFERED_QOS: dict[str, QosSpec] = {
-    "stream": QosSpec("keep_last", 50, "reliable", "transient_local"),
+    "stream": QosSpec("keep_last", 4000, "reliable", "transient_local"),
     "latched": QosSpec("keep_last", 1, "reliable", "transient_local"),
     "vis": QosSpec("keep_last", 10, "reliable", "volatile"),
-    "clock": QosSpec("keep_last", 1, "reliable", "volatile"),
+    "clock": QosSpec("keep_last", 4000, "reliable", "transient_local"),
 }
 
 

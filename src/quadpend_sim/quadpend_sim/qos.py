@@ -3,13 +3,17 @@
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+# History kept by every per-tick writer: a whole 40 s run at 100 Hz. DDS may match a reader (the recorder,
+# a test listener, a visualiser) to a publisher seconds after both exist on the graph, on a loaded machine;
+# with transient local durability and this depth such a reader still receives every message of the run
+# from the writer's history, so a late match loses nothing. Fixed-size messages: ~2 MB per writer.
+RUN_HISTORY_DEPTH = 4000
+
 # State, measurement, references, setpoints and inputs: every message matters in lockstep (the
-# simulator waits for the command of each tick), so reliable; depth covers a burst of a few ticks.
-# Transient local: a reader whose match completes just after a message went out (discovery races at
-# start-up) still receives it from the writer's history, so no node misses tick 0.
+# simulator waits for the command of each tick), so reliable and transient local (see above).
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=50,
+    depth=RUN_HISTORY_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
@@ -30,12 +34,13 @@ VIS_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-# /clock as rclpy's own time source subscribes to it.
+# /clock: rclpy's time source subscribes volatile with depth 1, which a transient-local writer serves; the
+# writer keeps the run's history for a late-matched recorder like the streams above.
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1,
+    depth=RUN_HISTORY_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 
