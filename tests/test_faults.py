@@ -106,14 +106,10 @@ def _contiguous(ticks: list[int]) -> bool:
 def _assert_bag_equals_published(bag, listener) -> dict[str, list[int]]:
     """The bag holds exactly the messages published: ``state`` tick by tick equal to the listener's.
 
-    sim_node does not start before its publishers are matched to every subscriber, so ``state`` must match
-    exactly. On the controllers' topics DDS can match a subscriber (the recorder or this listener) to the
-    publisher seconds late on a loaded machine (docs/reliability.md, known limits): there each side must be
-    one contiguous run of ticks ending at the same tick; a leading run missed by either side is tolerated
-    (with a warning); a gap, a lost tail or a duplicate fails.
+    Every per-tick writer keeps the run's history (transient local, ``qos.RUN_HISTORY_DEPTH``), so even a
+    subscriber that DDS matches late receives every message: each topic must be one run of ticks from 0,
+    ending at the same tick on both sides, with no gap and no duplicate.
     """
-    import warnings
-
     recorded = _bag_ticks(bag)
     wait_for(lambda: len(listener.ticks["state"]) == len(recorded["state"])
              and all(max(listener.ticks[t], default=-1) >= max(recorded[t], default=-1) for t in recorded), 10.0,
@@ -125,9 +121,9 @@ def _assert_bag_equals_published(bag, listener) -> dict[str, list[int]]:
         assert len(set(ticks)) == len(ticks) and _contiguous(ticks), f"{topic}: bag has a gap or a duplicate"
         assert len(set(heard)) == len(heard) and _contiguous(heard), f"{topic}: listener has a gap or a duplicate"
         assert max(ticks, default=-1) == max(heard, default=-1), f"{topic}: the bag lost the tail"
-        if min(ticks, default=0) or min(heard, default=0):
-            warnings.warn(f"{topic}: a subscriber matched late (bag from tick {min(ticks, default=0)}, listener "
-                          f"from {min(heard, default=0)}; known limit)", stacklevel=2)
+        assert min(ticks, default=0) == 0 and min(heard, default=0) == 0, (
+            f"{topic}: lost the start of the run (bag from tick {min(ticks, default=0)}, listener from "
+            f"{min(heard, default=0)})")
     return recorded
 
 

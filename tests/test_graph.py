@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,3 +171,38 @@ def _spin(executor, context) -> None:
             executor.spin_once(timeout_sec=0.05)
     except Exception:  # the context went down under the spinning thread
         pass
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if text in cmdline:
+                pids.append(int(entry.name))
+    return pids
+
+
+def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
+    """SIGKILL of `quadpend run` itself: every node it started ends too (parent-death signal)."""
+    import os
+    import signal
+
+    logs = tmp_path / "logs"
+    launcher = subprocess.Popen(["quadpend", "run", "--outer", "pd", "--mode", "realtime", "--logs", str(logs)],
+                                env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        params = str(logs / "params.yaml")
+        wait_for(lambda: len(_processes_mentioning(params)) == 4, 30.0, what="the four node processes")
+        wait_for(lambda: "realtime simulation" in (logs / "sim_node.log").read_text(), 30.0, what="sim_node up")
+        os.kill(launcher.pid, signal.SIGKILL)
+        launcher.wait(timeout=10)
+        wait_for(lambda: not _processes_mentioning(params), 20.0, what="the orphaned nodes to exit")
+    finally:
+        for pid in _processes_mentioning(str(logs / "params.yaml")):
+            os.kill(pid, signal.SIGKILL)
+        if launcher.poll() is None:
+            launcher.kill()

@@ -34,6 +34,16 @@ OUTER = {"mpc": ("quadpend_control", "mpc_node", "mpc_node"),
          "pd": ("quadpend_control", "pd_position_node", "pd_position_node")}
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the launcher dies (even by SIGKILL), so no node outlives
+    its run and keeps publishing on the domain (Linux prctl PR_SET_PDEATHSIG; a no-op elsewhere)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 class LaunchError(QuadpendError):
     """A node could not be found or started, or died during the run."""
 
@@ -182,7 +192,7 @@ class GraphRun:
         env.setdefault("ROS_LOG_DIR", str(self.run_dir / "ros_log"))
         env["PYTHONUNBUFFERED"] = "1"
         proc = subprocess.Popen(args, stdout=log_file, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_die_with_parent)
         node = NodeProcess(name, proc, log_path, log_file)
         self.nodes.append(node)
         return node
