@@ -119,16 +119,16 @@ class ParameterBinding:
 def make_executor():
     """The executor every quadpend node spins in.
 
-    ``QUADPEND_EXECUTOR=events`` selects rclpy's EventsExecutor (rclpy.experimental): it dispatches from
-    native code and makes a lockstep graph run 1.5x faster than the SingleThreadedExecutor, the default
-    (docs/performance.md). It is not the default yet: with it, a SIGKILLed publisher mid-run intermittently
-    leaves a reliable-transport gap in the recorder's copy of its topic (tests/test_faults.py).
+    rclpy's EventsExecutor (rclpy.experimental, the default) dispatches from native code and makes a
+    lockstep graph run 1.4x faster than the SingleThreadedExecutor (docs/performance.md);
+    ``QUADPEND_EXECUTOR=single`` selects the latter. (Its intermittent bag gaps after a SIGKILLed publisher
+    were late DDS matches, gone since the writers keep the run's history: qos.RUN_HISTORY_DEPTH.)
     """
     import os
 
     from rclpy.executors import SingleThreadedExecutor
 
-    if os.environ.get("QUADPEND_EXECUTOR", "single") == "events":
+    if os.environ.get("QUADPEND_EXECUTOR", "events") == "events":
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:  # older distros
