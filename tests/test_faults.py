@@ -9,13 +9,12 @@ import math
 import os
 import signal
 import subprocess
-import threading
 
 import numpy as np
 import pytest
 import yaml
 from conftest import REPO_ROOT
-from rosutil import running, wait_for
+from rosutil import BackgroundNode, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -25,15 +24,15 @@ from quadpend_sim import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
 INSTALL = REPO_ROOT / "ros2_ws" / "install"
-HOVER_N = 15.696  # (1.2 + 0.2 + 0.2) kg * 9.81 m/s^2, config/paper.yaml
+HOVER_N = 15.696  # (1.0 + 0.3 + 0.3) kg * 9.81 m/s^2, config/paper.yaml
 
 
 def _exe(package: str, name: str) -> str:
     return str(INSTALL / package / "lib" / package / name)
 
 
-class TickListener:
-    """Records the ticks of every message on some topics of a run (own context, spinning thread)."""
+class TickListener(BackgroundNode):
+    """Records the ticks of every message on some topics of a run."""
 
     TYPES = {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
 
@@ -43,27 +42,10 @@ class TickListener:
         import quadpend_msgs.msg as msgs
 
         self.ticks: dict[str, list[int]] = {t: [] for t in topics}
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, **({} if domain is None else {"domain_id": domain}))
-        self.node = rclpy.create_node("fault_test_listener", context=self.context)
+        super().__init__("fault_test_listener", domain)
         for topic in topics:
             self.node.create_subscription(getattr(msgs, self.TYPES[topic]), topic,
                                           lambda m, t=topic: self.ticks[t].append(int(m.tick)), STREAM_QOS)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context went down under the spinning thread
-            pass
-
-    def close(self) -> None:
-        rclpy.shutdown(context=self.context)
-        self.thread.join(timeout=5)
 
 
 def _bag_ticks(bag) -> dict[str, list[int]]:

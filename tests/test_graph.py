@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import subprocess
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import REPO_ROOT
-from rosutil import wait_for
+from rosutil import BackgroundNode, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -20,8 +19,8 @@ from quadpend_sim import config  # noqa: E402
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
-class StateListener:
-    """Collects every `state` message of a run in this process (own context and spinning thread)."""
+class StateListener(BackgroundNode):
+    """Collects every `state` message of a run in this process."""
 
     def __init__(self) -> None:
         from quadpend_msgs.msg import VehicleState
@@ -29,26 +28,9 @@ class StateListener:
         from quadpend_sim.ros_adapters import msg_to_state
 
         self.states: dict[int, np.ndarray] = {}
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("graph_test_listener", context=self.context)
+        super().__init__("graph_test_listener")
         self.node.create_subscription(
             VehicleState, "state", lambda m: self.states.__setitem__(m.tick, msg_to_state(m)), STREAM_QOS)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context went down under the spinning thread
-            pass
-
-    def close(self) -> None:
-        rclpy.shutdown(context=self.context)
-        self.thread.join(timeout=5)
 
 
 @pytest.mark.parametrize("outer", ["pd", "mpc"])
@@ -142,35 +124,21 @@ def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_se
     recorded = read_run(bag).setpoint
 
     received: dict[int, tuple] = {}
-    context = rclpy.Context()
-    rclpy.init(context=context)
+    listener = BackgroundNode("replay_listener")
     try:
-        node = rclpy.create_node("replay_listener", context=context)
-        node.create_subscription(AttitudeSetpoint, "attitude_setpoint", lambda m: received.__setitem__(
+        listener.node.create_subscription(AttitudeSetpoint, "attitude_setpoint", lambda m: received.__setitem__(
             m.tick, (m.thrust_n, m.roll_rad, m.pitch_rad)), STREAM_QOS)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        spinner = threading.Thread(target=lambda: _spin(executor, context), daemon=True)
-        spinner.start()
         mpc = REPO_ROOT / "ros2_ws" / "install" / "quadpend_control" / "lib" / "quadpend_control" / "mpc_node"
         with running([str(mpc), "--ros-args", "-p", "use_sim_time:=true"], ros_env):
             counts = replay(bag, rate=2.0, topics=["measurement", "reference_horizon"], wait_for_subscribers=1,
-                            wait_timeout_s=30.0, context=context)
+                            wait_timeout_s=30.0, context=listener.context)
             assert counts["/measurement"] == 301
             wait_for(lambda: len(received) == 301, 20.0, what="301 setpoints from the fresh mpc_node")
     finally:
-        rclpy.shutdown(context=context)
+        listener.close()
     replayed = np.array([received[int(k)] for k in recorded.tick])
     original = np.column_stack([recorded.thrust_n, recorded.roll_rad, recorded.pitch_rad])
     assert np.abs(replayed - original).max() <= 1e-12
-
-
-def _spin(executor, context) -> None:
-    try:
-        while context.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except Exception:  # the context went down under the spinning thread
-        pass
 
 
 def _processes_mentioning(text: str) -> list[int]:
