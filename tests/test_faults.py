@@ -468,3 +468,58 @@ def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain
         assert counts["state"] == counts["measurement"] == 201, (i, counts)
         log = (tmp_path / f"logs{i}" / "sim_node.log").read_text()
         assert "201 states published, 0 rejected commands" in log and "0 missed ticks" in log, log
+
+
+def test_a_full_disk_stops_the_recorder_with_one_line_and_keeps_what_was_flushed(tmp_path, ros_env):
+    """A file-size limit (RLIMIT_FSIZE, the per-process form of a full disk) on the recorder: it stops with
+    one line naming the bag and the error, exit status 2, and the bag stays readable up to its last chunk."""
+    import resource
+
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.bagtools import check_bag
+    from quadpend_sim.qos import STREAM_QOS
+
+    limit_bytes = 3_000_000  # the 1 MiB chunks of about 2 s of states fit, the rest does not
+
+    def limit_file_size() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    bag = tmp_path / "bag"
+    cmd = [_exe("quadpend_sim", "recorder_node"), "--ros-args", "-p", f"output_dir:={bag}",
+           "-p", "topics:=[state]", "-p", "flush_period_s:=0.2"]
+    publisher_node = BackgroundNode("full_disk_publisher")
+    try:
+        publisher = publisher_node.node.create_publisher(VehicleState, "state", STREAM_QOS)
+        with running(cmd, ros_env, preexec_fn=limit_file_size) as proc:
+            wait_for(lambda: publisher.get_subscription_count() > 0, 30.0, what="the recorder to subscribe")
+            msg = VehicleState()
+            msg.header.frame_id = "x" * 200  # larger messages fill the limit sooner
+            tick = 0
+            while proc.poll() is None and tick < 200_000:
+                msg.tick = tick
+                publisher.publish(msg)
+                tick += 1
+            proc.wait(timeout=30)
+            stderr = proc.stderr.read()
+    finally:
+        publisher_node.close()
+    assert proc.returncode == 2, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("recorder_node:")]
+    assert len(errors) == 1 and f"cannot write {bag}" in errors[0] and "File too large" in errors[0], stderr
+    assert "Traceback" not in stderr
+    report = check_bag(bag)
+    assert not report.closed_cleanly
+    assert report.counts["/state"] > 0
+
+
+def test_an_unwritable_bag_directory_stops_the_run_with_one_line_before_tick_0(tmp_path, ros_env):
+    """--record into a place nobody can write (the tests run as root, so chmod cannot forbid it; /proc can)."""
+    result = subprocess.run(["quadpend", "run", "--outer", "pd", "--record", "/proc/quadpend_bag",
+                             "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert lines == ["quadpend run: recorder_node exited with status 1 before it was ready: recorder_node: "
+                     "/proc/quadpend_bag: cannot create the bag: [Errno 2] No such file or directory: "
+                     "'/proc/quadpend_bag'"], result.stderr
+    assert not list((tmp_path / "logs").glob("sim_node.log")), "no simulation may start without its recorder"

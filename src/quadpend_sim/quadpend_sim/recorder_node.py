@@ -170,6 +170,7 @@ class RecorderNode(Node):
             start_time_ns=clock.now().nanoseconds,
         )
         self.finished = False
+        self.write_error: str | None = None  # set when the disk refuses a write; main() then stops
         self._recorded: dict[str, object] = {}
         try:
             for spec in specs:
@@ -179,7 +180,7 @@ class RecorderNode(Node):
             raise
         self.ready_pub = self.create_publisher(Bool, TOPIC_READY, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticArray, TOPIC_STATUS, VIS_QOS)
-        self.create_timer(self.settings.flush_period_s, self.writer.flush)
+        self.create_timer(self.settings.flush_period_s, self._flush)
         self.create_timer(self.settings.status_period_s, self.publish_status)
         self.ready_pub.publish(Bool(data=True))
         if self.settings.ready_file:
@@ -209,7 +210,12 @@ class RecorderNode(Node):
         write = self.writer.write
 
         def on_message(data: bytes) -> None:
-            write(connection, clock.now().nanoseconds, data)
+            if self.write_error is not None:
+                return
+            try:
+                write(connection, clock.now().nanoseconds, data)
+            except OSError as error:
+                self._failed(error)
 
         self._recorded[topic] = self.create_subscription(
             message_class(spec.msgtype),
@@ -218,6 +224,18 @@ class RecorderNode(Node):
             subscription_qos(profile, self.settings.queue_depth),
             raw=True,
         )
+
+    def _flush(self) -> None:
+        if self.write_error is None:
+            try:
+                self.writer.flush()
+            except OSError as error:
+                self._failed(error)
+
+    def _failed(self, error: OSError) -> None:
+        """A full disk or a file-size limit: stop recording; what was flushed before stays readable."""
+        self.write_error = (f"cannot write {self.bag_path}: {error.strerror or error} "
+                            f"({sum(self.counts.values())} messages recorded before)")
 
     @property
     def counts(self) -> dict[str, int]:
@@ -259,7 +277,13 @@ class RecorderNode(Node):
             self.destroy_subscription(subscription)
         self.finished = True
         counts = self.counts
-        self.writer.close()
+        try:
+            self.writer.close()
+        except OSError as error:
+            if self.write_error is None:
+                self._failed(error)
+            self.get_logger().error(f"{self.write_error}; the bag is not closed cleanly")
+            return counts
         summary = ", ".join(f"{topic} {count}" for topic, count in counts.items())
         self.get_logger().info(f"closed {self.bag_path}: {sum(counts.values())} messages ({summary})")
         if self.context.ok():
@@ -296,14 +320,17 @@ def main(args=None) -> int:
         executor = _executor()
         executor.add_node(node)
         try:
-            while not stop.is_set():
+            while not stop.is_set() and node.write_error is None:
                 executor.spin_once(timeout_sec=0.1)
         except ExternalShutdownException:
             pass
         finally:
-            node.finish(executor if node.context.ok() else None)
+            node.finish(executor if node.context.ok() and node.write_error is None else None)
             executor.remove_node(node)
             node.destroy_node()
+    if node.write_error is not None:
+        print(f"recorder_node: {node.write_error}", file=sys.stderr)
+        return 2
     return 0
 
 
