@@ -14,6 +14,17 @@ def _describe(text: str):
     return field(metadata={"description": text})
 
 
+def _require_positive(label: str, value) -> None:
+    """ConfigError naming ``label`` unless ``value`` is a finite number > 0 (bools are not numbers here)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{label} must be a finite number > 0, got {value!r}")
+
+
+def _require_clock_mode(value) -> None:
+    if value not in CLOCK_MODES:
+        raise ConfigError(f"clock_mode must be one of {', '.join(map(repr, CLOCK_MODES))}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class SimNodeSettings:
     """How sim_node runs the plant."""
@@ -30,11 +41,8 @@ class SimNodeSettings:
 
     def __post_init__(self) -> None:
         for name in ("tick_s", "duration_s", "lockstep_timeout_s", "start_timeout_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-        if self.clock_mode not in CLOCK_MODES:
-            raise ConfigError(f"clock_mode must be one of {', '.join(map(repr, CLOCK_MODES))}, got {self.clock_mode!r}")
+            _require_positive(name, getattr(self, name))
+        _require_clock_mode(self.clock_mode)
         state = tuple(self.initial_state)
         if len(state) != 16 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in state):
             raise ConfigError(f"initial_state must be 16 finite numbers, got {list(state)!r}")
@@ -61,9 +69,7 @@ class HorizonSettings:
     def __post_init__(self) -> None:
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
             raise ConfigError(f"horizon.steps must be an integer >= 1, got {self.steps!r}")
-        if isinstance(self.dt_s, bool) or not isinstance(self.dt_s, (int, float)) or not math.isfinite(self.dt_s) \
-                or self.dt_s <= 0:
-            raise ConfigError(f"horizon.dt_s must be a finite number > 0, got {self.dt_s!r}")
+        _require_positive("horizon.dt_s", self.dt_s)
 
 
 @dataclass(frozen=True)
@@ -74,9 +80,7 @@ class TrajectoryNodeSettings:
     planned_path_points: int = _describe("number of poses in the published planned path (count)")
 
     def __post_init__(self) -> None:
-        if isinstance(self.tick_s, bool) or not isinstance(self.tick_s, (int, float)) or not math.isfinite(self.tick_s) \
-                or self.tick_s <= 0:
-            raise ConfigError(f"tick_s must be a finite number > 0, got {self.tick_s!r}")
+        _require_positive("tick_s", self.tick_s)
         if isinstance(self.planned_path_points, bool) or not isinstance(self.planned_path_points, int) \
                 or self.planned_path_points < 2:
             raise ConfigError(f"planned_path_points must be an integer >= 2, got {self.planned_path_points!r}")
@@ -90,8 +94,5 @@ class RunModeSettings:
     clock_mode: str = _describe("'realtime' (use the latest inputs) or 'lockstep' (match inputs by tick)")
 
     def __post_init__(self) -> None:
-        if isinstance(self.tick_s, bool) or not isinstance(self.tick_s, (int, float)) or not math.isfinite(self.tick_s) \
-                or self.tick_s <= 0:
-            raise ConfigError(f"tick_s must be a finite number > 0, got {self.tick_s!r}")
-        if self.clock_mode not in CLOCK_MODES:
-            raise ConfigError(f"clock_mode must be one of {', '.join(map(repr, CLOCK_MODES))}, got {self.clock_mode!r}")
+        _require_positive("tick_s", self.tick_s)
+        _require_clock_mode(self.clock_mode)
