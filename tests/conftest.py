@@ -20,8 +20,16 @@ _domain_counter = itertools.count()
 
 
 def allocate_domain_id() -> int:
-    """A domain id in 1..100 that differs between tests of this run and, likely, between runs."""
-    return 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
+    """A domain id that differs between tests of this run and, likely, between runs.
+
+    Drawn from 1..100, or from ``QUADPEND_TEST_DOMAINS=LO-HI`` (inclusive, within 0..232) so that test
+    sessions running side by side on one machine can be given disjoint ranges.
+    """
+    low, high = 1, 100
+    spec = os.environ.get("QUADPEND_TEST_DOMAINS")
+    if spec:
+        low, high = (int(part) for part in spec.split("-"))
+    return low + (os.getpid() * 7 + next(_domain_counter)) % (high - low + 1)
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Recording, checking, replaying and analysing bags (quadpend_sim.bag_writer, recorder_node, bagtools,
+"""Recording, checking, replaying and analysing bags (quadpend_sim.bag.writer, recorder_node, bagtools,
 analysis, replay, bag_cli).
 
 Round trips are checked by two independent readers: rosbags' AnyReader and the ``mcap`` package with the
@@ -26,8 +26,8 @@ rclpy = pytest.importorskip("rclpy")
 
 from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
-from quadpend_sim.analysis import analyze  # noqa: E402
-from quadpend_sim.bag_writer import (  # noqa: E402
+from quadpend_sim.bag.analysis import analyze  # noqa: E402
+from quadpend_sim.bag.writer import (  # noqa: E402
     CUSTOM_DATA_RUN_INFO,
     OFFERED_QOS,
     RUN_INFO_TOPIC,
@@ -36,16 +36,17 @@ from quadpend_sim.bag_writer import (  # noqa: E402
     make_typestore,
     select_topics,
 )
-from quadpend_sim.bagtools import check_bag, read_raw, read_run  # noqa: E402
+from quadpend_sim.bag.reader import check_bag, read_raw, read_run  # noqa: E402
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError  # noqa: E402
-from quadpend_sim.trajectory import ParabolaTrajectory, TrajectorySettings  # noqa: E402
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
-from quadpend_sim import bag_cli, config  # noqa: E402
+from quadpend_sim.bag import cli as bag_cli  # noqa: E402
+from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
 RECORDER = REPO_ROOT / "ros2_ws" / "install" / "quadpend_sim" / "lib" / "quadpend_sim" / "recorder_node"
@@ -115,7 +116,7 @@ def state_fields(msg) -> tuple:
 
 
 def recorder_node(context, bag: Path, **params):
-    from quadpend_sim.recorder_node import RecorderNode
+    from quadpend_sim.nodes.recorder_node import RecorderNode
 
     overrides = [Parameter("output_dir", value=str(bag))]
     overrides += [Parameter(name, value=value) for name, value in params.items()]
@@ -152,9 +153,9 @@ def partial_count(bag: Path, topic: str) -> int:
 
 
 def test_offered_qos_mirrors_the_qos_module_and_the_topic_table_covers_the_graph():
-    from quadpend_sim.recorder_node import PROFILES, message_class, qos_spec
+    from quadpend_sim.nodes.recorder_node import PROFILES, message_class, qos_spec
 
-    from quadpend_sim import ros_adapters as ra
+    from quadpend_sim.ros import adapters as ra
 
     for name, profile in PROFILES.items():
         assert qos_spec(profile) == OFFERED_QOS[name], name
@@ -233,7 +234,7 @@ def test_flush_makes_everything_written_so_far_readable_without_closing(tmp_path
 
 def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, context, executor):
     from nav_msgs.msg import Path as PathMsg
-    from quadpend_sim.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS
+    from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS
     from rosgraph_msgs.msg import Clock
 
     from quadpend_msgs.msg import MpcDiagnostics, TrajectoryReference, VehicleState
@@ -369,8 +370,8 @@ def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, conte
 
 
 def test_a_namespaced_run_is_recorded_under_its_namespace(tmp_path, context, executor):
-    from quadpend_sim.qos import STREAM_QOS
-    from quadpend_sim.recorder_node import RecorderNode
+    from quadpend_sim.ros.qos import STREAM_QOS
+    from quadpend_sim.nodes.recorder_node import RecorderNode
 
     from quadpend_msgs.msg import TrajectoryReference, VehicleState
 
@@ -411,7 +412,7 @@ def test_a_namespaced_run_is_recorded_under_its_namespace(tmp_path, context, exe
 
 
 def test_recorder_settings_come_from_paper_yaml_and_reject_bad_values(tmp_path, context):
-    from quadpend_sim.recorder_node import RecorderSettings
+    from quadpend_sim.nodes.recorder_node import RecorderSettings
 
     params = config.node_parameters(config.load_layers([PAPER_CONFIG]), "recorder_node")
     settings = config.build(RecorderSettings, params)
@@ -433,7 +434,7 @@ def test_recorder_settings_come_from_paper_yaml_and_reject_bad_values(tmp_path, 
 
 def publish_states(context, executor, count: int, references: bool = False):
     """A test node that publishes ``count`` states (and references), each acknowledged by the recorder."""
-    from quadpend_sim.qos import STREAM_QOS
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     from quadpend_msgs.msg import TrajectoryReference, VehicleState
 
@@ -466,7 +467,7 @@ def publish_states(context, executor, count: int, references: bool = False):
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, context, executor, signum):
-    from quadpend_sim.qos import LATCHED_QOS
+    from quadpend_sim.ros.qos import LATCHED_QOS
     from std_msgs.msg import Bool
 
     bag, ready = tmp_path / "bag", tmp_path / "recorder.ready"
@@ -935,8 +936,8 @@ def test_analysis_falls_back_to_paper_yaml_when_the_bag_has_no_usable_config(tmp
 @pytest.mark.parametrize("with_clock", [True, False])
 def test_replay_republishes_the_recorded_messages_with_clock(tmp_path, context, executor, with_clock):
     from nav_msgs.msg import Path as PathMsg
-    from quadpend_sim.qos import LATCHED_QOS
-    from quadpend_sim.replay import replay
+    from quadpend_sim.ros.qos import LATCHED_QOS
+    from quadpend_sim.bag.replay import replay
     from rclpy.qos import QoSProfile
     from rosgraph_msgs.msg import Clock
 

@@ -1,4 +1,4 @@
-"""Tests of quadpend_sim.config: the rcl-compatible params-YAML loader, overlays, overrides, building."""
+"""Tests of quadpend_sim.settings.config: the rcl-compatible params-YAML loader, overlays, overrides, building."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from quadpend_sim.config import (
+from quadpend_sim.settings.config import (
     SHARED,
     ParameterDescription,
     apply_overrides,
@@ -24,10 +24,10 @@ from quadpend_sim.config import (
     node_parameters,
 )
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.params import VehicleParams
-from quadpend_sim.trajectory import TrajectorySettings
+from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.reference.trajectory import TrajectorySettings
 
-from quadpend_sim import config as config_module
+from quadpend_sim.settings import config as config_module
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER = REPO_ROOT / "config" / "paper.yaml"
@@ -123,8 +123,9 @@ def _fake_install(prefix: Path) -> Path:
     site = prefix / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
     package = site / "quadpend_sim"
     package.mkdir(parents=True)
-    source = Path(config_module.__file__).parent
-    for name in ("__init__.py", "errors.py", "config.py"):
+    source = Path(config_module.__file__).parents[1]
+    (package / "settings").mkdir()
+    for name in ("__init__.py", "errors.py", "settings/__init__.py", "settings/config.py"):
         shutil.copy(source / name, package / name)
     share = prefix / "share" / "quadpend_sim" / "config"
     share.mkdir(parents=True)
@@ -134,7 +135,7 @@ def _fake_install(prefix: Path) -> Path:
 
 def test_default_config_path_in_an_install_prefix_without_ament_index(tmp_path):
     site = _fake_install(tmp_path / "install")
-    code = "from quadpend_sim.config import default_config_path; print(default_config_path())"
+    code = "from quadpend_sim.settings.config import default_config_path; print(default_config_path())"
     found = _run_isolated(code, site, {})
     expected = tmp_path / "install" / "share" / "quadpend_sim" / "config" / "paper.yaml"
     assert Path(found) == expected.resolve()
@@ -164,12 +165,12 @@ def test_default_config_path_through_the_ament_index(tmp_path):
                     return os.path.join(prefix, "share", name)
             raise PackageNotFoundError(name)
         """))
-    code = "from quadpend_sim.config import default_config_path; print(default_config_path())"
+    code = "from quadpend_sim.settings.config import default_config_path; print(default_config_path())"
     pythonpath = Path(f"{site}{os.pathsep}{stub}")
     found = _run_isolated(code, pythonpath, {"AMENT_PREFIX_PATH": str(other)})
     assert Path(found) == (other / "share" / "quadpend_sim" / "config" / "paper.yaml").resolve()
     # not registered anywhere and no share file: a one-line ConfigError naming where it looked
-    code_missing = ("from quadpend_sim.config import default_config_path\n"
+    code_missing = ("from quadpend_sim.settings.config import default_config_path\n"
                     "try:\n    default_config_path()\nexcept Exception as e:\n    print(type(e).__name__, e)")
     out = _run_isolated(code_missing, pythonpath, {"AMENT_PREFIX_PATH": str(tmp_path / "nowhere")})
     assert out.startswith("ConfigError config/paper.yaml not found") and "\n" not in out

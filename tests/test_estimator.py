@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import yaml
 from conftest import PAPER_CONFIG
-from quadpend_control.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
-from quadpend_control.linearize import discretize_zoh, linearize_hover
-from quadpend_sim.dynamics import StateIndex
+from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
+from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.params import VehicleParams
+from quadpend_sim.settings.params import VehicleParams
 
 DT_MPC_S = 0.1
 

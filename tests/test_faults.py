@@ -20,7 +20,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from quadpend_sim.errors import DivergenceError  # noqa: E402
 
-from quadpend_sim import config  # noqa: E402
+from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
 INSTALL = REPO_ROOT / "ros2_ws" / "install"
@@ -37,7 +37,7 @@ class TickListener(BackgroundNode):
     TYPES = {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
 
     def __init__(self, topics=("state", "attitude_setpoint", "control_inputs"), domain: int | None = None) -> None:
-        from quadpend_sim.qos import STREAM_QOS
+        from quadpend_sim.ros.qos import STREAM_QOS
 
         import quadpend_msgs.msg as msgs
 
@@ -50,7 +50,7 @@ class TickListener(BackgroundNode):
 
 def _bag_ticks(bag) -> dict[str, list[int]]:
     """Ticks of the state / attitude_setpoint / control_inputs messages in a bag (works on unclosed bags)."""
-    from quadpend_sim.bagtools import read_raw
+    from quadpend_sim.bag.reader import read_raw
     from rclpy.serialization import deserialize_message
 
     import quadpend_msgs.msg as msgs
@@ -65,7 +65,7 @@ def _bag_ticks(bag) -> dict[str, list[int]]:
 
 
 def _graph(tmp_path, outer="mpc", overrides=(), record=True):
-    from quadpend_control.launcher import GraphRun
+    from quadpend_control.runner.launcher import GraphRun
 
     layers = config.load_config(overrides=list(overrides))
     return GraphRun(outer, layers, record_dir=tmp_path / "bag" if record else None, run_dir=tmp_path / "logs",
@@ -153,9 +153,9 @@ def _check_rejections(node, cases) -> int:
 
 
 def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_context):
-    from quadpend_control.mpc_node import MpcNode
-    from quadpend_control.pd_attitude_node import PdAttitudeNode
-    from quadpend_sim.sim_node import SimNode
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+    from quadpend_sim.nodes.sim_node import SimNode
     from rclpy.parameter import Parameter
 
     sim, mpc, inner = SimNode(), MpcNode(), PdAttitudeNode()
@@ -179,7 +179,7 @@ def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_contex
     ("mpc_node.kalman_nis_limit=nan", "kalman_nis_limit must be a finite number > 0, got nan"),
 ])
 def test_graph_only_guards_are_validated_before_any_node_starts(override, message, tmp_path):
-    from quadpend_control.launcher import GraphRun
+    from quadpend_control.runner.launcher import GraphRun
     from quadpend_sim.errors import ConfigError
 
     with pytest.raises(ConfigError) as error:
@@ -191,7 +191,7 @@ def test_graph_only_guards_are_validated_before_any_node_starts(override, messag
 # --- messages: stale commands, silent outer loop, bad inputs -----------------------------------------------
 
 def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env):
-    from quadpend_sim.qos import STREAM_QOS
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     from quadpend_msgs.msg import ControlInputs, VehicleState
 
@@ -226,7 +226,7 @@ def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env
 
 
 def _state_msg(tick: int, z: float = 1.0, nan: bool = False):
-    from quadpend_sim import ros_adapters as ra
+    from quadpend_sim.ros import adapters as ra
 
     state = np.zeros(16)
     state[2] = math.nan if nan else z
@@ -239,7 +239,7 @@ def _state_msg(tick: int, z: float = 1.0, nan: bool = False):
 
 def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_env):
     from diagnostic_msgs.msg import DiagnosticArray
-    from quadpend_sim.qos import STREAM_QOS, VIS_QOS
+    from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 
     from quadpend_msgs.msg import ControlInputs, VehicleState
 
@@ -280,7 +280,7 @@ def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_en
 
 
 def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
-    from quadpend_control.watchdog import EstimatorGuard, EstimatorGuardSettings
+    from quadpend_control.controllers.watchdog import EstimatorGuard, EstimatorGuardSettings
     from quadpend_sim.errors import ConfigError
 
     guard = EstimatorGuard(EstimatorGuardSettings(kalman_nis_limit=100.0, kalman_nis_solves=3))
@@ -292,8 +292,8 @@ def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
 
 
 def test_thrust_pinned_and_position_error_end_the_run():
-    from quadpend_sim.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
-    from quadpend_sim.simulation import DivergenceLimits, SimulationCore
+    from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+    from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
     layers = config.load_config()
     params = config.node_parameters(layers, "sim_node")
@@ -322,7 +322,7 @@ def test_thrust_pinned_and_position_error_end_the_run():
 @pytest.mark.parametrize("override, what", [("sim_node.divergence.max_pendulum_angle_rad=0.02", "theta"),
                                             ("sim_node.divergence.max_position_error_m=0.01", "position error")])
 def test_divergence_ends_the_run_with_status_3_after_the_bag_is_complete(override, what, ros_env, tmp_path):
-    from quadpend_sim.bagtools import check_bag
+    from quadpend_sim.bag.reader import check_bag
 
     listener = TickListener()
     try:
@@ -343,7 +343,7 @@ def test_divergence_ends_the_run_with_status_3_after_the_bag_is_complete(overrid
 @pytest.mark.slow
 @pytest.mark.parametrize("victim", ["mpc_node", "recorder_node"])
 def test_sigkill_of_a_node_mid_flight_stops_the_run_and_keeps_the_bag(victim, ros_env, tmp_path):
-    from quadpend_sim.bagtools import check_bag
+    from quadpend_sim.bag.reader import check_bag
 
     listener = TickListener()
     try:
@@ -393,7 +393,7 @@ def _processes_using(path) -> list[str]:
 @pytest.mark.slow
 def test_sigint_of_the_whole_run_stops_every_node_and_closes_the_bag(ros_env, tmp_path):
     """Ctrl-C on `quadpend run` (SIGINT to its process group) mid-flight."""
-    from quadpend_sim.bagtools import check_bag
+    from quadpend_sim.bag.reader import check_bag
 
     listener = TickListener()
     try:
@@ -439,7 +439,7 @@ def test_a_node_that_fails_to_start_stops_the_run_with_its_reason(ros_env, tmp_p
 @pytest.mark.slow
 def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain, tmp_path):
     """Two recorded 2 s runs at once; a listener on each domain sees its own run's 201 states, once each."""
-    from quadpend_sim.bagtools import check_bag
+    from quadpend_sim.bag.reader import check_bag
 
     domains = (ros_domain, ros_domain + 100)
     listeners = [TickListener(("state",), domain) for domain in domains]
@@ -476,8 +476,8 @@ def test_a_full_disk_stops_the_recorder_with_one_line_and_keeps_what_was_flushed
     import resource
 
     from quadpend_msgs.msg import VehicleState
-    from quadpend_sim.bagtools import check_bag
-    from quadpend_sim.qos import STREAM_QOS
+    from quadpend_sim.bag.reader import check_bag
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     limit_bytes = 3_000_000  # the 1 MiB chunks of about 2 s of states fit, the rest does not
 

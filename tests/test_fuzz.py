@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 
-from quadpend_sim import config  # noqa: E402
+from quadpend_sim.settings import config  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture],
                 derandomize=True, database=None)
@@ -37,8 +37,8 @@ values = st.one_of(
 
 
 def _schemas():
-    from quadpend_control import mpc_node, pd_attitude_node, pd_position_node
-    from quadpend_sim import sim_node, trajectory_node
+    from quadpend_control.nodes import mpc_node, pd_attitude_node, pd_position_node
+    from quadpend_sim.nodes import sim_node, trajectory_node
 
     return {"sim_node": sim_node.SCHEMA, "mpc_node": mpc_node.SCHEMA, "pd_attitude_node": pd_attitude_node.SCHEMA,
             "pd_position_node": pd_position_node.SCHEMA, "trajectory_node": trajectory_node.SCHEMA}
@@ -86,7 +86,7 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
 def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, key, value, tmp_path):
     """`quadpend run --config FILE` resolution (everything before a node starts) on random overlays."""
     import yaml
-    from quadpend_control.launcher import resolve
+    from quadpend_control.runner.launcher import resolve
 
     nested: dict = {}
     target = nested
@@ -131,8 +131,8 @@ def nodes():
     context = rclpy.Context()
     rclpy.init(context=context, args=["--ros-args", "-p", "clock_mode:=realtime"],
                domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")) % 100 + 101)
-    from quadpend_control.pd_attitude_node import PdAttitudeNode
-    from quadpend_sim.sim_node import SimNode
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+    from quadpend_sim.nodes.sim_node import SimNode
 
     original = rclpy.node.Node.__init__
 
@@ -181,7 +181,7 @@ def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, 
                       max_size=16))
 def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, fields, has_z, state):
     from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
-    from quadpend_sim import ros_adapters as ra
+    from quadpend_sim.ros import adapters as ra
 
     inner = nodes["inner"]
     sent: list[ControlInputs] = []
@@ -208,7 +208,7 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
 @given(points=st.lists(st.lists(floats, min_size=6, max_size=6), min_size=0, max_size=12))
 def test_random_reference_horizons_are_parsed_or_rejected(points):
     from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint
-    from quadpend_sim import ros_adapters as ra
+    from quadpend_sim.ros import adapters as ra
 
     msg = ReferenceHorizon(points=[ra.trajectory_point(0.0, p[0:3], p[3:6], (0.0, 0.0, 0.0)) for p in points]
                            or [TrajectoryPoint()])

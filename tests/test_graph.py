@@ -12,9 +12,9 @@ from rosutil import BackgroundNode, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
-from quadpend_control import headless  # noqa: E402
-from quadpend_control.launcher import GraphRun  # noqa: E402
-from quadpend_sim import config  # noqa: E402
+from quadpend_control.runner import headless  # noqa: E402
+from quadpend_control.runner.launcher import GraphRun  # noqa: E402
+from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -24,8 +24,8 @@ class StateListener(BackgroundNode):
 
     def __init__(self) -> None:
         from quadpend_msgs.msg import VehicleState
-        from quadpend_sim.qos import STREAM_QOS
-        from quadpend_sim.ros_adapters import msg_to_state
+        from quadpend_sim.ros.qos import STREAM_QOS
+        from quadpend_sim.ros.adapters import msg_to_state
 
         self.states: dict[int, np.ndarray] = {}
         super().__init__("graph_test_listener")
@@ -87,7 +87,7 @@ def test_launch_file_exists_for_full_installs():
 def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_env, tmp_path):
     """32 s MPC-PD run with --record: per-topic bag counts equal what the nodes published, and the
     metrics read back from the bag equal the headless run's."""
-    from quadpend_sim.bagtools import check_bag, read_run
+    from quadpend_sim.bag.reader import check_bag, read_run
 
     bag = tmp_path / "bag"
     result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(tmp_path / "logs")],
@@ -111,9 +111,9 @@ def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_se
     """Open-loop re-evaluation: a new mpc_node fed the bag's measurement and reference_horizon computes
     exactly the setpoints the recorded run applied."""
     from quadpend_msgs.msg import AttitudeSetpoint
-    from quadpend_sim.bagtools import read_run
-    from quadpend_sim.qos import STREAM_QOS
-    from quadpend_sim.replay import replay
+    from quadpend_sim.bag.reader import read_run
+    from quadpend_sim.ros.qos import STREAM_QOS
+    from quadpend_sim.bag.replay import replay
     from rosutil import running
 
     bag = tmp_path / "bag"

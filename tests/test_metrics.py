@@ -18,7 +18,7 @@ from quadpend_sim.metrics import (
     format_metrics_table,
     swing_ratio,
 )
-from quadpend_sim.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
 A, B = 2.0, -0.066
 APEX_X = A / (2 * abs(B))

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG_DIR, PAPER_CONFIG
-from quadpend_control.linearize import discretize_zoh, hover_input, linearize_hover
-from quadpend_control.mpc import LinearMPC, MPCSettings
-from quadpend_control.outer_loop import MPCOuterLoop
-from quadpend_control.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_sim.dynamics import StateIndex
+from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
+from quadpend_control.controllers.mpc import LinearMPC, MPCSettings
+from quadpend_control.controllers.outer_loop import MPCOuterLoop
+from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
+from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.params import PlantSettings, VehicleParams
-from quadpend_sim.plant import Plant
-from quadpend_sim.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.physics.plant import Plant
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
 TICK_S = 0.01
 DT_MPC_S = 0.1

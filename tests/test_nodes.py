@@ -54,7 +54,7 @@ def test_trajectory_service_samples_the_parabola_and_rejects_nan(ros_env, contex
 
 def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     from quadpend_msgs.msg import ControlInputs, VehicleState
-    from quadpend_sim.qos import STREAM_QOS
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     node = rclpy.create_node("sim_test", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import yaml
 from conftest import PAPER_CONFIG
-from quadpend_control.outer_loop import PDOuterLoop
-from quadpend_control.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_control.pd_position import PositionPD, PositionPDSettings
-from quadpend_control.setpoint import AttitudeSetpoint
-from quadpend_sim.dynamics import StateIndex, thrust_direction
+from quadpend_control.controllers.outer_loop import PDOuterLoop
+from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
+from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
+from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.params import PlantSettings, VehicleParams
-from quadpend_sim.plant import Plant
+from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.physics.plant import Plant
 
 TICK_S = 0.01
 

@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from quadpend_sim.dynamics import StateIndex as S
-from quadpend_sim.integrators import euler_step, rk4_step
-from quadpend_sim.params import PlantSettings, VehicleParams
-from quadpend_sim.plant import Plant
+from quadpend_sim.physics.dynamics import StateIndex as S
+from quadpend_sim.physics.integrators import euler_step, rk4_step
+from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.physics.plant import Plant
 
-from quadpend_sim import dynamics as dyn
+from quadpend_sim.physics import dynamics as dyn
 
 PAPER_YAML = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
 

@@ -9,20 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from quadpend_sim.dynamics import StateIndex as S
+from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.errors import ConfigError, DivergenceError, InputError
-from quadpend_sim.integrators import rk4_step
-from quadpend_sim.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
-from quadpend_sim.plant import Plant, WindModel
-from quadpend_sim.rotors import (
+from quadpend_sim.physics.integrators import rk4_step
+from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.physics.plant import Plant, WindModel
+from quadpend_sim.physics.rotors import (
     RotorAllocator,
     inputs_from_rotor_speeds_sq,
     rotor_map_matrix,
     rotor_speeds_sq_from_inputs,
 )
-from quadpend_sim.sensors import MeasurementModel
+from quadpend_sim.physics.sensors import MeasurementModel
 
-from quadpend_sim import dynamics as dyn
+from quadpend_sim.physics import dynamics as dyn
 
 PAPER_YAML = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
 

@@ -1,4 +1,4 @@
-"""Tests of quadpend_sim.trajectory against analytic values, finite differences and brute force."""
+"""Tests of quadpend_sim.reference.trajectory against analytic values, finite differences and brute force."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.trajectory import TIME_LAWS, ParabolaTrajectory, TrajectorySettings, parabola_distance
+from quadpend_sim.reference.trajectory import TIME_LAWS, ParabolaTrajectory, TrajectorySettings, parabola_distance
 from scipy.optimize import minimize_scalar
 
 A, B = 2.0, -0.066

@@ -21,9 +21,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "pd_attitude_node = quadpend_control.pd_attitude_node:main",
-            "mpc_node = quadpend_control.mpc_node:main",
-            "pd_position_node = quadpend_control.pd_position_node:main",
+            "pd_attitude_node = quadpend_control.nodes.pd_attitude_node:main",
+            "mpc_node = quadpend_control.nodes.mpc_node:main",
+            "pd_position_node = quadpend_control.nodes.pd_position_node:main",
             "quadpend = quadpend_control.cli:main",
         ],
     },

@@ -23,9 +23,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "sim_node = quadpend_sim.sim_node:main",
-            "trajectory_node = quadpend_sim.trajectory_node:main",
-            "recorder_node = quadpend_sim.recorder_node:main",
+            "sim_node = quadpend_sim.nodes.sim_node:main",
+            "trajectory_node = quadpend_sim.nodes.trajectory_node:main",
+            "recorder_node = quadpend_sim.nodes.recorder_node:main",
         ],
     },
 )

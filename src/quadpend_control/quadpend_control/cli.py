@@ -11,10 +11,10 @@ import json
 import sys
 from pathlib import Path
 
-from quadpend_sim import config
+from quadpend_sim.settings import config
 from quadpend_sim.errors import QuadpendError
 
-from quadpend_control import headless
+from quadpend_control.runner import headless
 
 
 def _config_args(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def _layers(args) -> config.Layers:
 
 def run_command(argv: list[str]) -> int:
     """quadpend run: the node graph, one process per node."""
-    from quadpend_control.launcher import run_graph
+    from quadpend_control.runner.launcher import run_graph
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
@@ -84,7 +84,7 @@ def headless_command(argv: list[str]) -> int:
 
 
 def _bag_cli():
-    from quadpend_sim import bag_cli
+    from quadpend_sim.bag import cli as bag_cli
 
     return bag_cli
 
@@ -96,6 +96,20 @@ def bag_command(argv: list[str]) -> int:
     return _bag_cli().bag_check_command(argv[1:])
 
 
+def _bench_command(argv: list[str]) -> int:
+    """quadpend bench: runs benchmarks/bench.py of the source tree (benchmarks are not installed)."""
+    import os
+    import runpy
+
+    root = Path(os.environ.get("QUADPEND_ROOT", Path.cwd()))
+    script = root / "benchmarks" / "bench.py"
+    if not script.is_file():
+        print(f"quadpend bench: {script} not found; run from the repository (or set QUADPEND_ROOT)",
+              file=sys.stderr)
+        return 1
+    return runpy.run_path(str(script))["bench_command"](argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     from quadpend_control import demo
 
@@ -105,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         "headless": (headless_command, "one run in-process, no ROS (fast; the graph's oracle)"),
         "demo": (demo.demo_command, "the paper experiment: both variants recorded, analysed, compared"),
         "results": (demo.results_command, "regenerate docs/results.md from headless runs"),
-        "bench": (lambda a: __import__("quadpend_control.bench", fromlist=["bench"]).bench_command(a),
+        "bench": (_bench_command,
                   "benchmarks (MPC solve, headless and graph speed, real-time jitter)"),
         "analyze": (lambda a: _bag_cli().analyze_command(a), "metrics, figures and report from bags"),
         "replay": (lambda a: _bag_cli().replay_command(a), "republish a recorded bag with its timing"),

@@ -9,11 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from quadpend_sim import config
+from quadpend_sim.settings import config
 from quadpend_sim.errors import QuadpendError
 from quadpend_sim.metrics import format_metrics_table, swing_ratio
 
-from quadpend_control import headless
+from quadpend_control.runner import headless
 
 VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
 
@@ -47,7 +47,7 @@ def _software_version() -> str:
 
 def demo_command(argv: list[str]) -> int:
     """Run both variants through the lockstep graph with recording, analyse, compare with the paper."""
-    from quadpend_control.launcher import run_graph
+    from quadpend_control.runner.launcher import run_graph
 
     parser = argparse.ArgumentParser(prog="quadpend demo", description=demo_command.__doc__)
     parser.add_argument("--out", type=Path, default=None,
@@ -75,7 +75,7 @@ def demo_command(argv: list[str]) -> int:
             print(f"  {label} done in {time.monotonic() - started:.1f} s", flush=True)
             bags.append(bag)
         print("quadpend demo: analysing the bags (figures, report, animation) ...", flush=True)
-        from quadpend_sim.analysis import analyze
+        from quadpend_sim.bag.analysis import analyze
 
         summary = analyze(bags, out / "report", labels=[label for _, label in VARIANTS])
     except QuadpendError as error:

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from quadpend_sim.errors import InputError
-from quadpend_sim.trajectory import ParabolaTrajectory
+from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 #: Section 4.2, Figure 8: max θ2 under PD-PD (rad).
 PAPER_MAX_THETA2_PD_PD_RAD = 0.61

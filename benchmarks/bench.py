@@ -1,0 +1,470 @@
+"""`quadpend bench`: MPC solve and its peers, headless runner, lockstep graph, recorder, realtime jitter.
+
+Reports medians and p99 over repeated runs, and ratios measured in the same run. ``--json FILE`` writes the
+raw numbers; ``--compare OLD.json`` prints new/old ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quadpend_control.runner import headless
+from quadpend_sim.settings import config
+
+
+def _stats(samples) -> dict:
+    values = np.asarray(samples, dtype=float)
+    return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)),
+            "min": float(values.min()), "max": float(values.max()), "n": int(values.size)}
+
+
+def bench_headless(repeats: int) -> dict:
+    out = {}
+    for name, outer, overrides in (("headless_mpc_rk4_s", "mpc", ()),
+                                   ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
+                                   ("headless_pd_rk4_s", "pd", ())):
+        layers = config.load_config((), overrides)
+        times = []
+        for _ in range(repeats):
+            log = headless.run(headless.build_stack(layers, outer))
+            times.append(log.wall_time_s)
+        out[name] = _stats(times)
+    return out
+
+
+def bench_mpc_solves(repeats: int) -> dict:
+    """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
+    layers = config.load_config()
+    warm: list[float] = []
+    for _ in range(repeats):
+        log = headless.run(headless.build_stack(layers, "mpc"))
+        warm.extend(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)].tolist())
+    cold_layers = config.apply_overrides(layers, ["mpc_node.osqp.warm_starting=false"])
+    cold: list[float] = []
+    for _ in range(repeats):
+        log = headless.run(headless.build_stack(cold_layers, "mpc"))
+        cold.extend(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)].tolist())
+    return {"mpc_solve_warm_s": _stats(warm), "mpc_solve_cold_s": _stats(cold)}
+
+
+def _captured_qps(layers) -> tuple:
+    """The (x0, reference) of every QP of one paper run, and the run's LinearMPC (for the peers)."""
+    stack = headless.build_stack(layers, "mpc")
+    mpc = stack.outer.mpc
+    captured: list[tuple[np.ndarray, np.ndarray]] = []
+    solve = mpc.solve
+
+    def recording_solve(x0, reference):
+        captured.append((np.array(x0, dtype=float), np.array(reference, dtype=float)))
+        return solve(x0, reference)
+
+    mpc.solve = recording_solve
+    headless.run(stack)
+    return mpc, captured
+
+
+def _condensed(mpc) -> tuple:
+    """Dense condensed form of Eq. 13: u = argmin 1/2 u'Hu + g'u, g = G (Phi x0 - r); H, G, Phi."""
+    n, nx, nu = mpc.horizon_steps, mpc.a_d.shape[0], mpc.b_d.shape[1]
+    phi = np.zeros(((n + 1) * nx, nx))
+    gamma = np.zeros(((n + 1) * nx, n * nu))
+    power = np.eye(nx)
+    for k in range(n + 1):
+        phi[k * nx:(k + 1) * nx] = power
+        power = mpc.a_d @ power
+    for k in range(1, n + 1):
+        for j in range(k):
+            block = np.linalg.matrix_power(mpc.a_d, k - 1 - j) @ mpc.b_d
+            gamma[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = block
+    q_bar = np.zeros(((n + 1) * nx, (n + 1) * nx))
+    for k in range(n):
+        q_bar[k * nx:(k + 1) * nx, k * nx:(k + 1) * nx] = np.diag(mpc.settings.state_weights)
+    q_bar[n * nx:, n * nx:] = mpc.terminal_weight_matrix
+    r_bar = np.kron(np.eye(n), np.diag(mpc.settings.input_weights))
+    hessian = gamma.T @ q_bar @ gamma + r_bar
+    return hessian, gamma.T @ q_bar, phi
+
+
+def bench_mpc_peers(repeats: int) -> dict:
+    """Peers of the OSQP solve on the very QPs of the paper run: unconstrained + clip, dense scipy."""
+    import scipy.linalg
+    import scipy.optimize
+
+    mpc, qps = _captured_qps(config.load_config())
+    hessian, g_map, phi = _condensed(mpc)
+    factor = scipy.linalg.cho_factor(hessian)
+    n, nu = mpc.horizon_steps, mpc.b_d.shape[1]
+    lower, upper = np.tile(mpc.input_lower, n), np.tile(mpc.input_upper, n)
+    unconstrained: list[float] = []
+    for _ in range(repeats):
+        for x0, reference in qps:
+            started = time.perf_counter()
+            u = -scipy.linalg.cho_solve(factor, g_map @ (phi @ x0 - reference.ravel()))
+            np.clip(u, lower, upper, out=u)
+            unconstrained.append(time.perf_counter() - started)
+    dense: list[float] = []
+    dense_failures = 0
+    bounds = list(zip(lower, upper, strict=True))
+    for x0, reference in qps:  # one pass: ~100x slower than OSQP
+        started = time.perf_counter()
+        g = g_map @ (phi @ x0 - reference.ravel())
+        result = scipy.optimize.minimize(lambda u, g=g: 0.5 * u @ hessian @ u + g @ u, np.zeros(n * nu),
+                                         jac=lambda u, g=g: hessian @ u + g, bounds=bounds, method="SLSQP")
+        dense.append(time.perf_counter() - started)
+        dense_failures += 0 if result.success else 1
+    return {"mpc_solve_unconstrained_clip_s": _stats(unconstrained),
+            "mpc_solve_dense_scipy_slsqp_s": _stats(dense),
+            "mpc_solve_dense_scipy_failures": {"count": dense_failures, "of": len(qps)}}
+
+
+def _node_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a live process (Linux /proc), None when it is gone."""
+    import os
+
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class _Listener:
+    """Receive wall times of every ``state`` and ``control_inputs`` tick in this process (own context)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        import rclpy
+        from quadpend_sim.ros.qos import STREAM_QOS
+        from rclpy.executors import SingleThreadedExecutor
+
+        from quadpend_msgs.msg import ControlInputs, VehicleState
+        from quadpend_sim.ros import adapters as ra
+
+        self.state_s: dict[int, float] = {}
+        self.inputs_s: dict[int, float] = {}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("bench_listener", context=self.context)
+        clock = time.perf_counter
+        self.node.create_subscription(VehicleState, ra.TOPIC_STATE,
+                                      lambda m: self.state_s.setdefault(m.tick, clock()), STREAM_QOS)
+        self.node.create_subscription(ControlInputs, ra.TOPIC_INPUTS,
+                                      lambda m: self.inputs_s.setdefault(m.tick, clock()), STREAM_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # the context went down under the spinning thread
+            pass
+
+    def close(self) -> None:
+        import rclpy
+
+        rclpy.shutdown(context=self.context)
+        self.thread.join(timeout=5)
+
+
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) -> dict:
+    """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds."""
+    import threading
+
+    from quadpend_control.runner.launcher import GraphRun
+
+    listener = _Listener()
+    cpu: dict[str, float] = {}
+    try:
+        graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
+                         extra_subscribers=("state", "control_inputs"))
+        started = time.perf_counter()
+        try:
+            graph.start()
+        except BaseException:
+            graph.stop()
+            raise
+        watching = threading.Event()
+
+        def watch_cpu() -> None:  # the last reading before each process ends
+            while not watching.is_set():
+                for node in graph.nodes:
+                    value = _node_cpu_s(node.proc.pid)
+                    if value is not None:
+                        cpu[node.name] = value
+                time.sleep(0.1)
+
+        watcher = threading.Thread(target=watch_cpu, daemon=True)
+        watcher.start()
+        result = graph.supervise()
+        wall = time.perf_counter() - started
+        watching.set()
+        watcher.join()
+        if result.exit_code != 0:
+            raise RuntimeError(result.message)
+        deadline = time.monotonic() + 5.0
+        sim = graph.resolved["sim_node"]
+        final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
+        while time.monotonic() < deadline and len(listener.state_s) < final + 1:
+            time.sleep(0.05)
+    finally:
+        listener.close()
+    states, inputs = dict(listener.state_s), dict(listener.inputs_s)
+    return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
+            "run_s": states[max(states)] - states[0] if states else float("nan"),
+            "log": (graph.run_dir / "sim_node.log").read_text()}
+
+
+def bench_graph(repeats: int) -> dict:
+    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors."""
+    import os
+
+    layers = config.load_config()
+    out: dict = {}
+    previous = os.environ.get("QUADPEND_EXECUTOR")
+    try:
+        for executor in ("events", "single"):
+            os.environ["QUADPEND_EXECUTOR"] = executor
+            run_s, wall_s = [], []
+            for _ in range(repeats):
+                run = _graph_run(layers)
+                run_s.append(run["run_s"])
+                wall_s.append(run["wall_s"])
+            out[f"graph_lockstep_mpc_{executor}_run_s"] = _stats(run_s)
+            out[f"graph_lockstep_mpc_{executor}_wall_incl_start_s"] = _stats(wall_s)
+    finally:
+        if previous is None:
+            os.environ.pop("QUADPEND_EXECUTOR", None)
+        else:
+            os.environ["QUADPEND_EXECUTOR"] = previous
+    return out
+
+
+def bench_recorded(tmp: Path) -> dict:
+    """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
+    from quadpend_sim.bag import reader as bagtools
+
+    bag = tmp / "bench_bag"
+    run = _graph_run(config.load_config(), record_dir=bag)
+    data = bagtools.read_run(bag)
+    final = run["final"]
+    # every node answers every measurement tick, the final one included
+    expected = {"state": final + 1, "measurement": final + 1, "control_inputs": final + 1,
+                "attitude_setpoint": final + 1, "reference_horizon": final + 1}
+    lost = {}
+    for topic, count in expected.items():
+        have = next((v for k, v in data.counts.items() if k.rsplit("/", 1)[-1] == topic
+                     and not k.endswith("mpc/" + topic)), 0)
+        lost[topic] = count - have
+    total_cpu = sum(run["cpu_s"].values())
+    return {"mpc_node_step_s (bag)": _stats(data.mpc.step_time_s),
+            "recorder_lost_messages": lost,
+            "recorder_cpu_s": {"recorder": run["cpu_s"].get("recorder_node", float("nan")),
+                               "all_nodes": total_cpu, "run_s": run["run_s"]}}
+
+
+def bench_realtime() -> dict:
+    """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
+    against a bare rclpy 100 Hz timer spinning in this process during the same run."""
+    import threading
+
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_bare_timer", context=context)
+    ticks: list[float] = []
+    node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+
+    def spin() -> None:
+        try:
+            while context.ok():
+                executor.spin_once(timeout_sec=0.05)
+        except Exception:
+            pass
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        run = _graph_run(config.load_config(), mode="realtime")
+    finally:
+        rclpy.shutdown(context=context)
+        thread.join(timeout=5)
+    states, inputs = run["states"], run["inputs"]
+    ordered = [states[k] for k in sorted(states)]
+    period_error = np.abs(np.diff(ordered) - 0.01)
+    bare_error = np.abs(np.diff(ticks) - 0.01)
+    gaps = np.diff(sorted(states))
+    latency = [inputs[k] - states[k] for k in states if k in inputs]
+    missed = int(np.sum(gaps - 1)) + (run["final"] + 1 - (max(states) - min(states) + 1))
+    return {"realtime_state_period_error_s": _stats(period_error),
+            "realtime_bare_timer_period_error_s": _stats(bare_error),
+            "realtime_state_to_inputs_latency_s": _stats(latency),
+            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1}}
+
+
+def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
+    """One process of the bare rclpy ring (``bench_ring``): relay topic ``ring_i`` to ``ring_{i+1}``.
+
+    Process 0 closes the ring, sends ``rounds`` messages one after another and writes the elapsed time.
+    """
+    import rclpy
+    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.qos import STREAM_QOS
+    from rclpy.task import Future
+    from std_msgs.msg import Int64
+
+    from quadpend_msgs.msg import VehicleState
+
+    msg_type = VehicleState if kind == "state" else Int64
+    rclpy.init()
+    node = rclpy.create_node(f"bench_ring_{index}")
+    pub = node.create_publisher(msg_type, f"ring_{(index + 1) % hops}", STREAM_QOS)
+    done = Future()
+    state = {"n": 0, "started": 0.0}
+
+    def make() -> object:
+        msg = msg_type()
+        if kind == "state":
+            msg.tick = state["n"]
+        else:
+            msg.data = state["n"]
+        return msg
+
+    if index == 0:
+        def on_message(msg) -> None:
+            state["n"] += 1
+            if state["n"] == rounds:
+                Path(out_path).write_text(str(time.perf_counter() - state["started"]))
+                done.set_result(True)
+                return
+            pub.publish(make())
+
+        def start() -> None:  # every relay is matched: go
+            if pub.get_subscription_count() >= 1 and node.count_publishers(f"ring_{index}") >= 1 \
+                    and not state["started"]:
+                time.sleep(1.0)  # let the remaining matches of the ring complete
+                state["started"] = time.perf_counter()
+                pub.publish(make())
+                timer.cancel()
+
+        timer = node.create_timer(0.05, start)
+    else:
+        def on_message(msg) -> None:
+            pub.publish(msg)
+
+    node.create_subscription(msg_type, f"ring_{index}", on_message, STREAM_QOS)
+    executor = make_executor()
+    executor.add_node(node)
+    deadline = time.monotonic() + 120.0
+    while not done.done() and rclpy.ok() and time.monotonic() < deadline:
+        executor.spin_until_future_complete(done, timeout_sec=1.0)
+    rclpy.try_shutdown()
+
+
+def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
+    """The floor of a lockstep tick: a ring of ``hops`` bare rclpy relay processes, one message in flight,
+    with an Int64 and with the VehicleState message, for both executors (same run as the graph)."""
+    import os
+    import subprocess
+
+    out: dict = {}
+    for executor in ("events", "single"):
+        for kind in ("int64", "state"):
+            with tempfile.TemporaryDirectory(prefix="quadpend-ring-") as tmp:
+                result = Path(tmp) / "elapsed"
+                env = dict(os.environ, QUADPEND_EXECUTOR=executor)
+                procs = [subprocess.Popen(
+                    [sys.executable, "-c", f"import runpy; runpy.run_path({__file__!r})['_ring_node']"
+                     f"({i}, {hops}, {kind!r}, {rounds}, {str(result)!r})"],
+                    env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(hops)]
+                try:
+                    procs[0].wait(timeout=150)
+                finally:
+                    for proc in procs[1:]:
+                        proc.terminate()
+                    for proc in procs[1:]:
+                        try:
+                            proc.wait(timeout=10)
+                        except subprocess.TimeoutExpired:
+                            proc.kill()
+                            proc.wait()
+                if result.exists():
+                    out[f"ring_{hops}_hops_{kind}_{executor}_per_round_s"] = \
+                        _stats([float(result.read_text()) / rounds])
+    return out
+
+
+def _print(results: dict) -> None:
+    for name, value in results.items():
+        if name == "machine":
+            continue
+        if "median" in value:
+            print(f"{name:52s} median {value['median'] * 1e3:9.3f} ms  p99 {value['p99'] * 1e3:9.3f} ms  "
+                  f"min-max {value['min'] * 1e3:.3f}-{value['max'] * 1e3:.3f} ms  (n={value['n']})")
+        else:
+            print(f"{name:52s} {value}")
+
+
+def bench_command(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
+    parser.add_argument("--compare", type=Path, default=None, metavar="OLD", help="print ratios new / OLD")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
+        return 1
+    old = None
+    if args.compare is not None:
+        try:
+            old = json.loads(args.compare.read_text())
+        except (OSError, ValueError) as error:
+            print(f"quadpend bench: cannot read {args.compare}: {error}", file=sys.stderr)
+            return 1
+    results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
+                           "cpus": os.cpu_count(),
+                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
+    results.update(bench_mpc_solves(args.repeats))
+    results.update(bench_mpc_peers(args.repeats))
+    results.update(bench_headless(args.repeats))
+    if not args.no_graph:
+        results.update(bench_graph(min(args.repeats, 3)))
+        results.update(bench_ring())
+        with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
+            results.update(bench_recorded(Path(tmp)))
+        results.update(bench_realtime())
+    _print(results)
+    rk4, euler = results["headless_mpc_rk4_s"]["median"], results["headless_mpc_euler_s"]["median"]
+    warm = results["mpc_solve_warm_s"]["median"]
+    print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
+    print(f"MPC solve medians / OSQP warm: cold {results['mpc_solve_cold_s']['median'] / warm:.2f}, "
+          f"unconstrained+clip {results['mpc_solve_unconstrained_clip_s']['median'] / warm:.2f}, "
+          f"dense scipy SLSQP {results['mpc_solve_dense_scipy_slsqp_s']['median'] / warm:.1f}")
+    if not args.no_graph:
+        for executor in ("events", "single"):
+            run = results[f"graph_lockstep_mpc_{executor}_run_s"]["median"]
+            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time, "
+                  f"graph / headless = {run / rk4:.0f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2))
+    if old is not None:
+        for name, value in results.items():
+            if name in old and isinstance(value, dict) and "median" in value and "median" in old[name]:
+                print(f"{name:52s} new/old median {value['median'] / old[name]['median']:.3f}")
+    return 0

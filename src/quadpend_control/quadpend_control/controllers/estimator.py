@@ -1,0 +1,246 @@
+"""State estimators of the MPC outer loop: Kalman filter on the hover model (Eqs. 21-22) and a perfect one.
+
+Both map the 16-element measurement (layout of ``quadpend_sim.physics.dynamics.StateIndex``) to the planar MPC state
+``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2]`` once per MPC step (dt_mpc = 0.1 s), so the filter's model is exactly the
+discrete model the MPC predicts with (paper §3.1: "a Kalman filter for the prediction of the states").
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE, StateIndex
+from quadpend_sim.errors import ConfigError, InputError
+
+#: Rows of the 16-element state/measurement that form the planar state [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2].
+PLANAR_INDICES: tuple[int, ...] = (
+    StateIndex.X,
+    StateIndex.Z,
+    StateIndex.THETA1,
+    StateIndex.THETA2,
+    StateIndex.VX,
+    StateIndex.VZ,
+    StateIndex.THETA1_RATE,
+    StateIndex.THETA2_RATE,
+)
+
+
+def float_tuple(
+    name: str,
+    value: object,
+    length: int | None = None,
+    minimum: float | None = None,
+    strictly_positive: bool = False,
+) -> tuple[float, ...]:
+    """Validate a list parameter and return it as a tuple of floats.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``name`` and the bad value: not a sequence of finite numbers, wrong length, or below
+        ``minimum``
+        (or not > 0 with ``strictly_positive``).
+    """
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+        raise ConfigError(f"{name} must be a list of numbers, got {value!r}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) for v in value):
+        raise ConfigError(f"{name} must be a list of numbers, got {list(value)!r}")
+    values = tuple(float(v) for v in value)
+    if length is not None and len(values) != length:
+        raise ConfigError(f"{name} must have {length} entries, got {len(values)}: {list(values)!r}")
+    for v in values:
+        if not np.isfinite(v):
+            raise ConfigError(f"{name} must be finite, got {list(values)!r}")
+        if strictly_positive and v <= 0.0:
+            raise ConfigError(f"{name} entries must be > 0, got {list(values)!r}")
+        if minimum is not None and v < minimum:
+            raise ConfigError(f"{name} entries must be >= {minimum}, got {list(values)!r}")
+    return values
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """Kalman filter tuning (``mpc_node`` parameters ``kalman.*``); the paper gives no values (§3.1).
+
+    Noise is white, diagonal and per MPC step: ``Q = diag(process_noise_std²)`` enters Eq. 21 and
+    ``R = diag(measurement_noise_std²)`` Eq. 22.
+    """
+
+    measured_indices: tuple[int, ...] = field(
+        metadata={
+            "description": "measured channels as indices into the 16-element measurement; each must be a "
+            "planar "
+            "state channel (0 x, 2 z, 6 θ1, 7 θ2, 8 ẋ, 10 ż, 14 θ̇1, 15 θ̇2)"
+        }
+    )
+    measurement_noise_std: tuple[float, ...] = field(
+        metadata={
+            "description": "standard deviation of each measured channel, same order (m, rad, m/s or rad/s)"
+        }
+    )
+    process_noise_std: tuple[float, ...] = field(
+        metadata={
+            "description": "process noise std per MPC step of [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] "
+            "(m, m, rad, rad, m/s, m/s, rad/s, rad/s)"
+        }
+    )
+    initial_std: tuple[float, ...] = field(
+        metadata={
+            "description": "initial estimate std of the 8 planar states; unmeasured ones start at 0 "
+            "(SI units)"
+        }
+    )
+
+    def __post_init__(self) -> None:
+        value = self.measured_indices
+        if (
+            isinstance(value, (str, bytes))
+            or not isinstance(value, (Sequence, np.ndarray))
+            or len(value) == 0
+        ):
+            raise ConfigError(f"kalman.measured_indices must be a non-empty list of indices, got {value!r}")
+        indices = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) not in PLANAR_INDICES:
+                raise ConfigError(
+                    f"kalman.measured_indices entries must be in {list(PLANAR_INDICES)}, got {v!r}"
+                )
+            indices.append(int(v))
+        if len(set(indices)) != len(indices):
+            raise ConfigError(f"kalman.measured_indices must not repeat a channel, got {indices!r}")
+        object.__setattr__(self, "measured_indices", tuple(indices))
+        object.__setattr__(
+            self,
+            "measurement_noise_std",
+            float_tuple(
+                "kalman.measurement_noise_std",
+                self.measurement_noise_std,
+                len(indices),
+                strictly_positive=True,
+            ),
+        )
+        object.__setattr__(
+            self,
+            "process_noise_std",
+            float_tuple("kalman.process_noise_std", self.process_noise_std, PLANAR_STATE_SIZE, minimum=0.0),
+        )
+        object.__setattr__(
+            self,
+            "initial_std",
+            float_tuple("kalman.initial_std", self.initial_std, PLANAR_STATE_SIZE, strictly_positive=True),
+        )
+
+
+def _check_measurement(measurement: np.ndarray) -> None:
+    if measurement.shape != (16,) or not np.isfinite(measurement).all():
+        raise InputError(
+            f"measurement must be 16 finite floats, got shape {measurement.shape}: {measurement!r}"
+        )
+
+
+class PlanarKalmanFilter:
+    """Linear Kalman filter (filterpy) on the discrete hover model, run once per MPC step.
+
+    Parameters
+    ----------
+    a_d, b_d : ndarray, shape (8, 8) and (8, 3)
+        Discrete model ``x_{k+1} = A_d x_k + B_d u_k`` (paper Eq. 5), the same the MPC uses; ``u`` is
+        ``[U1 - U1_hover, φ_ref, θ_ref]``.
+    settings : KalmanSettings
+
+    Notes
+    -----
+    The first :meth:`step` after construction or :meth:`reset` initialises the estimate from the measured
+    channels (unmeasured ones 0, covariance ``diag(initial_std²)``); every later call does the time update
+    (Eq. 21) with the input applied during the elapsed MPC step, then the measurement update (Eq. 22).
+    """
+
+    def __init__(self, a_d: np.ndarray, b_d: np.ndarray, settings: KalmanSettings) -> None:
+        a_d = np.asarray(a_d, dtype=float)
+        b_d = np.asarray(b_d, dtype=float)
+        if a_d.shape != (PLANAR_STATE_SIZE, PLANAR_STATE_SIZE) or b_d.shape[0] != PLANAR_STATE_SIZE:
+            raise ConfigError(f"Kalman model must be A (8, 8) and B (8, m), got {a_d.shape} and {b_d.shape}")
+        self.settings = settings
+        n_z = len(settings.measured_indices)
+        self._measured = np.array(settings.measured_indices, dtype=int)
+        planar_rows = [PLANAR_INDICES.index(i) for i in settings.measured_indices]
+        h = np.zeros((n_z, PLANAR_STATE_SIZE))
+        h[np.arange(n_z), planar_rows] = 1.0
+        self._planar_rows = np.array(planar_rows, dtype=int)
+        self._kf = KalmanFilter(dim_x=PLANAR_STATE_SIZE, dim_z=n_z, dim_u=b_d.shape[1])
+        self._kf.F = a_d.copy()
+        self._kf.B = b_d.copy()
+        self._kf.H = h
+        self._kf.Q = np.diag(np.square(settings.process_noise_std))
+        self._kf.R = np.diag(np.square(settings.measurement_noise_std))
+        self._p0 = np.diag(np.square(settings.initial_std))
+        self._n_u = b_d.shape[1]
+        self._initialised = False
+        self.nis = 0.0
+        self.innovation = np.zeros(n_z)
+
+    def reset(self) -> None:
+        """Forget the estimate; the next :meth:`step` re-initialises from its measurement."""
+        self._initialised = False
+        self.nis = 0.0
+        self.innovation = np.zeros(len(self._measured))
+
+    def step(self, measurement: np.ndarray, applied_input: np.ndarray) -> np.ndarray:
+        """Advance one MPC step and return the planar estimate.
+
+        Parameters
+        ----------
+        measurement : ndarray, shape (16,)
+            Sensor output at this MPC step (StateIndex layout); only ``measured_indices`` are read.
+        applied_input : ndarray, shape (3,)
+            Input held over the elapsed MPC step, ``[ΔU1 (N), φ_ref (rad), θ_ref (rad)]``.
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            Posterior estimate (a copy).
+        """
+        measurement = np.asarray(measurement, dtype=float)
+        _check_measurement(measurement)
+        y = measurement[self._measured]
+        kf = self._kf
+        if not self._initialised:
+            x0 = np.zeros((PLANAR_STATE_SIZE, 1))
+            x0[self._planar_rows, 0] = y
+            kf.x = x0
+            kf.P = self._p0.copy()
+            self._initialised = True
+            self.nis = 0.0
+            self.innovation = np.zeros(len(y))
+            return x0[:, 0].copy()
+        # filterpy keeps x as a column: u must be a column too, or dot(B, u) broadcasts to (8, 8).
+        kf.predict(u=np.asarray(applied_input, dtype=float).reshape(self._n_u, 1))
+        kf.update(y.reshape(-1, 1))
+        innovation = kf.y[:, 0]
+        self.innovation = innovation.copy()
+        # normalised innovation squared ν' S⁻¹ ν: χ²(len(y)) distributed when the filter is consistent
+        self.nis = float(innovation @ kf.SI @ innovation)
+        return kf.x[:, 0].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Posterior covariance P_k (8, 8), a copy."""
+        return self._kf.P.copy()
+
+
+class PerfectEstimator:
+    """Returns the planar state read straight from the measurement (exact when the sensors are noise-free)."""
+
+    def __init__(self) -> None:
+        self.nis = 0.0
+        self._rows = np.array(PLANAR_INDICES, dtype=int)
+
+    def reset(self) -> None:
+        """Nothing to forget; present for the common estimator interface."""
+
+    def step(self, measurement: np.ndarray, applied_input: np.ndarray) -> np.ndarray:
+        """Return ``measurement[PLANAR_INDICES]``; ``applied_input`` is unused."""
+        measurement = np.asarray(measurement, dtype=float)
+        _check_measurement(measurement)
+        return measurement[self._rows]

@@ -1,0 +1,400 @@
+"""Linear MPC of the planar quadrotor + double pendulum on OSQP (paper §3.1, Eqs. 13-20).
+
+The QP is the sparse formulation of OSQP's MPC example: states and inputs are both decision variables and
+the dynamics are equality constraints. It is built once; each solve only rewrites ``q`` (the reference) and
+the first block of ``l = u`` (the current state), and warm-starts from the previous solution.
+"""
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sparse
+from quadpend_sim.errors import ConfigError, InputError
+
+from quadpend_control.controllers.estimator import KalmanSettings, float_tuple
+
+TERMINAL_WEIGHTS = ("q", "dare")
+ESTIMATORS = ("kalman", "perfect")
+
+
+def _describe(text: str):
+    return field(metadata={"description": text})
+
+
+@dataclass(frozen=True)
+class OSQPSettings:
+    """OSQP solver settings (``mpc_node`` parameters ``osqp.*``); verbose output is always off."""
+
+    eps_abs: float = _describe("absolute convergence tolerance, > 0 (QP units)")
+    eps_rel: float = _describe("relative convergence tolerance, >= 0 (dimensionless)")
+    max_iter: int = _describe("ADMM iteration limit per solve, >= 1 (count)")
+    check_termination: int = _describe("check convergence every this many iterations, >= 1 (count)")
+    polishing: bool = _describe("polish the ADMM solution by an extra active-set solve (bool)")
+    warm_starting: bool = _describe("start each solve from the previous solution (bool)")
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"osqp.{name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.eps_abs <= 0.0:
+            raise ConfigError(f"osqp.eps_abs must be > 0, got {self.eps_abs!r}")
+        if self.eps_rel < 0.0:
+            raise ConfigError(f"osqp.eps_rel must be >= 0, got {self.eps_rel!r}")
+        for name in ("max_iter", "check_termination"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"osqp.{name} must be an integer >= 1, got {value!r}")
+        for name in ("polishing", "warm_starting"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"osqp.{name} must be true or false, got {getattr(self, name)!r}")
+
+
+def _bounds(name: str, value: object) -> tuple[float, float]:
+    low, high = float_tuple(name, value, 2)
+    if low > high:
+        raise ConfigError(f"{name} must be [min, max] with min <= max, got {[low, high]!r}")
+    if max(abs(low), abs(high)) >= math.pi / 2:
+        raise ConfigError(f"{name} must lie inside (-pi/2, pi/2), got {[low, high]!r}")
+    return low, high
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Parameters of ``mpc_node``: the MPC cost and constraints, its solver and its state estimator.
+
+    Nested groups (``kalman``, ``osqp``) may be given as mappings (the YAML / ROS dotted-prefix form); they
+    are converted to their dataclasses, so ``MPCSettings(**section_dict)`` works.
+    """
+
+    state_weights: tuple[float, ...] = _describe(
+        "diagonal of Q (Eq. 19) on [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] errors, >= 0 (1/m², 1/rad², s²/m², s²/rad²)"
+    )
+    input_weights: tuple[float, ...] = _describe(
+        "diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref], > 0 (1/N², 1/rad², 1/rad²); "
+        "the paper's literal value is [1, 1e4, 1e4]"
+    )
+    terminal_weight: str = _describe(
+        "terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the discrete algebraic Riccati "
+        "equation, i.e. the infinite-horizon LQR cost-to-go)"
+    )
+    roll_bounds_rad: tuple[float, ...] = _describe("[min, max] of φ_ref, Eq. 17 (rad)")
+    pitch_bounds_rad: tuple[float, ...] = _describe("[min, max] of θ_ref, Eq. 16 (rad)")
+    min_thrust_n: float = _describe(
+        "lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)"
+    )
+    estimator: str = _describe(
+        "state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (true state)"
+    )
+    kalman: KalmanSettings = field(metadata={"description": "Kalman filter tuning (group)"})
+    osqp: OSQPSettings = field(metadata={"description": "OSQP solver settings (group)"})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "state_weights", float_tuple("state_weights", self.state_weights, 8, minimum=0.0)
+        )
+        object.__setattr__(
+            self, "input_weights", float_tuple("input_weights", self.input_weights, 3, strictly_positive=True)
+        )
+        if self.terminal_weight not in TERMINAL_WEIGHTS:
+            raise ConfigError(
+                f"terminal_weight must be one of {TERMINAL_WEIGHTS}, got {self.terminal_weight!r}"
+            )
+        object.__setattr__(self, "roll_bounds_rad", _bounds("roll_bounds_rad", self.roll_bounds_rad))
+        object.__setattr__(self, "pitch_bounds_rad", _bounds("pitch_bounds_rad", self.pitch_bounds_rad))
+        value = self.min_thrust_n
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+        ):
+            raise ConfigError(f"min_thrust_n must be a finite number >= 0, got {value!r}")
+        object.__setattr__(self, "min_thrust_n", float(value))
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        for name, cls in (("kalman", KalmanSettings), ("osqp", OSQPSettings)):
+            value = getattr(self, name)
+            if isinstance(value, Mapping):
+                try:
+                    value = cls(**value)
+                except TypeError as error:
+                    raise ConfigError(f"{name} group has wrong keys: {error}") from None
+                object.__setattr__(self, name, value)
+            elif not isinstance(value, cls):
+                raise ConfigError(f"{name} must be a mapping of its keys, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class MPCResult:
+    """Outcome of one MPC solve.
+
+    Attributes
+    ----------
+    first_input : ndarray, shape (3,)
+        ``u_0 = [ΔU1 (N), φ_ref (rad), θ_ref (rad)]``, the input to apply now.
+    input_sequence : ndarray, shape (N, 3)
+    predicted_states : ndarray, shape (N + 1, 8)
+        Predicted planar states ``x_0 .. x_N`` under ``input_sequence`` (row 0 is the estimate).
+    status : str
+        OSQP status text ("solved", "maximum iterations reached", ...).
+    solved : bool
+        True when OSQP reported ``OSQP_SOLVED``; false means the inputs are the previous sequence shifted
+        by one step (last input repeated), or the equilibrium input if there is none yet.
+    iterations : int
+        ADMM iterations used.
+    solve_time_s : float
+        Wall time of the vector update plus the solve (s).
+    cost : float
+        Eq. 13 evaluated on the returned inputs and predicted states.
+    """
+
+    first_input: np.ndarray
+    input_sequence: np.ndarray
+    predicted_states: np.ndarray
+    status: str
+    solved: bool
+    iterations: int
+    solve_time_s: float
+    cost: float
+
+
+class LinearMPC:
+    """Reference-tracking linear MPC (paper Eq. 13 subject to Eqs. 14-18) solved by OSQP.
+
+    Parameters
+    ----------
+    a_d, b_d : ndarray, shape (8, 8) and (8, 3)
+        Discrete hover model ``x_{k+1} = A_d x_k + B_d u_k`` (Eq. 14) with ``u = [ΔU1, φ_ref, θ_ref]``.
+    horizon_steps : int
+        N >= 1 (Section 4.1: 10).
+    settings : MPCSettings
+    hover_thrust_n, max_thrust_n : float
+        U1 at the equilibrium and the thrust limit; with ``settings.min_thrust_n`` they give
+        ``min_thrust_n - U1_hover <= ΔU1 <= max_thrust_n - U1_hover`` (Eq. 18).
+
+    Notes
+    -----
+    Cost (Eq. 13) with ``r_i`` the reference and ``u_i`` the deviation from ``u_eq``::
+
+        J = (x_N - r_N)' P_m (x_N - r_N) + Σ_{i<N} (x_i - r_i)' Q (x_i - r_i) + u_i' R u_i
+
+    OSQP minimises ``½ z'Pz + q'z``; with ``P = blkdiag(Q, .., Q, P_m, R, .., R)`` and ``q = -W r``,
+    ``J = 2 (½ z'Pz + q'z) + r'W r``.
+    """
+
+    def __init__(
+        self,
+        a_d: np.ndarray,
+        b_d: np.ndarray,
+        horizon_steps: int,
+        settings: MPCSettings,
+        hover_thrust_n: float,
+        max_thrust_n: float,
+    ) -> None:
+        if (
+            isinstance(horizon_steps, bool)
+            or not isinstance(horizon_steps, (int, np.integer))
+            or horizon_steps < 1
+        ):
+            raise ConfigError(f"horizon.steps must be an integer >= 1, got {horizon_steps!r}")
+        a_d = np.asarray(a_d, dtype=float)
+        b_d = np.asarray(b_d, dtype=float)
+        nx, nu = len(settings.state_weights), len(settings.input_weights)
+        if a_d.shape != (nx, nx) or b_d.shape != (nx, nu):
+            raise ConfigError(
+                f"MPC model must be A ({nx}, {nx}) and B ({nx}, {nu}), got {a_d.shape} and {b_d.shape}"
+            )
+        if not (np.isfinite(a_d).all() and np.isfinite(b_d).all()):
+            raise ConfigError("MPC model A, B must be finite")
+        if not settings.min_thrust_n < max_thrust_n:
+            raise ConfigError(
+                f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), "
+                f"got {settings.min_thrust_n!r}"
+            )
+        if not settings.min_thrust_n <= hover_thrust_n <= max_thrust_n:
+            raise ConfigError(
+                f"hover thrust {hover_thrust_n!r} N must lie in [min_thrust_n, max_thrust_n] = "
+                f"[{settings.min_thrust_n!r}, {max_thrust_n!r}]"
+            )
+        n = int(horizon_steps)
+        self.horizon_steps = n
+        self.settings = settings
+        self.a_d, self.b_d = a_d.copy(), b_d.copy()
+        self._nx, self._nu = nx, nu
+        q_diag = np.array(settings.state_weights)
+        r_diag = np.array(settings.input_weights)
+        if settings.terminal_weight == "dare":
+            p_term = scipy.linalg.solve_discrete_are(a_d, b_d, np.diag(q_diag), np.diag(r_diag))
+            p_term = 0.5 * (p_term + p_term.T)
+        else:
+            p_term = np.diag(q_diag)
+        self.terminal_weight_matrix = p_term
+        self.input_lower = np.array(
+            [
+                settings.min_thrust_n - hover_thrust_n,
+                settings.roll_bounds_rad[0],
+                settings.pitch_bounds_rad[0],
+            ]
+        )
+        self.input_upper = np.array(
+            [max_thrust_n - hover_thrust_n, settings.roll_bounds_rad[1], settings.pitch_bounds_rad[1]]
+        )
+
+        # Decision vector z = [x_0, x_1, ..., x_N, u_0, ..., u_{N-1}]   (nx (N+1) + nu N entries)
+        # Constraint rows:
+        #   nx (N+1) equalities   -x_0 = -x_init;   A x_k + B u_k - x_{k+1} = 0   (l = u)
+        #   nu N     bounds       u_min <= u_k <= u_max
+        self._n_x_vars = nx * (n + 1)
+        p_matrix = sparse.block_diag(
+            [
+                sparse.kron(sparse.eye(n), sparse.diags(q_diag)),
+                sparse.csc_matrix(p_term),
+                sparse.kron(sparse.eye(n), sparse.diags(r_diag)),
+            ],
+            format="csc",
+        )
+        a_x = sparse.kron(sparse.eye(n + 1), -sparse.eye(nx)) + sparse.kron(sparse.eye(n + 1, k=-1), a_d)
+        b_u = sparse.kron(sparse.vstack([sparse.csc_matrix((1, n)), sparse.eye(n)]), b_d)
+        a_eq = sparse.hstack([a_x, b_u])
+        a_ineq = sparse.hstack([sparse.csc_matrix((nu * n, self._n_x_vars)), sparse.eye(nu * n)])
+        a_con = sparse.vstack([a_eq, a_ineq], format="csc")
+        self._lower = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_lower, n)])
+        self._upper = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_upper, n)])
+        self._q = np.zeros(self._n_x_vars + nu * n)
+        self._w_state = q_diag
+        self._w_all_state = np.concatenate([np.tile(q_diag, n), np.zeros(nx)])
+        self._solver = osqp.OSQP()
+        s = settings.osqp
+        self._solver.setup(
+            p_matrix,
+            self._q,
+            a_con,
+            self._lower,
+            self._upper,
+            verbose=False,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            check_termination=s.check_termination,
+            polishing=s.polishing,
+            warm_starting=s.warm_starting,
+            # OSQP's default (interval 0) adapts rho after a fraction of the measured setup *time*, which
+            # makes solves depend on machine load; a fixed iteration interval keeps runs bit-repeatable
+            adaptive_rho_interval=25,
+        )
+        self._previous_inputs: np.ndarray | None = None
+        self.last_result: MPCResult | None = None
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """Change the OSQP iteration limit at run time (a parameter update; also used to force failures)."""
+        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+            raise ConfigError(f"osqp.max_iter must be an integer >= 1, got {max_iter!r}")
+        self._solver.update_settings(max_iter=max_iter)
+
+    def reset(self) -> None:
+        """Forget the previous solution (the fallback of the next failed solve is then the equilibrium)."""
+        self._previous_inputs = None
+        self.last_result = None
+        self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._lower.size))
+
+    def solve(self, x0: np.ndarray, reference: np.ndarray) -> MPCResult:
+        """Solve Eq. 13 from state ``x0`` toward ``reference``.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (8,)
+            Current (estimated) planar state.
+        reference : ndarray, shape (N + 1, 8)
+            Desired planar states ``x*_0 .. x*_N`` at the MPC steps.
+
+        Returns
+        -------
+        MPCResult
+            Never contains NaN: on any status other than ``OSQP_SOLVED`` the previous input sequence is
+            shifted by one step (or the equilibrium input is used) and rolled out from ``x0``.
+
+        Raises
+        ------
+        InputError
+            If ``x0`` or ``reference`` has the wrong shape or a non-finite entry.
+        """
+        n, nx, nu = self.horizon_steps, self._nx, self._nu
+        x0 = np.asarray(x0, dtype=float)
+        reference = np.asarray(reference, dtype=float)
+        if x0.shape != (nx,) or not np.isfinite(x0).all():
+            raise InputError(f"MPC state must be {nx} finite floats, got {x0!r}")
+        if reference.shape != (n + 1, nx) or not np.isfinite(reference).all():
+            raise InputError(
+                f"MPC reference must be finite with shape {(n + 1, nx)}, got shape {reference.shape}"
+            )
+        start = time.perf_counter()
+        q = self._q
+        q[: nx * n] = -(reference[:n] * self._w_state).ravel()
+        q[nx * n : self._n_x_vars] = -(self.terminal_weight_matrix @ reference[n])
+        self._lower[:nx] = -x0
+        self._upper[:nx] = -x0
+        self._solver.update(q=q, l=self._lower, u=self._upper)
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - start
+        info = res.info
+        solved = info.status_val == osqp.SolverStatus.OSQP_SOLVED and np.isfinite(res.x).all()
+        if solved:
+            z = res.x
+            states = z[: self._n_x_vars].reshape(n + 1, nx).copy()
+            # ADMM meets the bounds only to the primal tolerance (~eps_abs + eps_rel |z|, 1e-4 here): clip so
+            # the applied input respects Eqs. 16-18 exactly
+            inputs = np.clip(z[self._n_x_vars :].reshape(n, nu), self.input_lower, self.input_upper)
+            r_flat = reference.ravel()
+            cost = (
+                2.0 * info.obj_val
+                + float(self._w_all_state @ (r_flat * r_flat))
+                + float(reference[n] @ self.terminal_weight_matrix @ reference[n])
+            )
+        else:
+            if self._previous_inputs is None:
+                inputs = np.zeros((n, nu))
+            else:
+                inputs = np.vstack([self._previous_inputs[1:], self._previous_inputs[-1:]])
+            inputs = np.clip(inputs, self.input_lower, self.input_upper)
+            states = self._rollout(x0, inputs)
+            cost = self._cost(states, inputs, reference)
+            # the last ADMM iterate may be poor (or NaN): restart the next solve from the fallback plan
+            self._solver.warm_start(
+                x=np.concatenate([states.ravel(), inputs.ravel()]), y=np.zeros(self._lower.size)
+            )
+        self._previous_inputs = inputs
+        result = MPCResult(
+            first_input=inputs[0].copy(),
+            input_sequence=inputs,
+            predicted_states=states,
+            status=str(info.status),
+            solved=bool(solved),
+            iterations=int(info.iter),
+            solve_time_s=elapsed,
+            cost=float(cost),
+        )
+        self.last_result = result
+        return result
+
+    def _rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        states = np.empty((self.horizon_steps + 1, self._nx))
+        states[0] = x0
+        for k in range(self.horizon_steps):
+            states[k + 1] = self.a_d @ states[k] + self.b_d @ inputs[k]
+        return states
+
+    def _cost(self, states: np.ndarray, inputs: np.ndarray, reference: np.ndarray) -> float:
+        """Eq. 13 for a given plan."""
+        n = self.horizon_steps
+        err = states - reference
+        stage = float(np.sum(err[:n] ** 2 * self._w_state))
+        terminal = float(err[n] @ self.terminal_weight_matrix @ err[n])
+        effort = float(np.sum(inputs**2 * np.array(self.settings.input_weights)))
+        return stage + terminal + effort

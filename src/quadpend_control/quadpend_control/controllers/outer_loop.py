@@ -1,0 +1,185 @@
+"""The two outer loops behind one interface (paper Figs. 3, 4): MPC + estimator, and the PD-PD position loop.
+
+Both are called once per tick (architecture.md, "One tick", step 3) with the same arguments and return the
+:class:`AttitudeSetpoint` the inner :class:`~quadpend_control.controllers.pd_attitude.AttitudePD` tracks.
+"""
+
+import math
+from typing import Protocol
+
+import numpy as np
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings.params import VehicleParams
+
+from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
+from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+from quadpend_control.controllers.mpc import LinearMPC, MPCResult, MPCSettings
+from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+
+class OuterLoop(Protocol):
+    """What the headless runner and the outer-loop nodes call every tick."""
+
+    def step(
+        self,
+        tick: int,
+        measurement: np.ndarray,
+        reference_horizon: np.ndarray,
+        reference_accel_m_s2: np.ndarray,
+    ) -> AttitudeSetpoint:
+        """Setpoint for tick ``tick`` from the measurement and the reference (see the implementations)."""
+        ...
+
+    def reset(self) -> None:
+        """Return to the state after construction."""
+        ...
+
+
+class MPCOuterLoop:
+    """Estimator + linear MPC with a zero-order hold at dt_mpc (paper §3.1, Fig. 3).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    settings : MPCSettings
+    tick_s : float
+        Period of :meth:`step` calls (s), the shared ``tick_s`` (0.01 s).
+    horizon_steps : int
+        N (``horizon.steps``, 10).
+    horizon_dt_s : float
+        MPC step dt_mpc (``horizon.dt_s``, 0.1 s); must be an integer multiple of ``tick_s``.
+
+    Notes
+    -----
+    The MPC solves on every tick that is a multiple of ``round(dt_mpc / tick)`` (tick 0 solves; so does the
+    first call after construction or :meth:`reset`, whatever its tick) and the setpoint is held in between,
+    so a non-solve tick only returns the stored object. The estimator runs on the solve ticks only, with
+    the input held during the elapsed MPC step. The setpoint carries ``thrust = U1_hover + ΔU1`` (vertical
+    component; the inner loop adds the tilt compensation), ``roll = φ_ref``, ``pitch = θ_ref``, yaw 0 and
+    no z reference.
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        settings: MPCSettings,
+        tick_s: float,
+        horizon_steps: int,
+        horizon_dt_s: float,
+    ) -> None:
+        if (
+            isinstance(tick_s, bool)
+            or not isinstance(tick_s, (int, float))
+            or not math.isfinite(tick_s)
+            or tick_s <= 0
+        ):
+            raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
+        a, b = linearize_hover(params)
+        a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
+        ratio = horizon_dt_s / tick_s
+        steps = round(ratio)
+        if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
+            raise ConfigError(
+                f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
+                f"({tick_s!r}), got ratio {ratio!r}"
+            )
+        self.params = params
+        self.settings = settings
+        self.steps_per_solve = int(steps)
+        self.horizon_steps = int(horizon_steps)
+        self.model = (a_d, b_d)
+        self.mpc = LinearMPC(a_d, b_d, horizon_steps, settings, params.hover_thrust_n, params.max_thrust_n)
+        self.estimator: PlanarKalmanFilter | PerfectEstimator
+        if settings.estimator == "kalman":
+            self.estimator = PlanarKalmanFilter(a_d, b_d, settings.kalman)
+        else:
+            self.estimator = PerfectEstimator()
+        self._hover_thrust = params.hover_thrust_n
+        self._applied = np.zeros(3)
+        self._setpoint: AttitudeSetpoint | None = None
+        self.estimate = np.zeros(8)
+        self.last_result: MPCResult | None = None
+
+    def reset(self) -> None:
+        """Forget the estimate, the previous plan and the held setpoint."""
+        self.estimator.reset()
+        self.mpc.reset()
+        self._applied = np.zeros(3)
+        self._setpoint = None
+        self.estimate = np.zeros(8)
+        self.last_result = None
+
+    @property
+    def nis(self) -> float:
+        """Normalised innovation squared of the last estimator update (0 for the perfect estimator)."""
+        return self.estimator.nis
+
+    def step(
+        self,
+        tick: int,
+        measurement: np.ndarray,
+        reference_horizon: np.ndarray,
+        reference_accel_m_s2: np.ndarray,
+    ) -> AttitudeSetpoint:
+        """Setpoint for ``tick``; solves the MPC on solve ticks, else returns the held setpoint.
+
+        Parameters
+        ----------
+        tick : int
+            Tick index k (t = k tick_s).
+        measurement : ndarray, shape (16,)
+        reference_horizon : ndarray, shape (N + 1, 8)
+            Planar references at ``t_k + i dt_mpc``, i = 0..N.
+        reference_accel_m_s2 : ndarray, shape (2,)
+            Unused (the MPC plans its own accelerations); accepted for the common interface.
+        """
+        if self._setpoint is not None and tick % self.steps_per_solve != 0:
+            return self._setpoint
+        estimate = self.estimator.step(measurement, self._applied)
+        result = self.mpc.solve(estimate, reference_horizon)
+        u = result.first_input
+        self._applied = u
+        self.estimate = estimate
+        self.last_result = result
+        self._setpoint = AttitudeSetpoint(
+            thrust_n=self._hover_thrust + float(u[0]),
+            roll_rad=float(u[1]),
+            pitch_rad=float(u[2]),
+            yaw_rad=0.0,
+            has_z_reference=False,
+            z_ref_m=0.0,
+            z_rate_ref_m_s=0.0,
+            z_accel_ref_m_s2=0.0,
+        )
+        return self._setpoint
+
+
+class PDOuterLoop:
+    """PD-PD position loop (paper §3.2, Fig. 4) behind the :class:`OuterLoop` interface.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    settings : PositionPDSettings
+    tick_s : float
+        Period of :meth:`step` calls (s).
+    """
+
+    def __init__(self, params: VehicleParams, settings: PositionPDSettings, tick_s: float) -> None:
+        self.settings = settings
+        self.controller = PositionPD(settings, params, tick_s)
+
+    def reset(self) -> None:
+        """Forget the previous position sample."""
+        self.controller.reset()
+
+    def step(
+        self,
+        tick: int,
+        measurement: np.ndarray,
+        reference_horizon: np.ndarray,
+        reference_accel_m_s2: np.ndarray,
+    ) -> AttitudeSetpoint:
+        """Setpoint for this tick from row 0 of ``reference_horizon`` and ``[ẍ_d, z̈_d]``; runs every tick."""
+        return self.controller.step(measurement, reference_horizon[0], reference_accel_m_s2)

@@ -1,0 +1,203 @@
+"""Inner attitude/altitude loop: four decoupled discrete SISO PD loops on z, φ, θ, ψ (paper §3.1, Eq. 12).
+
+``u = KP e + KD (e_k - e_{k-1}) / dt`` with the derivative taken from consecutive errors as the paper states
+(zero on the first tick after construction or reset). Two readings of the output ``u``:
+
+- ``law: acceleration`` (default): ``u`` is an angular / vertical acceleration. Torques are ``I u``; the
+  thrust is ``U1 = M (g + z̈_ref + u_z) / (cos φ cos θ)`` with ``M = m + m1 + m2`` when the setpoint carries
+  a z reference, else ``U1 = thrust_n / (cos φ cos θ)``. M is the total mass because the rigid links make the
+  pendulum masses move vertically with the quadrotor at small swing (the z row of the hover mass matrix is
+  ``M_tot``), so the thrust must accelerate and carry all of it (paper Eq. 11 uses the same M).
+- ``law: literal``: ``u`` is the torque (N·m) or force (N) itself,
+  ``U1 = (M (g + z̈_ref) + u_z) / (cos φ cos θ)``;
+  the feed-forward terms are the same, only the gain scaling differs. With ``KD / Iyy = 7800 1/s`` and
+  ``dt = 0.01 s`` the discrete attitude loop has ``KD dt / I = 78 >> 2`` and is unstable (docs/control.md).
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.settings.params import VehicleParams
+
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+LAWS = ("acceleration", "literal")
+
+
+def _describe(text: str):
+    return field(metadata={"description": text})
+
+
+def _gains(name: str, value: object) -> tuple[float, float, float, float]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 4:
+        raise ConfigError(f"{name} must be a list of 4 gains [z, roll, pitch, yaw], got {value!r}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f"{name} entries must be finite numbers >= 0, got {list(value)!r}")
+        out.append(float(v))
+    return tuple(out)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class AttitudePDSettings:
+    """Parameters of ``pd_attitude_node`` (Section 4.1: KP = 130, KD = 39 on all four loops)."""
+
+    law: str = _describe(
+        "'acceleration' (u = KP e + KD ė is an acceleration; torque = I u) or 'literal' "
+        "(u is the torque / force itself, unstable with the paper's gains)"
+    )
+    kp: tuple[float, ...] = _describe(
+        "proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the "
+        "acceleration law; N/m and N·m/rad in the literal law)"
+    )
+    kd: tuple[float, ...] = _describe(
+        "derivative gains of [z, roll, pitch, yaw], >= 0 (1/s in the acceleration "
+        "law; N·s/m and N·m·s/rad in the literal law)"
+    )
+    min_tilt_cosine: float = _describe(
+        "floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (dimensionless)"
+    )
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ConfigError(f"law must be one of {LAWS}, got {self.law!r}")
+        object.__setattr__(self, "kp", _gains("kp", self.kp))
+        object.__setattr__(self, "kd", _gains("kd", self.kd))
+        value = self.min_tilt_cosine
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
+            raise ConfigError(f"min_tilt_cosine must be in (0, 1], got {value!r}")
+        object.__setattr__(self, "min_tilt_cosine", float(value))
+
+
+def _wrap_angle(angle_rad: float) -> float:
+    """Map an angle difference to [-π, π) so the yaw loop turns the short way."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class AttitudePD:
+    """Discrete inner PD loop (Eq. 12): attitude setpoint + measurement -> ``U = [U1, U2, U3, U4]``.
+
+    Parameters
+    ----------
+    settings : AttitudePDSettings
+    params : VehicleParams
+    dt_s : float
+        Tick = period between calls (s); Section 4.1: 0.01 s.
+
+    Notes
+    -----
+    Outputs are clipped to what the rotors could ever deliver: ``0 <= U1 <= max_thrust_n``;
+    ``|U2|, |U3| <= l max_thrust_n / 4`` (one rotor at its limit, the opposite one off, Eq. 3);
+    ``|U4| <= 2 (d / b) max_thrust_n / 4``. The plant's rotor allocation saturates further.
+    """
+
+    def __init__(self, settings: AttitudePDSettings, params: VehicleParams, dt_s: float) -> None:
+        if (
+            isinstance(dt_s, bool)
+            or not isinstance(dt_s, (int, float))
+            or not math.isfinite(dt_s)
+            or dt_s <= 0
+        ):
+            raise ConfigError(f"tick_s must be a finite number > 0, got {dt_s!r}")
+        self.settings = settings
+        self.params = params
+        self.dt_s = float(dt_s)
+        self._inv_dt = 1.0 / self.dt_s
+        self._kp = settings.kp
+        self._kd = settings.kd
+        if settings.law == "acceleration":
+            self._scale = (
+                params.total_mass_kg,
+                params.inertia_xx_kg_m2,
+                params.inertia_yy_kg_m2,
+                params.inertia_zz_kg_m2,
+            )
+        else:
+            self._scale = (1.0, 1.0, 1.0, 1.0)
+        self._mass = params.total_mass_kg
+        self._g = params.gravity_m_s2
+        self._max_thrust = params.max_thrust_n
+        rotor_max = params.max_thrust_n / 4.0
+        self._max_torque = (
+            params.arm_length_m * rotor_max,
+            params.arm_length_m * rotor_max,
+            2.0 * params.drag_coefficient_n_m_s2 / params.thrust_coefficient_n_s2 * rotor_max,
+        )
+        self._min_cos = settings.min_tilt_cosine
+        self._prev: list[float] | None = None
+
+    def reset(self) -> None:
+        """Forget the previous errors: the next step has zero derivative."""
+        self._prev = None
+
+    def step(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> np.ndarray:
+        """Compute the control inputs for this tick.
+
+        Parameters
+        ----------
+        setpoint : AttitudeSetpoint
+        measurement : ndarray, shape (16,)
+            StateIndex layout; z (index 2) and roll, pitch, yaw (3-5) are read.
+
+        Returns
+        -------
+        ndarray, shape (4,)
+            ``[U1 (N), U2, U3, U4 (N·m)]``, finite and clipped (see class notes).
+
+        Raises
+        ------
+        InputError
+            On a non-finite setpoint or measurement value that the loop reads.
+        """
+        m = measurement.tolist() if isinstance(measurement, np.ndarray) else list(measurement)
+        if len(m) != 16:
+            raise InputError(f"measurement must have 16 entries, got {len(m)}")
+        z, phi, theta, psi = m[2], m[3], m[4], m[5]
+        sp = setpoint
+        values = (
+            z,
+            phi,
+            theta,
+            psi,
+            sp.thrust_n,
+            sp.roll_rad,
+            sp.pitch_rad,
+            sp.yaw_rad,
+            sp.z_ref_m,
+            sp.z_rate_ref_m_s,
+            sp.z_accel_ref_m_s2,
+        )
+        if not all(map(math.isfinite, values)):
+            raise InputError(f"attitude PD got a non-finite value in measurement {m[2:6]} or setpoint {sp}")
+        errors = [
+            sp.z_ref_m - z if sp.has_z_reference else 0.0,
+            sp.roll_rad - phi,
+            sp.pitch_rad - theta,
+            _wrap_angle(sp.yaw_rad - psi),
+        ]
+        prev = self._prev
+        kp, kd, scale, inv_dt = self._kp, self._kd, self._scale, self._inv_dt
+        u = [0.0, 0.0, 0.0, 0.0]
+        for i in range(4):
+            derivative = 0.0 if prev is None else (errors[i] - prev[i]) * inv_dt
+            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivative)
+        self._prev = errors
+        tilt_cos = max(math.cos(phi) * math.cos(theta), self._min_cos)
+        if sp.has_z_reference:
+            vertical = self._mass * (self._g + sp.z_accel_ref_m_s2) + u[0]
+        else:
+            vertical = sp.thrust_n
+        thrust = min(max(vertical / tilt_cos, 0.0), self._max_thrust)
+        mx = self._max_torque
+        return np.array(
+            [
+                thrust,
+                min(max(u[1], -mx[0]), mx[0]),
+                min(max(u[2], -mx[1]), mx[1]),
+                min(max(u[3], -mx[2]), mx[2]),
+            ]
+        )

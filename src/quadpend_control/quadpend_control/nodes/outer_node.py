@@ -1,0 +1,123 @@
+"""The part both outer-loop nodes share: inputs, tick synchronisation and the setpoint output.
+
+``mpc_node`` and ``pd_position_node`` are drop-in replacements for each other: both subscribe to
+``measurement`` (quadpend_msgs/VehicleState) and ``reference_horizon`` (quadpend_msgs/ReferenceHorizon)
+and publish ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once per tick.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
+from quadpend_msgs.msg import ReferenceHorizon, VehicleState
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.errors import InputError
+from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.tick_sync import TickSynchronizer
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+
+class MatchGate:
+    """Holds a node's first outputs until each of its publishers is matched to every subscription the graph
+    lists on its topic.
+
+    sim_node's start gate sees the recorder (or a listener) on the graph, but DDS can match that subscription
+    to *this* node's publisher seconds later on a loaded machine; a volatile reader that matches late misses
+    the first ticks. Gives up after ``timeout_s`` with a warning (a run without recorder is not held up: the
+    counts agree at once).
+    """
+
+    def __init__(self, node: Node, timeout_s: float = 10.0) -> None:
+        self._node = node
+        self._timeout_s = timeout_s
+        self._started: float | None = None
+        self.open = False
+
+    def ready(self) -> bool:
+        if self.open:
+            return True
+        now = time.monotonic()
+        self._started = now if self._started is None else self._started
+        node = self._node
+        unmatched = [p.topic_name for p in node.publishers if not p.topic_name.startswith("/parameter_events")
+                     and p.get_subscription_count() < node.count_subscribers(p.topic_name)]
+        if not unmatched:
+            self.open = True
+        elif now - self._started > self._timeout_s:
+            self.open = True
+            node.get_logger().warning(f"publishers of {unmatched} not matched to every subscription within "
+                                      f"{self._timeout_s} s; publishing anyway")
+        return self.open
+
+
+def wall_timer(node: Node, period_s: float, callback):
+    """A steady-clock timer (the node's clock may be /clock, which stands still until the graph runs)."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+class OuterLoopNode(Node):
+    """Base of the outer-loop nodes; a subclass sets ``self.loop`` (an OuterLoop) and ``self.tick_ns``."""
+
+    def setup_io(self, clock_mode: str) -> None:
+        self.sync = TickSynchronizer(("measurement", "horizon"),
+                                     "lockstep" if clock_mode == "lockstep" else "latest", trigger="measurement")
+        self.rejected_inputs = 0
+        self.measurement = np.empty(16)
+        self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
+        self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT,
+                                 lambda m: self.on_input("measurement", m), STREAM_QOS)
+        self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
+                                 lambda m: self.on_input("horizon", m), STREAM_QOS)
+        self.match_gate = MatchGate(self)
+        self.deferred: list[tuple] = []  # inputs that arrived before the outputs were matched, in order
+        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
+
+    def on_input(self, name: str, msg) -> None:
+        ready = self.sync.add(name, msg.tick, msg)
+        if ready is None:
+            return
+        if self.deferred or not self.match_gate.ready():
+            self.deferred.append(ready)  # answered by retry_deferred once every output is matched
+            return
+        self.process(*ready)
+
+    def retry_deferred(self) -> None:
+        if self.match_gate.ready():
+            self.match_timer.cancel()
+            deferred, self.deferred = self.deferred, []
+            for ready in deferred:
+                self.process(*ready)
+
+    def process(self, tick: int, msgs: dict) -> None:
+        try:
+            measurement = ra.msg_to_state(msgs["measurement"], self.measurement)
+            if not np.isfinite(measurement).all():
+                raise InputError(f"measurement of tick {msgs['measurement'].tick} has a non-finite value")
+            horizon, accel = ra.horizon_to_planar(msgs["horizon"])
+        except InputError as error:
+            self.rejected_inputs += 1
+            self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
+                                      throttle_duration_sec=1.0)
+            self.publish_status(DiagnosticStatus.WARN, str(error))
+            return
+        setpoint = self.compute(tick, measurement, horizon, accel)
+        self.setpoint_pub.publish(ra.setpoint_to_msg(setpoint, tick, ra.tick_stamp(tick, self.tick_ns)))
+
+    def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
+                accel: np.ndarray) -> AttitudeSetpoint:
+        return self.loop.step(tick, measurement, horizon, accel)
+
+    def publish_status(self, level: bytes, message: str, values: dict | None = None) -> None:
+        status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")
+        items = {"rejected_inputs": self.rejected_inputs, **(values or {})}
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in items.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)

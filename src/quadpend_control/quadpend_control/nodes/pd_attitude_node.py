@@ -1,0 +1,135 @@
+"""pd_attitude_node: the inner PD loop (paper Eq. 12) that turns attitude setpoints into U1-U4 at 100 Hz.
+
+Subscribes ``measurement`` (quadpend_msgs/VehicleState) and ``attitude_setpoint``
+(quadpend_msgs/AttitudeSetpoint); publishes ``control_inputs`` (quadpend_msgs/ControlInputs) for every
+measurement tick. In lockstep the setpoint of the same tick is awaited; when the outer loop has been
+silent for ``setpoint_timeout_ticks`` ticks the node flies a safe setpoint instead (level attitude,
+hold the altitude where the outer loop went silent) and says so once.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
+from quadpend_msgs.msg import ControlInputs, VehicleState
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.errors import InputError
+from quadpend_sim.ros.node_support import ParameterBinding, run_node
+from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.physics.rotors import RotorAllocator
+from quadpend_sim.settings.sim_settings import RunModeSettings
+from rclpy.node import Node
+
+from quadpend_control.nodes.outer_node import MatchGate, wall_timer
+from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
+from quadpend_control.controllers.watchdog import SetpointWatchdog, WatchdogSettings
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+SCHEMA = [(VehicleParams, "vehicle."), (AttitudePDSettings, ""), (WatchdogSettings, ""), (RunModeSettings, "")]
+
+
+class PdAttitudeNode(Node):
+    """Inner attitude/altitude PD loop node."""
+
+    def __init__(self) -> None:
+        super().__init__("pd_attitude_node")
+        self.params = ParameterBinding(self, "pd_attitude_node", SCHEMA)
+        self.mode: RunModeSettings = self.params.build(RunModeSettings)
+        self.lockstep = self.mode.clock_mode == "lockstep"
+        self.tick_ns = int(round(self.mode.tick_s * 1e9))
+        self.vehicle = self.params.build(VehicleParams, "vehicle.")
+        self.allocator = RotorAllocator(self.vehicle)
+        self.build_controller(self.params.values)
+        self.params.on_change(self.build_controller)
+        self.watchdog = SetpointWatchdog(self.params.build(WatchdogSettings))
+        self.setpoints: dict[int, AttitudeSetpoint] = {}
+        self.pending: dict[int, np.ndarray] = {}
+        self.latest_setpoint: AttitudeSetpoint | None = None
+        self.rejected_inputs = 0
+        self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
+        self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
+        self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
+        self.match_gate = MatchGate(self)  # the first control_inputs wait until every subscriber is matched
+        self.deferred: list[tuple] = []  # answers held until control_inputs is matched, in order
+        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
+
+    def retry_deferred(self) -> None:
+        if self.match_gate.ready():
+            self.match_timer.cancel()
+            deferred, self.deferred = self.deferred, []
+            for item in deferred:
+                self.respond(*item)
+
+    def build_controller(self, values: dict) -> None:
+        self.controller = AttitudePD(self.params.build(AttitudePDSettings), self.vehicle, self.mode.tick_s)
+
+    def reject(self, error: Exception) -> None:
+        self.rejected_inputs += 1
+        self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
+                                  throttle_duration_sec=1.0)
+
+    def on_setpoint(self, msg: AttitudeSetpointMsg) -> None:
+        try:
+            setpoint = AttitudeSetpoint(**ra.setpoint_fields(msg))
+        except InputError as error:
+            self.reject(error)
+            return
+        self.watchdog.setpoint_received(msg.tick)
+        self.latest_setpoint = setpoint
+        if self.lockstep:
+            self.setpoints[msg.tick] = setpoint
+            measurement = self.pending.pop(msg.tick, None)
+            if measurement is not None:
+                self.respond(msg.tick, measurement, setpoint)
+
+    def on_measurement(self, msg: VehicleState) -> None:
+        measurement = ra.msg_to_state(msg)
+        if not np.isfinite(measurement).all():
+            self.reject(InputError(f"measurement of tick {msg.tick} has a non-finite value"))
+            return
+        tick = msg.tick
+        setpoint = self.setpoints.pop(tick, None) if self.lockstep else self.latest_setpoint
+        if setpoint is None and self.watchdog.outer_loop_silent(tick):
+            setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)
+            if self.watchdog.just_tripped:
+                self.get_logger().error(
+                    f"no attitude_setpoint for {self.watchdog.settings.setpoint_timeout_ticks} ticks: "
+                    f"holding level attitude at z = {setpoint.z_ref_m:.2f} m")
+                self.publish_status(DiagnosticStatus.ERROR, "outer loop silent: safe setpoint")
+        if setpoint is None:
+            if self.lockstep:
+                self.pending = {tick: measurement}  # wait for this tick's setpoint
+            return
+        self.respond(tick, measurement, setpoint)
+
+    def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
+        if self.deferred or not self.match_gate.ready():
+            self.deferred.append((tick, measurement.copy(), setpoint))
+            return
+        for old in [t for t in self.setpoints if t < tick]:
+            del self.setpoints[old]
+        inputs = self.controller.step(setpoint, measurement)
+        allocation = self.allocator.allocate(inputs)
+        self.inputs_pub.publish(ra.inputs_to_msg(inputs, allocation.rotor_speeds_sq, tick,
+                                                 ra.tick_stamp(tick, self.tick_ns)))
+
+    def publish_status(self, level: bytes, message: str) -> None:
+        status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")
+        status.values = [KeyValue(key="rejected_inputs", value=str(self.rejected_inputs)),
+                         KeyValue(key="safe_setpoint_ticks", value=str(self.watchdog.safe_ticks))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+
+def main(args=None) -> int:
+    return run_node(PdAttitudeNode, "pd_attitude_node", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

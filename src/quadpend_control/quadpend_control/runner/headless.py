@@ -1,0 +1,156 @@
+"""Headless runner: the node graph's algorithms composed in one process, without ROS.
+
+It runs the tick of docs/architecture.md with the very objects the nodes build from the same
+configuration (``SimulationCore`` of sim_node, the trajectory and preview of trajectory_node, the outer
+loop of mpc_node / pd_position_node, ``AttitudePD`` of pd_attitude_node), so a lockstep graph run and a
+headless run agree to the last bit; it is the oracle of the graph tests and the fast batch runner.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from quadpend_sim.settings import config
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.metrics import RunMetrics, compute_metrics
+from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.reference.preview import planar_rows, preview_samples
+from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
+from quadpend_sim.physics.simulation import SimulationCore
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
+
+from quadpend_control.controllers.mpc import MPCSettings
+from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
+from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
+from quadpend_control.controllers.pd_position import PositionPDSettings
+
+OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
+
+
+@dataclass
+class RunLog:
+    """Per-tick series of one run; index k is tick k (states 0..K, commands 0..K-1)."""
+
+    outer: str
+    time_s: np.ndarray            # (K+1,)
+    state: np.ndarray             # (K+1, 16)
+    applied_inputs: np.ndarray    # (K+1, 4) inputs in effect when the state was reached
+    saturated: np.ndarray         # (K+1,) bool
+    link1_on_quad_n: np.ndarray   # (K+1, 3)
+    reference: np.ndarray         # (K+1, 3) position reference
+    setpoint: np.ndarray          # (K, 4) thrust (N), roll, pitch, yaw (rad)
+    command: np.ndarray           # (K, 4) U1-U4 commanded
+    mpc_solve_time_s: np.ndarray  # (K,) NaN on ticks without a solve
+    mpc_failures: int
+    wall_time_s: float
+
+
+@dataclass
+class Stack:
+    """Everything one run needs, built from configuration layers."""
+
+    outer_name: str
+    sim: SimulationCore
+    sim_settings: SimNodeSettings
+    trajectory: ParabolaTrajectory
+    horizon: HorizonSettings
+    outer: Any
+    inner: AttitudePD
+
+
+def build_stack(layers: config.Layers, outer: str) -> Stack:
+    """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
+    if outer not in OUTER_NODES:
+        raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
+    sim_params = config.node_parameters(layers, "sim_node")
+    sim_settings = config.build(SimNodeSettings, sim_params)
+    vehicle = config.build(VehicleParams, sim_params, "vehicle.")
+    sim = SimulationCore(vehicle, config.build(PlantSettings, sim_params, "plant."),
+                         config.build(NoiseSettings, sim_params, "noise."),
+                         config.build(WindSettings, sim_params, "wind."),
+                         np.asarray(sim_settings.initial_state), sim_settings.tick_s)
+    trajectory_params = config.node_parameters(layers, "trajectory_node")
+    trajectory = ParabolaTrajectory(config.build(TrajectorySettings, trajectory_params))
+    horizon = config.build(HorizonSettings, trajectory_params, "horizon.")
+    outer_params = config.node_parameters(layers, OUTER_NODES[outer])
+    outer_vehicle = config.build(VehicleParams, outer_params, "vehicle.")
+    tick_s = outer_params["tick_s"]
+    if outer == "mpc":
+        outer_horizon = config.build(HorizonSettings, outer_params, "horizon.")
+        loop: Any = MPCOuterLoop(outer_vehicle, config.build(MPCSettings, outer_params), tick_s,
+                                 outer_horizon.steps, outer_horizon.dt_s)
+    else:
+        loop = PDOuterLoop(outer_vehicle, config.build(PositionPDSettings, outer_params), tick_s)
+    inner_params = config.node_parameters(layers, "pd_attitude_node")
+    inner = AttitudePD(config.build(AttitudePDSettings, inner_params),
+                       config.build(VehicleParams, inner_params, "vehicle."), inner_params["tick_s"])
+    return Stack(outer, sim, sim_settings, trajectory, horizon, loop, inner)
+
+
+def run(stack: Stack) -> RunLog:
+    """Fly one run tick by tick (docs/architecture.md, "One tick")."""
+    sim, trajectory = stack.sim, stack.trajectory
+    tick_s = stack.sim_settings.tick_s
+    final = int(round(stack.sim_settings.duration_s / tick_s))
+    steps, dt = stack.horizon.steps, stack.horizon.dt_s
+    solve_every = getattr(stack.outer, "steps_per_solve", 1)
+    needs_preview = isinstance(stack.outer, MPCOuterLoop)
+    state = np.empty((final + 1, 16))
+    applied = np.empty((final + 1, 4))
+    saturated = np.zeros(final + 1, dtype=bool)
+    link1 = np.empty((final + 1, 3))
+    reference = np.empty((final + 1, 3))
+    setpoints = np.empty((final, 4))
+    commands = np.empty((final, 4))
+    solve_times = np.full(final, np.nan)
+    rows = np.zeros((steps + 1, 8))
+    failures = 0
+    started = time.perf_counter()
+    for tick in range(final + 1):
+        out = sim.outputs()
+        state[tick] = out.state
+        applied[tick] = out.applied_inputs
+        saturated[tick] = out.saturated
+        link1[tick] = out.link_forces.link1_on_quad_n
+        t_s = tick * tick_s
+        preview_steps = steps if needs_preview and tick % solve_every == 0 else 0
+        samples = preview_samples(trajectory, t_s, dt, preview_steps)
+        reference[tick] = samples[0][1]
+        if tick == final:
+            break
+        planar_rows(samples, rows[: preview_steps + 1])
+        accel = np.array([samples[0][3][0], samples[0][3][2]])
+        before = getattr(stack.outer, "last_result", None)
+        setpoint = stack.outer.step(tick, out.measurement, rows, accel)
+        result = getattr(stack.outer, "last_result", None)
+        if result is not None and result is not before:
+            solve_times[tick] = result.solve_time_s
+            failures += 0 if result.solved else 1
+        command = stack.inner.step(setpoint, out.measurement)
+        setpoints[tick] = (setpoint.thrust_n, setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad)
+        commands[tick] = command
+        sim.advance(command)
+    wall = time.perf_counter() - started
+    return RunLog(stack.outer_name, np.arange(final + 1) * tick_s, state, applied, saturated, link1, reference,
+                  setpoints, commands, solve_times, failures, wall)
+
+
+def run_config(overlays: list[Path] | tuple = (), overrides: list[str] | tuple = (), outer: str = "mpc",
+               base: Path | None = None) -> RunLog:
+    """Load ``base`` (default config/paper.yaml) + overlays + ``--set`` overrides and fly one run."""
+    layers = config.load_config(overlays, overrides, base)
+    return run(build_stack(layers, outer))
+
+
+def metrics(log: RunLog, trajectory: ParabolaTrajectory) -> RunMetrics:
+    """The metrics table row of a run (T1z is the vertical link-1 force on m1, the paper's Fig. 9 sign)."""
+    return compute_metrics(
+        time_s=log.time_s, x_m=log.state[:, 0], z_m=log.state[:, 2], pitch_rad=log.state[:, 4],
+        theta1_rad=log.state[:, 6], theta2_rad=log.state[:, 7], thrust_n=log.applied_inputs[:, 0],
+        saturated=log.saturated, t1z_n=-log.link1_on_quad_n[:, 2], x_ref_m=log.reference[:, 0],
+        z_ref_m=log.reference[:, 2], path=trajectory,
+        mpc_solve_time_s=log.mpc_solve_time_s if np.isfinite(log.mpc_solve_time_s).any() else None)

@@ -1,0 +1,358 @@
+"""sim_node: integrates the quadrotor + double pendulum and publishes its state at 1 / tick_s (100 Hz).
+
+Clock modes (parameter ``clock_mode``):
+
+- ``realtime``: a wall-clock timer advances the plant every tick with the latest valid command.
+- ``lockstep``: the node publishes ``/clock`` and tick k's state, then waits for the ``control_inputs``
+  stamped tick k before integrating to k+1 (a wall-clock timeout logs and counts a missed tick and goes
+  on with the held command). Runs are exactly repeatable and as fast as the graph answers.
+
+Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs) and ``reference`` (quadpend_msgs/TrajectoryReference,
+for the position-error divergence limit). Publishes ``state`` and ``measurement``
+(quadpend_msgs/VehicleState), ``pose`` (geometry_msgs/PoseStamped), ``markers``
+(visualization_msgs/MarkerArray), ``flown_path`` (nav_msgs/Path), ``diagnostics`` and, in lockstep,
+``/clock``.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+
+import numpy as np
+from rclpy.duration import Duration
+from rclpy.task import Future
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import Marker, MarkerArray
+
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.ros.node_support import ParameterBinding, run_node
+from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
+from quadpend_sim.settings.sim_settings import SimNodeSettings
+from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
+
+SCHEMA = [
+    (VehicleParams, "vehicle."),
+    (PlantSettings, "plant."),
+    (NoiseSettings, "noise."),
+    (WindSettings, "wind."),
+    (DivergenceLimits, "divergence."),
+    (SimNodeSettings, ""),
+]
+
+EXIT_DIVERGED = 3
+EXIT_SIGNALLED = 130
+
+
+class SimNode(Node):
+    """The simulator node (one tick = ``tick_s``)."""
+
+    def __init__(self) -> None:
+        super().__init__("sim_node")
+        self.params = ParameterBinding(self, "sim_node", SCHEMA)
+        self.settings: SimNodeSettings = self.params.build(SimNodeSettings)
+        vehicle = self.params.build(VehicleParams, "vehicle.")
+        self.limits = self.params.build(DivergenceLimits, "divergence.")
+        self.core = SimulationCore(
+            vehicle,
+            self.params.build(PlantSettings, "plant."),
+            self.params.build(NoiseSettings, "noise."),
+            self.params.build(WindSettings, "wind."),
+            np.asarray(self.settings.initial_state, dtype=float),
+            self.settings.tick_s,
+        )
+        self.tick_ns = int(round(self.settings.tick_s * 1e9))
+        self.final_tick = int(round(self.settings.duration_s / self.settings.tick_s))
+        self.lockstep = self.settings.clock_mode == "lockstep"
+
+        self.command = np.array([vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
+        self.command_tick = -1
+        self.rejected_commands = 0
+        self.rejected_references = 0
+        self.published_states = 0
+        self.reference_xz: tuple[float, float] | None = None  # latest valid reference, for the divergence check
+        self.missed_ticks = 0
+        self.stale_ticks = 0
+        self.failsafe_active = False
+        self.started = False
+        self.done = False
+        self.done_future = Future()  # completed by finish(); main() returns exit_code then
+        self.exit_code = 0
+        self.exit_message = ""
+        self.flown: list[tuple[float, float, float]] = []
+        self.last_publish_wall = time.monotonic()
+
+        self.state_pub = self.create_publisher(VehicleState, ra.TOPIC_STATE, STREAM_QOS)
+        self.measurement_pub = self.create_publisher(VehicleState, ra.TOPIC_MEASUREMENT, STREAM_QOS)
+        self.pose_pub = self.create_publisher(PoseStamped, ra.TOPIC_POSE, VIS_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, ra.TOPIC_MARKERS, VIS_QOS)
+        self.path_pub = self.create_publisher(Path, ra.TOPIC_FLOWN_PATH, VIS_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
+        self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.lockstep else None
+        self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS)
+        self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS)
+
+        if self.lockstep:
+            self.create_timer(0.02, self.lockstep_watchdog)
+        else:
+            self.create_timer(self.settings.tick_s, self.realtime_tick)
+        self.start_deadline = time.monotonic() + self.settings.start_timeout_s
+        self.stop_requested = False
+        self.get_logger().info(
+            f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at {1 / self.settings.tick_s:.0f} Hz, "
+            f"{self.core.plant.settings.integrator} integrator")
+
+    # --- start gate ----------------------------------------------------------------------------------
+    def unmet_gate(self) -> list[str]:
+        """The ``start_gate`` entries that do not hold yet, as 'entry (have N)'."""
+        unmet = []
+        for entry in self.settings.start_gate:
+            topic, kind, count = entry.rsplit(":", 2)
+            if kind == "publishers":
+                have = self.count_publishers(topic)
+            else:
+                have = self.count_subscribers(topic)
+            if have < int(count):
+                unmet.append(f"{entry} (have {have})")
+        return unmet
+
+    def gate_open(self) -> bool:
+        """All expected subscribers/publishers are on the graph (see ``start_gate``)."""
+        if self.unmet_gate():
+            return False
+        own = {ra.TOPIC_STATE: self.state_pub, ra.TOPIC_MEASUREMENT: self.measurement_pub}
+        for entry in self.settings.start_gate:
+            topic, kind, count = entry.rsplit(":", 2)
+            if kind == "subscribers" and topic in own and own[topic].get_subscription_count() < int(count):
+                return False
+        return True
+
+    def try_start(self) -> None:
+        if self.gate_open():
+            self.started = True
+            self.publish_tick()
+        elif time.monotonic() > self.start_deadline:
+            self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
+                           f"{', '.join(self.unmet_gate()) or 'subscriptions of state/measurement not matched'}")
+
+    # --- commands --------------------------------------------------------------------------------------
+    def on_reference(self, msg: TrajectoryReference) -> None:
+        x, z = msg.point.position.x, msg.point.position.z
+        if math.isfinite(x) and math.isfinite(z):
+            self.reference_xz = (x, z)
+            return
+        self.rejected_references += 1
+        self.get_logger().warning(f"reference of tick {msg.tick} is not finite ({x!r}, {z!r}); rejected "
+                                  f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
+
+    def on_command(self, msg: ControlInputs) -> None:
+        try:
+            command = ra.msg_to_inputs(msg)
+            if command[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
+                raise InputError(f"control_inputs.thrust_n is {msg.thrust_n!r} < 0; rejected")
+        except InputError as error:
+            self.rejected_commands += 1
+            self.get_logger().warning(f"{error} (holding the last valid command; {self.rejected_commands} rejected)",
+                                      throttle_duration_sec=1.0)
+            if self.lockstep and msg.tick == self.core.tick:
+                self.step_and_publish()  # a rejected command still answers its tick
+            return
+        if self.lockstep:
+            if msg.tick != self.core.tick or not self.started or self.done:
+                return  # late (after a timeout) or foreign
+            self.command = command
+            self.command_tick = msg.tick
+            self.step_and_publish()
+        else:
+            self.command = command
+            self.command_tick = msg.tick
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM end the run between ticks (see on_signal) instead of rclpy's KeyboardInterrupt, which
+        can land inside a message take (RuntimeError and a traceback) and skips the wait for the last acks."""
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self.on_signal)
+
+    def on_signal(self, signum, frame) -> None:
+        """Only a flag: the signal may arrive in the middle of a tick; the timers end the run between ticks."""
+        self.stop_requested = True
+
+    def stop_if_requested(self) -> bool:
+        if self.stop_requested and not self.done:
+            self.finish(EXIT_SIGNALLED, "stopped by a signal before the end")
+        return self.done
+
+    def lockstep_watchdog(self) -> None:
+        if self.stop_if_requested():
+            return
+        if not self.started:
+            self.try_start()
+            return
+        # the first command waits as long as the start gate: every node imports its message type support
+        # and builds its controller on the first message, which takes seconds on a loaded machine
+        timeout = self.settings.lockstep_timeout_s if self.command_tick >= 0 else self.settings.start_timeout_s
+        if time.monotonic() - self.last_publish_wall > timeout:
+            self.missed_ticks += 1
+            self.get_logger().warning(
+                f"no control_inputs for tick {self.core.tick} within {timeout} s; "
+                f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
+            self.step_and_publish()
+
+    def realtime_tick(self) -> None:
+        if self.stop_if_requested():
+            return
+        if not self.started:
+            self.try_start()
+            return
+        self.step_and_publish()
+
+    # --- integration -----------------------------------------------------------------------------------
+    def applied_command(self) -> np.ndarray:
+        """The held command, or the fail-safe one when commands went stale."""
+        age = self.core.tick - self.command_tick
+        stale = self.command_tick < 0 and self.core.tick > self.settings.stale_command_ticks \
+            or self.command_tick >= 0 and age > self.settings.stale_command_ticks
+        if stale and not self.failsafe_active:
+            self.failsafe_active = True
+            self.get_logger().error(
+                f"no valid control_inputs for {self.settings.stale_command_ticks} ticks: fail-safe "
+                "(hover thrust, zero torques)")
+        elif not stale and self.failsafe_active:
+            self.failsafe_active = False
+            self.get_logger().info("control_inputs are back; fail-safe released")
+        if stale:
+            self.stale_ticks += 1
+            return np.array([self.core.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
+        return self.command
+
+    def step_and_publish(self) -> None:
+        if self.stop_if_requested():
+            return
+        if self.core.tick >= self.final_tick:
+            self.finish(0, "run complete")
+            return
+        try:
+            self.core.advance(self.applied_command())
+            self.core.check_divergence(self.limits, self.reference_xz)
+        except DivergenceError as error:
+            self.finish(EXIT_DIVERGED, f"diverged: {error}")
+            return
+        self.publish_tick()
+        if self.core.tick >= self.final_tick:
+            self.finish(0, "run complete")
+
+    def publish_tick(self) -> None:
+        out = self.core.outputs()
+        stamp = ra.tick_stamp(out.tick, self.tick_ns)
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=stamp))
+        forces = out.link_forces
+        common = dict(
+            mass1_position=forces.mass1_position_m, mass2_position=forces.mass2_position_m,
+            link1_force_on_quadrotor=forces.link1_on_quad_n, link2_force_on_mass2=forces.link2_on_mass2_n,
+            tension1_n=forces.tension1_n, tension2_n=forces.tension2_n, applied_inputs=out.applied_inputs,
+            rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated)
+        self.state_pub.publish(ra.state_to_msg(out.state, out.tick, stamp, **common))
+        self.measurement_pub.publish(ra.state_to_msg(out.measurement, out.tick, stamp, **common))
+        self.published_states += 1
+        self.last_publish_wall = time.monotonic()
+        every = self.settings.visualization_every_ticks
+        if every > 0 and out.tick % every == 0:
+            self.publish_visualization(out, stamp)
+        if out.tick % 100 == 0:
+            self.publish_diagnostics(DiagnosticStatus.OK, "running")
+
+    def publish_visualization(self, out, stamp) -> None:
+        state = out.state
+        self.pose_pub.publish(ra.pose_from_state(state, stamp))
+        self.flown.append((float(state[0]), float(state[1]), float(state[2])))
+        self.path_pub.publish(ra.path_msg(np.array(self.flown), stamp))
+        self.markers_pub.publish(self.markers(out, stamp))
+
+    def markers(self, out, stamp) -> MarkerArray:
+        quad = Marker(ns="quadpend", id=0, type=Marker.CUBE, action=Marker.ADD)
+        quad.pose = ra.pose_from_state(out.state, stamp).pose
+        quad.scale.x, quad.scale.y, quad.scale.z = 0.5, 0.5, 0.08
+        quad.color.r, quad.color.g, quad.color.b, quad.color.a = 0.2, 0.4, 0.9, 1.0
+        links = Marker(ns="quadpend", id=1, type=Marker.LINE_STRIP, action=Marker.ADD)
+        links.scale.x = 0.02
+        links.color.r, links.color.g, links.color.b, links.color.a = 0.1, 0.1, 0.1, 1.0
+        links.pose.orientation.w = 1.0
+        from geometry_msgs.msg import Point
+
+        links.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                        for p in (out.state[0:3], out.link_forces.mass1_position_m, out.link_forces.mass2_position_m)]
+        result = [quad, links]
+        for i, p in enumerate((out.link_forces.mass1_position_m, out.link_forces.mass2_position_m)):
+            mass = Marker(ns="quadpend", id=2 + i, type=Marker.SPHERE, action=Marker.ADD)
+            mass.pose.position.x, mass.pose.position.y, mass.pose.position.z = (float(v) for v in p)
+            mass.pose.orientation.w = 1.0
+            mass.scale.x = mass.scale.y = mass.scale.z = 0.12
+            mass.color.r, mass.color.g, mass.color.b, mass.color.a = 0.9, 0.3, 0.1, 1.0
+            result.append(mass)
+        for m in result:
+            m.header.stamp = stamp
+            m.header.frame_id = ra.WORLD_FRAME
+        return MarkerArray(markers=result)
+
+    def publish_diagnostics(self, level: bytes, message: str) -> None:
+        status = DiagnosticStatus(level=level, name="sim_node", message=message, hardware_id="quadpend_sim")
+        status.values = [
+            KeyValue(key="tick", value=str(self.core.tick)),
+            KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
+            KeyValue(key="rejected_references", value=str(self.rejected_references)),
+            KeyValue(key="missed_ticks", value=str(self.missed_ticks)),
+            KeyValue(key="stale_ticks", value=str(self.stale_ticks)),
+            KeyValue(key="failsafe_active", value=str(self.failsafe_active).lower()),
+        ]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
+        self.diagnostics_pub.publish(array)
+
+    def summary(self) -> str:
+        return (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
+                f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
+                f"ticks, {self.stale_ticks} fail-safe ticks")
+
+    def finish(self, code: int, message: str) -> None:
+        if self.done:
+            return
+        self.done = True
+        self.exit_code = code
+        self.exit_message = message
+        self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)
+        summary = f"{message}: {self.summary()}"
+        if code in (0, EXIT_SIGNALLED):
+            self.get_logger().info(summary)
+        else:
+            self.get_logger().error(summary)
+        for pub in (self.state_pub, self.measurement_pub, self.diagnostics_pub):
+            pub.wait_for_all_acked(Duration(seconds=2.0))
+        self.done_future.set_result(code)
+
+
+def main(args=None) -> int:
+    built: list[SimNode] = []
+
+    def factory() -> SimNode:
+        built.append(SimNode())
+        built[-1].install_signal_handlers()  # the process' main thread (not for nodes built inside tests)
+        return built[-1]
+
+    code = run_node(factory, "sim_node", args)
+    if built and not built[0].done:  # SIGINT/SIGTERM before the run ended: say where it stopped
+        print(f"sim_node: stopped by a signal before the end: {built[0].summary()}", file=sys.stderr, flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""trajectory_node: serves the paper's parabola z = 2x - 0.066x^2 (Section 4.1) with a chosen time law.
+
+For every ``state`` tick it publishes ``reference`` (quadpend_msgs/TrajectoryReference, the point at t_k)
+and ``reference_horizon`` (quadpend_msgs/ReferenceHorizon, N + 1 points spaced ``horizon.dt_s`` from t_k,
+the MPC preview), both stamped with the tick, so the graph stays in lockstep. It publishes the planned
+path once on ``planned_path`` (nav_msgs/Path, transient local: late joiners get it) and answers
+``sample_trajectory`` (quadpend_msgs/srv/SampleTrajectory).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from nav_msgs.msg import Path
+from quadpend_msgs.msg import VehicleState
+from quadpend_msgs.srv import SampleTrajectory
+from rclpy.node import Node
+
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros.node_support import ParameterBinding, run_node
+from quadpend_sim.reference.preview import preview_samples
+from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.settings.sim_settings import HorizonSettings, TrajectoryNodeSettings
+
+SCHEMA = [(TrajectorySettings, ""), (TrajectoryNodeSettings, ""), (HorizonSettings, "horizon.")]
+
+
+class TrajectoryNode(Node):
+    """Publishes the reference and the MPC preview for each simulator tick."""
+
+    def __init__(self) -> None:
+        super().__init__("trajectory_node")
+        self.params = ParameterBinding(self, "trajectory_node", SCHEMA)
+        self.params.on_change(self.rebuild)
+        self.rebuild(self.params.values)
+        self.reference_pub = self.create_publisher(ra.TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
+        self.horizon_pub = self.create_publisher(ra.ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
+        self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
+        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS)
+        self.create_service(SampleTrajectory, ra.SERVICE_SAMPLE, self.on_sample)
+        self.publish_planned_path()
+
+    def rebuild(self, values: dict) -> None:
+        self.node_settings: TrajectoryNodeSettings = self.params.build(TrajectoryNodeSettings)
+        self.horizon: HorizonSettings = self.params.build(HorizonSettings, "horizon.")
+        self.trajectory = ParabolaTrajectory(self.params.build(TrajectorySettings))
+        self.tick_ns = int(round(self.node_settings.tick_s * 1e9))
+        if hasattr(self, "path_pub"):
+            self.publish_planned_path()
+
+    def point(self, t_s: float) -> ra.TrajectoryPoint:
+        position, velocity, acceleration = self.trajectory.sample(t_s)
+        return ra.trajectory_point(t_s, position, velocity, acceleration)
+
+    def on_state(self, msg: VehicleState) -> None:
+        tick = msg.tick
+        stamp = ra.tick_stamp(tick, self.tick_ns)
+        t_s = tick * self.node_settings.tick_s
+        samples = preview_samples(self.trajectory, t_s, self.horizon.dt_s, self.horizon.steps)
+        points = [ra.trajectory_point(*sample) for sample in samples]
+        self.reference_pub.publish(ra.reference_to_msg(tick, stamp, points[0]))
+        self.horizon_pub.publish(ra.horizon_to_msg(tick, stamp, self.horizon.dt_s, points))
+
+    def publish_planned_path(self) -> None:
+        points = self.trajectory.planned_path(self.node_settings.planned_path_points)
+        self.path_pub.publish(ra.path_msg(points, self.get_clock().now().to_msg()))
+
+    def on_sample(self, request, response):
+        bad = [t for t in request.times_s if not math.isfinite(t)]
+        if bad:
+            response.success = False
+            response.message = f"times_s must be finite, got {bad[0]!r}"
+            return response
+        response.points = [self.point(t) for t in request.times_s]
+        response.success = True
+        return response
+
+
+def main(args=None) -> int:
+    return run_node(TrajectoryNode, "trajectory_node", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

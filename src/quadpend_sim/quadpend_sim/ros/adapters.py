@@ -1,0 +1,269 @@
+"""Message <-> numpy adapters shared by every node (no math beyond copying fields).
+
+Times are carried as tick indices and stamps ``tick * tick_ns`` so that a lockstep graph and the headless
+runner see bit-identical values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
+from nav_msgs.msg import Path
+from quadpend_msgs.msg import (
+    AttitudeSetpoint,
+    ControlInputs,
+    ReferenceHorizon,
+    TrajectoryPoint,
+    TrajectoryReference,
+    VehicleState,
+)
+
+from quadpend_sim.errors import InputError
+
+# Topic names (relative, so a namespace can prefix them).
+TOPIC_STATE = "state"
+TOPIC_MEASUREMENT = "measurement"
+TOPIC_POSE = "pose"
+TOPIC_MARKERS = "markers"
+TOPIC_FLOWN_PATH = "flown_path"
+TOPIC_REFERENCE = "reference"
+TOPIC_HORIZON = "reference_horizon"
+TOPIC_PLANNED_PATH = "planned_path"
+TOPIC_SETPOINT = "attitude_setpoint"
+TOPIC_INPUTS = "control_inputs"
+TOPIC_MPC_DIAGNOSTICS = "mpc/diagnostics"
+TOPIC_MPC_PREDICTED_PATH = "mpc/predicted_path"
+TOPIC_DIAGNOSTICS = "diagnostics"
+SERVICE_SAMPLE = "sample_trajectory"
+WORLD_FRAME = "world"
+
+
+def tick_stamp(tick: int, tick_ns: int) -> Time:
+    """Stamp of tick ``tick`` (exact integer nanoseconds)."""
+    ns = int(tick) * int(tick_ns)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _vec(v: Vector3 | Point) -> tuple[float, float, float]:
+    return (v.x, v.y, v.z)
+
+
+def _set_vec(target: Vector3 | Point, values: Sequence[float]) -> None:
+    target.x, target.y, target.z = float(values[0]), float(values[1]), float(values[2])
+
+
+# --- VehicleState -----------------------------------------------------------------------------------
+
+def state_to_msg(
+    state: np.ndarray,
+    tick: int,
+    stamp: Time,
+    *,
+    mass1_position: Sequence[float],
+    mass2_position: Sequence[float],
+    link1_force_on_quadrotor: Sequence[float],
+    link2_force_on_mass2: Sequence[float],
+    tension1_n: float,
+    tension2_n: float,
+    applied_inputs: Sequence[float],
+    rotor_speeds_sq: Sequence[float],
+    thrust_saturated: bool,
+    frame_id: str = WORLD_FRAME,
+) -> VehicleState:
+    """Fill a VehicleState from the 16-element state (layout in docs/architecture.md) and plant outputs."""
+    msg = VehicleState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.tick = int(tick)
+    _set_vec(msg.position, state[0:3])
+    _set_vec(msg.attitude, state[3:6])
+    msg.pendulum_angles = [float(state[6]), float(state[7])]
+    _set_vec(msg.velocity, state[8:11])
+    _set_vec(msg.body_rates, state[11:14])
+    msg.pendulum_rates = [float(state[14]), float(state[15])]
+    _set_vec(msg.mass1_position, mass1_position)
+    _set_vec(msg.mass2_position, mass2_position)
+    _set_vec(msg.link1_force_on_quadrotor, link1_force_on_quadrotor)
+    _set_vec(msg.link2_force_on_mass2, link2_force_on_mass2)
+    msg.tension1_n = float(tension1_n)
+    msg.tension2_n = float(tension2_n)
+    msg.applied_inputs = [float(u) for u in applied_inputs]
+    msg.rotor_speeds_sq = [float(w) for w in rotor_speeds_sq]
+    msg.thrust_saturated = bool(thrust_saturated)
+    return msg
+
+
+def msg_to_state(msg: VehicleState, out: np.ndarray | None = None) -> np.ndarray:
+    """The 16-element state of a VehicleState message."""
+    state = np.empty(16) if out is None else out
+    state[0:3] = _vec(msg.position)
+    state[3:6] = _vec(msg.attitude)
+    state[6:8] = msg.pendulum_angles
+    state[8:11] = _vec(msg.velocity)
+    state[11:14] = _vec(msg.body_rates)
+    state[14:16] = msg.pendulum_rates
+    return state
+
+
+def pose_from_state(state: np.ndarray, stamp: Time, frame_id: str = WORLD_FRAME) -> PoseStamped:
+    """Quadrotor pose; quaternion of the Z-Y-X Euler angles (roll, pitch, yaw) = state[3:6]."""
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    _set_vec(msg.pose.position, state[0:3])
+    msg.pose.orientation = euler_to_quaternion(state[3], state[4], state[5])
+    return msg
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> Quaternion:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return Quaternion(
+        w=cr * cp * cy + sr * sp * sy,
+        x=sr * cp * cy - cr * sp * sy,
+        y=cr * sp * cy + sr * cp * sy,
+        z=cr * cp * sy - sr * sp * cy,
+    )
+
+
+def path_msg(points: np.ndarray, stamp: Time, frame_id: str = WORLD_FRAME) -> Path:
+    """nav_msgs/Path through ``points`` (n x 3)."""
+    msg = Path()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    poses = []
+    for p in points:
+        pose = PoseStamped()
+        pose.header = msg.header
+        pose.pose = Pose()
+        _set_vec(pose.pose.position, p)
+        pose.pose.orientation.w = 1.0
+        poses.append(pose)
+    msg.poses = poses
+    return msg
+
+
+# --- setpoints and inputs ---------------------------------------------------------------------------
+
+def check_finite(values: Sequence[float], what: str) -> None:
+    """Raise InputError naming the first non-finite value of a message."""
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise InputError(f"{what}[{i}] is {v!r}; rejected")
+
+
+def setpoint_to_msg(setpoint, tick: int, stamp: Time) -> AttitudeSetpoint:
+    """AttitudeSetpoint message from a quadpend_control.controllers.setpoint.AttitudeSetpoint."""
+    msg = AttitudeSetpoint()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD_FRAME
+    msg.tick = int(tick)
+    msg.thrust_n = float(setpoint.thrust_n)
+    msg.roll_rad = float(setpoint.roll_rad)
+    msg.pitch_rad = float(setpoint.pitch_rad)
+    msg.yaw_rad = float(setpoint.yaw_rad)
+    msg.has_z_reference = bool(setpoint.has_z_reference)
+    msg.z_ref_m = float(setpoint.z_ref_m)
+    msg.z_rate_ref_m_s = float(setpoint.z_rate_ref_m_s)
+    msg.z_accel_ref_m_s2 = float(setpoint.z_accel_ref_m_s2)
+    return msg
+
+
+def setpoint_fields(msg: AttitudeSetpoint) -> dict:
+    """Field dict of an AttitudeSetpoint message (validated finite), for the setpoint dataclass."""
+    fields = {
+        "thrust_n": msg.thrust_n,
+        "roll_rad": msg.roll_rad,
+        "pitch_rad": msg.pitch_rad,
+        "yaw_rad": msg.yaw_rad,
+        "has_z_reference": bool(msg.has_z_reference),
+        "z_ref_m": msg.z_ref_m,
+        "z_rate_ref_m_s": msg.z_rate_ref_m_s,
+        "z_accel_ref_m_s2": msg.z_accel_ref_m_s2,
+    }
+    for name, value in fields.items():
+        if name != "has_z_reference" and not math.isfinite(value):
+            raise InputError(f"attitude_setpoint.{name} is {value!r}; rejected")
+    return fields
+
+
+def inputs_to_msg(inputs: Sequence[float], rotor_speeds_sq: Sequence[float], tick: int,
+                  stamp: Time) -> ControlInputs:
+    msg = ControlInputs()
+    msg.header.stamp = stamp
+    msg.header.frame_id = "base_link"
+    msg.tick = int(tick)
+    msg.thrust_n = float(inputs[0])
+    msg.roll_torque_n_m = float(inputs[1])
+    msg.pitch_torque_n_m = float(inputs[2])
+    msg.yaw_torque_n_m = float(inputs[3])
+    msg.rotor_speeds_sq = [float(w) for w in rotor_speeds_sq]
+    return msg
+
+
+def msg_to_inputs(msg: ControlInputs) -> np.ndarray:
+    """U1-U4 of a ControlInputs message; InputError names a non-finite field."""
+    values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
+    names = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_m")
+    for name, value in zip(names, values):
+        if not math.isfinite(value):
+            raise InputError(f"control_inputs.{name} is {value!r}; rejected")
+    return np.array(values, dtype=float)
+
+
+# --- trajectory -------------------------------------------------------------------------------------
+
+def trajectory_point(time_s: float, position, velocity, acceleration) -> TrajectoryPoint:
+    point = TrajectoryPoint()
+    point.time_s = float(time_s)
+    _set_vec(point.position, position)
+    _set_vec(point.velocity, velocity)
+    _set_vec(point.acceleration, acceleration)
+    return point
+
+
+def reference_to_msg(tick: int, stamp: Time, point: TrajectoryPoint) -> TrajectoryReference:
+    msg = TrajectoryReference()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD_FRAME
+    msg.tick = int(tick)
+    msg.point = point
+    return msg
+
+
+def horizon_to_msg(tick: int, stamp: Time, dt_s: float, points: list[TrajectoryPoint]) -> ReferenceHorizon:
+    msg = ReferenceHorizon()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD_FRAME
+    msg.tick = int(tick)
+    msg.dt_s = float(dt_s)
+    msg.points = points
+    return msg
+
+
+def horizon_to_planar(msg: ReferenceHorizon) -> tuple[np.ndarray, np.ndarray]:
+    """(N+1, 8) planar reference rows [x, z, 0, 0, vx, vz, 0, 0] and the first point's (ax, az)."""
+    rows = np.zeros((len(msg.points), 8))
+    for i, p in enumerate(msg.points):
+        rows[i, 0] = p.position.x
+        rows[i, 1] = p.position.z
+        rows[i, 4] = p.velocity.x
+        rows[i, 5] = p.velocity.z
+    first = msg.points[0] if msg.points else TrajectoryPoint()
+    accel = np.array([first.acceleration.x, first.acceleration.z])
+    if not np.all(np.isfinite(rows)) or not np.all(np.isfinite(accel)):
+        raise InputError("reference_horizon carries a non-finite value; rejected")
+    return rows, accel
+
+
+def vector3(values: Sequence[float]) -> Vector3:
+    return Vector3(x=float(values[0]), y=float(values[1]), z=float(values[2]))
