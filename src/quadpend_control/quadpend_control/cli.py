@@ -1,20 +1,36 @@
 """The ``quadpend`` command: the user-facing entry point of the workspace.
 
-Each subcommand is a function ``name_command(argv) -> int`` (argparse only wraps it; tests call the
-functions). Errors caused by the user print one line ``quadpend <cmd>: <what is wrong>`` and exit 1.
+Each subcommand is a function ``name_command(argv) -> int`` that parses its own options with argparse
+(tests call the functions directly); :data:`COMMANDS` registers it as a sub-parser of ``quadpend`` by the
+dotted path of that function, so a command's module (numpy, rclpy, the controllers) is imported only when
+that command runs. Errors caused by the user print one line ``quadpend <cmd>: <what is wrong>`` and exit 1.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
-from quadpend_sim.settings import config
-from quadpend_sim.errors import QuadpendError
-
-from quadpend_control.runner import headless
+# name -> ("module:function" of its name_command(argv) -> int, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("quadpend_control.cli:run_command",
+            "start the node graph (quadpend run --outer mpc|pd [--record DIR])"),
+    "headless": ("quadpend_control.cli:headless_command",
+                 "one run in-process, no ROS (fast; the graph's oracle)"),
+    "demo": ("quadpend_control.demo:demo_command",
+             "the paper experiment: both variants recorded, analysed, compared"),
+    "results": ("quadpend_control.demo:results_command", "regenerate docs/results.md from headless runs"),
+    "bench": ("quadpend_control.cli:bench_command",
+              "benchmarks (MPC solve, headless and graph speed, real-time jitter)"),
+    "analyze": ("quadpend_sim.bag.cli:analyze_command", "metrics, figures and report from bags"),
+    "replay": ("quadpend_sim.bag.cli:replay_command", "republish a recorded bag with its timing"),
+    "record": ("quadpend_sim.bag.cli:record_command", "record topics of a running graph to a bag"),
+    "bag": ("quadpend_control.cli:bag_command",
+            "bag check DIR: what a bag holds and whether it was closed cleanly"),
+}
 
 
 def _config_args(parser: argparse.ArgumentParser) -> None:
@@ -24,12 +40,16 @@ def _config_args(parser: argparse.ArgumentParser) -> None:
                         help="override one parameter: node.key=value, or key=value for a shared key")
 
 
-def _layers(args) -> config.Layers:
+def _layers(args):
+    from quadpend_sim.settings import config
+
     return config.load_config(args.config, args.overrides)
 
 
 def run_command(argv: list[str]) -> int:
     """quadpend run: the node graph, one process per node."""
+    from quadpend_sim.errors import QuadpendError
+
     from quadpend_control.runner.launcher import run_graph
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
@@ -65,6 +85,12 @@ def headless_command(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _config_args(parser)
     args = parser.parse_args(argv)
+    import json
+
+    from quadpend_sim.errors import QuadpendError
+
+    from quadpend_control.runner import headless
+
     try:
         layers = _layers(args)
         stack = headless.build_stack(layers, args.outer)
@@ -83,20 +109,18 @@ def headless_command(argv: list[str]) -> int:
     return 0
 
 
-def _bag_cli():
+def bag_command(argv: list[str]) -> int:
+    """quadpend bag SUBCOMMAND: bag tools (today: check)."""
+    parser = argparse.ArgumentParser(prog="quadpend bag", description=bag_command.__doc__)
+    tools = parser.add_subparsers(dest="tool", metavar="SUBCOMMAND", required=True)
+    tools.add_parser("check", add_help=False, help="what a bag holds and whether it was closed cleanly")
+    args, rest = parser.parse_known_args(argv)
     from quadpend_sim.bag import cli as bag_cli
 
-    return bag_cli
+    return {"check": bag_cli.bag_check_command}[args.tool](rest)
 
 
-def bag_command(argv: list[str]) -> int:
-    if not argv or argv[0] != "check":
-        print("quadpend bag: usage: quadpend bag check DIR", file=sys.stderr)
-        return 1
-    return _bag_cli().bag_check_command(argv[1:])
-
-
-def _bench_command(argv: list[str]) -> int:
+def bench_command(argv: list[str]) -> int:
     """quadpend bench: runs benchmarks/bench.py of the source tree (benchmarks are not installed)."""
     import os
     import runpy
@@ -110,32 +134,28 @@ def _bench_command(argv: list[str]) -> int:
     return runpy.run_path(str(script))["bench_command"](argv)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from quadpend_control import demo
+def build_parser() -> argparse.ArgumentParser:
+    """``quadpend`` with one sub-parser per registered command; each command parses its own options."""
+    parser = argparse.ArgumentParser(prog="quadpend", description=(
+        "quadpend: a quadrotor carrying a double pendulum, flown by MPC-PD or PD-PD through a ROS 2 node "
+        "graph. `quadpend COMMAND --help` shows a command's options."))
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, title="commands")
+    for name, (_, text) in COMMANDS.items():
+        # add_help=False: `quadpend run --help` reaches run_command, whose parser knows the options
+        commands.add_parser(name, help=text, description=text, add_help=False)
+    return parser
 
+
+def load_command(name: str) -> Callable[[list[str]], int]:
+    """The ``name_command`` function registered as ``name`` (its module is imported now, not before)."""
+    module, function = COMMANDS[name][0].split(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands = {
-        "run": (run_command, "start the node graph (quadpend run --outer mpc|pd [--record DIR])"),
-        "headless": (headless_command, "one run in-process, no ROS (fast; the graph's oracle)"),
-        "demo": (demo.demo_command, "the paper experiment: both variants recorded, analysed, compared"),
-        "results": (demo.results_command, "regenerate docs/results.md from headless runs"),
-        "bench": (_bench_command,
-                  "benchmarks (MPC solve, headless and graph speed, real-time jitter)"),
-        "analyze": (lambda a: _bag_cli().analyze_command(a), "metrics, figures and report from bags"),
-        "replay": (lambda a: _bag_cli().replay_command(a), "republish a recorded bag with its timing"),
-        "record": (lambda a: _bag_cli().record_command(a), "record topics of a running graph to a bag"),
-        "bag": (bag_command, "bag check DIR: what a bag holds and whether it was closed cleanly"),
-    }
-    if not argv or argv[0] in ("-h", "--help", "help"):
-        print("usage: quadpend COMMAND [options]\n\ncommands:")
-        for name, (_, text) in commands.items():
-            print(f"  {name:10s} {text}")
-        return 0 if argv else 1
-    name, rest = argv[0], argv[1:]
-    if name not in commands:
-        print(f"quadpend: unknown command {name!r} (try: {', '.join(commands)})", file=sys.stderr)
-        return 1
-    return commands[name][0](rest)
+    args, rest = build_parser().parse_known_args(argv)
+    return load_command(args.command)(rest)
 
 
 if __name__ == "__main__":

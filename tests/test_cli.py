@@ -1,0 +1,63 @@
+"""The ``quadpend`` command line: sub-parser dispatch, per-command help and lazy imports."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from quadpend_control import cli
+
+
+def test_every_registered_command_resolves_to_a_command_function():
+    for name in cli.COMMANDS:
+        command = cli.load_command(name)
+        assert callable(command) and command.__name__.endswith("_command"), name
+
+
+def test_top_level_help_lists_every_command_without_importing_numpy_or_rclpy():
+    # a fresh interpreter, so that modules imported by other tests do not count
+    probe = ("import sys; from quadpend_control import cli\n"
+             "try:\n    cli.main(['--help'])\nexcept SystemExit as stop:\n    assert stop.code == 0\n"
+             "print([m for m in ('numpy', 'rclpy', 'scipy', 'osqp', 'yaml') if m in sys.modules])")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    *help_lines, imported = done.stdout.strip().splitlines()
+    assert imported == "[]"
+    for name in cli.COMMANDS:
+        assert any(line.split()[:1] == [name] for line in help_lines), name
+
+
+def test_command_help_comes_from_the_command_parser(capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["run", "--help"])
+    assert stop.value.code == 0
+    assert "--outer" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["bag", "check", "--help"])
+    assert "--strict" in capsys.readouterr().out
+
+
+def test_unknown_command_and_missing_subcommand_are_usage_errors(capsys):
+    for argv in (["nope"], [], ["bag"], ["bag", "nope"]):
+        with pytest.raises(SystemExit) as stop:
+            cli.main(argv)
+        assert stop.value.code == 2, argv
+        assert "error:" in capsys.readouterr().err
+
+
+def test_options_reach_the_command_in_order(capsys):
+    assert cli.main(["headless", "--outer", "pd", "--json", "--set", "duration_s=0.5"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["outer"] == "pd"
+    assert cli.main(["headless", "--set", "duration_s=-1"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("quadpend headless: ") and "duration_s" in err and len(err.splitlines()) == 1
+
+
+def test_bag_check_error_is_one_line(tmp_path, capsys):
+    assert cli.main(["bag", "check", str(tmp_path / "missing")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("quadpend bag check: ")
