@@ -5,6 +5,7 @@ import math
 from dataclasses import fields
 
 import numpy as np
+import osqp
 import pytest
 import yaml
 from conftest import CONFIG_DIR, PAPER_CONFIG
@@ -280,6 +281,8 @@ def test_solver_failure_returns_the_shifted_previous_plan(params, model):
     bad = mpc.solve(x0 + 0.01, reference)
     assert not bad.solved
     assert bad.status == "maximum iterations reached"
+    assert (good.status_code, bad.status_code) == (osqp.SolverStatus.OSQP_SOLVED,
+                                                   osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
     assert bad.iterations == 1
     expected = np.vstack([good.input_sequence[1:], good.input_sequence[-1:]])
     np.testing.assert_array_equal(bad.input_sequence, expected)

@@ -144,6 +144,8 @@ class MPCResult:
         Predicted planar states ``x_0 .. x_N`` under ``input_sequence`` (row 0 is the estimate).
     status : str
         OSQP status text ("solved", "maximum iterations reached", ...).
+    status_code : int
+        OSQP's status value (``osqp.SolverStatus``: 1 solved, 7 maximum iterations reached, ...).
     solved : bool
         True when OSQP reported ``OSQP_SOLVED``; false means the inputs are the previous sequence shifted
         by one step (last input repeated), or the equilibrium input if there is none yet.
@@ -159,6 +161,7 @@ class MPCResult:
     input_sequence: np.ndarray
     predicted_states: np.ndarray
     status: str
+    status_code: int
     solved: bool
     iterations: int
     solve_time_s: float
@@ -375,6 +378,7 @@ class LinearMPC:
             input_sequence=inputs,
             predicted_states=states,
             status=str(info.status),
+            status_code=int(info.status_val),
             solved=bool(solved),
             iterations=int(info.iter),
             solve_time_s=elapsed,

@@ -86,7 +86,7 @@ class MpcNode(OuterLoopNode):
         msg.tick = tick
         msg.solve_time_s = float(result.solve_time_s)
         msg.solver_status = str(result.status)
-        msg.solver_status_code = int(getattr(result, "status_code", 0))
+        msg.solver_status_code = result.status_code
         msg.iterations = int(result.iterations)
         msg.cost = float(result.cost) if np.isfinite(result.cost) else 0.0
         msg.used_fallback = not result.solved
