@@ -656,6 +656,43 @@ def test_every_bad_input_is_a_one_line_bag_error_in_check_analyze_and_cli(tmp_pa
         assert re.search(message, err[0]) and re.search(message, err[1]), (name, err)
 
 
+def test_a_bug_in_the_reading_code_is_not_reported_as_a_corrupt_bag(tmp_path, monkeypatch):
+    """Only the readers' own errors mean 'corrupt bag'; a TypeError in a row decoder surfaces as itself."""
+    import shutil
+
+    from quadpend_sim.bag import reader
+
+    bag = _good_bag(tmp_path / "bag")
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    data = (bag / "bag.mcap").read_bytes()
+    (partial / "partial.mcap").write_bytes(data[: len(data) - 100])  # no footer: the NonSeekingReader path
+
+    def broken_row(message):
+        raise TypeError("a bug in the decoder")
+
+    monkeypatch.setattr(reader, "_state_row", broken_row)
+    for path in (bag, partial):
+        with pytest.raises(TypeError, match="a bug in the decoder"):
+            read_run(path)
+
+
+def test_partial_and_closed_bags_decode_to_the_same_rows(tmp_path):
+    """The mcap/mcap_ros2 reading of an unclosed bag gives the rows rosbags gives for the closed one."""
+    bag = _good_bag(tmp_path / "bag", messages=400)
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    data = (bag / "bag.mcap").read_bytes()
+    (partial / "partial.mcap").write_bytes(data[: len(data) - 100])
+    closed, unclosed = read_run(bag), read_run(partial)
+    assert closed.closed_cleanly and not unclosed.closed_cleanly
+    n = unclosed.state.tick.size
+    assert 0 < n <= 400
+    np.testing.assert_array_equal(unclosed.state.tick, closed.state.tick[:n])
+    np.testing.assert_array_equal(unclosed.state.state, closed.state.state[:n])
+    assert unclosed.config_yaml == closed.config_yaml == PAPER_CONFIG.read_text()
+
+
 def test_a_state_only_bag_is_checked_but_not_analysed(tmp_path):
     bag = _good_bag(tmp_path / "states", topics=("state",))
     assert check_bag(bag).counts["/state"] == 20

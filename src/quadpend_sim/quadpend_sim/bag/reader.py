@@ -6,8 +6,8 @@
   "not closed cleanly" rather than rejected.
 - :func:`read_run`: the per-topic numpy arrays the metrics, figures and animation need (:class:`RunData`).
 
-Closed bags are read with rosbags' AnyReader; unclosed ones with the ``mcap`` package's sequential
-StreamReader and a rosbags typestore built from the schemas stored in the file. Every problem with the
+Closed bags are read with rosbags' AnyReader; unclosed ones with the ``mcap`` package's NonSeekingReader
+and ``mcap_ros2`` decoding with the schemas stored in the file. Every problem with the
 input is a :class:`~quadpend_sim.errors.BagError` with a one-line message naming the bag and the problem.
 """
 
@@ -26,7 +26,6 @@ from quadpend_sim.bag.writer import CUSTOM_DATA_RUN_INFO, RUN_INFO_TOPIC, QosSpe
 from quadpend_sim.errors import BagError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary_start, summary_offset_start, crc
 STATE_TYPE = "quadpend_msgs/msg/VehicleState"
 #: Topics (relative) read_run needs, and those check_bag requires by default.
 RUN_REQUIRED_TOPICS = ("state", "reference")
@@ -34,31 +33,22 @@ CHECK_REQUIRED_TOPICS = ("state",)
 
 try:  # the exceptions a parser may raise on a damaged file
     from mcap.exceptions import McapError
+    from mcap.reader import FOOTER_SIZE, NonSeekingReader, SeekingReader
+    from mcap_ros2.decoder import DecoderFactory
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag2 import ReaderError
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 except ImportError as _error:  # pragma: no cover - both are dependencies of the package
-    raise ImportError(f"bagtools needs rosbags and mcap: {_error}") from None
+    raise ImportError(f"quadpend_sim.bag needs rosbags, mcap and mcap_ros2: {_error}") from None
 
-_READ_ERRORS = (
-    AnyReaderError,
-    ReaderError,
-    SerdeError,
-    TypesysError,
-    McapError,
-    ValueError,
-    KeyError,
-    IndexError,
-    TypeError,
-    struct.error,
-    EOFError,
-    OSError,
-    AssertionError,
-    UnicodeDecodeError,
-    OverflowError,
-    MemoryError,
-)
+# The readers' own errors on a damaged file. Nothing broader: an AttributeError, TypeError or
+# AssertionError raised while reading is a bug in this code and must surface as one.
+_READ_ERRORS = (AnyReaderError, ReaderError, SerdeError, TypesysError, McapError)
+# What the MCAP parsers let through from a damaged or cut file besides their own errors (rosbags 0.11.9: an
+# absurd record length overflows its seek; mcap 1.6: a record cut short fails its struct unpack). Caught
+# only around the libraries' record iteration, never around this module's own code.
+_MCAP_DAMAGE = (OverflowError, struct.error, EOFError)
 
 
 # ------------------------------------------------------------------------------------------ layout
@@ -117,13 +107,15 @@ def _layout(bag_dir) -> _Layout:
         if head != MCAP_MAGIC:
             raise BagError(f"{path}: {mcap_path.name} is not an MCAP file (bad magic {head[:8]!r})")
         has_footer = has_summary = False
-        if size >= 2 * len(MCAP_MAGIC) + _FOOTER_SIZE:
-            stream.seek(-(len(MCAP_MAGIC) + _FOOTER_SIZE), 2)
-            tail = stream.read()
-            if tail[-8:] == MCAP_MAGIC and tail[0] == 0x02:
+        stream.seek(max(size - len(MCAP_MAGIC), 0))
+        # a file closed by its writer ends with footer + magic; a killed recorder's ends mid data section
+        if size >= 2 * len(MCAP_MAGIC) + FOOTER_SIZE and stream.read() == MCAP_MAGIC:
+            stream.seek(0)
+            try:
+                has_summary = SeekingReader(stream).get_summary() is not None
                 has_footer = True
-                (summary_start,) = struct.unpack_from("<Q", tail, 9)
-                has_summary = summary_start != 0
+            except McapError:
+                pass
     if metadata.is_file() and not has_footer:
         raise BagError(
             f"{path}: {mcap_path.name} is truncated or corrupt: metadata.yaml says the bag was closed, "
@@ -186,69 +178,64 @@ class _ClosedSource:
         connections = [c for c in self._reader.connections if topics is None or c.topic in topics]
         if not connections:
             return
-        for connection, timestamp, data in self._reader.messages(connections=connections):
-            yield connection.topic, timestamp, data
+        try:
+            for connection, timestamp, data in self._reader.messages(connections=connections):
+                yield connection.topic, timestamp, data
+        except _MCAP_DAMAGE as error:
+            raise BagError(f"{self.layout.path}: corrupt bag ({self.layout.mcap_path.name}): "
+                           f"{type(error).__name__}: {error}") from None
+
+    def decode(self, topic: str, data: bytes):
+        return self.typestore.deserialize_cdr(data, self.topics[topic])
 
     def close(self) -> None:
         self._reader.close()
 
 
 class _PartialSource:
-    """An MCAP without summary/footer (recorder killed): sequential read up to the last complete record."""
+    """An MCAP without summary/footer (recorder killed): the ``mcap`` package's NonSeekingReader reads it
+    from the start up to the last complete record, and ``mcap_ros2`` decodes the messages with the schemas
+    stored in the file. Only topics with at least one readable message are listed."""
 
     def __init__(self, layout: _Layout) -> None:
-        from mcap.records import Channel, Footer, Message, Schema
-        from mcap.stream_reader import StreamReader
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
         self.layout = layout
         self.custom_data = {}
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
+        self._decoders = DecoderFactory()
+        self._schemas: dict[str, object] = {}  # topic -> mcap Schema record
         self._messages: list[tuple[int, str, bytes]] = []
         self.partial_error = "ends without MCAP summary/footer"
+        self.topics: dict[str, str] = {}
+        self.qos: dict[str, QosSpec | None] = {}
         with layout.mcap_path.open("rb") as stream:
+            reader = NonSeekingReader(stream, record_size_limit=1 << 30)
             try:
-                for record in StreamReader(stream, record_size_limit=1 << 30).records:
-                    if isinstance(record, Message):
-                        channel = channels.get(record.channel_id)
-                        if channel is None:
-                            raise ValueError(f"message on unknown channel {record.channel_id}")
-                        self._messages.append((record.log_time, channel.topic, record.data))
-                    elif isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        channels[record.id] = record
-                    elif isinstance(record, Footer):
-                        self.partial_error = "MCAP without summary section"
-            except _READ_ERRORS as error:
-                where = stream.tell()
+                for schema, channel, message in reader.iter_messages(log_time_order=False):
+                    if channel.topic not in self.topics and schema is not None:
+                        self.topics[channel.topic] = schema.name
+                        self._schemas[channel.topic] = schema
+                        offered = channel.metadata.get("offered_qos_profiles")
+                        self.qos[channel.topic] = _qos_from_metadata(offered)
+                    self._messages.append((message.log_time, channel.topic, message.data))
+            except (McapError, *_MCAP_DAMAGE) as error:
                 reason = f"{type(error).__name__}{': ' + str(error) if str(error) else ''}"
                 self.partial_error = (
-                    f"readable up to byte {where} of {layout.mcap_path.stat().st_size} ({reason})"
+                    f"readable up to byte {stream.tell()} of {layout.mcap_path.stat().st_size} ({reason})"
                 )
         self._messages.sort(key=lambda item: item[0])
-        self.typestore = get_typestore(Stores.EMPTY)
-        types = {}
-        self.topics = {}
-        self.qos = {}
-        for channel in channels.values():
-            schema = schemas.get(channel.schema_id)
-            if schema is None:
-                continue
-            self.topics[channel.topic] = schema.name
-            self.qos[channel.topic] = _qos_from_metadata(channel.metadata.get("offered_qos_profiles"))
-            if schema.encoding == "ros2msg":
-                types.update(get_types_from_msg(schema.data.decode(), schema.name))
-        self.typestore.register(types)
         self.counts = {topic: 0 for topic in self.topics}
         for _, topic, _ in self._messages:
-            self.counts[topic] = self.counts.get(topic, 0) + 1
+            self.counts[topic] += 1
 
     def messages(self, topics=None) -> Iterator[tuple[str, int, bytes]]:
         for timestamp, topic, data in self._messages:
             if topics is None or topic in topics:
                 yield topic, timestamp, data
+
+    def decode(self, topic: str, data: bytes):
+        decoder = self._decoders.decoder_for("cdr", self._schemas[topic])
+        if decoder is None:
+            raise BagError(f"{self.layout.path}: {topic} is not stored as ROS 2 CDR with a ros2msg schema")
+        return decoder(data)
 
     def close(self) -> None:
         self._messages = []
@@ -464,7 +451,7 @@ def _run_info(source) -> dict | None:
     text = source.custom_data.get(CUSTOM_DATA_RUN_INFO)
     if text is None and RUN_INFO_TOPIC in source.topics:
         for _, _, data in source.messages({RUN_INFO_TOPIC}):
-            text = source.typestore.deserialize_cdr(data, source.topics[RUN_INFO_TOPIC]).data
+            text = source.decode(RUN_INFO_TOPIC, data).data
             break
     if text is None:
         return None
@@ -588,7 +575,11 @@ def _xyz(v) -> tuple[float, float, float]:
     return (v.x, v.y, v.z)
 
 
-def _state_row(m) -> tuple:
+# One decoder per series: message -> {column: value}; the columns are the fields of the series dataclass
+# after ``receive_time_s``, each with its dtype and trailing shape.
+
+
+def _state_row(m) -> dict:
     state = (
         *_xyz(m.position),
         *_xyz(m.attitude),
@@ -599,135 +590,104 @@ def _state_row(m) -> tuple:
         m.pendulum_rates[0],
         m.pendulum_rates[1],
     )
-    return (
-        _stamp(m.header),
-        m.tick,
-        state,
-        _xyz(m.mass1_position),
-        _xyz(m.mass2_position),
-        _xyz(m.link1_force_on_quadrotor),
-        _xyz(m.link2_force_on_mass2),
-        (m.tension1_n, m.tension2_n),
-        tuple(m.applied_inputs),
-        tuple(m.rotor_speeds_sq),
-        bool(m.thrust_saturated),
-    )
+    return {
+        "stamp_s": _stamp(m.header),
+        "tick": m.tick,
+        "state": state,
+        "mass1_position_m": _xyz(m.mass1_position),
+        "mass2_position_m": _xyz(m.mass2_position),
+        "link1_force_on_quad_n": _xyz(m.link1_force_on_quadrotor),
+        "link2_force_on_mass2_n": _xyz(m.link2_force_on_mass2),
+        "tension_n": (m.tension1_n, m.tension2_n),
+        "applied_inputs": tuple(m.applied_inputs),
+        "rotor_speeds_sq": tuple(m.rotor_speeds_sq),
+        "saturated": bool(m.thrust_saturated),
+    }
 
 
-def _reference_row(m) -> tuple:
+def _reference_row(m) -> dict:
     p = m.point
-    return (_stamp(m.header), m.tick, p.time_s, _xyz(p.position), _xyz(p.velocity), _xyz(p.acceleration))
+    return {"stamp_s": _stamp(m.header), "tick": m.tick, "time_s": p.time_s, "position_m": _xyz(p.position),
+            "velocity_m_s": _xyz(p.velocity), "acceleration_m_s2": _xyz(p.acceleration)}
 
 
-def _setpoint_row(m) -> tuple:
-    return (
-        _stamp(m.header),
-        m.tick,
-        m.thrust_n,
-        m.roll_rad,
-        m.pitch_rad,
-        m.yaw_rad,
-        bool(m.has_z_reference),
-        m.z_ref_m,
-    )
+def _setpoint_row(m) -> dict:
+    return {"stamp_s": _stamp(m.header), "tick": m.tick, "thrust_n": m.thrust_n, "roll_rad": m.roll_rad,
+            "pitch_rad": m.pitch_rad, "yaw_rad": m.yaw_rad, "has_z_reference": bool(m.has_z_reference),
+            "z_ref_m": m.z_ref_m}
 
 
-def _inputs_row(m) -> tuple:
-    return (
-        _stamp(m.header),
-        m.tick,
-        (m.thrust_n, m.roll_torque_n_m, m.pitch_torque_n_m, m.yaw_torque_n_m),
-        tuple(m.rotor_speeds_sq),
-    )
+def _inputs_row(m) -> dict:
+    return {"stamp_s": _stamp(m.header), "tick": m.tick,
+            "inputs": (m.thrust_n, m.roll_torque_n_m, m.pitch_torque_n_m, m.yaw_torque_n_m),
+            "rotor_speeds_sq": tuple(m.rotor_speeds_sq)}
 
 
-def _mpc_row(m) -> tuple:
-    return (
-        _stamp(m.header),
-        m.tick,
-        m.solve_time_s,
-        m.step_time_s,
-        m.solver_status_code,
-        m.iterations,
-        m.cost,
-        bool(m.used_fallback),
-        m.failures,
-        m.estimator_nis,
-        tuple(m.estimated_state),
-        int(m.horizon_steps),
-        np.asarray(m.predicted_states, dtype=float),
-        np.asarray(m.planned_inputs, dtype=float),
-    )
+def _mpc_row(m) -> dict:
+    return {
+        "stamp_s": _stamp(m.header),
+        "tick": m.tick,
+        "solve_time_s": m.solve_time_s,
+        "step_time_s": m.step_time_s,
+        "status_code": m.solver_status_code,
+        "iterations": m.iterations,
+        "cost": m.cost,
+        "used_fallback": bool(m.used_fallback),
+        "failures": m.failures,
+        "estimator_nis": m.estimator_nis,
+        "estimated_state": tuple(m.estimated_state),
+        "horizon_steps": int(m.horizon_steps),
+        "predicted_states": np.asarray(m.predicted_states, dtype=float),
+        "planned_inputs": np.asarray(m.planned_inputs, dtype=float),
+    }
 
 
-# column shapes (trailing dimensions) and dtypes per series, after receive_time_s
-_STATE_COLUMNS = (
-    (float, ()),
-    (np.int64, ()),
-    (float, (16,)),
-    (float, (3,)),
-    (float, (3,)),
-    (float, (3,)),
-    (float, (3,)),
-    (float, (2,)),
-    (float, (4,)),
-    (float, (4,)),
-    (bool, ()),
-)
-_REFERENCE_COLUMNS = ((float, ()), (np.int64, ()), (float, ()), (float, (3,)), (float, (3,)), (float, (3,)))
-_SETPOINT_COLUMNS = (
-    (float, ()),
-    (np.int64, ()),
-    (float, ()),
-    (float, ()),
-    (float, ()),
-    (float, ()),
-    (bool, ()),
-    (float, ()),
-)
-_INPUT_COLUMNS = ((float, ()), (np.int64, ()), (float, (4,)), (float, (4,)))
+_SCALAR, _INT, _BOOL = (float, ()), (np.int64, ()), (bool, ())
+_STATE_COLUMNS = {
+    "stamp_s": _SCALAR, "tick": _INT, "state": (float, (16,)), "mass1_position_m": (float, (3,)),
+    "mass2_position_m": (float, (3,)), "link1_force_on_quad_n": (float, (3,)),
+    "link2_force_on_mass2_n": (float, (3,)), "tension_n": (float, (2,)), "applied_inputs": (float, (4,)),
+    "rotor_speeds_sq": (float, (4,)), "saturated": _BOOL,
+}
+_REFERENCE_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "time_s": _SCALAR, "position_m": (float, (3,)),
+                      "velocity_m_s": (float, (3,)), "acceleration_m_s2": (float, (3,))}
+_SETPOINT_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "thrust_n": _SCALAR, "roll_rad": _SCALAR,
+                     "pitch_rad": _SCALAR, "yaw_rad": _SCALAR, "has_z_reference": _BOOL, "z_ref_m": _SCALAR}
+_INPUT_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "inputs": (float, (4,)), "rotor_speeds_sq": (float, (4,))}
+_MPC_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "solve_time_s": _SCALAR, "step_time_s": _SCALAR,
+                "status_code": _INT, "iterations": _INT, "cost": _SCALAR, "used_fallback": _BOOL,
+                "failures": _INT, "estimator_nis": _SCALAR, "estimated_state": (float, (8,))}
 
 
-def _columns(times: list[float], rows: list[tuple], spec) -> list[np.ndarray]:
-    out = [np.asarray(times, dtype=float)]
-    for index, (dtype, shape) in enumerate(spec):
+def _columns(times: list[float], rows: list[dict], spec: dict) -> dict[str, np.ndarray]:
+    """``receive_time_s`` and one array per column of ``spec`` from the decoded rows."""
+    out = {"receive_time_s": np.asarray(times, dtype=float)}
+    for name, (dtype, shape) in spec.items():
         if rows:
-            out.append(np.asarray([row[index] for row in rows], dtype=dtype).reshape((len(rows), *shape)))
+            out[name] = np.asarray([row[name] for row in rows], dtype=dtype).reshape((len(rows), *shape))
         else:
-            out.append(np.zeros((0, *shape), dtype=dtype))
+            out[name] = np.zeros((0, *shape), dtype=dtype)
     return out
 
 
-def _mpc_series(path: Path, times: list[float], rows: list[tuple]) -> MpcSeries:
-    steps = {row[11] for row in rows}
+def _mpc_series(path: Path, times: list[float], rows: list[dict]) -> MpcSeries:
+    steps = {row["horizon_steps"] for row in rows}
     if len(steps) > 1:
         raise BagError(f"{path}: mpc/diagnostics changes its horizon within the run ({sorted(steps)})")
     n = steps.pop() if steps else 0
     predicted = np.zeros((len(rows), n + 1 if rows else 0, 8))
     planned = np.zeros((len(rows), n, 3))
     for i, row in enumerate(rows):
-        if row[12].size != (n + 1) * 8 or row[13].size != n * 3:
+        if row["predicted_states"].size != (n + 1) * 8 or row["planned_inputs"].size != n * 3:
             raise BagError(
-                f"{path}: mpc/diagnostics tick {row[1]}: predicted_states has {row[12].size} values, "
-                f"planned_inputs {row[13].size}; expected {(n + 1) * 8} and {n * 3} for N = {n}"
+                f"{path}: mpc/diagnostics tick {row['tick']}: predicted_states has "
+                f"{row['predicted_states'].size} values, planned_inputs {row['planned_inputs'].size}; "
+                f"expected {(n + 1) * 8} and {n * 3} for N = {n}"
             )
-        predicted[i] = row[12].reshape(n + 1, 8)
-        planned[i] = row[13].reshape(n, 3)
-    spec = (
-        (float, ()),
-        (np.int64, ()),
-        (float, ()),
-        (float, ()),
-        (np.int64, ()),
-        (np.int64, ()),
-        (float, ()),
-        (bool, ()),
-        (np.int64, ()),
-        (float, ()),
-        (float, (8,)),
-    )
-    columns = _columns(times, [row[:11] for row in rows], spec)
-    return MpcSeries(*columns, predicted, planned)
+        predicted[i] = row["predicted_states"].reshape(n + 1, 8)
+        planned[i] = row["planned_inputs"].reshape(n, 3)
+    columns = _columns(times, rows, _MPC_COLUMNS)
+    return MpcSeries(**columns, predicted_states=predicted, planned_inputs=planned)
 
 
 def read_run(bag_dir, namespace: str | None = None) -> RunData:
@@ -759,14 +719,13 @@ def read_run(bag_dir, namespace: str | None = None) -> RunData:
         names = {_full_name(prefix, relative): relative for relative in decoders}
         planned_name = _full_name(prefix, "planned_path")
         times: dict[str, list[float]] = {relative: [] for relative in decoders}
-        rows: dict[str, list[tuple]] = {relative: [] for relative in decoders}
+        rows: dict[str, list[dict]] = {relative: [] for relative in decoders}
         planned = None
-        deserialize = source.typestore.deserialize_cdr
         wanted = {name for name in names if name in source.topics}
         if planned_name in source.topics:
             wanted.add(planned_name)
         for topic, timestamp, data in source.messages(wanted):
-            msg = deserialize(data, source.topics[topic])
+            msg = source.decode(topic, data)
             if topic == planned_name:
                 planned = np.array([_xyz(p.pose.position) for p in msg.poses], dtype=float).reshape(-1, 3)
                 continue
@@ -793,12 +752,12 @@ def read_run(bag_dir, namespace: str | None = None) -> RunData:
         namespace=prefix,
         counts=counts,
         run_info=run_info,
-        state=StateSeries(*_columns(times["state"], rows["state"], _STATE_COLUMNS)),
-        reference=ReferenceSeries(*_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS)),
+        state=StateSeries(**_columns(times["state"], rows["state"], _STATE_COLUMNS)),
+        reference=ReferenceSeries(**_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS)),
         setpoint=SetpointSeries(
-            *_columns(times["attitude_setpoint"], rows["attitude_setpoint"], _SETPOINT_COLUMNS)
+            **_columns(times["attitude_setpoint"], rows["attitude_setpoint"], _SETPOINT_COLUMNS)
         ),
-        inputs=InputSeries(*_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS)),
+        inputs=InputSeries(**_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS)),
         mpc=_mpc_series(layout.path, times["mpc/diagnostics"], rows["mpc/diagnostics"]),
         planned_path_m=planned,
     )

@@ -227,16 +227,27 @@ def software_version() -> str:
     return text
 
 
+class _BlockStringDumper(yaml.SafeDumper):
+    """Multi-line strings as literal blocks: the default double-quoted style escapes their line breaks, and
+    rosbags' metadata.yaml emitter (ruamel) folds such an escape apart ("\\n" read back as " n")."""
+
+
+_BlockStringDumper.add_representer(
+    str, lambda dumper, text: dumper.represent_scalar(
+        "tag:yaml.org,2002:str", text, style="|" if "\n" in text else None))
+
+
 def run_info_document(config_yaml: str, software_version_text: str, config_source: str) -> str:
     """The run-info YAML: ``quadpend_run_info`` (format), ``software_version``, ``config_source``,
     ``config_yaml`` (the resolved configuration, verbatim)."""
-    return yaml.safe_dump(
+    return yaml.dump(
         {
             "quadpend_run_info": RUN_INFO_FORMAT,
             "software_version": software_version_text,
             "config_source": config_source,
             "config_yaml": config_yaml,
         },
+        Dumper=_BlockStringDumper,
         sort_keys=False,
         allow_unicode=True,
     )
