@@ -54,6 +54,13 @@ def _count(what: str) -> None:
     COUNTS[what] = COUNTS.get(what, 0) + 1
 
 
+def _same(held, given) -> bool:
+    """A value as the settings hold it equals the value given (lists may come back as tuples, ints as floats)."""
+    if isinstance(given, (list, tuple)):
+        return isinstance(held, (list, tuple)) and len(held) == len(given) and all(map(_same, held, given))
+    return held == given and isinstance(held, str) == isinstance(given, str)
+
+
 def _assert_one_line_reason(error: Exception) -> None:
     text = str(error)
     assert text and "\n" not in text and "Traceback" not in text, repr(text)
@@ -68,12 +75,17 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
     for key in keys:
         params[key] = data.draw(values)
     try:
-        for cls, prefix in SCHEMAS[node]:
-            config.build(cls, params, prefix)
+        built = [(config.build(cls, params, prefix), prefix) for cls, prefix in SCHEMAS[node]]
     except ConfigError as error:
         _assert_one_line_reason(error)
         _count("rejected parameter sets")
     else:
+        # accepted: every changed key that a settings group holds directly is held with the value given
+        for key in keys:
+            holders = [getattr(settings, key[len(prefix):]) for settings, prefix in built
+                       if key.startswith(prefix) and "." not in key[len(prefix):]
+                       and hasattr(settings, key[len(prefix):])]
+            assert all(_same(held, params[key]) for held in holders), (key, params[key], holders)
         _count("accepted parameter sets")
 
 
@@ -97,11 +109,17 @@ def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, k
     path = tmp_path / "overlay.yaml"
     path.write_text(yaml.safe_dump({node: {"ros__parameters": nested}}))
     try:
-        resolve(config.load_config([path]), "mpc", None, True)
+        resolved = resolve(config.load_config([path]), "mpc", None, True)
     except ConfigError as error:
         _assert_one_line_reason(error)
         _count("rejected YAML overlays")
     else:
+        # accepted: the value reaches every node of the run that declares the key (nothing dropped); a section
+        # of a node outside this run (pd_position_node beside mpc_node) is not the run's to check
+        targets = [name for name in resolved if node in ("/**", name) and key in resolved[name]]
+        assert targets or node not in ("/**", *resolved), f"{node}: {key} = {value!r} accepted, no node declares it"
+        for name in targets:
+            assert _same(resolved[name][key], value), (name, key, resolved[name][key], value)
         _count("accepted YAML overlays")
 
 
@@ -117,6 +135,8 @@ def test_garbage_yaml_files_are_one_line_errors(text, tmp_path):
         assert str(path) in str(error)
         _count("rejected garbage files")
     else:
+        # accepted only when it sets nothing: the layers are the defaults'
+        assert config.load_config([path]) == config.load_config(), text
         _count("accepted garbage files")
 
 
@@ -222,8 +242,14 @@ def test_random_reference_horizons_are_parsed_or_rejected(points):
         _count("accepted reference horizons")
 
 
-def test_zz_report_fuzz_counts(capsys):
-    """Prints what the fuzz tests above tried (for docs/reliability.md); runs after them in file order."""
+def test_zz_every_fuzz_test_reached_both_outcomes(capsys):
+    """Runs after the fuzz tests above (file order): each one that ran generated inputs that were accepted
+    and inputs that were rejected, so neither branch went untested. Prints the counts (docs/reliability.md)."""
     with capsys.disabled():
         print("\nfuzz counts:", dict(sorted(COUNTS.items())))
-    assert not COUNTS or sum(COUNTS.values()) > 0
+    outcomes = {what.split(" ", 1)[1] for what in COUNTS if what.startswith(("accepted ", "rejected "))}
+    if not outcomes:
+        pytest.skip("no fuzz test ran before this one")
+    for what in sorted(outcomes):
+        assert COUNTS.get(f"accepted {what}", 0) > 0, f"no accepted {what}: {COUNTS}"
+        assert COUNTS.get(f"rejected {what}", 0) > 0, f"no rejected {what}: {COUNTS}"
