@@ -450,7 +450,7 @@ def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain
             cmd = ["quadpend", "run", "--outer", "pd", "--set", "duration_s=2.0", "--record", str(tmp_path / f"bag{i}"),
                    "--logs", str(tmp_path / f"logs{i}"), "--wait-subscriber", "state"]
             runs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-        outputs = [proc.communicate(timeout=180) for proc in runs]
+        outputs = [proc.communicate(timeout=150) for proc in runs]
         for listener in listeners:
             wait_for(lambda listener=listener: len(listener.ticks["state"]) >= 201, 10.0, what="201 states")
     finally:

@@ -41,7 +41,7 @@ def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
     try:
         result = subprocess.run(["quadpend", "run", "--outer", outer, "--logs", str(tmp_path / "logs"),
                                  "--wait-subscriber", "state"],
-                                env=ros_env, capture_output=True, text=True, timeout=240)
+                                env=ros_env, capture_output=True, text=True, timeout=170)
         assert result.returncode == 0, result.stderr + result.stdout
         final = len(log.time_s) - 1
         wait_for(lambda: len(listener.states) == final + 1, 10.0, what=f"{final + 1} state messages")
@@ -91,7 +91,7 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
 
     bag = tmp_path / "bag"
     result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(tmp_path / "logs")],
-                            env=ros_env, capture_output=True, text=True, timeout=240)
+                            env=ros_env, capture_output=True, text=True, timeout=170)
     assert result.returncode == 0, result.stderr + result.stdout
     report = check_bag(bag)
     assert report.closed_cleanly
@@ -121,7 +121,7 @@ def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_se
     bag = tmp_path / "bag"
     result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--set", "duration_s=3.0",
                              "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
-                            timeout=180)
+                            timeout=120)
     assert result.returncode == 0, result.stderr + result.stdout
     recorded = read_run(bag).setpoint
 

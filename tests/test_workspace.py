@@ -152,22 +152,47 @@ def test_fresh_shell_finds_every_package_and_executable(tmp_path):
     assert "index-ok" in result.stdout
 
 
-def test_second_bootstrap_is_a_no_op():
-    before = (VENV / ".quadpend-setup-stamp").stat().st_mtime_ns
-    result = subprocess.run(["bash", str(BOOTSTRAP)], capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout == "" and result.stderr == "", "an up-to-date bootstrap must do and say nothing"
-    assert (VENV / ".quadpend-setup-stamp").stat().st_mtime_ns == before
+@pytest.fixture(scope="module")
+def scratch_venv(tmp_path_factory) -> Path:
+    """A throwaway venv that sees the shared venv's packages through a .pth file, so that the bootstrap's
+    pip install finds every pin satisfied and never touches (or re-installs into) the developer's venv.
+    It gets its own copy of the wheels' share/ (19 MB), which fix_wheels.py patches."""
+    scratch = tmp_path_factory.mktemp("venv") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(scratch)], check=True, timeout=120)
+    shutil.copytree(VENV / "share", scratch / "share", symlinks=True)
+    Path(_site_packages(scratch), "quadpend-shared-venv.pth").write_text(_site_packages(VENV) + "\n")
+    return scratch
 
 
-def test_interrupted_bootstrap_is_repaired():
-    marker = VENV / ".quadpend-setup-in-progress"
+def _site_packages(venv: Path) -> str:
+    code = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    return subprocess.run([str(venv / "bin" / "python"), "-c", code], capture_output=True, text=True,
+                          check=True, timeout=60).stdout.strip()
+
+
+def _bootstrap(venv: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "QUADPEND_VENV": str(venv)}
+    return subprocess.run(["bash", str(BOOTSTRAP)], env=env, capture_output=True, text=True, timeout=170)
+
+
+def test_interrupted_bootstrap_is_repaired(scratch_venv):
+    marker = scratch_venv / ".quadpend-setup-in-progress"
     marker.touch()  # what an interrupted pip install leaves behind
-    result = subprocess.run(["bash", str(BOOTSTRAP)], capture_output=True, text=True, timeout=600)
+    result = _bootstrap(scratch_venv)
     assert result.returncode == 0, result.stderr
     assert "did not finish; repairing" in result.stdout
     assert not marker.exists()
-    assert (VENV / ".quadpend-setup-stamp").exists()
+    assert (scratch_venv / ".quadpend-setup-stamp").exists()
+
+
+def test_second_bootstrap_is_a_no_op(scratch_venv):
+    if not (scratch_venv / ".quadpend-setup-stamp").exists():
+        assert _bootstrap(scratch_venv).returncode == 0
+    before = (scratch_venv / ".quadpend-setup-stamp").stat().st_mtime_ns
+    result = _bootstrap(scratch_venv)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "" and result.stderr == "", "an up-to-date bootstrap must do and say nothing"
+    assert (scratch_venv / ".quadpend-setup-stamp").stat().st_mtime_ns == before
 
 
 def _fake_path(tmp_path: Path, keep: list[str]) -> str:
@@ -209,3 +234,20 @@ def test_bootstrap_rejects_an_unsupported_python(tmp_path):
         f"quadpend setup: unsupported Python 3.9 at {fake}: the ROS 2 Kilted wheels exist for 3.10-3.13 only "
         "(set QUADPEND_PYTHON)"
     )
+
+
+def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
+    """A subprocess or wait timeout longer than pytest's own (pyproject.toml) would never fire: pytest-timeout
+    kills the test first, without the test's message and without stopping its processes."""
+    import ast
+    import tomllib
+
+    limit = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["timeout"]
+    too_long = []
+    for path in sorted((REPO_ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.keyword) and node.arg in ("timeout", "timeout_s", "timeout_sec") \
+                    and isinstance(node.value, ast.Constant) and isinstance(node.value.value, (int, float)) \
+                    and node.value.value >= limit:
+                too_long.append(f"{path.name}:{node.value.lineno} {node.arg}={node.value.value}")
+    assert not too_long, f"timeouts >= pytest's {limit} s: {too_long}"
