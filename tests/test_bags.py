@@ -953,6 +953,25 @@ def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):
     assert summary["table_markdown"] in report
 
 
+def test_the_path_figure_names_the_configured_parabola(tmp_path, monkeypatch):
+    from quadpend_sim.bag import analysis
+
+    text = PAPER_CONFIG.read_text().replace("parabola_quadratic_coeff: -0.066", "parabola_quadratic_coeff: -0.05")
+    assert "parabola_quadratic_coeff: -0.05" in text
+    bag = tmp_path / "bag"
+    write_synthetic_run(bag, 0.3, with_mpc=False, config_yaml=text)
+    labels: dict[str, list[str]] = {}
+    save = analysis._save
+
+    def recording_save(figure, path):
+        labels[Path(path).name] = [line.get_label() for ax in figure.axes for line in ax.get_lines()]
+        return save(figure, path)
+
+    monkeypatch.setattr(analysis, "_save", recording_save)
+    analyze([bag], tmp_path / "out", labels=["run"], animation=False)
+    assert "planned path z = 2x − 0.05x²" in labels["run_path_xz.png"], labels["run_path_xz.png"]
+
+
 @pytest.mark.parametrize(
     ("config_yaml", "note"),
     [("", "configuration is missing"), ("a: [unclosed", "configuration is not usable")],

@@ -280,3 +280,14 @@ def test_distance_scalar_vectorised_line_and_tiny_curvature():
     assert float(parabola_distance(3.0, 1.0, 2.0, 1e-35)) == pytest.approx(line_distance, rel=1e-12)
     assert float(parabola_distance(3.0, 1.0, 2.0, 1e-9)) == pytest.approx(
         brute_force_distance(3.0, 1.0, 2.0, 1e-9), rel=1e-9)
+
+
+def test_equation_text_follows_the_coefficients():
+    from quadpend_sim.settings import config
+
+    base = config.build(TrajectorySettings, config.node_parameters(config.load_config(), "trajectory_node"))
+    cases = {(2.0, -0.066): "z = 2x − 0.066x²", (1.0, 0.5): "z = x + 0.5x²", (-3.0, 0.0): "z = −3x",
+             (0.0, -0.1): "z = −0.1x²", (0.0, 0.0): "z = 0"}
+    for (a, b), text in cases.items():
+        settings = dataclasses.replace(base, parabola_linear_coeff=a, parabola_quadratic_coeff=b, end_x_m=1.0)
+        assert ParabolaTrajectory(settings).equation == text

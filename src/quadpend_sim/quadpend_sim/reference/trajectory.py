@@ -228,6 +228,20 @@ class ParabolaTrajectory:
         """(min, max) of x along the planned path (m)."""
         return (min(self._x0, self._x1), max(self._x0, self._x1))
 
+    @property
+    def equation(self) -> str:
+        """The configured path as plot text, e.g. ``z = 2x − 0.066x²`` for the paper's coefficients."""
+        text = ""
+        for coeff, power in ((self._a, "x"), (self._b, "x²")):
+            if coeff == 0.0:
+                continue
+            term = ("" if abs(coeff) == 1.0 else f"{abs(coeff):g}") + power
+            if text:
+                text += (" − " if coeff < 0 else " + ") + term
+            else:
+                text = ("−" if coeff < 0 else "") + term
+        return f"z = {text or '0'}"
+
     def path_z(self, x):
         """z = a x + b x² of the path at ``x`` (m); scalar or array."""
         return (self._a + self._b * x) * x
