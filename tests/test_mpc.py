@@ -12,6 +12,7 @@ from conftest import CONFIG_DIR, PAPER_CONFIG
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
 from quadpend_control.controllers.mpc import LinearMPC, MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
+from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
@@ -417,7 +418,7 @@ def _fly_paper_parabola(params, settings: MPCSettings) -> dict:
     for k in range(3200):
         t = k * TICK_S
         state = plant.state
-        horizon = trajectory.planar_reference_horizon(t, DT_MPC_S, N)
+        horizon = planar_rows(preview_samples(trajectory, t, DT_MPC_S, N))
         sp = loop.step(k, state, horizon, np.zeros(2))
         plant.step(inner.step(sp, state), TICK_S)
         theta2.append(abs(state[StateIndex.THETA2]))

@@ -174,33 +174,35 @@ def test_sampling_rejects_non_finite_times():
 
 # ------------------------------------------------------------------------------------ horizon
 
-@pytest.mark.parametrize("steps", [10, 60])  # the scalar-loop branch and the vectorised branch
-def test_planar_reference_horizon_rows(steps):
+@pytest.mark.parametrize("steps", [10, 60])
+def test_planar_reference_rows_of_the_preview(steps):
+    from quadpend_sim.reference.preview import planar_rows, preview_samples
+
     traj = ParabolaTrajectory(paper_settings())
     t0, dt = 11.43, 0.1
-    horizon = traj.planar_reference_horizon(t0, dt, steps)
+    horizon = planar_rows(preview_samples(traj, t0, dt, steps))
     assert horizon.shape == (steps + 1, 8)
     for i in range(steps + 1):
         pos, vel, _ = traj.sample(t0 + i * dt)
         expected = [pos[0], pos[2], 0.0, 0.0, vel[0], vel[2], 0.0, 0.0]
         np.testing.assert_allclose(horizon[i], expected, rtol=1e-12, atol=1e-12, err_msg=f"row {i}")
+    out = np.zeros((steps + 1, 8))  # the per-tick buffer: its pendulum columns stay zero
+    assert planar_rows(preview_samples(traj, t0, dt, steps), out) is out
+    np.testing.assert_array_equal(out, horizon)
 
 
-def test_planar_reference_horizon_fills_out_array():
+def test_the_reference_horizon_message_gives_the_same_rows_as_the_headless_preview():
+    pytest.importorskip("quadpend_msgs")
+    from quadpend_sim.reference.preview import planar_rows, preview_samples
+    from quadpend_sim.ros import adapters as ra
+
     traj = ParabolaTrajectory(paper_settings())
-    out = np.full((11, 8), 99.0)
-    result = traj.planar_reference_horizon(0.5, 0.1, 10, out=out)
-    assert result is out
-    np.testing.assert_array_equal(out[:, [2, 3, 6, 7]], 0.0)
-    np.testing.assert_allclose(out, traj.planar_reference_horizon(0.5, 0.1, 10), rtol=0, atol=0)
-    with pytest.raises(InputError, match="shape"):
-        traj.planar_reference_horizon(0.5, 0.1, 10, out=np.zeros((10, 8)))
-
-
-@pytest.mark.parametrize("dt, steps", [(0.0, 10), (0.1, 0), (0.1, 2.5), (math.nan, 10)])
-def test_planar_reference_horizon_rejects_bad_arguments(dt, steps):
-    with pytest.raises(InputError):
-        ParabolaTrajectory(paper_settings()).planar_reference_horizon(0.0, dt, steps)
+    samples = preview_samples(traj, 3.0, 0.1, 10)
+    msg = ra.horizon_to_msg(300, ra.tick_stamp(300, 10_000_000), 0.1,
+                            [ra.trajectory_point(t, p, v, a) for t, p, v, a in samples])
+    rows, accel = ra.horizon_to_planar(msg)
+    np.testing.assert_array_equal(rows, planar_rows(samples))
+    np.testing.assert_array_equal(accel, [samples[0][3][0], samples[0][3][2]])
 
 
 # -------------------------------------------------------------------------------- path geometry

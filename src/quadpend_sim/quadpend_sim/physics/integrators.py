@@ -67,25 +67,3 @@ def rk4_step_list(
     sixth = dt_s / 6.0
     return [a + sixth * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)]
 
-
-def integrate_fixed(
-    step: Callable[[Derivative, float, np.ndarray, float], np.ndarray],
-    f: Derivative,
-    t0_s: float,
-    x0: np.ndarray,
-    dt_s: float,
-    steps: int,
-) -> np.ndarray:
-    """Apply ``step`` ``steps`` times from ``(t0_s, x0)``; returns the trajectory, shape (steps + 1, n).
-
-    A convenience for tests and offline analysis, not for the per-tick path.
-    """
-    x = np.asarray(x0, dtype=float)
-    out = np.empty((steps + 1, x.size))
-    out[0] = x
-    t = t0_s
-    for k in range(steps):
-        x = step(f, t, x, dt_s)
-        t = t0_s + (k + 1) * dt_s
-        out[k + 1] = x
-    return out

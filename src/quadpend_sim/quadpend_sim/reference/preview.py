@@ -22,8 +22,9 @@ def preview_samples(trajectory: ParabolaTrajectory, t_s: float, dt_s: float, ste
 
 
 def planar_rows(samples, out: np.ndarray | None = None) -> np.ndarray:
-    """MPC reference rows ``[x, z, 0, 0, vx, vz, 0, 0]`` of :func:`preview_samples` output (as the node
-    adapter ``horizon_to_planar`` builds them from the message)."""
+    """MPC reference rows ``[x, z, 0, 0, vx, vz, 0, 0]`` of :func:`preview_samples` output; the one builder,
+    also used by the node adapter ``horizon_to_planar`` on the message. An ``out`` buffer is filled in
+    columns 0, 1, 4, 5 only: its pendulum columns must be (and stay) zero."""
     rows = np.zeros((len(samples), 8)) if out is None else out
     for i, (_, position, velocity, _) in enumerate(samples):
         rows[i, 0] = position[0]

@@ -34,8 +34,6 @@ TIME_LAWS = ("constant_speed", "minimum_jerk", "step", "trapezoid")
 # ~1e30 m and overflow, so the foot point is found by Newton from the tangent line's foot instead.
 _NEAR_LINE_B = 1e-30
 
-# Horizons up to this many samples are filled by the scalar law (faster than numpy for short arrays).
-_SCALAR_HORIZON_MAX = 32
 
 
 def _finite(name: str, value: object) -> float:
@@ -190,8 +188,9 @@ class ParabolaTrajectory:
 
     Notes
     -----
-    ``sample`` is the per-tick call and works on Python floats; ``sample_many`` and
-    ``planar_reference_horizon`` are vectorised. Both paths implement the same formulas (tested to agree).
+    ``sample`` is the per-tick call and works on Python floats; ``sample_many`` is vectorised. Both paths
+    implement the same formulas (tested to agree). The MPC's reference rows are built from ``sample`` by
+    :mod:`quadpend_sim.reference.preview`.
     """
 
     def __init__(self, settings: TrajectorySettings) -> None:
@@ -214,7 +213,6 @@ class ParabolaTrajectory:
         self._law: Callable[[float], tuple[float, float, float]] = getattr(self, f"_{law}")
         self._law_many: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] = getattr(
             self, f"_{law}_many")
-        self._horizon_offsets: dict[tuple[float, int], tuple[np.ndarray, list[float]]] = {}
 
     # ----------------------------------------------------------------------------------------- path
 
@@ -299,58 +297,6 @@ class ParabolaTrajectory:
         acc[:, 0] = xdd
         acc[:, 2] = slope * xdd + 2.0 * self._b * xd * xd
         return pos, vel, acc
-
-    def planar_reference_horizon(self, t0_s: float, dt_s: float, steps: int,
-                                 out: np.ndarray | None = None) -> np.ndarray:
-        """MPC reference x_i*, i = 0..steps, at t0_s + i dt_s (paper Eq. 13, planar state of Eq. 6).
-
-        Rows are [x_d, z_d, 0, 0, ẋ_d, ż_d, 0, 0]: the desired pendulum angles and rates are zero
-        (swing-free transport).
-
-        Parameters
-        ----------
-        t0_s, dt_s : float
-            First sample time and spacing (s); ``dt_s > 0``.
-        steps : int
-            Horizon length N >= 1; the result has N + 1 rows.
-        out : numpy.ndarray, optional
-            A ``(steps + 1, 8)`` float array to fill instead of allocating one (the per-tick path).
-        """
-        key = (dt_s, steps)
-        cached = self._horizon_offsets.get(key)
-        if cached is None:
-            if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-                raise InputError(f"steps must be an int >= 1, got {steps!r}")
-            if not (math.isfinite(dt_s) and dt_s > 0.0):
-                raise InputError(f"dt_s must be finite and > 0, got {dt_s!r}")
-            offsets = dt_s * np.arange(int(steps) + 1)
-            cached = (offsets, offsets.tolist())
-            self._horizon_offsets[key] = cached
-        offsets, offset_list = cached
-        if not math.isfinite(t0_s):
-            raise InputError(f"t0_s must be finite, got {t0_s!r}")
-        if out is None:
-            out = np.zeros((offsets.size, 8))
-        elif out.shape != (offsets.size, 8):
-            raise InputError(f"out must have shape {(offsets.size, 8)}, got {out.shape}")
-        a, b = self._a, self._b
-        if offsets.size <= _SCALAR_HORIZON_MAX:
-            # a short horizon is ~4x cheaper as a loop over the scalar law than as a dozen numpy calls
-            law = self._law
-            rows = []
-            for offset in offset_list:
-                x, xd, _ = law(t0_s + offset)
-                rows.append((x, (a + b * x) * x, 0.0, 0.0, xd, (a + 2.0 * b * x) * xd, 0.0, 0.0))
-            out[:] = rows
-            return out
-        out[:, 2:4] = 0.0
-        out[:, 6:8] = 0.0
-        x, xd, _ = self._law_many(t0_s + offsets)
-        out[:, 0] = x
-        out[:, 1] = (a + b * x) * x
-        out[:, 4] = xd
-        out[:, 5] = (a + 2.0 * b * x) * xd
-        return out
 
     # ------------------------------------------------------------------------------- time laws
     # Each returns x, ẋ, ẍ; the scalar and the vectorised variant implement the same formulas.

@@ -23,6 +23,7 @@ from quadpend_msgs.msg import (
 )
 
 from quadpend_sim.errors import InputError
+from quadpend_sim.reference.preview import planar_rows
 
 # Topic names (relative, so a namespace can prefix them).
 TOPIC_STATE = "state"
@@ -251,13 +252,10 @@ def horizon_to_msg(tick: int, stamp: Time, dt_s: float, points: list[TrajectoryP
 
 
 def horizon_to_planar(msg: ReferenceHorizon) -> tuple[np.ndarray, np.ndarray]:
-    """(N+1, 8) planar reference rows [x, z, 0, 0, vx, vz, 0, 0] and the first point's (ax, az)."""
-    rows = np.zeros((len(msg.points), 8))
-    for i, p in enumerate(msg.points):
-        rows[i, 0] = p.position.x
-        rows[i, 1] = p.position.z
-        rows[i, 4] = p.velocity.x
-        rows[i, 5] = p.velocity.z
+    """(N+1, 8) planar reference rows [x, z, 0, 0, vx, vz, 0, 0] (built by :func:`planar_rows`, as in the
+    headless runner) and the first point's (ax, az)."""
+    rows = planar_rows([(p.time_s, (p.position.x, p.position.y, p.position.z),
+                         (p.velocity.x, p.velocity.y, p.velocity.z), None) for p in msg.points])
     first = msg.points[0] if msg.points else TrajectoryPoint()
     accel = np.array([first.acceleration.x, first.acceleration.z])
     if not np.all(np.isfinite(rows)) or not np.all(np.isfinite(accel)):
