@@ -137,46 +137,25 @@ def _node_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-class _Listener:
+def _listener():
     """Receive wall times of every ``state`` and ``control_inputs`` tick in this process (own context)."""
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros.background_node import BackgroundNode
+    from quadpend_sim.ros.qos import STREAM_QOS
 
-    def __init__(self) -> None:
-        import threading
+    class TickTimes(BackgroundNode):
+        def __init__(self) -> None:
+            self.state_s: dict[int, float] = {}
+            self.inputs_s: dict[int, float] = {}
+            super().__init__("bench_listener")
+            clock = time.perf_counter
+            self.node.create_subscription(VehicleState, ra.TOPIC_STATE,
+                                          lambda m: self.state_s.setdefault(m.tick, clock()), STREAM_QOS)
+            self.node.create_subscription(ControlInputs, ra.TOPIC_INPUTS,
+                                          lambda m: self.inputs_s.setdefault(m.tick, clock()), STREAM_QOS)
 
-        import rclpy
-        from quadpend_sim.ros.qos import STREAM_QOS
-        from rclpy.executors import SingleThreadedExecutor
-
-        from quadpend_msgs.msg import ControlInputs, VehicleState
-        from quadpend_sim.ros import adapters as ra
-
-        self.state_s: dict[int, float] = {}
-        self.inputs_s: dict[int, float] = {}
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("bench_listener", context=self.context)
-        clock = time.perf_counter
-        self.node.create_subscription(VehicleState, ra.TOPIC_STATE,
-                                      lambda m: self.state_s.setdefault(m.tick, clock()), STREAM_QOS)
-        self.node.create_subscription(ControlInputs, ra.TOPIC_INPUTS,
-                                      lambda m: self.inputs_s.setdefault(m.tick, clock()), STREAM_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context went down under the spinning thread
-            pass
-
-    def close(self) -> None:
-        import rclpy
-
-        rclpy.shutdown(context=self.context)
-        self.thread.join(timeout=5)
+    return TickTimes()
 
 
 def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) -> dict:
@@ -185,7 +164,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
 
     from quadpend_control.runner.launcher import GraphRun
 
-    listener = _Listener()
+    listener = _listener()
     cpu: dict[str, float] = {}
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
@@ -278,32 +257,15 @@ def bench_recorded(tmp: Path) -> dict:
 def bench_realtime() -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run."""
-    import threading
+    from quadpend_sim.ros.background_node import BackgroundNode
 
-    import rclpy
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("bench_bare_timer", context=context)
+    bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
-    node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-
-    def spin() -> None:
-        try:
-            while context.ok():
-                executor.spin_once(timeout_sec=0.05)
-        except Exception:
-            pass
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
+    bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
     try:
         run = _graph_run(config.load_config(), mode="realtime")
     finally:
-        rclpy.shutdown(context=context)
-        thread.join(timeout=5)
+        bare.close()
     states, inputs = run["states"], run["inputs"]
     ordered = [states[k] for k in sorted(states)]
     period_error = np.abs(np.diff(ordered) - 0.01)

@@ -1,4 +1,8 @@
-"""Helpers for tests that run ROS 2 nodes: condition waits with timeouts and subprocess cleanup."""
+"""Helpers for tests that run ROS 2 nodes: condition waits with timeouts and subprocess cleanup.
+
+``BackgroundNode`` (an in-process listener node spun by a thread) is the package's own
+:class:`quadpend_sim.ros.background_node.BackgroundNode`, which the benchmarks use too.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,10 @@ import signal
 import subprocess
 import time
 from collections.abc import Callable, Iterator
+
+from quadpend_sim.ros.background_node import BackgroundNode
+
+__all__ = ["BackgroundNode", "running", "stop", "wait_for"]
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None,
@@ -47,33 +55,3 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
     for stream in (proc.stdout, proc.stderr):
         if stream is not None:
             stream.close()
-
-
-class BackgroundNode:
-    """An rclpy node in its own context, spun by a daemon thread until :meth:`close` (for test listeners)."""
-
-    def __init__(self, name: str, domain: int | None = None) -> None:
-        import threading
-
-        import rclpy
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, **({} if domain is None else {"domain_id": domain}))
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context went down under the spinning thread
-            pass
-
-    def close(self) -> None:
-        import rclpy
-
-        rclpy.shutdown(context=self.context)
-        self.thread.join(timeout=5)
