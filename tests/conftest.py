@@ -1,4 +1,4 @@
-"""Shared fixtures: repository paths, the paper configuration, and ROS 2 isolation.
+"""Shared fixtures: repository paths, the paper configuration, installed executables, ROS 2 isolation.
 
 Every ROS test gets its own ROS_DOMAIN_ID, localhost-only discovery and a private ROS_LOG_DIR/ROS_HOME,
 both in this process (for in-process nodes) and in the environment handed to subprocesses.
@@ -6,15 +6,47 @@ both in this process (for in-process nodes) and in the environment handed to sub
 
 from __future__ import annotations
 
+import copy
+import functools
 import itertools
 import os
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO_ROOT / "config"
 PAPER_CONFIG = CONFIG_DIR / "paper.yaml"
+INSTALL_DIR = REPO_ROOT / "ros2_ws" / "install"
+
+
+def installed_executable(package: str, name: str) -> str:
+    """Path of a node executable in this worktree's colcon install (where ``ros2 run`` looks)."""
+    return str(INSTALL_DIR / package / "lib" / package / name)
+
+
+@functools.cache
+def _paper_document() -> dict:
+    return yaml.safe_load(PAPER_CONFIG.read_text(encoding="utf-8"))
+
+
+def paper_yaml() -> dict:
+    """config/paper.yaml as plain YAML (a fresh copy: callers may change it)."""
+    return copy.deepcopy(_paper_document())
+
+
+def paper_section(node: str) -> dict:
+    """The ``ros__parameters`` of one section of config/paper.yaml (``/**`` for the shared keys)."""
+    return paper_yaml()[node]["ros__parameters"]
+
+
+@pytest.fixture(scope="module")
+def params():
+    """The paper's vehicle (Tables 1-2): ``VehicleParams`` from the shared ``vehicle`` keys."""
+    from quadpend_sim.settings.params import VehicleParams
+
+    return VehicleParams(**paper_section("/**")["vehicle"])
 
 _domain_counter = itertools.count()
 
@@ -42,6 +74,18 @@ def ros_domain(tmp_path, monkeypatch) -> int:
     monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
     monkeypatch.setenv("ROS_HOME", str(tmp_path / "ros_home"))
     return domain
+
+
+@pytest.fixture
+def context(ros_domain):
+    """An rclpy Context of this test's private domain, shut down afterwards."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    yield ctx
+    ctx.try_shutdown()
 
 
 @pytest.fixture

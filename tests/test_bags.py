@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import PAPER_CONFIG, REPO_ROOT
+from conftest import PAPER_CONFIG, installed_executable
 from rosutil import running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
@@ -42,27 +42,18 @@ from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySett
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
 from quadpend_sim.bag import cli as bag_cli  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
-RECORDER = REPO_ROOT / "ros2_ws" / "install" / "quadpend_sim" / "lib" / "quadpend_sim" / "recorder_node"
+RECORDER = installed_executable("quadpend_sim", "recorder_node")
 TICK_NS = 10_000_000
 SPIN_TIMEOUT_S = 20.0
 
 
 # ------------------------------------------------------------------------------------ ROS helpers
-
-
-@pytest.fixture
-def context(ros_domain):
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    yield ctx
-    ctx.try_shutdown()
 
 
 @pytest.fixture
@@ -658,7 +649,6 @@ def test_every_bad_input_is_a_one_line_bag_error_in_check_analyze_and_cli(tmp_pa
 
 def test_a_bug_in_the_reading_code_is_not_reported_as_a_corrupt_bag(tmp_path, monkeypatch):
     """Only the readers' own errors mean 'corrupt bag'; a TypeError in a row decoder surfaces as itself."""
-    import shutil
 
     from quadpend_sim.bag import reader
 

@@ -6,8 +6,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-import yaml
-from conftest import PAPER_CONFIG
+from conftest import paper_section, paper_yaml
 from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_sim.physics.dynamics import StateIndex
@@ -17,14 +16,12 @@ from quadpend_sim.settings.params import VehicleParams
 DT_MPC_S = 0.1
 
 
-def _config() -> dict:
-    with open(PAPER_CONFIG, encoding="utf-8") as f:
-        return yaml.safe_load(f)
+_config = paper_yaml
 
 
 @pytest.fixture(scope="module")
 def model() -> tuple[np.ndarray, np.ndarray]:
-    params = VehicleParams(**_config()["/**"]["ros__parameters"]["vehicle"])
+    params = VehicleParams(**paper_section("/**")["vehicle"])
     a, b = linearize_hover(params)
     return discretize_zoh(a, b, DT_MPC_S)
 

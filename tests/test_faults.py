@@ -13,7 +13,7 @@ import subprocess
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO_ROOT
+from conftest import installed_executable
 from rosutil import BackgroundNode, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
@@ -23,12 +23,10 @@ from quadpend_sim.errors import DivergenceError  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
-INSTALL = REPO_ROOT / "ros2_ws" / "install"
 HOVER_N = 15.696  # (1.0 + 0.3 + 0.3) kg * 9.81 m/s^2, config/paper.yaml
 
 
-def _exe(package: str, name: str) -> str:
-    return str(INSTALL / package / "lib" / package / name)
+_exe = installed_executable
 
 
 class TickListener(BackgroundNode):

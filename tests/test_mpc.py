@@ -8,7 +8,7 @@ import numpy as np
 import osqp
 import pytest
 import yaml
-from conftest import CONFIG_DIR, PAPER_CONFIG
+from conftest import CONFIG_DIR, paper_yaml
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
 from quadpend_control.controllers.mpc import LinearMPC, MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
@@ -33,14 +33,7 @@ TIGHT_OSQP = {
 }
 
 
-def _config() -> dict:
-    with open(PAPER_CONFIG, encoding="utf-8") as f:
-        return yaml.safe_load(f)
-
-
-@pytest.fixture(scope="module")
-def params() -> VehicleParams:
-    return VehicleParams(**_config()["/**"]["ros__parameters"]["vehicle"])
+_config = paper_yaml
 
 
 @pytest.fixture(scope="module")

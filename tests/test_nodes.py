@@ -5,25 +5,13 @@ from __future__ import annotations
 import math
 
 import pytest
-from conftest import REPO_ROOT
+from conftest import installed_executable
 from rosutil import running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
 pytestmark = pytest.mark.ros
-INSTALL = REPO_ROOT / "ros2_ws" / "install"
-
-
-def _exe(package: str, name: str) -> str:
-    return str(INSTALL / package / "lib" / package / name)
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.shutdown(context=ctx)
+_exe = installed_executable
 
 
 def test_trajectory_service_samples_the_parabola_and_rejects_nan(ros_env, context):

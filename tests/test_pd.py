@@ -5,28 +5,20 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-import yaml
-from conftest import PAPER_CONFIG
+from conftest import paper_yaml
 from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.settings.params import PlantSettings
 from quadpend_sim.physics.plant import Plant
 
 TICK_S = 0.01
 
 
-def _config() -> dict:
-    with open(PAPER_CONFIG, encoding="utf-8") as f:
-        return yaml.safe_load(f)
-
-
-@pytest.fixture(scope="module")
-def params() -> VehicleParams:
-    return VehicleParams(**_config()["/**"]["ros__parameters"]["vehicle"])
+_config = paper_yaml
 
 
 def _build(cls, node: str, changes: dict):

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+from conftest import paper_yaml
 from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.physics.integrators import euler_step, rk4_step
 from quadpend_sim.settings.params import PlantSettings, VehicleParams
@@ -20,16 +19,7 @@ from quadpend_sim.physics.plant import Plant
 
 from quadpend_sim.physics import dynamics as dyn
 
-PAPER_YAML = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
-
-
-def _paper_yaml() -> dict:
-    return yaml.safe_load(PAPER_YAML.read_text())
-
-
-@pytest.fixture(scope="module")
-def params() -> VehicleParams:
-    return VehicleParams(**_paper_yaml()["/**"]["ros__parameters"]["vehicle"])
+_paper_yaml = paper_yaml
 
 
 def _hover(params: VehicleParams) -> np.ndarray:

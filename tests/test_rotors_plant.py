@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+from conftest import paper_section
 from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.errors import ConfigError, DivergenceError, InputError
 from quadpend_sim.physics.integrators import rk4_step
@@ -24,17 +23,8 @@ from quadpend_sim.physics.sensors import MeasurementModel
 
 from quadpend_sim.physics import dynamics as dyn
 
-PAPER_YAML = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
-
-
 def _sections() -> tuple[dict, dict]:
-    data = yaml.safe_load(PAPER_YAML.read_text())
-    return data["/**"]["ros__parameters"]["vehicle"], data["sim_node"]["ros__parameters"]
-
-
-@pytest.fixture(scope="module")
-def params() -> VehicleParams:
-    return VehicleParams(**_sections()[0])
+    return paper_section("/**")["vehicle"], paper_section("sim_node")
 
 
 def _hover(params) -> np.ndarray:
