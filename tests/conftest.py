@@ -64,6 +64,19 @@ def allocate_domain_id() -> int:
     return low + (os.getpid() * 7 + next(_domain_counter)) % (high - low + 1)
 
 
+# m1 != m2 and L1 != L2: with the paper's m1 = m2, L1 = L2 a term with m1 and m2 (or L1 and L2) swapped
+# computes the same number, so the physics and linearisation tests run on this vehicle too
+ASYMMETRIC_PENDULUM = {"mass1_kg": 0.2, "mass2_kg": 0.5, "link1_length_m": 0.4, "link2_length_m": 0.65}
+
+
+@pytest.fixture(scope="module", params=["paper", "asymmetric"])
+def vehicle(request, params):
+    """The paper's vehicle, then one with an asymmetric pendulum (:data:`ASYMMETRIC_PENDULUM`)."""
+    import dataclasses
+
+    return params if request.param == "paper" else dataclasses.replace(params, **ASYMMETRIC_PENDULUM)
+
+
 @pytest.fixture
 def ros_domain(tmp_path, monkeypatch) -> int:
     """Isolate this test's ROS 2 traffic and logs; returns the domain id (also set in os.environ)."""

@@ -15,7 +15,24 @@ from collections.abc import Callable, Iterator
 
 from quadpend_sim.ros.background_node import BackgroundNode
 
-__all__ = ["BackgroundNode", "running", "stop", "wait_for"]
+__all__ = ["BackgroundNode", "nodes_in_context", "running", "stop", "wait_for"]
+
+
+@contextlib.contextmanager
+def nodes_in_context(context) -> Iterator[None]:
+    """Node classes built inside this block join ``context`` (they take no context argument themselves)."""
+    from rclpy.node import Node
+
+    original = Node.__init__
+
+    def with_context(self, name, **kwargs):
+        original(self, name, context=context, **kwargs)
+
+    Node.__init__ = with_context
+    try:
+        yield
+    finally:
+        Node.__init__ = original
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 
@@ -277,9 +278,38 @@ def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_en
     assert values["rejected_inputs"] == "1"
 
 
+def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints_stop(ros_domain):
+    """Realtime: the latest setpoint is used only until the outer loop has been silent for the timeout."""
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+    from quadpend_msgs.msg import AttitudeSetpoint
+    from rosutil import nodes_in_context
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["--ros-args", "-p", "clock_mode:=realtime"])
+    try:
+        with nodes_in_context(context):
+            node = PdAttitudeNode()
+        sent = []
+        node.inputs_pub.publish = sent.append  # what it would publish
+        node.on_setpoint(AttitudeSetpoint(tick=0, thrust_n=18.0, pitch_rad=0.05))
+        for tick in range(9):
+            node.on_measurement(_state_msg(tick))
+        safe_ticks = node.watchdog.safe_ticks
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    timeout = 5  # setpoint_timeout_ticks of config/paper.yaml
+    assert [m.tick for m in sent] == list(range(9)) and safe_ticks == 8 - timeout
+    tracking, safe = sent[: timeout + 1], sent[timeout + 1:]
+    assert all(m.thrust_n > 17.0 for m in tracking)  # flying the outer loop's 18 N setpoint
+    for m in safe:  # hover thrust to hold the altitude of the vehicle at rest
+        assert m.thrust_n == pytest.approx(HOVER_N, abs=1e-9)
+
+
 def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
-    from quadpend_control.controllers.watchdog import EstimatorGuard, EstimatorGuardSettings
+    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
     from quadpend_sim.errors import ConfigError
+    from quadpend_sim.guards import EstimatorGuard
 
     guard = EstimatorGuard(EstimatorGuardSettings(kalman_nis_limit=100.0, kalman_nis_solves=3))
     trips = [guard.update(v) for v in (1e3, 1e3, 1.0, 1e3, 1e3, math.nan, 1e3, 1e3, 1e3)]
@@ -289,8 +319,32 @@ def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
         EstimatorGuardSettings(kalman_nis_limit=-1, kalman_nis_solves=3)
 
 
+def test_command_guard_rejects_holds_and_falls_back_to_hover_after_stale_ticks():
+    from quadpend_sim.errors import InputError
+    from quadpend_sim.guards import CommandGuard
+
+    guard = CommandGuard(HOVER_N, stale_command_ticks=3)
+    np.testing.assert_array_equal(guard.applied(0), [HOVER_N, 0.0, 0.0, 0.0])  # before the first command
+    assert guard.offer(0, [16.0, 0.1, 0.0, 0.0]) is None
+    for command, text in (([math.nan, 0, 0, 0], "control_inputs.thrust_n is nan; rejected"),
+                          ([16.0, 0, math.inf, 0], "control_inputs.pitch_torque_n_m is inf; rejected"),
+                          ([-1.0, 0, 0, 0], "control_inputs.thrust_n is -1.0 < 0; rejected")):
+        with pytest.raises(InputError, match=re.escape(text)):
+            guard.validate(command)
+    assert guard.rejected == 3
+    assert str(guard.offer(1, [math.nan, 0, 0, 0])) == "control_inputs.thrust_n is nan; rejected"
+    held = [guard.applied(tick).tolist() for tick in range(1, 4)]  # ticks 1..3: the command of tick 0 holds
+    assert held == [[16.0, 0.1, 0.0, 0.0]] * 3 and not guard.failsafe_active
+    np.testing.assert_array_equal(guard.applied(4), [HOVER_N, 0.0, 0.0, 0.0])  # 4 ticks old: stale
+    assert guard.transition == "engaged" and guard.stale_ticks == 1
+    guard.offer(5, [17.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(guard.applied(5), [17.0, 0.0, 0.0, 0.0])
+    assert guard.transition == "released" and not guard.failsafe_active
+
+
 def test_thrust_pinned_and_position_error_end_the_run():
     from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+    from quadpend_sim.guards import check_divergence
     from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
     layers = config.load_config()
@@ -302,16 +356,16 @@ def test_thrust_pinned_and_position_error_end_the_run():
                               max_saturated_ticks=5)
     for _ in range(4):
         core.advance([1000.0, 0.0, 0.0, 0.0])  # far above max_thrust_n: saturated
-        core.check_divergence(limits)
+        check_divergence(core, limits)
     core.advance([1000.0, 0.0, 0.0, 0.0])
     with pytest.raises(DivergenceError, match="thrust saturated for 5 consecutive ticks"):
-        core.check_divergence(limits)
+        check_divergence(core, limits)
     core.advance([HOVER_N, 0.0, 0.0, 0.0])  # not saturated: the run of saturated ticks ends
-    core.check_divergence(limits)
+    check_divergence(core, limits)
     z = core.plant.state[2]
     with pytest.raises(DivergenceError, match="position error"):
-        core.check_divergence(limits, (0.0, z + 50.001))
-    core.check_divergence(limits, (0.0, z + 49.999))
+        check_divergence(core, limits, (0.0, z + 50.001))
+    check_divergence(core, limits, (0.0, z + 49.999))
 
 
 # --- divergence and process faults through the launcher -----------------------------------------------------

@@ -154,16 +154,10 @@ def nodes():
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_sim.nodes.sim_node import SimNode
 
-    original = rclpy.node.Node.__init__
+    from rosutil import nodes_in_context
 
-    def with_context(self, name, **kwargs):  # the node classes take no context argument
-        original(self, name, context=context, **kwargs)
-
-    rclpy.node.Node.__init__ = with_context
-    try:
+    with nodes_in_context(context):
         built = {"sim": SimNode(), "inner": PdAttitudeNode()}
-    finally:
-        rclpy.node.Node.__init__ = original
     yield built
     for node in built.values():
         node.destroy_node()
@@ -176,21 +170,21 @@ def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, 
     from quadpend_msgs.msg import ControlInputs
 
     sim = nodes["sim"]
-    before = sim.rejected_commands, sim.command.copy()
+    before = sim.commands.rejected, sim.commands.command.copy()
     msg = ControlInputs(thrust_n=thrust, roll_torque_n_m=torques[0], pitch_torque_n_m=torques[1],
                         yaw_torque_n_m=torques[2])
     sim.on_command(msg)
     values = [thrust, *torques]
     bad = not all(math.isfinite(v) for v in values) or thrust < 0
-    assert sim.rejected_commands == before[0] + bad
+    assert sim.commands.rejected == before[0] + bad
     if bad:
-        assert np.array_equal(sim.command, before[1])  # the last valid command is held
+        assert np.array_equal(sim.commands.command, before[1])  # the last valid command is held
         _count("rejected control_inputs")
     else:
-        assert np.array_equal(sim.command, np.array(values))
+        assert np.array_equal(sim.commands.command, np.array(values))
         # the plant takes any finite command (the rotor allocation saturates it) and stays finite for a tick
         sim.core.reset()
-        sim.core.advance(sim.command)
+        sim.core.advance(sim.commands.command)
         assert np.isfinite(sim.core.plant.state).all()
         _count("accepted control_inputs")
 

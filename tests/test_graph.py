@@ -176,3 +176,27 @@ def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
             os.kill(pid, signal.SIGKILL)
         if launcher.poll() is None:
             launcher.kill()
+
+
+def test_graph_and_headless_agree_on_a_run_where_the_guards_trip(ros_env, tmp_path):
+    """The Kalman consistency guard re-initialises the filter twice and the swing limit then ends the run
+    (exit 3): the headless runner applies the same guards, so it resets at the same solves, diverges at the
+    same tick with the same message, and every recorded state agrees to 1e-9."""
+    from quadpend_sim.bag.reader import read_run
+
+    overrides = ["mpc_node.kalman_nis_limit=5.0", "mpc_node.kalman_nis_solves=2",
+                 "sim_node.divergence.max_pendulum_angle_rad=0.2"]
+    log = headless.run(headless.build_stack(config.load_config(overrides=overrides), "mpc"))
+    assert log.estimator_resets == 2 and log.diverged is not None and log.diverged.startswith("diverged: theta2")
+    bag, logs = tmp_path / "bag", tmp_path / "logs"
+    command = ["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(logs)]
+    result = subprocess.run(command + [arg for o in overrides for arg in ("--set", o)], env=ros_env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 3, result.stderr + result.stdout
+    assert log.diverged in result.stderr, result.stderr
+    assert "re-initialised from the measurement (2 resets)" in (logs / "mpc_node.log").read_text()
+    recorded = read_run(bag).state
+    # sim_node stops without publishing the diverged state; the headless log ends with it
+    assert recorded.tick.tolist() == list(range(len(log.time_s) - 1))
+    difference = np.abs(recorded.state - log.state[:-1])
+    assert difference.max() <= 1e-9, f"graph and headless differ by {difference.max():.3e}"

@@ -91,7 +91,8 @@ def _hover_mass_stiffness(params: VehicleParams) -> tuple[np.ndarray, np.ndarray
     return mass, stiffness, forcing
 
 
-def test_linearisation_matches_the_hover_mass_and_stiffness_matrices(params):
+def test_linearisation_matches_the_hover_mass_and_stiffness_matrices(vehicle):
+    params = vehicle
     a, b = linearize_hover(params)
     mass, stiffness, forcing = _hover_mass_stiffness(params)
     a_ref = np.zeros((8, 8))

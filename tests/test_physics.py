@@ -45,8 +45,9 @@ def _random_inputs(rng: np.random.Generator, params: VehicleParams) -> np.ndarra
 # ---------------------------------------------------------------------------------------------- model
 
 
-def test_mass_matrix_is_the_hessian_of_the_kinetic_energy(params):
+def test_mass_matrix_is_the_hessian_of_the_kinetic_energy(vehicle):
     """M(q) from the code equals d^2 T / dq'^2 of T built from Eq. 1's velocities (exact for a quadratic)."""
+    params = vehicle
     rng = np.random.default_rng(1)
     for th1, th2 in rng.uniform(-3.0, 3.0, (5, 2)):
 
@@ -98,8 +99,9 @@ def test_mass_matrix_is_the_hessian_of_the_kinetic_energy(params):
         np.testing.assert_allclose(mass, expected, rtol=0, atol=1e-15)
 
 
-def test_closed_form_solve_equals_dense_solve(params):
+def test_closed_form_solve_equals_dense_solve(vehicle):
     """The Schur-complement solve in state_derivative equals np.linalg.solve(M, Q - C - G) to 1e-12."""
+    params = vehicle
     rng = np.random.default_rng(2)
     for state in _random_states(rng, 50):
         u = _random_inputs(rng, params)
@@ -126,9 +128,10 @@ def test_closed_form_solve_equals_dense_solve(params):
         )
 
 
-def test_lagrange_equals_newton_euler_with_tensions(params):
+def test_lagrange_equals_newton_euler_with_tensions(vehicle):
     """An independent Newton-Euler solve (unknowns x0'', z0'', th1'', th2'', T1, T2; paper Eq. 2 plus the
     quadrotor's translation) gives the same accelerations and scalar tensions to 1e-9."""
+    params = vehicle
     rng = np.random.default_rng(3)
     m, m1, m2 = params.quad_mass_kg, params.mass1_kg, params.mass2_kg
     l1, l2, g = params.link1_length_m, params.link2_length_m, params.gravity_m_s2
@@ -169,8 +172,9 @@ def test_lagrange_equals_newton_euler_with_tensions(params):
         np.testing.assert_allclose(got, reference, rtol=1e-9, atol=1e-9)
 
 
-def test_planar_derivative_shares_the_full_model(params):
+def test_planar_derivative_shares_the_full_model(vehicle):
     """planar_state_derivative equals the X-Z rows of state_derivative at yaw 0 (bit-for-bit: same code)."""
+    params = vehicle
     rng = np.random.default_rng(4)
     rows = [S.X, S.Z, S.THETA1, S.THETA2, S.VX, S.VZ, S.THETA1_RATE, S.THETA2_RATE]
     for state in _random_states(rng, 20):
@@ -181,8 +185,12 @@ def test_planar_derivative_shares_the_full_model(params):
         np.testing.assert_array_equal(planar, full[rows])
 
 
-def test_hover_is_an_exact_equilibrium(params):
-    """U1 = (m + m1 + m2) g with zero angles: derivative zero (<= 1e-12), |T1| = (m1 + m2) g = 5.886 N."""
+def test_hover_is_an_exact_equilibrium(vehicle):
+    """U1 = (m + m1 + m2) g with zero angles: derivative zero (<= 1e-12), |T1| = (m1 + m2) g (5.886 N for
+    the paper's masses)."""
+    params = vehicle
+    t1 = (params.mass1_kg + params.mass2_kg) * params.gravity_m_s2
+    length = params.link1_length_m + params.link2_length_m
     for position, yaw in (((0.0, 0.0, 0.0), 0.0), ((3.0, -2.0, 7.5), 0.7)):
         state = np.zeros(16)
         state[0:3] = position
@@ -190,27 +198,30 @@ def test_hover_is_an_exact_equilibrium(params):
         deriv = dyn.state_derivative(state, _hover(params), params)
         assert np.abs(deriv).max() <= 1e-12, deriv
         forces = dyn.link_forces(state, _hover(params), params)
-        assert np.linalg.norm(forces.link1_on_quad_n) == pytest.approx(5.886, abs=1e-12)
-        np.testing.assert_allclose(forces.link1_on_quad_n, [0.0, 0.0, -5.886], atol=1e-12)
-        assert forces.tension1_n == pytest.approx(5.886, abs=1e-12)
+        assert np.linalg.norm(forces.link1_on_quad_n) == pytest.approx(t1, abs=1e-12)
+        np.testing.assert_allclose(forces.link1_on_quad_n, [0.0, 0.0, -t1], atol=1e-12)
+        assert forces.tension1_n == pytest.approx(t1, abs=1e-12)
         assert forces.tension2_n == pytest.approx(params.mass2_kg * params.gravity_m_s2, abs=1e-12)
-        np.testing.assert_allclose(forces.mass2_position_m, np.array(position) - [0.0, 0.0, 1.0], atol=1e-15)
+        np.testing.assert_allclose(forces.mass2_position_m, np.array(position) - [0.0, 0.0, length], atol=1e-15)
 
 
-def test_mass_positions_follow_eq1(params):
+def test_mass_positions_follow_eq1(vehicle):
+    params = vehicle
     state = np.zeros(16)
     state[0:3] = 1.0, 2.0, 3.0
     state[S.THETA1], state[S.THETA2] = 0.4, -1.1
+    l1, l2 = params.link1_length_m, params.link2_length_m
     p1, p2 = dyn.mass_positions(state, params)
-    np.testing.assert_allclose(p1, [1.0 + 0.5 * math.sin(0.4), 2.0, 3.0 - 0.5 * math.cos(0.4)], atol=1e-15)
+    np.testing.assert_allclose(p1, [1.0 + l1 * math.sin(0.4), 2.0, 3.0 - l1 * math.cos(0.4)], atol=1e-15)
     np.testing.assert_allclose(
-        p2, p1 + np.array([0.5 * math.sin(-1.1), 0.0, -0.5 * math.cos(-1.1)]), atol=1e-15
+        p2, p1 + np.array([l2 * math.sin(-1.1), 0.0, -l2 * math.cos(-1.1)]), atol=1e-15
     )
 
 
-def test_link_forces_lie_along_links_and_satisfy_newton(params):
+def test_link_forces_lie_along_links_and_satisfy_newton(vehicle):
     """x-z link forces are parallel to the links (cross product <= 1e-9); Newton holds for each body to 1e-9;
     the reported mass accelerations equal a finite-difference derivative of the mass velocities (1e-6)."""
+    params = vehicle
     rng = np.random.default_rng(5)
     g_vec = np.array([0.0, 0.0, -params.gravity_m_s2])
     for state in _random_states(rng, 40):
@@ -315,11 +326,12 @@ def test_torque_free_rotation_conserves_world_angular_momentum(params):
 # ---------------------------------------------------------------------------------------------- energy
 
 
-def test_free_fall_conserves_energy(params):
+def test_free_fall_conserves_energy(vehicle):
     """U = 0, large swing with rates, RK4 dt = 1e-3 s: max |E(t) - E0| / |E0| < 1e-8 over 10 s.
 
     (|E0| = 1.6 J here while the kinetic energy reaches 7.6 kJ, so the bound is strict.)
     """
+    params = vehicle
     x = np.zeros(16)
     x[S.THETA1], x[S.THETA2], x[S.THETA1_RATE], x[S.THETA2_RATE] = 1.2, -0.8, 1.5, -2.0
     x[S.VX], x[S.P], x[S.Q], x[S.R] = 0.3, 0.2, -0.1, 0.3
@@ -355,10 +367,11 @@ def _centre_of_mass_z(state, params) -> tuple[float, float]:
     )
 
 
-def test_work_energy_balance_with_inputs_and_wind(params):
+def test_work_energy_balance_with_inputs_and_wind(vehicle):
     """Time-varying thrust, torques and wind: E(t) - E0 = integral of input_power, to 1e-9 of the work done.
 
     The work integral is integrated as an extra state by the same RK4 (dt = 1e-3 s, 10 s)."""
+    params = vehicle
 
     def inputs(t):
         # cosine torques: zero-mean body rates, so the attitude oscillates instead of drifting

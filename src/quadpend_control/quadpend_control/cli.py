@@ -77,8 +77,11 @@ def run_command(argv: list[str]) -> int:
     return result.exit_code
 
 
+EXIT_DIVERGED = 3  # as sim_node's exit status for a run that went beyond its divergence limits
+
+
 def headless_command(argv: list[str]) -> int:
-    """quadpend headless: one run in-process, metrics to stdout."""
+    """quadpend headless: one run in-process, metrics to stdout (exit 3 when the run diverged)."""
     parser = argparse.ArgumentParser(prog="quadpend headless", description=(
         "Fly one run with the graph's algorithms in this process (no ROS) and print its metrics."))
     parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc")
@@ -100,12 +103,15 @@ def headless_command(argv: list[str]) -> int:
         print(f"quadpend headless: {error}", file=sys.stderr)
         return 1
     data = {"outer": args.outer, "wall_time_s": log.wall_time_s, "mpc_failures": log.mpc_failures,
-            **metrics.to_dict()}
+            "estimator_resets": log.estimator_resets, "diverged": log.diverged, **metrics.to_dict()}
     if args.json:
         print(json.dumps(data, indent=2))
     else:
         for key, value in data.items():
             print(f"{key:32s} {value}")
+    if log.diverged:
+        print(f"quadpend headless: {log.diverged}", file=sys.stderr)
+        return EXIT_DIVERGED
     return 0
 
 

@@ -9,6 +9,7 @@ from typing import Protocol
 
 import numpy as np
 from quadpend_sim.errors import ConfigError
+from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.settings.params import VehicleParams
 
 from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
@@ -49,6 +50,9 @@ class MPCOuterLoop:
         N (``horizon.steps``, 10).
     horizon_dt_s : float
         MPC step dt_mpc (``horizon.dt_s``, 0.1 s); must be an integer multiple of ``tick_s``.
+    guard : EstimatorGuard, optional
+        Kalman consistency guard: when it trips after a solve, the estimator is re-initialised and
+        restarts from the measurement at the next solve (``estimator_reset`` says so for that step).
 
     Notes
     -----
@@ -67,6 +71,7 @@ class MPCOuterLoop:
         tick_s: float,
         horizon_steps: int,
         horizon_dt_s: float,
+        guard: EstimatorGuard | None = None,
     ) -> None:
         if (
             isinstance(tick_s, bool)
@@ -100,6 +105,9 @@ class MPCOuterLoop:
         self._setpoint: AttitudeSetpoint | None = None
         self.estimate = np.zeros(8)
         self.last_result: MPCResult | None = None
+        self.guard = guard
+        self.estimator_reset = False
+        self._nis = 0.0
 
     def reset(self) -> None:
         """Forget the estimate, the previous plan and the held setpoint."""
@@ -109,11 +117,13 @@ class MPCOuterLoop:
         self._setpoint = None
         self.estimate = np.zeros(8)
         self.last_result = None
+        self.estimator_reset = False
+        self._nis = 0.0
 
     @property
     def nis(self) -> float:
         """Normalised innovation squared of the last estimator update (0 for the perfect estimator)."""
-        return self.estimator.nis
+        return self._nis
 
     def step(
         self,
@@ -137,7 +147,13 @@ class MPCOuterLoop:
         if self._setpoint is not None and tick % self.steps_per_solve != 0:
             return self._setpoint
         estimate = self.estimator.step(measurement, self._applied)
+        self._nis = self.estimator.nis
         result = self.mpc.solve(estimate, reference_horizon)
+        # a filter that keeps rejecting the measurements feeds the MPC a wrong x0 for good: restart it at the
+        # next solve from the measurement (this solve's setpoint stays in force until then)
+        self.estimator_reset = self.guard is not None and self.guard.update(self._nis)
+        if self.estimator_reset:
+            self.estimator.reset()
         u = result.first_input
         self._applied = u
         self.estimate = estimate

@@ -1,4 +1,5 @@
-"""Fail-safe of the inner loop when the outer loop goes silent (no rclpy)."""
+"""Fail-safe of the inner loop when the outer loop goes silent, and the settings of mpc_node's estimator
+guard (:class:`quadpend_sim.guards.EstimatorGuard`). No rclpy."""
 
 from __future__ import annotations
 
@@ -73,22 +74,3 @@ class EstimatorGuardSettings:
         value = self.kalman_nis_solves
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigError(f"kalman_nis_solves must be an integer >= 1, got {value!r}")
-
-
-class EstimatorGuard:
-    """Counts consecutive Kalman updates whose NIS exceeds the limit; ``update`` is True when it trips."""
-
-    def __init__(self, settings: EstimatorGuardSettings) -> None:
-        self.settings = settings
-        self.run = 0
-        self.resets = 0
-
-    def update(self, nis: float) -> bool:
-        """Feed one update's NIS (a non-finite NIS is inconsistent); True = diverged, reset the filter now."""
-        inconsistent = not np.isfinite(nis) or nis > self.settings.kalman_nis_limit
-        self.run = self.run + 1 if inconsistent else 0
-        if self.run >= self.settings.kalman_nis_solves:
-            self.run = 0
-            self.resets += 1
-            return True
-        return False

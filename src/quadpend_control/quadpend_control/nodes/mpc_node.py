@@ -14,6 +14,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Path
 from quadpend_msgs.msg import MpcDiagnostics
+from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import VehicleParams
@@ -24,7 +25,7 @@ from quadpend_control.controllers.mpc import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.controllers.watchdog import EstimatorGuard, EstimatorGuardSettings
+from quadpend_control.controllers.watchdog import EstimatorGuardSettings
 
 SCHEMA = [(VehicleParams, "vehicle."), (MPCSettings, ""), (HorizonSettings, "horizon."), (RunModeSettings, ""),
           (EstimatorGuardSettings, "")]
@@ -49,8 +50,8 @@ class MpcNode(OuterLoopNode):
         """(Re)build the MPC; an accepted runtime change of weights or bounds restarts the controller."""
         horizon = self.params.build(HorizonSettings, "horizon.")
         self.loop = MPCOuterLoop(self.params.build(VehicleParams, "vehicle."), self.params.build(MPCSettings),
-                                 self.mode.tick_s, horizon.steps, horizon.dt_s)
-        self.guard = EstimatorGuard(self.params.build(EstimatorGuardSettings))
+                                 self.mode.tick_s, horizon.steps, horizon.dt_s,
+                                 EstimatorGuard(self.params.build(EstimatorGuardSettings)))
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
@@ -60,16 +61,14 @@ class MpcNode(OuterLoopNode):
         result = self.loop.last_result
         if result is not None and result is not before:
             self.publish_solve(tick, result, started)
-            if self.guard.update(self.loop.nis):
-                # a filter that keeps rejecting the measurements feeds the MPC a wrong x0 for good: restart it
-                # at the next solve from the measurement (the held setpoint stays in force until then)
-                self.loop.estimator.reset()
+            if self.loop.estimator_reset:
+                guard = self.loop.guard
                 self.get_logger().error(
                     f"Kalman filter diverged at tick {tick}: NIS {self.loop.nis:.3g} > "
-                    f"{self.guard.settings.kalman_nis_limit:g} for {self.guard.settings.kalman_nis_solves} "
-                    f"updates; re-initialised from the measurement ({self.guard.resets} resets)")
+                    f"{guard.settings.kalman_nis_limit:g} for {guard.settings.kalman_nis_solves} "
+                    f"updates; re-initialised from the measurement ({guard.resets} resets)")
                 self.publish_status(DiagnosticStatus.ERROR, "Kalman filter diverged: re-initialised",
-                                    {"failures": self.failures, "estimator_resets": self.guard.resets})
+                                    {"failures": self.failures, "estimator_resets": guard.resets})
         return setpoint
 
     def publish_solve(self, tick: int, result, started: float) -> None:

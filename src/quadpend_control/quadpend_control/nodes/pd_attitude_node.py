@@ -2,9 +2,10 @@
 
 Subscribes ``measurement`` (quadpend_msgs/VehicleState) and ``attitude_setpoint``
 (quadpend_msgs/AttitudeSetpoint); publishes ``control_inputs`` (quadpend_msgs/ControlInputs) for every
-measurement tick. In lockstep the setpoint of the same tick is awaited; when the outer loop has been
-silent for ``setpoint_timeout_ticks`` ticks the node flies a safe setpoint instead (level attitude,
-hold the altitude where the outer loop went silent) and says so once.
+measurement tick. A TickSynchronizer pairs them: in lockstep the setpoint of the same tick is awaited, in
+realtime the latest one is used. When the outer loop has been silent for ``setpoint_timeout_ticks`` ticks
+the node flies a safe setpoint instead (level attitude, hold the altitude where the outer loop went
+silent) and says so once.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import VehicleParams
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.physics.rotors import RotorAllocator
+from quadpend_sim.ros.tick_sync import TickSynchronizer
 from quadpend_sim.settings.sim_settings import RunModeSettings
 from rclpy.node import Node
 
@@ -46,9 +48,8 @@ class PdAttitudeNode(Node):
         self.build_controller(self.params.values)
         self.params.on_change(self.build_controller)
         self.watchdog = SetpointWatchdog(self.params.build(WatchdogSettings))
-        self.setpoints: dict[int, AttitudeSetpoint] = {}
-        self.pending: dict[int, np.ndarray] = {}
-        self.latest_setpoint: AttitudeSetpoint | None = None
+        self.sync = TickSynchronizer(("measurement", "setpoint"), "lockstep" if self.lockstep else "latest",
+                                     trigger="measurement")
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
@@ -80,12 +81,10 @@ class PdAttitudeNode(Node):
             self.reject(error)
             return
         self.watchdog.setpoint_received(msg.tick)
-        self.latest_setpoint = setpoint
-        if self.lockstep:
-            self.setpoints[msg.tick] = setpoint
-            measurement = self.pending.pop(msg.tick, None)
-            if measurement is not None:
-                self.respond(msg.tick, measurement, setpoint)
+        ready = self.sync.add("setpoint", msg.tick, setpoint)
+        if ready is not None:
+            tick, inputs = ready
+            self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def on_measurement(self, msg: VehicleState) -> None:
         measurement = ra.msg_to_state(msg)
@@ -93,26 +92,25 @@ class PdAttitudeNode(Node):
             self.reject(InputError(f"measurement of tick {msg.tick} has a non-finite value"))
             return
         tick = msg.tick
-        setpoint = self.setpoints.pop(tick, None) if self.lockstep else self.latest_setpoint
-        if setpoint is None and self.watchdog.outer_loop_silent(tick):
+        if self.watchdog.outer_loop_silent(tick):
             setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)
             if self.watchdog.just_tripped:
                 self.get_logger().error(
                     f"no attitude_setpoint for {self.watchdog.settings.setpoint_timeout_ticks} ticks: "
                     f"holding level attitude at z = {setpoint.z_ref_m:.2f} m")
                 self.publish_status(DiagnosticStatus.ERROR, "outer loop silent: safe setpoint")
-        if setpoint is None:
-            if self.lockstep:
-                self.pending = {tick: measurement}  # wait for this tick's setpoint
+            self.sync.skip(tick)  # answered by the fail-safe; a late setpoint of this tick is dropped
+            self.respond(tick, measurement, setpoint)
             return
-        self.respond(tick, measurement, setpoint)
+        ready = self.sync.add("measurement", tick, measurement)  # lockstep: waits for this tick's setpoint
+        if ready is not None:
+            tick, inputs = ready
+            self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
         if self.deferred or not self.match_gate.ready():
             self.deferred.append((tick, measurement.copy(), setpoint))
             return
-        for old in [t for t in self.setpoints if t < tick]:
-            del self.setpoints[old]
         inputs = self.controller.step(setpoint, measurement)
         allocation = self.allocator.allocate(inputs)
         self.inputs_pub.publish(ra.inputs_to_msg(inputs, allocation.rotor_speeds_sq, tick,

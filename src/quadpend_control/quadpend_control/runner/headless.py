@@ -2,8 +2,10 @@
 
 It runs the tick of docs/architecture.md with the very objects the nodes build from the same
 configuration (``SimulationCore`` of sim_node, the trajectory and preview of trajectory_node, the outer
-loop of mpc_node / pd_position_node, ``AttitudePD`` of pd_attitude_node), so a lockstep graph run and a
-headless run agree to the last bit; it is the oracle of the graph tests and the fast batch runner.
+loop of mpc_node / pd_position_node, ``AttitudePD`` of pd_attitude_node) and the same guards
+(:mod:`quadpend_sim.guards`: command validation and stale-command fail-safe, divergence limits, the Kalman
+consistency guard), so a lockstep graph run and a headless run agree to the last bit, also when a guard
+trips; it is the oracle of the graph tests and the fast batch runner.
 """
 
 from __future__ import annotations
@@ -15,18 +17,20 @@ from typing import Any
 
 import numpy as np
 from quadpend_sim.settings import config
-from quadpend_sim.errors import ConfigError
+from quadpend_sim.errors import ConfigError, DivergenceError
+from quadpend_sim.guards import CommandGuard, EstimatorGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
-from quadpend_sim.physics.simulation import SimulationCore
+from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
 from quadpend_control.controllers.mpc import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.pd_position import PositionPDSettings
+from quadpend_control.controllers.watchdog import EstimatorGuardSettings
 
 OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
 
@@ -47,6 +51,8 @@ class RunLog:
     mpc_solve_time_s: np.ndarray  # (K,) NaN on ticks without a solve
     mpc_failures: int
     wall_time_s: float
+    diverged: str | None = None  # sim_node's divergence message; the log ends at the diverged state
+    estimator_resets: int = 0     # Kalman filter re-initialisations by the estimator guard
 
 
 @dataclass
@@ -56,6 +62,7 @@ class Stack:
     outer_name: str
     sim: SimulationCore
     sim_settings: SimNodeSettings
+    divergence: DivergenceLimits
     trajectory: ParabolaTrajectory
     horizon: HorizonSettings
     outer: Any
@@ -73,6 +80,7 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
                          config.build(NoiseSettings, sim_params, "noise."),
                          config.build(WindSettings, sim_params, "wind."),
                          np.asarray(sim_settings.initial_state), sim_settings.tick_s)
+    divergence = config.build(DivergenceLimits, sim_params, "divergence.")
     trajectory_params = config.node_parameters(layers, "trajectory_node")
     trajectory = ParabolaTrajectory(config.build(TrajectorySettings, trajectory_params))
     horizon = config.build(HorizonSettings, trajectory_params, "horizon.")
@@ -82,13 +90,14 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     if outer == "mpc":
         outer_horizon = config.build(HorizonSettings, outer_params, "horizon.")
         loop: Any = MPCOuterLoop(outer_vehicle, config.build(MPCSettings, outer_params), tick_s,
-                                 outer_horizon.steps, outer_horizon.dt_s)
+                                 outer_horizon.steps, outer_horizon.dt_s,
+                                 EstimatorGuard(config.build(EstimatorGuardSettings, outer_params)))
     else:
         loop = PDOuterLoop(outer_vehicle, config.build(PositionPDSettings, outer_params), tick_s)
     inner_params = config.node_parameters(layers, "pd_attitude_node")
     inner = AttitudePD(config.build(AttitudePDSettings, inner_params),
                        config.build(VehicleParams, inner_params, "vehicle."), inner_params["tick_s"])
-    return Stack(outer, sim, sim_settings, trajectory, horizon, loop, inner)
+    return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
 
 
 def run(stack: Stack) -> RunLog:
@@ -109,6 +118,8 @@ def run(stack: Stack) -> RunLog:
     solve_times = np.full(final, np.nan)
     rows = np.zeros((steps + 1, 8))
     failures = 0
+    command_guard = CommandGuard(sim.vehicle.hover_thrust_n, stack.sim_settings.stale_command_ticks)
+    diverged = None
     started = time.perf_counter()
     for tick in range(final + 1):
         out = sim.outputs()
@@ -133,10 +144,18 @@ def run(stack: Stack) -> RunLog:
         command = stack.inner.step(setpoint, out.measurement)
         setpoints[tick] = (setpoint.thrust_n, setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad)
         commands[tick] = command
-        sim.advance(command)
+        command_guard.offer(tick, command)
+        sim.advance(command_guard.applied(tick))
+        try:
+            check_divergence(sim, stack.divergence, (reference[tick][0], reference[tick][2]))
+        except DivergenceError as error:
+            diverged, final = f"diverged: {error}", tick + 1  # record the diverged state, then stop
     wall = time.perf_counter() - started
-    return RunLog(stack.outer_name, np.arange(final + 1) * tick_s, state, applied, saturated, link1, reference,
-                  setpoints, commands, solve_times, failures, wall)
+    n = final + 1
+    guard = getattr(stack.outer, "guard", None)
+    return RunLog(stack.outer_name, np.arange(n) * tick_s, state[:n], applied[:n], saturated[:n], link1[:n],
+                  reference[:n], setpoints[:final], commands[:final], solve_times[:final], failures, wall,
+                  diverged, guard.resets if guard is not None else 0)
 
 
 def run_config(overlays: list[Path] | tuple = (), overrides: list[str] | tuple = (), outer: str = "mpc",

@@ -102,20 +102,11 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
-    build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
+    build_stack(layers, outer)  # every settings group of the run, guards included, checked before any node starts
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
         nodes.append(RECORDER[2])
-    resolved = {name: config.node_parameters(layers, name) for name in nodes}
-    # the graph-only guards the headless runner does not build
-    from quadpend_sim.physics.simulation import DivergenceLimits
-
-    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
-
-    config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
-    if outer == "mpc":
-        config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
-    return resolved
+    return {name: config.node_parameters(layers, name) for name in nodes}
 
 
 def params_file_text(resolved: dict) -> str:

@@ -34,6 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
@@ -74,15 +75,11 @@ class SimNode(Node):
         self.final_tick = int(round(self.settings.duration_s / self.settings.tick_s))
         self.lockstep = self.settings.clock_mode == "lockstep"
 
-        self.command = np.array([vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
-        self.command_tick = -1
-        self.rejected_commands = 0
+        self.commands = CommandGuard(vehicle.hover_thrust_n, self.settings.stale_command_ticks)
         self.rejected_references = 0
         self.published_states = 0
         self.reference_xz: tuple[float, float] | None = None  # latest valid reference, for the divergence check
         self.missed_ticks = 0
-        self.stale_ticks = 0
-        self.failsafe_active = False
         self.started = False
         self.done = False
         self.done_future = Future()  # completed by finish(); main() returns exit_code then
@@ -156,12 +153,9 @@ class SimNode(Node):
 
     def on_command(self, msg: ControlInputs) -> None:
         try:
-            command = ra.msg_to_inputs(msg)
-            if command[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
-                raise InputError(f"control_inputs.thrust_n is {msg.thrust_n!r} < 0; rejected")
+            command = self.commands.validate(ra.msg_to_inputs(msg))
         except InputError as error:
-            self.rejected_commands += 1
-            self.get_logger().warning(f"{error} (holding the last valid command; {self.rejected_commands} rejected)",
+            self.get_logger().warning(f"{error} (holding the last valid command; {self.commands.rejected} rejected)",
                                       throttle_duration_sec=1.0)
             if self.lockstep and msg.tick == self.core.tick:
                 self.step_and_publish()  # a rejected command still answers its tick
@@ -169,12 +163,10 @@ class SimNode(Node):
         if self.lockstep:
             if msg.tick != self.core.tick or not self.started or self.done:
                 return  # late (after a timeout) or foreign
-            self.command = command
-            self.command_tick = msg.tick
+            self.commands.take(msg.tick, command)
             self.step_and_publish()
         else:
-            self.command = command
-            self.command_tick = msg.tick
+            self.commands.take(msg.tick, command)
 
     def install_signal_handlers(self) -> None:
         """SIGINT/SIGTERM end the run between ticks (see on_signal) instead of rclpy's KeyboardInterrupt, which
@@ -199,7 +191,7 @@ class SimNode(Node):
             return
         # the first command waits as long as the start gate: every node imports its message type support
         # and builds its controller on the first message, which takes seconds on a loaded machine
-        timeout = self.settings.lockstep_timeout_s if self.command_tick >= 0 else self.settings.start_timeout_s
+        timeout = self.settings.lockstep_timeout_s if self.commands.command_tick >= 0 else self.settings.start_timeout_s
         if time.monotonic() - self.last_publish_wall > timeout:
             self.missed_ticks += 1
             self.get_logger().warning(
@@ -217,22 +209,15 @@ class SimNode(Node):
 
     # --- integration -----------------------------------------------------------------------------------
     def applied_command(self) -> np.ndarray:
-        """The held command, or the fail-safe one when commands went stale."""
-        age = self.core.tick - self.command_tick
-        stale = self.command_tick < 0 and self.core.tick > self.settings.stale_command_ticks \
-            or self.command_tick >= 0 and age > self.settings.stale_command_ticks
-        if stale and not self.failsafe_active:
-            self.failsafe_active = True
+        """The command in force at this tick (held, or the fail-safe when commands went stale)."""
+        command = self.commands.applied(self.core.tick)
+        if self.commands.transition == "engaged":
             self.get_logger().error(
                 f"no valid control_inputs for {self.settings.stale_command_ticks} ticks: fail-safe "
                 "(hover thrust, zero torques)")
-        elif not stale and self.failsafe_active:
-            self.failsafe_active = False
+        elif self.commands.transition == "released":
             self.get_logger().info("control_inputs are back; fail-safe released")
-        if stale:
-            self.stale_ticks += 1
-            return np.array([self.core.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
-        return self.command
+        return command
 
     def step_and_publish(self) -> None:
         if self.stop_if_requested():
@@ -242,7 +227,7 @@ class SimNode(Node):
             return
         try:
             self.core.advance(self.applied_command())
-            self.core.check_divergence(self.limits, self.reference_xz)
+            check_divergence(self.core, self.limits, self.reference_xz)
         except DivergenceError as error:
             self.finish(EXIT_DIVERGED, f"diverged: {error}")
             return
@@ -308,20 +293,20 @@ class SimNode(Node):
         status = DiagnosticStatus(level=level, name="sim_node", message=message, hardware_id="quadpend_sim")
         status.values = [
             KeyValue(key="tick", value=str(self.core.tick)),
-            KeyValue(key="rejected_commands", value=str(self.rejected_commands)),
+            KeyValue(key="rejected_commands", value=str(self.commands.rejected)),
             KeyValue(key="rejected_references", value=str(self.rejected_references)),
             KeyValue(key="missed_ticks", value=str(self.missed_ticks)),
-            KeyValue(key="stale_ticks", value=str(self.stale_ticks)),
-            KeyValue(key="failsafe_active", value=str(self.failsafe_active).lower()),
+            KeyValue(key="stale_ticks", value=str(self.commands.stale_ticks)),
+            KeyValue(key="failsafe_active", value=str(self.commands.failsafe_active).lower()),
         ]
         array = DiagnosticArray(status=[status])
         array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
         self.diagnostics_pub.publish(array)
 
     def summary(self) -> str:
-        return (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
+        return (f"tick {self.core.tick}, {self.published_states} states published, {self.commands.rejected} "
                 f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
-                f"ticks, {self.stale_ticks} fail-safe ticks")
+                f"ticks, {self.commands.stale_ticks} fail-safe ticks")
 
     def finish(self, code: int, message: str) -> None:
         if self.done:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces, link_forces
-from quadpend_sim.errors import ConfigError, DivergenceError
+from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
@@ -20,7 +20,7 @@ from quadpend_sim.physics.sensors import MeasurementModel
 
 @dataclass(frozen=True)
 class DivergenceLimits:
-    """When a run is declared blown up (checked every tick by :meth:`SimulationCore.check_divergence`)."""
+    """When a run is declared blown up (checked every tick by :func:`quadpend_sim.guards.check_divergence`)."""
 
     max_pendulum_angle_rad: float = field(metadata={"description": "|theta1| or |theta2| beyond this ends the run (rad)"})
     max_tilt_rad: float = field(metadata={"description": "|roll| or |pitch| beyond this ends the run (rad)"})
@@ -124,28 +124,3 @@ class SimulationCore:
         self._saturated = result.saturated
         self.saturated_run_ticks = self.saturated_run_ticks + 1 if result.saturated else 0
         self.tick += 1
-
-    def check_divergence(self, limits: DivergenceLimits, reference_xz: tuple[float, float] | None = None) -> None:
-        """Raise DivergenceError naming the quantity when the current state is beyond ``limits``."""
-        state = self._plant.state
-        if not np.isfinite(state).all():
-            raise DivergenceError(f"state is not finite at tick {self.tick}")
-        for index, name in ((6, "theta1"), (7, "theta2")):
-            if abs(state[index]) > limits.max_pendulum_angle_rad:
-                raise DivergenceError(
-                    f"{name} = {state[index]:.3f} rad beyond the limit {limits.max_pendulum_angle_rad} rad "
-                    f"at t = {self.tick * self.tick_s:.2f} s")
-        tilt = max(abs(state[3]), abs(state[4]))
-        if tilt > limits.max_tilt_rad:
-            raise DivergenceError(
-                f"tilt {tilt:.3f} rad beyond the limit {limits.max_tilt_rad} rad at t = {self.tick * self.tick_s:.2f} s")
-        if 0 < limits.max_saturated_ticks <= self.saturated_run_ticks:
-            raise DivergenceError(
-                f"thrust saturated for {self.saturated_run_ticks} consecutive ticks (limit "
-                f"{limits.max_saturated_ticks}) at t = {self.tick * self.tick_s:.2f} s")
-        if reference_xz is not None:
-            error = math.hypot(state[0] - reference_xz[0], state[2] - reference_xz[1])
-            if error > limits.max_position_error_m:
-                raise DivergenceError(
-                    f"position error {error:.2f} m beyond the limit {limits.max_position_error_m} m "
-                    f"at t = {self.tick * self.tick_s:.2f} s")

@@ -212,13 +212,9 @@ def inputs_to_msg(inputs: Sequence[float], rotor_speeds_sq: Sequence[float], tic
 
 
 def msg_to_inputs(msg: ControlInputs) -> np.ndarray:
-    """U1-U4 of a ControlInputs message; InputError names a non-finite field."""
-    values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
-    names = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_m")
-    for name, value in zip(names, values):
-        if not math.isfinite(value):
-            raise InputError(f"control_inputs.{name} is {value!r}; rejected")
-    return np.array(values, dtype=float)
+    """U1-U4 of a ControlInputs message, unchecked (sim_node's :class:`~quadpend_sim.guards.CommandGuard`
+    validates them, as it does in the headless runner)."""
+    return np.array((msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m), dtype=float)
 
 
 # --- trajectory -------------------------------------------------------------------------------------

@@ -43,3 +43,10 @@ class TickSynchronizer:
         del self._pending[tick]
         self.last_tick = tick
         return tick, slot
+
+    def skip(self, tick: int) -> None:
+        """Mark ``tick`` served without its match (a fail-safe answered it): its and older partial inputs
+        are dropped, and in lockstep an input of it that arrives later is ignored."""
+        for old in [t for t in self._pending if t <= tick]:
+            del self._pending[old]
+        self.last_tick = max(self.last_tick, tick)

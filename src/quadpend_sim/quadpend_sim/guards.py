@@ -1,0 +1,139 @@
+"""The run's guards, one implementation for the node graph and the headless runner (pure, no rclpy).
+
+- :class:`CommandGuard`: which U1-U4 the simulator applies at a tick. A non-finite command or a negative
+  collective thrust is rejected (the last valid command is held); after ``stale_command_ticks`` ticks
+  without a valid command it flies the fail-safe (hover thrust, zero torques). sim_node, headless runner.
+- :func:`check_divergence`: ends the run when the state goes beyond :class:`DivergenceLimits` (non-finite
+  state, swing, tilt, position error, thrust pinned at a rotor limit). sim_node, headless runner.
+- :class:`EstimatorGuard`: declares the Kalman filter diverged after consecutive inconsistent updates (NIS
+  above a limit, Eqs. 21-22), so its owner re-initialises it. ``MPCOuterLoop``, hence mpc_node and the
+  headless runner.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
+
+INPUT_NAMES = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_m")
+
+
+class CommandGuard:
+    """Validation, hold and stale-command fail-safe of the simulator's input (see the module docstring).
+
+    Parameters
+    ----------
+    hover_thrust_n : float
+        Collective thrust of the fail-safe and of the command held before the first valid one (N).
+    stale_command_ticks : int
+        Ticks without a valid command after which the fail-safe flies.
+    """
+
+    def __init__(self, hover_thrust_n: float, stale_command_ticks: int) -> None:
+        self.hover = np.array([float(hover_thrust_n), 0.0, 0.0, 0.0])
+        self.stale_command_ticks = int(stale_command_ticks)
+        self.command = self.hover.copy()
+        self.command_tick = -1
+        self.rejected = 0
+        self.stale_ticks = 0
+        self.failsafe_active = False
+        self.transition: str | None = None  # "engaged" / "released" when the last applied() changed it
+
+    def validate(self, command) -> np.ndarray:
+        """``command`` (U1-U4) as floats; InputError naming the bad field, counted in ``rejected``."""
+        values = np.array(command, dtype=float)
+        for name, value in zip(INPUT_NAMES, values.tolist(), strict=True):
+            if not math.isfinite(value):
+                self.rejected += 1
+                raise InputError(f"control_inputs.{name} is {value!r}; rejected")
+        if values[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
+            self.rejected += 1
+            raise InputError(f"control_inputs.thrust_n is {float(values[0])!r} < 0; rejected")
+        return values
+
+    def take(self, tick: int, command: np.ndarray) -> None:
+        """Hold a validated ``command`` received for ``tick``."""
+        self.command = command
+        self.command_tick = int(tick)
+
+    def offer(self, tick: int, command) -> InputError | None:
+        """Validate and take ``command`` for ``tick``; the rejection, if any (the held command stays)."""
+        try:
+            self.take(tick, self.validate(command))
+        except InputError as error:
+            return error
+        return None
+
+    def applied(self, tick: int) -> np.ndarray:
+        """The command in force at ``tick``: the held one, or the fail-safe once commands went stale."""
+        age = tick - self.command_tick
+        stale = (self.command_tick < 0 and tick > self.stale_command_ticks
+                 or self.command_tick >= 0 and age > self.stale_command_ticks)
+        self.transition = None
+        if stale != self.failsafe_active:
+            self.failsafe_active = stale
+            self.transition = "engaged" if stale else "released"
+        if stale:
+            self.stale_ticks += 1
+            return self.hover.copy()
+        return self.command
+
+
+def check_divergence(core: SimulationCore, limits: DivergenceLimits,
+                     reference_xz: tuple[float, float] | None = None) -> None:
+    """Raise DivergenceError naming the quantity when the core's current state is beyond ``limits``.
+
+    ``reference_xz`` is the latest valid position reference (m); without one the position error is not
+    checked.
+    """
+    state = core.plant.state
+    at = f"at t = {core.tick * core.tick_s:.2f} s"
+    if not np.isfinite(state).all():
+        raise DivergenceError(f"state is not finite at tick {core.tick}")
+    for index, name in ((6, "theta1"), (7, "theta2")):
+        if abs(state[index]) > limits.max_pendulum_angle_rad:
+            raise DivergenceError(
+                f"{name} = {state[index]:.3f} rad beyond the limit {limits.max_pendulum_angle_rad} rad {at}")
+    tilt = max(abs(state[3]), abs(state[4]))
+    if tilt > limits.max_tilt_rad:
+        raise DivergenceError(f"tilt {tilt:.3f} rad beyond the limit {limits.max_tilt_rad} rad {at}")
+    if 0 < limits.max_saturated_ticks <= core.saturated_run_ticks:
+        raise DivergenceError(
+            f"thrust saturated for {core.saturated_run_ticks} consecutive ticks (limit "
+            f"{limits.max_saturated_ticks}) {at}")
+    if reference_xz is not None:
+        error = math.hypot(state[0] - reference_xz[0], state[2] - reference_xz[1])
+        if error > limits.max_position_error_m:
+            raise DivergenceError(
+                f"position error {error:.2f} m beyond the limit {limits.max_position_error_m} m {at}")
+
+
+class EstimatorGuardLimits(Protocol):
+    """What :class:`EstimatorGuard` reads of its settings (``EstimatorGuardSettings`` of mpc_node)."""
+
+    kalman_nis_limit: float
+    kalman_nis_solves: int
+
+
+class EstimatorGuard:
+    """Counts consecutive Kalman updates whose NIS exceeds the limit; ``update`` is True when it trips."""
+
+    def __init__(self, settings: EstimatorGuardLimits) -> None:
+        self.settings = settings
+        self.run = 0
+        self.resets = 0
+
+    def update(self, nis: float) -> bool:
+        """Feed one update's NIS (a non-finite NIS is inconsistent); True = diverged, reset the filter now."""
+        inconsistent = not np.isfinite(nis) or nis > self.settings.kalman_nis_limit
+        self.run = self.run + 1 if inconsistent else 0
+        if self.run >= self.settings.kalman_nis_solves:
+            self.run = 0
+            self.resets += 1
+            return True
+        return False
