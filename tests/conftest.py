@@ -66,7 +66,7 @@ def allocate_domain_id() -> int:
 
 # m1 != m2 and L1 != L2: with the paper's m1 = m2, L1 = L2 a term with m1 and m2 (or L1 and L2) swapped
 # computes the same number, so the physics and linearisation tests run on this vehicle too
-ASYMMETRIC_PENDULUM = {"mass1_kg": 0.2, "mass2_kg": 0.5, "link1_length_m": 0.4, "link2_length_m": 0.65}
+ASYMMETRIC_PENDULUM = {"mass1_kg": 0.2, "mass2_kg": 0.5, "link1_length_m": 0.6, "link2_length_m": 0.45}
 
 
 @pytest.fixture(scope="module", params=["paper", "asymmetric"])

@@ -411,7 +411,8 @@ def test_work_energy_balance_with_inputs_and_wind(vehicle):
         f"relative {worst / work_scale:.3e}; final attitude {x[3:6]}"
     )
     assert work_scale > 100.0  # the inputs did real work
-    assert worst / work_scale < 1e-9
+    # RK4 truncation at dt = 1e-3 s: 3.2e-9 on the asymmetric pendulum's faster mode; a model error is ~1e-1
+    assert worst / work_scale < (1e-9 if params.mass1_kg == params.mass2_kg else 1e-8)
     assert np.abs(x[3:5]).max() < 1.2  # stayed clear of the Euler-angle singularity
 
 
