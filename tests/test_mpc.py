@@ -255,6 +255,35 @@ def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, mode
     assert abs(x[0] - 8.0) < 0.1 and abs(x[1] + 6.0) < 0.1, x
 
 
+def test_distinct_roll_and_pitch_bounds_each_bind_their_own_input(params, model):
+    """With roll and pitch bounds that differ (and are not symmetric), a large step forward pitches to
+    exactly the pitch bounds, and the setpoint carries them as pitch, not roll."""
+    roll, pitch = [-0.05, 0.08], [-0.12, 0.15]
+    mpc = _mpc(params, model, roll_bounds_rad=roll, pitch_bounds_rad=pitch)
+    np.testing.assert_array_equal(mpc.input_lower[1:], [roll[0], pitch[0]])
+    np.testing.assert_array_equal(mpc.input_upper[1:], [roll[1], pitch[1]])
+    a_d, b_d = model
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0] = 8.0
+    x = np.zeros(8)
+    pitches = []
+    for k in range(200):
+        if k == 100:
+            reference[:, 0] = -8.0  # and back: the lower pitch bound
+        u = mpc.solve(x, reference).first_input
+        pitches.append(u[2])
+        assert roll[0] <= u[1] <= roll[1]
+        x = a_d @ x + b_d @ u
+    assert max(pitches) == pitch[1] and min(pitches) == pitch[0]
+
+    settings = _settings(roll_bounds_rad=roll, pitch_bounds_rad=pitch)
+    loop = MPCOuterLoop(params, settings, TICK_S, N, DT_MPC_S)
+    horizon = np.zeros((N + 1, 8))
+    horizon[:, 0] = 8.0
+    setpoint = loop.step(0, np.zeros(16), horizon, np.zeros(2))
+    assert setpoint.pitch_rad == pytest.approx(pitch[1], abs=1e-6) and roll[0] <= setpoint.roll_rad <= roll[1]
+
+
 def test_bounds_follow_the_paper(params, model):
     mpc = _mpc(params, model)
     ten_degrees = math.radians(10.0)
