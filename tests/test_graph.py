@@ -107,6 +107,47 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
     assert data.mpc.status_code.tolist() == [1] * 321
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
     assert np.abs(data.state.state - log.state).max() <= 1e-9
+    _assert_stamps_are_ticks(bag, data, ticks)
+
+
+def test_header_stamp_is_tick_times_tick_s_and_equals_clock_on_a_recorded_run(ros_env, tmp_path):
+    """header.stamp == tick * tick_s == the /clock of that tick, on every topic of a short recorded run."""
+    from quadpend_sim.bag.reader import read_run
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "pd", "--record", str(bag), "--set", "duration_s=2.0",
+                             "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr + result.stdout
+    _assert_stamps_are_ticks(bag, read_run(bag), 201)
+
+
+def _assert_stamps_are_ticks(bag, data, ticks: int) -> None:
+    """Every message of tick k is stamped k * tick_s, and /clock publishes exactly those times."""
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.bag.reader import read_raw
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    tick_ns = 10_000_000  # tick_s of config/paper.yaml
+    expected = np.arange(ticks) * tick_ns
+    for name, series in (("state", data.state), ("reference", data.reference), ("setpoint", data.setpoint),
+                         ("control_inputs", data.inputs)):
+        assert series.tick.tolist() == list(range(ticks)), name
+        stamps_ns = np.rint(series.stamp_s * 1e9).astype(np.int64)
+        assert np.array_equal(stamps_ns, series.tick * tick_ns), (name, stamps_ns[:3], series.tick[:3])
+    raw = read_raw(bag, ["/measurement", "/clock"])
+    measured, clock = [], []
+    for _, topic, payload in raw.messages:
+        if topic == "/measurement":
+            msg = deserialize_message(payload, VehicleState)
+            assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == msg.tick * tick_ns, msg.tick
+            measured.append(msg.tick)
+        else:
+            stamp = deserialize_message(payload, Clock).clock
+            clock.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+    assert measured == list(range(ticks))
+    assert np.array_equal(np.array(clock), expected), "/clock must step through tick * tick_s, once each"
 
 
 def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_setpoints(ros_env, tmp_path):
