@@ -8,6 +8,7 @@ and publish ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once per tick
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -30,14 +31,32 @@ class MatchGate:
     sim_node's start gate sees the recorder (or a listener) on the graph, but DDS can match that subscription
     to *this* node's publisher seconds later on a loaded machine; a volatile reader that matches late misses
     the first ticks. Gives up after ``timeout_s`` with a warning (a run without recorder is not held up: the
-    counts agree at once).
+    counts agree at once). :meth:`submit` runs ``answer`` at once when the gate is open, else holds the
+    call and a steady timer replays the held calls, in order, once it opens.
     """
 
-    def __init__(self, node: Node, timeout_s: float = 10.0) -> None:
+    def __init__(self, node: Node, answer: Callable[..., None], timeout_s: float = 10.0) -> None:
         self._node = node
+        self._answer = answer
         self._timeout_s = timeout_s
         self._started: float | None = None
+        self._held: list[tuple] = []
+        self._timer = wall_timer(node, 0.01, self._replay)
         self.open = False
+
+    def submit(self, *args) -> None:
+        """``answer(*args)`` now, or after the calls held before it once every publisher is matched."""
+        if self._held or not self.ready():
+            self._held.append(args)
+            return
+        self._answer(*args)
+
+    def _replay(self) -> None:
+        if self.ready():
+            self._timer.cancel()
+            held, self._held = self._held, []
+            for args in held:
+                self._answer(*args)
 
     def ready(self) -> bool:
         if self.open:
@@ -75,25 +94,12 @@ class OuterLoopNode(Node):
                                  lambda m: self.on_input("measurement", m), STREAM_QOS)
         self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
                                  lambda m: self.on_input("horizon", m), STREAM_QOS)
-        self.match_gate = MatchGate(self)
-        self.deferred: list[tuple] = []  # inputs that arrived before the outputs were matched, in order
-        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
+        self.match_gate = MatchGate(self, self.process)  # inputs before the outputs are matched wait
 
     def on_input(self, name: str, msg) -> None:
         ready = self.sync.add(name, msg.tick, msg)
-        if ready is None:
-            return
-        if self.deferred or not self.match_gate.ready():
-            self.deferred.append(ready)  # answered by retry_deferred once every output is matched
-            return
-        self.process(*ready)
-
-    def retry_deferred(self) -> None:
-        if self.match_gate.ready():
-            self.match_timer.cancel()
-            deferred, self.deferred = self.deferred, []
-            for ready in deferred:
-                self.process(*ready)
+        if ready is not None:
+            self.match_gate.submit(*ready)
 
     def process(self, tick: int, msgs: dict) -> None:
         try:

@@ -26,7 +26,7 @@ from quadpend_sim.ros.tick_sync import TickSynchronizer
 from quadpend_sim.settings.sim_settings import RunModeSettings
 from rclpy.node import Node
 
-from quadpend_control.nodes.outer_node import MatchGate, wall_timer
+from quadpend_control.nodes.outer_node import MatchGate
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.watchdog import SetpointWatchdog, WatchdogSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
@@ -55,16 +55,8 @@ class PdAttitudeNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
-        self.match_gate = MatchGate(self)  # the first control_inputs wait until every subscriber is matched
-        self.deferred: list[tuple] = []  # answers held until control_inputs is matched, in order
-        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
-
-    def retry_deferred(self) -> None:
-        if self.match_gate.ready():
-            self.match_timer.cancel()
-            deferred, self.deferred = self.deferred, []
-            for item in deferred:
-                self.respond(*item)
+        # the first control_inputs wait until every subscriber is matched
+        self.match_gate = MatchGate(self, self.respond)
 
     def build_controller(self, values: dict) -> None:
         self.controller = AttitudePD(self.params.build(AttitudePDSettings), self.vehicle, self.mode.tick_s)
@@ -84,7 +76,7 @@ class PdAttitudeNode(Node):
         ready = self.sync.add("setpoint", msg.tick, setpoint)
         if ready is not None:
             tick, inputs = ready
-            self.respond(tick, inputs["measurement"], inputs["setpoint"])
+            self.match_gate.submit(tick, inputs["measurement"], inputs["setpoint"])
 
     def on_measurement(self, msg: VehicleState) -> None:
         measurement = ra.msg_to_state(msg)
@@ -100,17 +92,14 @@ class PdAttitudeNode(Node):
                     f"holding level attitude at z = {setpoint.z_ref_m:.2f} m")
                 self.publish_status(DiagnosticStatus.ERROR, "outer loop silent: safe setpoint")
             self.sync.skip(tick)  # answered by the fail-safe; a late setpoint of this tick is dropped
-            self.respond(tick, measurement, setpoint)
+            self.match_gate.submit(tick, measurement, setpoint)
             return
         ready = self.sync.add("measurement", tick, measurement)  # lockstep: waits for this tick's setpoint
         if ready is not None:
             tick, inputs = ready
-            self.respond(tick, inputs["measurement"], inputs["setpoint"])
+            self.match_gate.submit(tick, inputs["measurement"], inputs["setpoint"])
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
-        if self.deferred or not self.match_gate.ready():
-            self.deferred.append((tick, measurement.copy(), setpoint))
-            return
         inputs = self.controller.step(setpoint, measurement)
         allocation = self.allocator.allocate(inputs)
         self.inputs_pub.publish(ra.inputs_to_msg(inputs, allocation.rotor_speeds_sq, tick,

@@ -463,12 +463,18 @@ def _run_info(source) -> dict | None:
 
 
 @dataclass(frozen=True)
-class StateSeries:
-    """VehicleState messages (``state``), in bag order. n rows."""
+class TickSeries:
+    """The columns every series has: one row per message, in bag order (n rows)."""
 
     receive_time_s: np.ndarray  # (n,) bag timestamp (s)
     stamp_s: np.ndarray  # (n,) header stamp = tick * tick_s (s)
     tick: np.ndarray  # (n,) int64
+
+
+@dataclass(frozen=True)
+class StateSeries(TickSeries):
+    """VehicleState messages (``state``)."""
+
     state: np.ndarray  # (n, 16) layout of docs/architecture.md
     mass1_position_m: np.ndarray  # (n, 3)
     mass2_position_m: np.ndarray  # (n, 3)
@@ -486,10 +492,7 @@ class StateSeries:
 
 
 @dataclass(frozen=True)
-class ReferenceSeries:
-    receive_time_s: np.ndarray
-    stamp_s: np.ndarray
-    tick: np.ndarray
+class ReferenceSeries(TickSeries):
     time_s: np.ndarray  # trajectory time of the point (s)
     position_m: np.ndarray  # (n, 3)
     velocity_m_s: np.ndarray  # (n, 3)
@@ -497,10 +500,7 @@ class ReferenceSeries:
 
 
 @dataclass(frozen=True)
-class SetpointSeries:
-    receive_time_s: np.ndarray
-    stamp_s: np.ndarray
-    tick: np.ndarray
+class SetpointSeries(TickSeries):
     thrust_n: np.ndarray
     roll_rad: np.ndarray
     pitch_rad: np.ndarray
@@ -510,21 +510,15 @@ class SetpointSeries:
 
 
 @dataclass(frozen=True)
-class InputSeries:
-    receive_time_s: np.ndarray
-    stamp_s: np.ndarray
-    tick: np.ndarray
+class InputSeries(TickSeries):
     inputs: np.ndarray  # (n, 4) U1..U4 commanded (before saturation)
     rotor_speeds_sq: np.ndarray  # (n, 4)
 
 
 @dataclass(frozen=True)
-class MpcSeries:
+class MpcSeries(TickSeries):
     """MpcDiagnostics messages (one per solve); N = horizon steps (0 when there are none)."""
 
-    receive_time_s: np.ndarray
-    stamp_s: np.ndarray
-    tick: np.ndarray
     solve_time_s: np.ndarray
     step_time_s: np.ndarray
     status_code: np.ndarray  # int
