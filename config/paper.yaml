@@ -35,7 +35,7 @@
     horizon:
       steps: 10
       dt_s: 0.1
-trajectory_node:
+/**/trajectory_node:
   ros__parameters:
     # Section 4.1: the path z = 2x - 0.066x^2 from (0, 0), y = 0
     parabola_linear_coeff: 2.0
@@ -49,7 +49,7 @@ trajectory_node:
     motion_duration_s: 12.0
     ramp_time_s: 0.25
     planned_path_points: 200
-sim_node:
+/**/sim_node:
   ros__parameters:
     # Section 4.1: start at (0, 0), drone and pendulum angles 0, at rest
     initial_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
@@ -97,7 +97,7 @@ sim_node:
       gust_max_frequency_hz: 2.0
       gust_components: 8
       seed: 1
-pd_attitude_node:
+/**/pd_attitude_node:
   ros__parameters:
     # Eq. 12 read at acceleration level (torque = I (KP e + KD de/dt)); 'literal' (torque = KP e + KD de/dt)
     # is unstable with these gains at dt = 0.01 s (KD dt / Iyy = 78; docs/control.md)
@@ -109,7 +109,7 @@ pd_attitude_node:
     min_tilt_cosine: 0.5
     # the outer loop counts as silent after this many ticks without a setpoint: level, hold altitude
     setpoint_timeout_ticks: 5
-pd_position_node:
+/**/pd_position_node:
   ros__parameters:
     # Section 4.1: KP1 = 0.25, KD1 = 1.6 (Eq. 24)
     kp1: 0.25
@@ -119,7 +119,7 @@ pd_position_node:
     min_thrust_n: 1.0
     # measured velocity (default) or consecutive positions / tick ("numerical differentiation", Section 3.2)
     velocity_source: measurement
-mpc_node:
+/**/mpc_node:
   ros__parameters:
     # Eq. 19
     state_weights: [50.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
@@ -157,7 +157,7 @@ mpc_node:
       check_termination: 10
       polishing: false
       warm_starting: true
-recorder_node:
+/**/recorder_node:
   ros__parameters:
     # bag directory to create (must not exist); "" = quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory
     output_dir: ""

@@ -38,7 +38,8 @@ from quadpend_sim.bag.writer import (  # noqa: E402
 )
 from quadpend_sim.bag.reader import check_bag, read_raw, read_run  # noqa: E402
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError  # noqa: E402
-from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings  # noqa: E402
+from quadpend_sim.reference.trajectory import ParabolaTrajectory  # noqa: E402
+from quadpend_sim.settings.schema import TrajectoryNodeParameters  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -412,15 +413,15 @@ def test_a_namespaced_run_is_recorded_under_its_namespace(tmp_path, context, exe
 
 
 def test_recorder_settings_come_from_paper_yaml_and_reject_bad_values(tmp_path, context):
-    from quadpend_sim.nodes.recorder_node import RecorderSettings
+    from quadpend_sim.settings.schema import RecorderNodeParameters
 
     params = config.node_parameters(config.load_layers([PAPER_CONFIG]), "recorder_node")
-    settings = config.build(RecorderSettings, params)
+    settings = RecorderNodeParameters.from_params(params)
     assert settings.topics == ("all",) and settings.queue_depth >= 50
     with pytest.raises(ConfigError, match="queue_depth must be an integer >= 1, got 0"):
-        config.build(RecorderSettings, {**params, "queue_depth": 0})
+        RecorderNodeParameters.from_params({**params, "queue_depth": 0})
     with pytest.raises(ConfigError, match="not both"):
-        config.build(RecorderSettings, {**params, "run_info": "a: 1", "run_info_path": "/x"})
+        RecorderNodeParameters.from_params({**params, "run_info": "a: 1", "run_info_path": "/x"})
     with pytest.raises(ConfigError, match="unknown topic 'nope'"):
         recorder_node(context, tmp_path / "bag", topics=["nope"])
     assert not (tmp_path / "bag").exists()
@@ -688,7 +689,7 @@ FREQUENCY_HZ = 0.5  # sin reaches ±1 at t = 0.5 s + k: exactly on ticks
 
 def paper_trajectory() -> ParabolaTrajectory:
     params = config.node_parameters(config.load_layers([PAPER_CONFIG]), "trajectory_node")
-    return ParabolaTrajectory(config.build(TrajectorySettings, params))
+    return ParabolaTrajectory(TrajectoryNodeParameters.from_params(params))
 
 
 def synthetic_signals(theta2_amplitude: float) -> dict:

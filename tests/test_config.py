@@ -1,8 +1,8 @@
-"""Tests of quadpend_sim.settings.config: the rcl-compatible params-YAML loader, overlays, overrides, building."""
+"""Tests of quadpend_sim.settings.config (the rcl-compatible params-YAML loader, overlays, overrides) and of
+the settings schema built on it (quadpend_sim.settings.schema, quadpend_control.settings)."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import shutil
 import subprocess
@@ -10,22 +10,22 @@ import sys
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
+from pydantic import Field
+from quadpend_control.settings import NODE_MODELS
 from quadpend_sim.settings.config import (
     SHARED,
-    ParameterDescription,
     apply_overrides,
-    build,
-    dataclass_parameter_descriptions,
     default_config_path,
     load_config,
     load_layers,
     node_parameters,
+    params_yaml,
 )
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings.params import VehicleParams
-from quadpend_sim.reference.trajectory import TrajectorySettings
+from quadpend_sim.settings import schema
+from quadpend_sim.settings.schema import (Float, Int, SharedParameters, TrajectoryNodeParameters,
+                                          TrajectorySettings, VehicleParams, floats)
 
 from quadpend_sim.settings import config as config_module
 
@@ -75,37 +75,40 @@ def test_default_config_path_is_the_source_or_installed_paper_yaml():
     assert found.read_text() == PAPER.read_text(), "installed config differs from config/paper.yaml: rebuild"
 
 
-def test_paper_yaml_round_trip_into_the_settings_dataclasses():
+def test_paper_yaml_round_trip_into_the_settings_models():
     layers = load_layers([default_config_path()])
-    trajectory = build(TrajectorySettings, node_parameters(layers, "trajectory_node"))
-    assert trajectory == TrajectorySettings(
+    trajectory = TrajectoryNodeParameters.from_params(node_parameters(layers, "trajectory_node"))
+    fields = {name: getattr(trajectory, name) for name in TrajectorySettings.model_fields}
+    assert TrajectorySettings(**fields) == TrajectorySettings(
         parabola_linear_coeff=2.0, parabola_quadratic_coeff=-0.066, time_law="trapezoid", start_x_m=0.0,
         end_x_m=2.0 / (2 * 0.066), motion_start_s=0.0, motion_duration_s=12.0, ramp_time_s=0.25)
     # the default ends exactly at the apex a / (2|b|)
     a, b = trajectory.parabola_linear_coeff, trajectory.parabola_quadratic_coeff
     assert trajectory.end_x_m == a / (2 * abs(b))
-    vehicle = build(VehicleParams, node_parameters(layers, SHARED), prefix="vehicle.")
+    vehicle = VehicleParams.from_params(node_parameters(layers, SHARED), prefix="vehicle.")
     assert (vehicle.quad_mass_kg, vehicle.mass1_kg, vehicle.mass2_kg) == (1.0, 0.3, 0.3)
     assert (vehicle.inertia_xx_kg_m2, vehicle.inertia_zz_kg_m2) == (5e-3, 1e-2)
     assert vehicle.thrust_coefficient_n_s2 == 3e-6 and vehicle.max_thrust_n == 20.0
     # every node sees the shared vehicle block
     for node in layers:
-        assert build(VehicleParams, node_parameters(layers, node), prefix="vehicle.") == vehicle
+        if node != SHARED:
+            assert NODE_MODELS[node].from_params(node_parameters(layers, node)).vehicle == vehicle
 
 
 def test_paper_yaml_declarations_agree_with_the_yaml():
+    """Every node model has exactly the keys of its section plus /**, each described, with the YAML default."""
     layers = load_layers([PAPER])
-    params = node_parameters(layers, "trajectory_node")
-    declared = dataclass_parameter_descriptions(TrajectorySettings, params)
-    # the node may declare more (e.g. its publishing options), but every settings field is in the YAML
-    assert [d.name for d in declared] == [f.name for f in dataclasses.fields(TrajectorySettings)]
-    assert set(d.name for d in declared) <= set(layers["trajectory_node"])
-    for d in declared:
-        assert d.default == params[d.name] and type(d.default) is type(params[d.name])
-        assert d.description
-    vehicle = dataclass_parameter_descriptions(VehicleParams, params, prefix="vehicle.")
-    assert sorted(d.name for d in vehicle) == sorted(k for k in layers[SHARED] if k.startswith("vehicle."))
-    assert all(isinstance(d.default, float) for d in vehicle)
+    assert set(NODE_MODELS) == set(layers) - {SHARED}
+    assert sorted(leaf.name for leaf in schema.leaves(SharedParameters)) == sorted(layers[SHARED])
+    for node, model in NODE_MODELS.items():
+        params = node_parameters(layers, node)
+        declared = {leaf.name: leaf for leaf in schema.leaves(model)}
+        assert sorted(declared) == sorted(params), node
+        defaults = model.from_params(params).to_params()
+        for name, leaf in declared.items():
+            assert leaf.description, (node, name)
+            assert defaults[name] == params[name], (node, name)
+            assert type(defaults[name]) is type(params[name]), (node, name)
 
 
 def _run_isolated(code: str, pythonpath: Path, env_extra: dict[str, str]) -> str:
@@ -422,80 +425,131 @@ def test_load_config_uses_paper_yaml_by_default():
     assert layers[SHARED] == load_layers([PAPER])[SHARED]
 
 
-# ------------------------------------------------------------------------------------ build
+# ----------------------------------------------------------------------------------- schema
 
-@dataclasses.dataclass(frozen=True)
-class _Inner:
-    gain: float = dataclasses.field(metadata={"description": "a gain (1)"})
-    weights: tuple[float, ...] = dataclasses.field(metadata={"description": "weights (1)"})
-
-
-@dataclasses.dataclass(frozen=True)
-class _Outer:
-    steps: int = dataclasses.field(metadata={"description": "steps (count)"})
-    inner: _Inner
-    offsets: np.ndarray = dataclasses.field(metadata={"description": "offsets (m)"})
-    flag: bool = dataclasses.field(metadata={"description": "a flag (-)"})
+class _Inner(schema.Settings):
+    key_prefix = "inner"
+    gain: Float = Field(gt=0, description="a gain (1)")
+    weights: floats(2) = Field(description="weights (1)")
 
 
-_PARAMS = {"ctl.steps": 3, "ctl.inner.gain": 2, "ctl.inner.weights": [1, 2.5], "ctl.offsets": [0, 1],
-           "ctl.flag": False, "other": "ignored"}
+class _Outer(schema.Settings):
+    steps: Int = Field(ge=1, le=10, description="steps (count)")
+    inner: _Inner = Field(description="a group")
+    flag: bool = Field(strict=True, description="a flag (-)")
 
 
-def test_build_converts_types_and_recurses_into_nested_dataclasses():
-    built = build(_Outer, _PARAMS, prefix="ctl.")
+_PARAMS = {"ctl.steps": 3, "ctl.inner.gain": 2, "ctl.inner.weights": [1, 2.5], "ctl.flag": False,
+           "other": "ignored"}
+
+
+def test_from_params_converts_types_and_recurses_into_nested_groups():
+    built = _Outer.from_params(_PARAMS, prefix="ctl.")
     assert built.steps == 3 and built.flag is False
     assert built.inner == _Inner(gain=2.0, weights=(1.0, 2.5))
     assert isinstance(built.inner.gain, float) and all(isinstance(w, float) for w in built.inner.weights)
-    assert isinstance(built.offsets, np.ndarray) and built.offsets.dtype == float
-    np.testing.assert_array_equal(built.offsets, [0.0, 1.0])
+    assert built.to_params("ctl.") == {"ctl.steps": 3, "ctl.inner.gain": 2.0, "ctl.inner.weights": [1.0, 2.5],
+                                       "ctl.flag": False}
 
 
 @pytest.mark.parametrize("change, fragments", [
-    ({"ctl.inner.gain": None}, ["missing parameter ctl.inner.gain", "_Inner"]),
-    ({"ctl.stepz": 3, "ctl.steps": None}, ["missing parameter ctl.steps", "did you mean 'ctl.stepz'"]),
-    ({"ctl.inner.extra": 1.0}, ["ctl.inner.extra is not a field of _Inner"]),
-    ({"ctl.steps": 3.0}, ["ctl.steps must be an int", "3.0"]),
-    ({"ctl.inner.weights": [1.0, "x"]}, ["ctl.inner.weights[1] must be a float", "'x'"]),
-    ({"ctl.flag": "no"}, ["ctl.flag must be a bool", "'no'"]),
-    ({"ctl.offsets": 1.0}, ["ctl.offsets must be a list of floats"]),
+    ({"ctl.inner.gain": None}, ["missing parameter ctl.inner.gain"]),
+    ({"ctl.stepz": 3, "ctl.steps": None}, ["ctl.stepz: unknown parameter", "did you mean 'ctl.steps'"]),
+    ({"ctl.inner.extra": 1.0}, ["ctl.inner.extra: unknown parameter"]),
+    ({"ctl.steps": 3.0}, ["ctl.steps must be an integer, got 3.0"]),
+    ({"ctl.steps": 11}, ["ctl.steps must be <= 10, got 11"]),
+    ({"ctl.inner.gain": 0}, ["ctl.inner.gain must be > 0, got 0"]),
+    ({"ctl.inner.weights": [1.0, "x"]}, ["ctl.inner.weights[1] must be a number, got 'x' in [1.0, 'x']"]),
+    ({"ctl.inner.weights": [1.0]}, ["ctl.inner.weights must have 2 entries, got 1: [1.0]"]),
+    ({"ctl.flag": "no"}, ["ctl.flag must be true or false, got 'no'"]),
 ])
-def test_build_errors(change, fragments):
+def test_from_params_errors_are_one_line_naming_key_rule_and_value(change, fragments):
     params = {k: v for k, v in {**_PARAMS, **change}.items() if v is not None}
     with pytest.raises(ConfigError) as info:
-        build(_Outer, params, prefix="ctl.")
+        _Outer.from_params(params, prefix="ctl.")
+    assert "\n" not in str(info.value)
     for fragment in fragments:
         assert fragment in str(info.value), (fragment, str(info.value))
 
 
-def test_build_runs_the_dataclass_validation():
+def test_a_group_built_alone_names_its_keys_with_its_prefix():
+    with pytest.raises(ConfigError, match=r"^inner\.gain must be > 0, got -1\.0$"):
+        _Inner(gain=-1.0, weights=[1.0, 2.0])
+
+
+def test_schema_runs_the_model_validation():
     params = node_parameters(load_layers([PAPER]), "trajectory_node")
     params["time_law"] = "zigzag"
     with pytest.raises(ConfigError, match="time_law must be one of"):
-        build(TrajectorySettings, params)
+        TrajectoryNodeParameters.from_params(params)
     params = node_parameters(load_layers([PAPER]), "trajectory_node")
     params["vehicle.quad_mass_kg"] = -1.0
     with pytest.raises(ConfigError, match=r"vehicle\.quad_mass_kg must be > 0, got -1\.0"):
-        build(VehicleParams, params, prefix="vehicle.")
+        VehicleParams.from_params(params, prefix="vehicle.")
 
 
-def test_parameter_descriptions_expand_nested_fields_with_ros_ready_defaults():
-    described = dataclass_parameter_descriptions(_Outer, _PARAMS, prefix="ctl.")
-    assert described == [
-        ParameterDescription("ctl.steps", 3, "steps (count)"),
-        ParameterDescription("ctl.inner.gain", 2.0, "a gain (1)"),
-        ParameterDescription("ctl.inner.weights", [1.0, 2.5], "weights (1)"),
-        ParameterDescription("ctl.offsets", [0.0, 1.0], "offsets (m)"),
-        ParameterDescription("ctl.flag", False, "a flag (-)"),
-    ]
-    assert type(described[1].default) is float and type(described[3].default) is list
+def test_parameter_leaves_carry_description_and_range():
+    leaves = {leaf.name: leaf for leaf in schema.leaves(_Outer)}
+    assert list(leaves) == ["steps", "inner.gain", "inner.weights", "flag"]
+    assert leaves["steps"].bounds == (1, 10, False)
+    assert leaves["inner.gain"].bounds == (0, None, True)
+    assert leaves["inner.weights"].bounds == (None, None, False)
+    assert leaves["inner.gain"].description == "a gain (1)"
 
-    @dataclasses.dataclass(frozen=True)
-    class Undocumented:
-        gain: float
 
-    with pytest.raises(ConfigError, match="gain of Undocumented has no 'description'"):
-        dataclass_parameter_descriptions(Undocumented, {"gain": 1.0})
+@pytest.mark.parametrize("override, message", [
+    ("duration_s=1e9", "duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"),
+    ("horizon.steps=100000", "horizon.steps must be an integer >= 1, got 100000"),
+    ("sim_node.plant.rk4_substeps=100000000", "plant.rk4_substeps must be <= 1000, got 100000000"),
+])
+def test_absurd_values_get_a_clean_error(override, message):
+    """A run of 1e11 ticks used to end in a MemoryError traceback."""
+    from quadpend_control.runner import headless
+
+    with pytest.raises(ConfigError) as info:
+        headless.build_stack(load_config(overrides=[override]), "mpc")
+    assert str(info.value) == message
+
+
+def test_every_section_accepts_a_set_override():
+    """A --set of one key per section reaches the settings model of every node that declares it."""
+    layers = load_layers([PAPER])
+    for node, model in NODE_MODELS.items():
+        params = node_parameters(layers, node)
+        for name in sorted(params):
+            value = params[name]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value == 0:
+                continue
+            changed = value + 1 if isinstance(value, int) else value * 1.01
+            key = name if name in layers[SHARED] else f"{node}.{name}"
+            result = apply_overrides(layers, [f"{key}={changed!r}"])
+            try:
+                settings = model.from_params(node_parameters(result, node))
+            except ConfigError:
+                continue  # the change breaks a cross-field rule (e.g. ramp > half the motion)
+            assert settings.to_params()[name] == changed, (node, name)
+
+
+def test_params_yaml_writes_any_namespace_sections_that_load_back(tmp_path):
+    layers = load_layers([PAPER])
+    text = params_yaml({name: node_parameters(layers, name) for name in ("mpc_node", "sim_node")})
+    assert "/**/mpc_node:" in text and "\nmpc_node:" not in text
+    path = tmp_path / "resolved.yaml"
+    path.write_text(text)
+    again = load_layers([path])
+    assert again["mpc_node"] == node_parameters(layers, "mpc_node")
+
+
+@pytest.mark.parametrize("key", ["mpc_node", "/mpc_node", "/**/mpc_node"])
+def test_node_sections_may_be_written_for_any_namespace(base, tmp_path, key):
+    overlay = write(tmp_path, "o.yaml", f"{key}:\n  ros__parameters:\n    input_weights: [2.0, 3.0, 4.0]\n")
+    assert load_layers([base, overlay])["mpc_node"]["input_weights"] == [2.0, 3.0, 4.0]
+
+
+def test_fixed_namespaces_are_refused(base, tmp_path):
+    overlay = write(tmp_path, "o.yaml", "/uav1/mpc_node:\n  ros__parameters:\n    input_weights: [2.0, 3.0, 4.0]\n")
+    with pytest.raises(ConfigError, match=r"o\.yaml:1: unsupported node name '/uav1/mpc_node'"):
+        load_layers([base, overlay])
 
 
 def test_unknown_node_section(base):

@@ -2,7 +2,6 @@
 
 import copy
 import math
-from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSetting
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 DT_MPC_S = 0.1
 
@@ -30,8 +29,8 @@ def model() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _kalman_settings(**changes) -> KalmanSettings:
-    section = copy.deepcopy(_config()["mpc_node"]["ros__parameters"]["kalman"])
-    section = {f.name: section[f.name] for f in fields(KalmanSettings)}
+    section = copy.deepcopy(_config()["/**/mpc_node"]["ros__parameters"]["kalman"])
+    section = {name: section[name] for name in KalmanSettings.model_fields}
     section.update(changes)
     return KalmanSettings(**section)
 

@@ -119,22 +119,30 @@ def default_context(ros_domain):
 
 
 SIM_BAD = [
+    ("divergence.max_saturated_ticks", -1, "max_saturated_ticks"),
+    ("divergence.max_tilt_rad", 0.0, "divergence.max_tilt_rad must be a finite number > 0"),
+    ("lockstep_timeout_s", math.nan, ""),  # outside the declared range: refused by ROS' own range check
+    ("stale_command_ticks", "many", ""),  # wrong type: rejected by ROS' own type check
+    # what a running simulation cannot apply is refused as read-only (value rules: MPC_BAD, on a live node)
+    ("vehicle.quad_mass_kg", 2.0, "read-only"),
+    ("tick_s", 0.02, "read-only"),
+    ("clock_mode", "realtime", "read-only"),
+    ("plant.integrator", "euler", "read-only"),
+]
+MPC_BAD = [
     ("vehicle.quad_mass_kg", -1.0, "quad_mass_kg"),
     ("vehicle.link1_length_m", 0.0, "link1_length_m"),
     ("vehicle.max_thrust_n", 10.0, "cannot hover"),
-    ("tick_s", 0.0, "tick_s must be"),
-    ("clock_mode", "warp", "clock_mode must be one of"),
-    ("divergence.max_saturated_ticks", -1, "max_saturated_ticks"),
-    ("plant.integrator", "leapfrog", "integrator"),
-    ("stale_command_ticks", "many", ""),  # wrong type: rejected by ROS' own type check
-]
-MPC_BAD = [
-    ("horizon.steps", 0, "horizon.steps must be an integer >= 1"),
+    ("tick_s", 0.0, "read-only"),
+    ("clock_mode", "warp", "read-only"),
+    ("horizon.steps", 0, ""),  # below the declared range: refused by ROS' own range check
+    ("horizon.steps", 1001, ""),
     ("input_weights", [1.0, 1.0], "input_weights"),
     ("input_weights", [1.0, 0.0, 1.0], "input_weights"),
     ("state_weights", [50.0, 50.0, -1.0, 100.0, 1.0, 1.0, 10.0, 10.0], "state_weights"),
     ("roll_bounds_rad", [0.2, -0.2], "roll_bounds_rad"),
     ("estimator", "magic", "estimator must be one of"),
+    ("osqp.eps_abs", 0.0, "osqp.eps_abs must be > 0, got 0.0"),
     ("kalman_nis_solves", 0, "kalman_nis_solves"),
     ("kalman.measurement_noise_std", [0.001, 0.0, 0.001, 0.001], "measurement_noise_std"),
 ]
@@ -292,13 +300,13 @@ def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
 
 
 def test_thrust_pinned_and_position_error_end_the_run():
-    from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+    from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
     from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
     layers = config.load_config()
     params = config.node_parameters(layers, "sim_node")
-    core = SimulationCore(config.build(VehicleParams, params, "vehicle."), config.build(PlantSettings, params, "plant."),
-                          config.build(NoiseSettings, params, "noise."), config.build(WindSettings, params, "wind."),
+    core = SimulationCore(VehicleParams.from_params(params, "vehicle."), PlantSettings.from_params(params, "plant."),
+                          NoiseSettings.from_params(params, "noise."), WindSettings.from_params(params, "wind."),
                           np.zeros(16), 0.01)
     limits = DivergenceLimits(max_pendulum_angle_rad=3.0, max_tilt_rad=1.2, max_position_error_m=50.0,
                               max_saturated_ticks=5)
@@ -423,7 +431,7 @@ def test_sigint_of_the_whole_run_stops_every_node_and_closes_the_bag(ros_env, tm
 def test_a_node_that_fails_to_start_stops_the_run_with_its_reason(ros_env, tmp_path):
     graph = _graph(tmp_path, "mpc", record=False)
     document = yaml.safe_load(graph.params_path.read_text())
-    document["mpc_node"]["ros__parameters"]["kalman_nis_solves"] = 0  # passes the launcher, fails in the node
+    document["/**/mpc_node"]["ros__parameters"]["kalman_nis_solves"] = 0  # passes the launcher, fails in the node
     graph.params_path.write_text(yaml.safe_dump(document))
     graph.start()
     try:

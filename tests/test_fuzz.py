@@ -36,17 +36,10 @@ values = st.one_of(
 )
 
 
-def _schemas():
-    from quadpend_control.nodes import mpc_node, pd_attitude_node, pd_position_node
-    from quadpend_sim.nodes import sim_node, trajectory_node
+from quadpend_control.settings import NODE_MODELS  # noqa: E402
 
-    return {"sim_node": sim_node.SCHEMA, "mpc_node": mpc_node.SCHEMA, "pd_attitude_node": pd_attitude_node.SCHEMA,
-            "pd_position_node": pd_position_node.SCHEMA, "trajectory_node": trajectory_node.SCHEMA}
-
-
-SCHEMAS = _schemas()
 LAYERS = config.load_config()
-PARAMS = {node: config.node_parameters(LAYERS, node) for node in SCHEMAS}
+PARAMS = {node: config.node_parameters(LAYERS, node) for node in NODE_MODELS}
 COUNTS: dict[str, int] = {}
 
 
@@ -60,7 +53,7 @@ def _assert_one_line_reason(error: Exception) -> None:
 
 
 @FUZZ
-@given(node=st.sampled_from(sorted(SCHEMAS)), data=st.data())
+@given(node=st.sampled_from(sorted(NODE_MODELS)), data=st.data())
 def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
     """What ParameterBinding does at declaration and in its set-parameter callback, on random changes."""
     params = dict(PARAMS[node])
@@ -68,12 +61,14 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
     for key in keys:
         params[key] = data.draw(values)
     try:
-        for cls, prefix in SCHEMAS[node]:
-            config.build(cls, params, prefix)
+        built = NODE_MODELS[node].from_params(params)
     except ConfigError as error:
         _assert_one_line_reason(error)
         _count("rejected parameter sets")
     else:
+        # accepted: the values in force are the ones given (ints where floats are declared become floats)
+        for key in keys:
+            assert built.to_params()[key] == params[key], (key, params[key])
         _count("accepted parameter sets")
 
 

@@ -2,19 +2,19 @@
 
 import copy
 import math
-from dataclasses import fields
 
 import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG_DIR, PAPER_CONFIG
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
-from quadpend_control.controllers.mpc import LinearMPC, MPCSettings
+from quadpend_control.controllers.mpc import LinearMPC
+from quadpend_control.settings import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
@@ -48,8 +48,8 @@ def model(params) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _section(**changes) -> dict:
-    node_section = _config()["mpc_node"]["ros__parameters"]
-    section = copy.deepcopy({f.name: node_section[f.name] for f in fields(MPCSettings)})
+    node_section = _config()["/**/mpc_node"]["ros__parameters"]
+    section = copy.deepcopy({name: node_section[name] for name in MPCSettings.model_fields})
     for key, value in changes.items():
         if isinstance(value, dict) and isinstance(section.get(key), dict):
             section[key].update(value)
@@ -363,8 +363,8 @@ def test_min_thrust_above_hover_is_rejected(params, model):
 def test_paper_literal_overlay_sets_the_printed_input_weight():
     with open(CONFIG_DIR / "paper_literal.yaml", encoding="utf-8") as f:
         overlay = yaml.safe_load(f)
-    assert set(overlay) == {"mpc_node"}
-    section = _section(**overlay["mpc_node"]["ros__parameters"])
+    assert set(overlay) == {"/**/mpc_node"}
+    section = _section(**overlay["/**/mpc_node"]["ros__parameters"])
     assert MPCSettings(**section).input_weights == (1.0, 1e4, 1e4)
 
 
@@ -400,14 +400,14 @@ def test_outer_loop_rejects_a_non_multiple_mpc_step(params):
 
 
 def _fly_paper_parabola(params, settings: MPCSettings) -> dict:
-    section = _config()["trajectory_node"]["ros__parameters"]
+    section = _config()["/**/trajectory_node"]["ros__parameters"]
     trajectory = ParabolaTrajectory(
-        TrajectorySettings(**{f.name: section[f.name] for f in fields(TrajectorySettings)})
+        TrajectorySettings(**{name: section[name] for name in TrajectorySettings.model_fields})
     )
     loop = MPCOuterLoop(params, settings, TICK_S, N, DT_MPC_S)
-    attitude = _config()["pd_attitude_node"]["ros__parameters"]
+    attitude = _config()["/**/pd_attitude_node"]["ros__parameters"]
     inner = AttitudePD(
-        AttitudePDSettings(**{f.name: attitude[f.name] for f in fields(AttitudePDSettings)}), params, TICK_S
+        AttitudePDSettings(**{name: attitude[name] for name in AttitudePDSettings.model_fields}), params, TICK_S
     )
     plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     theta2, error, pitch_sp = [], [], []

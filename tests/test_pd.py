@@ -1,7 +1,6 @@
 """Inner attitude PD (paper Eq. 12) and PD-PD outer loop (Eqs. 23-24) against independent references."""
 
 import math
-from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from quadpend_control.controllers.pd_position import PositionPD, PositionPDSetti
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams
 from quadpend_sim.physics.plant import Plant
 
 TICK_S = 0.01
@@ -31,8 +30,8 @@ def params() -> VehicleParams:
 
 def _build(cls, node: str, changes: dict):
     """``cls`` from its keys in the node's YAML section (the section may hold other node-level keys)."""
-    section = _config()[node]["ros__parameters"]
-    values = {f.name: section[f.name] for f in fields(cls)}
+    section = _config()["/**/" + node]["ros__parameters"]
+    values = {name: section[name] for name in cls.model_fields}
     values.update(changes)
     return cls(**values)
 

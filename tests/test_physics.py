@@ -6,7 +6,6 @@ Every test is deterministic; tolerances are stated where they are asserted. Test
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import pytest
 import yaml
 from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.physics.integrators import euler_step, rk4_step
-from quadpend_sim.settings.params import PlantSettings, VehicleParams
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams
 from quadpend_sim.physics.plant import Plant
 
 from quadpend_sim.physics import dynamics as dyn
@@ -302,7 +301,7 @@ def test_euler_rates_reproduce_the_body_rates(params):
 def test_torque_free_rotation_conserves_world_angular_momentum(params):
     """Euler's equation with the Euler-angle kinematics: R I w stays constant to 1e-9 over 10 s (tumbling,
     three distinct inertias so every gyroscopic term matters; RK4 dt = 1e-3 s)."""
-    params = dataclasses.replace(params, inertia_xx_kg_m2=4e-3, inertia_yy_kg_m2=6e-3, inertia_zz_kg_m2=9e-3)
+    params = params.replace(inertia_xx_kg_m2=4e-3, inertia_yy_kg_m2=6e-3, inertia_zz_kg_m2=9e-3)
     x = np.zeros(16)
     x[3:6] = 0.2, -0.3, 0.5
     x[11:14] = 0.8, -0.5, 1.3
@@ -471,7 +470,7 @@ def test_heavy_quadrotor_swing_frequencies_match_pinned_modes(params):
     """A 1e6 kg quadrotor holds the pivot still: simulated periods of each pure mode match (g/L)(2 -+ sqrt 2).
 
     Tolerance 1e-5 relative (the finite quadrotor mass shifts the frequencies by ~3e-7)."""
-    heavy = dataclasses.replace(params, quad_mass_kg=1e6, max_thrust_n=2e7)
+    heavy = params.replace(quad_mass_kg=1e6, max_thrust_n=2e7)
     omega_expected = np.sqrt(_pinned_omega_sq(params))
     for mode, ratio in enumerate((math.sqrt(2), -math.sqrt(2))):  # theta2 / theta1 of the slow, fast mode
         state = np.zeros(16)
@@ -627,7 +626,7 @@ def _forced_swing_max_theta2(params, substeps: int) -> tuple[float, np.ndarray]:
 def test_configured_rk4_substeps_are_converged(params):
     """Halving the RK4 step from config/paper.yaml's rk4_substeps changes max|theta2| of the forced swing
     by < 1e-4 rad (the criterion for the choice, docs/physics.md)."""
-    plant_section = _paper_yaml()["sim_node"]["ros__parameters"]["plant"]
+    plant_section = _paper_yaml()["/**/sim_node"]["ros__parameters"]["plant"]
     settings = PlantSettings(**plant_section)
     assert settings.integrator == "rk4"
     n = settings.rk4_substeps

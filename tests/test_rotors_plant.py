@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import yaml
 from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.errors import ConfigError, DivergenceError, InputError
 from quadpend_sim.physics.integrators import rk4_step
-from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.plant import Plant, WindModel
 from quadpend_sim.physics.rotors import (
     RotorAllocator,
@@ -29,7 +28,7 @@ PAPER_YAML = Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
 
 def _sections() -> tuple[dict, dict]:
     data = yaml.safe_load(PAPER_YAML.read_text())
-    return data["/**"]["ros__parameters"]["vehicle"], data["sim_node"]["ros__parameters"]
+    return data["/**"]["ros__parameters"]["vehicle"], data["/**/sim_node"]["ros__parameters"]
 
 
 @pytest.fixture(scope="module")
@@ -209,7 +208,7 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
     """tau = 0.05 s, a thrust step at rest: applied U1(t_k) = U_t + (U_0 - U_t) exp(-t_k / tau) and the
     vertical motion matches the analytic double integral of (U1(t) - M g) / M (pendulum hangs still)."""
     tau = 0.05
-    lagged = dataclasses.replace(params, motor_time_constant_s=tau)
+    lagged = params.replace(motor_time_constant_s=tau)
     plant = Plant(lagged, PlantSettings("rk4", 1), np.zeros(16))
     u0, target = params.hover_thrust_n, params.hover_thrust_n + 1.0
     total = params.total_mass_kg
@@ -235,7 +234,7 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
 
 
 def _wind_settings(**changes) -> WindSettings:
-    return dataclasses.replace(WindSettings(**_sections()[1]["wind"]), **changes)
+    return WindSettings(**_sections()[1]["wind"]).replace(**changes)
 
 
 def test_wind_is_deterministic_unit_rms_and_off_in_the_paper(params):
@@ -244,7 +243,7 @@ def test_wind_is_deterministic_unit_rms_and_off_in_the_paper(params):
     plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16), paper)
     assert plant.wind_forces(1.0) is None
     a, b = WindModel(paper), WindModel(paper)
-    c = WindModel(dataclasses.replace(paper, seed=paper.seed + 1))
+    c = WindModel(paper.replace(seed=paper.seed + 1))
     times = np.linspace(0.0, 2000.0, 200_001)
     gust_a = np.array([a.gust(t) for t in times])
     np.testing.assert_array_equal(gust_a[:100], [b.gust(t) for t in times[:100]])
@@ -315,7 +314,7 @@ def test_gusting_wind_matches_rk4_on_the_time_varying_derivative(params):
 
 
 def _noise(**changes) -> NoiseSettings:
-    return dataclasses.replace(NoiseSettings(**_sections()[1]["noise"]), **changes)
+    return NoiseSettings(**_sections()[1]["noise"]).replace(**changes)
 
 
 def test_zero_noise_is_bit_identical():
@@ -448,6 +447,6 @@ def test_settings_validation_names_the_value(cls, section, key, value, message):
 
 def test_settings_have_descriptions_with_units():
     for cls in (VehicleParams, PlantSettings, WindSettings, NoiseSettings):
-        for f in dataclasses.fields(cls):
-            assert f.metadata["description"], (cls.__name__, f.name)
-            assert f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        for name, info in cls.model_fields.items():
+            assert info.description, (cls.__name__, name)
+            assert info.is_required(), (cls.__name__, name)  # the YAML is the one source of defaults

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.reference.trajectory import TIME_LAWS, ParabolaTrajectory, TrajectorySettings, parabola_distance
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings, parabola_distance
+from quadpend_sim.settings.schema import TIME_LAWS
 from scipy.optimize import minimize_scalar
 
 A, B = 2.0, -0.066
@@ -68,9 +68,9 @@ def test_ramp_time_only_constrained_for_trapezoid():
 
 
 def test_settings_fields_are_described():
-    for f in dataclasses.fields(TrajectorySettings):
-        assert f.metadata.get("description"), f.name
-        assert f.default is dataclasses.MISSING
+    for name, info in TrajectorySettings.model_fields.items():
+        assert info.description, name
+        assert info.is_required(), name
 
 
 # ---------------------------------------------------------------------------------- time laws

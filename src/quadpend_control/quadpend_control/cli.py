@@ -7,6 +7,7 @@ functions). Errors caused by the user print one line ``quadpend <cmd>: <what is 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -125,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         "replay": (lambda a: _bag_cli().replay_command(a), "republish a recorded bag with its timing"),
         "record": (lambda a: _bag_cli().record_command(a), "record topics of a running graph to a bag"),
         "bag": (bag_command, "bag check DIR: what a bag holds and whether it was closed cleanly"),
+        "config": (lambda a: importlib.import_module("quadpend_control.config_cli").config_command(a),
+                   "config show [--config F] [--set K=V]: the resolved configuration; config schema: JSON Schema"),
     }
     if not argv or argv[0] in ("-h", "--help", "help"):
         print("usage: quadpend COMMAND [options]\n\ncommands:")

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.linalg
 from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE, planar_state_derivative
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 INPUT_SIZE = 3
 

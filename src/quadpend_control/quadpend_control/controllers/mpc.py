@@ -5,10 +5,8 @@ the dynamics are equality constraints. It is built once; each solve only rewrite
 the first block of ``l = u`` (the current state), and warm-starts from the previous solution.
 """
 
-import math
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import osqp
@@ -16,120 +14,7 @@ import scipy.linalg
 import scipy.sparse as sparse
 from quadpend_sim.errors import ConfigError, InputError
 
-from quadpend_control.controllers.estimator import KalmanSettings, float_tuple
-
-TERMINAL_WEIGHTS = ("q", "dare")
-ESTIMATORS = ("kalman", "perfect")
-
-
-def _describe(text: str):
-    return field(metadata={"description": text})
-
-
-@dataclass(frozen=True)
-class OSQPSettings:
-    """OSQP solver settings (``mpc_node`` parameters ``osqp.*``); verbose output is always off."""
-
-    eps_abs: float = _describe("absolute convergence tolerance, > 0 (QP units)")
-    eps_rel: float = _describe("relative convergence tolerance, >= 0 (dimensionless)")
-    max_iter: int = _describe("ADMM iteration limit per solve, >= 1 (count)")
-    check_termination: int = _describe("check convergence every this many iterations, >= 1 (count)")
-    polishing: bool = _describe("polish the ADMM solution by an extra active-set solve (bool)")
-    warm_starting: bool = _describe("start each solve from the previous solution (bool)")
-
-    def __post_init__(self) -> None:
-        for name in ("eps_abs", "eps_rel"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"osqp.{name} must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.eps_abs <= 0.0:
-            raise ConfigError(f"osqp.eps_abs must be > 0, got {self.eps_abs!r}")
-        if self.eps_rel < 0.0:
-            raise ConfigError(f"osqp.eps_rel must be >= 0, got {self.eps_rel!r}")
-        for name in ("max_iter", "check_termination"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"osqp.{name} must be an integer >= 1, got {value!r}")
-        for name in ("polishing", "warm_starting"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"osqp.{name} must be true or false, got {getattr(self, name)!r}")
-
-
-def _bounds(name: str, value: object) -> tuple[float, float]:
-    low, high = float_tuple(name, value, 2)
-    if low > high:
-        raise ConfigError(f"{name} must be [min, max] with min <= max, got {[low, high]!r}")
-    if max(abs(low), abs(high)) >= math.pi / 2:
-        raise ConfigError(f"{name} must lie inside (-pi/2, pi/2), got {[low, high]!r}")
-    return low, high
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Parameters of ``mpc_node``: the MPC cost and constraints, its solver and its state estimator.
-
-    Nested groups (``kalman``, ``osqp``) may be given as mappings (the YAML / ROS dotted-prefix form); they
-    are converted to their dataclasses, so ``MPCSettings(**section_dict)`` works.
-    """
-
-    state_weights: tuple[float, ...] = _describe(
-        "diagonal of Q (Eq. 19) on [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] errors, >= 0 (1/m², 1/rad², s²/m², s²/rad²)"
-    )
-    input_weights: tuple[float, ...] = _describe(
-        "diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref], > 0 (1/N², 1/rad², 1/rad²); "
-        "the paper's literal value is [1, 1e4, 1e4]"
-    )
-    terminal_weight: str = _describe(
-        "terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the discrete algebraic Riccati "
-        "equation, i.e. the infinite-horizon LQR cost-to-go)"
-    )
-    roll_bounds_rad: tuple[float, ...] = _describe("[min, max] of φ_ref, Eq. 17 (rad)")
-    pitch_bounds_rad: tuple[float, ...] = _describe("[min, max] of θ_ref, Eq. 16 (rad)")
-    min_thrust_n: float = _describe(
-        "lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)"
-    )
-    estimator: str = _describe(
-        "state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (true state)"
-    )
-    kalman: KalmanSettings = field(metadata={"description": "Kalman filter tuning (group)"})
-    osqp: OSQPSettings = field(metadata={"description": "OSQP solver settings (group)"})
-
-    def __post_init__(self) -> None:
-        object.__setattr__(
-            self, "state_weights", float_tuple("state_weights", self.state_weights, 8, minimum=0.0)
-        )
-        object.__setattr__(
-            self, "input_weights", float_tuple("input_weights", self.input_weights, 3, strictly_positive=True)
-        )
-        if self.terminal_weight not in TERMINAL_WEIGHTS:
-            raise ConfigError(
-                f"terminal_weight must be one of {TERMINAL_WEIGHTS}, got {self.terminal_weight!r}"
-            )
-        object.__setattr__(self, "roll_bounds_rad", _bounds("roll_bounds_rad", self.roll_bounds_rad))
-        object.__setattr__(self, "pitch_bounds_rad", _bounds("pitch_bounds_rad", self.pitch_bounds_rad))
-        value = self.min_thrust_n
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, (int, float))
-            or not math.isfinite(value)
-            or value < 0
-        ):
-            raise ConfigError(f"min_thrust_n must be a finite number >= 0, got {value!r}")
-        object.__setattr__(self, "min_thrust_n", float(value))
-        if self.estimator not in ESTIMATORS:
-            raise ConfigError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-        for name, cls in (("kalman", KalmanSettings), ("osqp", OSQPSettings)):
-            value = getattr(self, name)
-            if isinstance(value, Mapping):
-                try:
-                    value = cls(**value)
-                except TypeError as error:
-                    raise ConfigError(f"{name} group has wrong keys: {error}") from None
-                object.__setattr__(self, name, value)
-            elif not isinstance(value, cls):
-                raise ConfigError(f"{name} must be a mapping of its keys, got {value!r}")
-
+from quadpend_control.settings import MPCSettings
 
 @dataclass(frozen=True, slots=True)
 class MPCResult:

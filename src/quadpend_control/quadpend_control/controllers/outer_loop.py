@@ -9,7 +9,7 @@ from typing import Protocol
 
 import numpy as np
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover

@@ -15,63 +15,13 @@
 """
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-
-LAWS = ("acceleration", "literal")
-
-
-def _describe(text: str):
-    return field(metadata={"description": text})
-
-
-def _gains(name: str, value: object) -> tuple[float, float, float, float]:
-    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 4:
-        raise ConfigError(f"{name} must be a list of 4 gains [z, roll, pitch, yaw], got {value!r}")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise ConfigError(f"{name} entries must be finite numbers >= 0, got {list(value)!r}")
-        out.append(float(v))
-    return tuple(out)  # type: ignore[return-value]
-
-
-@dataclass(frozen=True)
-class AttitudePDSettings:
-    """Parameters of ``pd_attitude_node`` (Section 4.1: KP = 130, KD = 39 on all four loops)."""
-
-    law: str = _describe(
-        "'acceleration' (u = KP e + KD ė is an acceleration; torque = I u) or 'literal' "
-        "(u is the torque / force itself, unstable with the paper's gains)"
-    )
-    kp: tuple[float, ...] = _describe(
-        "proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the "
-        "acceleration law; N/m and N·m/rad in the literal law)"
-    )
-    kd: tuple[float, ...] = _describe(
-        "derivative gains of [z, roll, pitch, yaw], >= 0 (1/s in the acceleration "
-        "law; N·s/m and N·m·s/rad in the literal law)"
-    )
-    min_tilt_cosine: float = _describe(
-        "floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (dimensionless)"
-    )
-
-    def __post_init__(self) -> None:
-        if self.law not in LAWS:
-            raise ConfigError(f"law must be one of {LAWS}, got {self.law!r}")
-        object.__setattr__(self, "kp", _gains("kp", self.kp))
-        object.__setattr__(self, "kd", _gains("kd", self.kd))
-        value = self.min_tilt_cosine
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
-            raise ConfigError(f"min_tilt_cosine must be in (0, 1], got {value!r}")
-        object.__setattr__(self, "min_tilt_cosine", float(value))
-
+from quadpend_control.settings import AttitudePDSettings
 
 def _wrap_angle(angle_rad: float) -> float:
     """Map an angle difference to [-π, π) so the yaw loop turns the short way."""

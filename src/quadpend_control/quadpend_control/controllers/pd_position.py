@@ -20,53 +20,12 @@ come from the trajectory.
 """
 
 import math
-from dataclasses import dataclass, field
-
 import numpy as np
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-
-VELOCITY_SOURCES = ("measurement", "difference")
-
-
-def _describe(text: str):
-    return field(metadata={"description": text})
-
-
-@dataclass(frozen=True)
-class PositionPDSettings:
-    """Parameters of ``pd_position_node`` (Section 4.1: KP1 = 0.25, KD1 = 1.6)."""
-
-    kp1: float = _describe("position gain KP1 of Eq. 24, >= 0 (1/s²)")
-    kd1: float = _describe("velocity gain KD1 of Eq. 24, >= 0 (1/s)")
-    max_tilt_rad: float = _describe("bound of |φ_d| and |θ_d|, in (0, π/2) (rad)")
-    min_thrust_n: float = _describe("floor of the thrust estimate U1 in the arcsin of Eq. 23, > 0 (N)")
-    velocity_source: str = _describe(
-        "'measurement' (measured velocity) or 'difference' (consecutive positions / dt, "
-        "zero on the first tick)"
-    )
-
-    def __post_init__(self) -> None:
-        for name in ("kp1", "kd1", "max_tilt_rad", "min_thrust_n"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"{name} must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.kp1 < 0:
-            raise ConfigError(f"kp1 must be >= 0, got {self.kp1!r}")
-        if self.kd1 < 0:
-            raise ConfigError(f"kd1 must be >= 0, got {self.kd1!r}")
-        if not 0.0 < self.max_tilt_rad < math.pi / 2:
-            raise ConfigError(f"max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
-        if self.min_thrust_n <= 0:
-            raise ConfigError(f"min_thrust_n must be > 0, got {self.min_thrust_n!r}")
-        if self.velocity_source not in VELOCITY_SOURCES:
-            raise ConfigError(
-                f"velocity_source must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}"
-            )
-
+from quadpend_control.settings import PositionPDSettings
 
 def _clip(value: float, bound: float) -> float:
     return min(max(value, -bound), bound)

@@ -15,42 +15,41 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Path
 from quadpend_msgs.msg import MpcDiagnostics
 from quadpend_sim.ros import adapters as ra
-from quadpend_sim.ros.node_support import ParameterBinding, run_node
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.settings.sim_settings import HorizonSettings, RunModeSettings
 
-from quadpend_control.controllers.mpc import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.controllers.watchdog import EstimatorGuard, EstimatorGuardSettings
+from quadpend_control.controllers.watchdog import EstimatorGuard
+from quadpend_control.settings import EstimatorGuardSettings, MPCSettings, MpcNodeParameters
 
-SCHEMA = [(VehicleParams, "vehicle."), (MPCSettings, ""), (HorizonSettings, "horizon."), (RunModeSettings, ""),
-          (EstimatorGuardSettings, "")]
+#: a change of any of these restarts the MPC and its estimator at the next tick; the tick and clock mode
+#: belong to the graph (the tick synchroniser and the stamps are built for them)
+LIVE_PARAMETERS = (*MPCSettings.model_fields, "kalman.", "osqp.", *EstimatorGuardSettings.model_fields,
+                   "vehicle.", "horizon.")
 
 
 class MpcNode(OuterLoopNode):
     """MPC-PD outer loop node."""
 
     def __init__(self) -> None:
-        super().__init__("mpc_node")
-        self.params = ParameterBinding(self, "mpc_node", SCHEMA)
-        self.mode: RunModeSettings = self.params.build(RunModeSettings)
+        super().__init__("mpc_node", **NODE_OPTIONS)
+        self.params = ParameterBinding(self, "mpc_node", MpcNodeParameters, live=LIVE_PARAMETERS)
+        self.mode = self.params.settings
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.build_loop()
-        self.params.on_change(lambda values: self.build_loop())
+        self.build_loop(self.params.settings)
+        self.params.on_change(self.build_loop)
         self.failures = 0
         self.diagnostics_mpc_pub = self.create_publisher(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, STREAM_QOS)
         self.predicted_pub = self.create_publisher(Path, ra.TOPIC_MPC_PREDICTED_PATH, VIS_QOS)
         self.setup_io(self.mode.clock_mode)
 
-    def build_loop(self) -> None:
+    def build_loop(self, settings: MpcNodeParameters) -> None:
         """(Re)build the MPC; an accepted runtime change of weights or bounds restarts the controller."""
-        horizon = self.params.build(HorizonSettings, "horizon.")
-        self.loop = MPCOuterLoop(self.params.build(VehicleParams, "vehicle."), self.params.build(MPCSettings),
-                                 self.mode.tick_s, horizon.steps, horizon.dt_s)
-        self.guard = EstimatorGuard(self.params.build(EstimatorGuardSettings))
+        self.loop = MPCOuterLoop(settings.vehicle, settings, self.mode.tick_s, settings.horizon.steps,
+                                 settings.horizon.dt_s)
+        self.guard = EstimatorGuard(settings)
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:

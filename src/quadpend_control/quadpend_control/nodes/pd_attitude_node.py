@@ -17,35 +17,33 @@ from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import ControlInputs, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
-from quadpend_sim.ros.node_support import ParameterBinding, run_node
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.physics.rotors import RotorAllocator
-from quadpend_sim.settings.sim_settings import RunModeSettings
 from rclpy.node import Node
 
 from quadpend_control.nodes.outer_node import MatchGate, wall_timer
-from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_control.controllers.watchdog import SetpointWatchdog, WatchdogSettings
+from quadpend_control.controllers.pd_attitude import AttitudePD
+from quadpend_control.controllers.watchdog import SetpointWatchdog
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
+from quadpend_control.settings import AttitudePDSettings, PdAttitudeNodeParameters, WatchdogSettings
 
-SCHEMA = [(VehicleParams, "vehicle."), (AttitudePDSettings, ""), (WatchdogSettings, ""), (RunModeSettings, "")]
+#: gains, law, watchdog and vehicle are rebuilt at the next tick; the tick and clock mode belong to the graph
+LIVE_PARAMETERS = (*AttitudePDSettings.model_fields, *WatchdogSettings.model_fields, "vehicle.")
 
 
 class PdAttitudeNode(Node):
     """Inner attitude/altitude PD loop node."""
 
     def __init__(self) -> None:
-        super().__init__("pd_attitude_node")
-        self.params = ParameterBinding(self, "pd_attitude_node", SCHEMA)
-        self.mode: RunModeSettings = self.params.build(RunModeSettings)
+        super().__init__("pd_attitude_node", **NODE_OPTIONS)
+        self.params = ParameterBinding(self, "pd_attitude_node", PdAttitudeNodeParameters, live=LIVE_PARAMETERS)
+        self.mode = self.params.settings
         self.lockstep = self.mode.clock_mode == "lockstep"
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.vehicle = self.params.build(VehicleParams, "vehicle.")
-        self.allocator = RotorAllocator(self.vehicle)
-        self.build_controller(self.params.values)
+        self.watchdog = SetpointWatchdog(self.params.settings)
+        self.build_controller(self.params.settings)
         self.params.on_change(self.build_controller)
-        self.watchdog = SetpointWatchdog(self.params.build(WatchdogSettings))
         self.setpoints: dict[int, AttitudeSetpoint] = {}
         self.pending: dict[int, np.ndarray] = {}
         self.latest_setpoint: AttitudeSetpoint | None = None
@@ -65,8 +63,12 @@ class PdAttitudeNode(Node):
             for item in deferred:
                 self.respond(*item)
 
-    def build_controller(self, values: dict) -> None:
-        self.controller = AttitudePD(self.params.build(AttitudePDSettings), self.vehicle, self.mode.tick_s)
+    def build_controller(self, settings: PdAttitudeNodeParameters) -> None:
+        """The controller, allocator and watchdog limit of ``settings`` (at start and after a runtime change)."""
+        self.vehicle = settings.vehicle
+        self.allocator = RotorAllocator(self.vehicle)
+        self.controller = AttitudePD(settings, self.vehicle, self.mode.tick_s)
+        self.watchdog.settings = settings  # keeps the watchdog's count of silent ticks
 
     def reject(self, error: Exception) -> None:
         self.rejected_inputs += 1

@@ -8,34 +8,31 @@ from __future__ import annotations
 
 import sys
 
-from quadpend_sim.ros.node_support import ParameterBinding, run_node
-from quadpend_sim.settings.params import VehicleParams
-from quadpend_sim.settings.sim_settings import RunModeSettings
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 
 from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
-from quadpend_control.controllers.pd_position import PositionPDSettings
+from quadpend_control.settings import PdPositionNodeParameters, PositionPDSettings
 
-SCHEMA = [(VehicleParams, "vehicle."), (PositionPDSettings, ""), (RunModeSettings, "")]
+#: gains, guards and the vehicle rebuild the controller; the tick and clock mode belong to the graph
+LIVE_PARAMETERS = (*PositionPDSettings.model_fields, "vehicle.")
 
 
 class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
     def __init__(self) -> None:
-        super().__init__("pd_position_node")
-        self.params = ParameterBinding(self, "pd_position_node", SCHEMA)
-        self.mode: RunModeSettings = self.params.build(RunModeSettings)
+        super().__init__("pd_position_node", **NODE_OPTIONS)
+        self.params = ParameterBinding(self, "pd_position_node", PdPositionNodeParameters, live=LIVE_PARAMETERS)
+        self.mode = self.params.settings
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.loop = PDOuterLoop(self.params.build(VehicleParams, "vehicle."),
-                                self.params.build(PositionPDSettings), self.mode.tick_s)
+        self.rebuild(self.params.settings)
         self.params.on_change(self.rebuild)
         self.setup_io(self.mode.clock_mode)
 
-    def rebuild(self, values: dict) -> None:
+    def rebuild(self, settings: PdPositionNodeParameters) -> None:
         """Accepted runtime gain changes take effect from the next tick."""
-        self.loop = PDOuterLoop(self.params.build(VehicleParams, "vehicle."),
-                                self.params.build(PositionPDSettings), self.mode.tick_s)
+        self.loop = PDOuterLoop(settings.vehicle, settings, self.mode.tick_s)
 
 
 def main(args=None) -> int:

@@ -17,16 +17,14 @@ import numpy as np
 from quadpend_sim.settings import config
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics, compute_metrics
-from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.reference.preview import planar_rows, preview_samples
-from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
+from quadpend_sim.settings.schema import HorizonSettings, SimNodeParameters, TrajectoryNodeParameters
 from quadpend_sim.physics.simulation import SimulationCore
-from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
-from quadpend_control.controllers.mpc import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
-from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_control.controllers.pd_position import PositionPDSettings
+from quadpend_control.controllers.pd_attitude import AttitudePD
+from quadpend_control.settings import MpcNodeParameters, PdAttitudeNodeParameters, PdPositionNodeParameters
 
 OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
 
@@ -55,7 +53,7 @@ class Stack:
 
     outer_name: str
     sim: SimulationCore
-    sim_settings: SimNodeSettings
+    sim_settings: SimNodeParameters
     trajectory: ParabolaTrajectory
     horizon: HorizonSettings
     outer: Any
@@ -66,28 +64,21 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
     if outer not in OUTER_NODES:
         raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
-    sim_params = config.node_parameters(layers, "sim_node")
-    sim_settings = config.build(SimNodeSettings, sim_params)
-    vehicle = config.build(VehicleParams, sim_params, "vehicle.")
-    sim = SimulationCore(vehicle, config.build(PlantSettings, sim_params, "plant."),
-                         config.build(NoiseSettings, sim_params, "noise."),
-                         config.build(WindSettings, sim_params, "wind."),
+    sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
+    sim = SimulationCore(sim_settings.vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
                          np.asarray(sim_settings.initial_state), sim_settings.tick_s)
-    trajectory_params = config.node_parameters(layers, "trajectory_node")
-    trajectory = ParabolaTrajectory(config.build(TrajectorySettings, trajectory_params))
-    horizon = config.build(HorizonSettings, trajectory_params, "horizon.")
+    trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
+    trajectory = ParabolaTrajectory(trajectory_settings)
+    horizon = trajectory_settings.horizon
     outer_params = config.node_parameters(layers, OUTER_NODES[outer])
-    outer_vehicle = config.build(VehicleParams, outer_params, "vehicle.")
-    tick_s = outer_params["tick_s"]
     if outer == "mpc":
-        outer_horizon = config.build(HorizonSettings, outer_params, "horizon.")
-        loop: Any = MPCOuterLoop(outer_vehicle, config.build(MPCSettings, outer_params), tick_s,
-                                 outer_horizon.steps, outer_horizon.dt_s)
+        mpc = MpcNodeParameters.from_params(outer_params)
+        loop: Any = MPCOuterLoop(mpc.vehicle, mpc, mpc.tick_s, mpc.horizon.steps, mpc.horizon.dt_s)
     else:
-        loop = PDOuterLoop(outer_vehicle, config.build(PositionPDSettings, outer_params), tick_s)
-    inner_params = config.node_parameters(layers, "pd_attitude_node")
-    inner = AttitudePD(config.build(AttitudePDSettings, inner_params),
-                       config.build(VehicleParams, inner_params, "vehicle."), inner_params["tick_s"])
+        pd = PdPositionNodeParameters.from_params(outer_params)
+        loop = PDOuterLoop(pd.vehicle, pd, pd.tick_s)
+    inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
+    inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
     return Stack(outer, sim, sim_settings, trajectory, horizon, loop, inner)
 
 

@@ -16,11 +16,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 from quadpend_sim.settings import config
 from quadpend_sim.errors import ConfigError, QuadpendError
 
 from quadpend_control.runner.headless import OUTER_NODES
+from quadpend_control.settings import NODE_MODELS
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
@@ -102,35 +102,19 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
-    build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
+    build_stack(layers, outer)  # the objects of the run, built before any node starts
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
         nodes.append(RECORDER[2])
     resolved = {name: config.node_parameters(layers, name) for name in nodes}
-    # the graph-only guards the headless runner does not build
-    from quadpend_sim.physics.simulation import DivergenceLimits
-
-    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
-
-    config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
-    if outer == "mpc":
-        config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
+    for name in nodes:  # everything each node declares, the graph-only guards included
+        NODE_MODELS[name].from_params(resolved[name])
     return resolved
 
 
 def params_file_text(resolved: dict) -> str:
-    """A ROS 2 params YAML with every node's resolved parameters (dotted names nest back)."""
-    document = {}
-    for node, params in resolved.items():
-        nested: dict = {}
-        for key, value in params.items():
-            target = nested
-            parts = key.split(".")
-            for part in parts[:-1]:
-                target = target.setdefault(part, {})
-            target[parts[-1]] = list(value) if isinstance(value, tuple) else value
-        document[node] = {"ros__parameters": nested}
-    return yaml.safe_dump(document, sort_keys=True, default_flow_style=None)
+    """A ROS 2 params YAML with every node's resolved parameters, in ``/**/<node>`` sections (any namespace)."""
+    return config.params_yaml(resolved)
 
 
 @dataclass

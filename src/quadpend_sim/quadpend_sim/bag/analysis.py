@@ -40,7 +40,8 @@ from quadpend_sim.metrics import (
     format_metrics_table,
     swing_ratio,
 )
-from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.reference.trajectory import ParabolaTrajectory
+from quadpend_sim.settings.schema import TrajectoryNodeParameters
 
 MPC_PD = "MPC-PD"
 PD_PD = "PD-PD"
@@ -92,7 +93,7 @@ def _layers_from_run(data: RunData) -> tuple[config.Layers, str | None]:
             try:
                 layers = config.load_layers([path])
                 if "trajectory_node" in layers:
-                    config.build(TrajectorySettings, config.node_parameters(layers, "trajectory_node"))
+                    TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
                     return layers, None
                 reason = "has no trajectory_node section"
             except ConfigError as error:
@@ -119,7 +120,7 @@ def _prepare(label: str, data: RunData, default_layers: config.Layers) -> _RunCo
     if not data.closed_cleanly:
         notes.append(f"{data.path} was not closed cleanly; analysed up to its last complete chunk")
     trajectory = ParabolaTrajectory(
-        config.build(TrajectorySettings, config.node_parameters(layers, "trajectory_node"))
+        TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     )
     # the MPC publishes diagnostics every solve; without them, a run config naming only mpc_node still
     # says MPC

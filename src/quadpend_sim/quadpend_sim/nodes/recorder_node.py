@@ -20,12 +20,10 @@ from __future__ import annotations
 
 import datetime as _dt
 import importlib
-import math
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import rclpy
@@ -38,7 +36,8 @@ from std_msgs.msg import Bool
 
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, select_topics
 from quadpend_sim.errors import ConfigError, QuadpendError
-from quadpend_sim.ros.node_support import ParameterBinding
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding
+from quadpend_sim.settings.schema import RecorderNodeParameters
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 
 #: bag_writer's profile names -> the profiles the publishers use.
@@ -50,69 +49,9 @@ _DRAIN_QUIET_S = 0.05
 _DRAIN_MAX_S = 2.0
 
 
-def _positive_number(name: str, value) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise ConfigError(f"recorder_node.{name} must be a finite number > 0, got {value!r}")
-
-
-@dataclass(frozen=True)
-class RecorderSettings:
-    """The ``recorder_node`` section of config/paper.yaml."""
-
-    output_dir: str = field(
-        metadata={
-            "description": "bag directory to create, must not exist; '' = "
-            "quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory (path)"
-        }
-    )
-    topics: tuple[str, ...] = field(
-        metadata={
-            "description": "topics to record, relative to the namespace (docs/recording.md), or [all] (names)"
-        }
-    )
-    run_info: str = field(metadata={"description": "the run's resolved configuration as YAML text (text)"})
-    run_info_path: str = field(
-        metadata={
-            "description": "file holding the run's resolved configuration; "
-            "at most one of run_info, run_info_path (path)"
-        }
-    )
-    queue_depth: int = field(metadata={"description": "history depth of each subscription, >= 1 (messages)"})
-    flush_period_s: float = field(
-        metadata={
-            "description": "close the MCAP chunk and flush the file this "
-            "often; bounds the loss when killed (s)"
-        }
-    )
-    status_period_s: float = field(metadata={"description": "period of recorder/status (s)"})
-    ready_file: str = field(metadata={"description": "file written once recording; '' = none (path)"})
-
-    def __post_init__(self) -> None:
-        for name in ("output_dir", "run_info", "run_info_path", "ready_file"):
-            if not isinstance(getattr(self, name), str):
-                raise ConfigError(f"recorder_node.{name} must be a string, got {getattr(self, name)!r}")
-        select_topics(self.topics)
-        if self.run_info and self.run_info_path:
-            raise ConfigError(
-                "recorder_node: set run_info or run_info_path, not both "
-                f"(run_info_path={self.run_info_path!r})"
-            )
-        if (
-            isinstance(self.queue_depth, bool)
-            or not isinstance(self.queue_depth, int)
-            or self.queue_depth < 1
-        ):
-            raise ConfigError(f"recorder_node.queue_depth must be an integer >= 1, got {self.queue_depth!r}")
-        _positive_number("flush_period_s", self.flush_period_s)
-        _positive_number("status_period_s", self.status_period_s)
-
-
-SCHEMA = [(RecorderSettings, "")]
+#: the flush and status periods restart their timers when changed; what is recorded and where is fixed
+#: once the bag is open
+LIVE_PARAMETERS = ("flush_period_s", "status_period_s")
 
 
 def message_class(msgtype: str):
@@ -152,9 +91,9 @@ class RecorderNode(Node):
     """
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("recorder_node", **node_kwargs)
-        self.params = ParameterBinding(self, "recorder_node", SCHEMA)
-        self.settings: RecorderSettings = self.params.build(RecorderSettings)
+        super().__init__("recorder_node", **{**NODE_OPTIONS, **node_kwargs})
+        self.params = ParameterBinding(self, "recorder_node", RecorderNodeParameters, live=LIVE_PARAMETERS)
+        self.settings = self.params.settings
         specs = select_topics(self.settings.topics)
         config_yaml, source = self._run_info()
         if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
@@ -180,8 +119,9 @@ class RecorderNode(Node):
             raise
         self.ready_pub = self.create_publisher(Bool, TOPIC_READY, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticArray, TOPIC_STATUS, VIS_QOS)
-        self.create_timer(self.settings.flush_period_s, self._flush)
-        self.create_timer(self.settings.status_period_s, self.publish_status)
+        self.flush_timer = self.create_timer(self.settings.flush_period_s, self._flush)
+        self.status_timer = self.create_timer(self.settings.status_period_s, self.publish_status)
+        self.params.on_change(self.apply_periods)
         self.ready_pub.publish(Bool(data=True))
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
@@ -189,6 +129,16 @@ class RecorderNode(Node):
             tmp.write_text(f"{self.bag_path.resolve()}\n")
             tmp.replace(ready)
         self.get_logger().info(f"recording {len(specs)} topics to {self.bag_path}")
+
+    def apply_periods(self, settings: RecorderNodeParameters) -> None:
+        """A changed flush or status period restarts its timer."""
+        old, self.settings = self.settings, settings
+        if settings.flush_period_s != old.flush_period_s:
+            self.destroy_timer(self.flush_timer)
+            self.flush_timer = self.create_timer(settings.flush_period_s, self._flush)
+        if settings.status_period_s != old.status_period_s:
+            self.destroy_timer(self.status_timer)
+            self.status_timer = self.create_timer(settings.status_period_s, self.publish_status)
 
     def _run_info(self) -> tuple[str, str]:
         if self.settings.run_info:

@@ -34,20 +34,14 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
-from quadpend_sim.ros.node_support import ParameterBinding, run_node
-from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
-from quadpend_sim.settings.sim_settings import SimNodeSettings
-from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
+from quadpend_sim.settings.schema import SimNodeParameters
+from quadpend_sim.physics.simulation import SimulationCore
 
-SCHEMA = [
-    (VehicleParams, "vehicle."),
-    (PlantSettings, "plant."),
-    (NoiseSettings, "noise."),
-    (WindSettings, "wind."),
-    (DivergenceLimits, "divergence."),
-    (SimNodeSettings, ""),
-]
+#: what a running simulation applies when it changes (read every tick); the plant, clock, gate and run
+#: length are fixed once the node is built, so they are read-only
+LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "visualization_every_ticks")
 
 EXIT_DIVERGED = 3
 EXIT_SIGNALLED = 130
@@ -57,19 +51,13 @@ class SimNode(Node):
     """The simulator node (one tick = ``tick_s``)."""
 
     def __init__(self) -> None:
-        super().__init__("sim_node")
-        self.params = ParameterBinding(self, "sim_node", SCHEMA)
-        self.settings: SimNodeSettings = self.params.build(SimNodeSettings)
-        vehicle = self.params.build(VehicleParams, "vehicle.")
-        self.limits = self.params.build(DivergenceLimits, "divergence.")
-        self.core = SimulationCore(
-            vehicle,
-            self.params.build(PlantSettings, "plant."),
-            self.params.build(NoiseSettings, "noise."),
-            self.params.build(WindSettings, "wind."),
-            np.asarray(self.settings.initial_state, dtype=float),
-            self.settings.tick_s,
-        )
+        super().__init__("sim_node", **NODE_OPTIONS)
+        self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
+        self.params.on_change(self.apply_settings)
+        self.apply_settings(self.params.settings)
+        vehicle = self.settings.vehicle
+        self.core = SimulationCore(vehicle, self.settings.plant, self.settings.noise, self.settings.wind,
+                                   np.asarray(self.settings.initial_state, dtype=float), self.settings.tick_s)
         self.tick_ns = int(round(self.settings.tick_s * 1e9))
         self.final_tick = int(round(self.settings.duration_s / self.settings.tick_s))
         self.lockstep = self.settings.clock_mode == "lockstep"
@@ -110,6 +98,11 @@ class SimNode(Node):
         self.get_logger().info(
             f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at {1 / self.settings.tick_s:.0f} Hz, "
             f"{self.core.plant.settings.integrator} integrator")
+
+    def apply_settings(self, settings: SimNodeParameters) -> None:
+        """The settings in force; the live ones (LIVE_PARAMETERS) are read from here every tick."""
+        self.settings = settings
+        self.limits = settings.divergence
 
     # --- start gate ----------------------------------------------------------------------------------
     def unmet_gate(self) -> list[str]:

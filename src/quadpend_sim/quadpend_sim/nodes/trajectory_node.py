@@ -18,23 +18,24 @@ from quadpend_msgs.srv import SampleTrajectory
 from rclpy.node import Node
 
 from quadpend_sim.ros import adapters as ra
-from quadpend_sim.ros.node_support import ParameterBinding, run_node
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
-from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
-from quadpend_sim.settings.sim_settings import HorizonSettings, TrajectoryNodeSettings
+from quadpend_sim.reference.trajectory import ParabolaTrajectory
+from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySettings
 
-SCHEMA = [(TrajectorySettings, ""), (TrajectoryNodeSettings, ""), (HorizonSettings, "horizon.")]
+#: applied at once (the next reference, and a new planned path); the tick and clock belong to the graph
+LIVE_PARAMETERS = (*TrajectorySettings.model_fields, "horizon.", "planned_path_points")
 
 
 class TrajectoryNode(Node):
     """Publishes the reference and the MPC preview for each simulator tick."""
 
     def __init__(self) -> None:
-        super().__init__("trajectory_node")
-        self.params = ParameterBinding(self, "trajectory_node", SCHEMA)
+        super().__init__("trajectory_node", **NODE_OPTIONS)
+        self.params = ParameterBinding(self, "trajectory_node", TrajectoryNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.rebuild)
-        self.rebuild(self.params.values)
+        self.rebuild(self.params.settings)
         self.reference_pub = self.create_publisher(ra.TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
         self.horizon_pub = self.create_publisher(ra.ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
         self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
@@ -42,10 +43,10 @@ class TrajectoryNode(Node):
         self.create_service(SampleTrajectory, ra.SERVICE_SAMPLE, self.on_sample)
         self.publish_planned_path()
 
-    def rebuild(self, values: dict) -> None:
-        self.node_settings: TrajectoryNodeSettings = self.params.build(TrajectoryNodeSettings)
-        self.horizon: HorizonSettings = self.params.build(HorizonSettings, "horizon.")
-        self.trajectory = ParabolaTrajectory(self.params.build(TrajectorySettings))
+    def rebuild(self, settings: TrajectoryNodeParameters) -> None:
+        self.node_settings = settings
+        self.horizon = settings.horizon
+        self.trajectory = ParabolaTrajectory(settings)
         self.tick_ns = int(round(self.node_settings.tick_s * 1e9))
         if hasattr(self, "path_pub"):
             self.publish_planned_path()

@@ -39,7 +39,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 STATE_SIZE = 16
 PLANAR_STATE_SIZE = 8

@@ -22,7 +22,7 @@ from quadpend_sim.physics.dynamics import (
 )
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.physics.integrators import euler_step_list, rk4_step_list
-from quadpend_sim.settings.params import PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.rotors import RotorAllocator
 
 _INPUT_NAMES = ("U1", "U2", "U3", "U4")

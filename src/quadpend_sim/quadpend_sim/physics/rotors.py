@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadpend_sim.settings.params import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams
 
 
 def rotor_map_matrix(params: VehicleParams) -> np.ndarray:

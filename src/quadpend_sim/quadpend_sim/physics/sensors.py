@@ -10,7 +10,7 @@ import numpy as np
 
 from quadpend_sim.physics.dynamics import STATE_SIZE, StateIndex
 from quadpend_sim.errors import InputError
-from quadpend_sim.settings.params import NoiseSettings
+from quadpend_sim.settings.schema import NoiseSettings
 
 _I = StateIndex
 #: state indices of each NoiseSettings channel

@@ -7,36 +7,15 @@ produce identical state, measurement and link-force sequences from the same conf
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces, link_forces
 from quadpend_sim.errors import ConfigError, DivergenceError
-from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.schema import DivergenceLimits, NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
-
-
-@dataclass(frozen=True)
-class DivergenceLimits:
-    """When a run is declared blown up (checked every tick by :meth:`SimulationCore.check_divergence`)."""
-
-    max_pendulum_angle_rad: float = field(metadata={"description": "|theta1| or |theta2| beyond this ends the run (rad)"})
-    max_tilt_rad: float = field(metadata={"description": "|roll| or |pitch| beyond this ends the run (rad)"})
-    max_position_error_m: float = field(metadata={
-        "description": "x-z distance from the latest reference beyond this ends the run (m)"})
-    max_saturated_ticks: int = field(metadata={
-        "description": "consecutive ticks of saturated thrust ('thrust pinned') that end the run; 0 = unchecked (count)"})
-
-    def __post_init__(self) -> None:
-        for name in ("max_pendulum_angle_rad", "max_tilt_rad", "max_position_error_m"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"divergence.{name} must be a finite number > 0, got {value!r}")
-        value = self.max_saturated_ticks
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ConfigError(f"divergence.max_saturated_ticks must be an integer >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -64,7 +43,7 @@ class SimulationCore:
     Parameters
     ----------
     vehicle, plant_settings, noise, wind
-        See :mod:`quadpend_sim.settings.params`.
+        See :mod:`quadpend_sim.settings.schema`.
     initial_state : array_like, shape (16,)
     tick_s : float
         Integration and publication period (s); the paper's 0.01 s.

@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.errors import InputError
+from quadpend_sim.settings.schema import TrajectorySettings
 
-#: Names accepted by ``TrajectorySettings.time_law``.
-TIME_LAWS = ("constant_speed", "minimum_jerk", "step", "trapezoid")
 
 # Below this |b| (1/m) the closed-form cubic of the foot point would work with apex coordinates beyond
 # ~1e30 m and overflow, so the foot point is found by Newton from the tangent line's foot instead.
@@ -36,60 +34,6 @@ _NEAR_LINE_B = 1e-30
 
 # Horizons up to this many samples are filled by the scalar law (faster than numpy for short arrays).
 _SCALAR_HORIZON_MAX = 32
-
-
-def _finite(name: str, value: object) -> float:
-    """Return ``value`` as a float, or raise ConfigError if it is not a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class TrajectorySettings:
-    """Path and time law of the reference (the ``trajectory_node`` section of config/paper.yaml).
-
-    The parabola is Section 4.1's; every time-law field is our assumption (the paper gives none).
-    """
-
-    parabola_linear_coeff: float = field(
-        metadata={"description": "a in the path z = a x + b x^2 (Section 4.1: 2) (1)"})
-    parabola_quadratic_coeff: float = field(
-        metadata={"description": "b in the path z = a x + b x^2 (Section 4.1: -0.066) (1/m)"})
-    time_law: str = field(
-        metadata={"description": "x_d(t) law: trapezoid | constant_speed | minimum_jerk | step (-)"})
-    start_x_m: float = field(
-        metadata={"description": "x where the motion starts; held before motion_start_s (m)"})
-    end_x_m: float = field(
-        metadata={"description": "x where the motion ends and is held "
-                                 "(paper scenario: the apex a/(2|b|)) (m)"})
-    motion_start_s: float = field(
-        metadata={"description": "time the motion starts; for time_law step, the instant of the jump (s)"})
-    motion_duration_s: float = field(
-        metadata={"description": "duration of the motion from start_x_m to end_x_m (unused by step) (s)"})
-    ramp_time_s: float = field(
-        metadata={"description": "trapezoid: duration of each constant-acceleration ramp, "
-                                 "0 < ramp <= motion_duration_s / 2 (unused by the other laws) (s)"})
-
-    def __post_init__(self) -> None:
-        for name in ("parabola_linear_coeff", "parabola_quadratic_coeff", "start_x_m", "end_x_m",
-                     "motion_start_s", "motion_duration_s", "ramp_time_s"):
-            # ints from YAML are fine where floats are; store floats so arithmetic stays float
-            object.__setattr__(self, name, _finite(name, getattr(self, name)))
-        if not isinstance(self.time_law, str) or self.time_law not in TIME_LAWS:
-            raise ConfigError(
-                f"time_law must be one of {', '.join(TIME_LAWS)}, got {self.time_law!r}")
-        if self.motion_start_s < 0.0:
-            raise ConfigError(f"motion_start_s must be >= 0, got {self.motion_start_s!r}")
-        if self.motion_duration_s <= 0.0:
-            raise ConfigError(f"motion_duration_s must be > 0, got {self.motion_duration_s!r}")
-        if self.time_law == "trapezoid":
-            if not 0.0 < self.ramp_time_s <= 0.5 * self.motion_duration_s:
-                raise ConfigError(
-                    f"ramp_time_s must be in (0, motion_duration_s/2 = {0.5 * self.motion_duration_s!r}] "
-                    f"for time_law trapezoid, got {self.ramp_time_s!r}")
-        elif self.ramp_time_s < 0.0:
-            raise ConfigError(f"ramp_time_s must be >= 0, got {self.ramp_time_s!r}")
 
 
 def parabola_distance(x, z, linear_coeff: float, quadratic_coeff: float) -> np.ndarray:

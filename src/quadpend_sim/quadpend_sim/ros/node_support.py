@@ -1,119 +1,172 @@
 """ROS parameter plumbing shared by every quadpend node.
 
 Each node declares exactly the keys of its section of ``config/paper.yaml`` (plus the shared ``/**``
-section), with the YAML values as defaults and the settings dataclass field descriptions as
-descriptors. Values set at launch (``--params-file``) or at runtime are validated by building the
-node's settings dataclasses; a bad value is rejected with the dataclass' one-line reason.
+section), described by the node's settings model (quadpend_sim.settings.schema,
+quadpend_control.settings): the YAML value is the default, the field description and range go into the
+``ParameterDescriptor``, and every key the node cannot apply while running is ``read_only``. Values given
+at launch (``-p``, ``--params-file``) and at runtime (``ros2 param set``, ``SetParameters``) are validated
+by the model; a bad value is refused with the model's one-line reason.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import typing
-from collections.abc import Callable, Sequence
+import array
+import math
+from collections.abc import Callable, Iterable
+from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-from quadpend_sim.settings import config
 from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config, schema
 
-Schema = Sequence[tuple[type, str]]  # (settings dataclass, dotted key prefix)
+#: keyword arguments every quadpend node passes to ``Node.__init__``: the overrides given with ``-p`` or
+#: ``--params-file`` are declared as given, so :class:`ParameterBinding` sees each of them (a misspelt key
+#: is named instead of silently ignored) and validates it before declaring the real parameter.
+NODE_OPTIONS = {"automatically_declare_parameters_from_overrides": True}
 
-
-def _field_info(schema: Schema) -> dict[str, tuple[str, type | None]]:
-    """Dotted key -> (description, annotation), descending into nested settings dataclasses."""
-    info: dict[str, tuple[str, type | None]] = {}
-    for cls, prefix in schema:
-        hints = typing.get_type_hints(cls)
-        for f in dataclasses.fields(cls):
-            annotation = hints.get(f.name)
-            if dataclasses.is_dataclass(annotation):
-                info.update(_field_info([(annotation, prefix + f.name + ".")]))
-            else:
-                info[prefix + f.name] = (f.metadata.get("description", ""), annotation)
-    return info
+#: parameters rclpy declares itself (and applies itself at runtime)
+_RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+_INT64_MIN, _INT64_MAX = -(2 ** 63), 2 ** 63 - 1
 
 
-def _coerce(value, annotation):
-    """YAML writes 100 where a float is meant; ROS would then type the parameter as an integer."""
-    origin = typing.get_origin(annotation)
-    args = typing.get_args(annotation)
-    if annotation is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(value, list) and (annotation is None or origin in (tuple, list)):
-        wants_float = annotation is None or float in args
-        if wants_float and value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            if any(isinstance(v, float) for v in value) or annotation is not None:
-                return [float(v) for v in value]
-    return value
+def _own(name: str) -> bool:
+    return name not in _RCLPY_PARAMETERS and not name.startswith("qos_overrides.")
+
+
+def _plain(value: Any) -> Any:
+    """rclpy hands array parameters set through the SetParameters service over as ``array.array``."""
+    return list(value) if isinstance(value, (array.array, tuple)) else value
+
+
+def _descriptor(leaf: schema.Leaf, read_only: bool) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=leaf.name, description=leaf.description, read_only=read_only)
+    low, high, _ = leaf.bounds
+    if low is None and high is None:
+        return descriptor
+    # ROS ranges are inclusive: an exclusive schema bound (gt=0) is declared as its edge, and the schema
+    # refuses the edge itself with its own reason
+    if leaf.info.annotation is float:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if low is None else float(low), to_value=math.inf if high is None else float(high),
+            step=0.0)]
+    elif leaf.info.annotation is int:
+        descriptor.integer_range = [IntegerRange(
+            from_value=_INT64_MIN if low is None else math.ceil(low),
+            to_value=_INT64_MAX if high is None else math.floor(high), step=1)]
+    return descriptor
 
 
 class ParameterBinding:
-    """The declared parameters of one node and their validation.
+    """The declared parameters of one node, validated by its settings model.
 
     Parameters
     ----------
     node : rclpy.node.Node
+        Built with :data:`NODE_OPTIONS`.
     node_name : str
         Section of the config file (``sim_node``, ``mpc_node``, ...).
-    schema : sequence of (dataclass, prefix)
-        The settings this node builds; used for descriptions, types and validation.
-    validate : callable(dict) -> None, optional
-        Extra validation of the whole parameter dict (raise ConfigError).
+    model : type
+        The node's settings model (``SimNodeParameters``, ``MpcNodeParameters``, ...).
+    live : iterable of str
+        The keys the node applies when they change at runtime: exact names, or group prefixes ending in
+        ``"."`` (``"kalman."``). Every other key is declared ``read_only``.
+
+    Attributes
+    ----------
+    settings
+        The validated model instance in force; replaced after every accepted runtime change.
+    values : dict
+        The flat parameter values in force (lists for arrays).
+
+    Raises
+    ------
+    ConfigError
+        An override that is no parameter of the node (with a close-match suggestion), or a value the
+        model refuses (key, value and rule named).
     """
 
-    def __init__(self, node: Node, node_name: str, schema: Schema,
-                 validate: Callable[[dict], None] | None = None) -> None:
+    def __init__(self, node: Node, node_name: str, model: type[schema.Settings],
+                 live: Iterable[str] = ()) -> None:
         self._node = node
-        self._schema = schema
-        self._validate_extra = validate
-        self._listeners: list[Callable[[dict], None]] = []
+        self._model = model
+        self._live = tuple(live)
+        self._listeners: list[Callable[[Any], None]] = []
+        self.leaves = {leaf.name: leaf for leaf in schema.leaves(model)}
         layers = config.load_layers([config.default_config_path()])
-        defaults = config.node_parameters(layers, node_name)
-        info = _field_info(schema)
-        for name in sorted(defaults):
-            description, annotation = info.get(name, ("", None))
-            default = _coerce(defaults[name], annotation)
-            node.declare_parameter(name, default, ParameterDescriptor(name=name, description=description))
-        self.values = {name: node.get_parameter(name).value for name in defaults}
-        self.validate(self.values)  # a bad --params-file value stops the node here, with the reason
+        values = config.node_parameters(layers, node_name)
+        for name, parameter in node.get_parameters_by_prefix("").items():
+            if not _own(name):
+                continue
+            if name not in self.leaves:
+                raise ConfigError(f"{name}: unknown parameter of {node_name}"
+                                  f"{config.suggestion(name, list(self.leaves))}")
+            values[name] = _plain(parameter.value)
+            node.undeclare_parameter(name)  # declared again below, typed and described by the schema
+        self.settings = model.from_params(values)
+        self.values = self.settings.to_params()
+        for name, value in self.values.items():
+            leaf = self.leaves[name]
+            node.declare_parameter(name, value, _descriptor(leaf, read_only=not self.is_live(name)),
+                                   ignore_override=True)
+        node.add_pre_set_parameters_callback(self._convert)
         node.add_on_set_parameters_callback(self._on_set)
-        if hasattr(node, "add_post_set_parameters_callback"):
-            node.add_post_set_parameters_callback(self._after_set)
+        node.add_post_set_parameters_callback(self._after_set)
 
-    def build(self, cls: type, prefix: str = ""):
-        return config.build(cls, self.values, prefix)
+    def is_live(self, name: str) -> bool:
+        """Whether the node applies ``name`` when it changes at runtime (else it is read-only)."""
+        return any(name == key or (key.endswith(".") and name.startswith(key)) for key in self._live)
 
-    def validate(self, values: dict) -> None:
-        for cls, prefix in self._schema:
-            config.build(cls, values, prefix)
-        if self._validate_extra is not None:
-            self._validate_extra(values)
-
-    def on_change(self, listener: Callable[[dict], None]) -> None:
-        """Call ``listener(values)`` after an accepted runtime change."""
+    def on_change(self, listener: Callable[[Any], None]) -> None:
+        """Call ``listener(settings)`` after an accepted runtime change."""
         self._listeners.append(listener)
 
-    def _on_set(self, parameters) -> SetParametersResult:
+    def _convert(self, parameters: list[Parameter]) -> list[Parameter]:
+        """An int where a float is declared (``ros2 param set ... 60``) is the float, as in the YAML.
+
+        So is a string that rcl's YAML parser reads as a number: rclpy's own params-file reader
+        (``parameter_dict_from_yaml_file``, used by ``ros2 param load``) turns ``1e-05`` into a string.
+        """
+        converted = []
+        for p in parameters:
+            current = self.values.get(p.name)
+            value = _plain(p.value)
+            if isinstance(current, float) and isinstance(value, str):
+                value = config.rcl_scalar(value, quoted=False)
+            if isinstance(current, float) and isinstance(value, (int, float)) and not isinstance(value, bool):
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(value))
+            elif (isinstance(current, list) and current and isinstance(current[0], float)
+                  and isinstance(value, list) and value
+                  and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            converted.append(p)
+        return converted
+
+    def _candidate(self, parameters: Iterable[Parameter]) -> dict[str, Any]:
         candidate = dict(self.values)
         for p in parameters:
-            if p.name not in candidate:
-                return SetParametersResult(successful=False, reason=f"unknown parameter {p.name!r}")
-            candidate[p.name] = p.value
+            if p.name in self.leaves:
+                candidate[p.name] = _plain(p.value)
+        return candidate
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        if not any(p.name in self.leaves for p in parameters):
+            return SetParametersResult(successful=True)  # rclpy's own (use_sim_time)
         try:
-            self.validate(candidate)
+            self._model.from_params(self._candidate(parameters))
         except ConfigError as error:
             return SetParametersResult(successful=False, reason=str(error))
-        except (TypeError, ValueError) as error:
-            return SetParametersResult(successful=False, reason=f"invalid value: {error}")
         return SetParametersResult(successful=True)
 
-    def _after_set(self, parameters) -> None:
-        for p in parameters:
-            self.values[p.name] = p.value
+    def _after_set(self, parameters: list[Parameter]) -> None:
+        if not any(p.name in self.leaves for p in parameters):
+            return
+        self.settings = self._model.from_params(self._candidate(parameters))
+        self.values = self.settings.to_params()
         for listener in self._listeners:
-            listener(self.values)
+            listener(self.settings)
 
 
 def make_executor():

@@ -8,7 +8,7 @@ values. The files are ROS 2 parameter files (what ``--ros-args --params-file`` t
         tick_s: 0.01
         vehicle:
           quad_mass_kg: 1.0   # -> parameter "vehicle.quad_mass_kg"
-    mpc_node:
+    /**/mpc_node:             # any namespace; plain "mpc_node:" works too
       ros__parameters:
         ...
 
@@ -27,16 +27,13 @@ one-line message naming the file (and line), the node, the key and the value.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import difflib
 import math
 import re
-import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import yaml
 
 from quadpend_sim.errors import ConfigError
@@ -67,17 +64,9 @@ _INT64_MIN, _INT64_MAX = -(2 ** 63), 2 ** 63 - 1
 _DBL_MIN = 2.2250738585072014e-308
 
 
-class ParameterDescription(NamedTuple):
-    """One declarable ROS parameter: dotted name, default (from the YAML), description (from the field)."""
-
-    name: str
-    default: Any
-    description: str
-
-
 # ----------------------------------------------------------------------------------------- scalars
 
-def _rcl_scalar(text: str, quoted: bool) -> Any:
+def rcl_scalar(text: str, quoted: bool) -> Any:
     """Convert a scalar as rcl's get_value does: bool, else int (strtol), else double (strtod), else str."""
     if quoted:
         return text
@@ -156,7 +145,7 @@ def _convert_value(where: str, node: yaml.Node, *, homogeneous: bool) -> Any:
         quoted = node.style in ("'", '"')
         if not quoted and node.value == "":
             raise ConfigError(f"{where}: no value")
-        return _rcl_scalar(node.value, quoted)
+        return rcl_scalar(node.value, quoted)
     if isinstance(node, yaml.SequenceNode):
         if not node.value:
             raise ConfigError(f"{where}: empty list (rcl cannot tell its element type)")
@@ -197,10 +186,13 @@ def _node_name(path: Path, key_node: yaml.Node) -> str:
     name = key_node.value
     if name == SHARED:
         return name
-    bare = name[1:] if name.startswith("/") else name  # rcl matches "sim_node" and "/sim_node" alike
+    # rcl matches "sim_node", "/sim_node" and "/**/sim_node" (the last in any namespace) to the same node
+    bare = name[len(SHARED) + 1:] if name.startswith(SHARED + "/") else name.lstrip("/") if name.count("/") == 1 \
+        else name
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", bare):
-        raise ConfigError(f"{path}:{_line(key_node)}: unsupported node name {name!r} (use a plain node "
-                          f"name or {SHARED!r}; namespaces and other wildcards are not used by quadpend)")
+        raise ConfigError(f"{path}:{_line(key_node)}: unsupported node name {name!r} (use {SHARED!r}, "
+                          f"'/**/<node>' (any namespace) or a plain node name; fixed namespaces are not used "
+                          f"by quadpend)")
     return bare
 
 
@@ -247,7 +239,7 @@ def _parse_file(path: Path) -> dict[str, _Section]:
 
 # --------------------------------------------------------------------------------------- type checks
 
-def _describe(reference: Any) -> str:
+def _type_phrase(reference: Any) -> str:
     if isinstance(reference, bool):
         return "a bool"
     if isinstance(reference, int):
@@ -282,10 +274,11 @@ def _coerce(value: Any, reference: Any, where: str) -> Any:
         ok, converted_value = _coerce_scalar(value, reference)
         if ok:
             return converted_value
-    raise ConfigError(f"{where} must be {_describe(reference)}, got {value!r} ({_type_name(value)})")
+    raise ConfigError(f"{where} must be {_type_phrase(reference)}, got {value!r} ({_type_name(value)})")
 
 
-def _suggest(word: str, candidates: Sequence[str]) -> str:
+def suggestion(word: str, candidates: Sequence[str]) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``candidates`` to ``word``, or ``""``."""
     close = difflib.get_close_matches(word, list(candidates), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
@@ -297,7 +290,7 @@ def _unknown_key_hint(layers: Mapping[str, Mapping[str, Any]], node: str, key: s
     candidates = list(layers.get(node, {}))
     if node != SHARED:
         candidates += list(layers.get(SHARED, {}))
-    return _suggest(key, candidates)
+    return suggestion(key, candidates)
 
 
 def _reference(base: Mapping[str, Mapping[str, Any]], node: str, key: str) -> tuple[bool, Any]:
@@ -353,7 +346,7 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
         for node, section in _parse_file(overlay_path).items():
             if node not in base:
                 raise ConfigError(f"{overlay_path}:{section.line}: unknown node section {node!r} (not in "
-                                  f"{base_path}){_suggest(node, list(base))}")
+                                  f"{base_path}){suggestion(node, list(base))}")
             for key, param in section.params.items():
                 known, reference = _reference(base, node, key)
                 where = f"{overlay_path}:{param.line}: {node}: {key}"
@@ -399,7 +392,7 @@ def apply_overrides(layers: Mapping[str, Mapping[str, Any]], overrides: Sequence
             hint = _unknown_key_hint(result, node, key)
             if not hint:
                 qualified = [f"{n}.{k}" if n != SHARED else k for n, params in result.items() for k in params]
-                hint = _suggest(lhs, qualified)
+                hint = suggestion(lhs, qualified)
             where = key if node == SHARED else f"{node}.{key}"
             raise ConfigError(f"--set {item!r}: unknown parameter {where}{hint}")
         try:
@@ -419,7 +412,7 @@ def node_parameters(layers: Mapping[str, Mapping[str, Any]], node_name: str) -> 
     """The flat parameters of ``node_name``: the ``/**`` section overlaid by the node's own (a copy)."""
     if node_name not in layers:
         raise ConfigError(f"no section {node_name!r} in the configuration"
-                          f"{_suggest(node_name, [n for n in layers if n != SHARED])}")
+                          f"{suggestion(node_name, [n for n in layers if n != SHARED])}")
     merged = dict(layers.get(SHARED, {}))
     merged.update(layers[node_name])
     return copy.deepcopy(merged)
@@ -461,153 +454,16 @@ def default_config_path() -> Path:
     raise ConfigError("config/paper.yaml not found; looked in: " + ", ".join(str(c) for c in candidates))
 
 
-# ----------------------------------------------------------------------------- dataclass building
+def params_yaml(sections: Mapping[str, Mapping[str, Any]]) -> str:
+    """A ROS 2 params file of flat per-node parameters (``{node: {dotted_key: value}}``).
 
-def _hints(cls: type) -> dict[str, Any]:
-    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
-        raise TypeError(f"{cls!r} is not a dataclass type")
-    return typing.get_type_hints(cls)
-
-
-def _is_dataclass_type(hint: Any) -> bool:
-    return isinstance(hint, type) and dataclasses.is_dataclass(hint)
-
-
-def _convert_for_hint(value: Any, hint: Any, name: str) -> Any:
-    """Convert a YAML value to a field's annotated type (int -> float, list -> tuple / ndarray)."""
-    def fail(expected: str) -> ConfigError:
-        return ConfigError(f"{name} must be {expected}, got {value!r} ({_type_name(value)})")
-
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise fail("a float")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise fail("an int")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise fail("a bool")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise fail("a string")
-        return value
-    origin = typing.get_origin(hint)
-    if hint is np.ndarray or origin is np.ndarray:
-        if not isinstance(value, (list, tuple)):
-            raise fail("a list of floats")
-        return np.array([_convert_for_hint(item, float, f"{name}[{index}]")
-                         for index, item in enumerate(value)], dtype=float)
-    if origin in (tuple, list):
-        if not isinstance(value, (list, tuple)):
-            raise fail("a list")
-        args = typing.get_args(hint)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(args) != len(value):
-                raise fail(f"a list of {len(args)} values")
-            item_hints = list(args)
-        else:
-            item_hints = [args[0] if args else Any] * len(value)
-        items = [item if item_hint is Any else _convert_for_hint(item, item_hint, f"{name}[{index}]")
-                 for index, (item, item_hint) in enumerate(zip(value, item_hints, strict=True))]
-        return tuple(items) if origin is tuple else items
-    return value  # other annotations (unions, Literal, Any): the dataclass validates
-
-
-def _field_names(cls: type, prefix: str) -> list[str]:
-    hints = _hints(cls)
-    names: list[str] = []
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        if _is_dataclass_type(hints[f.name]):
-            names += _field_names(hints[f.name], prefix + f.name + ".")
-        else:
-            names.append(prefix + f.name)
-    return names
-
-
-def build(cls: type, params: Mapping[str, Any], prefix: str = "") -> Any:
-    """Build the settings dataclass ``cls`` from the flat parameters ``params``.
-
-    Field ``f`` is read from ``params[prefix + f.name]`` and converted to its annotation (int -> float,
-    list -> tuple or ndarray); a field whose type is itself a dataclass is built from the keys under
-    ``prefix + f.name + "."``. With a non-empty prefix, a key under the prefix that is no field is an error
-    (a misspelt YAML key would otherwise go unnoticed). The class's ``__post_init__`` validates the values.
-
-    Examples
-    --------
-    >>> vehicle = build(VehicleParams, node_parameters(layers, "sim_node"), prefix="vehicle.")
+    Node sections are written as ``/**/<node>`` so they apply in any namespace (``-r __ns:=/uav1``); the
+    shared section stays ``/**``. Dotted names nest back into groups; :func:`load_layers` reads it back.
     """
-    hints = _hints(cls)
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        name = prefix + f.name
-        hint = hints[f.name]
-        if _is_dataclass_type(hint):
-            kwargs[f.name] = build(hint, params, name + ".")
-            continue
-        if name not in params:
-            raise ConfigError(f"missing parameter {name} (field {f.name} of {cls.__name__})"
-                              f"{_suggest(name, list(params))}")
-        kwargs[f.name] = _convert_for_hint(params[name], hint, name)
-    if prefix:
-        expected = set(_field_names(cls, prefix))
-        extra = sorted(k for k in params if k.startswith(prefix) and k not in expected)
-        if extra:
-            raise ConfigError(f"parameter {extra[0]} is not a field of {cls.__name__}"
-                              f"{_suggest(extra[0], sorted(expected))}")
-    return cls(**kwargs)
+    from quadpend_sim.settings.schema import unflatten
 
-
-def _ros_value(value: Any) -> Any:
-    """A value rclpy can declare: tuples and arrays become lists of Python scalars."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return list(value)
-    return value
-
-
-def dataclass_parameter_descriptions(cls: type, params: Mapping[str, Any],
-                                     prefix: str = "") -> list[ParameterDescription]:
-    """Every field of ``cls`` as a ROS parameter to declare: (dotted name, YAML default, description).
-
-    Parameters
-    ----------
-    cls : type
-        A settings dataclass whose fields carry ``metadata={"description": ...}``; nested dataclass fields
-        are expanded to their own fields under ``name.``.
-    params : mapping
-        Flat parameters (from :func:`node_parameters`) that give each default.
-    prefix : str
-        Prepended to every field name (e.g. ``"vehicle."``).
-
-    Raises
-    ------
-    ConfigError
-        A field without a description, or without a value in ``params``, or a value of the wrong type.
-    """
-    hints = _hints(cls)
-    out: list[ParameterDescription] = []
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        name = prefix + f.name
-        hint = hints[f.name]
-        if _is_dataclass_type(hint):
-            out += dataclass_parameter_descriptions(hint, params, name + ".")
-            continue
-        description = f.metadata.get("description")
-        if not isinstance(description, str) or not description:
-            raise ConfigError(f"field {f.name} of {cls.__name__} has no 'description' metadata")
-        if name not in params:
-            raise ConfigError(f"missing parameter {name} (field {f.name} of {cls.__name__})"
-                              f"{_suggest(name, list(params))}")
-        out.append(ParameterDescription(name, _ros_value(_convert_for_hint(params[name], hint, name)),
-                                        description))
-    return out
+    document = {}
+    for node, params in sections.items():
+        key = node if node == SHARED else f"{SHARED}/{node}"
+        document[key] = {PARAMS_KEY: unflatten(params)}
+    return yaml.safe_dump(document, sort_keys=False, default_flow_style=None)

@@ -1,0 +1,53 @@
+"""``quadpend config``: the resolved configuration of a run, and the JSON Schema of the parameter files.
+
+``quadpend config show [--config FILE]... [--set KEY=VALUE]...`` prints config/paper.yaml with the overlays
+and overrides applied, validated by every node's settings model, as a ROS 2 params file (usable with
+``--params-file``; node sections are ``/**/<node>`` so they apply in any namespace).
+``quadpend config schema`` prints the JSON Schema of those files (quadpend_control.settings), which YAML
+editors use to complete and check config/*.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from quadpend_sim.errors import QuadpendError
+from quadpend_sim.settings import config
+
+from quadpend_control.settings import NODE_MODELS, config_json_schema
+
+
+def resolved_yaml(overlays: list[Path], overrides: list[str]) -> str:
+    """The validated configuration as params-file YAML (ConfigError on a bad file, key or value)."""
+    layers = config.load_config(overlays, overrides)
+    for node, model in NODE_MODELS.items():
+        if node in layers:
+            model.from_params(config.node_parameters(layers, node))
+    return config.params_yaml(layers)
+
+
+def config_command(argv: list[str]) -> int:
+    """quadpend config show|schema."""
+    parser = argparse.ArgumentParser(prog="quadpend config", description=(
+        "Print the resolved configuration (show) or the JSON Schema of the parameter files (schema)."))
+    commands = parser.add_subparsers(dest="what", required=True, metavar="show|schema")
+    show = commands.add_parser("show", help="config/paper.yaml with overlays and --set applied, validated")
+    show.add_argument("--config", action="append", default=[], type=Path, metavar="FILE",
+                      help="overlay YAML on top of config/paper.yaml (repeatable)")
+    show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                      help="override one parameter: node.key=value, or key=value for a shared key")
+    commands.add_parser("schema", help="JSON Schema of config/*.yaml, for editors")
+    args = parser.parse_args(argv)
+    if args.what == "schema":
+        print(json.dumps(config_json_schema(), indent=2))
+        return 0
+    try:
+        text = resolved_yaml(args.config, args.overrides)
+    except QuadpendError as error:
+        print(f"quadpend config: {error}", file=sys.stderr)
+        return 1
+    sys.stdout.write(text)
+    return 0

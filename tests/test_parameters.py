@@ -1,0 +1,351 @@
+"""Node parameters the way the ROS 2 tools drive them, with only rclpy.
+
+- In process: every declared parameter of every node is either applied when set (its effect is seen in the
+  algorithm objects the node runs) or refused as read-only; descriptors come from the schema.
+- Subprocess nodes driven through ``rclpy.parameter_client.AsyncParameterClient`` (what ``ros2 param`` uses):
+  arrays arrive as ``array.array``, ``use_sim_time`` is rclpy's own, a dump loads back.
+- Subprocess nodes started with ``--ros-args -p`` / ``--params-file``: a bad value or a misspelt key is one
+  line on stderr and exit status 1; an int where a float is declared is accepted; overlays written for
+  ``/**/<node>`` apply under ``-r __ns:=/uav1``.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import typing
+
+import numpy as np
+import pytest
+import yaml
+from conftest import CONFIG_DIR, REPO_ROOT
+from rosutil import running
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.parameter import Parameter  # noqa: E402
+
+from quadpend_sim.settings import schema  # noqa: E402
+from quadpend_sim.settings.schema import unflatten  # noqa: E402
+
+pytestmark = pytest.mark.ros
+INSTALL = REPO_ROOT / "ros2_ws" / "install"
+NODES = {"sim_node": "quadpend_sim", "trajectory_node": "quadpend_sim", "recorder_node": "quadpend_sim",
+         "mpc_node": "quadpend_control", "pd_position_node": "quadpend_control",
+         "pd_attitude_node": "quadpend_control"}
+RCLPY_OWN = ("use_sim_time", "start_type_description_service")
+
+
+def _exe(name: str) -> str:
+    package = NODES[name]
+    return str(INSTALL / package / "lib" / package / name)
+
+
+@pytest.fixture
+def default_context(ros_domain):
+    rclpy.init()
+    yield
+    rclpy.shutdown()
+
+
+def _build(name: str, tmp_path):
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+    from quadpend_control.nodes.pd_position_node import PdPositionNode
+    from quadpend_sim.nodes.recorder_node import RecorderNode
+    from quadpend_sim.nodes.sim_node import SimNode
+    from quadpend_sim.nodes.trajectory_node import TrajectoryNode
+
+    if name == "recorder_node":
+        return RecorderNode(parameter_overrides=[Parameter("output_dir", value=str(tmp_path / "bag"))])
+    return {"sim_node": SimNode, "trajectory_node": TrajectoryNode, "mpc_node": MpcNode,
+            "pd_position_node": PdPositionNode, "pd_attitude_node": PdAttitudeNode}[name]()
+
+
+#: a valid new value where "scale by 0.9 / add 1 / the other choice" would not be one
+SPECIAL_CHANGES = {"kalman.measured_indices": [0, 2, 6, 15]}
+
+
+def _changed(name: str, value, leaf: schema.Leaf):
+    """A different value of ``name`` that its node accepts."""
+    if name in SPECIAL_CHANGES:
+        return SPECIAL_CHANGES[name]
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return value * 0.9 if value else 0.01
+    if isinstance(value, str):
+        choices = typing.get_args(leaf.info.annotation)
+        return next(choice for choice in choices if choice != value)
+    if value and isinstance(value[0], float):
+        return [v * 0.9 if v else 0.01 for v in value]
+    raise AssertionError(f"no change defined for live parameter {name} = {value!r}")
+
+
+def _applied(node, name: str):
+    """The value of ``name`` held by the algorithm objects the node runs (not by its parameter store)."""
+    kind = node.get_name()
+    group, _, key = name.partition(".")
+    if kind == "sim_node":
+        if group == "divergence":
+            return getattr(node.limits, key)
+        return getattr(node.settings, name)  # read from the node's settings every tick
+    if kind == "trajectory_node":
+        if group == "horizon":
+            return getattr(node.horizon, key)
+        if name == "planned_path_points":
+            return node.node_settings.planned_path_points
+        return getattr(node.trajectory.settings, name)
+    if kind == "recorder_node":
+        timer = node.flush_timer if name == "flush_period_s" else node.status_timer
+        return timer.timer_period_ns / 1e9
+    if kind == "mpc_node":
+        loop = node.loop
+        if group == "vehicle":
+            assert getattr(loop.mpc.settings.vehicle, key) == getattr(loop.params, key)
+            return getattr(loop.params, key)
+        if name == "horizon.steps":
+            return loop.horizon_steps
+        if name == "horizon.dt_s":
+            return loop.steps_per_solve * node.mode.tick_s
+        if group == "kalman":
+            return getattr(loop.estimator.settings, key)
+        if group == "osqp":
+            return getattr(loop.mpc.settings.osqp, key)
+        if name == "estimator":
+            return {"PlanarKalmanFilter": "kalman", "PerfectEstimator": "perfect"}[type(loop.estimator).__name__]
+        if name.startswith("kalman_nis"):
+            return getattr(node.guard.settings, name)
+        return getattr(loop.mpc.settings, name)
+    if kind == "pd_position_node":
+        controller = node.loop.controller
+        return getattr(controller.params, key) if group == "vehicle" else getattr(controller.settings, name)
+    if kind == "pd_attitude_node":
+        if group == "vehicle":
+            return getattr(node.controller.params, key)
+        if name == "setpoint_timeout_ticks":
+            return node.watchdog.settings.setpoint_timeout_ticks
+        return getattr(node.controller.settings, name)
+    raise AssertionError(kind)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b or (isinstance(a, float) and math.isclose(a, b, rel_tol=1e-12))
+
+
+@pytest.mark.parametrize("name", sorted(NODES))
+def test_every_declared_parameter_is_applied_or_refused_as_read_only(name, default_context, tmp_path):
+    from quadpend_control.settings import NODE_MODELS
+
+    node = _build(name, tmp_path)
+    try:
+        leaves = {leaf.name: leaf for leaf in schema.leaves(NODE_MODELS[name])}
+        declared = [n for n in node.get_parameters_by_prefix("") if n not in RCLPY_OWN]
+        assert sorted(declared) == sorted(leaves)
+        live = 0
+        for parameter in sorted(declared):
+            descriptor = node.describe_parameter(parameter)
+            value = node.get_parameter(parameter).value
+            value = list(value) if not isinstance(value, (bool, int, float, str)) else value
+            # a read-only key is refused even when set to its own value (what a dump -> load does)
+            new = value if descriptor.read_only else _changed(parameter, value, leaves[parameter])
+            result = node.set_parameters([Parameter(parameter, value=new)])[0]
+            if descriptor.read_only:
+                assert not result.successful and "read-only" in result.reason, (parameter, result.reason)
+                continue
+            live += 1
+            assert result.successful, (parameter, new, result.reason)
+            assert _same(_applied(node, parameter), new), (parameter, new, _applied(node, parameter))
+            node.set_parameters([Parameter(parameter, value=value)])  # back, so the next change is alone
+        assert live > 0
+    finally:
+        if name == "recorder_node":
+            node.finish()
+        node.destroy_node()
+
+
+def test_a_live_gain_change_changes_what_the_controller_commands(default_context):
+    from quadpend_control.controllers.setpoint import AttitudeSetpoint
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+
+    inner, mpc = PdAttitudeNode(), MpcNode()
+    try:
+        state = np.zeros(16)
+        state[3] = 0.05  # rolled 0.05 rad
+        setpoint = AttitudeSetpoint(thrust_n=15.7, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, has_z_reference=False,
+                                    z_ref_m=0.0, z_rate_ref_m_s=0.0, z_accel_ref_m_s2=0.0)
+        before = inner.controller.step(setpoint, state)
+        assert inner.set_parameters([Parameter("kp", value=[130.0, 260.0, 130.0, 130.0])])[0].successful
+        after = inner.controller.step(setpoint, state)
+        assert after[1] == pytest.approx(2 * before[1], rel=1e-9)  # roll torque doubles with the roll gain
+        horizon = np.zeros((11, 8))
+        horizon[:, 0] = 1.0  # one metre ahead
+        first = mpc.loop.step(0, np.zeros(16), horizon, np.zeros(2))
+        assert mpc.set_parameters([Parameter("pitch_bounds_rad", value=[-0.05, 0.05])])[0].successful
+        second = mpc.loop.step(0, np.zeros(16), horizon, np.zeros(2))
+        assert first.pitch_rad > 0.05 and second.pitch_rad == pytest.approx(0.05, abs=1e-4)
+    finally:
+        inner.destroy_node()
+        mpc.destroy_node()
+
+
+def test_declarations_come_from_the_schema(default_context):
+    from quadpend_control.nodes.mpc_node import MpcNode
+
+    node = MpcNode()
+    try:
+        steps = node.describe_parameter("horizon.steps")
+        assert "MPC steps" in steps.description
+        assert (steps.integer_range[0].from_value, steps.integer_range[0].to_value) == (1, 1000)
+        mass = node.describe_parameter("vehicle.quad_mass_kg")
+        assert mass.description == "quadrotor mass m, Table 1 (kg)" and not mass.read_only
+        assert (mass.floating_point_range[0].from_value, mass.floating_point_range[0].to_value) == (0.0, math.inf)
+        assert node.describe_parameter("tick_s").read_only and node.describe_parameter("clock_mode").read_only
+        assert not node.describe_parameter("estimator").floating_point_range
+        # a value outside the declared range is refused by ROS itself, inside it by the schema
+        assert "out of range" in node.set_parameters([Parameter("horizon.steps", value=0)])[0].reason
+        assert node.set_parameters([Parameter("vehicle.quad_mass_kg", value=0.0)])[0].reason == \
+            "vehicle.quad_mass_kg must be > 0, got 0.0"
+    finally:
+        node.destroy_node()
+
+
+# ------------------------------------------------------------------------ the ros2 param way
+
+def _client_node():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("param_tool", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return context, node, executor
+
+
+def _call(executor, future, what: str):
+    executor.spin_until_future_complete(future, timeout_sec=30.0)
+    assert future.done(), f"timed out waiting for {what}"
+    return future.result()
+
+
+def _start_args(name: str, tmp_path) -> list[str]:
+    args = [_exe(name), "--ros-args"]
+    if name == "sim_node":  # waits for a start gate nobody meets: hold it long enough for the test
+        args += ["-p", "start_timeout_s:=600.0"]
+    if name == "recorder_node":
+        args += ["-p", f"output_dir:={tmp_path / 'bag'}"]
+    return args
+
+
+def _dump(executor, client) -> dict:
+    """What ``ros2 param dump`` reads: every parameter of the remote node and its value."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+
+    names = _call(executor, client.list_parameters(), "list_parameters").result.names
+    values = _call(executor, client.get_parameters(names), "get_parameters").values
+    return {name: Parameter.from_parameter_msg(ParameterMsg(name=name, value=value)).value
+            for name, value in zip(names, values, strict=True)}
+
+
+def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_node(ros_env, tmp_path):
+    from contextlib import ExitStack
+
+    from rclpy.parameter_client import AsyncParameterClient
+
+    context, tool, executor = _client_node()
+    try:
+        with ExitStack() as stack:
+            for name in NODES:
+                stack.enter_context(running(_start_args(name, tmp_path), ros_env))
+            clients = {name: AsyncParameterClient(tool, name) for name in NODES}
+            for name, client in clients.items():
+                assert client.wait_for_services(timeout_sec=60.0), f"{name} parameter services"
+            mpc = clients["mpc_node"]
+            # an array through the SetParameters service arrives as array.array('d')
+            response = _call(executor, mpc.set_parameters([Parameter("input_weights", value=[1.0, 1000.0, 1000.0])]),
+                             "set input_weights")
+            assert [r.successful for r in response.results] == [True], response.results[0].reason
+            assert list(_dump(executor, mpc)["input_weights"]) == [1.0, 1000.0, 1000.0]
+            # an int where a float is declared is taken as the float
+            response = _call(executor, mpc.set_parameters([Parameter("kalman_nis_limit", value=500)]), "set int")
+            assert response.results[0].successful, response.results[0].reason
+            assert _dump(executor, mpc)["kalman_nis_limit"] == 500.0
+            for name, client in clients.items():
+                response = _call(executor, client.set_parameters([Parameter("use_sim_time", value=True)]),
+                                 f"{name} use_sim_time")
+                assert response.results[0].successful, (name, response.results[0].reason)
+                dumped = _dump(executor, client)
+                assert dumped["use_sim_time"] is True
+                path = tmp_path / f"{name}.yaml"
+                ours = {k: (list(v) if not isinstance(v, (bool, int, float, str)) else v)
+                        for k, v in dumped.items() if k not in RCLPY_OWN}
+                path.write_text(yaml.safe_dump({f"/{name}": {"ros__parameters": unflatten(ours)}}))
+                response = _call(executor, client.load_parameter_file(str(path)), f"{name} load")
+                descriptors = _call(executor, client.describe_parameters(sorted(ours)), "describe").descriptors
+                read_only = {d.name for d in descriptors if d.read_only}
+                failures = [r.reason for r in response.results if not r.successful]
+                # the only refusals of a round trip are the read-only keys (ROS refuses any set of those)
+                assert len(failures) == len(read_only), (name, failures)
+                assert all("read-only" in reason for reason in failures), (name, failures)
+                assert len(response.results) == len(ours)
+                assert _dump(executor, client) == dumped, f"{name}: the round trip changed a value"
+    finally:
+        tool.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+# ------------------------------------------------------------------------ -p and --params-file
+
+def _fails_with_one_line(args: list[str], env: dict) -> str:
+    result = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120, check=False)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 1, (result.returncode, result.stderr)
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    return lines[0]
+
+
+def test_a_bad_value_through_p_is_one_line(ros_env):
+    line = _fails_with_one_line([_exe("mpc_node"), "--ros-args", "-p", "horizon.steps:=abc"], ros_env)
+    assert line == "mpc_node: horizon.steps must be an integer >= 1, got 'abc'"
+    line = _fails_with_one_line([_exe("sim_node"), "--ros-args", "-p", "duration_s:=1e9"], ros_env)
+    assert line == "sim_node: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"
+
+
+def test_a_misspelt_key_in_a_params_file_is_named_with_a_suggestion(ros_env, tmp_path):
+    path = tmp_path / "typo.yaml"
+    path.write_text("/**/mpc_node:\n  ros__parameters:\n    input_weight: [1.0, 2.0, 3.0]\n")
+    line = _fails_with_one_line([_exe("mpc_node"), "--ros-args", "--params-file", str(path)], ros_env)
+    assert line == "mpc_node: input_weight: unknown parameter of mpc_node (did you mean 'input_weights'?)"
+
+
+def test_an_int_for_a_float_is_accepted_through_p_and_a_params_file_and_overlays_apply_in_a_namespace(
+        ros_env, tmp_path):
+    from rclpy.parameter_client import AsyncParameterClient
+
+    overlay = tmp_path / "int.yaml"
+    overlay.write_text("/**:\n  ros__parameters:\n    duration_s: 60\n"
+                       "/**/pd_attitude_node:\n  ros__parameters:\n    kp: [100.0, 100.0, 100.0, 100.0]\n")
+    literal = str(CONFIG_DIR / "paper_literal.yaml")
+    context, tool, executor = _client_node()
+    try:
+        with running([_exe("mpc_node"), "--ros-args", "-r", "__ns:=/uav1", "-p", "duration_s:=60",
+                      "--params-file", literal], ros_env), \
+                running([_exe("pd_attitude_node"), "--ros-args", "-r", "__ns:=/uav1", "--params-file",
+                         str(CONFIG_DIR / "paper.yaml"), "--params-file", str(overlay)], ros_env):
+            mpc = AsyncParameterClient(tool, "/uav1/mpc_node")
+            inner = AsyncParameterClient(tool, "/uav1/pd_attitude_node")
+            for client in (mpc, inner):
+                assert client.wait_for_services(timeout_sec=60.0)
+            values = _dump(executor, mpc)
+            assert values["duration_s"] == 60.0 and isinstance(values["duration_s"], float)
+            assert list(values["input_weights"]) == [1.0, 1.0e4, 1.0e4]  # paper_literal.yaml, namespaced
+            values = _dump(executor, inner)
+            assert values["duration_s"] == 60.0 and list(values["kp"]) == [100.0] * 4
+    finally:
+        tool.destroy_node()
+        rclpy.shutdown(context=context)
+
