@@ -31,6 +31,7 @@ from quadpend_sim.settings import config as config_module
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER = REPO_ROOT / "config" / "paper.yaml"
+CONFIG_DIR = REPO_ROOT / "config"
 
 BASE_TEXT = """\
 /**:
@@ -555,3 +556,49 @@ def test_fixed_namespaces_are_refused(base, tmp_path):
 def test_unknown_node_section(base):
     with pytest.raises(ConfigError, match=r"no section 'mpc_nod'.*did you mean 'mpc_node'"):
         node_parameters(load_layers([base]), "mpc_nod")
+
+
+# --------------------------------------------------------------------------- quadpend config
+
+def test_config_show_prints_the_resolved_configuration_as_a_loadable_params_file(tmp_path, capsys):
+    from quadpend_control.config_cli import config_command
+
+    overlay = CONFIG_DIR / "paper_literal.yaml"
+    assert config_command(["show", "--config", str(overlay), "--set", "mpc_node.terminal_weight=dare"]) == 0
+    text = capsys.readouterr().out
+    path = tmp_path / "shown.yaml"
+    path.write_text(text)
+    shown = load_layers([path])
+    expected = load_config([overlay], ["mpc_node.terminal_weight=dare"])
+    assert shown == expected
+    assert shown["mpc_node"]["input_weights"] == [1.0, 1e4, 1e4] and shown["mpc_node"]["terminal_weight"] == "dare"
+
+
+def test_config_show_refuses_a_bad_value_with_one_line(capsys):
+    from quadpend_control.config_cli import config_command
+
+    assert config_command(["show", "--set", "duration_s=1e9"]) == 1
+    err = capsys.readouterr().err
+    assert err == "quadpend config: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n"
+
+
+def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_bad_keys(capsys):
+    import json
+
+    import jsonschema
+    import yaml
+    from quadpend_control.config_cli import config_command
+
+    assert config_command(["schema"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    validator = jsonschema.Draft202012Validator(document)
+    validator.check_schema(document)
+    for path in sorted(CONFIG_DIR.glob("*.yaml")):
+        errors = list(validator.iter_errors(yaml.safe_load(path.read_text())))
+        assert not errors, (path.name, [e.message for e in errors])
+    bad = {"/**/mpc_node": {"ros__parameters": {"input_weight": [1.0, 2.0, 3.0], "horizon": {"steps": 0}}}}
+    messages = sorted(e.message for e in validator.iter_errors(bad))
+    assert any("input_weight" in m for m in messages) and any("0 is less than the minimum of 1" in m
+                                                              for m in messages), messages
+    leaf = document["$defs"]["VehicleParams"]["properties"]["quad_mass_kg"]
+    assert leaf["description"] == "quadrotor mass m, Table 1 (kg)" and leaf["exclusiveMinimum"] == 0

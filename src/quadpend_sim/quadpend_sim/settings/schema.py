@@ -554,7 +554,7 @@ class RecorderSettings(Settings):
     run_info: Str = Field(description="the run's resolved configuration as YAML text (text)")
     run_info_path: Str = Field(description="file holding the run's resolved configuration; at most one of "
                                            "run_info, run_info_path (path)")
-    queue_depth: count(1) = Field(description="history depth of each subscription, >= 1 (messages)")
+    queue_depth: count(1) = Field(le=1_000_000, description="history depth of each subscription, >= 1 (messages)")
     flush_period_s: FinitePositive = Field(
         description="close the MCAP chunk and flush the file this often; bounds the loss when killed (s)")
     status_period_s: FinitePositive = Field(description="period of recorder/status (s)")
