@@ -23,16 +23,20 @@ from rosutil import running
 
 rclpy = pytest.importorskip("rclpy")
 
-from rclpy.parameter import Parameter  # noqa: E402
-
 from quadpend_sim.settings import schema  # noqa: E402
 from quadpend_sim.settings.schema import unflatten  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 
 pytestmark = pytest.mark.ros
 INSTALL = REPO_ROOT / "ros2_ws" / "install"
-NODES = {"sim_node": "quadpend_sim", "trajectory_node": "quadpend_sim", "recorder_node": "quadpend_sim",
-         "mpc_node": "quadpend_control", "pd_position_node": "quadpend_control",
-         "pd_attitude_node": "quadpend_control"}
+NODES = {
+    "sim_node": "quadpend_sim",
+    "trajectory_node": "quadpend_sim",
+    "recorder_node": "quadpend_sim",
+    "mpc_node": "quadpend_control",
+    "pd_position_node": "quadpend_control",
+    "pd_attitude_node": "quadpend_control",
+}
 RCLPY_OWN = ("use_sim_time", "start_type_description_service")
 
 
@@ -58,8 +62,13 @@ def _build(name: str, tmp_path):
 
     if name == "recorder_node":
         return RecorderNode(parameter_overrides=[Parameter("output_dir", value=str(tmp_path / "bag"))])
-    return {"sim_node": SimNode, "trajectory_node": TrajectoryNode, "mpc_node": MpcNode,
-            "pd_position_node": PdPositionNode, "pd_attitude_node": PdAttitudeNode}[name]()
+    return {
+        "sim_node": SimNode,
+        "trajectory_node": TrajectoryNode,
+        "mpc_node": MpcNode,
+        "pd_position_node": PdPositionNode,
+        "pd_attitude_node": PdAttitudeNode,
+    }[name]()
 
 
 #: a valid new value where "scale by 0.9 / add 1 / the other choice" would not be one
@@ -115,7 +124,9 @@ def _applied(node, name: str):
         if group == "osqp":
             return getattr(loop.mpc.settings.osqp, key)
         if name == "estimator":
-            return {"PlanarKalmanFilter": "kalman", "PerfectEstimator": "perfect"}[type(loop.estimator).__name__]
+            return {"PlanarKalmanFilter": "kalman", "PerfectEstimator": "perfect"}[
+                type(loop.estimator).__name__
+            ]
         if name.startswith("kalman_nis"):
             return getattr(node.guard.settings, name)
         return getattr(loop.mpc.settings, name)
@@ -177,8 +188,16 @@ def test_a_live_gain_change_changes_what_the_controller_commands(default_context
     try:
         state = np.zeros(16)
         state[3] = 0.05  # rolled 0.05 rad
-        setpoint = AttitudeSetpoint(thrust_n=15.7, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, has_z_reference=False,
-                                    z_ref_m=0.0, z_rate_ref_m_s=0.0, z_accel_ref_m_s2=0.0)
+        setpoint = AttitudeSetpoint(
+            thrust_n=15.7,
+            roll_rad=0.0,
+            pitch_rad=0.0,
+            yaw_rad=0.0,
+            has_z_reference=False,
+            z_ref_m=0.0,
+            z_rate_ref_m_s=0.0,
+            z_accel_ref_m_s2=0.0,
+        )
         before = inner.controller.step(setpoint, state)
         assert inner.set_parameters([Parameter("kp", value=[130.0, 260.0, 130.0, 130.0])])[0].successful
         after = inner.controller.step(setpoint, state)
@@ -204,18 +223,24 @@ def test_declarations_come_from_the_schema(default_context):
         assert (steps.integer_range[0].from_value, steps.integer_range[0].to_value) == (1, 1000)
         mass = node.describe_parameter("vehicle.quad_mass_kg")
         assert mass.description == "quadrotor mass m, Table 1 (kg)" and not mass.read_only
-        assert (mass.floating_point_range[0].from_value, mass.floating_point_range[0].to_value) == (0.0, math.inf)
+        assert (mass.floating_point_range[0].from_value, mass.floating_point_range[0].to_value) == (
+            0.0,
+            math.inf,
+        )
         assert node.describe_parameter("tick_s").read_only and node.describe_parameter("clock_mode").read_only
         assert not node.describe_parameter("estimator").floating_point_range
         # a value outside the declared range is refused by ROS itself, inside it by the schema
         assert "out of range" in node.set_parameters([Parameter("horizon.steps", value=0)])[0].reason
-        assert node.set_parameters([Parameter("vehicle.quad_mass_kg", value=0.0)])[0].reason == \
-            "vehicle.quad_mass_kg must be > 0, got 0.0"
+        assert (
+            node.set_parameters([Parameter("vehicle.quad_mass_kg", value=0.0)])[0].reason
+            == "vehicle.quad_mass_kg must be > 0, got 0.0"
+        )
     finally:
         node.destroy_node()
 
 
 # ------------------------------------------------------------------------ the ros2 param way
+
 
 def _client_node():
     context = rclpy.Context()
@@ -247,8 +272,10 @@ def _dump(executor, client) -> dict:
 
     names = _call(executor, client.list_parameters(), "list_parameters").result.names
     values = _call(executor, client.get_parameters(names), "get_parameters").values
-    return {name: Parameter.from_parameter_msg(ParameterMsg(name=name, value=value)).value
-            for name, value in zip(names, values, strict=True)}
+    return {
+        name: Parameter.from_parameter_msg(ParameterMsg(name=name, value=value)).value
+        for name, value in zip(names, values, strict=True)
+    }
 
 
 def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_node(ros_env, tmp_path):
@@ -266,26 +293,39 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
                 assert client.wait_for_services(timeout_sec=60.0), f"{name} parameter services"
             mpc = clients["mpc_node"]
             # an array through the SetParameters service arrives as array.array('d')
-            response = _call(executor, mpc.set_parameters([Parameter("input_weights", value=[1.0, 1000.0, 1000.0])]),
-                             "set input_weights")
+            response = _call(
+                executor,
+                mpc.set_parameters([Parameter("input_weights", value=[1.0, 1000.0, 1000.0])]),
+                "set input_weights",
+            )
             assert [r.successful for r in response.results] == [True], response.results[0].reason
             assert list(_dump(executor, mpc)["input_weights"]) == [1.0, 1000.0, 1000.0]
             # an int where a float is declared is taken as the float
-            response = _call(executor, mpc.set_parameters([Parameter("kalman_nis_limit", value=500)]), "set int")
+            response = _call(
+                executor, mpc.set_parameters([Parameter("kalman_nis_limit", value=500)]), "set int"
+            )
             assert response.results[0].successful, response.results[0].reason
             assert _dump(executor, mpc)["kalman_nis_limit"] == 500.0
             for name, client in clients.items():
-                response = _call(executor, client.set_parameters([Parameter("use_sim_time", value=True)]),
-                                 f"{name} use_sim_time")
+                response = _call(
+                    executor,
+                    client.set_parameters([Parameter("use_sim_time", value=True)]),
+                    f"{name} use_sim_time",
+                )
                 assert response.results[0].successful, (name, response.results[0].reason)
                 dumped = _dump(executor, client)
                 assert dumped["use_sim_time"] is True
                 path = tmp_path / f"{name}.yaml"
-                ours = {k: (list(v) if not isinstance(v, (bool, int, float, str)) else v)
-                        for k, v in dumped.items() if k not in RCLPY_OWN}
+                ours = {
+                    k: (list(v) if not isinstance(v, (bool, int, float, str)) else v)
+                    for k, v in dumped.items()
+                    if k not in RCLPY_OWN
+                }
                 path.write_text(yaml.safe_dump({f"/{name}": {"ros__parameters": unflatten(ours)}}))
                 response = _call(executor, client.load_parameter_file(str(path)), f"{name} load")
-                descriptors = _call(executor, client.describe_parameters(sorted(ours)), "describe").descriptors
+                descriptors = _call(
+                    executor, client.describe_parameters(sorted(ours)), "describe"
+                ).descriptors
                 read_only = {d.name for d in descriptors if d.read_only}
                 failures = [r.reason for r in response.results if not r.successful]
                 # the only refusals of a round trip are the read-only keys (ROS refuses any set of those)
@@ -299,6 +339,7 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
 
 
 # ------------------------------------------------------------------------ -p and --params-file
+
 
 def _fails_with_one_line(args: list[str], env: dict) -> str:
     result = subprocess.run(args, env=env, capture_output=True, text=True, timeout=120, check=False)
@@ -323,19 +364,46 @@ def test_a_misspelt_key_in_a_params_file_is_named_with_a_suggestion(ros_env, tmp
 
 
 def test_an_int_for_a_float_is_accepted_through_p_and_a_params_file_and_overlays_apply_in_a_namespace(
-        ros_env, tmp_path):
+    ros_env, tmp_path
+):
     from rclpy.parameter_client import AsyncParameterClient
 
     overlay = tmp_path / "int.yaml"
-    overlay.write_text("/**:\n  ros__parameters:\n    duration_s: 60\n"
-                       "/**/pd_attitude_node:\n  ros__parameters:\n    kp: [100.0, 100.0, 100.0, 100.0]\n")
+    overlay.write_text(
+        "/**:\n  ros__parameters:\n    duration_s: 60\n"
+        "/**/pd_attitude_node:\n  ros__parameters:\n    kp: [100.0, 100.0, 100.0, 100.0]\n"
+    )
     literal = str(CONFIG_DIR / "paper_literal.yaml")
     context, tool, executor = _client_node()
     try:
-        with running([_exe("mpc_node"), "--ros-args", "-r", "__ns:=/uav1", "-p", "duration_s:=60",
-                      "--params-file", literal], ros_env), \
-                running([_exe("pd_attitude_node"), "--ros-args", "-r", "__ns:=/uav1", "--params-file",
-                         str(CONFIG_DIR / "paper.yaml"), "--params-file", str(overlay)], ros_env):
+        with (
+            running(
+                [
+                    _exe("mpc_node"),
+                    "--ros-args",
+                    "-r",
+                    "__ns:=/uav1",
+                    "-p",
+                    "duration_s:=60",
+                    "--params-file",
+                    literal,
+                ],
+                ros_env,
+            ),
+            running(
+                [
+                    _exe("pd_attitude_node"),
+                    "--ros-args",
+                    "-r",
+                    "__ns:=/uav1",
+                    "--params-file",
+                    str(CONFIG_DIR / "paper.yaml"),
+                    "--params-file",
+                    str(overlay),
+                ],
+                ros_env,
+            ),
+        ):
             mpc = AsyncParameterClient(tool, "/uav1/mpc_node")
             inner = AsyncParameterClient(tool, "/uav1/pd_attitude_node")
             for client in (mpc, inner):
@@ -348,4 +416,3 @@ def test_an_int_for_a_float_is_accepted_through_p_and_a_params_file_and_overlays
     finally:
         tool.destroy_node()
         rclpy.shutdown(context=context)
-

@@ -31,14 +31,30 @@ def resolved_yaml(overlays: list[Path], overrides: list[str]) -> str:
 
 def config_command(argv: list[str]) -> int:
     """quadpend config show|schema."""
-    parser = argparse.ArgumentParser(prog="quadpend config", description=(
-        "Print the resolved configuration (show) or the JSON Schema of the parameter files (schema)."))
+    parser = argparse.ArgumentParser(
+        prog="quadpend config",
+        description=(
+            "Print the resolved configuration (show) or the JSON Schema of the parameter files (schema)."
+        ),
+    )
     commands = parser.add_subparsers(dest="what", required=True, metavar="show|schema")
     show = commands.add_parser("show", help="config/paper.yaml with overlays and --set applied, validated")
-    show.add_argument("--config", action="append", default=[], type=Path, metavar="FILE",
-                      help="overlay YAML on top of config/paper.yaml (repeatable)")
-    show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-                      help="override one parameter: node.key=value, or key=value for a shared key")
+    show.add_argument(
+        "--config",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="FILE",
+        help="overlay YAML on top of config/paper.yaml (repeatable)",
+    )
+    show.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override one parameter: node.key=value, or key=value for a shared key",
+    )
     commands.add_parser("schema", help="JSON Schema of config/*.yaml, for editors")
     args = parser.parse_args(argv)
     if args.what == "schema":

@@ -30,15 +30,24 @@ from quadpend_sim.settings.schema import (
 
 #: Rows of the 16-element state/measurement that form the planar state [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2].
 PLANAR_INDICES: tuple[int, ...] = (
-    StateIndex.X, StateIndex.Z, StateIndex.THETA1, StateIndex.THETA2,
-    StateIndex.VX, StateIndex.VZ, StateIndex.THETA1_RATE, StateIndex.THETA2_RATE,
+    StateIndex.X,
+    StateIndex.Z,
+    StateIndex.THETA1,
+    StateIndex.THETA2,
+    StateIndex.VX,
+    StateIndex.VZ,
+    StateIndex.THETA1_RATE,
+    StateIndex.THETA2_RATE,
 )
 
 
 def _planar_index(value: int) -> int:
     if value not in PLANAR_INDICES:
-        raise PydanticCustomError("literal_error", "Input should be {expected}",
-                                  {"expected": ", ".join(str(int(i)) for i in PLANAR_INDICES)})
+        raise PydanticCustomError(
+            "literal_error",
+            "Input should be {expected}",
+            {"expected": ", ".join(str(int(i)) for i in PLANAR_INDICES)},
+        )
     return value
 
 
@@ -53,27 +62,35 @@ VELOCITY_SOURCES = ("measurement", "difference")
 
 # ============================================================================= pd_attitude_node
 
+
 class AttitudePDSettings(Settings):
     """The inner PD loop (Eq. 12; Section 4.1: KP = 130, KD = 39 on all four loops)."""
 
     law: Literal["acceleration", "literal"] = Field(
         description="'acceleration' (u = KP e + KD ė is an acceleration; torque = I u) or 'literal' "
-                    "(u is the torque / force itself, unstable with the paper's gains)")
+        "(u is the torque / force itself, unstable with the paper's gains)"
+    )
     kp: floats(4, ge=0) = Field(
-        description="proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the acceleration law; N/m and "
-                    "N·m/rad in the literal law)")
+        description="proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the acceleration "
+        "law; N/m and "
+        "N·m/rad in the literal law)"
+    )
     kd: floats(4, ge=0) = Field(
         description="derivative gains of [z, roll, pitch, yaw], >= 0 (1/s in the acceleration law; N·s/m and "
-                    "N·m·s/rad in the literal law)")
+        "N·m·s/rad in the literal law)"
+    )
     min_tilt_cosine: Float = Field(
-        gt=0, le=1, description="floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (-)")
+        gt=0, le=1, description="floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (-)"
+    )
 
 
 class WatchdogSettings(Settings):
     """When pd_attitude_node stops waiting for the outer loop."""
 
     setpoint_timeout_ticks: count(1) = Field(
-        description="ticks without an attitude_setpoint before the safe setpoint (level, hold altitude) (count)")
+        description="ticks without an attitude_setpoint before the safe setpoint (level, hold "
+        "altitude) (count)"
+    )
 
 
 class PdAttitudeNodeParameters(SharedParameters, AttitudePDSettings, WatchdogSettings):
@@ -82,16 +99,23 @@ class PdAttitudeNodeParameters(SharedParameters, AttitudePDSettings, WatchdogSet
 
 # ============================================================================= pd_position_node
 
+
 class PositionPDSettings(Settings):
     """The PD-PD outer loop (Eqs. 23-24; Section 4.1: KP1 = 0.25, KD1 = 1.6)."""
 
     kp1: NonNegativeFloat = Field(description="position gain KP1 of Eq. 24, >= 0 (1/s²)")
     kd1: NonNegativeFloat = Field(description="velocity gain KD1 of Eq. 24, >= 0 (1/s)")
-    max_tilt_rad: Float = Field(gt=0, lt=1.5707963267948966, description="bound of |φ_d| and |θ_d|, in (0, π/2) (rad)")
-    min_thrust_n: PositiveFloat = Field(description="floor of the thrust estimate U1 in the arcsin of Eq. 23, > 0 (N)")
+    max_tilt_rad: Float = Field(
+        gt=0, lt=1.5707963267948966, description="bound of |φ_d| and |θ_d|, in (0, π/2) (rad)"
+    )
+    min_thrust_n: PositiveFloat = Field(
+        description="floor of the thrust estimate U1 in the arcsin of Eq. 23, > 0 (N)"
+    )
     velocity_source: Literal["measurement", "difference"] = Field(
-        description="'measurement' (measured velocity) or 'difference' (consecutive positions / dt, zero on the "
-                    "first tick)")
+        description="'measurement' (measured velocity) or 'difference' (consecutive positions / dt, "
+        "zero on the "
+        "first tick)"
+    )
 
 
 class PdPositionNodeParameters(SharedParameters, PositionPDSettings):
@@ -99,6 +123,7 @@ class PdPositionNodeParameters(SharedParameters, PositionPDSettings):
 
 
 # ===================================================================================== mpc_node
+
 
 class OSQPSettings(Settings):
     """OSQP solver settings (``osqp.*`` in ``mpc_node``); verbose output is always off."""
@@ -108,7 +133,9 @@ class OSQPSettings(Settings):
     eps_abs: PositiveFloat = Field(description="absolute convergence tolerance, > 0 (QP units)")
     eps_rel: NonNegativeFloat = Field(description="relative convergence tolerance, >= 0 (-)")
     max_iter: Int = Field(ge=1, le=10_000_000, description="ADMM iteration limit per solve, >= 1 (count)")
-    check_termination: Int = Field(ge=1, description="check convergence every this many iterations, >= 1 (count)")
+    check_termination: Int = Field(
+        ge=1, description="check convergence every this many iterations, >= 1 (count)"
+    )
     polishing: Bool = Field(description="polish the ADMM solution by an extra active-set solve (bool)")
     warm_starting: Bool = Field(description="start each solve from the previous solution (bool)")
 
@@ -123,15 +150,21 @@ class KalmanSettings(Settings):
     key_prefix: ClassVar[str] = "kalman"
 
     measured_indices: tuple[PlanarIndex, ...] = Field(
-        min_length=1, description="measured channels as indices into the 16-element measurement; each a planar "
-                                  "state channel (0 x, 2 z, 6 θ1, 7 θ2, 8 ẋ, 10 ż, 14 θ̇1, 15 θ̇2)")
+        min_length=1,
+        description="measured channels as indices into the 16-element measurement; each a planar "
+        "state channel (0 x, 2 z, 6 θ1, 7 θ2, 8 ẋ, 10 ż, 14 θ̇1, 15 θ̇2)",
+    )
     measurement_noise_std: floats(gt=0) = Field(
-        description="standard deviation of each measured channel, same order, > 0 (m, rad, m/s or rad/s)")
+        description="standard deviation of each measured channel, same order, > 0 (m, rad, m/s or rad/s)"
+    )
     process_noise_std: floats(8, ge=0) = Field(
-        description="process noise std per MPC step of [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] (m, m, rad, rad, m/s, m/s, "
-                    "rad/s, rad/s)")
+        description="process noise std per MPC step of [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] (m, m, rad, "
+        "rad, m/s, m/s, "
+        "rad/s, rad/s)"
+    )
     initial_std: floats(8, gt=0) = Field(
-        description="initial estimate std of the 8 planar states, > 0; unmeasured ones start at 0 (SI units)")
+        description="initial estimate std of the 8 planar states, > 0; unmeasured ones start at 0 (SI units)"
+    )
 
     @model_validator(mode="after")
     def _channels(self):
@@ -139,8 +172,10 @@ class KalmanSettings(Settings):
         if len(set(indices)) != len(indices):
             raise ValueError(f"kalman.measured_indices must not repeat a channel, got {indices!r}")
         if len(self.measurement_noise_std) != len(indices):
-            raise ValueError(f"kalman.measurement_noise_std must have {len(indices)} entries (one per measured "
-                             f"index), got {len(self.measurement_noise_std)}: {list(self.measurement_noise_std)!r}")
+            raise ValueError(
+                f"kalman.measurement_noise_std must have {len(indices)} entries (one per measured "
+                f"index), got {len(self.measurement_noise_std)}: {list(self.measurement_noise_std)!r}"
+            )
         return self
 
 
@@ -154,22 +189,32 @@ class MPCSettings(Settings):
     """The MPC cost and constraints (Eqs. 13-20), its solver and its state estimator (``mpc_node``)."""
 
     state_weights: floats(8, ge=0) = Field(
-        description="diagonal of Q (Eq. 19) on [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] errors, >= 0 (1/m², 1/rad², s²/m², "
-                    "s²/rad²)")
+        description="diagonal of Q (Eq. 19) on [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] errors, >= 0 (1/m², "
+        "1/rad², s²/m², "
+        "s²/rad²)"
+    )
     input_weights: floats(3, gt=0) = Field(
-        description="diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref], > 0 (1/N², 1/rad², 1/rad²); the "
-                    "paper's literal value is [1, 1e4, 1e4]")
+        description="diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref], > 0 (1/N², 1/rad², "
+        "1/rad²); the "
+        "paper's literal value is [1, 1e4, 1e4]"
+    )
     terminal_weight: Literal["q", "dare"] = Field(
-        description="terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the discrete algebraic "
-                    "Riccati equation, i.e. the infinite-horizon LQR cost-to-go)")
+        description="terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the "
+        "discrete algebraic "
+        "Riccati equation, i.e. the infinite-horizon LQR cost-to-go)"
+    )
     roll_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
-        description="[min, max] of φ_ref, Eq. 17, inside (-π/2, π/2) (rad)")
+        description="[min, max] of φ_ref, Eq. 17, inside (-π/2, π/2) (rad)"
+    )
     pitch_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
-        description="[min, max] of θ_ref, Eq. 16, inside (-π/2, π/2) (rad)")
+        description="[min, max] of θ_ref, Eq. 16, inside (-π/2, π/2) (rad)"
+    )
     min_thrust_n: NonNegativeFloat = Field(
-        description="lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)")
+        description="lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)"
+    )
     estimator: Literal["kalman", "perfect"] = Field(
-        description="state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (true state)")
+        description="state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (true state)"
+    )
     kalman: KalmanSettings = Field(description="Kalman filter tuning (group)")
     osqp: OSQPSettings = Field(description="OSQP solver settings (group)")
 
@@ -184,11 +229,15 @@ class EstimatorGuardSettings(Settings):
     """When mpc_node declares its Kalman filter diverged (innovation test on the NIS of Eqs. 21-22)."""
 
     kalman_nis_limit: FinitePositive = Field(
-        description="NIS above which a Kalman update counts as inconsistent; chi2(4) 99.99 % is 23.5, the paper "
-                    "run peaks at 124 during the take-off transient (-)")
+        description="NIS above which a Kalman update counts as inconsistent; chi2(4) 99.99 % is "
+        "23.5, the paper "
+        "run peaks at 124 during the take-off transient (-)"
+    )
     kalman_nis_solves: count(1) = Field(
-        description="consecutive inconsistent updates that declare the filter diverged and re-initialise it from "
-                    "the measurement (count)")
+        description="consecutive inconsistent updates that declare the filter diverged and "
+        "re-initialise it from "
+        "the measurement (count)"
+    )
 
 
 class MpcNodeParameters(SharedParameters, MPCSettings, EstimatorGuardSettings):
@@ -231,8 +280,11 @@ def config_json_schema() -> dict[str, Any]:
         body = section(model)
         defs.update(body.pop("$defs", {}))
         defs[model.__name__] = body
-        sections[name] = {"type": "object", "additionalProperties": False,
-                          "properties": {PARAMS_KEY: {"$ref": f"#/$defs/{model.__name__}"}}}
+        sections[name] = {
+            "type": "object",
+            "additionalProperties": False,
+            "properties": {PARAMS_KEY: {"$ref": f"#/$defs/{model.__name__}"}},
+        }
     pattern_properties = {r"^/\*\*$": sections["shared"]}
     for name in NODE_MODELS:
         pattern_properties[rf"^(/\*\*/|/)?{name}$"] = sections[name]
@@ -240,7 +292,7 @@ def config_json_schema() -> dict[str, Any]:
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "quadpend ROS 2 parameter file",
         "description": "config/paper.yaml and its overlays: '/**' holds the shared keys, each node section "
-                       "its own (and may override shared ones). Units are SI and radians.",
+        "its own (and may override shared ones). Units are SI and radians.",
         "type": "object",
         "patternProperties": pattern_properties,
         "additionalProperties": False,

@@ -50,8 +50,8 @@ def _descriptor(leaf: schema.Leaf, read_only: bool) -> ParameterDescriptor:
     # refuses the edge itself with its own reason
     if leaf.info.annotation is float:
         descriptor.floating_point_range = [FloatingPointRange(
-            from_value=-math.inf if low is None else float(low), to_value=math.inf if high is None else float(high),
-            step=0.0)]
+            from_value=-math.inf if low is None else float(low),
+            to_value=math.inf if high is None else float(high), step=0.0)]
     elif leaf.info.annotation is int:
         descriptor.integer_range = [IntegerRange(
             from_value=_INT64_MIN if low is None else math.ceil(low),

@@ -84,9 +84,10 @@ class Settings(BaseModel):
     def __init__(self, *args: Any, **data: Any) -> None:
         if args:  # positional, in field order, as the dataclasses these models replace took them
             if len(args) > len(type(self).model_fields):
-                raise ConfigError(f"{type(self).__name__} takes {len(type(self).model_fields)} values, got "
-                                  f"{len(args)}")
-            data = {**dict(zip(type(self).model_fields, args)), **data}
+                raise ConfigError(
+                    f"{type(self).__name__} takes {len(type(self).model_fields)} values, got {len(args)}"
+                )
+            data = {**dict(zip(type(self).model_fields, args, strict=False)), **data}
         # pydantic also calls a custom __init__ for nested groups; only the outermost call turns the errors
         # (nested ones included, with their full location) into one ConfigError line
         token = _NESTING.set(_NESTING.get() + 1)
@@ -107,7 +108,9 @@ class Settings(BaseModel):
         Only the keys under ``prefix`` are read (``"vehicle."`` for the vehicle group of a node's
         parameters); every one of them must be a field (a misspelt key is named, with a suggestion).
         """
-        data = unflatten({key[len(prefix):]: value for key, value in params.items() if key.startswith(prefix)})
+        data = unflatten(
+            {key[len(prefix) :]: value for key, value in params.items() if key.startswith(prefix)}
+        )
         token = _NESTING.set(_NESTING.get() + 1)
         try:
             return cls.model_validate(data)
@@ -120,8 +123,11 @@ class Settings(BaseModel):
         """A validated copy with ``changes`` (a nested group may be given as a mapping of its changes)."""
         data = self.model_dump()
         for key, value in changes.items():
-            data[key] = {**data[key], **value} if isinstance(value, Mapping) and isinstance(data.get(key), dict) \
+            data[key] = (
+                {**data[key], **value}
+                if isinstance(value, Mapping) and isinstance(data.get(key), dict)
                 else value
+            )
         return type(self)(**data)
 
     def to_params(self, prefix: str = "") -> dict[str, Any]:
@@ -130,6 +136,7 @@ class Settings(BaseModel):
 
 
 # ------------------------------------------------------------------------------------- flat <-> nested
+
 
 def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     """``{"a.b": 1}`` -> ``{"a": {"b": 1}}`` (ROS dotted names to nested groups)."""
@@ -158,6 +165,7 @@ def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 # -------------------------------------------------------------------------------------- leaf fields
+
 
 class Leaf:
     """One declarable parameter of a model: dotted name, field info and annotation (for descriptors)."""
@@ -202,15 +210,26 @@ def leaves(model: type[BaseModel], prefix: str = "") -> Iterator[Leaf]:
 
 _RULES = {
     "finite_number": "finite",
-    "float_type": "a number", "float_parsing": "a number",
-    "int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
-    "bool_type": "true or false", "bool_parsing": "true or false",
+    "float_type": "a number",
+    "float_parsing": "a number",
+    "int_type": "an integer",
+    "int_parsing": "an integer",
+    "int_from_float": "an integer",
+    "bool_type": "true or false",
+    "bool_parsing": "true or false",
     "string_type": "a string",
-    "tuple_type": "a list", "list_type": "a list",
-    "model_type": "a group of keys", "model_attributes_type": "a group of keys", "dict_type": "a group of keys",
+    "tuple_type": "a list",
+    "list_type": "a list",
+    "model_type": "a group of keys",
+    "model_attributes_type": "a group of keys",
+    "dict_type": "a group of keys",
 }
-_BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="), "less_than": ("lt", "<"),
-           "less_than_equal": ("le", "<=")}
+_BOUNDS = {
+    "greater_than": ("gt", ">"),
+    "greater_than_equal": ("ge", ">="),
+    "less_than": ("lt", "<"),
+    "less_than_equal": ("le", "<="),
+}
 
 
 def _field_at(model: type[BaseModel], loc: tuple) -> tuple[FieldInfo | None, type[BaseModel] | None]:
@@ -241,7 +260,9 @@ def _value_at(data: Any, loc: tuple) -> Any:
 def _key(prefix: str, loc: tuple) -> str:
     text = prefix
     for part in loc:
-        text += f"[{part}]" if isinstance(part, int) else (part if text.endswith(".") or not text else f".{part}")
+        text += (
+            f"[{part}]" if isinstance(part, int) else (part if text.endswith(".") or not text else f".{part}")
+        )
     return text
 
 
@@ -250,7 +271,12 @@ def _rule(error: dict, info: FieldInfo | None) -> str:
     ctx = error.get("ctx") or {}
     if kind in _BOUNDS:
         name, symbol = _BOUNDS[kind]
-        return f"{symbol} {ctx[name]!r}" if not isinstance(ctx[name], (int, float)) else f"{symbol} {ctx[name]:g}"
+        bound = ctx[name]
+        return (
+            f"{symbol} {bound:g}"
+            if isinstance(bound, (int, float)) and float(bound).is_integer()
+            else f"{symbol} {bound!r}"
+        )
     if kind == "literal_error":
         return "one of " + str(ctx["expected"]).replace(" or ", ", ")
     return _RULES.get(kind, error["msg"][0].lower() + error["msg"][1:])
@@ -261,7 +287,9 @@ def describe_error(model: type[BaseModel], error: ValidationError, data: Any, pr
     errors = error.errors()
     # an item error also fails the length check (pydantic counts the valid items): report the item only
     item_fields = {tuple(e["loc"][:-1]) for e in errors if e["loc"] and isinstance(e["loc"][-1], int)}
-    errors = [e for e in errors if not (e["type"] in ("too_short", "too_long") and tuple(e["loc"]) in item_fields)]
+    errors = [
+        e for e in errors if not (e["type"] in ("too_short", "too_long") and tuple(e["loc"]) in item_fields)
+    ]
     # a misspelt key is the cause of the "missing" error that comes with it: name it first
     errors.sort(key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
@@ -297,8 +325,12 @@ def describe_error(model: type[BaseModel], error: ValidationError, data: Any, pr
 
 def _length_rule(info: FieldInfo | None) -> str:
     """'8', 'at least 1' or 'between 2 and 4' from the MinLen/MaxLen metadata of a list field."""
-    low = next((item.min_length for item in (info.metadata if info else ()) if isinstance(item, MinLen)), None)
-    high = next((item.max_length for item in (info.metadata if info else ()) if isinstance(item, MaxLen)), None)
+    low = next(
+        (item.min_length for item in (info.metadata if info else ()) if isinstance(item, MinLen)), None
+    )
+    high = next(
+        (item.max_length for item in (info.metadata if info else ()) if isinstance(item, MaxLen)), None
+    )
     if low == high:
         return str(low)
     if high is None:
@@ -307,6 +339,7 @@ def _length_rule(info: FieldInfo | None) -> str:
 
 
 # ================================================================================== /** (shared)
+
 
 class VehicleParams(Settings):
     """Quadrotor and double-pendulum parameters (paper Tables 1-2, Section 4.1); ``vehicle.*`` in ``/**``."""
@@ -319,23 +352,30 @@ class VehicleParams(Settings):
     inertia_yy_kg_m2: PositiveFloat = Field(description="pitch moment of inertia Iyy, Table 1 (kg m^2)")
     inertia_zz_kg_m2: PositiveFloat = Field(description="yaw moment of inertia Izz, Table 1 (kg m^2)")
     thrust_coefficient_n_s2: PositiveFloat = Field(
-        description="rotor thrust coefficient b, thrust = b Omega^2, Table 1 (N s^2)")
+        description="rotor thrust coefficient b, thrust = b Omega^2, Table 1 (N s^2)"
+    )
     drag_coefficient_n_m_s2: PositiveFloat = Field(
-        description="rotor drag coefficient d, yaw torque = d Omega^2, Table 1 (N m s^2)")
+        description="rotor drag coefficient d, yaw torque = d Omega^2, Table 1 (N m s^2)"
+    )
     mass1_kg: PositiveFloat = Field(description="first pendulum point mass m1, Table 2 (kg)")
     mass2_kg: PositiveFloat = Field(description="second pendulum point mass m2, Table 2 (kg)")
-    link1_length_m: PositiveFloat = Field(description="length L1 of the massless link hinge -> m1, Table 2 (m)")
+    link1_length_m: PositiveFloat = Field(
+        description="length L1 of the massless link hinge -> m1, Table 2 (m)"
+    )
     link2_length_m: PositiveFloat = Field(description="length L2 of the massless link m1 -> m2, Table 2 (m)")
     gravity_m_s2: PositiveFloat = Field(description="gravitational acceleration g, acting along -z (m/s^2)")
     max_thrust_n: PositiveFloat = Field(description="collective thrust limit, Section 4.1 (N)")
     motor_time_constant_s: NonNegativeFloat = Field(
-        description="first-order rotor lag on Omega^2; 0 = off as in the paper (s)")
+        description="first-order rotor lag on Omega^2; 0 = off as in the paper (s)"
+    )
 
     @model_validator(mode="after")
     def _can_hover(self):
         if self.max_thrust_n < self.hover_thrust_n:
-            raise ValueError(f"cannot hover: limit {self.max_thrust_n:.6g} N < required "
-                             f"{self.hover_thrust_n:.6g} N (vehicle.max_thrust_n)")
+            raise ValueError(
+                f"cannot hover: limit {self.max_thrust_n:.6g} N < required "
+                f"{self.hover_thrust_n:.6g} N (vehicle.max_thrust_n)"
+            )
         return self
 
     @property
@@ -354,19 +394,24 @@ class HorizonSettings(Settings):
 
     key_prefix: ClassVar[str] = "horizon"
 
-    steps: count(1) = Field(description="N, number of MPC steps; the preview has N + 1 points (count); "
-                                        "the paper's 10", le=1000)
-    dt_s: FinitePositive = Field(description="spacing of the preview points = MPC step (s); the paper's 0.1 s")
+    steps: count(1) = Field(
+        description="N, number of MPC steps; the preview has N + 1 points (count); the paper's 10", le=1000
+    )
+    dt_s: FinitePositive = Field(
+        description="spacing of the preview points = MPC step (s); the paper's 0.1 s"
+    )
 
 
 class RunModeSettings(Settings):
     """The shared tick and clock mode every node of the graph needs (``/**`` keys)."""
 
     tick_s: FinitePositive = Field(
-        description="simulation tick = state period = inner-loop period (s); the paper's 0.01 s")
+        description="simulation tick = state period = inner-loop period (s); the paper's 0.01 s"
+    )
     clock_mode: Literal["lockstep", "realtime"] = Field(
         description="'lockstep' (sim publishes /clock, waits for each tick's command; repeatable) or "
-                    "'realtime' (wall-clock timer, latest inputs)")
+        "'realtime' (wall-clock timer, latest inputs)"
+    )
 
 
 class SharedParameters(RunModeSettings):
@@ -380,12 +425,15 @@ class SharedParameters(RunModeSettings):
     def _bounded_run(self):
         ticks = self.duration_s / self.tick_s
         if ticks > MAX_RUN_TICKS:
-            raise ValueError(f"duration_s / tick_s must be <= {MAX_RUN_TICKS} ticks, got {self.duration_s!r} / "
-                             f"{self.tick_s!r} = {ticks:.6g}")
+            raise ValueError(
+                f"duration_s / tick_s must be <= {MAX_RUN_TICKS} ticks, got {self.duration_s!r} / "
+                f"{self.tick_s!r} = {ticks:.6g}"
+            )
         return self
 
 
 # ===================================================================================== sim_node
+
 
 class PlantSettings(Settings):
     """How the plant integrates its equations of motion over one tick (``plant.*`` in ``sim_node``)."""
@@ -393,7 +441,9 @@ class PlantSettings(Settings):
     key_prefix: ClassVar[str] = "plant"
 
     integrator: Literal["rk4", "euler"] = Field(
-        description="'rk4' (fixed-step, rk4_substeps per tick) or 'euler' (one explicit step per tick, the paper's)")
+        description="'rk4' (fixed-step, rk4_substeps per tick) or 'euler' (one explicit step per "
+        "tick, the paper's)"
+    )
     rk4_substeps: Int = Field(ge=1, le=1000, description="RK4 steps per tick, >= 1 (count)")
 
 
@@ -421,15 +471,20 @@ class WindSettings(Settings):
     mass2_gust_amplitude_n: NonNegativeFloat = Field(description="RMS gust force on m2, >= 0 (N)")
     gust_min_frequency_hz: PositiveFloat = Field(description="lowest gust frequency, > 0 (Hz)")
     gust_max_frequency_hz: PositiveFloat = Field(
-        description="highest gust frequency, >= gust_min_frequency_hz (Hz)")
-    gust_components: Int = Field(ge=1, le=10_000, description="number of sinusoids in the gust signal (count)")
+        description="highest gust frequency, >= gust_min_frequency_hz (Hz)"
+    )
+    gust_components: Int = Field(
+        ge=1, le=10_000, description="number of sinusoids in the gust signal (count)"
+    )
     seed: Int = Field(ge=0, description="seed of the gust frequencies and phases, >= 0")
 
     @model_validator(mode="after")
     def _band(self):
         if self.gust_max_frequency_hz < self.gust_min_frequency_hz:
-            raise ValueError(f"wind.gust_max_frequency_hz must be >= wind.gust_min_frequency_hz "
-                             f"({self.gust_min_frequency_hz!r}), got {self.gust_max_frequency_hz!r}")
+            raise ValueError(
+                f"wind.gust_max_frequency_hz must be >= wind.gust_min_frequency_hz "
+                f"({self.gust_min_frequency_hz!r}), got {self.gust_max_frequency_hz!r}"
+            )
         return self
 
 
@@ -452,12 +507,17 @@ class DivergenceLimits(Settings):
 
     key_prefix: ClassVar[str] = "divergence"
 
-    max_pendulum_angle_rad: FinitePositive = Field(description="|theta1| or |theta2| beyond this ends the run (rad)")
+    max_pendulum_angle_rad: FinitePositive = Field(
+        description="|theta1| or |theta2| beyond this ends the run (rad)"
+    )
     max_tilt_rad: FinitePositive = Field(description="|roll| or |pitch| beyond this ends the run (rad)")
     max_position_error_m: FinitePositive = Field(
-        description="x-z distance from the latest reference beyond this ends the run (m)")
+        description="x-z distance from the latest reference beyond this ends the run (m)"
+    )
     max_saturated_ticks: count(0) = Field(
-        description="consecutive ticks of saturated thrust ('thrust pinned') that end the run; 0 = unchecked (count)")
+        description="consecutive ticks of saturated thrust ('thrust pinned') that end the run; 0 = "
+        "unchecked (count)"
+    )
 
 
 def _gate_entry(entry: str) -> str:
@@ -467,30 +527,33 @@ def _gate_entry(entry: str) -> str:
     return entry
 
 
-class SimNodeSettings(SharedParameters):
-    """The ``sim_node`` section (clock, start gate, fail-safe) with the shared keys; no plant physics."""
+class SimNodeParameters(SharedParameters):
+    """Everything ``sim_node`` declares: shared keys, clock, start gate, fail-safe and the plant groups."""
 
-    initial_state: floats(16) = Field(description="initial 16-element state, layout of docs/architecture.md (SI, rad)")
+    initial_state: floats(16) = Field(
+        description="initial 16-element state, layout of docs/architecture.md (SI, rad)"
+    )
     lockstep_timeout_s: FinitePositive = Field(
-        description="lockstep: wall time to wait for a tick's command before counting it missed (s)")
+        description="lockstep: wall time to wait for a tick's command before counting it missed (s)"
+    )
     visualization_every_ticks: count(0) = Field(
-        description="publish pose, markers and flown path every N ticks; 0 = never (count)")
+        description="publish pose, markers and flown path every N ticks; 0 = never (count)"
+    )
     start_gate: tuple[Str, ...] = Field(
-        description="'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0")
+        description="'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0"
+    )
     start_timeout_s: FinitePositive = Field(
-        description="give up (exit 1) when the start gate is not met within this wall time (s)")
+        description="give up (exit 1) when the start gate is not met within this wall time (s)"
+    )
     stale_command_ticks: count(0) = Field(
-        description="ticks without a valid command before the fail-safe (hover thrust, zero torques) (count)")
+        description="ticks without a valid command before the fail-safe (hover thrust, zero torques) (count)"
+    )
 
     @model_validator(mode="after")
     def _gate(self):
         for entry in self.start_gate:
             _gate_entry(entry)
         return self
-
-
-class SimNodeParameters(SimNodeSettings):
-    """Everything ``sim_node`` declares: shared keys, its settings and the plant groups."""
 
     divergence: DivergenceLimits = Field(description="divergence limits (exit status 3)")
     plant: PlantSettings = Field(description="integrator")
@@ -511,52 +574,70 @@ class TrajectorySettings(Settings):
     """
 
     parabola_linear_coeff: Float = Field(description="a in the path z = a x + b x^2 (Section 4.1: 2) (1)")
-    parabola_quadratic_coeff: Float = Field(description="b in the path z = a x + b x^2 (Section 4.1: -0.066) (1/m)")
+    parabola_quadratic_coeff: Float = Field(
+        description="b in the path z = a x + b x^2 (Section 4.1: -0.066) (1/m)"
+    )
     time_law: Literal["constant_speed", "minimum_jerk", "step", "trapezoid"] = Field(
-        description="x_d(t) law: trapezoid | constant_speed | minimum_jerk | step (-)")
+        description="x_d(t) law: trapezoid | constant_speed | minimum_jerk | step (-)"
+    )
     start_x_m: Float = Field(description="x where the motion starts; held before motion_start_s (m)")
-    end_x_m: Float = Field(description="x where the motion ends and is held (paper scenario: the apex a/(2|b|)) (m)")
+    end_x_m: Float = Field(
+        description="x where the motion ends and is held (paper scenario: the apex a/(2|b|)) (m)"
+    )
     motion_start_s: NonNegativeFloat = Field(
-        description="time the motion starts; for time_law step, the instant of the jump (s)")
+        description="time the motion starts; for time_law step, the instant of the jump (s)"
+    )
     motion_duration_s: PositiveFloat = Field(
-        description="duration of the motion from start_x_m to end_x_m (unused by step) (s)")
+        description="duration of the motion from start_x_m to end_x_m (unused by step) (s)"
+    )
     ramp_time_s: NonNegativeFloat = Field(
-        description="trapezoid: duration of each constant-acceleration ramp, 0 < ramp <= motion_duration_s / 2 "
-                    "(unused by the other laws) (s)")
+        description="trapezoid: duration of each constant-acceleration ramp, 0 < ramp <= "
+        "motion_duration_s / 2 "
+        "(unused by the other laws) (s)"
+    )
 
     @model_validator(mode="after")
     def _ramp(self):
         if self.time_law == "trapezoid" and not 0.0 < self.ramp_time_s <= 0.5 * self.motion_duration_s:
-            raise ValueError(f"ramp_time_s must be in (0, motion_duration_s/2 = {0.5 * self.motion_duration_s!r}] "
-                             f"for time_law trapezoid, got {self.ramp_time_s!r}")
+            raise ValueError(
+                f"ramp_time_s must be in (0, motion_duration_s/2 = {0.5 * self.motion_duration_s!r}] "
+                f"for time_law trapezoid, got {self.ramp_time_s!r}"
+            )
         return self
 
 
 class TrajectoryNodeParameters(SharedParameters, TrajectorySettings):
     """Everything ``trajectory_node`` declares."""
 
-    planned_path_points: count(2) = Field(le=100_000, description="number of poses in the published planned path (count)")
-
-
-#: the old name of the node-only part; trajectory_node reads ``tick_s`` and ``planned_path_points`` from it
-TrajectoryNodeSettings = TrajectoryNodeParameters
+    planned_path_points: count(2) = Field(
+        le=100_000, description="number of poses in the published planned path (count)"
+    )
 
 
 # ================================================================================ recorder_node
 
+
 class RecorderSettings(Settings):
     """The ``recorder_node`` section of config/paper.yaml."""
 
-    output_dir: Str = Field(description="bag directory to create, must not exist; '' = "
-                                        "quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory (path)")
+    output_dir: Str = Field(
+        description="bag directory to create, must not exist; '' = "
+        "quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory (path)"
+    )
     topics: tuple[Str, ...] = Field(
-        description="topics to record, relative to the namespace (docs/recording.md), or [all] (names)")
+        description="topics to record, relative to the namespace (docs/recording.md), or [all] (names)"
+    )
     run_info: Str = Field(description="the run's resolved configuration as YAML text (text)")
-    run_info_path: Str = Field(description="file holding the run's resolved configuration; at most one of "
-                                           "run_info, run_info_path (path)")
-    queue_depth: count(1) = Field(le=1_000_000, description="history depth of each subscription, >= 1 (messages)")
+    run_info_path: Str = Field(
+        description="file holding the run's resolved configuration; at most one of "
+        "run_info, run_info_path (path)"
+    )
+    queue_depth: count(1) = Field(
+        le=1_000_000, description="history depth of each subscription, >= 1 (messages)"
+    )
     flush_period_s: FinitePositive = Field(
-        description="close the MCAP chunk and flush the file this often; bounds the loss when killed (s)")
+        description="close the MCAP chunk and flush the file this often; bounds the loss when killed (s)"
+    )
     status_period_s: FinitePositive = Field(description="period of recorder/status (s)")
     ready_file: Str = Field(description="file written once recording; '' = none (path)")
 
@@ -569,8 +650,10 @@ class RecorderSettings(Settings):
         except ConfigError as error:
             raise ValueError(str(error)) from None
         if self.run_info and self.run_info_path:
-            raise ValueError(f"recorder_node: set run_info or run_info_path, not both "
-                             f"(run_info_path={self.run_info_path!r})")
+            raise ValueError(
+                f"recorder_node: set run_info or run_info_path, not both "
+                f"(run_info_path={self.run_info_path!r})"
+            )
         return self
 
 
@@ -584,4 +667,3 @@ SIM_NODE_MODELS: dict[str, type[Settings]] = {
     "trajectory_node": TrajectoryNodeParameters,
     "recorder_node": RecorderNodeParameters,
 }
-
