@@ -585,9 +585,10 @@ def test_config_show_refuses_a_bad_value_with_one_line(capsys):
 def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_bad_keys(capsys):
     import json
 
-    import jsonschema
     import yaml
     from quadpend_control.config_cli import config_command
+
+    jsonschema = pytest.importorskip("jsonschema")  # pinned in ros2_ws/constraints.txt (a dependency of ray)
 
     assert config_command(["schema"]) == 0
     document = json.loads(capsys.readouterr().out)

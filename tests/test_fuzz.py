@@ -21,7 +21,8 @@ from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 
 from quadpend_sim.settings import config  # noqa: E402
 
-FUZZ = settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture],
+# no per-example deadline: a timing limit fails on a loaded machine, not on a bug (speed lives in `quadpend bench`)
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
                 derandomize=True, database=None)
 
 SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-300, 1e300, -1e300]

@@ -17,6 +17,7 @@
   <exec_depend>quadpend_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-pydantic</exec_depend>
   <!-- osqp and filterpy come from PyPI (ros2_ws/requirements.txt); rosdep has no keys for them -->
 
   <export>
