@@ -37,14 +37,16 @@ def paper_yaml() -> dict:
 
 
 def paper_section(node: str) -> dict:
-    """The ``ros__parameters`` of one section of config/paper.yaml (``/**`` for the shared keys)."""
-    return paper_yaml()[node]["ros__parameters"]
+    """The ``ros__parameters`` of one section of config/paper.yaml (``/**`` for the shared keys; a node's
+    section is keyed ``/**/<node>``, which matches it in any namespace)."""
+    document = paper_yaml()
+    return document[node if node in document else f"/**/{node}"]["ros__parameters"]
 
 
 @pytest.fixture(scope="module")
 def params():
     """The paper's vehicle (Tables 1-2): ``VehicleParams`` from the shared ``vehicle`` keys."""
-    from quadpend_sim.settings.params import VehicleParams
+    from quadpend_sim.settings.schema import VehicleParams
 
     return VehicleParams(**paper_section("/**")["vehicle"])
 
@@ -72,9 +74,7 @@ ASYMMETRIC_PENDULUM = {"mass1_kg": 0.2, "mass2_kg": 0.5, "link1_length_m": 0.6, 
 @pytest.fixture(scope="module", params=["paper", "asymmetric"])
 def vehicle(request, params):
     """The paper's vehicle, then one with an asymmetric pendulum (:data:`ASYMMETRIC_PENDULUM`)."""
-    import dataclasses
-
-    return params if request.param == "paper" else dataclasses.replace(params, **ASYMMETRIC_PENDULUM)
+    return params if request.param == "paper" else params.replace(**ASYMMETRIC_PENDULUM)
 
 
 @pytest.fixture

@@ -21,7 +21,8 @@ from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 
 from quadpend_sim.settings import config  # noqa: E402
 
-FUZZ = settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture],
+# no per-example deadline: a timing limit fails on a loaded machine, not on a bug (speed lives in `quadpend bench`)
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
                 derandomize=True, database=None)
 
 SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-300, 1e300, -1e300]
@@ -36,17 +37,10 @@ values = st.one_of(
 )
 
 
-def _schemas():
-    from quadpend_control.nodes import mpc_node, pd_attitude_node, pd_position_node
-    from quadpend_sim.nodes import sim_node, trajectory_node
+from quadpend_control.settings import NODE_MODELS  # noqa: E402
 
-    return {"sim_node": sim_node.SCHEMA, "mpc_node": mpc_node.SCHEMA, "pd_attitude_node": pd_attitude_node.SCHEMA,
-            "pd_position_node": pd_position_node.SCHEMA, "trajectory_node": trajectory_node.SCHEMA}
-
-
-SCHEMAS = _schemas()
 LAYERS = config.load_config()
-PARAMS = {node: config.node_parameters(LAYERS, node) for node in SCHEMAS}
+PARAMS = {node: config.node_parameters(LAYERS, node) for node in NODE_MODELS}
 COUNTS: dict[str, int] = {}
 
 
@@ -67,7 +61,7 @@ def _assert_one_line_reason(error: Exception) -> None:
 
 
 @FUZZ
-@given(node=st.sampled_from(sorted(SCHEMAS)), data=st.data())
+@given(node=st.sampled_from(sorted(NODE_MODELS)), data=st.data())
 def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
     """What ParameterBinding does at declaration and in its set-parameter callback, on random changes."""
     params = dict(PARAMS[node])
@@ -75,17 +69,14 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
     for key in keys:
         params[key] = data.draw(values)
     try:
-        built = [(config.build(cls, params, prefix), prefix) for cls, prefix in SCHEMAS[node]]
+        built = NODE_MODELS[node].from_params(params)
     except ConfigError as error:
         _assert_one_line_reason(error)
         _count("rejected parameter sets")
     else:
-        # accepted: every changed key that a settings group holds directly is held with the value given
+        # accepted: the values in force are the ones given (ints where floats are declared become floats)
         for key in keys:
-            holders = [getattr(settings, key[len(prefix):]) for settings, prefix in built
-                       if key.startswith(prefix) and "." not in key[len(prefix):]
-                       and hasattr(settings, key[len(prefix):])]
-            assert all(_same(held, params[key]) for held in holders), (key, params[key], holders)
+            assert built.to_params()[key] == params[key], (key, params[key])
         _count("accepted parameter sets")
 
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.reference.trajectory import TIME_LAWS, ParabolaTrajectory, TrajectorySettings, parabola_distance
+from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings, parabola_distance
+from quadpend_sim.settings.schema import TIME_LAWS
 from scipy.optimize import minimize_scalar
 
 A, B = 2.0, -0.066
@@ -68,9 +68,9 @@ def test_ramp_time_only_constrained_for_trapezoid():
 
 
 def test_settings_fields_are_described():
-    for f in dataclasses.fields(TrajectorySettings):
-        assert f.metadata.get("description"), f.name
-        assert f.default is dataclasses.MISSING
+    for name, info in TrajectorySettings.model_fields.items():
+        assert info.description, name
+        assert info.is_required(), name
 
 
 # ---------------------------------------------------------------------------------- time laws
@@ -287,9 +287,9 @@ def test_distance_scalar_vectorised_line_and_tiny_curvature():
 def test_equation_text_follows_the_coefficients():
     from quadpend_sim.settings import config
 
-    base = config.build(TrajectorySettings, config.node_parameters(config.load_config(), "trajectory_node"))
+    base = TrajectorySettings.from_params(config.node_parameters(config.load_config(), "trajectory_node"))
     cases = {(2.0, -0.066): "z = 2x − 0.066x²", (1.0, 0.5): "z = x + 0.5x²", (-3.0, 0.0): "z = −3x",
              (0.0, -0.1): "z = −0.1x²", (0.0, 0.0): "z = 0"}
     for (a, b), text in cases.items():
-        settings = dataclasses.replace(base, parabola_linear_coeff=a, parabola_quadratic_coeff=b, end_x_m=1.0)
+        settings = base.replace(parabola_linear_coeff=a, parabola_quadratic_coeff=b, end_x_m=1.0)
         assert ParabolaTrajectory(settings).equation == text

@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("quadpend_sim.bag.cli:record_command", "record topics of a running graph to a bag"),
     "bag": ("quadpend_control.cli:bag_command",
             "bag check DIR: what a bag holds and whether it was closed cleanly"),
+    "config": ("quadpend_control.config_cli:config_command",
+               "config show [--config F] [--set K=V]: the resolved configuration; config schema: JSON Schema"),
 }
 
 

@@ -18,7 +18,8 @@ from typing import Protocol
 import numpy as np
 
 from quadpend_sim.errors import DivergenceError, InputError
-from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
+from quadpend_sim.physics.simulation import SimulationCore
+from quadpend_sim.settings.schema import DivergenceLimits
 
 INPUT_NAMES = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_m")
 
