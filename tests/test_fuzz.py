@@ -15,7 +15,7 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 rclpy = pytest.importorskip("rclpy")
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 
@@ -86,6 +86,9 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
                                       "kp", "velocity_source", "plant.integrator", "divergence.max_tilt_rad",
                                       "kalman_nis_solves", "no_such_key"]), st.text(min_size=1, max_size=12)),
        value=values)
+# valid overlays among the generated ones are rare: these make the accepted branch run on every test run
+@example(node="/**", key="duration_s", value=5.0)
+@example(node="mpc_node", key="kalman_nis_solves", value=3)
 def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, key, value, tmp_path):
     """`quadpend run --config FILE` resolution (everything before a node starts) on random overlays."""
     import yaml

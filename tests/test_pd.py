@@ -11,7 +11,7 @@ from quadpend_control.controllers.pd_position import PositionPD, PositionPDSetti
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import PlantSettings, VehicleParams
+from quadpend_sim.settings.schema import PlantSettings
 from quadpend_sim.physics.plant import Plant
 
 TICK_S = 0.01
