@@ -55,8 +55,12 @@ sim_node:
     initial_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     lockstep_timeout_s: 1.0
     visualization_every_ticks: 10
-    # lockstep: tick 0 is published once these hold on the graph (the launcher adds the recorder's)
-    start_gate: ["control_inputs:publishers:1"]
+    # tick 0 is published once every publisher of each topic is matched (its own count) to this many readers:
+    # the graph of quadpend_control.runner.graph without recorder, so a graph started by hand, in any order,
+    # starts when all of it is ready ('quadpend run' and the launch file add the recorder's and listeners')
+    start_gate: ["state:subscribers:1", "measurement:subscribers:2", "reference:subscribers:1",
+                 "reference_horizon:subscribers:1", "attitude_setpoint:subscribers:1",
+                 "control_inputs:subscribers:1"]
     start_timeout_s: 30.0
     # fail-safe after this many ticks without a valid command: hover thrust, zero torques
     stale_command_ticks: 50

@@ -86,7 +86,7 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
 def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, key, value, tmp_path):
     """`quadpend run --config FILE` resolution (everything before a node starts) on random overlays."""
     import yaml
-    from quadpend_control.runner.launcher import resolve
+    from quadpend_control.runner.graph import resolve
 
     nested: dict = {}
     target = nested

@@ -15,6 +15,10 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>quadpend_msgs</exec_depend>
   <exec_depend>quadpend_sim</exec_depend>
+  <!-- launch/paper.launch.py (ros2 launch); not on PyPI: `quadpend run` starts the same processes without them -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- osqp and filterpy come from PyPI (ros2_ws/requirements.txt); rosdep has no keys for them -->

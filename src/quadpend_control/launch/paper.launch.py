@@ -1,51 +1,77 @@
-"""The paper experiment as a ROS 2 launch file (for full ROS 2 installs; `quadpend run` is the equivalent
-that works on the PyPI wheel underlay, where `launch` is not installable).
+"""The paper experiment as a ROS 2 launch file, for full ROS 2 installs (``launch``/``launch_ros`` are not on
+PyPI; ``quadpend run`` is the equivalent on the wheel underlay).
 
     ros2 launch quadpend_control paper.launch.py outer:=pd
-    ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime overlay:=/path/to/paper_literal.yaml
+    ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag overlay:=/path/to/paper_literal.yaml
+
+Both start the processes of one :class:`quadpend_control.runner.graph.RunPlan`: the same executables with the
+same resolved parameter file, start gate and recorder. The launch ends when sim_node ends the run; its exit
+status is 0 only when sim_node completed the run and no other node died first.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from quadpend_control.runner.graph import SIM, outer_loops, plan_run
+from quadpend_sim.settings import config
 
-OUTER_EXECUTABLES = {"mpc": "mpc_node", "pd": "pd_position_node"}
+
+class RunFailed(RuntimeError):
+    """Raised inside launch so that ``ros2 launch`` exits non-zero (launch reports it in one line)."""
+
+
+def _arguments(context) -> dict:
+    return {name: LaunchConfiguration(name).perform(context) for name in ("outer", "mode", "record", "overlay")}
+
+
+def plan_from_arguments(outer: str, mode: str, record: str, overlay: str):
+    """The run plan of the launch arguments ('' = not given), as ``quadpend run`` builds it."""
+    layers = config.load_config([overlay] if overlay else [])
+    return plan_run(outer, layers, mode or None, record or None)
+
+
+def exit_handler(name: str):
+    """What the launch does when process ``name`` exits: sim_node with 0 ends it (the run is complete);
+    sim_node with another status, or any other node first, ends it with a non-zero exit status."""
+
+    def on_exit(event, context):
+        if context.is_shutdown:  # stopping (after the run, or Ctrl-C): exits are expected
+            return None
+        code = event.returncode
+        if name == SIM.name and code == 0:
+            return [EmitEvent(event=Shutdown(reason="run complete"))]
+        what = f"sim_node ended with status {code}" if name == SIM.name else f"{name} died (exit status {code})"
+        raise RunFailed(f"{what}; run stopped")
+
+    return on_exit
 
 
 def _nodes(context):
-    outer = LaunchConfiguration("outer").perform(context)
-    mode = LaunchConfiguration("mode").perform(context)
-    params_file = LaunchConfiguration("params_file").perform(context)
-    overlay = LaunchConfiguration("overlay").perform(context)
-    files = [params_file] + ([overlay] if overlay else [])
-    lockstep = mode == "lockstep"
-    common = [*files, {"clock_mode": mode}]
-    downstream = [*common, {"use_sim_time": lockstep}]
-    return [
-        Node(package="quadpend_sim", executable="trajectory_node", name="trajectory_node",
-             parameters=downstream, output="screen"),
-        Node(package="quadpend_control", executable=OUTER_EXECUTABLES[outer], name=OUTER_EXECUTABLES[outer],
-             parameters=downstream, output="screen"),
-        Node(package="quadpend_control", executable="pd_attitude_node", name="pd_attitude_node",
-             parameters=downstream, output="screen"),
-        Node(package="quadpend_sim", executable="sim_node", name="sim_node", parameters=common, output="screen"),
-    ]
+    plan = plan_from_arguments(**_arguments(context))
+    actions = []
+    for process in plan.processes:
+        node = Node(package=process.node.package, executable=process.node.executable,
+                    ros_arguments=list(process.ros_arguments), output="screen")
+        actions += [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=exit_handler(process.name)))]
+    return actions
 
 
 def generate_launch_description():
-    default_params = os.path.join(get_package_share_directory("quadpend_sim"), "config", "paper.yaml")
+    loops = outer_loops()
     return LaunchDescription([
-        DeclareLaunchArgument("outer", default_value="mpc", choices=list(OUTER_EXECUTABLES),
-                              description="outer loop: mpc (MPC + Kalman, paper Sec. 3.1) or pd (PD-PD, Sec. 3.2)"),
-        DeclareLaunchArgument("mode", default_value="lockstep", choices=["lockstep", "realtime"],
-                              description="clock: lockstep (sim publishes /clock, repeatable) or realtime (100 Hz wall)"),
-        DeclareLaunchArgument("params_file", default_value=default_params,
-                              description="base parameter file (config/paper.yaml)"),
+        DeclareLaunchArgument("outer", default_value="mpc", choices=list(loops),
+                              description="outer loop: " + "; ".join(
+                                  f"{name} = {loop.node.executable} ({loop.node.description})"
+                                  for name, loop in loops.items())),
+        DeclareLaunchArgument("mode", default_value="",
+                              description="clock: lockstep (sim publishes /clock, repeatable) or realtime (100 Hz "
+                                          "wall clock); default: clock_mode of the configuration (lockstep)"),
+        DeclareLaunchArgument("record", default_value="",
+                              description="record every topic to this new rosbag2/MCAP bag directory"),
         DeclareLaunchArgument("overlay", default_value="",
-                              description="optional overlay parameter file, e.g. config/paper_literal.yaml"),
+                              description="overlay parameter file on config/paper.yaml, e.g. config/paper_literal.yaml"),
         OpaqueFunction(function=_nodes),
     ])

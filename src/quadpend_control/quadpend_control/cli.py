@@ -15,6 +15,7 @@ from quadpend_sim.settings import config
 from quadpend_sim.errors import QuadpendError
 
 from quadpend_control.runner import headless
+from quadpend_control.runner.graph import outer_loops
 
 
 def _config_args(parser: argparse.ArgumentParser) -> None:
@@ -35,7 +36,7 @@ def run_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc", help="outer loop node (default mpc)")
+    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc", help="outer loop node (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                         help="clock mode (default: clock_mode of the config, lockstep)")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -61,7 +62,7 @@ def headless_command(argv: list[str]) -> int:
     """quadpend headless: one run in-process, metrics to stdout."""
     parser = argparse.ArgumentParser(prog="quadpend headless", description=(
         "Fly one run with the graph's algorithms in this process (no ROS) and print its metrics."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc")
+    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _config_args(parser)
     args = parser.parse_args(argv)

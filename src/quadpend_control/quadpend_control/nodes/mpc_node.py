@@ -52,6 +52,10 @@ class MpcNode(OuterLoopNode):
                                  self.mode.tick_s, horizon.steps, horizon.dt_s)
         self.guard = EstimatorGuard(self.params.build(EstimatorGuardSettings))
 
+    def reset_loop(self) -> None:
+        self.build_loop()
+        self.failures = 0
+
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
         started = time.perf_counter()

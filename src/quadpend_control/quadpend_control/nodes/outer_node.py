@@ -7,8 +7,6 @@ and publish ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once per tick
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
@@ -16,57 +14,19 @@ from quadpend_msgs.msg import ReferenceHorizon, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.ros.tick_sync import TickSynchronizer
-from rclpy.clock import Clock, ClockType
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from rclpy.node import Node
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-
-
-class MatchGate:
-    """Holds a node's first outputs until each of its publishers is matched to every subscription the graph
-    lists on its topic.
-
-    sim_node's start gate sees the recorder (or a listener) on the graph, but DDS can match that subscription
-    to *this* node's publisher seconds later on a loaded machine; a volatile reader that matches late misses
-    the first ticks. Gives up after ``timeout_s`` with a warning (a run without recorder is not held up: the
-    counts agree at once).
-    """
-
-    def __init__(self, node: Node, timeout_s: float = 10.0) -> None:
-        self._node = node
-        self._timeout_s = timeout_s
-        self._started: float | None = None
-        self.open = False
-
-    def ready(self) -> bool:
-        if self.open:
-            return True
-        now = time.monotonic()
-        self._started = now if self._started is None else self._started
-        node = self._node
-        unmatched = [p.topic_name for p in node.publishers if not p.topic_name.startswith("/parameter_events")
-                     and p.get_subscription_count() < node.count_subscribers(p.topic_name)]
-        if not unmatched:
-            self.open = True
-        elif now - self._started > self._timeout_s:
-            self.open = True
-            node.get_logger().warning(f"publishers of {unmatched} not matched to every subscription within "
-                                      f"{self._timeout_s} s; publishing anyway")
-        return self.open
-
-
-def wall_timer(node: Node, period_s: float, callback):
-    """A steady-clock timer (the node's clock may be /clock, which stands still until the graph runs)."""
-    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 class OuterLoopNode(Node):
     """Base of the outer-loop nodes; a subclass sets ``self.loop`` (an OuterLoop) and ``self.tick_ns``."""
 
     def setup_io(self, clock_mode: str) -> None:
-        self.sync = TickSynchronizer(("measurement", "horizon"),
-                                     "lockstep" if clock_mode == "lockstep" else "latest", trigger="measurement")
+        self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"
+        self.sync = TickSynchronizer(("measurement", "horizon"), self.sync_mode, trigger="measurement")
+        self.runs = RunBoundary()
         self.rejected_inputs = 0
         self.measurement = np.empty(16)
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
@@ -75,25 +35,23 @@ class OuterLoopNode(Node):
                                  lambda m: self.on_input("measurement", m), STREAM_QOS)
         self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
                                  lambda m: self.on_input("horizon", m), STREAM_QOS)
-        self.match_gate = MatchGate(self)
-        self.deferred: list[tuple] = []  # inputs that arrived before the outputs were matched, in order
-        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
 
     def on_input(self, name: str, msg) -> None:
+        if self.runs.new_run(name, msg.tick):
+            self.start_new_run(msg.tick)
         ready = self.sync.add(name, msg.tick, msg)
-        if ready is None:
-            return
-        if self.deferred or not self.match_gate.ready():
-            self.deferred.append(ready)  # answered by retry_deferred once every output is matched
-            return
-        self.process(*ready)
+        if ready is not None:
+            self.process(*ready)
 
-    def retry_deferred(self) -> None:
-        if self.match_gate.ready():
-            self.match_timer.cancel()
-            deferred, self.deferred = self.deferred, []
-            for ready in deferred:
-                self.process(*ready)
+    def start_new_run(self, tick: int) -> None:
+        """A restarted simulator: answer its run as a freshly started node would."""
+        self.get_logger().info(f"new run from tick {tick}: controller restarted")
+        self.sync = TickSynchronizer(("measurement", "horizon"), self.sync_mode, trigger="measurement")
+        self.reset_loop()
+
+    def reset_loop(self) -> None:
+        """Rebuild ``self.loop`` (and whatever else a run accumulates) from the parameters; subclasses do."""
+        raise NotImplementedError(f"{type(self).__name__} must rebuild its outer loop for a new run")
 
     def process(self, tick: int, msgs: dict) -> None:
         try:

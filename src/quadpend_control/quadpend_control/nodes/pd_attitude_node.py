@@ -20,11 +20,11 @@ from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import VehicleParams
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.tick_sync import RunBoundary
 from quadpend_sim.physics.rotors import RotorAllocator
 from quadpend_sim.settings.sim_settings import RunModeSettings
 from rclpy.node import Node
 
-from quadpend_control.nodes.outer_node import MatchGate, wall_timer
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.watchdog import SetpointWatchdog, WatchdogSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
@@ -43,27 +43,27 @@ class PdAttitudeNode(Node):
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
         self.vehicle = self.params.build(VehicleParams, "vehicle.")
         self.allocator = RotorAllocator(self.vehicle)
-        self.build_controller(self.params.values)
         self.params.on_change(self.build_controller)
-        self.watchdog = SetpointWatchdog(self.params.build(WatchdogSettings))
-        self.setpoints: dict[int, AttitudeSetpoint] = {}
-        self.pending: dict[int, np.ndarray] = {}
-        self.latest_setpoint: AttitudeSetpoint | None = None
+        self.runs = RunBoundary()
+        self.start_new_run()
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
-        self.match_gate = MatchGate(self)  # the first control_inputs wait until every subscriber is matched
-        self.deferred: list[tuple] = []  # answers held until control_inputs is matched, in order
-        self.match_timer = wall_timer(self, 0.01, self.retry_deferred)
 
-    def retry_deferred(self) -> None:
-        if self.match_gate.ready():
-            self.match_timer.cancel()
-            deferred, self.deferred = self.deferred, []
-            for item in deferred:
-                self.respond(*item)
+    def start_new_run(self) -> None:
+        """The state one run accumulates, fresh (at start, and when a restarted simulator begins a new run)."""
+        self.watchdog = SetpointWatchdog(self.params.build(WatchdogSettings))
+        self.setpoints: dict[int, AttitudeSetpoint] = {}
+        self.pending: dict[int, np.ndarray] = {}
+        self.latest_setpoint: AttitudeSetpoint | None = None
+        self.build_controller(self.params.values)
+
+    def check_new_run(self, name: str, tick: int) -> None:
+        if self.runs.new_run(name, tick):
+            self.get_logger().info(f"new run from tick {tick}: controller restarted")
+            self.start_new_run()
 
     def build_controller(self, values: dict) -> None:
         self.controller = AttitudePD(self.params.build(AttitudePDSettings), self.vehicle, self.mode.tick_s)
@@ -79,6 +79,7 @@ class PdAttitudeNode(Node):
         except InputError as error:
             self.reject(error)
             return
+        self.check_new_run("attitude_setpoint", msg.tick)
         self.watchdog.setpoint_received(msg.tick)
         self.latest_setpoint = setpoint
         if self.lockstep:
@@ -88,6 +89,7 @@ class PdAttitudeNode(Node):
                 self.respond(msg.tick, measurement, setpoint)
 
     def on_measurement(self, msg: VehicleState) -> None:
+        self.check_new_run("measurement", msg.tick)
         measurement = ra.msg_to_state(msg)
         if not np.isfinite(measurement).all():
             self.reject(InputError(f"measurement of tick {msg.tick} has a non-finite value"))
@@ -108,9 +110,6 @@ class PdAttitudeNode(Node):
         self.respond(tick, measurement, setpoint)
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
-        if self.deferred or not self.match_gate.ready():
-            self.deferred.append((tick, measurement.copy(), setpoint))
-            return
         for old in [t for t in self.setpoints if t < tick]:
             del self.setpoints[old]
         inputs = self.controller.step(setpoint, measurement)

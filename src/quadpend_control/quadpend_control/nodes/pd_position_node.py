@@ -32,6 +32,9 @@ class PdPositionNode(OuterLoopNode):
         self.params.on_change(self.rebuild)
         self.setup_io(self.mode.clock_mode)
 
+    def reset_loop(self) -> None:
+        self.rebuild(self.params.values)
+
     def rebuild(self, values: dict) -> None:
         """Accepted runtime gain changes take effect from the next tick."""
         self.loop = PDOuterLoop(self.params.build(VehicleParams, "vehicle."),

@@ -27,8 +27,9 @@ from quadpend_control.controllers.mpc import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.pd_position import PositionPDSettings
+from quadpend_control.runner.graph import outer_loops
 
-OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
+OUTER_NODES = {name: loop.node.name for name, loop in outer_loops().items()}
 
 
 @dataclass

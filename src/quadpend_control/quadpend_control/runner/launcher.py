@@ -1,8 +1,9 @@
 """`quadpend run`: start the node graph as one process per node, supervise it, stop it cleanly.
 
 The ROS 2 ``launch`` tooling is not installable from PyPI, so this is the launcher that works on every
-install (``launch/paper.launch.py`` is the equivalent for full ROS 2 installs). The configuration is
-validated before any node starts; the resolved parameters go to every node through one params file.
+install. It and ``launch/paper.launch.py`` (for full ROS 2 installs) start the processes of the same
+:class:`~quadpend_control.runner.graph.RunPlan`: the configuration is validated before any node starts and the
+resolved parameters go to every node through one params file.
 """
 
 from __future__ import annotations
@@ -11,27 +12,17 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from quadpend_sim.errors import QuadpendError
 from quadpend_sim.settings import config
-from quadpend_sim.errors import ConfigError, QuadpendError
 
-from quadpend_control.runner.headless import OUTER_NODES
+from quadpend_control.runner.graph import RECORDER, SIM, ProcessSpec, plan_run
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
-
-# (package, executable, config section)
-SIM = ("quadpend_sim", "sim_node", "sim_node")
-TRAJECTORY = ("quadpend_sim", "trajectory_node", "trajectory_node")
-RECORDER = ("quadpend_sim", "recorder_node", "recorder_node")
-INNER = ("quadpend_control", "pd_attitude_node", "pd_attitude_node")
-OUTER = {"mpc": ("quadpend_control", "mpc_node", "mpc_node"),
-         "pd": ("quadpend_control", "pd_position_node", "pd_position_node")}
 
 
 def _die_with_parent() -> None:
@@ -63,76 +54,6 @@ def executable(package: str, name: str) -> str:
     return str(path)
 
 
-def start_gate(outer: str, recording: bool, extra_subscribers: tuple[str, ...] = ()) -> list[str]:
-    """Subscriptions/publishers sim_node waits for before tick 0, so no node misses the first tick.
-
-    ``extra_subscribers`` names topics that get one more expected subscriber each (a visualiser or a
-    test listener that must see the whole run).
-    """
-    extra = 1 if recording else 0
-    gate = [
-        "control_inputs:publishers:1",
-        f"state:subscribers:{1 + extra}",               # trajectory_node
-        f"measurement:subscribers:{2 + extra}",         # outer loop, pd_attitude_node
-        f"reference_horizon:subscribers:{1 + extra}",   # outer loop
-        f"attitude_setpoint:subscribers:{1 + extra}",   # pd_attitude_node
-        f"control_inputs:subscribers:{1 + extra}",      # sim_node
-    ]
-    if recording:
-        gate += ["reference:subscribers:1", "planned_path:subscribers:1", "diagnostics:subscribers:1"]
-        if outer == "mpc":
-            gate += ["mpc/diagnostics:subscribers:1", "mpc/predicted_path:subscribers:1"]
-    for topic in extra_subscribers:
-        for i, entry in enumerate(gate):
-            name, kind, count = entry.rsplit(":", 2)
-            if name == topic and kind == "subscribers":
-                gate[i] = f"{name}:{kind}:{int(count) + 1}"
-                break
-        else:
-            gate.append(f"{topic}:subscribers:1")
-    return gate
-
-
-def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool,
-            extra_subscribers: tuple[str, ...] = ()) -> dict:
-    """Per-node flat parameters of the run (what each node will see), validated by the headless builder."""
-    from quadpend_control.runner.headless import build_stack
-
-    layers = {name: dict(section) for name, section in layers.items()}
-    if mode is not None:
-        layers[config.SHARED]["clock_mode"] = mode
-    layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
-    build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
-    nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
-    if recording:
-        nodes.append(RECORDER[2])
-    resolved = {name: config.node_parameters(layers, name) for name in nodes}
-    # the graph-only guards the headless runner does not build
-    from quadpend_sim.physics.simulation import DivergenceLimits
-
-    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
-
-    config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
-    if outer == "mpc":
-        config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
-    return resolved
-
-
-def params_file_text(resolved: dict) -> str:
-    """A ROS 2 params YAML with every node's resolved parameters (dotted names nest back)."""
-    document = {}
-    for node, params in resolved.items():
-        nested: dict = {}
-        for key, value in params.items():
-            target = nested
-            parts = key.split(".")
-            for part in parts[:-1]:
-                target = target.setdefault(part, {})
-            target[parts[-1]] = list(value) if isinstance(value, tuple) else value
-        document[node] = {"ros__parameters": nested}
-    return yaml.safe_dump(document, sort_keys=True, default_flow_style=None)
-
-
 @dataclass
 class NodeProcess:
     name: str
@@ -162,30 +83,21 @@ class GraphRun:
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
                  echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
-        if outer not in OUTER:
-            raise ConfigError(f"--outer must be one of {', '.join(map(repr, OUTER))}, got {outer!r}")
-        if record_dir is not None and Path(record_dir).exists():
-            raise ConfigError(f"--record {record_dir}: already exists; choose a new directory")
+        self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers))
         self.outer = outer
-        self.record_dir = Path(record_dir) if record_dir is not None else None
-        self.resolved = resolve(layers, outer, mode, self.record_dir is not None, tuple(extra_subscribers))
-        self.run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.params_path = self.run_dir / "params.yaml"
-        self.params_path.write_text(params_file_text(self.resolved))
-        self.run_info = run_info or self.params_path.read_text()
+        self.record_dir = self.plan.record_dir
+        self.resolved = self.plan.resolved
+        self.run_dir = self.plan.run_dir
+        self.params_path = self.plan.params_path
         self.timeout_s = timeout_s
         self.echo = echo
         self.nodes: list[NodeProcess] = []
         self._interrupted = False
 
     # --- processes ---------------------------------------------------------------------------------
-    def _spawn(self, spec: tuple[str, str, str], extra_args: list[str]) -> NodeProcess:
-        package, name, _ = spec
-        args = [executable(package, name), "--ros-args", "--params-file", str(self.params_path), *extra_args]
-        lockstep = self.resolved[SIM[2]]["clock_mode"] == "lockstep"
-        if lockstep and name != SIM[1]:
-            args += ["-p", "use_sim_time:=true"]
+    def _spawn(self, process: ProcessSpec) -> NodeProcess:
+        name = process.name
+        args = [executable(process.node.package, name), "--ros-args", *process.ros_arguments]
         log_path = self.run_dir / f"{name}.log"
         log_file = open(log_path, "w")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ)
@@ -198,15 +110,11 @@ class GraphRun:
         return node
 
     def start(self) -> None:
-        if self.record_dir is not None:
-            info_path = self.run_dir / "run_info.yaml"
-            info_path.write_text(self.run_info)
-            self._spawn(RECORDER, ["-p", f"output_dir:={self.record_dir}", "-p", f"run_info_path:={info_path}",
-                                   "-p", f"ready_file:={self.run_dir / 'recorder.ready'}"])
-            self._wait_recorder_ready()
-        for spec in (TRAJECTORY, OUTER[self.outer], INNER, SIM):
-            self._spawn(spec, [])
-        self.echo(f"quadpend run: {self.outer} outer loop, {self.resolved[SIM[2]]['clock_mode']} clock, "
+        for process in self.plan.processes:
+            self._spawn(process)
+            if process.node is RECORDER:
+                self._wait_recorder_ready()  # an unwritable bag stops the run before any other node starts
+        self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
                   f"{len(self.nodes)} nodes (logs: {self.run_dir})")
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
@@ -225,7 +133,7 @@ class GraphRun:
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
-        sim = next(n for n in self.nodes if n.name == SIM[1])
+        sim = next(n for n in self.nodes if n.name == SIM.name)
         started = time.monotonic()
         previous = signal.signal(signal.SIGINT, self._on_signal)
         previous_term = signal.signal(signal.SIGTERM, self._on_signal)
@@ -266,9 +174,9 @@ class GraphRun:
         """SIGINT the nodes in three waves, each after the previous one has exited: sim_node (no new tick
         starts), then the controllers (whose answers to its last tick have long been delivered), then the
         recorder (so it records everything); SIGKILL stragglers."""
-        waves = [[n for n in self.nodes if n.name == SIM[1]],
-                 [n for n in self.nodes if n.name not in (SIM[1], RECORDER[1])],
-                 [n for n in self.nodes if n.name == RECORDER[1]]]
+        waves = [[n for n in self.nodes if n.name == SIM.name],
+                 [n for n in self.nodes if n.name not in (SIM.name, RECORDER.name)],
+                 [n for n in self.nodes if n.name == RECORDER.name]]
         for group in (wave for wave in waves if wave):
             for node in group:
                 if node.proc.poll() is None:
@@ -305,9 +213,6 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
         raise
     return graph.supervise()
 
-
-def outer_names() -> list[str]:
-    return sorted(OUTER_NODES)
 
 
 if __name__ == "__main__":  # pragma: no cover

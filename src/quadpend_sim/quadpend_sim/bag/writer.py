@@ -29,11 +29,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from quadpend_sim.errors import BagError, ConfigError
+from quadpend_sim.ros.qos import TABLE, QosSpec
 
 #: Topic of the run information (one std_msgs/String with :func:`run_info_document` text).
 RUN_INFO_TOPIC = "/quadpend/run_info"
@@ -44,40 +44,8 @@ CUSTOM_DATA_VERSION = "quadpend.software_version"
 #: Format version of the run-info document.
 RUN_INFO_FORMAT = 1
 
-_ZERO = QosTime(0, 0)
-
-
-@dataclass(frozen=True)
-class QosSpec:
-    """A QoS profile as rosbag2 metadata stores it (lower-case policy names of ``offered_qos_profiles``)."""
-
-    history: str
-    depth: int
-    reliability: str
-    durability: str
-
-    def to_rosbags(self) -> Qos:
-        """The rosbags :class:`~rosbags.interfaces.Qos` (deadline, lifespan, lease: 0 = default/infinite)."""
-        return Qos(
-            QosHistory[self.history.upper()],
-            self.depth,
-            QosReliability[self.reliability.upper()],
-            QosDurability[self.durability.upper()],
-            _ZERO,
-            _ZERO,
-            QosLiveliness.SYSTEM_DEFAULT,
-            _ZERO,
-            False,
-        )
-
-
-#: The profiles of quadpend_sim.ros.qos, written without rclpy (tests check the two agree).
-OFFERED_QOS: dict[str, QosSpec] = {
-    "stream": QosSpec("keep_last", 4000, "reliable", "transient_local"),
-    "latched": QosSpec("keep_last", 1, "reliable", "transient_local"),
-    "vis": QosSpec("keep_last", 10, "reliable", "volatile"),
-    "clock": QosSpec("keep_last", 4000, "reliable", "transient_local"),
-}
+#: The profiles of the graph (quadpend_sim.ros.qos.TABLE), by name; QosSpec is re-exported for the readers.
+OFFERED_QOS: dict[str, QosSpec] = TABLE
 
 
 @dataclass(frozen=True)

@@ -21,24 +21,20 @@ from __future__ import annotations
 import datetime as _dt
 import importlib
 import math
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
-from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from std_msgs.msg import Bool
 
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, select_topics
-from quadpend_sim.errors import ConfigError, QuadpendError
-from quadpend_sim.ros.node_support import ParameterBinding
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 
 #: bag_writer's profile names -> the profiles the publishers use.
@@ -48,6 +44,7 @@ TOPIC_STATUS = "recorder/status"
 # After a stop request: keep taking messages until none arrived for this long (or the cap passed).
 _DRAIN_QUIET_S = 0.05
 _DRAIN_MAX_S = 2.0
+EXIT_WRITE_ERROR = 2
 
 
 def _positive_number(name: str, value) -> None:
@@ -170,7 +167,8 @@ class RecorderNode(Node):
             start_time_ns=clock.now().nanoseconds,
         )
         self.finished = False
-        self.write_error: str | None = None  # set when the disk refuses a write; main() then stops
+        self.write_error: str | None = None  # set when the disk refuses a write; the node then stops
+        self.done_future = Future()  # completed by a write error (run_node then closes the node)
         self._recorded: dict[str, object] = {}
         try:
             for spec in specs:
@@ -236,6 +234,18 @@ class RecorderNode(Node):
         """A full disk or a file-size limit: stop recording; what was flushed before stays readable."""
         self.write_error = (f"cannot write {self.bag_path}: {error.strerror or error} "
                             f"({sum(self.counts.values())} messages recorded before)")
+        if not self.done_future.done():
+            self.done_future.set_result(EXIT_WRITE_ERROR)
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_WRITE_ERROR if self.write_error is not None else 0
+
+    def close(self, executor) -> None:
+        """run_node's last step (a stop request or a write error): drain what DDS delivered, close the bag."""
+        self.finish(executor if self.context.ok() and self.write_error is None else None)
+        if self.write_error is not None:
+            print(f"recorder_node: {self.write_error}", file=sys.stderr)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -291,47 +301,8 @@ class RecorderNode(Node):
         return counts
 
 
-def _executor():
-    """rclpy's C++ events executor where available: it takes a raw message in ~20 us against ~110 us for the
-    SingleThreadedExecutor (measured here), which decides whether the recorder keeps up with a lockstep
-    run."""
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return SingleThreadedExecutor()
-    return EventsExecutor()
-
-
 def main(args=None) -> int:
-    stop = threading.Event()
-
-    def request_stop(signum, frame) -> None:
-        stop.set()
-
-    # rclpy's own SIGINT handler would shut the context down (and raise in spin) before the bag is closed
-    with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
-        signal.signal(signal.SIGINT, request_stop)
-        signal.signal(signal.SIGTERM, request_stop)
-        try:
-            node = RecorderNode()
-        except QuadpendError as error:
-            print(f"recorder_node: {error}", file=sys.stderr)
-            return 1
-        executor = _executor()
-        executor.add_node(node)
-        try:
-            while not stop.is_set() and node.write_error is None:
-                executor.spin_once(timeout_sec=0.1)
-        except ExternalShutdownException:
-            pass
-        finally:
-            node.finish(executor if node.context.ok() and node.write_error is None else None)
-            executor.remove_node(node)
-            node.destroy_node()
-    if node.write_error is not None:
-        print(f"recorder_node: {node.write_error}", file=sys.stderr)
-        return 2
-    return 0
+    return run_node(RecorderNode, "recorder_node", args)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ for the position-error divergence limit). Publishes ``state`` and ``measurement`
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 
@@ -37,6 +36,7 @@ from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import StartGate
 from quadpend_sim.settings.sim_settings import SimNodeSettings
 from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
@@ -105,6 +105,7 @@ class SimNode(Node):
             self.create_timer(0.02, self.lockstep_watchdog)
         else:
             self.create_timer(self.settings.tick_s, self.realtime_tick)
+        self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
         self.get_logger().info(
@@ -113,28 +114,12 @@ class SimNode(Node):
 
     # --- start gate ----------------------------------------------------------------------------------
     def unmet_gate(self) -> list[str]:
-        """The ``start_gate`` entries that do not hold yet, as 'entry (have N)'."""
-        unmet = []
-        for entry in self.settings.start_gate:
-            topic, kind, count = entry.rsplit(":", 2)
-            if kind == "publishers":
-                have = self.count_publishers(topic)
-            else:
-                have = self.count_subscribers(topic)
-            if have < int(count):
-                unmet.append(f"{entry} (have {have})")
-        return unmet
+        """The ``start_gate`` entries that do not hold yet, as 'entry (have N)' (quadpend_sim.ros.readiness)."""
+        return self.gate.unmet()
 
     def gate_open(self) -> bool:
-        """All expected subscribers/publishers are on the graph (see ``start_gate``)."""
-        if self.unmet_gate():
-            return False
-        own = {ra.TOPIC_STATE: self.state_pub, ra.TOPIC_MEASUREMENT: self.measurement_pub}
-        for entry in self.settings.start_gate:
-            topic, kind, count = entry.rsplit(":", 2)
-            if kind == "subscribers" and topic in own and own[topic].get_subscription_count() < int(count):
-                return False
-        return True
+        """Every publisher of the graph is matched to the readers ``start_gate`` expects."""
+        return not self.unmet_gate()
 
     def try_start(self) -> None:
         if self.gate_open():
@@ -142,7 +127,7 @@ class SimNode(Node):
             self.publish_tick()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
-                           f"{', '.join(self.unmet_gate()) or 'subscriptions of state/measurement not matched'}")
+                           f"{', '.join(self.unmet_gate())}")
 
     # --- commands --------------------------------------------------------------------------------------
     def on_reference(self, msg: TrajectoryReference) -> None:
@@ -176,14 +161,8 @@ class SimNode(Node):
             self.command = command
             self.command_tick = msg.tick
 
-    def install_signal_handlers(self) -> None:
-        """SIGINT/SIGTERM end the run between ticks (see on_signal) instead of rclpy's KeyboardInterrupt, which
-        can land inside a message take (RuntimeError and a traceback) and skips the wait for the last acks."""
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, self.on_signal)
-
-    def on_signal(self, signum, frame) -> None:
-        """Only a flag: the signal may arrive in the middle of a tick; the timers end the run between ticks."""
+    def request_stop(self) -> None:
+        """SIGINT/SIGTERM (run_node): only a flag, the timers end the run between ticks, after the last acks."""
         self.stop_requested = True
 
     def stop_if_requested(self) -> bool:
@@ -345,7 +324,6 @@ def main(args=None) -> int:
 
     def factory() -> SimNode:
         built.append(SimNode())
-        built[-1].install_signal_handlers()  # the process' main thread (not for nodes built inside tests)
         return built[-1]
 
     code = run_node(factory, "sim_node", args)

@@ -117,12 +117,12 @@ class ParameterBinding:
 
 
 def make_executor():
-    """The executor every quadpend node spins in.
+    """The executor every quadpend node spins in (run_node, the recorder's drain, bench).
 
     rclpy's EventsExecutor (rclpy.experimental, the default) dispatches from native code and makes a
-    lockstep graph run 1.4x faster than the SingleThreadedExecutor (docs/performance.md);
-    ``QUADPEND_EXECUTOR=single`` selects the latter. (Its intermittent bag gaps after a SIGKILLed publisher
-    were late DDS matches, gone since the writers keep the run's history: qos.RUN_HISTORY_DEPTH.)
+    lockstep graph run 1.4x faster than the SingleThreadedExecutor (docs/performance.md), and takes a raw
+    message in ~20 us against ~110 us, which decides whether the recorder keeps up with a lockstep run;
+    ``QUADPEND_EXECUTOR=single`` selects the SingleThreadedExecutor.
     """
     import os
 
@@ -139,8 +139,11 @@ def make_executor():
 
 # EventsExecutor.spin() and spin_until_future_complete(future) WITHOUT a timeout busy-loop on clock_gettime
 # and never dispatch a timer or message (rclpy Kilted wheels, measured: 100 % CPU, sim_node never published
-# tick 0); with a finite timeout both executors work. So every node waits in bounded slices.
-_SPIN_SLICE_S = 1.0
+# tick 0); with a finite timeout both executors work. So every node waits in bounded slices, which also bounds
+# how long a stop request waits to be seen.
+_SPIN_SLICE_S = 0.2
+# After a stop request, a node with a done future (sim_node) gets this long to end its run between ticks.
+_STOP_GRACE_S = 5.0
 
 
 def spin_until_done(executor, future) -> None:
@@ -151,33 +154,79 @@ def spin_until_done(executor, future) -> None:
         executor.spin_until_future_complete(future, timeout_sec=_SPIN_SLICE_S)
 
 
-def run_node(factory, name: str, args=None) -> int:
-    """``main()`` of a node: init, build (a QuadpendError prints one line, exit 1), spin, shut down.
+class StopRequest:
+    """SIGINT/SIGTERM handler that only records the request.
 
-    A node with a ``done`` future (sim_node) returns its ``exit_code`` once the future completes.
+    rclpy's own handler raises KeyboardInterrupt wherever the main thread happens to be, which may be inside
+    a callback that native code (pybind11) called: "Unable to convert call argument", or an abort in
+    ``error_already_set``. Recording a flag and letting the spin loop act on it between slices keeps any
+    number of signals (a terminal's Ctrl-C to the process group plus the one ros2 launch forwards) quiet.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signals = 0
+
+    def __call__(self, signum, frame) -> None:
+        self.requested = True
+        self.signals += 1
+
+    def install(self) -> None:
+        import signal
+
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self)
+
+
+def run_node(factory, name: str, args=None) -> int:
+    """``main()`` of every quadpend node: init, build, spin, stop on SIGINT/SIGTERM, shut down.
+
+    - A QuadpendError while building prints one line ``<name>: <reason>`` and returns 1.
+    - Every node reports its matched endpoints (quadpend_sim.ros.readiness.MatchReporter) for the start gate.
+    - A node with a ``done_future`` (sim_node, the recorder) returns its ``exit_code`` once the future
+      completes; on a stop request its ``request_stop()`` is called (if it has one) and it gets
+      ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
+    - A node's ``close(executor)`` (the recorder: drain and close the bag) runs before it is destroyed.
     """
     import sys
+    import time
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
     from quadpend_sim.errors import QuadpendError
+    from quadpend_sim.ros.readiness import MatchReporter
 
-    try:
-        with rclpy.init(args=args):
-            try:
-                node = factory()
-            except QuadpendError as error:
-                print(f"{name}: {error}", file=sys.stderr)
-                return 1
-            executor = make_executor()
-            executor.add_node(node)
-            done = getattr(node, "done_future", None)
-            # a node without a done future spins until shutdown (SIGINT)
-            spin_until_done(executor, done if done is not None else Future())
-            if done is not None:
-                return int(getattr(node, "exit_code", 0))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    return 0
+    stop = StopRequest()
+    stop.install()
+    with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
+        try:
+            node = factory()
+        except QuadpendError as error:
+            print(f"{name}: {error}", file=sys.stderr)
+            return 1
+        MatchReporter(node)
+        executor = make_executor()
+        executor.add_node(node)
+        done = getattr(node, "done_future", None) or Future()
+        stop_seen_at = None
+        try:
+            while not done.done() and node.context.ok():
+                if stop.requested and stop_seen_at is None:
+                    stop_seen_at = time.monotonic()
+                    if not hasattr(node, "request_stop"):
+                        break
+                    node.request_stop()
+                if stop_seen_at is not None and time.monotonic() - stop_seen_at > _STOP_GRACE_S:
+                    break
+                executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
+        except ExternalShutdownException:
+            pass
+        finally:
+            if hasattr(node, "close"):
+                node.close(executor)
+            executor.remove_node(node)
+            node.destroy_node()
+        return int(getattr(node, "exit_code", 0))

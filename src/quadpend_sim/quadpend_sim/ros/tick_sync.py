@@ -43,3 +43,23 @@ class TickSynchronizer:
         del self._pending[tick]
         self.last_tick = tick
         return tick, slot
+
+
+class RunBoundary:
+    """Notices that a new run began: an input's tick not above the newest tick seen on that input.
+
+    A simulator restarted while its companions keep running starts again at tick 0; a companion that kept the
+    old run's state would answer it from there (old pending ticks, a warm MPC, a primed filter). Each input of
+    one run is a strictly increasing sequence (one reliable publisher, one message per tick).
+    """
+
+    def __init__(self) -> None:
+        self._newest: dict[str, int] = {}
+
+    def new_run(self, name: str, tick: int) -> bool:
+        """Record ``tick`` on input ``name``; True when it starts a new run (the other inputs start over too)."""
+        if name in self._newest and tick <= self._newest[name]:
+            self._newest = {name: tick}
+            return True
+        self._newest[name] = tick
+        return False

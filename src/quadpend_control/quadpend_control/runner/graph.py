@@ -1,0 +1,213 @@
+"""The node graph of a run, described once: nodes, executables, topics, parameters, start gate, outer loop,
+optional recorder. No rclpy, no launch.
+
+``quadpend run`` (:mod:`quadpend_control.runner.launcher`) and ``launch/paper.launch.py`` both turn a
+:class:`RunPlan` into processes, so the two start the same executables with the same arguments and the same
+resolved parameter file. sim_node's start gate is derived from the topics the nodes of the plan subscribe to
+(``config/paper.yaml``'s default is the gate of a graph without recorder, which a test checks).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+
+# The per-tick topics: each node of the chain must be matched to its readers before tick 0.
+STREAM_TOPICS = ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs")
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: where its executable is and which topics (relative names) it uses."""
+
+    package: str
+    executable: str            # also the node name and its section of config/paper.yaml
+    publishes: tuple[str, ...]
+    subscribes: tuple[str, ...]
+    description: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.executable
+
+
+@dataclass(frozen=True)
+class OuterLoop:
+    """An outer loop that can be swapped in (``--outer NAME``, ``outer:=NAME``)."""
+
+    name: str
+    node: NodeSpec
+
+
+_OUTER_INPUTS = ("measurement", "reference_horizon")
+
+
+def outer_loops() -> dict[str, OuterLoop]:
+    """The available outer loops, by the name ``quadpend run --outer`` and ``outer:=`` take."""
+    return {
+        "mpc": OuterLoop("mpc", NodeSpec(
+            "quadpend_control", "mpc_node",
+            ("attitude_setpoint", "diagnostics", "mpc/diagnostics", "mpc/predicted_path"), _OUTER_INPUTS,
+            "MPC + Kalman estimate (paper Sec. 3.1)")),
+        "pd": OuterLoop("pd", NodeSpec(
+            "quadpend_control", "pd_position_node", ("attitude_setpoint", "diagnostics"), _OUTER_INPUTS,
+            "PD-PD baseline (paper Sec. 3.2)")),
+    }
+
+
+SIM = NodeSpec("quadpend_sim", "sim_node", ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
+               ("control_inputs", "reference"))
+TRAJECTORY = NodeSpec("quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"),
+                      ("state",))
+INNER = NodeSpec("quadpend_control", "pd_attitude_node", ("control_inputs", "diagnostics"),
+                 ("measurement", "attitude_setpoint"))
+RECORDER = NodeSpec("quadpend_sim", "recorder_node", (), ())  # subscribes what it records (recorder_node.topics)
+
+
+def outer_loop(name: str) -> OuterLoop:
+    loops = outer_loops()
+    if name not in loops:
+        raise ConfigError(f"outer must be one of {', '.join(map(repr, loops))}, got {name!r}")
+    return loops[name]
+
+
+def graph_nodes(outer: str) -> list[NodeSpec]:
+    """The flying nodes of a run, in start order (sim_node last: it waits for the others)."""
+    return [TRAJECTORY, outer_loop(outer).node, INNER, SIM]
+
+
+def start_gate(outer: str, recorded: tuple[str, ...] = (), lockstep: bool = True,
+               extra_subscribers: tuple[str, ...] = ()) -> list[str]:
+    """sim_node's ``start_gate``: for every topic some node of the graph reads, the number of readers each of
+    its publishers must be matched to before tick 0.
+
+    ``recorded`` names the topics a recorder reads (recorder_node.topics, ``/clock`` absolute);
+    ``extra_subscribers`` adds one reader to each topic it names (a visualiser or a test listener that must see
+    the whole run).
+    """
+    nodes = graph_nodes(outer)
+    published = {topic for node in nodes for topic in node.publishes}
+    readers: dict[str, int] = {}
+    for topic in STREAM_TOPICS:  # the chain first, in the order of one tick
+        readers[topic] = sum(topic in node.subscribes for node in nodes)
+    for topic in recorded:
+        if topic in published:
+            readers[topic] = readers.get(topic, 0) + 1
+        elif topic == "/clock" and lockstep:
+            # sim_node publishes /clock; the recording and every other node's time source (use_sim_time,
+            # the recorder's too) read it
+            readers[topic] = len(nodes) - 1 + 2
+    for topic in extra_subscribers:
+        readers[topic] = readers.get(topic, 0) + 1
+    return [f"{topic}:subscribers:{count}" for topic, count in readers.items() if count > 0]
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of a run: ``<executable> --ros-args <ros_arguments>``."""
+
+    node: NodeSpec
+    ros_arguments: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return self.node.name
+
+
+@dataclass
+class RunPlan:
+    """Everything needed to start one run; the parameter files are written into ``run_dir``."""
+
+    outer: str
+    clock_mode: str
+    resolved: dict                 # node -> flat parameters it will see
+    run_dir: Path
+    params_path: Path
+    record_dir: Path | None
+    processes: list[ProcessSpec] = field(default_factory=list)
+
+    @property
+    def lockstep(self) -> bool:
+        return self.clock_mode == "lockstep"
+
+    def process(self, name: str) -> ProcessSpec:
+        return next(p for p in self.processes if p.name == name)
+
+
+def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool,
+            extra_subscribers: tuple[str, ...] = ()) -> dict:
+    """Per-node flat parameters of the run (what each node will see), validated before any node starts."""
+    from quadpend_control.runner.headless import build_stack
+
+    outer_node = outer_loop(outer).node.name
+    layers = {name: dict(section) for name, section in layers.items()}
+    if mode is not None:
+        layers[config.SHARED]["clock_mode"] = mode
+    build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
+    lockstep = config.node_parameters(layers, SIM.name)["clock_mode"] == "lockstep"
+    recorded: tuple[str, ...] = ()
+    if recording:
+        from quadpend_sim.bag.writer import select_topics
+
+        recorded = tuple(spec.name for spec in select_topics(config.node_parameters(layers, RECORDER.name)["topics"]))
+    layers[SIM.name]["start_gate"] = start_gate(outer, recorded, lockstep, extra_subscribers)
+    names = [node.name for node in graph_nodes(outer)] + ([RECORDER.name] if recording else [])
+    resolved = {name: config.node_parameters(layers, name) for name in names}
+    # the graph-only guards the headless runner does not build
+    from quadpend_sim.physics.simulation import DivergenceLimits
+
+    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
+
+    config.build(DivergenceLimits, resolved[SIM.name], "divergence.")
+    if outer_node == "mpc_node":
+        config.build(EstimatorGuardSettings, resolved[outer_node])
+    return resolved
+
+
+def params_file_text(resolved: dict) -> str:
+    """A ROS 2 params YAML with every node's resolved parameters (dotted names nest back; ``/**/node`` keys
+    so the file applies in any namespace)."""
+    document = {}
+    for node, params in resolved.items():
+        nested: dict = {}
+        for key, value in params.items():
+            target = nested
+            parts = key.split(".")
+            for part in parts[:-1]:
+                target = target.setdefault(part, {})
+            target[parts[-1]] = list(value) if isinstance(value, tuple) else value
+        document[f"/**/{node}"] = {"ros__parameters": nested}
+    return yaml.safe_dump(document, sort_keys=True, default_flow_style=None)
+
+
+def plan_run(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | str | None = None,
+             run_dir: Path | str | None = None, run_info: str = "",
+             extra_subscribers: tuple[str, ...] = ()) -> RunPlan:
+    """Resolve and validate the run's parameters, write them to ``run_dir`` and list its processes in start
+    order: the recorder first (when recording), then the graph nodes with sim_node last."""
+    if record_dir is not None and Path(record_dir).exists():
+        raise ConfigError(f"record directory {record_dir}: already exists; choose a new directory")
+    record = Path(record_dir) if record_dir is not None else None
+    resolved = resolve(layers, outer, mode, record is not None, tuple(extra_subscribers))
+    run_path = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
+    run_path.mkdir(parents=True, exist_ok=True)
+    params_path = run_path / "params.yaml"
+    params_path.write_text(params_file_text(resolved))
+    clock_mode = resolved[SIM.name]["clock_mode"]
+    plan = RunPlan(outer, clock_mode, resolved, run_path, params_path, record)
+    common = ("--params-file", str(params_path))
+    sim_time = ("-p", "use_sim_time:=true") if plan.lockstep else ()
+    if record is not None:
+        info_path = run_path / "run_info.yaml"
+        info_path.write_text(run_info or params_path.read_text())
+        plan.processes.append(ProcessSpec(RECORDER, common + (
+            "-p", f"output_dir:={record}", "-p", f"run_info_path:={info_path}",
+            "-p", f"ready_file:={run_path / 'recorder.ready'}") + sim_time))
+    for node in graph_nodes(outer):
+        plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ())))
+    return plan
