@@ -52,14 +52,18 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 class BackgroundNode:
     """An rclpy node in its own context, spun by a daemon thread until :meth:`close` (for test listeners)."""
 
-    def __init__(self, name: str, domain: int | None = None) -> None:
+    def __init__(self, name: str, domain: int | None = None, namespace: str | None = None) -> None:
         import threading
 
         import rclpy
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, **({} if domain is None else {"domain_id": domain}))
-        self.node = rclpy.create_node(name, context=self.context)
+        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
+        from quadpend_sim.ros.readiness import MatchReporter
+
+        # a reporting listener is waited for by sim_node's start gate (its readers too), so it hears tick 0
+        self.match_reporter = MatchReporter(self.node)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)

@@ -205,7 +205,7 @@ def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env
         node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
         publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
         cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=1.5",
-               "-p", "stale_command_ticks:=10"]
+               "-p", "stale_command_ticks:=10", "-p", "start_gate:=['control_inputs:publishers:1']"]
         with running(cmd, ros_env) as proc:
             wait_for(lambda: publisher.get_subscription_count() > 0, 30.0,
                      lambda: executor.spin_once(timeout_sec=0.05), "sim_node to subscribe")

@@ -62,7 +62,8 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     states: list[VehicleState] = []
     node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
     publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
-    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=3.0"]
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=3.0",
+           "-p", "start_gate:=['control_inputs:publishers:1']"]  # this test is the only other node
     with running(cmd, ros_env) as proc:
         wait_for(lambda: publisher.get_subscription_count() > 0, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                  "sim_node to subscribe")

@@ -14,6 +14,7 @@ from quadpend_msgs.msg import ReferenceHorizon, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from rclpy.node import Node
 
@@ -22,6 +23,10 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 
 class OuterLoopNode(Node):
     """Base of the outer-loop nodes; a subclass sets ``self.loop`` (an OuterLoop) and ``self.tick_ns``."""
+
+    def __init__(self, node_name: str) -> None:
+        super().__init__(node_name)
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
 
     def setup_io(self, clock_mode: str) -> None:
         self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"

@@ -20,6 +20,7 @@ from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import VehicleParams
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary
 from quadpend_sim.physics.rotors import RotorAllocator
 from quadpend_sim.settings.sim_settings import RunModeSettings
@@ -37,6 +38,7 @@ class PdAttitudeNode(Node):
 
     def __init__(self) -> None:
         super().__init__("pd_attitude_node")
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "pd_attitude_node", SCHEMA)
         self.mode: RunModeSettings = self.params.build(RunModeSettings)
         self.lockstep = self.mode.clock_mode == "lockstep"
@@ -84,9 +86,10 @@ class PdAttitudeNode(Node):
         self.latest_setpoint = setpoint
         if self.lockstep:
             self.setpoints[msg.tick] = setpoint
-            measurement = self.pending.pop(msg.tick, None)
-            if measurement is not None:
-                self.respond(msg.tick, measurement, setpoint)
+        # the measurement of this tick waited for a setpoint (lockstep: this one; realtime: the first one)
+        measurement = self.pending.pop(msg.tick, None)
+        if measurement is not None:
+            self.respond(msg.tick, measurement, setpoint)
 
     def on_measurement(self, msg: VehicleState) -> None:
         self.check_new_run("measurement", msg.tick)
@@ -104,8 +107,7 @@ class PdAttitudeNode(Node):
                     f"holding level attitude at z = {setpoint.z_ref_m:.2f} m")
                 self.publish_status(DiagnosticStatus.ERROR, "outer loop silent: safe setpoint")
         if setpoint is None:
-            if self.lockstep:
-                self.pending = {tick: measurement}  # wait for this tick's setpoint
+            self.pending = {tick: measurement}  # wait for this tick's setpoint
             return
         self.respond(tick, measurement, setpoint)
 

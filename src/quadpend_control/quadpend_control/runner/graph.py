@@ -170,8 +170,7 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
 
 
 def params_file_text(resolved: dict) -> str:
-    """A ROS 2 params YAML with every node's resolved parameters (dotted names nest back; ``/**/node`` keys
-    so the file applies in any namespace)."""
+    """A ROS 2 params YAML with every node's resolved parameters (dotted names nest back)."""
     document = {}
     for node, params in resolved.items():
         nested: dict = {}
@@ -181,7 +180,7 @@ def params_file_text(resolved: dict) -> str:
             for part in parts[:-1]:
                 target = target.setdefault(part, {})
             target[parts[-1]] = list(value) if isinstance(value, tuple) else value
-        document[f"/**/{node}"] = {"ros__parameters": nested}
+        document[node] = {"ros__parameters": nested}
     return yaml.safe_dump(document, sort_keys=True, default_flow_style=None)
 
 

@@ -36,6 +36,7 @@ from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, select_topics
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 
 #: bag_writer's profile names -> the profiles the publishers use.
 PROFILES = {"stream": STREAM_QOS, "latched": LATCHED_QOS, "vis": VIS_QOS, "clock": CLOCK_QOS}
@@ -150,6 +151,7 @@ class RecorderNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__("recorder_node", **node_kwargs)
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "recorder_node", SCHEMA)
         self.settings: RecorderSettings = self.params.build(RecorderSettings)
         specs = select_topics(self.settings.topics)

@@ -36,7 +36,7 @@ from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
-from quadpend_sim.ros.readiness import StartGate
+from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.sim_settings import SimNodeSettings
 from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
@@ -58,6 +58,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("sim_node")
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "sim_node", SCHEMA)
         self.settings: SimNodeSettings = self.params.build(SimNodeSettings)
         vehicle = self.params.build(VehicleParams, "vehicle.")

@@ -21,6 +21,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 from quadpend_sim.settings.sim_settings import HorizonSettings, TrajectoryNodeSettings
 
@@ -32,6 +33,7 @@ class TrajectoryNode(Node):
 
     def __init__(self) -> None:
         super().__init__("trajectory_node")
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "trajectory_node", SCHEMA)
         self.params.on_change(self.rebuild)
         self.rebuild(self.params.values)

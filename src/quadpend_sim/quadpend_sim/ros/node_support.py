@@ -182,7 +182,6 @@ def run_node(factory, name: str, args=None) -> int:
     """``main()`` of every quadpend node: init, build, spin, stop on SIGINT/SIGTERM, shut down.
 
     - A QuadpendError while building prints one line ``<name>: <reason>`` and returns 1.
-    - Every node reports its matched endpoints (quadpend_sim.ros.readiness.MatchReporter) for the start gate.
     - A node with a ``done_future`` (sim_node, the recorder) returns its ``exit_code`` once the future
       completes; on a stop request its ``request_stop()`` is called (if it has one) and it gets
       ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
@@ -197,7 +196,6 @@ def run_node(factory, name: str, args=None) -> int:
     from rclpy.task import Future
 
     from quadpend_sim.errors import QuadpendError
-    from quadpend_sim.ros.readiness import MatchReporter
 
     stop = StopRequest()
     stop.install()
@@ -207,7 +205,6 @@ def run_node(factory, name: str, args=None) -> int:
         except QuadpendError as error:
             print(f"{name}: {error}", file=sys.stderr)
             return 1
-        MatchReporter(node)
         executor = make_executor()
         executor.add_node(node)
         done = getattr(node, "done_future", None) or Future()

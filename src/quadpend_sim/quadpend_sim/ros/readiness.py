@@ -6,8 +6,12 @@ before that match. So every node runs a :class:`MatchReporter`: it publishes, la
 (relative: one report topic per namespace), each of its publishers' own matched-subscription count
 (``Publisher.get_subscription_count()``) and each subscription's matched-publisher count, whenever they change.
 sim_node's start gate (:class:`StartGate`) reads these reports: an entry ``T:subscribers:N`` holds once every
-publisher of ``T`` on the graph is matched to at least ``N`` readers by its own count (sim_node's own
-publishers directly; a publisher whose node does not report, such as a ROS tool, by graph discovery).
+publisher of ``T`` on the graph is matched to at least ``N`` readers by its own count, and every reporting reader
+of ``T`` is matched to every publisher of ``T`` by its own count. Both sides matter: a volatile reader that
+matches a writer late does not receive what the writer sent before, even if the writer had matched it already.
+sim_node's own endpoints count directly; those of a node that does not report (a ROS tool, ``ros2 topic pub``)
+by graph discovery. Every node creates its reporter first, so a graph view that shows a node's endpoints shows
+its reporter too (one node-entities update), and its endpoints are never mistaken for a tool's.
 """
 
 from __future__ import annotations
@@ -98,28 +102,59 @@ class StartGate:
                     continue
             self._reports[status.name] = counts
 
-    def _own_publishers(self, topic: str) -> list:
-        return [p for p in self._node.publishers if p.topic_name == topic]
+    def _reporting(self) -> set[str]:
+        """Nodes that report (a publisher on the report topic): their endpoints count by their reports only."""
+        topic = self._node.resolve_topic_name(TOPIC_MATCHES)
+        nodes = {_owner(info) for info in self._node.get_publishers_info_by_topic(topic)}
+        return nodes | set(self._reports)
 
-    def matched_readers(self, topic: str) -> int:
-        """The fewest readers any publisher of ``topic`` is matched to (0 without a publisher)."""
-        me = _fully_qualified(self._node)
+    def matched(self, topic: str) -> tuple[int, list[str]]:
+        """(the fewest readers any publisher of ``topic`` is matched to, 0 without a publisher; the reporting
+        readers of ``topic`` not yet matched to every publisher)."""
+        node = self._node
+        me = _fully_qualified(node)
+        reporting = self._reporting()
+        writers = node.get_publishers_info_by_topic(topic)
         counts = []
-        for info in self._node.get_publishers_info_by_topic(topic):
-            owner = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+        for info in writers:
+            owner = _owner(info)
             if owner == me:
-                counts += [p.get_subscription_count() for p in self._own_publishers(topic)]
-                continue
-            report = self._reports.get(owner, {})
-            key = f"publisher:{topic}"
-            counts.append(report[key] if key in report else self._node.count_subscribers(topic))
-        return min(counts) if counts else 0
+                counts += [p.get_subscription_count() for p in node.publishers if p.topic_name == topic]
+            elif owner in reporting:
+                counts.append(self._reports.get(owner, {}).get(f"publisher:{topic}", 0))
+            else:  # a node that does not report (a ROS tool): graph discovery is all there is
+                counts.append(node.count_subscribers(topic))
+        unmatched = []
+        for info in node.get_subscriptions_info_by_topic(topic):
+            owner = _owner(info)
+            if owner == me:
+                have = min((s.get_publisher_count() for s in node.subscriptions if s.topic_name == topic),
+                           default=0)
+            elif owner in reporting:
+                have = self._reports.get(owner, {}).get(f"subscription:{topic}", 0)
+            else:
+                continue  # a reader that does not report: only its writers' counts say anything
+            if have < len(writers):
+                unmatched.append(owner)
+        return (min(counts) if counts else 0), unmatched
 
     def unmet(self) -> list[str]:
         """The entries that do not hold yet, as 'entry (have N)'."""
         unmet = []
         for entry, topic, kind, count in self._entries:
-            have = self.matched_readers(topic) if kind == "subscribers" else self._node.count_publishers(topic)
+            if kind == "publishers":
+                have = self._node.count_publishers(topic)
+                if have < count:
+                    unmet.append(f"{entry} (have {have})")
+                continue
+            have, unmatched = self.matched(topic)
             if have < count:
                 unmet.append(f"{entry} (have {have})")
+            elif unmatched:
+                unmet.append(f"{entry} (readers not matched yet: {', '.join(sorted(unmatched))})")
         return unmet
+
+
+def _owner(info) -> str:
+    """Fully qualified node name of a graph endpoint (TopicEndpointInfo)."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"

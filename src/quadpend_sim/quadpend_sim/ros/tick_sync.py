@@ -21,15 +21,22 @@ class TickSynchronizer:
         self._trigger = trigger or self._inputs[0]
         self._pending: dict[int, dict[str, object]] = {}
         self._latest: dict[str, object] = {}
+        self._latest_tick: dict[str, int] = {}
         self.dropped_ticks = 0
         self.last_tick = -1
 
     def add(self, name: str, tick: int, message) -> tuple[int, dict[str, object]] | None:
         if self._mode == "latest":
             self._latest[name] = message
-            if name == self._trigger and len(self._latest) == len(self._inputs):
-                self.last_tick = tick
-                return tick, dict(self._latest)
+            self._latest_tick[name] = tick
+            if len(self._latest) < len(self._inputs):
+                return None
+            trigger_tick = self._latest_tick[self._trigger]
+            # the trigger serves its tick; another input serves the trigger's tick if that went unserved for
+            # want of this input (the first tick of a run: the reference follows the measurement it answers)
+            if name == self._trigger or (tick == trigger_tick and trigger_tick > self.last_tick):
+                self.last_tick = trigger_tick
+                return trigger_tick, dict(self._latest)
             return None
         if tick <= self.last_tick:
             return None  # a duplicate or a message of a tick already served

@@ -1,0 +1,414 @@
+"""The graph driven the way the ROS 2 tools drive it (issue 10), with only what is on PyPI: nodes started by
+hand in any order, default-QoS endpoints (what ``ros2 topic echo/pub`` use), Ctrl-C delivered to process
+groups, remapped and namespaced graphs, a restarted simulator, and the launch file built from the graph
+description."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import PAPER_CONFIG, REPO_ROOT
+from rosutil import BackgroundNode, wait_for
+
+rclpy = pytest.importorskip("rclpy")
+
+from quadpend_control.runner import graph, headless  # noqa: E402
+from quadpend_sim.settings import config  # noqa: E402
+
+INSTALL = REPO_ROOT / "ros2_ws" / "install"
+LAUNCH_FILE = REPO_ROOT / "src" / "quadpend_control" / "launch" / "paper.launch.py"
+DEFAULT_QOS_DEPTH = 10  # rclpy's default profile: reliable, volatile, keep last 10 (ros2 topic echo/pub)
+
+
+def _exe(node: graph.NodeSpec) -> str:
+    return str(INSTALL / node.package / "lib" / node.package / node.executable)
+
+
+class Processes:
+    """Node processes started by hand, each in its own process group with its output in a file."""
+
+    def __init__(self, env: dict, log_dir: Path) -> None:
+        self.env = env
+        self.log_dir = log_dir
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, node: graph.NodeSpec, *ros_args: str, label: str | None = None) -> subprocess.Popen:
+        label = label or node.name
+        log = open(self.log_dir / f"{label}.log", "w")  # noqa: SIM115 (closed with the process below)
+        proc = subprocess.Popen([_exe(node), "--ros-args", *ros_args], env=self.env, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+        log.close()
+        self.procs[label] = proc
+        return proc
+
+    def log(self, label: str) -> str:
+        return (self.log_dir / f"{label}.log").read_text(errors="replace")
+
+    def stop_all(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5)
+
+
+@pytest.fixture
+def processes(ros_env, tmp_path):
+    started = Processes(ros_env, tmp_path / "logs")
+    yield started
+    started.stop_all()
+
+
+class Listener(BackgroundNode):
+    """Collects messages of a few topics by tick (the graph's stream QoS: a busy test process loses nothing)."""
+
+    def __init__(self, topics: dict[str, str]) -> None:
+        import quadpend_msgs.msg as msgs
+        from quadpend_sim.ros.qos import STREAM_QOS
+
+        super().__init__("ros_tools_listener")
+        self.messages: dict[str, dict[int, object]] = {topic: {} for topic in topics}
+        for topic, type_name in topics.items():
+            self.node.create_subscription(getattr(msgs, type_name), topic,
+                                          lambda m, t=topic: self.messages[t].setdefault(int(m.tick), m),
+                                          STREAM_QOS)
+
+
+def _short_run(duration_s: float, mode: str = "lockstep") -> list[str]:
+    """-p arguments for every node of a short run."""
+    return ["-p", f"duration_s:={duration_s}", "-p", f"clock_mode:={mode}"]
+
+
+def _gate(outer: str, *listened: str) -> list[str]:
+    """sim_node's -p for the graph's start gate plus this test's listener (it must hear tick 0 too)."""
+    entries = ", ".join(f"'{entry}'" for entry in graph.start_gate(outer, extra_subscribers=listened))
+    return ["-p", f"start_gate:=[{entries}]"]
+
+
+def _companion_args(mode: str) -> list[str]:
+    return ["-p", "use_sim_time:=true"] if mode == "lockstep" else []
+
+
+def _headless(duration_s: float, outer: str):
+    return headless.run(headless.build_stack(config.load_config(overrides=[f"duration_s={duration_s}"]), outer))
+
+
+# --- one description of the graph ------------------------------------------------------------------------
+
+def test_the_default_start_gate_is_the_graph_without_recorder():
+    """config/paper.yaml's start_gate (what a hand-started sim_node waits for) is derived from the graph."""
+    layers = config.load_layers([PAPER_CONFIG])
+    for outer in graph.outer_loops():
+        assert list(config.node_parameters(layers, "sim_node")["start_gate"]) == graph.start_gate(outer), outer
+
+
+def test_the_start_gate_counts_every_reader_of_the_graph_and_the_recorder():
+    gate = dict(entry.rsplit(":", 1) for entry in graph.start_gate("mpc", recorded=("state", "mpc/diagnostics",
+                                                                                   "/clock")))
+    # state: trajectory_node + recorder; measurement: outer + inner; /clock: three time sources, recorder twice
+    assert gate == {"state:subscribers": "2", "measurement:subscribers": "2", "reference:subscribers": "1",
+                    "reference_horizon:subscribers": "1", "attitude_setpoint:subscribers": "1",
+                    "control_inputs:subscribers": "1", "mpc/diagnostics:subscribers": "1", "/clock:subscribers": "5"}
+    realtime = graph.start_gate("pd", recorded=("mpc/diagnostics", "/clock"), lockstep=False)
+    assert not any(entry.startswith(("mpc/", "/clock")) for entry in realtime)  # nobody publishes them
+
+
+def _stub_launch_modules(monkeypatch) -> None:
+    """Minimal stand-ins for launch / launch_ros (not on PyPI) that record how the launch file calls them."""
+
+    class Recorded:
+        def __init__(self, *args, **kwargs) -> None:
+            self.args, self.kwargs = args, kwargs
+
+    class LaunchConfiguration(Recorded):
+        def perform(self, context):
+            return context.arguments[self.args[0]]
+
+    modules = {
+        "launch": {"LaunchDescription": Recorded},
+        "launch.actions": {name: type(name, (Recorded,), {}) for name in
+                           ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler")},
+        "launch.event_handlers": {"OnProcessExit": type("OnProcessExit", (Recorded,), {})},
+        "launch.events": {"Shutdown": type("Shutdown", (Recorded,), {})},
+        "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
+        "launch_ros": {},
+        "launch_ros.actions": {"Node": type("Node", (Recorded,), {})},
+    }
+    for name, attributes in modules.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attributes)
+        monkeypatch.setitem(sys.modules, name, module)
+
+
+def _load_launch_file():
+    spec = importlib.util.spec_from_file_location("paper_launch", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("outer, mode, record", [("mpc", "", False), ("pd", "realtime", True)])
+def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, record, monkeypatch, tmp_path):
+    """paper.launch.py's node list, arguments and parameters are those of `quadpend run` (GraphRun)."""
+    from quadpend_control.runner.launcher import GraphRun
+
+    _stub_launch_modules(monkeypatch)
+    launch_file = _load_launch_file()
+    description = launch_file.generate_launch_description()
+    declared = {a.args[0]: a.kwargs for a in description.args[0] if type(a).__name__ == "DeclareLaunchArgument"}
+    assert set(declared) == {"outer", "mode", "record", "overlay"}
+    assert declared["outer"]["choices"] == list(graph.outer_loops())
+    opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
+
+    overlay = tmp_path / "overlay.yaml"
+    overlay.write_text(yaml.safe_dump({"mpc_node": {"ros__parameters": {"input_weights": [1.0, 1.0e4, 1.0e4]}}}))
+    context = types.SimpleNamespace(arguments={"outer": outer, "mode": mode, "overlay": str(overlay),
+                                               "record": str(tmp_path / "launch_bag") if record else ""})
+    actions = opaque.kwargs["function"](context)
+    launched = [a for a in actions if type(a).__name__ == "Node"]
+    handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
+    assert len(handlers) == len(launched)  # every process' exit is watched
+
+    run = GraphRun(outer, config.load_config([overlay]), mode or None,
+                   record_dir=tmp_path / "run_bag" if record else None, run_dir=tmp_path / "run")
+    expected = run.plan.processes
+    assert [(n.kwargs["package"], n.kwargs["executable"]) for n in launched] == [
+        (p.node.package, p.node.executable) for p in expected]
+    launch_params = Path(launched[0].kwargs["ros_arguments"][1])
+    launch_dir = launch_params.parent
+    try:
+        def normalised(arguments, run_dir, bag):  # the per-run files differ: params, run info, ready file, bag
+            return [a.replace(str(bag), "BAG").replace(str(run_dir), "RUN") for a in arguments]
+
+        for node, process in zip(launched, expected):
+            assert normalised(node.kwargs["ros_arguments"], launch_dir, tmp_path / "launch_bag") == normalised(
+                process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
+        assert yaml.safe_load(launch_params.read_text()) == yaml.safe_load(run.params_path.read_text())
+    finally:
+        shutil.rmtree(launch_dir)
+    assert ("recorder_node" in [n.kwargs["executable"] for n in launched]) == record
+
+
+def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
+    _stub_launch_modules(monkeypatch)
+    launch_file = _load_launch_file()
+    running = types.SimpleNamespace(is_shutdown=False)
+    done = launch_file.exit_handler("sim_node")(types.SimpleNamespace(returncode=0), running)
+    assert [type(a).__name__ for a in done] == ["EmitEvent"]
+    assert type(done[0].kwargs["event"]).__name__ == "Shutdown"
+    with pytest.raises(launch_file.RunFailed, match="^sim_node ended with status 3; run stopped$"):
+        launch_file.exit_handler("sim_node")(types.SimpleNamespace(returncode=3), running)
+    with pytest.raises(launch_file.RunFailed, match=r"^mpc_node died \(exit status -9\); run stopped$"):
+        launch_file.exit_handler("mpc_node")(types.SimpleNamespace(returncode=-9), running)
+    stopping = types.SimpleNamespace(is_shutdown=True)  # after the run, or Ctrl-C: every exit is expected
+    assert launch_file.exit_handler("mpc_node")(types.SimpleNamespace(returncode=0), stopping) is None
+
+
+# --- default QoS: what ros2 topic echo / pub use ------------------------------------------------------------
+
+@pytest.mark.ros
+def test_default_qos_publisher_and_subscriber_talk_to_sim_node(processes):
+    """A default-QoS node (reliable, volatile, depth 10) hears every state and flies sim_node by publishing
+    `control_inputs` for each tick, as `ros2 topic echo` / `ros2 topic pub` would."""
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+
+    commander = BackgroundNode("default_qos_commander")
+    states: dict[int, float] = {}
+    try:
+        publisher = commander.node.create_publisher(ControlInputs, "control_inputs", DEFAULT_QOS_DEPTH)
+
+        def answer(msg: VehicleState) -> None:
+            states[int(msg.tick)] = msg.position.z
+            publisher.publish(ControlInputs(tick=msg.tick, header=msg.header, thrust_n=15.696))
+
+        commander.node.create_subscription(VehicleState, "state", answer, DEFAULT_QOS_DEPTH)
+        sim = processes.start(graph.SIM, "-p", "duration_s:=1.0", "-p",
+                              "start_gate:=['state:subscribers:1', 'control_inputs:subscribers:1']")
+        sim.wait(timeout=60)
+    finally:
+        commander.close()
+    log = processes.log("sim_node")
+    assert sim.returncode == 0, log
+    assert sorted(states) == list(range(101)), log
+    assert "0 missed ticks" in log and "0 rejected commands" in log, log
+    assert max(abs(z) for z in states.values()) < 1e-9  # hover thrust: the vehicle stays put
+
+
+# --- a graph started by hand ---------------------------------------------------------------------------------
+
+ORDERS = {
+    "sim first": ("sim_node", "pd_attitude_node", "outer", "trajectory_node"),
+    "sim between": ("pd_attitude_node", "sim_node", "trajectory_node", "outer"),
+}
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize("order", list(ORDERS))
+def test_a_realtime_graph_started_by_hand_in_any_order_flies_from_tick_0(order, processes):
+    """Realtime, default start gate: whatever the start order, tick 0 is published only once every node is
+    ready, so every node answers tick 0 and the run tracks the path as the headless run does."""
+    duration_s = 3.0
+    nodes = {"sim_node": graph.SIM, "pd_attitude_node": graph.INNER, "trajectory_node": graph.TRAJECTORY,
+             "outer": graph.outer_loop("pd").node}
+    listener = Listener({"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint",
+                         "control_inputs": "ControlInputs"})
+    try:
+        for name in ORDERS[order]:
+            gate = _gate("pd", *listener.messages) if name == "sim_node" else []
+            processes.start(nodes[name], *_short_run(duration_s, "realtime"), *gate)
+        sim = processes.procs["sim_node"]
+        sim.wait(timeout=90)
+        final = int(round(duration_s / 0.01))
+        wait_for(lambda: final in listener.messages["state"], 10.0, what="the last state")
+    finally:
+        listener.close()
+    log = processes.log("sim_node")
+    assert sim.returncode == 0, log
+    assert "0 fail-safe ticks" in log, log
+    # every node answered tick 0 and every tick after it
+    for topic in ("attitude_setpoint", "control_inputs"):
+        assert set(range(final)) <= set(listener.messages[topic]), topic
+    assert "holding level attitude" not in processes.log("pd_attitude_node")
+    reference = _headless(duration_s, "pd")
+    x = np.array([listener.messages["state"][k].position.x for k in sorted(listener.messages["state"])])
+    ticks = np.array(sorted(listener.messages["state"]))
+    error = np.abs(x - reference.state[ticks, 0])
+    # realtime flies each command from the tick after the one it answers (the inner loop takes the latest
+    # setpoint), so it trails the lockstep/headless run by centimetres; a clock started before the graph was
+    # ready trails the path by metres
+    assert error.max() < 0.3, f"x differs from the headless run by up to {error.max():.3f} m"
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_restarting_sim_node_with_its_companions_up_starts_a_clean_equal_run(processes):
+    """Lockstep, MPC-PD: companions stay up, sim_node runs twice; the second run equals the first (and the
+    headless run) state for state: no command of the first run is replayed and nothing stalls."""
+    from quadpend_sim.ros.adapters import msg_to_state
+
+    duration_s = 2.0
+    final = int(round(duration_s / 0.01))
+    listener = Listener({"state": "VehicleState"})
+    runs = []
+    try:
+        for node in (graph.TRAJECTORY, graph.outer_loop("mpc").node, graph.INNER):
+            processes.start(node, *_short_run(duration_s), *_companion_args("lockstep"))
+        for run in range(2):
+            listener.messages["state"].clear()
+            sim = processes.start(graph.SIM, *_short_run(duration_s), *_gate("mpc", "state"), label=f"sim_node_{run}")
+            sim.wait(timeout=90)
+            assert sim.returncode == 0, processes.log(f"sim_node_{run}")
+            wait_for(lambda: len(listener.messages["state"]) == final + 1, 10.0, what=f"{final + 1} states")
+            runs.append(np.array([msg_to_state(m) for _, m in sorted(listener.messages["state"].items())]))
+            log = processes.log(f"sim_node_{run}")
+            assert "0 missed ticks" in log and "0 fail-safe ticks" in log, log
+    finally:
+        listener.close()
+    assert np.array_equal(runs[0], runs[1]), np.abs(runs[0] - runs[1]).max()
+    assert np.abs(runs[1] - _headless(duration_s, "mpc").state).max() <= 1e-9
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_the_start_gate_follows_remaps_and_namespaces(processes):
+    """Every node in namespace /uav1, control_inputs remapped to cmd on sim_node and pd_attitude_node: the gate
+    resolves its topics as the node does and the run completes."""
+    duration_s = 1.0
+    ns = ["-r", "__ns:=/uav1"]
+    remap = ["-r", "control_inputs:=cmd"]
+    from quadpend_msgs.msg import ControlInputs
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    listener = BackgroundNode("remap_listener", namespace="/uav1")  # its report goes where sim_node's gate reads
+    commands: set[int] = set()
+    try:
+        listener.node.create_subscription(ControlInputs, "/uav1/cmd", lambda m: commands.add(int(m.tick)),
+                                          STREAM_QOS)
+        processes.start(graph.TRAJECTORY, *ns, *_short_run(duration_s), *_companion_args("lockstep"))
+        processes.start(graph.outer_loop("pd").node, *ns, *_short_run(duration_s), *_companion_args("lockstep"))
+        processes.start(graph.INNER, *ns, *remap, *_short_run(duration_s), *_companion_args("lockstep"))
+        sim = processes.start(graph.SIM, *ns, *remap, *_short_run(duration_s), *_gate("pd", "control_inputs"))
+        sim.wait(timeout=90)
+        wait_for(lambda: set(range(100)) <= commands, 10.0, what="the commands of ticks 0-99 on /uav1/cmd")
+    finally:
+        listener.close()
+    log = processes.log("sim_node")
+    assert sim.returncode == 0, log
+    assert "0 missed ticks" in log, log
+    assert sorted(commands)[:100] == list(range(100))
+
+
+# --- Ctrl-C ----------------------------------------------------------------------------------------------------
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(processes, tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the process group) plus the one ros2 launch forwards, mid-flight, to a
+    recorded MPC-PD graph started by hand: every node exits with a sane status and no traceback, and the
+    recorder closes its bag."""
+    from quadpend_sim.bag.reader import check_bag
+
+    bag = tmp_path / "bag"
+    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=30.0"]), record_dir=bag,
+                          run_dir=tmp_path / "plan")
+    listener = Listener({"state": "VehicleState"})
+    try:
+        for process in plan.processes:
+            processes.start(process.node, *process.ros_arguments)
+            if process.node is graph.RECORDER:
+                wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
+        wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
+        for _ in range(2):
+            for proc in processes.procs.values():
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in processes.procs.values():
+            proc.wait(timeout=30)
+    finally:
+        listener.close()
+    for name, proc in processes.procs.items():
+        log = processes.log(name)
+        expected = {0, 130} if name == "sim_node" else {0}
+        assert proc.returncode in expected, (name, proc.returncode, log)
+        for sign in ("Traceback", "KeyboardInterrupt", "Aborted", "terminate called", "Unable to convert"):
+            assert sign not in log, (name, log)
+    report = check_bag(bag)
+    assert report.closed_cleanly
+    assert {t.name: t.count for t in report.topics}["/state"] >= 100
+
+
+# --- ros2 launch itself, where it is installed ------------------------------------------------------------------
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(ros_env, tmp_path):
+    pytest.importorskip("launch_ros")  # only on a full ROS 2 install
+    if shutil.which("ros2") is None:
+        pytest.skip("no ros2 command")
+    overlay = tmp_path / "short.yaml"
+    overlay.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"duration_s": 2.0}}}))
+    result = subprocess.run(["ros2", "launch", "quadpend_control", "paper.launch.py", "outer:=pd",
+                             f"overlay:={overlay}", f"record:={tmp_path / 'bag'}"], env=ros_env,
+                            capture_output=True, text=True, timeout=170)
+    assert result.returncode == 0, result.stderr[-2000:]
+    from quadpend_sim.bag.reader import check_bag
+
+    assert {t.name: t.count for t in check_bag(tmp_path / "bag").topics}["/state"] == 201
