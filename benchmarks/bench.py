@@ -155,6 +155,9 @@ class _Listener:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("bench_listener", context=self.context)
+        from quadpend_sim.ros.readiness import MatchReporter
+
+        self.match_reporter = MatchReporter(self.node)  # sim_node's start gate waits for its readers too
         clock = time.perf_counter
         self.node.create_subscription(VehicleState, ra.TOPIC_STATE,
                                       lambda m: self.state_s.setdefault(m.tick, clock()), STREAM_QOS)

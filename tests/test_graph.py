@@ -107,6 +107,23 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
     assert np.abs(data.state.state - log.state).max() <= 1e-9
 
 
+def test_a_120_s_recorded_run_loses_nothing(ros_env, tmp_path):
+    """Longer than any history the writers keep: the start gate, not a history depth, makes the bag whole."""
+    from quadpend_sim.bag.reader import check_bag
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "pd", "--set", "duration_s=120.0", "--record", str(bag),
+                             "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
+                            timeout=170)
+    assert result.returncode == 0, result.stderr + result.stdout
+    report = check_bag(bag)
+    assert report.closed_cleanly
+    counts = {t.name.lstrip("/"): t.count for t in report.topics}
+    for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs",
+                  "clock"):
+        assert counts[topic] == 12001, (topic, counts[topic])
+
+
 def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_setpoints(ros_env, tmp_path):
     """Open-loop re-evaluation: a new mpc_node fed the bag's measurement and reference_horizon computes
     exactly the setpoints the recorded run applied."""

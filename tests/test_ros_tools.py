@@ -211,15 +211,23 @@ def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
     running = types.SimpleNamespace(is_shutdown=False)
-    done = launch_file.exit_handler("sim_node")(types.SimpleNamespace(returncode=0), running)
+    exited = types.SimpleNamespace
+
+    def fresh():  # the handlers of one launch share its state
+        return {"now": False}
+
+    ending = fresh()
+    done = launch_file.exit_handler("sim_node", ending)(exited(returncode=0), running)
     assert [type(a).__name__ for a in done] == ["EmitEvent"]
     assert type(done[0].kwargs["event"]).__name__ == "Shutdown"
+    # the nodes stopped after a complete run exit as expected: no failure
+    assert launch_file.exit_handler("mpc_node", ending)(exited(returncode=0), running) is None
     with pytest.raises(launch_file.RunFailed, match="^sim_node ended with status 3; run stopped$"):
-        launch_file.exit_handler("sim_node")(types.SimpleNamespace(returncode=3), running)
+        launch_file.exit_handler("sim_node", fresh())(exited(returncode=3), running)
     with pytest.raises(launch_file.RunFailed, match=r"^mpc_node died \(exit status -9\); run stopped$"):
-        launch_file.exit_handler("mpc_node")(types.SimpleNamespace(returncode=-9), running)
-    stopping = types.SimpleNamespace(is_shutdown=True)  # after the run, or Ctrl-C: every exit is expected
-    assert launch_file.exit_handler("mpc_node")(types.SimpleNamespace(returncode=0), stopping) is None
+        launch_file.exit_handler("mpc_node", fresh())(exited(returncode=-9), running)
+    stopping = types.SimpleNamespace(is_shutdown=True)  # Ctrl-C: every exit is expected
+    assert launch_file.exit_handler("sim_node", fresh())(exited(returncode=130), stopping) is None
 
 
 # --- default QoS: what ros2 topic echo / pub use ------------------------------------------------------------

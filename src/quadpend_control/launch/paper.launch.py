@@ -33,13 +33,15 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str):
     return plan_run(outer, layers, mode or None, record or None)
 
 
-def exit_handler(name: str):
+def exit_handler(name: str, ending: dict):
     """What the launch does when process ``name`` exits: sim_node with 0 ends it (the run is complete);
-    sim_node with another status, or any other node first, ends it with a non-zero exit status."""
+    sim_node with another status, or any other node first, ends it with a non-zero exit status. ``ending``
+    is shared by the handlers of one launch: once it ends, the other processes' exits are expected."""
 
     def on_exit(event, context):
-        if context.is_shutdown:  # stopping (after the run, or Ctrl-C): exits are expected
+        if ending["now"] or context.is_shutdown:  # stopping (after the run, a failure, or Ctrl-C)
             return None
+        ending["now"] = True
         code = event.returncode
         if name == SIM.name and code == 0:
             return [EmitEvent(event=Shutdown(reason="run complete"))]
@@ -51,11 +53,13 @@ def exit_handler(name: str):
 
 def _nodes(context):
     plan = plan_from_arguments(**_arguments(context))
+    ending = {"now": False}
     actions = []
     for process in plan.processes:
         node = Node(package=process.node.package, executable=process.node.executable,
                     ros_arguments=list(process.ros_arguments), output="screen")
-        actions += [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=exit_handler(process.name)))]
+        handler = OnProcessExit(target_action=node, on_exit=exit_handler(process.name, ending))
+        actions += [node, RegisterEventHandler(handler)]
     return actions
 
 
