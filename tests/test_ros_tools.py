@@ -46,9 +46,14 @@ class Processes:
 
     def start(self, node: graph.NodeSpec, *ros_args: str, label: str | None = None) -> subprocess.Popen:
         label = label or node.name
-        log = open(self.log_dir / f"{label}.log", "w")  # noqa: SIM115 (closed with the process below)
-        proc = subprocess.Popen([_exe(node), "--ros-args", *ros_args], env=self.env, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        log = open(self.log_dir / f"{label}.log", "w")
+        proc = subprocess.Popen(
+            [_exe(node), "--ros-args", *ros_args],
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         log.close()
         self.procs[label] = proc
         return proc
@@ -78,18 +83,22 @@ def processes(ros_env, tmp_path):
 
 
 class Listener(BackgroundNode):
-    """Collects messages of a few topics by tick (the graph's stream QoS: a busy test process loses nothing)."""
+    """Collects messages of a few topics by tick (stream QoS: a busy test process loses nothing)."""
 
     def __init__(self, topics: dict[str, str]) -> None:
-        import quadpend_msgs.msg as msgs
         from quadpend_sim.ros.qos import STREAM_QOS
+
+        import quadpend_msgs.msg as msgs
 
         super().__init__("ros_tools_listener")
         self.messages: dict[str, dict[int, object]] = {topic: {} for topic in topics}
         for topic, type_name in topics.items():
-            self.node.create_subscription(getattr(msgs, type_name), topic,
-                                          lambda m, t=topic: self.messages[t].setdefault(int(m.tick), m),
-                                          STREAM_QOS)
+            self.node.create_subscription(
+                getattr(msgs, type_name),
+                topic,
+                lambda m, t=topic: self.messages[t].setdefault(int(m.tick), m),
+                STREAM_QOS,
+            )
 
 
 def _short_run(duration_s: float, mode: str = "lockstep") -> list[str]:
@@ -108,25 +117,39 @@ def _companion_args(mode: str) -> list[str]:
 
 
 def _headless(duration_s: float, outer: str):
-    return headless.run(headless.build_stack(config.load_config(overrides=[f"duration_s={duration_s}"]), outer))
+    return headless.run(
+        headless.build_stack(config.load_config(overrides=[f"duration_s={duration_s}"]), outer)
+    )
 
 
-# --- one description of the graph ------------------------------------------------------------------------
+# --- one description of the graph ---------------------------------------------------------------------------
+
 
 def test_the_default_start_gate_is_the_graph_without_recorder():
     """config/paper.yaml's start_gate (what a hand-started sim_node waits for) is derived from the graph."""
     layers = config.load_layers([PAPER_CONFIG])
     for outer in graph.outer_loops():
-        assert list(config.node_parameters(layers, "sim_node")["start_gate"]) == graph.start_gate(outer), outer
+        assert list(config.node_parameters(layers, "sim_node")["start_gate"]) == graph.start_gate(outer), (
+            outer
+        )
 
 
 def test_the_start_gate_counts_every_reader_of_the_graph_and_the_recorder():
-    gate = dict(entry.rsplit(":", 1) for entry in graph.start_gate("mpc", recorded=("state", "mpc/diagnostics",
-                                                                                   "/clock")))
-    # state: trajectory_node + recorder; measurement: outer + inner; /clock: three time sources, recorder twice
-    assert gate == {"state:subscribers": "2", "measurement:subscribers": "2", "reference:subscribers": "1",
-                    "reference_horizon:subscribers": "1", "attitude_setpoint:subscribers": "1",
-                    "control_inputs:subscribers": "1", "mpc/diagnostics:subscribers": "1", "/clock:subscribers": "5"}
+    gate = dict(
+        entry.rsplit(":", 1)
+        for entry in graph.start_gate("mpc", recorded=("state", "mpc/diagnostics", "/clock"))
+    )
+    # state: trajectory_node + recorder; measurement: outer + inner; /clock: 3 time sources, recorder twice
+    assert gate == {
+        "state:subscribers": "2",
+        "measurement:subscribers": "2",
+        "reference:subscribers": "1",
+        "reference_horizon:subscribers": "1",
+        "attitude_setpoint:subscribers": "1",
+        "control_inputs:subscribers": "1",
+        "mpc/diagnostics:subscribers": "1",
+        "/clock:subscribers": "5",
+    }
     realtime = graph.start_gate("pd", recorded=("mpc/diagnostics", "/clock"), lockstep=False)
     assert not any(entry.startswith(("mpc/", "/clock")) for entry in realtime)  # nobody publishes them
 
@@ -144,8 +167,10 @@ def _stub_launch_modules(monkeypatch) -> None:
 
     modules = {
         "launch": {"LaunchDescription": Recorded},
-        "launch.actions": {name: type(name, (Recorded,), {}) for name in
-                           ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler")},
+        "launch.actions": {
+            name: type(name, (Recorded,), {})
+            for name in ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler")
+        },
         "launch.event_handlers": {"OnProcessExit": type("OnProcessExit", (Recorded,), {})},
         "launch.events": {"Shutdown": type("Shutdown", (Recorded,), {})},
         "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
@@ -173,34 +198,54 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
     description = launch_file.generate_launch_description()
-    declared = {a.args[0]: a.kwargs for a in description.args[0] if type(a).__name__ == "DeclareLaunchArgument"}
+    declared = {
+        a.args[0]: a.kwargs for a in description.args[0] if type(a).__name__ == "DeclareLaunchArgument"
+    }
     assert set(declared) == {"outer", "mode", "record", "overlay"}
     assert declared["outer"]["choices"] == list(graph.outer_loops())
     opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
 
     overlay = tmp_path / "overlay.yaml"
-    overlay.write_text(yaml.safe_dump({"mpc_node": {"ros__parameters": {"input_weights": [1.0, 1.0e4, 1.0e4]}}}))
-    context = types.SimpleNamespace(arguments={"outer": outer, "mode": mode, "overlay": str(overlay),
-                                               "record": str(tmp_path / "launch_bag") if record else ""})
+    overlay.write_text(
+        yaml.safe_dump({"mpc_node": {"ros__parameters": {"input_weights": [1.0, 1.0e4, 1.0e4]}}})
+    )
+    context = types.SimpleNamespace(
+        arguments={
+            "outer": outer,
+            "mode": mode,
+            "overlay": str(overlay),
+            "record": str(tmp_path / "launch_bag") if record else "",
+        }
+    )
     actions = opaque.kwargs["function"](context)
     launched = [a for a in actions if type(a).__name__ == "Node"]
     handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
     assert len(handlers) == len(launched)  # every process' exit is watched
 
-    run = GraphRun(outer, config.load_config([overlay]), mode or None,
-                   record_dir=tmp_path / "run_bag" if record else None, run_dir=tmp_path / "run")
+    run = GraphRun(
+        outer,
+        config.load_config([overlay]),
+        mode or None,
+        record_dir=tmp_path / "run_bag" if record else None,
+        run_dir=tmp_path / "run",
+    )
     expected = run.plan.processes
     assert [(n.kwargs["package"], n.kwargs["executable"]) for n in launched] == [
-        (p.node.package, p.node.executable) for p in expected]
+        (p.node.package, p.node.executable) for p in expected
+    ]
     launch_params = Path(launched[0].kwargs["ros_arguments"][1])
     launch_dir = launch_params.parent
     try:
-        def normalised(arguments, run_dir, bag):  # the per-run files differ: params, run info, ready file, bag
+
+        def normalised(
+            arguments, run_dir, bag
+        ):  # the per-run files differ: params, run info, ready file, bag
             return [a.replace(str(bag), "BAG").replace(str(run_dir), "RUN") for a in arguments]
 
-        for node, process in zip(launched, expected):
-            assert normalised(node.kwargs["ros_arguments"], launch_dir, tmp_path / "launch_bag") == normalised(
-                process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
+        for node, process in zip(launched, expected, strict=True):
+            assert normalised(
+                node.kwargs["ros_arguments"], launch_dir, tmp_path / "launch_bag"
+            ) == normalised(process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
         assert yaml.safe_load(launch_params.read_text()) == yaml.safe_load(run.params_path.read_text())
     finally:
         shutil.rmtree(launch_dir)
@@ -222,15 +267,41 @@ def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
     assert type(done[0].kwargs["event"]).__name__ == "Shutdown"
     # the nodes stopped after a complete run exit as expected: no failure
     assert launch_file.exit_handler("mpc_node", ending)(exited(returncode=0), running) is None
-    with pytest.raises(launch_file.RunFailed, match="^sim_node ended with status 3; run stopped$"):
+    with pytest.raises(launch_file.RunFailedError, match=r"^sim_node ended with status 3; run stopped$"):
         launch_file.exit_handler("sim_node", fresh())(exited(returncode=3), running)
-    with pytest.raises(launch_file.RunFailed, match=r"^mpc_node died \(exit status -9\); run stopped$"):
+    with pytest.raises(launch_file.RunFailedError, match=r"^mpc_node died \(exit status -9\); run stopped$"):
         launch_file.exit_handler("mpc_node", fresh())(exited(returncode=-9), running)
     stopping = types.SimpleNamespace(is_shutdown=True)  # Ctrl-C: every exit is expected
     assert launch_file.exit_handler("sim_node", fresh())(exited(returncode=130), stopping) is None
 
 
+# --- restarts and the first tick (pure) ------------------------------------------------------------------------
+
+
+def test_a_tick_not_above_the_newest_on_an_input_starts_a_new_run():
+    from quadpend_sim.ros.tick_sync import RunBoundary
+
+    runs = RunBoundary()
+    assert not any(runs.new_run(name, tick) for tick in range(3) for name in ("measurement", "horizon"))
+    assert runs.new_run("horizon", 0)  # a restarted simulator: its first reference arrived first
+    assert not runs.new_run("measurement", 0)  # the other input of the new run does not restart it again
+    assert not runs.new_run("measurement", 1) and not runs.new_run("horizon", 1)
+
+
+def test_realtime_synchronisation_answers_the_first_tick_when_its_second_input_arrives():
+    from quadpend_sim.ros.tick_sync import TickSynchronizer
+
+    sync = TickSynchronizer(("measurement", "horizon"), "latest", trigger="measurement")
+    assert sync.add("measurement", 0, "m0") is None
+    assert sync.add("horizon", 0, "h0") == (0, {"measurement": "m0", "horizon": "h0"})
+    assert sync.add("horizon", 1, "h1") is None  # tick 1's measurement has not come
+    assert sync.add("measurement", 1, "m1") == (1, {"measurement": "m1", "horizon": "h1"})
+    assert sync.add("measurement", 2, "m2") == (2, {"measurement": "m2", "horizon": "h1"})  # latest horizon
+    assert sync.add("horizon", 2, "h2") is None  # tick 2 was served already
+
+
 # --- default QoS: what ros2 topic echo / pub use ------------------------------------------------------------
+
 
 @pytest.mark.ros
 def test_default_qos_publisher_and_subscriber_talk_to_sim_node(processes):
@@ -248,8 +319,13 @@ def test_default_qos_publisher_and_subscriber_talk_to_sim_node(processes):
             publisher.publish(ControlInputs(tick=msg.tick, header=msg.header, thrust_n=15.696))
 
         commander.node.create_subscription(VehicleState, "state", answer, DEFAULT_QOS_DEPTH)
-        sim = processes.start(graph.SIM, "-p", "duration_s:=1.0", "-p",
-                              "start_gate:=['state:subscribers:1', 'control_inputs:subscribers:1']")
+        sim = processes.start(
+            graph.SIM,
+            "-p",
+            "duration_s:=1.0",
+            "-p",
+            "start_gate:=['state:subscribers:1', 'control_inputs:subscribers:1']",
+        )
         sim.wait(timeout=60)
     finally:
         commander.close()
@@ -260,7 +336,7 @@ def test_default_qos_publisher_and_subscriber_talk_to_sim_node(processes):
     assert max(abs(z) for z in states.values()) < 1e-9  # hover thrust: the vehicle stays put
 
 
-# --- a graph started by hand ---------------------------------------------------------------------------------
+# --- a graph started by hand --------------------------------------------------------------------------------
 
 ORDERS = {
     "sim first": ("sim_node", "pd_attitude_node", "outer", "trajectory_node"),
@@ -275,17 +351,22 @@ def test_a_realtime_graph_started_by_hand_in_any_order_flies_from_tick_0(order, 
     """Realtime, default start gate: whatever the start order, tick 0 is published only once every node is
     ready, so every node answers tick 0 and the run tracks the path as the headless run does."""
     duration_s = 3.0
-    nodes = {"sim_node": graph.SIM, "pd_attitude_node": graph.INNER, "trajectory_node": graph.TRAJECTORY,
-             "outer": graph.outer_loop("pd").node}
-    listener = Listener({"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint",
-                         "control_inputs": "ControlInputs"})
+    nodes = {
+        "sim_node": graph.SIM,
+        "pd_attitude_node": graph.INNER,
+        "trajectory_node": graph.TRAJECTORY,
+        "outer": graph.outer_loop("pd").node,
+    }
+    listener = Listener(
+        {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
+    )
     try:
         for name in ORDERS[order]:
             gate = _gate("pd", *listener.messages) if name == "sim_node" else []
             processes.start(nodes[name], *_short_run(duration_s, "realtime"), *gate)
         sim = processes.procs["sim_node"]
         sim.wait(timeout=90)
-        final = int(round(duration_s / 0.01))
+        final = round(duration_s / 0.01)
         wait_for(lambda: final in listener.messages["state"], 10.0, what="the last state")
     finally:
         listener.close()
@@ -314,7 +395,7 @@ def test_restarting_sim_node_with_its_companions_up_starts_a_clean_equal_run(pro
     from quadpend_sim.ros.adapters import msg_to_state
 
     duration_s = 2.0
-    final = int(round(duration_s / 0.01))
+    final = round(duration_s / 0.01)
     listener = Listener({"state": "VehicleState"})
     runs = []
     try:
@@ -322,7 +403,9 @@ def test_restarting_sim_node_with_its_companions_up_starts_a_clean_equal_run(pro
             processes.start(node, *_short_run(duration_s), *_companion_args("lockstep"))
         for run in range(2):
             listener.messages["state"].clear()
-            sim = processes.start(graph.SIM, *_short_run(duration_s), *_gate("mpc", "state"), label=f"sim_node_{run}")
+            sim = processes.start(
+                graph.SIM, *_short_run(duration_s), *_gate("mpc", "state"), label=f"sim_node_{run}"
+            )
             sim.wait(timeout=90)
             assert sim.returncode == 0, processes.log(f"sim_node_{run}")
             wait_for(lambda: len(listener.messages["state"]) == final + 1, 10.0, what=f"{final + 1} states")
@@ -338,21 +421,27 @@ def test_restarting_sim_node_with_its_companions_up_starts_a_clean_equal_run(pro
 @pytest.mark.ros
 @pytest.mark.slow
 def test_the_start_gate_follows_remaps_and_namespaces(processes):
-    """Every node in namespace /uav1, control_inputs remapped to cmd on sim_node and pd_attitude_node: the gate
-    resolves its topics as the node does and the run completes."""
+    """Every node in namespace /uav1, control_inputs remapped to cmd on sim_node and pd_attitude_node: the
+    gate resolves its topics as the node does and the run completes."""
     duration_s = 1.0
     ns = ["-r", "__ns:=/uav1"]
     remap = ["-r", "control_inputs:=cmd"]
-    from quadpend_msgs.msg import ControlInputs
     from quadpend_sim.ros.qos import STREAM_QOS
 
-    listener = BackgroundNode("remap_listener", namespace="/uav1")  # its report goes where sim_node's gate reads
+    from quadpend_msgs.msg import ControlInputs
+
+    listener = BackgroundNode(
+        "remap_listener", namespace="/uav1"
+    )  # its report goes where sim_node's gate reads
     commands: set[int] = set()
     try:
-        listener.node.create_subscription(ControlInputs, "/uav1/cmd", lambda m: commands.add(int(m.tick)),
-                                          STREAM_QOS)
+        listener.node.create_subscription(
+            ControlInputs, "/uav1/cmd", lambda m: commands.add(int(m.tick)), STREAM_QOS
+        )
         processes.start(graph.TRAJECTORY, *ns, *_short_run(duration_s), *_companion_args("lockstep"))
-        processes.start(graph.outer_loop("pd").node, *ns, *_short_run(duration_s), *_companion_args("lockstep"))
+        processes.start(
+            graph.outer_loop("pd").node, *ns, *_short_run(duration_s), *_companion_args("lockstep")
+        )
         processes.start(graph.INNER, *ns, *remap, *_short_run(duration_s), *_companion_args("lockstep"))
         sim = processes.start(graph.SIM, *ns, *remap, *_short_run(duration_s), *_gate("pd", "control_inputs"))
         sim.wait(timeout=90)
@@ -365,7 +454,8 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
     assert sorted(commands)[:100] == list(range(100))
 
 
-# --- Ctrl-C ----------------------------------------------------------------------------------------------------
+# --- Ctrl-C -------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.ros
 @pytest.mark.slow
@@ -376,8 +466,9 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
-    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=30.0"]), record_dir=bag,
-                          run_dir=tmp_path / "plan")
+    plan = graph.plan_run(
+        "mpc", config.load_config(overrides=["duration_s=30.0"]), record_dir=bag, run_dir=tmp_path / "plan"
+    )
     listener = Listener({"state": "VehicleState"})
     try:
         for process in plan.processes:
@@ -403,7 +494,8 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
     assert {t.name: t.count for t in report.topics}["/state"] >= 100
 
 
-# --- ros2 launch itself, where it is installed ------------------------------------------------------------------
+# --- ros2 launch itself, where it is installed --------------------------------------------------------------
+
 
 @pytest.mark.ros
 @pytest.mark.slow
@@ -413,9 +505,21 @@ def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(ros_env, tmp_path):
         pytest.skip("no ros2 command")
     overlay = tmp_path / "short.yaml"
     overlay.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"duration_s": 2.0}}}))
-    result = subprocess.run(["ros2", "launch", "quadpend_control", "paper.launch.py", "outer:=pd",
-                             f"overlay:={overlay}", f"record:={tmp_path / 'bag'}"], env=ros_env,
-                            capture_output=True, text=True, timeout=170)
+    result = subprocess.run(
+        [
+            "ros2",
+            "launch",
+            "quadpend_control",
+            "paper.launch.py",
+            "outer:=pd",
+            f"overlay:={overlay}",
+            f"record:={tmp_path / 'bag'}",
+        ],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     from quadpend_sim.bag.reader import check_bag
 

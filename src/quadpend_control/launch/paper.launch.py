@@ -2,7 +2,8 @@
 PyPI; ``quadpend run`` is the equivalent on the wheel underlay).
 
     ros2 launch quadpend_control paper.launch.py outer:=pd
-    ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag overlay:=/path/to/paper_literal.yaml
+    ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag \
+        overlay:=/path/to/paper_literal.yaml
 
 Both start the processes of one :class:`quadpend_control.runner.graph.RunPlan`: the same executables with the
 same resolved parameter file, start gate and recorder. The launch ends when sim_node ends the run; its exit
@@ -19,12 +20,14 @@ from quadpend_control.runner.graph import SIM, outer_loops, plan_run
 from quadpend_sim.settings import config
 
 
-class RunFailed(RuntimeError):
+class RunFailedError(RuntimeError):
     """Raised inside launch so that ``ros2 launch`` exits non-zero (launch reports it in one line)."""
 
 
 def _arguments(context) -> dict:
-    return {name: LaunchConfiguration(name).perform(context) for name in ("outer", "mode", "record", "overlay")}
+    return {
+        name: LaunchConfiguration(name).perform(context) for name in ("outer", "mode", "record", "overlay")
+    }
 
 
 def plan_from_arguments(outer: str, mode: str, record: str, overlay: str):
@@ -45,8 +48,10 @@ def exit_handler(name: str, ending: dict):
         code = event.returncode
         if name == SIM.name and code == 0:
             return [EmitEvent(event=Shutdown(reason="run complete"))]
-        what = f"sim_node ended with status {code}" if name == SIM.name else f"{name} died (exit status {code})"
-        raise RunFailed(f"{what}; run stopped")
+        what = (
+            f"sim_node ended with status {code}" if name == SIM.name else f"{name} died (exit status {code})"
+        )
+        raise RunFailedError(f"{what}; run stopped")
 
     return on_exit
 
@@ -56,8 +61,12 @@ def _nodes(context):
     ending = {"now": False}
     actions = []
     for process in plan.processes:
-        node = Node(package=process.node.package, executable=process.node.executable,
-                    ros_arguments=list(process.ros_arguments), output="screen")
+        node = Node(
+            package=process.node.package,
+            executable=process.node.executable,
+            ros_arguments=list(process.ros_arguments),
+            output="screen",
+        )
         handler = OnProcessExit(target_action=node, on_exit=exit_handler(process.name, ending))
         actions += [node, RegisterEventHandler(handler)]
     return actions
@@ -65,17 +74,34 @@ def _nodes(context):
 
 def generate_launch_description():
     loops = outer_loops()
-    return LaunchDescription([
-        DeclareLaunchArgument("outer", default_value="mpc", choices=list(loops),
-                              description="outer loop: " + "; ".join(
-                                  f"{name} = {loop.node.executable} ({loop.node.description})"
-                                  for name, loop in loops.items())),
-        DeclareLaunchArgument("mode", default_value="",
-                              description="clock: lockstep (sim publishes /clock, repeatable) or realtime (100 Hz "
-                                          "wall clock); default: clock_mode of the configuration (lockstep)"),
-        DeclareLaunchArgument("record", default_value="",
-                              description="record every topic to this new rosbag2/MCAP bag directory"),
-        DeclareLaunchArgument("overlay", default_value="",
-                              description="overlay parameter file on config/paper.yaml, e.g. config/paper_literal.yaml"),
-        OpaqueFunction(function=_nodes),
-    ])
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "outer",
+                default_value="mpc",
+                choices=list(loops),
+                description="outer loop: "
+                + "; ".join(
+                    f"{name} = {loop.node.executable} ({loop.node.description})"
+                    for name, loop in loops.items()
+                ),
+            ),
+            DeclareLaunchArgument(
+                "mode",
+                default_value="",
+                description="clock: lockstep (sim publishes /clock, repeatable) or realtime (100 Hz "
+                "wall clock); default: clock_mode of the configuration (lockstep)",
+            ),
+            DeclareLaunchArgument(
+                "record",
+                default_value="",
+                description="record every topic to this new rosbag2/MCAP bag directory",
+            ),
+            DeclareLaunchArgument(
+                "overlay",
+                default_value="",
+                description="overlay parameter file on config/paper.yaml, e.g. config/paper_literal.yaml",
+            ),
+            OpaqueFunction(function=_nodes),
+        ]
+    )

@@ -18,7 +18,14 @@ from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
 # The per-tick topics: each node of the chain must be matched to its readers before tick 0.
-STREAM_TOPICS = ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs")
+STREAM_TOPICS = (
+    "state",
+    "measurement",
+    "reference",
+    "reference_horizon",
+    "attitude_setpoint",
+    "control_inputs",
+)
 
 
 @dataclass(frozen=True)
@@ -26,7 +33,7 @@ class NodeSpec:
     """One node of the graph: where its executable is and which topics (relative names) it uses."""
 
     package: str
-    executable: str            # also the node name and its section of config/paper.yaml
+    executable: str  # also the node name and its section of config/paper.yaml
     publishes: tuple[str, ...]
     subscribes: tuple[str, ...]
     description: str = ""
@@ -50,23 +57,47 @@ _OUTER_INPUTS = ("measurement", "reference_horizon")
 def outer_loops() -> dict[str, OuterLoop]:
     """The available outer loops, by the name ``quadpend run --outer`` and ``outer:=`` take."""
     return {
-        "mpc": OuterLoop("mpc", NodeSpec(
-            "quadpend_control", "mpc_node",
-            ("attitude_setpoint", "diagnostics", "mpc/diagnostics", "mpc/predicted_path"), _OUTER_INPUTS,
-            "MPC + Kalman estimate (paper Sec. 3.1)")),
-        "pd": OuterLoop("pd", NodeSpec(
-            "quadpend_control", "pd_position_node", ("attitude_setpoint", "diagnostics"), _OUTER_INPUTS,
-            "PD-PD baseline (paper Sec. 3.2)")),
+        "mpc": OuterLoop(
+            "mpc",
+            NodeSpec(
+                "quadpend_control",
+                "mpc_node",
+                ("attitude_setpoint", "diagnostics", "mpc/diagnostics", "mpc/predicted_path"),
+                _OUTER_INPUTS,
+                "MPC + Kalman estimate (paper Sec. 3.1)",
+            ),
+        ),
+        "pd": OuterLoop(
+            "pd",
+            NodeSpec(
+                "quadpend_control",
+                "pd_position_node",
+                ("attitude_setpoint", "diagnostics"),
+                _OUTER_INPUTS,
+                "PD-PD baseline (paper Sec. 3.2)",
+            ),
+        ),
     }
 
 
-SIM = NodeSpec("quadpend_sim", "sim_node", ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
-               ("control_inputs", "reference"))
-TRAJECTORY = NodeSpec("quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"),
-                      ("state",))
-INNER = NodeSpec("quadpend_control", "pd_attitude_node", ("control_inputs", "diagnostics"),
-                 ("measurement", "attitude_setpoint"))
-RECORDER = NodeSpec("quadpend_sim", "recorder_node", (), ())  # subscribes what it records (recorder_node.topics)
+SIM = NodeSpec(
+    "quadpend_sim",
+    "sim_node",
+    ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
+    ("control_inputs", "reference"),
+)
+TRAJECTORY = NodeSpec(
+    "quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"), ("state",)
+)
+INNER = NodeSpec(
+    "quadpend_control",
+    "pd_attitude_node",
+    ("control_inputs", "diagnostics"),
+    ("measurement", "attitude_setpoint"),
+)
+RECORDER = NodeSpec(
+    "quadpend_sim", "recorder_node", (), ()
+)  # subscribes what it records (recorder_node.topics)
 
 
 def outer_loop(name: str) -> OuterLoop:
@@ -81,14 +112,15 @@ def graph_nodes(outer: str) -> list[NodeSpec]:
     return [TRAJECTORY, outer_loop(outer).node, INNER, SIM]
 
 
-def start_gate(outer: str, recorded: tuple[str, ...] = (), lockstep: bool = True,
-               extra_subscribers: tuple[str, ...] = ()) -> list[str]:
+def start_gate(
+    outer: str, recorded: tuple[str, ...] = (), lockstep: bool = True, extra_subscribers: tuple[str, ...] = ()
+) -> list[str]:
     """sim_node's ``start_gate``: for every topic some node of the graph reads, the number of readers each of
     its publishers must be matched to before tick 0.
 
     ``recorded`` names the topics a recorder reads (recorder_node.topics, ``/clock`` absolute);
-    ``extra_subscribers`` adds one reader to each topic it names (a visualiser or a test listener that must see
-    the whole run).
+    ``extra_subscribers`` adds one reader to each topic it names (a visualiser or a test listener that must
+    see the whole run).
     """
     nodes = graph_nodes(outer)
     published = {topic for node in nodes for topic in node.publishes}
@@ -125,7 +157,7 @@ class RunPlan:
 
     outer: str
     clock_mode: str
-    resolved: dict                 # node -> flat parameters it will see
+    resolved: dict  # node -> flat parameters it will see
     run_dir: Path
     params_path: Path
     record_dir: Path | None
@@ -139,8 +171,13 @@ class RunPlan:
         return next(p for p in self.processes if p.name == name)
 
 
-def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool,
-            extra_subscribers: tuple[str, ...] = ()) -> dict:
+def resolve(
+    layers: config.Layers,
+    outer: str,
+    mode: str | None,
+    recording: bool,
+    extra_subscribers: tuple[str, ...] = (),
+) -> dict:
     """Per-node flat parameters of the run (what each node will see), validated before any node starts."""
     from quadpend_control.runner.headless import build_stack
 
@@ -154,7 +191,9 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     if recording:
         from quadpend_sim.bag.writer import select_topics
 
-        recorded = tuple(spec.name for spec in select_topics(config.node_parameters(layers, RECORDER.name)["topics"]))
+        recorded = tuple(
+            spec.name for spec in select_topics(config.node_parameters(layers, RECORDER.name)["topics"])
+        )
     layers[SIM.name]["start_gate"] = start_gate(outer, recorded, lockstep, extra_subscribers)
     names = [node.name for node in graph_nodes(outer)] + ([RECORDER.name] if recording else [])
     resolved = {name: config.node_parameters(layers, name) for name in names}
@@ -184,9 +223,15 @@ def params_file_text(resolved: dict) -> str:
     return yaml.safe_dump(document, sort_keys=True, default_flow_style=None)
 
 
-def plan_run(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | str | None = None,
-             run_dir: Path | str | None = None, run_info: str = "",
-             extra_subscribers: tuple[str, ...] = ()) -> RunPlan:
+def plan_run(
+    outer: str,
+    layers: config.Layers,
+    mode: str | None = None,
+    record_dir: Path | str | None = None,
+    run_dir: Path | str | None = None,
+    run_info: str = "",
+    extra_subscribers: tuple[str, ...] = (),
+) -> RunPlan:
     """Resolve and validate the run's parameters, write them to ``run_dir`` and list its processes in start
     order: the recorder first (when recording), then the graph nodes with sim_node last."""
     if record_dir is not None and Path(record_dir).exists():
@@ -204,9 +249,9 @@ def plan_run(outer: str, layers: config.Layers, mode: str | None = None, record_
     if record is not None:
         info_path = run_path / "run_info.yaml"
         info_path.write_text(run_info or params_path.read_text())
-        plan.processes.append(ProcessSpec(RECORDER, common + (
-            "-p", f"output_dir:={record}", "-p", f"run_info_path:={info_path}",
-            "-p", f"ready_file:={run_path / 'recorder.ready'}") + sim_time))
+        recorder_args = ("-p", f"output_dir:={record}", "-p", f"run_info_path:={info_path}",
+                         "-p", f"ready_file:={run_path / 'recorder.ready'}")
+        plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
     for node in graph_nodes(outer):
         plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ())))
     return plan

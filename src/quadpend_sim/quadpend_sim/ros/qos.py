@@ -1,8 +1,8 @@
 """The QoS table of the quadpend graph: one place, so publishers, subscribers, the recorder and the bag
 metadata agree.
 
-The table (:data:`TABLE`) is plain data in rosbag2's ``offered_qos_profiles`` spelling, so the bag tools read it
-without rclpy; the rclpy profiles (``STREAM_QOS``, ...) are built from it on first use.
+The table (:data:`TABLE`) is plain data in rosbag2's ``offered_qos_profiles`` spelling, so the bag tools read
+it without rclpy; the rclpy profiles (``STREAM_QOS``, ...) are built from it on first use.
 
 Every stream topic is reliable and **volatile**, so the ROS tools with their default QoS (``ros2 topic
 echo/pub``: reliable, volatile, depth 10) talk to it, a late subscriber never receives an earlier run's
@@ -36,16 +36,28 @@ class QosSpec:
         from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
         zero = QosTime(0, 0)
-        return Qos(QosHistory[self.history.upper()], self.depth, QosReliability[self.reliability.upper()],
-                   QosDurability[self.durability.upper()], zero, zero, QosLiveliness.SYSTEM_DEFAULT, zero, False)
+        return Qos(
+            QosHistory[self.history.upper()],
+            self.depth,
+            QosReliability[self.reliability.upper()],
+            QosDurability[self.durability.upper()],
+            zero,
+            zero,
+            QosLiveliness.SYSTEM_DEFAULT,
+            zero,
+            False,
+        )
 
     def to_rclpy(self):
         """The rclpy :class:`~rclpy.qos.QoSProfile`."""
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        return QoSProfile(history=HistoryPolicy[self.history.upper()], depth=self.depth,
-                          reliability=ReliabilityPolicy[self.reliability.upper()],
-                          durability=DurabilityPolicy[self.durability.upper()])
+        return QoSProfile(
+            history=HistoryPolicy[self.history.upper()],
+            depth=self.depth,
+            reliability=ReliabilityPolicy[self.reliability.upper()],
+            durability=DurabilityPolicy[self.durability.upper()],
+        )
 
 
 TABLE: dict[str, QosSpec] = {
@@ -73,7 +85,7 @@ def profile(name: str):
 
 
 def __getattr__(attribute: str):
-    # STREAM_QOS, LATCHED_QOS, VIS_QOS, CLOCK_QOS: built on first access, so importing the table needs no rclpy
+    # STREAM_QOS, LATCHED_QOS, VIS_QOS, CLOCK_QOS: built on first access, so the table needs no rclpy
     if attribute in _RCLPY_NAMES:
         return profile(_RCLPY_NAMES[attribute])
     raise AttributeError(f"module {__name__!r} has no attribute {attribute!r}")

@@ -1,17 +1,18 @@
 """Matched-endpoint reports: how sim_node knows every node of the graph is ready to answer tick 0.
 
-Graph discovery (``count_subscribers``) says a reader exists; it does not say that DDS has matched it to a given
-writer, which on a loaded machine can happen seconds later. A volatile reliable writer delivers nothing it wrote
-before that match. So every node runs a :class:`MatchReporter`: it publishes, latched on ``graph/matches``
-(relative: one report topic per namespace), each of its publishers' own matched-subscription count
-(``Publisher.get_subscription_count()``) and each subscription's matched-publisher count, whenever they change.
-sim_node's start gate (:class:`StartGate`) reads these reports: an entry ``T:subscribers:N`` holds once every
-publisher of ``T`` on the graph is matched to at least ``N`` readers by its own count, and every reporting reader
-of ``T`` is matched to every publisher of ``T`` by its own count. Both sides matter: a volatile reader that
-matches a writer late does not receive what the writer sent before, even if the writer had matched it already.
-sim_node's own endpoints count directly; those of a node that does not report (a ROS tool, ``ros2 topic pub``)
-by graph discovery. Every node creates its reporter first, so a graph view that shows a node's endpoints shows
-its reporter too (one node-entities update), and its endpoints are never mistaken for a tool's.
+Graph discovery (``count_subscribers``) says a reader exists; it does not say that DDS has matched it to a
+given writer, which on a loaded machine can happen seconds later. A volatile reliable writer delivers nothing
+it wrote before that match. So every node runs a :class:`MatchReporter`: it publishes, latched on
+``graph/matches`` (relative: one report topic per namespace), each of its publishers' own matched-subscription
+count (``Publisher.get_subscription_count()``) and each subscription's matched-publisher count, whenever they
+change. sim_node's start gate (:class:`StartGate`) reads these reports: an entry ``T:subscribers:N`` holds
+once every publisher of ``T`` on the graph is matched to at least ``N`` readers by its own count, and every
+reporting reader of ``T`` is matched to every publisher of ``T`` by its own count. Both sides matter: a
+volatile reader that matches a writer late does not receive what the writer sent before, even if the writer
+had matched it already. sim_node's own endpoints count directly; those of a node that does not report (a ROS
+tool, ``ros2 topic pub``) by graph discovery. Every node creates its reporter first, so a graph view that
+shows a node's endpoints shows its reporter too (one node-entities update), and its endpoints are never
+mistaken for a tool's.
 """
 
 from __future__ import annotations
@@ -64,8 +65,12 @@ class MatchReporter:
         if counts == self._last:
             return
         self._last = counts
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=_fully_qualified(self._node),
-                                  message="matched endpoints", hardware_id="quadpend")
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name=_fully_qualified(self._node),
+            message="matched endpoints",
+            hardware_id="quadpend",
+        )
         status.values = [KeyValue(key=key, value=str(value)) for key, value in sorted(counts.items())]
         self._publisher.publish(DiagnosticArray(status=[status]))
 
@@ -74,7 +79,8 @@ class StartGate:
     """sim_node's start gate: ``topic:subscribers|publishers:N`` entries, topic names resolved as the node
     resolves its own (remaps, namespace).
 
-    - ``T:subscribers:N``: at least one publisher of ``T`` is on the graph and each is matched to at least ``N``
+    - ``T:subscribers:N``: at least one publisher of ``T`` is on the graph and each is matched to at least
+      ``N``
       subscriptions by its own count (see the module docstring);
     - ``T:publishers:N``: at least ``N`` publishers of ``T`` are on the graph.
     """
@@ -88,8 +94,9 @@ class StartGate:
         self._reports: dict[str, dict[str, int]] = {}
         # one latched sample per reporting node: a history as deep as the graph is large
         profile = qos.TABLE["latched"].to_rclpy()
-        depth_profile = QoSProfile(history=profile.history, depth=100, reliability=profile.reliability,
-                                   durability=profile.durability)
+        depth_profile = QoSProfile(
+            history=profile.history, depth=100, reliability=profile.reliability, durability=profile.durability
+        )
         node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, depth_profile)
 
     def _on_report(self, msg: DiagnosticArray) -> None:
@@ -103,7 +110,7 @@ class StartGate:
             self._reports[status.name] = counts
 
     def _reporting(self) -> set[str]:
-        """Nodes that report (a publisher on the report topic): their endpoints count by their reports only."""
+        """Nodes that report (a publisher on the report topic): their endpoints count by their reports."""
         topic = self._node.resolve_topic_name(TOPIC_MATCHES)
         nodes = {_owner(info) for info in self._node.get_publishers_info_by_topic(topic)}
         return nodes | set(self._reports)
@@ -128,8 +135,9 @@ class StartGate:
         for info in node.get_subscriptions_info_by_topic(topic):
             owner = _owner(info)
             if owner == me:
-                have = min((s.get_publisher_count() for s in node.subscriptions if s.topic_name == topic),
-                           default=0)
+                have = min(
+                    (s.get_publisher_count() for s in node.subscriptions if s.topic_name == topic), default=0
+                )
             elif owner in reporting:
                 have = self._reports.get(owner, {}).get(f"subscription:{topic}", 0)
             else:
