@@ -52,12 +52,13 @@ def run_command(argv: list[str]) -> int:
     """quadpend run: the node graph, one process per node."""
     from quadpend_sim.errors import QuadpendError
 
+    from quadpend_control.runner.graph import outer_loops
     from quadpend_control.runner.launcher import run_graph
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc", help="outer loop node (default mpc)")
+    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc", help="outer loop node (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                         help="clock mode (default: clock_mode of the config, lockstep)")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -84,9 +85,11 @@ EXIT_DIVERGED = 3  # as sim_node's exit status for a run that went beyond its di
 
 def headless_command(argv: list[str]) -> int:
     """quadpend headless: one run in-process, metrics to stdout (exit 3 when the run diverged)."""
+    from quadpend_control.runner.graph import outer_loops
+
     parser = argparse.ArgumentParser(prog="quadpend headless", description=(
         "Fly one run with the graph's algorithms in this process (no ROS) and print its metrics."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc")
+    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _config_args(parser)
     args = parser.parse_args(argv)

@@ -50,6 +50,10 @@ class MpcNode(OuterLoopNode):
         self.loop = MPCOuterLoop(settings.vehicle, settings, self.mode.tick_s, settings.horizon.steps,
                                  settings.horizon.dt_s, EstimatorGuard(settings))
 
+    def reset_loop(self) -> None:
+        self.build_loop(self.params.settings)
+        self.failures = 0
+
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
         started = time.perf_counter()

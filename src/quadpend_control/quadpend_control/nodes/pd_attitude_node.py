@@ -20,11 +20,11 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.physics.rotors import RotorAllocator
-from quadpend_sim.ros.tick_sync import TickSynchronizer
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from rclpy.node import Node
 
-from quadpend_control.nodes.outer_node import MatchGate
 from quadpend_control.controllers.pd_attitude import AttitudePD
 from quadpend_control.controllers.watchdog import SetpointWatchdog
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
@@ -39,22 +39,31 @@ class PdAttitudeNode(Node):
 
     def __init__(self) -> None:
         super().__init__("pd_attitude_node", **NODE_OPTIONS)
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "pd_attitude_node", PdAttitudeNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings
         self.lockstep = self.mode.clock_mode == "lockstep"
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.watchdog = SetpointWatchdog(self.params.settings)
-        self.build_controller(self.params.settings)
         self.params.on_change(self.build_controller)
-        self.sync = TickSynchronizer(("measurement", "setpoint"), "lockstep" if self.lockstep else "latest",
-                                     trigger="measurement")
+        self.runs = RunBoundary()
+        self.start_new_run()
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
-        # the first control_inputs wait until every subscriber is matched
-        self.match_gate = MatchGate(self, self.respond)
+
+    def start_new_run(self) -> None:
+        """The state one run accumulates, fresh (at start, and when a restarted simulator begins a new run)."""
+        self.watchdog = SetpointWatchdog(self.params.settings)
+        self.sync = TickSynchronizer(("measurement", "setpoint"), "lockstep" if self.lockstep else "latest",
+                                     trigger="measurement")
+        self.build_controller(self.params.settings)
+
+    def check_new_run(self, name: str, tick: int) -> None:
+        if self.runs.new_run(name, tick):
+            self.get_logger().info(f"new run from tick {tick}: controller restarted")
+            self.start_new_run()
 
     def build_controller(self, settings: PdAttitudeNodeParameters) -> None:
         """The controller, allocator and watchdog limit of ``settings`` (at start and after a runtime change)."""
@@ -74,13 +83,15 @@ class PdAttitudeNode(Node):
         except InputError as error:
             self.reject(error)
             return
+        self.check_new_run("attitude_setpoint", msg.tick)
         self.watchdog.setpoint_received(msg.tick)
         ready = self.sync.add("setpoint", msg.tick, setpoint)
         if ready is not None:
             tick, inputs = ready
-            self.match_gate.submit(tick, inputs["measurement"], inputs["setpoint"])
+            self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def on_measurement(self, msg: VehicleState) -> None:
+        self.check_new_run("measurement", msg.tick)
         measurement = ra.msg_to_state(msg)
         if not np.isfinite(measurement).all():
             self.reject(InputError(f"measurement of tick {msg.tick} has a non-finite value"))
@@ -94,12 +105,12 @@ class PdAttitudeNode(Node):
                     f"holding level attitude at z = {setpoint.z_ref_m:.2f} m")
                 self.publish_status(DiagnosticStatus.ERROR, "outer loop silent: safe setpoint")
             self.sync.skip(tick)  # answered by the fail-safe; a late setpoint of this tick is dropped
-            self.match_gate.submit(tick, measurement, setpoint)
+            self.respond(tick, measurement, setpoint)
             return
         ready = self.sync.add("measurement", tick, measurement)  # lockstep: waits for this tick's setpoint
         if ready is not None:
             tick, inputs = ready
-            self.match_gate.submit(tick, inputs["measurement"], inputs["setpoint"])
+            self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
         inputs = self.controller.step(setpoint, measurement)

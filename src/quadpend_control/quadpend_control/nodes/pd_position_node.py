@@ -30,6 +30,9 @@ class PdPositionNode(OuterLoopNode):
         self.params.on_change(self.rebuild)
         self.setup_io(self.mode.clock_mode)
 
+    def reset_loop(self) -> None:
+        self.rebuild(self.params.settings)
+
     def rebuild(self, settings: PdPositionNodeParameters) -> None:
         """Accepted runtime gain changes take effect from the next tick."""
         self.loop = PDOuterLoop(settings.vehicle, settings, self.mode.tick_s)

@@ -28,9 +28,10 @@ from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD
+from quadpend_control.runner.graph import outer_loops
 from quadpend_control.settings import MpcNodeParameters, PdAttitudeNodeParameters, PdPositionNodeParameters
 
-OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
+OUTER_NODES = {name: loop.node.name for name, loop in outer_loops().items()}
 
 
 @dataclass

@@ -21,6 +21,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySettings
 
@@ -33,6 +34,7 @@ class TrajectoryNode(Node):
 
     def __init__(self) -> None:
         super().__init__("trajectory_node", **NODE_OPTIONS)
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "trajectory_node", TrajectoryNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.rebuild)
         self.rebuild(self.params.settings)

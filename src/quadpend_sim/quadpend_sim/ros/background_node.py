@@ -15,10 +15,14 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 class BackgroundNode:
     """``self.node`` in ``self.context``, spun by a daemon thread; subscribe on it, then :meth:`close`."""
 
-    def __init__(self, name: str, domain: int | None = None) -> None:
+    def __init__(self, name: str, domain: int | None = None, namespace: str | None = None) -> None:
+        from quadpend_sim.ros.readiness import MatchReporter
+
         self.context = rclpy.Context()
         rclpy.init(context=self.context, **({} if domain is None else {"domain_id": domain}))
-        self.node = rclpy.create_node(name, context=self.context)
+        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
+        # a reporting listener is waited for by sim_node's start gate (its readers too), so it hears tick 0
+        self.match_reporter = MatchReporter(self.node)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, name=f"spin {name}", daemon=True)

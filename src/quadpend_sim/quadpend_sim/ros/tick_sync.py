@@ -21,15 +21,22 @@ class TickSynchronizer:
         self._trigger = trigger or self._inputs[0]
         self._pending: dict[int, dict[str, object]] = {}
         self._latest: dict[str, object] = {}
+        self._latest_tick: dict[str, int] = {}
         self.dropped_ticks = 0
         self.last_tick = -1
 
     def add(self, name: str, tick: int, message) -> tuple[int, dict[str, object]] | None:
         if self._mode == "latest":
             self._latest[name] = message
-            if name == self._trigger and len(self._latest) == len(self._inputs):
-                self.last_tick = tick
-                return tick, dict(self._latest)
+            self._latest_tick[name] = tick
+            if len(self._latest) < len(self._inputs):
+                return None
+            trigger_tick = self._latest_tick[self._trigger]
+            # the trigger serves its tick; another input serves the trigger's tick if that went unserved for
+            # want of this input (the first tick of a run: the reference follows the measurement it answers)
+            if name == self._trigger or (tick == trigger_tick and trigger_tick > self.last_tick):
+                self.last_tick = trigger_tick
+                return trigger_tick, dict(self._latest)
             return None
         if tick <= self.last_tick:
             return None  # a duplicate or a message of a tick already served
@@ -50,3 +57,23 @@ class TickSynchronizer:
         for old in [t for t in self._pending if t <= tick]:
             del self._pending[old]
         self.last_tick = max(self.last_tick, tick)
+
+
+class RunBoundary:
+    """Notices that a new run began: an input's tick not above the newest tick seen on that input.
+
+    A simulator restarted while its companions keep running starts again at tick 0; a companion that kept the
+    old run's state would answer it from there (old pending ticks, a warm MPC, a primed filter). Each input of
+    one run is a strictly increasing sequence (one reliable publisher, one message per tick).
+    """
+
+    def __init__(self) -> None:
+        self._newest: dict[str, int] = {}
+
+    def new_run(self, name: str, tick: int) -> bool:
+        """Record ``tick`` on input ``name``; True when it starts a new run (the other inputs start over too)."""
+        if name in self._newest and tick <= self._newest[name]:
+            self._newest = {name: tick}
+            return True
+        self._newest[name] = tick
+        return False

@@ -1,0 +1,168 @@
+"""Matched-endpoint reports: how sim_node knows every node of the graph is ready to answer tick 0.
+
+Graph discovery (``count_subscribers``) says a reader exists; it does not say that DDS has matched it to a
+given writer, which on a loaded machine can happen seconds later. A volatile reliable writer delivers nothing
+it wrote before that match. So every node runs a :class:`MatchReporter`: it publishes, latched on
+``graph/matches`` (relative: one report topic per namespace), each of its publishers' own matched-subscription
+count (``Publisher.get_subscription_count()``) and each subscription's matched-publisher count, whenever they
+change. sim_node's start gate (:class:`StartGate`) reads these reports: an entry ``T:subscribers:N`` holds
+once every publisher of ``T`` on the graph is matched to at least ``N`` readers by its own count, and every
+reporting reader of ``T`` is matched to every publisher of ``T`` by its own count. Both sides matter: a
+volatile reader that matches a writer late does not receive what the writer sent before, even if the writer
+had matched it already. sim_node's own endpoints count directly; those of a node that does not report (a ROS
+tool, ``ros2 topic pub``) by graph discovery. Every node creates its reporter first, so a graph view that
+shows a node's endpoints shows its reporter too (one node-entities update), and its endpoints are never
+mistaken for a tool's.
+"""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from quadpend_sim.ros import qos
+
+TOPIC_MATCHES = "graph/matches"
+_POLL_PERIOD_S = 0.05
+_IGNORED = ("/rosout", "/parameter_events")
+
+
+def _fully_qualified(node: Node) -> str:
+    namespace = node.get_namespace().rstrip("/")
+    return f"{namespace}/{node.get_name()}"
+
+
+class MatchReporter:
+    """Publishes ``node``'s matched-endpoint counts on ``graph/matches`` whenever they change."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
+        self._last: dict[str, int] | None = None
+        # a steady-clock timer: the node's clock may be /clock, which stands still before tick 0
+        node.create_timer(_POLL_PERIOD_S, self.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def counts(self) -> dict[str, int]:
+        """``publisher:<topic>`` -> matched subscriptions, ``subscription:<topic>`` -> matched publishers
+        (the smallest, when the node has several endpoints on one topic)."""
+        counts: dict[str, int] = {}
+        for publisher in self._node.publishers:
+            if publisher is self._publisher or publisher.topic_name.startswith(_IGNORED):
+                continue
+            key = f"publisher:{publisher.topic_name}"
+            counts[key] = min(counts.get(key, 1 << 30), publisher.get_subscription_count())
+        for subscription in self._node.subscriptions:
+            if subscription.topic_name.startswith(_IGNORED):
+                continue
+            key = f"subscription:{subscription.topic_name}"
+            counts[key] = min(counts.get(key, 1 << 30), subscription.get_publisher_count())
+        return counts
+
+    def poll(self) -> None:
+        counts = self.counts()
+        if counts == self._last:
+            return
+        self._last = counts
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name=_fully_qualified(self._node),
+            message="matched endpoints",
+            hardware_id="quadpend",
+        )
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in sorted(counts.items())]
+        self._publisher.publish(DiagnosticArray(status=[status]))
+
+
+class StartGate:
+    """sim_node's start gate: ``topic:subscribers|publishers:N`` entries, topic names resolved as the node
+    resolves its own (remaps, namespace).
+
+    - ``T:subscribers:N``: at least one publisher of ``T`` is on the graph and each is matched to at least
+      ``N``
+      subscriptions by its own count (see the module docstring);
+    - ``T:publishers:N``: at least ``N`` publishers of ``T`` are on the graph.
+    """
+
+    def __init__(self, node: Node, entries) -> None:
+        self._node = node
+        self._entries = []
+        for entry in entries:
+            topic, kind, count = entry.rsplit(":", 2)
+            self._entries.append((entry, node.resolve_topic_name(topic), kind, int(count)))
+        self._reports: dict[str, dict[str, int]] = {}
+        # one latched sample per reporting node: a history as deep as the graph is large
+        profile = qos.TABLE["latched"].to_rclpy()
+        depth_profile = QoSProfile(
+            history=profile.history, depth=100, reliability=profile.reliability, durability=profile.durability
+        )
+        node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, depth_profile)
+
+    def _on_report(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            counts = {}
+            for item in status.values:
+                try:
+                    counts[item.key] = int(item.value)
+                except ValueError:
+                    continue
+            self._reports[status.name] = counts
+
+    def _reporting(self) -> set[str]:
+        """Nodes that report (a publisher on the report topic): their endpoints count by their reports."""
+        topic = self._node.resolve_topic_name(TOPIC_MATCHES)
+        nodes = {_owner(info) for info in self._node.get_publishers_info_by_topic(topic)}
+        return nodes | set(self._reports)
+
+    def matched(self, topic: str) -> tuple[int, list[str]]:
+        """(the fewest readers any publisher of ``topic`` is matched to, 0 without a publisher; the reporting
+        readers of ``topic`` not yet matched to every publisher)."""
+        node = self._node
+        me = _fully_qualified(node)
+        reporting = self._reporting()
+        writers = node.get_publishers_info_by_topic(topic)
+        counts = []
+        for info in writers:
+            owner = _owner(info)
+            if owner == me:
+                counts += [p.get_subscription_count() for p in node.publishers if p.topic_name == topic]
+            elif owner in reporting:
+                counts.append(self._reports.get(owner, {}).get(f"publisher:{topic}", 0))
+            else:  # a node that does not report (a ROS tool): graph discovery is all there is
+                counts.append(node.count_subscribers(topic))
+        unmatched = []
+        for info in node.get_subscriptions_info_by_topic(topic):
+            owner = _owner(info)
+            if owner == me:
+                have = min(
+                    (s.get_publisher_count() for s in node.subscriptions if s.topic_name == topic), default=0
+                )
+            elif owner in reporting:
+                have = self._reports.get(owner, {}).get(f"subscription:{topic}", 0)
+            else:
+                continue  # a reader that does not report: only its writers' counts say anything
+            if have < len(writers):
+                unmatched.append(owner)
+        return (min(counts) if counts else 0), unmatched
+
+    def unmet(self) -> list[str]:
+        """The entries that do not hold yet, as 'entry (have N)'."""
+        unmet = []
+        for entry, topic, kind, count in self._entries:
+            if kind == "publishers":
+                have = self._node.count_publishers(topic)
+                if have < count:
+                    unmet.append(f"{entry} (have {have})")
+                continue
+            have, unmatched = self.matched(topic)
+            if have < count:
+                unmet.append(f"{entry} (have {have})")
+            elif unmatched:
+                unmet.append(f"{entry} (readers not matched yet: {', '.join(sorted(unmatched))})")
+        return unmet
+
+
+def _owner(info) -> str:
+    """Fully qualified node name of a graph endpoint (TopicEndpointInfo)."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
