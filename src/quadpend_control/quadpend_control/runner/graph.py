@@ -180,7 +180,6 @@ def resolve(
     """Per-node flat parameters of the run (what each node will see), validated before any node starts."""
     from quadpend_control.runner.headless import build_stack
 
-    outer_node = outer_loop(outer).node.name
     layers = {name: dict(section) for name, section in layers.items()}
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode

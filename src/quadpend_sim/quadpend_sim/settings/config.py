@@ -169,6 +169,9 @@ def _flatten(path: Path, node_name: str, mapping: yaml.MappingNode, prefix: str,
     for key_node, value_node in mapping.value:
         if not isinstance(key_node, yaml.ScalarNode) or key_node.value == "":
             raise ConfigError(f"{path}:{_line(key_node)}: {node_name}: parameter names must be plain strings")
+        if not key_node.value.isprintable() or any(c.isspace() for c in key_node.value):
+            raise ConfigError(f"{path}:{_line(key_node)}: {node_name}: parameter name {key_node.value!r} has "
+                              "white space or an unprintable character")
         name = prefix + key_node.value
         where = f"{path}:{_line(value_node)}: {node_name}: {name}"
         if isinstance(value_node, yaml.MappingNode):
