@@ -946,7 +946,8 @@ def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):
 def test_the_path_figure_names_the_configured_parabola(tmp_path, monkeypatch):
     from quadpend_sim.bag import analysis
 
-    text = PAPER_CONFIG.read_text().replace("parabola_quadratic_coeff: -0.066", "parabola_quadratic_coeff: -0.05")
+    text = PAPER_CONFIG.read_text().replace("parabola_quadratic_coeff: -0.066",
+                                            "parabola_quadratic_coeff: -0.05")
     assert "parabola_quadratic_coeff: -0.05" in text
     bag = tmp_path / "bag"
     write_synthetic_run(bag, 0.3, with_mpc=False, config_yaml=text)

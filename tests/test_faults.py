@@ -493,7 +493,11 @@ def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain
     """Two recorded 2 s runs at once; a listener on each domain sees its own run's 201 states, once each."""
     from quadpend_sim.bag.reader import check_bag
 
-    domains = (ros_domain, ros_domain + 100)
+    from conftest import allocate_domain_id
+
+    # the second domain from this session's range too (a domain id above 232 makes Fast DDS exit the process)
+    domains = (ros_domain, allocate_domain_id())
+    assert domains[0] != domains[1]
     listeners = [TickListener(("state",), domain) for domain in domains]
     runs = []
     try:

@@ -55,7 +55,8 @@ def _count(what: str) -> None:
 
 
 def _same(held, given) -> bool:
-    """A value as the settings hold it equals the value given (lists may come back as tuples, ints as floats)."""
+    """A value as the settings hold it equals the value given (lists may come back as tuples, ints as
+    floats)."""
     if isinstance(given, (list, tuple)):
         return isinstance(held, (list, tuple)) and len(held) == len(given) and all(map(_same, held, given))
     return held == given and isinstance(held, str) == isinstance(given, str)
@@ -117,7 +118,7 @@ def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, k
         # accepted: the value reaches every node of the run that declares the key (nothing dropped); a section
         # of a node outside this run (pd_position_node beside mpc_node) is not the run's to check
         targets = [name for name in resolved if node in ("/**", name) and key in resolved[name]]
-        assert targets or node not in ("/**", *resolved), f"{node}: {key} = {value!r} accepted, no node declares it"
+        assert targets or node not in ("/**", *resolved), f"{node}: {key} = {value!r} accepted, undeclared"
         for name in targets:
             assert _same(resolved[name][key], value), (name, key, resolved[name][key], value)
         _count("accepted YAML overlays")
@@ -238,7 +239,8 @@ def test_random_reference_horizons_are_parsed_or_rejected(points):
 
 def test_zz_every_fuzz_test_reached_both_outcomes(capsys):
     """Runs after the fuzz tests above (file order): each one that ran generated inputs that were accepted
-    and inputs that were rejected, so neither branch went untested. Prints the counts (docs/reliability.md)."""
+    and inputs that were rejected, so neither branch went untested. Prints the counts
+    (docs/reliability.md)."""
     with capsys.disabled():
         print("\nfuzz counts:", dict(sorted(COUNTS.items())))
     outcomes = {what.split(" ", 1)[1] for what in COUNTS if what.startswith(("accepted ", "rejected "))}

@@ -115,9 +115,9 @@ def test_header_stamp_is_tick_times_tick_s_and_equals_clock_on_a_recorded_run(ro
     from quadpend_sim.bag.reader import read_run
 
     bag = tmp_path / "bag"
-    result = subprocess.run(["quadpend", "run", "--outer", "pd", "--record", str(bag), "--set", "duration_s=2.0",
-                             "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
-                            timeout=120)
+    command = ["quadpend", "run", "--outer", "pd", "--record", str(bag), "--set", "duration_s=2.0",
+               "--logs", str(tmp_path / "logs")]
+    result = subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr + result.stdout
     _assert_stamps_are_ticks(bag, read_run(bag), 201)
 
@@ -141,7 +141,8 @@ def _assert_stamps_are_ticks(bag, data, ticks: int) -> None:
     for _, topic, payload in raw.messages:
         if topic == "/measurement":
             msg = deserialize_message(payload, VehicleState)
-            assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == msg.tick * tick_ns, msg.tick
+            stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            assert stamp_ns == msg.tick * tick_ns, msg.tick
             measured.append(msg.tick)
         else:
             stamp = deserialize_message(payload, Clock).clock
@@ -228,7 +229,7 @@ def test_graph_and_headless_agree_on_a_run_where_the_guards_trip(ros_env, tmp_pa
     overrides = ["mpc_node.kalman_nis_limit=5.0", "mpc_node.kalman_nis_solves=2",
                  "sim_node.divergence.max_pendulum_angle_rad=0.2"]
     log = headless.run(headless.build_stack(config.load_config(overrides=overrides), "mpc"))
-    assert log.estimator_resets == 2 and log.diverged is not None and log.diverged.startswith("diverged: theta2")
+    assert log.estimator_resets == 2 and (log.diverged or "").startswith("diverged: theta2"), log.diverged
     bag, logs = tmp_path / "bag", tmp_path / "logs"
     command = ["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(logs)]
     result = subprocess.run(command + [arg for o in overrides for arg in ("--set", o)], env=ros_env,

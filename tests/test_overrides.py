@@ -13,10 +13,11 @@ import yaml
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
+# another allowed value of each enumerated string parameter
 STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jerk", "lockstep": "realtime",
-                       "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman", "acceleration": "literal",
-                       "literal": "acceleration", "measurement": "difference", "difference": "measurement",
-                       "q": "dare", "dare": "q"}
+                       "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman",
+                       "acceleration": "literal", "literal": "acceleration", "measurement": "difference",
+                       "difference": "measurement", "q": "dare", "dare": "q"}
 
 
 def _changed(value):
@@ -89,7 +90,7 @@ def test_a_set_reaches_the_nodes_that_declare_the_key(node, key):
             errors.append(str(error))
             continue
         for name in document:  # ... and what the launcher hands every node of the run
-            if name == node or node == config.SHARED and key in config.node_parameters(BASE, name):
+            if name == node or (node == config.SHARED and key in config.node_parameters(BASE, name)):
                 assert _lookup(document, name, key) == value, (name, key, _lookup(document, name, key), value)
         return
     pytest.fail(f"no changed value of {item} passes validation: {errors}")

@@ -202,7 +202,8 @@ def test_hover_is_an_exact_equilibrium(vehicle):
         np.testing.assert_allclose(forces.link1_on_quad_n, [0.0, 0.0, -t1], atol=1e-12)
         assert forces.tension1_n == pytest.approx(t1, abs=1e-12)
         assert forces.tension2_n == pytest.approx(params.mass2_kg * params.gravity_m_s2, abs=1e-12)
-        np.testing.assert_allclose(forces.mass2_position_m, np.array(position) - [0.0, 0.0, length], atol=1e-15)
+        np.testing.assert_allclose(forces.mass2_position_m, np.array(position) - [0.0, 0.0, length],
+                                   atol=1e-15)
 
 
 def test_mass_positions_follow_eq1(vehicle):

@@ -242,7 +242,8 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
     import ast
     import tomllib
 
-    limit = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["timeout"]
+    pyproject = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    limit = pyproject["tool"]["pytest"]["ini_options"]["timeout"]
     too_long = []
     for path in sorted((REPO_ROOT / "tests").glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):

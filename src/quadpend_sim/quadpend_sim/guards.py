@@ -72,8 +72,7 @@ class CommandGuard:
     def applied(self, tick: int) -> np.ndarray:
         """The command in force at ``tick``: the held one, or the fail-safe once commands went stale."""
         age = tick - self.command_tick
-        stale = (self.command_tick < 0 and tick > self.stale_command_ticks
-                 or self.command_tick >= 0 and age > self.stale_command_ticks)
+        stale = age > self.stale_command_ticks if self.command_tick >= 0 else tick > self.stale_command_ticks
         self.transition = None
         if stale != self.failsafe_active:
             self.failsafe_active = stale

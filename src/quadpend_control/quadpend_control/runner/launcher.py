@@ -102,7 +102,7 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
-    build_stack(layers, outer)  # every settings group of the run, guards included, checked before any node starts
+    build_stack(layers, outer)  # every settings group of the run (guards too), before any node starts
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
         nodes.append(RECORDER[2])

@@ -209,7 +209,8 @@ def _figures(run: _RunContext, out_dir: Path, stem: str) -> list[Path]:
     figure = _new_figure(6.0, 5.0)
     ax = figure.add_subplot()
     planned = _planned_path(run)
-    ax.plot(planned[:, 0], planned[:, 2], "--", color="tab:gray", label=f"planned path {run.trajectory.equation}")
+    ax.plot(planned[:, 0], planned[:, 2], "--", color="tab:gray",
+            label=f"planned path {run.trajectory.equation}")
     ax.plot(run.state[:, 0], run.state[:, 2], color="tab:blue", label="flown (quadrotor)")
     ax.plot(
         st.mass2_position_m[run.rows, 0],

@@ -155,8 +155,9 @@ class SimNode(Node):
         try:
             command = self.commands.validate(ra.msg_to_inputs(msg))
         except InputError as error:
-            self.get_logger().warning(f"{error} (holding the last valid command; {self.commands.rejected} rejected)",
-                                      throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f"{error} (holding the last valid command; {self.commands.rejected} rejected)",
+                throttle_duration_sec=1.0)
             if self.lockstep and msg.tick == self.core.tick:
                 self.step_and_publish()  # a rejected command still answers its tick
             return
@@ -191,7 +192,8 @@ class SimNode(Node):
             return
         # the first command waits as long as the start gate: every node imports its message type support
         # and builds its controller on the first message, which takes seconds on a loaded machine
-        timeout = self.settings.lockstep_timeout_s if self.commands.command_tick >= 0 else self.settings.start_timeout_s
+        started = self.commands.command_tick >= 0
+        timeout = self.settings.lockstep_timeout_s if started else self.settings.start_timeout_s
         if time.monotonic() - self.last_publish_wall > timeout:
             self.missed_ticks += 1
             self.get_logger().warning(

@@ -20,7 +20,8 @@ from quadpend_sim.physics.sensors import MeasurementModel
 
 @dataclass(frozen=True)
 class DivergenceLimits:
-    """When a run is declared blown up (checked every tick by :func:`quadpend_sim.guards.check_divergence`)."""
+    """When a run is declared blown up (checked every tick by :func:`quadpend_sim.guards.check_divergence`).
+    """
 
     max_pendulum_angle_rad: float = field(metadata={"description": "|theta1| or |theta2| beyond this ends the run (rad)"})
     max_tilt_rad: float = field(metadata={"description": "|roll| or |pitch| beyond this ends the run (rad)"})

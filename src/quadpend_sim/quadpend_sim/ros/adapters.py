@@ -214,7 +214,8 @@ def inputs_to_msg(inputs: Sequence[float], rotor_speeds_sq: Sequence[float], tic
 def msg_to_inputs(msg: ControlInputs) -> np.ndarray:
     """U1-U4 of a ControlInputs message, unchecked (sim_node's :class:`~quadpend_sim.guards.CommandGuard`
     validates them, as it does in the headless runner)."""
-    return np.array((msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m), dtype=float)
+    values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
+    return np.array(values, dtype=float)
 
 
 # --- trajectory -------------------------------------------------------------------------------------
