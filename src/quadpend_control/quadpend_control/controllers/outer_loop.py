@@ -4,18 +4,21 @@ Both are called once per tick (architecture.md, "One tick", step 3) with the sam
 :class:`AttitudeSetpoint` the inner :class:`~quadpend_control.controllers.pd_attitude.AttitudePD` tracks.
 """
 
+from __future__ import annotations
+
 import math
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings.params import VehicleParams
 
-from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
-from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
-from quadpend_control.controllers.mpc import LinearMPC, MPCResult, MPCSettings
 from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+if TYPE_CHECKING:  # the MPC's modules import OSQP, scipy and filterpy: only MPCOuterLoop loads them
+    from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
+    from quadpend_control.controllers.mpc import MPCResult, MPCSettings
 
 
 class OuterLoop(Protocol):
@@ -75,6 +78,10 @@ class MPCOuterLoop:
             or tick_s <= 0
         ):
             raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
+        from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
+        from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+        from quadpend_control.controllers.mpc import LinearMPC
+
         a, b = linearize_hover(params)
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
         ratio = horizon_dt_s / tick_s

@@ -23,8 +23,7 @@ from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
 from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
-from quadpend_control.controllers.mpc import MPCSettings
-from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
+from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.pd_position import PositionPDSettings
 
@@ -80,6 +79,10 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     outer_vehicle = config.build(VehicleParams, outer_params, "vehicle.")
     tick_s = outer_params["tick_s"]
     if outer == "mpc":
+        # imported here: OSQP, scipy and filterpy cost more start-up time than a PD-PD run takes
+        from quadpend_control.controllers.mpc import MPCSettings
+        from quadpend_control.controllers.outer_loop import MPCOuterLoop
+
         outer_horizon = config.build(HorizonSettings, outer_params, "horizon.")
         loop: Any = MPCOuterLoop(outer_vehicle, config.build(MPCSettings, outer_params), tick_s,
                                  outer_horizon.steps, outer_horizon.dt_s)
@@ -92,13 +95,17 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
 
 
 def run(stack: Stack) -> RunLog:
-    """Fly one run tick by tick (docs/architecture.md, "One tick")."""
-    sim, trajectory = stack.sim, stack.trajectory
+    """Fly one run tick by tick (docs/architecture.md, "One tick").
+
+    The per-tick path reads the simulator's outputs in place (``SimulationCore.current``) and writes them
+    straight into the log's preallocated rows; only the controllers allocate.
+    """
+    sim, trajectory, outer, inner = stack.sim, stack.trajectory, stack.outer, stack.inner
     tick_s = stack.sim_settings.tick_s
     final = int(round(stack.sim_settings.duration_s / tick_s))
     steps, dt = stack.horizon.steps, stack.horizon.dt_s
-    solve_every = getattr(stack.outer, "steps_per_solve", 1)
-    needs_preview = isinstance(stack.outer, MPCOuterLoop)
+    solve_every = getattr(outer, "steps_per_solve", 1)
+    needs_preview = stack.outer_name == "mpc"  # only the MPC reads the reference beyond row 0
     state = np.empty((final + 1, 16))
     applied = np.empty((final + 1, 4))
     saturated = np.zeros(final + 1, dtype=bool)
@@ -108,29 +115,32 @@ def run(stack: Stack) -> RunLog:
     commands = np.empty((final, 4))
     solve_times = np.full(final, np.nan)
     rows = np.zeros((steps + 1, 8))
+    accel = np.zeros(2)
     failures = 0
+    before = getattr(outer, "last_result", None)
     started = time.perf_counter()
     for tick in range(final + 1):
-        out = sim.outputs()
+        out = sim.current()
         state[tick] = out.state
         applied[tick] = out.applied_inputs
         saturated[tick] = out.saturated
-        link1[tick] = out.link_forces.link1_on_quad_n
-        t_s = tick * tick_s
+        link1[tick] = out.link1_on_quad_n
         preview_steps = steps if needs_preview and tick % solve_every == 0 else 0
-        samples = preview_samples(trajectory, t_s, dt, preview_steps)
-        reference[tick] = samples[0][1]
+        samples = preview_samples(trajectory, tick * tick_s, dt, preview_steps)
+        first = samples[0]
+        reference[tick] = first[1]
         if tick == final:
             break
         planar_rows(samples, rows[: preview_steps + 1])
-        accel = np.array([samples[0][3][0], samples[0][3][2]])
-        before = getattr(stack.outer, "last_result", None)
-        setpoint = stack.outer.step(tick, out.measurement, rows, accel)
-        result = getattr(stack.outer, "last_result", None)
-        if result is not None and result is not before:
+        accel[0] = first[3][0]
+        accel[1] = first[3][2]
+        setpoint = outer.step(tick, out.measurement, rows, accel)
+        result = getattr(outer, "last_result", None)
+        if result is not before:
             solve_times[tick] = result.solve_time_s
             failures += 0 if result.solved else 1
-        command = stack.inner.step(setpoint, out.measurement)
+            before = result
+        command = inner.step(setpoint, out.measurement)
         setpoints[tick] = (setpoint.thrust_n, setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad)
         commands[tick] = command
         sim.advance(command)

@@ -27,8 +27,9 @@ mass: ``M y'' = Fy + Wy0 + Wy1 + Wy2``. The 4x4 system is solved in closed form 
 Schur complement on the pendulum block is 2x2 and never singular). Rotation is Euler's rigid-body equation
 ``I w' = tau - w x I w`` with ``tau = [U2, U3, U4]`` and the Z-Y-X Euler-rate kinematics.
 
-All per-tick functions take plain floats internally (``ndarray.tolist``): for 16-element states scalar
-``math`` is several times faster than numpy calls.
+The equations are implemented once, as compiled kernels in :mod:`quadpend_sim.physics.kernels`; the
+functions here give them a numpy interface (validation, shapes, new arrays) for the MPC model, tests and
+analysis, and the plant calls the kernels directly on its preallocated arrays.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from quadpend_sim.physics import kernels
 from quadpend_sim.settings.params import VehicleParams
 
 STATE_SIZE = 16
@@ -79,131 +81,44 @@ class PlanarIndex(IntEnum):
     THETA2_RATE = 7
 
 
-@dataclass(frozen=True)
-class _Constants:
-    """Products of the parameters that the equations use, computed once per parameter object."""
-
-    m: float
-    m1: float
-    m2: float
-    total: float  # M = m + m1 + m2 (same float as VehicleParams.total_mass_kg, so hover is exact)
-    l1: float
-    l2: float
-    g: float
-    mu_l1: float  # (m1 + m2) L1
-    m2_l2: float  # m2 L2
-    mu_l1_sq: float  # (m1 + m2) L1^2
-    m2_l1_l2: float  # m2 L1 L2
-    m2_l2_sq: float  # m2 L2^2
-    weight: float  # M g
-    mu_g_l1: float  # (m1 + m2) g L1
-    m2_g_l2: float  # m2 g L2
-    ixx: float
-    iyy: float
-    izz: float
+_CONSTANTS_CACHE: dict[int, tuple[VehicleParams, np.ndarray]] = {}
 
 
-_CONSTANTS_CACHE: dict[int, tuple[VehicleParams, _Constants]] = {}
+def constants_vector(params: VehicleParams) -> np.ndarray:
+    """The packed parameter products the kernels use (layout ``kernels.C_*``), cached by identity.
 
-
-def _constants(params: VehicleParams) -> _Constants:
-    """Derived constants of ``params`` (cached by identity; the cache holds the object, so ids stay valid)."""
+    The cache holds the parameter object, so its id stays valid. The array is shared: do not write into it
+    (it stays writeable because numba compiles read-only arrays as a separate type).
+    """
     entry = _CONSTANTS_CACHE.get(id(params))
     if entry is not None and entry[0] is params:
         return entry[1]
     m, m1, m2 = params.quad_mass_kg, params.mass1_kg, params.mass2_kg
     l1, l2, g = params.link1_length_m, params.link2_length_m, params.gravity_m_s2
     mu = m1 + m2
-    total = params.total_mass_kg
-    consts = _Constants(
-        m=m,
-        m1=m1,
-        m2=m2,
-        total=total,
-        l1=l1,
-        l2=l2,
-        g=g,
-        mu_l1=mu * l1,
-        m2_l2=m2 * l2,
-        mu_l1_sq=mu * l1 * l1,
-        m2_l1_l2=m2 * l1 * l2,
-        m2_l2_sq=m2 * l2 * l2,
-        weight=params.hover_thrust_n,
-        mu_g_l1=mu * g * l1,
-        m2_g_l2=m2 * g * l2,
-        ixx=params.inertia_xx_kg_m2,
-        iyy=params.inertia_yy_kg_m2,
-        izz=params.inertia_zz_kg_m2,
-    )
+    consts = np.empty(kernels.CONSTANTS_SIZE)
+    consts[kernels.C_M] = m
+    consts[kernels.C_M1] = m1
+    consts[kernels.C_M2] = m2
+    consts[kernels.C_TOTAL] = params.total_mass_kg
+    consts[kernels.C_L1] = l1
+    consts[kernels.C_L2] = l2
+    consts[kernels.C_G] = g
+    consts[kernels.C_MU_L1] = mu * l1
+    consts[kernels.C_M2_L2] = m2 * l2
+    consts[kernels.C_MU_L1_SQ] = mu * l1 * l1
+    consts[kernels.C_M2_L1_L2] = m2 * l1 * l2
+    consts[kernels.C_M2_L2_SQ] = m2 * l2 * l2
+    consts[kernels.C_WEIGHT] = params.hover_thrust_n
+    consts[kernels.C_MU_G_L1] = mu * g * l1
+    consts[kernels.C_M2_G_L2] = m2 * g * l2
+    consts[kernels.C_IXX] = params.inertia_xx_kg_m2
+    consts[kernels.C_IYY] = params.inertia_yy_kg_m2
+    consts[kernels.C_IZZ] = params.inertia_zz_kg_m2
     if len(_CONSTANTS_CACHE) > 64:  # parameter objects are few; bound the cache anyway
         _CONSTANTS_CACHE.clear()
     _CONSTANTS_CACHE[id(params)] = (params, consts)
     return consts
-
-
-# ---------------------------------------------------------------------------------------------------------
-# The planar mass matrix: one definition, used by the closed-form solve, the 4x4 matrix and the MPC model
-# ---------------------------------------------------------------------------------------------------------
-
-
-def _mass_matrix_entries(c: _Constants, s1: float, c1: float, s2: float, c2: float, c12: float):
-    """Entries of M(q): coupling block B (rows x0, z0; columns theta1, theta2) and pendulum block D.
-
-    The translational block is ``M_tot * I2`` (``c.total``).
-    """
-    b11 = c.mu_l1 * c1
-    b12 = c.m2_l2 * c2
-    b21 = c.mu_l1 * s1
-    b22 = c.m2_l2 * s2
-    d11 = c.mu_l1_sq
-    d12 = c.m2_l1_l2 * c12
-    d22 = c.m2_l2_sq
-    return b11, b12, b21, b22, d11, d12, d22
-
-
-def _bias_terms(c: _Constants, s1, c1, s2, c2, s12, w1, w2):
-    """C(q, q') + G(q) of the planar equations (Coriolis/centripetal plus gravity)."""
-    w1_sq = w1 * w1
-    w2_sq = w2 * w2
-    hx = -c.mu_l1 * s1 * w1_sq - c.m2_l2 * s2 * w2_sq
-    hz = c.mu_l1 * c1 * w1_sq + c.m2_l2 * c2 * w2_sq + c.weight
-    h1 = c.m2_l1_l2 * s12 * w2_sq + c.mu_g_l1 * s1
-    h2 = -c.m2_l1_l2 * s12 * w1_sq + c.m2_g_l2 * s2
-    return hx, hz, h1, h2
-
-
-def _planar_accelerations(c: _Constants, th1, th2, w1, w2, qx, qz, q1, q2):
-    """Solve ``M(q) q'' = Q - C - G`` for ``q'' = [x0'', z0'', theta1'', theta2'']`` in closed form.
-
-    ``qx, qz, q1, q2`` are the generalised forces Q. Eliminating [x0, z0] leaves the 2x2 Schur complement
-    ``S = D - B^T B / M_tot``, whose determinant is
-    ``L1^2 L2^2 m m2 ((m1+m2)(m+m1) - m m2 c12^2) / M_tot^2 > 0``.
-    """
-    s1 = math.sin(th1)
-    c1 = math.cos(th1)
-    s2 = math.sin(th2)
-    c2 = math.cos(th2)
-    d = th1 - th2
-    s12 = math.sin(d)
-    c12 = math.cos(d)
-    b11, b12, b21, b22, d11, d12, d22 = _mass_matrix_entries(c, s1, c1, s2, c2, c12)
-    hx, hz, h1, h2 = _bias_terms(c, s1, c1, s2, c2, s12, w1, w2)
-    fx = qx - hx
-    fz = qz - hz
-    f1 = q1 - h1
-    f2 = q2 - h2
-    inv_total = 1.0 / c.total
-    s11 = d11 - (b11 * b11 + b21 * b21) * inv_total
-    s12_ = d12 - (b11 * b12 + b21 * b22) * inv_total
-    s22 = d22 - (b12 * b12 + b22 * b22) * inv_total
-    g1 = f1 - (b11 * fx + b21 * fz) * inv_total
-    g2 = f2 - (b12 * fx + b22 * fz) * inv_total
-    det = s11 * s22 - s12_ * s12_
-    a1 = (s22 * g1 - s12_ * g2) / det
-    a2 = (s11 * g2 - s12_ * g1) / det
-    ax = (fx - b11 * a1 - b12 * a2) * inv_total
-    az = (fz - b21 * a1 - b22 * a2) * inv_total
-    return ax, az, a1, a2
 
 
 def planar_mass_matrix(theta1_rad: float, theta2_rad: float, params: VehicleParams) -> np.ndarray:
@@ -214,15 +129,16 @@ def planar_mass_matrix(theta1_rad: float, theta2_rad: float, params: VehiclePara
     ndarray, shape (4, 4)
         Symmetric positive-definite, in kg / kg m / kg m^2 by block.
     """
-    c = _constants(params)
+    c = constants_vector(params)
     d = theta1_rad - theta2_rad
-    b11, b12, b21, b22, d11, d12, d22 = _mass_matrix_entries(
+    b11, b12, b21, b22, d11, d12, d22 = kernels.mass_matrix_entries(
         c, math.sin(theta1_rad), math.cos(theta1_rad), math.sin(theta2_rad), math.cos(theta2_rad), math.cos(d)
     )
+    total = c[kernels.C_TOTAL]
     return np.array(
         [
-            [c.total, 0.0, b11, b12],
-            [0.0, c.total, b21, b22],
+            [total, 0.0, b11, b12],
+            [0.0, total, b21, b22],
             [b11, b21, d11, d12],
             [b12, b22, d12, d22],
         ]
@@ -237,10 +153,10 @@ def planar_bias_forces(
     params: VehicleParams,
 ) -> np.ndarray:
     """``C(q, q') + G(q)`` of the planar equations, shape (4,) (N, N, N m, N m)."""
-    c = _constants(params)
+    c = constants_vector(params)
     d = theta1_rad - theta2_rad
     return np.array(
-        _bias_terms(
+        kernels.bias_terms(
             c,
             math.sin(theta1_rad),
             math.cos(theta1_rad),
@@ -258,68 +174,17 @@ def planar_bias_forces(
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _wind_terms(wind_forces, c1: float, c2: float, c: _Constants):
-    """Generalised forces of the horizontal wind forces (rows quad, m1, m2; columns world x, y)."""
-    (w0x, w0y), (w1x, w1y), (w2x, w2y) = wind_forces
-    qx = w0x + w1x + w2x
-    qy = w0y + w1y + w2y
-    q1 = (w1x + w2x) * c.l1 * c1
-    q2 = w2x * c.l2 * c2
-    return qx, qy, q1, q2
-
-
-def _derivative_list(s, u, c: _Constants, wind):
-    """Right-hand side of the 16-state ODE on plain floats; ``wind`` is a (3, 2) nested sequence or None."""
-    (_, _, _, phi, theta, psi, th1, th2, vx, vy, vz, p, q, r, w1, w2) = s
-    u1, u2, u3, u4 = u
-    sphi = math.sin(phi)
-    cphi = math.cos(phi)
-    sth = math.sin(theta)
-    cth = math.cos(theta)
-    spsi = math.sin(psi)
-    cpsi = math.cos(psi)
-    # world thrust U1 R e3 with R = Rz(psi) Ry(theta) Rx(phi) (paper Eq. 4 at psi = 0)
-    fx = u1 * (cpsi * sth * cphi + spsi * sphi)
-    fy = u1 * (spsi * sth * cphi - cpsi * sphi)
-    fz = u1 * (cth * cphi)
-    q1 = q2 = 0.0
-    if wind is not None:
-        wx, wy, q1, q2 = _wind_terms(wind, math.cos(th1), math.cos(th2), c)
-        fx += wx
-        fy += wy
-    ax, az, a1, a2 = _planar_accelerations(c, th1, th2, w1, w2, fx, fz, q1, q2)
-    # Z-Y-X Euler-angle rates from body rates (singular at theta = +-pi/2)
-    k = q * sphi + r * cphi
-    # Euler's equation I w' = tau - w x I w (the hinge at the centre of mass adds no torque)
-    return [
-        vx,
-        vy,
-        vz,
-        p + sth / cth * k,
-        q * cphi - r * sphi,
-        k / cth,
-        w1,
-        w2,
-        ax,
-        fy / c.total,
-        az,
-        (u2 - (c.izz - c.iyy) * q * r) / c.ixx,
-        (u3 - (c.ixx - c.izz) * r * p) / c.iyy,
-        (u4 - (c.iyy - c.ixx) * p * q) / c.izz,
-        a1,
-        a2,
-    ]
-
-
-def _wind_list(wind_forces):
-    if wind_forces is None:
-        return None
+def wind_vector(wind_forces) -> np.ndarray:
+    """``wind_forces`` (shape (3, 2): rows quad, mass1, mass2; columns x, y) flattened for the kernels."""
     w = np.asarray(wind_forces, dtype=float)
     if w.shape != (3, 2):
         raise ValueError(
             f"wind_forces must have shape (3, 2) (rows quad, mass1, mass2; columns x, y), got {w.shape}"
         )
-    return w.tolist()
+    return np.ascontiguousarray(w).reshape(6)
+
+
+_NO_WIND = np.zeros(6)
 
 
 def state_derivative(
@@ -347,15 +212,17 @@ def state_derivative(
     -------
     ndarray, shape (16,)
     """
-    deriv = _derivative_list(
-        np.asarray(state, dtype=float).tolist(),
-        np.asarray(applied_inputs, dtype=float).tolist(),
-        _constants(params),
-        _wind_list(wind_forces),
-    )
-    if out is None:
-        return np.array(deriv)
-    out[:] = deriv
+    x = np.ascontiguousarray(state, dtype=float)
+    u = np.ascontiguousarray(applied_inputs, dtype=float)
+    if x.shape != (STATE_SIZE,) or u.shape != (4,):
+        raise ValueError(f"state must have shape (16,) and applied_inputs (4,), got {x.shape} and {u.shape}")
+    wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
+    direct = out is not None and out.dtype == np.float64 and out.flags.c_contiguous and out.shape == (STATE_SIZE,)
+    target = out if direct else np.empty(STATE_SIZE)
+    kernels.derivative_into(x, u, constants_vector(params), wind, wind_forces is not None, target)
+    if out is None or direct:
+        return target
+    out[:] = target
     return out
 
 
@@ -376,7 +243,7 @@ def planar_state_derivative(
     cphi = math.cos(roll_rad)
     fx = thrust_n * (math.sin(pitch_rad) * cphi)  # the same float operations as state_derivative at yaw 0
     fz = thrust_n * (math.cos(pitch_rad) * cphi)
-    ax, az, a1, a2 = _planar_accelerations(_constants(params), th1, th2, w1, w2, fx, fz, 0.0, 0.0)
+    ax, az, a1, a2 = kernels.planar_accelerations(constants_vector(params), th1, th2, w1, w2, fx, fz, 0.0, 0.0)
     return np.array([vx, vz, w1, w2, ax, az, a1, a2])
 
 
@@ -481,6 +348,23 @@ class LinkForces:
     mass1_acceleration_m_s2: np.ndarray
     mass2_acceleration_m_s2: np.ndarray
 
+    @classmethod
+    def from_packed(cls, link: np.ndarray) -> LinkForces:
+        """From the packed layout ``kernels.LINK_*`` (copies, so ``link`` may be reused)."""
+        link1_on_quad = link[kernels.LINK1_ON_QUAD].copy()
+        return cls(
+            link1_on_quad_n=link1_on_quad,
+            link1_on_mass1_n=-link1_on_quad,
+            link2_on_mass2_n=link[kernels.LINK2_ON_MASS2].copy(),
+            tension1_n=float(link[kernels.LINK_TENSION1]),
+            tension2_n=float(link[kernels.LINK_TENSION2]),
+            mass1_position_m=link[kernels.LINK_MASS1_POSITION].copy(),
+            mass2_position_m=link[kernels.LINK_MASS2_POSITION].copy(),
+            quad_acceleration_m_s2=link[kernels.LINK_QUAD_ACCELERATION].copy(),
+            mass1_acceleration_m_s2=link[kernels.LINK_MASS1_ACCELERATION].copy(),
+            mass2_acceleration_m_s2=link[kernels.LINK_MASS2_ACCELERATION].copy(),
+        )
+
 
 def link_forces_from_derivative(
     state: np.ndarray,
@@ -492,39 +376,11 @@ def link_forces_from_derivative(
 
     ``T2_vec = m2 (a2 - g_vec) - W2`` and ``T1_vec = m1 (a1 - g_vec) - W1 + T2_vec``, ``g_vec = [0, 0, -g]``.
     """
-    s = np.asarray(state, dtype=float).tolist()
-    dv = np.asarray(derivative, dtype=float).tolist()
-    c = _constants(params)
-    x, y, z = s[0], s[1], s[2]
-    th1, th2, w1, w2 = s[6], s[7], s[14], s[15]
-    ax, ay, az, a1, a2 = dv[8], dv[9], dv[10], dv[14], dv[15]
-    s1, c1, s2, c2 = math.sin(th1), math.cos(th1), math.sin(th2), math.cos(th2)
-    # second time derivative of Eq. 1
-    acc1 = [ax + c.l1 * (c1 * a1 - s1 * w1 * w1), ay, az + c.l1 * (s1 * a1 + c1 * w1 * w1)]
-    acc2 = [acc1[0] + c.l2 * (c2 * a2 - s2 * w2 * w2), ay, acc1[2] + c.l2 * (s2 * a2 + c2 * w2 * w2)]
-    if wind_forces is None:
-        wind = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
-    else:
-        wind = np.asarray(wind_forces, dtype=float).tolist()
-    t2 = [c.m2 * acc2[0] - wind[2][0], c.m2 * acc2[1] - wind[2][1], c.m2 * (acc2[2] + c.g)]
-    t1 = [
-        c.m1 * acc1[0] - wind[1][0] + t2[0],
-        c.m1 * acc1[1] - wind[1][1] + t2[1],
-        c.m1 * (acc1[2] + c.g) + t2[2],
-    ]
-    t1_vec = np.array(t1)
-    return LinkForces(
-        link1_on_quad_n=-t1_vec,
-        link1_on_mass1_n=t1_vec,
-        link2_on_mass2_n=np.array(t2),
-        tension1_n=-t1[0] * s1 + t1[2] * c1,
-        tension2_n=-t2[0] * s2 + t2[2] * c2,
-        mass1_position_m=np.array([x + c.l1 * s1, y, z - c.l1 * c1]),
-        mass2_position_m=np.array([x + c.l1 * s1 + c.l2 * s2, y, z - c.l1 * c1 - c.l2 * c2]),
-        quad_acceleration_m_s2=np.array([ax, ay, az]),
-        mass1_acceleration_m_s2=np.array(acc1),
-        mass2_acceleration_m_s2=np.array(acc2),
-    )
+    link = np.empty(kernels.LINK_SIZE)
+    wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
+    kernels.link_forces_into(constants_vector(params), np.ascontiguousarray(state, dtype=float),
+                             np.ascontiguousarray(derivative, dtype=float), wind, link)
+    return LinkForces.from_packed(link)
 
 
 def link_forces(

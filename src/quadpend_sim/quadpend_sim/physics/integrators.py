@@ -1,10 +1,9 @@
 """Fixed-step explicit integrators for ``x' = f(t, x)``.
 
 The plant uses classical RK4 by default; explicit Euler is kept because the paper integrates Eq. 4 with it
-at 0.01 s (Section 2.2). Each comes twice: on numpy arrays (``rk4_step``, ``euler_step``; one temporary per
-stage) and on plain lists of floats (``rk4_step_list``, ``euler_step_list``). For a 16-element state a numpy
-call costs about 1 us of overhead, more than the arithmetic, so the plant's per-tick path keeps its state as
-a list and uses the list versions (measured in docs/physics.md); both compute the same formula.
+at 0.01 s (Section 2.2). These are the textbook steps on numpy arrays, for tests and offline analysis, and
+the independent check of the plant's per-tick path: ``kernels.plant_step`` fuses the same RK4 / Euler step
+with the dynamics in one compiled call (tests compare the two).
 """
 
 from __future__ import annotations
@@ -14,7 +13,6 @@ from collections.abc import Callable
 import numpy as np
 
 Derivative = Callable[[float, np.ndarray], np.ndarray]
-ListDerivative = Callable[[float, list], list]
 
 
 def euler_step(
@@ -43,29 +41,6 @@ def rk4_step(
     k3 = f(t_s + half, x + half * k2)
     k4 = f(t_s + dt_s, x + dt_s * k3)
     return x + (dt_s / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-
-
-def euler_step_list(
-    f: ListDerivative, t_s: float, x: list[float], dt_s: float, k1: list[float] | None = None
-) -> list[float]:
-    """:func:`euler_step` on plain lists of floats (the plant's per-tick path; see module docstring)."""
-    if k1 is None:
-        k1 = f(t_s, x)
-    return [a + dt_s * b for a, b in zip(x, k1, strict=True)]
-
-
-def rk4_step_list(
-    f: ListDerivative, t_s: float, x: list[float], dt_s: float, k1: list[float] | None = None
-) -> list[float]:
-    """:func:`rk4_step` on plain lists of floats (the plant's per-tick path; see module docstring)."""
-    half = 0.5 * dt_s
-    if k1 is None:
-        k1 = f(t_s, x)
-    k2 = f(t_s + half, [a + half * b for a, b in zip(x, k1, strict=True)])
-    k3 = f(t_s + half, [a + half * b for a, b in zip(x, k2, strict=True)])
-    k4 = f(t_s + dt_s, [a + dt_s * b for a, b in zip(x, k3, strict=True)])
-    sixth = dt_s / 6.0
-    return [a + sixth * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)]
 
 
 def integrate_fixed(

@@ -12,18 +12,17 @@ from functools import cached_property
 
 import numpy as np
 
+from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.physics import kernels
 from quadpend_sim.physics.dynamics import (
     STATE_SIZE,
     LinkForces,
     StateIndex,
-    _constants,
-    _derivative_list,
+    constants_vector,
     link_forces_from_derivative,
 )
-from quadpend_sim.errors import DivergenceError, InputError
-from quadpend_sim.physics.integrators import euler_step_list, rk4_step_list
-from quadpend_sim.settings.params import PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.rotors import RotorAllocator
+from quadpend_sim.settings.params import PlantSettings, VehicleParams, WindSettings
 
 _INPUT_NAMES = ("U1", "U2", "U3", "U4")
 
@@ -54,24 +53,21 @@ class WindModel:
             settings.mass2_gust_amplitude_n,
         )
 
+        #: the model in the layout of ``kernels.wind_forces_into``, which the plant evaluates per RK4 stage
+        self.packed = np.array([self._weight, self._cos, self._sin, *self._mean, *self._amplitude,
+                                *self._omega, *self._phase])
+
     def gust(self, t_s: float) -> float:
-        """The unit-RMS gust signal g(t) (dimensionless)."""
+        """The unit-RMS gust signal g(t) (dimensionless; evaluated in Python, the check of the kernel)."""
         return self._weight * sum(
             math.sin(w * t_s + p) for w, p in zip(self._omega, self._phase, strict=True)
         )
 
-    def forces_list(self, t_s: float) -> list[list[float]]:
-        """Forces at ``t_s`` as nested lists (rows quad, m1, m2; columns world x, y) (N)."""
-        g = self.gust(t_s)
-        out = []
-        for mean, amplitude in zip(self._mean, self._amplitude, strict=True):
-            f = mean + amplitude * g
-            out.append([f * self._cos, f * self._sin])
-        return out
-
     def forces(self, t_s: float) -> np.ndarray:
-        """Forces at ``t_s``, shape (3, 2) (N)."""
-        return np.array(self.forces_list(t_s))
+        """Forces at ``t_s``, shape (3, 2) (rows quad, m1, m2; columns world x, y) (N)."""
+        out = np.empty(6)
+        kernels.wind_forces_into(self.packed, float(t_s), out)
+        return out.reshape(3, 2)
 
 
 @dataclass(frozen=True)
@@ -101,16 +97,14 @@ class StepResult:
     allocated_inputs: np.ndarray
     rotor_speeds_sq: np.ndarray
     saturated: bool
-    _state: list = field(repr=False)
-    _derivative: list = field(repr=False)
+    _state: np.ndarray = field(repr=False)
+    _derivative: np.ndarray = field(repr=False)
     _params: VehicleParams = field(repr=False)
-    _wind_forces: list | None = field(repr=False)
+    _wind_forces: np.ndarray | None = field(repr=False)
 
     @cached_property
     def link_forces(self) -> LinkForces:
-        return link_forces_from_derivative(
-            np.array(self._state), np.array(self._derivative), self._params, self._wind_forces
-        )
+        return link_forces_from_derivative(self._state, self._derivative, self._params, self._wind_forces)
 
 
 class Plant:
@@ -143,133 +137,144 @@ class Plant:
     ) -> None:
         self.params = params
         self.settings = settings
-        self._consts = _constants(params)
         self._allocator = RotorAllocator(params)
         self._wind = WindModel(wind) if wind is not None and wind.enabled else None
-        self._tau_s = params.motor_time_constant_s
-        self._euler = settings.integrator == "euler"
-        self._substeps = 1 if self._euler else settings.rk4_substeps
+        self._wind_packed = self._wind.packed if self._wind is not None else np.empty(0)
+        euler = settings.integrator == "euler"
+        # the plant's whole state, updated in place by kernels.plant_step (no per-tick allocation); the
+        # attributes below are views of it
+        self._buf = kernels.new_plant_buffer(constants_vector(params), self._allocator.packed,
+                                             1 if euler else int(settings.rk4_substeps), euler)
+        buf = self._buf
+        self._state = buf[kernels.ROW_STATE, :STATE_SIZE]
+        self._rotor_sq = buf[kernels.ROW_ROTOR_STATE, 0:4]
+        self._rotor_inputs = buf[kernels.ROW_ROTOR_STATE, 4:8]
+        self._allocation = buf[kernels.ROW_ROTOR_STATE, 8:16]
+        self._work = buf[kernels.ROW_WORK:kernels.ROW_WORK + kernels.WORK_ROWS, :STATE_SIZE]
+        self._link = buf[kernels.ROW_LINK, :kernels.LINK_SIZE]
         self.reset(initial_state)
 
     def reset(self, state: np.ndarray) -> None:
         """Set the state, time 0, and the rotors to the hover allocation."""
-        self._state = _checked_state(state)
-        self._time_s = 0.0
+        self._state[:] = _checked_state(state)
+        self._buf[kernels.ROW_ROTOR, kernels.P_TIME] = 0.0
         hover = self._allocator.allocate(np.array([self.params.hover_thrust_n, 0.0, 0.0, 0.0]))
-        self._rotor_sq = hover.rotor_speeds_sq
-        self._rotor_inputs = hover.applied_inputs
+        self._rotor_sq[:] = hover.rotor_speeds_sq
+        self._rotor_inputs[:] = hover.applied_inputs
+        kernels.refresh_link_forces(self._buf, self._wind_packed)
 
     @property
     def state(self) -> np.ndarray:
-        """Copy of the current 16-element state (kept internally as a list of floats for speed)."""
-        return np.array(self._state)
+        """Copy of the current 16-element state."""
+        return self._state.copy()
+
+    @property
+    def state_view(self) -> np.ndarray:
+        """The plant's own state array (read only by convention; overwritten by the next step)."""
+        return self._state
 
     @property
     def time_s(self) -> float:
         """Simulated time since the last reset (s)."""
-        return self._time_s
+        return float(self._buf[kernels.ROW_ROTOR, kernels.P_TIME])
 
     @property
     def rotor_speeds_sq(self) -> np.ndarray:
         """Copy of the squared rotor speeds (rad^2/s^2): the lagged rotor state, or the last allocation."""
-        return np.array(self._rotor_sq)
+        return self._rotor_sq.copy()
 
     @property
     def rotor_inputs(self) -> np.ndarray:
         """``U`` of the current rotor speeds: what acts on the body at :attr:`time_s` (N, N m, N m, N m)."""
-        return np.array(self._rotor_inputs)
+        return self._rotor_inputs.copy()
+
+    @property
+    def rotor_inputs_view(self) -> np.ndarray:
+        """The plant's own :attr:`rotor_inputs` array (overwritten by the next step)."""
+        return self._rotor_inputs
+
+    @property
+    def rotor_speeds_sq_view(self) -> np.ndarray:
+        """The plant's own :attr:`rotor_speeds_sq` array (overwritten by the next step)."""
+        return self._rotor_sq
+
+    @property
+    def link_view(self) -> np.ndarray:
+        """Link forces at the current state and rotor inputs, layout ``kernels.LINK_*`` (the plant's own
+        array, refreshed by every step)."""
+        return self._link
 
     def wind_forces(self, t_s: float) -> np.ndarray | None:
         """Wind forces at ``t_s``, shape (3, 2) (rows quad, m1, m2; columns x, y) (N); None without wind."""
         return None if self._wind is None else self._wind.forces(t_s)
 
-    def step(self, commanded_inputs: np.ndarray, dt_s: float) -> StepResult:
-        """Advance by ``dt_s`` holding ``commanded_inputs = [U1, U2, U3, U4]`` (N, N m, N m, N m).
+    def advance(self, commanded_inputs: np.ndarray, dt_s: float) -> bool:
+        """Advance by ``dt_s`` holding ``commanded_inputs = [U1, U2, U3, U4]``; returns whether the allocation
+        saturated. The per-tick path: one compiled call, nothing allocated (see :meth:`step` for what it
+        applied).
 
         Raises
         ------
         InputError
             A non-finite or wrongly shaped command, or a non-positive / non-finite ``dt_s`` (nothing changes).
         DivergenceError
-            The integrated state is not finite.
+            The integrated state is not finite (nothing changes).
         """
         command = np.asarray(commanded_inputs, dtype=float)
         if command.shape != (4,):
             raise InputError(f"commanded_inputs must have shape (4,), got {command.shape}")
-        values = command.tolist()
-        for name, value in zip(_INPUT_NAMES, values, strict=True):
-            if not math.isfinite(value):
-                raise InputError(f"commanded_inputs {name} must be finite, got {value!r}")
-        try:
-            dt_s = float(dt_s)
-        except (TypeError, ValueError):
-            raise InputError(f"dt_s must be a finite number > 0, got {dt_s!r}") from None
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
+        if not command.flags.c_contiguous:  # one compiled specialisation: contiguous float64
+            command = command.copy()
+        if type(dt_s) is not float:
+            try:
+                dt_s = float(dt_s)
+            except (TypeError, ValueError):
+                raise InputError(f"dt_s must be a finite number > 0, got {dt_s!r}") from None
+        if not 0.0 < dt_s < math.inf:
             raise InputError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-
-        allocation = self._allocator.allocate(command)
-        t0 = self._time_s
-        consts = self._consts
-        wind = self._wind
-        lag = self._tau_s > 0.0
-        if lag:
-            u_start = self._rotor_inputs
-            rotor_start = self._rotor_sq
-            target = allocation.applied_inputs.tolist()
-            offset = (u_start - allocation.applied_inputs).tolist()
-            inv_tau = 1.0 / self._tau_s
-        else:
-            u_start = allocation.applied_inputs
-            rotor_start = allocation.rotor_speeds_sq
-        u_const = u_start.tolist()
-
-        def derivative(t_s: float, x: list) -> list:
-            if lag:
-                decay = math.exp(-(t_s - t0) * inv_tau)
-                u = [a + b * decay for a, b in zip(target, offset, strict=True)]
-            else:
-                u = u_const
-            return _derivative_list(x, u, consts, wind.forces_list(t_s) if wind is not None else None)
-
-        x = self._state
-        k1 = derivative(t0, x)
-        start_state = x
-        if self._euler:
-            x = euler_step_list(derivative, t0, x, dt_s, k1)
-        else:
-            h = dt_s / self._substeps
-            x = rk4_step_list(derivative, t0, x, h, k1)
-            for i in range(1, self._substeps):
-                x = rk4_step_list(derivative, t0 + i * h, x, h)
-        if not math.isfinite(sum(x)):  # any NaN or Inf makes the sum non-finite
-            bad = [StateIndex(i).name for i, v in enumerate(x) if not math.isfinite(v)]
+        status = kernels.plant_step(self._buf, self._wind_packed, command, dt_s)
+        if status & kernels.STATUS_BAD_COMMAND:
+            for name, value in zip(_INPUT_NAMES, command.tolist(), strict=True):
+                if not math.isfinite(value):
+                    raise InputError(f"commanded_inputs {name} must be finite, got {value!r}")
+        if status & kernels.STATUS_NOT_FINITE:
+            new = self._work[kernels.W_NEW_STATE]
+            bad = [StateIndex(i).name for i, v in enumerate(new.tolist()) if not math.isfinite(v)]
             raise DivergenceError(
-                f"plant state became non-finite at t = {t0 + dt_s:.6g} s in {', '.join(bad)}"
+                f"plant state became non-finite at t = {self.time_s + dt_s:.6g} s in {', '.join(bad)}"
             )
+        return bool(status & kernels.STATUS_SATURATED)
 
-        if lag:
-            decay = math.exp(-dt_s * inv_tau)
-            self._rotor_sq = allocation.rotor_speeds_sq + (rotor_start - allocation.rotor_speeds_sq) * decay
-            self._rotor_inputs = allocation.applied_inputs + (u_start - allocation.applied_inputs) * decay
-        else:
-            self._rotor_sq = allocation.rotor_speeds_sq
-            self._rotor_inputs = allocation.applied_inputs
-        self._state = x
-        self._time_s = t0 + dt_s
+    def step(self, commanded_inputs: np.ndarray, dt_s: float) -> StepResult:
+        """:meth:`advance`, returning what the step applied (:class:`StepResult`; allocates, for tests and
+        analysis).
+
+        Raises
+        ------
+        InputError, DivergenceError
+            As :meth:`advance`.
+        """
+        t0 = self.time_s
+        start_state = self._state.copy()
+        u_start = self._rotor_inputs.copy()
+        rotor_start = self._rotor_sq.copy()
+        saturated = self.advance(commanded_inputs, dt_s)
+        allocated = self._allocation[4:8].copy()
+        lag = self.params.motor_time_constant_s > 0.0
         return StepResult(
             time_s=t0,
-            applied_inputs=u_start,
-            allocated_inputs=allocation.applied_inputs,
-            rotor_speeds_sq=rotor_start,
-            saturated=allocation.saturated,
+            applied_inputs=u_start if lag else allocated,
+            allocated_inputs=allocated,
+            rotor_speeds_sq=rotor_start if lag else self._allocation[0:4].copy(),
+            saturated=saturated,
             _state=start_state,
-            _derivative=k1,
+            _derivative=self._work[kernels.W_START_DERIVATIVE].copy(),
             _params=self.params,
-            _wind_forces=wind.forces_list(t0) if wind is not None else None,
+            _wind_forces=self.wind_forces(t0),
         )
 
 
-def _checked_state(state: np.ndarray) -> list:
+def _checked_state(state: np.ndarray) -> np.ndarray:
     x = np.array(state, dtype=float)
     if x.shape != (STATE_SIZE,):
         raise InputError(f"state must have shape ({STATE_SIZE},), got {x.shape}")
@@ -277,4 +282,4 @@ def _checked_state(state: np.ndarray) -> list:
     if bad.size:
         i = int(bad[0])
         raise InputError(f"state {StateIndex(i).name} must be finite, got {float(x[i])!r}")
-    return x.tolist()
+    return x

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quadpend_sim.physics import kernels
 from quadpend_sim.settings.params import VehicleParams
 
 
@@ -57,7 +58,7 @@ def rotor_speeds_sq_from_inputs(inputs: np.ndarray, params: VehicleParams) -> np
     """
     u1, u2, u3, u4 = np.asarray(inputs, dtype=float).tolist()
     return np.array(
-        _inverse(
+        kernels.rotor_inverse(
             u1,
             u2,
             u3,
@@ -67,14 +68,6 @@ def rotor_speeds_sq_from_inputs(inputs: np.ndarray, params: VehicleParams) -> np
             params.arm_length_m,
         )
     )
-
-
-def _inverse(u1, u2, u3, u4, b, d, arm):
-    t = u1 / (4.0 * b)
-    roll = u2 / (2.0 * arm * b)
-    pitch = u3 / (2.0 * arm * b)
-    yaw = u4 / (4.0 * d)
-    return [t - pitch - yaw, t - roll + yaw, t + pitch - yaw, t + roll + yaw]
 
 
 @dataclass(frozen=True)
@@ -106,33 +99,21 @@ class RotorAllocator:
 
     def __init__(self, params: VehicleParams) -> None:
         self._params = params
-        self._b = params.thrust_coefficient_n_s2
-        self._d = params.drag_coefficient_n_m_s2
-        self._l = params.arm_length_m
-        self._max_thrust_n = params.max_thrust_n
         self.max_rotor_speed_sq = params.max_thrust_n / (4.0 * params.thrust_coefficient_n_s2)
+        #: the rotor constants in the kernels' layout (``kernels.R_*``), shared with the plant's tick
+        self.packed = np.array([params.thrust_coefficient_n_s2, params.drag_coefficient_n_m_s2,
+                                params.arm_length_m, params.max_thrust_n, self.max_rotor_speed_sq,
+                                params.motor_time_constant_s])
 
     def allocate(self, inputs: np.ndarray) -> Allocation:
-        """Allocate the commanded ``[U1, U2, U3, U4]`` (finite values expected; the plant checks them)."""
-        u1, u2, u3, u4 = np.asarray(inputs, dtype=float).tolist()
-        saturated = False
-        if u1 < 0.0:
-            u1, saturated = 0.0, True
-        elif u1 > self._max_thrust_n:
-            u1, saturated = self._max_thrust_n, True
-        omega_sq = _inverse(u1, u2, u3, u4, self._b, self._d, self._l)
-        top = self.max_rotor_speed_sq
-        for i, value in enumerate(omega_sq):
-            if value < 0.0:
-                omega_sq[i], saturated = 0.0, True
-            elif value > top:
-                omega_sq[i], saturated = top, True
-        o1, o2, o3, o4 = omega_sq
-        b, d, arm = self._b, self._d, self._l
-        applied = [
-            b * (o1 + o2 + o3 + o4),
-            arm * b * (o4 - o2),
-            arm * b * (o3 - o1),
-            d * (-o1 + o2 - o3 + o4),
-        ]
-        return Allocation(np.array(omega_sq), np.array(applied), saturated)
+        """Allocate the commanded ``[U1, U2, U3, U4]`` (finite values expected; the plant checks them).
+
+        The same compiled allocation as the plant's tick (``kernels.allocate_into``).
+        """
+        command = np.ascontiguousarray(inputs, dtype=float)
+        if command.shape != (4,):
+            raise ValueError(f"inputs must have shape (4,), got {command.shape}")
+        omega_sq = np.empty(4)
+        applied = np.empty(4)
+        saturated = kernels.allocate_into(self.packed, command, omega_sq, applied)
+        return Allocation(omega_sq, applied, bool(saturated))

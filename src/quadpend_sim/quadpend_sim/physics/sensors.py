@@ -56,6 +56,13 @@ class MeasurementModel:
         out = np.array(state, dtype=float)
         if out.shape != (STATE_SIZE,):
             raise InputError(f"state must have shape ({STATE_SIZE},), got {out.shape}")
+        return self.measure_into(out, out)
+
+    def measure_into(self, state: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`measure` into the float64 array ``out`` of shape (16,) (``state`` may be ``out``); the
+        per-tick path: without noise it only copies."""
+        if out is not state:
+            out[:] = state
         if self._noisy.size:
             out[self._noisy] += self._noisy_sigma * self._rng.standard_normal(self._noisy.size)
         return out

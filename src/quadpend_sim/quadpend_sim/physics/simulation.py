@@ -11,11 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces, link_forces
 from quadpend_sim.errors import ConfigError, DivergenceError
-from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.physics import kernels
+from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
+from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 
 
 @dataclass(frozen=True)
@@ -58,8 +59,32 @@ class TickOutputs:
     link_forces: LinkForces
 
 
+class TickView:
+    """The outputs of the current tick in arrays owned by :class:`SimulationCore`, refreshed in place.
+
+    The per-tick path of the headless runner: nothing is allocated, and every array is overwritten by the
+    next :meth:`SimulationCore.advance`, so copy what you keep (:meth:`SimulationCore.outputs` does).
+    Fields as :class:`TickOutputs`; ``link`` holds the link forces in the layout ``kernels.LINK_*`` and
+    ``link1_on_quad_n`` is a view of its first three entries.
+    """
+
+    __slots__ = ("tick", "time_s", "state", "measurement", "applied_inputs", "rotor_speeds_sq", "saturated",
+                 "link", "link1_on_quad_n")
+
+    def __init__(self, plant: Plant) -> None:
+        self.tick = -1
+        self.time_s = 0.0
+        self.state = plant.state_view
+        self.measurement = np.empty(STATE_SIZE)
+        self.applied_inputs = plant.rotor_inputs_view
+        self.rotor_speeds_sq = plant.rotor_speeds_sq_view
+        self.saturated = False
+        self.link = plant.link_view
+        self.link1_on_quad_n = self.link[kernels.LINK1_ON_QUAD]
+
+
 class SimulationCore:
-    """Plant + sensors + tick counter: ``outputs()`` for tick k, then ``advance(U_k)`` to tick k+1.
+    """Plant + sensors + tick counter: ``outputs()`` (or ``current()``) for tick k, then ``advance(U_k)``.
 
     Parameters
     ----------
@@ -82,52 +107,66 @@ class SimulationCore:
         self._initial = initial.copy()
         self._plant = Plant(vehicle, plant_settings, initial, wind)
         self._sensors = MeasurementModel(noise)
+        # the applied inputs of tick k are the plant's rotor inputs: the hover allocation at tick 0, then
+        # those of the command of tick k-1 (with lag, the rotor state reached); the plant keeps the link
+        # forces of its state and rotor inputs up to date
+        self._view = TickView(self._plant)
         self.reset()
 
     def reset(self) -> None:
         self._plant.reset(self._initial)
         self._sensors.reset()
         self.tick = 0
-        self._applied = self._plant.rotor_inputs  # the plant starts at the hover allocation
-        self._rotor_sq = self._plant.rotor_speeds_sq
         self._saturated = False
         self.saturated_run_ticks = 0  # consecutive ticks ending now with saturated thrust
+        self._view.tick = -1
         self._outputs: TickOutputs | None = None
 
     @property
     def plant(self) -> Plant:
         return self._plant
 
+    def current(self) -> TickView:
+        """The outputs of the current tick in place (computed once per tick: the noise stream advances once).
+
+        The same object every tick; its arrays are overwritten by :meth:`advance`.
+        """
+        view = self._view
+        if view.tick != self.tick:
+            self._sensors.measure_into(view.state, view.measurement)
+            view.tick = self.tick
+            view.time_s = self.tick * self.tick_s
+            view.saturated = self._saturated
+        return view
+
     def outputs(self) -> TickOutputs:
-        """The outputs of the current tick (computed once per tick: the noise stream advances once)."""
+        """The outputs of the current tick as an independent record (copies of :meth:`current`)."""
         if self._outputs is None or self._outputs.tick != self.tick:
-            state = self._plant.state
-            forces = link_forces(state, self._applied, self.vehicle, self._plant.wind_forces(self._plant.time_s))
+            view = self.current()
             self._outputs = TickOutputs(
-                tick=self.tick,
-                time_s=self.tick * self.tick_s,
-                state=state,
-                measurement=self._sensors.measure(state),
-                applied_inputs=self._applied,
-                rotor_speeds_sq=self._rotor_sq,
-                saturated=self._saturated,
-                link_forces=forces,
+                tick=view.tick,
+                time_s=view.time_s,
+                state=view.state.copy(),
+                measurement=view.measurement.copy(),
+                applied_inputs=view.applied_inputs.copy(),
+                rotor_speeds_sq=view.rotor_speeds_sq.copy(),
+                saturated=view.saturated,
+                link_forces=LinkForces.from_packed(view.link),
             )
         return self._outputs
 
     def advance(self, commanded_inputs) -> None:
         """Apply ``U_k`` over one tick (InputError for a bad command, DivergenceError on blow-up)."""
-        self.outputs()  # the tick's measurement must be drawn before the state moves on
-        result = self._plant.step(commanded_inputs, self.tick_s)
-        self._applied = self._plant.rotor_inputs
-        self._rotor_sq = self._plant.rotor_speeds_sq
-        self._saturated = result.saturated
-        self.saturated_run_ticks = self.saturated_run_ticks + 1 if result.saturated else 0
+        if self._view.tick != self.tick:
+            self.current()  # the tick's measurement must be drawn before the state moves on
+        saturated = self._plant.advance(commanded_inputs, self.tick_s)
+        self._saturated = saturated
+        self.saturated_run_ticks = self.saturated_run_ticks + 1 if saturated else 0
         self.tick += 1
 
     def check_divergence(self, limits: DivergenceLimits, reference_xz: tuple[float, float] | None = None) -> None:
         """Raise DivergenceError naming the quantity when the current state is beyond ``limits``."""
-        state = self._plant.state
+        state = self._plant.state_view
         if not np.isfinite(state).all():
             raise DivergenceError(f"state is not finite at tick {self.tick}")
         for index, name in ((6, "theta1"), (7, "theta2")):
