@@ -23,7 +23,8 @@ test: build ## run every test (pytest's summary line last)
 	@$(ENTER) python -m pytest $(PYTEST_ARGS)
 
 bench: build ## run the benchmarks and write results/bench-<time>.json
-	@$(ENTER) quadpend bench
+	@mkdir -p results
+	@$(ENTER) quadpend bench --json results/bench-$$(date -u +%Y%m%dT%H%M%SZ).json
 
 lint: setup ## ruff over the packages, tests and benchmarks
 	@$(ENTER) ruff check src tests benchmarks

@@ -10,9 +10,13 @@ import argparse
 import json
 import os
 import platform
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,22 +31,72 @@ def _stats(samples) -> dict:
             "min": float(values.min()), "max": float(values.max()), "n": int(values.size)}
 
 
-def bench_headless(repeats: int) -> dict:
+@dataclass(frozen=True)
+class BenchContext:
+    """What every benchmark function gets: the repeat count and a scratch directory removed afterwards."""
+
+    repeats: int
+    tmp: Path
+
+
+def bench_headless(ctx: BenchContext) -> dict:
+    """In-process headless 32 s paper runs, tick 0 to the end (``RunLog.wall_time_s``), the process CPU time
+    of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts."""
+    repeats = ctx.repeats
     out = {}
     for name, outer, overrides in (("headless_mpc_rk4_s", "mpc", ()),
                                    ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
                                    ("headless_pd_rk4_s", "pd", ())):
         layers = config.load_config((), overrides)
-        times = []
+        times, cpu = [], []
+        headless.run(headless.build_stack(layers, outer))  # loads the compiled plant; not counted
         for _ in range(repeats):
-            log = headless.run(headless.build_stack(layers, outer))
+            stack = headless.build_stack(layers, outer)
+            started = time.process_time()
+            log = headless.run(stack)
+            cpu.append(time.process_time() - started)
             times.append(log.wall_time_s)
         out[name] = _stats(times)
+        if name == "headless_mpc_rk4_s":
+            out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
+    out.update(_tick_parts())
     return out
 
 
-def bench_mpc_solves(repeats: int) -> dict:
+def _per_call_s(function, calls: int = 2000, blocks: int = 15) -> dict:
+    """Time per call of ``function()``, one sample per block of ``calls`` calls."""
+    samples = []
+    for _ in range(blocks):
+        started = time.perf_counter()
+        for _ in range(calls):
+            function()
+        samples.append((time.perf_counter() - started) / calls)
+    return _stats(samples)
+
+
+def _tick_parts() -> dict:
+    """Per-tick costs of the paper run's pieces: the compiled plant tick as SimulationCore runs it, and a
+    hold tick of the MPC outer loop (the 9 of 10 ticks between solves, which return the held setpoint)."""
+    stack = headless.build_stack(config.load_config(), "mpc")
+    sim = stack.sim
+    hover = np.array([sim.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
+
+    def plant_tick() -> None:
+        sim.current()
+        sim.advance(hover)
+
+    out = {"sim_tick_s": _per_call_s(plant_tick)}
+    view = sim.current()
+    rows = np.zeros((stack.horizon.steps + 1, 8))
+    accel = np.zeros(2)
+    stack.outer.step(0, view.measurement, rows, accel)  # solve tick: the setpoint is held until tick 10
+    out["mpc_hold_tick_s"] = _per_call_s(lambda: stack.outer.step(1, view.measurement, rows, accel))
+    return out
+
+
+def bench_mpc_solves(ctx: BenchContext) -> dict:
     """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
+    repeats = ctx.repeats
     layers = config.load_config()
     warm: list[float] = []
     for _ in range(repeats):
@@ -94,8 +148,9 @@ def _condensed(mpc) -> tuple:
     return hessian, gamma.T @ q_bar, phi
 
 
-def bench_mpc_peers(repeats: int) -> dict:
+def bench_mpc_peers(ctx: BenchContext) -> dict:
     """Peers of the OSQP solve on the very QPs of the paper run: unconstrained + clip, dense scipy."""
+    repeats = ctx.repeats
     import scipy.linalg
     import scipy.optimize
 
@@ -128,8 +183,6 @@ def bench_mpc_peers(repeats: int) -> dict:
 
 def _node_cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of a live process (Linux /proc), None when it is gone."""
-    import os
-
     try:
         fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
     except OSError:
@@ -227,9 +280,9 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
             "log": (graph.run_dir / "sim_node.log").read_text()}
 
 
-def bench_graph(repeats: int) -> dict:
+def bench_graph(ctx: BenchContext) -> dict:
     """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors."""
-    import os
+    repeats = min(ctx.repeats, 3)
 
     layers = config.load_config()
     out: dict = {}
@@ -252,11 +305,11 @@ def bench_graph(repeats: int) -> dict:
     return out
 
 
-def bench_recorded(tmp: Path) -> dict:
+def bench_recorded(ctx: BenchContext) -> dict:
     """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
     from quadpend_sim.bag import reader as bagtools
 
-    bag = tmp / "bench_bag"
+    bag = ctx.tmp / "bench_bag"
     run = _graph_run(config.load_config(), record_dir=bag)
     data = bagtools.read_run(bag)
     final = run["final"]
@@ -275,7 +328,7 @@ def bench_recorded(tmp: Path) -> dict:
                                "all_nodes": total_cpu, "run_s": run["run_s"]}}
 
 
-def bench_realtime() -> dict:
+def bench_realtime(ctx: BenchContext) -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run."""
     import threading
@@ -376,12 +429,9 @@ def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> 
     rclpy.try_shutdown()
 
 
-def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
+def bench_ring(ctx: BenchContext, hops: int = 4, rounds: int = 3200) -> dict:
     """The floor of a lockstep tick: a ring of ``hops`` bare rclpy relay processes, one message in flight,
     with an Int64 and with the VehicleState message, for both executors (same run as the graph)."""
-    import os
-    import subprocess
-
     out: dict = {}
     for executor in ("events", "single"):
         for kind in ("int64", "state"):
@@ -409,6 +459,79 @@ def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
     return out
 
 
+def _quadpend_command() -> list[str]:
+    """The installed ``quadpend`` executable (what a user starts), else the CLI module of this interpreter."""
+    exe = shutil.which("quadpend")
+    return [exe] if exe else [sys.executable, "-m", "quadpend_control.cli"]
+
+
+def _timed_process(argv: list[str], env: dict | None = None) -> tuple[float, str]:
+    """Wall time of one process from start to exit (s) and its stdout; a failing process is an error."""
+    started = time.perf_counter()
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    wall = time.perf_counter() - started
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} exited {done.returncode}: {done.stderr.strip()[-400:]}")
+    return wall, done.stdout
+
+
+#: modules of a headless run whose import time bounds the process start, each timed after numpy
+_IMPORTS = ("numba", "scipy.linalg", "osqp", "filterpy.kalman", "yaml")
+
+
+def bench_process_start(ctx: BenchContext) -> dict:
+    """``quadpend headless`` as a whole process: start, imports, numba cache load, the 32 s run, exit.
+
+    ``*_warm`` loads the compiled plant from numba's on-disk cache (every run after the first); ``*_cold``
+    starts with an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling the
+    kernels once. The imports are timed one module per process, after numpy, as the bound of the start.
+    """
+    out: dict = {}
+    command = _quadpend_command()
+    for outer in ("mpc", "pd"):
+        walls, runs = [], []
+        for _ in range(ctx.repeats):
+            wall, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"])
+            walls.append(wall)
+            runs.append(json.loads(stdout)["wall_time_s"])
+        out[f"process_headless_{outer}_warm_s"] = _stats(walls)
+        out[f"process_headless_{outer}_warm_run_part_s"] = _stats(runs)
+    cold = []
+    for i in range(min(ctx.repeats, 3)):
+        cache = ctx.tmp / f"numba-cache-{i}"
+        cache.mkdir()
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+        cold.append(_timed_process([*command, "headless", "--outer", "mpc", "--json"], env)[0])
+    out["process_headless_mpc_cold_s"] = _stats(cold)
+    out["numba_compile_once_s"] = _stats(
+        [c - out["process_headless_mpc_warm_s"]["median"] for c in cold])
+    floor = []
+    for _ in range(ctx.repeats):
+        floor.append(_timed_process([sys.executable, "-c", "import numpy"])[0])
+    out["process_python_numpy_s"] = _stats(floor)
+    for module in _IMPORTS:
+        samples = []
+        for _ in range(ctx.repeats):
+            code = ("import time, numpy; t = time.perf_counter(); import " + module
+                    + "; print(time.perf_counter() - t)")
+            samples.append(float(_timed_process([sys.executable, "-c", code])[1]))
+        out[f"import_{module.replace('.', '_')}_after_numpy_s"] = _stats(samples)
+    return out
+
+
+#: Every benchmark: (name for --only, function, needs the node graph). Adding one is one line here.
+BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
+    ("mpc_solves", bench_mpc_solves, False),
+    ("mpc_peers", bench_mpc_peers, False),
+    ("headless", bench_headless, False),
+    ("process_start", bench_process_start, False),
+    ("graph", bench_graph, True),
+    ("ring", bench_ring, True),
+    ("recorded", bench_recorded, True),
+    ("realtime", bench_realtime, True),
+]
+
+
 def _print(results: dict) -> None:
     for name, value in results.items():
         if name == "machine":
@@ -420,15 +543,48 @@ def _print(results: dict) -> None:
             print(f"{name:52s} {value}")
 
 
+def _print_summary(results: dict) -> None:
+    """Real-time factors and same-run ratios of what was measured."""
+    median = {name: value["median"] for name, value in results.items()
+              if isinstance(value, dict) and "median" in value}
+    rk4 = median.get("headless_mpc_rk4_s")
+    if rk4 is not None:
+        euler = median["headless_mpc_euler_s"]
+        print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
+    warm = median.get("mpc_solve_warm_s")
+    if warm is not None and "mpc_solve_unconstrained_clip_s" in median:
+        print(f"MPC solve medians / OSQP warm: cold {median['mpc_solve_cold_s'] / warm:.2f}, "
+              f"unconstrained+clip {median['mpc_solve_unconstrained_clip_s'] / warm:.2f}, "
+              f"dense scipy SLSQP {median['mpc_solve_dense_scipy_slsqp_s'] / warm:.1f}")
+    for outer in ("mpc", "pd"):
+        if f"process_headless_{outer}_warm_s" in median:
+            print(f"quadpend headless --outer {outer} process: {median[f'process_headless_{outer}_warm_s']:.3f} s "
+                  f"(run {median[f'process_headless_{outer}_warm_run_part_s']:.3f} s of it)")
+    for executor in ("events", "single"):
+        run = median.get(f"graph_lockstep_mpc_{executor}_run_s")
+        if run is not None:
+            ratio = f", graph / headless = {run / rk4:.0f}" if rk4 is not None else ""
+            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+
+
 def bench_command(argv: list[str]) -> int:
+    names = [name for name, _, _ in BENCHMARKS]
     parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
+    parser.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                        help=f"run only these benchmarks ({', '.join(names)})")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD", help="print ratios new / OLD")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
+        return 1
+    selected = names if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
+    unknown = [n for n in selected if n not in names]
+    if unknown or not selected:
+        print(f"quadpend bench: --only must name benchmarks among {', '.join(names)}, got {args.only!r}",
+              file=sys.stderr)
         return 1
     old = None
     if args.compare is not None:
@@ -437,32 +593,24 @@ def bench_command(argv: list[str]) -> int:
         except (OSError, ValueError) as error:
             print(f"quadpend bench: cannot read {args.compare}: {error}", file=sys.stderr)
             return 1
+    if args.json is not None and not args.json.parent.is_dir():
+        print(f"quadpend bench: the directory of --json {args.json} does not exist", file=sys.stderr)
+        return 1
     results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
-                           "cpus": os.cpu_count(),
+                           "cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg()),
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
-    results.update(bench_mpc_solves(args.repeats))
-    results.update(bench_mpc_peers(args.repeats))
-    results.update(bench_headless(args.repeats))
-    if not args.no_graph:
-        results.update(bench_graph(min(args.repeats, 3)))
-        results.update(bench_ring())
-        with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
-            results.update(bench_recorded(Path(tmp)))
-        results.update(bench_realtime())
+    with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
+        for name, function, needs_graph in BENCHMARKS:
+            if name in selected and not (needs_graph and args.no_graph):
+                scratch = Path(tmp) / name
+                scratch.mkdir()
+                results.update(function(BenchContext(args.repeats, scratch)))
+    results["machine"]["load_average_after_1_5_15"] = list(os.getloadavg())
     _print(results)
-    rk4, euler = results["headless_mpc_rk4_s"]["median"], results["headless_mpc_euler_s"]["median"]
-    warm = results["mpc_solve_warm_s"]["median"]
-    print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
-    print(f"MPC solve medians / OSQP warm: cold {results['mpc_solve_cold_s']['median'] / warm:.2f}, "
-          f"unconstrained+clip {results['mpc_solve_unconstrained_clip_s']['median'] / warm:.2f}, "
-          f"dense scipy SLSQP {results['mpc_solve_dense_scipy_slsqp_s']['median'] / warm:.1f}")
-    if not args.no_graph:
-        for executor in ("events", "single"):
-            run = results[f"graph_lockstep_mpc_{executor}_run_s"]["median"]
-            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time, "
-                  f"graph / headless = {run / rk4:.0f}")
+    _print_summary(results)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
+        print(f"quadpend bench: wrote {args.json}")
     if old is not None:
         for name, value in results.items():
             if name in old and isinstance(value, dict) and "median" in value and "median" in old[name]:

@@ -325,8 +325,10 @@ def test_torque_free_rotation_conserves_world_angular_momentum(params):
 # ---------------------------------------------------------------------------------------------- energy
 
 
-def test_free_fall_conserves_energy(params):
-    """U = 0, large swing with rates, RK4 dt = 1e-3 s: max |E(t) - E0| / |E0| < 1e-8 over 10 s.
+@pytest.mark.parametrize("path", ["numpy_rk4", "compiled_plant"])
+def test_free_fall_conserves_energy(params, path):
+    """U = 0, large swing with rates, RK4 dt = 1e-3 s: max |E(t) - E0| / |E0| < 1e-8 over 10 s, both with
+    the numpy reference RK4 on state_derivative and with the plant's compiled fused tick.
 
     (|E0| = 1.6 J here while the kinetic energy reaches 7.6 kJ, so the bound is strict.)
     """
@@ -338,15 +340,20 @@ def test_free_fall_conserves_energy(params):
     def f(t, s):
         return dyn.state_derivative(s, zero, params)
 
+    plant = Plant(params, PlantSettings("rk4", 1), x)  # a zero command allocates to zero rotor speeds
     e0 = dyn.mechanical_energy(x, params)
     cm_z0, cm_vz0 = _centre_of_mass_z(x, params)
     dt = 1e-3
     worst = 0.0
     for k in range(10_000):
-        x = rk4_step(f, k * dt, x, dt)
+        if path == "numpy_rk4":
+            x = rk4_step(f, k * dt, x, dt)
+        else:
+            assert not plant.advance(zero, dt)
+            x = plant.state_view
         if k % 10 == 9:
             worst = max(worst, abs(dyn.mechanical_energy(x, params) - e0))
-    print(f"free fall: E0 = {e0:.6f} J, max |dE| = {worst:.3e} J, relative {worst / abs(e0):.3e}")
+    print(f"free fall ({path}): E0 = {e0:.6f} J, max |dE| = {worst:.3e} J, relative {worst / abs(e0):.3e}")
     assert worst / abs(e0) < 1e-8
     # the centre of mass falls freely: z_cm(10 s) = z_cm0 + 10 vz_cm0 - g 100 / 2
     assert _centre_of_mass_z(x, params)[0] == pytest.approx(

@@ -125,7 +125,8 @@ def test_plant_hover_stays_exactly_put(params):
 
 
 def test_plant_rk4_substeps_equal_manual_rk4_on_state_derivative(params):
-    """The plant's list-based RK4 equals integrators.rk4_step on dynamics.state_derivative (1e-13)."""
+    """The plant's compiled fused RK4 equals the numpy integrators.rk4_step on dynamics.state_derivative
+    (1e-13)."""
     state = np.zeros(16)
     state[S.THETA1], state[S.THETA2], state[S.THETA1_RATE], state[S.VX], state[S.ROLL] = (
         0.7,
@@ -451,3 +452,58 @@ def test_settings_have_descriptions_with_units():
         for f in dataclasses.fields(cls):
             assert f.metadata["description"], (cls.__name__, f.name)
             assert f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+# ---------------------------------------------------------------------------------------------- simulation core
+
+
+def _core(params, noise: NoiseSettings, wind: WindSettings | None = None):
+    from quadpend_sim.physics.simulation import SimulationCore
+
+    state = np.zeros(16)
+    state[S.THETA1], state[S.THETA2_RATE] = 0.4, -0.6
+    return SimulationCore(params, PlantSettings("rk4", 1), noise, wind, state, 0.01)
+
+
+def test_current_tick_view_matches_outputs_and_outputs_are_independent_copies(params):
+    """current() (the headless runner's in-place view) and outputs() report the same tick; outputs() keeps
+    its values when the core advances, and the view's link forces are dyn.link_forces at its state."""
+    noisy = _noise(position_std_m=0.01, pendulum_angle_std_rad=1e-3, seed=5)
+    core = _core(params, noisy, _wind_settings(enabled=True))
+    twin = _core(params, noisy, _wind_settings(enabled=True))
+    u = np.array([params.hover_thrust_n * 1.02, 1e-3, -2e-3, 5e-4])
+    for tick in range(30):
+        view = core.current()
+        assert view is core.current() and view.tick == tick
+        record = twin.outputs()
+        assert twin.outputs() is record  # one record per tick: the noise stream advances once
+        np.testing.assert_array_equal(view.state, record.state)
+        np.testing.assert_array_equal(view.measurement, record.measurement)
+        np.testing.assert_array_equal(view.applied_inputs, record.applied_inputs)
+        np.testing.assert_array_equal(view.rotor_speeds_sq, record.rotor_speeds_sq)
+        np.testing.assert_array_equal(view.link1_on_quad_n, record.link_forces.link1_on_quad_n)
+        assert view.saturated == record.saturated
+        expected = dyn.link_forces(view.state, view.applied_inputs, params, twin.plant.wind_forces(tick * 0.01))
+        np.testing.assert_allclose(record.link_forces.mass2_acceleration_m_s2,
+                                   expected.mass2_acceleration_m_s2, rtol=0, atol=1e-12)
+        assert record.link_forces.tension2_n == pytest.approx(expected.tension2_n, abs=1e-12)
+        kept = record.state.copy(), record.measurement.copy()
+        core.advance(u)
+        twin.advance(u)
+        np.testing.assert_array_equal(record.state, kept[0])
+        np.testing.assert_array_equal(record.measurement, kept[1])
+    assert np.abs(core.current().state - core.current().measurement).max() > 0  # the noise was applied
+
+
+def test_bad_command_and_divergence_leave_the_core_unchanged(params):
+    core = _core(params, _noise())
+    core.advance(_hover(params))
+    before = core.outputs()
+    with pytest.raises(InputError, match=r"commanded_inputs U3 must be finite, got nan"):
+        core.advance([params.hover_thrust_n, 0.0, float("nan"), 0.0])
+    with pytest.raises(InputError, match=r"must have shape \(4,\), got \(3,\)"):
+        core.advance([1.0, 2.0, 3.0])
+    assert core.tick == 1
+    np.testing.assert_array_equal(core.current().state, before.state)
+    np.testing.assert_array_equal(core.current().applied_inputs, before.applied_inputs)
+    assert core.plant.time_s == pytest.approx(0.01, abs=1e-15)

@@ -209,3 +209,25 @@ def test_bootstrap_rejects_an_unsupported_python(tmp_path):
         f"quadpend setup: unsupported Python 3.9 at {fake}: the ROS 2 Kilted wheels exist for 3.10-3.13 only "
         "(set QUADPEND_PYTHON)"
     )
+
+
+def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_stack():
+    """`quadpend headless` starts fast because it imports only what the run uses: never rclpy or
+    matplotlib, and for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
+    by numba 0.68 itself, for its BLAS check)."""
+    import json
+
+    probe = ("import json, sys; from quadpend_control import cli; code = cli.main(['headless', '--outer', {outer!r}]);"
+             "print(json.dumps([code, sorted(m for m in ('rclpy', 'matplotlib', 'osqp', 'scipy.sparse', 'scipy.stats', 'filterpy') "
+             "if m in sys.modules)]))")
+    loaded = {}
+    for outer in ("pd", "mpc"):
+        done = subprocess.run([sys.executable, "-c", probe.format(outer=outer)], capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr
+        code, modules = json.loads(done.stdout.strip().splitlines()[-1])
+        assert code == 0
+        loaded[outer] = modules
+    assert loaded["pd"] == []
+    assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
+    assert {"osqp", "filterpy"} <= set(loaded["mpc"])  # the probe sees imports: the MPC run does load them

@@ -1,0 +1,46 @@
+"""`quadpend bench`'s harness (not its numbers: speed goals live in the benchmark, never in tests)."""
+
+from __future__ import annotations
+
+import json
+import runpy
+
+import pytest
+from conftest import REPO_ROOT
+
+BENCH = runpy.run_path(str(REPO_ROOT / "benchmarks" / "bench.py"))
+
+
+def test_benchmark_names_are_unique_and_selectable():
+    names = [name for name, _, _ in BENCH["BENCHMARKS"]]
+    assert len(names) == len(set(names))
+    assert {"headless", "process_start", "graph", "ring", "recorded", "realtime"} <= set(names)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--only", "headles"], "--only must name benchmarks among"),
+    (["--only", ","], "--only must name benchmarks among"),
+    (["--repeats", "0"], "--repeats must be >= 1, got 0"),
+    (["--json", "/nonexistent-dir/b.json"], "the directory of --json /nonexistent-dir/b.json does not exist"),
+])
+def test_bad_arguments_get_one_line_naming_the_value(argv, message, capsys):
+    assert BENCH["bench_command"](argv) == 1
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_headless_benchmark_writes_the_keys_the_reference_file_compares(tmp_path, capsys):
+    """The keys of docs/bench-2026-12-14.json that the headless benchmark wrote are still written (so
+    --compare divides them), next to the new per-tick quantities; --compare prints their ratios."""
+    out = tmp_path / "bench.json"
+    reference = REPO_ROOT / "docs" / "bench-2026-12-14.json"
+    assert BENCH["bench_command"](["--only", "headless", "--repeats", "1", "--json", str(out),
+                                   "--compare", str(reference)]) == 0
+    results = json.loads(out.read_text())
+    old = json.loads(reference.read_text())
+    for key in ("headless_mpc_rk4_s", "headless_mpc_euler_s", "headless_pd_rk4_s"):
+        assert key in old and set(results[key]) == set(old[key])
+    for key in ("headless_mpc_rk4_cpu_s", "sim_tick_s", "mpc_hold_tick_s"):
+        assert results[key]["n"] >= 1 and results[key]["median"] > 0
+    printed = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("headless_mpc_rk4_s") and "new/old median" in line for line in printed)
