@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -60,7 +61,44 @@ def bench_headless(ctx: BenchContext) -> dict:
         if name == "headless_mpc_rk4_s":
             out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
     out.update(_tick_parts())
+    out.update(_run_parts(ctx.repeats))
     return out
+
+
+def _timed_call(function, name: str, spent: dict[str, float]):
+    """``function`` that adds its wall time to ``spent[name]``."""
+    def call(*args):
+        started = time.perf_counter()
+        value = function(*args)
+        spent[name] = spent.get(name, 0.0) + time.perf_counter() - started
+        return value
+    return call
+
+
+def _run_parts(repeats: int) -> dict:
+    """Where the headless MPC-PD run's time goes: each part's total per run, timed by wrapping its call
+    (the wrappers add about 0.1 us per call; the rest of ``headless_mpc_rk4_s`` is the loop and logging)."""
+    layers = config.load_config()
+    totals: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        stack = headless.build_stack(layers, "mpc")
+        spent: dict[str, float] = {}
+        parts = {"outer_loop": (stack.outer, "step"), "mpc_qp": (stack.outer.mpc, "solve"),
+                 "kalman": (stack.outer.estimator, "step"), "inner_pd": (stack.inner, "step"),
+                 "plant_advance": (stack.sim, "advance"), "plant_current": (stack.sim, "current"),
+                 "reference_preview": (headless, "preview_samples")}
+        originals = {name: getattr(owner, attr) for name, (owner, attr) in parts.items()}
+
+        for name, (owner, attr) in parts.items():
+            setattr(owner, attr, _timed_call(originals[name], name, spent))
+        try:
+            log = headless.run(stack)
+        finally:
+            headless.preview_samples = originals["reference_preview"]
+        spent["whole_run"] = log.wall_time_s
+        for name, value in spent.items():
+            totals.setdefault(name, []).append(value)
+    return {f"headless_mpc_part_{name}_s": _stats(values) for name, values in totals.items()}
 
 
 def _per_call_s(function, calls: int = 2000, blocks: int = 15) -> dict:
@@ -465,14 +503,18 @@ def _quadpend_command() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "quadpend_control.cli"]
 
 
-def _timed_process(argv: list[str], env: dict | None = None) -> tuple[float, str]:
-    """Wall time of one process from start to exit (s) and its stdout; a failing process is an error."""
+def _timed_process(argv: list[str], env: dict | None = None) -> tuple[float, float, str]:
+    """Wall time of one process from start to exit (s), its user + system CPU time (s, less sensitive to
+    other jobs than the wall time) and its stdout; a failing process is an error."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
     wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} exited {done.returncode}: {done.stderr.strip()[-400:]}")
-    return wall, done.stdout
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, done.stdout
 
 
 #: modules of a headless run whose import time bounds the process start, each timed after numpy
@@ -485,37 +527,67 @@ def bench_process_start(ctx: BenchContext) -> dict:
     ``*_warm`` loads the compiled plant from numba's on-disk cache (every run after the first); ``*_cold``
     starts with an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling the
     kernels once. The imports are timed one module per process, after numpy, as the bound of the start.
+    ``*_cpu_s`` are the same processes' CPU times.
     """
     out: dict = {}
     command = _quadpend_command()
     for outer in ("mpc", "pd"):
-        walls, runs = [], []
+        walls, cpus, runs = [], [], []
         for _ in range(ctx.repeats):
-            wall, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"])
+            wall, cpu, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"])
             walls.append(wall)
+            cpus.append(cpu)
             runs.append(json.loads(stdout)["wall_time_s"])
         out[f"process_headless_{outer}_warm_s"] = _stats(walls)
+        out[f"process_headless_{outer}_warm_cpu_s"] = _stats(cpus)
         out[f"process_headless_{outer}_warm_run_part_s"] = _stats(runs)
-    cold = []
+    cold, cold_cpu = [], []
     for i in range(min(ctx.repeats, 3)):
         cache = ctx.tmp / f"numba-cache-{i}"
         cache.mkdir()
         env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
-        cold.append(_timed_process([*command, "headless", "--outer", "mpc", "--json"], env)[0])
+        wall, cpu, _ = _timed_process([*command, "headless", "--outer", "mpc", "--json"], env)
+        cold.append(wall)
+        cold_cpu.append(cpu)
     out["process_headless_mpc_cold_s"] = _stats(cold)
-    out["numba_compile_once_s"] = _stats(
-        [c - out["process_headless_mpc_warm_s"]["median"] for c in cold])
-    floor = []
+    out["process_headless_mpc_cold_cpu_s"] = _stats(cold_cpu)
+    out["numba_compile_once_s"] = _stats([c - out["process_headless_mpc_warm_s"]["median"] for c in cold])
+    out["numba_compile_once_cpu_s"] = _stats(
+        [c - out["process_headless_mpc_warm_cpu_s"]["median"] for c in cold_cpu])
+    # kernels.compile_all() alone: from an empty cache (compile and write) and from the warm cache (load)
+    probe = ("import time; from quadpend_sim.physics import kernels; c = time.process_time(); "
+             "w = kernels.compile_all(); print(w, time.process_time() - c)")
+    for label, fresh in (("numba_compile_all_cold", True), ("numba_cache_load", False)):
+        walls, cpus = [], []
+        for i in range(min(ctx.repeats, 3) if fresh else ctx.repeats):
+            env = None
+            if fresh:
+                cache = ctx.tmp / f"numba-compile-{i}"
+                cache.mkdir()
+                env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+            wall, cpu = map(float, _timed_process([sys.executable, "-c", probe], env)[2].split())
+            walls.append(wall)
+            cpus.append(cpu)
+        out[f"{label}_s"] = _stats(walls)
+        out[f"{label}_cpu_s"] = _stats(cpus)
+    floor, floor_cpu = [], []
     for _ in range(ctx.repeats):
-        floor.append(_timed_process([sys.executable, "-c", "import numpy"])[0])
+        wall, cpu, _ = _timed_process([sys.executable, "-c", "import numpy"])
+        floor.append(wall)
+        floor_cpu.append(cpu)
     out["process_python_numpy_s"] = _stats(floor)
+    out["process_python_numpy_cpu_s"] = _stats(floor_cpu)
     for module in _IMPORTS:
-        samples = []
+        walls, cpus = [], []
         for _ in range(ctx.repeats):
-            code = ("import time, numpy; t = time.perf_counter(); import " + module
-                    + "; print(time.perf_counter() - t)")
-            samples.append(float(_timed_process([sys.executable, "-c", code])[1]))
-        out[f"import_{module.replace('.', '_')}_after_numpy_s"] = _stats(samples)
+            code = ("import time, numpy; t, c = time.perf_counter(), time.process_time(); import " + module
+                    + "; print(time.perf_counter() - t, time.process_time() - c)")
+            wall, cpu = map(float, _timed_process([sys.executable, "-c", code])[2].split())
+            walls.append(wall)
+            cpus.append(cpu)
+        key = f"import_{module.replace('.', '_')}_after_numpy"
+        out[f"{key}_s"] = _stats(walls)
+        out[f"{key}_cpu_s"] = _stats(cpus)
     return out
 
 
@@ -537,8 +609,10 @@ def _print(results: dict) -> None:
         if name == "machine":
             continue
         if "median" in value:
-            print(f"{name:52s} median {value['median'] * 1e3:9.3f} ms  p99 {value['p99'] * 1e3:9.3f} ms  "
-                  f"min-max {value['min'] * 1e3:.3f}-{value['max'] * 1e3:.3f} ms  (n={value['n']})")
+            scale, unit = (1e6, "us") if value["median"] < 1e-4 else (1e3, "ms")
+            print(f"{name:52s} median {value['median'] * scale:9.3f} {unit}  "
+                  f"p99 {value['p99'] * scale:9.3f} {unit}  "
+                  f"min-max {value['min'] * scale:.3f}-{value['max'] * scale:.3f} {unit}  (n={value['n']})")
         else:
             print(f"{name:52s} {value}")
 
@@ -550,7 +624,8 @@ def _print_summary(results: dict) -> None:
     rk4 = median.get("headless_mpc_rk4_s")
     if rk4 is not None:
         euler = median["headless_mpc_euler_s"]
-        print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
+        print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), "
+              f"{32.0 / euler:.0f}x (Euler plant)")
     warm = median.get("mpc_solve_warm_s")
     if warm is not None and "mpc_solve_unconstrained_clip_s" in median:
         print(f"MPC solve medians / OSQP warm: cold {median['mpc_solve_cold_s'] / warm:.2f}, "
@@ -558,7 +633,8 @@ def _print_summary(results: dict) -> None:
               f"dense scipy SLSQP {median['mpc_solve_dense_scipy_slsqp_s'] / warm:.1f}")
     for outer in ("mpc", "pd"):
         if f"process_headless_{outer}_warm_s" in median:
-            print(f"quadpend headless --outer {outer} process: {median[f'process_headless_{outer}_warm_s']:.3f} s "
+            process = median[f"process_headless_{outer}_warm_s"]
+            print(f"quadpend headless --outer {outer} process: {process:.3f} s "
                   f"(run {median[f'process_headless_{outer}_warm_run_part_s']:.3f} s of it)")
     for executor in ("events", "single"):
         run = median.get(f"graph_lockstep_mpc_{executor}_run_s")

@@ -32,6 +32,15 @@ def allocate_domain_id() -> int:
     return low + (os.getpid() * 7 + next(_domain_counter)) % (high - low + 1)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_plant() -> None:
+    """Compile the plant's numba kernels (or load them from their cache) once, before any test starts
+    a node: a node process then loads machine code instead of compiling inside its first tick."""
+    from quadpend_sim.physics import kernels
+
+    kernels.compile_all()
+
+
 @pytest.fixture
 def ros_domain(tmp_path, monkeypatch) -> int:
     """Isolate this test's ROS 2 traffic and logs; returns the domain id (also set in os.environ)."""

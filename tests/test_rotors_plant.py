@@ -454,7 +454,7 @@ def test_settings_have_descriptions_with_units():
             assert f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
-# ---------------------------------------------------------------------------------------------- simulation core
+# ---------------------------------------------------------------------------------------------- core
 
 
 def _core(params, noise: NoiseSettings, wind: WindSettings | None = None):
@@ -483,7 +483,8 @@ def test_current_tick_view_matches_outputs_and_outputs_are_independent_copies(pa
         np.testing.assert_array_equal(view.rotor_speeds_sq, record.rotor_speeds_sq)
         np.testing.assert_array_equal(view.link1_on_quad_n, record.link_forces.link1_on_quad_n)
         assert view.saturated == record.saturated
-        expected = dyn.link_forces(view.state, view.applied_inputs, params, twin.plant.wind_forces(tick * 0.01))
+        wind = twin.plant.wind_forces(tick * 0.01)
+        expected = dyn.link_forces(view.state, view.applied_inputs, params, wind)
         np.testing.assert_allclose(record.link_forces.mass2_acceleration_m_s2,
                                    expected.mass2_acceleration_m_s2, rtol=0, atol=1e-12)
         assert record.link_forces.tension2_n == pytest.approx(expected.tension2_n, abs=1e-12)

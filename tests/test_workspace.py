@@ -217,13 +217,14 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
     by numba 0.68 itself, for its BLAS check)."""
     import json
 
-    probe = ("import json, sys; from quadpend_control import cli; code = cli.main(['headless', '--outer', {outer!r}]);"
-             "print(json.dumps([code, sorted(m for m in ('rclpy', 'matplotlib', 'osqp', 'scipy.sparse', 'scipy.stats', 'filterpy') "
-             "if m in sys.modules)]))")
+    watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy")
+    probe = ("import json, sys; from quadpend_control import cli; "
+             "code = cli.main(['headless', '--outer', {outer!r}]); "
+             f"print(json.dumps([code, sorted(m for m in {watched!r} if m in sys.modules)]))")
     loaded = {}
     for outer in ("pd", "mpc"):
-        done = subprocess.run([sys.executable, "-c", probe.format(outer=outer)], capture_output=True, text=True,
-                              timeout=300)
+        done = subprocess.run([sys.executable, "-c", probe.format(outer=outer)], capture_output=True,
+                              text=True, timeout=300)
         assert done.returncode == 0, done.stderr
         code, modules = json.loads(done.stdout.strip().splitlines()[-1])
         assert code == 0

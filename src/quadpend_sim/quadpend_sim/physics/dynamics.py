@@ -217,7 +217,8 @@ def state_derivative(
     if x.shape != (STATE_SIZE,) or u.shape != (4,):
         raise ValueError(f"state must have shape (16,) and applied_inputs (4,), got {x.shape} and {u.shape}")
     wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
-    direct = out is not None and out.dtype == np.float64 and out.flags.c_contiguous and out.shape == (STATE_SIZE,)
+    direct = (out is not None and out.dtype == np.float64 and out.flags.c_contiguous
+              and out.shape == (STATE_SIZE,))
     target = out if direct else np.empty(STATE_SIZE)
     kernels.derivative_into(x, u, constants_vector(params), wind, wind_forces is not None, target)
     if out is None or direct:
@@ -243,7 +244,8 @@ def planar_state_derivative(
     cphi = math.cos(roll_rad)
     fx = thrust_n * (math.sin(pitch_rad) * cphi)  # the same float operations as state_derivative at yaw 0
     fz = thrust_n * (math.cos(pitch_rad) * cphi)
-    ax, az, a1, a2 = kernels.planar_accelerations(constants_vector(params), th1, th2, w1, w2, fx, fz, 0.0, 0.0)
+    consts = constants_vector(params)
+    ax, az, a1, a2 = kernels.planar_accelerations(consts, th1, th2, w1, w2, fx, fz, 0.0, 0.0)
     return np.array([vx, vz, w1, w2, ax, az, a1, a2])
 
 

@@ -3,8 +3,8 @@ equations of motion, the rotor allocation, the wind model, the fused RK4 / Euler
 
 :mod:`quadpend_sim.physics.dynamics` documents the model (paper Eqs. 1-4, corrected) and wraps these
 kernels in numpy-facing functions; :class:`quadpend_sim.physics.plant.Plant` calls :func:`plant_step` once
-per tick. Everything a tick reads and writes lives in one preallocated float64 array per plant (the plant buffer,
-layout ``ROW_*`` below), so a tick allocates nothing and is one call with four arguments: numba's
+per tick. Everything a tick reads and writes lives in one preallocated float64 array per plant (the plant
+buffer, layout ``ROW_*`` below), so a tick allocates nothing and is one call with four arguments: numba's
 dispatch costs about 0.3 us per array argument, more than the tick's arithmetic.
 
 Compilation is cached on disk next to this file (``cache=True``): the first process after an install
@@ -359,7 +359,7 @@ def integrate(c, rotor, wind_model, state, rotor_sq, rotor_u, command, t0_s, dt_
 @njit(cache=True)
 def link_forces_into(c, s, d, wind6, link):
     """Link forces, tensions (paper Eq. 2), mass positions and accelerations from state ``s`` and its
-    derivative ``d`` into ``link`` (layout ``LINK_*``; signs in :class:`quadpend_sim.physics.dynamics.LinkForces`).
+    derivative ``d`` into ``link`` (layout ``LINK_*``; signs as in ``dynamics.LinkForces``).
 
     ``T2_vec = m2 (a2 - g_vec) - W2`` and ``T1_vec = m1 (a1 - g_vec) - W1 + T2_vec``, ``g_vec = [0, 0, -g]``.
     """
@@ -460,3 +460,34 @@ def new_plant_buffer(consts: np.ndarray, rotor: np.ndarray, substeps: int, euler
     buf[ROW_ROTOR, P_SUBSTEPS] = substeps
     buf[ROW_ROTOR, P_EULER] = 1.0 if euler else 0.0
     return buf
+
+
+def compile_all() -> float:
+    """Compile (or load from the on-disk cache) every kernel with the argument types the package uses, and
+    return the seconds it took. A first run after an install pays the compilation here rather than inside
+    a node's first tick (``make build`` and the test session call it)."""
+    import time
+
+    started = time.perf_counter()
+    consts = np.ones(CONSTANTS_SIZE)  # a regular mass matrix: det S = (2/3)^2 - (1/6)^2
+    consts[C_TOTAL] = 3.0
+    consts[C_M2_L1_L2] = 0.5
+    rotor = np.array([1e-5, 1e-7, 0.2, 20.0, 5e5, 0.0])
+    state = np.zeros(16)
+    u = np.array([10.0, 0.0, 0.0, 0.0])
+    out = np.empty(16)
+    wind6 = np.zeros(6)
+    derivative_into(state, u, consts, wind6, False, out)
+    planar_accelerations(consts, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    mass_matrix_entries(consts, 0.0, 1.0, 0.0, 1.0, 1.0)
+    bias_terms(consts, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    link = np.empty(LINK_SIZE)
+    link_forces_into(consts, state, out, wind6, link)
+    rotor_inverse(10.0, 0.0, 0.0, 0.0, 1e-5, 1e-7, 0.2)
+    allocate_into(rotor, u, np.empty(4), np.empty(4))
+    wind_model = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    wind_forces_into(wind_model, 0.0, wind6)
+    buf = new_plant_buffer(consts, rotor, 1, False)
+    plant_step(buf, np.empty(0), u, 0.01)
+    refresh_link_forces(buf, np.empty(0))
+    return time.perf_counter() - started
