@@ -1,4 +1,4 @@
-"""Compiled per-tick kernels of the plant (numba ``@njit(cache=True)``): the one implementation of the
+"""Compiled per-tick kernels of the plant (numba ``@njit(cache=True, error_model="numpy")``): the one implementation of the
 equations of motion, the rotor allocation, the wind model, the fused RK4 / Euler tick and the link forces.
 
 :mod:`quadpend_sim.physics.dynamics` documents the model (paper Eqs. 1-4, corrected) and wraps these
@@ -10,6 +10,8 @@ dispatch costs about 0.3 us per array argument, more than the tick's arithmetic.
 Compilation is cached on disk next to this file (``cache=True``): the first process after an install
 compiles (a few seconds), every later one loads machine code from ``__pycache__``. The kernels use no
 ``fastmath``: the float operations are those written here, in this order, so results are reproducible.
+``error_model="numpy"``: a division by zero gives inf/NaN as in IEEE arithmetic instead of raising, and the
+plant reports the non-finite state as a divergence (a degenerate vehicle, e.g. a mass of 1e-300 kg).
 
 Packed layouts
 --------------
@@ -95,7 +97,7 @@ ROW_LINK = ROW_WORK + WORK_ROWS  # link forces of the current state and rotor in
 BUFFER_ROWS = ROW_LINK + 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mass_matrix_entries(c, s1, c1, s2, c2, c12):
     """Entries of M(q): coupling block B (rows x0, z0; columns theta1, theta2) and pendulum block D.
 
@@ -105,7 +107,7 @@ def mass_matrix_entries(c, s1, c1, s2, c2, c12):
             c[C_MU_L1_SQ], c[C_M2_L1_L2] * c12, c[C_M2_L2_SQ])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bias_terms(c, s1, c1, s2, c2, s12, w1, w2):
     """C(q, q') + G(q) of the planar equations (Coriolis/centripetal plus gravity)."""
     w1_sq = w1 * w1
@@ -117,7 +119,7 @@ def bias_terms(c, s1, c1, s2, c2, s12, w1, w2):
     return hx, hz, h1, h2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def planar_accelerations(c, th1, th2, w1, w2, qx, qz, q1, q2):
     """Solve ``M(q) q'' = Q - C - G`` for ``q'' = [x0'', z0'', theta1'', theta2'']`` in closed form.
 
@@ -152,7 +154,7 @@ def planar_accelerations(c, th1, th2, w1, w2, qx, qz, q1, q2):
     return ax, az, a1, a2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def derivative_into(s, u, c, wind6, has_wind, out):
     """Right-hand side of the 16-state ODE at state ``s`` with inputs ``u = [U1..U4]`` into ``out``."""
     phi = s[3]
@@ -205,7 +207,7 @@ def derivative_into(s, u, c, wind6, has_wind, out):
     out[15] = a2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wind_forces_into(wind_model, t_s, wind6):
     """Wind forces at ``t_s`` into ``wind6``: ``F_i = (mean_i + amplitude_i g(t)) [cos a, sin a]``,
     ``g(t) = weight * sum_k sin(omega_k t + phase_k)`` (:class:`quadpend_sim.physics.plant.WindModel`)."""
@@ -220,7 +222,7 @@ def wind_forces_into(wind_model, t_s, wind6):
         wind6[2 * body + 1] = f * wind_model[2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rotor_inverse(u1, u2, u3, u4, b, d, arm):
     """Exact inverse of Eq. 3 (corrected): squared rotor speeds for ``U`` (unclipped)."""
     t = u1 / (4.0 * b)
@@ -230,7 +232,7 @@ def rotor_inverse(u1, u2, u3, u4, b, d, arm):
     return t - pitch - yaw, t - roll + yaw, t + pitch - yaw, t + roll + yaw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def allocate_into(rotor, command, omega_sq, applied):
     """Clip the collective thrust to ``[0, max]``, invert Eq. 3, clip each rotor to ``[0, max / 4b]`` and
     recompute ``U`` from the clipped speeds; returns whether anything was clipped."""
@@ -269,7 +271,7 @@ def allocate_into(rotor, command, omega_sq, applied):
     return saturated
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _stage_derivative(c, rotor, wind_model, t_s, t0_s, x, target, offset, lag, work, out):
     """One derivative evaluation of the tick at ``t_s``: the lagged inputs and the wind at that instant."""
     u = work[6]
@@ -287,7 +289,7 @@ def _stage_derivative(c, rotor, wind_model, t_s, t0_s, x, target, offset, lag, w
     derivative_into(x, u, c, wind6, has_wind, out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate(c, rotor, wind_model, state, rotor_sq, rotor_u, command, t0_s, dt_s, substeps, euler, work,
               allocation):
     """Advance ``state`` (and the rotor state) in place over ``[t0, t0 + dt]`` holding ``command``.
@@ -356,7 +358,7 @@ def integrate(c, rotor, wind_model, state, rotor_sq, rotor_u, command, t0_s, dt_
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def link_forces_into(c, s, d, wind6, link):
     """Link forces, tensions (paper Eq. 2), mass positions and accelerations from state ``s`` and its
     derivative ``d`` into ``link`` (layout ``LINK_*``; signs as in ``dynamics.LinkForces``).
@@ -414,7 +416,7 @@ def link_forces_into(c, s, d, wind6, link):
     link[22] = acc2z
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tick_link_forces(c, wind_model, t_s, state, u, work, link):
     """:func:`link_forces_into` at ``(t_s, state)`` with inputs ``u`` and the wind of ``wind_model``."""
     wind6 = work[7]
@@ -428,7 +430,7 @@ def tick_link_forces(c, wind_model, t_s, state, u, work, link):
     link_forces_into(c, state, work[0], wind6, link)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def refresh_link_forces(buf, wind_model):
     """Link forces of the buffer's state, rotor inputs and time into its row ``ROW_LINK``."""
     tick_link_forces(buf[ROW_CONSTS], wind_model, buf[ROW_ROTOR, P_TIME], buf[ROW_STATE, 0:16],
@@ -436,7 +438,7 @@ def refresh_link_forces(buf, wind_model):
                      buf[ROW_LINK, 0:LINK_SIZE])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_step(buf, wind_model, command, dt_s):
     """One plant tick on the plant buffer: :func:`integrate` over ``[t_k, t_k + dt]``, the time advanced and
     the link forces of the new state refreshed. Returns the status bits of :func:`integrate`."""
