@@ -15,6 +15,7 @@ setup: ## create the venv and install the pinned ROS 2 wheels and Python deps (i
 
 build: setup ## colcon build quadpend_msgs, quadpend_sim and quadpend_control into ros2_ws/install
 	@ros2_ws/build.sh
+	@$(ENTER) python -c "from quadpend_sim.physics import kernels; kernels.compile_all()"  # numba cache
 
 demo: build ## run MPC-PD and PD-PD on config/paper.yaml through the node graph, record, analyse
 	@$(ENTER) quadpend demo
@@ -23,7 +24,8 @@ test: build ## run every test (pytest's summary line last)
 	@$(ENTER) python -m pytest $(PYTEST_ARGS)
 
 bench: build ## run the benchmarks and write results/bench-<time>.json
-	@$(ENTER) quadpend bench
+	@mkdir -p results
+	@$(ENTER) quadpend bench --json results/bench-$$(date -u +%Y%m%dT%H%M%SZ).json
 
 lint: setup ## ruff over the packages, tests and benchmarks
 	@$(ENTER) ruff check src tests benchmarks

@@ -75,6 +75,13 @@ ASYMMETRIC_PENDULUM = {"mass1_kg": 0.2, "mass2_kg": 0.5, "link1_length_m": 0.6, 
 def vehicle(request, params):
     """The paper's vehicle, then one with an asymmetric pendulum (:data:`ASYMMETRIC_PENDULUM`)."""
     return params if request.param == "paper" else params.replace(**ASYMMETRIC_PENDULUM)
+@pytest.fixture(scope="session", autouse=True)
+def compiled_plant() -> None:
+    """Compile the plant's numba kernels (or load them from their cache) once, before any test starts
+    a node: a node process then loads machine code instead of compiling inside its first tick."""
+    from quadpend_sim.physics import kernels
+
+    kernels.compile_all()
 
 
 @pytest.fixture

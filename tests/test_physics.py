@@ -326,8 +326,10 @@ def test_torque_free_rotation_conserves_world_angular_momentum(params):
 # ---------------------------------------------------------------------------------------------- energy
 
 
-def test_free_fall_conserves_energy(vehicle):
-    """U = 0, large swing with rates, RK4 dt = 1e-3 s: max |E(t) - E0| / |E0| < 1e-8 over 10 s.
+@pytest.mark.parametrize("path", ["numpy_rk4", "compiled_plant"])
+def test_free_fall_conserves_energy(vehicle, path):
+    """U = 0, large swing with rates, RK4 dt = 1e-3 s: max |E(t) - E0| / |E0| < 1e-8 over 10 s, both with
+    the numpy reference RK4 on state_derivative and with the plant's compiled fused tick.
 
     (|E0| = 1.6 J here while the kinetic energy reaches 7.6 kJ, so the bound is strict.)
     """
@@ -340,15 +342,21 @@ def test_free_fall_conserves_energy(vehicle):
     def f(t, s):
         return dyn.state_derivative(s, zero, params)
 
+    # a zero command allocates to zero rotor speeds
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), x)
     e0 = dyn.mechanical_energy(x, params)
     cm_z0, cm_vz0 = _centre_of_mass_z(x, params)
     dt = 1e-3
     worst = 0.0
     for k in range(10_000):
-        x = rk4_step(f, k * dt, x, dt)
+        if path == "numpy_rk4":
+            x = rk4_step(f, k * dt, x, dt)
+        else:
+            assert not plant.advance(zero, dt)
+            x = plant.state_view
         if k % 10 == 9:
             worst = max(worst, abs(dyn.mechanical_energy(x, params) - e0))
-    print(f"free fall: E0 = {e0:.6f} J, max |dE| = {worst:.3e} J, relative {worst / abs(e0):.3e}")
+    print(f"free fall ({path}): E0 = {e0:.6f} J, max |dE| = {worst:.3e} J, relative {worst / abs(e0):.3e}")
     assert worst / abs(e0) < 1e-8
     # the centre of mass falls freely: z_cm(10 s) = z_cm0 + 10 vz_cm0 - g 100 / 2
     assert _centre_of_mass_z(x, params)[0] == pytest.approx(
@@ -480,7 +488,7 @@ def test_heavy_quadrotor_swing_frequencies_match_pinned_modes(params):
     for mode, ratio in enumerate((math.sqrt(2), -math.sqrt(2))):  # theta2 / theta1 of the slow, fast mode
         state = np.zeros(16)
         state[S.THETA1], state[S.THETA2] = 1e-3, 1e-3 * ratio
-        plant = Plant(heavy, PlantSettings("rk4", 2), state)
+        plant = Plant(heavy, PlantSettings(integrator="rk4", rk4_substeps=2), state)
         theta1 = np.empty(2000)
         for k in range(2000):
             plant.step(_hover(heavy), 0.01)
@@ -520,7 +528,7 @@ def test_free_flying_modes_match_analytic_linearisation_and_simulation(params):
         vec = vectors[:, order[mode]].real
         state = np.zeros(16)
         state[[S.THETA1, S.THETA2]] = 1e-3 * vec / np.abs(vec).max()
-        plant = Plant(params, PlantSettings("rk4", 2), state)
+        plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=2), state)
         theta1 = np.empty(2000)
         for k in range(2000):
             plant.step(u, 0.01)
@@ -611,7 +619,7 @@ def _forced_swing_max_theta2(params, substeps: int) -> tuple[float, np.ndarray]:
         return 0.5 * (1 - math.cos(ph)), 0.5 * w * math.sin(ph), 0.5 * w * w * math.cos(ph)
 
     schedule = ((1.0, 3.0, 0.2), (4.0, 5.0, -0.2), (9.0, 10.5, -0.2), (12.0, 13.0, 0.2))
-    plant = Plant(params, PlantSettings("rk4", substeps), np.zeros(16))
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=substeps), np.zeros(16))
     kp, kd, dt = 100.0, 20.0, 0.01
     theta2 = np.empty(3200)
     for k in range(3200):

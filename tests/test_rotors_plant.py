@@ -83,7 +83,7 @@ def test_rotor_torque_signs_follow_the_geometry(params):
     base = params.hover_thrust_n / (4 * params.thrust_coefficient_n_s2)
     u = inputs_from_rotor_speeds_sq([base * 0.99, base, base * 1.01, base], params)
     assert u[2] > 0 and u[1] == 0 and abs(u[3]) < 1e-15
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16))
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     for _ in range(20):
         plant.step(u, 0.01)
     s = plant.state
@@ -104,7 +104,7 @@ def test_rotor_torque_signs_follow_the_geometry(params):
 
 
 def test_plant_hover_stays_exactly_put(params):
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16))
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     for _ in range(100):
         result = plant.step(_hover(params), 0.01)
     assert np.abs(plant.state).max() <= 1e-12
@@ -114,7 +114,8 @@ def test_plant_hover_stays_exactly_put(params):
 
 
 def test_plant_rk4_substeps_equal_manual_rk4_on_state_derivative(params):
-    """The plant's list-based RK4 equals integrators.rk4_step on dynamics.state_derivative (1e-13)."""
+    """The plant's compiled fused RK4 equals the numpy integrators.rk4_step on dynamics.state_derivative
+    (1e-13)."""
     state = np.zeros(16)
     state[S.THETA1], state[S.THETA2], state[S.THETA1_RATE], state[S.VX], state[S.ROLL] = (
         0.7,
@@ -125,7 +126,7 @@ def test_plant_rk4_substeps_equal_manual_rk4_on_state_derivative(params):
     )
     u = np.array([params.hover_thrust_n * 1.05, 1e-3, -2e-3, 5e-4])
     for substeps in (1, 3):
-        plant = Plant(params, PlantSettings("rk4", substeps), state)
+        plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=substeps), state)
         x = state.copy()
         for _ in range(50):
             plant.step(u, 0.01)
@@ -138,7 +139,7 @@ def test_plant_euler_is_one_explicit_step_per_tick(params):
     state = np.zeros(16)
     state[S.THETA1], state[S.THETA2_RATE] = 0.3, 0.5
     u = np.array([params.hover_thrust_n, 0.0, 1e-3, 0.0])
-    plant = Plant(params, PlantSettings("euler", 7), state)  # substeps are an RK4 setting
+    plant = Plant(params, PlantSettings(integrator="euler", rk4_substeps=7), state)  # substeps are an RK4 setting
     applied = plant.step(u, 0.01).applied_inputs
     np.testing.assert_allclose(applied, u, rtol=1e-12)
     np.testing.assert_array_equal(plant.state, state + 0.01 * dyn.state_derivative(state, applied, params))
@@ -147,7 +148,7 @@ def test_plant_euler_is_one_explicit_step_per_tick(params):
 def test_step_result_reports_the_start_of_the_step(params):
     state = np.zeros(16)
     state[S.THETA1], state[S.THETA2], state[S.THETA1_RATE] = 0.5, -0.2, 1.0
-    plant = Plant(params, PlantSettings("rk4", 1), state)
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), state)
     u = np.array([params.hover_thrust_n * 1.1, 0.0, 1e-3, 0.0])
     result = plant.step(u, 0.01)
     expected = dyn.link_forces(state, u, params)
@@ -161,7 +162,7 @@ def test_step_result_reports_the_start_of_the_step(params):
 
 
 def test_bad_commands_raise_input_error_naming_the_value_and_change_nothing(params):
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16))
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     plant.step(_hover(params), 0.01)
     before, t = plant.state, plant.time_s
     with pytest.raises(InputError, match=r"U3 must be finite, got nan"):
@@ -181,14 +182,14 @@ def test_bad_commands_raise_input_error_naming_the_value_and_change_nothing(para
     with pytest.raises(InputError, match=r"THETA2 must be finite, got inf"):
         plant.reset(bad)
     with pytest.raises(InputError, match=r"shape \(16,\), got \(15,\)"):
-        Plant(params, PlantSettings("rk4", 1), np.zeros(15))
+        Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(15))
 
 
 def test_divergence_is_reported(params):
     """A state that overflows in one step raises DivergenceError naming the components."""
     state = np.zeros(16)
     state[S.VX] = 1e308
-    plant = Plant(params, PlantSettings("euler", 1), state)
+    plant = Plant(params, PlantSettings(integrator="euler", rk4_substeps=1), state)
     with pytest.raises(DivergenceError, match=r"non-finite .* X"):
         for _ in range(3):
             plant.step(_hover(params), 1e300)
@@ -199,7 +200,7 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
     vertical motion matches the analytic double integral of (U1(t) - M g) / M (pendulum hangs still)."""
     tau = 0.05
     lagged = params.replace(motor_time_constant_s=tau)
-    plant = Plant(lagged, PlantSettings("rk4", 1), np.zeros(16))
+    plant = Plant(lagged, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     u0, target = params.hover_thrust_n, params.hover_thrust_n + 1.0
     total = params.total_mass_kg
     for k in range(50):
@@ -216,7 +217,7 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
     assert plant.state[S.Z] == pytest.approx(z_exact, rel=1e-6)
     assert abs(plant.state[S.THETA1]) < 1e-15
     # without lag the same step is immediate
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16))
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16))
     assert plant.step([target, 0.0, 0.0, 0.0], 0.01).applied_inputs[0] == pytest.approx(target, rel=1e-12)
 
 
@@ -230,7 +231,7 @@ def _wind_settings(**changes) -> WindSettings:
 def test_wind_is_deterministic_unit_rms_and_off_in_the_paper(params):
     paper = WindSettings(**_sections()[1]["wind"])
     assert paper.enabled is False
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16), paper)
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16), paper)
     assert plant.wind_forces(1.0) is None
     a, b = WindModel(paper), WindModel(paper)
     c = WindModel(paper.replace(seed=paper.seed + 1))
@@ -268,7 +269,7 @@ def test_mass_proportional_wind_translates_without_swing(params):
         mass1_gust_amplitude_n=0.0,
         mass2_gust_amplitude_n=0.0,
     )
-    plant = Plant(params, PlantSettings("rk4", 1), np.zeros(16), settings)
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16), settings)
     for _ in range(200):
         plant.step(_hover(params), 0.01)
     s = plant.state
@@ -283,7 +284,7 @@ def test_mass_proportional_wind_translates_without_swing(params):
 def test_gusting_wind_matches_rk4_on_the_time_varying_derivative(params):
     """The plant evaluates the wind at the RK4 stage times (1e-12 against a manual integration)."""
     settings = _wind_settings(enabled=True)
-    plant = Plant(params, PlantSettings("rk4", 2), np.zeros(16), settings)
+    plant = Plant(params, PlantSettings(integrator="rk4", rk4_substeps=2), np.zeros(16), settings)
     model = WindModel(settings)
     x = np.zeros(16)
     u = _hover(params)
@@ -440,3 +441,59 @@ def test_settings_have_descriptions_with_units():
         for name, info in cls.model_fields.items():
             assert info.description, (cls.__name__, name)
             assert info.is_required(), (cls.__name__, name)  # the YAML is the one source of defaults
+
+
+# ---------------------------------------------------------------------------------------------- core
+
+
+def _core(params, noise: NoiseSettings, wind: WindSettings | None = None):
+    from quadpend_sim.physics.simulation import SimulationCore
+
+    state = np.zeros(16)
+    state[S.THETA1], state[S.THETA2_RATE] = 0.4, -0.6
+    return SimulationCore(params, PlantSettings(integrator="rk4", rk4_substeps=1), noise, wind, state, 0.01)
+
+
+def test_current_tick_view_matches_outputs_and_outputs_are_independent_copies(params):
+    """current() (the headless runner's in-place view) and outputs() report the same tick; outputs() keeps
+    its values when the core advances, and the view's link forces are dyn.link_forces at its state."""
+    noisy = _noise(position_std_m=0.01, pendulum_angle_std_rad=1e-3, seed=5)
+    core = _core(params, noisy, _wind_settings(enabled=True))
+    twin = _core(params, noisy, _wind_settings(enabled=True))
+    u = np.array([params.hover_thrust_n * 1.02, 1e-3, -2e-3, 5e-4])
+    for tick in range(30):
+        view = core.current()
+        assert view is core.current() and view.tick == tick
+        record = twin.outputs()
+        assert twin.outputs() is record  # one record per tick: the noise stream advances once
+        np.testing.assert_array_equal(view.state, record.state)
+        np.testing.assert_array_equal(view.measurement, record.measurement)
+        np.testing.assert_array_equal(view.applied_inputs, record.applied_inputs)
+        np.testing.assert_array_equal(view.rotor_speeds_sq, record.rotor_speeds_sq)
+        np.testing.assert_array_equal(view.link1_on_quad_n, record.link_forces.link1_on_quad_n)
+        assert view.saturated == record.saturated
+        wind = twin.plant.wind_forces(tick * 0.01)
+        expected = dyn.link_forces(view.state, view.applied_inputs, params, wind)
+        np.testing.assert_allclose(record.link_forces.mass2_acceleration_m_s2,
+                                   expected.mass2_acceleration_m_s2, rtol=0, atol=1e-12)
+        assert record.link_forces.tension2_n == pytest.approx(expected.tension2_n, abs=1e-12)
+        kept = record.state.copy(), record.measurement.copy()
+        core.advance(u)
+        twin.advance(u)
+        np.testing.assert_array_equal(record.state, kept[0])
+        np.testing.assert_array_equal(record.measurement, kept[1])
+    assert np.abs(core.current().state - core.current().measurement).max() > 0  # the noise was applied
+
+
+def test_bad_command_and_divergence_leave_the_core_unchanged(params):
+    core = _core(params, _noise())
+    core.advance(_hover(params))
+    before = core.outputs()
+    with pytest.raises(InputError, match=r"commanded_inputs U3 must be finite, got nan"):
+        core.advance([params.hover_thrust_n, 0.0, float("nan"), 0.0])
+    with pytest.raises(InputError, match=r"must have shape \(4,\), got \(3,\)"):
+        core.advance([1.0, 2.0, 3.0])
+    assert core.tick == 1
+    np.testing.assert_array_equal(core.current().state, before.state)
+    np.testing.assert_array_equal(core.current().applied_inputs, before.applied_inputs)
+    assert core.plant.time_s == pytest.approx(0.01, abs=1e-15)

@@ -252,3 +252,24 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
                     and node.value.value >= limit:
                 too_long.append(f"{path.name}:{node.value.lineno} {node.arg}={node.value.value}")
     assert not too_long, f"timeouts >= pytest's {limit} s: {too_long}"
+def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_stack():
+    """`quadpend headless` starts fast because it imports only what the run uses: never rclpy or
+    matplotlib, and for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
+    by numba 0.68 itself, for its BLAS check)."""
+    import json
+
+    watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy")
+    probe = ("import json, sys; from quadpend_control import cli; "
+             "code = cli.main(['headless', '--outer', {outer!r}]); "
+             f"print(json.dumps([code, sorted(m for m in {watched!r} if m in sys.modules)]))")
+    loaded = {}
+    for outer in ("pd", "mpc"):
+        done = subprocess.run([sys.executable, "-c", probe.format(outer=outer)], capture_output=True,
+                              text=True, timeout=170)
+        assert done.returncode == 0, done.stderr
+        code, modules = json.loads(done.stdout.strip().splitlines()[-1])
+        assert code == 0
+        loaded[outer] = modules
+    assert loaded["pd"] == []
+    assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
+    assert {"osqp", "filterpy"} <= set(loaded["mpc"])  # the probe sees imports: the MPC run does load them

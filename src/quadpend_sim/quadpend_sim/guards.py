@@ -91,7 +91,7 @@ def check_divergence(core: SimulationCore, limits: DivergenceLimits,
     ``reference_xz`` is the latest valid position reference (m); without one the position error is not
     checked.
     """
-    state = core.plant.state
+    state = core.plant.state_view
     at = f"at t = {core.tick * core.tick_s:.2f} s"
     if not np.isfinite(state).all():
         raise DivergenceError(f"state is not finite at tick {core.tick}")
