@@ -17,7 +17,7 @@ from quadpend_sim.settings import config
 STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jerk", "lockstep": "realtime",
                        "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman",
                        "acceleration": "literal", "literal": "acceleration", "measurement": "difference",
-                       "difference": "measurement", "q": "dare", "dare": "q"}
+                       "difference": "measurement", "q": "dare", "dare": "q", "all": "state"}
 
 
 def _changed(value):
@@ -52,13 +52,13 @@ def _outer_for(node: str) -> str:
 
 
 def _params_file(layers, outer: str) -> dict:
-    from quadpend_control.runner.launcher import params_file_text, resolve
+    from quadpend_control.runner.graph import params_file_text, resolve
 
     return yaml.safe_load(params_file_text(resolve(layers, outer, None, True)))
 
 
 def _lookup(document: dict, node: str, key: str):
-    target = document[node]["ros__parameters"]
+    target = document[f"/**/{node}"]["ros__parameters"]  # the launcher's sections match in any namespace
     for part in key.split("."):
         target = target[part]
     return target
@@ -89,7 +89,8 @@ def test_a_set_reaches_the_nodes_that_declare_the_key(node, key):
         except ConfigError as error:  # a valid type but not a valid value (a cross-field rule): try the next
             errors.append(str(error))
             continue
-        for name in document:  # ... and what the launcher hands every node of the run
+        for name in (section.removeprefix("/**/") for section in document):  # ... and what the launcher
+            # hands every node of the run
             if name == node or (node == config.SHARED and key in config.node_parameters(BASE, name)):
                 assert _lookup(document, name, key) == value, (name, key, _lookup(document, name, key), value)
         return

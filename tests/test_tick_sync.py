@@ -31,9 +31,11 @@ def test_skip_serves_a_tick_without_its_match():
 def test_latest_mode_answers_each_trigger_with_the_latest_of_the_others():
     sync = TickSynchronizer(("measurement", "setpoint"), "latest", trigger="measurement")
     assert sync.add("measurement", 0, "m0") is None  # no setpoint yet
-    assert sync.add("setpoint", 0, "s0") is None  # not the trigger
-    assert sync.add("measurement", 1, "m1") == (1, {"measurement": "m1", "setpoint": "s0"})
-    assert sync.add("measurement", 2, "m2") == (2, {"measurement": "m2", "setpoint": "s0"})
+    # not the trigger, but it completes the trigger's tick 0 that went unserved for want of it (a run's first tick)
+    assert sync.add("setpoint", 0, "s0") == (0, {"measurement": "m0", "setpoint": "s0"})
+    assert sync.add("setpoint", 0, "s0 again") is None  # tick 0 is served
+    assert sync.add("measurement", 1, "m1") == (1, {"measurement": "m1", "setpoint": "s0 again"})
+    assert sync.add("measurement", 2, "m2") == (2, {"measurement": "m2", "setpoint": "s0 again"})
 
 
 def test_an_unknown_mode_is_refused():

@@ -286,8 +286,9 @@ def test_distance_scalar_vectorised_line_and_tiny_curvature():
 
 def test_equation_text_follows_the_coefficients():
     from quadpend_sim.settings import config
+    from quadpend_sim.settings.schema import TrajectoryNodeParameters
 
-    base = TrajectorySettings.from_params(config.node_parameters(config.load_config(), "trajectory_node"))
+    base = TrajectoryNodeParameters.from_params(config.node_parameters(config.load_config(), "trajectory_node"))
     cases = {(2.0, -0.066): "z = 2x − 0.066x²", (1.0, 0.5): "z = x + 0.5x²", (-3.0, 0.0): "z = −3x",
              (0.0, -0.1): "z = −0.1x²", (0.0, 0.0): "z = 0"}
     for (a, b), text in cases.items():
