@@ -97,6 +97,16 @@ sim_node:
       gust_max_frequency_hz: 2.0
       gust_components: 8
       seed: 1
+    plant_overrides:
+      # Model mismatch (docs/physics.md, section 9): the simulated plant's vehicle is vehicle.* with these
+      # factors applied; the controllers keep the nominal vehicle.*. All 1 / 0 = the paper's perfect model.
+      quad_mass_scale: 1.0
+      mass1_scale: 1.0
+      mass2_scale: 1.0
+      link1_length_scale: 1.0
+      link2_length_scale: 1.0
+      inertia_scale: 1.0
+      extra_motor_time_constant_s: 0.0
 pd_attitude_node:
   ros__parameters:
     # Eq. 12 read at acceleration level (torque = I (KP e + KD de/dt)); 'literal' (torque = KP e + KD de/dt)

@@ -89,6 +89,12 @@ def _bag_cli():
     return bag_cli
 
 
+def _experiments_cli():
+    from quadpend_control.experiments import cli as experiments_cli
+
+    return experiments_cli
+
+
 def bag_command(argv: list[str]) -> int:
     if not argv or argv[0] != "check":
         print("quadpend bag: usage: quadpend bag check DIR", file=sys.stderr)
@@ -125,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         "replay": (lambda a: _bag_cli().replay_command(a), "republish a recorded bag with its timing"),
         "record": (lambda a: _bag_cli().record_command(a), "record topics of a running graph to a bag"),
         "bag": (bag_command, "bag check DIR: what a bag holds and whether it was closed cleanly"),
+        "sweep": (lambda a: _experiments_cli().sweep_command(a), "parameter sweeps / Monte-Carlo: sweep SPEC --out DIR, show, report"),
+        "tune": (lambda a: _experiments_cli().tune_command(a), "Optuna multi-objective tuning; writes the best config as an overlay"),
     }
     if not argv or argv[0] in ("-h", "--help", "help"):
         print("usage: quadpend COMMAND [options]\n\ncommands:")

@@ -18,6 +18,7 @@ from quadpend_sim.settings import config
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.plant_overrides import PlantOverrides
 from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
 from quadpend_sim.physics.simulation import SimulationCore
@@ -68,7 +69,8 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
         raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
     sim_params = config.node_parameters(layers, "sim_node")
     sim_settings = config.build(SimNodeSettings, sim_params)
-    vehicle = config.build(VehicleParams, sim_params, "vehicle.")
+    nominal_vehicle = config.build(VehicleParams, sim_params, "vehicle.")
+    vehicle = config.build(PlantOverrides, sim_params, "plant_overrides.").apply(nominal_vehicle)
     sim = SimulationCore(vehicle, config.build(PlantSettings, sim_params, "plant."),
                          config.build(NoiseSettings, sim_params, "noise."),
                          config.build(WindSettings, sim_params, "wind."),

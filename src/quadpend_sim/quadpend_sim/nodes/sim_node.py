@@ -36,6 +36,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.plant_overrides import PlantOverrides
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.settings.sim_settings import SimNodeSettings
 from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
@@ -46,6 +47,7 @@ SCHEMA = [
     (NoiseSettings, "noise."),
     (WindSettings, "wind."),
     (DivergenceLimits, "divergence."),
+    (PlantOverrides, "plant_overrides."),
     (SimNodeSettings, ""),
 ]
 
@@ -63,7 +65,7 @@ class SimNode(Node):
         vehicle = self.params.build(VehicleParams, "vehicle.")
         self.limits = self.params.build(DivergenceLimits, "divergence.")
         self.core = SimulationCore(
-            vehicle,
+            self.params.build(PlantOverrides, "plant_overrides.").apply(vehicle),  # model mismatch: plant only
             self.params.build(PlantSettings, "plant."),
             self.params.build(NoiseSettings, "noise."),
             self.params.build(WindSettings, "wind."),

@@ -1,0 +1,132 @@
+"""``quadpend sweep`` and ``quadpend tune``: argparse wrappers around the experiment engine.
+
+``quadpend sweep SPEC.yaml --out DIR``, ``quadpend sweep show DIR RUN_ID``, ``quadpend sweep report DIR``,
+``quadpend tune SPEC.yaml [--out DIR] [--storage URL]``. Each returns an exit status; a user error prints
+one line ``quadpend <cmd>: <what is wrong>`` and returns 1; Ctrl-C during a sweep returns 130 after
+keeping every finished run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from quadpend_sim.errors import QuadpendError
+
+from quadpend_control.experiments import spec as specs
+from quadpend_control.experiments.backends import BACKENDS
+
+
+def _execution_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="local process pool (default) or Ray tasks")
+    parser.add_argument("--address", default=None, metavar="ADDR",
+                        help="Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto); default: a local instance")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="worker processes / CPUs of the local Ray instance (default: one per core)")
+
+
+def _run_sweep(argv: list[str]) -> int:
+    from quadpend_control.experiments.sweep import run_plan
+
+    parser = argparse.ArgumentParser(prog="quadpend sweep", description=(
+        "Fly every run of a sweep spec (grid x Monte-Carlo x outer loops) headless and write one Parquet row "
+        "per run to DIR/runs; re-running into the same DIR runs only what is missing. "
+        "Also: quadpend sweep show DIR RUN_ID, quadpend sweep report DIR."))
+    parser.add_argument("spec", type=Path, metavar="SPEC.yaml")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="results directory")
+    parser.add_argument("--max-runs", type=int, default=None, metavar="N",
+                        help="refuse a spec that expands to more than N runs (default: the spec's max_runs)")
+    _execution_args(parser)
+    args = parser.parse_args(argv)
+    try:
+        spec = specs.load_spec(args.spec, specs.SweepSpec)
+        if args.max_runs is not None:
+            spec = spec.model_copy(update={"max_runs": args.max_runs})
+        plan = specs.expand(spec, args.spec)
+        summary = run_plan(plan, args.out, args.backend, args.workers, args.address)
+    except QuadpendError as error:
+        print(f"quadpend sweep: {error}", file=sys.stderr)
+        return 1
+    print(f"quadpend sweep: {summary.ok + summary.failed} runs flown ({summary.ok} ok, {summary.failed} failed), "
+          f"{summary.skipped} already in {args.out}, {summary.total} in the spec"
+          + ("; interrupted, rerun the same command to resume" if summary.interrupted else ""))
+    return 130 if summary.interrupted else 0
+
+
+def _show(argv: list[str]) -> int:
+    from quadpend_control.experiments.store import read_plan
+
+    parser = argparse.ArgumentParser(prog="quadpend sweep show", description=(
+        "Print the quadpend headless command that replays one run of a sweep bit for bit."))
+    parser.add_argument("directory", type=Path, metavar="DIR")
+    parser.add_argument("run_id", metavar="RUN_ID")
+    args = parser.parse_args(argv)
+    try:
+        plan = read_plan(args.directory)
+    except QuadpendError as error:
+        print(f"quadpend sweep show: {error}", file=sys.stderr)
+        return 1
+    matches = [run_id for run_id in plan["runs"] if run_id.startswith(args.run_id)]
+    if len(matches) != 1:
+        what = "no run" if not matches else f"{len(matches)} runs"
+        print(f"quadpend sweep show: {what} in {args.directory} with id {args.run_id!r}", file=sys.stderr)
+        return 1
+    run = plan["runs"][matches[0]]
+    print(specs.replay_command(run["outer"], plan["overlays"], run["overrides"]))
+    return 0
+
+
+def _report(argv: list[str]) -> int:
+    from quadpend_control.experiments.report import write_report
+
+    parser = argparse.ArgumentParser(prog="quadpend sweep report", description=(
+        "Write DIR/report.md with figures in DIR/figures: distributions per outer loop and factor level, "
+        "success rates, the swing-vs-tracking Pareto front, rank-correlation sensitivity."))
+    parser.add_argument("directory", type=Path, metavar="DIR")
+    args = parser.parse_args(argv)
+    try:
+        path = write_report(args.directory)
+    except QuadpendError as error:
+        print(f"quadpend sweep report: {error}", file=sys.stderr)
+        return 1
+    print(f"quadpend sweep report: {path}")
+    return 0
+
+
+def sweep_command(argv: list[str]) -> int:
+    """quadpend sweep SPEC --out DIR | sweep show DIR RUN_ID | sweep report DIR."""
+    if argv and argv[0] == "show":
+        return _show(argv[1:])
+    if argv and argv[0] == "report":
+        return _report(argv[1:])
+    return _run_sweep(argv)
+
+
+def tune_command(argv: list[str]) -> int:
+    """quadpend tune SPEC: Optuna multi-objective search; writes the best configuration as an overlay."""
+    from quadpend_control.experiments.tune import run_study
+
+    parser = argparse.ArgumentParser(prog="quadpend tune", description=(
+        "Search the spec's parameter ranges for the Pareto set of (max |theta2|, path RMSE) with Optuna; "
+        "write DIR/pareto.csv and DIR/best.yaml, an overlay quadpend run --config accepts."))
+    parser.add_argument("spec", type=Path, metavar="SPEC.yaml")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output directory (default: tune-<spec name>)")
+    parser.add_argument("--storage", default=None, metavar="URL",
+                        help="Optuna RDB URL shared by several machines (default: sqlite:///DIR/study.db)")
+    parser.add_argument("--trials", type=int, default=None, metavar="N", help="trials to add (default: the spec's)")
+    _execution_args(parser)
+    args = parser.parse_args(argv)
+    try:
+        spec = specs.load_spec(args.spec, specs.TuneSpec)
+        out = args.out or Path(f"tune-{spec.name}")
+        result = run_study(spec, args.spec, out, args.storage, args.trials, args.backend, args.workers,
+                           args.address)
+    except QuadpendError as error:
+        print(f"quadpend tune: {error}", file=sys.stderr)
+        return 1
+    print(f"quadpend tune: {result.trials} trials in the study, {len(result.pareto)} on the Pareto front; "
+          f"best: {result.best_values}; overlay: {result.overlay_path}")
+    return 0
