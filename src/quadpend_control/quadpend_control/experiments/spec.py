@@ -364,7 +364,7 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
                 seen[digest] = label
                 tasks.append(RunTask(digest[:16], digest, outer, i, seeds[i], factors,
                                      tuple(spec.overrides) + tuple(run_items), layers))
-    tasks.sort(key=lambda t: (OUTER_LOOPS.index(t.outer), t.sample))  # stable: keeps the grid order
+    tasks.sort(key=lambda t: (spec.outer.index(t.outer), t.sample))  # stable: keeps the grid order
     return Plan(spec, spec_path, overlays, base, grid_keys, mc_keys, metrics, tuple(tasks))
 
 
