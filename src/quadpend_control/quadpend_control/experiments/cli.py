@@ -38,14 +38,19 @@ def _run_sweep(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="results directory")
     parser.add_argument("--max-runs", type=int, default=None, metavar="N",
                         help="refuse a spec that expands to more than N runs (default: the spec's max_runs)")
+    parser.add_argument("--flush-every", type=float, default=5.0, metavar="S",
+                        help="write finished runs to a new Parquet part at most every S seconds (default 5); "
+                             "a kill -9 loses at most this much work, which a resumed sweep runs again")
     _execution_args(parser)
     args = parser.parse_args(argv)
     try:
+        if not args.flush_every > 0:
+            raise QuadpendError(f"--flush-every must be > 0, got {args.flush_every}")
         spec = specs.load_spec(args.spec, specs.SweepSpec)
         if args.max_runs is not None:
             spec = spec.model_copy(update={"max_runs": args.max_runs})
         plan = specs.expand(spec, args.spec)
-        summary = run_plan(plan, args.out, args.backend, args.workers, args.address)
+        summary = run_plan(plan, args.out, args.backend, args.workers, args.address, args.flush_every)
     except QuadpendError as error:
         print(f"quadpend sweep: {error}", file=sys.stderr)
         return 1

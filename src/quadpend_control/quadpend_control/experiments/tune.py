@@ -1,0 +1,153 @@
+"""``quadpend tune``: Optuna multi-objective search over weight / gain ranges with the sweep worker.
+
+Trials are asked from the study in batches of the backend's size, flown by the same backends as a sweep
+(local process pool or Ray) and told back (ask-and-tell), so one code path runs every headless run and
+Optuna's thread-based ``n_jobs`` (no help for CPU-bound Python) is not used. The study lives in an RDB
+storage: by default ``sqlite:///DIR/study.db`` (embedded, no server); several machines can work on one
+study by giving each the same ``--storage`` URL (e.g. PostgreSQL) and spec. A run that diverges or fails
+is told as a failed trial.
+
+The best configuration is the Pareto-optimal trial closest to the utopia point after scaling each
+objective to [0, 1] over the Pareto set (the knee of the front); it is written as an overlay YAML that
+``quadpend run --config`` and ``quadpend headless --config`` accept.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+import yaml
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+
+from quadpend_control.experiments import spec as specs
+from quadpend_control.experiments.backends import make_backend
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    trials: int                      # complete trials in the study
+    pareto: list[dict[str, Any]]     # {"number", "params", "values"} of each Pareto-optimal trial
+    best_values: dict[str, float]    # objectives of the chosen trial
+    overlay_path: Path
+
+
+def _overlay(layers: config.Layers, items: list[str]) -> dict[str, Any]:
+    """A ROS params YAML mapping that sets exactly the keys of the ``--set`` items."""
+    applied = config.apply_overrides(layers, items)
+    document: dict[str, Any] = {}
+    for item in items:
+        name = item.partition("=")[0]
+        head, dot, rest = name.partition(".")
+        node, key = (head, rest) if dot and head in layers and head != config.SHARED else (config.SHARED, name)
+        value = applied[node][key]
+        section = document.setdefault(node, {config.PARAMS_KEY: {}})[config.PARAMS_KEY]
+        *parents, leaf = key.split(".")
+        for parent in parents:
+            section = section.setdefault(parent, {})
+        section[leaf] = value
+    return document
+
+
+def knee(values: list[list[float]]) -> int:
+    """Index of the point closest to the utopia point after min-max scaling each objective."""
+    columns = list(zip(*values))
+    low = [min(c) for c in columns]
+    span = [(max(c) - min(c)) or 1.0 for c in columns]
+    return min(range(len(values)), key=lambda i: math.fsum(((v - lo) / s) ** 2 for v, lo, s in
+                                                           zip(values[i], low, span)))
+
+
+def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | None = None,
+              trials: int | None = None, backend: str = "local", workers: int | None = None,
+              address: str | None = None) -> TuneResult:
+    """Add ``trials`` (default: the spec's) trials to the study and write DIR/pareto.csv and DIR/best.yaml.
+
+    Raises
+    ------
+    ConfigError
+        A bad spec key or value, a non-numeric parameter, a storage URL Optuna cannot open.
+    """
+    overlays, base = specs.base_layers(spec, spec_path)
+    keys = [specs.resolve_key(base, text, f"{spec_path}: parameters") for text in spec.parameters]
+    for key in keys:
+        if not specs.is_numeric(specs._value(base, key)):
+            raise ConfigError(f"{spec_path}: parameters: {key.text!r} is not a numeric key "
+                              f"(its value is {specs._value(base, key)!r})")
+    for name in spec.objectives:
+        if name not in specs.METRICS:
+            raise ConfigError(f"{spec_path}: objectives: unknown metric {name!r}")
+    if trials is not None and trials < 1:
+        raise ConfigError(f"--trials must be >= 1, got {trials}")
+    count = trials if trials is not None else spec.trials
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        study = optuna.create_study(study_name=spec.name, storage=storage, load_if_exists=True,
+                                    directions=["minimize"] * len(spec.objectives),
+                                    sampler=optuna.samplers.TPESampler(seed=spec.seed))
+    except (ValueError, ImportError, RuntimeError) as error:
+        raise ConfigError(f"--storage {storage!r}: {str(error).splitlines()[0]}") from None
+    distributions = {key.text: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
+                     for key, p in zip(keys, spec.parameters.values())}
+    runner = make_backend(backend, workers, address)
+    batch_size = workers or os.cpu_count() or 1
+    pending: dict[str, optuna.trial.Trial] = {}
+    try:
+        done = 0
+        while done < count:
+            tasks = []
+            for _ in range(min(batch_size, count - done)):
+                trial = study.ask(distributions)
+                values = [trial.params[key.text] for key in keys]
+                items = specs.set_items(base, keys, values)
+                layers = config.apply_overrides(base, items)
+                trial.set_user_attr("overrides", items)
+                tasks.append(specs.RunTask(str(trial.number), specs.config_hash(spec.outer, layers), spec.outer,
+                                           trial.number, spec.seed, dict(trial.params), tuple(items), layers))
+                pending[str(trial.number)] = trial
+            for run_id, outcome in runner.run(tasks):
+                trial = pending.pop(run_id)
+                objectives = [outcome.metrics.get(name) for name in spec.objectives]
+                if outcome.status == "ok" and all(v is not None for v in objectives):
+                    study.tell(trial, objectives)
+                else:
+                    trial.set_user_attr("reason", outcome.reason or "no metric")
+                    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            done += len(tasks)
+    finally:
+        for trial in pending.values():  # Ctrl-C: nothing stays RUNNING in the storage
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        runner.close()
+    best = study.best_trials
+    if not best:
+        raise ConfigError(f"no trial of study {spec.name!r} completed (every run failed); see the trials' "
+                          f"'reason' attribute")
+    pareto = [{"number": t.number, "params": t.params, "values": dict(zip(spec.objectives, t.values))}
+              for t in best]
+    with open(out / "pareto.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["trial", *[k.text for k in keys], *spec.objectives])
+        for entry in pareto:
+            writer.writerow([entry["number"], *[entry["params"][k.text] for k in keys],
+                             *entry["values"].values()])
+    chosen = best[knee([list(t.values) for t in best])]
+    overlay_path = out / "best.yaml"
+    header = (f"# quadpend tune {spec_path}: trial {chosen.number} of study {spec.name!r}, "
+              + ", ".join(f"{n} = {v:.6g}" for n, v in zip(spec.objectives, chosen.values))
+              + f"\n# use: quadpend run --outer {spec.outer} --config {overlay_path}"
+              + "".join(f" --config {p}" for p in overlays) + "\n")
+    # the spec's own `set` keys and the tuned ones: the whole difference from paper.yaml + overlays
+    document = _overlay(config.load_config(overlays), [*spec.overrides, *chosen.user_attrs["overrides"]])
+    overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
+    config.load_config([*overlays, overlay_path])  # the overlay must load exactly as quadpend run will
+    completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
+    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values)), overlay_path)

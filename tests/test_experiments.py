@@ -1,0 +1,310 @@
+"""The experiment engine: spec expansion, sweeps (local pool and Ray) against headless runs, resume after
+SIGKILL, failure rows, the plant-only model mismatch, and a tuning smoke study."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+import yaml
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+
+from quadpend_control.controllers.outer_loop import MPCOuterLoop
+from quadpend_control.experiments import cli as experiments_cli
+from quadpend_control.experiments import spec as specs
+from quadpend_control.experiments.sweep import run_plan
+from quadpend_control.experiments.worker import run_layers
+from quadpend_control.runner import headless
+
+# Short runs keep the suite fast; every comparison below is exact, so the length does not matter.
+SHORT = "duration_s=3.0"
+VOLATILE = {"wall_time_s", "finished_utc"}  # the only columns that differ between two flights of a run
+
+
+def write_spec(tmp_path: Path, name: str, body: dict) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump({"name": name, **body}, sort_keys=False))
+    return path
+
+
+def plan_of(path: Path) -> specs.Plan:
+    return specs.expand(specs.load_spec(path, specs.SweepSpec), path)
+
+
+def rows(directory: Path) -> list[dict]:
+    table = ds.dataset(str(directory / "runs"), format="parquet").to_table()
+    return sorted(table.to_pylist(), key=lambda r: r["run_id"])
+
+
+EIGHT_RUNS = {
+    "set": [SHORT, "sim_node.noise.position_std_m=0.001"],
+    "outer": ["pd", "mpc"],
+    "grid": {"trajectory_node.motion_duration_s": [8.0, 12.0]},
+    "monte_carlo": {"samples": 2, "seed": 11, "seed_keys": ["sim_node.noise.seed"],
+                    "factors": {"sim_node.plant_overrides.mass2_scale":
+                                {"distribution": "uniform", "low": 0.8, "high": 1.2}}},
+}
+
+
+# ------------------------------------------------------------------------------------------ expansion
+
+def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct_seeds(tmp_path):
+    path = write_spec(tmp_path, "expand", {
+        "set": [SHORT], "outer": ["pd", "mpc"],
+        "grid": {"trajectory_node.motion_duration_s": [8, 12, 20],
+                 "mpc_node.input_weights": [[1, 1e2, 1e2], [1, 1e4, 1e4]]},
+        "monte_carlo": {"samples": 5, "seed": 7, "seed_keys": ["sim_node.noise.seed"], "factors": {
+            "vehicle.mass1_kg": {"distribution": "normal", "mean": 0.3, "std": 0.01},
+            "mpc_node.state_weights[3]": {"distribution": "log_uniform", "low": 10, "high": 1000},
+            "sim_node.plant_overrides.link1_length_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
+    plan = plan_of(path)
+    assert len(plan.tasks) == 2 * 3 * 2 * 5
+    assert len({t.config_hash for t in plan.tasks}) == len(plan.tasks)
+    again = plan_of(path)
+    assert [(t.run_id, t.seed, t.overrides) for t in again.tasks] == [(t.run_id, t.seed, t.overrides) for t in plan.tasks]
+    seeds = {t.sample: t.seed for t in plan.tasks}
+    assert len(set(seeds.values())) == 5, "every Monte-Carlo sample has its own seed"
+    for task in plan.tasks:
+        assert task.seed == seeds[task.sample], "a sample keeps its seed across grid points and outer loops"
+        assert config.node_parameters(task.layers, "sim_node")["noise.seed"] == task.seed
+        weights = config.node_parameters(task.layers, "mpc_node")["state_weights"]
+        assert 10 <= weights[3] < 1000 and weights[3] == task.factors["mpc_node.state_weights[3]"]
+        assert 0.8 <= task.factors["sim_node.plant_overrides.link1_length_scale"] < 1.2
+    # the draws of a sample are the same for every grid point and outer loop (paired comparisons)
+    draws = {(t.sample, t.factors["vehicle.mass1_kg"]) for t in plan.tasks}
+    assert len(draws) == 5
+    # another seed gives other draws and other seeds
+    path2 = write_spec(tmp_path, "expand2", {**yaml.safe_load(path.read_text()), "name": "expand2",
+                                             "monte_carlo": {**yaml.safe_load(path.read_text())["monte_carlo"],
+                                                             "seed": 8}})
+    assert {t.seed for t in plan_of(path2).tasks}.isdisjoint(seeds.values())
+
+
+@pytest.mark.parametrize("body, expected", [
+    ({"outer": ["mpc"], "colour": "red"}, ["unknown key 'colour'"]),
+    ({"grid": {"mpc_node.input_weight": [[1, 2, 3]]}}, ["grid", "mpc_node.input_weight", "did you mean"]),
+    ({"monte_carlo": {"samples": 2, "factors": {"trajectory_node.time_law":
+                                                {"distribution": "uniform", "low": 0, "high": 1}}}},
+     ["trajectory_node.time_law", "not a numeric key"]),
+    ({"monte_carlo": {"samples": 2, "factors": {"vehicle.mass1_kg": {"distribution": "uniform", "low": 1, "high": 0}}}},
+     ["monte_carlo.factors.vehicle.mass1_kg", "high must be > low"]),
+    ({"monte_carlo": {"samples": 2, "factors": {"vehicle.mass1_kg": {"distribution": "gamma", "shape": 2}}}},
+     ["monte_carlo.factors.vehicle.mass1_kg", "gamma"]),
+    ({"grid": {"trajectory_node.motion_duration_s": list(range(1, 101))}, "max_runs": 150},
+     ["200 runs", "max_runs = 150"]),
+    ({"grid": {"trajectory_node.motion_duration_s": ["fast"]}}, ["motion_duration_s", "'fast'"]),
+    ({"grid": {"mpc_node.input_weights[5]": [1.0]}}, ["input_weights[5]", "index 5 outside 0..2"]),
+])
+def test_bad_spec_fails_before_any_run_with_one_line(tmp_path, capsys, body, expected):
+    path = write_spec(tmp_path, "bad", body)
+    out = tmp_path / "out"
+    assert experiments_cli.sweep_command([str(path), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("quadpend sweep: ") and err.count("\n") == 1, err
+    for text in expected:
+        assert text in err, err
+    assert not out.exists(), "nothing may start for a bad spec"
+
+
+def test_grid_cap_is_configurable_on_the_command_line(tmp_path, capsys):
+    path = write_spec(tmp_path, "cap", {"outer": ["pd"], "grid": {"trajectory_node.motion_duration_s": [8, 12, 20]}})
+    assert experiments_cli.sweep_command([str(path), "--out", str(tmp_path / "o"), "--max-runs", "2"]) == 1
+    assert "3 runs, more than max_runs = 2" in capsys.readouterr().err
+
+
+def test_ray_address_that_does_not_answer_fails_fast(tmp_path, capsys):
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    path = write_spec(tmp_path, "ray", {"set": [SHORT], "outer": ["pd"]})
+    code = experiments_cli.sweep_command([str(path), "--out", str(tmp_path / "o"), "--backend", "ray",
+                                          "--address", f"127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and f"Ray does not answer at 127.0.0.1:{port}" in err, err
+    assert not (tmp_path / "o" / "runs").exists() or not list((tmp_path / "o" / "runs").iterdir())
+
+
+# ------------------------------------------------------------------------------------------ sweeps
+
+def test_local_sweep_rows_equal_separate_headless_runs_replayed_by_sweep_show(tmp_path, capsys):
+    path = write_spec(tmp_path, "eight", EIGHT_RUNS)
+    out = tmp_path / "out"
+    assert experiments_cli.sweep_command([str(path), "--out", str(out), "--workers", "2"]) == 0
+    table = rows(out)
+    assert len(table) == 8 and {r["status"] for r in table} == {"ok"}
+    assert len({r["config_hash"] for r in table}) == 8
+    capsys.readouterr()
+    for row in table:
+        assert experiments_cli.sweep_command(["show", str(out), row["run_id"]]) == 0
+        command = capsys.readouterr().out.strip()
+        result = subprocess.run(shlex.split(command), capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0, result.stderr
+        metrics = json.loads(result.stdout)
+        assert metrics["outer"] == row["outer"]
+        for name in specs.METRICS:
+            assert row[name] == metrics[name], f"{row['run_id']} {name}: sweep {row[name]!r} != headless {metrics[name]!r}"
+        assert row["sim_node.plant_overrides.mass2_scale"] != 1.0
+        assert row["software_version"].startswith("0.1.0")
+
+
+def test_ray_sweep_gives_the_same_rows_as_the_local_pool(tmp_path):
+    path = write_spec(tmp_path, "eight", EIGHT_RUNS)
+    plan = plan_of(path)
+    run_plan(plan, tmp_path / "local", "local", workers=2)
+    summary = run_plan(plan, tmp_path / "ray", "ray", workers=2)
+    assert (summary.ok, summary.failed) == (8, 0)
+    local, ray = rows(tmp_path / "local"), rows(tmp_path / "ray")
+    strip = (lambda rs: [{k: v for k, v in r.items() if k not in VOLATILE} for r in rs])
+    assert strip(ray) == strip(local)
+
+
+def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicates(tmp_path):
+    path = write_spec(tmp_path, "resume", {
+        "set": ["duration_s=1.0"], "outer": ["pd"],
+        "monte_carlo": {"samples": 40, "seed": 5, "factors": {
+            "sim_node.plant_overrides.mass1_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
+    out = tmp_path / "out"
+    plan = plan_of(path)
+    env = dict(os.environ)
+    command = ["quadpend", "sweep", str(path), "--out", str(out), "--workers", "2", "--flush-every", "0.1"]
+
+    def parts() -> list[Path]:
+        return sorted((out / "runs").glob("part-*.parquet")) if (out / "runs").is_dir() else []
+
+    for kill_after_parts in (1, 3):  # two kills at different moments, each mid-sweep
+        before = len(parts())
+        proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
+        deadline = time.monotonic() + 120
+        while len(parts()) < before + kill_after_parts and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool workers, mid-run
+        proc.wait(timeout=30)
+        done = rows(out)
+        assert 0 < len(done) < len(plan.tasks)
+        assert len({r["config_hash"] for r in done}) == len(done)
+    summary = run_plan(plan, out, "local", workers=2)
+    table = rows(out)
+    assert summary.skipped == len(done) and summary.ok + summary.failed == len(plan.tasks) - len(done)
+    assert sorted(r["config_hash"] for r in table) == sorted(t.config_hash for t in plan.tasks)
+    assert not list((out / "runs").glob(".tmp-*"))
+    again = run_plan(plan, out, "local", workers=2)
+    assert again.skipped == len(plan.tasks) and again.ok + again.failed == 0
+    assert len(rows(out)) == len(plan.tasks)
+
+
+def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_path):
+    path = write_spec(tmp_path, "fail", {"set": [SHORT], "outer": ["pd"], "grid": {
+        "pd_attitude_node.law": ["acceleration", "literal"],
+        "sim_node.plant_overrides.mass1_scale": [1.0, 40.0]}})
+    out = tmp_path / "out"
+    summary = run_plan(plan_of(path), out, "local", workers=2)
+    assert (summary.ok, summary.failed) == (1, 3)
+    by_key = {(r["pd_attitude_node.law"], r["sim_node.plant_overrides.mass1_scale"]): r for r in rows(out)}
+    assert by_key[("acceleration", 1.0)]["status"] == "ok" and by_key[("acceleration", 1.0)]["reason"] == ""
+    diverged = by_key[("literal", 1.0)]
+    assert diverged["status"] == "diverged" and "beyond the limit" in diverged["reason"] or \
+        "consecutive ticks" in diverged["reason"], diverged["reason"]
+    for law in ("acceleration", "literal"):
+        invalid = by_key[(law, 40.0)]
+        assert invalid["status"] == "error" and "cannot hover" in invalid["reason"]
+        assert "\n" not in invalid["reason"] and invalid["max_abs_theta2_rad"] is None
+
+
+# ------------------------------------------------------------------------------------------ mismatch
+
+def test_plant_overrides_change_the_plant_but_not_the_controllers_model():
+    nominal = config.load_config((), [SHORT])
+    changed = config.apply_overrides(nominal, ["sim_node.plant_overrides.mass2_scale=1.2",
+                                               "sim_node.plant_overrides.link1_length_scale=0.8",
+                                               "sim_node.plant_overrides.inertia_scale=1.1",
+                                               "sim_node.plant_overrides.extra_motor_time_constant_s=0.02"])
+    base, perturbed = headless.build_stack(nominal, "mpc"), headless.build_stack(changed, "mpc")
+    plant = perturbed.sim.vehicle
+    assert plant.mass2_kg == pytest.approx(0.36) and plant.link1_length_m == pytest.approx(0.4)
+    assert plant.inertia_yy_kg_m2 == pytest.approx(5.5e-3) and plant.motor_time_constant_s == pytest.approx(0.02)
+    assert base.sim.vehicle.mass2_kg == 0.3
+    # the controllers keep the nominal vehicle: the MPC linearisation and the inner loop are unchanged
+    assert isinstance(perturbed.outer, MPCOuterLoop)
+    for nominal_matrix, perturbed_matrix in zip(base.outer.model, perturbed.outer.model):
+        np.testing.assert_array_equal(nominal_matrix, perturbed_matrix)
+    assert perturbed.outer.params == base.outer.params == perturbed.inner.params
+    # ... and the flight differs because the plant does
+    assert run_layers("mpc", changed).metrics["max_abs_theta2_rad"] != run_layers("mpc", nominal).metrics[
+        "max_abs_theta2_rad"]
+
+
+def test_plant_overrides_reject_bad_factors_with_one_line():
+    with pytest.raises(ConfigError, match=r"plant_overrides.mass1_scale must be a finite number > 0, got -1.0"):
+        headless.build_stack(config.load_config((), ["sim_node.plant_overrides.mass1_scale=-1.0"]), "pd")
+
+
+def test_sim_node_declares_and_applies_the_plant_overrides():
+    from quadpend_sim.nodes import sim_node
+    from quadpend_sim.settings.plant_overrides import PlantOverrides
+
+    assert (PlantOverrides, "plant_overrides.") in sim_node.SCHEMA
+    declared = {f"plant_overrides.{name}" for name in PlantOverrides.__dataclass_fields__}
+    assert declared == {k for k in config.node_parameters(config.load_config(), "sim_node")
+                        if k.startswith("plant_overrides.")}
+
+
+# ------------------------------------------------------------------------------------------ report, tune
+
+def test_report_has_every_section_and_figure(tmp_path):
+    path = write_spec(tmp_path, "eight", EIGHT_RUNS)
+    out = tmp_path / "out"
+    run_plan(plan_of(path), out, "local", workers=2)
+    assert experiments_cli.sweep_command(["report", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    for heading in ("## Outcome per outer loop", "## Distributions", "## Success rate per factor level",
+                    "## Swing vs tracking", "## Sensitivity"):
+        assert heading in report
+    for figure in ("distribution_all", "distribution_motion_duration_s", "distribution_mass2_scale",
+                   "success_rate", "pareto", "sensitivity"):
+        assert (out / "figures" / f"{figure}.png").stat().st_size > 1000
+        assert f"figures/{figure}.png" in report
+    assert "| PD-PD | 4 | 4 | 0 | 0 | 100.0 % |" in report
+
+
+def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, capsys):
+    path = write_spec(tmp_path, "tune", {
+        "set": [SHORT], "outer": "mpc", "trials": 4, "seed": 3,
+        "parameters": {"mpc_node.input_weights[1]": {"low": 10.0, "high": 10000.0, "log": True},
+                       "mpc_node.state_weights[3]": {"low": 10.0, "high": 1000.0}}})
+    out = tmp_path / "study"
+    assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "2"]) == 0
+    assert "4 trials in the study" in capsys.readouterr().out
+    overlay = out / "best.yaml"
+    layers = config.load_config([overlay], [SHORT])
+    weights = config.node_parameters(layers, "mpc_node")
+    assert 10.0 <= weights["input_weights"][1] <= 10000.0 and weights["input_weights"][0] == 1.0
+    assert 10.0 <= weights["state_weights"][3] <= 1000.0
+    pareto = (out / "pareto.csv").read_text().splitlines()
+    assert pareto[0].startswith("trial,mpc_node.input_weights[1]") and len(pareto) >= 2
+    # the overlay flies: quadpend headless --config best.yaml
+    result = subprocess.run(["quadpend", "headless", "--outer", "mpc", "--json", "--config", str(overlay),
+                             "--set", SHORT], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    # the study persists in DIR/study.db: a second invocation adds trials to it
+    assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "2", "--trials", "2"]) == 0
+    assert "6 trials in the study" in capsys.readouterr().out
+
+
+def test_tune_rejects_a_non_numeric_parameter(tmp_path, capsys):
+    path = write_spec(tmp_path, "tune", {"parameters": {"trajectory_node.time_law": {"low": 0, "high": 1}}})
+    assert experiments_cli.tune_command([str(path), "--out", str(tmp_path / "s")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'trajectory_node.time_law' is not a numeric key" in err
