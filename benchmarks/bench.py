@@ -41,6 +41,60 @@ def bench_headless(repeats: int) -> dict:
     return out
 
 
+def bench_sweep_backends(runs: int = 64, bare_runs: int = 8) -> dict:
+    """Throughput of ``quadpend sweep`` on one 64-run sweep: local pool vs local Ray, against bare headless.
+
+    Ideal throughput is cores / (bare headless run time, build + run + metrics, in this process); the local
+    pool's efficiency is its runs/s over that (target >= 0.9). Overhead per run is workers x wall / runs
+    minus the bare run time; Ray's per-task overhead is also measured with empty tasks (target <= 10 ms).
+    """
+    import yaml as _yaml
+    from quadpend_control.experiments import backends as sweep_backends
+    from quadpend_control.experiments import spec as sweep_spec
+    from quadpend_control.experiments.worker import run_layers
+
+    workers = os.cpu_count() or 1
+    out: dict = {}
+    with tempfile.TemporaryDirectory(prefix="quadpend-bench-sweep-") as tmp:
+        spec_path = Path(tmp) / "bench.yaml"
+        spec_path.write_text(_yaml.safe_dump({"name": "bench", "outer": ["pd", "mpc"], "monte_carlo": {
+            "samples": runs // 2, "seed": 1, "factors": {"sim_node.plant_overrides.mass2_scale": {
+                "distribution": "uniform", "low": 0.8, "high": 1.2}}}}))
+        plan = sweep_spec.expand(sweep_spec.load_spec(spec_path, sweep_spec.SweepSpec), spec_path)
+        bare = []
+        for task in plan.tasks[: bare_runs // 2] + plan.tasks[-(bare_runs // 2):]:  # both outer loops
+            started = time.perf_counter()
+            run_layers(task.outer, task.layers)
+            bare.append(time.perf_counter() - started)
+        bare_s = float(np.mean(bare))
+        out["sweep_bare_headless_run_s"] = _stats(bare)
+        ideal = workers / bare_s
+        for name in ("local", "ray"):
+            started = time.perf_counter()
+            backend = sweep_backends.make_backend(name, workers)
+            startup = time.perf_counter() - started
+            try:
+                started = time.perf_counter()
+                done = sum(1 for _ in backend.run(plan.tasks))
+                wall = time.perf_counter() - started
+                if name == "ray":
+                    import ray
+
+                    noop = ray.remote(num_cpus=1)(lambda: None)
+                    ray.get([noop.remote() for _ in range(50)])  # warm the workers
+                    started = time.perf_counter()
+                    ray.get([noop.remote() for _ in range(400)])
+                    out["sweep_ray_empty_task_overhead_s"] = (time.perf_counter() - started) * workers / 400
+            finally:
+                backend.close()
+            out[f"sweep_{name}_startup_s"] = startup
+            out[f"sweep_{name}_runs_per_s"] = done / wall
+            out[f"sweep_{name}_efficiency_vs_ideal"] = done / wall / ideal
+            out[f"sweep_{name}_overhead_per_run_s"] = workers * wall / done - bare_s
+    out["sweep_ideal_runs_per_s"] = ideal
+    return out
+
+
 def bench_mpc_solves(repeats: int) -> dict:
     """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
     layers = config.load_config()
@@ -443,6 +497,7 @@ def bench_command(argv: list[str]) -> int:
     results.update(bench_mpc_solves(args.repeats))
     results.update(bench_mpc_peers(args.repeats))
     results.update(bench_headless(args.repeats))
+    results.update(bench_sweep_backends())
     if not args.no_graph:
         results.update(bench_graph(min(args.repeats, 3)))
         results.update(bench_ring())

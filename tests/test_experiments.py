@@ -29,7 +29,8 @@ from quadpend_control.runner import headless
 
 # Short runs keep the suite fast; every comparison below is exact, so the length does not matter.
 SHORT = "duration_s=3.0"
-VOLATILE = {"wall_time_s", "finished_utc"}  # the only columns that differ between two flights of a run
+# the only columns that differ between two flights of a run: wall-clock times
+VOLATILE = {"wall_time_s", "finished_utc", *specs.TIMING_METRICS}
 
 
 def write_spec(tmp_path: Path, name: str, body: dict) -> Path:
@@ -152,8 +153,9 @@ def test_local_sweep_rows_equal_separate_headless_runs_replayed_by_sweep_show(tm
         assert result.returncode == 0, result.stderr
         metrics = json.loads(result.stdout)
         assert metrics["outer"] == row["outer"]
-        for name in specs.METRICS:
+        for name in set(specs.METRICS) - VOLATILE:
             assert row[name] == metrics[name], f"{row['run_id']} {name}: sweep {row[name]!r} != headless {metrics[name]!r}"
+        assert all(isinstance(row[name], float) for name in specs.TIMING_METRICS if row["outer"] == "mpc")
         assert row["sim_node.plant_overrides.mass2_scale"] != 1.0
         assert row["software_version"].startswith("0.1.0")
 

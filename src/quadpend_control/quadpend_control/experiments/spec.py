@@ -34,6 +34,8 @@ from quadpend_sim.settings import config
 OUTER_LOOPS = ("mpc", "pd")
 #: Metrics a run reports: the fields of RunMetrics (what ``quadpend headless --json`` prints) + MPC failures.
 METRICS = tuple(RunMetrics.__dataclass_fields__) + ("mpc_failures",)
+#: Metrics that are wall-clock measurements: they differ between two flights of the same run.
+TIMING_METRICS = ("mpc_solve_time_mean_s", "mpc_solve_time_max_s")
 #: Default cap on the number of runs one spec may expand to (``max_runs`` in the spec changes it).
 DEFAULT_MAX_RUNS = 10_000
 
