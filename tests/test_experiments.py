@@ -9,7 +9,6 @@ import shlex
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,15 +16,14 @@ import numpy as np
 import pyarrow.dataset as ds
 import pytest
 import yaml
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import config
-
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.experiments import cli as experiments_cli
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.sweep import run_plan
 from quadpend_control.experiments.worker import run_layers
 from quadpend_control.runner import headless
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
 
 # Short runs keep the suite fast; every comparison below is exact, so the length does not matter.
 SHORT = "duration_s=3.0"
@@ -41,6 +39,11 @@ def write_spec(tmp_path: Path, name: str, body: dict) -> Path:
 
 def plan_of(path: Path) -> specs.Plan:
     return specs.expand(specs.load_spec(path, specs.SweepSpec), path)
+
+
+def parts(directory: Path) -> list[Path]:
+    """The Parquet parts a sweep has written so far."""
+    return sorted((directory / "runs").glob("part-*.parquet")) if (directory / "runs").is_dir() else []
 
 
 def rows(directory: Path) -> list[dict]:
@@ -171,6 +174,19 @@ def test_ray_sweep_gives_the_same_rows_as_the_local_pool(tmp_path):
     assert strip(ray) == strip(local)
 
 
+def test_local_ray_instance_has_no_dashboard_and_listens_on_localhost_only():
+    from quadpend_control.experiments.backends import RayBackend
+
+    backend = RayBackend(workers=1)
+    try:
+        assert backend.context.address_info["gcs_address"].startswith("127.0.0.1:")
+        assert backend.context.address_info["node_ip_address"] == "127.0.0.1"
+        assert not backend.context.dashboard_url
+    finally:
+        backend.close()
+        backend.close()  # safe twice
+
+
 def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicates(tmp_path):
     path = write_spec(tmp_path, "resume", {
         "set": ["duration_s=1.0"], "outer": ["pd"],
@@ -181,15 +197,12 @@ def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicate
     env = dict(os.environ)
     command = ["quadpend", "sweep", str(path), "--out", str(out), "--workers", "2", "--flush-every", "0.1"]
 
-    def parts() -> list[Path]:
-        return sorted((out / "runs").glob("part-*.parquet")) if (out / "runs").is_dir() else []
-
     for kill_after_parts in (1, 3):  # two kills at different moments, each mid-sweep
-        before = len(parts())
+        before = len(parts(out))
         proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                 start_new_session=True)
         deadline = time.monotonic() + 120
-        while len(parts()) < before + kill_after_parts and proc.poll() is None and time.monotonic() < deadline:
+        while len(parts(out)) < before + kill_after_parts and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool workers, mid-run
@@ -207,6 +220,31 @@ def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicate
     assert len(rows(out)) == len(plan.tasks)
 
 
+def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp_path):
+    path = write_spec(tmp_path, "interrupt", {
+        "set": ["duration_s=1.0"], "outer": ["pd"],
+        "monte_carlo": {"samples": 40, "seed": 6, "factors": {
+            "sim_node.plant_overrides.mass2_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
+    out = tmp_path / "out"
+    proc = subprocess.Popen(["quadpend", "sweep", str(path), "--out", str(out), "--workers", "2",
+                             "--flush-every", "0.1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not parts(out):
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before Ctrl-C"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole foreground group
+    stdout, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted, rerun the same command to resume" in stdout, stdout
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # no pool worker outlives the sweep
+    kept = rows(out)
+    flown = int(stdout.split(" runs flown")[0].rsplit(" ", 1)[-1])
+    assert 0 < len(kept) == flown < 40, "every run reported finished is in the table"
+    summary = run_plan(plan_of(path), out, "local", workers=2)
+    assert summary.skipped == len(kept) and len(rows(out)) == 40
+
+
 def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_path):
     path = write_spec(tmp_path, "fail", {"set": [SHORT], "outer": ["pd"], "grid": {
         "pd_attitude_node.law": ["acceleration", "literal"],
@@ -217,7 +255,7 @@ def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_
     by_key = {(r["pd_attitude_node.law"], r["sim_node.plant_overrides.mass1_scale"]): r for r in rows(out)}
     assert by_key[("acceleration", 1.0)]["status"] == "ok" and by_key[("acceleration", 1.0)]["reason"] == ""
     diverged = by_key[("literal", 1.0)]
-    assert diverged["status"] == "diverged" and "beyond the limit" in diverged["reason"] or \
+    assert (diverged["status"] == "diverged" and "beyond the limit" in diverged["reason"]) or \
         "consecutive ticks" in diverged["reason"], diverged["reason"]
     for law in ("acceleration", "literal"):
         invalid = by_key[(law, 40.0)]

@@ -72,17 +72,18 @@ class RayBackend:
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
         if address is not None:
             check_ray_address(address)
+        else:
+            # Ray binds its listeners to the node IP, on Linux the routable address, unless it is told this
+            # is a single-machine instance: then it uses the loopback address (read when ray is imported).
+            os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
         import ray
 
         self._ray = ray
         if address is None:
-            # Ray binds its listeners to the node IP; on Linux that is the routable address unless Ray is
-            # told this is a single-machine instance (then it uses the loopback address).
-            os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False)
+            self.context = ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                                    log_to_driver=False, configure_logging=False)
         else:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
+            self.context = ray.init(address=address, log_to_driver=False, configure_logging=False)
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         self._pending: list = []
 

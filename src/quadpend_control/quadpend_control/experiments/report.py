@@ -17,13 +17,13 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from quadpend_sim.settings import config  # noqa: E402
-from scipy import stats  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from quadpend_sim.settings import config
+from scipy import stats
 
-from quadpend_control.experiments.store import ResultStore, read_plan  # noqa: E402
-from quadpend_control.experiments.worker import run_layers  # noqa: E402
+from quadpend_control.experiments.store import ResultStore, read_plan
+from quadpend_control.experiments.worker import run_layers
 
 SWING, TRACKING = "max_abs_theta2_rad", "path_rmse_m"
 LABELS = {SWING: "max |θ2| (rad)", TRACKING: "path RMSE (m)", "pd": "PD-PD", "mpc": "MPC-PD"}

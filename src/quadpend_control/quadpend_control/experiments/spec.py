@@ -21,7 +21,7 @@ import math
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pydantic
@@ -89,7 +89,7 @@ class LogUniform(_Strict):
         return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
 
 
-Distribution = Annotated[Union[Uniform, Normal, LogUniform], Field(discriminator="distribution")]
+Distribution = Annotated[Uniform | Normal | LogUniform, Field(discriminator="distribution")]
 
 
 class MonteCarlo(_Strict):
