@@ -92,6 +92,7 @@ def bench_sweep_backends(runs: int = 64, bare_runs: int = 8) -> dict:
             out[f"sweep_{name}_efficiency_vs_ideal"] = done / wall / ideal
             out[f"sweep_{name}_overhead_per_run_s"] = workers * wall / done - bare_s
     out["sweep_ideal_runs_per_s"] = ideal
+    out["sweep_load_average_1min"] = os.getloadavg()[0]  # other processes on the cores bound the efficiency
     return out
 
 

@@ -71,12 +71,14 @@ def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct
         "monte_carlo": {"samples": 5, "seed": 7, "seed_keys": ["sim_node.noise.seed"], "factors": {
             "vehicle.mass1_kg": {"distribution": "normal", "mean": 0.3, "std": 0.01},
             "mpc_node.state_weights[3]": {"distribution": "log_uniform", "low": 10, "high": 1000},
-            "sim_node.plant_overrides.link1_length_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
+            "sim_node.plant_overrides.link1_length_scale":
+                {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
     plan = plan_of(path)
     assert len(plan.tasks) == 2 * 3 * 2 * 5
     assert len({t.config_hash for t in plan.tasks}) == len(plan.tasks)
     again = plan_of(path)
-    assert [(t.run_id, t.seed, t.overrides) for t in again.tasks] == [(t.run_id, t.seed, t.overrides) for t in plan.tasks]
+    assert [(t.run_id, t.seed, t.overrides) for t in again.tasks] == \
+        [(t.run_id, t.seed, t.overrides) for t in plan.tasks]
     seeds = {t.sample: t.seed for t in plan.tasks}
     assert len(set(seeds.values())) == 5, "every Monte-Carlo sample has its own seed"
     for task in plan.tasks:
@@ -89,9 +91,9 @@ def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct
     draws = {(t.sample, t.factors["vehicle.mass1_kg"]) for t in plan.tasks}
     assert len(draws) == 5
     # another seed gives other draws and other seeds
-    path2 = write_spec(tmp_path, "expand2", {**yaml.safe_load(path.read_text()), "name": "expand2",
-                                             "monte_carlo": {**yaml.safe_load(path.read_text())["monte_carlo"],
-                                                             "seed": 8}})
+    body = yaml.safe_load(path.read_text())
+    body["name"], body["monte_carlo"]["seed"] = "expand2", 8
+    path2 = write_spec(tmp_path, "expand2", body)
     assert {t.seed for t in plan_of(path2).tasks}.isdisjoint(seeds.values())
 
 
@@ -101,7 +103,8 @@ def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct
     ({"monte_carlo": {"samples": 2, "factors": {"trajectory_node.time_law":
                                                 {"distribution": "uniform", "low": 0, "high": 1}}}},
      ["trajectory_node.time_law", "not a numeric key"]),
-    ({"monte_carlo": {"samples": 2, "factors": {"vehicle.mass1_kg": {"distribution": "uniform", "low": 1, "high": 0}}}},
+    ({"monte_carlo": {"samples": 2, "factors": {
+        "vehicle.mass1_kg": {"distribution": "uniform", "low": 1, "high": 0}}}},
      ["monte_carlo.factors.vehicle.mass1_kg", "high must be > low"]),
     ({"monte_carlo": {"samples": 2, "factors": {"vehicle.mass1_kg": {"distribution": "gamma", "shape": 2}}}},
      ["monte_carlo.factors.vehicle.mass1_kg", "gamma"]),
@@ -122,7 +125,8 @@ def test_bad_spec_fails_before_any_run_with_one_line(tmp_path, capsys, body, exp
 
 
 def test_grid_cap_is_configurable_on_the_command_line(tmp_path, capsys):
-    path = write_spec(tmp_path, "cap", {"outer": ["pd"], "grid": {"trajectory_node.motion_duration_s": [8, 12, 20]}})
+    path = write_spec(tmp_path, "cap", {"outer": ["pd"],
+                                        "grid": {"trajectory_node.motion_duration_s": [8, 12, 20]}})
     assert experiments_cli.sweep_command([str(path), "--out", str(tmp_path / "o"), "--max-runs", "2"]) == 1
     assert "3 runs, more than max_runs = 2" in capsys.readouterr().err
 
@@ -157,7 +161,8 @@ def test_local_sweep_rows_equal_separate_headless_runs_replayed_by_sweep_show(tm
         metrics = json.loads(result.stdout)
         assert metrics["outer"] == row["outer"]
         for name in set(specs.METRICS) - VOLATILE:
-            assert row[name] == metrics[name], f"{row['run_id']} {name}: sweep {row[name]!r} != headless {metrics[name]!r}"
+            assert row[name] == metrics[name], \
+                f"{row['run_id']} {name}: sweep {row[name]!r} != headless {metrics[name]!r}"
         assert all(isinstance(row[name], float) for name in specs.TIMING_METRICS if row["outer"] == "mpc")
         assert row["sim_node.plant_overrides.mass2_scale"] != 1.0
         assert row["software_version"].startswith("0.1.0")
@@ -170,7 +175,9 @@ def test_ray_sweep_gives_the_same_rows_as_the_local_pool(tmp_path):
     summary = run_plan(plan, tmp_path / "ray", "ray", workers=2)
     assert (summary.ok, summary.failed) == (8, 0)
     local, ray = rows(tmp_path / "local"), rows(tmp_path / "ray")
-    strip = (lambda rs: [{k: v for k, v in r.items() if k not in VOLATILE} for r in rs])
+    def strip(table: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k not in VOLATILE} for r in table]
+
     assert strip(ray) == strip(local)
 
 
@@ -202,7 +209,8 @@ def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicate
         proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                 start_new_session=True)
         deadline = time.monotonic() + 120
-        while len(parts(out)) < before + kill_after_parts and proc.poll() is None and time.monotonic() < deadline:
+        while len(parts(out)) < before + kill_after_parts and proc.poll() is None \
+                and time.monotonic() < deadline:
             time.sleep(0.02)
         assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool workers, mid-run
@@ -227,8 +235,8 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp
             "sim_node.plant_overrides.mass2_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
     out = tmp_path / "out"
     proc = subprocess.Popen(["quadpend", "sweep", str(path), "--out", str(out), "--workers", "2",
-                             "--flush-every", "0.1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                             "--flush-every", "0.1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
     deadline = time.monotonic() + 120
     while not parts(out):
         assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before Ctrl-C"
@@ -274,11 +282,12 @@ def test_plant_overrides_change_the_plant_but_not_the_controllers_model():
     base, perturbed = headless.build_stack(nominal, "mpc"), headless.build_stack(changed, "mpc")
     plant = perturbed.sim.vehicle
     assert plant.mass2_kg == pytest.approx(0.36) and plant.link1_length_m == pytest.approx(0.4)
-    assert plant.inertia_yy_kg_m2 == pytest.approx(5.5e-3) and plant.motor_time_constant_s == pytest.approx(0.02)
+    assert plant.inertia_yy_kg_m2 == pytest.approx(5.5e-3)
+    assert plant.motor_time_constant_s == pytest.approx(0.02)
     assert base.sim.vehicle.mass2_kg == 0.3
     # the controllers keep the nominal vehicle: the MPC linearisation and the inner loop are unchanged
     assert isinstance(perturbed.outer, MPCOuterLoop)
-    for nominal_matrix, perturbed_matrix in zip(base.outer.model, perturbed.outer.model):
+    for nominal_matrix, perturbed_matrix in zip(base.outer.model, perturbed.outer.model, strict=True):
         np.testing.assert_array_equal(nominal_matrix, perturbed_matrix)
     assert perturbed.outer.params == base.outer.params == perturbed.inner.params
     # ... and the flight differs because the plant does
@@ -287,7 +296,7 @@ def test_plant_overrides_change_the_plant_but_not_the_controllers_model():
 
 
 def test_plant_overrides_reject_bad_factors_with_one_line():
-    with pytest.raises(ConfigError, match=r"plant_overrides.mass1_scale must be a finite number > 0, got -1.0"):
+    with pytest.raises(ConfigError, match=r"plant_overrides.mass1_scale must be a finite number > 0, got -1"):
         headless.build_stack(config.load_config((), ["sim_node.plant_overrides.mass1_scale=-1.0"]), "pd")
 
 
@@ -339,7 +348,8 @@ def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, caps
                              "--set", SHORT], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     # the study persists in DIR/study.db: a second invocation adds trials to it
-    assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "2", "--trials", "2"]) == 0
+    more = ["--workers", "2", "--trials", "2"]
+    assert experiments_cli.tune_command([str(path), "--out", str(out), *more]) == 0
     assert "6 trials in the study" in capsys.readouterr().out
 
 

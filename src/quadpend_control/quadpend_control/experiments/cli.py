@@ -22,7 +22,8 @@ def _execution_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="local",
                         help="local process pool (default) or Ray tasks")
     parser.add_argument("--address", default=None, metavar="ADDR",
-                        help="Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto); default: a local instance")
+                        help="Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto); "
+                             "default: a local instance")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="worker processes / CPUs of the local Ray instance (default: one per core)")
 
@@ -54,7 +55,8 @@ def _run_sweep(argv: list[str]) -> int:
     except QuadpendError as error:
         print(f"quadpend sweep: {error}", file=sys.stderr)
         return 1
-    print(f"quadpend sweep: {summary.ok + summary.failed} runs flown ({summary.ok} ok, {summary.failed} failed), "
+    flown = summary.ok + summary.failed
+    print(f"quadpend sweep: {flown} runs flown ({summary.ok} ok, {summary.failed} failed), "
           f"{summary.skipped} already in {args.out}, {summary.total} in the spec"
           + ("; interrupted, rerun the same command to resume" if summary.interrupted else ""))
     return 130 if summary.interrupted else 0
@@ -121,7 +123,8 @@ def tune_command(argv: list[str]) -> int:
                         help="output directory (default: tune-<spec name>)")
     parser.add_argument("--storage", default=None, metavar="URL",
                         help="Optuna RDB URL shared by several machines (default: sqlite:///DIR/study.db)")
-    parser.add_argument("--trials", type=int, default=None, metavar="N", help="trials to add (default: the spec's)")
+    parser.add_argument("--trials", type=int, default=None, metavar="N",
+                        help="trials to add (default: the spec's)")
     _execution_args(parser)
     args = parser.parse_args(argv)
     try:

@@ -55,8 +55,8 @@ def load_runs(directory: Path) -> Runs:
         values = table.column(name).to_pylist()
         if name in plan["grid_factors"] and values and isinstance(values[0], list):
             values = [str(v) for v in values]  # list-valued levels are labels
-        if values and all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in values) \
-                and any(v is not None for v in values):
+        numeric = all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in values)
+        if values and numeric and any(v is not None for v in values):
             columns[name] = np.array([np.nan if v is None else v for v in values], dtype=float)
         else:
             columns[name] = np.array(values, dtype=object)
@@ -85,7 +85,7 @@ def figure_distributions(runs: Runs, factor: str | None, path: Path) -> None:
     ok = runs.columns["status"] == "ok"
     fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 1.6 * len(labels) * len(runs.outers)), 3.6))
     width = 0.8 / max(len(runs.outers), 1)
-    for ax, metric in zip(axes, (SWING, TRACKING)):
+    for ax, metric in zip(axes, (SWING, TRACKING), strict=True):
         for k, outer in enumerate(runs.outers):
             data, positions = [], []
             for level in range(len(labels)):
@@ -93,7 +93,7 @@ def figure_distributions(runs: Runs, factor: str | None, path: Path) -> None:
                 values = runs.columns[metric][chosen].astype(float)
                 data.append(values[np.isfinite(values)])
                 positions.append(level + (k - (len(runs.outers) - 1) / 2) * width)
-            parts = ax.boxplot(data, positions=positions, widths=width * 0.9, patch_artist=True, showfliers=True)
+            parts = ax.boxplot(data, positions=positions, widths=width * 0.9, patch_artist=True)
             for box in parts["boxes"]:
                 box.set_facecolor(COLOURS.get(outer, "grey"))
                 box.set_alpha(0.6)
@@ -115,7 +115,8 @@ def success_rates(runs: Runs, factor: str | None) -> tuple[list[str], dict[str, 
         rates[outer] = []
         for level in range(len(labels)):
             chosen = runs.mask(outer) & (index == level)
-            rates[outer].append(float((runs.columns["status"][chosen] == "ok").mean()) if chosen.any() else math.nan)
+            share = (runs.columns["status"][chosen] == "ok").mean() if chosen.any() else math.nan
+            rates[outer].append(float(share))
     return labels, rates
 
 
@@ -123,7 +124,7 @@ def figure_success(runs: Runs, factors: list[str], path: Path) -> None:
     """Success rate (status ok) per factor level and outer loop, one panel per factor."""
     panels = factors or [None]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.4 * len(panels) + 1, 3.2), squeeze=False)
-    for ax, factor in zip(axes[0], panels):
+    for ax, factor in zip(axes[0], panels, strict=True):
         labels, rates = success_rates(runs, factor)
         width = 0.8 / max(len(runs.outers), 1)
         for k, outer in enumerate(runs.outers):
@@ -209,12 +210,13 @@ def sensitivity(runs: Runs, metrics: list[str]) -> dict[str, dict[tuple[str, str
 def figure_sensitivity(runs: Runs, table: dict[str, dict[tuple[str, str], float]], metrics: list[str],
                        path: Path) -> None:
     """Heat map of Spearman ρ (metric × Monte-Carlo factor), one panel per outer loop."""
-    fig, axes = plt.subplots(1, len(runs.outers), figsize=(3.0 + 2.2 * len(runs.outers), 0.5 * len(metrics) + 2),
-                             squeeze=False)
-    for ax, outer in zip(axes[0], runs.outers):
+    size = (3.0 + 2.2 * len(runs.outers), 0.5 * len(metrics) + 2)
+    fig, axes = plt.subplots(1, len(runs.outers), figsize=size, squeeze=False)
+    for ax, outer in zip(axes[0], runs.outers, strict=True):
         grid = np.array([[table[outer][(m, f)] for f in runs.mc_factors] for m in metrics])
         image = ax.imshow(grid, cmap="RdBu_r", vmin=-1, vmax=1)
-        ax.set_xticks(range(len(runs.mc_factors)), [_short(f) for f in runs.mc_factors], rotation=30, fontsize=7)
+        ax.set_xticks(range(len(runs.mc_factors)), [_short(f) for f in runs.mc_factors], rotation=30,
+                      fontsize=7)
         ax.set_yticks(range(len(metrics)), metrics if ax is axes[0][0] else [""] * len(metrics), fontsize=7)
         ax.set_title(LABELS.get(outer, outer), fontsize=9)
         for i in range(len(metrics)):
@@ -230,6 +232,10 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if values.size else math.nan
+
+
 def _summary_table(runs: Runs) -> list[str]:
     lines = ["| outer loop | runs | ok | diverged | error | success | max \\|θ2\\| median | p90 | max | "
              "path RMSE median (m) | p90 |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -240,9 +246,10 @@ def _summary_table(runs: Runs) -> list[str]:
         swing = runs.columns[SWING][ok].astype(float)
         track = runs.columns[TRACKING][ok].astype(float)
         track = track[np.isfinite(track)]
-        q = (lambda a, p: float(np.percentile(a, p)) if a.size else math.nan)
-        lines.append(f"| {LABELS.get(outer, outer)} | {int(mask.sum())} | {status['ok']} | {status['diverged']} | "
-                     f"{status['error']} | {100 * status['ok'] / max(int(mask.sum()), 1):.1f} % | "
+        q = _percentile
+        success = 100 * status["ok"] / max(int(mask.sum()), 1)
+        lines.append(f"| {LABELS.get(outer, outer)} | {int(mask.sum())} | {status['ok']} | "
+                     f"{status['diverged']} | {status['error']} | {success:.1f} % | "
                      f"{_fmt(q(swing, 50))} | {_fmt(q(swing, 90))} | {_fmt(q(swing, 100))} | "
                      f"{_fmt(q(track, 50))} | {_fmt(q(track, 90))} |")
     return lines
@@ -259,10 +266,10 @@ def write_report(directory: Path) -> Path:
     lines = [f"# Sweep report: {plan['name']}", "",
              f"Spec `{plan['spec_path']}`, {len(runs)} runs in `{directory}`"
              f" (software {', '.join(sorted(set(runs.columns['software_version'])))}).", "",
-             "Regenerate with `quadpend sweep report " + str(directory) + "`.", "", "## Outcome per outer loop", ""]
+             f"Regenerate with `quadpend sweep report {directory}`.", "", "## Outcome per outer loop", ""]
     lines += _summary_table(runs)
     reasons = Counter(r.split(" at t = ")[0].split(" = ")[0] for r, s in
-                      zip(runs.columns["reason"], runs.columns["status"]) if s != "ok")
+                      zip(runs.columns["reason"], runs.columns["status"], strict=True) if s != "ok")
     if reasons:
         lines += ["", "Failure reasons (first limit crossed): " +
                   "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common(5)) + "."]
@@ -271,19 +278,21 @@ def write_report(directory: Path) -> Path:
     for factor in factors:
         name = f"distribution_{_short(factor)}.png"
         figure_distributions(runs, factor, figures / name)
-        lines += [f"### {factor}" + (" (Monte-Carlo, quartile bins)" if factor in runs.mc_factors else ""), "",
+        kind = " (Monte-Carlo, quartile bins)" if factor in runs.mc_factors else ""
+        lines += [f"### {factor}{kind}", "",
                   f"![{factor}](figures/{name})", ""]
     figure_success(runs, factors, figures / "success_rate.png")
     lines += ["## Success rate per factor level", "", "![success rate](figures/success_rate.png)", ""]
     paper = paper_controllers()
     front = figure_pareto(runs, paper, figures / "pareto.png")
     lines += ["## Swing vs tracking", "",
-              f"Every ok run; the black line is the Pareto front of all of them ({front} runs); the stars are "
+              f"Every ok run; the black line is the Pareto front of all of them ({front} runs); "
+              "the stars are "
               "the paper's two controllers on the nominal scenario (`quadpend headless --outer pd|mpc`).", "",
               "![Pareto front](figures/pareto.png)", ""]
     if runs.mc_factors:
-        metrics = [m for m in (SWING, TRACKING, "max_abs_theta1_rad", "max_abs_pitch_rad", "final_position_error_m")
-                   if m in runs.columns]
+        wanted = (SWING, TRACKING, "max_abs_theta1_rad", "max_abs_pitch_rad", "final_position_error_m")
+        metrics = [m for m in wanted if m in runs.columns]
         table = sensitivity(runs, metrics)
         figure_sensitivity(runs, table, metrics, figures / "sensitivity.png")
         lines += ["## Sensitivity (Spearman rank correlation, ok runs)", "",

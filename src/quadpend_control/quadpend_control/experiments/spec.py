@@ -19,6 +19,7 @@ import itertools
 import json
 import math
 import shlex
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -33,7 +34,7 @@ from quadpend_sim.settings import config
 
 OUTER_LOOPS = ("mpc", "pd")
 #: Metrics a run reports: the fields of RunMetrics (what ``quadpend headless --json`` prints) + MPC failures.
-METRICS = tuple(RunMetrics.__dataclass_fields__) + ("mpc_failures",)
+METRICS = (*RunMetrics.__dataclass_fields__, "mpc_failures")
 #: Metrics that are wall-clock measurements: they differ between two flights of the same run.
 TIMING_METRICS = ("mpc_solve_time_mean_s", "mpc_solve_time_max_s")
 #: Default cap on the number of runs one spec may expand to (``max_runs`` in the spec changes it).
@@ -199,7 +200,8 @@ def resolve_key(layers: config.Layers, text: str, where: str) -> Key:
         node, key = head, rest
     else:
         node, key = config.SHARED, name
-    if key not in layers.get(node, {}) and not (node != config.SHARED and key in layers.get(config.SHARED, {})):
+    shared = node != config.SHARED and key in layers.get(config.SHARED, {})
+    if key not in layers.get(node, {}) and not shared:
         # the loader's own message, with its suggestion
         try:
             config.apply_overrides(layers, [f"{name}=0"])
@@ -315,12 +317,14 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
     overlays, base = base_layers(spec, spec_path)
     grid_keys = tuple(resolve_key(base, text, f"{spec_path}: grid") for text in spec.grid)
     mc = spec.monte_carlo
-    mc_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.factors") for text in (mc.factors if mc else {}))
+    mc_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.factors")
+                    for text in (mc.factors if mc else {}))
     for key in mc_keys:
         if not is_numeric(_value(base, key)):
             raise ConfigError(f"{spec_path}: monte_carlo.factors: {key.text!r} is not a numeric key "
                               f"(its value is {_value(base, key)!r}); a distribution needs a number")
-    seed_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.seed_keys") for text in (mc.seed_keys if mc else ()))
+    seed_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.seed_keys")
+                      for text in (mc.seed_keys if mc else ()))
     for key in seed_keys:
         value = _value(base, key)
         if not isinstance(value, int) or isinstance(value, bool):
@@ -339,7 +343,8 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
     samples = mc.samples if mc else 1
     total = len(spec.outer) * math.prod(len(v) for v in spec.grid.values()) * samples
     if total > spec.max_runs:
-        raise ConfigError(f"{spec_path}: the spec expands to {total} runs, more than max_runs = {spec.max_runs}")
+        raise ConfigError(f"{spec_path}: the spec expands to {total} runs, "
+                          f"more than max_runs = {spec.max_runs}")
     seeds = [sample_seed(mc.seed if mc else 0, i) for i in range(samples)]
     draws = []
     for i in range(samples):
@@ -361,8 +366,8 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
                 digest = config_hash(outer, layers)
                 label = f"{outer} {factors}"
                 if digest in seen:
-                    raise ConfigError(f"{spec_path}: two runs resolve to the same configuration ({seen[digest]}); "
-                                      f"add a factor or seed_keys that tells them apart")
+                    raise ConfigError(f"{spec_path}: two runs resolve to the same configuration "
+                                      f"({seen[digest]}); add a factor or seed_keys that tells them apart")
                 seen[digest] = label
                 tasks.append(RunTask(digest[:16], digest, outer, i, seeds[i], factors,
                                      tuple(spec.overrides) + tuple(run_items), layers))
@@ -370,7 +375,7 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
     return Plan(spec, spec_path, overlays, base, grid_keys, mc_keys, metrics, tuple(tasks))
 
 
-def replay_command(outer: str, overlays: tuple[str, ...] | list[str], overrides: tuple[str, ...] | list[str]) -> str:
+def replay_command(outer: str, overlays: Sequence[str], overrides: Sequence[str]) -> str:
     """The ``quadpend headless`` command line that flies the same configuration."""
     words = ["quadpend", "headless", "--outer", outer, "--json"]
     for overlay in overlays:

@@ -119,7 +119,8 @@ class ResultStore:
         parts = self.parts()
         if not parts:
             if self.schema is None:
-                raise ConfigError(f"{self.directory}: no sweep results here ({RUNS_DIR}/ is empty or missing)")
+                raise ConfigError(f"{self.directory}: no sweep results here "
+                                  f"({RUNS_DIR}/ is empty or missing)")
             return self.schema.empty_table()
         return ds.dataset([str(p) for p in parts], format="parquet").to_table()
 

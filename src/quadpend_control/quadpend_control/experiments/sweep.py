@@ -1,7 +1,7 @@
 """Run a sweep plan: skip what DIR already holds, execute the rest, write rows as they finish.
 
-Rows are flushed to a new Parquet part at most every ``flush_every_s`` seconds (default 5) (and at the end, and on
-Ctrl-C), so a kill -9 loses at most the runs finished in that window; a resumed sweep runs them again.
+Rows are flushed to a new Parquet part at most every ``flush_every_s`` seconds (default 5), at the end
+and on Ctrl-C, so a kill -9 loses at most the runs finished in that window; a resumed sweep runs them again.
 """
 
 from __future__ import annotations
@@ -57,7 +57,8 @@ class _RateColumn(ProgressColumn):
 
 
 def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int | None = None,
-             address: str | None = None, flush_every_s: float = 5.0, console: Console | None = None) -> SweepSummary:
+             address: str | None = None, flush_every_s: float = 5.0,
+             console: Console | None = None) -> SweepSummary:
     """Execute the runs of ``plan`` missing from ``directory``; Ctrl-C keeps every finished run.
 
     Raises

@@ -45,7 +45,8 @@ def _overlay(layers: config.Layers, items: list[str]) -> dict[str, Any]:
     for item in items:
         name = item.partition("=")[0]
         head, dot, rest = name.partition(".")
-        node, key = (head, rest) if dot and head in layers and head != config.SHARED else (config.SHARED, name)
+        own_section = dot and head in layers and head != config.SHARED
+        node, key = (head, rest) if own_section else (config.SHARED, name)
         value = applied[node][key]
         section = document.setdefault(node, {config.PARAMS_KEY: {}})[config.PARAMS_KEY]
         *parents, leaf = key.split(".")
@@ -57,11 +58,11 @@ def _overlay(layers: config.Layers, items: list[str]) -> dict[str, Any]:
 
 def knee(values: list[list[float]]) -> int:
     """Index of the point closest to the utopia point after min-max scaling each objective."""
-    columns = list(zip(*values))
+    columns = list(zip(*values, strict=True))
     low = [min(c) for c in columns]
     span = [(max(c) - min(c)) or 1.0 for c in columns]
     return min(range(len(values)), key=lambda i: math.fsum(((v - lo) / s) ** 2 for v, lo, s in
-                                                           zip(values[i], low, span)))
+                                                           zip(values[i], low, span, strict=True)))
 
 
 def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | None = None,
@@ -97,7 +98,7 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     except (ValueError, ImportError, RuntimeError) as error:
         raise ConfigError(f"--storage {storage!r}: {str(error).splitlines()[0]}") from None
     distributions = {key.text: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
-                     for key, p in zip(keys, spec.parameters.values())}
+                     for key, p in zip(keys, spec.parameters.values(), strict=True)}
     runner = make_backend(backend, workers, address)
     batch_size = workers or os.cpu_count() or 1
     pending: dict[str, optuna.trial.Trial] = {}
@@ -111,8 +112,9 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                 items = specs.set_items(base, keys, values)
                 layers = config.apply_overrides(base, items)
                 trial.set_user_attr("overrides", items)
-                tasks.append(specs.RunTask(str(trial.number), specs.config_hash(spec.outer, layers), spec.outer,
-                                           trial.number, spec.seed, dict(trial.params), tuple(items), layers))
+                digest = specs.config_hash(spec.outer, layers)
+                tasks.append(specs.RunTask(str(trial.number), digest, spec.outer, trial.number, spec.seed,
+                                           dict(trial.params), tuple(items), layers))
                 pending[str(trial.number)] = trial
             for run_id, outcome in runner.run(tasks):
                 trial = pending.pop(run_id)
@@ -131,8 +133,8 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     if not best:
         raise ConfigError(f"no trial of study {spec.name!r} completed (every run failed); see the trials' "
                           f"'reason' attribute")
-    pareto = [{"number": t.number, "params": t.params, "values": dict(zip(spec.objectives, t.values))}
-              for t in best]
+    pareto = [{"number": t.number, "params": t.params,
+               "values": dict(zip(spec.objectives, t.values, strict=True))} for t in best]
     with open(out / "pareto.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["trial", *[k.text for k in keys], *spec.objectives])
@@ -142,7 +144,7 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     chosen = best[knee([list(t.values) for t in best])]
     overlay_path = out / "best.yaml"
     header = (f"# quadpend tune {spec_path}: trial {chosen.number} of study {spec.name!r}, "
-              + ", ".join(f"{n} = {v:.6g}" for n, v in zip(spec.objectives, chosen.values))
+              + ", ".join(f"{n} = {v:.6g}" for n, v in zip(spec.objectives, chosen.values, strict=True))
               + f"\n# use: quadpend run --outer {spec.outer} --config {overlay_path}"
               + "".join(f" --config {p}" for p in overlays) + "\n")
     # the spec's own `set` keys and the tuned ones: the whole difference from paper.yaml + overlays
@@ -150,4 +152,4 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
     config.load_config([*overlays, overlay_path])  # the overlay must load exactly as quadpend run will
     completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
-    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values)), overlay_path)
+    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path)

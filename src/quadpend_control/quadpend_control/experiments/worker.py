@@ -65,12 +65,13 @@ def first_divergence(log: headless.RunLog, limits: DivergenceLimits, tick_s: flo
                 bad.append((tick, f"thrust saturated for {run} consecutive ticks (limit "
                                   f"{limits.max_saturated_ticks}) at t = {tick * tick_s:.2f} s"))
                 break
-    error = np.hypot(state[:, 0] - log.reference[: len(state), 0], state[:, 2] - log.reference[: len(state), 2])
+    reference = log.reference[: len(state)]
+    error = np.hypot(state[:, 0] - reference[:, 0], state[:, 2] - reference[:, 2])
     over = np.flatnonzero(error > limits.max_position_error_m)
     if over.size:
         tick = int(over[0])
-        bad.append((tick, f"position error {error[tick]:.2f} m beyond the limit {limits.max_position_error_m} m "
-                          f"at t = {tick * tick_s:.2f} s"))
+        bad.append((tick, f"position error {error[tick]:.2f} m beyond the limit "
+                          f"{limits.max_position_error_m} m at t = {tick * tick_s:.2f} s"))
     return min(bad)[1] if bad else ""
 
 
@@ -100,7 +101,8 @@ def run_layers(outer: str, layers: config.Layers) -> RunOutcome:
         status, reason = "error", str(error).splitlines()[0]
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as error:
         # numerical blow-ups inside a run (overflow, singular matrices) end that run, not the sweep
-        status, reason = "error", f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+        first_line = str(error).splitlines()[0] if str(error) else ""
+        status, reason = "error", f"{type(error).__name__}: {first_line}"
     return RunOutcome(status, reason, {k: _clean(v) for k, v in metrics.items()},
                       time.perf_counter() - started)
 

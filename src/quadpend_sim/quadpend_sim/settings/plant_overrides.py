@@ -36,7 +36,8 @@ class PlantOverrides:
         A factor that is not a finite number > 0, or a negative extra lag.
     """
 
-    quad_mass_scale: float = field(metadata={"description": "plant quadrotor mass / vehicle.quad_mass_kg (factor)"})
+    quad_mass_scale: float = field(metadata={
+        "description": "plant quadrotor mass / vehicle.quad_mass_kg (factor)"})
     mass1_scale: float = field(metadata={"description": "plant m1 / vehicle.mass1_kg (factor)"})
     mass2_scale: float = field(metadata={"description": "plant m2 / vehicle.mass2_kg (factor)"})
     link1_length_scale: float = field(metadata={"description": "plant L1 / vehicle.link1_length_m (factor)"})
