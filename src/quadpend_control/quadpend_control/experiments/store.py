@@ -3,7 +3,7 @@
 Layout of a sweep directory ``DIR``::
 
     DIR/sweep.json          the plan (spec file, factors, metrics, replay data of every run)
-    DIR/runs/part-*.parquet one file per flush; pandas.read_parquet("DIR/runs") reads them all
+    DIR/runs/part-*.parquet one file per flush; pyarrow.dataset.dataset("DIR/runs") reads them all
     DIR/.lock               held (flock) while a sweep writes, so two sweeps never share DIR
 
 A part is written to a hidden temporary name and renamed into place, so after a kill -9 at any moment
