@@ -93,7 +93,8 @@ def bench_sweep_backends(runs: int = 64, bare_runs: int = 8) -> dict:
             out[f"sweep_{name}_overhead_per_run_s"] = workers * wall / done - bare_s
     out["sweep_ideal_runs_per_s"] = ideal
     out["sweep_load_average_1min"] = os.getloadavg()[0]  # other processes on the cores bound the efficiency
-    return out
+    # the table printer and --compare take a dict per entry
+    return {name: value if isinstance(value, dict) else {"value": value} for name, value in out.items()}
 
 
 def bench_mpc_solves(repeats: int) -> dict:
