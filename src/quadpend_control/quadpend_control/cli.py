@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("quadpend_sim.bag.cli:record_command", "record topics of a running graph to a bag"),
     "bag": ("quadpend_control.cli:bag_command",
             "bag check DIR: what a bag holds and whether it was closed cleanly"),
+    "sweep": ("quadpend_control.experiments.cli:sweep_command",
+              "parameter sweeps / Monte-Carlo: sweep SPEC --out DIR, sweep show DIR RUN_ID, sweep report DIR"),
+    "tune": ("quadpend_control.experiments.cli:tune_command",
+             "Optuna multi-objective tuning; writes the best configuration as an overlay"),
     "config": ("quadpend_control.config_cli:config_command",
                "config show [--config F] [--set K=V]: the resolved configuration; config schema: JSON Schema"),
 }

@@ -73,7 +73,8 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     if outer not in OUTER_NODES:
         raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
-    sim = SimulationCore(sim_settings.vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
+    # model mismatch: the plant flies plant_overrides applied to vehicle.*, the controllers the nominal vehicle
+    sim = SimulationCore(sim_settings.plant_vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
                          np.asarray(sim_settings.initial_state), sim_settings.tick_s)
     divergence = sim_settings.divergence
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))

@@ -57,7 +57,7 @@ class SimNode(Node):
         self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.apply_settings)
         self.apply_settings(self.params.settings)
-        vehicle = self.settings.vehicle
+        vehicle = self.settings.plant_vehicle  # model mismatch: plant_overrides apply to the plant only
         self.core = SimulationCore(vehicle, self.settings.plant, self.settings.noise, self.settings.wind,
                                    np.asarray(self.settings.initial_state, dtype=float), self.settings.tick_s)
         self.tick_ns = int(round(self.settings.tick_s * 1e9))

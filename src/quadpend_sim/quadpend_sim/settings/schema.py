@@ -520,6 +520,52 @@ class DivergenceLimits(Settings):
     )
 
 
+class PlantOverrides(Settings):
+    """Model mismatch (``plant_overrides.*`` in ``sim_node``; docs/physics.md, section 9): factors on the
+    simulated plant's vehicle parameters and extra rotor lag. The controllers keep the nominal ``vehicle.*``;
+    all factors 1 and no extra lag is the nominal plant."""
+
+    key_prefix: ClassVar[str] = "plant_overrides"
+
+    quad_mass_scale: FinitePositive = Field(description="plant quadrotor mass / vehicle.quad_mass_kg (factor)")
+    mass1_scale: FinitePositive = Field(description="plant m1 / vehicle.mass1_kg (factor)")
+    mass2_scale: FinitePositive = Field(description="plant m2 / vehicle.mass2_kg (factor)")
+    link1_length_scale: FinitePositive = Field(description="plant L1 / vehicle.link1_length_m (factor)")
+    link2_length_scale: FinitePositive = Field(description="plant L2 / vehicle.link2_length_m (factor)")
+    inertia_scale: FinitePositive = Field(
+        description="plant Ixx, Iyy, Izz / vehicle.inertia_*_kg_m2, all three axes (factor)"
+    )
+    extra_motor_time_constant_s: NonNegativeFloat = Field(
+        description="rotor lag added to vehicle.motor_time_constant_s in the plant only, >= 0 (s)"
+    )
+
+    # factor -> the VehicleParams fields it multiplies
+    SCALED_FIELDS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "quad_mass_scale": ("quad_mass_kg",),
+        "mass1_scale": ("mass1_kg",),
+        "mass2_scale": ("mass2_kg",),
+        "link1_length_scale": ("link1_length_m",),
+        "link2_length_scale": ("link2_length_m",),
+        "inertia_scale": ("inertia_xx_kg_m2", "inertia_yy_kg_m2", "inertia_zz_kg_m2"),
+    }
+
+    def apply(self, nominal: VehicleParams) -> VehicleParams:
+        """The vehicle the plant integrates: ``nominal`` with the factors and the extra lag applied.
+
+        Raises
+        ------
+        ConfigError
+            When the perturbed vehicle is invalid (e.g. it can no longer hover within ``max_thrust_n``).
+        """
+        changes = {target: getattr(nominal, target) * getattr(self, name)
+                   for name, targets in self.SCALED_FIELDS.items() for target in targets}
+        changes["motor_time_constant_s"] = nominal.motor_time_constant_s + self.extra_motor_time_constant_s
+        try:
+            return nominal.replace(**changes)
+        except ConfigError as error:
+            raise ConfigError(f"plant_overrides: the perturbed plant is invalid: {error}") from None
+
+
 def _gate_entry(entry: str) -> str:
     parts = entry.rsplit(":", 2)
     if len(parts) != 3 or parts[1] not in ("subscribers", "publishers") or not parts[2].isdigit():
@@ -559,6 +605,12 @@ class SimNodeParameters(SharedParameters):
     plant: PlantSettings = Field(description="integrator")
     noise: NoiseSettings = Field(description="measurement noise")
     wind: WindSettings = Field(description="wind and gusts")
+    plant_overrides: PlantOverrides = Field(description="model mismatch: the simulated plant only")
+
+    @property
+    def plant_vehicle(self) -> VehicleParams:
+        """The vehicle the plant integrates: ``vehicle`` with ``plant_overrides`` applied."""
+        return self.plant_overrides.apply(self.vehicle)
 
 
 # ============================================================================== trajectory_node
