@@ -132,7 +132,6 @@ def _tick_parts() -> dict:
     return out
 
 
-def bench_mpc_solves(ctx: BenchContext) -> dict:
 def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) -> dict:
     """Throughput of ``quadpend sweep`` on one 64-run sweep: local pool vs local Ray, against bare headless.
 
@@ -189,7 +188,7 @@ def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) 
     return {name: value if isinstance(value, dict) else {"value": value} for name, value in out.items()}
 
 
-def bench_mpc_solves(repeats: int) -> dict:
+def bench_mpc_solves(ctx: BenchContext) -> dict:
     """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
     repeats = ctx.repeats
     layers = config.load_config()
