@@ -128,6 +128,39 @@ def select_topics(names) -> tuple[TopicSpec, ...]:
     return tuple(selected)
 
 
+#: Where the stamp sits in a message's CDR body (after the 4-byte encapsulation header), for the stamped
+#: run types: those that start with a std_msgs/Header (its stamp comes first) or with a builtin_interfaces/Time
+#: (rosgraph Clock) at 0; a MarkerArray at 4, its first marker's header after the uint32 sequence length.
+_STAMP_OFFSET: dict[str, int] = {
+    **{spec.msgtype: 0 for spec in RUN_TOPICS if spec.msgtype.startswith("quadpend_msgs/")},
+    "nav_msgs/msg/Path": 0,
+    "geometry_msgs/msg/PoseStamped": 0,
+    "diagnostic_msgs/msg/DiagnosticArray": 0,
+    "rosgraph_msgs/msg/Clock": 0,
+    "visualization_msgs/msg/MarkerArray": 4,
+}
+_SEQUENCE_FIRST = {"visualization_msgs/msg/MarkerArray"}
+
+
+def is_stamped(msgtype: str) -> bool:
+    """Whether :func:`cdr_stamp_ns` reads a stamp from messages of ``msgtype``."""
+    return msgtype in _STAMP_OFFSET
+
+
+def cdr_stamp_ns(data: bytes, msgtype: str) -> int | None:
+    """The header stamp (builtin_interfaces/Time: int32 sec, uint32 nanosec) of serialized ``data``, in ns,
+    read without deserialising; None for an unstamped type or a message without one (an empty MarkerArray)."""
+    offset = _STAMP_OFFSET.get(msgtype)
+    if offset is None or len(data) < 12 + offset:
+        return None
+    order = "little" if data[1] & 1 else "big"  # encapsulation kind: CDR_LE = 0x0001, CDR_BE = 0x0000
+    if msgtype in _SEQUENCE_FIRST and int.from_bytes(data[4:8], order) == 0:
+        return None
+    start = 4 + offset
+    sec = int.from_bytes(data[start:start + 4], order, signed=True)
+    return sec * 1_000_000_000 + int.from_bytes(data[start + 4:start + 8], order)
+
+
 # ------------------------------------------------------------------------------------------- types
 
 

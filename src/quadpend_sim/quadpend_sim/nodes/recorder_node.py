@@ -4,8 +4,11 @@ Each topic gets a raw subscription (``raw=True``: the callback receives the seri
 reliability and durability its publishers offer (quadpend_sim.ros.qos; transient local for ``planned_path``, so
 the recorder still receives a path published before it started) and a deep history (``queue_depth``): DDS
 acknowledges a sample once it is in that history, so a burst waits there instead of being overwritten
-in the publisher's keep-last queue while Python is busy. Each message is written with its receive time
-(the node clock: wall time, or /clock time with ``use_sim_time``).
+in the publisher's keep-last queue while Python is busy. Log time: with ``use_sim_time`` (a lockstep run) a
+stamped message is written at its header stamp, the simulated time it describes, so that playback (Foxglove,
+``ros2 bag play``) shows the run as simulated rather than as DDS delivered it (a burst of the first ticks
+would otherwise share one /clock time); unstamped messages, and every message on the wall clock, are written
+with their receive time (the node clock).
 
 Ready signal (for launchers and tests): once the bag is open, the run info written and every subscription
 created, the node publishes ``recorder/ready`` (std_msgs/Bool ``true``, transient local, so a late
@@ -36,7 +39,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
-from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, select_topics
+from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
 from quadpend_sim.errors import ConfigError, QuadpendError
 from quadpend_sim.ros.node_support import ParameterBinding
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
@@ -172,6 +175,8 @@ class RecorderNode(Node):
         self.finished = False
         self.write_error: str | None = None  # set when the disk refuses a write; main() then stops
         self._recorded: dict[str, object] = {}
+        # sim time = lockstep: log stamped messages at their stamp (module docstring)
+        self._log_at_stamp = bool(self.get_parameter("use_sim_time").value)
         try:
             for spec in specs:
                 self._subscribe(spec, clock)
@@ -208,12 +213,14 @@ class RecorderNode(Node):
         topic = self.resolve_topic_name(spec.name)
         connection = self.writer.add_topic(topic, spec.msgtype, qos_spec(profile))
         write = self.writer.write
+        msgtype = spec.msgtype if self._log_at_stamp and is_stamped(spec.msgtype) else None
 
         def on_message(data: bytes) -> None:
             if self.write_error is not None:
                 return
+            stamp_ns = cdr_stamp_ns(data, msgtype) if msgtype is not None else None
             try:
-                write(connection, clock.now().nanoseconds, data)
+                write(connection, clock.now().nanoseconds if stamp_ns is None else stamp_ns, data)
             except OSError as error:
                 self._failed(error)
 
