@@ -174,3 +174,20 @@ recorder_node:
     status_period_s: 1.0
     # file written (bag path inside) once the bag is open and every subscription exists; "" = none
     ready_file: ""
+foxglove_bridge_node:
+  ros__parameters:
+    # live view (quadpend run --foxglove): the WebSocket server's address; the Foxglove protocol has no
+    # authentication, so anything but loopback shows the run to whoever reaches the port
+    host: 127.0.0.1
+    # TCP port; 0 = any free port (the URL is logged and written to ready_file)
+    port: 8765
+    # 3-D scene every N state ticks (5 = 20 Hz at tick_s 0.01); the plot channel gets every tick
+    scene_every_ticks: 5
+    # longest trail (flown path of the quadrotor and of m2) kept per body
+    trail_max_points: 4000
+    # thrust arrow length per newton of U1 (hover, about 16 N, draws 0.8 m)
+    thrust_arrow_m_per_n: 0.05
+    # edge of the square drawn for the quadrotor body (m)
+    body_size_m: 0.5
+    # file written with the server's URL once it serves; "" = none
+    ready_file: ""

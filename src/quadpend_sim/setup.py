@@ -26,6 +26,7 @@ setup(
             "sim_node = quadpend_sim.nodes.sim_node:main",
             "trajectory_node = quadpend_sim.nodes.trajectory_node:main",
             "recorder_node = quadpend_sim.nodes.recorder_node:main",
+            "foxglove_bridge_node = quadpend_sim.nodes.foxglove_bridge_node:main",
         ],
     },
 )

@@ -44,11 +44,19 @@ def run_command(argv: list[str]) -> int:
     parser.add_argument("--timeout", type=float, default=None, metavar="S", help="stop the run after S wall seconds")
     parser.add_argument("--wait-subscriber", action="append", default=[], metavar="TOPIC",
                         help="lockstep: start only once one more subscriber (e.g. a visualiser) is on TOPIC")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="add the live view: a Foxglove WebSocket server (no authentication: see --host)")
+    parser.add_argument("--port", type=int, default=8765, help="--foxglove: TCP port (default 8765, 0 = any free)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="--foxglove: address to bind (default 127.0.0.1; others expose the run to the network)")
     _config_args(parser)
     args = parser.parse_args(argv)
     try:
+        from quadpend_control.runner.launcher import ViewerOptions
+
+        viewer = ViewerOptions(args.host, args.port) if args.foxglove else None
         result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout,
-                           extra_subscribers=tuple(args.wait_subscriber))
+                           extra_subscribers=tuple(args.wait_subscriber), viewer=viewer)
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
         return 1

@@ -29,6 +29,7 @@ EXIT_INTERRUPTED = 130
 SIM = ("quadpend_sim", "sim_node", "sim_node")
 TRAJECTORY = ("quadpend_sim", "trajectory_node", "trajectory_node")
 RECORDER = ("quadpend_sim", "recorder_node", "recorder_node")
+VIEWER = ("quadpend_sim", "foxglove_bridge_node", "foxglove_bridge_node")
 INNER = ("quadpend_control", "pd_attitude_node", "pd_attitude_node")
 OUTER = {"mpc": ("quadpend_control", "mpc_node", "mpc_node"),
          "pd": ("quadpend_control", "pd_position_node", "pd_position_node")}
@@ -93,12 +94,22 @@ def start_gate(outer: str, recording: bool, extra_subscribers: tuple[str, ...] =
     return gate
 
 
+@dataclass(frozen=True)
+class ViewerOptions:
+    """``quadpend run --foxglove [--host H] [--port P]``: add the live view (foxglove_bridge_node)."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+
+
 def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool,
-            extra_subscribers: tuple[str, ...] = ()) -> dict:
+            extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> dict:
     """Per-node flat parameters of the run (what each node will see), validated by the headless builder."""
     from quadpend_control.runner.headless import build_stack
 
     layers = {name: dict(section) for name, section in layers.items()}
+    if viewer is not None:
+        extra_subscribers = (*extra_subscribers, "state")  # the viewer sees tick 0 too
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
@@ -106,6 +117,9 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
     if recording:
         nodes.append(RECORDER[2])
+    if viewer is not None:
+        nodes.append(VIEWER[2])
+        layers[VIEWER[2]].update(host=viewer.host, port=viewer.port)
     resolved = {name: config.node_parameters(layers, name) for name in nodes}
     # the graph-only guards the headless runner does not build
     from quadpend_sim.physics.simulation import DivergenceLimits
@@ -115,6 +129,10 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
     if outer == "mpc":
         config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
+    if viewer is not None:
+        from quadpend_sim.viewer.foxglove_scene import BridgeSettings
+
+        config.build(BridgeSettings, resolved[VIEWER[2]])  # a bad port stops here, before any node starts
     return resolved
 
 
@@ -161,14 +179,17 @@ class GraphRun:
 
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
-                 echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
+                 echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> None:
         if outer not in OUTER:
             raise ConfigError(f"--outer must be one of {', '.join(map(repr, OUTER))}, got {outer!r}")
         if record_dir is not None and Path(record_dir).exists():
             raise ConfigError(f"--record {record_dir}: already exists; choose a new directory")
         self.outer = outer
         self.record_dir = Path(record_dir) if record_dir is not None else None
-        self.resolved = resolve(layers, outer, mode, self.record_dir is not None, tuple(extra_subscribers))
+        self.resolved = resolve(layers, outer, mode, self.record_dir is not None, tuple(extra_subscribers),
+                                viewer)
+        self.viewer = viewer
+        self.viewer_url: str | None = None
         self.run_dir = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.params_path = self.run_dir / "params.yaml"
@@ -204,6 +225,8 @@ class GraphRun:
             self._spawn(RECORDER, ["-p", f"output_dir:={self.record_dir}", "-p", f"run_info_path:={info_path}",
                                    "-p", f"ready_file:={self.run_dir / 'recorder.ready'}"])
             self._wait_recorder_ready()
+        if self.viewer is not None:
+            self._start_viewer()
         for spec in (TRAJECTORY, OUTER[self.outer], INNER, SIM):
             self._spawn(spec, [])
         self.echo(f"quadpend run: {self.outer} outer loop, {self.resolved[SIM[2]]['clock_mode']} clock, "
@@ -222,6 +245,22 @@ class GraphRun:
                 return
             time.sleep(0.05)
         raise LaunchError(f"recorder_node was not ready within {timeout_s} s")
+
+    def _start_viewer(self, timeout_s: float = 30.0) -> None:
+        """foxglove_bridge_node, before the graph: a port it cannot bind stops the run before tick 0."""
+        marker = self.run_dir / "foxglove_bridge.ready"
+        viewer = self._spawn(VIEWER, ["-p", f"ready_file:={marker}"])
+        deadline = time.monotonic() + timeout_s
+        while not marker.exists():
+            if viewer.proc.poll() is not None:
+                raise LaunchError(viewer.tail(1) or f"foxglove_bridge_node exited with status "
+                                  f"{viewer.proc.returncode} before it served")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"foxglove_bridge_node was not serving within {timeout_s} s")
+            time.sleep(0.05)
+        self.viewer_url = marker.read_text().strip()
+        self.echo(f"quadpend run: live view on {self.viewer_url} (Foxglove: Open connection > Foxglove WebSocket; "
+                  "layout config/foxglove/quadpend.json; no authentication)")
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
@@ -295,9 +334,9 @@ class GraphRun:
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
               run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
-              extra_subscribers: tuple[str, ...] = ()) -> RunResult:
+              extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
-                     extra_subscribers=extra_subscribers)
+                     extra_subscribers=extra_subscribers, viewer=viewer)
     try:
         graph.start()
     except BaseException:

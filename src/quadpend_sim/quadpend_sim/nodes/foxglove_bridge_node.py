@@ -1,0 +1,139 @@
+"""foxglove_bridge_node: the live view. Serves a Foxglove WebSocket server (foxglove-sdk) and streams the run.
+
+Subscribes ``state`` (quadpend_msgs/VehicleState), ``planned_path`` (nav_msgs/Path, latched) and
+``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics); publishes nothing on ROS, so it cannot slow the lockstep
+graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
+
+- ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks;
+- ``/quadpend/plot`` (JSON) every tick: θ1, θ2, pitch, thrust, T1, X-Z positions;
+- ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time.
+
+Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. The
+server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
+reaches the port sees the run. A port that cannot be bound stops the node with one line (exit 1) before it
+writes ``ready_file``; once serving, the file holds the URL (``ws://host:port``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import foxglove
+import numpy as np
+from foxglove.channels import SceneUpdateChannel
+from nav_msgs.msg import Path as PathMsg
+from quadpend_msgs.msg import MpcDiagnostics, VehicleState
+from rclpy.node import Node
+
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros.node_support import ParameterBinding, run_node
+from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.viewer.foxglove_scene import (
+    MPC_SCHEMA,
+    MPC_TOPIC,
+    PLOT_SCHEMA,
+    PLOT_TOPIC,
+    SCENE_TOPIC,
+    BridgeSettings,
+    SceneBuilder,
+    VehicleSample,
+    mpc_sample,
+    plot_sample,
+)
+
+SCHEMA = [(BridgeSettings, "")]
+
+
+def _xyz(v) -> tuple[float, float, float]:
+    return (v.x, v.y, v.z)
+
+
+def _stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def vehicle_sample(msg: VehicleState) -> VehicleSample:
+    """What the viewer shows of one state message."""
+    return VehicleSample(
+        tick=msg.tick,
+        stamp_ns=_stamp_ns(msg.header),
+        position_m=_xyz(msg.position),
+        attitude_rad=_xyz(msg.attitude),
+        pendulum_rad=(msg.pendulum_angles[0], msg.pendulum_angles[1]),
+        mass1_m=_xyz(msg.mass1_position),
+        mass2_m=_xyz(msg.mass2_position),
+        thrust_n=msg.applied_inputs[0],
+        link1_force_on_quadrotor_n=_xyz(msg.link1_force_on_quadrotor),
+    )
+
+
+class FoxgloveBridgeNode(Node):
+    """ROS topics of a run -> Foxglove WebSocket channels. ``url`` is where it serves."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("foxglove_bridge_node", **node_kwargs)
+        self.params = ParameterBinding(self, "foxglove_bridge_node", SCHEMA)
+        self.settings: BridgeSettings = self.params.build(BridgeSettings)
+        if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
+            raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
+                              "does not exist")
+        self.builder = SceneBuilder(self.settings)
+        self.context_fg = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name="quadpend", host=self.settings.host, port=self.settings.port,
+                                                context=self.context_fg)
+        except (RuntimeError, OverflowError) as error:
+            reason = str(error).removeprefix("FoxgloveError: ")
+            raise ConfigError(f"cannot serve the live view on {self.settings.host}:{self.settings.port}: "
+                              f"{reason}") from None
+        self.url = f"ws://{self.settings.host}:{self.server.port}"
+        self.scene_channel = SceneUpdateChannel(SCENE_TOPIC, context=self.context_fg)
+        self.plot_channel = foxglove.Channel(PLOT_TOPIC, schema=PLOT_SCHEMA, context=self.context_fg)
+        self.mpc_channel = foxglove.Channel(MPC_TOPIC, schema=MPC_SCHEMA, context=self.context_fg)
+        self.states_seen = 0
+        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS)
+        self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
+        self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS)
+        if self.settings.ready_file:
+            ready = Path(self.settings.ready_file)
+            tmp = ready.with_name(ready.name + ".tmp")
+            tmp.write_text(f"{self.url}\n")
+            tmp.replace(ready)
+        self.get_logger().info(f"live view on {self.url} (Foxglove: Open connection, Foxglove WebSocket; "
+                               "no authentication)")
+
+    def on_state(self, msg: VehicleState) -> None:
+        """Plot sample every tick, scene every ``scene_every_ticks``."""
+        sample = vehicle_sample(msg)
+        self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
+        if self.states_seen % self.settings.scene_every_ticks == 0:
+            self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
+        self.states_seen += 1
+
+    def on_planned_path(self, msg: PathMsg) -> None:
+        self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
+
+    def on_mpc(self, msg: MpcDiagnostics) -> None:
+        stamp = _stamp_ns(msg.header)
+        self.mpc_channel.log(mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s, msg.iterations),
+                             log_time=stamp)
+
+    def close(self) -> None:
+        """Stop the server (safe to call twice)."""
+        server, self.server = getattr(self, "server", None), None
+        if server is not None:
+            server.stop()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(FoxgloveBridgeNode, "foxglove_bridge_node", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
