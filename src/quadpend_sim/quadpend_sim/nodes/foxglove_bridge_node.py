@@ -6,7 +6,10 @@ graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer
 
 - ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks;
 - ``/quadpend/plot`` (JSON) every tick: θ1, θ2, pitch, thrust, T1, X-Z positions;
-- ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time.
+- ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time;
+- ``/state``, ``/mpc/diagnostics`` and ``/attitude_setpoint`` as received (CDR with the ``ros2msg`` schema a
+  bag carries), so that one layout's plots (config/foxglove/quadpend.json) read the same message paths live
+  and from a bag.
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. The
 server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
@@ -23,9 +26,11 @@ import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
-from quadpend_msgs.msg import MpcDiagnostics, VehicleState
+from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
+from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
@@ -92,10 +97,15 @@ class FoxgloveBridgeNode(Node):
         self.scene_channel = SceneUpdateChannel(SCENE_TOPIC, context=self.context_fg)
         self.plot_channel = foxglove.Channel(PLOT_TOPIC, schema=PLOT_SCHEMA, context=self.context_fg)
         self.mpc_channel = foxglove.Channel(MPC_TOPIC, schema=MPC_SCHEMA, context=self.context_fg)
+        self.state_channel = self._ros_channel(ra.TOPIC_STATE, "quadpend_msgs/msg/VehicleState")
+        self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
+        self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.states_seen = 0
-        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS)
+        # raw: the bytes are forwarded as they are, and decoded once here for the scene and plots
+        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
-        self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS)
+        self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS, raw=True)
+        self.create_subscription(AttitudeSetpoint, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS, raw=True)
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
@@ -104,19 +114,32 @@ class FoxgloveBridgeNode(Node):
         self.get_logger().info(f"live view on {self.url} (Foxglove: Open connection, Foxglove WebSocket; "
                                "no authentication)")
 
-    def on_state(self, msg: VehicleState) -> None:
-        """Plot sample every tick, scene every ``scene_every_ticks``."""
-        sample = vehicle_sample(msg)
+    def _ros_channel(self, topic: str, msgtype: str) -> foxglove.Channel:
+        """A channel carrying a ROS topic's CDR bytes, with the message definition a bag stores for it."""
+        definition, _ = make_typestore().generate_msgdef(msgtype, ros_version=2)
+        schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=definition.encode())
+        return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
+                                context=self.context_fg)
+
+    def on_state(self, data: bytes) -> None:
+        """Forward; plot sample every tick, scene every ``scene_every_ticks``."""
+        self.state_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/VehicleState"))
+        sample = vehicle_sample(deserialize_message(data, VehicleState))
         self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
         if self.states_seen % self.settings.scene_every_ticks == 0:
             self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
         self.states_seen += 1
 
+    def on_setpoint(self, data: bytes) -> None:
+        self.setpoint_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/AttitudeSetpoint"))
+
     def on_planned_path(self, msg: PathMsg) -> None:
         self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
 
-    def on_mpc(self, msg: MpcDiagnostics) -> None:
+    def on_mpc(self, data: bytes) -> None:
+        msg = deserialize_message(data, MpcDiagnostics)
         stamp = _stamp_ns(msg.header)
+        self.mpc_raw_channel.log(data, log_time=stamp)
         self.mpc_channel.log(mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s, msg.iterations),
                              log_time=stamp)
 

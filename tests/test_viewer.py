@@ -1,0 +1,400 @@
+"""The live view (foxglove_bridge_node, quadpend run --foxglove), the shipped Foxglove layout, and bags that
+viewers read (every channel valid for the mcap library, log time = stamp in lockstep)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO_ROOT, allocate_domain_id
+from rosutil import stop
+
+foxglove = pytest.importorskip("foxglove")
+from quadpend_sim.viewer import foxglove_scene as fs  # noqa: E402
+
+LAYOUT = REPO_ROOT / "config" / "foxglove" / "quadpend.json"
+#: foxglove-sdk 0.30's server accepts only foxglove.sdk.v1 (a client offering only foxglove.websocket.v1 gets
+#: HTTP 400 "Missing expected sec-websocket-protocol header"); the framing of both is the same.
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+RUN_TIMEOUT_S = 240
+
+
+def _settings(**changes) -> fs.BridgeSettings:
+    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, trail_max_points=3, thrust_arrow_m_per_n=0.05,
+                  body_size_m=0.5, ready_file="")
+    values.update(changes)
+    return fs.BridgeSettings(**values)
+
+
+def _sample(tick=7, attitude=(0.1, -0.2, 0.3), thrust=16.0) -> fs.VehicleSample:
+    return fs.VehicleSample(tick=tick, stamp_ns=tick * 10_000_000, position_m=(1.0, 0.5, 2.0), attitude_rad=attitude,
+                            pendulum_rad=(0.05, -0.1), mass1_m=(1.1, 0.5, 1.5), mass2_m=(1.2, 0.5, 1.0),
+                            thrust_n=thrust, link1_force_on_quadrotor_n=(0.4, 0.0, -5.9))
+
+
+def _rotate(q, v):
+    """v rotated by the unit quaternion q = (x, y, z, w)."""
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    return 2 * (u @ v) * u + (w * w - u @ u) * v + 2 * w * np.cross(u, v)
+
+
+def _protobuf_class(schema_name: str, schema_data: bytes):
+    """The protobuf message class of a Foxglove channel's schema (a FileDescriptorSet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(schema_data).file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+# --------------------------------------------------------------------------------------- pure scene
+
+
+def test_frame_is_the_world_frame_of_the_messages():
+    from quadpend_sim.ros import adapters
+
+    assert fs.FIXED_FRAME == adapters.WORLD_FRAME
+
+
+@pytest.mark.parametrize("attitude", [(0.0, 0.0, 0.0), (0.1, -0.2, 0.3), (-0.4, 0.7, -1.2)])
+def test_quaternion_and_thrust_direction_agree(attitude):
+    q = fs.quaternion_zyx(*attitude)
+    assert math.isclose(sum(c * c for c in q), 1.0, rel_tol=1e-12)
+    np.testing.assert_allclose(_rotate(q, np.array([0.0, 0.0, 1.0])), fs.thrust_direction(*attitude), atol=1e-12)
+
+
+def test_scene_holds_every_body_in_the_fixed_frame():
+    builder = fs.SceneBuilder(_settings())
+    builder.set_planned_path(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 1.9], [2.0, 0.0, 3.7]]))
+    for tick in range(5):
+        scene = builder.scene(_sample(tick))
+    cls = _protobuf_class("foxglove.SceneUpdate", fs.SceneUpdate.get_schema().data)
+    decoded = cls.FromString(scene.encode())
+    entities = {e.id: e for e in decoded.entities}
+    assert set(entities) == {"quadrotor", "thrust", "pendulum", "flown_path", "m2_path", "planned_path"}
+    assert {e.frame_id for e in decoded.entities} == {fs.FIXED_FRAME}
+    assert entities["quadrotor"].timestamp.nanos == 40_000_000
+    body = entities["quadrotor"].cubes[0].pose
+    o = body.orientation
+    np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(0.1, -0.2, 0.3))
+    assert (body.position.x, body.position.y, body.position.z) == (1.0, 0.5, 2.0)
+    arrow = entities["thrust"].arrows[0]
+    a = arrow.pose.orientation
+    np.testing.assert_allclose(_rotate((a.x, a.y, a.z, a.w), np.array([1.0, 0.0, 0.0])),
+                               fs.thrust_direction(0.1, -0.2, 0.3), atol=1e-12)
+    assert math.isclose(arrow.shaft_length + arrow.head_length, 16.0 * 0.05)
+    links = entities["pendulum"].lines[0].points
+    assert [(p.x, p.z) for p in links] == [(1.0, 2.0), (1.1, 1.5), (1.2, 1.0)]
+    assert len(entities["pendulum"].spheres) == 2
+    assert len(entities["flown_path"].lines[0].points) == 3  # trail_max_points
+    assert len(entities["planned_path"].lines[0].points) == 3
+
+
+def test_thrust_arrow_along_minus_x_and_zero_thrust():
+    builder = fs.SceneBuilder(_settings())
+    decoded = _protobuf_class("foxglove.SceneUpdate", fs.SceneUpdate.get_schema().data).FromString(
+        builder.scene(_sample(attitude=(0.0, -math.pi / 2, 0.0), thrust=-1.0)).encode())
+    arrow = next(e for e in decoded.entities if e.id == "thrust").arrows[0]
+    a = arrow.pose.orientation
+    np.testing.assert_allclose(_rotate((a.x, a.y, a.z, a.w), np.array([1.0, 0.0, 0.0])), [-1.0, 0.0, 0.0],
+                               atol=1e-12)
+    assert arrow.shaft_length == 0.0
+
+
+def test_plot_sample_values():
+    sample = fs.plot_sample(_sample())
+    assert set(sample) == set(fs.PLOT_SCHEMA["properties"])
+    assert sample["theta2_rad"] == -0.1 and sample["pitch_rad"] == -0.2 and sample["thrust_n"] == 16.0
+    assert (sample["t1x_n"], sample["t1z_n"]) == (-0.4, 5.9)  # force on m1 = -(force on the quadrotor)
+    assert set(fs.mpc_sample(3, 30_000_000, 2e-4, 5e-4, 12)) == set(fs.MPC_SCHEMA["properties"])
+
+
+@pytest.mark.parametrize("change, text", [
+    ({"port": 70000}, "got 70000"), ({"port": -1}, "got -1"), ({"port": True}, "got True"),
+    ({"scene_every_ticks": 0}, "scene_every_ticks"), ({"thrust_arrow_m_per_n": math.nan}, "thrust_arrow"),
+    ({"host": ""}, "host"),
+])
+def test_bad_bridge_settings_are_named(change, text):
+    from quadpend_sim.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=text):
+        _settings(**change)
+
+
+# ------------------------------------------------------------------------------------------- layout
+
+
+#: Topics the bridge forwards as received (CDR), so that the layout reads them live too.
+FORWARDED = {"/state": "quadpend_msgs/msg/VehicleState", "/mpc/diagnostics": "quadpend_msgs/msg/MpcDiagnostics",
+             "/attitude_setpoint": "quadpend_msgs/msg/AttitudeSetpoint"}
+
+
+def _layout_panels(prefix: str) -> dict:
+    return {name: config for name, config in json.loads(LAYOUT.read_text())["configById"].items()
+            if name.startswith(prefix)}
+
+
+def test_layout_names_the_fixed_frame_and_the_paper_plots():
+    from quadpend_sim.bag.writer import make_typestore
+
+    three_d = list(_layout_panels("3D!").values())
+    assert len(three_d) == 1 and three_d[0]["followTf"] == fs.FIXED_FRAME
+    for topic in (fs.SCENE_TOPIC, "/markers", "/planned_path", "/flown_path"):  # live and recorded
+        assert three_d[0]["topics"][topic]["visible"] is True, topic
+    plots = {config["title"]: config for config in _layout_panels("Plot!").values()}
+    paths = {title: {p["value"] for p in config["paths"]} for title, config in plots.items()}
+    wanted = {
+        "θ2 (Fig. 8)": "/state.pendulum_angles[1]",
+        "T1 (Fig. 9)": "/state.tension1_n",
+        "pitch (Fig. 10)": "/state.attitude.y",
+        "X-Z path (Figs. 5-6)": "/state.position.z",
+        "thrust and MPC solve time": "/mpc/diagnostics.solve_time_s",
+    }
+    for title, path in wanted.items():
+        assert path in paths[title], (title, paths.get(title))
+    assert plots["X-Z path (Figs. 5-6)"]["xAxisVal"] == "custom"
+    assert plots["X-Z path (Figs. 5-6)"]["xAxisPath"]["value"] == "/state.position.x"
+    # every plotted path names a field of a topic the bridge forwards live (and the recorder records)
+    typestore = make_typestore()
+    for config in plots.values():
+        for path in [p["value"] for p in config["paths"]] + [config.get("xAxisPath", {}).get("value")]:
+            if path is None:
+                continue
+            topic = next(t for t in FORWARDED if path.startswith(t + "."))
+            field = path[len(topic) + 1:].split(".")[0].split("[")[0]
+            _, fields = typestore.fielddefs[FORWARDED[topic]]
+            assert field in [name for name, _ in fields], path
+
+
+# ------------------------------------------------------------------------------------ graph tests
+
+
+@pytest.fixture(scope="module")
+def graph_env(tmp_path_factory) -> dict:
+    base = tmp_path_factory.mktemp("viewer_env")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(allocate_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_LOG_DIR=str(base / "ros_log"), ROS_HOME=str(base / "ros_home"))
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def _watch(url: str, topics: tuple[str, ...], timeout_s: float) -> dict:
+    """Speak the Foxglove WebSocket protocol to ``url``: read serverInfo and advertise, subscribe to
+    ``topics``, collect MessageData frames until the server closes the connection (the run ended)."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=30, max_size=None) as ws:
+        ops: dict[str, dict] = {}
+        while "advertise" not in ops:
+            message = json.loads(ws.recv(timeout=30))
+            ops.setdefault(message["op"], message)
+        by_topic = {channel["topic"]: channel for channel in ops["advertise"]["channels"]}
+        subscriptions = {i + 1: by_topic[topic] for i, topic in enumerate(topics)}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": sub_id, "channelId": channel["id"]} for sub_id, channel in subscriptions.items()]}))
+        frames: list[tuple[int, int, bytes]] = []  # (subscription id, log time ns, payload)
+        try:
+            while True:
+                frame = ws.recv(timeout=timeout_s)
+                if isinstance(frame, bytes) and frame[0] == 0x01:
+                    # MessageData: opcode, uint32 subscription id, uint64 log time, payload
+                    sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                    frames.append((sub_id, log_time, frame[13:]))
+        except ConnectionClosed:
+            pass
+        return {"info": ops["serverInfo"], "channels": by_topic, "subscriptions": subscriptions,
+                "messages": frames, "subprotocol": ws.subprotocol}
+
+
+def _launch(args: list[str], env: dict) -> subprocess.Popen:
+    return subprocess.Popen(["quadpend", "run", *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+@pytest.fixture(scope="module")
+def live_run(graph_env, tmp_path_factory):
+    """One lockstep MPC-PD run with --foxglove and --record, watched by a Foxglove protocol client."""
+    base = tmp_path_factory.mktemp("viewer_run")
+    bag = base / "bag"
+    proc = _launch(["--outer", "mpc", "--foxglove", "--port", "0", "--record", str(bag), "--logs", str(base / "logs"),
+                    "--timeout", str(RUN_TIMEOUT_S)], graph_env)
+    try:
+        url = None
+        for line in proc.stdout:
+            if "live view on " in line:
+                url = line.split("live view on ", 1)[1].split()[0]
+                break
+        assert url is not None and url.startswith("ws://127.0.0.1:"), "no live-view line on stdout"
+        watched = _watch(url, (fs.SCENE_TOPIC, fs.PLOT_TOPIC, fs.MPC_TOPIC, "/state"), RUN_TIMEOUT_S)
+        _out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+    finally:
+        stop(proc)
+    return {"bag": bag, **watched}
+
+
+def test_live_view_advertises_its_channels(live_run):
+    assert live_run["subprotocol"] in SUBPROTOCOLS
+    assert live_run["info"]["name"] == "quadpend"
+    channels = live_run["channels"]
+    assert set(channels) == {fs.SCENE_TOPIC, fs.PLOT_TOPIC, fs.MPC_TOPIC, *FORWARDED}
+    for topic, msgtype in FORWARDED.items():  # as a bag carries them
+        assert (channels[topic]["encoding"], channels[topic]["schemaName"], channels[topic]["schemaEncoding"]) == (
+            "cdr", msgtype, "ros2msg")
+    scene = channels[fs.SCENE_TOPIC]
+    assert (scene["encoding"], scene["schemaName"], scene["schemaEncoding"]) == (
+        "protobuf", "foxglove.SceneUpdate", "protobuf")
+    for topic in (fs.PLOT_TOPIC, fs.MPC_TOPIC):
+        assert (channels[topic]["encoding"], channels[topic]["schemaEncoding"]) == ("json", "jsonschema")
+    assert json.loads(channels[fs.PLOT_TOPIC]["schema"]) == fs.PLOT_SCHEMA
+
+
+def test_live_view_matches_the_bag_of_the_same_run(live_run):
+    import base64
+
+    from quadpend_sim.bag.reader import read_run
+
+    data = read_run(live_run["bag"])
+    row_of_tick = {int(t): i for i, t in enumerate(data.state.tick)}
+    subscriptions = live_run["subscriptions"]
+    scene_cls = _protobuf_class("foxglove.SceneUpdate",
+                                base64.b64decode(live_run["channels"][fs.SCENE_TOPIC]["schema"]))
+    by_topic: dict[str, list] = {channel["topic"]: [] for channel in subscriptions.values()}
+    for sub_id, log_time, payload in live_run["messages"]:
+        by_topic[subscriptions[sub_id]["topic"]].append((log_time, payload))
+    assert len(by_topic[fs.PLOT_TOPIC]) > 1000, {t: len(m) for t, m in by_topic.items()}
+    assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC]
+
+    st = data.state
+    for log_time, payload in by_topic[fs.PLOT_TOPIC]:
+        sample = json.loads(payload)
+        row = row_of_tick[sample["tick"]]
+        assert log_time == round(st.stamp_s[row] * 1e9)
+        assert sample["theta1_rad"] == st.state[row, 6] and sample["theta2_rad"] == st.state[row, 7]
+        assert sample["pitch_rad"] == st.state[row, 4] and sample["thrust_n"] == st.applied_inputs[row, 0]
+        assert sample["t1z_n"] == st.link1_force_on_mass1_n[row, 2]
+        assert (sample["m2_x_m"], sample["m2_z_m"]) == tuple(st.mass2_position_m[row, [0, 2]])
+    assert by_topic[fs.PLOT_TOPIC][-1][1] and json.loads(by_topic[fs.PLOT_TOPIC][-1][1])["tick"] == int(st.tick[-1])
+
+    stamp_row = {round(s * 1e9): i for i, s in enumerate(st.stamp_s)}
+    for log_time, payload in by_topic[fs.SCENE_TOPIC]:
+        entities = {e.id: e for e in scene_cls.FromString(payload).entities}
+        row = stamp_row[log_time]
+        p = entities["quadrotor"].cubes[0].pose.position
+        assert (p.x, p.y, p.z) == tuple(st.state[row, 0:3])
+        o = entities["quadrotor"].cubes[0].pose.orientation
+        np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(*st.state[row, 3:6]), atol=1e-15)
+        m2 = entities["pendulum"].spheres[1].pose.position
+        assert (m2.x, m2.y, m2.z) == tuple(st.mass2_position_m[row])
+        planned = entities["planned_path"].lines[0].points
+        assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
+
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    channel = live_run["channels"]["/state"]
+    decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=channel["schemaName"], encoding="ros2msg",
+                                                        data=channel["schema"].encode()))
+    assert len(by_topic["/state"]) > 1000
+    for log_time, payload in by_topic["/state"]:
+        state = decode(payload)
+        row = row_of_tick[state.tick]
+        assert log_time == round(st.stamp_s[row] * 1e9)
+        assert list(state.pendulum_angles) == list(st.state[row, 6:8])
+
+    mpc = data.mpc
+    solve_of_tick = {int(t): i for i, t in enumerate(mpc.tick)}
+    for _log_time, payload in by_topic[fs.MPC_TOPIC]:
+        sample = json.loads(payload)
+        assert sample["solve_time_ms"] == 1e3 * mpc.solve_time_s[solve_of_tick[sample["tick"]]]
+
+
+def test_lockstep_bag_log_time_is_the_stamp(live_run):
+    """Playback follows simulated time: every stamped stream message is logged at its header stamp."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from quadpend_sim.bag.writer import RUN_TOPICS
+
+    stream = {"/" + spec.name for spec in RUN_TOPICS if spec.qos_profile == "stream"}
+    checked = dict.fromkeys(stream, 0)
+    mcap_path = next(live_run["bag"].glob("*.mcap"))
+    with mcap_path.open("rb") as f:
+        for _schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]) \
+                .iter_decoded_messages(topics=sorted(stream)):
+            stamp = decoded.header.stamp
+            assert message.log_time == stamp.sec * 1_000_000_000 + stamp.nanosec, (channel.topic, stamp)
+            checked[channel.topic] += 1
+    assert min(checked.values()) >= 321, checked  # every stream topic, mpc/diagnostics at 10 Hz
+
+
+def test_every_channel_of_a_recorded_bag_is_valid_for_viewers(live_run):
+    """mcap's reader and its ros2 decoder accept every channel and message; markers render in the layout's
+    fixed frame."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    mcap_path = next(live_run["bag"].glob("*.mcap"))
+    with mcap_path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        assert {c.topic for c in summary.channels.values()} >= {"/state", "/markers", "/planned_path", "/clock"}
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert (channel.message_encoding, schema.encoding) == ("cdr", "ros2msg"), channel.topic
+            assert schema.name and schema.data, channel.topic
+            assert summary.statistics.channel_message_counts[channel.id] > 0, channel.topic
+        frames = set()
+        counts: dict[str, int] = {}
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/markers":
+                frames |= {marker.header.frame_id for marker in decoded.markers}
+            elif channel.topic in ("/planned_path", "/flown_path", "/pose"):
+                frames.add(decoded.header.frame_id)
+    assert counts == {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+    assert frames == {json.loads(LAYOUT.read_text())["configById"]["3D!quadpend"]["followTf"]}
+
+
+def _one_stderr_line(proc: subprocess.Popen) -> str:
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_busy_port_stops_the_run_before_tick_0(graph_env, tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = _launch(["--foxglove", "--port", str(port), "--logs", str(tmp_path / "logs")], graph_env)
+        try:
+            line = _one_stderr_line(proc)
+        finally:
+            stop(proc)
+    assert line.startswith(f"quadpend run: foxglove_bridge_node: cannot serve the live view on 127.0.0.1:{port}: ")
+    assert "in use" in line
+    assert not (tmp_path / "logs" / "sim_node.log").exists()  # no other node was started
+
+
+def test_bad_port_is_named_before_any_node_starts(graph_env, tmp_path):
+    proc = _launch(["--foxglove", "--port", "70000", "--logs", str(tmp_path / "logs")], graph_env)
+    try:
+        assert _one_stderr_line(proc) == "quadpend run: foxglove port must be an integer in 0..65535, got 70000"
+    finally:
+        stop(proc)
+    assert not list((tmp_path / "logs").glob("*.log"))
