@@ -398,3 +398,33 @@ def test_bad_port_is_named_before_any_node_starts(graph_env, tmp_path):
     finally:
         stop(proc)
     assert not list((tmp_path / "logs").glob("*.log"))
+
+
+def test_replay_serves_the_live_view_of_a_bag(live_run, graph_env):
+    """quadpend replay BAG --foxglove: the bridge shows the replayed run (values of the bag)."""
+    from quadpend_sim.bag.reader import read_run
+
+    proc = subprocess.Popen(["quadpend", "replay", str(live_run["bag"]), "--foxglove", "--port", "0", "--rate", "4"],
+                            env=graph_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        url = None
+        for line in proc.stdout:
+            if "live view on " in line:
+                url = line.split("live view on ", 1)[1].split()[0]
+                break
+        assert url is not None, proc.stderr.read() if proc.poll() is not None else "no live-view line"
+        watched = _watch(url, (fs.PLOT_TOPIC, fs.SCENE_TOPIC), RUN_TIMEOUT_S)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+    finally:
+        stop(proc)
+    assert "quadpend replay: published" in out
+    st = read_run(live_run["bag"]).state
+    row_of_tick = {int(t): i for i, t in enumerate(st.tick)}
+    plots = [json.loads(payload) for sub_id, _, payload in watched["messages"]
+             if watched["subscriptions"][sub_id]["topic"] == fs.PLOT_TOPIC]
+    assert len(plots) > 100
+    for sample in plots:
+        assert sample["theta2_rad"] == st.state[row_of_tick[sample["tick"]], 7]
+    assert plots[-1]["tick"] == int(st.tick[-1])

@@ -91,6 +91,11 @@ def replay_command(argv: list[str]) -> int:
         metavar="N",
         help="wait until every topic has N subscribers before starting",
     )
+    parser.add_argument("--foxglove", action="store_true",
+                        help="serve the live view of the replay (Foxglove WebSocket, no authentication: see --host)")
+    parser.add_argument("--port", type=int, default=8765, help="--foxglove: TCP port (default 8765, 0 = any free)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="--foxglove: address to bind (default 127.0.0.1; others expose the run to the network)")
     args = parser.parse_args(argv)
     try:
         counts = replay(
@@ -101,6 +106,9 @@ def replay_command(argv: list[str]) -> int:
             loop=args.loop,
             publish_clock=not args.no_clock,
             wait_for_subscribers=args.wait_for_subscribers,
+            viewer=(args.host, args.port) if args.foxglove else None,
+            on_viewer_ready=lambda url: print(f"quadpend replay: live view on {url} (layout "
+                                              "config/foxglove/quadpend.json; no authentication)", flush=True),
         )
     except QuadpendError as error:
         return _fail("replay", error)

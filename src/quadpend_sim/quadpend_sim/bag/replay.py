@@ -154,6 +154,53 @@ class ReplayNode(Node):
                 publisher.wait_for_all_acked(_ACK_TIMEOUT)
 
 
+class _LiveView:
+    """foxglove_bridge_node beside the replay node, spun by a daemon thread until :meth:`close`."""
+
+    def __init__(self, viewer: tuple[str, int], replayer: ReplayNode, timeout_s: float, node_kwargs: dict) -> None:
+        import threading
+
+        from rclpy.parameter import Parameter
+
+        from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+        from quadpend_sim.ros.node_support import make_executor
+
+        host, port = viewer
+        self.bridge = FoxgloveBridgeNode(parameter_overrides=[Parameter("host", value=host),
+                                                              Parameter("port", value=int(port))], **node_kwargs)
+        self.executor = make_executor()
+        self.executor.add_node(self.bridge)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        shown = [p for p in replayer.all_publishers() if p.topic_name in self.bridge.topics]
+        deadline = time.monotonic() + timeout_s
+        for publisher in shown:
+            while publisher.get_subscription_count() < 1:
+                if time.monotonic() > deadline:
+                    self.close()
+                    raise BagError(f"replay: the live view did not subscribe to {publisher.topic_name} "
+                                   f"within {timeout_s} s")
+                time.sleep(0.005)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def drain(self, published: dict[str, int], timeout_s: float = 5.0) -> None:
+        """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken)."""
+        states = published.get(self.bridge.resolve_topic_name("state"), 0)
+        deadline = time.monotonic() + timeout_s
+        while self.bridge.states_seen < states and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+        self.executor.remove_node(self.bridge)
+        self.bridge.destroy_node()
+
+
 def replay(
     bag_dir,
     rate: float = 1.0,
@@ -165,6 +212,8 @@ def replay(
     wait_for_subscribers: int = 0,
     wait_timeout_s: float = 10.0,
     context=None,
+    viewer: tuple[str, int] | None = None,
+    on_viewer_ready=None,
 ) -> dict[str, int]:
     """Republish a bag's messages with their recorded timing scaled by ``rate``.
 
@@ -191,6 +240,11 @@ def replay(
     context : rclpy.context.Context, optional
         Context to create the node in; by default rclpy's default context, initialised (and shut down) here
         if it is not yet.
+    viewer : (host, port), optional
+        Also serve the live view (foxglove_bridge_node in this process, spun by a thread) of the replayed
+        messages; playback starts once it is subscribed to every replayed topic it shows.
+    on_viewer_ready : callable(url), optional
+        Called with the live view's URL once it serves.
 
     Returns
     -------
@@ -216,18 +270,26 @@ def replay(
     if own_context:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = ReplayNode(
-            raw, selected, publish_clock, **({"context": context} if context is not None else {})
-        )
+        node_kwargs = {"context": context} if context is not None else {}
+        node = ReplayNode(raw, selected, publish_clock, **node_kwargs)
+        live_view = None
         try:
+            if viewer is not None:
+                live_view = _LiveView(viewer, node, wait_timeout_s, node_kwargs)
+                if on_viewer_ready is not None:
+                    on_viewer_ready(live_view.bridge.url)
             if wait_for_subscribers > 0:
                 node.wait_for_subscribers(wait_for_subscribers, wait_timeout_s)
             try:
                 node.play(float(rate), float(start_s), loop)
             except KeyboardInterrupt:
                 pass
+            if live_view is not None:
+                live_view.drain(node.counts)
             return dict(node.counts)
         finally:
+            if live_view is not None:
+                live_view.close()
             node.destroy_node()
     finally:
         if own_context:

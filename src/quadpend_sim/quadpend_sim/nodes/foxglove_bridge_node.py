@@ -106,6 +106,8 @@ class FoxgloveBridgeNode(Node):
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
         self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS, raw=True)
         self.create_subscription(AttitudeSetpoint, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS, raw=True)
+        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH,
+                                                             ra.TOPIC_MPC_DIAGNOSTICS, ra.TOPIC_SETPOINT)}
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
