@@ -867,9 +867,10 @@ def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):
     sig_pd = write_synthetic_run(pd_bag, 0.6, with_mpc=False)
     write_synthetic_run(mpc_bag, 0.2, with_mpc=True)
     out = tmp_path / "report"
-    summary = analyze([mpc_bag, pd_bag], out, labels=["MPC-PD", "PD-PD"], animation_frames=8)
+    summary = analyze([mpc_bag, pd_bag], out, labels=["MPC-PD", "PD-PD"], animation_max_frames=8)
 
-    expected_files = {"report.md", "metrics.json", "metrics.csv", "animation.gif", "theta2_all_runs.png"}
+    expected_files = {"report.md", "report.html", "metrics.json", "metrics.csv", "animation.gif",
+                      "theta2_all_runs.png"}
     for label, extra in (("MPC-PD", ["mpc_solve_time"]), ("PD-PD", [])):
         for name in ["path_xz", "theta2", "t1", "pitch", "theta1", "thrust", *extra]:
             expected_files.add(f"{label}_{name}.png")

@@ -29,6 +29,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from quadpend_sim.bag.figures import Curve, FigureSpec, HLine, render_png
+
 from quadpend_sim.settings import config
 from quadpend_sim.bag.reader import RunData, read_run
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError
@@ -48,10 +50,16 @@ PD_PD = "PD-PD"
 PAPER_TILT_BOUND_RAD = math.radians(10.0)
 #: Paper's max θ2 per controller (Figs. 7-8).
 PAPER_MAX_THETA2 = {PD_PD: PAPER_MAX_THETA2_PD_PD_RAD, MPC_PD: PAPER_MAX_THETA2_MPC_PD_RAD}
-#: Animation: frames and playback rate (60 frames at 10 fps: a 6 s GIF of the whole run).
-ANIMATION_FRAMES = 60
+#: Animation: paced in simulated time, ANIMATION_SPEED × real time at ANIMATION_FPS frames per second (one
+#: frame per 0.2 s of flight), faster only when it would exceed ANIMATION_MAX_FRAMES.
+ANIMATION_SPEED = 2.0
 ANIMATION_FPS = 10
-_DPI = 100
+ANIMATION_MAX_FRAMES = 300
+#: The swing has settled when |θ1|, |θ2| and the speeds stay below these after the motion (rad, m/s); the
+#: animation ends ANIMATION_SETTLE_MARGIN_S later.
+ANIMATION_SETTLED_RAD = 0.02
+ANIMATION_SETTLED_M_S = 0.05
+ANIMATION_SETTLE_MARGIN_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,17 +190,6 @@ def _metrics(run: _RunContext) -> RunMetrics:
 # ----------------------------------------------------------------------------------------- figures
 
 
-def _new_figure(width_in: float = 7.0, height_in: float = 3.6) -> Figure:
-    figure = Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
-
-
-def _save(figure: Figure, path: Path) -> Path:
-    figure.savefig(path)
-    return path
-
-
 def _planned_path(run: _RunContext) -> np.ndarray:
     """The recorded planned_path if the bag has it, else the configured path."""
     if run.data.planned_path_m is not None and len(run.data.planned_path_m) >= 2:
@@ -200,130 +197,118 @@ def _planned_path(run: _RunContext) -> np.ndarray:
     return run.trajectory.planned_path(400)
 
 
-def _figures(run: _RunContext, out_dir: Path, stem: str) -> list[Path]:
-    t = run.time_s
+def _path_spec(run: _RunContext) -> FigureSpec:
     st = run.data.state
-    label = _title(run)
-    paths = []
-
-    figure = _new_figure(6.0, 5.0)
-    ax = figure.add_subplot()
     planned = _planned_path(run)
-    ax.plot(planned[:, 0], planned[:, 2], "--", color="tab:gray", label="planned path z = 2x − 0.066x²")
-    ax.plot(run.state[:, 0], run.state[:, 2], color="tab:blue", label="flown (quadrotor)")
-    ax.plot(
-        st.mass2_position_m[run.rows, 0],
-        st.mass2_position_m[run.rows, 2],
-        color="tab:orange",
-        lw=0.8,
-        label="m2",
-    )
-    ax.set(xlabel="x (m)", ylabel="z (m)", title=f"{label}: path in X–Z (paper Figs. 5–6)", aspect="equal")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
-    paths.append(_save(figure, out_dir / f"{stem}_path_xz.png"))
+    return FigureSpec(
+        "path_xz", f"{_title(run)}: path in X–Z (paper Figs. 5–6)", "x (m)", "z (m)",
+        (Curve(planned[:, 0], planned[:, 2], "planned path z = 2x − 0.066x²", "gray", "dash"),
+         Curve(run.state[:, 0], run.state[:, 2], "flown (quadrotor)", "blue"),
+         Curve(st.mass2_position_m[run.rows, 0], st.mass2_position_m[run.rows, 2], "m2", "orange", width=0.8)),
+        equal_aspect=True, size_in=(6.0, 5.0), legend_loc="lower right")
 
-    def series(name: str, ylabel: str, title: str, curves, hlines=()):
-        fig = _new_figure()
-        axis = fig.add_subplot()
-        for x, y, kwargs in curves:
-            axis.plot(x, y, **kwargs)
-        for value, kwargs in hlines:
-            axis.axhline(value, **kwargs)
-        axis.set(xlabel="t (s)", ylabel=ylabel, title=f"{label}: {title}")
-        axis.grid(True, alpha=0.3)
-        if any("label" in kwargs for _, _, kwargs in curves) or any("label" in k for _, k in hlines):
-            axis.legend(loc="best")
-        paths.append(_save(fig, out_dir / f"{stem}_{name}.png"))
 
+def _theta2_spec(run: _RunContext) -> FigureSpec:
     paper = PAPER_MAX_THETA2[run.controller]
-    series(
-        "theta2",
-        "θ2 (rad)",
-        "lower link angle θ2 (paper Figs. 7–8)",
-        [(t, run.state[:, 7], {"color": "tab:blue", "label": "θ2"})],
-        [
-            (paper, {"color": "tab:red", "ls": ":", "label": f"paper max {paper:.2f} rad"}),
-            (-paper, {"color": "tab:red", "ls": ":"}),
-        ],
-    )
-    force = st.link1_force_on_mass1_n[run.rows]
-    series(
-        "t1",
-        "force (N)",
-        "link-1 force on m1 (paper Fig. 9)",
-        [
-            (t, force[:, 2], {"color": "tab:blue", "label": "T1z"}),
-            (t, force[:, 0], {"color": "tab:green", "label": "T1x"}),
-        ],
-    )
-    pitch_curves = [(t, np.degrees(run.state[:, 4]), {"color": "tab:blue", "label": "pitch θ"})]
+    return FigureSpec(
+        "theta2", f"{_title(run)}: lower link angle θ2 (paper Figs. 7–8)", "t (s)", "θ2 (rad)",
+        (Curve(run.time_s, run.state[:, 7], "θ2"),),
+        (HLine(paper, f"paper max {paper:.2f} rad", "red", "dot"), HLine(-paper, None, "red", "dot")))
+
+
+def _t1_spec(run: _RunContext) -> FigureSpec:
+    force = run.data.state.link1_force_on_mass1_n[run.rows]
+    return FigureSpec(
+        "t1", f"{_title(run)}: link-1 force on m1 (paper Fig. 9)", "t (s)", "force (N)",
+        (Curve(run.time_s, force[:, 2], "T1z"), Curve(run.time_s, force[:, 0], "T1x", "green")))
+
+
+def _pitch_spec(run: _RunContext) -> FigureSpec:
+    curves = [Curve(run.time_s, np.degrees(run.state[:, 4]), "pitch θ")]
     sp = run.data.setpoint
     if sp.tick.size:
-        pitch_curves.append(
-            (
-                sp.stamp_s,
-                np.degrees(sp.pitch_rad),
-                {"color": "tab:purple", "lw": 0.8, "alpha": 0.7, "label": "pitch reference"},
-            )
-        )
+        curves.append(Curve(sp.stamp_s, np.degrees(sp.pitch_rad), "pitch reference", "purple", width=0.8,
+                            alpha=0.7))
     lo, hi = (math.degrees(b) for b in run.pitch_bounds_rad)
-    series(
-        "pitch",
-        "pitch (deg)",
-        "pitch with the ±10° bounds (paper Fig. 10, Eqs. 16–17)",
-        pitch_curves,
-        [
-            (hi, {"color": "tab:red", "ls": "--", "label": f"MPC bounds {lo:.0f}°/{hi:.0f}°"}),
-            (lo, {"color": "tab:red", "ls": "--"}),
-        ],
-    )
-    series("theta1", "θ1 (rad)", "upper link angle θ1", [(t, run.state[:, 6], {"color": "tab:blue"})])
-    thrust_curves = [(t, st.applied_inputs[run.rows, 0], {"color": "tab:blue", "label": "U1 applied"})]
+    return FigureSpec(
+        "pitch", f"{_title(run)}: pitch with the ±10° bounds (paper Fig. 10, Eqs. 16–17)", "t (s)",
+        "pitch (deg)", tuple(curves), (HLine(hi, f"MPC bounds {lo:.0f}°/{hi:.0f}°"), HLine(lo, None)))
+
+
+def _theta1_spec(run: _RunContext) -> FigureSpec:
+    return FigureSpec("theta1", f"{_title(run)}: upper link angle θ1", "t (s)", "θ1 (rad)",
+                      (Curve(run.time_s, run.state[:, 6]),))
+
+
+def _thrust_spec(run: _RunContext) -> FigureSpec:
+    curves = []
     inputs = run.data.inputs
     if inputs.tick.size:
-        thrust_curves.insert(
-            0,
-            (inputs.stamp_s, inputs.inputs[:, 0], {"color": "tab:gray", "lw": 0.8, "label": "U1 commanded"}),
-        )
-    series(
-        "thrust",
-        "thrust (N)",
-        "collective thrust U1",
-        thrust_curves,
-        [(run.max_thrust_n, {"color": "tab:red", "ls": "--", "label": f"limit {run.max_thrust_n:g} N"})],
-    )
+        curves.append(Curve(inputs.stamp_s, inputs.inputs[:, 0], "U1 commanded", "gray", width=0.8))
+    curves.append(Curve(run.time_s, run.data.state.applied_inputs[run.rows, 0], "U1 applied"))
+    return FigureSpec("thrust", f"{_title(run)}: collective thrust U1", "t (s)", "thrust (N)", tuple(curves),
+                      (HLine(run.max_thrust_n, f"limit {run.max_thrust_n:g} N"),))
+
+
+def _solve_time_spec(run: _RunContext) -> FigureSpec:
+    mpc = run.data.mpc
+    return FigureSpec(
+        "mpc_solve_time", f"{_title(run)}: MPC solve time (QP only) per solve", "t (s)", "time (ms)",
+        (Curve(mpc.stamp_s, 1e3 * mpc.solve_time_s, "solve", markers=True, width=1.0),
+         Curve(mpc.stamp_s, 1e3 * mpc.step_time_s, "whole step", "gray", width=0.5)))
+
+
+def _figure_specs(run: _RunContext) -> list[FigureSpec]:
+    """The figures of one run, in report order (the MPC solve time only for MPC runs)."""
+    specs = [_path_spec(run), _theta2_spec(run), _t1_spec(run), _pitch_spec(run), _theta1_spec(run),
+             _thrust_spec(run)]
     if run.data.has_mpc:
-        mpc = run.data.mpc
-        series(
-            "mpc_solve_time",
-            "time (ms)",
-            "MPC solve time (QP only) per solve",
-            [
-                (
-                    mpc.stamp_s,
-                    1e3 * mpc.solve_time_s,
-                    {"color": "tab:blue", "marker": ".", "lw": 0.5, "label": "solve"},
-                ),
-                (mpc.stamp_s, 1e3 * mpc.step_time_s, {"color": "tab:gray", "lw": 0.5, "label": "whole step"}),
-            ],
-        )
-    return paths
+        specs.append(_solve_time_spec(run))
+    return specs
 
 
-def _theta2_comparison(runs: Sequence[_RunContext], path: Path) -> Path:
-    figure = _new_figure()
-    ax = figure.add_subplot()
+def _theta2_comparison_spec(runs: Sequence[_RunContext]) -> FigureSpec:
+    colors = ["blue", "orange", "green", "red", "purple", "brown"]
+    return FigureSpec("theta2_all_runs", "θ2 of all runs", "t (s)", "θ2 (rad)",
+                      tuple(Curve(run.time_s, run.state[:, 7], _title(run), colors[i % len(colors)])
+                            for i, run in enumerate(runs)))
+
+
+def _animation_span(runs: Sequence[_RunContext]) -> tuple[float, float, float | None]:
+    """(start, end, settled) simulated time the animation shows: from the first tick through the motion until
+    every run has settled (after its motion, |θ1|, |θ2| <= ANIMATION_SETTLED_RAD and |ẋ|, |ż| <=
+    ANIMATION_SETTLED_M_S for the rest of the run) plus ANIMATION_SETTLE_MARGIN_S; the whole run when one
+    never settles (``settled`` is then None)."""
+    start = min(float(run.time_s[0]) for run in runs)
+    last = max(float(run.time_s[-1]) for run in runs)
+    settled_times = []
     for run in runs:
-        ax.plot(run.time_s, run.state[:, 7], label=_title(run))
-    ax.set(xlabel="t (s)", ylabel="θ2 (rad)", title="θ2 of all runs")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    return _save(figure, path)
+        settings = run.trajectory.settings
+        motion_end = settings.motion_start_s + settings.motion_duration_s
+        calm = (np.all(np.abs(run.state[:, 6:8]) <= ANIMATION_SETTLED_RAD, axis=1)
+                & (np.abs(run.state[:, 8]) <= ANIMATION_SETTLED_M_S)
+                & (np.abs(run.state[:, 10]) <= ANIMATION_SETTLED_M_S))
+        restless = np.flatnonzero(~calm | (run.time_s < motion_end))
+        if restless.size and restless[-1] == run.time_s.size - 1:
+            return start, last, None
+        settled_times.append(float(run.time_s[restless[-1] + 1]) if restless.size else start)
+    settled = max(settled_times)
+    return start, min(last, settled + ANIMATION_SETTLE_MARGIN_S), settled
 
 
-def _animation(runs: Sequence[_RunContext], path: Path, frames: int, fps: int) -> Path:
-    """One row per run: the whole path (left) and a close-up centred on the quadrotor (right).
+def animation_timing(span_s: float, speed: float, fps: int, max_frames: int) -> tuple[float, int]:
+    """(speed, frames) of an animation of ``span_s`` simulated seconds at ``speed`` × real time and ``fps``
+    frames per second: the speed is raised when the frames would exceed ``max_frames``."""
+    frames = int(math.floor(span_s * fps / speed)) + 1
+    if frames > max_frames:
+        speed = span_s * fps / (max_frames - 1)
+        frames = max_frames
+    return speed, max(2, frames)
+
+
+def _animation(runs: Sequence[_RunContext], path: Path, frame_times: np.ndarray, fps: int) -> Path:
+    """One row per run: the whole path (left) and a close-up centred on the quadrotor (right), one frame at
+    each of ``frame_times`` (simulated s), played at ``fps``.
 
     Rendered by blitting: the axes, ticks and static lines are drawn once, each frame only restores that
     background and draws the moving artists on the Agg canvas, and Pillow writes the GIF. (matplotlib's
@@ -334,9 +319,6 @@ def _animation(runs: Sequence[_RunContext], path: Path, frames: int, fps: int) -
 
     figure = Figure(figsize=(8.0, 3.4 * len(runs)), dpi=72, layout="constrained")
     canvas = FigureCanvasAgg(figure)
-    t_start = min(run.time_s[0] for run in runs)
-    t_end = max(run.time_s[-1] for run in runs)
-    frame_times = np.linspace(t_start, t_end, frames)
     panels = []
     for i, run in enumerate(runs):
         st = run.data.state
@@ -443,6 +425,7 @@ def _report(
     ratio: float | None,
     figures: dict[str, list[Path]],
     animation: Path | None,
+    animation_caption: str,
     comparison: Path | None,
 ) -> Path:
     lines = [
@@ -493,7 +476,7 @@ def _report(
         lines += [f"![{p.stem}]({p.name})" for p in figures[run.label]]
         lines.append("")
     if animation is not None:
-        lines += ["## Animation", "", f"![animation]({animation.name})", ""]
+        lines += ["## Animation", "", f"![animation]({animation.name})", "", animation_caption, ""]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines))
     return path
@@ -505,8 +488,9 @@ def analyze(
     labels: Sequence[str] | None = None,
     *,
     animation: bool = True,
-    animation_frames: int = ANIMATION_FRAMES,
+    animation_speed: float = ANIMATION_SPEED,
     animation_fps: int = ANIMATION_FPS,
+    animation_max_frames: int = ANIMATION_MAX_FRAMES,
 ) -> dict:
     """Metrics, figures, report and animation of recorded runs.
 
@@ -520,16 +504,20 @@ def analyze(
     labels : sequence of str, optional
         Names of the runs (default: the bag directory names).
     animation : bool
-        Write ``animation.gif``.
-    animation_frames, animation_fps : int
-        Frames of the animation (evenly spread over the run) and its playback rate.
+        Write ``animation.gif`` (also embedded in report.html).
+    animation_speed : float
+        Playback speed of the animation in simulated time (× real time; raised if the frames would exceed
+        ``animation_max_frames``). It covers the motion and the settling (:func:`_animation_span`).
+    animation_fps, animation_max_frames : int
+        Frames per second of the GIF, and its most frames.
 
     Returns
     -------
     dict
-        ``out_dir``, ``report``, ``metrics_json``, ``metrics_csv``, ``figures`` (paths), ``animation`` (path
+        ``out_dir``, ``report``, ``report_html``, ``metrics_json``, ``metrics_csv``, ``figures`` (paths), ``animation`` (path
         or None), ``runs`` ({label: {controller, bag, closed_cleanly, metrics}}), ``table_markdown``,
-        ``swing_ratio`` (PD-PD / MPC-PD max |θ2| when the runs hold one of each, else None).
+        ``swing_ratio`` (PD-PD / MPC-PD max |θ2| when the runs hold one of each, else None),
+        ``animation_caption`` (span and speed it shows, or "").
 
     Raises
     ------
@@ -549,8 +537,12 @@ def analyze(
         raise InputError(f"{len(labels)} labels for {len(bag_dirs)} bags")
     if len(set(labels)) != len(labels):
         raise InputError(f"labels must be distinct, got {labels}")
-    if isinstance(animation_frames, bool) or not isinstance(animation_frames, int) or animation_frames < 2:
-        raise InputError(f"animation_frames must be an int >= 2, got {animation_frames!r}")
+    for name, value in (("animation_fps", animation_fps), ("animation_max_frames", animation_max_frames)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+            raise InputError(f"{name} must be an int >= 2, got {value!r}")
+    if isinstance(animation_speed, bool) or not isinstance(animation_speed, (int, float)) \
+            or not math.isfinite(animation_speed) or animation_speed <= 0:
+        raise InputError(f"animation_speed must be a finite number > 0, got {animation_speed!r}")
 
     default_layers = config.load_layers([config.default_config_path()])
     runs = [
@@ -565,9 +557,23 @@ def analyze(
     ratio = swing_ratio(metrics[ratio_names[0]], metrics[ratio_names[1]]) if ratio_names else None
 
     out_dir.mkdir(parents=True)
-    figures = {run.label: _figures(run, out_dir, _safe_stem(run.label)) for run in runs}
-    comparison = _theta2_comparison(runs, out_dir / "theta2_all_runs.png") if len(runs) > 1 else None
-    gif = _animation(runs, out_dir / "animation.gif", animation_frames, animation_fps) if animation else None
+    specs = {run.label: _figure_specs(run) for run in runs}
+    figures = {label: [render_png(spec, out_dir / f"{_safe_stem(label)}_{spec.name}.png") for spec in run_specs]
+               for label, run_specs in specs.items()}
+    comparison_spec = _theta2_comparison_spec(runs) if len(runs) > 1 else None
+    comparison = render_png(comparison_spec, out_dir / "theta2_all_runs.png") if comparison_spec else None
+    gif, caption = None, ""
+    if animation:
+        start, end, settled = _animation_span(runs)
+        speed, frames = animation_timing(end - start, float(animation_speed), animation_fps, animation_max_frames)
+        frame_times = start + np.arange(frames) * speed / animation_fps
+        gif = _animation(runs, out_dir / "animation.gif", frame_times, animation_fps)
+        caption = (f"Simulated time {start:.1f}–{frame_times[-1]:.1f} s of {max(r.time_s[-1] for r in runs):.1f} s "
+                   f"at {speed:.3g}× real time ({frames} frames, {animation_fps} frames/s, one every "
+                   f"{speed / animation_fps:.3g} s of simulated time): "
+                   + (f"the motion and the settling (swing below {ANIMATION_SETTLED_RAD} rad from "
+                      f"t = {settled:.1f} s) plus {ANIMATION_SETTLE_MARGIN_S:g} s." if settled is not None
+                      else "the whole run (the swing does not settle)."))
 
     summary_runs = {
         run.label: {
@@ -613,11 +619,25 @@ def analyze(
                     *("" if values[f] is None else values[f] for f in fields),
                 ]
             )
-    report = _report(out_dir, runs, metrics, table, ratio, figures, gif, comparison)
+    report = _report(out_dir, runs, metrics, table, ratio, figures, gif, caption, comparison)
+    from quadpend_sim.bag.html_report import write_html_report
+
+    report_html = write_html_report(
+        out_dir / "report.html",
+        runs=[(run.label, run.controller, str(run.data.path), run.data.closed_cleanly, list(run.notes))
+              for run in runs],
+        table_markdown=table,
+        sections=[(_title(run), specs[run.label]) for run in runs]
+        + ([("All runs", [comparison_spec])] if comparison_spec else []),
+        animation=gif,
+        animation_caption=caption,
+    )
     all_figures = [p for paths in figures.values() for p in paths] + ([comparison] if comparison else [])
     return {
         "out_dir": str(out_dir),
         "report": str(report),
+        "report_html": str(report_html),
+        "animation_caption": caption,
         "metrics_json": str(metrics_json),
         "metrics_csv": str(metrics_csv),
         "figures": [str(p) for p in all_figures],
