@@ -252,6 +252,77 @@ def bench_graph(repeats: int) -> dict:
     return out
 
 
+def _drain_live_view(url: str, stop, counts: dict) -> None:
+    """A Foxglove client subscribed to every channel of ``url`` until ``stop`` is set (counts the frames)."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    with connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], max_size=None) as ws:
+        while True:
+            message = json.loads(ws.recv(timeout=30))
+            if message.get("op") == "advertise":
+                break
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])]}))
+        try:
+            while not stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                counts["frames"] = counts.get("frames", 0) + isinstance(frame, bytes)
+        except ConnectionClosed:
+            pass
+
+
+def bench_viewer(repeats: int) -> dict:
+    """Lockstep MPC-PD graph with and without the live view (``quadpend run --foxglove``, a client subscribed
+    to every channel), runs interleaved: tick 0 to the last tick. Target: the view slows the graph < 5 %."""
+    import threading
+
+    from quadpend_control.runner.launcher import GraphRun, ViewerOptions
+
+    layers = config.load_config()
+    run_s: dict[str, list[float]] = {"without": [], "with": []}
+    frames = []
+    for _ in range(repeats):
+        for name, viewer in (("without", None), ("with", ViewerOptions(port=0))):
+            listener = _Listener()
+            stop, counts, client = threading.Event(), {}, None
+            try:
+                graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer)
+                try:
+                    graph.start()
+                    if viewer is not None:
+                        client = threading.Thread(target=_drain_live_view, args=(graph.viewer_url, stop, counts),
+                                                  daemon=True)
+                        client.start()
+                    result = graph.supervise()
+                except BaseException:
+                    graph.stop()
+                    raise
+                if result.exit_code != 0:
+                    raise RuntimeError(result.message)
+                sim = graph.resolved["sim_node"]
+                final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline and len(listener.state_s) < final + 1:
+                    time.sleep(0.05)
+            finally:
+                stop.set()
+                if client is not None:
+                    client.join(timeout=10)
+                listener.close()
+            states = listener.state_s
+            run_s[name].append(states[max(states)] - states[0])
+            if viewer is not None:
+                frames.append(counts.get("frames", 0))
+    without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
+    return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
+            "foxglove_slowdown (median with / without)": with_view["median"] / without["median"],
+            "foxglove_frames_received_per_run": frames}
+
+
 def bench_recorded(tmp: Path) -> dict:
     """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
     from quadpend_sim.bag import reader as bagtools
@@ -449,6 +520,7 @@ def bench_command(argv: list[str]) -> int:
         with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
             results.update(bench_recorded(Path(tmp)))
         results.update(bench_realtime())
+        results.update(bench_viewer(min(args.repeats, 3)))
     _print(results)
     rk4, euler = results["headless_mpc_rk4_s"]["median"], results["headless_mpc_euler_s"]["median"]
     warm = results["mpc_solve_warm_s"]["median"]

@@ -77,13 +77,15 @@ def test_scene_holds_every_body_in_the_fixed_frame():
     builder = fs.SceneBuilder(_settings())
     builder.set_planned_path(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 1.9], [2.0, 0.0, 3.7]]))
     for tick in range(5):
-        scene = builder.scene(_sample(tick))
+        builder.extend_trails(_sample(tick))
+    scene = builder.scene(_sample(4))
     cls = _protobuf_class("foxglove.SceneUpdate", fs.SceneUpdate.get_schema().data)
     decoded = cls.FromString(scene.encode())
     entities = {e.id: e for e in decoded.entities}
     assert set(entities) == {"quadrotor", "thrust", "pendulum", "flown_path", "m2_path", "planned_path"}
     assert {e.frame_id for e in decoded.entities} == {fs.FIXED_FRAME}
     assert entities["quadrotor"].timestamp.nanos == 40_000_000
+    assert builder.scene(_sample(4)).encode() == scene.encode()  # building a scene leaves the trails alone
     body = entities["quadrotor"].cubes[0].pose
     o = body.orientation
     np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(0.1, -0.2, 0.3))

@@ -127,9 +127,12 @@ class FoxgloveBridgeNode(Node):
         """Forward; plot sample every tick, scene every ``scene_every_ticks``."""
         self.state_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/VehicleState"))
         sample = vehicle_sample(deserialize_message(data, VehicleState))
-        self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
+        if self.plot_channel.has_sinks():  # nobody watching: nothing to encode
+            self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
         if self.states_seen % self.settings.scene_every_ticks == 0:
-            self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
+            self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
+            if self.scene_channel.has_sinks():
+                self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
         self.states_seen += 1
 
     def on_setpoint(self, data: bytes) -> None:

@@ -196,10 +196,13 @@ class SceneBuilder:
         if len(trail) > self.settings.trail_max_points:
             del trail[0]
 
-    def scene(self, sample: VehicleSample) -> SceneUpdate:
-        """The scene at ``sample`` (also extends the trails)."""
+    def extend_trails(self, sample: VehicleSample) -> None:
+        """Add ``sample`` to the flown paths of the quadrotor and of m2."""
         self._append(self.flown, sample.position_m)
         self._append(self.m2_trail, sample.mass2_m)
+
+    def scene(self, sample: VehicleSample) -> SceneUpdate:
+        """The scene at ``sample``, with the trails so far."""
         stamp = _timestamp(sample.stamp_ns)
         x, y, z, w = quaternion_zyx(*sample.attitude_rad)
         centre = Vector3(x=sample.position_m[0], y=sample.position_m[1], z=sample.position_m[2])
