@@ -15,20 +15,19 @@ import os
 import re
 import shutil
 import subprocess
+import threading
 import urllib.request
 from pathlib import Path
 
 import pytest
-
 from conftest import REPO_ROOT
 from rosutil import stop
 
 pytest.importorskip("plotly")
 websockets_sync = pytest.importorskip("websockets.sync.client")
-from test_bags import write_synthetic_run  # noqa: E402
-
 from quadpend_sim.bag.analysis import analyze  # noqa: E402
 from quadpend_sim.bag.html_report import markdown_table_to_html  # noqa: E402
+from test_bags import write_synthetic_run  # noqa: E402
 
 README_SCREENSHOT = REPO_ROOT / "docs" / "images" / "report.png"
 # Nothing but loopback: no DNS for any other host, no background services of the browser.
@@ -129,6 +128,8 @@ def browser(tmp_path_factory):
                 endpoint = f"http://127.0.0.1:{match.group(2)}"
                 break
         assert endpoint is not None, "Chromium did not print its DevTools endpoint"
+        # keep reading its log, so that a chatty browser never blocks on a full pipe
+        threading.Thread(target=proc.stderr.read, daemon=True).start()
         yield endpoint
     finally:
         stop(proc)
@@ -191,7 +192,6 @@ def test_animation_covers_the_motion_and_the_settling():
     from types import SimpleNamespace
 
     import numpy as np
-
     from quadpend_sim.bag import analysis
 
     t = np.arange(0, 300.0, 0.01)

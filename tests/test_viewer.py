@@ -9,11 +9,9 @@ import os
 import socket
 import struct
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import REPO_ROOT, allocate_domain_id
 from rosutil import stop
 
@@ -326,7 +324,6 @@ def test_lockstep_bag_log_time_is_the_stamp(live_run):
     """Playback follows simulated time: every stamped stream message is logged at its header stamp."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
-
     from quadpend_sim.bag.writer import RUN_TOPICS
 
     stream = {"/" + spec.name for spec in RUN_TOPICS if spec.qos_profile == "stream"}
@@ -430,3 +427,12 @@ def test_replay_serves_the_live_view_of_a_bag(live_run, graph_env):
     for sample in plots:
         assert sample["theta2_rad"] == st.state[row_of_tick[sample["tick"]], 7]
     assert plots[-1]["tick"] == int(st.tick[-1])
+
+
+def test_paper_yaml_section_builds_the_bridge_settings(paper_config_path):
+    from quadpend_sim.settings import config
+
+    params = config.node_parameters(config.load_layers([paper_config_path]), "foxglove_bridge_node")
+    settings = config.build(fs.BridgeSettings, params)
+    assert (settings.host, settings.port) == ("127.0.0.1", 8765)  # loopback unless told otherwise
+    assert set(params) == {f for f in fs.BridgeSettings.__dataclass_fields__}

@@ -299,7 +299,7 @@ def _animation_span(runs: Sequence[_RunContext]) -> tuple[float, float, float | 
 def animation_timing(span_s: float, speed: float, fps: int, max_frames: int) -> tuple[float, int]:
     """(speed, frames) of an animation of ``span_s`` simulated seconds at ``speed`` × real time and ``fps``
     frames per second: the speed is raised when the frames would exceed ``max_frames``."""
-    frames = int(math.floor(span_s * fps / speed)) + 1
+    frames = math.floor(span_s * fps / speed) + 1
     if frames > max_frames:
         speed = span_s * fps / (max_frames - 1)
         frames = max_frames

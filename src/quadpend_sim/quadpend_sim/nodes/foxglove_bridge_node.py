@@ -26,10 +26,10 @@ import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
-from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
+from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
