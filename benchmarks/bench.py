@@ -284,15 +284,26 @@ def bench_viewer(repeats: int) -> dict:
 
     layers = config.load_config()
     run_s: dict[str, list[float]] = {"without": [], "with": []}
-    frames = []
+    frames, bridge_cpu_s, graph_cpu_s = [], [], []
     for _ in range(repeats):
         for name, viewer in (("without", None), ("with", ViewerOptions(port=0))):
             listener = _Listener()
-            stop, counts, client = threading.Event(), {}, None
+            stop, counts, client, cpu = threading.Event(), {}, None, {}
             try:
                 graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer)
+
+                def watch_cpu(graph=graph, cpu=cpu, stop=stop) -> None:  # the last reading before each node ends
+                    while not stop.is_set():
+                        for node in graph.nodes:
+                            value = _node_cpu_s(node.proc.pid)
+                            if value is not None:
+                                cpu[node.name] = value
+                        time.sleep(0.1)
+
                 try:
                     graph.start()
+                    watcher = threading.Thread(target=watch_cpu, daemon=True)
+                    watcher.start()
                     if viewer is not None:
                         client = threading.Thread(target=_drain_live_view, args=(graph.viewer_url, stop, counts),
                                                   daemon=True)
@@ -317,10 +328,13 @@ def bench_viewer(repeats: int) -> dict:
             run_s[name].append(states[max(states)] - states[0])
             if viewer is not None:
                 frames.append(counts.get("frames", 0))
+                bridge_cpu_s.append(cpu.pop("foxglove_bridge_node", float("nan")))
+                graph_cpu_s.append(sum(cpu.values()))
     without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
     return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
             "foxglove_slowdown (median with / without)": with_view["median"] / without["median"],
-            "foxglove_frames_received_per_run": frames}
+            "foxglove_frames_received_per_run": frames,
+            "foxglove_bridge_cpu_s_per_run": bridge_cpu_s, "other_nodes_cpu_s_per_run": graph_cpu_s}
 
 
 def bench_recorded(tmp: Path) -> dict:

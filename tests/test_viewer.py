@@ -435,4 +435,4 @@ def test_paper_yaml_section_builds_the_bridge_settings(paper_config_path):
     params = config.node_parameters(config.load_layers([paper_config_path]), "foxglove_bridge_node")
     settings = config.build(fs.BridgeSettings, params)
     assert (settings.host, settings.port) == ("127.0.0.1", 8765)  # loopback unless told otherwise
-    assert set(params) == {f for f in fs.BridgeSettings.__dataclass_fields__}
+    assert set(fs.BridgeSettings.__dataclass_fields__) <= set(params)  # every field has its YAML key

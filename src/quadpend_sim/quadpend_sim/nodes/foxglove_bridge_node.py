@@ -27,7 +27,6 @@ import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
@@ -59,8 +58,8 @@ def _stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
-def vehicle_sample(msg: VehicleState) -> VehicleSample:
-    """What the viewer shows of one state message."""
+def vehicle_sample(msg) -> VehicleSample:
+    """What the viewer shows of one VehicleState (an rclpy message or rosbags' decoded one: same fields)."""
     return VehicleSample(
         tick=msg.tick,
         stamp_ns=_stamp_ns(msg.header),
@@ -85,6 +84,8 @@ class FoxgloveBridgeNode(Node):
             raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
                               "does not exist")
         self.builder = SceneBuilder(self.settings)
+        # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
+        self.typestore = make_typestore()
         self.context_fg = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="quadpend", host=self.settings.host, port=self.settings.port,
@@ -101,7 +102,7 @@ class FoxgloveBridgeNode(Node):
         self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.states_seen = 0
-        # raw: the bytes are forwarded as they are, and decoded once here for the scene and plots
+        # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
         self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS, raw=True)
@@ -118,7 +119,7 @@ class FoxgloveBridgeNode(Node):
 
     def _ros_channel(self, topic: str, msgtype: str) -> foxglove.Channel:
         """A channel carrying a ROS topic's CDR bytes, with the message definition a bag stores for it."""
-        definition, _ = make_typestore().generate_msgdef(msgtype, ros_version=2)
+        definition, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
         schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=definition.encode())
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
@@ -126,14 +127,18 @@ class FoxgloveBridgeNode(Node):
     def on_state(self, data: bytes) -> None:
         """Forward; plot sample every tick, scene every ``scene_every_ticks``."""
         self.state_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/VehicleState"))
-        sample = vehicle_sample(deserialize_message(data, VehicleState))
-        if self.plot_channel.has_sinks():  # nobody watching: nothing to encode
+        scene_tick = self.states_seen % self.settings.scene_every_ticks == 0
+        self.states_seen += 1
+        plotting = self.plot_channel.has_sinks()  # nobody watching: nothing to decode or encode
+        if not (plotting or scene_tick):
+            return
+        sample = vehicle_sample(self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/VehicleState"))
+        if plotting:
             self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
-        if self.states_seen % self.settings.scene_every_ticks == 0:
+        if scene_tick:
             self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
             if self.scene_channel.has_sinks():
                 self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
-        self.states_seen += 1
 
     def on_setpoint(self, data: bytes) -> None:
         self.setpoint_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/AttitudeSetpoint"))
@@ -142,9 +147,11 @@ class FoxgloveBridgeNode(Node):
         self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
 
     def on_mpc(self, data: bytes) -> None:
-        msg = deserialize_message(data, MpcDiagnostics)
-        stamp = _stamp_ns(msg.header)
+        stamp = cdr_stamp_ns(data, "quadpend_msgs/msg/MpcDiagnostics")
         self.mpc_raw_channel.log(data, log_time=stamp)
+        if not self.mpc_channel.has_sinks():
+            return
+        msg = self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/MpcDiagnostics")
         self.mpc_channel.log(mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s, msg.iterations),
                              log_time=stamp)
 
