@@ -378,6 +378,91 @@ def bench_graph(ctx: BenchContext) -> dict:
     return out
 
 
+def _drain_live_view(url: str, stop, counts: dict) -> None:
+    """A Foxglove client subscribed to every channel of ``url`` until ``stop`` is set (counts the frames)."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    with connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], max_size=None) as ws:
+        while True:
+            message = json.loads(ws.recv(timeout=30))
+            if message.get("op") == "advertise":
+                break
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])]}))
+        try:
+            while not stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                counts["frames"] = counts.get("frames", 0) + isinstance(frame, bytes)
+        except ConnectionClosed:
+            pass
+
+
+def bench_viewer(ctx: BenchContext) -> dict:
+    """Lockstep MPC-PD graph with and without the live view (``quadpend run --foxglove``, a client subscribed
+    to every channel), runs interleaved: tick 0 to the last tick. Target: the view slows the graph < 5 %."""
+    import threading
+
+    from quadpend_control.runner.launcher import GraphRun, ViewerOptions
+
+    layers = config.load_config()
+    run_s: dict[str, list[float]] = {"without": [], "with": []}
+    frames, bridge_cpu_s, graph_cpu_s = [], [], []
+    for _ in range(min(ctx.repeats, 3)):
+        for name, viewer in (("without", None), ("with", ViewerOptions(port=0))):
+            listener = _listener()
+            stop, counts, client, cpu = threading.Event(), {}, None, {}
+            try:
+                graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer)
+
+                def watch_cpu(graph=graph, cpu=cpu, stop=stop) -> None:  # the last reading before each node ends
+                    while not stop.is_set():
+                        for node in graph.nodes:
+                            value = _node_cpu_s(node.proc.pid)
+                            if value is not None:
+                                cpu[node.name] = value
+                        time.sleep(0.1)
+
+                try:
+                    graph.start()
+                    watcher = threading.Thread(target=watch_cpu, daemon=True)
+                    watcher.start()
+                    if viewer is not None:
+                        client = threading.Thread(target=_drain_live_view, args=(graph.viewer_url, stop, counts),
+                                                  daemon=True)
+                        client.start()
+                    result = graph.supervise()
+                except BaseException:
+                    graph.stop()
+                    raise
+                if result.exit_code != 0:
+                    raise RuntimeError(result.message)
+                sim = graph.resolved["sim_node"]
+                final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline and len(listener.state_s) < final + 1:
+                    time.sleep(0.05)
+            finally:
+                stop.set()
+                if client is not None:
+                    client.join(timeout=10)
+                listener.close()
+            states = listener.state_s
+            run_s[name].append(states[max(states)] - states[0])
+            if viewer is not None:
+                frames.append(counts.get("frames", 0))
+                bridge_cpu_s.append(cpu.pop("foxglove_bridge_node", float("nan")))
+                graph_cpu_s.append(sum(cpu.values()))
+    without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
+    return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
+            "foxglove_slowdown (median with / without)": with_view["median"] / without["median"],
+            "foxglove_frames_received_per_run": frames,
+            "foxglove_bridge_cpu_s_per_run": bridge_cpu_s, "other_nodes_cpu_s_per_run": graph_cpu_s}
+
+
 def bench_recorded(ctx: BenchContext) -> dict:
     """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
     from quadpend_sim.bag import reader as bagtools
@@ -620,6 +705,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("recorded", bench_recorded, True),
     ("realtime", bench_realtime, True),
     ("sweep_backends", bench_sweep_backends, False),
+    ("viewer", bench_viewer, True),
 ]
 
 

@@ -97,6 +97,11 @@ INNER = NodeSpec(
 RECORDER = NodeSpec(
     "quadpend_sim", "recorder_node", (), ()
 )  # subscribes what it records (recorder_node.topics)
+# the live view (quadpend run --foxglove): optional, started by the launcher before the graph
+VIEWER = NodeSpec(
+    "quadpend_sim", "foxglove_bridge_node", (), ("state", "planned_path", "mpc/diagnostics", "attitude_setpoint"),
+    "Foxglove WebSocket live view",
+)
 
 
 def outer_loop(name: str) -> OuterLoop:

@@ -16,10 +16,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError
+from quadpend_sim.errors import ConfigError, QuadpendError
 from quadpend_sim.settings import config
 
-from quadpend_control.runner.graph import RECORDER, SIM, ProcessSpec, plan_run
+from quadpend_control.runner.graph import RECORDER, SIM, VIEWER, ProcessSpec, plan_run
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
@@ -54,6 +54,14 @@ def executable(package: str, name: str) -> str:
     return str(path)
 
 
+@dataclass(frozen=True)
+class ViewerOptions:
+    """``quadpend run --foxglove [--host H] [--port P]``: add the live view (foxglove_bridge_node)."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+
+
 @dataclass
 class NodeProcess:
     name: str
@@ -82,13 +90,21 @@ class GraphRun:
 
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
-                 echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
+                 echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> None:
+        if viewer is not None:
+            if isinstance(viewer.port, bool) or not isinstance(viewer.port, int) or not 0 <= viewer.port <= 65535:
+                raise ConfigError(f"foxglove port must be an integer in 0..65535, got {viewer.port!r}")
+            extra_subscribers = (*extra_subscribers, "state")  # sim_node waits for the viewer too: it sees tick 0
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers))
         self.outer = outer
         self.record_dir = self.plan.record_dir
         self.resolved = self.plan.resolved
         self.run_dir = self.plan.run_dir
         self.params_path = self.plan.params_path
+        self.viewer = viewer
+        self.viewer_url: str | None = None
+        if viewer is not None:
+            self.viewer_params_path = self._write_viewer_params(layers, viewer)
         self.timeout_s = timeout_s
         self.echo = echo
         self.nodes: list[NodeProcess] = []
@@ -110,6 +126,8 @@ class GraphRun:
         return node
 
     def start(self) -> None:
+        if self.viewer is not None:
+            self._start_viewer()
         for process in self.plan.processes:
             self._spawn(process)
             if process.node is RECORDER:
@@ -130,6 +148,36 @@ class GraphRun:
                 return
             time.sleep(0.05)
         raise LaunchError(f"recorder_node was not ready within {timeout_s} s")
+
+    def _write_viewer_params(self, layers: config.Layers, viewer: ViewerOptions) -> Path:
+        """The viewer's params file: its section with the run's clock mode, --host/--port and its ready file
+        (validated here, so a bad value stops the run before any node starts)."""
+        from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
+
+        params = config.node_parameters(layers, VIEWER.executable)
+        params.update(host=viewer.host, port=viewer.port, clock_mode=self.plan.clock_mode,
+                      ready_file=str(self.run_dir / "foxglove_bridge.ready"))
+        FoxgloveBridgeNodeParameters.from_params(params)
+        path = self.run_dir / "foxglove_bridge_params.yaml"
+        path.write_text(config.params_yaml({VIEWER.executable: params}))
+        return path
+
+    def _start_viewer(self, timeout_s: float = 30.0) -> None:
+        """foxglove_bridge_node, before the graph: a port it cannot bind stops the run before tick 0."""
+        marker = self.run_dir / "foxglove_bridge.ready"
+        sim_time = ("-p", "use_sim_time:=true") if self.plan.lockstep else ()
+        viewer = self._spawn(ProcessSpec(VIEWER, ("--params-file", str(self.viewer_params_path), *sim_time)))
+        deadline = time.monotonic() + timeout_s
+        while not marker.exists():
+            if viewer.proc.poll() is not None:
+                raise LaunchError(viewer.tail(1) or f"foxglove_bridge_node exited with status "
+                                  f"{viewer.proc.returncode} before it served")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"foxglove_bridge_node was not serving within {timeout_s} s")
+            time.sleep(0.05)
+        self.viewer_url = marker.read_text().strip()
+        self.echo(f"quadpend run: live view on {self.viewer_url} (Foxglove: Open connection > Foxglove WebSocket; "
+                  "layout config/foxglove/quadpend.json; no authentication)")
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
@@ -203,9 +251,9 @@ class GraphRun:
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
               run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
-              extra_subscribers: tuple[str, ...] = ()) -> RunResult:
+              extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
-                     extra_subscribers=extra_subscribers)
+                     extra_subscribers=extra_subscribers, viewer=viewer)
     try:
         graph.start()
     except BaseException:

@@ -714,8 +714,32 @@ class RecorderNodeParameters(SharedParameters, RecorderSettings):
 
 
 #: node section name -> the model of what that node declares (quadpend_control adds its nodes)
+class BridgeSettings(Settings):
+    """The ``foxglove_bridge_node`` section of config/paper.yaml (the live view)."""
+
+    host: Annotated[Str, Field(min_length=1)] = Field(
+        description="address the Foxglove WebSocket server binds to; anything but loopback exposes the run: "
+        "the protocol has no authentication"
+    )
+    port: Annotated[Int, Field(ge=0, le=65535), Rule("an integer in 0..65535")] = Field(
+        description="TCP port of the server, 0 = any free port (0..65535)"
+    )
+    scene_every_ticks: count(1) = Field(
+        description="send the 3-D scene every N state ticks (count); plots get every tick"
+    )
+    trail_max_points: count(2) = Field(description="longest flown-path trail kept per body (points)")
+    thrust_arrow_m_per_n: FinitePositive = Field(description="length of the thrust arrow per newton of U1 (m/N)")
+    body_size_m: FinitePositive = Field(description="edge of the square drawn for the quadrotor body (m)")
+    ready_file: Str = Field(description="file written with the URL once serving; '' = none (path)")
+
+
+class FoxgloveBridgeNodeParameters(SharedParameters, BridgeSettings):
+    """Everything ``foxglove_bridge_node`` declares."""
+
+
 SIM_NODE_MODELS: dict[str, type[Settings]] = {
     "sim_node": SimNodeParameters,
     "trajectory_node": TrajectoryNodeParameters,
     "recorder_node": RecorderNodeParameters,
+    "foxglove_bridge_node": FoxgloveBridgeNodeParameters,
 }
