@@ -6,6 +6,7 @@ WS_DIR="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 "$WS_DIR/bootstrap.sh"
 # shellcheck source=ros2_ws/activate.sh
 . "$WS_DIR/activate.sh"
+mkdir -p "$WS_DIR/log"
 cd "$WS_DIR"
 if ! colcon build "$@" > "$WS_DIR/log/colcon-build.out" 2>&1; then
   tail -n 40 "$WS_DIR/log/colcon-build.out" >&2

@@ -22,7 +22,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
-  <!-- osqp and filterpy come from PyPI (ros2_ws/requirements.txt); rosdep has no keys for them -->
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- from PyPI (ros2_ws/requirements.txt); rosdep has no keys for them: osqp (MPC), filterpy (Kalman filter),
+       pyarrow, rich, ray, optuna (experiments) -->
 
   <export>
     <build_type>ament_python</build_type>
