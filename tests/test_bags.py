@@ -953,16 +953,17 @@ def test_the_path_figure_names_the_configured_parabola(tmp_path, monkeypatch):
     assert "parabola_quadratic_coeff: -0.05" in text
     bag = tmp_path / "bag"
     write_synthetic_run(bag, 0.3, with_mpc=False, config_yaml=text)
-    labels: dict[str, list[str]] = {}
-    save = analysis._save
+    labels: list[str] = []
+    path_spec = analysis._path_spec
 
-    def recording_save(figure, path):
-        labels[Path(path).name] = [line.get_label() for ax in figure.axes for line in ax.get_lines()]
-        return save(figure, path)
+    def recording_path_spec(run):
+        spec = path_spec(run)
+        labels.extend(curve.label for curve in spec.curves)
+        return spec
 
-    monkeypatch.setattr(analysis, "_save", recording_save)
+    monkeypatch.setattr(analysis, "_path_spec", recording_path_spec)
     analyze([bag], tmp_path / "out", labels=["run"], animation=False)
-    assert "planned path z = 2x − 0.05x²" in labels["run_path_xz.png"], labels["run_path_xz.png"]
+    assert "planned path z = 2x − 0.05x²" in labels, labels
 
 
 @pytest.mark.parametrize(

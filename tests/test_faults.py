@@ -315,7 +315,7 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
 
 
 def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():
-    from quadpend_control.controllers.watchdog import EstimatorGuardSettings
+    from quadpend_control.settings import EstimatorGuardSettings
     from quadpend_sim.errors import ConfigError
     from quadpend_sim.guards import EstimatorGuard
 

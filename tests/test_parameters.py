@@ -128,7 +128,7 @@ def _applied(node, name: str):
                 type(loop.estimator).__name__
             ]
         if name.startswith("kalman_nis"):
-            return getattr(node.guard.settings, name)
+            return getattr(node.loop.guard.settings, name)
         return getattr(loop.mpc.settings, name)
     if kind == "pd_position_node":
         controller = node.loop.controller
