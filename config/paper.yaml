@@ -35,16 +35,17 @@
     horizon:
       steps: 10
       dt_s: 0.1
-trajectory_node:
-  ros__parameters:
-    # Section 4.1: the path z = 2x - 0.066x^2 from (0, 0), y = 0
+    # The planned path, shared by trajectory_node and the swing-free planner (Section 4.1): the parabola
+    # z = 2x - 0.066x^2, y = 0, from x = 0 to the apex a/(2|b|) = 2/0.132
     parabola_linear_coeff: 2.0
     parabola_quadratic_coeff: -0.066
-    # The time law x_d(t) is our assumption (the paper gives none; docs/trajectory.md): trapezoidal
-    # velocity from x = 0 to the apex a/(2|b|) = 2/0.132 in 12 s with 0.25 s ramps, then hover there.
-    time_law: trapezoid
     start_x_m: 0.0
     end_x_m: 15.15151515151515
+trajectory_node:
+  ros__parameters:
+    # The time law x_d(t) is our assumption (the paper gives none; docs/trajectory.md): trapezoidal
+    # velocity from start_x_m to end_x_m in 12 s with 0.25 s ramps, then hover there.
+    time_law: trapezoid
     motion_start_s: 0.0
     motion_duration_s: 12.0
     ramp_time_s: 0.25
@@ -119,6 +120,9 @@ pd_position_node:
     min_thrust_n: 1.0
     # measured velocity (default) or consecutive positions / tick ("numerical differentiation", Section 3.2)
     velocity_source: measurement
+    # mass in Eq. 23's arcsin: 'total' M = m + m1 + m2 (the thrust moves the whole system; docs/control.md)
+    # or 'quadrotor' m (the paper's literal Eq. 23)
+    thrust_mass: total
 mpc_node:
   ros__parameters:
     # Eq. 19
@@ -140,6 +144,12 @@ mpc_node:
     # re-initialise the filter from the measurement (the paper run peaks at NIS 124 while taking off)
     kalman_nis_limit: 10000.0
     kalman_nis_solves: 3
+    # y hold through the roll setpoint (the planar MPC has no y; without it y drifts once rotor saturation
+    # yaws the vehicle): roll_d = -asin(M (-kp y - kd y') / U1)
+    lateral:
+      kp: 4.0
+      kd: 4.0
+      max_roll_rad: 0.17453292519943295
     kalman:
       # the paper gives no Q, R. Measure [x, z, theta1, theta2] (Eq. 8 without the attitude, which the
       # planar model does not carry); R models a 1 mm / 1 mrad sensor (the paper's sensors are exact);
@@ -151,6 +161,38 @@ mpc_node:
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
     osqp:
       # accurate enough for the LQR-equivalence test at 1e-4, median solve ~0.1 ms (docs/control.md)
+      eps_abs: 1.0e-5
+      eps_rel: 1.0e-5
+      max_iter: 4000
+      check_termination: 10
+      polishing: false
+      warm_starting: true
+swingfree_node:
+  ros__parameters:
+    # The swing-free outer loop (controllers/swing_free.py, docs/controllers.md): its own time law along the
+    # shared path, smooth bang-bang acceleration (+A, then -A) with raised-cosine transitions; 13.6 s with
+    # 1.7 s transitions settles within 0.05 m of the apex by 12.4 s (the target: 13 s)
+    motion_start_s: 0.0
+    motion_duration_s: 13.6
+    jerk_time_s: 1.7
+    # error-state MPC on the hover model around the planned reference (DARE terminal weight)
+    state_weights: [50.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
+    input_weights: [1.0, 100.0, 100.0]
+    correction_bounds_rad: [-0.1, 0.1]
+    max_tilt_rad: 0.5
+    min_thrust_n: 0.0
+    # 'perfect': planar state from the measurement; 'kalman': the filter below (as in mpc_node)
+    estimator: perfect
+    kalman:
+      measured_indices: [0, 2, 6, 7]
+      measurement_noise_std: [0.001, 0.001, 0.001, 0.001]
+      process_noise_std: [0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05]
+      initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+    lateral:
+      kp: 4.0
+      kd: 4.0
+      max_roll_rad: 0.17453292519943295
+    osqp:
       eps_abs: 1.0e-5
       eps_rel: 1.0e-5
       max_iter: 4000

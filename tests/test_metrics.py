@@ -74,17 +74,55 @@ def test_metrics_of_a_known_run(path):
     assert m.mpc_solve_time_mean_s == pytest.approx(2e-3) and m.mpc_solve_time_max_s == 3e-3
 
 
-def test_path_rmse_only_counts_ticks_inside_the_x_range(path):
+def test_path_error_counts_every_tick_against_the_planned_segment(path):
     run = synthetic_run(path)
-    # put the first 100 ticks far away, behind the start (x < 0): excluded from the path RMSE,
-    # but still counted by the time-tracking RMSE
+    # the first 100 ticks far behind the start (x < 0): every tick counts, measured to the start point
     run["x_m"] = run["x_m"].copy()
+    run["z_m"] = run["z_m"].copy()
     run["x_m"][:100] = -50.0
+    run["z_m"][:100] = 0.0
     m = compute_metrics(**run)
-    assert m.path_rmse_m == pytest.approx(OFFSET_M, rel=1e-9)
+    expected = np.concatenate([np.full(100, 50.0), np.full(3101, OFFSET_M)])
+    assert m.path_rmse_m == pytest.approx(np.sqrt(np.mean(expected**2)), rel=1e-9)
+    assert m.max_path_error_m == pytest.approx(50.0, rel=1e-12)
     assert m.tracking_rmse_m > 5.0
-    run["x_m"][:] = -1.0
-    assert compute_metrics(**run).path_rmse_m is None
+
+
+def test_segment_distance_beyond_the_end_is_to_the_end_point(path):
+    end_z = float(path.path_z(APEX_X))
+    # past the apex, on the parabola itself: 0 to the whole parabola, but the segment ends at the apex
+    x = np.array([APEX_X + 3.0, APEX_X, 5.0])
+    z = np.array([float(path.path_z(APEX_X + 3.0)), end_z + 0.1, float(path.path_z(5.0))])
+    seg = path.distance_to_segment_many(x, z)
+    assert seg[0] == pytest.approx(np.hypot(3.0, z[0] - end_z), rel=1e-12)
+    assert path.distance_to_path_many(x, z)[0] == pytest.approx(0.0, abs=1e-9)
+    assert seg[1] == pytest.approx(0.1, rel=1e-9) and seg[2] == pytest.approx(0.0, abs=1e-9)
+    # inside the range the segment and the whole parabola agree
+    rng = np.random.default_rng(3)
+    u = rng.uniform(1.0, APEX_X - 1.0, 200)
+    px, pz = u + rng.normal(0, 0.05, 200), path.path_z(u) + rng.normal(0, 0.05, 200)
+    np.testing.assert_allclose(path.distance_to_segment_many(px, pz), path.distance_to_path_many(px, pz),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_arrival_time_and_motion_window(path):
+    run = synthetic_run(path)
+    t = run["time_s"]
+    end_z = float(path.path_z(APEX_X))
+    # on the path, reaching the end point at t = 12 s (the trapezoid reference) and staying there
+    run["x_m"], run["z_m"] = run["x_ref_m"].copy(), run["z_ref_m"].copy()
+    m = compute_metrics(**run)
+    inside = np.hypot(run["x_m"] - APEX_X, run["z_m"] - end_z) <= 0.05
+    first = t[np.flatnonzero(~inside)[-1] + 1]
+    assert m.arrival_time_s == pytest.approx(first) and 11.5 < m.arrival_time_s <= 12.0
+    assert m.path_rmse_m == pytest.approx(0.0, abs=1e-9) and m.tracking_rmse_motion_m == pytest.approx(0.0)
+    # a deviation during the motion weighs more in the motion average than in the whole-run one
+    run["z_m"][300:400] += 0.3
+    m = compute_metrics(**run)
+    assert m.path_rmse_motion_m > m.path_rmse_m > 0.0
+    # not at the end point when the run ends: no arrival
+    run["x_m"][-1] += 1.0
+    assert compute_metrics(**run).arrival_time_s is None
 
 
 def test_windows_and_missing_solve_times(path):

@@ -24,7 +24,14 @@ setup(
             "pd_attitude_node = quadpend_control.nodes.pd_attitude_node:main",
             "mpc_node = quadpend_control.nodes.mpc_node:main",
             "pd_position_node = quadpend_control.nodes.pd_position_node:main",
+            "outer_loop_node = quadpend_control.nodes.outer_loop_node:main",
             "quadpend = quadpend_control.cli:main",
+        ],
+        # the outer-loop registry (controllers/registry.py); a user's package adds its own loops here
+        "quadpend.outer_loops": [
+            "mpc = quadpend_control.controllers.registry:mpc_spec",
+            "pd = quadpend_control.controllers.registry:pd_spec",
+            "swingfree = quadpend_control.controllers.registry:swingfree_spec",
         ],
     },
 )

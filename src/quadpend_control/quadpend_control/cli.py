@@ -24,8 +24,14 @@ def _config_args(parser: argparse.ArgumentParser) -> None:
                         help="override one parameter: node.key=value, or key=value for a shared key")
 
 
-def _layers(args) -> config.Layers:
-    return config.load_config(args.config, args.overrides)
+def _layers(args, outer: str | None = None) -> config.Layers:
+    """Config files, the outer loop's own defaults (a plug-in's section), then the ``--set`` overrides."""
+    if outer is None:
+        return config.load_config(args.config, args.overrides)
+    from quadpend_control.controllers import registry
+
+    layers = registry.with_defaults(config.load_config(args.config), registry.get(outer))
+    return config.apply_overrides(layers, args.overrides)
 
 
 def run_command(argv: list[str]) -> int:
@@ -35,7 +41,8 @@ def run_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc", help="outer loop node (default mpc)")
+    parser.add_argument("--outer", default="mpc",
+                        help="registered outer loop: mpc, pd, swingfree or a plug-in's name (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                         help="clock mode (default: clock_mode of the config, lockstep)")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -47,7 +54,7 @@ def run_command(argv: list[str]) -> int:
     _config_args(parser)
     args = parser.parse_args(argv)
     try:
-        result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout,
+        result = run_graph(args.outer, _layers(args, args.outer), args.mode, args.record, args.logs, args.timeout,
                            extra_subscribers=tuple(args.wait_subscriber))
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
@@ -61,12 +68,13 @@ def headless_command(argv: list[str]) -> int:
     """quadpend headless: one run in-process, metrics to stdout."""
     parser = argparse.ArgumentParser(prog="quadpend headless", description=(
         "Fly one run with the graph's algorithms in this process (no ROS) and print its metrics."))
-    parser.add_argument("--outer", choices=["mpc", "pd"], default="mpc")
+    parser.add_argument("--outer", default="mpc",
+                        help="registered outer loop: mpc, pd, swingfree or a plug-in's name (default mpc)")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _config_args(parser)
     args = parser.parse_args(argv)
     try:
-        layers = _layers(args)
+        layers = _layers(args, args.outer)
         stack = headless.build_stack(layers, args.outer)
         log = headless.run(stack)
         metrics = headless.metrics(log, stack.trajectory)
@@ -115,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     commands = {
-        "run": (run_command, "start the node graph (quadpend run --outer mpc|pd [--record DIR])"),
+        "run": (run_command, "start the node graph (quadpend run --outer mpc|pd|swingfree [--record DIR])"),
         "headless": (headless_command, "one run in-process, no ROS (fast; the graph's oracle)"),
         "demo": (demo.demo_command, "the paper experiment: both variants recorded, analysed, compared"),
         "results": (demo.results_command, "regenerate docs/results.md from headless runs"),

@@ -27,6 +27,8 @@ PAPER_CLAIMED_SWING_RATIO = 3.0
 TRANSIENT_S = 3.0
 #: Window at the end over which the residual swing is measured (s).
 FINAL_WINDOW_S = 3.0
+#: Radius around the end point inside which the vehicle counts as arrived (m; issue 14: 0.05 m of the apex).
+ARRIVAL_RADIUS_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -37,17 +39,24 @@ class RunMetrics:
     duration_s: float
     max_abs_theta1_rad: float
     max_abs_theta2_rad: float
-    path_rmse_m: float | None
+    path_rmse_m: float
+    path_rmse_motion_m: float
+    max_path_error_m: float
+    parabola_rmse_m: float
     tracking_rmse_m: float
+    tracking_rmse_motion_m: float
+    arrival_time_s: float | None
     max_abs_pitch_rad: float
     max_abs_pitch_deg: float
     max_thrust_n: float
     saturated_share: float
+    saturated_share_motion: float
     t1z_min_after_transient_n: float | None
     t1z_max_after_transient_n: float | None
     final_max_abs_theta2_rad: float
     final_position_error_m: float
     mpc_solve_time_mean_s: float | None
+    mpc_solve_time_p99_s: float | None
     mpc_solve_time_max_s: float | None
 
     def to_dict(self) -> dict[str, float | int | None]:
@@ -96,8 +105,15 @@ def compute_metrics(*, time_s, x_m, z_m, pitch_rad, theta1_rad, theta2_rad, thru
     Returns
     -------
     RunMetrics
-        ``path_rmse_m`` is the RMS distance to the parabola over the ticks whose x lies in the path's x range
-        (None if none does); ``tracking_rmse_m`` is the RMS of ‖p(t) − p_d(t)‖ in X-Z over all ticks.
+        ``path_rmse_m`` is the RMS distance to the planned segment (start point to end point of the
+        parabola, :meth:`ParabolaTrajectory.distance_to_segment_many`) over every tick, the same samples
+        for every controller; ``parabola_rmse_m`` the RMS distance to the whole parabola over every tick;
+        ``tracking_rmse_m`` the RMS of ‖p(t) − p_d(t)‖ in X-Z (time tracking of the reference) over every
+        tick. ``arrival_time_s`` is the first tick time from which the vehicle stays within
+        :data:`ARRIVAL_RADIUS_M` of the end point to the end of the run (None if it is not there at the
+        end). The ``*_motion`` figures average over the motion only: from the reference's
+        ``motion_start_s`` to the arrival (to the end of the run if it never arrives), so they do not
+        dilute with the length of the hover that follows.
     """
     t = _series("time_s", time_s, None)
     n = t.size
@@ -117,25 +133,31 @@ def compute_metrics(*, time_s, x_m, z_m, pitch_rad, theta1_rad, theta2_rad, thru
     x_ref = _series("x_ref_m", x_ref_m, n)
     z_ref = _series("z_ref_m", z_ref_m, n)
 
-    x_lo, x_hi = path.x_range_m
-    on_path = (x >= x_lo) & (x <= x_hi)
-    path_rmse = None
-    if np.any(on_path):
-        distance = path.distance_to_path_many(x[on_path], z[on_path])
-        path_rmse = float(np.sqrt(np.mean(distance * distance)))
+    distance = path.distance_to_segment_many(x, z)
+    parabola = path.distance_to_path_many(x, z)
     error2 = (x - x_ref) ** 2 + (z - z_ref) ** 2
+    end_x = path.settings.end_x_m
+    away = np.hypot(x - end_x, z - float(path.path_z(end_x))) > ARRIVAL_RADIUS_M
+    arrival = None
+    if not away[-1]:
+        outside = np.flatnonzero(away)
+        arrival = float(t[outside[-1] + 1] if outside.size else t[0])
+    motion = (t >= path.settings.motion_start_s) & (t <= (t[-1] if arrival is None else arrival))
+    if not np.any(motion):
+        motion = np.ones(n, dtype=bool)
 
     after = t >= t[0] + transient_s
     final = t >= t[-1] - final_window_s
     abs_theta2 = np.abs(theta2)
     max_pitch = float(np.max(np.abs(pitch)))
 
-    solve_mean = solve_max = None
+    solve_mean = solve_p99 = solve_max = None
     if mpc_solve_time_s is not None:
         solves = np.asarray(mpc_solve_time_s, dtype=float).reshape(-1)
         solves = solves[~np.isnan(solves)]
         if solves.size:
             solve_mean = float(np.mean(solves))
+            solve_p99 = float(np.percentile(solves, 99))
             solve_max = float(np.max(solves))
 
     return RunMetrics(
@@ -143,17 +165,24 @@ def compute_metrics(*, time_s, x_m, z_m, pitch_rad, theta1_rad, theta2_rad, thru
         duration_s=float(t[-1] - t[0]),
         max_abs_theta1_rad=float(np.max(np.abs(theta1))),
         max_abs_theta2_rad=float(np.max(abs_theta2)),
-        path_rmse_m=path_rmse,
+        path_rmse_m=float(np.sqrt(np.mean(distance * distance))),
+        path_rmse_motion_m=float(np.sqrt(np.mean(distance[motion] ** 2))),
+        max_path_error_m=float(np.max(distance)),
+        parabola_rmse_m=float(np.sqrt(np.mean(parabola * parabola))),
         tracking_rmse_m=float(np.sqrt(np.mean(error2))),
+        tracking_rmse_motion_m=float(np.sqrt(np.mean(error2[motion]))),
+        arrival_time_s=arrival,
         max_abs_pitch_rad=max_pitch,
         max_abs_pitch_deg=math.degrees(max_pitch),
         max_thrust_n=float(np.max(thrust)),
         saturated_share=float(np.mean(sat != 0.0)),
+        saturated_share_motion=float(np.mean(sat[motion] != 0.0)),
         t1z_min_after_transient_n=float(np.min(t1z[after])) if np.any(after) else None,
         t1z_max_after_transient_n=float(np.max(t1z[after])) if np.any(after) else None,
         final_max_abs_theta2_rad=float(np.max(abs_theta2[final])),
         final_position_error_m=float(math.sqrt(error2[-1])),
         mpc_solve_time_mean_s=solve_mean,
+        mpc_solve_time_p99_s=solve_p99,
         mpc_solve_time_max_s=solve_max,
     )
 
@@ -170,16 +199,23 @@ _ROWS: Sequence[tuple[str, str, str]] = (
     ("max_abs_theta2_rad", "max \\|θ2\\| (rad)", "{:.3f}"),
     ("max_abs_theta1_rad", "max \\|θ1\\| (rad)", "{:.3f}"),
     ("final_max_abs_theta2_rad", "max \\|θ2\\|, last 3 s (rad)", "{:.3f}"),
-    ("path_rmse_m", "path RMSE, distance to the parabola (m)", "{:.4f}"),
-    ("tracking_rmse_m", "tracking RMSE, ‖p − p_d‖ in XZ (m)", "{:.4f}"),
+    ("path_rmse_m", "path RMSE, distance to the planned segment, every tick (m)", "{:.4f}"),
+    ("path_rmse_motion_m", "path RMSE, over the motion (m)", "{:.4f}"),
+    ("max_path_error_m", "max distance to the planned segment (m)", "{:.4f}"),
+    ("parabola_rmse_m", "RMS distance to the whole parabola, every tick (m)", "{:.4f}"),
+    ("tracking_rmse_m", "time-tracking RMSE, ‖p − p_d‖ in XZ, every tick (m)", "{:.4f}"),
+    ("tracking_rmse_motion_m", "time-tracking RMSE, over the motion (m)", "{:.4f}"),
+    ("arrival_time_s", "arrival: within 0.05 m of the end point from (s)", "{:.2f}"),
     ("final_position_error_m", "final position error (m)", "{:.4f}"),
     ("max_abs_pitch_rad", "max \\|pitch\\| (rad)", "{:.3f}"),
     ("max_abs_pitch_deg", "max \\|pitch\\| (deg)", "{:.1f}"),
     ("max_thrust_n", "max thrust (N)", "{:.2f}"),
-    ("saturated_share", "saturated ticks (share)", "{:.3f}"),
+    ("saturated_share", "saturated ticks (share of the run)", "{:.3f}"),
+    ("saturated_share_motion", "saturated ticks (share of the motion)", "{:.3f}"),
     ("t1z_min_after_transient_n", "min T1z after 3 s (N)", "{:.2f}"),
     ("t1z_max_after_transient_n", "max T1z after 3 s (N)", "{:.2f}"),
     ("mpc_solve_time_mean_s", "MPC solve time, mean (ms)", "ms"),
+    ("mpc_solve_time_p99_s", "MPC solve time, p99 (ms)", "ms"),
     ("mpc_solve_time_max_s", "MPC solve time, max (ms)", "ms"),
     ("duration_s", "duration (s)", "{:.2f}"),
     ("num_ticks", "ticks", "{:d}"),

@@ -12,6 +12,7 @@ from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings.params import VehicleParams
 
 from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
+from quadpend_control.controllers.lateral import LateralHold, LateralHoldSettings
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_control.controllers.mpc import LinearMPC, MPCResult, MPCSettings
 from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
@@ -49,6 +50,9 @@ class MPCOuterLoop:
         N (``horizon.steps``, 10).
     horizon_dt_s : float
         MPC step dt_mpc (``horizon.dt_s``, 0.1 s); must be an integer multiple of ``tick_s``.
+    lateral : LateralHoldSettings, optional
+        Gains of the y hold through the roll setpoint (``lateral.*``); None leaves roll at the MPC's
+        ``φ_ref`` (y open-loop, the paper's planar MPC).
 
     Notes
     -----
@@ -57,8 +61,10 @@ class MPCOuterLoop:
     so a non-solve tick only returns the stored object. The estimator runs on the solve ticks only, with
     the input held during the elapsed MPC step. The setpoint carries ``thrust = U1_hover + ΔU1`` (vertical
     component; the inner loop adds the tilt compensation), ``roll = φ_ref``, ``pitch = θ_ref``, yaw 0 and
-    no z reference.
+    no z reference. With ``lateral`` the roll is the y hold's instead, recomputed every tick.
     """
+
+    uses_preview = True  # reads the whole reference horizon on its solve ticks
 
     def __init__(
         self,
@@ -67,6 +73,7 @@ class MPCOuterLoop:
         tick_s: float,
         horizon_steps: int,
         horizon_dt_s: float,
+        lateral: LateralHoldSettings | None = None,
     ) -> None:
         if (
             isinstance(tick_s, bool)
@@ -96,6 +103,7 @@ class MPCOuterLoop:
         else:
             self.estimator = PerfectEstimator()
         self._hover_thrust = params.hover_thrust_n
+        self.lateral = None if lateral is None else LateralHold(lateral, params)
         self._applied = np.zeros(3)
         self._setpoint: AttitudeSetpoint | None = None
         self.estimate = np.zeros(8)
@@ -135,7 +143,9 @@ class MPCOuterLoop:
             Unused (the MPC plans its own accelerations); accepted for the common interface.
         """
         if self._setpoint is not None and tick % self.steps_per_solve != 0:
-            return self._setpoint
+            if self.lateral is None:
+                return self._setpoint
+            return self._with_lateral_roll(self._setpoint, measurement)
         estimate = self.estimator.step(measurement, self._applied)
         result = self.mpc.solve(estimate, reference_horizon)
         u = result.first_input
@@ -152,7 +162,11 @@ class MPCOuterLoop:
             z_rate_ref_m_s=0.0,
             z_accel_ref_m_s2=0.0,
         )
-        return self._setpoint
+        return self._setpoint if self.lateral is None else self._with_lateral_roll(self._setpoint, measurement)
+
+    def _with_lateral_roll(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> AttitudeSetpoint:
+        roll = self.lateral.roll(measurement, setpoint.thrust_n)
+        return AttitudeSetpoint(setpoint.thrust_n, roll, setpoint.pitch_rad, 0.0, False, 0.0, 0.0, 0.0)
 
 
 class PDOuterLoop:
@@ -165,6 +179,8 @@ class PDOuterLoop:
     tick_s : float
         Period of :meth:`step` calls (s).
     """
+
+    uses_preview = False  # row 0 only, every tick
 
     def __init__(self, params: VehicleParams, settings: PositionPDSettings, tick_s: float) -> None:
         self.settings = settings

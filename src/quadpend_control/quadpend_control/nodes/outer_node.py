@@ -12,7 +12,8 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
-from quadpend_msgs.msg import ReferenceHorizon, VehicleState
+from nav_msgs.msg import Path
+from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
@@ -113,6 +114,43 @@ class OuterLoopNode(Node):
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
         return self.loop.step(tick, measurement, horizon, accel)
+
+    def setup_solve_outputs(self) -> None:
+        """Publishers of a loop that solves an optimisation (``mpc/diagnostics``, ``mpc/predicted_path``)."""
+        self.failures = 0
+        self.diagnostics_mpc_pub = self.create_publisher(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, STREAM_QOS)
+        self.predicted_pub = self.create_publisher(Path, ra.TOPIC_MPC_PREDICTED_PATH, VIS_QOS)
+
+    def publish_solve(self, tick: int, result, started: float) -> None:
+        stamp = ra.tick_stamp(tick, self.tick_ns)
+        if not result.solved:
+            self.failures += 1
+            self.get_logger().warning(f"MPC solve at tick {tick} ended '{result.status}'; "
+                                      f"applying the shifted previous plan ({self.failures} failures)",
+                                      throttle_duration_sec=1.0)
+            self.publish_status(DiagnosticStatus.WARN, f"solver {result.status}", {"failures": self.failures})
+        msg = MpcDiagnostics()
+        msg.header.stamp = stamp
+        msg.header.frame_id = ra.WORLD_FRAME
+        msg.tick = tick
+        msg.solve_time_s = float(result.solve_time_s)
+        msg.solver_status = str(result.status)
+        msg.solver_status_code = int(getattr(result, "status_code", 0))
+        msg.iterations = int(result.iterations)
+        msg.cost = float(result.cost) if np.isfinite(result.cost) else 0.0
+        msg.used_fallback = not result.solved
+        msg.failures = self.failures
+        msg.estimator_nis = float(self.loop.nis)
+        msg.horizon_steps = int(result.predicted_states.shape[0] - 1)
+        msg.estimated_state = [float(v) for v in self.loop.estimate]
+        msg.predicted_states = result.predicted_states.ravel().tolist()
+        msg.planned_inputs = result.input_sequence.ravel().tolist()
+        msg.step_time_s = time.perf_counter() - started
+        self.diagnostics_mpc_pub.publish(msg)
+        predicted = result.predicted_states
+        points = np.column_stack([predicted[:, 0], np.zeros(len(predicted)), predicted[:, 1]])
+        self.predicted_pub.publish(ra.path_msg(points, stamp))
+
 
     def publish_status(self, level: bytes, message: str, values: dict | None = None) -> None:
         status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")

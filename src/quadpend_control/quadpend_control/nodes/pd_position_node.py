@@ -9,14 +9,12 @@ from __future__ import annotations
 import sys
 
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
-from quadpend_sim.settings.params import VehicleParams
 from quadpend_sim.settings.sim_settings import RunModeSettings
 
-from quadpend_control.controllers.outer_loop import PDOuterLoop
+from quadpend_control.controllers import registry
 from quadpend_control.nodes.outer_node import OuterLoopNode
-from quadpend_control.controllers.pd_position import PositionPDSettings
 
-SCHEMA = [(VehicleParams, "vehicle."), (PositionPDSettings, ""), (RunModeSettings, "")]
+SCHEMA = [*registry.pd_spec().schema, (RunModeSettings, "")]
 
 
 class PdPositionNode(OuterLoopNode):
@@ -27,15 +25,13 @@ class PdPositionNode(OuterLoopNode):
         self.params = ParameterBinding(self, "pd_position_node", SCHEMA)
         self.mode: RunModeSettings = self.params.build(RunModeSettings)
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.loop = PDOuterLoop(self.params.build(VehicleParams, "vehicle."),
-                                self.params.build(PositionPDSettings), self.mode.tick_s)
+        self.loop = registry.pd_spec().build(self.params.values)
         self.params.on_change(self.rebuild)
         self.setup_io(self.mode.clock_mode)
 
     def rebuild(self, values: dict) -> None:
         """Accepted runtime gain changes take effect from the next tick."""
-        self.loop = PDOuterLoop(self.params.build(VehicleParams, "vehicle."),
-                                self.params.build(PositionPDSettings), self.mode.tick_s)
+        self.loop = registry.pd_spec().build(self.params.values)
 
 
 def main(args=None) -> int:

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 from quadpend_sim.settings import config
-from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.reference.preview import planar_rows, preview_samples
@@ -23,12 +22,8 @@ from quadpend_sim.settings.sim_settings import HorizonSettings, SimNodeSettings
 from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
 
-from quadpend_control.controllers.mpc import MPCSettings
-from quadpend_control.controllers.outer_loop import MPCOuterLoop, PDOuterLoop
+from quadpend_control.controllers import registry
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_control.controllers.pd_position import PositionPDSettings
-
-OUTER_NODES = {"mpc": "mpc_node", "pd": "pd_position_node"}
 
 
 @dataclass
@@ -64,8 +59,7 @@ class Stack:
 
 def build_stack(layers: config.Layers, outer: str) -> Stack:
     """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
-    if outer not in OUTER_NODES:
-        raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
+    loop = registry.build_loop(layers, outer)
     sim_params = config.node_parameters(layers, "sim_node")
     sim_settings = config.build(SimNodeSettings, sim_params)
     vehicle = config.build(VehicleParams, sim_params, "vehicle.")
@@ -76,15 +70,6 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     trajectory_params = config.node_parameters(layers, "trajectory_node")
     trajectory = ParabolaTrajectory(config.build(TrajectorySettings, trajectory_params))
     horizon = config.build(HorizonSettings, trajectory_params, "horizon.")
-    outer_params = config.node_parameters(layers, OUTER_NODES[outer])
-    outer_vehicle = config.build(VehicleParams, outer_params, "vehicle.")
-    tick_s = outer_params["tick_s"]
-    if outer == "mpc":
-        outer_horizon = config.build(HorizonSettings, outer_params, "horizon.")
-        loop: Any = MPCOuterLoop(outer_vehicle, config.build(MPCSettings, outer_params), tick_s,
-                                 outer_horizon.steps, outer_horizon.dt_s)
-    else:
-        loop = PDOuterLoop(outer_vehicle, config.build(PositionPDSettings, outer_params), tick_s)
     inner_params = config.node_parameters(layers, "pd_attitude_node")
     inner = AttitudePD(config.build(AttitudePDSettings, inner_params),
                        config.build(VehicleParams, inner_params, "vehicle."), inner_params["tick_s"])
@@ -98,7 +83,7 @@ def run(stack: Stack) -> RunLog:
     final = int(round(stack.sim_settings.duration_s / tick_s))
     steps, dt = stack.horizon.steps, stack.horizon.dt_s
     solve_every = getattr(stack.outer, "steps_per_solve", 1)
-    needs_preview = isinstance(stack.outer, MPCOuterLoop)
+    needs_preview = getattr(stack.outer, "uses_preview", True)
     state = np.empty((final + 1, 16))
     applied = np.empty((final + 1, 4))
     saturated = np.zeros(final + 1, dtype=bool)

@@ -20,7 +20,7 @@ import yaml
 from quadpend_sim.settings import config
 from quadpend_sim.errors import ConfigError, QuadpendError
 
-from quadpend_control.runner.headless import OUTER_NODES
+from quadpend_control.controllers import registry
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
@@ -30,8 +30,12 @@ SIM = ("quadpend_sim", "sim_node", "sim_node")
 TRAJECTORY = ("quadpend_sim", "trajectory_node", "trajectory_node")
 RECORDER = ("quadpend_sim", "recorder_node", "recorder_node")
 INNER = ("quadpend_control", "pd_attitude_node", "pd_attitude_node")
-OUTER = {"mpc": ("quadpend_control", "mpc_node", "mpc_node"),
-         "pd": ("quadpend_control", "pd_position_node", "pd_position_node")}
+
+
+def outer_node(outer: str) -> tuple[str, str, str, list[str]]:
+    """(package, executable, config section, arguments before --ros-args) of a registered outer loop."""
+    spec = registry.get(outer)
+    return spec.package, spec.executable, spec.section, spec.node_argv
 
 
 def _die_with_parent() -> None:
@@ -80,8 +84,7 @@ def start_gate(outer: str, recording: bool, extra_subscribers: tuple[str, ...] =
     ]
     if recording:
         gate += ["reference:subscribers:1", "planned_path:subscribers:1", "diagnostics:subscribers:1"]
-        if outer == "mpc":
-            gate += ["mpc/diagnostics:subscribers:1", "mpc/predicted_path:subscribers:1"]
+        gate += [f"{topic}:subscribers:1" for topic in registry.get(outer).recorded_topics]
     for topic in extra_subscribers:
         for i, entry in enumerate(gate):
             name, kind, count = entry.rsplit(":", 2)
@@ -98,12 +101,12 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
     """Per-node flat parameters of the run (what each node will see), validated by the headless builder."""
     from quadpend_control.runner.headless import build_stack
 
-    layers = {name: dict(section) for name, section in layers.items()}
+    layers = {name: dict(section) for name, section in registry.with_defaults(layers, registry.get(outer)).items()}
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     layers["sim_node"]["start_gate"] = start_gate(outer, recording, extra_subscribers)
     build_stack(layers, outer)  # every settings dataclass of the run, validated before any node starts
-    nodes = [SIM[2], TRAJECTORY[2], INNER[2], OUTER[outer][2]]
+    nodes = [SIM[2], TRAJECTORY[2], INNER[2], outer_node(outer)[2]]
     if recording:
         nodes.append(RECORDER[2])
     resolved = {name: config.node_parameters(layers, name) for name in nodes}
@@ -114,7 +117,7 @@ def resolve(layers: config.Layers, outer: str, mode: str | None, recording: bool
 
     config.build(DivergenceLimits, resolved[SIM[2]], "divergence.")
     if outer == "mpc":
-        config.build(EstimatorGuardSettings, resolved[OUTER[outer][2]])
+        config.build(EstimatorGuardSettings, resolved[outer_node(outer)[2]])
     return resolved
 
 
@@ -162,8 +165,7 @@ class GraphRun:
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
                  echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
-        if outer not in OUTER:
-            raise ConfigError(f"--outer must be one of {', '.join(map(repr, OUTER))}, got {outer!r}")
+        outer_node(outer)  # an unknown name stops here, listing the registered ones
         if record_dir is not None and Path(record_dir).exists():
             raise ConfigError(f"--record {record_dir}: already exists; choose a new directory")
         self.outer = outer
@@ -180,9 +182,11 @@ class GraphRun:
         self._interrupted = False
 
     # --- processes ---------------------------------------------------------------------------------
-    def _spawn(self, spec: tuple[str, str, str], extra_args: list[str]) -> NodeProcess:
-        package, name, _ = spec
-        args = [executable(package, name), "--ros-args", "--params-file", str(self.params_path), *extra_args]
+    def _spawn(self, spec: tuple, extra_args: list[str]) -> NodeProcess:
+        package, name, _ = spec[:3]
+        node_argv = list(spec[3]) if len(spec) > 3 else []
+        args = [executable(package, name), *node_argv, "--ros-args", "--params-file", str(self.params_path),
+                *extra_args]
         lockstep = self.resolved[SIM[2]]["clock_mode"] == "lockstep"
         if lockstep and name != SIM[1]:
             args += ["-p", "use_sim_time:=true"]
@@ -204,7 +208,7 @@ class GraphRun:
             self._spawn(RECORDER, ["-p", f"output_dir:={self.record_dir}", "-p", f"run_info_path:={info_path}",
                                    "-p", f"ready_file:={self.run_dir / 'recorder.ready'}"])
             self._wait_recorder_ready()
-        for spec in (TRAJECTORY, OUTER[self.outer], INNER, SIM):
+        for spec in (TRAJECTORY, outer_node(self.outer), INNER, SIM):
             self._spawn(spec, [])
         self.echo(f"quadpend run: {self.outer} outer loop, {self.resolved[SIM[2]]['clock_mode']} clock, "
                   f"{len(self.nodes)} nodes (logs: {self.run_dir})")
@@ -307,7 +311,7 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
 
 
 def outer_names() -> list[str]:
-    return sorted(OUTER_NODES)
+    return sorted(registry.outer_loops())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -250,6 +250,32 @@ class ParabolaTrajectory:
         """Vectorised :meth:`distance_to_path` (m), the broadcast shape of ``x_m`` and ``z_m``."""
         return parabola_distance(x_m, z_m, self._a, self._b)
 
+    def distance_to_segment_many(self, x_m, z_m) -> np.ndarray:
+        """Distance from points (x, z) to the planned segment of the parabola, start point to end point (m).
+
+        Unlike :meth:`distance_to_path_many` (the whole parabola), a point beyond either end is measured to
+        the nearest point of the flown arc, so hovering past the end point or behind the start counts.
+        The foot point is the nearest of 401 arc samples, refined by Newton steps on the foot-point cubic
+        and clamped to the x range; the end points are candidates too.
+        """
+        x, z = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(z_m, dtype=float))
+        lo, hi = self.x_range_m
+        a, b = self._a, self._b
+        grid = np.linspace(lo, hi, 401)
+        grid_z = (a + b * grid) * grid
+        flat_x, flat_z = x.reshape(-1), z.reshape(-1)
+        u = np.empty_like(flat_x)
+        for start in range(0, flat_x.size, 4096):  # bounded memory: 4096 x 401 distances at a time
+            chunk = slice(start, start + 4096)
+            d2 = (flat_x[chunk, None] - grid) ** 2 + (flat_z[chunk, None] - grid_z) ** 2
+            u[chunk] = grid[np.argmin(d2, axis=1)]
+        for _ in range(4):
+            u = np.clip(_newton_foot(u, flat_x, flat_z, a, b), lo, hi)
+        best = np.hypot(u - flat_x, (a + b * u) * u - flat_z)
+        for end in (lo, hi):
+            best = np.minimum(best, np.hypot(end - flat_x, (a + b * end) * end - flat_z))
+        return best.reshape(x.shape)
+
     # ---------------------------------------------------------------------------------- sampling
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -61,15 +61,18 @@ class ParameterBinding:
         The settings this node builds; used for descriptions, types and validation.
     validate : callable(dict) -> None, optional
         Extra validation of the whole parameter dict (raise ConfigError).
+    layers : config layers, optional
+        Where the defaults come from; default config/paper.yaml (a plug-in outer loop adds its own section).
     """
 
     def __init__(self, node: Node, node_name: str, schema: Schema,
-                 validate: Callable[[dict], None] | None = None) -> None:
+                 validate: Callable[[dict], None] | None = None, layers: config.Layers | None = None) -> None:
         self._node = node
         self._schema = schema
         self._validate_extra = validate
         self._listeners: list[Callable[[dict], None]] = []
-        layers = config.load_layers([config.default_config_path()])
+        if layers is None:
+            layers = config.load_layers([config.default_config_path()])
         defaults = config.node_parameters(layers, node_name)
         info = _field_info(schema)
         for name in sorted(defaults):
