@@ -99,7 +99,8 @@ def test_paper_yaml_declarations_agree_with_the_yaml():
     declared = dataclass_parameter_descriptions(TrajectorySettings, params)
     # the node may declare more (e.g. its publishing options), but every settings field is in the YAML
     assert [d.name for d in declared] == [f.name for f in dataclasses.fields(TrajectorySettings)]
-    assert set(d.name for d in declared) <= set(layers["trajectory_node"])
+    # the path geometry is shared with the swing-free planner (the /** section)
+    assert set(d.name for d in declared) <= set(layers["trajectory_node"]) | set(layers[SHARED])
     for d in declared:
         assert d.default == params[d.name] and type(d.default) is type(params[d.name])
         assert d.description

@@ -400,7 +400,8 @@ def test_outer_loop_rejects_a_non_multiple_mpc_step(params):
 
 
 def _fly_paper_parabola(params, settings: MPCSettings) -> dict:
-    section = _config()["trajectory_node"]["ros__parameters"]
+    # the path geometry lives in the shared section, the time law in trajectory_node's
+    section = {**_config()["/**"]["ros__parameters"], **_config()["trajectory_node"]["ros__parameters"]}
     trajectory = ParabolaTrajectory(
         TrajectorySettings(**{f.name: section[f.name] for f in fields(TrajectorySettings)})
     )

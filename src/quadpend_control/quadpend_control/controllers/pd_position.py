@@ -29,6 +29,7 @@ from quadpend_sim.settings.params import VehicleParams
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 
 VELOCITY_SOURCES = ("measurement", "difference")
+THRUST_MASSES = ("total", "quadrotor")
 
 
 def _describe(text: str):
@@ -47,6 +48,10 @@ class PositionPDSettings:
         "'measurement' (measured velocity) or 'difference' (consecutive positions / dt, "
         "zero on the first tick)"
     )
+    thrust_mass: str = _describe(
+        "mass in Eq. 23: 'total' M = m + m1 + m2 (default; the thrust moves the whole system) or "
+        "'quadrotor' m (the paper's literal Eq. 23)"
+    )
 
     def __post_init__(self) -> None:
         for name in ("kp1", "kd1", "max_tilt_rad", "min_thrust_n"):
@@ -62,6 +67,8 @@ class PositionPDSettings:
             raise ConfigError(f"max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
         if self.min_thrust_n <= 0:
             raise ConfigError(f"min_thrust_n must be > 0, got {self.min_thrust_n!r}")
+        if self.thrust_mass not in THRUST_MASSES:
+            raise ConfigError(f"thrust_mass must be one of {THRUST_MASSES}, got {self.thrust_mass!r}")
         if self.velocity_source not in VELOCITY_SOURCES:
             raise ConfigError(
                 f"velocity_source must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}"
@@ -99,7 +106,10 @@ class PositionPD:
         self.settings = settings
         self.params = params
         self.dt_s = float(dt_s)
+        # Eq. 23's mass: the thrust estimate below stays M (g + u_z) (the inner z loop lifts all of M either
+        # way); only the arcsin's u M / U1 takes the chosen reading
         self._mass = params.total_mass_kg
+        self._eq23_mass = params.total_mass_kg if settings.thrust_mass == "total" else params.quad_mass_kg
         self._g = params.gravity_m_s2
         self._differentiate = settings.velocity_source == "difference"
         self._prev_position: tuple[float, float, float] | None = None
@@ -164,9 +174,10 @@ class PositionPD:
         tilt_cos = max(math.cos(phi) * math.cos(theta), 0.1)
         thrust = min(max(self._mass * (self._g + u_z) / tilt_cos, s.min_thrust_n), self.params.max_thrust_n)
         bound = s.max_tilt_rad
-        roll = _clip(-math.asin(_clip(u_y * self._mass / thrust, 1.0)), bound)
+        mass = self._eq23_mass
+        roll = _clip(-math.asin(_clip(u_y * mass / thrust, 1.0)), bound)
         # |roll| <= max_tilt_rad < π/2, so cos(roll) > 0
-        pitch = _clip(math.asin(_clip(u_x * self._mass / (thrust * math.cos(roll)), 1.0)), bound)
+        pitch = _clip(math.asin(_clip(u_x * mass / (thrust * math.cos(roll)), 1.0)), bound)
         return AttitudeSetpoint(
             thrust_n=thrust,
             roll_rad=roll,

@@ -1,0 +1,110 @@
+"""The swing-free outer loop, the y hold of every outer loop, both readings of Eq. 23 and the registry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+
+from quadpend_control.controllers import registry
+from quadpend_control.runner import headless
+
+APEX_X = 2.0 / 0.132
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """One headless paper run per registered built-in outer loop."""
+    out = {}
+    for outer in ("pd", "mpc", "swingfree"):
+        stack = headless.build_stack(config.load_config(), outer)
+        log = headless.run(stack)
+        out[outer] = (stack, log, headless.metrics(log, stack.trajectory))
+    return out
+
+
+def test_plan_is_rest_to_rest_on_the_path_with_the_smooth_bang_bang_peak():
+    stack = headless.build_stack(config.load_config(), "swingfree")
+    plan = stack.outer.plan
+    t = np.linspace(-1.0, 20.0, 4201)
+    samples = np.array([plan.sample(ti)[0] for ti in t])
+    accel = np.array([plan.time_law(ti)[2] for ti in t])
+    assert samples[0, 0] == 0.0 and samples[-1, 0] == pytest.approx(APEX_X, rel=1e-12)
+    np.testing.assert_allclose(samples[:, 1], 2.0 * samples[:, 0] - 0.066 * samples[:, 0] ** 2, atol=1e-12)
+    assert samples[-1, 4] == 0.0 and np.all(samples[:, 4] >= -1e-12)  # never moves backwards
+    # peak acceleration between the constant-acceleration bound 4 D / T² and minimum jerk's 5.77 D / T²
+    duration = stack.outer.settings.motion_duration_s
+    assert 4 * APEX_X / duration**2 < np.max(np.abs(accel)) < 5.77 * APEX_X / duration**2
+    # the integrated acceleration reproduces the velocity (the closed form is self-consistent)
+    velocity = np.concatenate([[0.0], np.cumsum(0.5 * (accel[1:] + accel[:-1]) * np.diff(t))])
+    np.testing.assert_allclose(velocity, samples[:, 4], atol=2e-4)
+
+
+def test_swing_free_meets_the_paper_task_targets(runs):
+    stack, log, m = runs["swingfree"]
+    assert m.max_abs_theta2_rad <= 0.06
+    assert m.path_rmse_m <= 0.05 and m.max_path_error_m < 0.05  # stays on the path
+    assert m.arrival_time_s is not None and m.arrival_time_s <= 13.0  # and still there at the end
+    assert np.all(log.command[:, 0] <= stack.sim.params.max_thrust_n if hasattr(stack.sim, "params") else 20.0)
+    assert np.max(log.command[:, 0]) <= 20.0 and not log.saturated.any()
+    assert np.max(np.abs(log.setpoint[:, 2])) <= stack.outer.settings.max_tilt_rad
+    assert np.max(np.abs(log.state[:, 4])) < 0.1  # tilt stays far from the limits
+    assert log.mpc_failures == 0
+
+
+def test_swing_free_swings_less_than_pd_pd_at_better_path_accuracy(runs):
+    pd, sf = runs["pd"][2], runs["swingfree"][2]
+    assert sf.path_rmse_m <= pd.path_rmse_m
+    assert sf.max_abs_theta2_rad < pd.max_abs_theta2_rad / 10
+
+
+@pytest.mark.parametrize("outer", ["pd", "mpc", "swingfree"])
+def test_y_is_held_under_every_outer_loop(runs, outer):
+    assert np.max(np.abs(runs[outer][1].state[:, 1])) <= 0.01
+
+
+def test_without_the_lateral_hold_the_mpc_lets_y_drift():
+    layers = config.load_config((), ["mpc_node.lateral.kp=0.0", "mpc_node.lateral.kd=0.0"])
+    log = headless.run(headless.build_stack(layers, "mpc"))
+    assert np.max(np.abs(log.state[:, 1])) > 0.05
+
+
+def test_thrust_mass_readings_of_eq_23():
+    from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
+    from quadpend_sim.settings.params import VehicleParams
+
+    layers = config.load_config()
+    params = config.node_parameters(layers, "pd_position_node")
+    vehicle = config.build(VehicleParams, params, "vehicle.")
+    measurement = np.zeros(16)
+    reference = np.array([1.0, 0.0, 0, 0, 0, 0, 0, 0])
+    pitches = {}
+    for reading in ("total", "quadrotor"):
+        settings = config.build(PositionPDSettings, {**params, "thrust_mass": reading})
+        setpoint = PositionPD(settings, vehicle, 0.01).step(measurement, reference, np.zeros(2))
+        pitches[reading] = setpoint.pitch_rad
+        u_x = settings.kp1 * 1.0
+        mass = vehicle.total_mass_kg if reading == "total" else vehicle.quad_mass_kg
+        assert setpoint.pitch_rad == pytest.approx(math.asin(u_x * mass / setpoint.thrust_n), rel=1e-12)
+    assert pitches["total"] > pitches["quadrotor"] > 0
+    with pytest.raises(ConfigError, match="thrust_mass must be one of"):
+        config.build(PositionPDSettings, {**params, "thrust_mass": "m"})
+    # both readings fly the paper run; the literal one pitches less for the same error
+    literal = headless.metrics(*_run(["pd_position_node.thrust_mass=quadrotor"]))
+    assert literal.max_abs_theta2_rad != pytest.approx(0.5913, abs=1e-3)
+
+
+def _run(overrides):
+    stack = headless.build_stack(config.load_config((), overrides), "pd")
+    return headless.run(stack), stack.trajectory
+
+
+def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
+    specs = registry.outer_loops()
+    assert {"mpc", "pd", "swingfree"} <= set(specs)
+    assert specs["swingfree"].section == "swingfree_node" and specs["swingfree"].node_argv == ["swingfree"]
+    with pytest.raises(ConfigError, match="outer must be one of .*got 'nope'"):
+        headless.build_stack(config.load_config(), "nope")
