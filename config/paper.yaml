@@ -151,13 +151,16 @@ mpc_node:
       kd: 4.0
       max_roll_rad: 0.17453292519943295
     kalman:
-      # the paper gives no Q, R. Measure [x, z, theta1, theta2] (Eq. 8 without the attitude, which the
-      # planar model does not carry); R models a 1 mm / 1 mrad sensor (the paper's sensors are exact);
-      # Q per 0.1 s MPC step covers the unmodelled inner-loop lag. With R = (1 cm)^2 max theta2 rises
-      # from 0.24 to 0.29 rad (docs/results.md).
-      measured_indices: [0, 2, 6, 7]
-      measurement_noise_std: [0.001, 0.001, 0.001, 0.001]
-      process_noise_std: [0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05]
+      # the paper gives no Q, R. Measure the whole planar state the measurement carries (positions, angles
+      # and their rates; Eq. 8 without the attitude, which the planar model does not carry); R models a
+      # 1 mm / 1 mrad sensor (the paper's sensors are exact); Q per 0.1 s MPC step covers the unmodelled
+      # inner-loop lag and is set large against R, so with exact sensors the estimate is the measurement
+      # and the Kalman run equals the true-state run (0.2271 vs 0.2271 rad); measuring only
+      # [x, z, theta1, theta2] with Q 10x smaller swung 0.240 (docs/results.md). config/noisy_sensors.yaml
+      # is the noisy case.
+      measured_indices: [0, 2, 6, 7, 8, 10, 14, 15]
+      measurement_noise_std: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]
+      process_noise_std: [0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.2, 0.2]
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
     osqp:
       # accurate enough for the LQR-equivalence test at 1e-4, median solve ~0.1 ms (docs/control.md)

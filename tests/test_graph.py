@@ -33,7 +33,7 @@ class StateListener(BackgroundNode):
             VehicleState, "state", lambda m: self.states.__setitem__(m.tick, msg_to_state(m)), STREAM_QOS)
 
 
-@pytest.mark.parametrize("outer", ["pd", "mpc"])
+@pytest.mark.parametrize("outer", ["pd", "mpc", "swingfree"])
 def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
     """Every state of every tick of a 32 s paper run agrees with the in-process run to 1e-9."""
     log = headless.run(headless.build_stack(config.load_config(), outer))

@@ -16,6 +16,8 @@ from quadpend_sim.metrics import format_metrics_table, swing_ratio
 from quadpend_control.runner import headless
 
 VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
+#: The columns of docs/results.md: the paper's two controllers and the swing-free loop.
+RESULT_VARIANTS = (*VARIANTS, ("swingfree", "swing-free"))
 
 # The scenarios of docs/results.md: (title, overlay files, --set overrides)
 SCENARIOS = (
@@ -26,8 +28,12 @@ SCENARIOS = (
      (), ("sim_node.plant.integrator=euler",)),
     ("True state instead of the Kalman estimate (`--set mpc_node.estimator=perfect`)",
      (), ("mpc_node.estimator=perfect",)),
-    ("Kalman filter assuming a 1 cm / 10 mrad sensor (`--set mpc_node.kalman.measurement_noise_std=[0.01,0.01,0.01,0.01]`)",
-     (), ("mpc_node.kalman.measurement_noise_std=[0.01,0.01,0.01,0.01]",)),
+    ("Noisy sensors, Kalman estimate (`config/noisy_sensors.yaml`: 1 cm, 0.5° pendulum angles)",
+     ("noisy_sensors.yaml",), ()),
+    ("Noisy sensors, raw measurement into the MPC (`config/noisy_sensors.yaml --set mpc_node.estimator=perfect`)",
+     ("noisy_sensors.yaml",), ("mpc_node.estimator=perfect",)),
+    ("Paper's literal Eq. 23 mass in PD-PD (`--set pd_position_node.thrust_mass=quadrotor`)",
+     (), ("pd_position_node.thrust_mass=quadrotor",)),
     ("DARE terminal weight (`--set mpc_node.terminal_weight=dare`)", (), ("mpc_node.terminal_weight=dare",)),
 )
 
@@ -94,7 +100,7 @@ def scenario_tables(config_dir: Path) -> list[tuple[str, str, dict]]:
     for title, overlays, overrides in SCENARIOS:
         layers = config.load_config([config_dir / name for name in overlays], overrides)
         runs = {}
-        for outer, label in VARIANTS:
+        for outer, label in RESULT_VARIANTS:
             stack = headless.build_stack(layers, outer)
             runs[label] = headless.metrics(headless.run(stack), stack.trajectory)
         table = format_metrics_table(runs, include_paper=True)
@@ -124,7 +130,24 @@ def results_command(argv: list[str]) -> int:
         "(`tests/test_graph.py`), and `make demo` prints the same table from the recorded bags.",
         "",
         "T1z is the vertical force of link 1 on m1 (the paper's Fig. 9 sign, ≈ +(m1+m2)g at hover).",
-        "Path RMSE is the RMS distance to the parabola; tracking RMSE the RMS of ‖p(t) − p_d(t)‖ in X–Z.",
+        "",
+        "Path error is the distance from the quadrotor to the planned segment of the parabola (start point to",
+        "end point), over every tick of the run, so every controller is measured on the same 3201 samples; the",
+        "\"over the motion\" rows average from the start of the motion to the arrival (settled within 0.05 m of",
+        "the end point for the rest of the run), so they do not dilute with the hover that follows.",
+        "Time-tracking RMSE is the RMS of ‖p(t) − p_d(t)‖ in X–Z against trajectory_node's 12 s trapezoid; the",
+        "swing-free loop flies its own time law along the same path (13.6 s), so its time-tracking RMSE is",
+        "large by design and its path error and arrival time are the figures that matter.",
+        "",
+        "Why these numbers differ from earlier versions of this page: path RMSE used to count only the ticks",
+        "whose x lay inside [start_x, end_x] (1188 of 3201 for PD-PD, 2118 for MPC-PD) and measured them to the",
+        "whole parabola; it now counts every tick against the planned segment (PD-PD 0.088 → 0.107 m). MPC-PD",
+        "now holds y through a lateral roll loop (`mpc_node.lateral.*`); its Kalman filter measures the whole",
+        "planar state with a larger Q (`config/paper.yaml`), so the Kalman run equals the true-state run.",
+        "",
+        "The swing-free loop against re-timing alone and the MPC's weight sweep (swing vs path accuracy):",
+        "`python benchmarks/swingfree_pareto.py` writes `docs/swingfree_pareto.md` and",
+        "`docs/swingfree_pareto.png`; docs/controllers.md discusses them.",
         "",
     ]
     for title, table, _ in sections:
