@@ -275,6 +275,31 @@ def bench_recorded(tmp: Path) -> dict:
                                "all_nodes": total_cpu, "run_s": run["run_s"]}}
 
 
+def bench_swingfree_node(tmp: Path) -> dict:
+    """The swing-free outer loop: solve and node step time in a recorded lockstep run (``mpc/diagnostics``
+    of outer_loop_node), and its solve times in the headless run. Target: step p99 <= 20 ms."""
+    from quadpend_control.runner.launcher import GraphRun
+    from quadpend_sim.bag import reader as bagtools
+
+    layers = config.load_config()
+    stack = headless.build_stack(layers, "swingfree")
+    log = headless.run(stack)
+    bag = tmp / "bench_swingfree_bag"
+    graph = GraphRun("swingfree", layers, record_dir=bag, echo=lambda text: None)
+    try:
+        graph.start()
+    except BaseException:
+        graph.stop()
+        raise
+    result = graph.supervise()
+    if result.exit_code != 0:
+        raise RuntimeError(result.message)
+    data = bagtools.read_run(bag)
+    return {"swingfree_node_step_s (bag)": _stats(data.mpc.step_time_s),
+            "swingfree_node_solve_s (bag)": _stats(data.mpc.solve_time_s),
+            "swingfree_headless_solve_s": _stats(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)])}
+
+
 def bench_realtime() -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run."""
@@ -448,6 +473,7 @@ def bench_command(argv: list[str]) -> int:
         results.update(bench_ring())
         with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
             results.update(bench_recorded(Path(tmp)))
+            results.update(bench_swingfree_node(Path(tmp)))
         results.update(bench_realtime())
     _print(results)
     rk4, euler = results["headless_mpc_rk4_s"]["median"], results["headless_mpc_euler_s"]["median"]

@@ -75,8 +75,8 @@ def _simulate(model, settings: KalmanSettings, steps: int, seed: int):
 
 def test_kalman_filter_converges_and_is_consistent_on_the_linear_model(model):
     # a noisy sensor (1 cm / 10 mrad) well above the process noise, so filtering must beat the raw sensor
-    settings = _kalman_settings(initial_std=[1.0] * 8, measurement_noise_std=[0.01] * 4,
-                                process_noise_std=[0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05])
+    settings = _kalman_settings(initial_std=[1.0] * 8, measured_indices=[0, 2, 6, 7],
+                                measurement_noise_std=[0.01] * 4, process_noise_std=[0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05])
     kf = PlanarKalmanFilter(*model, settings)
     steps = 600
     truth, measurements, inputs = _simulate(model, settings, steps, seed=3)
@@ -146,8 +146,12 @@ def test_kalman_filter_equals_an_independent_implementation_of_eqs_21_22(model):
 
 
 def test_first_step_initialises_from_the_measured_channels(model):
-    kf = PlanarKalmanFilter(*model, _kalman_settings())
+    # config/paper.yaml measures the whole planar state: the first estimate is the measurement
     m = np.arange(16, dtype=float)
+    np.testing.assert_array_equal(PlanarKalmanFilter(*model, _kalman_settings()).step(m, np.zeros(3)),
+                                  m[list(PLANAR_INDICES)])
+    kf = PlanarKalmanFilter(*model, _kalman_settings(measured_indices=[0, 2, 6, 7],
+                                                      measurement_noise_std=[0.001] * 4))
     estimate = kf.step(m, np.zeros(3))
     np.testing.assert_array_equal(estimate, [0.0, 2.0, 6.0, 7.0, 0.0, 0.0, 0.0, 0.0])
     assert kf.nis == 0.0

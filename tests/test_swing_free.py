@@ -108,3 +108,22 @@ def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
     assert specs["swingfree"].section == "swingfree_node" and specs["swingfree"].node_argv == ["swingfree"]
     with pytest.raises(ConfigError, match="outer must be one of .*got 'nope'"):
         headless.build_stack(config.load_config(), "nope")
+
+
+def _max_theta2(outer, overlays=(), overrides=()):
+    log = headless.run(headless.build_stack(config.load_config(list(overlays), list(overrides)), outer))
+    return float(np.max(np.abs(log.state[:, 7])))
+
+
+def test_kalman_estimate_costs_under_2_percent_and_keeps_the_paper_reduction(runs):
+    kalman = runs["mpc"][2].max_abs_theta2_rad
+    true_state = _max_theta2("mpc", overrides=["mpc_node.estimator=perfect"])
+    assert abs(kalman - true_state) <= 0.02 * true_state
+    assert runs["pd"][2].max_abs_theta2_rad / kalman >= 2.5
+
+
+def test_kalman_beats_the_raw_noisy_measurement():
+    noisy = config.default_config_path().parent / "noisy_sensors.yaml"
+    kalman = _max_theta2("mpc", [noisy])
+    raw = _max_theta2("mpc", [noisy], ["mpc_node.estimator=perfect"])
+    assert kalman < 0.97 * raw
