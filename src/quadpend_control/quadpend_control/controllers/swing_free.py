@@ -17,9 +17,9 @@ Three parts:
    pitch ``atan2(ẍ, g + z̈)``.
 3. **Tracking** (:class:`SwingFreeOuterLoop`). The linear hover model (paper Eqs. 5-11) predicts the
    deviation from that reference, ``δx_{k+1} = A_d δx_k + B_d δu_k``; a :class:`LinearMPC` (OSQP, DARE
-   terminal weight) drives ``δx`` to zero every ``horizon.dt_s``, and the setpoint is ``u_ff(t) + δu``
-   with the feed-forward updated every tick. A lateral PD on y closes the roll channel (the planar model
-   has none).
+   terminal weight) drives ``δx`` to zero every ``horizon.dt_s``, and the pitch setpoint is
+   ``θ_ff(t) + δθ`` with the feed-forward updated every tick. Altitude goes to the inner PD's z loop
+   (planned z, ż, z̈), as in PD-PD. A lateral PD on y closes the roll channel (the planar model has none).
 """
 
 from __future__ import annotations
@@ -294,7 +294,7 @@ class SwingFreeOuterLoop:
             else:
                 estimate = self.estimator.step(measurement, self._applied)
             for i in range(self.horizon_steps + 1):
-                self._rows[i] = self.feed_forward(t_s + i * self.horizon_dt_s)[0]
+                self._rows[i] = self.plan.sample(t_s + i * self.horizon_dt_s)[0]
             result = self.mpc.solve(estimate - self._rows[0], self._zeros)
             self._correction = result.first_input
             self._applied = u_ff + self._correction
@@ -308,5 +308,9 @@ class SwingFreeOuterLoop:
         roll = min(max(self.lateral.roll(measurement, vertical), -bound), bound)
         # the inner loop divides the vertical thrust by cos(roll) cos(pitch): keep the total within the limit
         vertical = min(vertical, self._max_thrust * math.cos(roll) * math.cos(pitch))
+        # altitude: the inner z loop (Eq. 12) tracks the planned z with its feed-forward z̈, stiff enough
+        # (KP = 130) to absorb a payload-mass error that the open feed-forward thrust M (g + z̈) would turn
+        # into a lasting z offset; ``thrust_n`` reports the thrust this loop expects
         return AttitudeSetpoint(thrust_n=vertical, roll_rad=roll, pitch_rad=pitch, yaw_rad=0.0,
-                                has_z_reference=False, z_ref_m=0.0, z_rate_ref_m_s=0.0, z_accel_ref_m_s2=0.0)
+                                has_z_reference=True, z_ref_m=float(row[1]), z_rate_ref_m_s=float(row[5]),
+                                z_accel_ref_m_s2=float(u_ff[0] / self._mass))
