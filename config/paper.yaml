@@ -172,12 +172,14 @@ mpc_node:
       warm_starting: true
 swingfree_node:
   ros__parameters:
-    # The swing-free outer loop (controllers/swing_free.py, docs/controllers.md): its own time law along the
-    # shared path, smooth bang-bang acceleration (+A, then -A) with raised-cosine transitions; 13.6 s with
-    # 1.7 s transitions settles within 0.05 m of the apex by 12.4 s (the target: 13 s)
+    # The swing-free outer loop (controllers/swing_free.py, docs/controllers.md): its own time law for m2 (the
+    # flat output) along the shared path, smooth bang-bang acceleration (+A, then -A) with smoothstep
+    # transitions; 13.6 s with 1.2 s transitions settles within 0.05 m of the apex by 12.8 s (target: 13 s).
+    # Shorter transitions lower the peak acceleration but raise the reference's higher derivatives: at
+    # 0.6 s the feed-forward pitch saturates the thrust and the run leaves the path
     motion_start_s: 0.0
     motion_duration_s: 13.6
-    jerk_time_s: 1.7
+    jerk_time_s: 1.2
     # error-state MPC on the hover model around the planned reference (DARE terminal weight)
     state_weights: [50.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
     input_weights: [1.0, 100.0, 100.0]

@@ -29,23 +29,33 @@ def runs():
 def test_plan_is_rest_to_rest_on_the_path_with_the_smooth_bang_bang_peak():
     stack = headless.build_stack(config.load_config(), "swingfree")
     plan = stack.outer.plan
-    t = np.linspace(-1.0, 20.0, 4201)
+    t = np.round(np.arange(-100, 2001) * 0.01, 10)
     samples = np.array([plan.sample(ti)[0] for ti in t])
-    accel = np.array([plan.time_law(ti)[2] for ti in t])
-    assert samples[0, 0] == 0.0 and samples[-1, 0] == pytest.approx(APEX_X, rel=1e-12)
-    np.testing.assert_allclose(samples[:, 1], 2.0 * samples[:, 0] - 0.066 * samples[:, 0] ** 2, atol=1e-12)
-    assert samples[-1, 4] == 0.0 and np.all(samples[:, 4] >= -1e-12)  # never moves backwards
+    law = np.array([plan.time_law(ti) for ti in t])
+    np.testing.assert_allclose(samples[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(samples[-1], [APEX_X, APEX_X, 0, 0, 0, 0, 0, 0], atol=1e-9)
+    # the quadrotor's reference lies on the parabola to within millimetres (m2 flies it 1 m lower)
+    assert np.max(stack.trajectory.distance_to_segment_many(samples[:, 0], samples[:, 1])) < 0.01
+    assert np.all(law[:, 1] >= -1e-12)  # m2 never moves backwards
     # peak acceleration between the constant-acceleration bound 4 D / T² and minimum jerk's 5.77 D / T²
     duration = stack.outer.settings.motion_duration_s
-    assert 4 * APEX_X / duration**2 < np.max(np.abs(accel)) < 5.77 * APEX_X / duration**2
-    # the integrated acceleration reproduces the velocity (the closed form is self-consistent)
-    velocity = np.concatenate([[0.0], np.cumsum(0.5 * (accel[1:] + accel[:-1]) * np.diff(t))])
-    np.testing.assert_allclose(velocity, samples[:, 4], atol=2e-4)
+    assert 4 * APEX_X / duration**2 < np.max(np.abs(law[:, 2])) < 5.77 * APEX_X / duration**2
+    # the time law's derivatives agree with each other (the piecewise polynomial is self-consistent)
+    velocity = np.concatenate([[0.0], np.cumsum(0.5 * (law[1:, 2] + law[:-1, 2]) * np.diff(t))])
+    np.testing.assert_allclose(velocity, law[:, 1], atol=1e-5)
+    # the reference rates are the derivatives of the reference (flatness, not a quasi-static guess)
+    for angle, rate in ((0, 4), (1, 5), (2, 6), (3, 7)):
+        np.testing.assert_allclose(np.gradient(samples[:, angle], t), samples[:, rate], atol=2e-3)
+    # link 2 is exactly along m2's apparent gravity: tan θ2 = -ẍ2 / (g + z̈2) (m2's z̈ from its position)
+    p2x = samples[:, 0] + 0.5 * np.sin(samples[:, 2]) + 0.5 * np.sin(samples[:, 3])
+    p2z = samples[:, 1] - 0.5 * np.cos(samples[:, 2]) - 0.5 * np.cos(samples[:, 3])
+    ax, az = np.gradient(np.gradient(p2x, t), t), np.gradient(np.gradient(p2z, t), t)
+    np.testing.assert_allclose(samples[5:-5, 3], np.arctan2(-ax, 9.81 + az)[5:-5], atol=2e-4)
 
 
 def test_swing_free_meets_the_paper_task_targets(runs):
     stack, log, m = runs["swingfree"]
-    assert m.max_abs_theta2_rad <= 0.06
+    assert m.max_abs_theta2_rad <= 0.045  # the stretch target (the target is 0.06)
     assert m.path_rmse_m <= 0.05 and m.max_path_error_m < 0.05  # stays on the path
     assert m.arrival_time_s is not None and m.arrival_time_s <= 13.0  # and still there at the end
     assert np.all(log.command[:, 0] <= stack.sim.params.max_thrust_n if hasattr(stack.sim, "params") else 20.0)

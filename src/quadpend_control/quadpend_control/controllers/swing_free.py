@@ -1,20 +1,18 @@
-"""Swing-free outer loop: a planned time law along the path, quasi-static pendulum reference, and an
-error-state MPC that tracks it (the third outer loop, ``swingfree``; docs/controllers.md explains the choice).
-
-Three parts:
+"""Swing-free outer loop: a planned flat-output trajectory along the path, the exact pendulum reference it
+implies, and an error-state MPC that tracks it (the third outer loop, ``swingfree``; docs/controllers.md
+explains the choice).
 
 1. **Time law** (:class:`SwingFreePlan`). The task is the path, not the paper's 12 s trapezoid in time, so
-   the loop plans its own x(t) from ``start_x_m`` to ``end_x_m`` in ``motion_duration_s``: a smooth
-   bang-bang acceleration, ``+A`` for the first half and ``-A`` for the second, with raised-cosine
-   transitions of ``jerk_time_s`` (2 ``jerk_time_s`` through zero in the middle). For a rest-to-rest move of
-   D in T the peak acceleration is at least 4 D / T² (constant ±A); the transitions cost a few per cent over
-   that bound, where a minimum-jerk quintic costs 5.77 D / T² (44 % more). A lower peak acceleration is a
-   lower swing: m2 accelerating at ``a`` needs the link tilted by ``atan(a_x / (g + a_z))``.
-2. **Reference** (:meth:`SwingFreePlan.planar_reference`). The quadrotor follows the parabola point x(t),
-   and both links hang along the apparent gravity ``g + a`` (the pendulum at rest in the accelerating
-   frame), ``θ1 = θ2 = atan2(-ẍ, g + z̈)``, with the rates from the jerk. The feed-forward input is the
-   one that produces the path acceleration for all of M = m + m1 + m2: vertical thrust ``M (g + z̈)`` and
-   pitch ``atan2(ẍ, g + z̈)``.
+   the loop plans its own x(t) of the lower mass m2 from ``start_x_m`` to ``end_x_m`` in
+   ``motion_duration_s``: a smooth bang-bang acceleration, ``+A`` for the first half and ``-A`` for the
+   second, with transitions of ``jerk_time_s`` (2 ``jerk_time_s`` through zero in the middle) shaped by a
+   6th-order smoothstep. For a rest-to-rest move of D in T the peak acceleration is at least 4 D / T²; the
+   transitions cost a few per cent over that bound, where a minimum-jerk quintic costs 5.77 D / T². A lower
+   peak acceleration is a lower swing: m2 accelerating at ``a`` needs link 2 tilted by
+   ``atan(a_x / (g + a_z))`` whatever the controller.
+2. **Reference** (:meth:`SwingFreePlan.sample`). m2's position is a flat output of the planar model, so
+   the link angles, the quadrotor's position and the thrust direction all follow from derivatives of its
+   trajectory (up to the 6th); the swing-free reference is exact, not quasi-static.
 3. **Tracking** (:class:`SwingFreeOuterLoop`). The linear hover model (paper Eqs. 5-11) predicts the
    deviation from that reference, ``δx_{k+1} = A_d δx_k + B_d δu_k``; a :class:`LinearMPC` (OSQP, DARE
    terminal weight) drives ``δx`` to zero every ``horizon.dt_s``, and the pitch setpoint is
@@ -28,6 +26,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.polynomial import polynomial as P
+from scipy.interpolate import PPoly
 from quadpend_sim.errors import ConfigError, InputError
 from quadpend_sim.settings.params import VehicleParams
 
@@ -55,7 +55,7 @@ class SwingFreeSettings:
     motion_start_s: float = _describe("time the planned motion starts, >= 0 (s)")
     motion_duration_s: float = _describe("duration of the planned rest-to-rest motion, > 0 (s)")
     jerk_time_s: float = _describe(
-        "duration of each raised-cosine acceleration transition, in (0, motion_duration_s / 4] (s)")
+        "duration of each smoothstep acceleration transition of m2's time law, in (0, motion_duration_s / 4] (s)")
     state_weights: tuple[float, ...] = _describe(
         "diagonal of Q on the deviation from the planned [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2], >= 0 "
         "(1/m², 1/rad², s²/m², s²/rad²)")
@@ -120,84 +120,163 @@ class PathSettings:
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
 
 
+def _smoothstep(order: int) -> np.ndarray:
+    """Ascending coefficients of S(u) = ∫_0^u t^n (1-t)^n dt / B(n+1, n+1): S(0) = 0, S(1) = 1, and its first
+    n derivatives vanish at both ends (degree 2n + 1)."""
+    bump = np.zeros(2 * order + 1)
+    for j in range(order + 1):
+        bump[order + j] = math.comb(order, j) * (-1) ** j
+    integral = P.polyint(bump)
+    return integral / P.polyval(1.0, integral)
+
+
+#: Derivatives of the flat output the reference needs: the quadrotor's acceleration is the 6th derivative
+#: of m2's position, and the path correction below takes two more.
+_JET_ORDER = 8
+
+
+# Truncated Taylor arithmetic ("jets"): a jet is an array c[k] = f^(k)(t) / k!, k = 0..n-1, along axis 0
+# (any trailing axes are independent time samples). Products and quotients are Cauchy products; atan2,
+# sin and cos follow from their differential equations.
+
+def _jmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    n = min(len(a), len(b))
+    return np.stack([sum(a[j] * b[k - j] for j in range(k + 1)) for k in range(n)])
+
+
+def _jdiv(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    n = min(len(a), len(b))
+    c: list[np.ndarray] = []
+    for k in range(n):
+        c.append((a[k] - sum(c[j] * b[k - j] for j in range(k))) / b[0])
+    return np.stack(c)
+
+
+def _jder(a: np.ndarray) -> np.ndarray:
+    return np.stack([(k + 1) * a[k + 1] for k in range(len(a) - 1)])
+
+
+def _jatan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    n = min(len(y), len(x))
+    rate = _jdiv(_jmul(x[: n - 1], _jder(y[:n])) - _jmul(y[: n - 1], _jder(x[:n])),
+                 _jmul(x[: n - 1], x[: n - 1]) + _jmul(y[: n - 1], y[: n - 1]))
+    return np.concatenate([np.arctan2(y[0], x[0])[None], np.stack([rate[k - 1] / k for k in range(1, n)])])
+
+
+def _jsincos(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    s, c = [np.sin(theta[0])], [np.cos(theta[0])]
+    for k in range(1, len(theta)):
+        s.append(sum(j * theta[j] * c[k - j] for j in range(1, k + 1)) / k)
+        c.append(-sum(j * theta[j] * s[k - j] for j in range(1, k + 1)) / k)
+    return np.stack(s), np.stack(c)
+
+
+def _jacc(a: np.ndarray) -> np.ndarray:
+    return _jder(_jder(a))
+
+
 class SwingFreePlan:
-    """Smooth bang-bang time law x(t) along z = a x + b x² and the quasi-static reference it implies.
+    """Flat-output plan: m2's x(t) along a smooth bang-bang law, and the exact planar reference it implies.
 
     Parameters
     ----------
     path : PathSettings
     motion_start_s, motion_duration_s, jerk_time_s : float
         See :class:`SwingFreeSettings`.
-    gravity_m_s2 : float
+    params : VehicleParams
+    grid_s : float
+        Spacing of the precomputed table (the loop's tick); other times are computed on demand.
+
+    Notes
+    -----
+    The planar quadrotor + double pendulum is differentially flat with m2's position p2 as the flat output
+    (massless links, point masses): m2's acceleration fixes link 2's direction, ``θ2 = atan2(-ẍ2, g + z̈2)``;
+    ``p1 = p2 + L2 (-sin θ2, cos θ2)``; the force on m1 and m2 fixes link 1,
+    ``θ1 = atan2(-(m1 ẍ1 + m2 ẍ2), m1 (g + z̈1) + m2 (g + z̈2))``; ``p0 = p1 + L1 (-sin θ1, cos θ1)``; and the
+    thrust is ``F = m p̈0 + m1 p̈1 + m2 p̈2 + M g`` (its direction is the pitch). The quadrotor's acceleration
+    is the 6th derivative of p2, so x2(t) must be C^6: the acceleration transitions are the smoothstep of
+    order 6 (degree 13). m2 flies the parabola 1 m below the path, evaluated a quasi-static lead
+    ``(L1 + L2) ẍ2 / g`` ahead, so the quadrotor above it stays on the path to within millimetres.
     """
 
     def __init__(self, path: PathSettings, motion_start_s: float, motion_duration_s: float,
-                 jerk_time_s: float, gravity_m_s2: float) -> None:
+                 jerk_time_s: float, params: VehicleParams, grid_s: float) -> None:
         self._a, self._b = path.parabola_linear_coeff, path.parabola_quadratic_coeff
-        self._x0, self._t0 = path.start_x_m, motion_start_s
-        self._g = gravity_m_s2
-        t, tj = motion_duration_s, jerk_time_s
-        self.duration_s = t
-        # (segment start, duration, acceleration at start, at end) for unit peak acceleration
-        unit = [(0.0, tj, 0.0, 1.0), (tj, 0.5 * t - 2 * tj, 1.0, 1.0), (0.5 * t - tj, 2 * tj, 1.0, -1.0),
-                (0.5 * t + tj, 0.5 * t - 2 * tj, -1.0, -1.0), (t - tj, tj, -1.0, 0.0)]
-        distance_per_unit = self._integrate(unit, t)[0]
-        self.peak_accel_m_s2 = (path.end_x_m - path.start_x_m) / distance_per_unit
-        scale = self.peak_accel_m_s2
-        self._segments = []
-        p = v = 0.0
-        for start, duration, a0, a1 in unit:
-            self._segments.append((start, duration, scale * a0, scale * a1, p, v))
-            p, v = self._segment_state(duration, duration, scale * a0, scale * a1, p, v)[:2]
-        self._end_x = self._x0 + p
-
-    @staticmethod
-    def _segment_state(tau: float, duration: float, a0: float, a1: float, p0: float, v0: float):
-        """Position, velocity, acceleration, jerk ``tau`` into a raised-cosine segment from a0 to a1."""
-        half = 0.5 * (a1 - a0)
-        if duration <= 0.0 or half == 0.0:
-            return p0 + v0 * tau + 0.5 * a0 * tau * tau, v0 + a0 * tau, a0, 0.0
-        w = math.pi / duration
-        accel = a0 + half * (1.0 - math.cos(w * tau))
-        velocity = v0 + a0 * tau + half * (tau - math.sin(w * tau) / w)
-        position = p0 + v0 * tau + 0.5 * a0 * tau * tau + half * (0.5 * tau * tau + (math.cos(w * tau) - 1.0) / (w * w))
-        return position, velocity, accel, half * w * math.sin(w * tau)
-
-    def _integrate(self, segments, t: float):
-        p = v = 0.0
-        for start, duration, a0, a1 in segments:
-            if t <= start + duration:
-                return self._segment_state(t - start, duration, a0, a1, p, v)
-            p, v = self._segment_state(duration, duration, a0, a1, p, v)[:2]
-        return p, v, 0.0, 0.0
+        self._x0, self._x1, self._t0 = path.start_x_m, path.end_x_m, motion_start_s
+        self.duration_s = t = motion_duration_s
+        self._params = params
+        tj = jerk_time_s
+        step = _smoothstep(6)
+        segments = [(0.0, tj, 0.0, 1.0), (tj, 0.5 * t - tj, 1.0, 1.0), (0.5 * t - tj, 0.5 * t + tj, 1.0, -1.0),
+                    (0.5 * t + tj, t - tj, -1.0, -1.0), (t - tj, t, -1.0, 0.0)]
+        coeffs = np.zeros((len(step), len(segments)))
+        for i, (begin, finish, a0, a1) in enumerate(segments):
+            local = np.zeros(len(step))
+            local[0] = a0
+            if a0 != a1:
+                local += (a1 - a0) * step / (finish - begin) ** np.arange(len(step))
+            coeffs[:, i] = local[::-1]  # PPoly: highest power first
+        unit = PPoly(coeffs, np.array([s[0] for s in segments] + [t])).antiderivative(2)
+        self.peak_accel_m_s2 = (self._x1 - self._x0) / float(unit(t))
+        unit.c *= self.peak_accel_m_s2
+        self._derivatives = [unit] + [unit.derivative(k) for k in range(1, _JET_ORDER + 1)]
+        self._grid_s = grid_s
+        times = self._t0 + grid_s * np.arange(int(math.ceil(t / grid_s)) + 1)
+        self._table = self._evaluate(times)
 
     def time_law(self, t_s: float) -> tuple[float, float, float, float]:
-        """x, ẋ, ẍ, x⃛ at time ``t_s`` (held at the end point before and after the motion)."""
-        tau = t_s - self._t0
-        if tau <= 0.0:
-            return self._x0, 0.0, 0.0, 0.0
-        if tau >= self.duration_s:
-            return self._end_x, 0.0, 0.0, 0.0
-        for start, duration, a0, a1, p0, v0 in self._segments:
-            if tau <= start + duration:
-                p, v, acc, jerk = self._segment_state(tau - start, duration, a0, a1, p0, v0)
-                return self._x0 + p, v, acc, jerk
-        return self._end_x, 0.0, 0.0, 0.0  # pragma: no cover (tau < duration ends in the last segment)
+        """m2's x, ẋ, ẍ, x⃛ at ``t_s`` (held before and after the motion)."""
+        jet = self._x_jet(np.array([t_s]), 3)[:, 0]
+        return float(jet[0]), float(jet[1]), float(2 * jet[2]), float(6 * jet[3])
+
+    def _x_jet(self, times: np.ndarray, order: int) -> np.ndarray:
+        tau = np.clip(times - self._t0, 0.0, self.duration_s)
+        moving = (times > self._t0) & (times < self._t0 + self.duration_s)
+        jet = np.stack([self._derivatives[k](tau) / math.factorial(k) * (moving if k else 1.0)
+                        for k in range(order + 1)])
+        jet[0] += self._x0
+        return jet
+
+    def _evaluate(self, times: np.ndarray) -> np.ndarray:
+        """Rows ``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2, a_x, a_z]`` at ``times`` (a = F / M - g e_z, the mean
+        acceleration the thrust must produce)."""
+        p, g = self._params, self._params.gravity_m_s2
+        length = p.link1_length_m + p.link2_length_m
+        x2_long = self._x_jet(times, _JET_ORDER)
+        x2 = x2_long[: _JET_ORDER - 1]
+        lead = x2 + length * _jacc(x2_long) / g  # where the quadrotor is, to first order
+        z2 = self._a * lead + self._b * _jmul(lead, lead)
+        z2[0] -= length
+        ax2, az2 = _jacc(x2), _jacc(z2)
+        az2[0] += g
+        theta2 = _jatan2(-ax2, az2)
+        s2, c2 = _jsincos(theta2)
+        n = len(theta2)
+        x1, z1 = x2[:n] - p.link2_length_m * s2, z2[:n] + p.link2_length_m * c2
+        ax1, az1 = _jacc(x1), _jacc(z1)
+        n1 = len(ax1)
+        fx = p.mass1_kg * ax1 + p.mass2_kg * ax2[:n1]
+        fz = p.mass1_kg * az1 + p.mass2_kg * az2[:n1]
+        fz[0] += p.mass1_kg * g
+        theta1 = _jatan2(-fx, fz)
+        s1, c1 = _jsincos(theta1)
+        x0, z0 = x1[:n1] - p.link1_length_m * s1, z1[:n1] + p.link1_length_m * c1
+        ax0, az0 = _jacc(x0), _jacc(z0)
+        total = p.total_mass_kg
+        force_x = p.quad_mass_kg * ax0[0] + p.mass1_kg * ax1[0] + p.mass2_kg * ax2[0]
+        force_z = p.quad_mass_kg * az0[0] + p.mass1_kg * az1[0] + p.mass2_kg * (az2[0] - g) + total * g
+        return np.stack([x0[0], z0[0], theta1[0], theta2[0], x0[1], z0[1], theta1[1], theta2[1],
+                         force_x / total, force_z / total - g], axis=-1)
 
     def sample(self, t_s: float) -> tuple[np.ndarray, float, float]:
-        """Planar reference ``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2]`` at ``t_s`` and the path acceleration (ẍ, z̈)."""
-        x, xd, xdd, xddd = self.time_law(t_s)
-        a, b = self._a, self._b
-        slope = a + 2.0 * b * x
-        zd = slope * xd
-        zdd = slope * xdd + 2.0 * b * xd * xd
-        zddd = slope * xddd + 6.0 * b * xd * xdd
-        vertical = self._g + zdd
-        angle = math.atan2(-xdd, vertical)
-        # d/dt atan2(-ẍ, g + z̈) = (-x⃛ (g + z̈) + ẍ z⃛) / (ẍ² + (g + z̈)²)
-        rate = (-xddd * vertical + xdd * zddd) / (xdd * xdd + vertical * vertical)
-        row = np.array([x, (a + b * x) * x, angle, angle, xd, zd, rate, rate])
-        return row, xdd, zdd
+        """Planar reference ``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2]`` of the quadrotor at ``t_s`` and the mean
+        acceleration ``(a_x, a_z)`` the thrust must give all of M (feed-forward)."""
+        k = round((t_s - self._t0) / self._grid_s)
+        if abs(t_s - self._t0 - k * self._grid_s) <= 1e-9 * max(1.0, abs(t_s)):
+            row = self._table[min(max(k, 0), len(self._table) - 1)]
+        else:
+            row = self._evaluate(np.array([t_s]))[0]
+        return row[:8].copy(), float(row[8]), float(row[9])
 
 
 class SwingFreeOuterLoop:
@@ -237,7 +316,7 @@ class SwingFreeOuterLoop:
         self.steps_per_solve = int(steps)
         self.horizon_steps, self.horizon_dt_s = int(horizon_steps), float(horizon_dt_s)
         self.plan = SwingFreePlan(path, settings.motion_start_s, settings.motion_duration_s,
-                                  settings.jerk_time_s, params.gravity_m_s2)
+                                  settings.jerk_time_s, params, tick_s)
         a, b = linearize_hover(params)
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
         low, high = settings.correction_bounds_rad
