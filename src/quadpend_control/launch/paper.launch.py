@@ -12,12 +12,11 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-OUTER_EXECUTABLES = {"mpc": "mpc_node", "pd": "pd_position_node"}
+from quadpend_control.controllers import registry
 
 
 def _nodes(context):
-    outer = LaunchConfiguration("outer").perform(context)
+    outer = registry.get(LaunchConfiguration("outer").perform(context))  # any registered outer loop
     mode = LaunchConfiguration("mode").perform(context)
     params_file = LaunchConfiguration("params_file").perform(context)
     overlay = LaunchConfiguration("overlay").perform(context)
@@ -28,7 +27,7 @@ def _nodes(context):
     return [
         Node(package="quadpend_sim", executable="trajectory_node", name="trajectory_node",
              parameters=downstream, output="screen"),
-        Node(package="quadpend_control", executable=OUTER_EXECUTABLES[outer], name=OUTER_EXECUTABLES[outer],
+        Node(package=outer.package, executable=outer.executable, name=outer.section, arguments=outer.node_argv,
              parameters=downstream, output="screen"),
         Node(package="quadpend_control", executable="pd_attitude_node", name="pd_attitude_node",
              parameters=downstream, output="screen"),
@@ -39,8 +38,9 @@ def _nodes(context):
 def generate_launch_description():
     default_params = os.path.join(get_package_share_directory("quadpend_sim"), "config", "paper.yaml")
     return LaunchDescription([
-        DeclareLaunchArgument("outer", default_value="mpc", choices=list(OUTER_EXECUTABLES),
-                              description="outer loop: mpc (MPC + Kalman, paper Sec. 3.1) or pd (PD-PD, Sec. 3.2)"),
+        DeclareLaunchArgument("outer", default_value="mpc",
+                              description="outer loop: mpc (MPC + Kalman, paper Sec. 3.1), pd (PD-PD, Sec. 3.2), "
+                                          "swingfree (docs/controllers.md) or a plug-in's name"),
         DeclareLaunchArgument("mode", default_value="lockstep", choices=["lockstep", "realtime"],
                               description="clock: lockstep (sim publishes /clock, repeatable) or realtime (100 Hz wall)"),
         DeclareLaunchArgument("params_file", default_value=default_params,
