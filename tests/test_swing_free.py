@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -137,3 +138,27 @@ def test_kalman_beats_the_raw_noisy_measurement():
     kalman = _max_theta2("mpc", [noisy])
     raw = _max_theta2("mpc", [noisy], ["mpc_node.estimator=perfect"])
     assert kalman < 0.97 * raw
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_recorded_swing_free_run_analyses_like_headless(ros_env, tmp_path):
+    """The third outer node is recorded (mpc/diagnostics included) and analysed like the paper's two."""
+    import subprocess
+
+    from quadpend_sim.bag.analysis import analyze
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "swingfree", "--set", "duration_s=4.0", "--record",
+                             str(bag), "--logs", str(tmp_path / "logs")],
+                            env=ros_env, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr + result.stdout
+    summary = analyze([bag], tmp_path / "report", labels=["SF"], animation=False)
+    stack = headless.build_stack(config.load_config((), ["duration_s=4.0"]), "swingfree")
+    expected = headless.metrics(headless.run(stack), stack.trajectory)
+    data = json.loads((tmp_path / "report" / "metrics.json").read_text())["runs"]["SF"]
+    assert data["controller"] == "swing-free"
+    for key in ("max_abs_theta2_rad", "path_rmse_m", "tracking_rmse_m", "max_thrust_n"):
+        assert data["metrics"][key] == pytest.approx(getattr(expected, key), abs=1e-9), key
+    assert data["metrics"]["mpc_solve_time_mean_s"] is not None  # the solves were recorded
+    assert summary["figures"]

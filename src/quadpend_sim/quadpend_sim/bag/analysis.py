@@ -44,6 +44,7 @@ from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySett
 
 MPC_PD = "MPC-PD"
 PD_PD = "PD-PD"
+SWING_FREE = "swing-free"
 #: Eqs. 16-17 (paper): roll and pitch references within ±10°.
 PAPER_TILT_BOUND_RAD = math.radians(10.0)
 #: Paper's max θ2 per controller (Figs. 7-8).
@@ -125,6 +126,8 @@ def _prepare(label: str, data: RunData, default_layers: config.Layers) -> _RunCo
     # says MPC
     only_mpc_configured = "mpc_node" in layers and "pd_position_node" not in layers
     controller = MPC_PD if data.has_mpc or (only_mpc_configured and note is None) else PD_PD
+    if "swingfree_node" in layers and not {"mpc_node", "pd_position_node"} & set(layers):
+        controller = SWING_FREE  # the run's outer node (it publishes mpc/diagnostics too)
     max_thrust = float(_parameter(layers, "vehicle.max_thrust_n", default_layers))
     arm_length = float(_parameter(layers, "vehicle.arm_length_m", default_layers))
     bounds = tuple(float(v) for v in _parameter(layers, "pitch_bounds_rad", default_layers))
@@ -236,13 +239,13 @@ def _figures(run: _RunContext, out_dir: Path, stem: str) -> list[Path]:
             axis.legend(loc="best")
         paths.append(_save(fig, out_dir / f"{stem}_{name}.png"))
 
-    paper = PAPER_MAX_THETA2[run.controller]
+    paper = PAPER_MAX_THETA2.get(run.controller)  # the paper has no swing-free loop
     series(
         "theta2",
         "θ2 (rad)",
         "lower link angle θ2 (paper Figs. 7–8)",
         [(t, run.state[:, 7], {"color": "tab:blue", "label": "θ2"})],
-        [
+        [] if paper is None else [
             (paper, {"color": "tab:red", "ls": ":", "label": f"paper max {paper:.2f} rad"}),
             (-paper, {"color": "tab:red", "ls": ":"}),
         ],
@@ -575,7 +578,7 @@ def analyze(
             "bag": str(run.data.path),
             "closed_cleanly": run.data.closed_cleanly,
             "software_version": run.data.software_version,
-            "paper_max_abs_theta2_rad": PAPER_MAX_THETA2[run.controller],
+            "paper_max_abs_theta2_rad": PAPER_MAX_THETA2.get(run.controller),
             "notes": list(run.notes),
             "metrics": metrics[run.label].to_dict(),
         }
