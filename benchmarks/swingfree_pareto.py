@@ -21,9 +21,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from quadpend_sim.settings import config
-
 from quadpend_control.runner import headless
+from quadpend_sim.settings import config
 
 
 class PlanAsReference:

@@ -7,7 +7,6 @@ import json
 import os
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,7 +24,8 @@ def plugin_env(tmp_path_factory) -> dict:
         pytest.skip("colcon is not on PATH (source ros2_ws/activate.sh)")
     base = tmp_path_factory.mktemp("plugin")
     result = subprocess.run(["colcon", "--log-base", str(base / "log"), "build", "--base-paths", str(EXAMPLE),
-                             "--build-base", str(base / "build"), "--install-base", str(base / "install")],
+                             "--build-base", str(base / "build"),
+                             "--install-base", str(base / "install")],
                             capture_output=True, text=True, timeout=300, cwd=base)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     site = next((base / "install").glob("quadpend_example_outer/lib/python*/site-packages"))
@@ -56,7 +56,8 @@ def test_a_plugin_outer_loop_flies_headless_with_its_own_parameters(plugin_env):
     assert default["arrival_time_s"] is not None and default["final_position_error_m"] < 0.05
     slower = _headless(plugin_env, "--outer", "gentle", "--set", "gentle_node.kp=0.5")
     assert slower["arrival_time_s"] > default["arrival_time_s"]  # its parameter reached it
-    bad = subprocess.run(["quadpend", "headless", "--outer", "gentle", "--set", "gentle_node.kp=-1"],
+    bad = subprocess.run(["quadpend", "headless", "--outer", "gentle",
+                          "--set", "gentle_node.kp=-1"],
                          env=plugin_env, capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
     assert bad.returncode == 1 and bad.stderr.strip() == "quadpend headless: kp must be a number > 0, got -1.0"
 
@@ -69,13 +70,15 @@ def test_a_plugin_outer_loop_runs_as_a_node_and_matches_headless(plugin_env, ros
         "from quadpend_sim.settings import config\n"
         "from quadpend_control.controllers import registry\n"
         "from quadpend_control.runner import headless\n"
-        "layers = registry.with_defaults(config.load_config((), ['duration_s=4.0']), registry.get('gentle'))\n"
+        "layers = registry.with_defaults(config.load_config((), ['duration_s=4.0']),\n"
+        "                                registry.get('gentle'))\n"
         "log = headless.run(headless.build_stack(layers, 'gentle'))\n"
         "np.save(sys.argv[1], log.state)\n")
     subprocess.run(["python", "-c", script, str(tmp_path / "headless.npy")], env=env, check=True, timeout=120)
     bag = tmp_path / "bag"
-    result = subprocess.run(["quadpend", "run", "--outer", "gentle", "--set", "duration_s=4.0", "--record", str(bag),
-                             "--logs", str(tmp_path / "logs")], env=env, capture_output=True, text=True, timeout=240)
+    result = subprocess.run(["quadpend", "run", "--outer", "gentle", "--set", "duration_s=4.0",
+                             "--record", str(bag), "--logs", str(tmp_path / "logs")],
+                            env=env, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr + result.stdout
     assert (tmp_path / "logs" / "outer_loop_node.log").exists()
     from quadpend_sim.bag import reader

@@ -7,11 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import config
-
 from quadpend_control.controllers import registry
 from quadpend_control.runner import headless
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
 
 APEX_X = 2.0 / 0.132
 
@@ -59,7 +58,6 @@ def test_swing_free_meets_the_paper_task_targets(runs):
     assert m.max_abs_theta2_rad <= 0.045  # the stretch target (the target is 0.06)
     assert m.path_rmse_m <= 0.05 and m.max_path_error_m < 0.05  # stays on the path
     assert m.arrival_time_s is not None and m.arrival_time_s <= 13.0  # and still there at the end
-    assert np.all(log.command[:, 0] <= stack.sim.params.max_thrust_n if hasattr(stack.sim, "params") else 20.0)
     assert np.max(log.command[:, 0]) <= 20.0 and not log.saturated.any()
     assert np.max(np.abs(log.setpoint[:, 2])) <= stack.outer.settings.max_tilt_rad
     assert np.max(np.abs(log.state[:, 4])) < 0.1  # tilt stays far from the limits
@@ -117,7 +115,7 @@ def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
     specs = registry.outer_loops()
     assert {"mpc", "pd", "swingfree"} <= set(specs)
     assert specs["swingfree"].section == "swingfree_node" and specs["swingfree"].node_argv == ["swingfree"]
-    with pytest.raises(ConfigError, match="outer must be one of .*got 'nope'"):
+    with pytest.raises(ConfigError, match=r"outer must be one of .*got 'nope'"):
         headless.build_stack(config.load_config(), "nope")
 
 

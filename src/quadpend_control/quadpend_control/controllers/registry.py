@@ -77,7 +77,8 @@ def outer_loops() -> dict[str, OuterLoopSpec]:
             raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) is not an OuterLoopSpec, "
                               f"got {type(spec).__name__}")
         if spec.name != entry.name:
-            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) declares name {spec.name!r}")
+            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) declares name "
+                              f"{spec.name!r}")
         specs.setdefault(spec.name, spec)
     if not specs:
         raise ConfigError(f"no outer loops registered under entry point group {ENTRY_POINT_GROUP!r}; "

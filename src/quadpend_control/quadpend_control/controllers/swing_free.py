@@ -26,10 +26,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.polynomial import polynomial as P
-from scipy.interpolate import PPoly
+from numpy.polynomial import polynomial
 from quadpend_sim.errors import ConfigError, InputError
 from quadpend_sim.settings.params import VehicleParams
+from scipy.interpolate import PPoly
 
 from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSettings, float_tuple
 from quadpend_control.controllers.lateral import LateralHold, LateralHoldSettings
@@ -55,7 +55,8 @@ class SwingFreeSettings:
     motion_start_s: float = _describe("time the planned motion starts, >= 0 (s)")
     motion_duration_s: float = _describe("duration of the planned rest-to-rest motion, > 0 (s)")
     jerk_time_s: float = _describe(
-        "duration of each smoothstep acceleration transition of m2's time law, in (0, motion_duration_s / 4] (s)")
+        "duration of each smoothstep acceleration transition of m2's time law, "
+        "in (0, motion_duration_s / 4] (s)")
     state_weights: tuple[float, ...] = _describe(
         "diagonal of Q on the deviation from the planned [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2], >= 0 "
         "(1/m², 1/rad², s²/m², s²/rad²)")
@@ -90,11 +91,13 @@ class SwingFreeSettings:
                            float_tuple("input_weights", self.input_weights, 3, strictly_positive=True))
         low, high = float_tuple("correction_bounds_rad", self.correction_bounds_rad, 2)
         if not -math.pi / 2 < low <= high < math.pi / 2:
-            raise ConfigError(f"correction_bounds_rad must be [min, max] inside (-pi/2, pi/2), got {[low, high]!r}")
+            raise ConfigError("correction_bounds_rad must be [min, max] inside (-pi/2, pi/2), "
+                              f"got {[low, high]!r}")
         object.__setattr__(self, "correction_bounds_rad", (low, high))
         if self.estimator not in ("perfect", "kalman"):
             raise ConfigError(f"estimator must be one of ('perfect', 'kalman'), got {self.estimator!r}")
-        for name, cls in (("kalman", KalmanSettings), ("lateral", LateralHoldSettings), ("osqp", OSQPSettings)):
+        groups = (("kalman", KalmanSettings), ("lateral", LateralHoldSettings), ("osqp", OSQPSettings))
+        for name, cls in groups:
             value = getattr(self, name)
             if isinstance(value, dict):
                 try:
@@ -126,8 +129,8 @@ def _smoothstep(order: int) -> np.ndarray:
     bump = np.zeros(2 * order + 1)
     for j in range(order + 1):
         bump[order + j] = math.comb(order, j) * (-1) ** j
-    integral = P.polyint(bump)
-    return integral / P.polyval(1.0, integral)
+    integral = polynomial.polyint(bump)
+    return integral / polynomial.polyval(1.0, integral)
 
 
 #: Derivatives of the flat output the reference needs: the quadrotor's acceleration is the 6th derivative
@@ -207,7 +210,8 @@ class SwingFreePlan:
         self._params = params
         tj = jerk_time_s
         step = _smoothstep(6)
-        segments = [(0.0, tj, 0.0, 1.0), (tj, 0.5 * t - tj, 1.0, 1.0), (0.5 * t - tj, 0.5 * t + tj, 1.0, -1.0),
+        segments = [(0.0, tj, 0.0, 1.0), (tj, 0.5 * t - tj, 1.0, 1.0),
+                    (0.5 * t - tj, 0.5 * t + tj, 1.0, -1.0),
                     (0.5 * t + tj, t - tj, -1.0, -1.0), (t - tj, t, -1.0, 0.0)]
         coeffs = np.zeros((len(step), len(segments)))
         for i, (begin, finish, a0, a1) in enumerate(segments):
@@ -221,7 +225,7 @@ class SwingFreePlan:
         unit.c *= self.peak_accel_m_s2
         self._derivatives = [unit] + [unit.derivative(k) for k in range(1, _JET_ORDER + 1)]
         self._grid_s = grid_s
-        times = self._t0 + grid_s * np.arange(int(math.ceil(t / grid_s)) + 1)
+        times = self._t0 + grid_s * np.arange(math.ceil(t / grid_s) + 1)
         self._table = self._evaluate(times)
 
     def time_law(self, t_s: float) -> tuple[float, float, float, float]:
@@ -321,10 +325,12 @@ class SwingFreeOuterLoop:
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
         low, high = settings.correction_bounds_rad
         mpc_settings = MPCSettings(
-            state_weights=settings.state_weights, input_weights=settings.input_weights, terminal_weight="dare",
+            state_weights=settings.state_weights, input_weights=settings.input_weights,
+            terminal_weight="dare",
             roll_bounds_rad=(-0.1, 0.1), pitch_bounds_rad=(low, high), min_thrust_n=settings.min_thrust_n,
             estimator=settings.estimator, kalman=settings.kalman, osqp=settings.osqp)
-        self.mpc = LinearMPC(a_d, b_d, horizon_steps, mpc_settings, params.hover_thrust_n, params.max_thrust_n)
+        self.mpc = LinearMPC(a_d, b_d, horizon_steps, mpc_settings, params.hover_thrust_n,
+                             params.max_thrust_n)
         self.estimator = None
         if settings.estimator == "kalman":
             from quadpend_control.controllers.estimator import PlanarKalmanFilter
