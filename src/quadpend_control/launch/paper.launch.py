@@ -64,6 +64,8 @@ def _nodes(context):
         node = Node(
             package=process.node.package,
             executable=process.node.executable,
+            name=process.name,
+            arguments=list(process.arguments),
             ros_arguments=list(process.ros_arguments),
             output="screen",
         )
@@ -82,7 +84,7 @@ def generate_launch_description():
                 choices=list(loops),
                 description="outer loop: "
                 + "; ".join(
-                    f"{name} = {loop.node.executable} ({loop.node.description})"
+                    f"{name} = {loop.node.name} ({loop.node.description})"
                     for name, loop in loops.items()
                 ),
             ),

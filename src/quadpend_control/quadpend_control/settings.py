@@ -58,6 +58,7 @@ TERMINAL_WEIGHTS = ("q", "dare")
 ESTIMATORS = ("kalman", "perfect")
 LAWS = ("acceleration", "literal")
 VELOCITY_SOURCES = ("measurement", "difference")
+THRUST_MASSES = ("total", "quadrotor")
 
 
 # ============================================================================= pd_attitude_node
@@ -115,6 +116,10 @@ class PositionPDSettings(Settings):
         description="'measurement' (measured velocity) or 'difference' (consecutive positions / dt, "
         "zero on the "
         "first tick)"
+    )
+    thrust_mass: Literal["total", "quadrotor"] = Field(
+        description="mass in Eq. 23: 'total' M = m + m1 + m2 (the thrust moves the whole system) or "
+        "'quadrotor' m (the paper's literal Eq. 23)"
     )
 
 
@@ -240,8 +245,74 @@ class EstimatorGuardSettings(Settings):
     )
 
 
+class LateralHoldSettings(Settings):
+    """Gains of the y hold through the roll setpoint (``lateral.*`` of mpc_node and swingfree_node)."""
+
+    key_prefix: ClassVar[str] = "lateral"
+
+    kp: NonNegativeFloat = Field(description="position gain on y, >= 0 (1/s²); 0 with kd 0 = open loop")
+    kd: NonNegativeFloat = Field(description="velocity gain on y, >= 0 (1/s)")
+    max_roll_rad: Float = Field(
+        gt=0, lt=1.5707963267948966, description="bound of the roll setpoint, in (0, π/2) (rad)"
+    )
+
+
 class MpcNodeParameters(SharedParameters, MPCSettings, EstimatorGuardSettings):
     """Everything ``mpc_node`` declares."""
+
+    lateral: LateralHoldSettings = Field(description="lateral y hold (group)")
+
+
+# ============================================================================== swingfree_node
+
+
+class SwingFreeSettings(Settings):
+    """The swing-free outer loop (controllers/swing_free.py); the path geometry is the shared ``/**`` keys."""
+
+    motion_start_s: NonNegativeFloat = Field(description="time the planned motion starts, >= 0 (s)")
+    motion_duration_s: FinitePositive = Field(
+        description="duration of the planned rest-to-rest motion, > 0 (s)"
+    )
+    jerk_time_s: FinitePositive = Field(
+        description="duration of each smoothstep acceleration transition of m2's time law, "
+        "in (0, motion_duration_s / 4] (s)"
+    )
+    state_weights: floats(8, ge=0) = Field(
+        description="diagonal of Q on the deviation from the planned [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2], >= 0 "
+        "(1/m², 1/rad², s²/m², s²/rad²)"
+    )
+    input_weights: floats(3, gt=0) = Field(
+        description="diagonal of R on the correction [ΔU1, φ, θ] to the feed-forward, > 0 (1/N², 1/rad², "
+        "1/rad²)"
+    )
+    correction_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
+        description="[min, max] of the pitch correction on top of the feed-forward pitch, inside "
+        "(-π/2, π/2) (rad)"
+    )
+    max_tilt_rad: Float = Field(
+        gt=0, lt=1.5707963267948966, description="bound of the commanded |pitch| and |roll|, in (0, π/2) (rad)"
+    )
+    min_thrust_n: NonNegativeFloat = Field(description="lower bound of the commanded vertical thrust, >= 0 (N)")
+    estimator: Literal["kalman", "perfect"] = Field(
+        description="'perfect' (planar state from the measurement) or 'kalman' (the filter below)"
+    )
+    kalman: KalmanSettings = Field(description="Kalman filter tuning (group)")
+    lateral: LateralHoldSettings = Field(description="lateral y hold (group)")
+    osqp: OSQPSettings = Field(description="OSQP solver settings (group)")
+
+    @model_validator(mode="after")
+    def _transitions(self):
+        if self.jerk_time_s > 0.25 * self.motion_duration_s:
+            raise ValueError(
+                f"jerk_time_s must be in (0, motion_duration_s / 4 = {0.25 * self.motion_duration_s!r}], "
+                f"got {self.jerk_time_s!r}"
+            )
+        _bounds_rule("correction_bounds_rad", self.correction_bounds_rad)
+        return self
+
+
+class SwingfreeNodeParameters(SharedParameters, SwingFreeSettings):
+    """Everything ``swingfree_node`` declares."""
 
 
 #: every section of config/paper.yaml -> the model of what that node declares
@@ -250,6 +321,7 @@ NODE_MODELS: dict[str, type[Settings]] = {
     "pd_attitude_node": PdAttitudeNodeParameters,
     "pd_position_node": PdPositionNodeParameters,
     "mpc_node": MpcNodeParameters,
+    "swingfree_node": SwingfreeNodeParameters,
 }
 
 

@@ -58,7 +58,10 @@ class PositionPD:
         self.settings = settings
         self.params = params
         self.dt_s = float(dt_s)
+        # Eq. 23's mass: the thrust estimate below stays M (g + u_z) (the inner z loop lifts all of M either
+        # way); only the arcsin's u M / U1 takes the chosen reading
         self._mass = params.total_mass_kg
+        self._eq23_mass = params.total_mass_kg if settings.thrust_mass == "total" else params.quad_mass_kg
         self._g = params.gravity_m_s2
         self._differentiate = settings.velocity_source == "difference"
         self._prev_position: tuple[float, float, float] | None = None
@@ -123,9 +126,10 @@ class PositionPD:
         tilt_cos = max(math.cos(phi) * math.cos(theta), 0.1)
         thrust = min(max(self._mass * (self._g + u_z) / tilt_cos, s.min_thrust_n), self.params.max_thrust_n)
         bound = s.max_tilt_rad
-        roll = _clip(-math.asin(_clip(u_y * self._mass / thrust, 1.0)), bound)
+        mass = self._eq23_mass
+        roll = _clip(-math.asin(_clip(u_y * mass / thrust, 1.0)), bound)
         # |roll| <= max_tilt_rad < π/2, so cos(roll) > 0
-        pitch = _clip(math.asin(_clip(u_x * self._mass / (thrust * math.cos(roll)), 1.0)), bound)
+        pitch = _clip(math.asin(_clip(u_x * mass / (thrust * math.cos(roll)), 1.0)), bound)
         return AttitudeSetpoint(
             thrust_n=thrust,
             roll_rad=roll,

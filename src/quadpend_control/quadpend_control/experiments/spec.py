@@ -27,16 +27,17 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pydantic
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics
 from quadpend_sim.settings import config
 
+#: The default outer loops of a sweep (the paper's pair); any registered loop may be named.
 OUTER_LOOPS = ("mpc", "pd")
 #: Metrics a run reports: the fields of RunMetrics (what ``quadpend headless --json`` prints) + MPC failures.
 METRICS = (*RunMetrics.__dataclass_fields__, "mpc_failures")
 #: Metrics that are wall-clock measurements: they differ between two flights of the same run.
-TIMING_METRICS = ("mpc_solve_time_mean_s", "mpc_solve_time_max_s")
+TIMING_METRICS = ("mpc_solve_time_mean_s", "mpc_solve_time_p99_s", "mpc_solve_time_max_s")
 #: Default cap on the number of runs one spec may expand to (``max_runs`` in the spec changes it).
 DEFAULT_MAX_RUNS = 10_000
 
@@ -100,6 +101,19 @@ class MonteCarlo(_Strict):
     factors: dict[str, Distribution] = {}
 
 
+def _registered_outer(name: str) -> str:
+    from quadpend_control.controllers import registry
+
+    registered = registry.outer_loops()  # built-in and plug-in loops (entry points)
+    if name not in registered:
+        raise ValueError(f"must be one of {', '.join(map(repr, sorted(registered)))}")
+    return name
+
+
+#: the name of a registered outer loop
+OuterName = Annotated[str, AfterValidator(_registered_outer)]
+
+
 class _BaseSpec(_Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     overlays: list[str] = []
@@ -109,7 +123,7 @@ class _BaseSpec(_Strict):
 class SweepSpec(_BaseSpec):
     """``quadpend sweep`` spec (docs/experiments.md)."""
 
-    outer: list[Literal["mpc", "pd"]] = Field(default=list(OUTER_LOOPS), min_length=1)
+    outer: list[OuterName] = Field(default=list(OUTER_LOOPS), min_length=1)
     grid: dict[str, list[Any]] = {}
     monte_carlo: MonteCarlo | None = None
     metrics: list[str] | None = None
@@ -133,7 +147,7 @@ class TuneParameter(_Strict):
 class TuneSpec(_BaseSpec):
     """``quadpend tune`` spec (docs/experiments.md)."""
 
-    outer: Literal["mpc", "pd"] = "mpc"
+    outer: OuterName = "mpc"
     parameters: dict[str, TuneParameter] = Field(min_length=1)
     objectives: list[str] = ["max_abs_theta2_rad", "path_rmse_m"]
     trials: int = Field(default=32, ge=1)

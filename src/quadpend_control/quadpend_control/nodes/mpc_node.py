@@ -12,12 +12,8 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from nav_msgs.msg import Path
-from quadpend_msgs.msg import MpcDiagnostics
 from quadpend_sim.guards import EstimatorGuard
-from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
-from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
@@ -27,7 +23,7 @@ from quadpend_control.settings import EstimatorGuardSettings, MPCSettings, MpcNo
 #: a change of any of these restarts the MPC and its estimator at the next tick; the tick and clock mode
 #: belong to the graph (the tick synchroniser and the stamps are built for them)
 LIVE_PARAMETERS = (*MPCSettings.model_fields, "kalman.", "osqp.", *EstimatorGuardSettings.model_fields,
-                   "vehicle.", "horizon.")
+                   "lateral.", "vehicle.", "horizon.")
 
 
 class MpcNode(OuterLoopNode):
@@ -40,15 +36,13 @@ class MpcNode(OuterLoopNode):
         self.tick_ns = int(round(self.mode.tick_s * 1e9))
         self.build_loop(self.params.settings)
         self.params.on_change(self.build_loop)
-        self.failures = 0
-        self.diagnostics_mpc_pub = self.create_publisher(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, STREAM_QOS)
-        self.predicted_pub = self.create_publisher(Path, ra.TOPIC_MPC_PREDICTED_PATH, VIS_QOS)
+        self.setup_solve_outputs()
         self.setup_io(self.mode.clock_mode)
 
     def build_loop(self, settings: MpcNodeParameters) -> None:
         """(Re)build the MPC; an accepted runtime change of weights or bounds restarts the controller."""
         self.loop = MPCOuterLoop(settings.vehicle, settings, self.mode.tick_s, settings.horizon.steps,
-                                 settings.horizon.dt_s, EstimatorGuard(settings))
+                                 settings.horizon.dt_s, EstimatorGuard(settings), lateral=settings.lateral)
 
     def reset_loop(self) -> None:
         self.build_loop(self.params.settings)
@@ -71,36 +65,6 @@ class MpcNode(OuterLoopNode):
                 self.publish_status(DiagnosticStatus.ERROR, "Kalman filter diverged: re-initialised",
                                     {"failures": self.failures, "estimator_resets": guard.resets})
         return setpoint
-
-    def publish_solve(self, tick: int, result, started: float) -> None:
-        stamp = ra.tick_stamp(tick, self.tick_ns)
-        if not result.solved:
-            self.failures += 1
-            self.get_logger().warning(f"MPC solve at tick {tick} ended '{result.status}'; "
-                                      f"applying the shifted previous plan ({self.failures} failures)",
-                                      throttle_duration_sec=1.0)
-            self.publish_status(DiagnosticStatus.WARN, f"solver {result.status}", {"failures": self.failures})
-        msg = MpcDiagnostics()
-        msg.header.stamp = stamp
-        msg.header.frame_id = ra.WORLD_FRAME
-        msg.tick = tick
-        msg.solve_time_s = float(result.solve_time_s)
-        msg.solver_status = str(result.status)
-        msg.solver_status_code = result.status_code
-        msg.iterations = int(result.iterations)
-        msg.cost = float(result.cost) if np.isfinite(result.cost) else 0.0
-        msg.used_fallback = not result.solved
-        msg.failures = self.failures
-        msg.estimator_nis = float(self.loop.nis)
-        msg.horizon_steps = int(result.predicted_states.shape[0] - 1)
-        msg.estimated_state = [float(v) for v in self.loop.estimate]
-        msg.predicted_states = result.predicted_states.ravel().tolist()
-        msg.planned_inputs = result.input_sequence.ravel().tolist()
-        msg.step_time_s = time.perf_counter() - started
-        self.diagnostics_mpc_pub.publish(msg)
-        predicted = result.predicted_states
-        points = np.column_stack([predicted[:, 0], np.zeros(len(predicted)), predicted[:, 1]])
-        self.predicted_pub.publish(ra.path_msg(points, stamp))
 
 
 def main(args=None) -> int:

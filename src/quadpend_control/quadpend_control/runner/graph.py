@@ -16,6 +16,9 @@ from pathlib import Path
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
+from quadpend_control.controllers import registry
+from quadpend_control.controllers.registry import OuterLoopSpec
+
 # The per-tick topics: each node of the chain must be matched to its readers before tick 0.
 STREAM_TOPICS = (
     "state",
@@ -32,51 +35,47 @@ class NodeSpec:
     """One node of the graph: where its executable is and which topics (relative names) it uses."""
 
     package: str
-    executable: str  # also the node name and its section of config/paper.yaml
+    executable: str
     publishes: tuple[str, ...]
     subscribes: tuple[str, ...]
     description: str = ""
+    node_name: str = ""  # the node name and its section of config/paper.yaml; default the executable
 
     @property
     def name(self) -> str:
-        return self.executable
+        return self.node_name or self.executable
 
 
 @dataclass(frozen=True)
 class OuterLoop:
-    """An outer loop that can be swapped in (``--outer NAME``, ``outer:=NAME``)."""
+    """An outer loop that can be swapped in (``--outer NAME``, ``outer:=NAME``): its registry entry and node."""
 
     name: str
     node: NodeSpec
+    spec: OuterLoopSpec
+
+    @property
+    def arguments(self) -> tuple[str, ...]:
+        """Arguments before ``--ros-args`` (the generic ``outer_loop_node`` takes the loop's name)."""
+        return tuple(self.spec.node_argv)
 
 
 _OUTER_INPUTS = ("measurement", "reference_horizon")
 
 
 def outer_loops() -> dict[str, OuterLoop]:
-    """The available outer loops, by the name ``quadpend run --outer`` and ``outer:=`` take."""
-    return {
-        "mpc": OuterLoop(
-            "mpc",
-            NodeSpec(
-                "quadpend_control",
-                "mpc_node",
-                ("attitude_setpoint", "diagnostics", "mpc/diagnostics", "mpc/predicted_path"),
-                _OUTER_INPUTS,
-                "MPC + Kalman estimate (paper Sec. 3.1)",
-            ),
-        ),
-        "pd": OuterLoop(
-            "pd",
-            NodeSpec(
-                "quadpend_control",
-                "pd_position_node",
-                ("attitude_setpoint", "diagnostics"),
-                _OUTER_INPUTS,
-                "PD-PD baseline (paper Sec. 3.2)",
-            ),
-        ),
-    }
+    """The available outer loops, by the name ``quadpend run --outer`` and ``outer:=`` take.
+
+    Built from the outer-loop registry (entry points ``quadpend.outer_loops``,
+    :mod:`quadpend_control.controllers.registry`), so installed plug-ins appear here too. The node's name is
+    the loop's config section (``swingfree_node`` runs the generic ``outer_loop_node``).
+    """
+    loops = {}
+    for name, spec in sorted(registry.outer_loops().items()):
+        node = NodeSpec(spec.package, spec.executable, tuple(spec.publishes), _OUTER_INPUTS, spec.description,
+                        node_name=spec.section)
+        loops[name] = OuterLoop(name, node, spec)
+    return loops
 
 
 SIM = NodeSpec(
@@ -102,7 +101,7 @@ RECORDER = NodeSpec(
 def outer_loop(name: str) -> OuterLoop:
     loops = outer_loops()
     if name not in loops:
-        raise ConfigError(f"outer must be one of {', '.join(map(repr, loops))}, got {name!r}")
+        raise ConfigError(f"outer must be one of {', '.join(map(repr, sorted(loops)))}, got {name!r}")
     return loops[name]
 
 
@@ -140,10 +139,11 @@ def start_gate(
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One process of a run: ``<executable> --ros-args <ros_arguments>``."""
+    """One process of a run: ``<executable> <arguments> --ros-args <ros_arguments>``."""
 
     node: NodeSpec
     ros_arguments: tuple[str, ...]
+    arguments: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -180,7 +180,8 @@ def resolve(
     """Per-node flat parameters of the run (what each node will see), validated before any node starts."""
     from quadpend_control.runner.headless import build_stack
 
-    layers = {name: dict(section) for name, section in layers.items()}
+    spec = outer_loop(outer).spec
+    layers = {name: dict(section) for name, section in registry.with_defaults(layers, spec).items()}
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     build_stack(layers, outer)  # every settings group of the run, validated before any node starts
@@ -197,8 +198,9 @@ def resolve(
     resolved = {name: config.node_parameters(layers, name) for name in names}
     from quadpend_control.settings import NODE_MODELS
 
+    models = {**NODE_MODELS, spec.section: spec.model}
     for name in names:  # everything each node declares, guards included
-        NODE_MODELS[name].from_params(resolved[name])
+        models[name].from_params(resolved[name])
     return resolved
 
 
@@ -236,6 +238,8 @@ def plan_run(
         recorder_args = ("-p", f"output_dir:={record}", "-p", f"run_info_path:={info_path}",
                          "-p", f"ready_file:={run_path / 'recorder.ready'}")
         plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
+    outer_node = outer_loop(outer).node
     for node in graph_nodes(outer):
-        plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ())))
+        node_args = outer_loop(outer).arguments if node == outer_node else ()
+        plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ()), node_args))
     return plan

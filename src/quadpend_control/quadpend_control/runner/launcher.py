@@ -19,7 +19,7 @@ from pathlib import Path
 from quadpend_sim.errors import QuadpendError
 from quadpend_sim.settings import config
 
-from quadpend_control.runner.graph import RECORDER, SIM, ProcessSpec, plan_run
+from quadpend_control.runner.graph import RECORDER, SIM, ProcessSpec, outer_loops, plan_run
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
@@ -96,8 +96,10 @@ class GraphRun:
 
     # --- processes ---------------------------------------------------------------------------------
     def _spawn(self, process: ProcessSpec) -> NodeProcess:
-        name = process.name
-        args = [executable(process.node.package, name), "--ros-args", *process.ros_arguments]
+        # named after the executable: the generic outer_loop_node runs under its loop's node name
+        name = process.node.executable
+        args = [executable(process.node.package, name), *process.arguments, "--ros-args",
+                *process.ros_arguments]
         log_path = self.run_dir / f"{name}.log"
         log_file = open(log_path, "w")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ)
@@ -213,6 +215,9 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
         raise
     return graph.supervise()
 
+
+def outer_names() -> list[str]:
+    return sorted(outer_loops())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -73,6 +73,8 @@ class ParameterBinding:
     live : iterable of str
         The keys the node applies when they change at runtime: exact names, or group prefixes ending in
         ``"."`` (``"kalman."``). Every other key is declared ``read_only``.
+    layers : config layers, optional
+        Where the defaults come from; default config/paper.yaml (a plug-in outer loop adds its own section).
 
     Attributes
     ----------
@@ -89,13 +91,14 @@ class ParameterBinding:
     """
 
     def __init__(self, node: Node, node_name: str, model: type[schema.Settings],
-                 live: Iterable[str] = ()) -> None:
+                 live: Iterable[str] = (), layers: config.Layers | None = None) -> None:
         self._node = node
         self._model = model
         self._live = tuple(live)
         self._listeners: list[Callable[[Any], None]] = []
         self.leaves = {leaf.name: leaf for leaf in schema.leaves(model)}
-        layers = config.load_layers([config.default_config_path()])
+        if layers is None:
+            layers = config.load_layers([config.default_config_path()])
         values = config.node_parameters(layers, node_name)
         for name, parameter in node.get_parameters_by_prefix("").items():
             if not _own(name):

@@ -1,0 +1,163 @@
+"""The swing-free outer loop, the y hold of every outer loop, both readings of Eq. 23 and the registry."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from quadpend_control.controllers import registry
+from quadpend_control.runner import headless
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+
+APEX_X = 2.0 / 0.132
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """One headless paper run per registered built-in outer loop."""
+    out = {}
+    for outer in ("pd", "mpc", "swingfree"):
+        stack = headless.build_stack(config.load_config(), outer)
+        log = headless.run(stack)
+        out[outer] = (stack, log, headless.metrics(log, stack.trajectory))
+    return out
+
+
+def test_plan_is_rest_to_rest_on_the_path_with_the_smooth_bang_bang_peak():
+    stack = headless.build_stack(config.load_config(), "swingfree")
+    plan = stack.outer.plan
+    t = np.round(np.arange(-100, 2001) * 0.01, 10)
+    samples = np.array([plan.sample(ti)[0] for ti in t])
+    law = np.array([plan.time_law(ti) for ti in t])
+    np.testing.assert_allclose(samples[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(samples[-1], [APEX_X, APEX_X, 0, 0, 0, 0, 0, 0], atol=1e-9)
+    # the quadrotor's reference lies on the parabola to within millimetres (m2 flies it 1 m lower)
+    assert np.max(stack.trajectory.distance_to_segment_many(samples[:, 0], samples[:, 1])) < 0.01
+    assert np.all(law[:, 1] >= -1e-12)  # m2 never moves backwards
+    # peak acceleration between the constant-acceleration bound 4 D / T² and minimum jerk's 5.77 D / T²
+    duration = stack.outer.settings.motion_duration_s
+    assert 4 * APEX_X / duration**2 < np.max(np.abs(law[:, 2])) < 5.77 * APEX_X / duration**2
+    # the time law's derivatives agree with each other (the piecewise polynomial is self-consistent)
+    velocity = np.concatenate([[0.0], np.cumsum(0.5 * (law[1:, 2] + law[:-1, 2]) * np.diff(t))])
+    np.testing.assert_allclose(velocity, law[:, 1], atol=1e-5)
+    # the reference rates are the derivatives of the reference (flatness, not a quasi-static guess)
+    for angle, rate in ((0, 4), (1, 5), (2, 6), (3, 7)):
+        np.testing.assert_allclose(np.gradient(samples[:, angle], t), samples[:, rate], atol=2e-3)
+    # link 2 is exactly along m2's apparent gravity: tan θ2 = -ẍ2 / (g + z̈2) (m2's z̈ from its position)
+    p2x = samples[:, 0] + 0.5 * np.sin(samples[:, 2]) + 0.5 * np.sin(samples[:, 3])
+    p2z = samples[:, 1] - 0.5 * np.cos(samples[:, 2]) - 0.5 * np.cos(samples[:, 3])
+    ax, az = np.gradient(np.gradient(p2x, t), t), np.gradient(np.gradient(p2z, t), t)
+    np.testing.assert_allclose(samples[5:-5, 3], np.arctan2(-ax, 9.81 + az)[5:-5], atol=2e-4)
+
+
+def test_swing_free_meets_the_paper_task_targets(runs):
+    stack, log, m = runs["swingfree"]
+    assert m.max_abs_theta2_rad <= 0.045  # the stretch target (the target is 0.06)
+    assert m.path_rmse_m <= 0.05 and m.max_path_error_m < 0.05  # stays on the path
+    assert m.arrival_time_s is not None and m.arrival_time_s <= 13.0  # and still there at the end
+    assert np.max(log.command[:, 0]) <= 20.0 and not log.saturated.any()
+    assert np.max(np.abs(log.setpoint[:, 2])) <= stack.outer.settings.max_tilt_rad
+    assert np.max(np.abs(log.state[:, 4])) < 0.1  # tilt stays far from the limits
+    assert log.mpc_failures == 0
+
+
+def test_swing_free_swings_less_than_pd_pd_at_better_path_accuracy(runs):
+    pd, sf = runs["pd"][2], runs["swingfree"][2]
+    assert sf.path_rmse_m <= pd.path_rmse_m
+    assert sf.max_abs_theta2_rad < pd.max_abs_theta2_rad / 10
+
+
+@pytest.mark.parametrize("outer", ["pd", "mpc", "swingfree"])
+def test_y_is_held_under_every_outer_loop(runs, outer):
+    assert np.max(np.abs(runs[outer][1].state[:, 1])) <= 0.01
+
+
+def test_without_the_lateral_hold_the_mpc_lets_y_drift():
+    layers = config.load_config((), ["mpc_node.lateral.kp=0.0", "mpc_node.lateral.kd=0.0"])
+    log = headless.run(headless.build_stack(layers, "mpc"))
+    assert np.max(np.abs(log.state[:, 1])) > 0.05
+
+
+def test_thrust_mass_readings_of_eq_23():
+    from quadpend_control.controllers.pd_position import PositionPD
+    from quadpend_control.settings import PdPositionNodeParameters
+
+    layers = config.load_config()
+    params = config.node_parameters(layers, "pd_position_node")
+    base = PdPositionNodeParameters.from_params(params)
+    vehicle = base.vehicle
+    measurement = np.zeros(16)
+    reference = np.array([1.0, 0.0, 0, 0, 0, 0, 0, 0])
+    pitches = {}
+    for reading in ("total", "quadrotor"):
+        settings = base.replace(thrust_mass=reading)
+        setpoint = PositionPD(settings, vehicle, 0.01).step(measurement, reference, np.zeros(2))
+        pitches[reading] = setpoint.pitch_rad
+        u_x = settings.kp1 * 1.0
+        mass = vehicle.total_mass_kg if reading == "total" else vehicle.quad_mass_kg
+        assert setpoint.pitch_rad == pytest.approx(math.asin(u_x * mass / setpoint.thrust_n), rel=1e-12)
+    assert pitches["total"] > pitches["quadrotor"] > 0
+    with pytest.raises(ConfigError, match="thrust_mass must be one of 'total', 'quadrotor', got 'm'"):
+        PdPositionNodeParameters.from_params({**params, "thrust_mass": "m"})
+    # both readings fly the paper run; the literal one pitches less for the same error
+    literal = headless.metrics(*_run(["pd_position_node.thrust_mass=quadrotor"]))
+    assert literal.max_abs_theta2_rad != pytest.approx(0.5913, abs=1e-3)
+
+
+def _run(overrides):
+    stack = headless.build_stack(config.load_config((), overrides), "pd")
+    return headless.run(stack), stack.trajectory
+
+
+def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
+    specs = registry.outer_loops()
+    assert {"mpc", "pd", "swingfree"} <= set(specs)
+    assert specs["swingfree"].section == "swingfree_node" and specs["swingfree"].node_argv == ["swingfree"]
+    with pytest.raises(ConfigError, match=r"outer must be one of .*got 'nope'"):
+        headless.build_stack(config.load_config(), "nope")
+
+
+def _max_theta2(outer, overlays=(), overrides=()):
+    log = headless.run(headless.build_stack(config.load_config(list(overlays), list(overrides)), outer))
+    return float(np.max(np.abs(log.state[:, 7])))
+
+
+def test_kalman_estimate_costs_under_2_percent_and_keeps_the_paper_reduction(runs):
+    kalman = runs["mpc"][2].max_abs_theta2_rad
+    true_state = _max_theta2("mpc", overrides=["mpc_node.estimator=perfect"])
+    assert abs(kalman - true_state) <= 0.02 * true_state
+    assert runs["pd"][2].max_abs_theta2_rad / kalman >= 2.5
+
+
+def test_kalman_beats_the_raw_noisy_measurement():
+    noisy = config.default_config_path().parent / "noisy_sensors.yaml"
+    kalman = _max_theta2("mpc", [noisy])
+    raw = _max_theta2("mpc", [noisy], ["mpc_node.estimator=perfect"])
+    assert kalman < 0.97 * raw
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_recorded_swing_free_run_analyses_like_headless(ros_env, tmp_path):
+    """The third outer node is recorded (mpc/diagnostics included) and analysed like the paper's two."""
+    import subprocess
+
+    from quadpend_sim.bag.analysis import analyze
+
+    bag = tmp_path / "bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "swingfree", "--set", "duration_s=4.0", "--record",
+                             str(bag), "--logs", str(tmp_path / "logs")],
+                            env=ros_env, capture_output=True, text=True, timeout=170)
+    assert result.returncode == 0, result.stderr + result.stdout
+    summary = analyze([bag], tmp_path / "report", labels=["SF"], animation=False)
+    stack = headless.build_stack(config.load_config((), ["duration_s=4.0"]), "swingfree")
+    expected = headless.metrics(headless.run(stack), stack.trajectory)
+    data = json.loads((tmp_path / "report" / "metrics.json").read_text())["runs"]["SF"]
+    assert data["controller"] == "swing-free"
+    for key in ("max_abs_theta2_rad", "path_rmse_m", "tracking_rmse_m", "max_thrust_n"):
+        assert data["metrics"][key] == pytest.approx(getattr(expected, key), abs=1e-9), key
+    assert data["metrics"]["mpc_solve_time_mean_s"] is not None  # the solves were recorded
+    assert summary["figures"]
