@@ -243,7 +243,7 @@ def test_graph_and_headless_agree_on_a_run_where_the_guards_trip(ros_env, tmp_pa
     same tick with the same message, and every recorded state agrees to 1e-9."""
     from quadpend_sim.bag.reader import read_run
 
-    overrides = ["mpc_node.kalman_nis_limit=5.0", "mpc_node.kalman_nis_solves=2",
+    overrides = ["mpc_node.kalman_nis_limit=3.0", "mpc_node.kalman_nis_solves=2",
                  "sim_node.divergence.max_pendulum_angle_rad=0.2"]
     log = headless.run(headless.build_stack(config.load_config(overrides=overrides), "mpc"))
     assert log.estimator_resets == 2 and (log.diverged or "").startswith("diverged: theta2"), log.diverged

@@ -71,14 +71,15 @@ def _build(name: str, tmp_path):
     }[name]()
 
 
-#: a valid new value where "scale by 0.9 / add 1 / the other choice" would not be one
-SPECIAL_CHANGES = {"kalman.measured_indices": [0, 2, 6, 15]}
+#: a valid new value where "scale by 0.9 / add 1 / the other choice" would not be one: the measured channels
+#: in another order (the noise list keeps its length; mpc_node measures all eight planar channels)
+SPECIAL_CHANGES = {"kalman.measured_indices": lambda value: list(reversed(value))}
 
 
 def _changed(name: str, value, leaf: schema.Leaf):
     """A different value of ``name`` that its node accepts."""
     if name in SPECIAL_CHANGES:
-        return SPECIAL_CHANGES[name]
+        return SPECIAL_CHANGES[name](value)
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -128,7 +129,9 @@ def _applied(node, name: str):
                 type(loop.estimator).__name__
             ]
         if name.startswith("kalman_nis"):
-            return getattr(node.guard.settings, name)
+            return getattr(loop.guard.settings, name)
+        if group == "lateral":
+            return getattr(loop.lateral.settings, key)
         return getattr(loop.mpc.settings, name)
     if kind == "pd_position_node":
         controller = node.loop.controller
