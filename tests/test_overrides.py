@@ -17,7 +17,8 @@ from quadpend_sim.settings import config
 STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jerk", "lockstep": "realtime",
                        "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman",
                        "acceleration": "literal", "literal": "acceleration", "measurement": "difference",
-                       "difference": "measurement", "q": "dare", "dare": "q", "all": "state"}
+                       "difference": "measurement", "q": "dare", "dare": "q", "all": "state",
+                       "total": "quadrotor", "quadrotor": "total"}
 
 
 def _changed(value):
@@ -48,7 +49,7 @@ def _yaml_text(value) -> str:
 
 
 def _outer_for(node: str) -> str:
-    return "pd" if node == "pd_position_node" else "mpc"
+    return {"pd_position_node": "pd", "swingfree_node": "swingfree"}.get(node, "mpc")
 
 
 def _params_file(layers, outer: str) -> dict:

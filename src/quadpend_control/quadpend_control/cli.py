@@ -17,7 +17,7 @@ from pathlib import Path
 # name -> ("module:function" of its name_command(argv) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("quadpend_control.cli:run_command",
-            "start the node graph (quadpend run --outer mpc|pd [--record DIR])"),
+            "start the node graph (quadpend run --outer mpc|pd|swingfree|PLUGIN [--record DIR])"),
     "headless": ("quadpend_control.cli:headless_command",
                  "one run in-process, no ROS (fast; the graph's oracle)"),
     "demo": ("quadpend_control.demo:demo_command",
@@ -46,10 +46,16 @@ def _config_args(parser: argparse.ArgumentParser) -> None:
                         help="override one parameter: node.key=value, or key=value for a shared key")
 
 
-def _layers(args):
+def _layers(args, outer: str | None = None):
+    """Config files, the outer loop's own defaults (a plug-in's section), then the ``--set`` overrides."""
     from quadpend_sim.settings import config
 
-    return config.load_config(args.config, args.overrides)
+    if outer is None:
+        return config.load_config(args.config, args.overrides)
+    from quadpend_control.controllers import registry
+
+    layers = registry.with_defaults(config.load_config(args.config), registry.get(outer))
+    return config.apply_overrides(layers, args.overrides)
 
 
 def run_command(argv: list[str]) -> int:
@@ -62,7 +68,8 @@ def run_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
-    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc", help="outer loop node (default mpc)")
+    parser.add_argument("--outer", default="mpc",
+                        help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                         help="clock mode (default: clock_mode of the config, lockstep)")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -82,7 +89,7 @@ def run_command(argv: list[str]) -> int:
         from quadpend_control.runner.launcher import ViewerOptions
 
         viewer = ViewerOptions(args.host, args.port) if args.foxglove else None
-        result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout,
+        result = run_graph(args.outer, _layers(args, args.outer), args.mode, args.record, args.logs, args.timeout,
                            extra_subscribers=tuple(args.wait_subscriber), viewer=viewer)
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
@@ -101,7 +108,8 @@ def headless_command(argv: list[str]) -> int:
 
     parser = argparse.ArgumentParser(prog="quadpend headless", description=(
         "Fly one run with the graph's algorithms in this process (no ROS) and print its metrics."))
-    parser.add_argument("--outer", choices=list(outer_loops()), default="mpc")
+    parser.add_argument("--outer", default="mpc",
+                        help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _config_args(parser)
     args = parser.parse_args(argv)
@@ -112,7 +120,7 @@ def headless_command(argv: list[str]) -> int:
     from quadpend_control.runner import headless
 
     try:
-        layers = _layers(args)
+        layers = _layers(args, args.outer)
         stack = headless.build_stack(layers, args.outer)
         log = headless.run(stack)
         metrics = headless.metrics(log, stack.trajectory)

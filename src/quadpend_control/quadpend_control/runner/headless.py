@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 from quadpend_sim.settings import config
-from quadpend_sim.errors import ConfigError, DivergenceError
-from quadpend_sim.guards import CommandGuard, EstimatorGuard, check_divergence
+from quadpend_sim.errors import DivergenceError
+from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_sim.settings.schema import (DivergenceLimits, HorizonSettings, SimNodeParameters,
@@ -26,12 +26,9 @@ from quadpend_sim.settings.schema import (DivergenceLimits, HorizonSettings, Sim
 from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
-from quadpend_control.controllers.outer_loop import PDOuterLoop
+from quadpend_control.controllers import registry
 from quadpend_control.controllers.pd_attitude import AttitudePD
-from quadpend_control.runner.graph import outer_loops
-from quadpend_control.settings import MpcNodeParameters, PdAttitudeNodeParameters, PdPositionNodeParameters
-
-OUTER_NODES = {name: loop.node.name for name, loop in outer_loops().items()}
+from quadpend_control.settings import PdAttitudeNodeParameters
 
 
 @dataclass
@@ -70,8 +67,7 @@ class Stack:
 
 def build_stack(layers: config.Layers, outer: str) -> Stack:
     """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
-    if outer not in OUTER_NODES:
-        raise ConfigError(f"outer must be one of {', '.join(map(repr, OUTER_NODES))}, got {outer!r}")
+    loop: Any = registry.build_loop(layers, outer)  # an unknown name stops here, listing the registered ones
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
     # model mismatch: the plant flies plant_overrides applied to vehicle.*, the controllers the nominal vehicle
     sim = SimulationCore(sim_settings.plant_vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
@@ -80,17 +76,6 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     trajectory = ParabolaTrajectory(trajectory_settings)
     horizon = trajectory_settings.horizon
-    outer_params = config.node_parameters(layers, OUTER_NODES[outer])
-    if outer == "mpc":
-        # imported here: OSQP, scipy and filterpy cost more start-up time than a PD-PD run takes
-        from quadpend_control.controllers.outer_loop import MPCOuterLoop
-
-        mpc = MpcNodeParameters.from_params(outer_params)
-        loop: Any = MPCOuterLoop(mpc.vehicle, mpc, mpc.tick_s, mpc.horizon.steps, mpc.horizon.dt_s,
-                                 EstimatorGuard(mpc))
-    else:
-        pd = PdPositionNodeParameters.from_params(outer_params)
-        loop = PDOuterLoop(pd.vehicle, pd, pd.tick_s)
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
@@ -107,7 +92,7 @@ def run(stack: Stack) -> RunLog:
     final = int(round(stack.sim_settings.duration_s / tick_s))
     steps, dt = stack.horizon.steps, stack.horizon.dt_s
     solve_every = getattr(outer, "steps_per_solve", 1)
-    needs_preview = stack.outer_name == "mpc"  # only the MPC reads the reference beyond row 0
+    needs_preview = getattr(outer, "uses_preview", True)  # only the MPC reads the reference beyond row 0
     state = np.empty((final + 1, 16))
     applied = np.empty((final + 1, 4))
     saturated = np.zeros(final + 1, dtype=bool)

@@ -414,7 +414,20 @@ class RunModeSettings(Settings):
     )
 
 
-class SharedParameters(RunModeSettings):
+class PathSettings(Settings):
+    """The planned path (``/**`` keys), shared by trajectory_node and the swing-free planner (Section 4.1)."""
+
+    parabola_linear_coeff: Float = Field(description="a in the path z = a x + b x^2 (Section 4.1: 2) (1)")
+    parabola_quadratic_coeff: Float = Field(
+        description="b in the path z = a x + b x^2 (Section 4.1: -0.066) (1/m)"
+    )
+    start_x_m: Float = Field(description="x where the motion starts; held before motion_start_s (m)")
+    end_x_m: Float = Field(
+        description="x where the motion ends and is held (paper scenario: the apex a/(2|b|)) (m)"
+    )
+
+
+class SharedParameters(RunModeSettings, PathSettings):
     """The ``/**`` section: what every node declares besides its own section."""
 
     vehicle: VehicleParams = Field(description="quadrotor and pendulum (Tables 1-2)")
@@ -619,22 +632,14 @@ class SimNodeParameters(SharedParameters):
 TIME_LAWS = ("constant_speed", "minimum_jerk", "step", "trapezoid")
 
 
-class TrajectorySettings(Settings):
-    """Path and time law of the reference (the ``trajectory_node`` section of config/paper.yaml).
+class TrajectorySettings(PathSettings):
+    """Path and time law of the reference: the shared ``/**`` path keys and the ``trajectory_node`` section.
 
     The parabola is Section 4.1's; every time-law field is our assumption (the paper gives none).
     """
 
-    parabola_linear_coeff: Float = Field(description="a in the path z = a x + b x^2 (Section 4.1: 2) (1)")
-    parabola_quadratic_coeff: Float = Field(
-        description="b in the path z = a x + b x^2 (Section 4.1: -0.066) (1/m)"
-    )
     time_law: Literal["constant_speed", "minimum_jerk", "step", "trapezoid"] = Field(
         description="x_d(t) law: trapezoid | constant_speed | minimum_jerk | step (-)"
-    )
-    start_x_m: Float = Field(description="x where the motion starts; held before motion_start_s (m)")
-    end_x_m: Float = Field(
-        description="x where the motion ends and is held (paper scenario: the apex a/(2|b|)) (m)"
     )
     motion_start_s: NonNegativeFloat = Field(
         description="time the motion starts; for time_law step, the instant of the jump (s)"

@@ -1,0 +1,197 @@
+"""The outer-loop registry: name -> how to build the loop, which node runs it, which config section it reads.
+
+Every outer loop, the three built-in ones included, is declared under the entry-point group
+``quadpend.outer_loops`` of some installed package (quadpend_control's ``setup.py`` declares ``mpc``, ``pd``
+and ``swingfree``). An entry point names an :class:`OuterLoopSpec`. ``quadpend headless --outer NAME``,
+``quadpend run --outer NAME``, sweeps and the nodes all look the name up here, so a user's own ament_python
+package adds a loop without editing quadpend (docs/controllers.md has the worked example).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from typing import Any
+
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
+from quadpend_sim.settings.schema import Settings
+
+ENTRY_POINT_GROUP = "quadpend.outer_loops"
+#: The generic node that runs any registered loop (``outer_loop_node NAME --ros-args ...``).
+GENERIC_NODE = ("quadpend_control", "outer_loop_node")
+#: Topics every outer-loop node publishes.
+OUTER_OUTPUTS = ("attitude_setpoint", "diagnostics")
+#: Shared keys that belong to the graph, not to a loop: never changed at runtime.
+GRAPH_KEYS = ("tick_s", "clock_mode", "duration_s")
+
+
+@dataclass(frozen=True)
+class OuterLoopSpec:
+    """How to build and run one outer loop.
+
+    Attributes
+    ----------
+    name : str
+        ``--outer`` name.
+    section : str
+        Config section (and ROS node name) whose parameters (shared ``/**`` keys included) the loop reads.
+    model : type of Settings
+        The node model of that section (pydantic; ``SharedParameters`` plus the loop's own keys): the node
+        declares and validates its parameters with it and ``build`` receives its instance.
+    build : callable(model instance) -> OuterLoop
+        Builds the loop from the validated parameters.
+    defaults : mapping
+        Defaults of ``section`` (nested YAML form) when config/paper.yaml has no such section (plug-ins).
+    package, executable : str
+        The node that runs the loop; the default is the generic ``outer_loop_node``, started with the name.
+    recorded_topics : sequence of str
+        Topics the node publishes besides ``attitude_setpoint`` and ``diagnostics`` (a recording captures
+        them from tick 0).
+    description : str
+        One line for the graph description.
+    """
+
+    name: str
+    section: str
+    model: type[Settings]
+    build: Callable[[Any], Any]
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    package: str = GENERIC_NODE[0]
+    executable: str = GENERIC_NODE[1]
+    recorded_topics: Sequence[str] = ()
+    description: str = ""
+
+    @property
+    def node_argv(self) -> list[str]:
+        """Arguments before ``--ros-args``: the generic node needs the loop's name."""
+        return [self.name] if (self.package, self.executable) == GENERIC_NODE else []
+
+    @property
+    def publishes(self) -> tuple[str, ...]:
+        return (*OUTER_OUTPUTS, *self.recorded_topics)
+
+    @property
+    def live_parameters(self) -> tuple[str, ...]:
+        """Keys the generic node applies at runtime (rebuilding the loop): all but the graph's."""
+        names = []
+        for name, info in self.model.model_fields.items():
+            if name in GRAPH_KEYS:
+                continue
+            nested = info.annotation
+            names.append(f"{name}." if isinstance(nested, type) and issubclass(nested, Settings) else name)
+        return tuple(names)
+
+
+def outer_loops() -> dict[str, OuterLoopSpec]:
+    """Every registered outer loop, by name (read from the installed packages' entry points)."""
+    specs: dict[str, OuterLoopSpec] = {}
+    for entry in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            spec = entry.load()
+        except Exception as error:  # a broken plug-in names itself instead of breaking every command
+            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) failed to load: "
+                              f"{type(error).__name__}: {error}") from None
+        if callable(spec) and not isinstance(spec, OuterLoopSpec):
+            spec = spec()
+        if not isinstance(spec, OuterLoopSpec):
+            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) is not an OuterLoopSpec, "
+                              f"got {type(spec).__name__}")
+        if spec.name != entry.name:
+            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) declares name "
+                              f"{spec.name!r}")
+        specs.setdefault(spec.name, spec)
+    if not specs:
+        raise ConfigError(f"no outer loops registered under entry point group {ENTRY_POINT_GROUP!r}; "
+                          "build and source the workspace (make build; source ros2_ws/activate.sh)")
+    return specs
+
+
+def get(name: str) -> OuterLoopSpec:
+    """The spec of ``name``; a ConfigError lists the registered names otherwise."""
+    specs = outer_loops()
+    if name not in specs:
+        raise ConfigError(f"outer must be one of {', '.join(map(repr, sorted(specs)))}, got {name!r}")
+    return specs[name]
+
+
+def with_defaults(layers: config.Layers, spec: OuterLoopSpec) -> config.Layers:
+    """``layers`` with ``spec.section`` added from ``spec.defaults`` when the configuration has none."""
+    if spec.section in layers:
+        return layers
+    flat: dict[str, Any] = {}
+
+    def walk(prefix: str, mapping: Mapping[str, Any]) -> None:
+        for key, value in mapping.items():
+            if isinstance(value, Mapping):
+                walk(f"{prefix}{key}.", value)
+            else:
+                flat[prefix + key] = value
+
+    walk("", spec.defaults)
+    return {**layers, spec.section: flat}
+
+
+def settings(layers: config.Layers, name: str) -> Any:
+    """The validated node model of outer loop ``name`` from ``layers`` (its defaults added if missing)."""
+    spec = get(name)
+    return spec.model.from_params(config.node_parameters(with_defaults(layers, spec), spec.section))
+
+
+def build_loop(layers: config.Layers, name: str) -> Any:
+    """Build outer loop ``name`` from its section of ``layers`` (what headless and the node both do)."""
+    return get(name).build(settings(layers, name))
+
+
+# --------------------------------------------------------------------------- the built-in outer loops
+
+
+def _build_mpc(settings):
+    from quadpend_sim.guards import EstimatorGuard
+
+    from quadpend_control.controllers.outer_loop import MPCOuterLoop
+
+    return MPCOuterLoop(settings.vehicle, settings, settings.tick_s, settings.horizon.steps,
+                        settings.horizon.dt_s, EstimatorGuard(settings), lateral=settings.lateral)
+
+
+def _build_pd(settings):
+    from quadpend_control.controllers.outer_loop import PDOuterLoop
+
+    return PDOuterLoop(settings.vehicle, settings, settings.tick_s)
+
+
+def _build_swingfree(settings):
+    from quadpend_control.controllers.swing_free import SwingFreeOuterLoop
+
+    # the node model carries the shared path keys (PathSettings) next to the loop's own
+    return SwingFreeOuterLoop(settings.vehicle, settings, settings, settings.tick_s, settings.horizon.steps,
+                              settings.horizon.dt_s)
+
+
+def mpc_spec() -> OuterLoopSpec:
+    """MPC-PD (paper §3.1): ``mpc_node``."""
+    from quadpend_control.settings import MpcNodeParameters
+
+    return OuterLoopSpec("mpc", "mpc_node", MpcNodeParameters, _build_mpc, package="quadpend_control",
+                         executable="mpc_node", recorded_topics=("mpc/diagnostics", "mpc/predicted_path"),
+                         description="MPC + Kalman estimate (paper Sec. 3.1)")
+
+
+def pd_spec() -> OuterLoopSpec:
+    """PD-PD (paper §3.2): ``pd_position_node``."""
+    from quadpend_control.settings import PdPositionNodeParameters
+
+    return OuterLoopSpec("pd", "pd_position_node", PdPositionNodeParameters, _build_pd,
+                         package="quadpend_control", executable="pd_position_node",
+                         description="PD-PD baseline (paper Sec. 3.2)")
+
+
+def swingfree_spec() -> OuterLoopSpec:
+    """Swing-free planned reference + error-state MPC: the generic node as ``swingfree_node``."""
+    from quadpend_control.settings import SwingfreeNodeParameters
+
+    return OuterLoopSpec("swingfree", "swingfree_node", SwingfreeNodeParameters, _build_swingfree,
+                         recorded_topics=("mpc/diagnostics", "mpc/predicted_path"),
+                         description="swing-free planned reference + error-state MPC (docs/controllers.md)")
