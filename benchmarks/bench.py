@@ -179,7 +179,7 @@ class _Listener:
         self.thread.join(timeout=5)
 
 
-def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) -> dict:
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False) -> dict:
     """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds."""
     import threading
 
@@ -189,7 +189,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
     cpu: dict[str, float] = {}
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
-                         extra_subscribers=("state", "control_inputs"))
+                         extra_subscribers=("state", "control_inputs"), composed=composed)
         started = time.perf_counter()
         try:
             graph.start()
@@ -224,7 +224,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
             "run_s": states[max(states)] - states[0] if states else float("nan"),
-            "log": (graph.run_dir / "sim_node.log").read_text()}
+            "log": (graph.run_dir / f"{graph.plan.sim_process.name}.log").read_text()}
 
 
 def bench_graph(repeats: int) -> dict:
@@ -244,6 +244,14 @@ def bench_graph(repeats: int) -> dict:
                 wall_s.append(run["wall_s"])
             out[f"graph_lockstep_mpc_{executor}_run_s"] = _stats(run_s)
             out[f"graph_lockstep_mpc_{executor}_wall_incl_start_s"] = _stats(wall_s)
+        os.environ["QUADPEND_EXECUTOR"] = "events"
+        run_s, wall_s = [], []
+        for _ in range(repeats):
+            run = _graph_run(layers, composed=True)
+            run_s.append(run["run_s"])
+            wall_s.append(run["wall_s"])
+        out["graph_lockstep_mpc_composed_run_s"] = _stats(run_s)
+        out["graph_lockstep_mpc_composed_wall_incl_start_s"] = _stats(wall_s)
     finally:
         if previous is None:
             os.environ.pop("QUADPEND_EXECUTOR", None)
@@ -278,6 +286,10 @@ def bench_recorded(tmp: Path) -> dict:
 def bench_realtime() -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run."""
+    return _realtime_with_bare_timer(config.load_config())
+
+
+def _realtime_with_bare_timer(layers, composed: bool = False) -> dict:
     import threading
 
     import rclpy
@@ -300,7 +312,7 @@ def bench_realtime() -> dict:
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
-        run = _graph_run(config.load_config(), mode="realtime")
+        run = _graph_run(layers, mode="realtime", composed=composed)
     finally:
         rclpy.shutdown(context=context)
         thread.join(timeout=5)
@@ -314,7 +326,76 @@ def bench_realtime() -> dict:
     return {"realtime_state_period_error_s": _stats(period_error),
             "realtime_bare_timer_period_error_s": _stats(bare_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
-            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1}}
+            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
+            "realtime_sim_node_clock": _summary_numbers(run["log"])}
+
+
+def _summary_numbers(log: str) -> dict:
+    """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, drift, missed ticks."""
+    import re
+
+    found = {}
+    for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
+                                ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
+                                ("drift_s", r"drift ([-\d.]+) ms", 1e-3)):
+        match = re.findall(pattern, log)
+        if match:
+            found[key] = float(match[-1]) * scale
+    scheduling = re.findall(r"behind the wall clock, (.+)$", log, flags=re.MULTILINE)
+    if scheduling:
+        found["scheduling"] = scheduling[-1].strip()
+    return found
+
+
+def _bag_mb(path: Path) -> float:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6
+
+
+def bench_long_lockstep(tmp: Path, duration_s: float = 300.0, short_s: float = 32.0,
+                        composed: bool = False) -> dict:
+    """Long recorded lockstep MPC-PD runs: wall time per simulated minute over the first and the last minute of a
+    ``duration_s`` run (target: last within 10 % of first), and bag MB per simulated minute of a ``short_s`` and
+    of the long run (target: within 10 %), with the bag's largest topics as the bound."""
+    from quadpend_sim.bag import reader as bagtools
+
+    mode = "composed" if composed else "processes"
+    out: dict = {}
+    per_minute: dict[float, float] = {}
+    for seconds in (short_s, duration_s):
+        layers = config.load_config(overrides=[f"duration_s={seconds}"])
+        bag = tmp / f"long_{mode}_{seconds:g}"
+        run = _graph_run(layers, record_dir=bag, composed=composed)
+        per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
+        if seconds == duration_s:
+            states = run["states"]
+            minute = int(round(60.0 / 0.01))
+            last = max(states)
+            first_s = states[minute] - states[0]
+            last_s = states[last] - states[last - minute]
+            out[f"long_lockstep_{duration_s:g}s_{mode}_first_minute_wall_s"] = _stats([first_s])
+            out[f"long_lockstep_{duration_s:g}s_{mode}_last_minute_wall_s"] = _stats([last_s])
+            out[f"long_lockstep_{duration_s:g}s_{mode}_speed"] = {
+                "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
+                "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
+                "whole_run_x_real_time": duration_s / run["run_s"]}
+            counts = bagtools.read_run(bag).counts
+            out[f"long_lockstep_{duration_s:g}s_{mode}_bag_messages"] = dict(
+                sorted(counts.items(), key=lambda item: -item[1])[:6])
+    out[f"long_lockstep_{mode}_bag_mb_per_sim_minute"] = {
+        f"{short_s:g}s": per_minute[short_s], f"{duration_s:g}s": per_minute[duration_s],
+        "long_over_short": per_minute[duration_s] / per_minute[short_s], "target_max": 1.10, "target_min": 0.90}
+    return out
+
+
+def bench_long_realtime(duration_s: float = 120.0, composed: bool = False) -> dict:
+    """A ``duration_s`` realtime MPC-PD run beside a bare rclpy 100 Hz timer in this process: state period error
+    and state -> control_inputs latency (receive times), and sim_node's own late ticks, worst lateness and drift
+    behind the wall clock (targets: drift <= 1 period, no tick later than one period)."""
+    layers = config.load_config(overrides=[f"duration_s={duration_s}"])
+    result = _realtime_with_bare_timer(layers, composed)
+    mode = "composed" if composed else "processes"
+    return {f"realtime_{duration_s:g}s_{mode}_{key.removeprefix('realtime_')}": value
+            for key, value in result.items()}
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
@@ -409,6 +490,14 @@ def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
     return out
 
 
+# The long runs (``quadpend bench --long``): name -> function(tmp_dir) -> results; more may be registered here.
+LONG_BENCHMARKS = {
+    "lockstep_300s": lambda tmp: bench_long_lockstep(tmp),
+    "lockstep_300s_composed": lambda tmp: bench_long_lockstep(tmp, composed=True),
+    "realtime_120s": lambda tmp: bench_long_realtime(),
+}
+
+
 def _print(results: dict) -> None:
     for name, value in results.items():
         if name == "machine":
@@ -424,6 +513,9 @@ def bench_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
+    parser.add_argument("--long", action="append", default=None, metavar="NAME", nargs="?", const="all",
+                        help=f"also the long runs ({', '.join(LONG_BENCHMARKS)}; no NAME: all of them)")
+    parser.add_argument("--only-long", action="store_true", help="only the --long runs")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD", help="print ratios new / OLD")
     args = parser.parse_args(argv)
@@ -440,9 +532,26 @@ def bench_command(argv: list[str]) -> int:
     results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
                            "cpus": os.cpu_count(),
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
+    long_names = []
+    for name in args.long or []:
+        if name != "all" and name not in LONG_BENCHMARKS:
+            print(f"quadpend bench: --long must be one of {', '.join(LONG_BENCHMARKS)}, got {name!r}", file=sys.stderr)
+            return 1
+        long_names += list(LONG_BENCHMARKS) if name == "all" else [name]
+    if args.only_long:
+        for name in long_names:
+            with tempfile.TemporaryDirectory(prefix="quadpend-bench-long-") as tmp:
+                results.update(LONG_BENCHMARKS[name](Path(tmp)))
+        _print(results)
+        if args.json is not None:
+            args.json.write_text(json.dumps(results, indent=2))
+        return 0
     results.update(bench_mpc_solves(args.repeats))
     results.update(bench_mpc_peers(args.repeats))
     results.update(bench_headless(args.repeats))
+    for name in long_names:
+        with tempfile.TemporaryDirectory(prefix="quadpend-bench-long-") as tmp:
+            results.update(LONG_BENCHMARKS[name](Path(tmp)))
     if not args.no_graph:
         results.update(bench_graph(min(args.repeats, 3)))
         results.update(bench_ring())
@@ -457,9 +566,9 @@ def bench_command(argv: list[str]) -> int:
           f"unconstrained+clip {results['mpc_solve_unconstrained_clip_s']['median'] / warm:.2f}, "
           f"dense scipy SLSQP {results['mpc_solve_dense_scipy_slsqp_s']['median'] / warm:.1f}")
     if not args.no_graph:
-        for executor in ("events", "single"):
+        for executor in ("events", "single", "composed"):
             run = results[f"graph_lockstep_mpc_{executor}_run_s"]["median"]
-            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time, "
+            print(f"lockstep graph ({executor}), tick 0 to end: {32.0 / run:.1f}x real time, "
                   f"graph / headless = {run / rk4:.0f}")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))

@@ -55,6 +55,12 @@ sim_node:
     initial_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     lockstep_timeout_s: 1.0
     visualization_every_ticks: 10
+    # the flown path is a trail of the last N visualised points (10 s at the default rate): a whole-run path
+    # republished every visualisation tick would cost O(run length) per tick and grow the bag quadratically
+    flown_path_points: 100
+    # realtime: the tick thread sleeps to absolute deadlines; 1-99 asks for SCHED_FIFO at that priority
+    # (refused without CAP_SYS_NICE / RLIMIT_RTPRIO: the run goes on under the normal scheduler and says so)
+    realtime_fifo_priority: 0
     # tick 0 is published once every publisher of each topic is matched (its own count) to this many readers:
     # the graph of quadpend_control.runner.graph without recorder, so a graph started by hand, in any order,
     # starts when all of it is ready ('quadpend run' and the launch file add the recorder's and listeners')

@@ -56,6 +56,41 @@ def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
         f"graph and headless differ by {difference.max():.3e} at tick {worst[0]}, state index {worst[1]}")
 
 
+def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> dict[int, np.ndarray]:
+    """Every `state` of one `quadpend run --outer mpc` (a listener in this process)."""
+    listener = StateListener()
+    try:
+        result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--logs", str(tmp_path / name),
+                                 "--wait-subscriber", "state", *extra],
+                                env=ros_env, capture_output=True, text=True, timeout=170)
+        assert result.returncode == 0, result.stderr + result.stdout
+        wait_for(lambda: len(listener.states) == 3201, 10.0, what="3201 state messages")
+    finally:
+        listener.close()
+    return dict(listener.states)
+
+
+def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_env, tmp_path):
+    """`quadpend run --composed` (every node in one process on one executor, the recorder too) flies the very
+    same run as the default one process per node, and its recorder loses nothing."""
+    from quadpend_sim.bag.reader import check_bag
+
+    separate = _graph_states(ros_env, tmp_path, "separate")
+    bag = tmp_path / "bag"
+    composed = _graph_states(ros_env, tmp_path, "composed", "--composed", "--record", str(bag))
+    assert sorted(composed) == sorted(separate) == list(range(3201))
+    a = np.array([separate[k] for k in range(3201)])
+    b = np.array([composed[k] for k in range(3201)])
+    assert np.array_equal(a, b), f"composed and separate differ by {np.abs(a - b).max():.3e}"
+    logs = sorted(p.name for p in (tmp_path / "composed").glob("*.log"))
+    assert logs == ["graph_container.log"], logs  # one process
+    log = (tmp_path / "composed" / "graph_container.log").read_text()
+    assert "run complete" in log and "0 missed ticks" in log, log[-800:]
+    counts = {t.name.lstrip("/"): t.count for t in check_bag(bag).topics}
+    for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs"):
+        assert counts[topic] == 3201, (topic, counts[topic])
+
+
 def test_swapping_the_outer_loop_changes_only_the_outer_node(tmp_path):
     """`--outer pd` and `--outer mpc` start the same nodes with the same parameters but for the outer one."""
     layers = config.load_config()

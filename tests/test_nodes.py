@@ -80,3 +80,40 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     assert states and all(math.isfinite(s.position.z) for s in states)
     # hover thrust holds the vehicle: it never fell more than a few millimetres
     assert min(s.position.z for s in states) > -0.05
+
+
+def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flown_path(ros_env, context):
+    """The deadline clock's accounting reaches the diagnostics and the summary; the flown path holds at most
+    flown_path_points poses however long the run, the newest last."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
+    from quadpend_sim.ros.qos import VIS_QOS
+
+    node = rclpy.create_node("sim_realtime_test", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    diagnostics: list[dict] = []
+    paths: list[Path] = []
+    node.create_subscription(DiagnosticArray, "diagnostics",
+                             lambda m: diagnostics.append({v.key: v.value for v in m.status[0].values}), VIS_QOS)
+    node.create_subscription(Path, "flown_path", paths.append, VIS_QOS)
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=2.0",
+           "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7", "-p", "start_gate:=['diagnostics:subscribers:1', 'flown_path:subscribers:1']"]
+    with running(cmd, ros_env) as proc:
+        wait_for(lambda: proc.poll() is not None, 60.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "the 2 s realtime run to end")
+        output = proc.stderr.read() + proc.stdout.read()
+        wait_for(lambda: any(d.get("tick") == "200" for d in diagnostics) and paths, 10.0,
+                 lambda: executor.spin_once(timeout_sec=0.05), "the last diagnostics")
+    assert proc.returncode == 0, output
+    assert "201 states published" in output  # every tick ran, late or not
+    assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
+    assert "behind the wall clock, SCHED_OTHER" in output
+    final = [d for d in diagnostics if d.get("tick") == "200"][-1]
+    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= float(final["drift_s"]) - 1e-9
+    assert final["scheduling"] == "SCHED_OTHER"
+    assert max(len(p.poses) for p in paths) == 7
+    last = paths[-1].poses
+    stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in last]
+    assert stamps == sorted(stamps) and abs(stamps[-1] - 2.0) < 1e-9  # the trail ends at the last tick
+    assert all(abs(b - a - 0.05) < 1e-9 for a, b in zip(stamps, stamps[1:]))

@@ -24,6 +24,7 @@ setup(
             "pd_attitude_node = quadpend_control.nodes.pd_attitude_node:main",
             "mpc_node = quadpend_control.nodes.mpc_node:main",
             "pd_position_node = quadpend_control.nodes.pd_position_node:main",
+            "graph_container = quadpend_control.runner.container:main",
             "quadpend = quadpend_control.cli:main",
         ],
     },

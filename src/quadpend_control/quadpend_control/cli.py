@@ -30,12 +30,14 @@ def _layers(args) -> config.Layers:
 
 
 def run_command(argv: list[str]) -> int:
-    """quadpend run: the node graph, one process per node."""
+    """quadpend run: the node graph, one process per node (or every node in one process: --composed)."""
     from quadpend_control.runner.launcher import run_graph
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
+    parser.add_argument("--composed", action="store_true",
+                        help="every node of the run in one process on one executor (same nodes, same parameters)")
     parser.add_argument("--outer", choices=list(outer_loops()), default="mpc", help="outer loop node (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
                         help="clock mode (default: clock_mode of the config, lockstep)")
@@ -49,7 +51,7 @@ def run_command(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         result = run_graph(args.outer, _layers(args), args.mode, args.record, args.logs, args.timeout,
-                           extra_subscribers=tuple(args.wait_subscriber))
+                           extra_subscribers=tuple(args.wait_subscriber), composed=args.composed)
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
         return 1

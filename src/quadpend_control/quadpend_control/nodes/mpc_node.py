@@ -33,8 +33,8 @@ SCHEMA = [(VehicleParams, "vehicle."), (MPCSettings, ""), (HorizonSettings, "hor
 class MpcNode(OuterLoopNode):
     """MPC-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("mpc_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("mpc_node", **node_kwargs)
         self.params = ParameterBinding(self, "mpc_node", SCHEMA)
         self.mode: RunModeSettings = self.params.build(RunModeSettings)
         self.tick_ns = int(round(self.mode.tick_s * 1e9))

@@ -35,8 +35,8 @@ SCHEMA = [(VehicleParams, "vehicle."), (AttitudePDSettings, ""), (WatchdogSettin
 class PdAttitudeNode(Node):
     """Inner attitude/altitude PD loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("pd_attitude_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("pd_attitude_node", **node_kwargs)
         self.params = ParameterBinding(self, "pd_attitude_node", SCHEMA)
         self.mode: RunModeSettings = self.params.build(RunModeSettings)
         self.lockstep = self.mode.clock_mode == "lockstep"

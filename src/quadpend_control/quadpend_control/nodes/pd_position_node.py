@@ -22,8 +22,8 @@ SCHEMA = [(VehicleParams, "vehicle."), (PositionPDSettings, ""), (RunModeSetting
 class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("pd_position_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("pd_position_node", **node_kwargs)
         self.params = ParameterBinding(self, "pd_position_node", SCHEMA)
         self.mode: RunModeSettings = self.params.build(RunModeSettings)
         self.tick_ns = int(round(self.mode.tick_s * 1e9))

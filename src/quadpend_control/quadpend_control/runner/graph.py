@@ -3,12 +3,14 @@ optional recorder. No rclpy, no launch.
 
 ``quadpend run`` (:mod:`quadpend_control.runner.launcher`) and ``launch/paper.launch.py`` both turn a
 :class:`RunPlan` into processes, so the two start the same executables with the same arguments and the same
-resolved parameter file. sim_node's start gate is derived from the topics the nodes of the plan subscribe to
+resolved parameter file. With ``composed`` the same nodes, with the same arguments each, are built in one
+process (``graph_container``, :mod:`quadpend_control.runner.container`) on one executor. sim_node's start gate is derived from the topics the nodes of the plan subscribe to
 (``config/paper.yaml``'s default is the gate of a graph without recorder, which a test checks).
 """
 
 from __future__ import annotations
 
+import json
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +32,7 @@ class NodeSpec:
     publishes: tuple[str, ...]
     subscribes: tuple[str, ...]
     description: str = ""
+    component: str = ""        # "module:Class" of the node, for the composed mode
 
     @property
     def name(self) -> str:
@@ -53,20 +56,23 @@ def outer_loops() -> dict[str, OuterLoop]:
         "mpc": OuterLoop("mpc", NodeSpec(
             "quadpend_control", "mpc_node",
             ("attitude_setpoint", "diagnostics", "mpc/diagnostics", "mpc/predicted_path"), _OUTER_INPUTS,
-            "MPC + Kalman estimate (paper Sec. 3.1)")),
+            "MPC + Kalman estimate (paper Sec. 3.1)", "quadpend_control.nodes.mpc_node:MpcNode")),
         "pd": OuterLoop("pd", NodeSpec(
             "quadpend_control", "pd_position_node", ("attitude_setpoint", "diagnostics"), _OUTER_INPUTS,
-            "PD-PD baseline (paper Sec. 3.2)")),
+            "PD-PD baseline (paper Sec. 3.2)", "quadpend_control.nodes.pd_position_node:PdPositionNode")),
     }
 
 
 SIM = NodeSpec("quadpend_sim", "sim_node", ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
-               ("control_inputs", "reference"))
+               ("control_inputs", "reference"), component="quadpend_sim.nodes.sim_node:SimNode")
 TRAJECTORY = NodeSpec("quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"),
-                      ("state",))
+                      ("state",), component="quadpend_sim.nodes.trajectory_node:TrajectoryNode")
 INNER = NodeSpec("quadpend_control", "pd_attitude_node", ("control_inputs", "diagnostics"),
-                 ("measurement", "attitude_setpoint"))
-RECORDER = NodeSpec("quadpend_sim", "recorder_node", (), ())  # subscribes what it records (recorder_node.topics)
+                 ("measurement", "attitude_setpoint"), component="quadpend_control.nodes.pd_attitude_node:PdAttitudeNode")
+RECORDER = NodeSpec("quadpend_sim", "recorder_node", (), (),  # subscribes what it records (recorder_node.topics)
+                    component="quadpend_sim.nodes.recorder_node:RecorderNode")
+# the one process of a composed run: every node above, each with the arguments its own process would get
+CONTAINER = NodeSpec("quadpend_control", "graph_container", (), (), "every node of the run on one executor")
 
 
 def outer_loop(name: str) -> OuterLoop:
@@ -109,10 +115,11 @@ def start_gate(outer: str, recorded: tuple[str, ...] = (), lockstep: bool = True
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """One process of a run: ``<executable> --ros-args <ros_arguments>``."""
+    """One process of a run: ``<executable> <arguments> --ros-args <ros_arguments>``."""
 
     node: NodeSpec
     ros_arguments: tuple[str, ...]
+    arguments: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -130,6 +137,12 @@ class RunPlan:
     params_path: Path
     record_dir: Path | None
     processes: list[ProcessSpec] = field(default_factory=list)
+    composed: bool = False
+
+    @property
+    def sim_process(self) -> ProcessSpec:
+        """The process that holds sim_node (it ends the run)."""
+        return self.process(CONTAINER.name if self.composed else SIM.name)
 
     @property
     def lockstep(self) -> bool:
@@ -187,9 +200,12 @@ def params_file_text(resolved: dict) -> str:
 
 def plan_run(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | str | None = None,
              run_dir: Path | str | None = None, run_info: str = "",
-             extra_subscribers: tuple[str, ...] = ()) -> RunPlan:
+             extra_subscribers: tuple[str, ...] = (), composed: bool = False) -> RunPlan:
     """Resolve and validate the run's parameters, write them to ``run_dir`` and list its processes in start
-    order: the recorder first (when recording), then the graph nodes with sim_node last."""
+    order: the recorder first (when recording), then the graph nodes with sim_node last.
+
+    ``composed``: one ``graph_container`` process instead, which builds those nodes in that order from
+    ``run_dir/composed.json`` (each node's component and the ROS arguments of its own process)."""
     if record_dir is not None and Path(record_dir).exists():
         raise ConfigError(f"record directory {record_dir}: already exists; choose a new directory")
     record = Path(record_dir) if record_dir is not None else None
@@ -210,4 +226,11 @@ def plan_run(outer: str, layers: config.Layers, mode: str | None = None, record_
             "-p", f"ready_file:={run_path / 'recorder.ready'}") + sim_time))
     for node in graph_nodes(outer):
         plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ())))
+    if composed:
+        composition = run_path / "composed.json"
+        composition.write_text(json.dumps([{"name": p.name, "component": p.node.component,
+                                            "ros_arguments": list(p.ros_arguments)} for p in plan.processes],
+                                          indent=1))
+        plan.processes = [ProcessSpec(CONTAINER, (), (str(composition),))]
+        plan.composed = True
     return plan

@@ -82,8 +82,9 @@ class GraphRun:
 
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
-                 echo=print, extra_subscribers: tuple[str, ...] = ()) -> None:
-        self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers))
+                 echo=print, extra_subscribers: tuple[str, ...] = (), composed: bool = False) -> None:
+        self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
+                             composed)
         self.outer = outer
         self.record_dir = self.plan.record_dir
         self.resolved = self.plan.resolved
@@ -97,7 +98,9 @@ class GraphRun:
     # --- processes ---------------------------------------------------------------------------------
     def _spawn(self, process: ProcessSpec) -> NodeProcess:
         name = process.name
-        args = [executable(process.node.package, name), "--ros-args", *process.ros_arguments]
+        args = [executable(process.node.package, name), *process.arguments]
+        if process.ros_arguments:
+            args += ["--ros-args", *process.ros_arguments]
         log_path = self.run_dir / f"{name}.log"
         log_file = open(log_path, "w")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ)
@@ -114,8 +117,9 @@ class GraphRun:
             self._spawn(process)
             if process.node is RECORDER:
                 self._wait_recorder_ready()  # an unwritable bag stops the run before any other node starts
+        shape = "1 process (composed)" if self.plan.composed else f"{len(self.nodes)} nodes"
         self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
-                  f"{len(self.nodes)} nodes (logs: {self.run_dir})")
+                  f"{shape} (logs: {self.run_dir})")
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
         """The recorder has opened its bag and created every subscription (it then writes ``ready_file``)."""
@@ -133,7 +137,7 @@ class GraphRun:
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
-        sim = next(n for n in self.nodes if n.name == SIM.name)
+        sim = next(n for n in self.nodes if n.name == self.plan.sim_process.name)
         started = time.monotonic()
         previous = signal.signal(signal.SIGINT, self._on_signal)
         previous_term = signal.signal(signal.SIGTERM, self._on_signal)
@@ -203,9 +207,9 @@ class GraphRun:
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
               run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
-              extra_subscribers: tuple[str, ...] = ()) -> RunResult:
+              extra_subscribers: tuple[str, ...] = (), composed: bool = False) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
-                     extra_subscribers=extra_subscribers)
+                     extra_subscribers=extra_subscribers, composed=composed)
     try:
         graph.start()
     except BaseException:

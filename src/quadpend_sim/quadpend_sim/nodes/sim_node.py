@@ -2,7 +2,9 @@
 
 Clock modes (parameter ``clock_mode``):
 
-- ``realtime``: a wall-clock timer advances the plant every tick with the latest valid command.
+- ``realtime``: a thread holding absolute deadlines (quadpend_sim.ros.deadline_clock) advances the plant every
+  tick with the latest valid command; late ticks, the worst lateness and the drift behind the wall clock are
+  counted and reported in the diagnostics and the summary.
 - ``lockstep``: the node publishes ``/clock`` and tick k's state, then waits for the ``control_inputs``
   stamped tick k before integrating to k+1 (a wall-clock timeout logs and counts a missed tick and goes
   on with the held command). Runs are exactly repeatable and as fast as the graph answers.
@@ -11,14 +13,17 @@ Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs) and ``reference`` (q
 for the position-error divergence limit). Publishes ``state`` and ``measurement``
 (quadpend_msgs/VehicleState), ``pose`` (geometry_msgs/PoseStamped), ``markers``
 (visualization_msgs/MarkerArray), ``flown_path`` (nav_msgs/Path), ``diagnostics`` and, in lockstep,
-``/clock``.
+``/clock``. The flown path is a trail of the last ``flown_path_points`` visualised points, so every message of
+the run costs the same however long it runs.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
+from collections import deque
 
 import numpy as np
 from rclpy.duration import Duration
@@ -33,6 +38,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.ros.deadline_clock import DeadlineClock
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
@@ -56,8 +62,8 @@ EXIT_SIGNALLED = 130
 class SimNode(Node):
     """The simulator node (one tick = ``tick_s``)."""
 
-    def __init__(self) -> None:
-        super().__init__("sim_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("sim_node", **node_kwargs)
         self.params = ParameterBinding(self, "sim_node", SCHEMA)
         self.settings: SimNodeSettings = self.params.build(SimNodeSettings)
         vehicle = self.params.build(VehicleParams, "vehicle.")
@@ -88,7 +94,10 @@ class SimNode(Node):
         self.done_future = Future()  # completed by finish(); main() returns exit_code then
         self.exit_code = 0
         self.exit_message = ""
-        self.flown: list[tuple[float, float, float]] = []
+        self.flown: deque[PoseStamped] = deque(maxlen=self.settings.flown_path_points)
+        # realtime: the tick thread and the executor's callbacks (commands, stop) take turns on the node's state
+        self.lock = threading.RLock()
+        self.clock: DeadlineClock | None = None
         self.last_publish_wall = time.monotonic()
 
         self.state_pub = self.create_publisher(VehicleState, ra.TOPIC_STATE, STREAM_QOS)
@@ -104,7 +113,7 @@ class SimNode(Node):
         if self.lockstep:
             self.create_timer(0.02, self.lockstep_watchdog)
         else:
-            self.create_timer(self.settings.tick_s, self.realtime_tick)
+            self.create_timer(0.02, self.realtime_supervisor)
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
@@ -124,7 +133,12 @@ class SimNode(Node):
     def try_start(self) -> None:
         if self.gate_open():
             self.started = True
-            self.publish_tick()
+            if self.lockstep:
+                self.publish_tick()
+            else:  # tick 0 is the clock's first deadline
+                self.clock = DeadlineClock(self.settings.tick_s, self.realtime_tick,
+                                           self.settings.realtime_fifo_priority, name="sim_node-tick")
+                self.clock.start()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
                            f"{', '.join(self.unmet_gate())}")
@@ -140,6 +154,10 @@ class SimNode(Node):
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
     def on_command(self, msg: ControlInputs) -> None:
+        with self.lock:
+            self.take_command(msg)
+
+    def take_command(self, msg: ControlInputs) -> None:
         try:
             command = ra.msg_to_inputs(msg)
             if command[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
@@ -186,13 +204,29 @@ class SimNode(Node):
                 f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
             self.step_and_publish()
 
-    def realtime_tick(self) -> None:
-        if self.stop_if_requested():
-            return
-        if not self.started:
-            self.try_start()
-            return
-        self.step_and_publish()
+    def realtime_supervisor(self) -> None:
+        """Executor timer in realtime: the start gate, then only the stop request (the clock thread ticks)."""
+        with self.lock:
+            if self.stop_if_requested():
+                return
+            if not self.started:
+                self.try_start()
+
+    def realtime_tick(self) -> bool:
+        """One deadline of the clock thread: tick 0 is published, every later one advances; False ends it."""
+        with self.lock:
+            if self.done:
+                return False
+            if self.published_states == 0:
+                self.publish_tick()
+                if self.settings.realtime_fifo_priority > 0 and self.clock is not None:
+                    scheduling = self.clock.scheduling  # set by the clock thread before its first deadline
+                    log = self.get_logger().info if scheduling.startswith("SCHED_FIFO ") else \
+                        self.get_logger().warning
+                    log(f"tick thread: {scheduling}")
+            else:
+                self.step_and_publish()
+            return not self.done
 
     # --- integration -----------------------------------------------------------------------------------
     def applied_command(self) -> np.ndarray:
@@ -240,8 +274,12 @@ class SimNode(Node):
             link1_force_on_quadrotor=forces.link1_on_quad_n, link2_force_on_mass2=forces.link2_on_mass2_n,
             tension1_n=forces.tension1_n, tension2_n=forces.tension2_n, applied_inputs=out.applied_inputs,
             rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated)
-        self.state_pub.publish(ra.state_to_msg(out.state, out.tick, stamp, **common))
-        self.measurement_pub.publish(ra.state_to_msg(out.measurement, out.tick, stamp, **common))
+        state_msg = ra.state_to_msg(out.state, out.tick, stamp, **common)
+        self.state_pub.publish(state_msg)
+        # without noise the measurement is the state: the same message, not a second conversion of it
+        same = np.array_equal(out.measurement, out.state)
+        self.measurement_pub.publish(state_msg if same else ra.state_to_msg(out.measurement, out.tick, stamp,
+                                                                             **common))
         self.published_states += 1
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks
@@ -251,10 +289,14 @@ class SimNode(Node):
             self.publish_diagnostics(DiagnosticStatus.OK, "running")
 
     def publish_visualization(self, out, stamp) -> None:
-        state = out.state
-        self.pose_pub.publish(ra.pose_from_state(state, stamp))
-        self.flown.append((float(state[0]), float(state[1]), float(state[2])))
-        self.path_pub.publish(ra.path_msg(np.array(self.flown), stamp))
+        pose = ra.pose_from_state(out.state, stamp)
+        self.pose_pub.publish(pose)
+        self.flown.append(pose)  # bounded trail: each pose is built once, the message has <= flown_path_points
+        path = Path()
+        path.header.stamp = stamp
+        path.header.frame_id = ra.WORLD_FRAME
+        path.poses = list(self.flown)
+        self.path_pub.publish(path)
         self.markers_pub.publish(self.markers(out, stamp))
 
     def markers(self, out, stamp) -> MarkerArray:
@@ -293,19 +335,39 @@ class SimNode(Node):
             KeyValue(key="stale_ticks", value=str(self.stale_ticks)),
             KeyValue(key="failsafe_active", value=str(self.failsafe_active).lower()),
         ]
+        if self.clock is not None:
+            late = self.clock.lateness
+            status.values += [
+                KeyValue(key="late_ticks", value=str(late.late_ticks)),
+                KeyValue(key="worst_lateness_s", value=f"{late.worst_lateness_s:.6f}"),
+                KeyValue(key="drift_s", value=f"{late.drift_s:.6f}"),
+                KeyValue(key="scheduling", value=self.clock.scheduling),
+            ]
         array = DiagnosticArray(status=[status])
         array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
         self.diagnostics_pub.publish(array)
 
     def summary(self) -> str:
-        return (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
+        text = (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
                 f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
                 f"ticks, {self.stale_ticks} fail-safe ticks")
+        if self.clock is not None:
+            late = self.clock.lateness
+            text += (f", {late.late_ticks} late ticks (start > {0.5e3 * self.settings.tick_s:g} ms after the "
+                     f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, drift "
+                     f"{late.drift_s * 1e3:.2f} ms behind the wall clock, {self.clock.scheduling}")
+        return text
 
     def finish(self, code: int, message: str) -> None:
+        with self.lock:
+            self.finish_locked(code, message)
+
+    def finish_locked(self, code: int, message: str) -> None:
         if self.done:
             return
         self.done = True
+        if self.clock is not None:
+            self.clock.stop()  # returns at once from the clock's own thread (its tick ends the loop)
         self.exit_code = code
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)

@@ -30,8 +30,8 @@ SCHEMA = [(TrajectorySettings, ""), (TrajectoryNodeSettings, ""), (HorizonSettin
 class TrajectoryNode(Node):
     """Publishes the reference and the MPC preview for each simulator tick."""
 
-    def __init__(self) -> None:
-        super().__init__("trajectory_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("trajectory_node", **node_kwargs)
         self.params = ParameterBinding(self, "trajectory_node", SCHEMA)
         self.params.on_change(self.rebuild)
         self.rebuild(self.params.values)
