@@ -10,9 +10,13 @@ import argparse
 import json
 import os
 import platform
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,22 +31,72 @@ def _stats(samples) -> dict:
             "min": float(values.min()), "max": float(values.max()), "n": int(values.size)}
 
 
-def bench_headless(repeats: int) -> dict:
+@dataclass(frozen=True)
+class BenchContext:
+    """What every benchmark function gets: the repeat count and a scratch directory removed afterwards."""
+
+    repeats: int
+    tmp: Path
+
+
+def bench_headless(ctx: BenchContext) -> dict:
+    """In-process headless 32 s paper runs, tick 0 to the end (``RunLog.wall_time_s``), the process CPU time
+    of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts."""
+    repeats = ctx.repeats
     out = {}
     for name, outer, overrides in (("headless_mpc_rk4_s", "mpc", ()),
                                    ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
                                    ("headless_pd_rk4_s", "pd", ())):
         layers = config.load_config((), overrides)
-        times = []
+        times, cpu = [], []
+        headless.run(headless.build_stack(layers, outer))  # loads the compiled plant; not counted
         for _ in range(repeats):
-            log = headless.run(headless.build_stack(layers, outer))
+            stack = headless.build_stack(layers, outer)
+            started = time.process_time()
+            log = headless.run(stack)
+            cpu.append(time.process_time() - started)
             times.append(log.wall_time_s)
         out[name] = _stats(times)
+        if name == "headless_mpc_rk4_s":
+            out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
+    out.update(_tick_parts())
     return out
 
 
-def bench_mpc_solves(repeats: int) -> dict:
+def _per_call_s(function, calls: int = 2000, blocks: int = 15) -> dict:
+    """Time per call of ``function()``, one sample per block of ``calls`` calls."""
+    samples = []
+    for _ in range(blocks):
+        started = time.perf_counter()
+        for _ in range(calls):
+            function()
+        samples.append((time.perf_counter() - started) / calls)
+    return _stats(samples)
+
+
+def _tick_parts() -> dict:
+    """Per-tick costs of the paper run's pieces: the compiled plant tick as SimulationCore runs it, and a
+    hold tick of the MPC outer loop (the 9 of 10 ticks between solves, which return the held setpoint)."""
+    stack = headless.build_stack(config.load_config(), "mpc")
+    sim = stack.sim
+    hover = np.array([sim.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
+
+    def plant_tick() -> None:
+        sim.current()
+        sim.advance(hover)
+
+    out = {"sim_tick_s": _per_call_s(plant_tick)}
+    view = sim.current()
+    rows = np.zeros((stack.horizon.steps + 1, 8))
+    accel = np.zeros(2)
+    stack.outer.step(0, view.measurement, rows, accel)  # solve tick: the setpoint is held until tick 10
+    out["mpc_hold_tick_s"] = _per_call_s(lambda: stack.outer.step(1, view.measurement, rows, accel))
+    return out
+
+
+def bench_mpc_solves(ctx: BenchContext) -> dict:
     """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
+    repeats = ctx.repeats
     layers = config.load_config()
     warm: list[float] = []
     for _ in range(repeats):
@@ -94,8 +148,9 @@ def _condensed(mpc) -> tuple:
     return hessian, gamma.T @ q_bar, phi
 
 
-def bench_mpc_peers(repeats: int) -> dict:
+def bench_mpc_peers(ctx: BenchContext) -> dict:
     """Peers of the OSQP solve on the very QPs of the paper run: unconstrained + clip, dense scipy."""
+    repeats = ctx.repeats
     import scipy.linalg
     import scipy.optimize
 
@@ -128,8 +183,6 @@ def bench_mpc_peers(repeats: int) -> dict:
 
 def _node_cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of a live process (Linux /proc), None when it is gone."""
-    import os
-
     try:
         fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
     except OSError:
@@ -227,9 +280,10 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
             "log": (graph.run_dir / f"{graph.plan.sim_process.name}.log").read_text()}
 
 
-def bench_graph(repeats: int) -> dict:
-    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors."""
-    import os
+def bench_graph(ctx: BenchContext) -> dict:
+    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors, and the
+    composed graph (every node in one process, ``quadpend run --composed``)."""
+    repeats = min(ctx.repeats, 3)
 
     layers = config.load_config()
     out: dict = {}
@@ -244,7 +298,7 @@ def bench_graph(repeats: int) -> dict:
                 wall_s.append(run["wall_s"])
             out[f"graph_lockstep_mpc_{executor}_run_s"] = _stats(run_s)
             out[f"graph_lockstep_mpc_{executor}_wall_incl_start_s"] = _stats(wall_s)
-        os.environ["QUADPEND_EXECUTOR"] = "events"
+        os.environ["QUADPEND_EXECUTOR"] = "events"  # quadpend run --composed: every node in one process
         run_s, wall_s = [], []
         for _ in range(repeats):
             run = _graph_run(layers, composed=True)
@@ -260,11 +314,11 @@ def bench_graph(repeats: int) -> dict:
     return out
 
 
-def bench_recorded(tmp: Path) -> dict:
+def bench_recorded(ctx: BenchContext) -> dict:
     """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
     from quadpend_sim.bag import reader as bagtools
 
-    bag = tmp / "bench_bag"
+    bag = ctx.tmp / "bench_bag"
     run = _graph_run(config.load_config(), record_dir=bag)
     data = bagtools.read_run(bag)
     final = run["final"]
@@ -283,7 +337,7 @@ def bench_recorded(tmp: Path) -> dict:
                                "all_nodes": total_cpu, "run_s": run["run_s"]}}
 
 
-def bench_realtime() -> dict:
+def bench_realtime(ctx: BenchContext) -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run."""
     return _realtime_with_bare_timer(config.load_config())
@@ -334,7 +388,7 @@ def _summary_numbers(log: str) -> dict:
     """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, drift, missed ticks."""
     import re
 
-    found = {}
+    found: dict = {}
     for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
                                 ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
                                 ("drift_s", r"drift ([-\d.]+) ms", 1e-3)):
@@ -351,20 +405,18 @@ def _bag_mb(path: Path) -> float:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6
 
 
-def bench_long_lockstep(tmp: Path, duration_s: float = 300.0, short_s: float = 32.0,
-                        composed: bool = False) -> dict:
-    """Long recorded lockstep MPC-PD runs: wall time per simulated minute over the first and the last minute of a
-    ``duration_s`` run (target: last within 10 % of first), and bag MB per simulated minute of a ``short_s`` and
-    of the long run (target: within 10 %), with the bag's largest topics as the bound."""
+def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, composed: bool) -> dict:
+    """Recorded lockstep MPC-PD runs of ``short_s`` and ``duration_s``: wall time of the first and the last
+    simulated minute of the long one (target: last within 10 % of first), bag MB per simulated minute of both
+    (target: within 10 %), and the long bag's largest topics (what bounds the bag)."""
     from quadpend_sim.bag import reader as bagtools
 
     mode = "composed" if composed else "processes"
     out: dict = {}
     per_minute: dict[float, float] = {}
     for seconds in (short_s, duration_s):
-        layers = config.load_config(overrides=[f"duration_s={seconds}"])
-        bag = tmp / f"long_{mode}_{seconds:g}"
-        run = _graph_run(layers, record_dir=bag, composed=composed)
+        bag = ctx.tmp / f"long_{mode}_{seconds:g}"
+        run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag, composed=composed)
         per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
         if seconds == duration_s:
             states = run["states"]
@@ -372,30 +424,37 @@ def bench_long_lockstep(tmp: Path, duration_s: float = 300.0, short_s: float = 3
             last = max(states)
             first_s = states[minute] - states[0]
             last_s = states[last] - states[last - minute]
-            out[f"long_lockstep_{duration_s:g}s_{mode}_first_minute_wall_s"] = _stats([first_s])
-            out[f"long_lockstep_{duration_s:g}s_{mode}_last_minute_wall_s"] = _stats([last_s])
-            out[f"long_lockstep_{duration_s:g}s_{mode}_speed"] = {
+            name = f"long_lockstep_{duration_s:g}s_{mode}"
+            out[f"{name}_first_minute_wall_s"] = _stats([first_s])
+            out[f"{name}_last_minute_wall_s"] = _stats([last_s])
+            out[f"{name}_speed"] = {
                 "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
                 "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
-                "whole_run_x_real_time": duration_s / run["run_s"]}
+                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"]}
             counts = bagtools.read_run(bag).counts
-            out[f"long_lockstep_{duration_s:g}s_{mode}_bag_messages"] = dict(
-                sorted(counts.items(), key=lambda item: -item[1])[:6])
+            out[f"{name}_bag_messages"] = dict(sorted(counts.items(), key=lambda item: -item[1])[:6])
     out[f"long_lockstep_{mode}_bag_mb_per_sim_minute"] = {
         f"{short_s:g}s": per_minute[short_s], f"{duration_s:g}s": per_minute[duration_s],
-        "long_over_short": per_minute[duration_s] / per_minute[short_s], "target_max": 1.10, "target_min": 0.90}
+        "long_over_short": per_minute[duration_s] / per_minute[short_s], "target": "0.90-1.10"}
     return out
 
 
-def bench_long_realtime(duration_s: float = 120.0, composed: bool = False) -> dict:
-    """A ``duration_s`` realtime MPC-PD run beside a bare rclpy 100 Hz timer in this process: state period error
-    and state -> control_inputs latency (receive times), and sim_node's own late ticks, worst lateness and drift
+def bench_long_lockstep(ctx: BenchContext) -> dict:
+    """A 300 s recorded lockstep run (one process per node) against a 32 s one: O(1) cost per tick."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=False)
+
+
+def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
+    """The same long runs as :func:`bench_long_lockstep`, composed (every node in one process)."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=True)
+
+
+def bench_long_realtime(ctx: BenchContext) -> dict:
+    """A 120 s realtime MPC-PD run beside a bare rclpy 100 Hz timer in this process: state period error and
+    state -> control_inputs latency (receive times), and sim_node's own late ticks, worst lateness and drift
     behind the wall clock (targets: drift <= 1 period, no tick later than one period)."""
-    layers = config.load_config(overrides=[f"duration_s={duration_s}"])
-    result = _realtime_with_bare_timer(layers, composed)
-    mode = "composed" if composed else "processes"
-    return {f"realtime_{duration_s:g}s_{mode}_{key.removeprefix('realtime_')}": value
-            for key, value in result.items()}
+    result = _realtime_with_bare_timer(config.load_config(overrides=["duration_s=120"]))
+    return {f"realtime_120s_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
@@ -457,12 +516,9 @@ def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> 
     rclpy.try_shutdown()
 
 
-def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
+def bench_ring(ctx: BenchContext, hops: int = 4, rounds: int = 3200) -> dict:
     """The floor of a lockstep tick: a ring of ``hops`` bare rclpy relay processes, one message in flight,
     with an Int64 and with the VehicleState message, for both executors (same run as the graph)."""
-    import os
-    import subprocess
-
     out: dict = {}
     for executor in ("events", "single"):
         for kind in ("int64", "state"):
@@ -490,12 +546,80 @@ def bench_ring(hops: int = 4, rounds: int = 3200) -> dict:
     return out
 
 
-# The long runs (``quadpend bench --long``): name -> function(tmp_dir) -> results; more may be registered here.
-LONG_BENCHMARKS = {
-    "lockstep_300s": lambda tmp: bench_long_lockstep(tmp),
-    "lockstep_300s_composed": lambda tmp: bench_long_lockstep(tmp, composed=True),
-    "realtime_120s": lambda tmp: bench_long_realtime(),
-}
+def _quadpend_command() -> list[str]:
+    """The installed ``quadpend`` executable (what a user starts), else the CLI module of this interpreter."""
+    exe = shutil.which("quadpend")
+    return [exe] if exe else [sys.executable, "-m", "quadpend_control.cli"]
+
+
+def _timed_process(argv: list[str], env: dict | None = None) -> tuple[float, str]:
+    """Wall time of one process from start to exit (s) and its stdout; a failing process is an error."""
+    started = time.perf_counter()
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    wall = time.perf_counter() - started
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} exited {done.returncode}: {done.stderr.strip()[-400:]}")
+    return wall, done.stdout
+
+
+#: modules of a headless run whose import time bounds the process start, each timed after numpy
+_IMPORTS = ("numba", "scipy.linalg", "osqp", "filterpy.kalman", "yaml")
+
+
+def bench_process_start(ctx: BenchContext) -> dict:
+    """``quadpend headless`` as a whole process: start, imports, numba cache load, the 32 s run, exit.
+
+    ``*_warm`` loads the compiled plant from numba's on-disk cache (every run after the first); ``*_cold``
+    starts with an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling the
+    kernels once. The imports are timed one module per process, after numpy, as the bound of the start.
+    """
+    out: dict = {}
+    command = _quadpend_command()
+    for outer in ("mpc", "pd"):
+        walls, runs = [], []
+        for _ in range(ctx.repeats):
+            wall, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"])
+            walls.append(wall)
+            runs.append(json.loads(stdout)["wall_time_s"])
+        out[f"process_headless_{outer}_warm_s"] = _stats(walls)
+        out[f"process_headless_{outer}_warm_run_part_s"] = _stats(runs)
+    cold = []
+    for i in range(min(ctx.repeats, 3)):
+        cache = ctx.tmp / f"numba-cache-{i}"
+        cache.mkdir()
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+        cold.append(_timed_process([*command, "headless", "--outer", "mpc", "--json"], env)[0])
+    out["process_headless_mpc_cold_s"] = _stats(cold)
+    out["numba_compile_once_s"] = _stats(
+        [c - out["process_headless_mpc_warm_s"]["median"] for c in cold])
+    floor = []
+    for _ in range(ctx.repeats):
+        floor.append(_timed_process([sys.executable, "-c", "import numpy"])[0])
+    out["process_python_numpy_s"] = _stats(floor)
+    for module in _IMPORTS:
+        samples = []
+        for _ in range(ctx.repeats):
+            code = ("import time, numpy; t = time.perf_counter(); import " + module
+                    + "; print(time.perf_counter() - t)")
+            samples.append(float(_timed_process([sys.executable, "-c", code])[1]))
+        out[f"import_{module.replace('.', '_')}_after_numpy_s"] = _stats(samples)
+    return out
+
+
+#: Every benchmark: (name for --only, function, needs the node graph). Adding one is one line here.
+BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
+    ("mpc_solves", bench_mpc_solves, False),
+    ("mpc_peers", bench_mpc_peers, False),
+    ("headless", bench_headless, False),
+    ("process_start", bench_process_start, False),
+    ("graph", bench_graph, True),
+    ("ring", bench_ring, True),
+    ("recorded", bench_recorded, True),
+    ("realtime", bench_realtime, True),
+    ("lockstep_300s", bench_long_lockstep, True),
+    ("lockstep_300s_composed", bench_long_lockstep_composed, True),
+    ("realtime_120s", bench_long_realtime, True),
+]
 
 
 def _print(results: dict) -> None:
@@ -509,18 +633,48 @@ def _print(results: dict) -> None:
             print(f"{name:52s} {value}")
 
 
+def _print_summary(results: dict) -> None:
+    """Real-time factors and same-run ratios of what was measured."""
+    median = {name: value["median"] for name, value in results.items()
+              if isinstance(value, dict) and "median" in value}
+    rk4 = median.get("headless_mpc_rk4_s")
+    if rk4 is not None:
+        euler = median["headless_mpc_euler_s"]
+        print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
+    warm = median.get("mpc_solve_warm_s")
+    if warm is not None and "mpc_solve_unconstrained_clip_s" in median:
+        print(f"MPC solve medians / OSQP warm: cold {median['mpc_solve_cold_s'] / warm:.2f}, "
+              f"unconstrained+clip {median['mpc_solve_unconstrained_clip_s'] / warm:.2f}, "
+              f"dense scipy SLSQP {median['mpc_solve_dense_scipy_slsqp_s'] / warm:.1f}")
+    for outer in ("mpc", "pd"):
+        if f"process_headless_{outer}_warm_s" in median:
+            print(f"quadpend headless --outer {outer} process: {median[f'process_headless_{outer}_warm_s']:.3f} s "
+                  f"(run {median[f'process_headless_{outer}_warm_run_part_s']:.3f} s of it)")
+    for executor in ("events", "single", "composed"):
+        run = median.get(f"graph_lockstep_mpc_{executor}_run_s")
+        if run is not None:
+            ratio = f", graph / headless = {run / rk4:.0f}" if rk4 is not None else ""
+            print(f"lockstep graph ({executor}), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+
+
 def bench_command(argv: list[str]) -> int:
+    names = [name for name, _, _ in BENCHMARKS]
     parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
-    parser.add_argument("--long", action="append", default=None, metavar="NAME", nargs="?", const="all",
-                        help=f"also the long runs ({', '.join(LONG_BENCHMARKS)}; no NAME: all of them)")
-    parser.add_argument("--only-long", action="store_true", help="only the --long runs")
+    parser.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                        help=f"run only these benchmarks ({', '.join(names)})")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD", help="print ratios new / OLD")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
+        return 1
+    selected = names if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
+    unknown = [n for n in selected if n not in names]
+    if unknown or not selected:
+        print(f"quadpend bench: --only must name benchmarks among {', '.join(names)}, got {args.only!r}",
+              file=sys.stderr)
         return 1
     old = None
     if args.compare is not None:
@@ -529,49 +683,24 @@ def bench_command(argv: list[str]) -> int:
         except (OSError, ValueError) as error:
             print(f"quadpend bench: cannot read {args.compare}: {error}", file=sys.stderr)
             return 1
+    if args.json is not None and not args.json.parent.is_dir():
+        print(f"quadpend bench: the directory of --json {args.json} does not exist", file=sys.stderr)
+        return 1
     results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
-                           "cpus": os.cpu_count(),
+                           "cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg()),
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
-    long_names = []
-    for name in args.long or []:
-        if name != "all" and name not in LONG_BENCHMARKS:
-            print(f"quadpend bench: --long must be one of {', '.join(LONG_BENCHMARKS)}, got {name!r}", file=sys.stderr)
-            return 1
-        long_names += list(LONG_BENCHMARKS) if name == "all" else [name]
-    if args.only_long:
-        for name in long_names:
-            with tempfile.TemporaryDirectory(prefix="quadpend-bench-long-") as tmp:
-                results.update(LONG_BENCHMARKS[name](Path(tmp)))
-        _print(results)
-        if args.json is not None:
-            args.json.write_text(json.dumps(results, indent=2))
-        return 0
-    results.update(bench_mpc_solves(args.repeats))
-    results.update(bench_mpc_peers(args.repeats))
-    results.update(bench_headless(args.repeats))
-    for name in long_names:
-        with tempfile.TemporaryDirectory(prefix="quadpend-bench-long-") as tmp:
-            results.update(LONG_BENCHMARKS[name](Path(tmp)))
-    if not args.no_graph:
-        results.update(bench_graph(min(args.repeats, 3)))
-        results.update(bench_ring())
-        with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
-            results.update(bench_recorded(Path(tmp)))
-        results.update(bench_realtime())
+    with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
+        for name, function, needs_graph in BENCHMARKS:
+            if name in selected and not (needs_graph and args.no_graph):
+                scratch = Path(tmp) / name
+                scratch.mkdir()
+                results.update(function(BenchContext(args.repeats, scratch)))
+    results["machine"]["load_average_after_1_5_15"] = list(os.getloadavg())
     _print(results)
-    rk4, euler = results["headless_mpc_rk4_s"]["median"], results["headless_mpc_euler_s"]["median"]
-    warm = results["mpc_solve_warm_s"]["median"]
-    print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), {32.0 / euler:.0f}x (Euler plant)")
-    print(f"MPC solve medians / OSQP warm: cold {results['mpc_solve_cold_s']['median'] / warm:.2f}, "
-          f"unconstrained+clip {results['mpc_solve_unconstrained_clip_s']['median'] / warm:.2f}, "
-          f"dense scipy SLSQP {results['mpc_solve_dense_scipy_slsqp_s']['median'] / warm:.1f}")
-    if not args.no_graph:
-        for executor in ("events", "single", "composed"):
-            run = results[f"graph_lockstep_mpc_{executor}_run_s"]["median"]
-            print(f"lockstep graph ({executor}), tick 0 to end: {32.0 / run:.1f}x real time, "
-                  f"graph / headless = {run / rk4:.0f}")
+    _print_summary(results)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
+        print(f"quadpend bench: wrote {args.json}")
     if old is not None:
         for name, value in results.items():
             if name in old and isinstance(value, dict) and "median" in value and "median" in old[name]:
