@@ -42,7 +42,7 @@ from quadpend_sim.ros.deadline_clock import DeadlineClock
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
-from quadpend_sim.ros.readiness import StartGate
+from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.sim_settings import SimNodeSettings
 from quadpend_sim.physics.simulation import DivergenceLimits, SimulationCore
 
@@ -64,6 +64,7 @@ class SimNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__("sim_node", **node_kwargs)
+        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "sim_node", SCHEMA)
         self.settings: SimNodeSettings = self.params.build(SimNodeSettings)
         vehicle = self.params.build(VehicleParams, "vehicle.")

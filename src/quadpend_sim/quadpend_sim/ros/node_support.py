@@ -182,7 +182,6 @@ def run_node(factory, name: str, args=None) -> int:
     """``main()`` of every quadpend node: init, build, spin, stop on SIGINT/SIGTERM, shut down.
 
     - A QuadpendError while building prints one line ``<name>: <reason>`` and returns 1.
-    - Every node reports its matched endpoints (quadpend_sim.ros.readiness.MatchReporter) for the start gate.
     - A node with a ``done_future`` (sim_node, the recorder) returns its ``exit_code`` once the future
       completes; on a stop request its ``request_stop()`` is called (if it has one) and it gets
       ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
@@ -208,7 +207,6 @@ def run_nodes(factories, args=None) -> int:
     from rclpy.task import Future
 
     from quadpend_sim.errors import QuadpendError
-    from quadpend_sim.ros.readiness import MatchReporter
 
     stop = StopRequest()
     stop.install()
@@ -224,7 +222,6 @@ def run_nodes(factories, args=None) -> int:
                     print(f"{name}: {error}", file=sys.stderr)
                     return 1
                 nodes.append(node)
-                MatchReporter(node)
                 executor.add_node(node)
                 node_done = getattr(node, "done_future", None)
                 if node_done is not None:
