@@ -419,7 +419,12 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
     per_minute: dict[float, float] = {}
     for seconds in (short_s, duration_s):
         bag = ctx.tmp / f"long_{mode}_{seconds:g}"
-        run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag, composed=composed)
+        try:
+            run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag,
+                             composed=composed)
+        except RuntimeError as error:  # a run that did not complete is a result too; the table goes on
+            out[f"long_lockstep_{seconds:g}s_{mode}_failed"] = str(error)
+            return out
         per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
         if seconds == duration_s:
             states = run["states"]
@@ -453,11 +458,16 @@ def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
 
 
 def bench_long_realtime(ctx: BenchContext) -> dict:
-    """A 120 s realtime MPC-PD run beside a bare rclpy 100 Hz timer in this process: state period error and
-    state -> control_inputs latency (receive times), and sim_node's own late ticks, worst lateness and drift
-    behind the wall clock (targets: drift <= 1 period, no tick later than one period)."""
-    result = _realtime_with_bare_timer(config.load_config(overrides=["duration_s=120"]))
-    return {f"realtime_120s_{key.removeprefix('realtime_')}": value for key, value in result.items()}
+    """A 120 s realtime MPC-PD run, composed (the graph's least CPU per tick), beside a bare rclpy 100 Hz timer in
+    this process: state period error and state -> control_inputs latency (receive times), and sim_node's own
+    late ticks, worst lateness and drift behind the wall clock (targets: drift <= 1 period, no tick later than
+    one period). On an overloaded machine the plant keeps wall-clock time and the controllers fall behind it,
+    which can end the run by divergence: then that is the result."""
+    try:
+        result = _realtime_with_bare_timer(config.load_config(overrides=["duration_s=120"]), composed=True)
+    except RuntimeError as error:
+        return {"realtime_120s_composed_failed": str(error)}
+    return {f"realtime_120s_composed_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:

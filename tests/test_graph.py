@@ -91,6 +91,28 @@ def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_e
         assert counts[topic] == 3201, (topic, counts[topic])
 
 
+def test_a_composed_plan_is_one_process_building_the_separate_plans_nodes_with_their_arguments(tmp_path):
+    """`--composed` changes where the nodes run, not what they are: same components, order and ROS arguments."""
+    import json
+
+    from quadpend_control.runner.graph import plan_run
+
+    layers = config.load_config()
+    separate = plan_run("mpc", layers, run_dir=tmp_path / "separate", record_dir=tmp_path / "bag1")
+    composed = plan_run("mpc", layers, run_dir=tmp_path / "composed", record_dir=tmp_path / "bag2", composed=True)
+    assert [p.name for p in composed.processes] == ["graph_container"] and composed.sim_process.name == "graph_container"
+    entries = json.loads((tmp_path / "composed" / "composed.json").read_text())
+    assert [e["name"] for e in entries] == [p.name for p in separate.processes]
+    assert [e["component"].rsplit(":", 1)[0].rsplit(".", 1)[-1] for e in entries] == [p.name for p in separate.processes]
+    for entry, process in zip(entries, separate.processes):
+        expected = [a.replace(str(tmp_path / "separate"), "RUN").replace(str(tmp_path / "bag1"), "BAG")
+                    for a in process.ros_arguments]
+        got = [a.replace(str(tmp_path / "composed"), "RUN").replace(str(tmp_path / "bag2"), "BAG")
+               for a in entry["ros_arguments"]]
+        assert got == expected, entry["name"]
+    assert composed.resolved == separate.resolved
+
+
 def test_swapping_the_outer_loop_changes_only_the_outer_node(tmp_path):
     """`--outer pd` and `--outer mpc` start the same nodes with the same parameters but for the outer one."""
     layers = config.load_config()
