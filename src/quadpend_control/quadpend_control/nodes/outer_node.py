@@ -24,8 +24,8 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 class OuterLoopNode(Node):
     """Base of the outer-loop nodes; a subclass sets ``self.loop`` (an OuterLoop) and ``self.tick_ns``."""
 
-    def __init__(self, node_name: str) -> None:
-        super().__init__(node_name)
+    def __init__(self, node_name: str, **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
 
     def setup_io(self, clock_mode: str) -> None:

@@ -153,7 +153,7 @@ class GraphRun:
                     tail = sim.tail(1)
                     if code == 0:
                         return RunResult(0, "run complete", self.run_dir, self.record_dir)
-                    return RunResult(code, f"sim_node ended with status {code}: {tail}", self.run_dir,
+                    return RunResult(code, f"{sim.name} ended with status {code}: {tail}", self.run_dir,
                                      self.record_dir)
                 for node in self.nodes:
                     if node is not sim and node.proc.poll() is not None:
