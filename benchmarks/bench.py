@@ -398,7 +398,10 @@ def _summary_numbers(log: str) -> dict:
         match = re.findall(pattern, log)
         if match:
             found[key] = float(match[-1]) * scale
-    scheduling = re.findall(r"behind the wall clock, (.+)$", log, flags=re.MULTILINE)
+    slips = re.findall(r"\((\d+) schedule slips\)", log)
+    if slips:
+        found["schedule_slips"] = int(slips[-1])
+    scheduling = re.findall(r"schedule slips\), (.+)$", log, flags=re.MULTILINE)
     if scheduling:
         found["scheduling"] = scheduling[-1].strip()
     return found
@@ -429,16 +432,25 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
         if seconds == duration_s:
             states = run["states"]
             minute = int(round(60.0 / 0.01))
-            last = max(states)
-            first_s = states[minute] - states[0]
-            last_s = states[last] - states[last - minute]
+            ticks = np.array(sorted(states))
+            last = int(ticks[-1])
+
+            def minute_wall(start: int, end: int) -> float:
+                """Wall time of ticks start..end, from the nearest ticks the listener received, per 6000."""
+                a = int(ticks[np.searchsorted(ticks, start)])
+                b = int(ticks[np.searchsorted(ticks, end, side="right") - 1])
+                return (states[b] - states[a]) * minute / (b - a)
+
+            first_s = minute_wall(0, minute)
+            last_s = minute_wall(last - minute, last)
             name = f"long_lockstep_{duration_s:g}s_{mode}"
             out[f"{name}_first_minute_wall_s"] = _stats([first_s])
             out[f"{name}_last_minute_wall_s"] = _stats([last_s])
             out[f"{name}_speed"] = {
                 "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
                 "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
-                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"]}
+                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"],
+                "listener_states_received": len(states), "of": run["final"] + 1}
             counts = bagtools.read_run(bag).counts
             out[f"{name}_bag_messages"] = dict(sorted(counts.items(), key=lambda item: -item[1])[:6])
     out[f"long_lockstep_{mode}_bag_mb_per_sim_minute"] = {

@@ -61,6 +61,9 @@ sim_node:
     # realtime: the tick thread sleeps to absolute deadlines; 1-99 asks for SCHED_FIFO at that priority
     # (refused without CAP_SYS_NICE / RLIMIT_RTPRIO: the run goes on under the normal scheduler and says so)
     realtime_fifo_priority: 0
+    # realtime: a tick up to 2 periods late runs the missed ticks back to back (the plant keeps the wall clock);
+    # later (the process was descheduled) the schedule slips, since the controllers could not answer the burst
+    realtime_max_catchup_ticks: 2
     # tick 0 is published once every publisher of each topic is matched (its own count) to this many readers:
     # the graph of quadpend_control.runner.graph without recorder, so a graph started by hand, in any order,
     # starts when all of it is ready ('quadpend run' and the launch file add the recorder's and listeners')

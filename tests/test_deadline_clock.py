@@ -77,3 +77,26 @@ def test_sim_settings_reject_a_bad_fifo_priority_and_flown_path_length():
         config.build(SimNodeSettings, {**values, "realtime_fifo_priority": 100})
     with pytest.raises(ConfigError, match="flown_path_points must be an integer >= 1, got 0"):
         config.build(SimNodeSettings, {**values, "flown_path_points": 0})
+
+
+def test_a_tick_later_than_the_catch_up_bound_slips_the_schedule_and_the_drift_keeps_it():
+    period = 0.002
+    calls: list[float] = []
+    finished = threading.Event()
+
+    def tick() -> bool:
+        calls.append(time.monotonic())
+        if len(calls) == 3:
+            time.sleep(10 * period)  # descheduled for ten periods
+        if len(calls) == 12:
+            finished.set()
+        return len(calls) < 12
+
+    clock = DeadlineClock(period, tick, max_catchup_ticks=2)
+    clock.start()
+    assert finished.wait(30.0)
+    clock.stop()
+    assert len(calls) == 12
+    assert clock.lateness.slips >= 1
+    # the slipped time stays in the drift: at least the eight periods beyond the catch-up bound
+    assert clock.lateness.drift_s >= 7 * period

@@ -109,9 +109,11 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     assert proc.returncode == 0, output
     assert "201 states published" in output  # every tick ran, late or not
     assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
-    assert "behind the wall clock, SCHED_OTHER" in output
+    assert " schedule slips), SCHED_OTHER" in output
     final = [d for d in diagnostics if d.get("tick") == "200"][-1]
-    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= float(final["drift_s"]) - 1e-9
+    # a tick never starts before its deadline; the drift also keeps the schedule's slips
+    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= 0.0
+    assert float(final["drift_s"]) >= 0.0 and int(final["schedule_slips"]) >= 0
     assert final["scheduling"] == "SCHED_OTHER"
     assert max(len(p.poses) for p in paths) == 7
     last = paths[-1].poses

@@ -138,7 +138,8 @@ class SimNode(Node):
                 self.publish_tick()
             else:  # tick 0 is the clock's first deadline
                 self.clock = DeadlineClock(self.settings.tick_s, self.realtime_tick,
-                                           self.settings.realtime_fifo_priority, name="sim_node-tick")
+                                           self.settings.realtime_fifo_priority, name="sim_node-tick",
+                                           max_catchup_ticks=self.settings.realtime_max_catchup_ticks)
                 self.clock.start()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
@@ -342,6 +343,7 @@ class SimNode(Node):
                 KeyValue(key="late_ticks", value=str(late.late_ticks)),
                 KeyValue(key="worst_lateness_s", value=f"{late.worst_lateness_s:.6f}"),
                 KeyValue(key="drift_s", value=f"{late.drift_s:.6f}"),
+                KeyValue(key="schedule_slips", value=str(late.slips)),
                 KeyValue(key="scheduling", value=self.clock.scheduling),
             ]
         array = DiagnosticArray(status=[status])
@@ -356,7 +358,8 @@ class SimNode(Node):
             late = self.clock.lateness
             text += (f", {late.late_ticks} late ticks (start > {0.5e3 * self.settings.tick_s:g} ms after the "
                      f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, drift "
-                     f"{late.drift_s * 1e3:.2f} ms behind the wall clock, {self.clock.scheduling}")
+                     f"{late.drift_s * 1e3:.2f} ms behind the wall clock ({late.slips} schedule slips), "
+                     f"{self.clock.scheduling}")
         return text
 
     def finish(self, code: int, message: str) -> None:

@@ -3,7 +3,11 @@
 An rclpy timer re-arms from the executor's wake-up, so every late callback delays the ones after it, and the run
 drifts behind the wall clock (a 120 s run ended 2.2 s behind). Here deadline k is ``t0 + k * period`` on the
 monotonic clock, fixed when tick 0 starts: a late tick makes the next sleep shorter, never the schedule later, and
-a tick more than a period late runs the missed ones back to back, so the plant keeps every tick.
+a tick a period or more late runs the missed ones back to back, so the plant keeps every tick and the wall clock.
+
+Up to ``max_catchup_ticks``: a process descheduled for longer (an overloaded machine) would otherwise run that
+many ticks open loop, faster than the controllers answer, and fly the vehicle into the ground. Beyond it the
+schedule slips to the present (counted in ``slips``; the drift behind the wall clock then grows and is reported).
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ class Lateness:
     """What the ticks' start times say against their deadlines (s).
 
     A tick is late when it starts more than half a period after its deadline (issue 12's definition).
-    ``drift_s`` is the last tick's start minus its deadline: how far the simulated time is behind the wall clock.
+    ``drift_s`` is the last tick's start minus its deadline on the schedule of tick 0 (slips included): how far the
+    simulated time is behind the wall clock.
     """
 
     period_s: float
@@ -28,11 +33,13 @@ class Lateness:
     late_ticks: int = 0
     worst_lateness_s: float = 0.0
     drift_s: float = 0.0
+    slips: int = 0
 
-    def record(self, deadline_s: float, started_s: float) -> None:
+    def record(self, deadline_s: float, started_s: float, slipped_s: float = 0.0) -> None:
+        """Tick started at ``started_s`` for ``deadline_s`` of the current schedule, ``slipped_s`` behind tick 0's."""
         lateness = started_s - deadline_s
         self.ticks += 1
-        self.drift_s = lateness
+        self.drift_s = lateness + slipped_s
         if lateness > self.worst_lateness_s:
             self.worst_lateness_s = lateness
         if lateness > 0.5 * self.period_s:
@@ -63,8 +70,9 @@ class DeadlineClock:
     """
 
     def __init__(self, period_s: float, tick: Callable[[], bool], fifo_priority: int = 0,
-                 name: str = "deadline-clock") -> None:
+                 name: str = "deadline-clock", max_catchup_ticks: int = 1 << 30) -> None:
         self.period_s = float(period_s)
+        self.max_catchup_ticks = int(max_catchup_ticks)
         self.lateness = Lateness(self.period_s)
         self.scheduling = "SCHED_OTHER"
         self._tick = tick
@@ -86,15 +94,23 @@ class DeadlineClock:
             refusal = set_fifo_priority(self._priority)
             self.scheduling = refusal or f"SCHED_FIFO {self._priority}"
         t0 = self._now()
+        slipped = 0.0  # how far the schedule was moved behind tick 0's
         k = 0
         while not self._stop.is_set():
-            deadline = t0 + k * self.period_s
-            remaining = deadline - self._now()
+            deadline = t0 + slipped + k * self.period_s
+            now = self._now()
+            remaining = deadline - now
             if remaining > 0:
                 time.sleep(remaining)  # clock_nanosleep: tighter than a condition-variable wait; <= 1 period
                 if self._stop.is_set():
                     return
-            self.lateness.record(deadline, self._now())
+                now = self._now()
+            behind = int((now - deadline) / self.period_s)
+            if behind > self.max_catchup_ticks:  # slip the schedule instead of running the backlog open loop
+                self.lateness.slips += 1
+                slipped += behind * self.period_s
+                deadline += behind * self.period_s
+            self.lateness.record(deadline, now, slipped)
             if not self._tick():
                 return
             k += 1
