@@ -470,16 +470,22 @@ def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
 
 
 def bench_long_realtime(ctx: BenchContext) -> dict:
-    """A 120 s realtime MPC-PD run, composed (the graph's least CPU per tick), beside a bare rclpy 100 Hz timer in
+    """120 s realtime MPC-PD runs (rclpy timer, separate processes; deadline clock, composed) beside a bare rclpy 100 Hz timer in
     this process: state period error and state -> control_inputs latency (receive times), and sim_node's own
     late ticks, worst lateness and drift behind the wall clock (targets: drift <= 1 period, no tick later than
     one period). On an overloaded machine the plant keeps wall-clock time and the controllers fall behind it,
     which can end the run by divergence: then that is the result."""
-    try:
-        result = _realtime_with_bare_timer(config.load_config(overrides=["duration_s=120"]), composed=True)
-    except RuntimeError as error:
-        return {"realtime_120s_composed_failed": str(error)}
-    return {f"realtime_120s_composed_{key.removeprefix('realtime_')}": value for key, value in result.items()}
+    out: dict = {}
+    for clock, composed in (("timer", False), ("deadline", True)):
+        name = f"realtime_120s_{clock}_{'composed' if composed else 'processes'}"
+        layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
+        try:
+            result = _realtime_with_bare_timer(layers, composed=composed)
+        except RuntimeError as error:
+            out[f"{name}_failed"] = str(error)
+            continue
+        out.update({f"{name}_{key.removeprefix('realtime_')}": value for key, value in result.items()})
+    return out
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:

@@ -58,10 +58,15 @@ sim_node:
     # the flown path is a trail of the last N visualised points (10 s at the default rate): a whole-run path
     # republished every visualisation tick would cost O(run length) per tick and grow the bag quadratically
     flown_path_points: 100
-    # realtime: the tick thread sleeps to absolute deadlines; 1-99 asks for SCHED_FIFO at that priority
+    # realtime tick: 'timer' (rclpy timer: a late tick delays the schedule, so Python controllers that answer
+    # slower than 100 Hz on a loaded machine slow the plant down with them) or 'deadline' (a thread holding
+    # absolute deadlines: the plant keeps the wall clock, and controllers that fall behind it fly stale commands).
+    # Both count late ticks, worst lateness and drift behind the wall clock.
+    realtime_clock: timer
+    # realtime, deadline clock: 1-99 asks for SCHED_FIFO at that priority
     # (refused without CAP_SYS_NICE / RLIMIT_RTPRIO: the run goes on under the normal scheduler and says so)
     realtime_fifo_priority: 0
-    # realtime: a tick up to 2 periods late runs the missed ticks back to back (the plant keeps the wall clock);
+    # realtime, deadline clock: a tick up to 2 periods late runs the missed ticks back to back (the plant keeps the wall clock);
     # later (the process was descheduled) the schedule slips, since the controllers could not answer the burst
     realtime_max_catchup_ticks: 2
     # tick 0 is published once every publisher of each topic is matched (its own count) to this many readers:

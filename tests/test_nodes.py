@@ -99,7 +99,7 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
                              lambda m: diagnostics.append({v.key: v.value for v in m.status[0].values}), VIS_QOS)
     node.create_subscription(Path, "flown_path", paths.append, VIS_QOS)
     cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=2.0",
-           "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7", "-p", "start_gate:=['diagnostics:subscribers:1', 'flown_path:subscribers:1']"]
+           "-p", "realtime_clock:=deadline", "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7", "-p", "start_gate:=['diagnostics:subscribers:1', 'flown_path:subscribers:1']"]
     with running(cmd, ros_env) as proc:
         wait_for(lambda: proc.poll() is not None, 60.0, lambda: executor.spin_once(timeout_sec=0.05),
                  "the 2 s realtime run to end")

@@ -38,7 +38,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
-from quadpend_sim.ros.deadline_clock import DeadlineClock
+from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
 from quadpend_sim.ros.node_support import ParameterBinding, run_node
 from quadpend_sim.settings.params import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
@@ -99,6 +99,8 @@ class SimNode(Node):
         # realtime: the tick thread and the executor's callbacks (commands, stop) take turns on the node's state
         self.lock = threading.RLock()
         self.clock: DeadlineClock | None = None
+        self.lateness: Lateness | None = None  # realtime: the ticks' start times against t0 + k * tick_s
+        self.first_tick_wall = 0.0
         self.last_publish_wall = time.monotonic()
 
         self.state_pub = self.create_publisher(VehicleState, ra.TOPIC_STATE, STREAM_QOS)
@@ -113,8 +115,10 @@ class SimNode(Node):
 
         if self.lockstep:
             self.create_timer(0.02, self.lockstep_watchdog)
-        else:
+        elif self.settings.realtime_clock == "deadline":
             self.create_timer(0.02, self.realtime_supervisor)
+        else:
+            self.create_timer(self.settings.tick_s, self.realtime_timer_tick)
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
@@ -136,11 +140,17 @@ class SimNode(Node):
             self.started = True
             if self.lockstep:
                 self.publish_tick()
-            else:  # tick 0 is the clock's first deadline
+            elif self.settings.realtime_clock == "deadline":  # tick 0 is the clock's first deadline
                 self.clock = DeadlineClock(self.settings.tick_s, self.realtime_tick,
                                            self.settings.realtime_fifo_priority, name="sim_node-tick",
                                            max_catchup_ticks=self.settings.realtime_max_catchup_ticks)
+                self.lateness = self.clock.lateness
                 self.clock.start()
+            else:
+                self.lateness = Lateness(self.settings.tick_s)
+                self.first_tick_wall = time.monotonic()
+                self.lateness.record(self.first_tick_wall, self.first_tick_wall)
+                self.publish_tick()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
                            f"{', '.join(self.unmet_gate())}")
@@ -205,6 +215,17 @@ class SimNode(Node):
                 f"no control_inputs for tick {self.core.tick} within {timeout} s; "
                 f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
             self.step_and_publish()
+
+    def realtime_timer_tick(self) -> None:
+        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured against t0 + k * tick_s."""
+        if self.stop_if_requested():
+            return
+        if not self.started:
+            self.try_start()
+            return
+        deadline = self.first_tick_wall + (self.core.tick + 1) * self.settings.tick_s
+        self.lateness.record(deadline, time.monotonic())
+        self.step_and_publish()
 
     def realtime_supervisor(self) -> None:
         """Executor timer in realtime: the start gate, then only the stop request (the clock thread ticks)."""
@@ -337,14 +358,14 @@ class SimNode(Node):
             KeyValue(key="stale_ticks", value=str(self.stale_ticks)),
             KeyValue(key="failsafe_active", value=str(self.failsafe_active).lower()),
         ]
-        if self.clock is not None:
-            late = self.clock.lateness
+        if self.lateness is not None:
+            late = self.lateness
             status.values += [
                 KeyValue(key="late_ticks", value=str(late.late_ticks)),
                 KeyValue(key="worst_lateness_s", value=f"{late.worst_lateness_s:.6f}"),
                 KeyValue(key="drift_s", value=f"{late.drift_s:.6f}"),
                 KeyValue(key="schedule_slips", value=str(late.slips)),
-                KeyValue(key="scheduling", value=self.clock.scheduling),
+                KeyValue(key="scheduling", value=self.scheduling()),
             ]
         array = DiagnosticArray(status=[status])
         array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
@@ -354,13 +375,17 @@ class SimNode(Node):
         text = (f"tick {self.core.tick}, {self.published_states} states published, {self.rejected_commands} "
                 f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
                 f"ticks, {self.stale_ticks} fail-safe ticks")
-        if self.clock is not None:
-            late = self.clock.lateness
+        if self.lateness is not None:
+            late = self.lateness
             text += (f", {late.late_ticks} late ticks (start > {0.5e3 * self.settings.tick_s:g} ms after the "
                      f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, drift "
                      f"{late.drift_s * 1e3:.2f} ms behind the wall clock ({late.slips} schedule slips), "
-                     f"{self.clock.scheduling}")
+                     f"{self.scheduling()}")
         return text
+
+    def scheduling(self) -> str:
+        """How the realtime ticks are scheduled: the deadline thread's policy, or the rclpy timer."""
+        return self.clock.scheduling if self.clock is not None else "rclpy timer"
 
     def finish(self, code: int, message: str) -> None:
         with self.lock:

@@ -36,8 +36,9 @@ class SimNodeSettings:
     initial_state: tuple[float, ...] = _describe("initial 16-element state, layout of docs/architecture.md (SI, rad)")
     visualization_every_ticks: int = _describe("publish pose, markers and flown path every N ticks; 0 = never (count)")
     flown_path_points: int = _describe("the flown path holds the last N visualised points, so each message costs O(1) per tick (count)")
+    realtime_clock: str = _describe("realtime tick source: 'deadline' (a thread sleeping to absolute deadlines; the plant keeps the wall clock) or 'timer' (an rclpy timer; late ticks push the schedule back) (name)")
     realtime_fifo_priority: int = _describe("realtime: SCHED_FIFO priority 1-99 of the tick thread (needs CAP_SYS_NICE or RLIMIT_RTPRIO); 0 = the normal scheduler (count)")
-    realtime_max_catchup_ticks: int = _describe("realtime: a tick at most this many periods late runs the missed ones back to back; later, the schedule slips (counted, and the drift grows) rather than run the plant open loop (count)")
+    realtime_max_catchup_ticks: int = _describe("realtime: a tick at most this many periods late runs the missed ones back to back; later, the schedule slips (counted, and the drift grows) rather than run the plant open loop; 0 = slip at once (count)")
     start_gate: tuple[str, ...] = _describe("'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0")
     start_timeout_s: float = _describe("give up (exit 1) when the start gate is not met within this wall time (s)")
     stale_command_ticks: int = _describe("ticks without a valid command before the fail-safe (hover thrust, zero torques) (count)")
@@ -54,12 +55,14 @@ class SimNodeSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} must be an integer >= 0, got {value!r}")
+        if self.realtime_clock not in ("deadline", "timer"):
+            raise ConfigError(f"realtime_clock must be 'deadline' or 'timer', got {self.realtime_clock!r}")
         priority = self.realtime_fifo_priority
         if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
             raise ConfigError(f"realtime_fifo_priority must be an integer in 0..99, got {priority!r}")
         catchup = self.realtime_max_catchup_ticks
-        if isinstance(catchup, bool) or not isinstance(catchup, int) or catchup < 1:
-            raise ConfigError(f"realtime_max_catchup_ticks must be an integer >= 1, got {catchup!r}")
+        if isinstance(catchup, bool) or not isinstance(catchup, int) or catchup < 0:
+            raise ConfigError(f"realtime_max_catchup_ticks must be an integer >= 0, got {catchup!r}")
         if isinstance(self.flown_path_points, bool) or not isinstance(self.flown_path_points, int) \
                 or self.flown_path_points < 1:
             raise ConfigError(f"flown_path_points must be an integer >= 1, got {self.flown_path_points!r}")
