@@ -2,9 +2,9 @@
 
 Clock modes (parameter ``clock_mode``):
 
-- ``realtime``: a thread holding absolute deadlines (quadpend_sim.ros.deadline_clock) advances the plant every
-  tick with the latest valid command; late ticks, the worst lateness and the drift behind the wall clock are
-  counted and reported in the diagnostics and the summary.
+- ``realtime``: the tick (``realtime_clock``: an rclpy timer, or a thread holding absolute deadlines,
+  quadpend_sim.ros.deadline_clock) advances the plant with the latest valid command; late ticks, the worst
+  lateness and the drift behind the wall clock are counted and reported in the diagnostics and the summary.
 - ``lockstep``: the node publishes ``/clock`` and tick k's state, then waits for the ``control_inputs``
   stamped tick k before integrating to k+1 (a wall-clock timeout logs and counts a missed tick and goes
   on with the held command). Runs are exactly repeatable and as fast as the graph answers.
