@@ -6,13 +6,12 @@ Both are called once per tick (architecture.md, "One tick", step 3) with the sam
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.guards import EstimatorGuard
-from quadpend_sim.settings.schema import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.pd_position import PositionPD
@@ -84,13 +83,7 @@ class MPCOuterLoop:
         guard: EstimatorGuard | None = None,
         lateral: LateralHoldSettings | None = None,
     ) -> None:
-        if (
-            isinstance(tick_s, bool)
-            or not isinstance(tick_s, (int, float))
-            or not math.isfinite(tick_s)
-            or tick_s <= 0
-        ):
-            raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
+        require_tick_s(tick_s)
         from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
         from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
         from quadpend_control.controllers.mpc import LinearMPC

@@ -17,8 +17,8 @@
 import math
 
 import numpy as np
-from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import VehicleParams
+from quadpend_sim.errors import InputError
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import AttitudePDSettings
@@ -46,13 +46,7 @@ class AttitudePD:
     """
 
     def __init__(self, settings: AttitudePDSettings, params: VehicleParams, dt_s: float) -> None:
-        if (
-            isinstance(dt_s, bool)
-            or not isinstance(dt_s, (int, float))
-            or not math.isfinite(dt_s)
-            or dt_s <= 0
-        ):
-            raise ConfigError(f"tick_s must be a finite number > 0, got {dt_s!r}")
+        require_tick_s(dt_s)
         self.settings = settings
         self.params = params
         self.dt_s = float(dt_s)

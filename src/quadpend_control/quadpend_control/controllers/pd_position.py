@@ -22,7 +22,7 @@ come from the trajectory.
 import math
 import numpy as np
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import VehicleParams
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import PositionPDSettings
@@ -43,13 +43,7 @@ class PositionPD:
     """
 
     def __init__(self, settings: PositionPDSettings, params: VehicleParams, dt_s: float) -> None:
-        if (
-            isinstance(dt_s, bool)
-            or not isinstance(dt_s, (int, float))
-            or not math.isfinite(dt_s)
-            or dt_s <= 0
-        ):
-            raise ConfigError(f"tick_s must be a finite number > 0, got {dt_s!r}")
+        require_tick_s(dt_s)
         if settings.min_thrust_n >= params.max_thrust_n:
             raise ConfigError(
                 f"min_thrust_n must be < vehicle.max_thrust_n ({params.max_thrust_n!r}), "

@@ -6,7 +6,6 @@ produce identical state, measurement and link-force sequences from the same conf
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +15,7 @@ from quadpend_sim.physics import kernels
 from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
-from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
+from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings, require_tick_s
 
 
 @dataclass(frozen=True)
@@ -76,8 +75,7 @@ class SimulationCore:
 
     def __init__(self, vehicle: VehicleParams, plant_settings: PlantSettings, noise: NoiseSettings,
                  wind: WindSettings | None, initial_state, tick_s: float) -> None:
-        if not (isinstance(tick_s, (int, float)) and math.isfinite(tick_s) and tick_s > 0):
-            raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
+        require_tick_s(tick_s)
         initial = np.asarray(initial_state, dtype=float)
         if initial.shape != (STATE_SIZE,):
             raise ConfigError(f"initial_state must have {STATE_SIZE} elements, got {initial.size}")

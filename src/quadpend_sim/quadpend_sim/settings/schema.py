@@ -21,6 +21,7 @@ range; the node declares it from the schema. docs/architecture.md, "Settings", h
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Iterator, Mapping
 from contextvars import ContextVar
 from typing import Annotated, Any, ClassVar, Literal
@@ -52,6 +53,15 @@ PositiveFloat = Annotated[Float, Field(gt=0)]
 NonNegativeFloat = Annotated[Float, Field(ge=0)]
 #: a finite float > 0 whose errors read "must be a finite number > 0"
 FinitePositive = Annotated[Float, Field(gt=0), Rule("a finite number > 0")]
+
+
+def require_tick_s(tick_s: Any) -> float:
+    """``tick_s`` as a float when it is a finite number > 0 (bools refused), else a one-line ConfigError; for
+    the algorithms that take the tick as an argument rather than from a settings model."""
+    if isinstance(tick_s, bool) or not isinstance(tick_s, (int, float)) or not math.isfinite(tick_s) \
+            or tick_s <= 0:
+        raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
+    return float(tick_s)
 
 
 def count(minimum: int) -> Any:
