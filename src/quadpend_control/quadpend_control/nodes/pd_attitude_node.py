@@ -21,6 +21,7 @@ from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
+from quadpend_sim.physics import kernels
 from quadpend_sim.physics.rotors import RotorAllocator
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from rclpy.node import Node
@@ -47,6 +48,9 @@ class PdAttitudeNode(Node):
         self.params.on_change(self.build_controller)
         self.runs = RunBoundary()
         self.start_new_run()
+        # load the compiled rotor kernels now: numba loads machine code at a kernel's first call (about 0.4 s),
+        # which inside the first tick makes a realtime run fly its first 50 ticks on the fail-safe
+        kernels.compile_all()
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)

@@ -38,6 +38,7 @@ from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_no
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
+from quadpend_sim.physics import kernels
 from quadpend_sim.physics.simulation import SimulationCore
 
 #: what a running simulation applies when it changes (read every tick); the plant, clock, gate and run
@@ -60,6 +61,9 @@ class SimNode(Node):
         vehicle = self.settings.plant_vehicle  # model mismatch: plant_overrides apply to the plant only
         self.core = SimulationCore(vehicle, self.settings.plant, self.settings.noise, self.settings.wind,
                                    np.asarray(self.settings.initial_state, dtype=float), self.settings.tick_s)
+        # load every compiled plant kernel before tick 0: numba loads machine code at a kernel's first call
+        # (about 0.4 s), which would make the first realtime ticks late
+        kernels.compile_all()
         self.tick_ns = int(round(self.settings.tick_s * 1e9))
         self.final_tick = int(round(self.settings.duration_s / self.settings.tick_s))
         self.lockstep = self.settings.clock_mode == "lockstep"
