@@ -408,7 +408,9 @@ def test_sigkill_of_a_node_mid_flight_stops_the_run_and_keeps_the_bag(victim, ro
 
     listener = TickListener()
     try:
-        graph = _graph(tmp_path, "mpc", ["duration_s=20.0"])
+        # sim_node waits 5 s for a lost tick's command before flying on with the held one, so the launcher,
+        # which polls its nodes every 50 ms, stops the run before a tick is flown without its command
+        graph = _graph(tmp_path, "mpc", ["duration_s=20.0", "sim_node.lockstep_timeout_s=5.0"])
         graph.start()
         try:
             # past the recorder's 1 s flush period, so a killed recorder has flushed chunks to lose nothing of
