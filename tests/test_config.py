@@ -509,7 +509,103 @@ def test_absurd_values_get_a_clean_error(override, message):
 
     with pytest.raises(ConfigError) as info:
         headless.build_stack(load_config(overrides=[override]), "mpc")
-    assert str(info.value) == message
+    assert str(info.value) == f"--set {override!r}: {message}"
+
+
+def _node_error(layers, node: str) -> str:
+    with pytest.raises(ConfigError) as info:
+        NODE_MODELS[node].from_params(node_parameters(layers, node))
+    assert "\n" not in str(info.value)
+    return str(info.value)
+
+
+def test_a_bad_value_in_an_overlay_names_its_file_and_line(tmp_path):
+    overlay = write(tmp_path, "x.yaml", """\
+        /**/mpc_node:
+          ros__parameters:
+            kalman_nis_limit: -3
+        """)
+    assert _node_error(load_config([overlay]), "mpc_node") == (
+        f"{overlay}:3: mpc_node: kalman_nis_limit must be a finite number > 0, got -3.0")
+
+
+def test_a_bad_value_in_a_nested_group_names_its_file_line_and_section(tmp_path):
+    overlay = write(tmp_path, "x.yaml", """\
+        /**:
+          ros__parameters:
+            vehicle:
+              quad_mass_kg: -1.0
+        /**/mpc_node:
+          ros__parameters:
+            horizon:
+              steps: 0
+            osqp:
+              max_iter: 0
+        """)
+    layers = load_config([overlay])
+    assert _node_error(layers, "sim_node") == f"{overlay}:4: /**: vehicle.quad_mass_kg must be > 0, got -1.0"
+    assert _node_error(load_config([overlay], ["vehicle.quad_mass_kg=1.0"]), "mpc_node") == (
+        f"{overlay}:10: mpc_node: osqp.max_iter must be >= 1, got 0 (and 1 more)")
+    # a shared key set in a node's own section: that section's line
+    layers = load_config([overlay], ["vehicle.quad_mass_kg=1.0", "mpc_node.osqp.max_iter=10"])
+    assert _node_error(layers, "mpc_node") == (
+        f"{overlay}:8: mpc_node: horizon.steps must be an integer >= 1, got 0")
+
+
+def test_a_bad_value_in_the_base_file_names_its_line(tmp_path):
+    lines = PAPER.read_text().splitlines()
+    number = next(i for i, line in enumerate(lines, 1) if line.strip() == "ramp_time_s: 0.25")
+    lines[number - 1] = lines[number - 1].replace("0.25", "-0.5")
+    base = write(tmp_path, "paper.yaml", "\n".join(lines) + "\n")
+    assert _node_error(load_config(base=base), "trajectory_node").startswith(
+        f"{base}:{number}: trajectory_node: ramp_time_s must be >= 0, got -0.5")
+
+
+def test_a_bad_set_value_names_the_set_item():
+    assert _node_error(load_config(overrides=["mpc_node.osqp.max_iter=0"]), "mpc_node") == (
+        "--set 'mpc_node.osqp.max_iter=0': osqp.max_iter must be >= 1, got 0")
+    assert _node_error(load_config(overrides=["horizon.dt_s=-0.1"]), "trajectory_node") == (
+        "--set 'horizon.dt_s=-0.1': horizon.dt_s must be a finite number > 0, got -0.1")
+
+
+def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
+    overlay = write(tmp_path, "x.yaml", """\
+        trajectory_node:
+          ros__parameters:
+            ramp_time_s: 100.0
+        """)
+    # the --set item that follows changes a key the rule does not name, so the overlay's line is the place
+    layers = load_config([overlay], ["trajectory_node.planned_path_points=50"])
+    assert _node_error(layers, "trajectory_node") == (
+        f"{overlay}:3: trajectory_node: ramp_time_s must be in (0, motion_duration_s/2 = 6.0] for time_law "
+        "trapezoid, got 100.0")
+    # a later --set of a key the rule names is the place
+    layers = load_config([overlay], ["trajectory_node.motion_duration_s=20"])
+    assert _node_error(layers, "trajectory_node") == (
+        "--set 'trajectory_node.motion_duration_s=20': ramp_time_s must be in "
+        "(0, motion_duration_s/2 = 10.0] for time_law trapezoid, got 100.0")
+    assert _node_error(load_config(overrides=["vehicle.max_thrust_n=1"]), "sim_node").startswith(
+        "--set 'vehicle.max_thrust_n=1': cannot hover: limit 1 N < required")
+    # a key the rule names changed after loading (a node's -p override): its origin is not known
+    params = node_parameters(load_config(), "trajectory_node")
+    params["ramp_time_s"] = 100.0
+    with pytest.raises(ConfigError, match=r"^ramp_time_s must be in \(0, motion_duration_s/2"):
+        TrajectoryNodeParameters.from_params(params)
+
+
+def test_config_show_names_the_overlay_line_of_a_bad_value(tmp_path, capsys):
+    from quadpend_control.config_cli import config_command
+
+    overlay = write(tmp_path, "x.yaml", """\
+        /**/mpc_node:
+          ros__parameters:
+            kalman:
+              initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.0]
+        """)
+    assert config_command(["show", "--config", str(overlay)]) == 1
+    assert capsys.readouterr().err == (
+        f"quadpend config: {overlay}:4: mpc_node: kalman.initial_std[7] must be > 0, got 0.0 in "
+        "[0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.0]\n")
 
 
 def test_every_section_accepts_a_set_override():
@@ -579,7 +675,8 @@ def test_config_show_refuses_a_bad_value_with_one_line(capsys):
 
     assert config_command(["show", "--set", "duration_s=1e9"]) == 1
     err = capsys.readouterr().err
-    assert err == "quadpend config: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n"
+    assert err == ("quadpend config: --set 'duration_s=1e9': "
+                   "duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n")
 
 
 def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_bad_keys(capsys):

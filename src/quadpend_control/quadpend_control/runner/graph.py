@@ -186,7 +186,7 @@ def resolve(
     from quadpend_control.runner.headless import build_stack
 
     spec = outer_loop(outer).spec
-    layers = {name: dict(section) for name, section in registry.with_defaults(layers, spec).items()}
+    layers = {name: section.copy() for name, section in registry.with_defaults(layers, spec).items()}
     if mode is not None:
         layers[config.SHARED]["clock_mode"] = mode
     build_stack(layers, outer)  # every settings group of the run, validated before any node starts

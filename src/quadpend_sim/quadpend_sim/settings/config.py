@@ -21,7 +21,9 @@ quoted scalars are strings; a sequence holds scalars of one type. A file rcl wou
 Layering: the first file is the base (config/paper.yaml), which fixes every parameter and its type; later
 files (overlays) and ``--set`` overrides may only change existing keys, with a value of the same type (an
 int is accepted where a float is). Every error is a :class:`~quadpend_sim.errors.ConfigError` with a
-one-line message naming the file (and line), the node, the key and the value.
+one-line message naming the file (and line), the node, the key and the value. Each loaded section is a
+:class:`Section` that remembers where every value was set (file and line, or the ``--set`` item), so an error
+of the settings models built from it later names that place too.
 """
 
 from __future__ import annotations
@@ -43,7 +45,48 @@ SHARED = "/**"
 #: The key under a node name that holds its parameters.
 PARAMS_KEY = "ros__parameters"
 
+
+
+class Origin(NamedTuple):
+    """Where a parameter value was set."""
+
+    where: str  #: ``"config/x.yaml:12: mpc_node"`` (file, line of the value, section) or ``"--set 'k=v'"``
+    layer: int  #: order of application: 0 the base file, then each overlay, then each ``--set`` item
+    value: Any  #: the value it set
+
+
+class Section(dict):
+    """One section's flat parameters (a plain ``dict`` of them) plus ``origins``: parameter name -> the
+    :class:`Origin` of its value, for the keys the configuration files and ``--set`` items gave."""
+
+    def __init__(self, params: Mapping[str, Any] = (), origins: Mapping[str, Origin] | None = None) -> None:
+        super().__init__(params)
+        self.origins: dict[str, Origin] = dict(origins or {})
+
+    def copy(self) -> Section:
+        return Section(self, self.origins)
+
+    def origin(self, key: str) -> Origin | None:
+        """Where ``key``'s value was set, as long as the section still holds that value: code may change a
+        value after loading (a node's ``-p`` override), and then its origin is not known."""
+        origin = self.origins.get(key)
+        if origin is None or key not in self or repr(self[key]) != repr(origin.value):
+            return None
+        return origin
+
+    def set(self, key: str, value: Any, where: str, layer: int) -> None:
+        """Set ``key`` to ``value`` and record that ``where`` (in application layer ``layer``) set it."""
+        self[key] = value
+        self.origins[key] = Origin(where, layer, value)
+
+
+def origins_of(params: Mapping[str, Any]) -> Mapping[str, Origin]:
+    """The origins ``params`` carries (a :class:`Section`), or none (a plain dict, e.g. built by a test)."""
+    return params.origins if isinstance(params, Section) else {}
+
+
 #: ``{node_name: {dotted_parameter_name: value}}``; values are bool, int, float, str or a list of one of them.
+#: :func:`load_layers` and :func:`apply_overrides` return the sections as :class:`Section` objects.
 Layers = dict[str, dict[str, Any]]
 
 # rcl's spellings of booleans (rcl_yaml_param_parser/src/parse.c, get_value), checked before numbers.
@@ -335,8 +378,11 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
     base_sections = _parse_file(base_path)
     if not base_sections:
         raise ConfigError(f"{base_path}: the base configuration file has no node sections")
-    base: Layers = {node: {key: p.value for key, p in section.params.items()}
-                    for node, section in base_sections.items()}
+    base: Layers = {
+        node: Section({key: p.value for key, p in section.params.items()},
+                      {key: Origin(f"{base_path}:{p.line}: {node}", 0, p.value)
+                       for key, p in section.params.items()})
+        for node, section in base_sections.items()}
     for node, section in base_sections.items():
         if node == SHARED:
             continue
@@ -345,7 +391,7 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
                 _coerce(param.value, base[SHARED][key],
                         f"{base_path}:{param.line}: {node}: {key} (also in {SHARED})")
     layers = copy.deepcopy(base)
-    for overlay_path in (Path(p) for p in paths[1:]):
+    for layer, overlay_path in enumerate((Path(p) for p in paths[1:]), start=1):
         for node, section in _parse_file(overlay_path).items():
             if node not in base:
                 raise ConfigError(f"{overlay_path}:{section.line}: unknown node section {node!r} (not in "
@@ -356,7 +402,8 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
                 if not known:
                     raise ConfigError(f"{where}: unknown parameter (not in {base_path})"
                                       f"{_unknown_key_hint(base, node, key)}")
-                layers[node][key] = _coerce(param.value, reference, where)
+                layers[node].set(key, _coerce(param.value, reference, where),
+                                 f"{overlay_path}:{param.line}: {node}", layer)
     return layers
 
 
@@ -377,8 +424,11 @@ def apply_overrides(layers: Mapping[str, Mapping[str, Any]], overrides: Sequence
     ConfigError
         Malformed item, unknown node or key (with a suggestion), or a value of the wrong type.
     """
-    result: Layers = copy.deepcopy({node: dict(params) for node, params in layers.items()})
-    for item in overrides:
+    result: Layers = {node: Section(copy.deepcopy(dict(params)), origins_of(params))
+                      for node, params in layers.items()}
+    first_layer = 1 + max(
+        (origin.layer for params in result.values() for origin in origins_of(params).values()), default=0)
+    for layer, item in enumerate(overrides, start=first_layer):
         lhs, sep, rhs = item.partition("=")
         lhs = lhs.strip()
         if not sep or not lhs:
@@ -407,18 +457,19 @@ def apply_overrides(layers: Mapping[str, Mapping[str, Any]], overrides: Sequence
             raise ConfigError(f"--set {item!r}: no value")
         value = _convert_value(f"--set {item!r}", value_node, homogeneous=False)
         label = key if node == SHARED else f"{node}.{key}"
-        result.setdefault(node, {})[key] = _coerce(value, reference, f"--set {item!r}: {label}")
+        result.setdefault(node, Section()).set(key, _coerce(value, reference, f"--set {item!r}: {label}"),
+                                               f"--set {item!r}", layer)
     return result
 
 
-def node_parameters(layers: Mapping[str, Mapping[str, Any]], node_name: str) -> dict[str, Any]:
-    """The flat parameters of ``node_name``: the ``/**`` section overlaid by the node's own (a copy)."""
+def node_parameters(layers: Mapping[str, Mapping[str, Any]], node_name: str) -> Section:
+    """The flat parameters of ``node_name``: the ``/**`` section overlaid by the node's own (a copy, with
+    the origins of both)."""
     if node_name not in layers:
         raise ConfigError(f"no section {node_name!r} in the configuration"
                           f"{suggestion(node_name, [n for n in layers if n != SHARED])}")
-    merged = dict(layers.get(SHARED, {}))
-    merged.update(layers[node_name])
-    return copy.deepcopy(merged)
+    shared, own = layers.get(SHARED, {}), layers[node_name]
+    return Section(copy.deepcopy({**shared, **own}), {**origins_of(shared), **origins_of(own)})
 
 
 def load_config(overlays: Sequence[Path | str] = (), overrides: Sequence[str] = (),

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Iterator, Mapping
 from contextvars import ContextVar
 from typing import Annotated, Any, ClassVar, Literal
@@ -116,7 +117,10 @@ class Settings(BaseModel):
         """The model from flat dotted parameters (``{"vehicle.quad_mass_kg": 1.0, ...}``).
 
         Only the keys under ``prefix`` are read (``"vehicle."`` for the vehicle group of a node's
-        parameters); every one of them must be a field (a misspelt key is named, with a suggestion).
+        parameters); every one of them must be a field (a misspelt key is named, with a suggestion). When
+        ``params`` come from the configuration files (a :class:`~quadpend_sim.settings.config.Section`),
+        the error starts with where the bad value was set (``config/x.yaml:12: mpc_node: ...`` or
+        ``--set '...': ...``).
         """
         data = unflatten(
             {key[len(prefix) :]: value for key, value in params.items() if key.startswith(prefix)}
@@ -125,7 +129,9 @@ class Settings(BaseModel):
         try:
             return cls.model_validate(data)
         except ValidationError as error:
-            raise ConfigError(describe_error(cls, error, data, prefix)) from None
+            message = describe_error(cls, error, data, prefix)
+            where = _origin(error, message, prefix, params)
+            raise ConfigError(f"{where}: {message}" if where else message) from None
         finally:
             _NESTING.reset(token)
 
@@ -292,8 +298,8 @@ def _rule(error: dict, info: FieldInfo | None) -> str:
     return _RULES.get(kind, error["msg"][0].lower() + error["msg"][1:])
 
 
-def describe_error(model: type[BaseModel], error: ValidationError, data: Any, prefix: str = "") -> str:
-    """One line for the first error of ``error`` (and how many more), naming key, rule and value."""
+def _reported_errors(error: ValidationError) -> list[dict]:
+    """The errors of ``error`` worth reporting, the one to name first at the head."""
     errors = error.errors()
     # an item error also fails the length check (pydantic counts the valid items): report the item only
     item_fields = {tuple(e["loc"][:-1]) for e in errors if e["loc"] and isinstance(e["loc"][-1], int)}
@@ -302,6 +308,38 @@ def describe_error(model: type[BaseModel], error: ValidationError, data: Any, pr
     ]
     # a misspelt key is the cause of the "missing" error that comes with it: name it first
     errors.sort(key=lambda e: e["type"] != "extra_forbidden")
+    return errors
+
+
+def _origin(error: ValidationError, message: str, prefix: str, params: Mapping[str, Any]) -> str:
+    """Where the value behind the first reported error was set (``Section.origin``), or ``""``.
+
+    A field's error points at that field's key. A rule over a group (a model validator) points at the most
+    recently set of the group's keys that its message names (else of all the group's keys): the last change
+    is the one that broke the rule. Nothing is named when one of those keys changed after loading.
+    """
+    origin_of = getattr(params, "origin", None)
+    if origin_of is None:
+        return ""
+    loc = [str(part) for part in _reported_errors(error)[0]["loc"] if not isinstance(part, int)]
+    key = prefix + ".".join(loc)
+    group = f"{key}." if loc else prefix
+    if key in params:
+        keys = [key]
+    else:
+        under = [name for name in params if name.startswith(group)]
+        keys = [name for name in under if any(
+            re.search(rf"(?<![\w.]){re.escape(text)}(?!\w)", message)
+            for text in {name, name[len(prefix):], name[len(group):]})] or under
+    origins = [origin_of(name) for name in keys]
+    if not origins or None in origins:
+        return ""
+    return max(origins, key=lambda origin: origin.layer).where
+
+
+def describe_error(model: type[BaseModel], error: ValidationError, data: Any, prefix: str = "") -> str:
+    """One line for the first error of ``error`` (and how many more), naming key, rule and value."""
+    errors = _reported_errors(error)
     first = errors[0]
     loc = tuple(first["loc"])
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
