@@ -586,6 +586,10 @@ def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
         "(0, motion_duration_s/2 = 10.0] for time_law trapezoid, got 100.0")
     assert _node_error(load_config(overrides=["vehicle.max_thrust_n=1"]), "sim_node").startswith(
         "--set 'vehicle.max_thrust_n=1': cannot hover: limit 1 N < required")
+    # the rule names only vehicle.max_thrust_n (from the base file): the overlay's heavier m2 broke it
+    overlay = write(tmp_path, "heavy.yaml", "/**:\n  ros__parameters:\n    vehicle:\n      mass2_kg: 100.0\n")
+    assert _node_error(load_config([overlay], ["mpc_node.osqp.max_iter=10"]), "sim_node").startswith(
+        f"{overlay}:4: /**: cannot hover: limit 20 N < required")
     # a key the rule names changed after loading (a node's -p override): its origin is not known
     params = node_parameters(load_config(), "trajectory_node")
     params["ramp_time_s"] = 100.0

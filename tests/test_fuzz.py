@@ -107,6 +107,7 @@ def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, k
         resolved = resolve(config.load_config([path]), "mpc", None, True)
     except ConfigError as error:
         _assert_one_line_reason(error)
+        assert str(error).startswith(f"{path}:"), str(error)  # the overlay's line (the base is valid)
         _count("rejected YAML overlays")
     else:
         # accepted: the value reaches every node of the run that declares the key (nothing dropped); a section

@@ -315,26 +315,29 @@ def _origin(error: ValidationError, message: str, prefix: str, params: Mapping[s
     """Where the value behind the first reported error was set (``Section.origin``), or ``""``.
 
     A field's error points at that field's key. A rule over a group (a model validator) points at the most
-    recently set of the group's keys that its message names (else of all the group's keys): the last change
-    is the one that broke the rule. Nothing is named when one of those keys changed after loading.
+    recently set of the keys its message names; when those all come from the base file, the most recently
+    set key of the group is the change that broke the rule (the hover rule names vehicle.max_thrust_n, an
+    overlay may have raised a mass). Nothing is named when one of these keys changed after loading.
     """
     origin_of = getattr(params, "origin", None)
     if origin_of is None:
         return ""
     loc = [str(part) for part in _reported_errors(error)[0]["loc"] if not isinstance(part, int)]
     key = prefix + ".".join(loc)
-    group = f"{key}." if loc else prefix
     if key in params:
-        keys = [key]
-    else:
-        under = [name for name in params if name.startswith(group)]
-        keys = [name for name in under if any(
-            re.search(rf"(?<![\w.]){re.escape(text)}(?!\w)", message)
-            for text in {name, name[len(prefix):], name[len(group):]})] or under
-    origins = [origin_of(name) for name in keys]
+        origin = origin_of(key)
+        return origin.where if origin else ""
+    group = f"{key}." if loc else prefix
+    under = [name for name in params if name.startswith(group)]
+    named = [name for name in under if any(
+        re.search(rf"(?<![\w.]){re.escape(text)}(?!\w)", message)
+        for text in {name, name[len(prefix):], name[len(group):]})]
+    origins = [origin_of(name) for name in under]
     if not origins or None in origins:
         return ""
-    return max(origins, key=lambda origin: origin.layer).where
+    latest = max(origins, key=lambda origin: origin.layer)
+    named_latest = max((origin_of(name) for name in named), key=lambda origin: origin.layer, default=None)
+    return (latest if named_latest is None or named_latest.layer == 0 else named_latest).where
 
 
 def describe_error(model: type[BaseModel], error: ValidationError, data: Any, prefix: str = "") -> str:
