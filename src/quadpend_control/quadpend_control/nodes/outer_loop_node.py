@@ -10,15 +10,12 @@ out as mpc_node and pd_position_node. A loop with an ``MPCResult``-like ``last_r
 from __future__ import annotations
 
 import sys
-import time
 
-import numpy as np
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import run_node
 from quadpend_sim.settings import config
 
 from quadpend_control.controllers import registry
-from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.nodes.outer_node import OuterLoopNode
 
 
@@ -27,34 +24,12 @@ class RegisteredOuterLoopNode(OuterLoopNode):
 
     def __init__(self, name: str) -> None:
         self.spec = registry.get(name)
-        super().__init__(self.spec.section, **NODE_OPTIONS)
         layers = registry.with_defaults(config.load_layers([config.default_config_path()]), self.spec)
-        self.params = ParameterBinding(self, self.spec.section, self.spec.model, live=self.spec.live_parameters,
-                                       layers=layers)
-        self.mode = self.params.settings
-        self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.build_loop(self.params.settings)
-        self.params.on_change(self.build_loop)
-        self.setup_solve_outputs()
-        self.setup_io(self.mode.clock_mode)
+        super().__init__(self.spec.section, self.spec.model, self.spec.live_parameters, solves=True,
+                         layers=layers)
 
-    def build_loop(self, settings) -> None:
-        """(Re)build the loop; an accepted runtime change restarts it at the next tick."""
-        self.loop = self.spec.build(settings)
-
-    def reset_loop(self) -> None:
-        self.build_loop(self.params.settings)
-        self.failures = 0
-
-    def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
-                accel: np.ndarray) -> AttitudeSetpoint:
-        started = time.perf_counter()
-        before = getattr(self.loop, "last_result", None)
-        setpoint = self.loop.step(tick, measurement, horizon, accel)
-        result = getattr(self.loop, "last_result", None)
-        if result is not None and result is not before:
-            self.publish_solve(tick, result, started)
-        return setpoint
+    def make_loop(self, settings):
+        return self.spec.build(settings)
 
 
 def main(args=None) -> int:

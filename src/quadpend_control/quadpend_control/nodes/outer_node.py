@@ -1,8 +1,10 @@
-"""The part both outer-loop nodes share: inputs, tick synchronisation and the setpoint output.
+"""The part every outer-loop node shares: parameters, loop rebuilds, inputs, tick synchronisation, the
+setpoint output and, for a loop that solves an optimisation, the solve diagnostics.
 
-``mpc_node`` and ``pd_position_node`` are drop-in replacements for each other: both subscribe to
-``measurement`` (quadpend_msgs/VehicleState) and ``reference_horizon`` (quadpend_msgs/ReferenceHorizon)
-and publish ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once per tick.
+``mpc_node``, ``pd_position_node`` and ``outer_loop_node`` (any registered loop) are drop-in replacements
+for each other: each subscribes to ``measurement`` (quadpend_msgs/VehicleState) and ``reference_horizon``
+(quadpend_msgs/ReferenceHorizon) and publishes ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once
+per tick.
 """
 
 from __future__ import annotations
@@ -16,20 +18,57 @@ from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
+from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
+from quadpend_sim.settings import config
 from rclpy.node import Node
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 
 
 class OuterLoopNode(Node):
-    """Base of the outer-loop nodes; a subclass sets ``self.loop`` (an OuterLoop) and ``self.tick_ns``."""
+    """Base of the outer-loop nodes: a subclass names its section, model and live keys and builds its loop
+    (:meth:`make_loop`); this class declares the parameters, rebuilds the loop on an accepted runtime change
+    or a new run, and wires the topics.
 
-    def __init__(self, node_name: str, **node_options) -> None:
-        super().__init__(node_name, **node_options)
+    Parameters
+    ----------
+    section : str
+        The node's name and its section of the config file.
+    model : type
+        The node's settings model.
+    live : tuple of str
+        The keys it applies at runtime (see :class:`~quadpend_sim.ros.node_support.ParameterBinding`).
+    solves : bool
+        Whether the loop solves an optimisation: adds ``mpc/diagnostics`` and ``mpc/predicted_path``,
+        published after each solve (a loop's ``last_result``).
+    layers : config layers, optional
+        Where the defaults come from (a plug-in's own section); default config/paper.yaml.
+    """
+
+    def __init__(self, section: str, model: type, live: tuple[str, ...], solves: bool,
+                 layers: config.Layers | None = None) -> None:
+        super().__init__(section, **NODE_OPTIONS)
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
+        self.params = ParameterBinding(self, section, model, live=live, layers=layers)
+        self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only
+        self.tick_ns = int(round(self.mode.tick_s * 1e9))
+        self.failures = 0
+        self.build_loop(self.params.settings)
+        self.params.on_change(self.build_loop)
+        if solves:
+            self.setup_solve_outputs()
+        self.setup_io(self.mode.clock_mode)
+
+    def make_loop(self, settings):
+        """The outer loop of ``settings`` (``step(tick, measurement, horizon, accel) -> AttitudeSetpoint``)."""
+        raise NotImplementedError(f"{type(self).__name__} must build its outer loop")
+
+    def build_loop(self, settings) -> None:
+        """(Re)build the loop; an accepted runtime change restarts it at the next tick."""
+        self.loop = self.make_loop(settings)
 
     def setup_io(self, clock_mode: str) -> None:
         self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"
@@ -58,8 +97,9 @@ class OuterLoopNode(Node):
         self.reset_loop()
 
     def reset_loop(self) -> None:
-        """Rebuild ``self.loop`` (and whatever else a run accumulates) from the parameters; subclasses do."""
-        raise NotImplementedError(f"{type(self).__name__} must rebuild its outer loop for a new run")
+        """Rebuild the loop and the solve-failure count from the parameters, as for a fresh node."""
+        self.build_loop(self.params.settings)
+        self.failures = 0
 
     def process(self, tick: int, msgs: dict) -> None:
         try:
@@ -78,7 +118,18 @@ class OuterLoopNode(Node):
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:
-        return self.loop.step(tick, measurement, horizon, accel)
+        """The loop's setpoint; a new solve of the loop (its ``last_result``) is published."""
+        started = time.perf_counter()
+        before = getattr(self.loop, "last_result", None)
+        setpoint = self.loop.step(tick, measurement, horizon, accel)
+        result = getattr(self.loop, "last_result", None)
+        if result is not None and result is not before:
+            self.publish_solve(tick, result, started)
+            self.after_solve(tick)
+        return setpoint
+
+    def after_solve(self, tick: int) -> None:
+        """Called after a solve is published; a subclass reports what the solve's loop found."""
 
     def setup_solve_outputs(self) -> None:
         """Publishers of a loop that solves an optimisation (``mpc/diagnostics``, ``mpc/predicted_path``)."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import run_node
 
 from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
@@ -22,20 +22,11 @@ class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
     def __init__(self) -> None:
-        super().__init__("pd_position_node", **NODE_OPTIONS)
-        self.params = ParameterBinding(self, "pd_position_node", PdPositionNodeParameters, live=LIVE_PARAMETERS)
-        self.mode = self.params.settings
-        self.tick_ns = int(round(self.mode.tick_s * 1e9))
-        self.rebuild(self.params.settings)
-        self.params.on_change(self.rebuild)
-        self.setup_io(self.mode.clock_mode)
+        super().__init__("pd_position_node", PdPositionNodeParameters, LIVE_PARAMETERS, solves=False)
 
-    def reset_loop(self) -> None:
-        self.rebuild(self.params.settings)
-
-    def rebuild(self, settings: PdPositionNodeParameters) -> None:
+    def make_loop(self, settings: PdPositionNodeParameters) -> PDOuterLoop:
         """Accepted runtime gain changes take effect from the next tick."""
-        self.loop = PDOuterLoop(settings.vehicle, settings, self.mode.tick_s)
+        return PDOuterLoop(settings.vehicle, settings, self.mode.tick_s)
 
 
 def main(args=None) -> int:
