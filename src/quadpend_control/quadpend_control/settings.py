@@ -9,6 +9,7 @@ turns them into the JSON Schema that editors use for ``config/*.yaml``. No rclpy
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import AfterValidator, Field, model_validator
@@ -53,6 +54,10 @@ def _planar_index(value: int) -> int:
 
 #: an index of the 16-element measurement that is a planar state channel
 PlanarIndex = Annotated[Int, AfterValidator(_planar_index)]
+#: a bound of a tilt angle (|roll|, |pitch|), in (0, π/2) rad
+TiltBound = Annotated[Float, Field(gt=0, lt=math.pi / 2)]
+#: [min, max] of an attitude setpoint, inside (-π/2, π/2) rad (min <= max: see _bounds_rule)
+AngleBounds = floats(2, gt=-math.pi / 2, lt=math.pi / 2)
 
 TERMINAL_WEIGHTS = ("q", "dare")
 ESTIMATORS = ("kalman", "perfect")
@@ -71,15 +76,10 @@ class AttitudePDSettings(Settings):
         description="'acceleration' (u = KP e + KD ė is an acceleration; torque = I u) or 'literal' "
         "(u is the torque / force itself, unstable with the paper's gains)"
     )
-    kp: floats(4, ge=0) = Field(
-        description="proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the acceleration "
-        "law; N/m and "
-        "N·m/rad in the literal law)"
-    )
-    kd: floats(4, ge=0) = Field(
-        description="derivative gains of [z, roll, pitch, yaw], >= 0 (1/s in the acceleration law; N·s/m and "
-        "N·m·s/rad in the literal law)"
-    )
+    kp: floats(4, ge=0) = Field(description="proportional gains of [z, roll, pitch, yaw], >= 0 (1/s² in the "
+                                "acceleration law; N/m and N·m/rad in the literal law)")
+    kd: floats(4, ge=0) = Field(description="derivative gains of [z, roll, pitch, yaw], >= 0 (1/s in the "
+                                "acceleration law; N·s/m and N·m·s/rad in the literal law)")
     min_tilt_cosine: Float = Field(
         gt=0, le=1, description="floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (-)"
     )
@@ -106,9 +106,7 @@ class PositionPDSettings(Settings):
 
     kp1: NonNegativeFloat = Field(description="position gain KP1 of Eq. 24, >= 0 (1/s²)")
     kd1: NonNegativeFloat = Field(description="velocity gain KD1 of Eq. 24, >= 0 (1/s)")
-    max_tilt_rad: Float = Field(
-        gt=0, lt=1.5707963267948966, description="bound of |φ_d| and |θ_d|, in (0, π/2) (rad)"
-    )
+    max_tilt_rad: TiltBound = Field(description="bound of |φ_d| and |θ_d|, in (0, π/2) (rad)")
     min_thrust_n: PositiveFloat = Field(
         description="floor of the thrust estimate U1 in the arcsin of Eq. 23, > 0 (N)"
     )
@@ -184,44 +182,45 @@ class KalmanSettings(Settings):
         return self
 
 
+class PlanarMPCSettings(Settings):
+    """What every planar MPC outer loop has (mpc_node and swingfree_node): its cost weights, thrust floor,
+    solver and state estimator."""
+
+    state_weights: floats(8, ge=0) = Field(
+        description="diagonal of Q (Eq. 19) on the [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] error (swingfree_node: "
+        "the deviation from its plan), >= 0 (1/m², 1/rad², s²/m², s²/rad²)"
+    )
+    input_weights: floats(3, gt=0) = Field(
+        description="diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref] (swingfree_node: the correction "
+        "[ΔU1, φ, θ] to the feed-forward), > 0 (1/N², 1/rad², 1/rad²); the paper's literal value is "
+        "[1, 1e4, 1e4]"
+    )
+    min_thrust_n: NonNegativeFloat = Field(
+        description="lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)"
+    )
+    estimator: Literal["kalman", "perfect"] = Field(
+        description="state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (the planar "
+        "state of the measurement)"
+    )
+    kalman: KalmanSettings = Field(description="Kalman filter tuning (group)")
+    osqp: OSQPSettings = Field(description="OSQP solver settings (group)")
+
+
 def _bounds_rule(name: str, bounds: tuple[float, float]) -> None:
     low, high = bounds
     if low > high:
         raise ValueError(f"{name} must be [min, max] with min <= max, got {[low, high]!r}")
 
 
-class MPCSettings(Settings):
+class MPCSettings(PlanarMPCSettings):
     """The MPC cost and constraints (Eqs. 13-20), its solver and its state estimator (``mpc_node``)."""
 
-    state_weights: floats(8, ge=0) = Field(
-        description="diagonal of Q (Eq. 19) on [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] errors, >= 0 (1/m², "
-        "1/rad², s²/m², "
-        "s²/rad²)"
-    )
-    input_weights: floats(3, gt=0) = Field(
-        description="diagonal of R (Eq. 20) on [U1 - U1_hover, φ_ref, θ_ref], > 0 (1/N², 1/rad², "
-        "1/rad²); the "
-        "paper's literal value is [1, 1e4, 1e4]"
-    )
     terminal_weight: Literal["q", "dare"] = Field(
-        description="terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the "
-        "discrete algebraic "
-        "Riccati equation, i.e. the infinite-horizon LQR cost-to-go)"
+        description="terminal weight P_m of Eq. 13: 'q' (P_m = Q) or 'dare' (solution of the discrete "
+        "algebraic Riccati equation, i.e. the infinite-horizon LQR cost-to-go)"
     )
-    roll_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
-        description="[min, max] of φ_ref, Eq. 17, inside (-π/2, π/2) (rad)"
-    )
-    pitch_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
-        description="[min, max] of θ_ref, Eq. 16, inside (-π/2, π/2) (rad)"
-    )
-    min_thrust_n: NonNegativeFloat = Field(
-        description="lower bound of the thrust U1, Eq. 18; the upper one is vehicle.max_thrust_n (N)"
-    )
-    estimator: Literal["kalman", "perfect"] = Field(
-        description="state estimator feeding the MPC: 'kalman' (Eqs. 21-22) or 'perfect' (true state)"
-    )
-    kalman: KalmanSettings = Field(description="Kalman filter tuning (group)")
-    osqp: OSQPSettings = Field(description="OSQP solver settings (group)")
+    roll_bounds_rad: AngleBounds = Field(description="[min, max] of φ_ref, Eq. 17, inside (-π/2, π/2) (rad)")
+    pitch_bounds_rad: AngleBounds = Field(description="[min, max] of θ_ref, Eq. 16, inside (-π/2, π/2) (rad)")
 
     @model_validator(mode="after")
     def _ordered_bounds(self):
@@ -252,22 +251,25 @@ class LateralHoldSettings(Settings):
 
     kp: NonNegativeFloat = Field(description="position gain on y, >= 0 (1/s²); 0 with kd 0 = open loop")
     kd: NonNegativeFloat = Field(description="velocity gain on y, >= 0 (1/s)")
-    max_roll_rad: Float = Field(
-        gt=0, lt=1.5707963267948966, description="bound of the roll setpoint, in (0, π/2) (rad)"
-    )
+    max_roll_rad: TiltBound = Field(description="bound of the roll setpoint, in (0, π/2) (rad)")
 
 
-class MpcNodeParameters(SharedParameters, MPCSettings, EstimatorGuardSettings):
-    """Everything ``mpc_node`` declares."""
+class LateralHoldGroup(Settings):
+    """The ``lateral.*`` group of an outer loop that holds y."""
 
     lateral: LateralHoldSettings = Field(description="lateral y hold (group)")
+
+
+class MpcNodeParameters(SharedParameters, MPCSettings, EstimatorGuardSettings, LateralHoldGroup):
+    """Everything ``mpc_node`` declares."""
 
 
 # ============================================================================== swingfree_node
 
 
-class SwingFreeSettings(Settings):
-    """The swing-free outer loop (controllers/swing_free.py); the path geometry is the shared ``/**`` keys."""
+class SwingFreeSettings(PlanarMPCSettings, LateralHoldGroup):
+    """The swing-free outer loop (controllers/swing_free.py): its plan and the error-state MPC that tracks it;
+    the path geometry is the shared ``/**`` keys."""
 
     motion_start_s: NonNegativeFloat = Field(description="time the planned motion starts, >= 0 (s)")
     motion_duration_s: FinitePositive = Field(
@@ -277,28 +279,13 @@ class SwingFreeSettings(Settings):
         description="duration of each smoothstep acceleration transition of m2's time law, "
         "in (0, motion_duration_s / 4] (s)"
     )
-    state_weights: floats(8, ge=0) = Field(
-        description="diagonal of Q on the deviation from the planned [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2], >= 0 "
-        "(1/m², 1/rad², s²/m², s²/rad²)"
-    )
-    input_weights: floats(3, gt=0) = Field(
-        description="diagonal of R on the correction [ΔU1, φ, θ] to the feed-forward, > 0 (1/N², 1/rad², "
-        "1/rad²)"
-    )
-    correction_bounds_rad: floats(2, gt=-1.5707963267948966, lt=1.5707963267948966) = Field(
+    correction_bounds_rad: AngleBounds = Field(
         description="[min, max] of the pitch correction on top of the feed-forward pitch, inside "
         "(-π/2, π/2) (rad)"
     )
-    max_tilt_rad: Float = Field(
-        gt=0, lt=1.5707963267948966, description="bound of the commanded |pitch| and |roll|, in (0, π/2) (rad)"
+    max_tilt_rad: TiltBound = Field(
+        description="bound of the commanded |pitch| and |roll|, in (0, π/2) (rad)"
     )
-    min_thrust_n: NonNegativeFloat = Field(description="lower bound of the commanded vertical thrust, >= 0 (N)")
-    estimator: Literal["kalman", "perfect"] = Field(
-        description="'perfect' (planar state from the measurement) or 'kalman' (the filter below)"
-    )
-    kalman: KalmanSettings = Field(description="Kalman filter tuning (group)")
-    lateral: LateralHoldSettings = Field(description="lateral y hold (group)")
-    osqp: OSQPSettings = Field(description="OSQP solver settings (group)")
 
     @model_validator(mode="after")
     def _transitions(self):
