@@ -73,7 +73,7 @@ def test_a_bad_configuration_stops_before_any_node_starts(ros_env, tmp_path):
                             env=ros_env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 1
     assert result.stderr.strip().splitlines() == [
-        "quadpend run: cannot hover: limit 10.0 N < required 15.696 N (vehicle.max_thrust_n)".replace("10.0", "10")]
+        f"quadpend run: {bad}:4: /**: cannot hover: limit 10 N < required 15.696 N (vehicle.max_thrust_n)"]
     assert not (tmp_path / "logs").exists()
 
 
