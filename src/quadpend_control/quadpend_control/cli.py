@@ -39,7 +39,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _config_args(parser: argparse.ArgumentParser) -> None:
+def config_args(parser: argparse.ArgumentParser) -> None:
+    """``--config FILE`` (repeatable overlays) and ``--set KEY=VALUE`` (repeatable overrides)."""
     parser.add_argument("--config", action="append", default=[], type=Path, metavar="FILE",
                         help="overlay YAML on top of config/paper.yaml (repeatable; e.g. config/paper_literal.yaml)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -83,7 +84,7 @@ def run_command(argv: list[str]) -> int:
     parser.add_argument("--port", type=int, default=8765, help="--foxglove: TCP port (default 8765, 0 = any free)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="--foxglove: address to bind (default 127.0.0.1; others expose the run to the network)")
-    _config_args(parser)
+    config_args(parser)
     args = parser.parse_args(argv)
     try:
         from quadpend_control.runner.launcher import ViewerOptions
@@ -111,7 +112,7 @@ def headless_command(argv: list[str]) -> int:
     parser.add_argument("--outer", default="mpc",
                         help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    _config_args(parser)
+    config_args(parser)
     args = parser.parse_args(argv)
     import json
 

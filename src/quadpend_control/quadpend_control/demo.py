@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 from quadpend_sim.settings import config
-from quadpend_sim.errors import QuadpendError
+from quadpend_sim.errors import QuadpendError, reports_errors
 from quadpend_sim.metrics import format_metrics_table, swing_ratio
 
+from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
 
 VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
@@ -51,6 +51,7 @@ def _software_version() -> str:
     return __version__
 
 
+@reports_errors("demo")
 def demo_command(argv: list[str]) -> int:
     """Run both variants through the lockstep graph with recording, analyse, compare with the paper."""
     from quadpend_control.runner.launcher import run_graph
@@ -58,35 +59,30 @@ def demo_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend demo", description=demo_command.__doc__)
     parser.add_argument("--out", type=Path, default=None,
                         help="results directory (default results/<timestamp>); must not exist")
-    parser.add_argument("--config", action="append", default=[], type=Path, metavar="FILE")
-    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    config_args(parser)
     args = parser.parse_args(argv)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / stamp
-    try:
-        if out.exists():
-            raise QuadpendError(f"{out} already exists; choose a new --out directory")
-        layers = config.load_config(args.config, args.overrides)
-        out.mkdir(parents=True)
-        bags = []
-        for outer, label in VARIANTS:
-            bag = out / f"bag_{outer}"
-            print(f"quadpend demo: flying {label} through the lockstep node graph, recording to {bag} ...",
-                  flush=True)
-            started = time.monotonic()
-            result = run_graph(outer, layers, record_dir=bag, run_dir=out / f"logs_{outer}",
-                               echo=lambda text: print("  " + text, flush=True))
-            if result.exit_code != 0:
-                raise QuadpendError(f"{label} run failed: {result.message}")
-            print(f"  {label} done in {time.monotonic() - started:.1f} s", flush=True)
-            bags.append(bag)
-        print("quadpend demo: analysing the bags (figures, report, animation) ...", flush=True)
-        from quadpend_sim.bag.analysis import analyze
+    if out.exists():
+        raise QuadpendError(f"{out} already exists; choose a new --out directory")
+    layers = config.load_config(args.config, args.overrides)
+    out.mkdir(parents=True)
+    bags = []
+    for outer, label in VARIANTS:
+        bag = out / f"bag_{outer}"
+        print(f"quadpend demo: flying {label} through the lockstep node graph, recording to {bag} ...",
+              flush=True)
+        started = time.monotonic()
+        result = run_graph(outer, layers, record_dir=bag, run_dir=out / f"logs_{outer}",
+                           echo=lambda text: print("  " + text, flush=True))
+        if result.exit_code != 0:
+            raise QuadpendError(f"{label} run failed: {result.message}")
+        print(f"  {label} done in {time.monotonic() - started:.1f} s", flush=True)
+        bags.append(bag)
+    print("quadpend demo: analysing the bags (figures, report, animation) ...", flush=True)
+    from quadpend_sim.bag.analysis import analyze
 
-        summary = analyze(bags, out / "report", labels=[label for _, label in VARIANTS])
-    except QuadpendError as error:
-        print(f"quadpend demo: {error}", file=sys.stderr)
-        return 1
+    summary = analyze(bags, out / "report", labels=[label for _, label in VARIANTS])
     table = summary.get("table_markdown") if isinstance(summary, dict) else None
     if table:
         print(table)
@@ -110,17 +106,14 @@ def scenario_tables(config_dir: Path) -> list[tuple[str, str, dict]]:
     return out
 
 
+@reports_errors("results")
 def results_command(argv: list[str]) -> int:
     """Write docs/results.md from headless runs (which the graph reproduces exactly, see tests)."""
     parser = argparse.ArgumentParser(prog="quadpend results", description=results_command.__doc__)
     parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
     parser.add_argument("--config-dir", type=Path, default=config.default_config_path().parent)
     args = parser.parse_args(argv)
-    try:
-        sections = scenario_tables(args.config_dir)
-    except QuadpendError as error:
-        print(f"quadpend results: {error}", file=sys.stderr)
-        return 1
+    sections = scenario_tables(args.config_dir)
     lines = [
         "# Results",
         "",

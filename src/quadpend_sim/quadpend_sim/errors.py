@@ -2,8 +2,14 @@
 
 Every error a user can cause (a bad parameter, a bad file, a bad message) is raised as a subclass of
 :class:`QuadpendError` with a one-line message that names the offending value, so command-line tools can
-print ``str(error)`` and exit 1 without a traceback.
+print ``str(error)`` and exit 1 without a traceback (:func:`reports_errors`).
 """
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
 
 
 class QuadpendError(Exception):
@@ -24,3 +30,26 @@ class BagError(QuadpendError):
 
 class DivergenceError(QuadpendError):
     """The simulated state blew up (non-finite, swing beyond its limit)."""
+
+
+def report_error(command: str, error: Exception) -> int:
+    """Print ``quadpend <command>: <error>`` (one line) on stderr; returns the exit status 1."""
+    print(f"quadpend {command}: {error}", file=sys.stderr)
+    return 1
+
+
+def reports_errors(command: str) -> Callable[[Callable[[list[str]], int]], Callable[[list[str]], int]]:
+    """Decorator of a ``*_command(argv) -> int``: a QuadpendError it raises is reported
+    (:func:`report_error`) and the command returns 1."""
+
+    def decorate(function: Callable[[list[str]], int]) -> Callable[[list[str]], int]:
+        @functools.wraps(function)
+        def command_function(argv: list[str]) -> int:
+            try:
+                return function(argv)
+            except QuadpendError as error:
+                return report_error(command, error)
+
+        return command_function
+
+    return decorate

@@ -2,17 +2,16 @@
 
 ``quadpend sweep SPEC.yaml --out DIR``, ``quadpend sweep show DIR RUN_ID``, ``quadpend sweep report DIR``,
 ``quadpend tune SPEC.yaml [--out DIR] [--storage URL]``. Each returns an exit status; a user error prints
-one line ``quadpend <cmd>: <what is wrong>`` and returns 1; Ctrl-C during a sweep returns 130 after
-keeping every finished run.
+one line ``quadpend <cmd>: <what is wrong>`` and returns 1 (quadpend_sim.errors.reports_errors); Ctrl-C
+during a sweep returns 130 after keeping every finished run.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError
+from quadpend_sim.errors import QuadpendError, reports_errors
 
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import BACKENDS
@@ -28,14 +27,21 @@ def _execution_args(parser: argparse.ArgumentParser) -> None:
                         help="worker processes / CPUs of the local Ray instance (default: one per core)")
 
 
+def _parser(prog: str, description: str, positional: str, metavar: str) -> argparse.ArgumentParser:
+    """The parser of ``quadpend <prog>``, with its first positional argument (a spec or a directory)."""
+    parser = argparse.ArgumentParser(prog=f"quadpend {prog}", description=description)
+    parser.add_argument(positional, type=Path, metavar=metavar)
+    return parser
+
+
+@reports_errors("sweep")
 def _run_sweep(argv: list[str]) -> int:
     from quadpend_control.experiments.sweep import run_plan
 
-    parser = argparse.ArgumentParser(prog="quadpend sweep", description=(
+    parser = _parser("sweep", (
         "Fly every run of a sweep spec (grid x Monte-Carlo x outer loops) headless and write one Parquet row "
         "per run to DIR/runs; re-running into the same DIR runs only what is missing. "
-        "Also: quadpend sweep show DIR RUN_ID, quadpend sweep report DIR."))
-    parser.add_argument("spec", type=Path, metavar="SPEC.yaml")
+        "Also: quadpend sweep show DIR RUN_ID, quadpend sweep report DIR."), "spec", "SPEC.yaml")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="results directory")
     parser.add_argument("--max-runs", type=int, default=None, metavar="N",
                         help="refuse a spec that expands to more than N runs (default: the spec's max_runs)")
@@ -44,17 +50,13 @@ def _run_sweep(argv: list[str]) -> int:
                              "a kill -9 loses at most this much work, which a resumed sweep runs again")
     _execution_args(parser)
     args = parser.parse_args(argv)
-    try:
-        if not args.flush_every > 0:
-            raise QuadpendError(f"--flush-every must be > 0, got {args.flush_every}")
-        spec = specs.load_spec(args.spec, specs.SweepSpec)
-        if args.max_runs is not None:
-            spec = spec.model_copy(update={"max_runs": args.max_runs})
-        plan = specs.expand(spec, args.spec)
-        summary = run_plan(plan, args.out, args.backend, args.workers, args.address, args.flush_every)
-    except QuadpendError as error:
-        print(f"quadpend sweep: {error}", file=sys.stderr)
-        return 1
+    if not args.flush_every > 0:
+        raise QuadpendError(f"--flush-every must be > 0, got {args.flush_every}")
+    spec = specs.load_spec(args.spec, specs.SweepSpec)
+    if args.max_runs is not None:
+        spec = spec.model_copy(update={"max_runs": args.max_runs})
+    plan = specs.expand(spec, args.spec)
+    summary = run_plan(plan, args.out, args.backend, args.workers, args.address, args.flush_every)
     flown = summary.ok + summary.failed
     print(f"quadpend sweep: {flown} runs flown ({summary.ok} ok, {summary.failed} failed), "
           f"{summary.skipped} already in {args.out}, {summary.total} in the spec"
@@ -62,43 +64,34 @@ def _run_sweep(argv: list[str]) -> int:
     return 130 if summary.interrupted else 0
 
 
+@reports_errors("sweep show")
 def _show(argv: list[str]) -> int:
     from quadpend_control.experiments.store import read_plan
 
-    parser = argparse.ArgumentParser(prog="quadpend sweep show", description=(
-        "Print the quadpend headless command that replays one run of a sweep bit for bit."))
-    parser.add_argument("directory", type=Path, metavar="DIR")
+    parser = _parser("sweep show", "Print the quadpend headless command that replays one run of a sweep "
+                     "bit for bit.", "directory", "DIR")
     parser.add_argument("run_id", metavar="RUN_ID")
     args = parser.parse_args(argv)
-    try:
-        plan = read_plan(args.directory)
-    except QuadpendError as error:
-        print(f"quadpend sweep show: {error}", file=sys.stderr)
-        return 1
+    plan = read_plan(args.directory)
     matches = [run_id for run_id in plan["runs"] if run_id.startswith(args.run_id)]
     if len(matches) != 1:
         what = "no run" if not matches else f"{len(matches)} runs"
-        print(f"quadpend sweep show: {what} in {args.directory} with id {args.run_id!r}", file=sys.stderr)
-        return 1
+        raise QuadpendError(f"{what} in {args.directory} with id {args.run_id!r}")
     run = plan["runs"][matches[0]]
     print(specs.replay_command(run["outer"], plan["overlays"], run["overrides"]))
     return 0
 
 
+@reports_errors("sweep report")
 def _report(argv: list[str]) -> int:
     from quadpend_control.experiments.report import write_report
 
-    parser = argparse.ArgumentParser(prog="quadpend sweep report", description=(
+    parser = _parser("sweep report", (
         "Write DIR/report.md with figures in DIR/figures: distributions per outer loop and factor level, "
-        "success rates, the swing-vs-tracking Pareto front, rank-correlation sensitivity."))
-    parser.add_argument("directory", type=Path, metavar="DIR")
+        "success rates, the swing-vs-tracking Pareto front, rank-correlation sensitivity."),
+        "directory", "DIR")
     args = parser.parse_args(argv)
-    try:
-        path = write_report(args.directory)
-    except QuadpendError as error:
-        print(f"quadpend sweep report: {error}", file=sys.stderr)
-        return 1
-    print(f"quadpend sweep report: {path}")
+    print(f"quadpend sweep report: {write_report(args.directory)}")
     return 0
 
 
@@ -111,14 +104,15 @@ def sweep_command(argv: list[str]) -> int:
     return _run_sweep(argv)
 
 
+@reports_errors("tune")
 def tune_command(argv: list[str]) -> int:
     """quadpend tune SPEC: Optuna multi-objective search; writes the best configuration as an overlay."""
     from quadpend_control.experiments.tune import run_study
 
-    parser = argparse.ArgumentParser(prog="quadpend tune", description=(
+    parser = _parser("tune", (
         "Search the spec's parameter ranges for the Pareto set of (max |theta2|, path RMSE) with Optuna; "
-        "write DIR/pareto.csv and DIR/best.yaml, an overlay quadpend run --config accepts."))
-    parser.add_argument("spec", type=Path, metavar="SPEC.yaml")
+        "write DIR/pareto.csv and DIR/best.yaml, an overlay quadpend run --config accepts."),
+        "spec", "SPEC.yaml")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output directory (default: tune-<spec name>)")
     parser.add_argument("--storage", default=None, metavar="URL",
@@ -127,14 +121,10 @@ def tune_command(argv: list[str]) -> int:
                         help="trials to add (default: the spec's)")
     _execution_args(parser)
     args = parser.parse_args(argv)
-    try:
-        spec = specs.load_spec(args.spec, specs.TuneSpec)
-        out = args.out or Path(f"tune-{spec.name}")
-        result = run_study(spec, args.spec, out, args.storage, args.trials, args.backend, args.workers,
-                           args.address)
-    except QuadpendError as error:
-        print(f"quadpend tune: {error}", file=sys.stderr)
-        return 1
+    spec = specs.load_spec(args.spec, specs.TuneSpec)
+    out = args.out or Path(f"tune-{spec.name}")
+    result = run_study(spec, args.spec, out, args.storage, args.trials, args.backend, args.workers,
+                       args.address)
     print(f"quadpend tune: {result.trials} trials in the study, {len(result.pareto)} on the Pareto front; "
           f"best: {result.best_values}; overlay: {result.overlay_path}")
     return 0

@@ -10,12 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError
-
-
-def _fail(command: str, error: Exception) -> int:
-    print(f"quadpend {command}: {error}", file=sys.stderr)
-    return 1
+from quadpend_sim.errors import QuadpendError, report_error
 
 
 def bag_check_command(argv: list[str]) -> int:
@@ -36,7 +31,7 @@ def bag_check_command(argv: list[str]) -> int:
     try:
         report = check_bag(args.bag, required_topics=tuple(args.require))
     except QuadpendError as error:
-        return _fail("bag check", error)
+        return report_error("bag check", error)
     print(report.format())
     if args.strict and not report.closed_cleanly:
         print(f"quadpend bag check: {args.bag} was not closed cleanly", file=sys.stderr)
@@ -61,7 +56,7 @@ def analyze_command(argv: list[str]) -> int:
     try:
         summary = analyze(args.bags, args.out, labels=args.labels, animation=not args.no_animation)
     except QuadpendError as error:
-        return _fail("analyze", error)
+        return report_error("analyze", error)
     print(summary["table_markdown"])
     print(
         f"quadpend analyze: report {summary['report']} ({len(summary['figures'])} figures"
@@ -111,7 +106,7 @@ def replay_command(argv: list[str]) -> int:
                                               "config/foxglove/quadpend.json; no authentication)", flush=True),
         )
     except QuadpendError as error:
-        return _fail("replay", error)
+        return report_error("replay", error)
     except KeyboardInterrupt:
         print("quadpend replay: interrupted", file=sys.stderr)
         return 130
@@ -149,13 +144,13 @@ def record_command(argv: list[str]) -> int:
     parser.add_argument("--use-sim-time", action="store_true", help="timestamps from /clock (lockstep runs)")
     args = parser.parse_args(argv)
     if args.out.exists():
-        return _fail(
+        return report_error(
             "record",
             QuadpendError(f"{args.out} already exists; refusing to overwrite (choose a new bag directory)"),
         )
     for topic in args.topics:
         if any(c in topic for c in ",[]'\"") or not topic:
-            return _fail("record", QuadpendError(f"--topics: invalid topic name {topic!r}"))
+            return report_error("record", QuadpendError(f"--topics: invalid topic name {topic!r}"))
     ros_args = [
         "quadpend_record",
         "--ros-args",
