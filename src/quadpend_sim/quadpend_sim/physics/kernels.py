@@ -157,16 +157,10 @@ def planar_accelerations(c, th1, th2, w1, w2, qx, qz, q1, q2):
 @njit(cache=True, error_model="numpy")
 def derivative_into(s, u, c, wind6, has_wind, out):
     """Right-hand side of the 16-state ODE at state ``s`` with inputs ``u = [U1..U4]`` into ``out``."""
-    phi = s[3]
-    theta = s[4]
-    psi = s[5]
-    th1 = s[6]
-    th2 = s[7]
-    p = s[11]
-    q = s[12]
-    r = s[13]
-    w1 = s[14]
-    w2 = s[15]
+    phi, theta, psi = s[3], s[4], s[5]  # attitude
+    th1, th2 = s[6], s[7]  # pendulum angles
+    p, q, r = s[11], s[12], s[13]  # body rates
+    w1, w2 = s[14], s[15]  # pendulum rates
     u1 = u[0]
     sphi = math.sin(phi)
     cphi = math.cos(phi)
@@ -365,17 +359,9 @@ def link_forces_into(c, s, d, wind6, link):
 
     ``T2_vec = m2 (a2 - g_vec) - W2`` and ``T1_vec = m1 (a1 - g_vec) - W1 + T2_vec``, ``g_vec = [0, 0, -g]``.
     """
-    l1 = c[C_L1]
-    l2 = c[C_L2]
-    th1 = s[6]
-    th2 = s[7]
-    w1 = s[14]
-    w2 = s[15]
-    ax = d[8]
-    ay = d[9]
-    az = d[10]
-    a1 = d[14]
-    a2 = d[15]
+    l1, l2 = c[C_L1], c[C_L2]
+    th1, th2, w1, w2 = s[6], s[7], s[14], s[15]  # pendulum angles and rates
+    ax, ay, az, a1, a2 = d[8], d[9], d[10], d[14], d[15]  # quadrotor and pendulum accelerations
     s1 = math.sin(th1)
     c1 = math.cos(th1)
     s2 = math.sin(th2)
