@@ -1,21 +1,19 @@
 """Kalman filter (paper Eqs. 21-22) and perfect estimator of the MPC outer loop."""
 
-import copy
 import math
 
 import numpy as np
 import pytest
-from conftest import paper_section, paper_yaml
+from conftest import paper_section
 from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+from quadpend_control.settings import MpcNodeParameters
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.settings.config import load_config, node_parameters
 from quadpend_sim.settings.schema import VehicleParams
 
 DT_MPC_S = 0.1
-
-
-_config = paper_yaml
 
 
 @pytest.fixture(scope="module")
@@ -25,11 +23,12 @@ def model() -> tuple[np.ndarray, np.ndarray]:
     return discretize_zoh(a, b, DT_MPC_S)
 
 
+_PAPER_KALMAN = MpcNodeParameters.from_params(node_parameters(load_config(), "mpc_node")).kalman
+
+
 def _kalman_settings(**changes) -> KalmanSettings:
-    section = copy.deepcopy(_config()["/**/mpc_node"]["ros__parameters"]["kalman"])
-    section = {name: section[name] for name in KalmanSettings.model_fields}
-    section.update(changes)
-    return KalmanSettings(**section)
+    """config/paper.yaml's Kalman settings (mpc_node's model) with ``changes``, validated."""
+    return _PAPER_KALMAN.replace(**changes)
 
 
 def test_planar_indices_follow_the_architecture_layout():
