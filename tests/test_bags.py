@@ -457,6 +457,14 @@ def publish_states(context, executor, count: int, references: bool = False):
     return node, sent
 
 
+def _recorder_command(**parameters) -> list[str]:
+    """The recorder_node executable with ``-p name:=value`` for each of ``parameters``."""
+    command = [str(RECORDER), "--ros-args"]
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={value}"]
+    return command
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, context, executor, signum):
     from quadpend_sim.ros.qos import LATCHED_QOS
@@ -465,18 +473,8 @@ def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, conte
     bag, ready = tmp_path / "bag", tmp_path / "recorder.ready"
     info = tmp_path / "run_info.yaml"
     info.write_text(PAPER_CONFIG.read_text())
-    cmd = [
-        str(RECORDER),
-        "--ros-args",
-        "-p",
-        f"output_dir:={bag}",
-        "-p",
-        f"ready_file:={ready}",
-        "-p",
-        "topics:=[state, reference, planned_path]",
-        "-p",
-        f"run_info_path:={info}",
-    ]
+    cmd = _recorder_command(output_dir=bag, ready_file=ready, topics="[state, reference, planned_path]",
+                            run_info_path=info)
     with running(cmd, ros_env) as proc:
         wait_for(lambda: ready.exists() or proc.poll() is not None, SPIN_TIMEOUT_S, what="recorder.ready")
         assert proc.poll() is None, proc.stderr.read()
@@ -500,20 +498,8 @@ def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, conte
 
 def test_sigkill_leaves_a_partial_bag_readable_up_to_the_last_chunk(tmp_path, ros_env, context, executor):
     bag, ready = tmp_path / "bag", tmp_path / "ready"
-    cmd = [
-        str(RECORDER),
-        "--ros-args",
-        "-p",
-        f"output_dir:={bag}",
-        "-p",
-        f"ready_file:={ready}",
-        "-p",
-        "topics:=[state, reference]",
-        "-p",
-        "flush_period_s:=0.1",
-        "-p",
-        "run_info:=killed run 42",
-    ]
+    cmd = _recorder_command(output_dir=bag, ready_file=ready, topics="[state, reference]", flush_period_s=0.1,
+                            run_info="killed run 42")
     with running(cmd, ros_env) as proc:
         wait_for(lambda: ready.exists() or proc.poll() is not None, SPIN_TIMEOUT_S, what="recorder ready")
         assert proc.poll() is None, proc.stderr.read()

@@ -222,6 +222,14 @@ def _launch(args: list[str], env: dict) -> subprocess.Popen:
                             text=True, start_new_session=True)
 
 
+def _live_view_url(proc) -> str | None:
+    """The URL of the ``live view on URL`` line a command prints, None when its stdout ends without one."""
+    for line in proc.stdout:
+        if "live view on " in line:
+            return line.split("live view on ", 1)[1].split()[0]
+    return None
+
+
 @pytest.fixture(scope="module")
 def live_run(graph_env, tmp_path_factory):
     """One lockstep MPC-PD run with --foxglove and --record, watched by a Foxglove protocol client."""
@@ -230,11 +238,7 @@ def live_run(graph_env, tmp_path_factory):
     proc = _launch(["--outer", "mpc", "--foxglove", "--port", "0", "--record", str(bag), "--logs", str(base / "logs"),
                     "--timeout", str(RUN_TIMEOUT_S)], graph_env)
     try:
-        url = None
-        for line in proc.stdout:
-            if "live view on " in line:
-                url = line.split("live view on ", 1)[1].split()[0]
-                break
+        url = _live_view_url(proc)
         assert url is not None and url.startswith("ws://127.0.0.1:"), "no live-view line on stdout"
         watched = _watch(url, (fs.SCENE_TOPIC, fs.PLOT_TOPIC, fs.MPC_TOPIC, "/state"), RUN_TIMEOUT_S)
         _out, err = proc.communicate(timeout=60)
@@ -407,11 +411,7 @@ def test_replay_serves_the_live_view_of_a_bag(live_run, graph_env):
                             env=graph_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        url = None
-        for line in proc.stdout:
-            if "live view on " in line:
-                url = line.split("live view on ", 1)[1].split()[0]
-                break
+        url = _live_view_url(proc)
         assert url is not None, proc.stderr.read() if proc.poll() is not None else "no live-view line"
         watched = _watch(url, (fs.PLOT_TOPIC, fs.SCENE_TOPIC), RUN_TIMEOUT_S)
         out, err = proc.communicate(timeout=60)
