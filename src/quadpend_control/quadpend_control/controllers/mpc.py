@@ -53,6 +53,17 @@ class MPCResult:
     cost: float
 
 
+def ticks_per_solve(horizon_dt_s: float, tick_s: float) -> int:
+    """Ticks between two MPC solves, ``horizon_dt_s / tick_s``: an outer loop solves on every tick that is a
+    multiple of it; a ConfigError unless it is an integer >= 1 (within 1e-9)."""
+    ratio = horizon_dt_s / tick_s
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
+                          f"({tick_s!r}), got ratio {ratio!r}")
+    return int(steps)
+
+
 class LinearMPC:
     """Reference-tracking linear MPC (paper Eq. 13 subject to Eqs. 14-18) solved by OSQP.
 

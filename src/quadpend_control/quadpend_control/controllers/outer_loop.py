@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from quadpend_sim.errors import ConfigError
 from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
@@ -86,20 +85,13 @@ class MPCOuterLoop:
         require_tick_s(tick_s)
         from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
         from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
-        from quadpend_control.controllers.mpc import LinearMPC
+        from quadpend_control.controllers.mpc import LinearMPC, ticks_per_solve
 
         a, b = linearize_hover(params)
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
-        ratio = horizon_dt_s / tick_s
-        steps = round(ratio)
-        if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
-            raise ConfigError(
-                f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
-                f"({tick_s!r}), got ratio {ratio!r}"
-            )
+        self.steps_per_solve = ticks_per_solve(horizon_dt_s, tick_s)
         self.params = params
         self.settings = settings
-        self.steps_per_solve = int(steps)
         self.horizon_steps = int(horizon_steps)
         self.model = (a_d, b_d)
         self.mpc = LinearMPC(a_d, b_d, horizon_steps, settings, params.hover_thrust_n, params.max_thrust_n)

@@ -32,7 +32,7 @@ from scipy.interpolate import PPoly
 
 from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
-from quadpend_control.controllers.mpc import LinearMPC, MPCResult
+from quadpend_control.controllers.mpc import LinearMPC, MPCResult, ticks_per_solve
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import PLANAR_INDICES, MPCSettings, SwingFreeSettings
 
@@ -230,14 +230,9 @@ class SwingFreeOuterLoop:
         tick_s = _finite("tick_s", tick_s)
         if tick_s <= 0:
             raise ConfigError(f"tick_s must be a finite number > 0, got {tick_s!r}")
-        ratio = horizon_dt_s / tick_s
-        steps = round(ratio)
-        if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
-            raise ConfigError(f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
-                              f"({tick_s!r}), got ratio {ratio!r}")
+        self.steps_per_solve = ticks_per_solve(horizon_dt_s, tick_s)
         self.params, self.settings = params, settings
         self.tick_s = tick_s
-        self.steps_per_solve = int(steps)
         self.horizon_steps, self.horizon_dt_s = int(horizon_steps), float(horizon_dt_s)
         self.plan = SwingFreePlan(path, settings.motion_start_s, settings.motion_duration_s,
                                   settings.jerk_time_s, params, tick_s)

@@ -285,17 +285,14 @@ def _parse_file(path: Path) -> dict[str, _Section]:
 
 # --------------------------------------------------------------------------------------- type checks
 
+_ARTICLE = {"bool": "a", "int": "an", "float": "a", "string": "a"}
+
+
 def _type_phrase(reference: Any) -> str:
-    if isinstance(reference, bool):
-        return "a bool"
-    if isinstance(reference, int):
-        return "an int"
-    if isinstance(reference, float):
-        return "a float"
-    if isinstance(reference, str):
-        return "a string"
-    noun = {"bool": "bools", "int": "ints", "float": "floats", "string": "strings"}[_type_name(reference[0])]
-    return f"a list of {len(reference)} {noun}"
+    kind = _type_name(reference)
+    if kind != "list":
+        return f"{_ARTICLE[kind]} {kind}"
+    return f"a list of {len(reference)} {_type_name(reference[0])}s"
 
 
 def _coerce_scalar(value: Any, reference: Any) -> tuple[bool, Any]:

@@ -584,6 +584,20 @@ class DivergenceLimits(Settings):
     )
 
 
+class _Scales:
+    """Field metadata of a :class:`PlantOverrides` factor: the VehicleParams fields it multiplies."""
+
+    def __init__(self, targets: tuple[str, ...]) -> None:
+        self.targets = targets
+
+
+def _factor(what: str, *targets: str) -> Any:
+    """A finite factor > 0 on the plant's ``targets`` (VehicleParams fields), described by them."""
+    described = ", ".join(f"vehicle.{target}" for target in targets)
+    description = f"plant {what} / {described} (factor)"
+    return Annotated[FinitePositive, _Scales(targets), Field(description=description)]
+
+
 class PlantOverrides(Settings):
     """Model mismatch (``plant_overrides.*`` in ``sim_node``; docs/physics.md, section 9): factors on the
     simulated plant's vehicle parameters and extra rotor lag. The controllers keep the nominal ``vehicle.*``;
@@ -591,27 +605,22 @@ class PlantOverrides(Settings):
 
     key_prefix: ClassVar[str] = "plant_overrides"
 
-    quad_mass_scale: FinitePositive = Field(description="plant quadrotor mass / vehicle.quad_mass_kg (factor)")
-    mass1_scale: FinitePositive = Field(description="plant m1 / vehicle.mass1_kg (factor)")
-    mass2_scale: FinitePositive = Field(description="plant m2 / vehicle.mass2_kg (factor)")
-    link1_length_scale: FinitePositive = Field(description="plant L1 / vehicle.link1_length_m (factor)")
-    link2_length_scale: FinitePositive = Field(description="plant L2 / vehicle.link2_length_m (factor)")
-    inertia_scale: FinitePositive = Field(
-        description="plant Ixx, Iyy, Izz / vehicle.inertia_*_kg_m2, all three axes (factor)"
-    )
+    quad_mass_scale: _factor("quadrotor mass", "quad_mass_kg")
+    mass1_scale: _factor("m1", "mass1_kg")
+    mass2_scale: _factor("m2", "mass2_kg")
+    link1_length_scale: _factor("L1", "link1_length_m")
+    link2_length_scale: _factor("L2", "link2_length_m")
+    inertia_scale: _factor("Ixx, Iyy, Izz (all three axes)", "inertia_xx_kg_m2", "inertia_yy_kg_m2",
+                           "inertia_zz_kg_m2")
     extra_motor_time_constant_s: NonNegativeFloat = Field(
         description="rotor lag added to vehicle.motor_time_constant_s in the plant only, >= 0 (s)"
     )
 
-    # factor -> the VehicleParams fields it multiplies
-    SCALED_FIELDS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "quad_mass_scale": ("quad_mass_kg",),
-        "mass1_scale": ("mass1_kg",),
-        "mass2_scale": ("mass2_kg",),
-        "link1_length_scale": ("link1_length_m",),
-        "link2_length_scale": ("link2_length_m",),
-        "inertia_scale": ("inertia_xx_kg_m2", "inertia_yy_kg_m2", "inertia_zz_kg_m2"),
-    }
+    @classmethod
+    def scaled_fields(cls) -> dict[str, tuple[str, ...]]:
+        """factor -> the VehicleParams fields it multiplies."""
+        return {name: item.targets for name, info in cls.model_fields.items()
+                for item in info.metadata if isinstance(item, _Scales)}
 
     def apply(self, nominal: VehicleParams) -> VehicleParams:
         """The vehicle the plant integrates: ``nominal`` with the factors and the extra lag applied.
@@ -622,7 +631,7 @@ class PlantOverrides(Settings):
             When the perturbed vehicle is invalid (e.g. it can no longer hover within ``max_thrust_n``).
         """
         changes = {target: getattr(nominal, target) * getattr(self, name)
-                   for name, targets in self.SCALED_FIELDS.items() for target in targets}
+                   for name, targets in self.scaled_fields().items() for target in targets}
         changes["motor_time_constant_s"] = nominal.motor_time_constant_s + self.extra_motor_time_constant_s
         try:
             return nominal.replace(**changes)
