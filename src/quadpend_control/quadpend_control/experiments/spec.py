@@ -46,10 +46,9 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Uniform(_Strict):
-    """Uniform on [low, high)."""
+class _Interval(_Strict):
+    """A distribution on [low, high), high > low."""
 
-    distribution: Literal["uniform"]
     low: float
     high: float
 
@@ -58,6 +57,12 @@ class Uniform(_Strict):
         if not self.high > self.low:
             raise ValueError(f"high must be > low, got low={self.low!r} high={self.high!r}")
         return self
+
+
+class Uniform(_Interval):
+    """Uniform on [low, high)."""
+
+    distribution: Literal["uniform"]
 
     def draw(self, rng: np.random.Generator) -> float:
         return float(rng.uniform(self.low, self.high))
@@ -74,18 +79,12 @@ class Normal(_Strict):
         return float(rng.normal(self.mean, self.std))
 
 
-class LogUniform(_Strict):
+class LogUniform(_Interval):
     """log(value) uniform on [log low, log high)."""
 
     distribution: Literal["log_uniform"]
     low: float = Field(gt=0)
     high: float = Field(gt=0)
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        if not self.high > self.low:
-            raise ValueError(f"high must be > low, got low={self.low!r} high={self.high!r}")
-        return self
 
     def draw(self, rng: np.random.Generator) -> float:
         return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
