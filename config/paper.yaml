@@ -122,6 +122,10 @@
     kd: [39.0, 39.0, 39.0, 39.0]
     # guard of the tilt compensation 1/(cos(roll) cos(pitch)) (60 deg); never reached in the paper scenario
     min_tilt_cosine: 0.5
+    # the derivative of Eq. 12: 'error_difference' (consecutive errors / tick, the paper's) or 'measured_rate'
+    # (from the measured z rate and body rates, as a flight controller's gyro does; config/noisy_sensors.yaml):
+    # differencing 0.5 deg of attitude noise puts 48 rad/s^2 of noise on the torque, a gyro's 0.05 rad/s 2 rad/s^2
+    derivative_source: error_difference
     # the outer loop counts as silent after this many ticks without a setpoint: level, hold altitude
     setpoint_timeout_ticks: 5
 /**/pd_position_node:
@@ -176,6 +180,12 @@
       measurement_noise_std: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]
       process_noise_std: [0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.2, 0.2]
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+      # once per MPC step on the MPC's model ('mpc_step'), or on every measurement ('tick'); the time update
+      # driven by the commanded [dU1, roll, pitch] ('command') or by the measured attitude
+      # ('measured_attitude'); input_noise_std enters Q through B_d (config/noisy_sensors.yaml uses all three)
+      rate: mpc_step
+      model_input: command
+      input_noise_std: [0.0, 0.0, 0.0]
     osqp:
       # accurate enough for the LQR-equivalence test at 1e-4, median solve ~0.1 ms (docs/control.md)
       eps_abs: 1.0e-5
@@ -207,6 +217,9 @@
       measurement_noise_std: [0.001, 0.001, 0.001, 0.001]
       process_noise_std: [0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05]
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+      rate: mpc_step
+      model_input: command
+      input_noise_std: [0.0, 0.0, 0.0]
     lateral:
       kp: 4.0
       kd: 4.0

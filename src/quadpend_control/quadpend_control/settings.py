@@ -83,6 +83,11 @@ class AttitudePDSettings(Settings):
     min_tilt_cosine: Float = Field(
         gt=0, le=1, description="floor of cos φ cos θ in the tilt compensation 1/(cos φ cos θ), in (0, 1] (-)"
     )
+    derivative_source: Literal["error_difference", "measured_rate"] = Field(
+        description="ė of Eq. 12: 'error_difference' ((e_k - e_{k-1}) / dt, the paper's) or 'measured_rate' "
+        "(derivative on the measurement: -ż and the Euler rates from the measured body rates, which does not "
+        "differentiate sensor noise)"
+    )
 
 
 class WatchdogSettings(Settings):
@@ -148,8 +153,8 @@ class OSQPSettings(Settings):
 class KalmanSettings(Settings):
     """Kalman filter tuning (``kalman.*`` in ``mpc_node``); the paper gives no values (§3.1).
 
-    Noise is white, diagonal and per MPC step: ``Q = diag(process_noise_std²)`` enters Eq. 21 and
-    ``R = diag(measurement_noise_std²)`` Eq. 22.
+    Noise is white and per filter step (``rate``): ``Q = diag(process_noise_std²) + B_d diag(input_noise_std²)
+    B_d'`` enters Eq. 21 and ``R = diag(measurement_noise_std²)`` Eq. 22.
     """
 
     key_prefix: ClassVar[str] = "kalman"
@@ -163,12 +168,25 @@ class KalmanSettings(Settings):
         description="standard deviation of each measured channel, same order, > 0 (m, rad, m/s or rad/s)"
     )
     process_noise_std: floats(8, ge=0) = Field(
-        description="process noise std per MPC step of [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] (m, m, rad, "
+        description="process noise std per filter step (rate) of [x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2] (m, m, rad, "
         "rad, m/s, m/s, "
         "rad/s, rad/s)"
     )
     initial_std: floats(8, gt=0) = Field(
         description="initial estimate std of the 8 planar states, > 0; unmeasured ones start at 0 (SI units)"
+    )
+    rate: Literal["mpc_step", "tick"] = Field(
+        description="when the filter runs: 'mpc_step' (once per horizon.dt_s, on the MPC model; the paper's) or "
+        "'tick' (every measurement, on the model discretised at tick_s)"
+    )
+    model_input: Literal["command", "measured_attitude"] = Field(
+        description="input of the time update (Eq. 21): 'command' (the outer loop's [ΔU1, φ_ref, θ_ref]) or "
+        "'measured_attitude' (ΔU1 commanded, φ and θ as measured: the attitude the plant flew, not the one "
+        "asked of the inner loop)"
+    )
+    input_noise_std: floats(3, ge=0) = Field(
+        description="std of the time update's input [ΔU1, φ, θ] (N, rad, rad), entering Q as B_d diag(std²) B_d'; "
+        "with 'measured_attitude' the attitude sensor's noise"
     )
 
     @model_validator(mode="after")

@@ -1,8 +1,14 @@
 """State estimators of the MPC outer loop: Kalman filter on the hover model (Eqs. 21-22) and a perfect one.
 
 Both map the 16-element measurement (layout of ``quadpend_sim.physics.dynamics.StateIndex``) to the planar MPC state
-``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2]`` once per MPC step (dt_mpc = 0.1 s), so the filter's model is exactly the
-discrete model the MPC predicts with (paper §3.1: "a Kalman filter for the prediction of the states").
+``[x, z, θ1, θ2, ẋ, ż, θ̇1, θ̇2]``. By default the filter runs once per MPC step (dt_mpc = 0.1 s), so its model is
+exactly the discrete model the MPC predicts with (paper §3.1: "a Kalman filter for the prediction of the states").
+``kalman.rate: tick`` runs it on every measurement instead, on the same hover model discretised at tick_s: with
+noisy sensors it then averages the 10 samples of each MPC step instead of reading one. ``kalman.model_input:
+measured_attitude`` drives the time update with the measured pitch instead of the commanded one: the planar
+model takes the attitude as an instant input, while the inner loop reaches a commanded pitch only after some
+0.1 s, so the commanded input is itself a model error. The attitude sensor's noise then enters Eq. 21 as input
+noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 """
 
 import numpy as np
@@ -52,13 +58,27 @@ class PlanarKalmanFilter:
         self._kf.F = a_d.copy()
         self._kf.B = b_d.copy()
         self._kf.H = h
-        self._kf.Q = np.diag(np.square(settings.process_noise_std))
+        # white process noise on the states plus white noise on the held input, carried through B_d
+        self._kf.Q = (np.diag(np.square(settings.process_noise_std))
+                      + b_d @ np.diag(np.square(settings.input_noise_std)) @ b_d.T)
         self._kf.R = np.diag(np.square(settings.measurement_noise_std))
         self._p0 = np.diag(np.square(settings.initial_std))
         self._n_u = b_d.shape[1]
         self._initialised = False
         self.nis = 0.0
         self.innovation = np.zeros(n_z)
+
+    @property
+    def runs_every_tick(self) -> bool:
+        """Whether the outer loop calls :meth:`step` on every tick (``rate: tick``) or on its solve ticks only."""
+        return self.settings.rate == "tick"
+
+    def model_input(self, commanded: np.ndarray, measurement: np.ndarray) -> np.ndarray:
+        """Input ``[ΔU1, φ, θ]`` of the next time update: ``commanded``, or with ``measured_attitude`` its ΔU1
+        and the measured roll and pitch (indices 3, 4 of the 16-element ``measurement``)."""
+        if self.settings.model_input == "command":
+            return commanded
+        return np.array([commanded[0], measurement[3], measurement[4]])
 
     def reset(self) -> None:
         """Forget the estimate; the next :meth:`step` re-initialises from its measurement."""
@@ -115,6 +135,12 @@ class PerfectEstimator:
     def __init__(self) -> None:
         self.nis = 0.0
         self._rows = np.array(PLANAR_INDICES, dtype=int)
+
+    runs_every_tick = False
+
+    def model_input(self, commanded: np.ndarray, measurement: np.ndarray) -> np.ndarray:
+        """``commanded`` (unused by :meth:`step`); present for the common estimator interface."""
+        return commanded
 
     def reset(self) -> None:
         """Nothing to forget; present for the common estimator interface."""

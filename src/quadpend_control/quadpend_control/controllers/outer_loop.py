@@ -90,6 +90,7 @@ class MPCOuterLoop:
 
         a, b = linearize_hover(params)
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
+        filter_model = discretize_zoh(a, b, tick_s) if settings.kalman.rate == "tick" else (a_d, b_d)
         ratio = horizon_dt_s / tick_s
         steps = round(ratio)
         if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
@@ -105,12 +106,13 @@ class MPCOuterLoop:
         self.mpc = LinearMPC(a_d, b_d, horizon_steps, settings, params.hover_thrust_n, params.max_thrust_n)
         self.estimator: PlanarKalmanFilter | PerfectEstimator
         if settings.estimator == "kalman":
-            self.estimator = PlanarKalmanFilter(a_d, b_d, settings.kalman)
+            self.estimator = PlanarKalmanFilter(*filter_model, settings.kalman)
         else:
             self.estimator = PerfectEstimator()
         self._hover_thrust = params.hover_thrust_n
         self.lateral = None if lateral is None else LateralHold(lateral, params)
         self._applied = np.zeros(3)
+        self._filter_input = np.zeros(3)
         self._setpoint: AttitudeSetpoint | None = None
         self.estimate = np.zeros(8)
         self.last_result: MPCResult | None = None
@@ -123,6 +125,7 @@ class MPCOuterLoop:
         self.estimator.reset()
         self.mpc.reset()
         self._applied = np.zeros(3)
+        self._filter_input = np.zeros(3)
         self._setpoint = None
         self.estimate = np.zeros(8)
         self.last_result = None
@@ -153,12 +156,17 @@ class MPCOuterLoop:
         reference_accel_m_s2 : ndarray, shape (2,)
             Unused (the MPC plans its own accelerations); accepted for the common interface.
         """
+        estimator = self.estimator
         if self._setpoint is not None and tick % self.steps_per_solve != 0:
+            if estimator.runs_every_tick:
+                self.estimate = estimator.step(measurement, self._filter_input)
+                self._nis = estimator.nis
+                self._filter_input = estimator.model_input(self._applied, measurement)
             if self.lateral is None:
                 return self._setpoint
             return self._with_lateral_roll(self._setpoint, measurement)
-        estimate = self.estimator.step(measurement, self._applied)
-        self._nis = self.estimator.nis
+        estimate = estimator.step(measurement, self._filter_input)
+        self._nis = estimator.nis
         result = self.mpc.solve(estimate, reference_horizon)
         # a filter that keeps rejecting the measurements feeds the MPC a wrong x0 for good: restart it at the
         # next solve from the measurement (this solve's setpoint stays in force until then)
@@ -167,6 +175,7 @@ class MPCOuterLoop:
             self.estimator.reset()
         u = result.first_input
         self._applied = u
+        self._filter_input = estimator.model_input(u, measurement)
         self.estimate = estimate
         self.last_result = result
         self._setpoint = AttitudeSetpoint(

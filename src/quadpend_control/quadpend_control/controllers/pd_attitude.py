@@ -1,7 +1,21 @@
 """Inner attitude/altitude loop: four decoupled discrete SISO PD loops on z, φ, θ, ψ (paper §3.1, Eq. 12).
 
-``u = KP e + KD (e_k - e_{k-1}) / dt`` with the derivative taken from consecutive errors as the paper states
-(zero on the first tick after construction or reset). Two readings of the output ``u``:
+``u = KP e + KD ė`` (Eq. 12). Two sources of the derivative ``ė`` (``derivative_source``):
+
+- ``error_difference`` (default, the paper's): ``ė_k = (e_k - e_{k-1}) / dt`` from consecutive errors (zero on
+  the first tick after construction or reset). Noise ``σ`` on the measured angle becomes ``√2 KD σ / dt`` on
+  ``u``: with 0.5° attitude noise, 39 · √2 · 0.0087 / 0.01 = 48 rad/s², a quarter of the rotors' torque range,
+  and every step of the held setpoint kicks it too.
+- ``measured_rate``: derivative on the measurement, from the rate sensors the vehicle carries, as flight
+  controllers do: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and, for the angles,
+  ``ė = -η̇`` with the Z-Y-X Euler rates from the measured body rates (the plant's kinematics)::
+
+      φ̇ = p + tan θ (q sin φ + r cos φ),   θ̇ = q cos φ - r sin φ,   ψ̇ = (q sin φ + r cos φ) / cos θ
+
+  The setpoint's own rate is left out (the outer loops' attitude setpoints are held steps, whose derivative is a
+  kick, not a rate to follow). Noise then enters as ``KD σ_rate`` (39 · 0.05 = 2 rad/s² for a 0.05 rad/s gyro).
+
+Two readings of the output ``u``:
 
 - ``law: acceleration`` (default): ``u`` is an angular / vertical acceleration. Torques are ``I u``; the
   thrust is ``U1 = M (g + z̈_ref + u_z) / (cos φ cos θ)`` with ``M = m + m1 + m2`` when the setpoint carries
@@ -72,11 +86,35 @@ class AttitudePD:
             2.0 * params.drag_coefficient_n_m_s2 / params.thrust_coefficient_n_s2 * rotor_max,
         )
         self._min_cos = settings.min_tilt_cosine
+        self._measured_rate = settings.derivative_source == "measured_rate"
         self._prev: list[float] | None = None
 
     def reset(self) -> None:
         """Forget the previous errors: the next step has zero derivative."""
         self._prev = None
+
+    def _rate_errors(self, m: list[float], sp: AttitudeSetpoint) -> list[float]:
+        """``ė`` of [z, φ, θ, ψ] for ``measured_rate``: setpoint difference minus measured rate (module docstring)."""
+        phi, theta = m[3], m[4]
+        p, q, r = m[11], m[12], m[13]
+        if not all(map(math.isfinite, (m[10], p, q, r))):
+            raise InputError(f"attitude PD got a non-finite rate in measurement {[m[10], p, q, r]}")
+        sin_phi, cos_phi, cos_theta = math.sin(phi), math.cos(phi), math.cos(theta)
+        k = q * sin_phi + r * cos_phi
+        rates = (p + math.sin(theta) / cos_theta * k, q * cos_phi - r * sin_phi, k / cos_theta)
+        references = (sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
+        prev, inv_dt = self._prev, self._inv_dt
+        self._prev = list(references)
+        if prev is None:
+            steps = (0.0, 0.0, 0.0)
+        else:
+            steps = (references[0] - prev[0], references[1] - prev[1], _wrap_angle(references[2] - prev[2]))
+        return [
+            sp.z_rate_ref_m_s - m[10] if sp.has_z_reference else 0.0,
+            steps[0] * inv_dt - rates[0],
+            steps[1] * inv_dt - rates[1],
+            steps[2] * inv_dt - rates[2],
+        ]
 
     def step(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> np.ndarray:
         """Compute the control inputs for this tick.
@@ -85,7 +123,8 @@ class AttitudePD:
         ----------
         setpoint : AttitudeSetpoint
         measurement : ndarray, shape (16,)
-            StateIndex layout; z (index 2) and roll, pitch, yaw (3-5) are read.
+            StateIndex layout; z (index 2) and roll, pitch, yaw (3-5) are read, and with ``measured_rate`` ż
+            (10) and the body rates p, q, r (11-13).
 
         Returns
         -------
@@ -123,13 +162,16 @@ class AttitudePD:
             sp.pitch_rad - theta,
             _wrap_angle(sp.yaw_rad - psi),
         ]
-        prev = self._prev
-        kp, kd, scale, inv_dt = self._kp, self._kd, self._scale, self._inv_dt
+        kp, kd, scale = self._kp, self._kd, self._scale
+        if self._measured_rate:
+            derivatives = self._rate_errors(m, sp)
+        else:
+            prev, inv_dt = self._prev, self._inv_dt
+            derivatives = [0.0] * 4 if prev is None else [(e - p) * inv_dt for e, p in zip(errors, prev)]
+            self._prev = errors
         u = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
-            derivative = 0.0 if prev is None else (errors[i] - prev[i]) * inv_dt
-            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivative)
-        self._prev = errors
+            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivatives[i])
         tilt_cos = max(math.cos(phi) * math.cos(theta), self._min_cos)
         if sp.has_z_reference:
             vertical = self._mass * (self._g + sp.z_accel_ref_m_s2) + u[0]

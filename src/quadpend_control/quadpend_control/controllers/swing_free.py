@@ -255,7 +255,8 @@ class SwingFreeOuterLoop:
         if settings.estimator == "kalman":
             from quadpend_control.controllers.estimator import PlanarKalmanFilter
 
-            self.estimator = PlanarKalmanFilter(a_d, b_d, settings.kalman)
+            filter_model = discretize_zoh(a, b, tick_s) if settings.kalman.rate == "tick" else (a_d, b_d)
+            self.estimator = PlanarKalmanFilter(*filter_model, settings.kalman)
         self.lateral = LateralHold(settings.lateral, params)
         self._mass = params.total_mass_kg
         self._max_thrust = params.max_thrust_n
@@ -271,6 +272,7 @@ class SwingFreeOuterLoop:
         self.lateral.reset()
         self._correction = np.zeros(3)
         self._applied = np.zeros(3)
+        self._filter_input = np.zeros(3)
         self._solved_once = False
         self.last_result: MPCResult | None = None
         self.estimate = np.zeros(8)
@@ -293,11 +295,12 @@ class SwingFreeOuterLoop:
             raise InputError(f"swing-free loop needs a finite 16-element measurement, got {measurement!r}")
         t_s = tick * self.tick_s
         row, u_ff = self.feed_forward(t_s)
+        estimator = self.estimator
         if not self._solved_once or tick % self.steps_per_solve == 0:
-            if self.estimator is None:
+            if estimator is None:
                 estimate = measurement[list(PLANAR_INDICES)]
             else:
-                estimate = self.estimator.step(measurement, self._applied)
+                estimate = estimator.step(measurement, self._filter_input)
             for i in range(self.horizon_steps + 1):
                 self._rows[i] = self.plan.sample(t_s + i * self.horizon_dt_s)[0]
             result = self.mpc.solve(estimate - self._rows[0], self._zeros)
@@ -306,6 +309,12 @@ class SwingFreeOuterLoop:
             self.estimate = estimate
             self.last_result = result
             self._solved_once = True
+        elif estimator is not None and estimator.runs_every_tick:
+            self.estimate = estimator.step(measurement, self._filter_input)
+        if estimator is not None:
+            # the input held until the next filter step: the feed-forward of this tick plus the held correction
+            commanded = self._applied if not estimator.runs_every_tick else u_ff + self._correction
+            self._filter_input = estimator.model_input(commanded, measurement)
         bound = self.settings.max_tilt_rad
         vertical = min(max(self.params.hover_thrust_n + u_ff[0] + self._correction[0],
                            self.settings.min_thrust_n), self._max_thrust)
