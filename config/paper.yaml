@@ -204,12 +204,17 @@
     motion_start_s: 0.0
     motion_duration_s: 13.6
     jerk_time_s: 1.2
-    # error-state MPC on the hover model around the planned reference (DARE terminal weight)
-    state_weights: [50.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
+    # error-state MPC on the hover model around the planned reference (DARE terminal weight); x weighs 500 (not
+    # MPC-PD's 50) so that gusts move the hover at the apex by cm, not 5 cm (the nominal run does not change)
+    state_weights: [500.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
     input_weights: [1.0, 100.0, 100.0]
     correction_bounds_rad: [-0.1, 0.1]
     max_tilt_rad: 0.5
     min_thrust_n: 0.0
+    # offset-free tracking: a_I = -k_I * integral of (p - p_plan) dt on [x, z], added to the feed-forward
+    # acceleration, |a_I| <= the limit (docs/controllers.md); without it a steady wind leaves an x offset
+    integral_gains_1_s3: [1.0, 1.0]
+    integral_limit_m_s2: 1.0
     # 'perfect': planar state from the measurement; 'kalman': the filter below (as in mpc_node)
     estimator: perfect
     kalman:

@@ -311,6 +311,14 @@ class SwingFreeSettings(Settings):
         gt=0, lt=1.5707963267948966, description="bound of the commanded |pitch| and |roll|, in (0, π/2) (rad)"
     )
     min_thrust_n: NonNegativeFloat = Field(description="lower bound of the commanded vertical thrust, >= 0 (N)")
+    integral_gains_1_s3: floats(2, ge=0) = Field(
+        description="k_I of the integral action a_I = -k_I ∫ (p - p_plan) dt on [x, z], >= 0; 0 turns an axis "
+        "off (1/s³)"
+    )
+    integral_limit_m_s2: FinitePositive = Field(
+        description="bound of |a_I| per axis; the integral is clamped where its action reaches it (anti-windup), "
+        "> 0 (m/s²)"
+    )
     estimator: Literal["kalman", "perfect"] = Field(
         description="'perfect' (planar state from the measurement) or 'kalman' (the filter below)"
     )

@@ -16,8 +16,17 @@ explains the choice).
 3. **Tracking** (:class:`SwingFreeOuterLoop`). The linear hover model (paper Eqs. 5-11) predicts the
    deviation from that reference, ``δx_{k+1} = A_d δx_k + B_d δu_k``; a :class:`LinearMPC` (OSQP, DARE
    terminal weight) drives ``δx`` to zero every ``horizon.dt_s``, and the pitch setpoint is
-   ``θ_ff(t) + δθ`` with the feed-forward updated every tick. Altitude goes to the inner PD's z loop
-   (planned z, ż, z̈), as in PD-PD. A lateral PD on y closes the roll channel (the planar model has none).
+   ``θ_ff(t) + δθ`` with the feed-forward updated every tick. The vertical thrust is the feed-forward plus the
+   MPC's ΔU1 (the inner PD's z loop is not used). A lateral PD on y closes the roll channel (the planar model
+   has none).
+4. **Offset-free tracking.** The error-state MPC is a proportional law on ``δx``: a steady force it does not
+   model (wind, a payload heavier than the nominal) leaves a steady position offset. An integral of the
+   quadrotor's position deviation from the plan adds an acceleration to the feed-forward, every tick::
+
+       a_I = -k_I ∫ (p - p_plan) dt,     |a_I| <= integral_limit_m_s2 per axis (the integral is clamped there),
+
+   so the feed-forward pitch becomes ``atan2(ẍ_plan + a_Ix, g + z̈_plan + a_Iz)`` and the z feed-forward
+   ``z̈_plan + a_Iz``. In steady state the integral holds the force the model lacks and ``δx`` goes to zero.
 """
 
 from __future__ import annotations
@@ -273,6 +282,7 @@ class SwingFreeOuterLoop:
         self._correction = np.zeros(3)
         self._applied = np.zeros(3)
         self._filter_input = np.zeros(3)
+        self._integral_m_s = np.zeros(2)
         self._solved_once = False
         self.last_result: MPCResult | None = None
         self.estimate = np.zeros(8)
@@ -281,11 +291,27 @@ class SwingFreeOuterLoop:
     def nis(self) -> float:
         return 0.0 if self.estimator is None else self.estimator.nis
 
-    def feed_forward(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Planned planar state and the input ``[ΔU1, φ, θ]`` (vertical thrust over hover, roll, pitch)."""
+    def feed_forward(self, t_s: float, extra_accel_m_s2: tuple[float, float] = (0.0, 0.0)
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Planned planar state and the input ``[ΔU1, φ, θ]`` (vertical thrust over hover, roll, pitch) that
+        gives the planned acceleration plus ``extra_accel_m_s2`` (x, z; the integral action's)."""
         row, xdd, zdd = self.plan.sample(t_s)
+        xdd, zdd = xdd + extra_accel_m_s2[0], zdd + extra_accel_m_s2[1]
         vertical = self.params.gravity_m_s2 + zdd
         return row, np.array([self._mass * zdd, 0.0, math.atan2(xdd, vertical)])
+
+    def integral_accel_m_s2(self) -> tuple[float, float]:
+        """The integral action ``a_I = -k_I ∫ (p - p_plan) dt`` in x and z (m/s²), within its limit."""
+        gains, limit = self.settings.integral_gains_1_s3, self.settings.integral_limit_m_s2
+        return tuple(min(max(-k * i, -limit), limit) for k, i in zip(gains, self._integral_m_s))
+
+    def _integrate(self, measurement: np.ndarray, row: np.ndarray) -> None:
+        """Add this tick's position deviation; clamp the integral where its action reaches the limit."""
+        limit = self.settings.integral_limit_m_s2
+        for axis, (index, gain) in enumerate(zip((0, 2), self.settings.integral_gains_1_s3)):
+            if gain > 0.0:
+                value = self._integral_m_s[axis] + (measurement[index] - row[axis]) * self.tick_s
+                self._integral_m_s[axis] = min(max(value, -limit / gain), limit / gain)
 
     def step(self, tick: int, measurement: np.ndarray, reference_horizon: np.ndarray,
              reference_accel_m_s2: np.ndarray) -> AttitudeSetpoint:
@@ -294,7 +320,8 @@ class SwingFreeOuterLoop:
         if measurement.shape != (16,) or not np.isfinite(measurement).all():
             raise InputError(f"swing-free loop needs a finite 16-element measurement, got {measurement!r}")
         t_s = tick * self.tick_s
-        row, u_ff = self.feed_forward(t_s)
+        row, u_ff = self.feed_forward(t_s, self.integral_accel_m_s2())
+        self._integrate(measurement, row)
         estimator = self.estimator
         if not self._solved_once or tick % self.steps_per_solve == 0:
             if estimator is None:
@@ -322,9 +349,10 @@ class SwingFreeOuterLoop:
         roll = min(max(self.lateral.roll(measurement, vertical), -bound), bound)
         # the inner loop divides the vertical thrust by cos(roll) cos(pitch): keep the total within the limit
         vertical = min(vertical, self._max_thrust * math.cos(roll) * math.cos(pitch))
-        # altitude: the inner z loop (Eq. 12) tracks the planned z with its feed-forward z̈, stiff enough
-        # (KP = 130) to absorb a payload-mass error that the open feed-forward thrust M (g + z̈) would turn
-        # into a lasting z offset; ``thrust_n`` reports the thrust this loop expects
+        # altitude: this loop commands the vertical thrust itself (feed-forward M (g + z̈_plan + a_Iz) plus the
+        # MPC's ΔU1), as MPC-PD does; the z integral removes the offset a payload-mass error would leave. Handing
+        # z to the inner PD instead differentiates the measured z every tick (Eq. 12): 1 mm of position noise
+        # is then 39 · 1.6 · √2 · 0.001 / 0.01 = 8.8 N of thrust noise, and the rotors clip on most ticks
         return AttitudeSetpoint(thrust_n=vertical, roll_rad=roll, pitch_rad=pitch, yaw_rad=0.0,
-                                has_z_reference=True, z_ref_m=float(row[1]), z_rate_ref_m_s=float(row[5]),
+                                has_z_reference=False, z_ref_m=float(row[1]), z_rate_ref_m_s=float(row[5]),
                                 z_accel_ref_m_s2=float(u_ff[0] / self._mass))
