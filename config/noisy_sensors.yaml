@@ -1,7 +1,12 @@
-# Noisy sensors overlay: 1 cm position, 0.5 deg pendulum angles, 5 cm/s and 0.05 rad/s rates, and the
-# Kalman filter told so (R = the sensor's variances). The attitude stays exact: with 0.5 deg on roll/pitch
-# the inner PD's derivative of consecutive errors (Eq. 12) turns the noise into 39 * 0.0087 / 0.01 =
-# 34 rad/s^2 of torque noise and both estimators diverge from the path (docs/results.md).
+# Noisy sensors overlay: 1 cm position, 0.5 deg attitude and pendulum angles, 5 cm/s velocities, 0.05 rad/s body
+# and pendulum rates (white, every tick), and the controllers a controls engineer would fly on such sensors
+# (docs/results.md, "Noisy sensors"):
+# - the inner PD takes its derivative from the rate sensors (derivative_source: measured_rate) and low-passes
+#   the setpoint difference it keeps (tau = 0.02 s): differencing 0.5 deg of attitude noise (Eq. 12) is
+#   39 * sqrt(2) * 0.0087 / 0.01 = 48 rad/s^2 of torque noise, and the run left the path by 2.7 m;
+# - the Kalman filter runs on every measurement (rate: tick) on the hover model at tick_s, driven by the
+#   measured attitude (model_input: measured_attitude), with R = the sensor's variances, the attitude sensor's
+#   variance as input noise, and Q = 3x the one-tick model residuals of the exact-sensor run (docs/results.md).
 # quadpend headless --outer mpc --config config/noisy_sensors.yaml            (Kalman estimate)
 # quadpend headless --outer mpc --config config/noisy_sensors.yaml --set mpc_node.estimator=perfect
 #                                                                             (raw measurement into the MPC)
@@ -9,16 +14,24 @@
   ros__parameters:
     noise:
       position_std_m: 0.01
-      attitude_std_rad: 0.0
+      attitude_std_rad: 0.008726646259971648
       pendulum_angle_std_rad: 0.008726646259971648
       velocity_std_m_s: 0.05
       body_rate_std_rad_s: 0.05
       pendulum_rate_std_rad_s: 0.05
       seed: 0
+/**/pd_attitude_node:
+  ros__parameters:
+    derivative_source: measured_rate
+    derivative_filter_time_constant_s: 0.02
 /**/mpc_node:
   ros__parameters:
     kalman:
       measurement_noise_std: [0.01, 0.01, 0.008726646259971648, 0.008726646259971648, 0.05, 0.05, 0.05, 0.05]
-      # Q against the larger R: the filter then averages over several MPC steps (paper.yaml's larger Q
-      # suits exact sensors, where the estimate should be the measurement)
-      process_noise_std: [0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05]
+      # per 0.01 s tick: 3x the RMS one-tick residual x_{k+1} - A x_k - B u_k of the hover model on the
+      # exact-sensor run (x, z, theta1, theta2: 3-6e-6 m or rad; velocities 6-8e-4 m/s; pendulum rates 0.8-1.2e-3 rad/s)
+      process_noise_std: [9.0e-6, 1.2e-5, 1.8e-5, 1.2e-5, 1.9e-3, 2.3e-3, 3.6e-3, 2.4e-3]
+      rate: tick
+      model_input: measured_attitude
+      # [dU1, roll, pitch]: 0.1 N of thrust uncertainty, the attitude sensor's 0.5 deg on roll and pitch
+      input_noise_std: [0.1, 0.008726646259971648, 0.008726646259971648]

@@ -126,6 +126,8 @@
     # (from the measured z rate and body rates, as a flight controller's gyro does; config/noisy_sensors.yaml):
     # differencing 0.5 deg of attitude noise puts 48 rad/s^2 of noise on the torque, a gyro's 0.05 rad/s 2 rad/s^2
     derivative_source: error_difference
+    # low-pass time constant of that derivative's difference quotient (0 = none, the paper's)
+    derivative_filter_time_constant_s: 0.0
     # the outer loop counts as silent after this many ticks without a setpoint: level, hold altitude
     setpoint_timeout_ticks: 5
 /**/pd_position_node:
@@ -205,9 +207,10 @@
     motion_duration_s: 13.6
     jerk_time_s: 1.2
     # error-state MPC on the hover model around the planned reference (DARE terminal weight); x weighs 500 (not
-    # MPC-PD's 50) so that gusts move the hover at the apex by cm, not 5 cm (the nominal run does not change)
+    # MPC-PD's 50) so that gusts move the hover at the apex by cm, not 5 cm (the nominal run does not change);
+    # the pitch correction costs 200 (not 100) so that its steps at the solves never clip a rotor
     state_weights: [500.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
-    input_weights: [1.0, 100.0, 100.0]
+    input_weights: [1.0, 100.0, 200.0]
     correction_bounds_rad: [-0.1, 0.1]
     max_tilt_rad: 0.5
     min_thrust_n: 0.0

@@ -88,6 +88,11 @@ class AttitudePDSettings(Settings):
         "(derivative on the measurement: -ż and the Euler rates from the measured body rates, which does not "
         "differentiate sensor noise)"
     )
+    derivative_filter_time_constant_s: NonNegativeFloat = Field(
+        le=1.0,
+        description="τ of the first-order low-pass on the difference quotient of Eq. 12's derivative, "
+        "d_k = α d_{k-1} + (1 - α) q_k with α = τ / (τ + tick_s), in [0, 1]; 0 = no filter (the paper's) (s)"
+    )
 
 
 class WatchdogSettings(Settings):

@@ -6,14 +6,22 @@
   the first tick after construction or reset). Noise ``σ`` on the measured angle becomes ``√2 KD σ / dt`` on
   ``u``: with 0.5° attitude noise, 39 · √2 · 0.0087 / 0.01 = 48 rad/s², a quarter of the rotors' torque range,
   and every step of the held setpoint kicks it too.
-- ``measured_rate``: derivative on the measurement, from the rate sensors the vehicle carries, as flight
-  controllers do: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and, for the angles,
-  ``ė = -η̇`` with the Z-Y-X Euler rates from the measured body rates (the plant's kinematics)::
+- ``measured_rate``: derivative on the measurement from the rate sensors, as flight controllers do, plus the
+  difference of the setpoint: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and for the
+  angles ``ė = (r_k - r_{k-1}) / dt - η̇`` with the Z-Y-X Euler rates η̇ from the measured body rates (the
+  plant's kinematics)::
 
       φ̇ = p + tan θ (q sin φ + r cos φ),   θ̇ = q cos φ - r sin φ,   ψ̇ = (q sin φ + r cos φ) / cos θ
 
-  The setpoint's own rate is left out (the outer loops' attitude setpoints are held steps, whose derivative is a
-  kick, not a rate to follow). Noise then enters as ``KD σ_rate`` (39 · 0.05 = 2 rad/s² for a 0.05 rad/s gyro).
+  The setpoint difference is kept: the outer loops hold their setpoints between solves, and the one-tick
+  kick of each step is what makes the loop reach a new setpoint quickly (its zero at -KP/KD nearly cancels the
+  slow closed-loop pole; without it the MPC-PD run swings 0.44 rad). Attitude noise then enters through KP
+  only and rate noise as ``KD σ_rate`` (39 · 0.05 = 2 rad/s² for a 0.05 rad/s gyro).
+
+Either difference quotient ``q_k = (s_k - s_{k-1}) / dt`` (of the error, or of the setpoint) can be low-passed,
+``d_k = α d_{k-1} + (1 - α) q_k`` with ``α = τ / (τ + dt)`` (``derivative_filter_time_constant_s`` τ; 0 = none,
+the paper's): the kick keeps its area (the same setpoint step) but spreads over a few ticks, and white noise
+on the differenced signal shrinks by ``(1 - α) / sqrt(1 + α)`` (0.19 at τ = 0.03 s).
 
 Two readings of the output ``u``:
 
@@ -87,11 +95,30 @@ class AttitudePD:
         )
         self._min_cos = settings.min_tilt_cosine
         self._measured_rate = settings.derivative_source == "measured_rate"
+        tau = settings.derivative_filter_time_constant_s
+        self._alpha = tau / (tau + self.dt_s)
         self._prev: list[float] | None = None
+        self._filtered = [0.0, 0.0, 0.0, 0.0]
 
     def reset(self) -> None:
         """Forget the previous errors: the next step has zero derivative."""
         self._prev = None
+        self._filtered = [0.0, 0.0, 0.0, 0.0]
+
+    def _difference(self, signal: list[float]) -> list[float]:
+        """``(s_k - s_{k-1}) / dt`` of the 4-vector ``signal`` (zero on the first tick), low-passed when
+        ``derivative_filter_time_constant_s`` τ > 0 (module docstring); the last entry is wrapped (yaw)."""
+        prev, self._prev = self._prev, signal
+        if prev is None:
+            return [0.0] * 4
+        inv_dt = self._inv_dt
+        quotient = [(signal[0] - prev[0]) * inv_dt, (signal[1] - prev[1]) * inv_dt,
+                    (signal[2] - prev[2]) * inv_dt, _wrap_angle(signal[3] - prev[3]) * inv_dt]
+        if self._alpha == 0.0:
+            return quotient
+        a = self._alpha
+        self._filtered = [a * f + (1.0 - a) * q for f, q in zip(self._filtered, quotient)]
+        return self._filtered
 
     def _rate_errors(self, m: list[float], sp: AttitudeSetpoint) -> list[float]:
         """``ė`` of [z, φ, θ, ψ] for ``measured_rate``: setpoint difference minus measured rate (module docstring)."""
@@ -101,19 +128,12 @@ class AttitudePD:
             raise InputError(f"attitude PD got a non-finite rate in measurement {[m[10], p, q, r]}")
         sin_phi, cos_phi, cos_theta = math.sin(phi), math.cos(phi), math.cos(theta)
         k = q * sin_phi + r * cos_phi
-        rates = (p + math.sin(theta) / cos_theta * k, q * cos_phi - r * sin_phi, k / cos_theta)
-        references = (sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
-        prev, inv_dt = self._prev, self._inv_dt
-        self._prev = list(references)
-        if prev is None:
-            steps = (0.0, 0.0, 0.0)
-        else:
-            steps = (references[0] - prev[0], references[1] - prev[1], _wrap_angle(references[2] - prev[2]))
+        steps = self._difference([0.0, sp.roll_rad, sp.pitch_rad, sp.yaw_rad])
         return [
             sp.z_rate_ref_m_s - m[10] if sp.has_z_reference else 0.0,
-            steps[0] * inv_dt - rates[0],
-            steps[1] * inv_dt - rates[1],
-            steps[2] * inv_dt - rates[2],
+            steps[1] - (p + math.sin(theta) / cos_theta * k),
+            steps[2] - (q * cos_phi - r * sin_phi),
+            steps[3] - k / cos_theta,
         ]
 
     def step(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> np.ndarray:
@@ -166,9 +186,7 @@ class AttitudePD:
         if self._measured_rate:
             derivatives = self._rate_errors(m, sp)
         else:
-            prev, inv_dt = self._prev, self._inv_dt
-            derivatives = [0.0] * 4 if prev is None else [(e - p) * inv_dt for e, p in zip(errors, prev)]
-            self._prev = errors
+            derivatives = self._difference(errors)
         u = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
             u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivatives[i])
