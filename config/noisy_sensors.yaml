@@ -6,7 +6,7 @@
 #   39 * sqrt(2) * 0.0087 / 0.01 = 48 rad/s^2 of torque noise, and the run left the path by 2.7 m;
 # - the Kalman filter runs on every measurement (rate: tick) on the hover model at tick_s, driven by the
 #   measured attitude (model_input: measured_attitude), with R = the sensor's variances, the attitude sensor's
-#   variance as input noise, and Q = 3x the one-tick model residuals of the exact-sensor run (docs/results.md).
+#   variance as input noise, and Q = 10x the one-tick model residuals of the exact-sensor run (docs/results.md).
 # quadpend headless --outer mpc --config config/noisy_sensors.yaml            (Kalman estimate)
 # quadpend headless --outer mpc --config config/noisy_sensors.yaml --set mpc_node.estimator=perfect
 #                                                                             (raw measurement into the MPC)
@@ -28,9 +28,12 @@
   ros__parameters:
     kalman:
       measurement_noise_std: [0.01, 0.01, 0.008726646259971648, 0.008726646259971648, 0.05, 0.05, 0.05, 0.05]
-      # per 0.01 s tick: 3x the RMS one-tick residual x_{k+1} - A x_k - B u_k of the hover model on the
-      # exact-sensor run (x, z, theta1, theta2: 3-6e-6 m or rad; velocities 6-8e-4 m/s; pendulum rates 0.8-1.2e-3 rad/s)
-      process_noise_std: [9.0e-6, 1.2e-5, 1.8e-5, 1.2e-5, 1.9e-3, 2.3e-3, 3.6e-3, 2.4e-3]
+      # per 0.01 s tick: 10x the RMS one-tick residual x_{k+1} - A x_k - B u_k of the hover model driven by the
+      # measured attitude on the exact-sensor run (x, z, theta1, theta2: 3-6e-6 m or rad; velocities 6-8e-4 m/s;
+      # pendulum rates 0.8-1.2e-3 rad/s). The residual is not white (linearisation and rotor-clip errors last
+      # many ticks), so the filter needs more than its one-tick RMS; 10x flies best of 1x, 3x, 10x and 30x
+      # (benchmarks/noisy_estimators.py, docs/noisy_estimators.md)
+      process_noise_std: [3.0e-5, 4.0e-5, 6.0e-5, 4.0e-5, 6.3e-3, 7.8e-3, 1.2e-2, 8.0e-3]
       rate: tick
       model_input: measured_attitude
       # [dU1, roll, pitch]: 0.1 N of thrust uncertainty, the attitude sensor's 0.5 deg on roll and pitch
