@@ -4,13 +4,14 @@ seeds, against the true state as the bound (docs/results.md, "Noisy sensors"). R
 
 Rows, each a headless MPC-PD run of the overlay with one change:
 
-- **Kalman**: the overlay as shipped (filter on every tick, measured attitude as input, Q from the residuals);
+- **Kalman**: the overlay as shipped (filter on every tick, measured attitude as input, Q = 10 × the residual);
 - **raw**: ``mpc_node.estimator=perfect``, the noisy measurement straight into the MPC;
 - **true state**: the MPC reads the simulator's true planar state while the inner PD, the y hold and everything
   else still read the noisy measurement: what no estimator can beat (it is not a configuration of the node
   graph, which never sees the true state);
 - **exact sensors**: the overlay's controllers with the noise off;
-- **Kalman, Q × s**: the filter's ``process_noise_std`` scaled, the choice of the shipped Q.
+- **Kalman, Q = s × residual**: the filter's ``process_noise_std`` at other multiples of the residual (the
+  choice of the shipped Q).
 
 The Q of the overlay comes from the one-tick residual ``x_{k+1} - A x_k - B u_k`` of the hover model (tick
 discretisation, measured attitude as input) along the exact-sensor run, printed in the first table.
@@ -108,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     layers = config.load_config([OVERLAY])
     shipped_q = np.array(config.node_parameters(layers, "mpc_node")["kalman.process_noise_std"], dtype=float)
-    variants = [("Kalman", ()), ("raw", ()), ("true state", ()), ("exact sensors", tuple(NOISE_OFF))]
-    variants += [(f"Kalman, Q × {scale:g}", (
+    variants = [("Kalman (shipped: Q = 10 × residual)", ()), ("raw", ()), ("true state", ()),
+                ("exact sensors", tuple(NOISE_OFF))]
+    variants += [(f"Kalman, Q = {10 * scale:g} × residual", (
         "mpc_node.kalman.process_noise_std=[" + ",".join(f"{q * scale:.6g}" for q in shipped_q) + "]",))
         for scale in Q_SCALES]
-    jobs = [(name if not name.startswith("Kalman, Q") else "Kalman", seed, extra)
+    jobs = [("Kalman" if name.startswith("Kalman") else name, seed, extra)
             for name, extra in variants for seed in range(args.seeds if name != "exact sensors" else 1)]
     names = [name for name, extra in variants for seed in range(args.seeds if name != "exact sensors" else 1)]
     with ProcessPoolExecutor(args.workers) as pool:
@@ -138,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "## Per seed", "", "| MPC estimate | seed | max \\|θ2\\| (rad) | path RMSE (m) | max \\|θ2\\|, last 3 s "
               "(rad) | arrival (s) |", "|---|---:|---:|---:|---:|---:|"]
     for r, name in zip(results, names):
-        if name in ("Kalman", "raw", "true state"):
+        if name in (variants[0][0], "raw", "true state"):
             arrival = "—" if r["arrival"] is None else f"{r['arrival']:.2f}"
             lines.append(f"| {name} | {r['seed']} | {r['theta2']:.4f} | {r['path']:.4f} | {r['final']:.4f} | "
                          f"{arrival} |")

@@ -107,9 +107,11 @@ def test_kalman_filter_converges_and_is_consistent_on_the_linear_model(model):
         assert abs(rho1) < 3.0 / math.sqrt(n), rho1
 
 
-def test_kalman_filter_equals_an_independent_implementation_of_eqs_21_22(model):
+@pytest.mark.parametrize("input_noise_std", [[0.0, 0.0, 0.0], [0.3, 0.01, 0.02]])
+def test_kalman_filter_equals_an_independent_implementation_of_eqs_21_22(model, input_noise_std):
     settings = _kalman_settings(
-        measured_indices=[0, 2, 6, 7, 8], measurement_noise_std=[0.01, 0.02, 0.005, 0.005, 0.05]
+        measured_indices=[0, 2, 6, 7, 8], measurement_noise_std=[0.01, 0.02, 0.005, 0.005, 0.05],
+        input_noise_std=input_noise_std,
     )
     kf = PlanarKalmanFilter(*model, settings)
     _, measurements, inputs = _simulate(model, settings, 50, seed=11)
@@ -117,7 +119,10 @@ def test_kalman_filter_equals_an_independent_implementation_of_eqs_21_22(model):
     h = np.zeros((5, 8))
     for row, index in enumerate(settings.measured_indices):
         h[row, PLANAR_INDICES.index(index)] = 1.0
+    # white noise on the states, plus white noise on the held input carried through B_d
     q = np.diag(np.square(settings.process_noise_std))
+    for j, std in enumerate(input_noise_std):
+        q = q + std**2 * np.outer(b_d[:, j], b_d[:, j])
     r = np.diag(np.square(settings.measurement_noise_std))
     x_hat, p = None, None
     for k in range(50):
@@ -155,6 +160,41 @@ def test_first_step_initialises_from_the_measured_channels(model):
     assert kf.nis > 0.0
     kf.reset()
     np.testing.assert_array_equal(kf.step(m + 1.0, np.zeros(3))[:4], [1.0, 3.0, 7.0, 8.0])
+
+
+def test_tick_rate_filter_runs_on_every_measurement_driven_by_the_measured_attitude(params):
+    """kalman.rate: tick + model_input: measured_attitude, wired through the MPC outer loop."""
+    from quadpend_control.controllers.outer_loop import MPCOuterLoop
+    from quadpend_control.settings import MPCSettings
+
+    section = _config()["/**/mpc_node"]["ros__parameters"]
+    values = {name: section[name] for name in MPCSettings.model_fields}
+    values["kalman"] = _kalman_settings(rate="tick", model_input="measured_attitude")
+    loop = MPCOuterLoop(params, MPCSettings(**values), 0.01, 10, 0.1)
+    a, b = linearize_hover(params)
+    a_t, b_t = discretize_zoh(a, b, 0.01)
+    np.testing.assert_allclose(loop.estimator._kf.F, a_t)  # the filter's model is the tick model
+    horizon, accel = np.zeros((11, 8)), np.zeros(2)
+    m = np.zeros(16)
+    loop.step(0, m, horizon, accel)
+    commanded = loop.last_result.first_input
+    estimates = []
+    for tick in range(1, 10):  # no solve on these ticks, but every one updates the estimate
+        m = m.copy()
+        m[StateIndex.X] += 0.001
+        m[StateIndex.PITCH] = 0.01 * tick
+        before = loop.estimator.model_input(commanded, m)
+        loop.step(tick, m, horizon, accel)
+        estimates.append(loop.estimate.copy())
+        np.testing.assert_array_equal(before, [commanded[0], 0.0, 0.01 * tick])  # ΔU1 held, attitude measured
+    assert loop.last_result is not None and len({e.tobytes() for e in estimates}) == 9
+    # the default (once per MPC step, commanded input) leaves the estimate alone between solves
+    paper = MPCOuterLoop(params, MPCSettings(**{**values, "kalman": _kalman_settings()}), 0.01, 10, 0.1)
+    paper.step(0, np.zeros(16), horizon, accel)
+    held = paper.estimate.copy()
+    paper.step(1, m, horizon, accel)
+    np.testing.assert_array_equal(paper.estimate, held)
+    assert paper.estimator.model_input(commanded, m) is commanded
 
 
 def test_perfect_estimator_reads_the_planar_state():

@@ -95,6 +95,76 @@ def test_acceleration_law_matches_eq12_with_difference_derivative(params):
     np.testing.assert_allclose(pd.step(sp, m1)[1:], inertia * kp * e1[1:], rtol=1e-12)
 
 
+def test_measured_rate_derivative_is_the_setpoint_difference_minus_the_euler_rates(params):
+    from quadpend_sim.physics.dynamics import state_derivative
+
+    pd = AttitudePD(_attitude_settings(derivative_source="measured_rate"), params, TICK_S)
+    m = np.zeros(16)
+    m[StateIndex.Z], m[StateIndex.ROLL], m[StateIndex.PITCH], m[StateIndex.YAW] = 0.2, 0.15, -0.2, 0.1
+    m[StateIndex.VZ], m[StateIndex.P], m[StateIndex.Q], m[StateIndex.R] = 0.4, 0.3, -0.5, 0.7
+    euler_rates = state_derivative(m, np.zeros(4), params)[StateIndex.ROLL:StateIndex.YAW + 1]  # the plant's
+    kp, kd = 130.0, 39.0
+    inertia = np.array([params.inertia_xx_kg_m2, params.inertia_yy_kg_m2, params.inertia_zz_kg_m2])
+    first = _setpoint(roll=0.1, pitch=0.02, yaw=0.05, z_ref=1.0, z_rate=0.5)
+    errors = np.array([0.1 - 0.15, 0.02 + 0.2, 0.05 - 0.1])
+    # first tick: no setpoint difference yet, the rate term is there already
+    np.testing.assert_allclose(pd.step(first, m)[1:], inertia * (kp * errors - kd * euler_rates), rtol=1e-12)
+    second = _setpoint(roll=0.12, pitch=0.0, yaw=0.05, z_ref=1.0, z_rate=0.5)
+    steps = np.array([0.02, -0.02, 0.0]) / TICK_S
+    errors2 = np.array([0.12 - 0.15, 0.0 + 0.2, 0.05 - 0.1])
+    u = pd.step(second, m)
+    np.testing.assert_allclose(u[1:], inertia * (kp * errors2 + kd * (steps - euler_rates)), rtol=1e-9)
+    # z: the measured ż against the reference rate, not a difference of positions
+    tilt = math.cos(0.15) * math.cos(-0.2)
+    expected_u1 = params.total_mass_kg * (params.gravity_m_s2 + kp * 0.8 + kd * (0.5 - 0.4)) / tilt
+    assert u[0] == pytest.approx(min(expected_u1, params.max_thrust_n), rel=1e-12)
+
+
+def _torque_noise(params, **changes) -> float:
+    """Pitch torque std of a hovering loop fed 0.5° attitude noise and 0.05 rad/s gyro noise."""
+    pd = AttitudePD(_attitude_settings(**changes), params, TICK_S)
+    rng = np.random.default_rng(3)
+    torques = []
+    for _ in range(2000):
+        m = np.zeros(16)
+        m[StateIndex.ROLL:StateIndex.YAW + 1] = rng.normal(0.0, math.radians(0.5), 3)
+        m[StateIndex.P:StateIndex.R + 1] = rng.normal(0.0, 0.05, 3)
+        torques.append(pd.step(_setpoint(thrust=15.7), m)[2])
+    return float(np.std(torques))
+
+
+def test_rate_sensor_derivative_does_not_differentiate_attitude_noise(params):
+    paper = _torque_noise(params)
+    # u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1} for white attitude noise n: about the 48 rad/s² of the docstring
+    assert paper == pytest.approx(params.inertia_yy_kg_m2 * math.radians(0.5) * math.hypot(
+        130.0 + 39.0 / TICK_S, 39.0 / TICK_S), rel=0.1)
+    rate = _torque_noise(params, derivative_source="measured_rate")
+    assert rate < paper / 20
+    assert rate == pytest.approx(params.inertia_yy_kg_m2 * math.hypot(130.0 * math.radians(0.5), 39.0 * 0.05),
+                                 rel=0.1)
+
+
+def test_derivative_low_pass_keeps_the_kick_area_and_lowers_its_peak(params):
+    tau = 0.03
+    alpha = tau / (tau + TICK_S)
+    m = np.zeros(16)
+    for source in ("error_difference", "measured_rate"):
+        pd = AttitudePD(_attitude_settings(derivative_source=source, derivative_filter_time_constant_s=tau),
+                        params, TICK_S)
+        raw = AttitudePD(_attitude_settings(derivative_source=source), params, TICK_S)
+        pd.step(_setpoint(thrust=15.7), m), raw.step(_setpoint(thrust=15.7), m)
+        step = _setpoint(thrust=15.7, pitch=0.01)
+        kp_part = params.inertia_yy_kg_m2 * 130.0 * 0.01
+        kicks = np.array([pd.step(step, m)[2] - kp_part for _ in range(200)])
+        unfiltered = raw.step(step, m)[2] - kp_part
+        # unfiltered: one tick of KD Δr / dt; filtered: the same area spread as (1 - α) α^k
+        assert unfiltered == pytest.approx(params.inertia_yy_kg_m2 * 39.0 * 0.01 / TICK_S, rel=1e-9)
+        np.testing.assert_allclose(kicks[:3] / unfiltered, (1 - alpha) * alpha ** np.arange(3), rtol=1e-9)
+        assert kicks.sum() == pytest.approx(unfiltered, rel=1e-6)
+    with pytest.raises(ConfigError, match="derivative_filter_time_constant_s"):
+        _attitude_settings(derivative_filter_time_constant_s=-0.01)
+
+
 def test_literal_law_uses_the_gains_as_torques(params):
     pd = AttitudePD(_attitude_settings(law="literal"), params, TICK_S)
     m = np.zeros(16)

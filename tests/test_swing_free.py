@@ -132,11 +132,63 @@ def test_kalman_estimate_costs_under_2_percent_and_keeps_the_paper_reduction(run
     assert runs["pd"][2].max_abs_theta2_rad / kalman >= 2.5
 
 
-def test_kalman_beats_the_raw_noisy_measurement():
+def _noisy_mpc_run(overrides=()):
+    """MPC-PD under config/noisy_sensors.yaml (seed 0): metrics and the RMS error of the estimate it solved from."""
+    from quadpend_control.settings import PLANAR_INDICES
+
     noisy = config.default_config_path().parent / "noisy_sensors.yaml"
-    kalman = _max_theta2("mpc", [noisy])
-    raw = _max_theta2("mpc", [noisy], ["mpc_node.estimator=perfect"])
-    assert kalman < 0.97 * raw
+    stack = headless.build_stack(config.load_config([noisy], list(overrides)), "mpc")
+    loop, sim, errors = stack.outer, stack.sim, []
+    step = loop.step
+
+    def recording_step(tick, measurement, rows, accel):
+        setpoint = step(tick, measurement, rows, accel)
+        if tick % loop.steps_per_solve == 0:
+            errors.append(loop.estimate - sim.current().state[list(PLANAR_INDICES)])
+        return setpoint
+
+    loop.step = recording_step
+    log = headless.run(stack)
+    return headless.metrics(log, stack.trajectory), np.sqrt(np.mean(np.square(errors), axis=0))
+
+
+def test_kalman_beats_the_raw_noisy_measurement():
+    """1 cm / 0.5° sensors: the filter halves the residual swing and arrives sooner; the peak swing and the
+    path RMSE are at the true-state bound for both (docs/results.md, docs/noisy_estimators.md)."""
+    kalman, kalman_error = _noisy_mpc_run()
+    raw, raw_error = _noisy_mpc_run(["mpc_node.estimator=perfect"])
+    # the estimate the MPC solves from: x, ẋ and θ̇2 at most 0.4 of the raw measurement's error (about 0.27)
+    for channel in (0, 4, 7):
+        assert kalman_error[channel] < 0.4 * raw_error[channel], (channel, kalman_error, raw_error)
+    assert kalman.final_max_abs_theta2_rad < 0.5 * raw.final_max_abs_theta2_rad  # swing left at the apex
+    assert kalman.arrival_time_s is not None and raw.arrival_time_s is not None
+    assert kalman.arrival_time_s < raw.arrival_time_s - 1.0
+    assert kalman.final_position_error_m < raw.final_position_error_m
+    # not worse where neither can gain: peak swing and path RMSE within 2 % of the raw run or better
+    assert kalman.max_abs_theta2_rad <= 1.02 * raw.max_abs_theta2_rad
+    assert kalman.path_rmse_m <= 1.02 * raw.path_rmse_m
+    # with 0.5° on the attitude the rate-sensor derivative keeps the run on the path; the paper's difference
+    # of consecutive errors (Eq. 12) turns the same noise into torque noise that throws it off
+    assert kalman.path_rmse_m < 0.1
+    paper_derivative, _ = _noisy_mpc_run(["pd_attitude_node.derivative_source=error_difference",
+                                          "pd_attitude_node.derivative_filter_time_constant_s=0.0"])
+    assert paper_derivative.path_rmse_m > 1.0
+
+
+def test_integral_action_removes_the_wind_offset_at_the_apex():
+    def fly(overrides):
+        stack = headless.build_stack(config.load_config((), ["sim_node.wind.enabled=true", *overrides]), "swingfree")
+        log = headless.run(stack)
+        hover = log.time_s >= 20.0
+        return headless.metrics(log, stack.trajectory), float(np.mean(log.state[hover, 0]) - APEX_X)
+
+    integral, offset = fly([])
+    assert abs(offset) < 0.005  # the mean hover position is the apex
+    assert integral.arrival_time_s is not None and integral.arrival_time_s <= 13.0
+    assert integral.path_rmse_m < 0.03 and integral.max_abs_theta2_rad < 0.09
+    proportional, offset = fly(["swingfree_node.integral_gains_1_s3=[0.0,0.0]"])
+    assert offset > 0.03  # downwind of the apex for good, 6x the bound with the integral
+    assert proportional.arrival_time_s is None
 
 
 @pytest.mark.ros
