@@ -19,6 +19,20 @@ VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
 #: The columns of docs/results.md: the paper's two controllers and the swing-free loop.
 RESULT_VARIANTS = (*VARIANTS, ("swingfree", "swing-free"))
 
+NOISY_KALMAN = ("Noisy sensors, Kalman estimate (`config/noisy_sensors.yaml`: 1 cm, 0.5° attitude and pendulum "
+                "angles, 5 cm/s, 0.05 rad/s)")
+NOISY_RAW = "Noisy sensors, raw measurement into the MPC (`config/noisy_sensors.yaml --set mpc_node.estimator=perfect`)"
+#: rows of the Kalman-vs-raw comparison: (label, RunMetrics field, format)
+ESTIMATOR_ROWS = (
+    ("max \\|θ2\\| (rad)", "max_abs_theta2_rad", "{:.4f}"),
+    ("path RMSE, every tick (m)", "path_rmse_m", "{:.4f}"),
+    ("path RMSE, over the motion (m)", "path_rmse_motion_m", "{:.4f}"),
+    ("max \\|θ2\\|, last 3 s (rad)", "final_max_abs_theta2_rad", "{:.4f}"),
+    ("arrival within 0.05 m of the end point (s)", "arrival_time_s", "{:.2f}"),
+    ("final position error (m)", "final_position_error_m", "{:.4f}"),
+    ("saturated ticks (share of the run)", "saturated_share", "{:.3f}"),
+)
+
 # The scenarios of docs/results.md: (title, overlay files, --set overrides)
 SCENARIOS = (
     ("Paper scenario (`config/paper.yaml`: RK4, R = diag(1, 1e2, 1e2))", (), ()),
@@ -28,10 +42,8 @@ SCENARIOS = (
      (), ("sim_node.plant.integrator=euler",)),
     ("True state instead of the Kalman estimate (`--set mpc_node.estimator=perfect`)",
      (), ("mpc_node.estimator=perfect",)),
-    ("Noisy sensors, Kalman estimate (`config/noisy_sensors.yaml`: 1 cm, 0.5° pendulum angles)",
-     ("noisy_sensors.yaml",), ()),
-    ("Noisy sensors, raw measurement into the MPC (`config/noisy_sensors.yaml --set mpc_node.estimator=perfect`)",
-     ("noisy_sensors.yaml",), ("mpc_node.estimator=perfect",)),
+    (NOISY_KALMAN, ("noisy_sensors.yaml",), ()),
+    (NOISY_RAW, ("noisy_sensors.yaml",), ("mpc_node.estimator=perfect",)),
     ("Paper's literal Eq. 23 mass in PD-PD (`--set pd_position_node.thrust_mass=quadrotor`)",
      (), ("pd_position_node.thrust_mass=quadrotor",)),
     ("DARE terminal weight (`--set mpc_node.terminal_weight=dare`)", (), ("mpc_node.terminal_weight=dare",)),
@@ -94,6 +106,18 @@ def demo_command(argv: list[str]) -> int:
     return 0
 
 
+def estimator_comparison(sections: list[tuple[str, str, dict]]) -> str:
+    """Markdown table of MPC-PD's Kalman run against its raw-measurement run under the noisy sensors."""
+    runs = {title: metrics["MPC-PD"] for title, _, metrics in sections if title in (NOISY_KALMAN, NOISY_RAW)}
+    kalman, raw = runs[NOISY_KALMAN], runs[NOISY_RAW]
+    lines = ["| MPC-PD, config/noisy_sensors.yaml (noise seed 0) | Kalman estimate | raw measurement |",
+             "|---|---:|---:|"]
+    for label, field, fmt in ESTIMATOR_ROWS:
+        cells = ["—" if getattr(m, field) is None else fmt.format(getattr(m, field)) for m in (kalman, raw)]
+        lines.append(f"| {label} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
 def scenario_tables(config_dir: Path) -> list[tuple[str, str, dict]]:
     """Headless metrics of both variants for every scenario: (title, markdown table, raw metrics)."""
     out = []
@@ -144,6 +168,26 @@ def results_command(argv: list[str]) -> int:
         "whole parabola; it now counts every tick against the planned segment (PD-PD 0.088 → 0.107 m). MPC-PD",
         "now holds y through a lateral roll loop (`mpc_node.lateral.*`); its Kalman filter measures the whole",
         "planar state with a larger Q (`config/paper.yaml`), so the Kalman run equals the true-state run.",
+        "The noisy-sensor overlay now puts 0.5° of noise on the attitude too, and flies the controllers made for",
+        "such sensors (its comments, and the section below): the inner PD takes its derivative from the rate",
+        "sensors (`pd_attitude_node.derivative_source: measured_rate`, low-passed setpoint difference), and the",
+        "Kalman filter runs on every measurement, driven by the measured attitude, with Q from the model's",
+        "residuals (`mpc_node.kalman.rate`, `model_input`, `input_noise_std`). The swing-free loop now",
+        "commands its vertical thrust itself, with integral action (`swingfree_node.integral_gains_1_s3`).",
+        "",
+        "## Noisy sensors: Kalman estimate vs the raw measurement (MPC-PD)",
+        "",
+        estimator_comparison(sections),
+        "",
+        "Both runs fly the same noise (seed 0) and the same inner loop; only the state the MPC solves from",
+        "differs. The filter's gain is what the noise does after the transient: the swing left at the apex,",
+        "the arrival and the hover position. The peak swing is set by the take-off transient of the 12 s",
+        "trapezoid and the path RMSE by the trailing during the motion; for both, the MPC fed the simulator's",
+        "true state under the same noise sits where these two runs sit, so no estimator can beat the raw",
+        "measurement there by a clear margin at these noise levels. Over five noise seeds, with that",
+        "true-state bound and the estimate errors, and the choice of Q: `python benchmarks/noisy_estimators.py`",
+        "(docs/noisy_estimators.md). `tests/test_swing_free.py::test_kalman_beats_the_raw_noisy_measurement`",
+        "asserts the margins on this seeded run.",
         "",
         "The swing-free loop against re-timing alone and the MPC's weight sweep (swing vs path accuracy):",
         "`python benchmarks/swingfree_pareto.py` writes `docs/swingfree_pareto.md` and",
