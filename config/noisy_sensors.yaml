@@ -29,11 +29,12 @@
     kalman:
       measurement_noise_std: [0.01, 0.01, 0.008726646259971648, 0.008726646259971648, 0.05, 0.05, 0.05, 0.05]
       # per 0.01 s tick: 10x the RMS one-tick residual x_{k+1} - A x_k - B u_k of the hover model driven by the
-      # measured attitude on the exact-sensor run (x, z, theta1, theta2: 3-6e-6 m or rad; velocities 6-8e-4 m/s;
-      # pendulum rates 0.8-1.2e-3 rad/s). The residual is not white (linearisation and rotor-clip errors last
-      # many ticks), so the filter needs more than its one-tick RMS; 10x flies best of 1x, 3x, 10x and 30x
-      # (benchmarks/noisy_estimators.py, docs/noisy_estimators.md)
-      process_noise_std: [3.0e-5, 4.0e-5, 6.0e-5, 4.0e-5, 6.3e-3, 7.8e-3, 1.2e-2, 8.0e-3]
+      # measured attitude along this overlay's exact-sensor run (x, z, theta1, theta2: 2-6e-6 m or rad; velocities
+      # 4-6e-4 m/s; pendulum rates 0.8-1.2e-3 rad/s). The residual is not white (linearisation and rotor-clip
+      # errors last many ticks), so the filter needs more than its one-tick RMS: at 1x and 3x it lags in the
+      # take-off and the peak swing grows, at 30x more noise reaches the hover; 10x is within 1 % of the
+      # true-state bound on peak swing and path RMSE (benchmarks/noisy_estimators.py, docs/noisy_estimators.md)
+      process_noise_std: [3.0e-5, 2.0e-5, 6.0e-5, 4.2e-5, 6.1e-3, 4.1e-3, 1.2e-2, 8.4e-3]
       rate: tick
       model_input: measured_attitude
       # [dU1, roll, pitch]: 0.1 N of thrust uncertainty, the attitude sensor's 0.5 deg on roll and pitch

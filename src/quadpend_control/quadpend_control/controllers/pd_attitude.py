@@ -4,8 +4,8 @@
 
 - ``error_difference`` (default, the paper's): ``ė_k = (e_k - e_{k-1}) / dt`` from consecutive errors (zero on
   the first tick after construction or reset). Noise ``σ`` on the measured angle becomes ``√2 KD σ / dt`` on
-  ``u``: with 0.5° attitude noise, 39 · √2 · 0.0087 / 0.01 = 48 rad/s², a quarter of the rotors' torque range,
-  and every step of the held setpoint kicks it too.
+  ``u`` (``u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1}`` for white noise n): with 0.5° attitude noise 49 rad/s²,
+  0.24 N·m of pitch torque, a fifth of the torque range.
 - ``measured_rate``: derivative on the measurement from the rate sensors, as flight controllers do, plus the
   difference of the setpoint: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and for the
   angles ``ė = (r_k - r_{k-1}) / dt - η̇`` with the Z-Y-X Euler rates η̇ from the measured body rates (the
@@ -15,7 +15,7 @@
 
   The setpoint difference is kept: the outer loops hold their setpoints between solves, and the one-tick
   kick of each step is what makes the loop reach a new setpoint quickly (its zero at -KP/KD nearly cancels the
-  slow closed-loop pole; without it the MPC-PD run swings 0.44 rad). Attitude noise then enters through KP
+  slow closed-loop pole at -3.68 1/s). Attitude noise then enters through KP
   only and rate noise as ``KD σ_rate`` (39 · 0.05 = 2 rad/s² for a 0.05 rad/s gyro).
 
 Either difference quotient ``q_k = (s_k - s_{k-1}) / dt`` (of the error, or of the setpoint) can be low-passed,
