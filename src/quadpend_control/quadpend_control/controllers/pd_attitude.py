@@ -105,15 +105,17 @@ class AttitudePD:
         self._prev = None
         self._filtered = [0.0, 0.0, 0.0, 0.0]
 
-    def _difference(self, signal: list[float]) -> list[float]:
+    def _difference(self, signal: list[float], wrap_yaw: bool) -> list[float]:
         """``(s_k - s_{k-1}) / dt`` of the 4-vector ``signal`` (zero on the first tick), low-passed when
-        ``derivative_filter_time_constant_s`` τ > 0 (module docstring); the last entry is wrapped (yaw)."""
+        ``derivative_filter_time_constant_s`` τ > 0 (module docstring). ``wrap_yaw`` wraps the last entry's step
+        (a yaw setpoint crossing ±π); the errors are wrapped already and differenced as they are (Eq. 12)."""
         prev, self._prev = self._prev, signal
         if prev is None:
             return [0.0] * 4
         inv_dt = self._inv_dt
+        yaw_step = signal[3] - prev[3]
         quotient = [(signal[0] - prev[0]) * inv_dt, (signal[1] - prev[1]) * inv_dt,
-                    (signal[2] - prev[2]) * inv_dt, _wrap_angle(signal[3] - prev[3]) * inv_dt]
+                    (signal[2] - prev[2]) * inv_dt, (_wrap_angle(yaw_step) if wrap_yaw else yaw_step) * inv_dt]
         if self._alpha == 0.0:
             return quotient
         a = self._alpha
@@ -128,7 +130,7 @@ class AttitudePD:
             raise InputError(f"attitude PD got a non-finite rate in measurement {[m[10], p, q, r]}")
         sin_phi, cos_phi, cos_theta = math.sin(phi), math.cos(phi), math.cos(theta)
         k = q * sin_phi + r * cos_phi
-        steps = self._difference([0.0, sp.roll_rad, sp.pitch_rad, sp.yaw_rad])
+        steps = self._difference([0.0, sp.roll_rad, sp.pitch_rad, sp.yaw_rad], wrap_yaw=True)
         return [
             sp.z_rate_ref_m_s - m[10] if sp.has_z_reference else 0.0,
             steps[1] - (p + math.sin(theta) / cos_theta * k),
@@ -186,7 +188,7 @@ class AttitudePD:
         if self._measured_rate:
             derivatives = self._rate_errors(m, sp)
         else:
-            derivatives = self._difference(errors)
+            derivatives = self._difference(errors, wrap_yaw=False)
         u = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
             u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivatives[i])
