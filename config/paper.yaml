@@ -122,6 +122,12 @@
     kd: [39.0, 39.0, 39.0, 39.0]
     # guard of the tilt compensation 1/(cos(roll) cos(pitch)) (60 deg); never reached in the paper scenario
     min_tilt_cosine: 0.5
+    # the derivative of Eq. 12: 'error_difference' (consecutive errors / tick, the paper's) or 'measured_rate'
+    # (from the measured z rate and body rates, as a flight controller's gyro does; config/noisy_sensors.yaml):
+    # differencing 0.5 deg of attitude noise puts 48 rad/s^2 of noise on the torque, a gyro's 0.05 rad/s 2 rad/s^2
+    derivative_source: error_difference
+    # low-pass time constant of that derivative's difference quotient (0 = none, the paper's)
+    derivative_filter_time_constant_s: 0.0
     # the outer loop counts as silent after this many ticks without a setpoint: level, hold altitude
     setpoint_timeout_ticks: 5
 /**/pd_position_node:
@@ -176,6 +182,12 @@
       measurement_noise_std: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]
       process_noise_std: [0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.2, 0.2]
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+      # once per MPC step on the MPC's model ('mpc_step'), or on every measurement ('tick'); the time update
+      # driven by the commanded [dU1, roll, pitch] ('command') or by the measured attitude
+      # ('measured_attitude'); input_noise_std enters Q through B_d (config/noisy_sensors.yaml uses all three)
+      rate: mpc_step
+      model_input: command
+      input_noise_std: [0.0, 0.0, 0.0]
     osqp:
       # accurate enough for the LQR-equivalence test at 1e-4, median solve ~0.1 ms (docs/control.md)
       eps_abs: 1.0e-5
@@ -194,12 +206,18 @@
     motion_start_s: 0.0
     motion_duration_s: 13.6
     jerk_time_s: 1.2
-    # error-state MPC on the hover model around the planned reference (DARE terminal weight)
-    state_weights: [50.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
-    input_weights: [1.0, 100.0, 100.0]
+    # error-state MPC on the hover model around the planned reference (DARE terminal weight); x weighs 500 (not
+    # MPC-PD's 50) so that gusts move the hover at the apex by cm, not 5 cm (the nominal run does not change);
+    # the pitch correction costs 200 (not 100) so that its steps at the solves never clip a rotor
+    state_weights: [500.0, 50.0, 100.0, 100.0, 1.0, 1.0, 10.0, 10.0]
+    input_weights: [1.0, 100.0, 200.0]
     correction_bounds_rad: [-0.1, 0.1]
     max_tilt_rad: 0.5
     min_thrust_n: 0.0
+    # offset-free tracking: a_I = -k_I * integral of (p - p_plan) dt on [x, z], added to the feed-forward
+    # acceleration, |a_I| <= the limit (docs/controllers.md); without it a steady wind leaves an x offset
+    integral_gains_1_s3: [1.0, 1.0]
+    integral_limit_m_s2: 1.0
     # 'perfect': planar state from the measurement; 'kalman': the filter below (as in mpc_node)
     estimator: perfect
     kalman:
@@ -207,6 +225,9 @@
       measurement_noise_std: [0.001, 0.001, 0.001, 0.001]
       process_noise_std: [0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05]
       initial_std: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+      rate: mpc_step
+      model_input: command
+      input_noise_std: [0.0, 0.0, 0.0]
     lateral:
       kp: 4.0
       kd: 4.0

@@ -1,7 +1,29 @@
 """Inner attitude/altitude loop: four decoupled discrete SISO PD loops on z, φ, θ, ψ (paper §3.1, Eq. 12).
 
-``u = KP e + KD (e_k - e_{k-1}) / dt`` with the derivative taken from consecutive errors as the paper states
-(zero on the first tick after construction or reset). Two readings of the output ``u``:
+``u = KP e + KD ė`` (Eq. 12). Two sources of the derivative ``ė`` (``derivative_source``):
+
+- ``error_difference`` (default, the paper's): ``ė_k = (e_k - e_{k-1}) / dt`` from consecutive errors (zero on
+  the first tick after construction or reset). Noise ``σ`` on the measured angle becomes ``√2 KD σ / dt`` on
+  ``u`` (``u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1}`` for white noise n): with 0.5° attitude noise 49 rad/s²,
+  0.24 N·m of pitch torque, a fifth of the torque range.
+- ``measured_rate``: derivative on the measurement from the rate sensors, as flight controllers do, plus the
+  difference of the setpoint: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and for the
+  angles ``ė = (r_k - r_{k-1}) / dt - η̇`` with the Z-Y-X Euler rates η̇ from the measured body rates (the
+  plant's kinematics)::
+
+      φ̇ = p + tan θ (q sin φ + r cos φ),   θ̇ = q cos φ - r sin φ,   ψ̇ = (q sin φ + r cos φ) / cos θ
+
+  The setpoint difference is kept: the outer loops hold their setpoints between solves, and the one-tick
+  kick of each step is what makes the loop reach a new setpoint quickly (its zero at -KP/KD nearly cancels the
+  slow closed-loop pole at -3.68 1/s). Attitude noise then enters through KP
+  only and rate noise as ``KD σ_rate`` (39 · 0.05 = 2 rad/s² for a 0.05 rad/s gyro).
+
+Either difference quotient ``q_k = (s_k - s_{k-1}) / dt`` (of the error, or of the setpoint) can be low-passed,
+``d_k = α d_{k-1} + (1 - α) q_k`` with ``α = τ / (τ + dt)`` (``derivative_filter_time_constant_s`` τ; 0 = none,
+the paper's): the kick keeps its area (the same setpoint step) but spreads over a few ticks, and white noise
+on the differenced signal shrinks by ``(1 - α) / sqrt(1 + α)`` (0.19 at τ = 0.03 s).
+
+Two readings of the output ``u``:
 
 - ``law: acceleration`` (default): ``u`` is an angular / vertical acceleration. Torques are ``I u``; the
   thrust is ``U1 = M (g + z̈_ref + u_z) / (cos φ cos θ)`` with ``M = m + m1 + m2`` when the setpoint carries
@@ -72,11 +94,49 @@ class AttitudePD:
             2.0 * params.drag_coefficient_n_m_s2 / params.thrust_coefficient_n_s2 * rotor_max,
         )
         self._min_cos = settings.min_tilt_cosine
+        self._measured_rate = settings.derivative_source == "measured_rate"
+        tau = settings.derivative_filter_time_constant_s
+        self._alpha = tau / (tau + self.dt_s)
         self._prev: list[float] | None = None
+        self._filtered = [0.0, 0.0, 0.0, 0.0]
 
     def reset(self) -> None:
         """Forget the previous errors: the next step has zero derivative."""
         self._prev = None
+        self._filtered = [0.0, 0.0, 0.0, 0.0]
+
+    def _difference(self, signal: list[float], wrap_yaw: bool) -> list[float]:
+        """``(s_k - s_{k-1}) / dt`` of the 4-vector ``signal`` (zero on the first tick), low-passed when
+        ``derivative_filter_time_constant_s`` τ > 0 (module docstring). ``wrap_yaw`` wraps the last entry's step
+        (a yaw setpoint crossing ±π); the errors are wrapped already and differenced as they are (Eq. 12)."""
+        prev, self._prev = self._prev, signal
+        if prev is None:
+            return [0.0] * 4
+        inv_dt = self._inv_dt
+        yaw_step = signal[3] - prev[3]
+        quotient = [(signal[0] - prev[0]) * inv_dt, (signal[1] - prev[1]) * inv_dt,
+                    (signal[2] - prev[2]) * inv_dt, (_wrap_angle(yaw_step) if wrap_yaw else yaw_step) * inv_dt]
+        if self._alpha == 0.0:
+            return quotient
+        a = self._alpha
+        self._filtered = [a * f + (1.0 - a) * q for f, q in zip(self._filtered, quotient)]
+        return self._filtered
+
+    def _rate_errors(self, m: list[float], sp: AttitudeSetpoint) -> list[float]:
+        """``ė`` of [z, φ, θ, ψ] for ``measured_rate``: setpoint difference minus measured rate (module docstring)."""
+        phi, theta = m[3], m[4]
+        p, q, r = m[11], m[12], m[13]
+        if not all(map(math.isfinite, (m[10], p, q, r))):
+            raise InputError(f"attitude PD got a non-finite rate in measurement {[m[10], p, q, r]}")
+        sin_phi, cos_phi, cos_theta = math.sin(phi), math.cos(phi), math.cos(theta)
+        k = q * sin_phi + r * cos_phi
+        steps = self._difference([0.0, sp.roll_rad, sp.pitch_rad, sp.yaw_rad], wrap_yaw=True)
+        return [
+            sp.z_rate_ref_m_s - m[10] if sp.has_z_reference else 0.0,
+            steps[1] - (p + math.sin(theta) / cos_theta * k),
+            steps[2] - (q * cos_phi - r * sin_phi),
+            steps[3] - k / cos_theta,
+        ]
 
     def step(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> np.ndarray:
         """Compute the control inputs for this tick.
@@ -85,7 +145,8 @@ class AttitudePD:
         ----------
         setpoint : AttitudeSetpoint
         measurement : ndarray, shape (16,)
-            StateIndex layout; z (index 2) and roll, pitch, yaw (3-5) are read.
+            StateIndex layout; z (index 2) and roll, pitch, yaw (3-5) are read, and with ``measured_rate`` ż
+            (10) and the body rates p, q, r (11-13).
 
         Returns
         -------
@@ -123,13 +184,14 @@ class AttitudePD:
             sp.pitch_rad - theta,
             _wrap_angle(sp.yaw_rad - psi),
         ]
-        prev = self._prev
-        kp, kd, scale, inv_dt = self._kp, self._kd, self._scale, self._inv_dt
+        kp, kd, scale = self._kp, self._kd, self._scale
+        if self._measured_rate:
+            derivatives = self._rate_errors(m, sp)
+        else:
+            derivatives = self._difference(errors, wrap_yaw=False)
         u = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
-            derivative = 0.0 if prev is None else (errors[i] - prev[i]) * inv_dt
-            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivative)
-        self._prev = errors
+            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivatives[i])
         tilt_cos = max(math.cos(phi) * math.cos(theta), self._min_cos)
         if sp.has_z_reference:
             vertical = self._mass * (self._g + sp.z_accel_ref_m_s2) + u[0]
