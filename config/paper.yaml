@@ -56,6 +56,22 @@
     initial_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     lockstep_timeout_s: 1.0
     visualization_every_ticks: 10
+    # the flown path is a trail of the last N visualised points (10 s at the default rate): a whole-run path
+    # republished every visualisation tick would cost O(run length) per tick and grow the bag quadratically
+    flown_path_points: 100
+    # realtime tick: 'timer' (rclpy timer: a late tick delays the schedule, so Python controllers that answer
+    # slower than 100 Hz on a loaded machine slow the plant down with them) or 'deadline' (a thread holding
+    # absolute deadlines: the plant keeps the wall clock, and controllers that fall behind it fly stale
+    # commands). Both count late ticks, worst lateness and drift behind the wall clock.
+    realtime_clock: timer
+    # realtime, deadline clock: a tick up to 2 periods late runs the missed ticks back to back (the plant keeps
+    # the wall clock); later (the process was descheduled) the schedule slips, since the controllers could not
+    # answer the burst
+    realtime_max_catchup_ticks: 2
+    # realtime, deadline clock: 1-99 asks for SCHED_FIFO at that priority for the tick thread (needs
+    # CAP_SYS_NICE, e.g. `setcap cap_sys_nice+ep` on the Python binary, or `ulimit -r` >= the priority);
+    # refused, the run goes on under the normal scheduler and says so in one log line
+    realtime_fifo_priority: 0
     # tick 0 is published once every publisher of each topic is matched (its own count) to this many readers:
     # the graph of quadpend_control.runner.graph without recorder, so a graph started by hand, in any order,
     # starts when all of it is ready ('quadpend run' and the launch file add the recorder's and listeners')

@@ -56,6 +56,81 @@ def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
         f"graph and headless differ by {difference.max():.3e} at tick {worst[0]}, state index {worst[1]}")
 
 
+def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> dict[int, np.ndarray]:
+    """Every `state` of one `quadpend run --outer mpc` (a listener in this process)."""
+    listener = StateListener()
+    try:
+        result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--logs", str(tmp_path / name),
+                                 "--wait-subscriber", "state", *extra],
+                                env=ros_env, capture_output=True, text=True, timeout=170)
+        assert result.returncode == 0, result.stderr + result.stdout
+        wait_for(lambda: len(listener.states) == 3201, 10.0, what="3201 state messages")
+    finally:
+        listener.close()
+    return dict(listener.states)
+
+
+def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_env, tmp_path):
+    """`quadpend run --composed` (every node in one process on one executor, the recorder too) flies the very
+    same run as the default one process per node, == headless to 1e-9, and its recorder loses nothing."""
+    from quadpend_sim.bag.reader import check_bag
+
+    log = headless.run(headless.build_stack(config.load_config(), "mpc"))
+    separate = _graph_states(ros_env, tmp_path, "separate")
+    bag = tmp_path / "bag"
+    composed = _graph_states(ros_env, tmp_path, "composed", "--composed", "--record", str(bag))
+    assert sorted(composed) == sorted(separate) == list(range(3201))
+    a = np.array([separate[k] for k in range(3201)])
+    b = np.array([composed[k] for k in range(3201)])
+    assert np.array_equal(a, b), f"composed and separate differ by {np.abs(a - b).max():.3e}"
+    assert np.abs(b - log.state).max() <= 1e-9, f"composed and headless differ by {np.abs(b - log.state).max():.3e}"
+    logs = sorted(p.name for p in (tmp_path / "composed").glob("*.log"))
+    assert logs == ["graph_container.log"], logs  # one process
+    text = (tmp_path / "composed" / "graph_container.log").read_text()
+    assert "run complete" in text and "0 missed ticks" in text, text[-800:]
+    counts = {t.name.lstrip("/"): t.count for t in check_bag(bag).topics}
+    for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs"):
+        assert counts[topic] == 3201, (topic, counts[topic])
+
+
+@pytest.mark.parametrize("outer", ["mpc", "swingfree"])
+def test_a_composed_plan_is_one_process_building_the_separate_plans_nodes_with_their_arguments(outer, tmp_path):
+    """`--composed` changes where the nodes run, not what they are: same nodes, order, arguments and ROS
+    arguments (the generic outer_loop_node gets its loop's name), same resolved parameters."""
+    import json
+
+    from quadpend_control.runner.graph import plan_run
+
+    layers = config.load_config()
+    separate = plan_run(outer, layers, run_dir=tmp_path / "separate", record_dir=tmp_path / "bag1")
+    composed = plan_run(outer, layers, run_dir=tmp_path / "composed", record_dir=tmp_path / "bag2", composed=True)
+    assert [p.name for p in composed.processes] == ["graph_container"]
+    assert composed.sim_process.name == "graph_container" and separate.sim_process.name == "sim_node"
+    entries = json.loads((tmp_path / "composed" / "composed.json").read_text())
+    assert [e["name"] for e in entries] == [p.name for p in separate.processes]
+    modules = [e["component"].split(":")[0].rsplit(".", 1)[-1] for e in entries]
+    assert modules == [p.node.executable for p in separate.processes]
+    for entry, process in zip(entries, separate.processes, strict=True):
+        expected = [a.replace(str(tmp_path / "separate"), "RUN").replace(str(tmp_path / "bag1"), "BAG")
+                    for a in process.ros_arguments]
+        got = [a.replace(str(tmp_path / "composed"), "RUN").replace(str(tmp_path / "bag2"), "BAG")
+               for a in entry["ros_arguments"]]
+        assert got == expected, entry["name"]
+        assert entry["arguments"] == list(process.arguments), entry["name"]
+    assert composed.resolved == separate.resolved
+
+
+def test_the_container_refuses_an_unreadable_composition_in_one_line(ros_env, tmp_path):
+    bad = tmp_path / "composed.json"
+    bad.write_text('[{"name": "sim_node"}]')
+    for path in (tmp_path / "missing.json", bad):
+        result = subprocess.run(["graph_container", str(path)], env=ros_env, capture_output=True, text=True,
+                                timeout=60)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1, result.stderr
+        assert lines[0].startswith(f"graph_container: cannot read {path}: "), lines
+
+
 def test_swapping_the_outer_loop_changes_only_the_outer_node(tmp_path):
     """`--outer pd` and `--outer mpc` start the same nodes with the same parameters but for the outer one."""
     layers = config.load_config()

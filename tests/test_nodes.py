@@ -69,3 +69,80 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     assert states and all(math.isfinite(s.position.z) for s in states)
     # hover thrust holds the vehicle: it never fell more than a few millimetres
     assert min(s.position.z for s in states) > -0.05
+
+
+@pytest.mark.parametrize("clock", ["timer", "deadline"])
+def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flown_path(clock, ros_env, context):
+    """Both realtime clocks count late ticks, worst lateness and drift, in the diagnostics and the summary; the
+    flown path holds at most flown_path_points poses however long the run, the newest last. The deadline clock
+    asks for SCHED_FIFO and says in one line whether it got it."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
+    from quadpend_sim.ros.qos import VIS_QOS
+
+    node = rclpy.create_node("sim_realtime_test", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    diagnostics: list[dict] = []
+    paths: list[Path] = []
+    node.create_subscription(DiagnosticArray, "diagnostics",
+                             lambda m: diagnostics.append({v.key: v.value for v in m.status[0].values}), VIS_QOS)
+    node.create_subscription(Path, "flown_path", paths.append, VIS_QOS)
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=2.0",
+           "-p", f"realtime_clock:={clock}", "-p", f"realtime_fifo_priority:={1 if clock == 'deadline' else 0}",
+           "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7",
+           "-p", "start_gate:=['diagnostics:subscribers:1', 'flown_path:subscribers:1']"]
+    with running(cmd, ros_env) as proc:
+        wait_for(lambda: proc.poll() is not None, 60.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "the 2 s realtime run to end")
+        output = proc.stderr.read() + proc.stdout.read()
+        wait_for(lambda: any(d.get("tick") == "200" for d in diagnostics) and paths, 10.0,
+                 lambda: executor.spin_once(timeout_sec=0.05), "the last diagnostics")
+    assert proc.returncode == 0, output
+    assert "201 states published" in output  # every tick ran, late or not
+    assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
+    final = [d for d in diagnostics if d.get("tick") == "200"][-1]
+    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= 0.0
+    assert int(final["schedule_slips"]) >= 0
+    if clock == "timer":
+        # the timer's schedule is anchored at tick 0's start, itself late on the timer's own phase: the drift
+        # is signed (negative: the later ticks ran ahead of tick 0's schedule)
+        assert " schedule slips), rclpy timer" in output and final["scheduling"] == "rclpy timer"
+        assert int(final["schedule_slips"]) == 0
+    else:
+        assert float(final["drift_s"]) >= 0.0  # the thread never starts a tick before its deadline
+        notice = [line for line in output.splitlines() if "tick thread: " in line]
+        assert len(notice) == 1, output
+        granted = notice[0].endswith("tick thread: SCHED_FIFO 1")
+        assert granted or ("SCHED_FIFO priority 1 refused" in notice[0] and "CAP_SYS_NICE" in notice[0]), notice
+        assert final["scheduling"] == ("SCHED_FIFO 1" if granted else notice[0].split("tick thread: ")[1])
+    assert max(len(p.poses) for p in paths) == 7
+    last = paths[-1].poses
+    stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in last]
+    assert stamps == sorted(stamps) and abs(stamps[-1] - 2.0) < 1e-9  # the trail ends at the last tick
+    assert all(abs(b - a - 0.05) < 1e-9 for a, b in zip(stamps, stamps[1:]))
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, context, monkeypatch):
+    """One conversion per tick without noise (the same message on `state` and `measurement`), two with it."""
+    from rclpy.parameter import Parameter
+    from quadpend_sim.nodes import sim_node
+    from quadpend_sim.ros import adapters
+
+    overrides = [Parameter("noise.position_std_m", value=0.01)] if noisy else []
+    node = sim_node.SimNode(context=context, parameter_overrides=overrides)
+    published: dict[str, list] = {"state": [], "measurement": []}
+    conversions = []
+    monkeypatch.setattr(node.state_pub, "publish", published["state"].append)
+    monkeypatch.setattr(node.measurement_pub, "publish", published["measurement"].append)
+    original = adapters.state_to_msg
+    monkeypatch.setattr(sim_node.ra, "state_to_msg", lambda *a, **k: conversions.append(1) or original(*a, **k))
+    try:
+        node.publish_tick()
+    finally:
+        node.destroy_node()
+    state, measurement = published["state"][0], published["measurement"][0]
+    assert len(conversions) == (2 if noisy else 1)
+    assert (measurement is state) is not noisy
+    assert (measurement.position.x != state.position.x) is noisy

@@ -101,6 +101,8 @@ def _applied(node, name: str):
     if kind == "sim_node":
         if group == "divergence":
             return getattr(node.limits, key)
+        if name == "flown_path_points":
+            return node.flown.maxlen  # the trail the next visualisation tick publishes
         return getattr(node.settings, name)  # read from the node's settings every tick
     if kind == "trajectory_node":
         if group == "horizon":

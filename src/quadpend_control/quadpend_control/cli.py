@@ -59,7 +59,7 @@ def _layers(args, outer: str | None = None):
 
 
 def run_command(argv: list[str]) -> int:
-    """quadpend run: the node graph, one process per node."""
+    """quadpend run: the node graph, one process per node (or every node in one process: --composed)."""
     from quadpend_sim.errors import QuadpendError
 
     from quadpend_control.runner.graph import outer_loops
@@ -68,6 +68,9 @@ def run_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
+    parser.add_argument("--composed", action="store_true",
+                        help="every node of the run in one process on one executor (same nodes, same parameters, "
+                        "the same run bit for bit)")
     parser.add_argument("--outer", default="mpc",
                         help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,
@@ -90,7 +93,7 @@ def run_command(argv: list[str]) -> int:
 
         viewer = ViewerOptions(args.host, args.port) if args.foxglove else None
         result = run_graph(args.outer, _layers(args, args.outer), args.mode, args.record, args.logs, args.timeout,
-                           extra_subscribers=tuple(args.wait_subscriber), viewer=viewer)
+                           extra_subscribers=tuple(args.wait_subscriber), viewer=viewer, composed=args.composed)
     except QuadpendError as error:
         print(f"quadpend run: {error}", file=sys.stderr)
         return 1

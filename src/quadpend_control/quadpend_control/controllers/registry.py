@@ -21,6 +21,8 @@ from quadpend_sim.settings.schema import Settings
 ENTRY_POINT_GROUP = "quadpend.outer_loops"
 #: The generic node that runs any registered loop (``outer_loop_node NAME --ros-args ...``).
 GENERIC_NODE = ("quadpend_control", "outer_loop_node")
+#: The node class of the generic node (``quadpend run --composed`` builds it in one process with the others).
+GENERIC_COMPONENT = "quadpend_control.nodes.outer_loop_node:RegisteredOuterLoopNode"
 #: Topics every outer-loop node publishes.
 OUTER_OUTPUTS = ("attitude_setpoint", "diagnostics")
 #: Shared keys that belong to the graph, not to a loop: never changed at runtime.
@@ -51,6 +53,10 @@ class OuterLoopSpec:
         them from tick 0).
     description : str
         One line for the graph description.
+    component : str
+        ``module:Class`` of the node that ``executable`` runs, so ``quadpend run --composed`` can build it in
+        the one process of the run (called with the ``node_argv`` arguments and node keyword arguments);
+        the generic node's is known, a loop with an executable of its own names its class here.
     """
 
     name: str
@@ -62,6 +68,14 @@ class OuterLoopSpec:
     executable: str = GENERIC_NODE[1]
     recorded_topics: Sequence[str] = ()
     description: str = ""
+    component: str = ""
+
+    @property
+    def node_component(self) -> str:
+        """``module:Class`` of the loop's node ('' when its own executable names none)."""
+        if (self.package, self.executable) == GENERIC_NODE:
+            return self.component or GENERIC_COMPONENT
+        return self.component
 
     @property
     def node_argv(self) -> list[str]:
@@ -176,7 +190,8 @@ def mpc_spec() -> OuterLoopSpec:
 
     return OuterLoopSpec("mpc", "mpc_node", MpcNodeParameters, _build_mpc, package="quadpend_control",
                          executable="mpc_node", recorded_topics=("mpc/diagnostics", "mpc/predicted_path"),
-                         description="MPC + Kalman estimate (paper Sec. 3.1)")
+                         description="MPC + Kalman estimate (paper Sec. 3.1)",
+                         component="quadpend_control.nodes.mpc_node:MpcNode")
 
 
 def pd_spec() -> OuterLoopSpec:
@@ -185,7 +200,8 @@ def pd_spec() -> OuterLoopSpec:
 
     return OuterLoopSpec("pd", "pd_position_node", PdPositionNodeParameters, _build_pd,
                          package="quadpend_control", executable="pd_position_node",
-                         description="PD-PD baseline (paper Sec. 3.2)")
+                         description="PD-PD baseline (paper Sec. 3.2)",
+                         component="quadpend_control.nodes.pd_position_node:PdPositionNode")
 
 
 def swingfree_spec() -> OuterLoopSpec:

@@ -29,8 +29,8 @@ LIVE_PARAMETERS = (*MPCSettings.model_fields, "kalman.", "osqp.", *EstimatorGuar
 class MpcNode(OuterLoopNode):
     """MPC-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("mpc_node", **NODE_OPTIONS)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("mpc_node", **{**NODE_OPTIONS, **node_kwargs})
         self.params = ParameterBinding(self, "mpc_node", MpcNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings
         self.tick_ns = int(round(self.mode.tick_s * 1e9))

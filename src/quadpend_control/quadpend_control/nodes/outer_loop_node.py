@@ -25,9 +25,9 @@ from quadpend_control.nodes.outer_node import OuterLoopNode
 class RegisteredOuterLoopNode(OuterLoopNode):
     """Outer-loop node of a registered loop."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, **node_kwargs) -> None:
         self.spec = registry.get(name)
-        super().__init__(self.spec.section, **NODE_OPTIONS)
+        super().__init__(self.spec.section, **{**NODE_OPTIONS, **node_kwargs})
         layers = registry.with_defaults(config.load_layers([config.default_config_path()]), self.spec)
         self.params = ParameterBinding(self, self.spec.section, self.spec.model, live=self.spec.live_parameters,
                                        layers=layers)

@@ -38,8 +38,8 @@ LIVE_PARAMETERS = (*AttitudePDSettings.model_fields, *WatchdogSettings.model_fie
 class PdAttitudeNode(Node):
     """Inner attitude/altitude PD loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("pd_attitude_node", **NODE_OPTIONS)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("pd_attitude_node", **{**NODE_OPTIONS, **node_kwargs})
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "pd_attitude_node", PdAttitudeNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings

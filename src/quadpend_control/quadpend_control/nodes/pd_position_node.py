@@ -21,8 +21,8 @@ LIVE_PARAMETERS = (*PositionPDSettings.model_fields, "vehicle.")
 class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("pd_position_node", **NODE_OPTIONS)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("pd_position_node", **{**NODE_OPTIONS, **node_kwargs})
         self.params = ParameterBinding(self, "pd_position_node", PdPositionNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings
         self.tick_ns = int(round(self.mode.tick_s * 1e9))

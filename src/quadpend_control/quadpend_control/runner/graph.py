@@ -3,12 +3,15 @@ optional recorder. No rclpy, no launch.
 
 ``quadpend run`` (:mod:`quadpend_control.runner.launcher`) and ``launch/paper.launch.py`` both turn a
 :class:`RunPlan` into processes, so the two start the same executables with the same arguments and the same
-resolved parameter file. sim_node's start gate is derived from the topics the nodes of the plan subscribe to
+resolved parameter file. With ``composed`` the same nodes, each with the arguments its own process would get,
+are built in one process (``graph_container``, :mod:`quadpend_control.runner.container`) on one executor.
+sim_node's start gate is derived from the topics the nodes of the plan subscribe to
 (``config/paper.yaml``'s default is the gate of a graph without recorder, which a test checks).
 """
 
 from __future__ import annotations
 
+import json
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +43,7 @@ class NodeSpec:
     subscribes: tuple[str, ...]
     description: str = ""
     node_name: str = ""  # the node name and its section of config/paper.yaml; default the executable
+    component: str = ""  # "module:Class" of the node, for the composed mode
 
     @property
     def name(self) -> str:
@@ -73,7 +77,7 @@ def outer_loops() -> dict[str, OuterLoop]:
     loops = {}
     for name, spec in sorted(registry.outer_loops().items()):
         node = NodeSpec(spec.package, spec.executable, tuple(spec.publishes), _OUTER_INPUTS, spec.description,
-                        node_name=spec.section)
+                        node_name=spec.section, component=spec.node_component)
         loops[name] = OuterLoop(name, node, spec)
     return loops
 
@@ -83,19 +87,24 @@ SIM = NodeSpec(
     "sim_node",
     ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
     ("control_inputs", "reference"),
+    component="quadpend_sim.nodes.sim_node:SimNode",
 )
 TRAJECTORY = NodeSpec(
-    "quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"), ("state",)
+    "quadpend_sim", "trajectory_node", ("reference", "reference_horizon", "planned_path"), ("state",),
+    component="quadpend_sim.nodes.trajectory_node:TrajectoryNode",
 )
 INNER = NodeSpec(
     "quadpend_control",
     "pd_attitude_node",
     ("control_inputs", "diagnostics"),
     ("measurement", "attitude_setpoint"),
+    component="quadpend_control.nodes.pd_attitude_node:PdAttitudeNode",
 )
 RECORDER = NodeSpec(
-    "quadpend_sim", "recorder_node", (), ()
+    "quadpend_sim", "recorder_node", (), (), component="quadpend_sim.nodes.recorder_node:RecorderNode"
 )  # subscribes what it records (recorder_node.topics)
+# the one process of a composed run (quadpend run --composed): every node above, each with its own arguments
+CONTAINER = NodeSpec("quadpend_control", "graph_container", (), (), "every node of the run on one executor")
 # the live view (quadpend run --foxglove): optional, started by the launcher before the graph
 VIEWER = NodeSpec(
     "quadpend_sim", "foxglove_bridge_node", (), ("state", "planned_path", "mpc/diagnostics", "attitude_setpoint"),
@@ -166,6 +175,12 @@ class RunPlan:
     params_path: Path
     record_dir: Path | None
     processes: list[ProcessSpec] = field(default_factory=list)
+    composed: bool = False
+
+    @property
+    def sim_process(self) -> ProcessSpec:
+        """The process that holds sim_node (it ends the run)."""
+        return self.process(CONTAINER.name if self.composed else SIM.name)
 
     @property
     def lockstep(self) -> bool:
@@ -222,9 +237,14 @@ def plan_run(
     run_dir: Path | str | None = None,
     run_info: str = "",
     extra_subscribers: tuple[str, ...] = (),
+    composed: bool = False,
 ) -> RunPlan:
     """Resolve and validate the run's parameters, write them to ``run_dir`` and list its processes in start
-    order: the recorder first (when recording), then the graph nodes with sim_node last."""
+    order: the recorder first (when recording), then the graph nodes with sim_node last.
+
+    ``composed``: one ``graph_container`` process instead, which builds those nodes in that order from
+    ``run_dir/composed.json`` (each node's component, its arguments and the ROS arguments of its own process).
+    """
     if record_dir is not None and Path(record_dir).exists():
         raise ConfigError(f"record directory {record_dir}: already exists; choose a new directory")
     record = Path(record_dir) if record_dir is not None else None
@@ -247,4 +267,16 @@ def plan_run(
     for node in graph_nodes(outer):
         node_args = outer_loop(outer).arguments if node == outer_node else ()
         plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ()), node_args))
+    if composed:
+        missing = [p.node for p in plan.processes if not p.node.component]
+        if missing:
+            raise ConfigError(f"--composed: node {missing[0].name} ({missing[0].package}/{missing[0].executable}) "
+                              "names no component (module:Class) to build in one process; run it without "
+                              "--composed")
+        composition = run_path / "composed.json"
+        composition.write_text(json.dumps(
+            [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
+              "ros_arguments": list(p.ros_arguments)} for p in plan.processes], indent=1))
+        plan.processes = [ProcessSpec(CONTAINER, (), (str(composition),))]
+        plan.composed = True
     return plan

@@ -1,4 +1,5 @@
-"""`quadpend run`: start the node graph as one process per node, supervise it, stop it cleanly.
+"""`quadpend run`: start the node graph as one process per node (or all of it in one process, ``--composed``),
+supervise it, stop it cleanly.
 
 The ROS 2 ``launch`` tooling is not installable from PyPI, so this is the launcher that works on every
 install. It and ``launch/paper.launch.py`` (for full ROS 2 installs) start the processes of the same
@@ -90,12 +91,14 @@ class GraphRun:
 
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
-                 echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> None:
+                 echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
+                 composed: bool = False) -> None:
         if viewer is not None:
             if isinstance(viewer.port, bool) or not isinstance(viewer.port, int) or not 0 <= viewer.port <= 65535:
                 raise ConfigError(f"foxglove port must be an integer in 0..65535, got {viewer.port!r}")
             extra_subscribers = (*extra_subscribers, "state")  # sim_node waits for the viewer too: it sees tick 0
-        self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers))
+        self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
+                             composed=composed)
         self.outer = outer
         self.record_dir = self.plan.record_dir
         self.resolved = self.plan.resolved
@@ -114,8 +117,9 @@ class GraphRun:
     def _spawn(self, process: ProcessSpec) -> NodeProcess:
         # named after the executable: the generic outer_loop_node runs under its loop's node name
         name = process.node.executable
-        args = [executable(process.node.package, name), *process.arguments, "--ros-args",
-                *process.ros_arguments]
+        args = [executable(process.node.package, name), *process.arguments]
+        if process.ros_arguments:
+            args += ["--ros-args", *process.ros_arguments]
         log_path = self.run_dir / f"{name}.log"
         log_file = open(log_path, "w")  # noqa: SIM115 (closed in stop())
         env = dict(os.environ)
@@ -134,8 +138,9 @@ class GraphRun:
             self._spawn(process)
             if process.node is RECORDER:
                 self._wait_recorder_ready()  # an unwritable bag stops the run before any other node starts
+        shape = "1 process (composed)" if self.plan.composed else f"{len(self.nodes)} nodes"
         self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
-                  f"{len(self.nodes)} nodes (logs: {self.run_dir})")
+                  f"{shape} (logs: {self.run_dir})")
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
         """The recorder has opened its bag and created every subscription (it then writes ``ready_file``)."""
@@ -183,7 +188,7 @@ class GraphRun:
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
-        sim = next(n for n in self.nodes if n.name == SIM.name)
+        sim = next(n for n in self.nodes if n.name == self.plan.sim_process.node.executable)
         started = time.monotonic()
         previous = signal.signal(signal.SIGINT, self._on_signal)
         previous_term = signal.signal(signal.SIGTERM, self._on_signal)
@@ -199,7 +204,7 @@ class GraphRun:
                     tail = sim.tail(1)
                     if code == 0:
                         return RunResult(0, "run complete", self.run_dir, self.record_dir)
-                    return RunResult(code, f"sim_node ended with status {code}: {tail}", self.run_dir,
+                    return RunResult(code, f"{sim.name} ended with status {code}: {tail}", self.run_dir,
                                      self.record_dir)
                 for node in self.nodes:
                     if node is not sim and node.proc.poll() is not None:
@@ -253,9 +258,10 @@ class GraphRun:
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
               run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
-              extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None) -> RunResult:
+              extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
+              composed: bool = False) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
-                     extra_subscribers=extra_subscribers, viewer=viewer)
+                     extra_subscribers=extra_subscribers, viewer=viewer, composed=composed)
     try:
         graph.start()
     except BaseException:

@@ -2,7 +2,9 @@
 
 Clock modes (parameter ``clock_mode``):
 
-- ``realtime``: a wall-clock timer advances the plant every tick with the latest valid command.
+- ``realtime``: the tick (``realtime_clock``: an rclpy timer, or a thread holding absolute deadlines,
+  quadpend_sim.ros.deadline_clock) advances the plant with the latest valid command; late ticks, the worst
+  lateness and the drift behind the wall clock are counted and reported in the diagnostics and the summary.
 - ``lockstep``: the node publishes ``/clock`` and tick k's state, then waits for the ``control_inputs``
   stamped tick k before integrating to k+1 (a wall-clock timeout logs and counts a missed tick and goes
   on with the held command). Runs are exactly repeatable and as fast as the graph answers.
@@ -11,14 +13,18 @@ Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs) and ``reference`` (q
 for the position-error divergence limit). Publishes ``state`` and ``measurement``
 (quadpend_msgs/VehicleState), ``pose`` (geometry_msgs/PoseStamped), ``markers``
 (visualization_msgs/MarkerArray), ``flown_path`` (nav_msgs/Path), ``diagnostics`` and, in lockstep,
-``/clock``.
+``/clock``. The flown path is a trail of the last ``flown_path_points`` visualised points, so every message
+costs the same however long the run. Without noise the measurement is the state, and the same message is
+published on both topics.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
+from collections import deque
 
 import numpy as np
 from rclpy.duration import Duration
@@ -34,6 +40,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
+from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
 from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
@@ -43,7 +50,8 @@ from quadpend_sim.physics.simulation import SimulationCore
 
 #: what a running simulation applies when it changes (read every tick); the plant, clock, gate and run
 #: length are fixed once the node is built, so they are read-only
-LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "visualization_every_ticks")
+LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "visualization_every_ticks",
+                   "flown_path_points")
 
 EXIT_DIVERGED = 3
 EXIT_SIGNALLED = 130
@@ -52,9 +60,10 @@ EXIT_SIGNALLED = 130
 class SimNode(Node):
     """The simulator node (one tick = ``tick_s``)."""
 
-    def __init__(self) -> None:
-        super().__init__("sim_node", **NODE_OPTIONS)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("sim_node", **{**NODE_OPTIONS, **node_kwargs})
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
+        self.flown: deque = deque(maxlen=1)  # the visualised poses of the trail (apply_settings sizes it)
         self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.apply_settings)
         self.apply_settings(self.params.settings)
@@ -78,7 +87,11 @@ class SimNode(Node):
         self.done_future = Future()  # completed by finish(); main() returns exit_code then
         self.exit_code = 0
         self.exit_message = ""
-        self.flown: list[tuple[float, float, float]] = []
+        # realtime: the tick thread and the executor's callbacks (commands, stop) take turns on the node's state
+        self.lock = threading.RLock()
+        self.clock: DeadlineClock | None = None
+        self.lateness: Lateness | None = None  # realtime: the ticks' start times against t0 + k * tick_s
+        self.first_tick_wall = 0.0
         self.last_publish_wall = time.monotonic()
 
         self.state_pub = self.create_publisher(VehicleState, ra.TOPIC_STATE, STREAM_QOS)
@@ -93,8 +106,10 @@ class SimNode(Node):
 
         if self.lockstep:
             self.create_timer(0.02, self.lockstep_watchdog)
+        elif self.settings.realtime_clock == "deadline":
+            self.create_timer(0.02, self.realtime_supervisor)
         else:
-            self.create_timer(self.settings.tick_s, self.realtime_tick)
+            self.create_timer(self.settings.tick_s, self.realtime_timer_tick)
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
@@ -106,6 +121,8 @@ class SimNode(Node):
         """The settings in force; the live ones (LIVE_PARAMETERS) are read from here every tick."""
         self.settings = settings
         self.limits = settings.divergence
+        if self.flown.maxlen != settings.flown_path_points:
+            self.flown = deque(self.flown, maxlen=settings.flown_path_points)
 
     # --- start gate ----------------------------------------------------------------------------------
     def unmet_gate(self) -> list[str]:
@@ -119,7 +136,19 @@ class SimNode(Node):
     def try_start(self) -> None:
         if self.gate_open():
             self.started = True
-            self.publish_tick()
+            if self.lockstep:
+                self.publish_tick()
+            elif self.settings.realtime_clock == "deadline":  # tick 0 is the clock's first deadline
+                self.clock = DeadlineClock(self.settings.tick_s, self.realtime_tick,
+                                           self.settings.realtime_fifo_priority, name="sim_node-tick",
+                                           max_catchup_ticks=self.settings.realtime_max_catchup_ticks)
+                self.lateness = self.clock.lateness
+                self.clock.start()
+            else:
+                self.lateness = Lateness(self.settings.tick_s)
+                self.first_tick_wall = time.monotonic()
+                self.lateness.record(self.first_tick_wall, self.first_tick_wall)
+                self.publish_tick()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
                            f"{', '.join(self.unmet_gate())}")
@@ -135,6 +164,10 @@ class SimNode(Node):
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
     def on_command(self, msg: ControlInputs) -> None:
+        with self.lock:
+            self.take_command(msg)
+
+    def take_command(self, msg: ControlInputs) -> None:
         try:
             command = self.commands.validate(ra.msg_to_inputs(msg))
         except InputError as error:
@@ -178,13 +211,40 @@ class SimNode(Node):
                 f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
             self.step_and_publish()
 
-    def realtime_tick(self) -> None:
+    def realtime_timer_tick(self) -> None:
+        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured against t0 + k * tick_s."""
         if self.stop_if_requested():
             return
         if not self.started:
             self.try_start()
             return
+        deadline = self.first_tick_wall + (self.core.tick + 1) * self.settings.tick_s
+        self.lateness.record(deadline, time.monotonic())
         self.step_and_publish()
+
+    def realtime_supervisor(self) -> None:
+        """Executor timer of the deadline clock: the start gate, then only the stop request (the thread ticks)."""
+        with self.lock:
+            if self.stop_if_requested():
+                return
+            if not self.started:
+                self.try_start()
+
+    def realtime_tick(self) -> bool:
+        """One deadline of the clock thread: tick 0 is published, every later one advances; False ends it."""
+        with self.lock:
+            if self.done:
+                return False
+            if self.published_states == 0:
+                self.publish_tick()
+                if self.settings.realtime_fifo_priority > 0:
+                    scheduling = self.clock.scheduling  # set by the clock thread before its first deadline
+                    granted = scheduling.startswith("SCHED_FIFO ")
+                    (self.get_logger().info if granted else self.get_logger().warning)(
+                        f"tick thread: {scheduling}")
+            else:
+                self.step_and_publish()
+            return not self.done
 
     # --- integration -----------------------------------------------------------------------------------
     def applied_command(self) -> np.ndarray:
@@ -225,8 +285,12 @@ class SimNode(Node):
             link1_force_on_quadrotor=forces.link1_on_quad_n, link2_force_on_mass2=forces.link2_on_mass2_n,
             tension1_n=forces.tension1_n, tension2_n=forces.tension2_n, applied_inputs=out.applied_inputs,
             rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated)
-        self.state_pub.publish(ra.state_to_msg(out.state, out.tick, stamp, **common))
-        self.measurement_pub.publish(ra.state_to_msg(out.measurement, out.tick, stamp, **common))
+        state_msg = ra.state_to_msg(out.state, out.tick, stamp, **common)
+        self.state_pub.publish(state_msg)
+        # without noise the measurement is the state: the same message, not a second conversion of it
+        same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
+        self.measurement_pub.publish(state_msg if same else ra.state_to_msg(out.measurement, out.tick, stamp,
+                                                                             **common))
         self.published_states += 1
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks
@@ -236,10 +300,14 @@ class SimNode(Node):
             self.publish_diagnostics(DiagnosticStatus.OK, "running")
 
     def publish_visualization(self, out, stamp) -> None:
-        state = out.state
-        self.pose_pub.publish(ra.pose_from_state(state, stamp))
-        self.flown.append((float(state[0]), float(state[1]), float(state[2])))
-        self.path_pub.publish(ra.path_msg(np.array(self.flown), stamp))
+        pose = ra.pose_from_state(out.state, stamp)
+        self.pose_pub.publish(pose)
+        self.flown.append(pose)  # bounded trail: each pose is built once, the message has <= flown_path_points
+        path = Path()
+        path.header.stamp = stamp
+        path.header.frame_id = ra.WORLD_FRAME
+        path.poses = list(self.flown)
+        self.path_pub.publish(path)
         self.markers_pub.publish(self.markers(out, stamp))
 
     def markers(self, out, stamp) -> MarkerArray:
@@ -278,19 +346,45 @@ class SimNode(Node):
             KeyValue(key="stale_ticks", value=str(self.commands.stale_ticks)),
             KeyValue(key="failsafe_active", value=str(self.commands.failsafe_active).lower()),
         ]
+        if self.lateness is not None:
+            late = self.lateness
+            status.values += [
+                KeyValue(key="late_ticks", value=str(late.late_ticks)),
+                KeyValue(key="worst_lateness_s", value=f"{late.worst_lateness_s:.6f}"),
+                KeyValue(key="drift_s", value=f"{late.drift_s:.6f}"),
+                KeyValue(key="schedule_slips", value=str(late.slips)),
+                KeyValue(key="scheduling", value=self.scheduling()),
+            ]
         array = DiagnosticArray(status=[status])
         array.header.stamp = ra.tick_stamp(self.core.tick, self.tick_ns)
         self.diagnostics_pub.publish(array)
 
     def summary(self) -> str:
-        return (f"tick {self.core.tick}, {self.published_states} states published, {self.commands.rejected} "
+        text = (f"tick {self.core.tick}, {self.published_states} states published, {self.commands.rejected} "
                 f"rejected commands, {self.rejected_references} rejected references, {self.missed_ticks} missed "
                 f"ticks, {self.commands.stale_ticks} fail-safe ticks")
+        if self.lateness is not None:
+            late = self.lateness
+            text += (f", {late.late_ticks} late ticks (start > {0.5e3 * self.settings.tick_s:g} ms after the "
+                     f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, drift "
+                     f"{late.drift_s * 1e3:.2f} ms behind the wall clock ({late.slips} schedule slips), "
+                     f"{self.scheduling()}")
+        return text
+
+    def scheduling(self) -> str:
+        """How the realtime ticks are scheduled: the deadline thread's policy, or the rclpy timer."""
+        return self.clock.scheduling if self.clock is not None else "rclpy timer"
 
     def finish(self, code: int, message: str) -> None:
+        with self.lock:
+            self.finish_locked(code, message)
+
+    def finish_locked(self, code: int, message: str) -> None:
         if self.done:
             return
         self.done = True
+        if self.clock is not None:
+            self.clock.stop()  # returns at once from the clock's own thread (its tick ends the loop)
         self.exit_code = code
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)

@@ -32,8 +32,8 @@ LIVE_PARAMETERS = (*TrajectorySettings.model_fields, "horizon.", "planned_path_p
 class TrajectoryNode(Node):
     """Publishes the reference and the MPC preview for each simulator tick."""
 
-    def __init__(self) -> None:
-        super().__init__("trajectory_node", **NODE_OPTIONS)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("trajectory_node", **{**NODE_OPTIONS, **node_kwargs})
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "trajectory_node", TrajectoryNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.rebuild)

@@ -243,6 +243,19 @@ def run_node(factory, name: str, args=None) -> int:
       ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
     - A node's ``close(executor)`` (the recorder: drain and close the bag) runs before it is destroyed.
     """
+    return run_nodes([(name, factory)], args)
+
+
+def run_nodes(factories, args=None, built: list | None = None) -> int:
+    """Several nodes in one process on one executor (``quadpend run --composed``), with :func:`run_node`'s rules.
+
+    ``factories`` is a list of ``(name, factory)``, built in that order (``built`` receives each
+    ``(name, node)``). The run ends when the first ``done_future`` of any node completes, or on a stop request
+    as in :func:`run_node` (every node with ``request_stop()`` is asked). Then every node's
+    ``close(executor)`` runs while all nodes are still on the executor, so the recorder's drain also lets the
+    other nodes answer what they were sent. Returns the first nonzero ``exit_code``, the last built node first
+    (sim_node, which ends the run, is built last).
+    """
     import sys
     import time
 
@@ -255,31 +268,47 @@ def run_node(factory, name: str, args=None) -> int:
 
     stop = StopRequest()
     stop.install()
+    built = [] if built is None else built
     with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
-        try:
-            node = factory()
-        except QuadpendError as error:
-            print(f"{name}: {error}", file=sys.stderr)
-            return 1
+        nodes = []
         executor = make_executor()
-        executor.add_node(node)
-        done = getattr(node, "done_future", None) or Future()
-        stop_seen_at = None
+        done = Future()
         try:
-            while not done.done() and node.context.ok():
+            for name, factory in factories:
+                try:
+                    node = factory()
+                except QuadpendError as error:
+                    print(f"{name}: {error}", file=sys.stderr)
+                    return 1
+                nodes.append(node)
+                built.append((name, node))
+                executor.add_node(node)
+                node_done = getattr(node, "done_future", None)
+                if node_done is not None:
+                    node_done.add_done_callback(lambda _: done.done() or done.set_result(True))
+            stoppable = [node for node in nodes if hasattr(node, "request_stop")]
+            stop_seen_at = None
+            while not done.done() and nodes[0].context.ok():
                 if stop.requested and stop_seen_at is None:
                     stop_seen_at = time.monotonic()
-                    if not hasattr(node, "request_stop"):
+                    if not stoppable:
                         break
-                    node.request_stop()
+                    for node in stoppable:
+                        node.request_stop()
                 if stop_seen_at is not None and time.monotonic() - stop_seen_at > _STOP_GRACE_S:
                     break
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
         except ExternalShutdownException:
             pass
         finally:
-            if hasattr(node, "close"):
-                node.close(executor)
-            executor.remove_node(node)
-            node.destroy_node()
-        return int(getattr(node, "exit_code", 0))
+            for node in nodes:
+                if hasattr(node, "close"):
+                    node.close(executor)
+            for node in nodes:
+                executor.remove_node(node)
+                node.destroy_node()
+        for node in reversed(nodes):
+            code = int(getattr(node, "exit_code", 0))
+            if code:
+                return code
+        return 0

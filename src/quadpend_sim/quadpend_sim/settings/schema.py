@@ -608,6 +608,24 @@ class SimNodeParameters(SharedParameters):
     visualization_every_ticks: count(0) = Field(
         description="publish pose, markers and flown path every N ticks; 0 = never (count)"
     )
+    flown_path_points: count(1) = Field(
+        description="the flown path holds the last N visualised points, so each message costs O(1) per tick "
+        "however long the run (count)"
+    )
+    realtime_clock: Literal["timer", "deadline"] = Field(
+        description="realtime tick source: 'timer' (an rclpy timer; a late tick pushes the schedule back) or "
+        "'deadline' (a thread sleeping to absolute deadlines t0 + k tick_s; the plant keeps the wall clock)"
+    )
+    realtime_max_catchup_ticks: count(0) = Field(
+        description="realtime, deadline clock: a tick at most this many periods late runs the missed ones "
+        "back to back; later, the schedule slips (counted, and the drift keeps it) rather than run the "
+        "plant open loop; 0 = slip at once (count)"
+    )
+    realtime_fifo_priority: Annotated[Int, Field(ge=0, le=99), Rule("an integer in 0..99")] = Field(
+        description="realtime, deadline clock: SCHED_FIFO priority 1-99 of the tick thread (needs "
+        "CAP_SYS_NICE or RLIMIT_RTPRIO >= the priority; refused: the normal scheduler, said once in the "
+        "log); 0 = the normal scheduler (count)"
+    )
     start_gate: tuple[Str, ...] = Field(
         description="'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0"
     )

@@ -1,0 +1,56 @@
+"""graph_container: every node of a run in one process on one executor (``quadpend run --composed``).
+
+What rclcpp's component containers give C++ users. The nodes, their parameters and topics are those of the
+separate-process graph: each node is built with the arguments and the ROS arguments its own process would get,
+from the ``composed.json`` that :func:`quadpend_control.runner.graph.plan_run` writes, so both runs agree bit
+for bit; the ticks just stop crossing process boundaries and the scheduler. The nodes run under
+:func:`quadpend_sim.ros.node_support.run_nodes`, the machinery of every node's own ``main()``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+
+def component_factory(component: str, arguments: list[str], ros_arguments: list[str]):
+    """A factory of the node ``module:Class``, built with ``arguments`` and its own (node-local) ``--ros-args``."""
+    module_name, _, class_name = component.partition(":")
+
+    def build():
+        node_class = getattr(importlib.import_module(module_name), class_name)
+        return node_class(*arguments, cli_args=["--ros-args", *ros_arguments] if ros_arguments else None)
+
+    return build
+
+
+def main(argv: list[str] | None = None) -> int:
+    from quadpend_sim.ros.node_support import run_nodes
+
+    argv = sys.argv[1:] if argv is None else argv
+    argv = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if len(argv) != 1:
+        print("graph_container: usage: graph_container COMPOSED_JSON", file=sys.stderr)
+        return 2
+    path = Path(argv[0])
+    try:
+        entries = json.loads(path.read_text())
+        factories = [(entry["name"], component_factory(entry["component"], list(entry.get("arguments", ())),
+                                                       list(entry["ros_arguments"])))
+                     for entry in entries]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        print(f"graph_container: cannot read {path}: {error}", file=sys.stderr)
+        return 2
+    built: list = []
+    code = run_nodes(factories, args=[sys.argv[0]], built=built)
+    for name, node in built:  # SIGINT/SIGTERM before the run ended: say where it stopped (as sim_node's main)
+        if getattr(node, "done", True) is False and hasattr(node, "summary"):
+            print(f"{name}: stopped by a signal before the end: {node.summary()}", file=sys.stderr,
+                  flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""The realtime tick: a dedicated thread that sleeps to absolute deadlines, and the lateness it measured. No rclpy.
+
+An rclpy timer re-arms from the executor's wake-up, so every late callback delays the ones after it, and the run
+drifts behind the wall clock (a 120 s run ended 2.2 s behind). Here deadline k is ``t0 + k * period`` on the
+monotonic clock, fixed when tick 0 starts: a late tick makes the next sleep shorter, never the schedule later, and
+a tick a period or more late runs the missed ones back to back, so the plant keeps every tick and the wall clock.
+
+Up to ``max_catchup_ticks``: a process descheduled for longer (an overloaded machine) would otherwise run that
+many ticks open loop, faster than the controllers answer, and fly the vehicle into the ground. Beyond it the
+schedule slips to the present (counted in ``slips``; the drift behind the wall clock then grows and is reported).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass
+class Lateness:
+    """What the ticks' start times say against their deadlines (s).
+
+    A tick is late when it starts more than half a period after its deadline (issue 12's definition).
+    ``drift_s`` is the last tick's start minus its deadline on the schedule of tick 0 (slips included): how far the
+    simulated time is behind the wall clock.
+    """
+
+    period_s: float
+    ticks: int = 0
+    late_ticks: int = 0
+    worst_lateness_s: float = 0.0
+    drift_s: float = 0.0
+    slips: int = 0
+
+    def record(self, deadline_s: float, started_s: float, slipped_s: float = 0.0) -> None:
+        """Tick started at ``started_s`` for ``deadline_s`` of the current schedule, ``slipped_s`` behind tick 0's."""
+        lateness = started_s - deadline_s
+        self.ticks += 1
+        self.drift_s = lateness + slipped_s
+        if lateness > self.worst_lateness_s:
+            self.worst_lateness_s = lateness
+        if lateness > 0.5 * self.period_s:
+            self.late_ticks += 1
+
+
+def set_fifo_priority(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1-99); '' on success, else the reason.
+
+    Linux needs CAP_SYS_NICE or an RLIMIT_RTPRIO (``ulimit -r``) of at least ``priority``.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO is not available on this platform"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as error:
+        return (f"SCHED_FIFO priority {priority} refused ({error.strerror or error}); needs CAP_SYS_NICE or "
+                f"RLIMIT_RTPRIO >= {priority}")
+    return ""
+
+
+class DeadlineClock:
+    """Calls ``tick()`` from its own thread at ``t0 + k * period_s``, k = 0, 1, ... until ``stop()`` or until
+    ``tick()`` returns False.
+
+    ``fifo_priority`` > 0 asks for SCHED_FIFO on the thread (:func:`set_fifo_priority`); the outcome is in
+    ``scheduling`` ('SCHED_OTHER', 'SCHED_FIFO N' or the refusal's reason).
+    """
+
+    def __init__(self, period_s: float, tick: Callable[[], bool], fifo_priority: int = 0,
+                 name: str = "deadline-clock", max_catchup_ticks: int = 1 << 30) -> None:
+        self.period_s = float(period_s)
+        self.max_catchup_ticks = int(max_catchup_ticks)
+        self.lateness = Lateness(self.period_s)
+        self.scheduling = "SCHED_OTHER"
+        self._tick = tick
+        self._priority = int(fifo_priority)
+        self._now = time.monotonic
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        if self._priority > 0:
+            refusal = set_fifo_priority(self._priority)
+            self.scheduling = refusal or f"SCHED_FIFO {self._priority}"
+        t0 = self._now()
+        slipped = 0.0  # how far the schedule was moved behind tick 0's
+        k = 0
+        while not self._stop.is_set():
+            deadline = t0 + slipped + k * self.period_s
+            now = self._now()
+            remaining = deadline - now
+            if remaining > 0:
+                time.sleep(remaining)  # clock_nanosleep: tighter than a condition-variable wait; <= 1 period
+                if self._stop.is_set():
+                    return
+                now = self._now()
+            behind = int((now - deadline) / self.period_s)
+            if behind > self.max_catchup_ticks:  # slip the schedule instead of running the backlog open loop
+                self.lateness.slips += 1
+                slipped += behind * self.period_s
+                deadline += behind * self.period_s
+            self.lateness.record(deadline, now, slipped)
+            if not self._tick():
+                return
+            k += 1
