@@ -305,8 +305,9 @@ def _listener():
     return TickTimes()
 
 
-def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) -> dict:
-    """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds."""
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False) -> dict:
+    """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds
+    (``composed``: every node in one process, ``quadpend run --composed``)."""
     import threading
 
     from quadpend_control.runner.launcher import GraphRun
@@ -315,7 +316,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
     cpu: dict[str, float] = {}
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
-                         extra_subscribers=("state", "control_inputs"))
+                         extra_subscribers=("state", "control_inputs"), composed=composed)
         started = time.perf_counter()
         try:
             graph.start()
@@ -350,11 +351,12 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
             "run_s": states[max(states)] - states[0] if states else float("nan"),
-            "log": (graph.run_dir / "sim_node.log").read_text()}
+            "log": (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()}
 
 
 def bench_graph(ctx: BenchContext) -> dict:
-    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors."""
+    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors, and the
+    composed graph (every node in one process on one EventsExecutor, ``quadpend run --composed``)."""
     repeats = min(ctx.repeats, 3)
 
     layers = config.load_config()
@@ -370,6 +372,16 @@ def bench_graph(ctx: BenchContext) -> dict:
                 wall_s.append(run["wall_s"])
             out[f"graph_lockstep_mpc_{executor}_run_s"] = _stats(run_s)
             out[f"graph_lockstep_mpc_{executor}_wall_incl_start_s"] = _stats(wall_s)
+        os.environ["QUADPEND_EXECUTOR"] = "events"
+        run_s, wall_s, cpu_s = [], [], []
+        for _ in range(repeats):
+            run = _graph_run(layers, composed=True)
+            run_s.append(run["run_s"])
+            wall_s.append(run["wall_s"])
+            cpu_s.append(sum(run["cpu_s"].values()))
+        out["graph_lockstep_mpc_composed_run_s"] = _stats(run_s)
+        out["graph_lockstep_mpc_composed_wall_incl_start_s"] = _stats(wall_s)
+        out["graph_lockstep_mpc_composed_process_cpu_s"] = _stats(cpu_s)  # one process: CPU / run_s = its load
     finally:
         if previous is None:
             os.environ.pop("QUADPEND_EXECUTOR", None)
@@ -513,14 +525,19 @@ def bench_swingfree_node(ctx: BenchContext) -> dict:
 
 def bench_realtime(ctx: BenchContext) -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
-    against a bare rclpy 100 Hz timer spinning in this process during the same run."""
+    against a bare rclpy 100 Hz timer spinning in this process during the same run, and sim_node's own count of
+    late ticks, worst lateness and drift (the clock of config/paper.yaml)."""
+    return _realtime_with_bare_timer(config.load_config())
+
+
+def _realtime_with_bare_timer(layers, composed: bool = False) -> dict:
     from quadpend_sim.ros.background_node import BackgroundNode
 
     bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
     bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
     try:
-        run = _graph_run(config.load_config(), mode="realtime")
+        run = _graph_run(layers, mode="realtime", composed=composed)
     finally:
         bare.close()
     states, inputs = run["states"], run["inputs"]
@@ -533,7 +550,100 @@ def bench_realtime(ctx: BenchContext) -> dict:
     return {"realtime_state_period_error_s": _stats(period_error),
             "realtime_bare_timer_period_error_s": _stats(bare_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
-            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1}}
+            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
+            "realtime_sim_node_clock": _summary_numbers(run["log"])}
+
+
+def _summary_numbers(log: str) -> dict:
+    """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, drift, slips."""
+    import re
+
+    found: dict = {}
+    for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
+                                ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
+                                ("drift_s", r"drift ([-\d.]+) ms", 1e-3),
+                                ("schedule_slips", r"\((\d+) schedule slips\)", 1)):
+        match = re.findall(pattern, log)
+        if match:
+            found[key] = float(match[-1]) * scale
+    scheduling = re.findall(r"schedule slips\), (.+)$", log, flags=re.MULTILINE)
+    if scheduling:
+        found["scheduling"] = scheduling[-1].strip()
+    return found
+
+
+def _bag_mb(path: Path) -> float:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6
+
+
+def _bag_topic_mb(path: Path, top: int = 6) -> dict:
+    """Serialized message MB per topic of an MCAP bag, the largest ``top`` (what bounds its size)."""
+    from mcap.reader import make_reader
+
+    sizes: dict[str, int] = {}
+    for file in sorted(path.glob("*.mcap")):
+        with open(file, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages():
+                sizes[channel.topic] = sizes.get(channel.topic, 0) + len(message.data)
+    return {topic: size / 1e6 for topic, size in sorted(sizes.items(), key=lambda item: -item[1])[:top]}
+
+
+def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, composed: bool) -> dict:
+    """Recorded lockstep MPC-PD runs of ``short_s`` and ``duration_s``: wall time of the first and the last
+    simulated minute of the long one (target: last within 10 % of first), bag MB per simulated minute of both
+    (target: within 10 %), and the long bag's largest topics (what bounds the bag)."""
+    from quadpend_sim.bag import reader as bagtools
+
+    mode = "composed" if composed else "processes"
+    out: dict = {}
+    per_minute: dict[float, float] = {}
+    for seconds in (short_s, duration_s):
+        bag = ctx.tmp / f"long_{mode}_{seconds:g}"
+        run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag, composed=composed)
+        per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
+        if seconds == duration_s:
+            states = run["states"]
+            minute = int(round(60.0 / 0.01))
+            last = max(states)
+            first_s = states[minute] - states[0]
+            last_s = states[last] - states[last - minute]
+            name = f"long_lockstep_{duration_s:g}s_{mode}"
+            out[f"{name}_first_minute_wall_s"] = _stats([first_s])
+            out[f"{name}_last_minute_wall_s"] = _stats([last_s])
+            out[f"{name}_speed"] = {
+                "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
+                "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
+                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"]}
+            counts = bagtools.read_run(bag).counts
+            out[f"{name}_bag_messages"] = dict(sorted(counts.items(), key=lambda item: -item[1])[:6])
+            out[f"{name}_bag_topic_mb"] = _bag_topic_mb(bag)
+    out[f"long_lockstep_{mode}_bag_mb_per_sim_minute"] = {
+        f"{short_s:g}s": per_minute[short_s], f"{duration_s:g}s": per_minute[duration_s],
+        "long_over_short": per_minute[duration_s] / per_minute[short_s], "target": "0.90-1.10"}
+    return out
+
+
+def bench_long_lockstep(ctx: BenchContext) -> dict:
+    """A 300 s recorded lockstep run (one process per node) against a 32 s one: O(1) cost per tick."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=False)
+
+
+def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
+    """The same long runs as :func:`bench_long_lockstep`, composed (every node in one process)."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=True)
+
+
+def bench_long_realtime(ctx: BenchContext) -> dict:
+    """120 s realtime MPC-PD runs (composed), one per realtime clock (rclpy timer, absolute-deadline thread),
+    each beside a bare rclpy 100 Hz timer in this process: state period error and state -> control_inputs
+    latency (receive times), and sim_node's own late ticks, worst lateness and drift behind the wall clock
+    (targets: drift <= 1 period, no tick later than one period)."""
+    out: dict = {}
+    for clock in ("timer", "deadline"):
+        layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
+        result = _realtime_with_bare_timer(layers, composed=True)
+        out.update({f"realtime_120s_{clock}_{key.removeprefix('realtime_')}": value for key, value in result.items()})
+    return out
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
@@ -732,7 +842,12 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
+    ("long_lockstep", bench_long_lockstep, True),
+    ("long_lockstep_composed", bench_long_lockstep_composed, True),
+    ("long_realtime", bench_long_realtime, True),
 ]
+#: minutes each: run only with ``--long`` or when named by ``--only``
+LONG_BENCHMARKS = ("long_lockstep", "long_lockstep_composed", "long_realtime")
 
 
 def _print(results: dict) -> None:
@@ -767,11 +882,29 @@ def _print_summary(results: dict) -> None:
             process = median[f"process_headless_{outer}_warm_s"]
             print(f"quadpend headless --outer {outer} process: {process:.3f} s "
                   f"(run {median[f'process_headless_{outer}_warm_run_part_s']:.3f} s of it)")
-    for executor in ("events", "single"):
+    for executor in ("events", "single", "composed"):
         run = median.get(f"graph_lockstep_mpc_{executor}_run_s")
         if run is not None:
             ratio = f", graph / headless = {run / rk4:.0f}" if rk4 is not None else ""
-            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+            shape = "composed, one process" if executor == "composed" else f"{executor} executor"
+            print(f"lockstep graph ({shape}), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+    for mode in ("processes", "composed"):
+        speed = results.get(f"long_lockstep_300s_{mode}_speed")
+        bag = results.get(f"long_lockstep_{mode}_bag_mb_per_sim_minute")
+        if speed is not None and bag is not None:
+            print(f"300 s lockstep ({mode}): first minute {speed['first_minute_x_real_time']:.1f}x, last minute "
+                  f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
+                  f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
+                  f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
+    for clock in ("timer", "deadline"):
+        summary = results.get(f"realtime_120s_{clock}_sim_node_clock")
+        if summary:
+            error = results[f"realtime_120s_{clock}_state_period_error_s"]
+            bare = results[f"realtime_120s_{clock}_bare_timer_period_error_s"]
+            print(f"120 s realtime ({clock} clock): {summary.get('late_ticks', 0):.0f} late ticks, worst "
+                  f"{summary.get('worst_lateness_s', float('nan')) * 1e3:.1f} ms, drift "
+                  f"{summary.get('drift_s', float('nan')) * 1e3:.1f} ms; period error p99 "
+                  f"{error['p99'] * 1e3:.2f} ms (bare rclpy timer {bare['p99'] * 1e3:.2f} ms)")
 
 
 def bench_command(argv: list[str]) -> int:
@@ -779,6 +912,8 @@ def bench_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
+    parser.add_argument("--long", action="store_true",
+                        help=f"also the long runs ({', '.join(LONG_BENCHMARKS)}: minutes each)")
     parser.add_argument("--only", default=None, metavar="NAME[,NAME]",
                         help=f"run only these benchmarks ({', '.join(names)})")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
@@ -787,7 +922,10 @@ def bench_command(argv: list[str]) -> int:
     if args.repeats < 1:
         print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
         return 1
-    selected = names if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
+    if args.only is None:
+        selected = [n for n in names if args.long or n not in LONG_BENCHMARKS]
+    else:
+        selected = [n.strip() for n in args.only.split(",") if n.strip()]
     unknown = [n for n in selected if n not in names]
     if unknown or not selected:
         print(f"quadpend bench: --only must name benchmarks among {', '.join(names)}, got {args.only!r}",
