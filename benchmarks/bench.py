@@ -646,6 +646,52 @@ def bench_long_realtime(ctx: BenchContext) -> dict:
     return out
 
 
+def bench_sim_messages(ctx: BenchContext) -> dict:
+    """sim_node's per-tick message costs, built and serialised as published (in this process): the flown path of
+    a whole run republished every visualisation tick (the points of a 32 s and of a 300 s run at every 10th
+    tick) against the bounded trail of ``flown_path_points`` poses; the measurement as a second conversion of the
+    state against the reuse of the state's message (noise off)."""
+    from collections import deque
+
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import serialize_message
+
+    from quadpend_sim.ros import adapters as ra
+
+    trail = config.node_parameters(config.load_config(), "sim_node")["flown_path_points"]
+    rng = np.random.default_rng(0)
+    stamp = ra.tick_stamp(100, 10_000_000)
+    out: dict = {}
+    for points in (320, 3000):
+        xyz = rng.standard_normal((points, 3))
+        out[f"sim_flown_path_whole_run_{points}_points_s"] = _per_call_s(
+            lambda xyz=xyz: serialize_message(ra.path_msg(xyz, stamp)), calls=20, blocks=5)
+    poses = deque((ra.pose_from_state(rng.standard_normal(16), stamp) for _ in range(trail)), maxlen=trail)
+    pose = ra.pose_from_state(rng.standard_normal(16), stamp)
+
+    def bounded() -> None:
+        poses.append(pose)  # as sim_node: the newest pose built once, the message holds the trail
+        path = PathMsg()
+        path.header.stamp = stamp
+        path.header.frame_id = ra.WORLD_FRAME
+        path.poses = list(poses)
+        serialize_message(path)
+
+    out[f"sim_flown_path_trail_{trail}_points_s"] = _per_call_s(bounded, calls=200, blocks=5)
+    state = rng.standard_normal(16)
+    measurement = state.copy()
+    common = {"mass1_position": state[:3], "mass2_position": state[:3], "link1_force_on_quadrotor": state[:3],
+              "link2_force_on_mass2": state[:3], "tension1_n": 1.0, "tension2_n": 1.0,
+              "applied_inputs": state[:4], "rotor_speeds_sq": state[:4], "thrust_saturated": False}
+    out["sim_measurement_second_conversion_s"] = _per_call_s(
+        lambda: (ra.state_to_msg(state, 1, stamp, **common), ra.state_to_msg(measurement, 1, stamp, **common)),
+        calls=300, blocks=15)
+    out["sim_measurement_reused_s"] = _per_call_s(
+        lambda: (ra.state_to_msg(state, 1, stamp, **common), measurement.tobytes() == state.tobytes()),
+        calls=300, blocks=15)
+    return out
+
+
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
     """One process of the bare rclpy ring (``bench_ring``): relay topic ``ring_i`` to ``ring_{i+1}``.
 
@@ -842,6 +888,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
+    ("sim_messages", bench_sim_messages, True),
     ("long_lockstep", bench_long_lockstep, True),
     ("long_lockstep_composed", bench_long_lockstep_composed, True),
     ("long_realtime", bench_long_realtime, True),
