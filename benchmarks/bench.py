@@ -305,9 +305,11 @@ def _listener():
     return TickTimes()
 
 
-def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False) -> dict:
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False,
+               allow_failure: bool = False) -> dict:
     """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds
-    (``composed``: every node in one process, ``quadpend run --composed``)."""
+    (``composed``: every node in one process, ``quadpend run --composed``). ``allow_failure``: a run that ends
+    early (a realtime run that diverged) is measured up to its end and its exit recorded, instead of raised."""
     import threading
 
     from quadpend_control.runner.launcher import GraphRun
@@ -339,9 +341,9 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
         wall = time.perf_counter() - started
         watching.set()
         watcher.join()
-        if result.exit_code != 0:
+        if result.exit_code != 0 and not allow_failure:
             raise RuntimeError(result.message)
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + (5.0 if result.exit_code == 0 else 1.0)
         sim = graph.resolved["sim_node"]
         final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
         while time.monotonic() < deadline and len(listener.state_s) < final + 1:
@@ -350,6 +352,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
         listener.close()
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
+            "end": {"exit_code": result.exit_code, "message": result.message},
             "run_s": states[max(states)] - states[0] if states else float("nan"),
             "log": (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()}
 
@@ -530,14 +533,14 @@ def bench_realtime(ctx: BenchContext) -> dict:
     return _realtime_with_bare_timer(config.load_config())
 
 
-def _realtime_with_bare_timer(layers, composed: bool = False) -> dict:
+def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: bool = False) -> dict:
     from quadpend_sim.ros.background_node import BackgroundNode
 
     bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
     bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
     try:
-        run = _graph_run(layers, mode="realtime", composed=composed)
+        run = _graph_run(layers, mode="realtime", composed=composed, allow_failure=allow_failure)
     finally:
         bare.close()
     states, inputs = run["states"], run["inputs"]
@@ -551,7 +554,8 @@ def _realtime_with_bare_timer(layers, composed: bool = False) -> dict:
             "realtime_bare_timer_period_error_s": _stats(bare_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
             "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
-            "realtime_sim_node_clock": _summary_numbers(run["log"])}
+            "realtime_sim_node_clock": {**_summary_numbers(run["log"]), "exit_code": run["end"]["exit_code"]},
+            **({"realtime_run_end": run["end"]} if run["end"]["exit_code"] else {})}
 
 
 def _summary_numbers(log: str) -> dict:
@@ -641,7 +645,7 @@ def bench_long_realtime(ctx: BenchContext) -> dict:
     out: dict = {}
     for clock in ("timer", "deadline"):
         layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
-        result = _realtime_with_bare_timer(layers, composed=True)
+        result = _realtime_with_bare_timer(layers, composed=True, allow_failure=True)
         out.update({f"realtime_120s_{clock}_{key.removeprefix('realtime_')}": value for key, value in result.items()})
     return out
 
@@ -948,7 +952,9 @@ def _print_summary(results: dict) -> None:
         if summary:
             error = results[f"realtime_120s_{clock}_state_period_error_s"]
             bare = results[f"realtime_120s_{clock}_bare_timer_period_error_s"]
-            print(f"120 s realtime ({clock} clock): {summary.get('late_ticks', 0):.0f} late ticks, worst "
+            ended = "" if not summary.get("exit_code") else \
+                f" (ended early: {results[f'realtime_120s_{clock}_run_end']['message'][-160:]})"
+            print(f"120 s realtime ({clock} clock){ended}: {summary.get('late_ticks', 0):.0f} late ticks, worst "
                   f"{summary.get('worst_lateness_s', float('nan')) * 1e3:.1f} ms, drift "
                   f"{summary.get('drift_s', float('nan')) * 1e3:.1f} ms; period error p99 "
                   f"{error['p99'] * 1e3:.2f} ms (bare rclpy timer {bare['p99'] * 1e3:.2f} ms)")
@@ -997,6 +1003,8 @@ def bench_command(argv: list[str]) -> int:
                 scratch = Path(tmp) / name
                 scratch.mkdir()
                 results.update(function(BenchContext(args.repeats, scratch)))
+                if args.json is not None:  # after each benchmark: a later one that fails loses nothing
+                    args.json.write_text(json.dumps(results, indent=2))
     results["machine"]["load_average_after_1_5_15"] = list(os.getloadavg())
     _print(results)
     _print_summary(results)
