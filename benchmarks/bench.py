@@ -592,6 +592,13 @@ def _bag_topic_mb(path: Path, top: int = 6) -> dict:
     return {topic: size / 1e6 for topic, size in sorted(sizes.items(), key=lambda item: -item[1])[:top]}
 
 
+def _wall_per_sim_minute(receive_s: dict[int, float], first_tick: int, last_tick: int, tick_s: float = 0.01) -> float:
+    """Wall seconds per simulated minute between the received ticks nearest inside [first_tick, last_tick]."""
+    inside = [k for k in receive_s if first_tick <= k <= last_tick]
+    a, b = min(inside), max(inside)
+    return (receive_s[b] - receive_s[a]) * 60.0 / ((b - a) * tick_s)
+
+
 def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, composed: bool) -> dict:
     """Recorded lockstep MPC-PD runs of ``short_s`` and ``duration_s``: wall time of the first and the last
     simulated minute of the long one (target: last within 10 % of first), bag MB per simulated minute of both
@@ -608,16 +615,19 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
         if seconds == duration_s:
             states = run["states"]
             minute = int(round(60.0 / 0.01))
-            last = max(states)
-            first_s = states[minute] - states[0]
-            last_s = states[last] - states[last - minute]
+            last = run["final"]
+            # wall time per simulated minute between the received ticks nearest the minute's ends (the bench's
+            # Python listener may miss some of a fast run's states; the bag has them all)
+            first_s = _wall_per_sim_minute(states, 0, minute)
+            last_s = _wall_per_sim_minute(states, last - minute, last)
             name = f"long_lockstep_{duration_s:g}s_{mode}"
             out[f"{name}_first_minute_wall_s"] = _stats([first_s])
             out[f"{name}_last_minute_wall_s"] = _stats([last_s])
             out[f"{name}_speed"] = {
                 "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
                 "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
-                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"]}
+                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"],
+                "listener_states_received": len(states), "of": last + 1}
             counts = bagtools.read_run(bag).counts
             out[f"{name}_bag_messages"] = dict(sorted(counts.items(), key=lambda item: -item[1])[:6])
             out[f"{name}_bag_topic_mb"] = _bag_topic_mb(bag)
