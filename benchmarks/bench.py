@@ -316,6 +316,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
 
     listener = _listener()
     cpu: dict[str, float] = {}
+    cpu_series: list[tuple[float, float]] = []  # (perf_counter, CPU s of all the run's processes)
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
                          extra_subscribers=("state", "control_inputs"), composed=composed)
@@ -327,12 +328,13 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
             raise
         watching = threading.Event()
 
-        def watch_cpu() -> None:  # the last reading before each process ends
+        def watch_cpu() -> None:  # the last reading before each process ends, and the total over time
             while not watching.is_set():
                 for node in graph.nodes:
                     value = _node_cpu_s(node.proc.pid)
                     if value is not None:
                         cpu[node.name] = value
+                cpu_series.append((time.perf_counter(), sum(cpu.values())))
                 time.sleep(0.1)
 
         watcher = threading.Thread(target=watch_cpu, daemon=True)
@@ -352,7 +354,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
         listener.close()
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
-            "end": {"exit_code": result.exit_code, "message": result.message},
+            "end": {"exit_code": result.exit_code, "message": result.message}, "cpu_series": cpu_series,
             "run_s": states[max(states)] - states[0] if states else float("nan"),
             "log": (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()}
 
@@ -592,11 +594,18 @@ def _bag_topic_mb(path: Path, top: int = 6) -> dict:
     return {topic: size / 1e6 for topic, size in sorted(sizes.items(), key=lambda item: -item[1])[:top]}
 
 
-def _wall_per_sim_minute(receive_s: dict[int, float], first_tick: int, last_tick: int, tick_s: float = 0.01) -> float:
-    """Wall seconds per simulated minute between the received ticks nearest inside [first_tick, last_tick]."""
+def _wall_per_sim_minute(receive_s: dict[int, float], first_tick: int, last_tick: int, tick_s: float = 0.01,
+                         cpu_series: list | None = None) -> tuple[float, float]:
+    """Wall seconds and CPU seconds (all the run's processes) per simulated minute between the received ticks
+    nearest inside [first_tick, last_tick]. CPU time varies less with the machine's load than wall time."""
     inside = [k for k in receive_s if first_tick <= k <= last_tick]
     a, b = min(inside), max(inside)
-    return (receive_s[b] - receive_s[a]) * 60.0 / ((b - a) * tick_s)
+    scale = 60.0 / ((b - a) * tick_s)
+    cpu = float("nan")
+    if cpu_series:
+        times, totals = np.array(cpu_series).T
+        cpu = float(np.interp(receive_s[b], times, totals) - np.interp(receive_s[a], times, totals))
+    return (receive_s[b] - receive_s[a]) * scale, cpu * scale
 
 
 def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, composed: bool) -> dict:
@@ -618,14 +627,16 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
             last = run["final"]
             # wall time per simulated minute between the received ticks nearest the minute's ends (the bench's
             # Python listener may miss some of a fast run's states; the bag has them all)
-            first_s = _wall_per_sim_minute(states, 0, minute)
-            last_s = _wall_per_sim_minute(states, last - minute, last)
+            first_s, first_cpu_s = _wall_per_sim_minute(states, 0, minute, cpu_series=run["cpu_series"])
+            last_s, last_cpu_s = _wall_per_sim_minute(states, last - minute, last, cpu_series=run["cpu_series"])
             name = f"long_lockstep_{duration_s:g}s_{mode}"
             out[f"{name}_first_minute_wall_s"] = _stats([first_s])
             out[f"{name}_last_minute_wall_s"] = _stats([last_s])
             out[f"{name}_speed"] = {
                 "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
                 "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
+                "first_minute_cpu_s": first_cpu_s, "last_minute_cpu_s": last_cpu_s,
+                "last_over_first_cpu": last_cpu_s / first_cpu_s,
                 "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"],
                 "listener_states_received": len(states), "of": last + 1}
             counts = bagtools.read_run(bag).counts
