@@ -18,7 +18,7 @@ STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jer
                        "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman",
                        "acceleration": "literal", "literal": "acceleration", "measurement": "difference",
                        "difference": "measurement", "q": "dare", "dare": "q", "all": "state",
-                       "total": "quadrotor", "quadrotor": "total"}
+                       "total": "quadrotor", "quadrotor": "total", "timer": "deadline", "deadline": "timer"}
 
 
 def _changed(value):
