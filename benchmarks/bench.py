@@ -305,17 +305,21 @@ def _listener():
     return TickTimes()
 
 
-def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) -> dict:
-    """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds."""
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False,
+               allow_failure: bool = False) -> dict:
+    """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds
+    (``composed``: every node in one process, ``quadpend run --composed``). ``allow_failure``: a run that ends
+    early (a realtime run that diverged) is measured up to its end and its exit recorded, instead of raised."""
     import threading
 
     from quadpend_control.runner.launcher import GraphRun
 
     listener = _listener()
     cpu: dict[str, float] = {}
+    cpu_series: list[tuple[float, float]] = []  # (perf_counter, CPU s of all the run's processes)
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
-                         extra_subscribers=("state", "control_inputs"))
+                         extra_subscribers=("state", "control_inputs"), composed=composed)
         started = time.perf_counter()
         try:
             graph.start()
@@ -324,12 +328,13 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
             raise
         watching = threading.Event()
 
-        def watch_cpu() -> None:  # the last reading before each process ends
+        def watch_cpu() -> None:  # the last reading before each process ends, and the total over time
             while not watching.is_set():
                 for node in graph.nodes:
                     value = _node_cpu_s(node.proc.pid)
                     if value is not None:
                         cpu[node.name] = value
+                cpu_series.append((time.perf_counter(), sum(cpu.values())))
                 time.sleep(0.1)
 
         watcher = threading.Thread(target=watch_cpu, daemon=True)
@@ -338,9 +343,9 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
         wall = time.perf_counter() - started
         watching.set()
         watcher.join()
-        if result.exit_code != 0:
+        if result.exit_code != 0 and not allow_failure:
             raise RuntimeError(result.message)
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + (5.0 if result.exit_code == 0 else 1.0)
         sim = graph.resolved["sim_node"]
         final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
         while time.monotonic() < deadline and len(listener.state_s) < final + 1:
@@ -349,12 +354,14 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None) 
         listener.close()
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
+            "end": {"exit_code": result.exit_code, "message": result.message}, "cpu_series": cpu_series,
             "run_s": states[max(states)] - states[0] if states else float("nan"),
-            "log": (graph.run_dir / "sim_node.log").read_text()}
+            "log": (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()}
 
 
 def bench_graph(ctx: BenchContext) -> dict:
-    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors."""
+    """Lockstep graph speed, tick 0 to the last tick (excludes process start), for both executors, and the
+    composed graph (every node in one process on one EventsExecutor, ``quadpend run --composed``)."""
     repeats = min(ctx.repeats, 3)
 
     layers = config.load_config()
@@ -370,6 +377,16 @@ def bench_graph(ctx: BenchContext) -> dict:
                 wall_s.append(run["wall_s"])
             out[f"graph_lockstep_mpc_{executor}_run_s"] = _stats(run_s)
             out[f"graph_lockstep_mpc_{executor}_wall_incl_start_s"] = _stats(wall_s)
+        os.environ["QUADPEND_EXECUTOR"] = "events"
+        run_s, wall_s, cpu_s = [], [], []
+        for _ in range(repeats):
+            run = _graph_run(layers, composed=True)
+            run_s.append(run["run_s"])
+            wall_s.append(run["wall_s"])
+            cpu_s.append(sum(run["cpu_s"].values()))
+        out["graph_lockstep_mpc_composed_run_s"] = _stats(run_s)
+        out["graph_lockstep_mpc_composed_wall_incl_start_s"] = _stats(wall_s)
+        out["graph_lockstep_mpc_composed_process_cpu_s"] = _stats(cpu_s)  # one process: CPU / run_s = its load
     finally:
         if previous is None:
             os.environ.pop("QUADPEND_EXECUTOR", None)
@@ -513,14 +530,19 @@ def bench_swingfree_node(ctx: BenchContext) -> dict:
 
 def bench_realtime(ctx: BenchContext) -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
-    against a bare rclpy 100 Hz timer spinning in this process during the same run."""
+    against a bare rclpy 100 Hz timer spinning in this process during the same run, and sim_node's own count of
+    late ticks, worst lateness and drift (the clock of config/paper.yaml)."""
+    return _realtime_with_bare_timer(config.load_config())
+
+
+def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: bool = False) -> dict:
     from quadpend_sim.ros.background_node import BackgroundNode
 
     bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
     bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
     try:
-        run = _graph_run(config.load_config(), mode="realtime")
+        run = _graph_run(layers, mode="realtime", composed=composed, allow_failure=allow_failure)
     finally:
         bare.close()
     states, inputs = run["states"], run["inputs"]
@@ -533,7 +555,166 @@ def bench_realtime(ctx: BenchContext) -> dict:
     return {"realtime_state_period_error_s": _stats(period_error),
             "realtime_bare_timer_period_error_s": _stats(bare_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
-            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1}}
+            "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
+            "realtime_sim_node_clock": {**_summary_numbers(run["log"]), "exit_code": run["end"]["exit_code"]},
+            **({"realtime_run_end": run["end"]} if run["end"]["exit_code"] else {})}
+
+
+def _summary_numbers(log: str) -> dict:
+    """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, drift, slips."""
+    import re
+
+    found: dict = {}
+    for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
+                                ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
+                                ("drift_s", r"drift ([-\d.]+) ms", 1e-3),
+                                ("schedule_slips", r"\((\d+) schedule slips\)", 1)):
+        match = re.findall(pattern, log)
+        if match:
+            found[key] = float(match[-1]) * scale
+    scheduling = re.findall(r"schedule slips\), (.+)$", log, flags=re.MULTILINE)
+    if scheduling:
+        found["scheduling"] = scheduling[-1].strip()
+    return found
+
+
+def _bag_mb(path: Path) -> float:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6
+
+
+def _bag_topic_mb(path: Path, top: int = 6) -> dict:
+    """Serialized message MB per topic of an MCAP bag, the largest ``top`` (what bounds its size)."""
+    from mcap.reader import make_reader
+
+    sizes: dict[str, int] = {}
+    for file in sorted(path.glob("*.mcap")):
+        with open(file, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages():
+                sizes[channel.topic] = sizes.get(channel.topic, 0) + len(message.data)
+    return {topic: size / 1e6 for topic, size in sorted(sizes.items(), key=lambda item: -item[1])[:top]}
+
+
+def _wall_per_sim_minute(receive_s: dict[int, float], first_tick: int, last_tick: int, tick_s: float = 0.01,
+                         cpu_series: list | None = None) -> tuple[float, float]:
+    """Wall seconds and CPU seconds (all the run's processes) per simulated minute between the received ticks
+    nearest inside [first_tick, last_tick]. CPU time varies less with the machine's load than wall time."""
+    inside = [k for k in receive_s if first_tick <= k <= last_tick]
+    a, b = min(inside), max(inside)
+    scale = 60.0 / ((b - a) * tick_s)
+    cpu = float("nan")
+    if cpu_series:
+        times, totals = np.array(cpu_series).T
+        cpu = float(np.interp(receive_s[b], times, totals) - np.interp(receive_s[a], times, totals))
+    return (receive_s[b] - receive_s[a]) * scale, cpu * scale
+
+
+def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, composed: bool) -> dict:
+    """Recorded lockstep MPC-PD runs of ``short_s`` and ``duration_s``: wall time of the first and the last
+    simulated minute of the long one (target: last within 10 % of first), bag MB per simulated minute of both
+    (target: within 10 %), and the long bag's largest topics (what bounds the bag)."""
+    from quadpend_sim.bag import reader as bagtools
+
+    mode = "composed" if composed else "processes"
+    out: dict = {}
+    per_minute: dict[float, float] = {}
+    for seconds in (short_s, duration_s):
+        bag = ctx.tmp / f"long_{mode}_{seconds:g}"
+        run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag, composed=composed)
+        per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
+        if seconds == duration_s:
+            states = run["states"]
+            minute = int(round(60.0 / 0.01))
+            last = run["final"]
+            # wall time per simulated minute between the received ticks nearest the minute's ends (the bench's
+            # Python listener may miss some of a fast run's states; the bag has them all)
+            first_s, first_cpu_s = _wall_per_sim_minute(states, 0, minute, cpu_series=run["cpu_series"])
+            last_s, last_cpu_s = _wall_per_sim_minute(states, last - minute, last, cpu_series=run["cpu_series"])
+            name = f"long_lockstep_{duration_s:g}s_{mode}"
+            out[f"{name}_first_minute_wall_s"] = _stats([first_s])
+            out[f"{name}_last_minute_wall_s"] = _stats([last_s])
+            out[f"{name}_speed"] = {
+                "first_minute_x_real_time": 60.0 / first_s, "last_minute_x_real_time": 60.0 / last_s,
+                "last_over_first_wall": last_s / first_s, "target_last_over_first_wall_max": 1.10,
+                "first_minute_cpu_s": first_cpu_s, "last_minute_cpu_s": last_cpu_s,
+                "last_over_first_cpu": last_cpu_s / first_cpu_s,
+                "whole_run_x_real_time": duration_s / run["run_s"], "node_cpu_s": run["cpu_s"],
+                "listener_states_received": len(states), "of": last + 1}
+            counts = bagtools.read_run(bag).counts
+            out[f"{name}_bag_messages"] = dict(sorted(counts.items(), key=lambda item: -item[1])[:6])
+            out[f"{name}_bag_topic_mb"] = _bag_topic_mb(bag)
+    out[f"long_lockstep_{mode}_bag_mb_per_sim_minute"] = {
+        f"{short_s:g}s": per_minute[short_s], f"{duration_s:g}s": per_minute[duration_s],
+        "long_over_short": per_minute[duration_s] / per_minute[short_s], "target": "0.90-1.10"}
+    return out
+
+
+def bench_long_lockstep(ctx: BenchContext) -> dict:
+    """A 300 s recorded lockstep run (one process per node) against a 32 s one: O(1) cost per tick."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=False)
+
+
+def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
+    """The same long runs as :func:`bench_long_lockstep`, composed (every node in one process)."""
+    return _long_lockstep(ctx, 300.0, 32.0, composed=True)
+
+
+def bench_long_realtime(ctx: BenchContext) -> dict:
+    """120 s realtime MPC-PD runs (composed), one per realtime clock (rclpy timer, absolute-deadline thread),
+    each beside a bare rclpy 100 Hz timer in this process: state period error and state -> control_inputs
+    latency (receive times), and sim_node's own late ticks, worst lateness and drift behind the wall clock
+    (targets: drift <= 1 period, no tick later than one period)."""
+    out: dict = {}
+    for clock in ("timer", "deadline"):
+        layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
+        result = _realtime_with_bare_timer(layers, composed=True, allow_failure=True)
+        out.update({f"realtime_120s_{clock}_{key.removeprefix('realtime_')}": value for key, value in result.items()})
+    return out
+
+
+def bench_sim_messages(ctx: BenchContext) -> dict:
+    """sim_node's per-tick message costs, built and serialised as published (in this process): the flown path of
+    a whole run republished every visualisation tick (the points of a 32 s and of a 300 s run at every 10th
+    tick) against the bounded trail of ``flown_path_points`` poses; the measurement as a second conversion of the
+    state against the reuse of the state's message (noise off)."""
+    from collections import deque
+
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import serialize_message
+
+    from quadpend_sim.ros import adapters as ra
+
+    trail = config.node_parameters(config.load_config(), "sim_node")["flown_path_points"]
+    rng = np.random.default_rng(0)
+    stamp = ra.tick_stamp(100, 10_000_000)
+    out: dict = {}
+    for points in (320, 3000):
+        xyz = rng.standard_normal((points, 3))
+        out[f"sim_flown_path_whole_run_{points}_points_s"] = _per_call_s(
+            lambda xyz=xyz: serialize_message(ra.path_msg(xyz, stamp)), calls=20, blocks=5)
+    poses = deque((ra.pose_from_state(rng.standard_normal(16), stamp) for _ in range(trail)), maxlen=trail)
+    pose = ra.pose_from_state(rng.standard_normal(16), stamp)
+
+    def bounded() -> None:
+        poses.append(pose)  # as sim_node: the newest pose built once, the message holds the trail
+        path = PathMsg()
+        path.header.stamp = stamp
+        path.header.frame_id = ra.WORLD_FRAME
+        path.poses = list(poses)
+        serialize_message(path)
+
+    out[f"sim_flown_path_trail_{trail}_points_s"] = _per_call_s(bounded, calls=200, blocks=5)
+    state = rng.standard_normal(16)
+    measurement = state.copy()
+    common = {"mass1_position": state[:3], "mass2_position": state[:3], "link1_force_on_quadrotor": state[:3],
+              "link2_force_on_mass2": state[:3], "tension1_n": 1.0, "tension2_n": 1.0,
+              "applied_inputs": state[:4], "rotor_speeds_sq": state[:4], "thrust_saturated": False}
+    out["sim_measurement_second_conversion_s"] = _per_call_s(
+        lambda: (ra.state_to_msg(state, 1, stamp, **common), ra.state_to_msg(measurement, 1, stamp, **common)),
+        calls=300, blocks=15)
+    out["sim_measurement_reused_s"] = _per_call_s(
+        lambda: (ra.state_to_msg(state, 1, stamp, **common), measurement.tobytes() == state.tobytes()),
+        calls=300, blocks=15)
+    return out
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
@@ -732,7 +913,13 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
+    ("sim_messages", bench_sim_messages, True),
+    ("long_lockstep", bench_long_lockstep, True),
+    ("long_lockstep_composed", bench_long_lockstep_composed, True),
+    ("long_realtime", bench_long_realtime, True),
 ]
+#: minutes each: run only with ``--long`` or when named by ``--only``
+LONG_BENCHMARKS = ("long_lockstep", "long_lockstep_composed", "long_realtime")
 
 
 def _print(results: dict) -> None:
@@ -767,11 +954,31 @@ def _print_summary(results: dict) -> None:
             process = median[f"process_headless_{outer}_warm_s"]
             print(f"quadpend headless --outer {outer} process: {process:.3f} s "
                   f"(run {median[f'process_headless_{outer}_warm_run_part_s']:.3f} s of it)")
-    for executor in ("events", "single"):
+    for executor in ("events", "single", "composed"):
         run = median.get(f"graph_lockstep_mpc_{executor}_run_s")
         if run is not None:
             ratio = f", graph / headless = {run / rk4:.0f}" if rk4 is not None else ""
-            print(f"lockstep graph ({executor} executor), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+            shape = "composed, one process" if executor == "composed" else f"{executor} executor"
+            print(f"lockstep graph ({shape}), tick 0 to end: {32.0 / run:.1f}x real time{ratio}")
+    for mode in ("processes", "composed"):
+        speed = results.get(f"long_lockstep_300s_{mode}_speed")
+        bag = results.get(f"long_lockstep_{mode}_bag_mb_per_sim_minute")
+        if speed is not None and bag is not None:
+            print(f"300 s lockstep ({mode}): first minute {speed['first_minute_x_real_time']:.1f}x, last minute "
+                  f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
+                  f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
+                  f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
+    for clock in ("timer", "deadline"):
+        summary = results.get(f"realtime_120s_{clock}_sim_node_clock")
+        if summary:
+            error = results[f"realtime_120s_{clock}_state_period_error_s"]
+            bare = results[f"realtime_120s_{clock}_bare_timer_period_error_s"]
+            ended = "" if not summary.get("exit_code") else \
+                f" (ended early: {results[f'realtime_120s_{clock}_run_end']['message'][-160:]})"
+            print(f"120 s realtime ({clock} clock){ended}: {summary.get('late_ticks', 0):.0f} late ticks, worst "
+                  f"{summary.get('worst_lateness_s', float('nan')) * 1e3:.1f} ms, drift "
+                  f"{summary.get('drift_s', float('nan')) * 1e3:.1f} ms; period error p99 "
+                  f"{error['p99'] * 1e3:.2f} ms (bare rclpy timer {bare['p99'] * 1e3:.2f} ms)")
 
 
 def bench_command(argv: list[str]) -> int:
@@ -779,6 +986,8 @@ def bench_command(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="quadpend bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-graph", action="store_true", help="skip every node-graph benchmark")
+    parser.add_argument("--long", action="store_true",
+                        help=f"also the long runs ({', '.join(LONG_BENCHMARKS)}: minutes each)")
     parser.add_argument("--only", default=None, metavar="NAME[,NAME]",
                         help=f"run only these benchmarks ({', '.join(names)})")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
@@ -787,7 +996,10 @@ def bench_command(argv: list[str]) -> int:
     if args.repeats < 1:
         print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
         return 1
-    selected = names if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
+    if args.only is None:
+        selected = [n for n in names if args.long or n not in LONG_BENCHMARKS]
+    else:
+        selected = [n.strip() for n in args.only.split(",") if n.strip()]
     unknown = [n for n in selected if n not in names]
     if unknown or not selected:
         print(f"quadpend bench: --only must name benchmarks among {', '.join(names)}, got {args.only!r}",
@@ -812,6 +1024,8 @@ def bench_command(argv: list[str]) -> int:
                 scratch = Path(tmp) / name
                 scratch.mkdir()
                 results.update(function(BenchContext(args.repeats, scratch)))
+                if args.json is not None:  # after each benchmark: a later one that fails loses nothing
+                    args.json.write_text(json.dumps(results, indent=2))
     results["machine"]["load_average_after_1_5_15"] = list(os.getloadavg())
     _print(results)
     _print_summary(results)

@@ -26,8 +26,8 @@ LIVE_PARAMETERS = (*MPCSettings.model_fields, "kalman.", "osqp.", *EstimatorGuar
 class MpcNode(OuterLoopNode):
     """MPC-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("mpc_node", MpcNodeParameters, LIVE_PARAMETERS, solves=True)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("mpc_node", MpcNodeParameters, LIVE_PARAMETERS, solves=True, **node_kwargs)
 
     def make_loop(self, settings: MpcNodeParameters) -> MPCOuterLoop:
         """The MPC; an accepted runtime change of weights or bounds restarts the controller."""

@@ -22,11 +22,11 @@ from quadpend_control.nodes.outer_node import OuterLoopNode
 class RegisteredOuterLoopNode(OuterLoopNode):
     """Outer-loop node of a registered loop."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, **node_kwargs) -> None:
         self.spec = registry.get(name)
         layers = registry.with_defaults(config.load_layers([config.default_config_path()]), self.spec)
         super().__init__(self.spec.section, self.spec.model, self.spec.live_parameters, solves=True,
-                         layers=layers)
+                         layers=layers, **node_kwargs)
 
     def make_loop(self, settings):
         return self.spec.build(settings)

@@ -49,8 +49,8 @@ class OuterLoopNode(Node):
     """
 
     def __init__(self, section: str, model: type, live: tuple[str, ...], solves: bool,
-                 layers: config.Layers | None = None) -> None:
-        super().__init__(section, **NODE_OPTIONS)
+                 layers: config.Layers | None = None, **node_kwargs) -> None:
+        super().__init__(section, **{**NODE_OPTIONS, **node_kwargs})  # node_kwargs: the composed container's
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, section, model, live=live, layers=layers)
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only

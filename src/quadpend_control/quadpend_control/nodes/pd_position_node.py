@@ -21,8 +21,8 @@ LIVE_PARAMETERS = (*PositionPDSettings.model_fields, "vehicle.")
 class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
-    def __init__(self) -> None:
-        super().__init__("pd_position_node", PdPositionNodeParameters, LIVE_PARAMETERS, solves=False)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("pd_position_node", PdPositionNodeParameters, LIVE_PARAMETERS, solves=False, **node_kwargs)
 
     def make_loop(self, settings: PdPositionNodeParameters) -> PDOuterLoop:
         """Accepted runtime gain changes take effect from the next tick."""
