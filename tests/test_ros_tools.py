@@ -12,6 +12,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -492,6 +493,41 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
     report = check_bag(bag)
     assert report.closed_cleanly
     assert {t.name: t.count for t in report.topics}["/state"] >= 100
+
+
+@pytest.mark.ros
+def test_sigints_that_keep_coming_while_a_node_shuts_down_leave_a_quiet_exit(processes):
+    """A second Ctrl-C a moment after the first (or launch's forwarded SIGINT, then its SIGTERM) reaches a
+    node while it is already shutting down: it must not kill it by the signal (``ros2 run`` then prints
+    "Interrupt"). SIGINT or SIGTERM goes to each process group every 20 ms until the node has exited."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    nodes = [graph.TRAJECTORY, graph.outer_loop("pd").node, graph.INNER, graph.SIM]
+    for node in nodes:
+        processes.start(node, "-p", "start_timeout_s:=60.0") if node is graph.SIM else processes.start(node)
+    tool = BackgroundNode("shutdown_prober")
+    try:
+        for node in nodes:  # every node is up and serving its parameters before the first signal
+            client = AsyncParameterClient(tool.node, node.name)
+            assert client.wait_for_services(timeout_sec=60.0), processes.log(node.name)
+    finally:
+        tool.close()
+    signals = {node.name: (signal.SIGINT if i % 2 == 0 else signal.SIGTERM) for i, node in enumerate(nodes)}
+
+    def signal_the_running() -> bool:
+        running = {name: proc for name, proc in processes.procs.items() if proc.poll() is None}
+        for name, proc in running.items():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signals[name])
+        return not running
+
+    wait_for(signal_the_running, 60.0, lambda: time.sleep(0.02), what="every node to exit")
+    for name, proc in processes.procs.items():
+        log = processes.log(name)
+        expected = {130} if name == graph.SIM.name else {0}  # sim_node: stopped before its run ended
+        assert proc.returncode in expected, (name, proc.returncode, log)
+        for sign in ("Traceback", "KeyboardInterrupt", "Aborted", "terminate called"):
+            assert sign not in log, (name, log)
 
 
 # --- ros2 launch itself, where it is installed --------------------------------------------------------------

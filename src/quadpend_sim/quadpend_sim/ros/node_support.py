@@ -233,6 +233,24 @@ class StopRequest:
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, self)
 
+    @staticmethod
+    def ignore_from_now_on() -> None:
+        """For the rest of the process (the node is torn down): ignore SIGINT/SIGTERM, and skip the final
+        garbage collections.
+
+        Python's finalisation puts SIG_DFL back for a Python handler (not for SIG_IGN), so a second Ctrl-C
+        or launch's forwarded SIGINT/SIGTERM arriving then killed the node (exit -2/-15, ``ros2 run``:
+        "Interrupt"). Those collections over numba's objects made finalisation take 0.6-1 s idle and over
+        5 s on a loaded machine, so ``ros2 launch`` escalated to SIGTERM; frozen objects are not collected
+        (0.04 s). Everything a node owns was closed before this.
+        """
+        import gc
+        import signal
+
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
+        gc.freeze()
+
 
 def run_node(factory, name: str, args=None) -> int:
     """``main()`` of every quadpend node: init, build, spin, stop on SIGINT/SIGTERM, shut down.
@@ -282,4 +300,5 @@ def run_node(factory, name: str, args=None) -> int:
                 node.close(executor)
             executor.remove_node(node)
             node.destroy_node()
+            stop.ignore_from_now_on()
         return int(getattr(node, "exit_code", 0))
