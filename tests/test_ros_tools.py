@@ -253,6 +253,24 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     assert ("recorder_node" in [n.kwargs["executable"] for n in launched]) == record
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize("name", ["true", "2026", "3.5"])
+def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(name, processes, tmp_path, monkeypatch):
+    """`ros2 launch ... record:=true` (or a bag named 2026): rcl reads a `-p` value as YAML, so the recorder
+    got `output_dir` as a bool or int and stopped; the plan must pass every path as a string."""
+    monkeypatch.chdir(tmp_path)  # a relative bag directory, as typed on the command line
+    plan = graph.plan_run("pd", config.load_config(), record_dir=name, run_dir=tmp_path / "plan")
+    recorder = plan.process(graph.RECORDER.name)
+    proc = processes.start(recorder.node, *recorder.ros_arguments)
+    ready = tmp_path / "plan" / "recorder.ready"
+    wait_for(lambda: ready.exists() or proc.poll() is not None, 60.0, what="the recorder")
+    assert proc.poll() is None, processes.log(graph.RECORDER.name)
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=30) == 0, processes.log(graph.RECORDER.name)
+    assert Path(ready.read_text().strip()).resolve() == (tmp_path / name).resolve()  # the bag it opened
+    assert (tmp_path / name / "metadata.yaml").exists()  # ... and closed
+
+
 def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
