@@ -255,7 +255,9 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
 
 @pytest.mark.ros
 @pytest.mark.parametrize("name", ["true", "2026", "3.5"])
-def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(name, processes, tmp_path, monkeypatch):
+def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(
+    name, processes, tmp_path, monkeypatch
+):
     """`ros2 launch ... record:=true` (or a bag named 2026): rcl reads a `-p` value as YAML, so the recorder
     got `output_dir` as a bool or int and stopped; the plan must pass every path as a string."""
     monkeypatch.chdir(tmp_path)  # a relative bag directory, as typed on the command line
@@ -269,6 +271,24 @@ def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(name
     assert proc.wait(timeout=30) == 0, processes.log(graph.RECORDER.name)
     assert Path(ready.read_text().strip()).resolve() == (tmp_path / name).resolve()  # the bag it opened
     assert (tmp_path / name / "metadata.yaml").exists()  # ... and closed
+
+
+@pytest.mark.parametrize("path", ["true", "2026", "3.5", "null", "bags/it's: [here]", "~"])
+def test_a_string_argument_reaches_the_node_as_that_string(path, ros_domain):
+    """What `quadpend run --record` / `quadpend bag record --out` / `record:=` pass with -p, read by rcl."""
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    context = Context()
+    rclpy.init(args=["--ros-args", "-p", config.string_argument("output_dir", path)], context=context)
+    try:
+        node = Node(
+            "string_argument_probe", context=context, automatically_declare_parameters_from_overrides=True
+        )
+        assert node.get_parameter("output_dir").value == path
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):

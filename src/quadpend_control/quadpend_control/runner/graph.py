@@ -9,7 +9,6 @@ resolved parameter file. sim_node's start gate is derived from the topics the no
 
 from __future__ import annotations
 
-import json
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -215,12 +214,6 @@ def params_file_text(resolved: dict) -> str:
     return config.params_yaml(resolved)
 
 
-def _string_param(name: str, value) -> str:
-    """``name:=value`` for ``-p`` with ``value`` as a string: rcl reads a ``-p`` value as YAML, so a bag
-    directory named ``true`` or ``2026`` arrived as a bool or an int. A JSON string is a YAML string."""
-    return f"{name}:={json.dumps(str(value))}"
-
-
 def plan_run(
     outer: str,
     layers: config.Layers,
@@ -247,8 +240,9 @@ def plan_run(
     if record is not None:
         info_path = run_path / "run_info.yaml"
         info_path.write_text(run_info or params_path.read_text())
-        recorder_args = ("-p", _string_param("output_dir", record), "-p", _string_param("run_info_path", info_path),
-                         "-p", _string_param("ready_file", run_path / "recorder.ready"))
+        recorder_args = ("-p", config.string_argument("output_dir", record),
+                         "-p", config.string_argument("run_info_path", info_path),
+                         "-p", config.string_argument("ready_file", run_path / "recorder.ready"))
         plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
     outer_node = outer_loop(outer).node
     for node in graph_nodes(outer):

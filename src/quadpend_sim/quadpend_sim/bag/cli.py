@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from quadpend_sim.errors import QuadpendError
+from quadpend_sim.settings import config
 
 
 def _fail(command: str, error: Exception) -> int:
@@ -160,12 +161,12 @@ def record_command(argv: list[str]) -> int:
         "quadpend_record",
         "--ros-args",
         "-p",
-        f"output_dir:={args.out}",
+        config.string_argument("output_dir", args.out),
         "-p",
         f"topics:=[{', '.join(args.topics)}]",
     ]
     if args.run_info is not None:
-        ros_args += ["-p", f"run_info_path:={args.run_info}"]
+        ros_args += ["-p", config.string_argument("run_info_path", args.run_info)]
     if args.namespace:
         ros_args += ["-r", f"__ns:=/{args.namespace.strip('/')}"]
     if args.use_sim_time:

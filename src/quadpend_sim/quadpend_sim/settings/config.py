@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import json
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -455,6 +456,13 @@ def default_config_path() -> Path:
         if candidate.is_file():
             return candidate
     raise ConfigError("config/paper.yaml not found; looked in: " + ", ".join(str(c) for c in candidates))
+
+
+def string_argument(name: str, value: Any) -> str:
+    """``name:=value`` for a ``-p`` argument, with ``value`` as a string: rcl reads a ``-p`` value as YAML, so
+    a path such as a bag directory named ``true`` or ``2026`` arrived as a bool or an int. A JSON string is a
+    YAML string."""
+    return f"{name}:={json.dumps(str(value))}"
 
 
 def params_yaml(sections: Mapping[str, Mapping[str, Any]]) -> str:
