@@ -12,6 +12,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -250,6 +251,44 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     finally:
         shutil.rmtree(launch_dir)
     assert ("recorder_node" in [n.kwargs["executable"] for n in launched]) == record
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("name", ["true", "2026", "3.5"])
+def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(
+    name, processes, tmp_path, monkeypatch
+):
+    """`ros2 launch ... record:=true` (or a bag named 2026): rcl reads a `-p` value as YAML, so the recorder
+    got `output_dir` as a bool or int and stopped; the plan must pass every path as a string."""
+    monkeypatch.chdir(tmp_path)  # a relative bag directory, as typed on the command line
+    plan = graph.plan_run("pd", config.load_config(), record_dir=name, run_dir=tmp_path / "plan")
+    recorder = plan.process(graph.RECORDER.name)
+    proc = processes.start(recorder.node, *recorder.ros_arguments)
+    ready = tmp_path / "plan" / "recorder.ready"
+    wait_for(lambda: ready.exists() or proc.poll() is not None, 60.0, what="the recorder")
+    assert proc.poll() is None, processes.log(graph.RECORDER.name)
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=30) == 0, processes.log(graph.RECORDER.name)
+    assert Path(ready.read_text().strip()).resolve() == (tmp_path / name).resolve()  # the bag it opened
+    assert (tmp_path / name / "metadata.yaml").exists()  # ... and closed
+
+
+@pytest.mark.parametrize("path", ["true", "2026", "3.5", "null", "bags/it's: [here]", "~"])
+def test_a_string_argument_reaches_the_node_as_that_string(path, ros_domain):
+    """What `quadpend run --record` / `quadpend bag record --out` / `record:=` pass with -p, read by rcl."""
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    context = Context()
+    rclpy.init(args=["--ros-args", "-p", config.string_argument("output_dir", path)], context=context)
+    try:
+        node = Node(
+            "string_argument_probe", context=context, automatically_declare_parameters_from_overrides=True
+        )
+        assert node.get_parameter("output_dir").value == path
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
@@ -492,6 +531,41 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
     report = check_bag(bag)
     assert report.closed_cleanly
     assert {t.name: t.count for t in report.topics}["/state"] >= 100
+
+
+@pytest.mark.ros
+def test_sigints_that_keep_coming_while_a_node_shuts_down_leave_a_quiet_exit(processes):
+    """A second Ctrl-C a moment after the first (or launch's forwarded SIGINT, then its SIGTERM) reaches a
+    node while it is already shutting down: it must not kill it by the signal (``ros2 run`` then prints
+    "Interrupt"). SIGINT or SIGTERM goes to each process group every 20 ms until the node has exited."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    nodes = [graph.TRAJECTORY, graph.outer_loop("pd").node, graph.INNER, graph.SIM]
+    for node in nodes:
+        processes.start(node, "-p", "start_timeout_s:=60.0") if node is graph.SIM else processes.start(node)
+    tool = BackgroundNode("shutdown_prober")
+    try:
+        for node in nodes:  # every node is up and serving its parameters before the first signal
+            client = AsyncParameterClient(tool.node, node.name)
+            assert client.wait_for_services(timeout_sec=60.0), processes.log(node.name)
+    finally:
+        tool.close()
+    signals = {node.name: (signal.SIGINT if i % 2 == 0 else signal.SIGTERM) for i, node in enumerate(nodes)}
+
+    def signal_the_running() -> bool:
+        running = {name: proc for name, proc in processes.procs.items() if proc.poll() is None}
+        for name, proc in running.items():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signals[name])
+        return not running
+
+    wait_for(signal_the_running, 60.0, lambda: time.sleep(0.02), what="every node to exit")
+    for name, proc in processes.procs.items():
+        log = processes.log(name)
+        expected = {130} if name == graph.SIM.name else {0}  # sim_node: stopped before its run ended
+        assert proc.returncode in expected, (name, proc.returncode, log)
+        for sign in ("Traceback", "KeyboardInterrupt", "Aborted", "terminate called"):
+            assert sign not in log, (name, log)
 
 
 # --- ros2 launch itself, where it is installed --------------------------------------------------------------

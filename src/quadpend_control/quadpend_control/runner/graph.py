@@ -260,8 +260,9 @@ def plan_run(
     if record is not None:
         info_path = run_path / "run_info.yaml"
         info_path.write_text(run_info or params_path.read_text())
-        recorder_args = ("-p", f"output_dir:={record}", "-p", f"run_info_path:={info_path}",
-                         "-p", f"ready_file:={run_path / 'recorder.ready'}")
+        recorder_args = ("-p", config.string_argument("output_dir", record),
+                         "-p", config.string_argument("run_info_path", info_path),
+                         "-p", config.string_argument("ready_file", run_path / "recorder.ready"))
         plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
     outer_node = outer_loop(outer).node
     for node in graph_nodes(outer):
