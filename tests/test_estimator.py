@@ -166,7 +166,7 @@ def test_tick_rate_filter_runs_on_every_measurement_driven_by_the_measured_attit
     from quadpend_control.controllers.outer_loop import MPCOuterLoop
     from quadpend_control.settings import MPCSettings
 
-    section = _config()["/**/mpc_node"]["ros__parameters"]
+    section = paper_section("mpc_node")
     values = {name: section[name] for name in MPCSettings.model_fields}
     values["kalman"] = _kalman_settings(rate="tick", model_input="measured_attitude")
     loop = MPCOuterLoop(params, MPCSettings(**values), 0.01, 10, 0.1)
