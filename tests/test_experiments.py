@@ -194,6 +194,14 @@ def test_local_ray_instance_has_no_dashboard_and_listens_on_localhost_only():
         backend.close()  # safe twice
 
 
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicates(tmp_path):
     path = write_spec(tmp_path, "resume", {
         "set": ["duration_s=1.0"], "outer": ["pd"],
@@ -215,6 +223,12 @@ def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicate
         assert proc.poll() is None, "the sweep ended before it could be killed; make it longer"
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool workers, mid-run
         proc.wait(timeout=30)
+        # the workers hold DIR's lock (inherited) until the kernel has ended them too, which a loaded
+        # machine can leave for after the parent is reaped: resume once the whole group is gone
+        gone_by = time.monotonic() + 30
+        while _group_alive(proc.pid):
+            assert time.monotonic() < gone_by, "the killed sweep's workers did not end"
+            time.sleep(0.02)
         done = rows(out)
         assert 0 < len(done) < len(plan.tasks)
         assert len({r["config_hash"] for r in done}) == len(done)
