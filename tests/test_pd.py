@@ -106,6 +106,38 @@ def test_literal_law_uses_the_gains_as_torques(params):
     assert u[0] == pytest.approx(12.0 / (math.cos(0.1) * math.cos(0.2)), rel=1e-12)
 
 
+def test_literal_law_takes_the_altitude_and_yaw_gains_unscaled(params):
+    """Found by mutation testing: only the pitch channel of the literal law was checked."""
+    settings = _attitude_settings(law="literal")
+    pd = AttitudePD(settings, params, TICK_S)
+    u = pd.step(_setpoint(z_ref=0.01, yaw=1e-3), np.zeros(16))
+    assert u[0] == pytest.approx(params.hover_thrust_n + settings.kp[0] * 0.01, rel=1e-12)
+    assert u[3] == pytest.approx(settings.kp[3] * 1e-3, rel=1e-12)
+
+
+def test_altitude_feed_forward_adds_the_reference_acceleration_and_thrust_floors_at_zero(params):
+    """Found by mutation testing: U1 = M (g + z̈_ref) + u_z with zero altitude error, never below 0."""
+    pd = AttitudePD(_attitude_settings(), params, TICK_S)
+    u = pd.step(_setpoint(z_ref=0.0, z_accel=1.5), np.zeros(16))
+    assert u[0] == pytest.approx(params.total_mass_kg * (params.gravity_m_s2 + 1.5), rel=1e-12)
+    pd.reset()
+    u = pd.step(_setpoint(z_ref=0.0, z_accel=-2.0 * params.gravity_m_s2), np.zeros(16))
+    assert u[0] == 0.0
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_torques_saturate_at_the_rotor_limits(params, sign):
+    """Found by mutation testing: |U2|, |U3| <= l T_max / 4 and |U4| <= 2 (d / b) T_max / 4, both ways."""
+    pd = AttitudePD(_attitude_settings(), params, TICK_S)
+    m = np.zeros(16)
+    m[StateIndex.ROLL] = m[StateIndex.PITCH] = -sign * 1.4  # errors of 2.8 rad: beyond the limits
+    u = pd.step(_setpoint(thrust=10.0, roll=sign * 1.4, pitch=sign * 1.4, yaw=sign * 3.0), m)
+    rotor_max = params.max_thrust_n / 4.0
+    arm_limit = params.arm_length_m * rotor_max
+    yaw_limit = 2.0 * params.drag_coefficient_n_m_s2 / params.thrust_coefficient_n_s2 * rotor_max
+    np.testing.assert_array_equal(u[1:], sign * np.array([arm_limit, arm_limit, yaw_limit]))
+
+
 def test_yaw_error_takes_the_short_way(params):
     pd = AttitudePD(_attitude_settings(), params, TICK_S)
     m = np.zeros(16)
