@@ -18,7 +18,9 @@ STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jer
                        "realtime": "lockstep", "kalman": "perfect", "perfect": "kalman",
                        "acceleration": "literal", "literal": "acceleration", "measurement": "difference",
                        "difference": "measurement", "q": "dare", "dare": "q", "all": "state",
-                       "total": "quadrotor", "quadrotor": "total"}
+                       "total": "quadrotor", "quadrotor": "total", "error_difference": "measured_rate",
+                       "measured_rate": "error_difference", "mpc_step": "tick", "tick": "mpc_step",
+                       "command": "measured_attitude", "measured_attitude": "command"}
 
 
 def _changed(value):
