@@ -509,7 +509,7 @@ def test_absurd_values_get_a_clean_error(override, message):
 
     with pytest.raises(ConfigError) as info:
         headless.build_stack(load_config(overrides=[override]), "mpc")
-    assert str(info.value) == f"--set {override!r}: {message}"
+    assert str(info.value) == message
 
 
 def _node_error(layers, node: str) -> str:
@@ -561,11 +561,11 @@ def test_a_bad_value_in_the_base_file_names_its_line(tmp_path):
         f"{base}:{number}: trajectory_node: ramp_time_s must be >= 0, got -0.5")
 
 
-def test_a_bad_set_value_names_the_set_item():
+def test_a_bad_set_value_has_no_file_line_and_keeps_its_message():
     assert _node_error(load_config(overrides=["mpc_node.osqp.max_iter=0"]), "mpc_node") == (
-        "--set 'mpc_node.osqp.max_iter=0': osqp.max_iter must be >= 1, got 0")
+        "osqp.max_iter must be >= 1, got 0")
     assert _node_error(load_config(overrides=["horizon.dt_s=-0.1"]), "trajectory_node") == (
-        "--set 'horizon.dt_s=-0.1': horizon.dt_s must be a finite number > 0, got -0.1")
+        "horizon.dt_s must be a finite number > 0, got -0.1")
 
 
 def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
@@ -579,13 +579,12 @@ def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
     assert _node_error(layers, "trajectory_node") == (
         f"{overlay}:3: trajectory_node: ramp_time_s must be in (0, motion_duration_s/2 = 6.0] for time_law "
         "trapezoid, got 100.0")
-    # a later --set of a key the rule names is the place
+    # a later --set of a key the rule names is the change that broke it: no file line to name
     layers = load_config([overlay], ["trajectory_node.motion_duration_s=20"])
     assert _node_error(layers, "trajectory_node") == (
-        "--set 'trajectory_node.motion_duration_s=20': ramp_time_s must be in "
-        "(0, motion_duration_s/2 = 10.0] for time_law trapezoid, got 100.0")
+        "ramp_time_s must be in (0, motion_duration_s/2 = 10.0] for time_law trapezoid, got 100.0")
     assert _node_error(load_config(overrides=["vehicle.max_thrust_n=1"]), "sim_node").startswith(
-        "--set 'vehicle.max_thrust_n=1': cannot hover: limit 1 N < required")
+        "cannot hover: limit 1 N < required")
     # the rule names only vehicle.max_thrust_n (from the base file): the overlay's heavier m2 broke it
     overlay = write(tmp_path, "heavy.yaml", "/**:\n  ros__parameters:\n    vehicle:\n      mass2_kg: 100.0\n")
     assert _node_error(load_config([overlay], ["mpc_node.osqp.max_iter=10"]), "sim_node").startswith(
@@ -679,8 +678,7 @@ def test_config_show_refuses_a_bad_value_with_one_line(capsys):
 
     assert config_command(["show", "--set", "duration_s=1e9"]) == 1
     err = capsys.readouterr().err
-    assert err == ("quadpend config: --set 'duration_s=1e9': "
-                   "duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n")
+    assert err == "quadpend config: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n"
 
 
 def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_bad_keys(capsys):

@@ -191,7 +191,7 @@ def test_graph_only_guards_are_validated_before_any_node_starts(override, messag
 
     with pytest.raises(ConfigError) as error:
         GraphRun("mpc", config.load_config(overrides=[override]), run_dir=tmp_path / "logs")
-    assert str(error.value) == f"--set {override!r}: {message}"
+    assert str(error.value) == message
     assert not (tmp_path / "logs").exists()
 
 

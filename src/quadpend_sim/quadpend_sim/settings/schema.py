@@ -119,8 +119,8 @@ class Settings(BaseModel):
         Only the keys under ``prefix`` are read (``"vehicle."`` for the vehicle group of a node's
         parameters); every one of them must be a field (a misspelt key is named, with a suggestion). When
         ``params`` come from the configuration files (a :class:`~quadpend_sim.settings.config.Section`),
-        the error starts with where the bad value was set (``config/x.yaml:12: mpc_node: ...`` or
-        ``--set '...': ...``).
+        the error starts with the file, line and section where the bad value was set
+        (``config/x.yaml:12: mpc_node: ...``); a value from ``--set`` has no line, and its message is unchanged.
         """
         data = unflatten(
             {key[len(prefix) :]: value for key, value in params.items() if key.startswith(prefix)}
@@ -131,7 +131,9 @@ class Settings(BaseModel):
         except ValidationError as error:
             message = describe_error(cls, error, data, prefix)
             where = _origin(error, message, prefix, params)
-            raise ConfigError(f"{where}: {message}" if where else message) from None
+            # a file names its line; a --set item has none, and the message already names its key
+            in_file = where and not where.startswith("--set")
+            raise ConfigError(f"{where}: {message}" if in_file else message) from None
         finally:
             _NESTING.reset(token)
 
