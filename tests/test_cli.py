@@ -61,3 +61,19 @@ def test_bag_check_error_is_one_line(tmp_path, capsys):
     assert cli.main(["bag", "check", str(tmp_path / "missing")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("quadpend bag check: ")
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """`quadpend config schema | head -1`: the closed pipe ends the command with 128 + SIGPIPE, no traceback."""
+    import os
+    import signal
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader has gone before the first write
+    try:
+        result = subprocess.run(["quadpend", "config", "schema"], stdout=write_end, stderr=subprocess.PIPE,
+                                text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert result.returncode == 128 + signal.SIGPIPE
+    assert result.stderr == ""
