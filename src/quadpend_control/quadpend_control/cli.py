@@ -63,7 +63,7 @@ def _layers(args, outer: str | None = None):
 
 def run_command(argv: list[str]) -> int:
     """quadpend run: the node graph, one process per node (or every node in one process: --composed)."""
-    from quadpend_sim.errors import QuadpendError
+    from quadpend_sim.errors import QuadpendError, report_error
 
     from quadpend_control.runner.graph import outer_loops
     from quadpend_control.runner.launcher import run_graph
@@ -98,8 +98,7 @@ def run_command(argv: list[str]) -> int:
         result = run_graph(args.outer, _layers(args, args.outer), args.mode, args.record, args.logs, args.timeout,
                            extra_subscribers=tuple(args.wait_subscriber), viewer=viewer, composed=args.composed)
     except QuadpendError as error:
-        print(f"quadpend run: {error}", file=sys.stderr)
-        return 1
+        return report_error("run", error)
     stream = sys.stdout if result.exit_code == 0 else sys.stderr
     print(f"quadpend run: {result.message}" + (f"; bag: {result.bag_dir}" if result.bag_dir else ""), file=stream)
     return result.exit_code
@@ -121,7 +120,7 @@ def headless_command(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     import json
 
-    from quadpend_sim.errors import QuadpendError
+    from quadpend_sim.errors import QuadpendError, report_error
 
     from quadpend_control.runner import headless
 
@@ -131,8 +130,7 @@ def headless_command(argv: list[str]) -> int:
         log = headless.run(stack)
         metrics = headless.metrics(log, stack.trajectory)
     except QuadpendError as error:
-        print(f"quadpend headless: {error}", file=sys.stderr)
-        return 1
+        return report_error("headless", error)
     data = {"outer": args.outer, "wall_time_s": log.wall_time_s, "mpc_failures": log.mpc_failures,
             "estimator_resets": log.estimator_resets, "diverged": log.diverged, **metrics.to_dict()}
     if args.json:

@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError
+from quadpend_sim.errors import QuadpendError, report_error
 from quadpend_sim.settings import config
 
 from quadpend_control.settings import NODE_MODELS, config_json_schema
@@ -63,7 +63,6 @@ def config_command(argv: list[str]) -> int:
     try:
         text = resolved_yaml(args.config, args.overrides)
     except QuadpendError as error:
-        print(f"quadpend config: {error}", file=sys.stderr)
-        return 1
+        return report_error("config", error)
     sys.stdout.write(text)
     return 0
