@@ -43,7 +43,7 @@ from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_control.controllers.mpc import LinearMPC, MPCResult, ticks_per_solve
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.settings import PLANAR_INDICES, MPCSettings, SwingFreeSettings
+from quadpend_control.settings import PLANAR_INDICES, MPCSettings, PlanarMPCSettings, SwingFreeSettings
 
 
 def _finite(name: str, value: object) -> float:
@@ -248,11 +248,11 @@ class SwingFreeOuterLoop:
         a, b = linearize_hover(params)
         a_d, b_d = discretize_zoh(a, b, horizon_dt_s)
         low, high = settings.correction_bounds_rad
+        # the roll input has a zero column in the x-z model's B (roll moves y, held by LateralHold), so the QP's
+        # roll is 0 at any bound: the bound only has to be a valid one
         mpc_settings = MPCSettings(
-            state_weights=settings.state_weights, input_weights=settings.input_weights,
-            terminal_weight="dare",
-            roll_bounds_rad=(-0.1, 0.1), pitch_bounds_rad=(low, high), min_thrust_n=settings.min_thrust_n,
-            estimator=settings.estimator, kalman=settings.kalman, osqp=settings.osqp)
+            **{name: getattr(settings, name) for name in PlanarMPCSettings.model_fields},
+            terminal_weight="dare", roll_bounds_rad=(low, high), pitch_bounds_rad=(low, high))
         self.mpc = LinearMPC(a_d, b_d, horizon_steps, mpc_settings, params.hover_thrust_n,
                              params.max_thrust_n)
         self.estimator = None
