@@ -171,8 +171,9 @@ def test_tick_rate_filter_runs_on_every_measurement_driven_by_the_measured_attit
     values["kalman"] = _kalman_settings(rate="tick", model_input="measured_attitude")
     loop = MPCOuterLoop(params, MPCSettings(**values), 0.01, 10, 0.1)
     a, b = linearize_hover(params)
-    a_t, b_t = discretize_zoh(a, b, 0.01)
-    np.testing.assert_allclose(loop.estimator._kf.F, a_t)  # the filter's model is the tick model
+    filter_a, filter_b = loop.estimator.model  # the filter's model is the tick model, not the MPC step's
+    for filter_matrix, tick_matrix in zip((filter_a, filter_b), discretize_zoh(a, b, 0.01), strict=True):
+        np.testing.assert_allclose(filter_matrix, tick_matrix)
     horizon, accel = np.zeros((11, 8)), np.zeros(2)
     m = np.zeros(16)
     loop.step(0, m, horizon, accel)

@@ -177,7 +177,7 @@ def test_literal_law_uses_the_gains_as_torques(params):
 
 
 def test_literal_law_takes_the_altitude_and_yaw_gains_unscaled(params):
-    """Found by mutation testing: only the pitch channel of the literal law was checked."""
+    """The literal law applies the altitude and yaw gains unscaled, like the pitch channel."""
     settings = _attitude_settings(law="literal")
     pd = AttitudePD(settings, params, TICK_S)
     u = pd.step(_setpoint(z_ref=0.01, yaw=1e-3), np.zeros(16))
@@ -186,7 +186,7 @@ def test_literal_law_takes_the_altitude_and_yaw_gains_unscaled(params):
 
 
 def test_altitude_feed_forward_adds_the_reference_acceleration_and_thrust_floors_at_zero(params):
-    """Found by mutation testing: U1 = M (g + z̈_ref) + u_z with zero altitude error, never below 0."""
+    """U1 = M (g + z̈_ref) + u_z with zero altitude error, never below 0."""
     pd = AttitudePD(_attitude_settings(), params, TICK_S)
     u = pd.step(_setpoint(z_ref=0.0, z_accel=1.5), np.zeros(16))
     assert u[0] == pytest.approx(params.total_mass_kg * (params.gravity_m_s2 + 1.5), rel=1e-12)
@@ -197,7 +197,7 @@ def test_altitude_feed_forward_adds_the_reference_acceleration_and_thrust_floors
 
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_torques_saturate_at_the_rotor_limits(params, sign):
-    """Found by mutation testing: |U2|, |U3| <= l T_max / 4 and |U4| <= 2 (d / b) T_max / 4, both ways."""
+    """|U2|, |U3| <= l T_max / 4 and |U4| <= 2 (d / b) T_max / 4, in both directions."""
     pd = AttitudePD(_attitude_settings(), params, TICK_S)
     m = np.zeros(16)
     m[StateIndex.ROLL] = m[StateIndex.PITCH] = -sign * 1.4  # errors of 2.8 rad: beyond the limits

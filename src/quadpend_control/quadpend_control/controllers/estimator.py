@@ -128,6 +128,11 @@ class PlanarKalmanFilter:
         """Posterior covariance P_k (8, 8), a copy."""
         return self._kf.P.copy()
 
+    @property
+    def model(self) -> tuple[np.ndarray, np.ndarray]:
+        """The time update's (A_d, B_d) of Eq. 21, copies."""
+        return self._kf.F.copy(), self._kf.B.copy()
+
 
 class PerfectEstimator:
     """Returns the planar state read straight from the measurement (exact when the sensors are noise-free)."""
