@@ -140,7 +140,7 @@
     min_tilt_cosine: 0.5
     # the derivative of Eq. 12: 'error_difference' (consecutive errors / tick, the paper's) or 'measured_rate'
     # (from the measured z rate and body rates, as a flight controller's gyro does; config/noisy_sensors.yaml):
-    # differencing 0.5 deg of attitude noise puts 48 rad/s^2 of noise on the torque, a gyro's 0.05 rad/s 2 rad/s^2
+    # differencing 0.5 deg of attitude noise puts 49 rad/s^2 of noise on the torque, a gyro's 0.05 rad/s 2 rad/s^2
     derivative_source: error_difference
     # low-pass time constant of that derivative's difference quotient (0 = none, the paper's)
     derivative_filter_time_constant_s: 0.0

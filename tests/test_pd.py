@@ -135,7 +135,7 @@ def _torque_noise(params, **changes) -> float:
 
 def test_rate_sensor_derivative_does_not_differentiate_attitude_noise(params):
     paper = _torque_noise(params)
-    # u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1} for white attitude noise n: about the 48 rad/s² of the docstring
+    # u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1} for white attitude noise n: the 49 rad/s² of the docstring
     assert paper == pytest.approx(params.inertia_yy_kg_m2 * math.radians(0.5) * math.hypot(
         130.0 + 39.0 / TICK_S, 39.0 / TICK_S), rel=0.1)
     rate = _torque_noise(params, derivative_source="measured_rate")

@@ -3,9 +3,9 @@
 ``u = KP e + KD ė`` (Eq. 12). Two sources of the derivative ``ė`` (``derivative_source``):
 
 - ``error_difference`` (default, the paper's): ``ė_k = (e_k - e_{k-1}) / dt`` from consecutive errors (zero on
-  the first tick after construction or reset). Noise ``σ`` on the measured angle becomes ``√2 KD σ / dt`` on
-  ``u`` (``u = -(KP + KD/dt) n_k + (KD/dt) n_{k-1}`` for white noise n): with 0.5° attitude noise 49 rad/s²,
-  0.24 N·m of pitch torque, a fifth of the torque range.
+  the first tick after construction or reset). White noise ``n`` of std ``σ`` on the measured angle reaches
+  ``u`` as ``-(KP + KD/dt) n_k + (KD/dt) n_{k-1}``, of std ``σ √((KP + KD/dt)² + (KD/dt)²)`` (about
+  ``√2 KD σ / dt``): with 0.5° attitude noise 49 rad/s², 0.24 N·m of pitch torque, a fifth of the torque range.
 - ``measured_rate``: derivative on the measurement from the rate sensors, as flight controllers do, plus the
   difference of the setpoint: ``ė_z = ż_ref - ż`` (``ż`` measured; 0 without a z reference) and for the
   angles ``ė = (r_k - r_{k-1}) / dt - η̇`` with the Z-Y-X Euler rates η̇ from the measured body rates (the
