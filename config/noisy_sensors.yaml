@@ -3,7 +3,7 @@
 # (docs/results.md, "Noisy sensors"):
 # - the inner PD takes its derivative from the rate sensors (derivative_source: measured_rate) and low-passes
 #   the setpoint difference it keeps (tau = 0.02 s): differencing 0.5 deg of attitude noise (Eq. 12) is
-#   0.0087 * sqrt(4030^2 + 3900^2) = 49 rad/s^2 of torque noise, and the run left the path by 2.7 m;
+#   0.0087 * sqrt(4030^2 + 3900^2) = 49 rad/s^2 of torque noise, which pins the thrust (the run ends at t = 3 s);
 # - the Kalman filter runs on every measurement (rate: tick) on the hover model at tick_s, driven by the
 #   measured attitude (model_input: measured_attitude), with R = the sensor's variances, the attitude sensor's
 #   variance as input noise, and Q = 10x the one-tick model residuals of the exact-sensor run (docs/results.md).
