@@ -146,3 +146,78 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
     assert len(conversions) == (2 if noisy else 1)
     assert (measurement is state) is not noisy
     assert (measurement.position.x != state.position.x) is noisy
+
+
+class _RecordingLock:
+    """The node's lock, recording the trail's size at every acquire and release (in that order)."""
+
+    def __init__(self, node) -> None:
+        self.node, self.lock, self.events = node, node.lock, []
+
+    def __enter__(self):
+        self.lock.__enter__()
+        self.events.append(("acquire", self.node.flown.maxlen))
+        return self
+
+    def __exit__(self, *exc):
+        self.events.append(("release", self.node.flown.maxlen))
+        return self.lock.__exit__(*exc)
+
+
+def test_a_live_flown_path_points_change_rebuilds_the_trail_under_the_node_lock(context):
+    """The deadline clock's thread appends to the trail under the lock; the executor's change must take it too."""
+    from rclpy.parameter import Parameter
+    from quadpend_sim.nodes import sim_node
+
+    node = sim_node.SimNode(context=context, parameter_overrides=[Parameter("flown_path_points", value=5)])
+    try:
+        node.lock = _RecordingLock(node)
+        result = node.set_parameters([Parameter("flown_path_points", value=3)])[0]
+    finally:
+        node.destroy_node()
+    assert result.successful, result.reason
+    assert node.flown.maxlen == 3
+    assert ("acquire", 5) in node.lock.events
+    held = node.lock.events[node.lock.events.index(("acquire", 5)) + 1]
+    assert held == ("release", 3)  # the deque was replaced while the lock was held
+
+
+def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context):
+    """A tick thread waiting for the lock would otherwise make the join run out its timeout (shutdown stalls)."""
+    import threading
+
+    from quadpend_sim.nodes import sim_node
+
+    node = sim_node.SimNode(context=context)
+    lock_free_at_join: list[bool] = []
+
+    def lock_free() -> bool:  # asked from another thread, as the tick thread would
+        got: list[bool] = []
+
+        def probe() -> None:
+            got.append(node.lock.acquire(blocking=False))
+            if got[0]:
+                node.lock.release()
+
+        thread = threading.Thread(target=probe)
+        thread.start()
+        thread.join()
+        return got[0]
+
+    class Clock:  # the DeadlineClock interface finish() uses
+        requested = False
+
+        def request_stop(self) -> None:
+            self.requested = True
+
+        def stop(self, timeout_s: float = 2.0) -> None:
+            self.requested = True
+            lock_free_at_join.append(lock_free())
+
+    node.clock = Clock()
+    try:
+        node.finish(sim_node.EXIT_SIGNALLED, "stopped by a signal before the end")
+    finally:
+        node.destroy_node()
+    assert node.clock.requested and node.done_future.done()
+    assert lock_free_at_join == [True]

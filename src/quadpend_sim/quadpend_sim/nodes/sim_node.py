@@ -63,6 +63,9 @@ class SimNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__("sim_node", **{**NODE_OPTIONS, **node_kwargs})
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
+        # realtime: the tick thread and the executor's callbacks (commands, stop, live parameter changes) take
+        # turns on the node's state; created before the binding, whose changes apply under it
+        self.lock = threading.RLock()
         self.flown: deque = deque(maxlen=1)  # the visualised poses of the trail (apply_settings sizes it)
         self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.apply_settings)
@@ -87,8 +90,6 @@ class SimNode(Node):
         self.done_future = Future()  # completed by finish(); main() returns exit_code then
         self.exit_code = 0
         self.exit_message = ""
-        # realtime: the tick thread and the executor's callbacks (commands, stop) take turns on the node's state
-        self.lock = threading.RLock()
         self.clock: DeadlineClock | None = None
         self.lateness: Lateness | None = None  # realtime: the ticks' start times against t0 + k * tick_s
         self.first_tick_wall = 0.0
@@ -119,10 +120,11 @@ class SimNode(Node):
 
     def apply_settings(self, settings: SimNodeParameters) -> None:
         """The settings in force; the live ones (LIVE_PARAMETERS) are read from here every tick."""
-        self.settings = settings
-        self.limits = settings.divergence
-        if self.flown.maxlen != settings.flown_path_points:
-            self.flown = deque(self.flown, maxlen=settings.flown_path_points)
+        with self.lock:  # never mid-tick: the tick thread reads the settings and appends to the trail
+            self.settings = settings
+            self.limits = settings.divergence
+            if self.flown.maxlen != settings.flown_path_points:
+                self.flown = deque(self.flown, maxlen=settings.flown_path_points)
 
     # --- start gate ----------------------------------------------------------------------------------
     def unmet_gate(self) -> list[str]:
@@ -224,9 +226,9 @@ class SimNode(Node):
 
     def realtime_supervisor(self) -> None:
         """Executor timer of the deadline clock: the start gate, then only the stop request (the thread ticks)."""
+        if self.stop_if_requested():  # outside the lock: finish() joins the tick thread after releasing it
+            return
         with self.lock:
-            if self.stop_if_requested():
-                return
             if not self.started:
                 self.try_start()
 
@@ -378,13 +380,17 @@ class SimNode(Node):
     def finish(self, code: int, message: str) -> None:
         with self.lock:
             self.finish_locked(code, message)
+        if self.clock is not None:
+            # joined after the lock is released: the tick thread may be waiting for it (its next tick then sees
+            # done and ends); returns at once from the clock's own thread
+            self.clock.stop()
 
     def finish_locked(self, code: int, message: str) -> None:
         if self.done:
             return
         self.done = True
         if self.clock is not None:
-            self.clock.stop()  # returns at once from the clock's own thread (its tick ends the loop)
+            self.clock.request_stop()  # no join under the lock (finish() joins)
         self.exit_code = code
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)

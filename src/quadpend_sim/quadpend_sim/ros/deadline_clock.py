@@ -84,8 +84,13 @@ class DeadlineClock:
     def start(self) -> None:
         self._thread.start()
 
-    def stop(self, timeout_s: float = 2.0) -> None:
+    def request_stop(self) -> None:
+        """Ask the thread to end (it checks before each deadline and after each sleep); does not wait for it."""
         self._stop.set()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """request_stop(), then wait up to ``timeout_s`` for the thread to end (at once from the thread itself)."""
+        self.request_stop()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
 
