@@ -273,14 +273,18 @@ def test_a_bag_directory_whose_name_reads_as_a_yaml_value_is_recorded_there(
     assert (tmp_path / name / "metadata.yaml").exists()  # ... and closed
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("path", ["true", "2026", "3.5", "null", "bags/it's: [here]", "~"])
 def test_a_string_argument_reaches_the_node_as_that_string(path, ros_domain):
     """What `quadpend run --record` / `quadpend bag record --out` / `record:=` pass with -p, read by rcl."""
     from rclpy.context import Context
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
 
+    # the conftest `context` fixture's init, with this test's command line (no SIGINT handler for the session)
     context = Context()
-    rclpy.init(args=["--ros-args", "-p", config.string_argument("output_dir", path)], context=context)
+    rclpy.init(args=["--ros-args", "-p", config.string_argument("output_dir", path)], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = Node(
             "string_argument_probe", context=context, automatically_declare_parameters_from_overrides=True
