@@ -463,7 +463,7 @@ class RunModeSettings(Settings):
     )
     clock_mode: Literal["lockstep", "realtime"] = Field(
         description="'lockstep' (sim publishes /clock, waits for each tick's command; repeatable) or "
-        "'realtime' (wall-clock timer, latest inputs)"
+        "'realtime' (paced by the wall clock, tick source realtime_clock; latest inputs)"
     )
 
 
@@ -676,7 +676,7 @@ class SimNodeParameters(SharedParameters):
     realtime_fifo_priority: Annotated[Int, Field(ge=0, le=99), Rule("an integer in 0..99")] = Field(
         description="realtime, deadline clock: SCHED_FIFO priority 1-99 of the tick thread (needs "
         "CAP_SYS_NICE or RLIMIT_RTPRIO >= the priority; refused: the normal scheduler, said once in the "
-        "log); 0 = the normal scheduler (count)"
+        "log); 0 = the normal scheduler (-)"
     )
     start_gate: tuple[Str, ...] = Field(
         description="'topic:subscribers|publishers:min' entries that must hold on the graph before tick 0"
