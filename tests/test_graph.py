@@ -56,18 +56,18 @@ def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
         f"graph and headless differ by {difference.max():.3e} at tick {worst[0]}, state index {worst[1]}")
 
 
-def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> dict[int, np.ndarray]:
-    """Every `state` of one `quadpend run --outer mpc` (a listener in this process)."""
-    listener = StateListener()
-    try:
-        result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--logs", str(tmp_path / name),
-                                 "--wait-subscriber", "state", *extra],
-                                env=ros_env, capture_output=True, text=True, timeout=170)
-        assert result.returncode == 0, result.stderr + result.stdout
-        wait_for(lambda: len(listener.states) == 3201, 10.0, what="3201 state messages")
-    finally:
-        listener.close()
-    return dict(listener.states)
+def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> tuple[dict[int, np.ndarray], Path]:
+    """Every `state` of one `quadpend run --outer mpc --record`, from its bag (the recorder loses nothing; an
+    in-process listener can miss messages under load), and the bag."""
+    from quadpend_sim.bag.reader import read_run
+
+    bag = tmp_path / f"{name}_bag"
+    result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--logs", str(tmp_path / name),
+                             "--record", str(bag), *extra],
+                            env=ros_env, capture_output=True, text=True, timeout=170)
+    assert result.returncode == 0, result.stderr + result.stdout
+    states = read_run(bag).state
+    return dict(zip(states.tick.tolist(), states.state, strict=True)), bag
 
 
 def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_env, tmp_path):
@@ -76,9 +76,8 @@ def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_e
     from quadpend_sim.bag.reader import check_bag
 
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
-    separate = _graph_states(ros_env, tmp_path, "separate")
-    bag = tmp_path / "bag"
-    composed = _graph_states(ros_env, tmp_path, "composed", "--composed", "--record", str(bag))
+    separate, _ = _graph_states(ros_env, tmp_path, "separate")
+    composed, bag = _graph_states(ros_env, tmp_path, "composed", "--composed")
     assert sorted(composed) == sorted(separate) == list(range(3201))
     a = np.array([separate[k] for k in range(3201)])
     b = np.array([composed[k] for k in range(3201)])
