@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from conftest import installed_executable
@@ -102,8 +103,20 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     assert "201 states published" in output  # every tick ran, late or not
     assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
     final = [d for d in diagnostics if d.get("tick") == "200"][-1]
-    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= 0.0
-    assert int(final["schedule_slips"]) >= 0
+    # the accounting itself is unit-tested with injected overruns (test_deadline_clock.py); here: the node reports
+    # one consistent account of its 201 ticks, in the diagnostics and the summary alike
+    late_ticks, worst_s, drift_s = int(final["late_ticks"]), float(final["worst_lateness_s"]), float(final["drift_s"])
+    assert 0 <= late_ticks <= 201
+    if late_ticks > 0:
+        assert worst_s > 0.5 * 0.01  # a late tick started more than half a period after its deadline
+    if int(final["schedule_slips"]) == 0:
+        assert drift_s <= worst_s + 1e-9  # without a slip the drift is the last tick's lateness
+    reported = re.search(r"(\d+) late ticks \(start > 5 ms after the deadline\), worst lateness ([\d.]+) ms, drift "
+                         r"(-?[\d.]+) ms behind the wall clock \((\d+) schedule slips\)", output)
+    assert reported, output
+    assert int(reported[1]) == late_ticks and int(reported[4]) == int(final["schedule_slips"])
+    assert float(reported[2]) == pytest.approx(worst_s * 1e3, abs=0.006)
+    assert float(reported[3]) == pytest.approx(drift_s * 1e3, abs=0.006)
     if clock == "timer":
         # the timer's schedule is anchored at tick 0's start, itself late on the timer's own phase: the drift
         # is signed (negative: the later ticks ran ahead of tick 0's schedule)
