@@ -33,3 +33,28 @@ def test_pure_modules_import_no_rclpy_and_no_messages():
             if found:
                 offenders[f"{package}/{relative}"] = found
     assert not offenders, f"pure modules importing ROS: {offenders}"
+
+
+def _imported_modules(path) -> set[str]:
+    """Every absolute module an import statement of ``path`` names, function-local imports included."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_only_nodes_and_ros_plumbing_build_and_spin_nodes():
+    """node_support builds and spins rclpy nodes: what uses it is a node (or its plumbing), never a pure module,
+    even when it imports rclpy only through it (graph_container)."""
+    offenders = []
+    for package in ("quadpend_sim", "quadpend_control"):
+        root = REPO_ROOT / "src" / package / package
+        for path in sorted(root.rglob("*.py")):
+            relative = path.relative_to(root).as_posix()
+            if not relative.startswith(ROS_MODULES) and "quadpend_sim.ros.node_support" in _imported_modules(path):
+                offenders.append(f"{package}/{relative}")
+    assert not offenders, f"modules running nodes outside nodes/ and ros/: {offenders}"
+    assert (REPO_ROOT / "src/quadpend_control/quadpend_control/nodes/graph_container.py").exists()

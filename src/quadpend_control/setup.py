@@ -25,7 +25,7 @@ setup(
             "mpc_node = quadpend_control.nodes.mpc_node:main",
             "pd_position_node = quadpend_control.nodes.pd_position_node:main",
             "outer_loop_node = quadpend_control.nodes.outer_loop_node:main",
-            "graph_container = quadpend_control.runner.container:main",
+            "graph_container = quadpend_control.nodes.graph_container:main",
             "quadpend = quadpend_control.cli:main",
         ],
         # the outer-loop registry (controllers/registry.py); a user's package adds its own loops here
