@@ -678,7 +678,6 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
     state against the reuse of the state's message (noise off)."""
     from collections import deque
 
-    from nav_msgs.msg import Path as PathMsg
     from rclpy.serialization import serialize_message
 
     from quadpend_sim.ros import adapters as ra
@@ -696,11 +695,7 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
 
     def bounded() -> None:
         poses.append(pose)  # as sim_node: the newest pose built once, the message holds the trail
-        path = PathMsg()
-        path.header.stamp = stamp
-        path.header.frame_id = ra.WORLD_FRAME
-        path.poses = list(poses)
-        serialize_message(path)
+        serialize_message(ra.path_from_poses(poses, stamp))
 
     out[f"sim_flown_path_trail_{trail}_points_s"] = _per_call_s(bounded, calls=200, blocks=5)
     state = rng.standard_normal(16)

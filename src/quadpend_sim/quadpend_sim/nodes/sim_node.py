@@ -305,11 +305,7 @@ class SimNode(Node):
         pose = ra.pose_from_state(out.state, stamp)
         self.pose_pub.publish(pose)
         self.flown.append(pose)  # bounded trail: each pose is built once, the message has <= flown_path_points
-        path = Path()
-        path.header.stamp = stamp
-        path.header.frame_id = ra.WORLD_FRAME
-        path.poses = list(self.flown)
-        self.path_pub.publish(path)
+        self.path_pub.publish(ra.path_from_poses(self.flown, stamp))
         self.markers_pub.publish(self.markers(out, stamp))
 
     def markers(self, out, stamp) -> MarkerArray:

@@ -7,7 +7,7 @@ runner see bit-identical values.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -136,11 +136,18 @@ def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> Quaternion:
     )
 
 
-def path_msg(points: np.ndarray, stamp: Time, frame_id: str = WORLD_FRAME) -> Path:
-    """nav_msgs/Path through ``points`` (n x 3)."""
+def path_from_poses(poses: Iterable[PoseStamped], stamp: Time, frame_id: str = WORLD_FRAME) -> Path:
+    """nav_msgs/Path of already built ``poses`` (sim_node's flown trail: each pose is built once, when flown)."""
     msg = Path()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
+    msg.poses = list(poses)
+    return msg
+
+
+def path_msg(points: np.ndarray, stamp: Time, frame_id: str = WORLD_FRAME) -> Path:
+    """nav_msgs/Path through ``points`` (n x 3)."""
+    msg = path_from_poses((), stamp, frame_id)
     poses = []
     for p in points:
         pose = PoseStamped()
