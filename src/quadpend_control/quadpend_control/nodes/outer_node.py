@@ -18,7 +18,7 @@ from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding
+from quadpend_sim.ros.node_support import ParameterBinding, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
@@ -50,7 +50,7 @@ class OuterLoopNode(Node):
 
     def __init__(self, section: str, model: type, live: tuple[str, ...], solves: bool,
                  layers: config.Layers | None = None, **node_kwargs) -> None:
-        super().__init__(section, **{**NODE_OPTIONS, **node_kwargs})  # node_kwargs: the composed container's
+        super().__init__(section, **node_options(**node_kwargs))  # node_kwargs: the composed container's
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, section, model, live=live, layers=layers)
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only

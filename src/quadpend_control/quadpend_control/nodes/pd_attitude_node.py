@@ -18,7 +18,7 @@ from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import ControlInputs, VehicleState
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.physics import kernels
@@ -39,7 +39,7 @@ class PdAttitudeNode(Node):
     """Inner attitude/altitude PD loop node."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("pd_attitude_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("pd_attitude_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "pd_attitude_node", PdAttitudeNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings

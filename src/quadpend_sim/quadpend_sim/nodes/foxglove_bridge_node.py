@@ -32,7 +32,7 @@ from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
@@ -75,7 +75,7 @@ class FoxgloveBridgeNode(Node):
     """ROS topics of a run -> Foxglove WebSocket channels. ``url`` is where it serves."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("foxglove_bridge_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("foxglove_bridge_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         # every parameter is read once, when the server starts, so all are read-only
         self.params = ParameterBinding(self, "foxglove_bridge_node", FoxgloveBridgeNodeParameters, live=())

@@ -35,7 +35,7 @@ from std_msgs.msg import Bool
 
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.settings.schema import RecorderNodeParameters
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
@@ -92,7 +92,7 @@ class RecorderNode(Node):
     """
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("recorder_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("recorder_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "recorder_node", RecorderNodeParameters, live=LIVE_PARAMETERS)
         self.settings = self.params.settings

@@ -41,7 +41,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
@@ -61,7 +61,7 @@ class SimNode(Node):
     """The simulator node (one tick = ``tick_s``)."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("sim_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("sim_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         # realtime: the tick thread and the executor's callbacks (commands, stop, live parameter changes) take
         # turns on the node's state; created before the binding, whose changes apply under it

@@ -18,7 +18,7 @@ from quadpend_msgs.srv import SampleTrajectory
 from rclpy.node import Node
 
 from quadpend_sim.ros import adapters as ra
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import MatchReporter
@@ -33,7 +33,7 @@ class TrajectoryNode(Node):
     """Publishes the reference and the MPC preview for each simulator tick."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("trajectory_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("trajectory_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, "trajectory_node", TrajectoryNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.rebuild)

@@ -27,6 +27,12 @@ from quadpend_sim.settings import config, schema
 #: is named instead of silently ignored) and validates it before declaring the real parameter.
 NODE_OPTIONS = {"automatically_declare_parameters_from_overrides": True}
 
+
+def node_options(**node_kwargs) -> dict:
+    """``Node.__init__`` keyword arguments: :data:`NODE_OPTIONS` under a node's own (the composed container's
+    ``cli_args``, a test's ``context`` and ``parameter_overrides``)."""
+    return {**NODE_OPTIONS, **node_kwargs}
+
 #: parameters rclpy declares itself (and applies itself at runtime)
 _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
 _INT64_MIN, _INT64_MAX = -(2 ** 63), 2 ** 63 - 1
