@@ -234,3 +234,17 @@ def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context)
         node.destroy_node()
     assert node.clock.requested and node.done_future.done()
     assert lock_free_at_join == [True]
+
+
+def test_a_node_stopped_before_the_end_of_its_run_says_where_it_stopped(capsys):
+    """sim_node's own process and the composed container share one report (node_support.report_unfinished)."""
+    import types
+
+    from quadpend_sim.ros.node_support import report_unfinished
+
+    report_unfinished([
+        ("sim_node", types.SimpleNamespace(done=False, summary=lambda: "tick 200, 201 states published")),
+        ("finished", types.SimpleNamespace(done=True, summary=lambda: "never printed")),
+        ("mpc_node", types.SimpleNamespace()),  # no run of its own to report
+    ])
+    assert capsys.readouterr().err == "sim_node: stopped by a signal before the end: tick 200, 201 states published\n"

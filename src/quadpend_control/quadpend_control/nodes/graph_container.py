@@ -43,13 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, KeyError, TypeError) as error:
         print(f"graph_container: cannot read {path}: {error}", file=sys.stderr)
         return 2
-    built: list = []
-    code = run_nodes(factories, args=[sys.argv[0]], built=built)
-    for name, node in built:  # SIGINT/SIGTERM before the run ended: say where it stopped (as sim_node's main)
-        if getattr(node, "done", True) is False and hasattr(node, "summary"):
-            print(f"{name}: stopped by a signal before the end: {node.summary()}", file=sys.stderr,
-                  flush=True)
-    return code
+    return run_nodes(factories, args=[sys.argv[0]])  # a node stopped before the end says where it stopped
 
 
 if __name__ == "__main__":

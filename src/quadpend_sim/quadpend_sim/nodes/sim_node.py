@@ -401,16 +401,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    built: list[SimNode] = []
-
-    def factory() -> SimNode:
-        built.append(SimNode())
-        return built[-1]
-
-    code = run_node(factory, "sim_node", args)
-    if built and not built[0].done:  # SIGINT/SIGTERM before the run ended: say where it stopped
-        print(f"sim_node: stopped by a signal before the end: {built[0].summary()}", file=sys.stderr, flush=True)
-    return code
+    return run_node(SimNode, "sim_node", args)  # a stop before the end prints summary() (report_unfinished)
 
 
 if __name__ == "__main__":

@@ -258,6 +258,16 @@ class StopRequest:
         gc.freeze()
 
 
+def report_unfinished(built) -> None:
+    """On stderr, where each ``(name, node)`` with a ``summary()`` that is not ``done`` stopped (a SIGINT/SIGTERM
+    before the run's end: sim_node's tick and counts)."""
+    import sys
+
+    for name, node in built:
+        if getattr(node, "done", True) is False and hasattr(node, "summary"):
+            print(f"{name}: stopped by a signal before the end: {node.summary()}", file=sys.stderr, flush=True)
+
+
 def run_node(factory, name: str, args=None) -> int:
     """``main()`` of every quadpend node: init, build, spin, stop on SIGINT/SIGTERM, shut down.
 
@@ -266,15 +276,15 @@ def run_node(factory, name: str, args=None) -> int:
       completes; on a stop request its ``request_stop()`` is called (if it has one) and it gets
       ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
     - A node's ``close(executor)`` (the recorder: drain and close the bag) runs before it is destroyed.
+    - A node stopped before its run's end says where (:func:`report_unfinished`).
     """
     return run_nodes([(name, factory)], args)
 
 
-def run_nodes(factories, args=None, built: list | None = None) -> int:
+def run_nodes(factories, args=None) -> int:
     """Several nodes in one process on one executor (``quadpend run --composed``), with :func:`run_node`'s rules.
 
-    ``factories`` is a list of ``(name, factory)``, built in that order (``built`` receives each
-    ``(name, node)``). The run ends when the first ``done_future`` of any node completes, or on a stop request
+    ``factories`` is a list of ``(name, factory)``, built in that order. The run ends when the first ``done_future`` of any node completes, or on a stop request
     as in :func:`run_node` (every node with ``request_stop()`` is asked). Then every node's
     ``close(executor)`` runs while all nodes are still on the executor, so the recorder's drain also lets the
     other nodes answer what they were sent. Returns the first nonzero ``exit_code``, the last built node first
@@ -292,7 +302,7 @@ def run_nodes(factories, args=None, built: list | None = None) -> int:
 
     stop = StopRequest()
     stop.install()
-    built = [] if built is None else built
+    built = []  # (name, node)
     with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
         nodes = []
         executor = make_executor()
@@ -332,6 +342,7 @@ def run_nodes(factories, args=None, built: list | None = None) -> int:
                 executor.remove_node(node)
                 node.destroy_node()
             stop.ignore_from_now_on()
+        report_unfinished(built)
         for node in reversed(nodes):
             code = int(getattr(node, "exit_code", 0))
             if code:
