@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from conftest import installed_executable
@@ -102,8 +103,20 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     assert "201 states published" in output  # every tick ran, late or not
     assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
     final = [d for d in diagnostics if d.get("tick") == "200"][-1]
-    assert int(final["late_ticks"]) >= 0 and float(final["worst_lateness_s"]) >= 0.0
-    assert int(final["schedule_slips"]) >= 0
+    # the accounting itself is unit-tested with injected overruns (test_deadline_clock.py); here: the node reports
+    # one consistent account of its 201 ticks, in the diagnostics and the summary alike
+    late_ticks, worst_s, drift_s = int(final["late_ticks"]), float(final["worst_lateness_s"]), float(final["drift_s"])
+    assert 0 <= late_ticks <= 201
+    if late_ticks > 0:
+        assert worst_s > 0.5 * 0.01  # a late tick started more than half a period after its deadline
+    if int(final["schedule_slips"]) == 0:
+        assert drift_s <= worst_s + 1e-9  # without a slip the drift is the last tick's lateness
+    reported = re.search(r"(\d+) late ticks \(start > 5 ms after the deadline\), worst lateness ([\d.]+) ms, drift "
+                         r"(-?[\d.]+) ms behind the wall clock \((\d+) schedule slips\)", output)
+    assert reported, output
+    assert int(reported[1]) == late_ticks and int(reported[4]) == int(final["schedule_slips"])
+    assert float(reported[2]) == pytest.approx(worst_s * 1e3, abs=0.006)
+    assert float(reported[3]) == pytest.approx(drift_s * 1e3, abs=0.006)
     if clock == "timer":
         # the timer's schedule is anchored at tick 0's start, itself late on the timer's own phase: the drift
         # is signed (negative: the later ticks ran ahead of tick 0's schedule)
@@ -146,3 +159,92 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
     assert len(conversions) == (2 if noisy else 1)
     assert (measurement is state) is not noisy
     assert (measurement.position.x != state.position.x) is noisy
+
+
+class _RecordingLock:
+    """The node's lock, recording the trail's size at every acquire and release (in that order)."""
+
+    def __init__(self, node) -> None:
+        self.node, self.lock, self.events = node, node.lock, []
+
+    def __enter__(self):
+        self.lock.__enter__()
+        self.events.append(("acquire", self.node.flown.maxlen))
+        return self
+
+    def __exit__(self, *exc):
+        self.events.append(("release", self.node.flown.maxlen))
+        return self.lock.__exit__(*exc)
+
+
+def test_a_live_flown_path_points_change_rebuilds_the_trail_under_the_node_lock(context):
+    """The deadline clock's thread appends to the trail under the lock; the executor's change must take it too."""
+    from rclpy.parameter import Parameter
+    from quadpend_sim.nodes import sim_node
+
+    node = sim_node.SimNode(context=context, parameter_overrides=[Parameter("flown_path_points", value=5)])
+    try:
+        node.lock = _RecordingLock(node)
+        result = node.set_parameters([Parameter("flown_path_points", value=3)])[0]
+    finally:
+        node.destroy_node()
+    assert result.successful, result.reason
+    assert node.flown.maxlen == 3
+    assert ("acquire", 5) in node.lock.events
+    held = node.lock.events[node.lock.events.index(("acquire", 5)) + 1]
+    assert held == ("release", 3)  # the deque was replaced while the lock was held
+
+
+def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context):
+    """A tick thread waiting for the lock would otherwise make the join run out its timeout (shutdown stalls)."""
+    import threading
+
+    from quadpend_sim.nodes import sim_node
+
+    node = sim_node.SimNode(context=context)
+    lock_free_at_join: list[bool] = []
+
+    def lock_free() -> bool:  # asked from another thread, as the tick thread would
+        got: list[bool] = []
+
+        def probe() -> None:
+            got.append(node.lock.acquire(blocking=False))
+            if got[0]:
+                node.lock.release()
+
+        thread = threading.Thread(target=probe)
+        thread.start()
+        thread.join()
+        return got[0]
+
+    class Clock:  # the DeadlineClock interface finish() uses
+        requested = False
+
+        def request_stop(self) -> None:
+            self.requested = True
+
+        def stop(self, timeout_s: float = 2.0) -> None:
+            self.requested = True
+            lock_free_at_join.append(lock_free())
+
+    node.clock = Clock()
+    try:
+        node.finish(sim_node.EXIT_SIGNALLED, "stopped by a signal before the end")
+    finally:
+        node.destroy_node()
+    assert node.clock.requested and node.done_future.done()
+    assert lock_free_at_join == [True]
+
+
+def test_a_node_stopped_before_the_end_of_its_run_says_where_it_stopped(capsys):
+    """sim_node's own process and the composed container share one report (node_support.report_unfinished)."""
+    import types
+
+    from quadpend_sim.ros.node_support import report_unfinished
+
+    report_unfinished([
+        ("sim_node", types.SimpleNamespace(done=False, summary=lambda: "tick 200, 201 states published")),
+        ("finished", types.SimpleNamespace(done=True, summary=lambda: "never printed")),
+        ("mpc_node", types.SimpleNamespace()),  # no run of its own to report
+    ])
+    assert capsys.readouterr().err == "sim_node: stopped by a signal before the end: tick 200, 201 states published\n"

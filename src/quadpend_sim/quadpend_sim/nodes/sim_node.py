@@ -41,7 +41,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
-from quadpend_sim.ros.node_support import NODE_OPTIONS, ParameterBinding, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
@@ -61,8 +61,11 @@ class SimNode(Node):
     """The simulator node (one tick = ``tick_s``)."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("sim_node", **{**NODE_OPTIONS, **node_kwargs})
+        super().__init__("sim_node", **node_options(**node_kwargs))
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
+        # realtime: the tick thread and the executor's callbacks (commands, stop, live parameter changes) take
+        # turns on the node's state; created before the binding, whose changes apply under it
+        self.lock = threading.RLock()
         self.flown: deque = deque(maxlen=1)  # the visualised poses of the trail (apply_settings sizes it)
         self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.apply_settings)
@@ -87,8 +90,6 @@ class SimNode(Node):
         self.done_future = Future()  # completed by finish(); main() returns exit_code then
         self.exit_code = 0
         self.exit_message = ""
-        # realtime: the tick thread and the executor's callbacks (commands, stop) take turns on the node's state
-        self.lock = threading.RLock()
         self.clock: DeadlineClock | None = None
         self.lateness: Lateness | None = None  # realtime: the ticks' start times against t0 + k * tick_s
         self.first_tick_wall = 0.0
@@ -119,10 +120,11 @@ class SimNode(Node):
 
     def apply_settings(self, settings: SimNodeParameters) -> None:
         """The settings in force; the live ones (LIVE_PARAMETERS) are read from here every tick."""
-        self.settings = settings
-        self.limits = settings.divergence
-        if self.flown.maxlen != settings.flown_path_points:
-            self.flown = deque(self.flown, maxlen=settings.flown_path_points)
+        with self.lock:  # never mid-tick: the tick thread reads the settings and appends to the trail
+            self.settings = settings
+            self.limits = settings.divergence
+            if self.flown.maxlen != settings.flown_path_points:
+                self.flown = deque(self.flown, maxlen=settings.flown_path_points)
 
     # --- start gate ----------------------------------------------------------------------------------
     def unmet_gate(self) -> list[str]:
@@ -224,9 +226,9 @@ class SimNode(Node):
 
     def realtime_supervisor(self) -> None:
         """Executor timer of the deadline clock: the start gate, then only the stop request (the thread ticks)."""
+        if self.stop_if_requested():  # outside the lock: finish() joins the tick thread after releasing it
+            return
         with self.lock:
-            if self.stop_if_requested():
-                return
             if not self.started:
                 self.try_start()
 
@@ -303,11 +305,7 @@ class SimNode(Node):
         pose = ra.pose_from_state(out.state, stamp)
         self.pose_pub.publish(pose)
         self.flown.append(pose)  # bounded trail: each pose is built once, the message has <= flown_path_points
-        path = Path()
-        path.header.stamp = stamp
-        path.header.frame_id = ra.WORLD_FRAME
-        path.poses = list(self.flown)
-        self.path_pub.publish(path)
+        self.path_pub.publish(ra.path_from_poses(self.flown, stamp))
         self.markers_pub.publish(self.markers(out, stamp))
 
     def markers(self, out, stamp) -> MarkerArray:
@@ -378,13 +376,17 @@ class SimNode(Node):
     def finish(self, code: int, message: str) -> None:
         with self.lock:
             self.finish_locked(code, message)
+        if self.clock is not None:
+            # joined after the lock is released: the tick thread may be waiting for it (its next tick then sees
+            # done and ends); returns at once from the clock's own thread
+            self.clock.stop()
 
     def finish_locked(self, code: int, message: str) -> None:
         if self.done:
             return
         self.done = True
         if self.clock is not None:
-            self.clock.stop()  # returns at once from the clock's own thread (its tick ends the loop)
+            self.clock.request_stop()  # no join under the lock (finish() joins)
         self.exit_code = code
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)
@@ -399,16 +401,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    built: list[SimNode] = []
-
-    def factory() -> SimNode:
-        built.append(SimNode())
-        return built[-1]
-
-    code = run_node(factory, "sim_node", args)
-    if built and not built[0].done:  # SIGINT/SIGTERM before the run ended: say where it stopped
-        print(f"sim_node: stopped by a signal before the end: {built[0].summary()}", file=sys.stderr, flush=True)
-    return code
+    return run_node(SimNode, "sim_node", args)  # a stop before the end prints summary() (report_unfinished)
 
 
 if __name__ == "__main__":
