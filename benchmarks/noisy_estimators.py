@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
              "error (m) | arrived (of runs), median arrival (s) | estimate RMS error x (m) | ẋ (m/s) | θ̇2 (rad/s) |",
              "|---|" + "---:|" * 8]
     for name, _ in variants:
-        rows = [r for r, n in zip(results, names) if n == name]
+        rows = [r for r, n in zip(results, names, strict=True) if n == name]
         mean = {key: float(np.mean([r[key] for r in rows])) for key in
                 ("theta2", "path", "final", "final_error", "x_err", "v_err", "rate_err")}
         lines.append(f"| {name} | {mean['theta2']:.4f} | {mean['path']:.4f} | {mean['final']:.4f} | "
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"{mean['v_err']:.4f} | {mean['rate_err']:.4f} |")
     lines += ["", "## Per seed", "", "| MPC estimate | seed | max \\|θ2\\| (rad) | path RMSE (m) | max \\|θ2\\|, last 3 s "
               "(rad) | arrival (s) |", "|---|---:|---:|---:|---:|---:|"]
-    for r, name in zip(results, names):
+    for r, name in zip(results, names, strict=True):
         if name in (variants[0][0], "raw", "true state"):
             arrival = "—" if r["arrival"] is None else f"{r['arrival']:.2f}"
             lines.append(f"| {name} | {r['seed']} | {r['theta2']:.4f} | {r['path']:.4f} | {r['final']:.4f} | "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 
@@ -133,7 +134,7 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     last = paths[-1].poses
     stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in last]
     assert stamps == sorted(stamps) and abs(stamps[-1] - 2.0) < 1e-9  # the trail ends at the last tick
-    assert all(abs(b - a - 0.05) < 1e-9 for a, b in zip(stamps, stamps[1:]))
+    assert all(abs(b - a - 0.05) < 1e-9 for a, b in itertools.pairwise(stamps))
 
 
 @pytest.mark.parametrize("noisy", [False, True])

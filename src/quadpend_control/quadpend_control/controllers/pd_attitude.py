@@ -119,7 +119,7 @@ class AttitudePD:
         if self._alpha == 0.0:
             return quotient
         a = self._alpha
-        self._filtered = [a * f + (1.0 - a) * q for f, q in zip(self._filtered, quotient)]
+        self._filtered = [a * f + (1.0 - a) * q for f, q in zip(self._filtered, quotient, strict=True)]
         return self._filtered
 
     def _rate_errors(self, m: list[float], sp: AttitudeSetpoint) -> list[float]:

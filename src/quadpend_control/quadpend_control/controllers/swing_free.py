@@ -298,12 +298,12 @@ class SwingFreeOuterLoop:
     def integral_accel_m_s2(self) -> tuple[float, float]:
         """The integral action ``a_I = -k_I ∫ (p - p_plan) dt`` in x and z (m/s²), within its limit."""
         gains, limit = self.settings.integral_gains_1_s3, self.settings.integral_limit_m_s2
-        return tuple(min(max(-k * i, -limit), limit) for k, i in zip(gains, self._integral_m_s))
+        return tuple(min(max(-k * i, -limit), limit) for k, i in zip(gains, self._integral_m_s, strict=True))
 
     def _integrate(self, measurement: np.ndarray, row: np.ndarray) -> None:
         """Add this tick's position deviation; clamp the integral where its action reaches the limit."""
         limit = self.settings.integral_limit_m_s2
-        for axis, (index, gain) in enumerate(zip((0, 2), self.settings.integral_gains_1_s3)):
+        for axis, (index, gain) in enumerate(zip((0, 2), self.settings.integral_gains_1_s3, strict=True)):
             if gain > 0.0:
                 value = self._integral_m_s[axis] + (measurement[index] - row[axis]) * self.tick_s
                 self._integral_m_s[axis] = min(max(value, -limit / gain), limit / gain)
