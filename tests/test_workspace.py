@@ -273,3 +273,29 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
     assert loaded["pd"] == []
     assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
     assert {"osqp", "filterpy"} <= set(loaded["mpc"])  # the probe sees imports: the MPC run does load them
+
+
+def test_a_headless_run_and_a_node_process_run_blas_on_one_thread(ros_env):
+    """quadpend_sim.runtime: OpenBLAS's worker threads cost CPU and no time on quadpend's small matrices, so
+    the headless runner and every node's process limit BLAS to one thread (read back through threadpoolctl)."""
+    import json
+
+    headless_probe = ("import json; from threadpoolctl import threadpool_info; from quadpend_control.runner "
+                      "import headless; from quadpend_sim.settings import config; "
+                      "headless.run(headless.build_stack(config.load_config(overrides=['duration_s=0.5']), 'pd')); "
+                      "print(json.dumps([p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']))")
+    done = subprocess.run([sys.executable, "-c", headless_probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    threads = json.loads(done.stdout.strip().splitlines()[-1])  # numpy's and scipy's OpenBLAS
+    assert threads and set(threads) == {1}, threads
+    node_probe = ("import json, os, signal, threading; from threadpoolctl import threadpool_info; "
+                  "from quadpend_sim.ros import node_support; "
+                  "from quadpend_sim.nodes.trajectory_node import TrajectoryNode; "
+                  "report = lambda: print(json.dumps([p['num_threads'] for p in threadpool_info() "
+                  "if p['user_api'] == 'blas']), flush=True) or os.kill(os.getpid(), signal.SIGINT); "
+                  "threading.Timer(2.0, report).start(); "
+                  "node_support.run_node(TrajectoryNode, 'trajectory_node')")
+    done = subprocess.run([sys.executable, "-c", node_probe], env=ros_env, capture_output=True, text=True,
+                          timeout=60)
+    threads = json.loads(done.stdout.strip().splitlines()[0])
+    assert threads and set(threads) == {1}, (threads, done.stderr)

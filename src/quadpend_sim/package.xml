@@ -22,6 +22,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
   <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- from PyPI (ros2_ws/requirements.txt); rosdep has no keys for them: rosbags, mcap, mcap-ros2-support

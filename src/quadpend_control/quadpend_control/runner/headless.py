@@ -20,6 +20,7 @@ from quadpend_sim.settings import config
 from quadpend_sim.errors import DivergenceError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
+from quadpend_sim.runtime import single_threaded_blas
 from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_sim.settings.schema import (DivergenceLimits, HorizonSettings, SimNodeParameters,
                                           TrajectoryNodeParameters)
@@ -87,6 +88,7 @@ def run(stack: Stack) -> RunLog:
     The per-tick path reads the simulator's outputs in place (``SimulationCore.current``) and writes them
     straight into the log's preallocated rows; only the controllers allocate.
     """
+    single_threaded_blas()  # as every node of the graph does (quadpend_sim.runtime)
     sim, trajectory, outer, inner = stack.sim, stack.trajectory, stack.outer, stack.inner
     tick_s = stack.sim_settings.tick_s
     final = int(round(stack.sim_settings.duration_s / tick_s))

@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config, schema
+from quadpend_sim.runtime import single_threaded_blas
 
 #: keyword arguments every quadpend node passes to ``Node.__init__``: the overrides given with ``-p`` or
 #: ``--params-file`` are declared as given, so :class:`ParameterBinding` sees each of them (a misspelt key
@@ -300,6 +301,7 @@ def run_nodes(factories, args=None) -> int:
 
     from quadpend_sim.errors import QuadpendError
 
+    single_threaded_blas()  # quadpend_sim.runtime: BLAS threads would spin against the other nodes
     stop = StopRequest()
     stop.install()
     built = []  # (name, node)

@@ -1,0 +1,20 @@
+"""Process-wide numeric runtime settings shared by every node and the headless runner."""
+
+from __future__ import annotations
+
+import functools
+
+
+@functools.cache
+def single_threaded_blas() -> None:
+    """Limit the BLAS library numpy and scipy loaded (OpenBLAS) to one thread in this process, once.
+
+    quadpend's matrices are 8 x 8 to 30 x 30: OpenBLAS's worker threads cost more to wake than they save,
+    and they spin on the other core. Measured on the 2-core machine (docs/performance.md, "BLAS threads"):
+    the headless MPC-PD run takes 0.26 s of CPU for 0.17 s of wall time with the default threads, and
+    0.135 s of both with one. In the node graph every process would otherwise spin its own BLAS threads
+    against the other nodes. Results are unchanged (each product of these sizes runs on one thread anyway).
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
