@@ -474,10 +474,13 @@ def bench_viewer(ctx: BenchContext) -> dict:
                 bridge_cpu_s.append(cpu.pop("foxglove_bridge_node", float("nan")))
                 graph_cpu_s.append(sum(cpu.values()))
     without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
+    # the table printer and --compare take a dict per entry
     return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
-            "foxglove_slowdown (median with / without)": with_view["median"] / without["median"],
-            "foxglove_frames_received_per_run": frames,
-            "foxglove_bridge_cpu_s_per_run": bridge_cpu_s, "other_nodes_cpu_s_per_run": graph_cpu_s}
+            "foxglove_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
+                                                          "target": "< 1.05"},
+            "foxglove_frames_received_per_run": {"value": frames},
+            "foxglove_bridge_cpu_s_per_run": {"value": bridge_cpu_s},
+            "other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 
 def bench_recorded(ctx: BenchContext) -> dict:
