@@ -11,7 +11,9 @@ by the model; a bad value is refused with the model's one-line reason.
 from __future__ import annotations
 
 import array
+import gc
 import math
+import signal
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -20,8 +22,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import config, schema
 from quadpend_sim.runtime import single_threaded_blas
+from quadpend_sim.settings import config, schema
 
 #: keyword arguments every quadpend node passes to ``Node.__init__``: the overrides given with ``-p`` or
 #: ``--params-file`` are declared as given, so :class:`ParameterBinding` sees each of them (a misspelt key
@@ -235,8 +237,6 @@ class StopRequest:
         self.signals += 1
 
     def install(self) -> None:
-        import signal
-
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, self)
 
@@ -251,9 +251,6 @@ class StopRequest:
         5 s on a loaded machine, so ``ros2 launch`` escalated to SIGTERM; frozen objects are not collected
         (0.04 s). Everything a node owns was closed before this.
         """
-        import gc
-        import signal
-
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, signal.SIG_IGN)
         gc.freeze()
