@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 
 from quadpend_sim.ros.background_node import BackgroundNode
 
-__all__ = ["BackgroundNode", "nodes_in_context", "running", "stop", "wait_for"]
+__all__ = ["BackgroundNode", "call_service", "nodes_in_context", "running", "stop", "wait_for"]
 
 
 @contextlib.contextmanager
@@ -46,6 +46,23 @@ def wait_for(condition: Callable[[], bool], timeout_s: float, spin: Callable[[],
             spin()
         else:
             time.sleep(0.01)
+
+
+def call_service(executor, send: Callable[[], object], what: str, attempts: int = 3,
+                 attempt_timeout_s: float = 10.0):
+    """The response to ``send()`` (a call that returns an rclpy Future), sending again if none comes.
+
+    ``wait_for_service`` returns once the client has matched the server's endpoints, but the server may not
+    yet have matched the client's response reader: Fast DDS then waits a bounded time and drops the
+    response (ros2/rmw_fastrtps#390). A client that must get an answer repeats the (idempotent) request.
+    """
+    for _ in range(attempts):
+        future = send()
+        executor.spin_until_future_complete(future, timeout_sec=attempt_timeout_s)
+        if future.done():
+            return future.result()
+        future.cancel()
+    raise AssertionError(f"no response to {what} after {attempts} requests of {attempt_timeout_s} s each")
 
 
 @contextlib.contextmanager

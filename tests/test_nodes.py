@@ -8,7 +8,7 @@ import re
 
 import pytest
 from conftest import installed_executable
-from rosutil import running, wait_for
+from rosutil import call_service, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -25,9 +25,8 @@ def test_trajectory_service_samples_the_parabola_and_rejects_nan(ros_env, contex
     client = node.create_client(SampleTrajectory, "sample_trajectory")
     with running([_exe("quadpend_sim", "trajectory_node")], ros_env):
         assert client.wait_for_service(timeout_sec=30.0)
-        future = client.call_async(SampleTrajectory.Request(times_s=[0.0, 6.0, 12.0, 20.0]))
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
-        response = future.result()
+        request = SampleTrajectory.Request(times_s=[0.0, 6.0, 12.0, 20.0])
+        response = call_service(executor, lambda: client.call_async(request), "sample_trajectory")
         assert response.success
         for point in response.points:
             x, z = point.position.x, point.position.z
@@ -36,9 +35,8 @@ def test_trajectory_service_samples_the_parabola_and_rejects_nan(ros_env, contex
         assert response.points[0].position.x == 0.0
         assert response.points[2].position.x == pytest.approx(apex, abs=1e-9)  # the apex at 12 s
         assert response.points[3].position.x == pytest.approx(apex, abs=1e-9)  # hold until 32 s
-        future = client.call_async(SampleTrajectory.Request(times_s=[1.0, math.nan]))
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
-        bad = future.result()
+        request = SampleTrajectory.Request(times_s=[1.0, math.nan])
+        bad = call_service(executor, lambda: client.call_async(request), "sample_trajectory with a nan")
         assert not bad.success and bad.message == "times_s must be finite, got nan"
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG_DIR, REPO_ROOT
-from rosutil import running
+from rosutil import call_service, running
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -256,10 +256,8 @@ def _client_node():
     return context, node, executor
 
 
-def _call(executor, future, what: str):
-    executor.spin_until_future_complete(future, timeout_sec=30.0)
-    assert future.done(), f"timed out waiting for {what}"
-    return future.result()
+def _call(executor, send, what: str):
+    return call_service(executor, send, what)
 
 
 def _start_args(name: str, tmp_path) -> list[str]:
@@ -275,8 +273,8 @@ def _dump(executor, client) -> dict:
     """What ``ros2 param dump`` reads: every parameter of the remote node and its value."""
     from rcl_interfaces.msg import Parameter as ParameterMsg
 
-    names = _call(executor, client.list_parameters(), "list_parameters").result.names
-    values = _call(executor, client.get_parameters(names), "get_parameters").values
+    names = _call(executor, lambda: client.list_parameters(), "list_parameters").result.names
+    values = _call(executor, lambda: client.get_parameters(names), "get_parameters").values
     return {
         name: Parameter.from_parameter_msg(ParameterMsg(name=name, value=value)).value
         for name, value in zip(names, values, strict=True)
@@ -300,21 +298,21 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
             # an array through the SetParameters service arrives as array.array('d')
             response = _call(
                 executor,
-                mpc.set_parameters([Parameter("input_weights", value=[1.0, 1000.0, 1000.0])]),
+                lambda: mpc.set_parameters([Parameter("input_weights", value=[1.0, 1000.0, 1000.0])]),
                 "set input_weights",
             )
             assert [r.successful for r in response.results] == [True], response.results[0].reason
             assert list(_dump(executor, mpc)["input_weights"]) == [1.0, 1000.0, 1000.0]
             # an int where a float is declared is taken as the float
             response = _call(
-                executor, mpc.set_parameters([Parameter("kalman_nis_limit", value=500)]), "set int"
+                executor, lambda: mpc.set_parameters([Parameter("kalman_nis_limit", value=500)]), "set int"
             )
             assert response.results[0].successful, response.results[0].reason
             assert _dump(executor, mpc)["kalman_nis_limit"] == 500.0
             for name, client in clients.items():
                 response = _call(
                     executor,
-                    client.set_parameters([Parameter("use_sim_time", value=True)]),
+                    lambda: client.set_parameters([Parameter("use_sim_time", value=True)]),
                     f"{name} use_sim_time",
                 )
                 assert response.results[0].successful, (name, response.results[0].reason)
@@ -327,9 +325,9 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
                     if k not in RCLPY_OWN
                 }
                 path.write_text(yaml.safe_dump({f"/{name}": {"ros__parameters": unflatten(ours)}}))
-                response = _call(executor, client.load_parameter_file(str(path)), f"{name} load")
+                response = _call(executor, lambda: client.load_parameter_file(str(path)), f"{name} load")
                 descriptors = _call(
-                    executor, client.describe_parameters(sorted(ours)), "describe"
+                    executor, lambda: client.describe_parameters(sorted(ours)), "describe"
                 ).descriptors
                 read_only = {d.name for d in descriptors if d.read_only}
                 failures = [r.reason for r in response.results if not r.successful]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from conftest import REPO_ROOT
-from rosutil import running, wait_for
+from rosutil import call_service, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -109,10 +109,7 @@ def test_sample_trajectory_service_call_between_processes(ros_env):
         with running([sys.executable, "-c", SERVER], ros_env):
             assert client.wait_for_service(timeout_sec=20.0), "service never appeared"
             request = SampleTrajectory.Request(times_s=[0.0, 1.5, 31.99])
-            future = client.call_async(request)
-            executor.spin_until_future_complete(future, timeout_sec=10.0)
-            assert future.done(), "no response within 10 s"
-            response = future.result()
+            response = call_service(executor, lambda: client.call_async(request), "roundtrip_sample")
         assert response.success
         assert [p.time_s for p in response.points] == [0.0, 1.5, 31.99]
         assert [p.position.x for p in response.points] == [0.0, 3.0, 63.98]
