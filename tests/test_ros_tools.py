@@ -421,13 +421,21 @@ def test_a_realtime_graph_started_by_hand_in_any_order_flies_from_tick_0(order, 
         assert set(range(final)) <= set(listener.messages[topic]), topic
     assert "holding level attitude" not in processes.log("pd_attitude_node")
     reference = _headless(duration_s, "pd")
+    # tick 0 is answered from the initial state, exactly as in the headless run: the outer loop's attitude
+    # and the inner loop's U1-U4 (the inner loop waits for the tick-0 setpoint, then takes the latest)
+    setpoint = listener.messages["attitude_setpoint"][0]
+    inputs = listener.messages["control_inputs"][0]
+    np.testing.assert_allclose([setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad], reference.setpoint[0, 1:],
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose([inputs.thrust_n, inputs.roll_torque_n_m, inputs.pitch_torque_n_m,
+                                inputs.yaw_torque_n_m], reference.command[0], rtol=1e-12, atol=1e-12)
     x = np.array([listener.messages["state"][k].position.x for k in sorted(listener.messages["state"])])
     ticks = np.array(sorted(listener.messages["state"]))
     error = np.abs(x - reference.state[ticks, 0])
-    # realtime flies each command from the tick after the one it answers (the inner loop takes the latest
-    # setpoint), so it trails the lockstep/headless run by centimetres; a clock started before the graph was
-    # ready trails the path by metres
-    assert error.max() < 0.3, f"x differs from the headless run by up to {error.max():.3f} m"
+    # after tick 0, realtime flies each command from the tick it arrives in, so it trails the headless run:
+    # 0.1 m on an idle machine, up to 0.31 m under load; a clock started before the graph was ready trails
+    # the path by metres
+    assert error.max() < 0.6, f"x differs from the headless run by up to {error.max():.3f} m"
 
 
 @pytest.mark.ros
