@@ -290,6 +290,7 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
     """Realtime: the latest setpoint is used only until the outer loop has been silent for the timeout."""
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_msgs.msg import AttitudeSetpoint
+    from rclpy.serialization import serialize_message
     from rosutil import nodes_in_context
 
     context = rclpy.Context()
@@ -301,7 +302,7 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
         node.inputs_pub.publish = sent.append  # what it would publish
         node.on_setpoint(AttitudeSetpoint(tick=0, thrust_n=18.0, pitch_rad=0.05))
         for tick in range(9):
-            node.on_measurement(_state_msg(tick))
+            node.on_measurement(serialize_message(_state_msg(tick)))  # as its raw subscription takes it
         safe_ticks = node.watchdog.safe_ticks
         node.destroy_node()
     finally:

@@ -192,6 +192,7 @@ def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, 
 def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, fields, has_z, state):
     from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
     from quadpend_sim.ros import adapters as ra
+    from rclpy.serialization import serialize_message
 
     inner = nodes["inner"]
     sent: list[ControlInputs] = []
@@ -205,7 +206,7 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
                           mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros,
                           tension1_n=0.0, tension2_n=0.0, applied_inputs=(15.696, 0.0, 0.0, 0.0),
                           rotor_speeds_sq=(0.0,) * 4, thrust_saturated=False)
-    inner.on_measurement(msg)
+    inner.on_measurement(serialize_message(msg))  # as its raw subscription takes it
     expected_rejections = (not all(math.isfinite(v) for v in fields)) + (not all(math.isfinite(v) for v in state))
     assert inner.rejected_inputs == before + expected_rejections
     for out in sent:  # whatever it answers is finite and within the rotors' reach

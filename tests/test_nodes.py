@@ -137,26 +137,32 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
 
 @pytest.mark.parametrize("noisy", [False, True])
 def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, context, monkeypatch):
-    """One conversion per tick without noise (the same message on `state` and `measurement`), two with it."""
+    """One serialization per tick without noise (the same bytes on `state` and `measurement`), two with it;
+    the bytes are the VehicleState of the tick."""
+    from quadpend_msgs.msg import VehicleState
     from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message
     from quadpend_sim.nodes import sim_node
-    from quadpend_sim.ros import adapters
+    from quadpend_sim.ros import state_cdr
 
     overrides = [Parameter("noise.position_std_m", value=0.01)] if noisy else []
     node = sim_node.SimNode(context=context, parameter_overrides=overrides)
     published: dict[str, list] = {"state": [], "measurement": []}
-    conversions = []
+    encodings = []
     monkeypatch.setattr(node.state_pub, "publish", published["state"].append)
     monkeypatch.setattr(node.measurement_pub, "publish", published["measurement"].append)
-    original = adapters.state_to_msg
-    monkeypatch.setattr(sim_node.ra, "state_to_msg", lambda *a, **k: conversions.append(1) or original(*a, **k))
+    original = state_cdr.encode
+    monkeypatch.setattr(sim_node.state_cdr, "encode", lambda *a, **k: encodings.append(1) or original(*a, **k))
     try:
+        initial = node.core.outputs().state.copy()
         node.publish_tick()
     finally:
         node.destroy_node()
-    state, measurement = published["state"][0], published["measurement"][0]
-    assert len(conversions) == (2 if noisy else 1)
-    assert (measurement is state) is not noisy
+    state, measurement = (deserialize_message(published[t][0], VehicleState) for t in ("state", "measurement"))
+    assert len(encodings) == (2 if noisy else 1)
+    assert (published["measurement"][0] is published["state"][0]) is not noisy
+    assert state.tick == 0 and state.header.frame_id == "world"
+    assert (state.position.x, state.position.z, state.pendulum_angles[0]) == (initial[0], initial[2], initial[6])
     assert (measurement.position.x != state.position.x) is noisy
 
 

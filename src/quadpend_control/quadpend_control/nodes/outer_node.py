@@ -20,6 +20,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros import state_cdr
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
@@ -75,18 +76,19 @@ class OuterLoopNode(Node):
         self.sync = TickSynchronizer(("measurement", "horizon"), self.sync_mode, trigger="measurement")
         self.runs = RunBoundary()
         self.rejected_inputs = 0
-        self.measurement = np.empty(16)
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
+        # raw: the state is read from the bytes, without converting the whole message (ros/state_cdr.py)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT,
-                                 lambda m: self.on_input("measurement", m), STREAM_QOS)
+                                 lambda data: self.on_input("measurement", *state_cdr.read_state(data)),
+                                 STREAM_QOS, raw=True)
         self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
-                                 lambda m: self.on_input("horizon", m), STREAM_QOS)
+                                 lambda m: self.on_input("horizon", m.tick, m), STREAM_QOS)
 
-    def on_input(self, name: str, msg) -> None:
-        if self.runs.new_run(name, msg.tick):
-            self.start_new_run(msg.tick)
-        ready = self.sync.add(name, msg.tick, msg)
+    def on_input(self, name: str, tick: int, value) -> None:
+        if self.runs.new_run(name, tick):
+            self.start_new_run(tick)
+        ready = self.sync.add(name, tick, value)
         if ready is not None:
             self.process(*ready)
 
@@ -103,9 +105,9 @@ class OuterLoopNode(Node):
 
     def process(self, tick: int, msgs: dict) -> None:
         try:
-            measurement = ra.msg_to_state(msgs["measurement"], self.measurement)
+            measurement = msgs["measurement"]
             if not np.isfinite(measurement).all():
-                raise InputError(f"measurement of tick {msgs['measurement'].tick} has a non-finite value")
+                raise InputError(f"measurement of tick {tick} has a non-finite value")
             horizon, accel = ra.horizon_to_planar(msgs["horizon"])
         except InputError as error:
             self.rejected_inputs += 1

@@ -20,6 +20,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros import state_cdr
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.rotors import RotorAllocator
@@ -54,7 +55,8 @@ class PdAttitudeNode(Node):
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
-        self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS)
+        # raw: the state is read from the bytes, without converting the whole message (ros/state_cdr.py)
+        self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS, raw=True)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
 
     def start_new_run(self) -> None:
@@ -94,13 +96,12 @@ class PdAttitudeNode(Node):
             tick, inputs = ready
             self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
-    def on_measurement(self, msg: VehicleState) -> None:
-        self.check_new_run("measurement", msg.tick)
-        measurement = ra.msg_to_state(msg)
+    def on_measurement(self, data: bytes) -> None:
+        tick, measurement = state_cdr.read_state(data)
+        self.check_new_run("measurement", tick)
         if not np.isfinite(measurement).all():
-            self.reject(InputError(f"measurement of tick {msg.tick} has a non-finite value"))
+            self.reject(InputError(f"measurement of tick {tick} has a non-finite value"))
             return
-        tick = msg.tick
         if self.watchdog.outer_loop_silent(tick):
             setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)
             if self.watchdog.just_tripped:

@@ -43,6 +43,7 @@ from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
+from quadpend_sim.ros import state_cdr
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
 from quadpend_sim.physics import kernels
@@ -286,13 +287,15 @@ class SimNode(Node):
             mass1_position=forces.mass1_position_m, mass2_position=forces.mass2_position_m,
             link1_force_on_quadrotor=forces.link1_on_quad_n, link2_force_on_mass2=forces.link2_on_mass2_n,
             tension1_n=forces.tension1_n, tension2_n=forces.tension2_n, applied_inputs=out.applied_inputs,
-            rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated)
-        state_msg = ra.state_to_msg(out.state, out.tick, stamp, **common)
-        self.state_pub.publish(state_msg)
-        # without noise the measurement is the state: the same message, not a second conversion of it
+            rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated, frame_id=ra.WORLD_FRAME)
+        # serialized here (ros/state_cdr.py): rclpy's conversion of the nested message costs 15 times more
+        stamp_ns = out.tick * self.tick_ns
+        state_bytes = state_cdr.encode(out.state, out.tick, stamp_ns, **common)
+        self.state_pub.publish(state_bytes)
+        # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
-        self.measurement_pub.publish(state_msg if same else ra.state_to_msg(out.measurement, out.tick, stamp,
-                                                                             **common))
+        self.measurement_pub.publish(state_bytes if same else state_cdr.encode(out.measurement, out.tick,
+                                                                                stamp_ns, **common))
         self.published_states += 1
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks

@@ -21,6 +21,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.ros import state_cdr
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySettings
@@ -41,7 +42,8 @@ class TrajectoryNode(Node):
         self.reference_pub = self.create_publisher(ra.TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
         self.horizon_pub = self.create_publisher(ra.ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
         self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
-        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS)
+        # raw: only the tick is read, without converting the whole message (ros/state_cdr.py)
+        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_service(SampleTrajectory, ra.SERVICE_SAMPLE, self.on_sample)
         self.publish_planned_path()
 
@@ -57,8 +59,8 @@ class TrajectoryNode(Node):
         position, velocity, acceleration = self.trajectory.sample(t_s)
         return ra.trajectory_point(t_s, position, velocity, acceleration)
 
-    def on_state(self, msg: VehicleState) -> None:
-        tick = msg.tick
+    def on_state(self, data: bytes) -> None:
+        tick = state_cdr.read_tick(data)
         stamp = ra.tick_stamp(tick, self.tick_ns)
         t_s = tick * self.node_settings.tick_s
         samples = preview_samples(self.trajectory, t_s, self.horizon.dt_s, self.horizon.steps)
