@@ -220,11 +220,14 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
 def test_random_reference_horizons_are_parsed_or_rejected(points):
     from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint
     from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
+    from rclpy.serialization import serialize_message
 
     msg = ReferenceHorizon(points=[ra.trajectory_point(0.0, p[0:3], p[3:6], (0.0, 0.0, 0.0)) for p in points]
                            or [TrajectoryPoint()])
+    _, horizon = wire.read_horizon(serialize_message(msg))  # as the outer loop's raw subscription reads it
     try:
-        rows, accel = ra.horizon_to_planar(msg)
+        rows, accel = ra.horizon_to_planar(horizon)
     except InputError as error:
         _assert_one_line_reason(error)
         _count("rejected reference horizons")

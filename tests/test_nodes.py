@@ -143,7 +143,7 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
     from quadpend_sim.nodes import sim_node
-    from quadpend_sim.ros import state_cdr
+    from quadpend_sim.ros import wire
 
     overrides = [Parameter("noise.position_std_m", value=0.01)] if noisy else []
     node = sim_node.SimNode(context=context, parameter_overrides=overrides)
@@ -151,8 +151,8 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
     encodings = []
     monkeypatch.setattr(node.state_pub, "publish", published["state"].append)
     monkeypatch.setattr(node.measurement_pub, "publish", published["measurement"].append)
-    original = state_cdr.encode
-    monkeypatch.setattr(sim_node.state_cdr, "encode", lambda *a, **k: encodings.append(1) or original(*a, **k))
+    original = wire.encode_state
+    monkeypatch.setattr(sim_node.wire, "encode_state", lambda *a, **k: encodings.append(1) or original(*a, **k))
     try:
         initial = node.core.outputs().state.copy()
         node.publish_tick()

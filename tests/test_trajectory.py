@@ -195,12 +195,14 @@ def test_the_reference_horizon_message_gives_the_same_rows_as_the_headless_previ
     pytest.importorskip("quadpend_msgs")
     from quadpend_sim.reference.preview import planar_rows, preview_samples
     from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
 
     traj = ParabolaTrajectory(paper_settings())
     samples = preview_samples(traj, 3.0, 0.1, 10)
-    msg = ra.horizon_to_msg(300, ra.tick_stamp(300, 10_000_000), 0.1,
-                            [ra.trajectory_point(t, p, v, a) for t, p, v, a in samples])
-    rows, accel = ra.horizon_to_planar(msg)
+    data = wire.encode_horizon(300, 3_000_000_000, 0.1, wire.points_array(samples), ra.WORLD_FRAME)
+    tick, points = wire.read_horizon(data)
+    assert tick == 300
+    rows, accel = ra.horizon_to_planar(points)
     np.testing.assert_array_equal(rows, planar_rows(samples))
     np.testing.assert_array_equal(accel, [samples[0][3][0], samples[0][3][2]])
 

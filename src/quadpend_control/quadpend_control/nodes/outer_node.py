@@ -20,7 +20,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import state_cdr
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
@@ -78,12 +78,13 @@ class OuterLoopNode(Node):
         self.rejected_inputs = 0
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
-        # raw: the state is read from the bytes, without converting the whole message (ros/state_cdr.py)
+        # raw: the state and the horizon are read from the bytes, without converting the messages (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT,
-                                 lambda data: self.on_input("measurement", *state_cdr.read_state(data)),
+                                 lambda data: self.on_input("measurement", *wire.read_state(data)),
                                  STREAM_QOS, raw=True)
         self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
-                                 lambda m: self.on_input("horizon", m.tick, m), STREAM_QOS)
+                                 lambda data: self.on_input("horizon", *wire.read_horizon(data)), STREAM_QOS,
+                                 raw=True)
 
     def on_input(self, name: str, tick: int, value) -> None:
         if self.runs.new_run(name, tick):

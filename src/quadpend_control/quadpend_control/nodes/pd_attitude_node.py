@@ -20,7 +20,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import state_cdr
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.rotors import RotorAllocator
@@ -55,7 +55,7 @@ class PdAttitudeNode(Node):
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
-        # raw: the state is read from the bytes, without converting the whole message (ros/state_cdr.py)
+        # raw: the state is read from the bytes, without converting the whole message (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS, raw=True)
         self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
 
@@ -97,7 +97,7 @@ class PdAttitudeNode(Node):
             self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def on_measurement(self, data: bytes) -> None:
-        tick, measurement = state_cdr.read_state(data)
+        tick, measurement = wire.read_state(data)
         self.check_new_run("measurement", tick)
         if not np.isfinite(measurement).all():
             self.reject(InputError(f"measurement of tick {tick} has a non-finite value"))

@@ -43,7 +43,7 @@ from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import state_cdr
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
 from quadpend_sim.physics import kernels
@@ -104,7 +104,7 @@ class SimNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.lockstep else None
         self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS)
-        self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS)
+        self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS, raw=True)
 
         if self.lockstep:
             self.create_timer(0.02, self.lockstep_watchdog)
@@ -157,13 +157,14 @@ class SimNode(Node):
                            f"{', '.join(self.unmet_gate())}")
 
     # --- commands --------------------------------------------------------------------------------------
-    def on_reference(self, msg: TrajectoryReference) -> None:
-        x, z = msg.point.position.x, msg.point.position.z
+    def on_reference(self, data: bytes) -> None:
+        tick, point = wire.read_reference(data)
+        x, z = float(point[1]), float(point[3])
         if math.isfinite(x) and math.isfinite(z):
             self.reference_xz = (x, z)
             return
         self.rejected_references += 1
-        self.get_logger().warning(f"reference of tick {msg.tick} is not finite ({x!r}, {z!r}); rejected "
+        self.get_logger().warning(f"reference of tick {tick} is not finite ({x!r}, {z!r}); rejected "
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
     def on_command(self, msg: ControlInputs) -> None:
@@ -288,13 +289,13 @@ class SimNode(Node):
             link1_force_on_quadrotor=forces.link1_on_quad_n, link2_force_on_mass2=forces.link2_on_mass2_n,
             tension1_n=forces.tension1_n, tension2_n=forces.tension2_n, applied_inputs=out.applied_inputs,
             rotor_speeds_sq=out.rotor_speeds_sq, thrust_saturated=out.saturated, frame_id=ra.WORLD_FRAME)
-        # serialized here (ros/state_cdr.py): rclpy's conversion of the nested message costs 15 times more
+        # serialized here (ros/wire.py): rclpy's conversion of the nested message costs 15 times more
         stamp_ns = out.tick * self.tick_ns
-        state_bytes = state_cdr.encode(out.state, out.tick, stamp_ns, **common)
+        state_bytes = wire.encode_state(out.state, out.tick, stamp_ns, **common)
         self.state_pub.publish(state_bytes)
         # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
-        self.measurement_pub.publish(state_bytes if same else state_cdr.encode(out.measurement, out.tick,
+        self.measurement_pub.publish(state_bytes if same else wire.encode_state(out.measurement, out.tick,
                                                                                 stamp_ns, **common))
         self.published_states += 1
         self.last_publish_wall = time.monotonic()

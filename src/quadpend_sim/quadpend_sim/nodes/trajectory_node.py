@@ -13,7 +13,7 @@ import math
 import sys
 
 from nav_msgs.msg import Path
-from quadpend_msgs.msg import VehicleState
+from quadpend_msgs.msg import ReferenceHorizon, TrajectoryReference, VehicleState
 from quadpend_msgs.srv import SampleTrajectory
 from rclpy.node import Node
 
@@ -21,7 +21,7 @@ from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
-from quadpend_sim.ros import state_cdr
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySettings
@@ -39,10 +39,10 @@ class TrajectoryNode(Node):
         self.params = ParameterBinding(self, "trajectory_node", TrajectoryNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.rebuild)
         self.rebuild(self.params.settings)
-        self.reference_pub = self.create_publisher(ra.TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
-        self.horizon_pub = self.create_publisher(ra.ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
+        self.reference_pub = self.create_publisher(TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
+        self.horizon_pub = self.create_publisher(ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
         self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
-        # raw: only the tick is read, without converting the whole message (ros/state_cdr.py)
+        # raw: only the tick is read, without converting the whole message (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_service(SampleTrajectory, ra.SERVICE_SAMPLE, self.on_sample)
         self.publish_planned_path()
@@ -60,13 +60,13 @@ class TrajectoryNode(Node):
         return ra.trajectory_point(t_s, position, velocity, acceleration)
 
     def on_state(self, data: bytes) -> None:
-        tick = state_cdr.read_tick(data)
-        stamp = ra.tick_stamp(tick, self.tick_ns)
+        tick = wire.read_tick(data)
         t_s = tick * self.node_settings.tick_s
         samples = preview_samples(self.trajectory, t_s, self.horizon.dt_s, self.horizon.steps)
-        points = [ra.trajectory_point(*sample) for sample in samples]
-        self.reference_pub.publish(ra.reference_to_msg(tick, stamp, points[0]))
-        self.horizon_pub.publish(ra.horizon_to_msg(tick, stamp, self.horizon.dt_s, points))
+        points = wire.points_array(samples)
+        stamp_ns = tick * self.tick_ns
+        self.reference_pub.publish(wire.encode_reference(tick, stamp_ns, points[0], ra.WORLD_FRAME))
+        self.horizon_pub.publish(wire.encode_horizon(tick, stamp_ns, self.horizon.dt_s, points, ra.WORLD_FRAME))
 
     def publish_planned_path(self) -> None:
         points = self.trajectory.planned_path(self.node_settings.planned_path_points)

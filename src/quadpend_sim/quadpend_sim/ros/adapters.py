@@ -16,9 +16,7 @@ from nav_msgs.msg import Path
 from quadpend_msgs.msg import (
     AttitudeSetpoint,
     ControlInputs,
-    ReferenceHorizon,
     TrajectoryPoint,
-    TrajectoryReference,
     VehicleState,
 )
 
@@ -236,32 +234,12 @@ def trajectory_point(time_s: float, position, velocity, acceleration) -> Traject
     return point
 
 
-def reference_to_msg(tick: int, stamp: Time, point: TrajectoryPoint) -> TrajectoryReference:
-    msg = TrajectoryReference()
-    msg.header.stamp = stamp
-    msg.header.frame_id = WORLD_FRAME
-    msg.tick = int(tick)
-    msg.point = point
-    return msg
-
-
-def horizon_to_msg(tick: int, stamp: Time, dt_s: float, points: list[TrajectoryPoint]) -> ReferenceHorizon:
-    msg = ReferenceHorizon()
-    msg.header.stamp = stamp
-    msg.header.frame_id = WORLD_FRAME
-    msg.tick = int(tick)
-    msg.dt_s = float(dt_s)
-    msg.points = points
-    return msg
-
-
-def horizon_to_planar(msg: ReferenceHorizon) -> tuple[np.ndarray, np.ndarray]:
+def horizon_to_planar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N+1, 8) planar reference rows [x, z, 0, 0, vx, vz, 0, 0] (built by :func:`planar_rows`, as in the
-    headless runner) and the first point's (ax, az)."""
-    rows = planar_rows([(p.time_s, (p.position.x, p.position.y, p.position.z),
-                         (p.velocity.x, p.velocity.y, p.velocity.z), None) for p in msg.points])
-    first = msg.points[0] if msg.points else TrajectoryPoint()
-    accel = np.array([first.acceleration.x, first.acceleration.z])
+    headless runner) and the first point's (ax, az), from the ``(N+1, 10)`` point rows of a horizon
+    (``wire.read_horizon``)."""
+    rows = planar_rows([(p[0], p[1:4], p[4:7], None) for p in points])
+    accel = points[0, [7, 9]] if len(points) else np.zeros(2)
     if not np.all(np.isfinite(rows)) or not np.all(np.isfinite(accel)):
         raise InputError("reference_horizon carries a non-finite value; rejected")
     return rows, accel

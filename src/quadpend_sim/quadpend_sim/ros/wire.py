@@ -1,0 +1,221 @@
+"""The per-tick messages as serialized bytes, written and read without rclpy's message conversion.
+
+Every tick sim_node publishes a VehicleState on ``state`` and ``measurement``, and trajectory_node a
+TrajectoryReference and an N + 1 point ReferenceHorizon; the controllers and sim_node take them. rclpy
+converts a nested message field by field into and out of Python objects, which made these conversions most
+of a lockstep tick (docs/performance.md, "Per-tick messages on the wire"). After their ``frame_id`` these
+messages are blocks of float64, so packing the block gives the same bytes. rclpy publishes ``bytes`` as
+they are, and a ``raw=True`` subscription hands them over unconverted; every other subscriber (a recorder,
+``ros2 topic echo``) sees the ordinary message.
+
+Wire format: CDR (XCDR1) little endian, encapsulation ``00 01 00 00``, which Fast DDS and Cyclone DDS use
+for ROS 2 messages; alignment counts from the end of the 4-byte encapsulation header. Bytes in another
+encapsulation are read through rclpy's deserializer instead.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+import numpy as np
+
+CDR_LE = b"\x00\x01\x00\x00"
+_STAMP_AND_FRAME = struct.Struct("<4siII")  # encapsulation, stamp.sec, stamp.nanosec, frame_id length (+ NUL)
+_TICK = struct.Struct("<Q")
+_TICK_AND_DT = struct.Struct("<QdI")  # ReferenceHorizon: tick, dt_s, number of points
+_NS_PER_S = 1_000_000_000
+
+#: VehicleState: float64 fields after ``tick``, in the message's order
+STATE_WIRE_FLOATS = 38
+#: wire order: position, velocity, attitude, body_rates, pendulum_angles, pendulum_rates (then the plant
+#: outputs); the 16-element state is position, attitude, pendulum angles, velocity, body rates, pendulum rates
+STATE_FROM_WIRE = np.array([0, 1, 2, 6, 7, 8, 12, 13, 3, 4, 5, 9, 10, 11, 14, 15])
+WIRE_FROM_STATE = np.argsort(STATE_FROM_WIRE)
+#: TrajectoryPoint: time_s, position, velocity, acceleration
+POINT_FLOATS = 10
+
+
+# --- the header every message starts with ---------------------------------------------------------------
+
+def _aligned(offset: int, size: int) -> int:
+    """``offset`` rounded up to a multiple of ``size`` counted from the payload start (byte 4)."""
+    return offset + (-(offset - 4)) % size
+
+
+def _header(stamp_ns: int, frame_id: str) -> bytes:
+    """Encapsulation and std_msgs/Header, zero-padded to the 8-byte alignment of the field after it."""
+    frame = frame_id.encode() + b"\x00"
+    head = _STAMP_AND_FRAME.pack(CDR_LE, stamp_ns // _NS_PER_S, stamp_ns % _NS_PER_S, len(frame)) + frame
+    return head + b"\x00" * (_aligned(len(head), 8) - len(head))
+
+
+def _body_offset(data: bytes) -> int | None:
+    """Offset of the first field after the header in little-endian CDR bytes; None for other bytes."""
+    if data[:4] != CDR_LE or len(data) < _STAMP_AND_FRAME.size:
+        return None
+    return _aligned(_STAMP_AND_FRAME.size + _STAMP_AND_FRAME.unpack_from(data)[3], 8)
+
+
+def _stamp_and_frame(data: bytes) -> tuple[int, str]:
+    _, sec, nanosec, frame_length = _STAMP_AND_FRAME.unpack_from(data)
+    frame_id = data[_STAMP_AND_FRAME.size:_STAMP_AND_FRAME.size + frame_length - 1].decode()
+    return sec * _NS_PER_S + nanosec, frame_id
+
+
+def _deserialize(data: bytes, type_name: str):
+    import quadpend_msgs.msg
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(data, getattr(quadpend_msgs.msg, type_name))
+
+
+def _vec(v) -> list[float]:
+    return [v.x, v.y, v.z]
+
+
+# --- VehicleState ---------------------------------------------------------------------------------------
+
+class WireState(NamedTuple):
+    """Every field of a VehicleState, as arrays."""
+
+    tick: int
+    stamp_ns: int
+    frame_id: str
+    state: np.ndarray          # (16,) the state layout of docs/architecture.md
+    mass1_position: np.ndarray
+    mass2_position: np.ndarray
+    link1_force_on_quadrotor: np.ndarray
+    link2_force_on_mass2: np.ndarray
+    tension1_n: float
+    tension2_n: float
+    applied_inputs: np.ndarray
+    rotor_speeds_sq: np.ndarray
+    thrust_saturated: bool
+
+
+def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position, mass2_position,
+                 link1_force_on_quadrotor, link2_force_on_mass2, tension1_n: float, tension2_n: float,
+                 applied_inputs, rotor_speeds_sq, thrust_saturated: bool, frame_id: str) -> bytes:
+    """The serialized VehicleState that ``adapters.state_to_msg`` with the same arguments would publish
+    (the stamp given as integer nanoseconds)."""
+    floats = np.empty(STATE_WIRE_FLOATS)
+    floats[:16] = state[WIRE_FROM_STATE]
+    floats[16:19] = mass1_position
+    floats[19:22] = mass2_position
+    floats[22:25] = link1_force_on_quadrotor
+    floats[25:28] = link2_force_on_mass2
+    floats[28] = tension1_n
+    floats[29] = tension2_n
+    floats[30:34] = applied_inputs
+    floats[34:38] = rotor_speeds_sq
+    return b"".join((_header(stamp_ns, frame_id), _TICK.pack(int(tick)), floats.astype("<f8", copy=False).tobytes(),
+                     b"\x01" if thrust_saturated else b"\x00"))
+
+
+def _state_offset(data: bytes) -> int | None:
+    offset = _body_offset(data)
+    if offset is None or len(data) != offset + _TICK.size + 8 * STATE_WIRE_FLOATS + 1:
+        return None
+    return offset
+
+
+def read_tick(data: bytes) -> int:
+    """The ``tick`` of serialized VehicleState bytes."""
+    offset = _state_offset(data)
+    if offset is None:
+        return int(_deserialize(data, "VehicleState").tick)
+    return _TICK.unpack_from(data, offset)[0]
+
+
+def read_state(data: bytes) -> tuple[int, np.ndarray]:
+    """``(tick, state)`` of serialized VehicleState bytes; ``state`` is a new 16-element array."""
+    offset = _state_offset(data)
+    if offset is None:
+        wire = decode_state(data)
+        return wire.tick, wire.state
+    floats = np.frombuffer(data, "<f8", 16, offset + _TICK.size)
+    return _TICK.unpack_from(data, offset)[0], floats[STATE_FROM_WIRE].astype(float)
+
+
+def decode_state(data: bytes) -> WireState:
+    """Every field of serialized VehicleState bytes."""
+    offset = _state_offset(data)
+    if offset is None:
+        return _state_from_message(_deserialize(data, "VehicleState"))
+    stamp_ns, frame_id = _stamp_and_frame(data)
+    floats = np.frombuffer(data, "<f8", STATE_WIRE_FLOATS, offset + _TICK.size).astype(float)
+    return WireState(
+        tick=_TICK.unpack_from(data, offset)[0], stamp_ns=stamp_ns, frame_id=frame_id, state=floats[STATE_FROM_WIRE],
+        mass1_position=floats[16:19], mass2_position=floats[19:22], link1_force_on_quadrotor=floats[22:25],
+        link2_force_on_mass2=floats[25:28], tension1_n=float(floats[28]), tension2_n=float(floats[29]),
+        applied_inputs=floats[30:34], rotor_speeds_sq=floats[34:38], thrust_saturated=data[-1] != 0)
+
+
+def _state_from_message(msg) -> WireState:
+    state = np.array([*_vec(msg.position), *_vec(msg.attitude), *msg.pendulum_angles, *_vec(msg.velocity),
+                      *_vec(msg.body_rates), *msg.pendulum_rates])
+    return WireState(
+        tick=int(msg.tick), stamp_ns=msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec,
+        frame_id=msg.header.frame_id, state=state, mass1_position=np.array(_vec(msg.mass1_position)),
+        mass2_position=np.array(_vec(msg.mass2_position)),
+        link1_force_on_quadrotor=np.array(_vec(msg.link1_force_on_quadrotor)),
+        link2_force_on_mass2=np.array(_vec(msg.link2_force_on_mass2)), tension1_n=float(msg.tension1_n),
+        tension2_n=float(msg.tension2_n), applied_inputs=np.array(msg.applied_inputs, dtype=float),
+        rotor_speeds_sq=np.array(msg.rotor_speeds_sq, dtype=float), thrust_saturated=bool(msg.thrust_saturated))
+
+
+# --- TrajectoryReference and ReferenceHorizon -----------------------------------------------------------
+
+def points_array(samples) -> np.ndarray:
+    """``(n, 10)`` rows ``[time_s, position(3), velocity(3), acceleration(3)]`` of ``preview_samples`` output."""
+    points = np.empty((len(samples), POINT_FLOATS))
+    for row, (time_s, position, velocity, acceleration) in zip(points, samples, strict=True):
+        row[0] = time_s
+        row[1:4] = position
+        row[4:7] = velocity
+        row[7:10] = acceleration
+    return points
+
+
+def _points_from_messages(points) -> np.ndarray:
+    return np.array([[p.time_s, *_vec(p.position), *_vec(p.velocity), *_vec(p.acceleration)] for p in points],
+                    dtype=float).reshape(-1, POINT_FLOATS)
+
+
+def encode_reference(tick: int, stamp_ns: int, point: np.ndarray, frame_id: str) -> bytes:
+    """The serialized TrajectoryReference of one ``[time_s, position, velocity, acceleration]`` row."""
+    return b"".join((_header(stamp_ns, frame_id), _TICK.pack(int(tick)),
+                     np.asarray(point, dtype="<f8").tobytes()))
+
+
+def read_reference(data: bytes) -> tuple[int, np.ndarray]:
+    """``(tick, point)`` of serialized TrajectoryReference bytes (``point`` as in :func:`points_array`)."""
+    offset = _body_offset(data)
+    if offset is None or len(data) != offset + _TICK.size + 8 * POINT_FLOATS:
+        msg = _deserialize(data, "TrajectoryReference")
+        return int(msg.tick), _points_from_messages([msg.point])[0]
+    point = np.frombuffer(data, "<f8", POINT_FLOATS, offset + _TICK.size).astype(float)
+    return _TICK.unpack_from(data, offset)[0], point
+
+
+def encode_horizon(tick: int, stamp_ns: int, dt_s: float, points: np.ndarray, frame_id: str) -> bytes:
+    """The serialized ReferenceHorizon of ``(n, 10)`` point rows (:func:`points_array`)."""
+    head = _header(stamp_ns, frame_id) + _TICK_AND_DT.pack(int(tick), float(dt_s), len(points))
+    if len(points) == 0:  # CDR pads only before an element that follows
+        return head
+    return b"".join((head, b"\x00" * (_aligned(len(head), 8) - len(head)),
+                     np.ascontiguousarray(points, dtype="<f8").tobytes()))
+
+
+def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
+    """``(tick, points)`` of serialized ReferenceHorizon bytes; ``points`` is a new ``(n, 10)`` array."""
+    offset = _body_offset(data)
+    if offset is not None and len(data) >= offset + _TICK_AND_DT.size:
+        tick, _, count = _TICK_AND_DT.unpack_from(data, offset)
+        start = _aligned(offset + _TICK_AND_DT.size, 8)
+        if len(data) == (start + 8 * POINT_FLOATS * count if count else offset + _TICK_AND_DT.size):
+            points = np.frombuffer(data, "<f8", POINT_FLOATS * count, start) if count else np.empty(0)
+            return tick, points.astype(float).reshape(count, POINT_FLOATS)
+    msg = _deserialize(data, "ReferenceHorizon")
+    return int(msg.tick), _points_from_messages(msg.points)

@@ -1,0 +1,128 @@
+"""The per-tick messages written and read as bytes without rclpy's conversion (quadpend_sim.ros.wire),
+checked against rclpy's own serializer both ways."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+rclpy = pytest.importorskip("rclpy")
+
+from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint, TrajectoryReference, VehicleState  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from quadpend_sim.ros import adapters as ra  # noqa: E402
+from quadpend_sim.ros import wire  # noqa: E402
+
+TICK_NS = 10_000_000
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+def _fields(outputs: np.ndarray, saturated: bool, frame_id: str) -> dict:
+    return dict(mass1_position=outputs[0:3], mass2_position=outputs[3:6], link1_force_on_quadrotor=outputs[6:9],
+                link2_force_on_mass2=outputs[9:12], tension1_n=outputs[12], tension2_n=outputs[13],
+                applied_inputs=outputs[14:18], rotor_speeds_sq=outputs[18:22], thrust_saturated=saturated,
+                frame_id=frame_id)
+
+
+@settings(max_examples=200, deadline=None)
+@given(state=st.lists(finite, min_size=16, max_size=16), outputs=st.lists(finite, min_size=22, max_size=22),
+       tick=st.integers(0, 2**31), saturated=st.booleans(),
+       frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_encoded_bytes_are_the_message_rclpy_would_publish_and_read_back_exactly(state, outputs, tick, saturated,
+                                                                                 frame_id):
+    state, outputs = np.array(state), np.array(outputs)
+    fields = _fields(outputs, saturated, frame_id)
+    expected = ra.state_to_msg(state, tick, ra.tick_stamp(tick, TICK_NS), **fields)
+    data = wire.encode_state(state, tick, tick * TICK_NS, **fields)
+    assert deserialize_message(data, VehicleState) == expected
+    rclpy_bytes = serialize_message(expected)
+    assert len(data) == len(rclpy_bytes)  # the same layout (padding bytes may differ: rclpy leaves them unset)
+    for raw in (data, rclpy_bytes):
+        assert wire.read_tick(raw) == tick
+        read_tick, read = wire.read_state(raw)
+        assert read_tick == tick and read.tobytes() == state.tobytes()  # bit for bit, signed zeros too
+        decoded = wire.decode_state(raw)
+        assert (decoded.tick, decoded.stamp_ns, decoded.frame_id, decoded.thrust_saturated) == (
+            tick, tick * TICK_NS, frame_id, saturated)
+        np.testing.assert_array_equal(decoded.state, state)
+        np.testing.assert_array_equal(
+            np.concatenate([decoded.mass1_position, decoded.mass2_position, decoded.link1_force_on_quadrotor,
+                            decoded.link2_force_on_mass2, [decoded.tension1_n, decoded.tension2_n], decoded.applied_inputs,
+                            decoded.rotor_speeds_sq]), outputs)
+
+
+def test_non_finite_values_travel_unchanged_so_the_nodes_can_reject_them():
+    state = np.zeros(16)
+    state[2], state[7] = np.nan, -np.inf
+    data = wire.encode_state(state, 3, 3 * TICK_NS, **_fields(np.zeros(22), False, "world"))
+    tick, read = wire.read_state(data)
+    assert tick == 3 and np.isnan(read[2]) and read[7] == -np.inf
+
+
+def _big_endian(state: np.ndarray, tick: int) -> bytes:
+    """A VehicleState in big-endian CDR (encapsulation 00 00), as another DDS implementation might send."""
+    frame = b"world\x00"
+    head = b"\x00\x00\x00\x00" + struct.pack(">iII", 0, tick * TICK_NS, len(frame)) + frame
+    head += b"\x00" * ((-(len(head) - 4)) % 8)
+    floats = np.zeros(38)
+    floats[:16] = state[wire.WIRE_FROM_STATE]
+    return head + struct.pack(">Q", tick) + floats.astype(">f8").tobytes() + b"\x00"
+
+
+def test_bytes_in_another_encapsulation_are_read_through_rclpy():
+    state = np.arange(16, dtype=float) / 7.0
+    data = _big_endian(state, 5)
+    assert deserialize_message(data, VehicleState).tick == 5  # what rclpy makes of it
+    assert wire.read_tick(data) == 5
+    tick, read = wire.read_state(data)
+    assert tick == 5 and read.tobytes() == state.tobytes()
+    assert wire.decode_state(data).frame_id == "world"
+
+
+def _point_message(row) -> TrajectoryPoint:
+    from quadpend_sim.ros import adapters as ra
+
+    return ra.trajectory_point(row[0], row[1:4], row[4:7], row[7:10])
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(st.lists(finite, min_size=10, max_size=10), max_size=12), tick=st.integers(0, 2**31),
+       dt_s=finite, frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_horizon_and_reference_bytes_are_what_rclpy_would_publish_and_read_back_exactly(rows, tick, dt_s,
+                                                                                        frame_id):
+    points = np.array(rows, dtype=float).reshape(-1, wire.POINT_FLOATS)
+    stamp_ns = tick * TICK_NS
+    data = wire.encode_horizon(tick, stamp_ns, dt_s, points, frame_id)
+    msg = deserialize_message(data, ReferenceHorizon)
+    assert (msg.tick, msg.dt_s, msg.header.frame_id) == (tick, dt_s, frame_id)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == divmod(stamp_ns, 1_000_000_000)
+    assert msg.points == [_point_message(row) for row in points]
+    assert len(serialize_message(msg)) == len(data)
+    for raw in (data, serialize_message(msg)):
+        read_tick, read = wire.read_horizon(raw)
+        assert read_tick == tick and read.shape == points.shape and read.tobytes() == points.tobytes()
+    if len(points):
+        data = wire.encode_reference(tick, stamp_ns, points[0], frame_id)
+        msg = deserialize_message(data, TrajectoryReference)
+        assert (msg.tick, msg.header.frame_id, msg.point) == (tick, frame_id, _point_message(points[0]))
+        for raw in (data, serialize_message(msg)):
+            read_tick, read = wire.read_reference(raw)
+            assert read_tick == tick and read.tobytes() == points[0].tobytes()
+
+
+def test_the_horizon_rows_of_preview_samples_are_the_samples():
+    from quadpend_sim.reference.preview import preview_samples
+    from quadpend_sim.reference.trajectory import ParabolaTrajectory
+    from quadpend_sim.settings import config
+    from quadpend_sim.settings.schema import TrajectoryNodeParameters
+
+    settings_ = TrajectoryNodeParameters.from_params(config.node_parameters(config.load_config(), "trajectory_node"))
+    samples = preview_samples(ParabolaTrajectory(settings_), 3.0, 0.1, 10)
+    points = wire.points_array(samples)
+    for row, (time_s, position, velocity, acceleration) in zip(points, samples, strict=True):
+        assert row.tolist() == [time_s, *position, *velocity, *acceleration]
