@@ -565,7 +565,10 @@ def test_a_full_disk_stops_the_recorder_with_one_line_and_keeps_what_was_flushed
             tick = 0
             while proc.poll() is None and tick < 200_000:
                 msg.tick = tick
-                publisher.publish(msg)
+                try:
+                    publisher.publish(msg)
+                except RuntimeError:  # rclpy's RCLError "cannot publish data": the reliable writer waited on a
+                    continue          # reader that stopped taking (the recorder failing, what is under test)
                 tick += 1
             proc.wait(timeout=30)
             stderr = proc.stderr.read()
