@@ -4,10 +4,12 @@ PyPI; ``quadpend run`` is the equivalent on the wheel underlay).
     ros2 launch quadpend_control paper.launch.py outer:=pd
     ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag \
         overlay:=/path/to/paper_literal.yaml
+    ros2 launch quadpend_control paper.launch.py composed:=true    # every node in one process
 
 Both start the processes of one :class:`quadpend_control.runner.graph.RunPlan`: the same executables with the
-same resolved parameter file, start gate and recorder. The launch ends when sim_node ends the run; its exit
-status is 0 only when sim_node completed the run and no other node died first.
+same resolved parameter file, start gate and recorder (with ``composed:=true``, the one ``graph_container``
+process of ``quadpend run --composed``). The launch ends when sim_node ends the run; its exit status is 0 only
+when sim_node completed the run and no other node died first.
 """
 
 from launch import LaunchDescription
@@ -16,7 +18,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-from quadpend_control.runner.graph import SIM, outer_loops, plan_run
+from quadpend_control.runner.graph import outer_loops, plan_run
 from quadpend_sim.settings import config
 
 
@@ -26,30 +28,32 @@ class RunFailedError(RuntimeError):
 
 def _arguments(context) -> dict:
     return {
-        name: LaunchConfiguration(name).perform(context) for name in ("outer", "mode", "record", "overlay")
+        name: LaunchConfiguration(name).perform(context)
+        for name in ("outer", "mode", "record", "overlay", "composed")
     }
 
 
-def plan_from_arguments(outer: str, mode: str, record: str, overlay: str):
+def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, composed: str):
     """The run plan of the launch arguments ('' = not given), as ``quadpend run`` builds it."""
     layers = config.load_config([overlay] if overlay else [])
-    return plan_run(outer, layers, mode or None, record or None)
+    return plan_run(outer, layers, mode or None, record or None, composed=composed == "true")
 
 
-def exit_handler(name: str, ending: dict):
-    """What the launch does when process ``name`` exits: sim_node with 0 ends it (the run is complete);
-    sim_node with another status, or any other node first, ends it with a non-zero exit status. ``ending``
-    is shared by the handlers of one launch: once it ends, the other processes' exits are expected."""
+def exit_handler(name: str, run_process: str, ending: dict):
+    """What the launch does when process ``name`` exits: ``run_process`` (the one holding sim_node) with 0
+    ends it (the run is complete); that process with another status, or any other process first, ends it
+    with a non-zero exit status. ``ending`` is shared by the handlers of one launch: once it ends, the other
+    processes' exits are expected."""
 
     def on_exit(event, context):
         if ending["now"] or context.is_shutdown:  # stopping (after the run, a failure, or Ctrl-C)
             return None
         ending["now"] = True
         code = event.returncode
-        if name == SIM.name and code == 0:
+        if name == run_process and code == 0:
             return [EmitEvent(event=Shutdown(reason="run complete"))]
         what = (
-            f"sim_node ended with status {code}" if name == SIM.name else f"{name} died (exit status {code})"
+            f"{name} ended with status {code}" if name == run_process else f"{name} died (exit status {code})"
         )
         raise RunFailedError(f"{what}; run stopped")
 
@@ -69,7 +73,8 @@ def _nodes(context):
             ros_arguments=list(process.ros_arguments),
             output="screen",
         )
-        handler = OnProcessExit(target_action=node, on_exit=exit_handler(process.name, ending))
+        handler = OnProcessExit(target_action=node,
+                                on_exit=exit_handler(process.name, plan.sim_process.name, ending))
         actions += [node, RegisterEventHandler(handler)]
     return actions
 
@@ -103,6 +108,13 @@ def generate_launch_description():
                 "overlay",
                 default_value="",
                 description="overlay parameter file on config/paper.yaml, e.g. config/paper_literal.yaml",
+            ),
+            DeclareLaunchArgument(
+                "composed",
+                default_value="false",
+                choices=["true", "false"],
+                description="true: every node in one graph_container process on one executor (as "
+                "quadpend run --composed), bit-identical to the separate processes",
             ),
             OpaqueFunction(function=_nodes),
         ]
