@@ -45,11 +45,12 @@ class Processes:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, node: graph.NodeSpec, *ros_args: str, label: str | None = None) -> subprocess.Popen:
+    def start(self, node: graph.NodeSpec, *ros_args: str, label: str | None = None,
+              arguments: tuple[str, ...] = ()) -> subprocess.Popen:
         label = label or node.name
         log = open(self.log_dir / f"{label}.log", "w")
         proc = subprocess.Popen(
-            [_exe(node), "--ros-args", *ros_args],
+            [_exe(node), *arguments, "--ros-args", *ros_args],
             env=self.env,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -305,17 +306,35 @@ def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
         return {"now": False}
 
     ending = fresh()
-    done = launch_file.exit_handler("sim_node", ending)(exited(returncode=0), running)
+    done = launch_file.exit_handler("sim_node", "sim_node", ending)(exited(returncode=0), running)
     assert [type(a).__name__ for a in done] == ["EmitEvent"]
     assert type(done[0].kwargs["event"]).__name__ == "Shutdown"
     # the nodes stopped after a complete run exit as expected: no failure
-    assert launch_file.exit_handler("mpc_node", ending)(exited(returncode=0), running) is None
+    assert launch_file.exit_handler("mpc_node", "sim_node", ending)(exited(returncode=0), running) is None
     with pytest.raises(launch_file.RunFailedError, match=r"^sim_node ended with status 3; run stopped$"):
-        launch_file.exit_handler("sim_node", fresh())(exited(returncode=3), running)
+        launch_file.exit_handler("sim_node", "sim_node", fresh())(exited(returncode=3), running)
     with pytest.raises(launch_file.RunFailedError, match=r"^mpc_node died \(exit status -9\); run stopped$"):
-        launch_file.exit_handler("mpc_node", fresh())(exited(returncode=-9), running)
+        launch_file.exit_handler("mpc_node", "sim_node", fresh())(exited(returncode=-9), running)
     stopping = types.SimpleNamespace(is_shutdown=True)  # Ctrl-C: every exit is expected
-    assert launch_file.exit_handler("sim_node", fresh())(exited(returncode=130), stopping) is None
+    assert launch_file.exit_handler("sim_node", "sim_node", fresh())(exited(returncode=130), stopping) is None
+    # composed:=true: the one container process holds sim_node and ends the run
+    container = graph.CONTAINER.name
+    done = launch_file.exit_handler(container, container, fresh())(exited(returncode=0), running)
+    assert [type(a).__name__ for a in done] == ["EmitEvent"]
+    with pytest.raises(launch_file.RunFailedError, match=rf"^{container} ended with status 2; run stopped$"):
+        launch_file.exit_handler(container, container, fresh())(exited(returncode=2), running)
+
+
+def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_path):
+    """outer/mode/record/overlay/composed give the processes of `quadpend run` with the same options."""
+    _stub_launch_modules(monkeypatch)
+    launch_file = _load_launch_file()
+    separate = launch_file.plan_from_arguments("pd", "realtime", str(tmp_path / "bag"), "", "false")
+    assert [p.name for p in separate.processes] == [graph.RECORDER.name, *(n.name for n in graph.graph_nodes("pd"))]
+    assert separate.sim_process.name == graph.SIM.name and not separate.lockstep
+    composed = launch_file.plan_from_arguments("mpc", "", "", "", "true")
+    assert [p.name for p in composed.processes] == [graph.CONTAINER.name] == [composed.sim_process.name]
+    assert composed.lockstep
 
 
 # --- restarts and the first tick (pure) ------------------------------------------------------------------------
@@ -510,20 +529,21 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(processes, tmp_path):
+@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
+def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(composed, processes,
+                                                                                       tmp_path):
     """A terminal's Ctrl-C (SIGINT to the process group) plus the one ros2 launch forwards, mid-flight, to a
-    recorded MPC-PD graph started by hand: every node exits with a sane status and no traceback, and the
-    recorder closes its bag."""
+    recorded MPC-PD graph started by hand (or its one composed process): every node exits with a sane status
+    and no traceback, sim_node stops before the end, and the recorder closes its bag."""
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
-    plan = graph.plan_run(
-        "mpc", config.load_config(overrides=["duration_s=30.0"]), record_dir=bag, run_dir=tmp_path / "plan"
-    )
+    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), record_dir=bag,
+                          run_dir=tmp_path / "plan", composed=composed)
     listener = Listener({"state": "VehicleState"})
     try:
         for process in plan.processes:
-            processes.start(process.node, *process.ros_arguments)
+            processes.start(process.node, *process.ros_arguments, arguments=process.arguments)
             if process.node is graph.RECORDER:
                 wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
         wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
@@ -536,10 +556,11 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
         listener.close()
     for name, proc in processes.procs.items():
         log = processes.log(name)
-        expected = {0, 130} if name == "sim_node" else {0}
-        assert proc.returncode in expected, (name, proc.returncode, log)
+        expected = 130 if name == plan.sim_process.name else 0  # sim_node: stopped before its run ended
+        assert proc.returncode == expected, (name, proc.returncode, log)
         for sign in ("Traceback", "KeyboardInterrupt", "Aborted", "terminate called", "Unable to convert"):
             assert sign not in log, (name, log)
+    assert "stopped by a signal before the end" in processes.log(plan.sim_process.name)
     report = check_bag(bag)
     assert report.closed_cleanly
     assert {t.name: t.count for t in report.topics}["/state"] >= 100

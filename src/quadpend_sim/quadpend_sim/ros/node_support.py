@@ -321,16 +321,24 @@ def run_nodes(factories, args=None) -> int:
                     node_done.add_done_callback(lambda _: done.done() or done.set_result(True))
             stoppable = [node for node in nodes if hasattr(node, "request_stop")]
             stop_seen_at = None
-            while not done.done() and nodes[0].context.ok():
+
+            def act_on_stop_request() -> None:
+                nonlocal stop_seen_at
                 if stop.requested and stop_seen_at is None:
                     stop_seen_at = time.monotonic()
-                    if not stoppable:
-                        break
                     for node in stoppable:
                         node.request_stop()
-                if stop_seen_at is not None and time.monotonic() - stop_seen_at > _STOP_GRACE_S:
-                    break
+                if stop_seen_at is not None and (not stoppable
+                                                 or time.monotonic() - stop_seen_at > _STOP_GRACE_S):
+                    done.done() or done.set_result(False)
+
+            # also from a timer: while callbacks keep coming (a composed lockstep graph), the EventsExecutor's
+            # spin_until_future_complete does not return at its timeout
+            stop_timer = nodes[0].create_timer(_SPIN_SLICE_S, act_on_stop_request)
+            while not done.done() and nodes[0].context.ok():
+                act_on_stop_request()
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
+            nodes[0].destroy_timer(stop_timer)
         except ExternalShutdownException:
             pass
         finally:
