@@ -488,6 +488,54 @@ def test_restarting_sim_node_with_its_companions_up_starts_a_clean_equal_run(pro
     assert np.abs(runs[1] - _headless(duration_s, "mpc").state).max() <= 1e-9
 
 
+def test_the_container_passes_its_ros_arguments_to_every_node_but_its_own_name():
+    from quadpend_control.nodes.graph_container import shared_ros_arguments
+
+    # what launch_ros gives the container under PushRosNamespace('uav1'), and ros2 run with remaps
+    assert shared_ros_arguments(["run/composed.json", "--ros-args", "--ros-args", "-r", "__node:=graph_container",
+                                 "-r", "__ns:=/uav1"]) == ["--ros-args", "-r", "__ns:=/uav1"]
+    assert shared_ros_arguments(["c.json", "--ros-args", "--remap", "graph_container:__node:=x", "-r",
+                                 "state:=truth", "--params-file", "o.yaml", "--", "--ros-args", "-p", "a:=1"]) == [
+        "--ros-args", "-r", "state:=truth", "--params-file", "o.yaml", "-p", "a:=1"]
+    assert shared_ros_arguments(["c.json"]) == shared_ros_arguments(["c.json", "--ros-args"]) == []
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_composed_run_under_a_namespace_puts_every_node_in_it(processes, tmp_path):
+    """The composed graph as ros2 launch starts it inside PushRosNamespace('uav1'): every node and topic is
+    under /uav1 (and none is named after the container), and the run flies."""
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    plan = graph.plan_run("pd", config.load_config(overrides=["duration_s=600.0"]), run_dir=tmp_path / "plan",
+                          composed=True)
+    (container,) = plan.processes
+    ours = {node.name for node in graph.graph_nodes("pd")}
+    listener = BackgroundNode("namespace_listener", namespace="/uav1")
+    ticks: set[int] = set()
+
+    def graph_names() -> set[tuple[str, str]]:
+        return {(name, ns) for name, ns in listener.node.get_node_names_and_namespaces()
+                if name in ours | {"graph_container"}}
+
+    try:
+        listener.node.create_subscription(VehicleState, "/uav1/state", lambda m: ticks.add(int(m.tick)),
+                                          STREAM_QOS)
+        proc = processes.start(container.node, *container.ros_arguments, "-r", "__node:=graph_container",
+                               "-r", "__ns:=/uav1", arguments=container.arguments)
+        wait_for(lambda: len(ticks) >= 100 and {name for name, _ in graph_names()} >= ours, 90.0,
+                 what="100 states on /uav1/state and every node discovered")
+        names = graph_names()
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=30)
+    finally:
+        listener.close()
+    assert names == {(name, "/uav1") for name in ours}, names
+    log = processes.log(container.name)
+    assert proc.returncode == 130 and "[uav1.sim_node]: stopped by a signal before the end" in log, log
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 def test_the_start_gate_follows_remaps_and_namespaces(processes):

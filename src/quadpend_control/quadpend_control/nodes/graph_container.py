@@ -4,7 +4,8 @@ What rclcpp's component containers give C++ users. The nodes, their parameters a
 separate-process graph: each node is built with the arguments and the ROS arguments its own process would get,
 from the ``composed.json`` that :func:`quadpend_control.runner.graph.plan_run` writes, so both runs agree bit
 for bit; the ticks just stop crossing process boundaries and the scheduler. The nodes run under
-:func:`quadpend_sim.ros.node_support.run_nodes`, the machinery of every node's own ``main()``.
+:func:`quadpend_sim.ros.node_support.run_nodes`, the machinery of every node's own ``main()``. The container's
+own ``--ros-args`` (``ros2 launch`` under a pushed namespace, ``-r __ns:=/uav1``) apply to every node.
 """
 
 from __future__ import annotations
@@ -26,10 +27,33 @@ def component_factory(component: str, arguments: list[str], ros_arguments: list[
     return build
 
 
+def shared_ros_arguments(argv: list[str]) -> list[str]:
+    """The container's own ``--ros-args``, which apply to every node it holds (a namespace that ros2 launch
+    pushes, a remap, a params file), without a node-name remap: ``ros2 launch`` and ``ros2 run -r __node:=``
+    name the process with it, and it would give every node that one name."""
+    shared, in_ros_args, index = [], False, 0
+    while index < len(argv):
+        arg = argv[index]
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif in_ros_args and arg in ("-r", "--remap") and index + 1 < len(argv):
+            rule = argv[index + 1]
+            if rule.partition(":=")[0].rpartition(":")[2] != "__node":
+                shared += [arg, rule]
+            index += 1
+        elif in_ros_args:
+            shared.append(arg)
+        index += 1
+    return ["--ros-args", *shared] if shared else []
+
+
 def main(argv: list[str] | None = None) -> int:
     from quadpend_sim.ros.node_support import run_nodes
 
     argv = sys.argv[1:] if argv is None else argv
+    shared = shared_ros_arguments(argv)
     argv = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
     if len(argv) != 1:
         print("graph_container: usage: graph_container COMPOSED_JSON", file=sys.stderr)
@@ -43,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, KeyError, TypeError) as error:
         print(f"graph_container: cannot read {path}: {error}", file=sys.stderr)
         return 2
-    return run_nodes(factories, args=[sys.argv[0]])  # a node stopped before the end says where it stopped
+    return run_nodes(factories, args=[sys.argv[0], *shared])  # a node stopped before the end says where
 
 
 if __name__ == "__main__":
