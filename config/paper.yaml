@@ -127,6 +127,7 @@
       link1_length_scale: 1.0
       link2_length_scale: 1.0
       inertia_scale: 1.0
+      thrust_coefficient_scale: 1.0  # rotor thrust per Omega^2; allocation keeps the nominal b
       extra_motor_time_constant_s: 0.0
 /**/pd_attitude_node:
   ros__parameters:

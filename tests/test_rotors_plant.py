@@ -221,6 +221,81 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
     assert plant.step([target, 0.0, 0.0, 0.0], 0.01).applied_inputs[0] == pytest.approx(target, rel=1e-12)
 
 
+# ------------------------------------------------------------------------------- thrust coefficient mismatch
+
+
+def test_weaker_rotors_allocate_with_the_nominal_b_and_apply_their_own(params):
+    """thrust_coefficient_scale 0.9: the speeds are the nominal allocation of the command, clipped at the
+    nominal per-rotor speed limit; the applied U1, U2, U3 are 0.9 x those of the speeds, U4 (from d) is not."""
+    nominal, weaker = RotorAllocator(params), RotorAllocator(params, 0.9)
+    top = params.max_thrust_n / (4 * params.thrust_coefficient_n_s2)
+    true_params = params.replace(thrust_coefficient_n_s2=0.9 * params.thrust_coefficient_n_s2)
+    command = np.array([params.hover_thrust_n, 0.02, -0.03, 1e-3])
+    result, reference = weaker.allocate(command), nominal.allocate(command)
+    assert not result.saturated
+    np.testing.assert_array_equal(result.rotor_speeds_sq, reference.rotor_speeds_sq)
+    np.testing.assert_allclose(result.applied_inputs[:3], 0.9 * command[:3], rtol=1e-12)
+    assert result.applied_inputs[3] == pytest.approx(command[3], rel=1e-12)
+    np.testing.assert_allclose(
+        result.applied_inputs, inputs_from_rotor_speeds_sq(result.rotor_speeds_sq, true_params), rtol=1e-15
+    )
+    # the per-rotor limit is a motor-speed limit: the nominal one, which now gives 0.9 x max_thrust_n
+    full = weaker.allocate([30.0, 0.0, 0.0, 0.0])
+    assert full.saturated and weaker.max_rotor_speed_sq == nominal.max_rotor_speed_sq
+    np.testing.assert_array_equal(full.rotor_speeds_sq, [top] * 4)
+    assert full.applied_inputs[0] == pytest.approx(0.9 * params.max_thrust_n, rel=1e-15)
+    torque = weaker.allocate([params.hover_thrust_n, 0.0, 2.0, 0.0])
+    assert torque.saturated and torque.rotor_speeds_sq[0] == 0.0 and torque.rotor_speeds_sq[2] == top
+    # scale 1 is the nominal rotor, in the kernels' layout too
+    np.testing.assert_array_equal(RotorAllocator(params, 1.0).packed, nominal.packed)
+    assert nominal.rotor_thrust_coefficient_n_s2 == params.thrust_coefficient_n_s2
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match=rf"thrust_coefficient_scale must be a finite number > 0, got {bad}"):
+            RotorAllocator(params, bad)
+
+
+def test_plant_with_weaker_rotors_applies_scale_times_the_hover_command(params):
+    """Unclipped hover command: applied U1 = 0.9 x commanded U1, the state follows RK4 on the dynamics with
+    the applied inputs, and a nominal plant fed the applied inputs flies the same state; the rotors start at
+    the speeds that hold the weight."""
+    settings = PlantSettings(integrator="rk4", rk4_substeps=2)
+    plant = Plant(params, settings, np.zeros(16), thrust_coefficient_scale=0.9)
+    nominal = Plant(params, settings, np.zeros(16))
+    assert plant.rotor_inputs[0] == pytest.approx(params.hover_thrust_n, rel=1e-15)
+    np.testing.assert_allclose(plant.rotor_speeds_sq, nominal.rotor_speeds_sq / 0.9, rtol=1e-15)
+    command = _hover(params)
+    commanded_speeds_sq = RotorAllocator(params).allocate(command).rotor_speeds_sq
+    x = np.zeros(16)
+    for _ in range(30):
+        result = plant.step(command, 0.01)
+        assert not result.saturated
+        assert result.applied_inputs[0] == pytest.approx(0.9 * command[0], rel=1e-15)
+        np.testing.assert_array_equal(result.rotor_speeds_sq, commanded_speeds_sq)
+        nominal.step(result.applied_inputs, 0.01)
+        for _ in range(2):
+            x = rk4_step(lambda t, s: dyn.state_derivative(s, result.applied_inputs, params), 0.0, x, 0.005)
+    np.testing.assert_allclose(plant.state, x, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(plant.state, nominal.state, rtol=1e-12, atol=1e-14)
+    # 10 % of the weight missing: the vehicle sinks at 0.1 g (0.3 s from rest)
+    assert plant.state[S.Z] == pytest.approx(-0.5 * 0.1 * params.gravity_m_s2 * 0.3**2, rel=1e-9)
+
+
+def test_motor_lag_moves_weaker_rotors_toward_the_scaled_allocation(params):
+    """Lag and mismatch together: from the weight-holding start U0 = M g, applied
+    U1(t_k) = 0.9 U_c + (U0 - 0.9 U_c) exp(-t_k / tau) for a held command U_c."""
+    tau = 0.05
+    lagged = params.replace(motor_time_constant_s=tau)
+    plant = Plant(lagged, PlantSettings(integrator="rk4", rk4_substeps=1), np.zeros(16),
+                  thrust_coefficient_scale=0.9)
+    u0, command = params.hover_thrust_n, params.hover_thrust_n + 1.0
+    for k in range(50):
+        result = plant.step([command, 0.0, 0.0, 0.0], 0.01)
+        assert result.allocated_inputs[0] == pytest.approx(0.9 * command, rel=1e-12)
+        assert result.applied_inputs[0] == pytest.approx(
+            0.9 * command + (u0 - 0.9 * command) * math.exp(-k * 0.01 / tau), rel=1e-12
+        )
+
+
 # ---------------------------------------------------------------------------------------------- wind
 
 

@@ -72,7 +72,8 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
     # model mismatch: the plant flies plant_overrides applied to vehicle.*, the controllers the nominal vehicle
     sim = SimulationCore(sim_settings.plant_vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
-                         np.asarray(sim_settings.initial_state), sim_settings.tick_s)
+                         np.asarray(sim_settings.initial_state), sim_settings.tick_s,
+                         sim_settings.plant_overrides.thrust_coefficient_scale)
     divergence = sim_settings.divergence
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     trajectory = ParabolaTrajectory(trajectory_settings)

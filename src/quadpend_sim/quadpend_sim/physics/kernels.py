@@ -16,7 +16,10 @@ plant reports the non-finite state as a divergence (a degenerate vehicle, e.g. a
 Packed layouts
 --------------
 ``consts`` (:data:`CONSTANTS_SIZE`): products of the vehicle parameters, indices ``C_*`` below.
-``rotor`` (:data:`ROTOR_SIZE`): ``[b, d, arm, max_thrust_n, max_rotor_speed_sq, motor_time_constant_s]``.
+``rotor`` (:data:`ROTOR_SIZE`): ``[b, d, arm, max_thrust_n, max_rotor_speed_sq, motor_time_constant_s,
+b_rotor]``: the allocation inverts Eq. 3 with the nominal ``b`` and clips at its limits, the rotors turn
+the clipped speeds into thrust and pitch/roll torque with ``b_rotor`` (the plant-only thrust coefficient,
+docs/physics.md, section 9; equal to ``b`` without model mismatch).
 ``wind_model``: empty without wind, else ``[weight, cos a, sin a, mean_0..2, amplitude_0..2, omega_1..K,
 phase_1..K]`` (:class:`quadpend_sim.physics.plant.WindModel`).
 ``wind6``: the wind forces at one instant ``[W0x, W0y, W1x, W1y, W2x, W2y]`` (N; quad, m1, m2).
@@ -58,7 +61,8 @@ R_ARM = 2
 R_MAX_THRUST = 3
 R_MAX_ROTOR_SQ = 4
 R_TAU = 5
-ROTOR_SIZE = 6
+R_B_ROTOR = 6  # thrust coefficient of the simulated rotors (N s^2); R_B is the allocation's
+ROTOR_SIZE = 7
 
 # --- wind_model -----------------------------------------------------------------------------------------
 WIND_HEADER_SIZE = 9
@@ -228,8 +232,9 @@ def rotor_inverse(u1, u2, u3, u4, b, d, arm):
 
 @njit(cache=True, error_model="numpy")
 def allocate_into(rotor, command, omega_sq, applied):
-    """Clip the collective thrust to ``[0, max]``, invert Eq. 3, clip each rotor to ``[0, max / 4b]`` and
-    recompute ``U`` from the clipped speeds; returns whether anything was clipped."""
+    """Clip the collective thrust to ``[0, max]``, invert Eq. 3 with the allocation's ``b``, clip each rotor
+    to ``[0, max / 4b]`` and recompute ``U`` from the clipped speeds with the rotors' ``b_rotor`` (what acts on
+    the body); returns whether anything was clipped."""
     b = rotor[R_B]
     d = rotor[R_D]
     arm = rotor[R_ARM]
@@ -258,9 +263,10 @@ def allocate_into(rotor, command, omega_sq, applied):
     o2 = omega_sq[1]
     o3 = omega_sq[2]
     o4 = omega_sq[3]
-    applied[0] = b * (o1 + o2 + o3 + o4)
-    applied[1] = arm * b * (o4 - o2)
-    applied[2] = arm * b * (o3 - o1)
+    b_rotor = rotor[R_B_ROTOR]
+    applied[0] = b_rotor * (o1 + o2 + o3 + o4)
+    applied[1] = arm * b_rotor * (o4 - o2)
+    applied[2] = arm * b_rotor * (o3 - o1)
     applied[3] = d * (-o1 + o2 - o3 + o4)
     return saturated
 
@@ -460,7 +466,7 @@ def compile_all() -> float:
     consts = np.ones(CONSTANTS_SIZE)  # a regular mass matrix: det S = (2/3)^2 - (1/6)^2
     consts[C_TOTAL] = 3.0
     consts[C_M2_L1_L2] = 0.5
-    rotor = np.array([1e-5, 1e-7, 0.2, 20.0, 5e5, 0.0])
+    rotor = np.array([1e-5, 1e-7, 0.2, 20.0, 5e5, 0.0, 1e-5])
     state = np.zeros(16)
     u = np.array([10.0, 0.0, 0.0, 0.0])
     out = np.empty(16)

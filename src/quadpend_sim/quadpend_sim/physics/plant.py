@@ -120,10 +120,15 @@ class Plant:
         Layout :class:`quadpend_sim.physics.dynamics.StateIndex`.
     wind : WindSettings, optional
         Wind forces when given and ``enabled``.
+    thrust_coefficient_scale : float
+        Model mismatch of the rotors (``plant_overrides.thrust_coefficient_scale``, docs/physics.md,
+        section 9): the command is allocated with ``params``' nominal ``b`` and per-rotor limit, and the
+        rotors give ``scale * b`` of thrust per ``O^2``; 1 is the nominal rotor.
 
     Notes
     -----
-    The rotors start at the hover allocation ``U = [M_tot g, 0, 0, 0]`` (matters only with lag). With lag
+    The rotors start at the speeds that hold the plant's weight, ``U = [M_tot g, 0, 0, 0]`` at the rotors'
+    thrust coefficient (matters only with lag, or for the inputs reported before the first step). With lag
     ``tau > 0`` the rotor state follows ``d(O^2)/dt = (O^2_alloc - O^2) / tau`` exactly within the step
     (``O^2(s) = O^2_alloc + (O^2_k - O^2_alloc) exp(-s / tau)``, linear in ``U`` as well).
     """
@@ -134,10 +139,12 @@ class Plant:
         settings: PlantSettings,
         initial_state: np.ndarray,
         wind: WindSettings | None = None,
+        thrust_coefficient_scale: float = 1.0,
     ) -> None:
         self.params = params
         self.settings = settings
-        self._allocator = RotorAllocator(params)
+        self.thrust_coefficient_scale = thrust_coefficient_scale
+        self._allocator = RotorAllocator(params, thrust_coefficient_scale)
         self._wind = WindModel(wind) if wind is not None and wind.enabled else None
         self._wind_packed = self._wind.packed if self._wind is not None else np.empty(0)
         euler = settings.integrator == "euler"
@@ -155,10 +162,12 @@ class Plant:
         self.reset(initial_state)
 
     def reset(self, state: np.ndarray) -> None:
-        """Set the state, time 0, and the rotors to the hover allocation."""
+        """Set the state, time 0, and the rotors to the speeds whose thrust holds the plant's weight."""
         self._state[:] = _checked_state(state)
         self._buf[kernels.ROW_ROTOR, kernels.P_TIME] = 0.0
-        hover = self._allocator.allocate(np.array([self.params.hover_thrust_n, 0.0, 0.0, 0.0]))
+        # the command whose allocation (nominal b) the rotors (scale * b) turn into M_tot g
+        hover_command = self.params.hover_thrust_n / self.thrust_coefficient_scale
+        hover = self._allocator.allocate(np.array([hover_command, 0.0, 0.0, 0.0]))
         self._rotor_sq[:] = hover.rotor_speeds_sq
         self._rotor_inputs[:] = hover.applied_inputs
         kernels.refresh_link_forces(self._buf, self._wind_packed)

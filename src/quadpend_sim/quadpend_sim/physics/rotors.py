@@ -16,10 +16,12 @@ down (+theta about +y), tilting the thrust toward +x, as Eq. 4's ``x'' = cos(phi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from quadpend_sim.errors import ConfigError
 from quadpend_sim.physics import kernels
 from quadpend_sim.settings.schema import VehicleParams
 
@@ -79,7 +81,8 @@ class Allocation:
     rotor_speeds_sq : ndarray, shape (4,)
         Squared rotor speeds after clipping (rad^2/s^2).
     applied_inputs : ndarray, shape (4,)
-        ``U`` recomputed from the clipped speeds: what the plant actually receives (N, N m, N m, N m).
+        ``U`` recomputed from the clipped speeds with the rotors' thrust coefficient: what the plant actually
+        receives (N, N m, N m, N m).
     saturated : bool
         True when the collective-thrust clip or any per-rotor clip changed the command.
     """
@@ -93,17 +96,32 @@ class RotorAllocator:
     """``U -> Omega^2`` allocation with saturation, constants precomputed for the per-tick path.
 
     Order: the collective thrust is clipped to ``[0, max_thrust_n]`` first, then ``Omega^2 = A^-1 U`` is
-    clipped per rotor to ``[0, max_thrust_n / (4 b)]`` (each rotor's share of the thrust limit), and the
-    applied ``U`` is recomputed from the clipped speeds.
+    clipped per rotor to ``[0, max_thrust_n / (4 b)]`` (each rotor's share of the thrust limit: a motor-speed
+    limit), and the applied ``U`` is recomputed from the clipped speeds.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle whose ``b``, ``d`` and limits the command is allocated with.
+    thrust_coefficient_scale : float
+        Model mismatch of the simulated rotors (docs/physics.md, section 9): they give
+        ``b_rotor = scale * b`` of thrust per ``Omega^2``, so the applied ``U1, U2, U3`` are those of the
+        clipped speeds at ``b_rotor`` (``U4``, from ``d``, is unchanged). 1 for a controller's allocation.
     """
 
-    def __init__(self, params: VehicleParams) -> None:
+    def __init__(self, params: VehicleParams, thrust_coefficient_scale: float = 1.0) -> None:
+        if not 0.0 < thrust_coefficient_scale < math.inf:
+            raise ConfigError(
+                f"thrust_coefficient_scale must be a finite number > 0, got {thrust_coefficient_scale!r}"
+            )
         self._params = params
         self.max_rotor_speed_sq = params.max_thrust_n / (4.0 * params.thrust_coefficient_n_s2)
+        #: thrust per Omega^2 of the rotors the allocation drives (N s^2)
+        self.rotor_thrust_coefficient_n_s2 = thrust_coefficient_scale * params.thrust_coefficient_n_s2
         #: the rotor constants in the kernels' layout (``kernels.R_*``), shared with the plant's tick
         self.packed = np.array([params.thrust_coefficient_n_s2, params.drag_coefficient_n_m_s2,
                                 params.arm_length_m, params.max_thrust_n, self.max_rotor_speed_sq,
-                                params.motor_time_constant_s])
+                                params.motor_time_constant_s, self.rotor_thrust_coefficient_n_s2])
 
     def allocate(self, inputs: np.ndarray) -> Allocation:
         """Allocate the commanded ``[U1, U2, U3, U4]`` (finite values expected; the plant checks them).

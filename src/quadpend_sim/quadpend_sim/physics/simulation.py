@@ -71,10 +71,14 @@ class SimulationCore:
     initial_state : array_like, shape (16,)
     tick_s : float
         Integration and publication period (s); the paper's 0.01 s.
+    thrust_coefficient_scale : float
+        The plant's rotors give this times ``vehicle.thrust_coefficient_n_s2`` (:class:`Plant`; model
+        mismatch, ``plant_overrides.thrust_coefficient_scale``).
     """
 
     def __init__(self, vehicle: VehicleParams, plant_settings: PlantSettings, noise: NoiseSettings,
-                 wind: WindSettings | None, initial_state, tick_s: float) -> None:
+                 wind: WindSettings | None, initial_state, tick_s: float,
+                 thrust_coefficient_scale: float = 1.0) -> None:
         require_tick_s(tick_s)
         initial = np.asarray(initial_state, dtype=float)
         if initial.shape != (STATE_SIZE,):
@@ -82,7 +86,7 @@ class SimulationCore:
         self.vehicle = vehicle
         self.tick_s = float(tick_s)
         self._initial = initial.copy()
-        self._plant = Plant(vehicle, plant_settings, initial, wind)
+        self._plant = Plant(vehicle, plant_settings, initial, wind, thrust_coefficient_scale)
         self._sensors = MeasurementModel(noise)
         # the applied inputs of tick k are the plant's rotor inputs: the hover allocation at tick 0, then
         # those of the command of tick k-1 (with lag, the rotor state reached); the plant keeps the link

@@ -602,8 +602,8 @@ def _factor(what: str, *targets: str) -> Any:
 
 class PlantOverrides(Settings):
     """Model mismatch (``plant_overrides.*`` in ``sim_node``; docs/physics.md, section 9): factors on the
-    simulated plant's vehicle parameters and extra rotor lag. The controllers keep the nominal ``vehicle.*``;
-    all factors 1 and no extra lag is the nominal plant."""
+    simulated plant's vehicle parameters, on its rotors' thrust coefficient, and extra rotor lag. The
+    controllers keep the nominal ``vehicle.*``; all factors 1 and no extra lag is the nominal plant."""
 
     key_prefix: ClassVar[str] = "plant_overrides"
 
@@ -617,6 +617,11 @@ class PlantOverrides(Settings):
     extra_motor_time_constant_s: NonNegativeFloat = Field(
         description="rotor lag added to vehicle.motor_time_constant_s in the plant only, >= 0 (s)"
     )
+    # not a _factor: the plant's vehicle keeps the nominal b, which its allocation inverts Eq. 3 with
+    thrust_coefficient_scale: FinitePositive = Field(
+        description="thrust per Omega^2 of the plant's rotors / vehicle.thrust_coefficient_n_s2; the "
+        "commanded U is still allocated with the nominal b and per-rotor speed limit (factor)"
+    )
 
     @classmethod
     def scaled_fields(cls) -> dict[str, tuple[str, ...]]:
@@ -627,18 +632,27 @@ class PlantOverrides(Settings):
     def apply(self, nominal: VehicleParams) -> VehicleParams:
         """The vehicle the plant integrates: ``nominal`` with the factors and the extra lag applied.
 
+        ``thrust_coefficient_scale`` is not applied here: the plant allocates with this vehicle's (nominal)
+        ``b`` and its rotors give ``thrust_coefficient_scale * b`` (:class:`quadpend_sim.physics.plant.Plant`).
+
         Raises
         ------
         ConfigError
-            When the perturbed vehicle is invalid (e.g. it can no longer hover within ``max_thrust_n``).
+            When the perturbed vehicle is invalid (e.g. it can no longer hover within ``max_thrust_n``, or,
+            with the rotors' thrust coefficient, within ``thrust_coefficient_scale * max_thrust_n``).
         """
         changes = {target: getattr(nominal, target) * getattr(self, name)
                    for name, targets in self.scaled_fields().items() for target in targets}
         changes["motor_time_constant_s"] = nominal.motor_time_constant_s + self.extra_motor_time_constant_s
+        scale = self.thrust_coefficient_scale
         try:
-            return nominal.replace(**changes)
+            vehicle = nominal.replace(**changes)
+            if scale != 1.0:  # at the nominal per-rotor speed limit the rotors give scale * max_thrust_n
+                vehicle.replace(max_thrust_n=scale * vehicle.max_thrust_n)
+            return vehicle
         except ConfigError as error:
-            raise ConfigError(f"plant_overrides: the perturbed plant is invalid: {error}") from None
+            rotors = f" at plant_overrides.thrust_coefficient_scale = {scale!r}" if scale != 1.0 else ""
+            raise ConfigError(f"plant_overrides: the perturbed plant is invalid{rotors}: {error}") from None
 
 
 def _gate_entry(entry: str) -> str:
