@@ -314,6 +314,72 @@ def test_plant_overrides_reject_bad_factors_with_one_line():
         headless.build_stack(config.load_config((), ["sim_node.plant_overrides.mass1_scale=-1.0"]), "pd")
 
 
+WEAKER_ROTORS = "sim_node.plant_overrides.thrust_coefficient_scale=0.9"
+
+
+def test_thrust_coefficient_override_changes_the_rotors_but_not_the_controllers_model():
+    nominal = config.load_config((), [SHORT])
+    changed = config.apply_overrides(nominal, [WEAKER_ROTORS])
+    base, perturbed = headless.build_stack(nominal, "mpc"), headless.build_stack(changed, "mpc")
+    # the plant allocates with the nominal vehicle (b and per-rotor limit); only its rotors are weaker
+    assert perturbed.sim.vehicle == base.sim.vehicle
+    assert base.sim.plant.thrust_coefficient_scale == 1.0
+    assert perturbed.sim.plant.thrust_coefficient_scale == 0.9
+    for nominal_matrix, perturbed_matrix in zip(base.outer.model, perturbed.outer.model, strict=True):
+        np.testing.assert_array_equal(nominal_matrix, perturbed_matrix)
+    assert perturbed.outer.params == base.outer.params == perturbed.inner.params
+    # the log's applied inputs are what the rotors gave: 0.9 x the commanded U1..U3 on every unclipped tick
+    # (applied_inputs[k + 1] is the allocation of command[k]), U4 from the unchanged drag coefficient
+    log = headless.run(headless.build_stack(changed, "swingfree"))
+    unclipped = ~log.saturated[1:]
+    applied, command = log.applied_inputs[1:][unclipped], log.command[unclipped]
+    assert unclipped.sum() > 250
+    np.testing.assert_allclose(applied[:, 0], 0.9 * command[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(applied[:, 1:3], 0.9 * command[:, 1:3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(applied[:, 3], command[:, 3], rtol=0, atol=1e-12)
+    nominal_log = headless.run(headless.build_stack(nominal, "swingfree"))
+    assert np.abs(log.state[:, 2] - nominal_log.state[:, 2]).max() > 1e-3  # the flight differs
+
+
+def test_plant_overrides_reject_rotors_too_weak_to_hover_with_one_line():
+    def build(scale: str):
+        return headless.build_stack(
+            config.load_config((), [f"sim_node.plant_overrides.thrust_coefficient_scale={scale}"]), "pd")
+
+    # at the nominal per-rotor speed limit 0.7 x b gives 0.7 x 20 N
+    with pytest.raises(ConfigError, match=r"^plant_overrides: the perturbed plant is invalid at "
+                       r"plant_overrides.thrust_coefficient_scale = 0.7: cannot hover: limit 14 N < required "
+                       r"15.696 N \(vehicle.max_thrust_n\)$"):
+        build("0.7")
+    for bad in ("0.0", "-1.0", "nan"):
+        with pytest.raises(ConfigError, match=r"plant_overrides.thrust_coefficient_scale must be a finite "
+                           r"number > 0, got"):
+            build(bad)
+    assert build("0.8").sim.plant.thrust_coefficient_scale == 0.8  # 0.8 x 20 N = 16 N >= 15.696 N
+
+
+def test_the_integral_loop_flies_rotors_with_a_ten_percent_weaker_thrust_coefficient():
+    """The swing-free loop's z integral carries the missing tenth of the thrust: it flies the paper's
+    transport with the same swing and arrival; at the default 1 m/s^2 limit the integral stops short of the
+    g/9 it needs (a 2.4 cm sag at the apex), and with room it settles at exactly g (1/0.9 - 1)."""
+    def fly(*overrides: str, duration_s: float = 20.0):
+        layers = config.load_config((), [f"duration_s={duration_s}", *overrides])
+        stack = headless.build_stack(layers, "swingfree")
+        log = headless.run(stack)
+        return log, headless.metrics(log, stack.trajectory), stack.outer.integral_accel_m_s2()
+
+    _, nominal, _ = fly()
+    log, weaker, integral = fly(WEAKER_ROTORS)
+    assert log.diverged is None and weaker.arrival_time_s is not None and weaker.arrival_time_s < 13.0
+    assert weaker.max_abs_theta2_rad < 1.1 * nominal.max_abs_theta2_rad
+    assert weaker.path_rmse_m > 10 * nominal.path_rmse_m  # the flight changed
+    assert integral[1] == 1.0 and 0.01 < weaker.final_position_error_m < 0.05  # clamped: a steady sag
+    _, roomy, integral = fly(WEAKER_ROTORS, "swingfree_node.integral_limit_m_s2=2.0", duration_s=32.0)
+    g = config.node_parameters(config.load_config(), "sim_node")["vehicle.gravity_m_s2"]
+    assert integral[1] == pytest.approx(g * (1 / 0.9 - 1), rel=1e-3)
+    assert roomy.final_position_error_m < 1e-3
+
+
 def test_sim_node_declares_the_plant_overrides_and_its_plant_flies_them():
     from quadpend_sim.settings.schema import PlantOverrides, SimNodeParameters
 

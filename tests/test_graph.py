@@ -311,6 +311,28 @@ def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
             launcher.kill()
 
 
+def test_sim_node_flies_the_plant_only_thrust_coefficient_like_headless(ros_env, tmp_path):
+    """A lockstep run whose plant's rotors are 10 % weaker (plant_overrides.thrust_coefficient_scale): every
+    recorded state and applied input (the rotors' U, 0.9 x the command's thrust) agrees with headless to 1e-9."""
+    from quadpend_sim.bag.reader import read_run
+    from quadpend_sim.physics.rotors import RotorAllocator
+
+    overrides = ["sim_node.plant_overrides.thrust_coefficient_scale=0.9", "duration_s=2.0"]
+    log = headless.run(headless.build_stack(config.load_config(overrides=overrides), "mpc"))
+    states, bag = _graph_states(ros_env, tmp_path, "weaker", *[a for o in overrides for a in ("--set", o)])
+    recorded = read_run(bag)
+    assert sorted(states) == list(range(len(log.time_s)))
+    np.testing.assert_allclose(recorded.state.state, log.state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(recorded.state.applied_inputs, log.applied_inputs, rtol=0, atol=1e-9)
+    assert recorded.inputs.tick.tolist() == list(range(len(log.time_s)))
+    # the applied inputs of tick k + 1 are the weaker rotors' allocation of the command of tick k; the climb
+    # pins the thrust near the weaker rotors' limit, 0.9 x the nominal 20 N
+    rotors = RotorAllocator(headless.build_stack(config.load_config(), "mpc").sim.vehicle, 0.9)
+    expected = np.array([rotors.allocate(u).applied_inputs for u in recorded.inputs.inputs[:-1]])
+    np.testing.assert_allclose(recorded.state.applied_inputs[1:], expected, rtol=1e-12, atol=1e-12)
+    assert 17.9 < recorded.state.applied_inputs[:, 0].max() <= 18.0 + 1e-12
+
+
 def test_graph_and_headless_agree_on_a_run_where_the_guards_trip(ros_env, tmp_path):
     """The Kalman consistency guard re-initialises the filter twice and the swing limit then ends the run
     (exit 3): the headless runner applies the same guards, so it resets at the same solves, diverges at the

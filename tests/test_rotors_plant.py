@@ -226,7 +226,7 @@ def test_motor_lag_follows_the_first_order_response_exactly(params):
 
 def test_weaker_rotors_allocate_with_the_nominal_b_and_apply_their_own(params):
     """thrust_coefficient_scale 0.9: the speeds are the nominal allocation of the command, clipped at the
-    nominal per-rotor speed limit; the applied U1, U2, U3 are 0.9 x those of the speeds, U4 (from d) is not."""
+    nominal per-rotor speed limit; the applied U1, U2, U3 are 0.9 x the nominal ones, U4 (from d) is not."""
     nominal, weaker = RotorAllocator(params), RotorAllocator(params, 0.9)
     top = params.max_thrust_n / (4 * params.thrust_coefficient_n_s2)
     true_params = params.replace(thrust_coefficient_n_s2=0.9 * params.thrust_coefficient_n_s2)
@@ -250,7 +250,7 @@ def test_weaker_rotors_allocate_with_the_nominal_b_and_apply_their_own(params):
     np.testing.assert_array_equal(RotorAllocator(params, 1.0).packed, nominal.packed)
     assert nominal.rotor_thrust_coefficient_n_s2 == params.thrust_coefficient_n_s2
     for bad in (0.0, -1.0, float("nan"), float("inf")):
-        with pytest.raises(ConfigError, match=rf"thrust_coefficient_scale must be a finite number > 0, got {bad}"):
+        with pytest.raises(ConfigError, match=rf"scale must be a finite number > 0, got {bad}$"):
             RotorAllocator(params, bad)
 
 
@@ -271,9 +271,10 @@ def test_plant_with_weaker_rotors_applies_scale_times_the_hover_command(params):
         assert not result.saturated
         assert result.applied_inputs[0] == pytest.approx(0.9 * command[0], rel=1e-15)
         np.testing.assert_array_equal(result.rotor_speeds_sq, commanded_speeds_sq)
-        nominal.step(result.applied_inputs, 0.01)
+        applied = result.applied_inputs
+        nominal.step(applied, 0.01)
         for _ in range(2):
-            x = rk4_step(lambda t, s: dyn.state_derivative(s, result.applied_inputs, params), 0.0, x, 0.005)
+            x = rk4_step(lambda t, s, u=applied: dyn.state_derivative(s, u, params), 0.0, x, 0.005)
     np.testing.assert_allclose(plant.state, x, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(plant.state, nominal.state, rtol=1e-12, atol=1e-14)
     # 10 % of the weight missing: the vehicle sinks at 0.1 g (0.3 s from rest)

@@ -233,8 +233,8 @@ def rotor_inverse(u1, u2, u3, u4, b, d, arm):
 @njit(cache=True, error_model="numpy")
 def allocate_into(rotor, command, omega_sq, applied):
     """Clip the collective thrust to ``[0, max]``, invert Eq. 3 with the allocation's ``b``, clip each rotor
-    to ``[0, max / 4b]`` and recompute ``U`` from the clipped speeds with the rotors' ``b_rotor`` (what acts on
-    the body); returns whether anything was clipped."""
+    to ``[0, max / 4b]`` and recompute ``U`` from the clipped speeds with the rotors' ``b_rotor`` (what acts
+    on the body); returns whether anything was clipped."""
     b = rotor[R_B]
     d = rotor[R_D]
     arm = rotor[R_ARM]

@@ -633,7 +633,8 @@ class PlantOverrides(Settings):
         """The vehicle the plant integrates: ``nominal`` with the factors and the extra lag applied.
 
         ``thrust_coefficient_scale`` is not applied here: the plant allocates with this vehicle's (nominal)
-        ``b`` and its rotors give ``thrust_coefficient_scale * b`` (:class:`quadpend_sim.physics.plant.Plant`).
+        ``b`` and its rotors give ``thrust_coefficient_scale * b``
+        (:class:`quadpend_sim.physics.plant.Plant`).
 
         Raises
         ------
