@@ -313,7 +313,7 @@ def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
 
 def test_sim_node_flies_the_plant_only_thrust_coefficient_like_headless(ros_env, tmp_path):
     """A lockstep run whose plant's rotors are 10 % weaker (plant_overrides.thrust_coefficient_scale): every
-    recorded state and applied input (the rotors' U, 0.9 x the command's thrust) agrees with headless to 1e-9."""
+    recorded state and applied input (the rotors' U, 0.9 x the command's thrust) equals headless to 1e-9."""
     from quadpend_sim.bag.reader import read_run
     from quadpend_sim.physics.rotors import RotorAllocator
 
