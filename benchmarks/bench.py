@@ -678,7 +678,8 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
     """sim_node's per-tick message costs, built and serialised as published (in this process): the flown path of
     a whole run republished every visualisation tick (the points of a 32 s and of a 300 s run at every 10th
     tick) against the bounded trail of ``flown_path_points`` poses; the measurement as a second conversion of the
-    state against the reuse of the state's message (noise off)."""
+    state against the reuse of the state's message (noise off); the per-tick messages through rclpy's
+    conversion against ``ros/wire.py``'s bytes."""
     from collections import deque
 
     from rclpy.serialization import serialize_message
@@ -712,7 +713,53 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
     out["sim_measurement_reused_s"] = _per_call_s(
         lambda: (ra.state_to_msg(state, 1, stamp, **common), measurement.tobytes() == state.tobytes()),
         calls=300, blocks=15)
+    out.update(_wire_messages(state, common))
     return out
+
+
+def _wire_messages(state: np.ndarray, common: dict) -> dict:
+    """The per-tick messages through rclpy's conversion (build + serialize to publish; deserialize + convert
+    to take) against ``ros/wire.py``'s bytes (encode; read): VehicleState and the 11-point ReferenceHorizon."""
+    from quadpend_msgs.msg import ReferenceHorizon, VehicleState
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from quadpend_sim.reference.preview import preview_samples
+    from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
+
+    stamp = ra.tick_stamp(100, 10_000_000)
+    fields = {**common, "frame_id": ra.WORLD_FRAME}
+    state_bytes = wire.encode_state(state, 100, 1_000_000_000, **fields)
+    stack = headless.build_stack(config.load_config(), "mpc")
+    samples = preview_samples(stack.trajectory, 1.0, stack.horizon.dt_s, stack.horizon.steps)
+    points = wire.points_array(samples)
+    horizon_bytes = wire.encode_horizon(100, 1_000_000_000, stack.horizon.dt_s, points, ra.WORLD_FRAME)
+
+    def horizon_message() -> ReferenceHorizon:
+        msg = ReferenceHorizon(tick=100, dt_s=stack.horizon.dt_s, points=[ra.trajectory_point(*x) for x in samples])
+        msg.header.stamp, msg.header.frame_id = stamp, ra.WORLD_FRAME
+        return msg
+
+    def horizon_rows(msg: ReferenceHorizon):
+        return ra.horizon_to_planar(np.array([[p.time_s, p.position.x, p.position.y, p.position.z, p.velocity.x,
+                                               p.velocity.y, p.velocity.z, p.acceleration.x, p.acceleration.y,
+                                               p.acceleration.z] for p in msg.points]))
+
+    return {
+        "msg_state_rclpy_publish_s": _per_call_s(
+            lambda: serialize_message(ra.state_to_msg(state, 100, stamp, **common)), calls=300),
+        "msg_state_wire_encode_s": _per_call_s(lambda: wire.encode_state(state, 100, 1_000_000_000, **fields)),
+        "msg_state_rclpy_take_s": _per_call_s(
+            lambda: ra.msg_to_state(deserialize_message(state_bytes, VehicleState)), calls=300),
+        "msg_state_wire_read_s": _per_call_s(lambda: wire.read_state(state_bytes)),
+        "msg_horizon_rclpy_publish_s": _per_call_s(lambda: serialize_message(horizon_message()), calls=100),
+        "msg_horizon_wire_encode_s": _per_call_s(
+            lambda: wire.encode_horizon(100, 1_000_000_000, stack.horizon.dt_s, wire.points_array(samples),
+                                        ra.WORLD_FRAME)),
+        "msg_horizon_rclpy_take_s": _per_call_s(
+            lambda: horizon_rows(deserialize_message(horizon_bytes, ReferenceHorizon)), calls=100),
+        "msg_horizon_wire_read_s": _per_call_s(lambda: ra.horizon_to_planar(wire.read_horizon(horizon_bytes)[1])),
+    }
 
 
 def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> None:
