@@ -290,6 +290,7 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
     """Realtime: the latest setpoint is used only until the outer loop has been silent for the timeout."""
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_msgs.msg import AttitudeSetpoint
+    from quadpend_sim.ros import wire
     from rclpy.serialization import serialize_message
     from rosutil import nodes_in_context
 
@@ -308,11 +309,12 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
     finally:
         rclpy.shutdown(context=context)
     timeout = 5  # setpoint_timeout_ticks of config/paper.yaml
-    assert [m.tick for m in sent] == list(range(9)) and safe_ticks == 8 - timeout
-    tracking, safe = sent[: timeout + 1], sent[timeout + 1:]
-    assert all(m.thrust_n > 17.0 for m in tracking)  # flying the outer loop's 18 N setpoint
-    for m in safe:  # hover thrust to hold the altitude of the vehicle at rest
-        assert m.thrust_n == pytest.approx(HOVER_N, abs=1e-9)
+    answers = [wire.read_inputs(data) for data in sent]
+    assert [tick for tick, _ in answers] == list(range(9)) and safe_ticks == 8 - timeout
+    tracking, safe = answers[: timeout + 1], answers[timeout + 1:]
+    assert all(inputs[0] > 17.0 for _, inputs in tracking)  # flying the outer loop's 18 N setpoint
+    for _, inputs in safe:  # hover thrust to hold the altitude of the vehicle at rest
+        assert inputs[0] == pytest.approx(HOVER_N, abs=1e-9)
 
 
 def test_kalman_divergence_guard_trips_on_consecutive_inconsistent_updates():

@@ -164,12 +164,13 @@ def nodes():
 @given(thrust=floats, torques=st.lists(floats, min_size=3, max_size=3))
 def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, torques):
     from quadpend_msgs.msg import ControlInputs
+    from rclpy.serialization import serialize_message
 
     sim = nodes["sim"]
     before = sim.commands.rejected, sim.commands.command.copy()
     msg = ControlInputs(thrust_n=thrust, roll_torque_n_m=torques[0], pitch_torque_n_m=torques[1],
                         yaw_torque_n_m=torques[2])
-    sim.on_command(msg)
+    sim.on_command(serialize_message(msg))  # as its raw subscription takes it
     values = [thrust, *torques]
     bad = not all(math.isfinite(v) for v in values) or thrust < 0
     assert sim.commands.rejected == before[0] + bad
@@ -192,7 +193,7 @@ def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, 
 def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, fields, has_z, state):
     from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
     from quadpend_sim.ros import adapters as ra
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message, serialize_message
 
     inner = nodes["inner"]
     sent: list[ControlInputs] = []
@@ -209,7 +210,8 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
     inner.on_measurement(serialize_message(msg))  # as its raw subscription takes it
     expected_rejections = (not all(math.isfinite(v) for v in fields)) + (not all(math.isfinite(v) for v in state))
     assert inner.rejected_inputs == before + expected_rejections
-    for out in sent:  # whatever it answers is finite and within the rotors' reach
+    for data in sent:  # whatever it answers is finite and within the rotors' reach
+        out = deserialize_message(data, ControlInputs)
         values = [out.thrust_n, out.roll_torque_n_m, out.pitch_torque_n_m, out.yaw_torque_n_m]
         assert all(math.isfinite(v) for v in values) and 0.0 <= out.thrust_n <= inner.vehicle.max_thrust_n
     _count("setpoint/measurement pairs")

@@ -12,7 +12,13 @@ from hypothesis import strategies as st
 
 rclpy = pytest.importorskip("rclpy")
 
-from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint, TrajectoryReference, VehicleState  # noqa: E402
+from quadpend_msgs.msg import (  # noqa: E402
+    ControlInputs,
+    ReferenceHorizon,
+    TrajectoryPoint,
+    TrajectoryReference,
+    VehicleState,
+)
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from quadpend_sim.ros import adapters as ra  # noqa: E402
@@ -126,3 +132,18 @@ def test_the_horizon_rows_of_preview_samples_are_the_samples():
     points = wire.points_array(samples)
     for row, (time_s, position, velocity, acceleration) in zip(points, samples, strict=True):
         assert row.tolist() == [time_s, *position, *velocity, *acceleration]
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(finite, min_size=8, max_size=8), tick=st.integers(0, 2**31),
+       frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_control_inputs_bytes_are_what_rclpy_would_publish_and_read_back_exactly(values, tick, frame_id):
+    data = wire.encode_inputs(values[:4], values[4:], tick, tick * TICK_NS, frame_id)
+    msg = deserialize_message(data, ControlInputs)
+    assert (msg.tick, msg.header.frame_id) == (tick, frame_id)
+    assert [msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m] == values[:4]
+    assert list(msg.rotor_speeds_sq) == values[4:]
+    assert len(serialize_message(msg)) == len(data)
+    for raw in (data, serialize_message(msg)):
+        read_tick, inputs = wire.read_inputs(raw)
+        assert read_tick == tick and inputs.tolist() == values[:4]

@@ -120,8 +120,8 @@ class PdAttitudeNode(Node):
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
         inputs = self.controller.step(setpoint, measurement)
         allocation = self.allocator.allocate(inputs)
-        self.inputs_pub.publish(ra.inputs_to_msg(inputs, allocation.rotor_speeds_sq, tick,
-                                                 ra.tick_stamp(tick, self.tick_ns)))
+        self.inputs_pub.publish(wire.encode_inputs(inputs, allocation.rotor_speeds_sq, tick, tick * self.tick_ns,
+                                                   ra.BODY_FRAME))
 
     def publish_status(self, level: bytes, message: str) -> None:
         status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")

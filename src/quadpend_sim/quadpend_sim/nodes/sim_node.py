@@ -104,7 +104,8 @@ class SimNode(Node):
         self.path_pub = self.create_publisher(Path, ra.TOPIC_FLOWN_PATH, VIS_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.lockstep else None
-        self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS)
+        # raw: the commands and references are read from the bytes (ros/wire.py)
+        self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS, raw=True)
         self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS, raw=True)
 
         if self.lockstep:
@@ -168,27 +169,28 @@ class SimNode(Node):
         self.get_logger().warning(f"reference of tick {tick} is not finite ({x!r}, {z!r}); rejected "
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
-    def on_command(self, msg: ControlInputs) -> None:
+    def on_command(self, data: bytes) -> None:
+        tick, inputs = wire.read_inputs(data)
         with self.lock:
-            self.take_command(msg)
+            self.take_command(tick, inputs)
 
-    def take_command(self, msg: ControlInputs) -> None:
+    def take_command(self, tick: int, inputs: np.ndarray) -> None:
         try:
-            command = self.commands.validate(ra.msg_to_inputs(msg))
+            command = self.commands.validate(inputs)
         except InputError as error:
             self.get_logger().warning(
                 f"{error} (holding the last valid command; {self.commands.rejected} rejected)",
                 throttle_duration_sec=1.0)
-            if self.lockstep and msg.tick == self.core.tick:
+            if self.lockstep and tick == self.core.tick:
                 self.step_and_publish()  # a rejected command still answers its tick
             return
         if self.lockstep:
-            if msg.tick != self.core.tick or not self.started or self.done:
+            if tick != self.core.tick or not self.started or self.done:
                 return  # late (after a timeout) or foreign
-            self.commands.take(msg.tick, command)
+            self.commands.take(tick, command)
             self.step_and_publish()
         else:
-            self.commands.take(msg.tick, command)
+            self.commands.take(tick, command)
 
     def request_stop(self) -> None:
         """SIGINT/SIGTERM (run_node): only a flag, the timers end the run between ticks, after the last acks."""

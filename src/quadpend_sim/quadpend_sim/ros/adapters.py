@@ -15,7 +15,6 @@ from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
 from nav_msgs.msg import Path
 from quadpend_msgs.msg import (
     AttitudeSetpoint,
-    ControlInputs,
     TrajectoryPoint,
     VehicleState,
 )
@@ -39,6 +38,7 @@ TOPIC_MPC_PREDICTED_PATH = "mpc/predicted_path"
 TOPIC_DIAGNOSTICS = "diagnostics"
 SERVICE_SAMPLE = "sample_trajectory"
 WORLD_FRAME = "world"
+BODY_FRAME = "base_link"
 
 
 def tick_stamp(tick: int, tick_ns: int) -> Time:
@@ -200,27 +200,6 @@ def setpoint_fields(msg: AttitudeSetpoint) -> dict:
         if name != "has_z_reference" and not math.isfinite(value):
             raise InputError(f"attitude_setpoint.{name} is {value!r}; rejected")
     return fields
-
-
-def inputs_to_msg(inputs: Sequence[float], rotor_speeds_sq: Sequence[float], tick: int,
-                  stamp: Time) -> ControlInputs:
-    msg = ControlInputs()
-    msg.header.stamp = stamp
-    msg.header.frame_id = "base_link"
-    msg.tick = int(tick)
-    msg.thrust_n = float(inputs[0])
-    msg.roll_torque_n_m = float(inputs[1])
-    msg.pitch_torque_n_m = float(inputs[2])
-    msg.yaw_torque_n_m = float(inputs[3])
-    msg.rotor_speeds_sq = [float(w) for w in rotor_speeds_sq]
-    return msg
-
-
-def msg_to_inputs(msg: ControlInputs) -> np.ndarray:
-    """U1-U4 of a ControlInputs message, unchecked (sim_node's :class:`~quadpend_sim.guards.CommandGuard`
-    validates them, as it does in the headless runner)."""
-    values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
-    return np.array(values, dtype=float)
 
 
 # --- trajectory -------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """The per-tick messages as serialized bytes, written and read without rclpy's message conversion.
 
-Every tick sim_node publishes a VehicleState on ``state`` and ``measurement``, and trajectory_node a
-TrajectoryReference and an N + 1 point ReferenceHorizon; the controllers and sim_node take them. rclpy
+Every tick sim_node publishes a VehicleState on ``state`` and ``measurement``, trajectory_node a
+TrajectoryReference and an N + 1 point ReferenceHorizon, and pd_attitude_node the ControlInputs; the
+controllers and sim_node take them. rclpy
 converts a nested message field by field into and out of Python objects, which made these conversions most
 of a lockstep tick (docs/performance.md, "Per-tick messages on the wire"). After their ``frame_id`` these
 messages are blocks of float64, so packing the block gives the same bytes. rclpy publishes ``bytes`` as
@@ -219,3 +220,24 @@ def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
             return tick, points.astype(float).reshape(count, POINT_FLOATS)
     msg = _deserialize(data, "ReferenceHorizon")
     return int(msg.tick), _points_from_messages(msg.points)
+
+
+# --- ControlInputs --------------------------------------------------------------------------------------
+
+def encode_inputs(inputs, rotor_speeds_sq, tick: int, stamp_ns: int, frame_id: str) -> bytes:
+    """The serialized ControlInputs of ``U1-U4`` and the rotor speeds squared that realise them."""
+    floats = np.empty(8)
+    floats[:4] = inputs
+    floats[4:] = rotor_speeds_sq
+    return b"".join((_header(stamp_ns, frame_id), _TICK.pack(int(tick)), floats.astype("<f8", copy=False).tobytes()))
+
+
+def read_inputs(data: bytes) -> tuple[int, np.ndarray]:
+    """``(tick, [U1, U2, U3, U4])`` of serialized ControlInputs bytes, unchecked (sim_node's
+    :class:`~quadpend_sim.guards.CommandGuard` validates them, as it does in the headless runner)."""
+    offset = _body_offset(data)
+    if offset is None or len(data) != offset + _TICK.size + 8 * 8:
+        msg = _deserialize(data, "ControlInputs")
+        values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
+        return int(msg.tick), np.array(values, dtype=float)
+    return _TICK.unpack_from(data, offset)[0], np.frombuffer(data, "<f8", 4, offset + _TICK.size).astype(float)
