@@ -6,6 +6,7 @@ description."""
 from __future__ import annotations
 
 import contextlib
+import json
 import importlib.util
 import os
 import shutil
@@ -192,8 +193,10 @@ def _load_launch_file():
     return module
 
 
-@pytest.mark.parametrize("outer, mode, record", [("mpc", "", False), ("pd", "realtime", True)])
-def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, record, monkeypatch, tmp_path):
+@pytest.mark.parametrize("outer, mode, record, composed",
+                         [("mpc", "", False, False), ("pd", "realtime", True, False), ("mpc", "", True, True)])
+def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, record, composed, monkeypatch,
+                                                               tmp_path):
     """paper.launch.py's node list, arguments and parameters are those of `quadpend run` (GraphRun)."""
     from quadpend_control.runner.launcher import GraphRun
 
@@ -203,8 +206,9 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     declared = {
         a.args[0]: a.kwargs for a in description.args[0] if type(a).__name__ == "DeclareLaunchArgument"
     }
-    assert set(declared) == {"outer", "mode", "record", "overlay"}
+    assert set(declared) == {"outer", "mode", "record", "overlay", "composed"}
     assert declared["outer"]["choices"] == list(graph.outer_loops())
+    assert declared["composed"]["choices"] == ["true", "false"] and declared["composed"]["default_value"] == "false"
     opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
 
     overlay = tmp_path / "overlay.yaml"
@@ -217,6 +221,7 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
             "mode": mode,
             "overlay": str(overlay),
             "record": str(tmp_path / "launch_bag") if record else "",
+            "composed": "true" if composed else "false",
         }
     )
     actions = opaque.kwargs["function"](context)
@@ -230,28 +235,40 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
         mode or None,
         record_dir=tmp_path / "run_bag" if record else None,
         run_dir=tmp_path / "run",
+        composed=composed,
     )
     expected = run.plan.processes
     assert [(n.kwargs["package"], n.kwargs["executable"]) for n in launched] == [
         (p.node.package, p.node.executable) for p in expected
     ]
-    launch_params = Path(launched[0].kwargs["ros_arguments"][1])
-    launch_dir = launch_params.parent
+
+    def normalised(arguments, run_dir, bag):  # the per-run files differ: params, run info, ready file, bag
+        return [a.replace(str(bag), "BAG").replace(str(run_dir), "RUN") for a in arguments]
+
+    if composed:  # one container: the nodes, their arguments and parameters are in its composed.json
+        (container,) = launched
+        composition = Path(container.kwargs["arguments"][0])
+        launch_dir = composition.parent
+        entries = [
+            {**entry, "ros_arguments": normalised(entry["ros_arguments"], base, bag)}
+            for path, base, bag in ((composition, launch_dir, tmp_path / "launch_bag"),
+                                    (Path(expected[0].arguments[0]), run.run_dir, tmp_path / "run_bag"))
+            for entry in json.loads(path.read_text())
+        ]
+        half = len(entries) // 2
+        assert entries[:half] == entries[half:] and half == len(graph.graph_nodes(outer)) + record
+    else:
+        launch_dir = Path(launched[0].kwargs["ros_arguments"][1]).parent
     try:
-
-        def normalised(
-            arguments, run_dir, bag
-        ):  # the per-run files differ: params, run info, ready file, bag
-            return [a.replace(str(bag), "BAG").replace(str(run_dir), "RUN") for a in arguments]
-
         for node, process in zip(launched, expected, strict=True):
-            assert normalised(
-                node.kwargs["ros_arguments"], launch_dir, tmp_path / "launch_bag"
-            ) == normalised(process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
-        assert yaml.safe_load(launch_params.read_text()) == yaml.safe_load(run.params_path.read_text())
+            assert normalised(node.kwargs["ros_arguments"], launch_dir, tmp_path / "launch_bag") == normalised(
+                process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
+        params = yaml.safe_load((launch_dir / "params.yaml").read_text())
+        assert params == yaml.safe_load(run.params_path.read_text())
     finally:
         shutil.rmtree(launch_dir)
-    assert ("recorder_node" in [n.kwargs["executable"] for n in launched]) == record
+    recorded = [n.kwargs["executable"] for n in launched] if not composed else [e["name"] for e in entries[:half]]
+    assert ("recorder_node" in recorded) == record
 
 
 @pytest.mark.ros
