@@ -301,7 +301,7 @@ def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints
             node = PdAttitudeNode()
         sent = []
         node.inputs_pub.publish = sent.append  # what it would publish
-        node.on_setpoint(AttitudeSetpoint(tick=0, thrust_n=18.0, pitch_rad=0.05))
+        node.on_setpoint(serialize_message(AttitudeSetpoint(tick=0, thrust_n=18.0, pitch_rad=0.05)))
         for tick in range(9):
             node.on_measurement(serialize_message(_state_msg(tick)))  # as its raw subscription takes it
         safe_ticks = node.watchdog.safe_ticks

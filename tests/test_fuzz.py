@@ -201,7 +201,7 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
     before = inner.rejected_inputs
     names = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "z_ref_m", "z_rate_ref_m_s", "z_accel_ref_m_s2")
     setpoint = AttitudeSetpoint(tick=1, has_z_reference=has_z, **dict(zip(names, fields)))
-    inner.on_setpoint(setpoint)
+    inner.on_setpoint(serialize_message(setpoint))  # as its raw subscription takes it
     zeros = (0.0, 0.0, 0.0)
     msg = ra.state_to_msg(np.array(state), 1, ra.tick_stamp(1, 10_000_000), mass1_position=zeros,
                           mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros,

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 rclpy = pytest.importorskip("rclpy")
 
 from quadpend_msgs.msg import (  # noqa: E402
+    AttitudeSetpoint,
     ControlInputs,
     ReferenceHorizon,
     TrajectoryPoint,
@@ -147,3 +148,20 @@ def test_control_inputs_bytes_are_what_rclpy_would_publish_and_read_back_exactly
     for raw in (data, serialize_message(msg)):
         read_tick, inputs = wire.read_inputs(raw)
         assert read_tick == tick and inputs.tolist() == values[:4]
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(finite, min_size=7, max_size=7), has_z=st.booleans(), tick=st.integers(0, 2**31),
+       frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_attitude_setpoint_bytes_are_what_rclpy_would_publish_and_read_back_exactly(values, has_z, tick, frame_id):
+    from quadpend_control.controllers.setpoint import AttitudeSetpoint as Setpoint
+
+    fields = dict(zip(("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "z_ref_m", "z_rate_ref_m_s",
+                       "z_accel_ref_m_s2"), values, strict=True), has_z_reference=has_z)
+    data = wire.encode_setpoint(Setpoint(**fields), tick, tick * TICK_NS, frame_id)
+    msg = deserialize_message(data, AttitudeSetpoint)
+    assert (msg.tick, msg.header.frame_id) == (tick, frame_id)
+    assert {name: getattr(msg, name) for name in wire.SETPOINT_FIELDS} == fields
+    assert len(serialize_message(msg)) == len(data)
+    for raw in (data, serialize_message(msg)):
+        assert wire.read_setpoint(raw) == (tick, fields)

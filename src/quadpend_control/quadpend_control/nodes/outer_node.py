@@ -117,7 +117,7 @@ class OuterLoopNode(Node):
             self.publish_status(DiagnosticStatus.WARN, str(error))
             return
         setpoint = self.compute(tick, measurement, horizon, accel)
-        self.setpoint_pub.publish(ra.setpoint_to_msg(setpoint, tick, ra.tick_stamp(tick, self.tick_ns)))
+        self.setpoint_pub.publish(wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME))
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:

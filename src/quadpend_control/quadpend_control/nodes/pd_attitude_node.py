@@ -55,9 +55,9 @@ class PdAttitudeNode(Node):
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
-        # raw: the state is read from the bytes, without converting the whole message (ros/wire.py)
+        # raw: the state and the setpoint are read from the bytes, without converting the messages (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT, self.on_measurement, STREAM_QOS, raw=True)
-        self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS)
+        self.create_subscription(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS, raw=True)
 
     def start_new_run(self) -> None:
         """The state one run accumulates, fresh (at start, and when a restarted simulator begins a new run)."""
@@ -83,15 +83,16 @@ class PdAttitudeNode(Node):
         self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
                                   throttle_duration_sec=1.0)
 
-    def on_setpoint(self, msg: AttitudeSetpointMsg) -> None:
+    def on_setpoint(self, data: bytes) -> None:
+        tick, fields = wire.read_setpoint(data)
         try:
-            setpoint = AttitudeSetpoint(**ra.setpoint_fields(msg))
+            setpoint = AttitudeSetpoint(**ra.checked_setpoint_fields(fields))
         except InputError as error:
             self.reject(error)
             return
-        self.check_new_run("attitude_setpoint", msg.tick)
-        self.watchdog.setpoint_received(msg.tick)
-        ready = self.sync.add("setpoint", msg.tick, setpoint)
+        self.check_new_run("attitude_setpoint", tick)
+        self.watchdog.setpoint_received(tick)
+        ready = self.sync.add("setpoint", tick, setpoint)
         if ready is not None:
             tick, inputs = ready
             self.respond(tick, inputs["measurement"], inputs["setpoint"])

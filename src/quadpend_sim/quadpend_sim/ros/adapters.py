@@ -167,38 +167,13 @@ def check_finite(values: Sequence[float], what: str) -> None:
             raise InputError(f"{what}[{i}] is {v!r}; rejected")
 
 
-def setpoint_to_msg(setpoint, tick: int, stamp: Time) -> AttitudeSetpoint:
-    """AttitudeSetpoint message from a quadpend_control.controllers.setpoint.AttitudeSetpoint."""
-    msg = AttitudeSetpoint()
-    msg.header.stamp = stamp
-    msg.header.frame_id = WORLD_FRAME
-    msg.tick = int(tick)
-    msg.thrust_n = float(setpoint.thrust_n)
-    msg.roll_rad = float(setpoint.roll_rad)
-    msg.pitch_rad = float(setpoint.pitch_rad)
-    msg.yaw_rad = float(setpoint.yaw_rad)
-    msg.has_z_reference = bool(setpoint.has_z_reference)
-    msg.z_ref_m = float(setpoint.z_ref_m)
-    msg.z_rate_ref_m_s = float(setpoint.z_rate_ref_m_s)
-    msg.z_accel_ref_m_s2 = float(setpoint.z_accel_ref_m_s2)
-    return msg
-
-
-def setpoint_fields(msg: AttitudeSetpoint) -> dict:
-    """Field dict of an AttitudeSetpoint message (validated finite), for the setpoint dataclass."""
-    fields = {
-        "thrust_n": msg.thrust_n,
-        "roll_rad": msg.roll_rad,
-        "pitch_rad": msg.pitch_rad,
-        "yaw_rad": msg.yaw_rad,
-        "has_z_reference": bool(msg.has_z_reference),
-        "z_ref_m": msg.z_ref_m,
-        "z_rate_ref_m_s": msg.z_rate_ref_m_s,
-        "z_accel_ref_m_s2": msg.z_accel_ref_m_s2,
-    }
+def checked_setpoint_fields(fields: dict) -> dict:
+    """The field dict of an AttitudeSetpoint (``wire.read_setpoint``), validated finite, for the setpoint
+    dataclass."""
     for name, value in fields.items():
         if name != "has_z_reference" and not math.isfinite(value):
             raise InputError(f"attitude_setpoint.{name} is {value!r}; rejected")
+    fields["has_z_reference"] = bool(fields["has_z_reference"])
     return fields
 
 

@@ -1,8 +1,8 @@
 """The per-tick messages as serialized bytes, written and read without rclpy's message conversion.
 
 Every tick sim_node publishes a VehicleState on ``state`` and ``measurement``, trajectory_node a
-TrajectoryReference and an N + 1 point ReferenceHorizon, and pd_attitude_node the ControlInputs; the
-controllers and sim_node take them. rclpy
+TrajectoryReference and an N + 1 point ReferenceHorizon, the outer loop an AttitudeSetpoint and
+pd_attitude_node the ControlInputs; the controllers and sim_node take them. rclpy
 converts a nested message field by field into and out of Python objects, which made these conversions most
 of a lockstep tick (docs/performance.md, "Per-tick messages on the wire"). After their ``frame_id`` these
 messages are blocks of float64, so packing the block gives the same bytes. rclpy publishes ``bytes`` as
@@ -241,3 +241,34 @@ def read_inputs(data: bytes) -> tuple[int, np.ndarray]:
         values = (msg.thrust_n, msg.roll_torque_n_m, msg.pitch_torque_n_m, msg.yaw_torque_n_m)
         return int(msg.tick), np.array(values, dtype=float)
     return _TICK.unpack_from(data, offset)[0], np.frombuffer(data, "<f8", 4, offset + _TICK.size).astype(float)
+
+
+# --- AttitudeSetpoint -----------------------------------------------------------------------------------
+
+_SETPOINT_HEAD = struct.Struct("<Q4d?7x")  # tick, thrust, roll, pitch, yaw, has_z_reference (+ padding to 8)
+#: AttitudeSetpoint fields after ``tick``, in the message's order
+SETPOINT_FIELDS = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "has_z_reference", "z_ref_m", "z_rate_ref_m_s",
+                   "z_accel_ref_m_s2")
+_SETPOINT_TAIL = struct.Struct("<3d")
+
+
+def encode_setpoint(setpoint, tick: int, stamp_ns: int, frame_id: str) -> bytes:
+    """The serialized AttitudeSetpoint of a setpoint with the attributes :data:`SETPOINT_FIELDS`
+    (``quadpend_control.controllers.setpoint.AttitudeSetpoint``)."""
+    return b"".join((
+        _header(stamp_ns, frame_id),
+        _SETPOINT_HEAD.pack(int(tick), setpoint.thrust_n, setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad,
+                            bool(setpoint.has_z_reference)),
+        _SETPOINT_TAIL.pack(setpoint.z_ref_m, setpoint.z_rate_ref_m_s, setpoint.z_accel_ref_m_s2),
+    ))
+
+
+def read_setpoint(data: bytes) -> tuple[int, dict]:
+    """``(tick, fields)`` of serialized AttitudeSetpoint bytes: a dict of :data:`SETPOINT_FIELDS`, unchecked."""
+    offset = _body_offset(data)
+    if offset is None or len(data) != offset + _SETPOINT_HEAD.size + _SETPOINT_TAIL.size:
+        msg = _deserialize(data, "AttitudeSetpoint")
+        return int(msg.tick), {name: getattr(msg, name) for name in SETPOINT_FIELDS}
+    tick, *head = _SETPOINT_HEAD.unpack_from(data, offset)
+    tail = _SETPOINT_TAIL.unpack_from(data, offset + _SETPOINT_HEAD.size)
+    return tick, dict(zip(SETPOINT_FIELDS, (*head, *tail), strict=True))
