@@ -251,25 +251,30 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
     assert not too_long, f"timeouts >= pytest's {limit} s: {too_long}"
 def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_stack():
     """`quadpend headless` starts fast because it imports only what the run uses: never rclpy or
-    matplotlib, and for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
-    by numba 0.68 itself, for its BLAS check)."""
+    matplotlib, for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
+    by numba 0.68 itself, for its BLAS check), and for an MPC-PD run with the perfect estimator no filterpy
+    (whose package import loads scipy.stats)."""
     import json
 
     watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy")
     probe = ("import json, sys; from quadpend_control import cli; "
-             "code = cli.main(['headless', '--outer', {outer!r}]); "
+             "code = cli.main(['headless', *{args!r}]); "
              f"print(json.dumps([code, sorted(m for m in {watched!r} if m in sys.modules)]))")
+    runs = {"pd": ["--outer", "pd"], "mpc": ["--outer", "mpc"],
+            "mpc_perfect": ["--outer", "mpc", "--set", "mpc_node.estimator=perfect"]}
     loaded = {}
-    for outer in ("pd", "mpc"):
-        done = subprocess.run([sys.executable, "-c", probe.format(outer=outer)], capture_output=True,
+    for name, args in runs.items():
+        done = subprocess.run([sys.executable, "-c", probe.format(args=args)], capture_output=True,
                               text=True, timeout=170)
         assert done.returncode == 0, done.stderr
         code, modules = json.loads(done.stdout.strip().splitlines()[-1])
         assert code == 0
-        loaded[outer] = modules
+        loaded[name] = modules
     assert loaded["pd"] == []
     assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
     assert {"osqp", "filterpy"} <= set(loaded["mpc"])  # the probe sees imports: the MPC run does load them
+    assert "osqp" in loaded["mpc_perfect"]
+    assert not {"filterpy", "scipy.stats", "rclpy", "matplotlib"} & set(loaded["mpc_perfect"])
 
 
 def test_a_headless_run_and_a_node_process_run_blas_on_one_thread(ros_env):

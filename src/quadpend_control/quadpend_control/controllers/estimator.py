@@ -12,7 +12,6 @@ noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 """
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE
 from quadpend_sim.errors import ConfigError, InputError
 
@@ -47,6 +46,11 @@ class PlanarKalmanFilter:
         b_d = np.asarray(b_d, dtype=float)
         if a_d.shape != (PLANAR_STATE_SIZE, PLANAR_STATE_SIZE) or b_d.shape[0] != PLANAR_STATE_SIZE:
             raise ConfigError(f"Kalman model must be A (8, 8) and B (8, m), got {a_d.shape} and {b_d.shape}")
+        # imported here, not at module level: importing filterpy loads all of its subpackages (its
+        # __init__ imports filterpy.stats, hence scipy.stats, and scipy.ndimage), about 0.7 s of a
+        # process start that a run with the perfect estimator does not need
+        from filterpy.kalman import KalmanFilter
+
         self.settings = settings
         n_z = len(settings.measured_indices)
         self._measured = np.array(settings.measured_indices, dtype=int)

@@ -9,6 +9,7 @@ package adds a loop without editing quadpend (docs/controllers.md has the worked
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -99,7 +100,14 @@ class OuterLoopSpec:
 
 
 def outer_loops() -> dict[str, OuterLoopSpec]:
-    """Every registered outer loop, by name (read from the installed packages' entry points)."""
+    """Every registered outer loop, by name (read from the installed packages' entry points once per
+    process: a scan of every installed distribution's metadata takes 10-20 ms, and one command asks
+    several times)."""
+    return dict(_registered_loops())
+
+
+@functools.cache
+def _registered_loops() -> dict[str, OuterLoopSpec]:
     specs: dict[str, OuterLoopSpec] = {}
     for entry in metadata.entry_points(group=ENTRY_POINT_GROUP):
         try:
