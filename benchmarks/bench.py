@@ -114,7 +114,8 @@ def _per_call_s(function, calls: int = 2000, blocks: int = 15) -> dict:
 
 def _tick_parts() -> dict:
     """Per-tick costs of the paper run's pieces: the compiled plant tick as SimulationCore runs it, and a
-    hold tick of the MPC outer loop (the 9 of 10 ticks between solves, which return the held setpoint)."""
+    hold tick of the MPC outer loop (the 9 of 10 ticks between solves: the held setpoint with the y hold's
+    roll of this tick, and without the y hold the held setpoint object itself)."""
     stack = headless.build_stack(config.load_config(), "mpc")
     sim = stack.sim
     hover = np.array([sim.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
@@ -129,6 +130,11 @@ def _tick_parts() -> dict:
     accel = np.zeros(2)
     stack.outer.step(0, view.measurement, rows, accel)  # solve tick: the setpoint is held until tick 10
     out["mpc_hold_tick_s"] = _per_call_s(lambda: stack.outer.step(1, view.measurement, rows, accel))
+    # the same without the y hold (mpc_node.lateral off): a hold tick then returns the held setpoint object
+    planar = headless.build_stack(config.load_config(), "mpc").outer
+    planar.lateral = None
+    planar.step(0, view.measurement, rows, accel)
+    out["mpc_hold_tick_without_lateral_s"] = _per_call_s(lambda: planar.step(1, view.measurement, rows, accel))
     return out
 
 

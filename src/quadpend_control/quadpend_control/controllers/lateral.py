@@ -25,14 +25,16 @@ class LateralHold:
     def __init__(self, settings: LateralHoldSettings, params: VehicleParams) -> None:
         self.settings = settings
         self._mass = params.total_mass_kg
+        # plain floats: the law runs on every tick of the outer loop, hold ticks included
+        self._kp, self._kd, self._max_roll = settings.kp, settings.kd, settings.max_roll_rad
 
     def reset(self) -> None:
         """Nothing to forget: the law reads the measured y and ẏ."""
 
     def roll(self, measurement: np.ndarray, vertical_thrust_n: float) -> float:
         """φ_d from the measured y (index 1), ẏ (index 9) and the vertical thrust in force (N)."""
-        s = self.settings
-        u_y = -s.kp * float(measurement[1]) - s.kd * float(measurement[9])
+        u_y = -self._kp * measurement.item(1) - self._kd * measurement.item(9)
         thrust = max(vertical_thrust_n, 1e-6)
         ratio = min(max(self._mass * u_y / thrust, -1.0), 1.0)
-        return min(max(-math.asin(ratio), -s.max_roll_rad), s.max_roll_rad)
+        max_roll = self._max_roll
+        return min(max(-math.asin(ratio), -max_roll), max_roll)

@@ -101,6 +101,7 @@ class MPCOuterLoop:
             self.estimator = PlanarKalmanFilter(*filter_model, settings.kalman)
         else:
             self.estimator = PerfectEstimator()
+        self._filter_every_tick = self.estimator.runs_every_tick
         self._hover_thrust = params.hover_thrust_n
         self.lateral = None if lateral is None else LateralHold(lateral, params)
         self._applied = np.zeros(3)
@@ -149,14 +150,15 @@ class MPCOuterLoop:
             Unused (the MPC plans its own accelerations); accepted for the common interface.
         """
         estimator = self.estimator
-        if self._setpoint is not None and tick % self.steps_per_solve != 0:
-            if estimator.runs_every_tick:
+        held = self._setpoint
+        if held is not None and tick % self.steps_per_solve != 0:
+            if self._filter_every_tick:
                 self.estimate = estimator.step(measurement, self._filter_input)
                 self._nis = estimator.nis
                 self._filter_input = estimator.model_input(self._applied, measurement)
             if self.lateral is None:
-                return self._setpoint
-            return self._with_lateral_roll(self._setpoint, measurement)
+                return held
+            return self._with_lateral_roll(held, measurement)
         estimate = estimator.step(measurement, self._filter_input)
         self._nis = estimator.nis
         result = self.mpc.solve(estimate, reference_horizon)
@@ -183,8 +185,10 @@ class MPCOuterLoop:
         return self._setpoint if self.lateral is None else self._with_lateral_roll(self._setpoint, measurement)
 
     def _with_lateral_roll(self, setpoint: AttitudeSetpoint, measurement: np.ndarray) -> AttitudeSetpoint:
-        roll = self.lateral.roll(measurement, setpoint.thrust_n)
-        return AttitudeSetpoint(setpoint.thrust_n, roll, setpoint.pitch_rad, 0.0, False, 0.0, 0.0, 0.0)
+        """The held setpoint with this tick's y-hold roll (what a hold tick costs with ``lateral``)."""
+        thrust = setpoint.thrust_n
+        return AttitudeSetpoint(thrust, self.lateral.roll(measurement, thrust), setpoint.pitch_rad,
+                                0.0, False, 0.0, 0.0, 0.0)
 
 
 class PDOuterLoop:

@@ -1,11 +1,11 @@
 """The attitude setpoint the outer loop (MPC or PD-PD) sends the inner PD every tick (paper Figs. 3-4)."""
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class AttitudeSetpoint:
-    """Desired thrust and attitude for one tick.
+class AttitudeSetpoint(NamedTuple):
+    """Desired thrust and attitude for one tick (immutable; a named tuple because the outer loops build
+    one per tick, and a tuple is built in a third of the time of a frozen dataclass).
 
     Attributes
     ----------
