@@ -86,7 +86,7 @@ def _run_parts(repeats: int) -> dict:
         parts = {"outer_loop": (stack.outer, "step"), "mpc_qp": (stack.outer.mpc, "solve"),
                  "kalman": (stack.outer.estimator, "step"), "inner_pd": (stack.inner, "step"),
                  "plant_advance": (stack.sim, "advance"), "plant_current": (stack.sim, "current"),
-                 "reference_preview": (headless, "preview_samples")}
+                 "reference_preview": (headless, "run_preview")}
         originals = {name: getattr(owner, attr) for name, (owner, attr) in parts.items()}
 
         for name, (owner, attr) in parts.items():
@@ -94,7 +94,7 @@ def _run_parts(repeats: int) -> dict:
         try:
             log = headless.run(stack)
         finally:
-            headless.preview_samples = originals["reference_preview"]
+            headless.run_preview = originals["reference_preview"]
         spent["whole_run"] = log.wall_time_s
         for name, value in spent.items():
             totals.setdefault(name, []).append(value)

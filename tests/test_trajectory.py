@@ -156,6 +156,20 @@ def test_scalar_and_vectorised_sampling_agree(traj):
                                        err_msg=f"t={t}, component {k}")
 
 
+@pytest.mark.parametrize("traj", all_law_trajectories(), ids=TIME_LAWS)
+def test_scalar_and_vectorised_sampling_agree_bit_for_bit(traj):
+    """The headless runner samples vectorised and trajectory_node per tick: the same floats, to the bit,
+    on the paper's preview grid (t_k + i dt_mpc), at the knots and at random times."""
+    rng = np.random.default_rng(5)
+    grid = (np.arange(1601) * 0.01)[:, None] + np.arange(11) * 0.1
+    times = np.concatenate([grid.ravel(), rng.uniform(-2.0, 25.0, 3000),
+                            [0.0, 1.0, 1.25, 12.75, 13.0, np.nextafter(13.0, 0.0), np.nextafter(1.0, 2.0)]])
+    many = traj.sample_many(times)
+    mismatched = [(t, k) for i, t in enumerate(times.tolist()) for k, one in enumerate(traj.sample(t))
+                  if one.tobytes() != many[k][i].tobytes()]
+    assert not mismatched, f"{len(mismatched)} samples differ, first (t, component): {mismatched[0]}"
+
+
 def test_velocity_integrates_to_position():
     traj = ParabolaTrajectory(paper_settings())
     t = np.linspace(0.0, 14.0, 140001)
@@ -189,6 +203,26 @@ def test_planar_reference_rows_of_the_preview(steps):
     out = np.zeros((steps + 1, 8))  # the per-tick buffer: its pendulum columns stay zero
     assert planar_rows(preview_samples(traj, t0, dt, steps), out) is out
     np.testing.assert_array_equal(out, horizon)
+
+
+@pytest.mark.parametrize("law", TIME_LAWS)
+def test_the_run_preview_is_the_per_tick_preview_of_every_tick(law):
+    """run_preview (the headless runner's references of a whole run at once) against preview_samples
+    (trajectory_node's per tick) with t_s = tick * tick_s: equal bit for bit, rows and accelerations."""
+    from quadpend_sim.reference.preview import planar_rows, preview_samples, run_preview
+
+    traj = ParabolaTrajectory(paper_settings(time_law=law, motion_start_s=0.5))
+    tick_s, final, dt, steps, every = 0.01, 1400, 0.1, 10, 10
+    preview = run_preview(traj, tick_s, final, dt, steps, every)
+    assert preview.horizon.shape == (final // every + 1, steps + 1, 8)
+    for tick in range(final + 1):
+        samples = preview_samples(traj, tick * tick_s, dt, steps)
+        position, _, acceleration = traj.sample(tick * tick_s)
+        np.testing.assert_array_equal(preview.position[tick], position)
+        np.testing.assert_array_equal(preview.acceleration_xz[tick], acceleration[::2])
+        np.testing.assert_array_equal(preview.row0[tick], planar_rows(samples[:1])[0])
+        if tick % every == 0:
+            np.testing.assert_array_equal(preview.horizon[tick // every], planar_rows(samples))
 
 
 def test_the_reference_horizon_message_gives_the_same_rows_as_the_headless_preview():

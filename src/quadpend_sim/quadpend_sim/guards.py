@@ -48,13 +48,15 @@ class CommandGuard:
     def validate(self, command) -> np.ndarray:
         """``command`` (U1-U4) as floats; InputError naming the bad field, counted in ``rejected``."""
         values = np.array(command, dtype=float)
-        for name, value in zip(INPUT_NAMES, values.tolist(), strict=True):
-            if not math.isfinite(value):
-                self.rejected += 1
-                raise InputError(f"control_inputs.{name} is {value!r}; rejected")
-        if values[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
+        listed = values.tolist()
+        if values.shape != (4,) or not all(map(math.isfinite, listed)):  # the per-tick test, then the detail
+            for name, value in zip(INPUT_NAMES, listed, strict=True):
+                if not math.isfinite(value):
+                    self.rejected += 1
+                    raise InputError(f"control_inputs.{name} is {value!r}; rejected")
+        if listed[0] < 0.0:  # rotors only push: a negative collective thrust is a corrupt command
             self.rejected += 1
-            raise InputError(f"control_inputs.thrust_n is {float(values[0])!r} < 0; rejected")
+            raise InputError(f"control_inputs.thrust_n is {listed[0]!r} < 0; rejected")
         return values
 
     def take(self, tick: int, command: np.ndarray) -> None:
@@ -91,26 +93,29 @@ def check_divergence(core: SimulationCore, limits: DivergenceLimits,
     ``reference_xz`` is the latest valid position reference (m); without one the position error is not
     checked.
     """
-    state = core.plant.state_view
-    at = f"at t = {core.tick * core.tick_s:.2f} s"
-    if not np.isfinite(state).all():
+    values = core.plant.state_view.tolist()  # floats: the per-tick test costs a few comparisons
+    if not all(map(math.isfinite, values)):
         raise DivergenceError(f"state is not finite at tick {core.tick}")
     for index, name in ((6, "theta1"), (7, "theta2")):
-        if abs(state[index]) > limits.max_pendulum_angle_rad:
-            raise DivergenceError(
-                f"{name} = {state[index]:.3f} rad beyond the limit {limits.max_pendulum_angle_rad} rad {at}")
-    tilt = max(abs(state[3]), abs(state[4]))
+        if abs(values[index]) > limits.max_pendulum_angle_rad:
+            raise DivergenceError(f"{name} = {values[index]:.3f} rad beyond the limit "
+                                  f"{limits.max_pendulum_angle_rad} rad {_at(core)}")
+    tilt = max(abs(values[3]), abs(values[4]))
     if tilt > limits.max_tilt_rad:
-        raise DivergenceError(f"tilt {tilt:.3f} rad beyond the limit {limits.max_tilt_rad} rad {at}")
+        raise DivergenceError(f"tilt {tilt:.3f} rad beyond the limit {limits.max_tilt_rad} rad {_at(core)}")
     if 0 < limits.max_saturated_ticks <= core.saturated_run_ticks:
         raise DivergenceError(
             f"thrust saturated for {core.saturated_run_ticks} consecutive ticks (limit "
-            f"{limits.max_saturated_ticks}) {at}")
+            f"{limits.max_saturated_ticks}) {_at(core)}")
     if reference_xz is not None:
-        error = math.hypot(state[0] - reference_xz[0], state[2] - reference_xz[1])
+        error = math.hypot(values[0] - reference_xz[0], values[2] - reference_xz[1])
         if error > limits.max_position_error_m:
             raise DivergenceError(
-                f"position error {error:.2f} m beyond the limit {limits.max_position_error_m} m {at}")
+                f"position error {error:.2f} m beyond the limit {limits.max_position_error_m} m {_at(core)}")
+
+
+def _at(core: SimulationCore) -> str:
+    return f"at t = {core.tick * core.tick_s:.2f} s"
 
 
 class EstimatorGuardLimits(Protocol):

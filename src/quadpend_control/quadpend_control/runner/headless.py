@@ -21,7 +21,7 @@ from quadpend_sim.errors import DivergenceError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.runtime import single_threaded_blas
-from quadpend_sim.reference.preview import planar_rows, preview_samples
+from quadpend_sim.reference.preview import run_preview
 from quadpend_sim.settings.schema import (DivergenceLimits, HorizonSettings, SimNodeParameters,
                                           TrajectoryNodeParameters)
 from quadpend_sim.physics.simulation import SimulationCore
@@ -86,7 +86,8 @@ def run(stack: Stack) -> RunLog:
     """Fly one run tick by tick (docs/architecture.md, "One tick").
 
     The per-tick path reads the simulator's outputs in place (``SimulationCore.current``) and writes them
-    straight into the log's preallocated rows; only the controllers allocate.
+    straight into the log's preallocated rows; the references of every tick are sampled before the first
+    (:func:`~quadpend_sim.reference.preview.run_preview`); only the controllers allocate.
     """
     single_threaded_blas()  # as every node of the graph does (quadpend_sim.runtime)
     sim, trajectory, outer, inner = stack.sim, stack.trajectory, stack.outer, stack.inner
@@ -99,33 +100,32 @@ def run(stack: Stack) -> RunLog:
     applied = np.empty((final + 1, 4))
     saturated = np.zeros(final + 1, dtype=bool)
     link1 = np.empty((final + 1, 3))
-    reference = np.empty((final + 1, 3))
     setpoints = np.empty((final, 4))
     commands = np.empty((final, 4))
     solve_times = np.full(final, np.nan)
     rows = np.zeros((steps + 1, 8))
-    accel = np.zeros(2)
     failures = 0
     command_guard = CommandGuard(sim.vehicle.hover_thrust_n, stack.sim_settings.stale_command_ticks)
     diverged = None
     before = getattr(outer, "last_result", None)
     started = time.perf_counter()
+    # every tick's reference at once: the same floats as trajectory_node's per-tick preview
+    preview = run_preview(trajectory, tick_s, final, dt, steps if needs_preview else 0, solve_every)
+    reference = preview.position
+    reference_xz = reference[:, ::2].tolist()
     for tick in range(final + 1):
         out = sim.current()
         state[tick] = out.state
         applied[tick] = out.applied_inputs
         saturated[tick] = out.saturated
         link1[tick] = out.link1_on_quad_n
-        preview_steps = steps if needs_preview and tick % solve_every == 0 else 0
-        samples = preview_samples(trajectory, tick * tick_s, dt, preview_steps)
-        first = samples[0]
-        reference[tick] = first[1]
         if tick == final:
             break
-        planar_rows(samples, rows[: preview_steps + 1])
-        accel[0] = first[3][0]
-        accel[1] = first[3][2]
-        setpoint = outer.step(tick, out.measurement, rows, accel)
+        if needs_preview and tick % solve_every == 0:
+            rows[:] = preview.horizon[tick // solve_every]
+        else:
+            rows[0] = preview.row0[tick]
+        setpoint = outer.step(tick, out.measurement, rows, preview.acceleration_xz[tick])
         result = getattr(outer, "last_result", None)
         if result is not before:
             solve_times[tick] = result.solve_time_s
@@ -137,7 +137,7 @@ def run(stack: Stack) -> RunLog:
         command_guard.offer(tick, command)
         sim.advance(command_guard.applied(tick))
         try:
-            check_divergence(sim, stack.divergence, (reference[tick][0], reference[tick][2]))
+            check_divergence(sim, stack.divergence, reference_xz[tick])
         except DivergenceError as error:
             diverged, final = f"diverged: {error}", tick + 1  # record the diverged state, then stop
     wall = time.perf_counter() - started

@@ -1,24 +1,31 @@
 """The reference preview at one tick, built one way for the trajectory node and the headless runner (no rclpy).
 
-Both call :func:`preview_samples` with ``t_s = tick * tick_s``, so the MPC sees bit-identical references in
+Both sample the trajectory at ``t_s + i dt_s`` with ``t_s = tick * tick_s`` through
+``ParabolaTrajectory.sample_many``: the node one tick at a time (:func:`preview_samples`), the headless
+runner every tick of the run in one call (:func:`run_preview`), so the MPC sees bit-identical references in
 the node graph and in-process.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 
+def preview_times(t_s, dt_s: float, steps: int) -> np.ndarray:
+    """``t_s + i dt_s``, i = 0..steps (s); ``t_s`` a float, or an array of shape (K,) for (K, steps + 1)."""
+    offsets = np.arange(steps + 1) * dt_s
+    return t_s + offsets if np.ndim(t_s) == 0 else np.asarray(t_s)[:, None] + offsets
+
+
 def preview_samples(trajectory: ParabolaTrajectory, t_s: float, dt_s: float, steps: int):
     """``[(time_s, position(3), velocity(3), acceleration(3)), ...]`` at ``t_s + i dt_s``, i = 0..steps."""
-    samples = []
-    for i in range(steps + 1):
-        t = t_s + i * dt_s
-        position, velocity, acceleration = trajectory.sample(t)
-        samples.append((t, position, velocity, acceleration))
-    return samples
+    times = preview_times(t_s, dt_s, steps)
+    position, velocity, acceleration = trajectory.sample_many(times)
+    return list(zip(times.tolist(), position, velocity, acceleration, strict=True))
 
 
 def planar_rows(samples, out: np.ndarray | None = None) -> np.ndarray:
@@ -32,3 +39,48 @@ def planar_rows(samples, out: np.ndarray | None = None) -> np.ndarray:
         rows[i, 4] = velocity[0]
         rows[i, 5] = velocity[2]
     return rows
+
+
+@dataclass
+class RunPreview:
+    """The references of every tick of a run, sampled at once (the headless runner's per-tick path only
+    indexes them).
+
+    Attributes
+    ----------
+    position : ndarray, shape (K + 1, 3)
+        Reference position at ``t_k = k tick_s`` (m).
+    acceleration_xz : ndarray, shape (K + 1, 2)
+        ``[ẍ_d, z̈_d]`` at ``t_k`` (m/s²).
+    row0 : ndarray, shape (K + 1, 8)
+        The planar row ``[x, z, 0, 0, vx, vz, 0, 0]`` at ``t_k`` (row 0 of the preview).
+    horizon : ndarray, shape (ceil((K + 1) / every), N + 1, 8)
+        The planar rows at ``t_k + i dt_s``, i = 0..N, of the ticks k = 0, every, 2 every, ...
+    """
+
+    position: np.ndarray
+    acceleration_xz: np.ndarray
+    row0: np.ndarray
+    horizon: np.ndarray
+
+
+def _planar(position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    rows = np.zeros((*position.shape[:-1], 8))
+    rows[..., 0] = position[..., 0]
+    rows[..., 1] = position[..., 2]
+    rows[..., 4] = velocity[..., 0]
+    rows[..., 5] = velocity[..., 2]
+    return rows
+
+
+def run_preview(trajectory: ParabolaTrajectory, tick_s: float, final_tick: int, dt_s: float, steps: int,
+                every: int) -> RunPreview:
+    """:func:`preview_samples` of the ticks 0..``final_tick`` (row 0 of each; the whole horizon of every
+    ``every``-th), the same floats as the per-tick calls with ``t_s = tick * tick_s``."""
+    t_k = np.arange(final_tick + 1) * tick_s
+    position, velocity, acceleration = trajectory.sample_many(t_k)
+    horizon_times = preview_times(t_k[::every], dt_s, steps)
+    h_position, h_velocity, _ = trajectory.sample_many(horizon_times.ravel())
+    shape = (*horizon_times.shape, 3)
+    return RunPreview(position, acceleration[:, ::2].copy(), _planar(position, velocity),
+                      _planar(h_position.reshape(shape), h_velocity.reshape(shape)))

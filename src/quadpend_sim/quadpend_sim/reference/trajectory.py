@@ -132,9 +132,9 @@ class ParabolaTrajectory:
 
     Notes
     -----
-    ``sample`` is the per-tick call and works on Python floats; ``sample_many`` is vectorised. Both paths
-    implement the same formulas (tested to agree). The MPC's reference rows are built from ``sample`` by
-    :mod:`quadpend_sim.reference.preview`.
+    ``sample`` works on Python floats; ``sample_many`` is vectorised. Both paths implement the same
+    formulas with the same operations and agree bit for bit (tested). The MPC's reference rows are built
+    from ``sample_many`` by :mod:`quadpend_sim.reference.preview`.
     """
 
     def __init__(self, settings: TrajectorySettings) -> None:
@@ -269,7 +269,9 @@ class ParabolaTrajectory:
         return pos, vel, acc
 
     # ------------------------------------------------------------------------------- time laws
-    # Each returns x, ẋ, ẍ; the scalar and the vectorised variant implement the same formulas.
+    # Each returns x, ẋ, ẍ; the vectorised variant evaluates the scalar one's branches with the same
+    # operations in the same order, so the two agree bit for bit (the preview of the headless runner is
+    # sampled vectorised, the node's per tick).
 
     def _trapezoid(self, t: float) -> tuple[float, float, float]:
         s = t - self._t0
@@ -286,15 +288,15 @@ class ParabolaTrajectory:
         return self._x1, 0.0, 0.0
 
     def _trapezoid_many(self, t: np.ndarray):
-        # Trapezoidal velocity as a signed sum of ramps at the knots 0, τ, T-τ, T:
-        # ẍ = A Σ σ_k H(s - k), ẋ = A Σ σ_k (s - k)+, x = x0 + A/2 Σ σ_k (s - k)+².
-        # Position and velocity use s clipped to [0, T] so the sum cannot cancel badly after the end.
+        # the branches of _trapezoid, each with the same operations in the same order (bit for bit)
         s = t - self._t0
-        u = np.clip(s, 0.0, self._dur)[:, None] - self._knots
-        r = np.maximum(u, 0.0)
-        x = self._x0 + 0.5 * self._accel * ((r * r) @ self._knot_signs)
-        xd = self._accel * (r @ self._knot_signs)
-        xdd = self._accel * ((s[:, None] >= self._knots) @ self._knot_signs)
+        acc, ramp, dur = self._accel, self._ramp, self._dur
+        r = dur - s
+        branches = [s <= 0.0, s < ramp, s < dur - ramp, s < dur]
+        x = np.select(branches, [self._x0, self._x0 + 0.5 * acc * s * s, self._x0 + self._cruise_v * (s - 0.5 * ramp),
+                                 self._x1 - 0.5 * acc * r * r], self._x1)
+        xd = np.select(branches, [0.0, acc * s, self._cruise_v, acc * r], 0.0)
+        xdd = np.select(branches, [np.where(s == 0.0, acc, 0.0), acc, 0.0, -acc], 0.0)
         return x, xd, xdd
 
     def _constant_speed(self, t: float) -> tuple[float, float, float]:
@@ -308,10 +310,10 @@ class ParabolaTrajectory:
 
     def _constant_speed_many(self, t: np.ndarray):
         s = t - self._t0
-        moving = (s >= 0.0) & (s < self._dur)
         v = self._dx / self._dur
-        x = self._x0 + v * np.clip(s, 0.0, self._dur)
-        return x, np.where(moving, v, 0.0), np.zeros_like(s)
+        branches = [s < 0.0, s < self._dur]
+        x = np.select(branches, [self._x0, self._x0 + v * s], self._x1)
+        return x, np.select(branches, [0.0, v], 0.0), np.zeros_like(s)
 
     def _minimum_jerk(self, t: float) -> tuple[float, float, float]:
         tau = min(max((t - self._t0) / self._dur, 0.0), 1.0)
@@ -325,8 +327,10 @@ class ParabolaTrajectory:
         tau = np.clip((t - self._t0) / self._dur, 0.0, 1.0)
         dx, dur = self._dx, self._dur
         tau2 = tau * tau
+        # Python's float ** 2 is libm's pow, numpy's a product: they differ in the last bit now and then
+        rest_sq = np.fromiter(((1.0 - v) ** 2 for v in tau.tolist()), float, tau.size)
         return (self._x0 + dx * tau2 * tau * (10.0 - 15.0 * tau + 6.0 * tau2),
-                dx / dur * 30.0 * tau2 * (1.0 - tau) ** 2,
+                dx / dur * 30.0 * tau2 * rest_sq,
                 dx / (dur * dur) * 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau))
 
     def _step(self, t: float) -> tuple[float, float, float]:
