@@ -163,47 +163,40 @@ class AttitudePD:
             raise InputError(f"measurement must have 16 entries, got {len(m)}")
         z, phi, theta, psi = m[2], m[3], m[4], m[5]
         sp = setpoint
-        values = (
-            z,
-            phi,
-            theta,
-            psi,
-            sp.thrust_n,
-            sp.roll_rad,
-            sp.pitch_rad,
-            sp.yaw_rad,
-            sp.z_ref_m,
-            sp.z_rate_ref_m_s,
-            sp.z_accel_ref_m_s2,
-        )
-        if not all(map(math.isfinite, values)):
+        # one finiteness test of the sum per tick; only a non-finite (or overflowing) sum tests each value
+        if not math.isfinite(z + phi + theta + psi + sp.thrust_n + sp.roll_rad + sp.pitch_rad + sp.yaw_rad
+                             + sp.z_ref_m + sp.z_rate_ref_m_s + sp.z_accel_ref_m_s2) and not all(map(
+                math.isfinite, (z, phi, theta, psi, sp.thrust_n, sp.roll_rad, sp.pitch_rad, sp.yaw_rad,
+                                sp.z_ref_m, sp.z_rate_ref_m_s, sp.z_accel_ref_m_s2))):
             raise InputError(f"attitude PD got a non-finite value in measurement {m[2:6]} or setpoint {sp}")
+        has_z = sp.has_z_reference
         errors = [
-            sp.z_ref_m - z if sp.has_z_reference else 0.0,
+            sp.z_ref_m - z if has_z else 0.0,
             sp.roll_rad - phi,
             sp.pitch_rad - theta,
             _wrap_angle(sp.yaw_rad - psi),
         ]
-        kp, kd, scale = self._kp, self._kd, self._scale
         if self._measured_rate:
-            derivatives = self._rate_errors(m, sp)
+            d_z, d_roll, d_pitch, d_yaw = self._rate_errors(m, sp)
         else:
-            derivatives = self._difference(errors, wrap_yaw=False)
-        u = [0.0, 0.0, 0.0, 0.0]
-        for i in range(4):
-            u[i] = scale[i] * (kp[i] * errors[i] + kd[i] * derivatives[i])
+            d_z, d_roll, d_pitch, d_yaw = self._difference(errors, wrap_yaw=False)
+        e_z, e_roll, e_pitch, e_yaw = errors
+        kp, kd, scale = self._kp, self._kd, self._scale
+        u_roll = scale[1] * (kp[1] * e_roll + kd[1] * d_roll)
+        u_pitch = scale[2] * (kp[2] * e_pitch + kd[2] * d_pitch)
+        u_yaw = scale[3] * (kp[3] * e_yaw + kd[3] * d_yaw)
         tilt_cos = max(math.cos(phi) * math.cos(theta), self._min_cos)
-        if sp.has_z_reference:
-            vertical = self._mass * (self._g + sp.z_accel_ref_m_s2) + u[0]
+        if has_z:
+            vertical = self._mass * (self._g + sp.z_accel_ref_m_s2) + scale[0] * (kp[0] * e_z + kd[0] * d_z)
         else:
             vertical = sp.thrust_n
         thrust = min(max(vertical / tilt_cos, 0.0), self._max_thrust)
         mx = self._max_torque
         return np.array(
-            [
+            (
                 thrust,
-                min(max(u[1], -mx[0]), mx[0]),
-                min(max(u[2], -mx[1]), mx[1]),
-                min(max(u[3], -mx[2]), mx[2]),
-            ]
+                min(max(u_roll, -mx[0]), mx[0]),
+                min(max(u_pitch, -mx[1]), mx[1]),
+                min(max(u_yaw, -mx[2]), mx[2]),
+            )
         )
