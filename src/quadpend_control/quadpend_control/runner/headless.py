@@ -113,8 +113,12 @@ def run(stack: Stack) -> RunLog:
     preview = run_preview(trajectory, tick_s, final, dt, steps if needs_preview else 0, solve_every)
     reference = preview.position
     reference_xz = reference[:, ::2].tolist()
+    # bound methods and tables as locals: the loop body runs 3200 times a 32 s run
+    current, advance, outer_step, inner_step = sim.current, sim.advance, outer.step, inner.step
+    offer, applied_command = command_guard.offer, command_guard.applied
+    horizon, row0, accel_xz, limits = preview.horizon, preview.row0, preview.acceleration_xz, stack.divergence
     for tick in range(final + 1):
-        out = sim.current()
+        out = current()
         state[tick] = out.state
         applied[tick] = out.applied_inputs
         saturated[tick] = out.saturated
@@ -122,22 +126,22 @@ def run(stack: Stack) -> RunLog:
         if tick == final:
             break
         if needs_preview and tick % solve_every == 0:
-            rows[:] = preview.horizon[tick // solve_every]
+            rows[:] = horizon[tick // solve_every]
         else:
-            rows[0] = preview.row0[tick]
-        setpoint = outer.step(tick, out.measurement, rows, preview.acceleration_xz[tick])
+            rows[0] = row0[tick]
+        setpoint = outer_step(tick, out.measurement, rows, accel_xz[tick])
         result = getattr(outer, "last_result", None)
         if result is not before:
             solve_times[tick] = result.solve_time_s
             failures += 0 if result.solved else 1
             before = result
-        command = inner.step(setpoint, out.measurement)
+        command = inner_step(setpoint, out.measurement)
         setpoints[tick] = (setpoint.thrust_n, setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad)
         commands[tick] = command
-        command_guard.offer(tick, command)
-        sim.advance(command_guard.applied(tick))
+        offer(tick, command)
+        advance(applied_command(tick))
         try:
-            check_divergence(sim, stack.divergence, reference_xz[tick])
+            check_divergence(sim, limits, reference_xz[tick])
         except DivergenceError as error:
             diverged, final = f"diverged: {error}", tick + 1  # record the diverged state, then stop
     wall = time.perf_counter() - started
