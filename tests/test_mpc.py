@@ -421,6 +421,29 @@ def test_outer_loop_solves_every_tenth_tick_and_holds_in_between(params):
     assert loop.last_result is not None and loop.last_result is not results[-1]
 
 
+def test_a_hold_tick_with_the_y_hold_keeps_the_solve_and_takes_this_ticks_roll(params):
+    """Between solves the y hold recomputes only the roll (from this tick's y, ẏ and the held thrust):
+    the thrust and pitch are the solve's, the roll is the law's, a fresh immutable setpoint each tick."""
+    from quadpend_control.controllers.lateral import LateralHold
+    from quadpend_control.settings import LateralHoldSettings
+
+    lateral = LateralHoldSettings(kp=4.0, kd=4.0, max_roll_rad=0.17453292519943295)
+    loop = MPCOuterLoop(params, _settings(), TICK_S, N, DT_MPC_S, lateral=lateral)
+    law = LateralHold(lateral, params)
+    horizon = np.zeros((N + 1, 8))
+    horizon[:, 0] = 1.0
+    measurement = np.zeros(16)
+    solved = loop.step(0, measurement, horizon, np.zeros(2))
+    for tick, (y, y_rate) in enumerate([(0.01, 0.0), (-0.02, 0.05), (0.0, -0.3)], start=1):
+        measurement[1], measurement[9] = y, y_rate
+        held = loop.step(tick, measurement, horizon, np.zeros(2))
+        assert (held.thrust_n, held.pitch_rad) == (solved.thrust_n, solved.pitch_rad)
+        assert held.roll_rad == law.roll(measurement, solved.thrust_n) != 0.0
+        assert (held.yaw_rad, held.has_z_reference) == (0.0, False)
+        with pytest.raises(AttributeError):
+            held.roll_rad = 0.0
+
+
 def test_outer_loop_rejects_a_non_multiple_mpc_step(params):
     with pytest.raises(ConfigError, match=r"0\.105"):
         MPCOuterLoop(params, _settings(), TICK_S, N, 0.105)
