@@ -1,9 +1,10 @@
-"""The reference preview at one tick, built one way for the trajectory node and the headless runner (no rclpy).
+"""The reference preview at one tick, for the trajectory node and the headless runner (no rclpy).
 
-Both sample the trajectory at ``t_s + i dt_s`` with ``t_s = tick * tick_s`` through
-``ParabolaTrajectory.sample_many``: the node one tick at a time (:func:`preview_samples`), the headless
-runner every tick of the run in one call (:func:`run_preview`), so the MPC sees bit-identical references in
-the node graph and in-process.
+Both sample the trajectory at ``t_s + i dt_s`` with ``t_s = tick * tick_s``: the node one tick at a time
+(:func:`preview_samples`, ``ParabolaTrajectory.sample`` per time: for 11 times that is cheaper than one
+vectorised call, numpy's per-call overhead dominating), the headless runner every tick of the run at once
+(:func:`run_preview`, ``sample_many``). The two samplers agree bit for bit (tests/test_trajectory.py), so the MPC sees
+bit-identical references in the node graph and in-process.
 """
 
 from __future__ import annotations
@@ -15,17 +16,19 @@ import numpy as np
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 
-def preview_times(t_s, dt_s: float, steps: int) -> np.ndarray:
-    """``t_s + i dt_s``, i = 0..steps (s); ``t_s`` a float, or an array of shape (K,) for (K, steps + 1)."""
-    offsets = np.arange(steps + 1) * dt_s
-    return t_s + offsets if np.ndim(t_s) == 0 else np.asarray(t_s)[:, None] + offsets
+def preview_times(t_s: np.ndarray, dt_s: float, steps: int) -> np.ndarray:
+    """``t_s + i dt_s``, i = 0..steps (s), of the times ``t_s`` of shape (K,): shape (K, steps + 1)."""
+    return np.asarray(t_s)[:, None] + np.arange(steps + 1) * dt_s
 
 
 def preview_samples(trajectory: ParabolaTrajectory, t_s: float, dt_s: float, steps: int):
     """``[(time_s, position(3), velocity(3), acceleration(3)), ...]`` at ``t_s + i dt_s``, i = 0..steps."""
-    times = preview_times(t_s, dt_s, steps)
-    position, velocity, acceleration = trajectory.sample_many(times)
-    return list(zip(times.tolist(), position, velocity, acceleration, strict=True))
+    samples = []
+    for i in range(steps + 1):
+        t = t_s + i * dt_s  # the same float as preview_times: i converted exactly, one product, one sum
+        position, velocity, acceleration = trajectory.sample(t)
+        samples.append((t, position, velocity, acceleration))
+    return samples
 
 
 def planar_rows(samples, out: np.ndarray | None = None) -> np.ndarray:

@@ -134,7 +134,8 @@ class ParabolaTrajectory:
     -----
     ``sample`` works on Python floats; ``sample_many`` is vectorised. Both paths implement the same
     formulas with the same operations and agree bit for bit (tested). The MPC's reference rows are built
-    from ``sample_many`` by :mod:`quadpend_sim.reference.preview`.
+    by :mod:`quadpend_sim.reference.preview`, from ``sample`` in trajectory_node and from ``sample_many`` in
+    the headless runner.
     """
 
     def __init__(self, settings: TrajectorySettings) -> None:
