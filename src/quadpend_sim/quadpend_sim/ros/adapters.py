@@ -168,8 +168,8 @@ def check_finite(values: Sequence[float], what: str) -> None:
 
 
 def checked_setpoint_fields(fields: dict) -> dict:
-    """The field dict of an AttitudeSetpoint (``wire.read_setpoint``), validated finite, for the setpoint
-    dataclass."""
+    """The field dict of an AttitudeSetpoint (``wire.read_setpoint``), validated finite, for
+    ``quadpend_control.controllers.setpoint.AttitudeSetpoint``."""
     for name, value in fields.items():
         if name != "has_z_reference" and not math.isfinite(value):
             raise InputError(f"attitude_setpoint.{name} is {value!r}; rejected")
