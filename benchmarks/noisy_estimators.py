@@ -25,6 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_control.runner import headless
 from quadpend_control.settings import PLANAR_INDICES
@@ -143,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {name} | {mean['theta2']:.4f} | {mean['path']:.4f} | {mean['final']:.4f} | "
                      f"{mean['final_error']:.4f} | {_arrival([r['arrival'] for r in rows])} | {mean['x_err']:.4f} | "
                      f"{mean['v_err']:.4f} | {mean['rate_err']:.4f} |")
-    lines += ["", "## Per seed", "", "| MPC estimate | seed | max \\|θ2\\| (rad) | path RMSE (m) | max \\|θ2\\|, last 3 s "
+    lines += ["", "## Per seed", "",
+              "| MPC estimate | seed | max \\|θ2\\| (rad) | path RMSE (m) | max \\|θ2\\|, last 3 s "
               "(rad) | arrival (s) |", "|---|---:|---:|---:|---:|---:|"]
     for r, name in zip(results, names, strict=True):
         if name in (variants[0][0], "raw", "true state"):

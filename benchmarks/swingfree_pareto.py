@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
 from quadpend_control.runner import headless
 from quadpend_sim.settings import config
 

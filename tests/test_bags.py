@@ -26,7 +26,14 @@ rclpy = pytest.importorskip("rclpy")
 
 from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rosbags.highlevel import AnyReader  # noqa: E402
+
+from quadpend_sim.bag import cli as bag_cli  # noqa: E402
 from quadpend_sim.bag.analysis import analyze  # noqa: E402
+from quadpend_sim.bag.reader import check_bag, read_raw, read_run  # noqa: E402
 from quadpend_sim.bag.writer import (  # noqa: E402
     CUSTOM_DATA_RUN_INFO,
     OFFERED_QOS,
@@ -36,17 +43,10 @@ from quadpend_sim.bag.writer import (  # noqa: E402
     make_typestore,
     select_topics,
 )
-from quadpend_sim.bag.reader import check_bag, read_raw, read_run  # noqa: E402
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError  # noqa: E402
 from quadpend_sim.reference.trajectory import ParabolaTrajectory  # noqa: E402
-from quadpend_sim.settings.schema import TrajectoryNodeParameters  # noqa: E402
-from rclpy.duration import Duration  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rosbags.highlevel import AnyReader  # noqa: E402
-
-from quadpend_sim.bag import cli as bag_cli  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
+from quadpend_sim.settings.schema import TrajectoryNodeParameters  # noqa: E402
 
 pytestmark = pytest.mark.ros
 RECORDER = installed_executable("quadpend_sim", "recorder_node")
@@ -146,7 +146,6 @@ def partial_count(bag: Path, topic: str) -> int:
 
 def test_offered_qos_mirrors_the_qos_module_and_the_topic_table_covers_the_graph():
     from quadpend_sim.nodes.recorder_node import PROFILES, message_class, qos_spec
-
     from quadpend_sim.ros import adapters as ra
 
     for name, profile in PROFILES.items():
@@ -226,10 +225,10 @@ def test_flush_makes_everything_written_so_far_readable_without_closing(tmp_path
 
 def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, context, executor):
     from nav_msgs.msg import Path as PathMsg
-    from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS
     from rosgraph_msgs.msg import Clock
 
     from quadpend_msgs.msg import MpcDiagnostics, TrajectoryReference, VehicleState
+    from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS
 
     rng = np.random.default_rng(7)
     node = rclpy.create_node("bag_test_publisher", context=context)
@@ -362,10 +361,9 @@ def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, conte
 
 
 def test_a_namespaced_run_is_recorded_under_its_namespace(tmp_path, context, executor):
-    from quadpend_sim.ros.qos import STREAM_QOS
-    from quadpend_sim.nodes.recorder_node import RecorderNode
-
     from quadpend_msgs.msg import TrajectoryReference, VehicleState
+    from quadpend_sim.nodes.recorder_node import RecorderNode
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     bag = tmp_path / "bag"
     recorder = RecorderNode(
@@ -426,9 +424,8 @@ def test_recorder_settings_come_from_paper_yaml_and_reject_bad_values(tmp_path, 
 
 def publish_states(context, executor, count: int, references: bool = False):
     """A test node that publishes ``count`` states (and references), each acknowledged by the recorder."""
-    from quadpend_sim.ros.qos import STREAM_QOS
-
     from quadpend_msgs.msg import TrajectoryReference, VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     node = rclpy.create_node("bag_test_states", context=context)
     executor.add_node(node)
@@ -467,8 +464,9 @@ def _recorder_command(**parameters) -> list[str]:
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, context, executor, signum):
-    from quadpend_sim.ros.qos import LATCHED_QOS
     from std_msgs.msg import Bool
+
+    from quadpend_sim.ros.qos import LATCHED_QOS
 
     bag, ready = tmp_path / "bag", tmp_path / "recorder.ready"
     info = tmp_path / "run_info.yaml"
@@ -972,12 +970,12 @@ def test_analysis_falls_back_to_paper_yaml_when_the_bag_has_no_usable_config(tmp
 @pytest.mark.parametrize("with_clock", [True, False])
 def test_replay_republishes_the_recorded_messages_with_clock(tmp_path, context, executor, with_clock):
     from nav_msgs.msg import Path as PathMsg
-    from quadpend_sim.ros.qos import LATCHED_QOS
-    from quadpend_sim.bag.replay import replay
     from rclpy.qos import QoSProfile
     from rosgraph_msgs.msg import Clock
 
     from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.bag.replay import replay
+    from quadpend_sim.ros.qos import LATCHED_QOS
 
     bag = tmp_path / "bag"
     write_synthetic_run(bag, 0.3, with_mpc=False, with_clock=with_clock)

@@ -12,7 +12,11 @@ from pathlib import Path
 
 import pytest
 from pydantic import Field
+
 from quadpend_control.settings import NODE_MODELS
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config as config_module
+from quadpend_sim.settings import schema
 from quadpend_sim.settings.config import (
     SHARED,
     apply_overrides,
@@ -22,12 +26,15 @@ from quadpend_sim.settings.config import (
     node_parameters,
     params_yaml,
 )
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import schema
-from quadpend_sim.settings.schema import (Float, Int, SharedParameters, TrajectoryNodeParameters,
-                                          TrajectorySettings, VehicleParams, floats)
-
-from quadpend_sim.settings import config as config_module
+from quadpend_sim.settings.schema import (
+    Float,
+    Int,
+    SharedParameters,
+    TrajectoryNodeParameters,
+    TrajectorySettings,
+    VehicleParams,
+    floats,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER = REPO_ROOT / "config" / "paper.yaml"
@@ -685,6 +692,7 @@ def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_
     import json
 
     import yaml
+
     from quadpend_control.config_cli import config_command
 
     jsonschema = pytest.importorskip("jsonschema")  # pinned in ros2_ws/constraints.txt (a dependency of ray)

@@ -6,6 +6,7 @@ import threading
 import time
 
 import pytest
+
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness, set_fifo_priority
 

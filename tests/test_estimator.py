@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 from conftest import paper_section
+
 from quadpend_control.controllers.estimator import PLANAR_INDICES, KalmanSettings, PerfectEstimator, PlanarKalmanFilter
 from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
 from quadpend_control.settings import MpcNodeParameters
-from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.settings.config import load_config, node_parameters
 from quadpend_sim.settings.schema import VehicleParams
 
@@ -71,7 +72,8 @@ def _simulate(model, settings: KalmanSettings, steps: int, seed: int):
 def test_kalman_filter_converges_and_is_consistent_on_the_linear_model(model):
     # a noisy sensor (1 cm / 10 mrad) well above the process noise, so filtering must beat the raw sensor
     settings = _kalman_settings(initial_std=[1.0] * 8, measured_indices=[0, 2, 6, 7],
-                                measurement_noise_std=[0.01] * 4, process_noise_std=[0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05])
+                                measurement_noise_std=[0.01] * 4,
+                                process_noise_std=[0.001, 0.001, 0.001, 0.001, 0.02, 0.02, 0.05, 0.05])
     kf = PlanarKalmanFilter(*model, settings)
     steps = 600
     truth, measurements, inputs = _simulate(model, settings, steps, seed=3)

@@ -16,6 +16,7 @@ import numpy as np
 import pyarrow.dataset as ds
 import pytest
 import yaml
+
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.experiments import cli as experiments_cli
 from quadpend_control.experiments import spec as specs

@@ -10,6 +10,7 @@ import os
 import re
 import signal
 import subprocess
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -20,7 +21,6 @@ from rosutil import BackgroundNode, running, wait_for
 rclpy = pytest.importorskip("rclpy")
 
 from quadpend_sim.errors import DivergenceError  # noqa: E402
-
 from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -33,12 +33,12 @@ _exe = installed_executable
 class TickListener(BackgroundNode):
     """Records the ticks of every message on some topics of a run."""
 
-    TYPES = {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
+    TYPES: ClassVar[dict[str, str]] = {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint",
+                                       "control_inputs": "ControlInputs"}
 
     def __init__(self, topics=("state", "attitude_setpoint", "control_inputs"), domain: int | None = None) -> None:
-        from quadpend_sim.ros.qos import STREAM_QOS
-
         import quadpend_msgs.msg as msgs
+        from quadpend_sim.ros.qos import STREAM_QOS
 
         self.ticks: dict[str, list[int]] = {t: [] for t in topics}
         super().__init__("fault_test_listener", domain)
@@ -49,10 +49,10 @@ class TickListener(BackgroundNode):
 
 def _bag_ticks(bag) -> dict[str, list[int]]:
     """Ticks of the state / attitude_setpoint / control_inputs messages in a bag (works on unclosed bags)."""
-    from quadpend_sim.bag.reader import read_raw
     from rclpy.serialization import deserialize_message
 
     import quadpend_msgs.msg as msgs
+    from quadpend_sim.bag.reader import read_raw
 
     raw = read_raw(bag)
     out: dict[str, list[int]] = {t: [] for t in TickListener.TYPES}
@@ -160,10 +160,11 @@ def _check_rejections(node, cases) -> int:
 
 
 def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_context):
+    from rclpy.parameter import Parameter
+
     from quadpend_control.nodes.mpc_node import MpcNode
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_sim.nodes.sim_node import SimNode
-    from rclpy.parameter import Parameter
 
     sim, mpc, inner = SimNode(), MpcNode(), PdAttitudeNode()
     try:
@@ -198,9 +199,8 @@ def test_graph_only_guards_are_validated_before_any_node_starts(override, messag
 # --- messages: stale commands, silent outer loop, bad inputs -----------------------------------------------
 
 def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env):
-    from quadpend_sim.ros.qos import STREAM_QOS
-
     from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -246,9 +246,9 @@ def _state_msg(tick: int, z: float = 1.0, nan: bool = False):
 
 def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_env):
     from diagnostic_msgs.msg import DiagnosticArray
-    from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 
     from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -288,11 +288,12 @@ def test_a_silent_outer_loop_makes_the_attitude_node_hold_a_safe_setpoint(ros_en
 
 def test_a_realtime_attitude_node_falls_back_to_the_safe_setpoint_when_setpoints_stop(ros_domain):
     """Realtime: the latest setpoint is used only until the outer loop has been silent for the timeout."""
+    from rclpy.serialization import serialize_message
+    from rosutil import nodes_in_context
+
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_msgs.msg import AttitudeSetpoint
     from quadpend_sim.ros import wire
-    from rclpy.serialization import serialize_message
-    from rosutil import nodes_in_context
 
     context = rclpy.Context()
     rclpy.init(context=context, args=["--ros-args", "-p", "clock_mode:=realtime"])
@@ -354,10 +355,9 @@ def test_command_guard_rejects_holds_and_falls_back_to_hover_after_stale_ticks()
 
 
 def test_thrust_pinned_and_position_error_end_the_run():
-    from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
     from quadpend_sim.guards import check_divergence
     from quadpend_sim.physics.simulation import SimulationCore
-    from quadpend_sim.settings.schema import DivergenceLimits
+    from quadpend_sim.settings.schema import DivergenceLimits, NoiseSettings, PlantSettings, VehicleParams, WindSettings
 
     layers = config.load_config()
     params = config.node_parameters(layers, "sim_node")
@@ -473,7 +473,8 @@ def test_sigint_of_the_whole_run_stops_every_node_and_closes_the_bag(ros_env, tm
             os.killpg(proc.pid, signal.SIGINT)
             _, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 130, stderr
-        assert stderr.strip().splitlines()[-1:] == [f"quadpend run: interrupted; all nodes stopped; bag: {tmp_path / 'bag'}"], stderr
+        last = f"quadpend run: interrupted; all nodes stopped; bag: {tmp_path / 'bag'}"
+        assert stderr.strip().splitlines()[-1:] == [last], stderr
         assert not _processes_using(tmp_path / "logs")  # every node process of the run has ended
         assert check_bag(tmp_path / "bag").closed_cleanly
         recorded = _assert_bag_equals_published(tmp_path / "bag", listener)
@@ -505,9 +506,9 @@ def test_a_node_that_fails_to_start_stops_the_run_with_its_reason(ros_env, tmp_p
 @pytest.mark.slow
 def test_two_runs_on_different_domains_do_not_see_each_other(ros_env, ros_domain, tmp_path):
     """Two recorded 2 s runs at once; a listener on each domain sees its own run's 201 states, once each."""
-    from quadpend_sim.bag.reader import check_bag
-
     from conftest import allocate_domain_id
+
+    from quadpend_sim.bag.reader import check_bag
 
     # the second domain from this session's range too (a domain id above 232 makes Fast DDS exit the process)
     domains = (ros_domain, allocate_domain_id())

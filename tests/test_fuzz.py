@@ -17,8 +17,8 @@ rclpy = pytest.importorskip("rclpy")
 
 from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
-from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 
+from quadpend_sim.errors import ConfigError, InputError  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 # no per-example deadline: a timing limit fails on a loaded machine, not on a bug (speed lives in `quadpend bench`)
@@ -93,6 +93,7 @@ def test_random_parameter_sets_are_built_or_rejected_with_a_reason(node, data):
 def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, key, value, tmp_path):
     """`quadpend run --config FILE` resolution (everything before a node starts) on random overlays."""
     import yaml
+
     from quadpend_control.runner.graph import resolve
 
     nested: dict = {}
@@ -147,10 +148,10 @@ def nodes():
     context = rclpy.Context()
     rclpy.init(context=context, args=["--ros-args", "-p", "clock_mode:=realtime"],
                domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")) % 100 + 101)
+    from rosutil import nodes_in_context
+
     from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
     from quadpend_sim.nodes.sim_node import SimNode
-
-    from rosutil import nodes_in_context
 
     with nodes_in_context(context):
         built = {"sim": SimNode(), "inner": PdAttitudeNode()}
@@ -163,8 +164,9 @@ def nodes():
 @FUZZ
 @given(thrust=floats, torques=st.lists(floats, min_size=3, max_size=3))
 def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, torques):
-    from quadpend_msgs.msg import ControlInputs
     from rclpy.serialization import serialize_message
+
+    from quadpend_msgs.msg import ControlInputs
 
     sim = nodes["sim"]
     before = sim.commands.rejected, sim.commands.command.copy()
@@ -191,16 +193,17 @@ def test_random_control_inputs_are_taken_or_rejected_and_counted(nodes, thrust, 
        state=st.lists(st.one_of(st.sampled_from([math.nan, math.inf]), st.floats(-3.0, 3.0)), min_size=16,
                       max_size=16))
 def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, fields, has_z, state):
+    from rclpy.serialization import deserialize_message, serialize_message
+
     from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
     from quadpend_sim.ros import adapters as ra
-    from rclpy.serialization import deserialize_message, serialize_message
 
     inner = nodes["inner"]
     sent: list[ControlInputs] = []
     inner.inputs_pub.publish = sent.append  # capture what it would publish
     before = inner.rejected_inputs
     names = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "z_ref_m", "z_rate_ref_m_s", "z_accel_ref_m_s2")
-    setpoint = AttitudeSetpoint(tick=1, has_z_reference=has_z, **dict(zip(names, fields)))
+    setpoint = AttitudeSetpoint(tick=1, has_z_reference=has_z, **dict(zip(names, fields, strict=True)))
     inner.on_setpoint(serialize_message(setpoint))  # as its raw subscription takes it
     zeros = (0.0, 0.0, 0.0)
     msg = ra.state_to_msg(np.array(state), 1, ra.tick_stamp(1, 10_000_000), mass1_position=zeros,
@@ -220,10 +223,11 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
 @FUZZ
 @given(points=st.lists(st.lists(floats, min_size=6, max_size=6), min_size=0, max_size=12))
 def test_random_reference_horizons_are_parsed_or_rejected(points):
+    from rclpy.serialization import serialize_message
+
     from quadpend_msgs.msg import ReferenceHorizon, TrajectoryPoint
     from quadpend_sim.ros import adapters as ra
     from quadpend_sim.ros import wire
-    from rclpy.serialization import serialize_message
 
     msg = ReferenceHorizon(points=[ra.trajectory_point(0.0, p[0:3], p[3:6], (0.0, 0.0, 0.0)) for p in points]
                            or [TrajectoryPoint()])

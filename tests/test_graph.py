@@ -24,8 +24,8 @@ class StateListener(BackgroundNode):
 
     def __init__(self) -> None:
         from quadpend_msgs.msg import VehicleState
-        from quadpend_sim.ros.qos import STREAM_QOS
         from quadpend_sim.ros.adapters import msg_to_state
+        from quadpend_sim.ros.qos import STREAM_QOS
 
         self.states: dict[int, np.ndarray] = {}
         super().__init__("graph_test_listener")
@@ -164,7 +164,8 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
     from quadpend_sim.bag.reader import check_bag, read_run
 
     bag = tmp_path / "bag"
-    result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--logs", str(tmp_path / "logs")],
+    result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag),
+                             "--logs", str(tmp_path / "logs")],
                             env=ros_env, capture_output=True, text=True, timeout=170)
     assert result.returncode == 0, result.stderr + result.stdout
     report = check_bag(bag)
@@ -198,10 +199,11 @@ def test_header_stamp_is_tick_times_tick_s_and_equals_clock_on_a_recorded_run(ro
 
 def _assert_stamps_are_ticks(bag, data, ticks: int) -> None:
     """Every message of tick k is stamped k * tick_s, and /clock publishes exactly those times."""
-    from quadpend_msgs.msg import VehicleState
-    from quadpend_sim.bag.reader import read_raw
     from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock
+
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.bag.reader import read_raw
 
     tick_ns = 10_000_000  # tick_s of config/paper.yaml
     expected = np.arange(ticks) * tick_ns
@@ -245,11 +247,12 @@ def test_a_120_s_recorded_run_loses_nothing(ros_env, tmp_path):
 def test_replaying_recorded_measurements_into_a_fresh_mpc_node_reproduces_its_setpoints(ros_env, tmp_path):
     """Open-loop re-evaluation: a new mpc_node fed the bag's measurement and reference_horizon computes
     exactly the setpoints the recorded run applied."""
+    from rosutil import running
+
     from quadpend_msgs.msg import AttitudeSetpoint
     from quadpend_sim.bag.reader import read_run
-    from quadpend_sim.ros.qos import STREAM_QOS
     from quadpend_sim.bag.replay import replay
-    from rosutil import running
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     bag = tmp_path / "bag"
     result = subprocess.run(["quadpend", "run", "--outer", "mpc", "--record", str(bag), "--set", "duration_s=3.0",

@@ -9,6 +9,7 @@ import re
 
 import numpy as np
 import pytest
+
 from quadpend_sim.errors import InputError
 from quadpend_sim.metrics import (
     PAPER_MAX_THETA2_MPC_PD_RAD,

@@ -8,17 +8,18 @@ import osqp
 import pytest
 import yaml
 from conftest import CONFIG_DIR, paper_yaml
+
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
 from quadpend_control.controllers.mpc import LinearMPC
-from quadpend_control.settings import MPCSettings
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
-from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
-from quadpend_sim.physics.dynamics import StateIndex
+from quadpend_control.settings import MPCSettings
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import PlantSettings, VehicleParams
+from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.physics.plant import Plant
+from quadpend_sim.reference.preview import planar_rows, preview_samples
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams
 
 TICK_S = 0.01
 DT_MPC_S = 0.1

@@ -78,6 +78,7 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     asks for SCHED_FIFO and says in one line whether it got it."""
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path
+
     from quadpend_sim.ros.qos import VIS_QOS
 
     node = rclpy.create_node("sim_realtime_test", context=context)
@@ -139,9 +140,10 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
 def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, context, monkeypatch):
     """One serialization per tick without noise (the same bytes on `state` and `measurement`), two with it;
     the bytes are the VehicleState of the tick."""
-    from quadpend_msgs.msg import VehicleState
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
+
+    from quadpend_msgs.msg import VehicleState
     from quadpend_sim.nodes import sim_node
     from quadpend_sim.ros import wire
 
@@ -185,6 +187,7 @@ class _RecordingLock:
 def test_a_live_flown_path_points_change_rebuilds_the_trail_under_the_node_lock(context):
     """The deadline clock's thread appends to the trail under the lock; the executor's change must take it too."""
     from rclpy.parameter import Parameter
+
     from quadpend_sim.nodes import sim_node
 
     node = sim_node.SimNode(context=context, parameter_overrides=[Parameter("flown_path_points", value=5)])

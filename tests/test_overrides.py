@@ -10,6 +10,7 @@ import math
 
 import pytest
 import yaml
+
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 

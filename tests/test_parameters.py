@@ -23,9 +23,10 @@ from rosutil import call_service, running
 
 rclpy = pytest.importorskip("rclpy")
 
+from rclpy.parameter import Parameter  # noqa: E402
+
 from quadpend_sim.settings import schema  # noqa: E402
 from quadpend_sim.settings.schema import unflatten  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
 
 pytestmark = pytest.mark.ros
 INSTALL = REPO_ROOT / "ros2_ws" / "install"
@@ -312,7 +313,7 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
             for name, client in clients.items():
                 response = _call(
                     executor,
-                    lambda: client.set_parameters([Parameter("use_sim_time", value=True)]),
+                    lambda client=client: client.set_parameters([Parameter("use_sim_time", value=True)]),
                     f"{name} use_sim_time",
                 )
                 assert response.results[0].successful, (name, response.results[0].reason)
@@ -325,9 +326,9 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
                     if k not in RCLPY_OWN
                 }
                 path.write_text(yaml.safe_dump({f"/{name}": {"ros__parameters": unflatten(ours)}}))
-                response = _call(executor, lambda: client.load_parameter_file(str(path)), f"{name} load")
+                response = _call(executor, lambda c=client, p=path: c.load_parameter_file(str(p)), f"{name} load")
                 descriptors = _call(
-                    executor, lambda: client.describe_parameters(sorted(ours)), "describe"
+                    executor, lambda c=client, keys=ours: c.describe_parameters(sorted(keys)), "describe"
                 ).descriptors
                 read_only = {d.name for d in descriptors if d.read_only}
                 failures = [r.reason for r in response.results if not r.successful]

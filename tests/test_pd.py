@@ -5,14 +5,15 @@ import math
 import numpy as np
 import pytest
 from conftest import paper_yaml
+
 from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.controllers.pd_position import PositionPD, PositionPDSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import PlantSettings
+from quadpend_sim.physics.dynamics import StateIndex, thrust_direction
 from quadpend_sim.physics.plant import Plant
+from quadpend_sim.settings.schema import PlantSettings
 
 TICK_S = 0.01
 

@@ -11,12 +11,12 @@ import math
 import numpy as np
 import pytest
 from conftest import paper_yaml
-from quadpend_sim.physics.dynamics import StateIndex as S
-from quadpend_sim.physics.integrators import euler_step, rk4_step
-from quadpend_sim.settings.schema import PlantSettings, VehicleParams
-from quadpend_sim.physics.plant import Plant
 
 from quadpend_sim.physics import dynamics as dyn
+from quadpend_sim.physics.dynamics import StateIndex as S
+from quadpend_sim.physics.integrators import euler_step, rk4_step
+from quadpend_sim.physics.plant import Plant
+from quadpend_sim.settings.schema import PlantSettings, VehicleParams
 
 _paper_yaml = paper_yaml
 

@@ -25,9 +25,10 @@ from rosutil import stop
 
 pytest.importorskip("plotly")
 websockets_sync = pytest.importorskip("websockets.sync.client")
+from test_bags import write_synthetic_run  # noqa: E402
+
 from quadpend_sim.bag.analysis import analyze  # noqa: E402
 from quadpend_sim.bag.html_report import markdown_table_to_html  # noqa: E402
-from test_bags import write_synthetic_run  # noqa: E402
 
 README_SCREENSHOT = REPO_ROOT / "docs" / "images" / "report.png"
 # Nothing but loopback: no DNS for any other host, no background services of the browser.
@@ -192,6 +193,7 @@ def test_animation_covers_the_motion_and_the_settling():
     from types import SimpleNamespace
 
     import numpy as np
+
     from quadpend_sim.bag import analysis
 
     t = np.arange(0, 300.0, 0.01)

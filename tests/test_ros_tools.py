@@ -6,8 +6,8 @@ description."""
 from __future__ import annotations
 
 import contextlib
-import json
 import importlib.util
+import json
 import os
 import shutil
 import signal
@@ -89,9 +89,8 @@ class Listener(BackgroundNode):
     """Collects messages of a few topics by tick (stream QoS: a busy test process loses nothing)."""
 
     def __init__(self, topics: dict[str, str]) -> None:
-        from quadpend_sim.ros.qos import STREAM_QOS
-
         import quadpend_msgs.msg as msgs
+        from quadpend_sim.ros.qos import STREAM_QOS
 
         super().__init__("ros_tools_listener")
         self.messages: dict[str, dict[int, object]] = {topic: {} for topic in topics}
@@ -561,9 +560,8 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
     duration_s = 1.0
     ns = ["-r", "__ns:=/uav1"]
     remap = ["-r", "control_inputs:=cmd"]
-    from quadpend_sim.ros.qos import STREAM_QOS
-
     from quadpend_msgs.msg import ControlInputs
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     listener = BackgroundNode(
         "remap_listener", namespace="/uav1"

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 from conftest import paper_section
-from quadpend_sim.physics.dynamics import StateIndex as S
+
 from quadpend_sim.errors import ConfigError, DivergenceError, InputError
+from quadpend_sim.physics import dynamics as dyn
+from quadpend_sim.physics.dynamics import StateIndex as S
 from quadpend_sim.physics.integrators import rk4_step
-from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 from quadpend_sim.physics.plant import Plant, WindModel
 from quadpend_sim.physics.rotors import (
     RotorAllocator,
@@ -19,8 +20,8 @@ from quadpend_sim.physics.rotors import (
     rotor_speeds_sq_from_inputs,
 )
 from quadpend_sim.physics.sensors import MeasurementModel
+from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings
 
-from quadpend_sim.physics import dynamics as dyn
 
 def _sections() -> tuple[dict, dict]:
     return paper_section("/**")["vehicle"], paper_section("sim_node")

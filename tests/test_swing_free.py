@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadpend_control.controllers import registry
 from quadpend_control.runner import headless
 from quadpend_sim.errors import ConfigError

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from quadpend_sim.ros.tick_sync import TickSynchronizer
 
 

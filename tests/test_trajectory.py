@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
+
 from quadpend_sim.errors import ConfigError, InputError
 from quadpend_sim.reference.trajectory import ParabolaTrajectory, TrajectorySettings, parabola_distance
 from quadpend_sim.settings.schema import TIME_LAWS
-from scipy.optimize import minimize_scalar
 
 A, B = 2.0, -0.066
 APEX_X = A / (2 * abs(B))

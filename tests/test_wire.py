@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 
 rclpy = pytest.importorskip("rclpy")
 
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
 from quadpend_msgs.msg import (  # noqa: E402
     AttitudeSetpoint,
     ControlInputs,
@@ -20,8 +22,6 @@ from quadpend_msgs.msg import (  # noqa: E402
     TrajectoryReference,
     VehicleState,
 )
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-
 from quadpend_sim.ros import adapters as ra  # noqa: E402
 from quadpend_sim.ros import wire  # noqa: E402
 
@@ -59,7 +59,8 @@ def test_encoded_bytes_are_the_message_rclpy_would_publish_and_read_back_exactly
         np.testing.assert_array_equal(decoded.state, state)
         np.testing.assert_array_equal(
             np.concatenate([decoded.mass1_position, decoded.mass2_position, decoded.link1_force_on_quadrotor,
-                            decoded.link2_force_on_mass2, [decoded.tension1_n, decoded.tension2_n], decoded.applied_inputs,
+                            decoded.link2_force_on_mass2, [decoded.tension1_n, decoded.tension2_n],
+                            decoded.applied_inputs,
                             decoded.rotor_speeds_sq]), outputs)
 
 

@@ -237,6 +237,7 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
     """A subprocess or wait timeout longer than pytest's own (pyproject.toml) would never fire: pytest-timeout
     kills the test first, without the test's message and without stopping its processes."""
     import ast
+
     import tomllib
 
     pyproject = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import numpy as np
 from pydantic import Field
+
 from quadpend_control.controllers.registry import OuterLoopSpec
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_sim.settings.schema import Float, Rule, Settings, SharedParameters, VehicleParams

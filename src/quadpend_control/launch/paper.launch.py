@@ -18,6 +18,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
 from quadpend_control.runner.graph import outer_loops, plan_run
 from quadpend_sim.settings import config
 

@@ -63,10 +63,9 @@ def _layers(args, outer: str | None = None):
 
 def run_command(argv: list[str]) -> int:
     """quadpend run: the node graph, one process per node (or every node in one process: --composed)."""
-    from quadpend_sim.errors import QuadpendError, report_error
-
     from quadpend_control.runner.graph import outer_loops
     from quadpend_control.runner.launcher import run_graph
+    from quadpend_sim.errors import QuadpendError, report_error
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
@@ -120,9 +119,8 @@ def headless_command(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     import json
 
-    from quadpend_sim.errors import QuadpendError, report_error
-
     from quadpend_control.runner import headless
+    from quadpend_sim.errors import QuadpendError, report_error
 
     try:
         layers = _layers(args, args.outer)

@@ -14,10 +14,9 @@ import json
 import sys
 from pathlib import Path
 
+from quadpend_control.settings import NODE_MODELS, config_json_schema
 from quadpend_sim.errors import QuadpendError, report_error
 from quadpend_sim.settings import config
-
-from quadpend_control.settings import NODE_MODELS, config_json_schema
 
 
 def resolved_yaml(overlays: list[Path], overrides: list[str]) -> str:

@@ -8,12 +8,11 @@ import subprocess
 import time
 from pathlib import Path
 
-from quadpend_sim.settings import config
-from quadpend_sim.errors import QuadpendError, reports_errors
-from quadpend_sim.metrics import format_metrics_table, swing_ratio
-
 from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
+from quadpend_sim.errors import QuadpendError, reports_errors
+from quadpend_sim.metrics import format_metrics_table, swing_ratio
+from quadpend_sim.settings import config
 
 VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
 #: The columns of docs/results.md: the paper's two controllers and the swing-free loop.

@@ -14,6 +14,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import AfterValidator, Field, model_validator
 from pydantic_core import PydanticCustomError
+
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.settings.schema import (
     SIM_NODE_MODELS,

@@ -12,10 +12,11 @@ noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 """
 
 import numpy as np
-from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE
-from quadpend_sim.errors import ConfigError, InputError
 
 from quadpend_control.settings import PLANAR_INDICES, KalmanSettings
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE
+
 
 def _check_measurement(measurement: np.ndarray) -> None:
     if measurement.shape != (16,) or not np.isfinite(measurement).all():

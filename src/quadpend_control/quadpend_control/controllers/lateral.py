@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from quadpend_sim.settings.schema import VehicleParams
 
 from quadpend_control.settings import LateralHoldSettings
+from quadpend_sim.settings.schema import VehicleParams
 
 
 class LateralHold:

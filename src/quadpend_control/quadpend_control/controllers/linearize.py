@@ -8,8 +8,9 @@ import math
 
 import numpy as np
 import scipy.linalg
-from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE, planar_state_derivative
+
 from quadpend_sim.errors import ConfigError
+from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE, planar_state_derivative
 from quadpend_sim.settings.schema import VehicleParams
 
 INPUT_SIZE = 3

@@ -12,9 +12,10 @@ import numpy as np
 import osqp
 import scipy.linalg
 import scipy.sparse as sparse
-from quadpend_sim.errors import ConfigError, InputError
 
 from quadpend_control.settings import MPCSettings
+from quadpend_sim.errors import ConfigError, InputError
+
 
 @dataclass(frozen=True, slots=True)
 class MPCResult:

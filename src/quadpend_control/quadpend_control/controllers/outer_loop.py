@@ -9,13 +9,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from quadpend_sim.guards import EstimatorGuard
-from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.pd_position import PositionPD
-from quadpend_control.settings import LateralHoldSettings, PositionPDSettings
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
+from quadpend_control.settings import LateralHoldSettings, PositionPDSettings
+from quadpend_sim.guards import EstimatorGuard
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 if TYPE_CHECKING:  # the MPC's modules import OSQP, scipy and filterpy: only MPCOuterLoop loads them
     from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter

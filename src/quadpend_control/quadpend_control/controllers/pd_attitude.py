@@ -39,11 +39,12 @@ Two readings of the output ``u``:
 import math
 
 import numpy as np
-from quadpend_sim.errors import InputError
-from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import AttitudePDSettings
+from quadpend_sim.errors import InputError
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
+
 
 def _wrap_angle(angle_rad: float) -> float:
     """Map an angle difference to [-π, π) so the yaw loop turns the short way."""

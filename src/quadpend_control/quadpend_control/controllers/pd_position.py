@@ -20,12 +20,14 @@ come from the trajectory.
 """
 
 import math
+
 import numpy as np
-from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import PositionPDSettings
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.settings.schema import VehicleParams, require_tick_s
+
 
 def _clip(value: float, bound: float) -> float:
     return min(max(value, -bound), bound)

@@ -170,9 +170,8 @@ def build_loop(layers: config.Layers, name: str) -> Any:
 
 
 def _build_mpc(settings):
-    from quadpend_sim.guards import EstimatorGuard
-
     from quadpend_control.controllers.outer_loop import MPCOuterLoop
+    from quadpend_sim.guards import EstimatorGuard
 
     return MPCOuterLoop(settings.vehicle, settings, settings.tick_s, settings.horizon.steps,
                         settings.horizon.dt_s, EstimatorGuard(settings), lateral=settings.lateral)

@@ -35,8 +35,6 @@ import math
 
 import numpy as np
 from numpy.polynomial import polynomial
-from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.settings.schema import PathSettings, VehicleParams
 from scipy.interpolate import PPoly
 
 from quadpend_control.controllers.lateral import LateralHold
@@ -44,6 +42,8 @@ from quadpend_control.controllers.linearize import discretize_zoh, linearize_hov
 from quadpend_control.controllers.mpc import LinearMPC, MPCResult, ticks_per_solve
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import PLANAR_INDICES, MPCSettings, PlanarMPCSettings, SwingFreeSettings
+from quadpend_sim.errors import ConfigError, InputError
+from quadpend_sim.settings.schema import PathSettings, VehicleParams
 
 
 def _finite(name: str, value: object) -> float:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from quadpend_sim.settings.schema import VehicleParams
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import WatchdogSettings
+from quadpend_sim.settings.schema import VehicleParams
 
 
 class SetpointWatchdog:

@@ -13,9 +13,8 @@ import socket
 from collections.abc import Iterable, Iterator
 from urllib.parse import urlsplit
 
-from quadpend_sim.errors import ConfigError
-
 from quadpend_control.experiments.worker import RunOutcome, run_task
+from quadpend_sim.errors import ConfigError
 
 BACKENDS = ("local", "ray")
 

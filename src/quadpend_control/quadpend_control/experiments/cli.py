@@ -11,10 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError, reports_errors
-
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import BACKENDS
+from quadpend_sim.errors import QuadpendError, reports_errors
 
 
 def _execution_args(parser: argparse.ArgumentParser) -> None:

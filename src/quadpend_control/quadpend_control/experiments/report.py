@@ -19,11 +19,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from quadpend_sim.settings import config
 from scipy import stats
 
 from quadpend_control.experiments.store import ResultStore, read_plan
 from quadpend_control.experiments.worker import run_layers
+from quadpend_sim.settings import config
 
 SWING, TRACKING = "max_abs_theta2_rad", "path_rmse_m"
 LABELS = {SWING: "max |θ2| (rad)", TRACKING: "path RMSE (m)", "pd": "PD-PD", "mpc": "MPC-PD"}

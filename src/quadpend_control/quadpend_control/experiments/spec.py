@@ -28,6 +28,7 @@ import numpy as np
 import pydantic
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics
 from quadpend_sim.settings import config

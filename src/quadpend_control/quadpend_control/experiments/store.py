@@ -24,9 +24,9 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
-from quadpend_sim.errors import ConfigError
 
 from quadpend_control.experiments.spec import Plan, RunTask, is_numeric
+from quadpend_sim.errors import ConfigError
 
 RUNS_DIR = "runs"
 PLAN_FILE = "sweep.json"

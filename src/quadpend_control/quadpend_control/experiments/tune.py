@@ -23,11 +23,11 @@ from typing import Any
 
 import optuna
 import yaml
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import config
 
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import make_backend
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
 
 
 @dataclass(frozen=True)

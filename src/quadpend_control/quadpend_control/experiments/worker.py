@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from quadpend_sim.errors import QuadpendError
-from quadpend_sim.settings import config
 
 from quadpend_control.runner import headless
+from quadpend_sim.errors import QuadpendError
+from quadpend_sim.settings import config
 
 STATUSES = ("ok", "diverged", "error")
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 import sys
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from quadpend_sim.guards import EstimatorGuard
-from quadpend_sim.ros.node_support import run_node
 
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
-from quadpend_control.settings import EstimatorGuardSettings, MPCSettings, MpcNodeParameters
+from quadpend_control.settings import EstimatorGuardSettings, MpcNodeParameters, MPCSettings
+from quadpend_sim.guards import EstimatorGuard
+from quadpend_sim.ros.node_support import run_node
 
 #: a change of any of these restarts the MPC and its estimator at the next tick; the tick and clock mode
 #: belong to the graph (the tick synchroniser and the stamps are built for them)

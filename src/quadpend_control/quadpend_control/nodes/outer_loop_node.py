@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import sys
 
+from quadpend_control.controllers import registry
+from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros.node_support import run_node
 from quadpend_sim.settings import config
-
-from quadpend_control.controllers import registry
-from quadpend_control.nodes.outer_node import OuterLoopNode
 
 
 class RegisteredOuterLoopNode(OuterLoopNode):

@@ -14,19 +14,19 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path
-from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
-from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
-from quadpend_sim.ros import adapters as ra
-from quadpend_sim.errors import InputError
-from quadpend_sim.ros.node_support import ParameterBinding, node_options
-from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import wire
-from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
-from quadpend_sim.settings import config
 from rclpy.node import Node
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
+from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
+from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
+from quadpend_sim.errors import InputError
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros import wire
+from quadpend_sim.ros.node_support import ParameterBinding, node_options
+from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
+from quadpend_sim.settings import config
 
 
 class OuterLoopNode(Node):
@@ -55,7 +55,7 @@ class OuterLoopNode(Node):
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
         self.params = ParameterBinding(self, section, model, live=live, layers=layers)
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only
-        self.tick_ns = int(round(self.mode.tick_s * 1e9))
+        self.tick_ns = round(self.mode.tick_s * 1e9)
         self.failures = 0
         self.build_loop(self.params.settings)
         self.params.on_change(self.build_loop)

@@ -14,23 +14,23 @@ import sys
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
-from quadpend_msgs.msg import ControlInputs, VehicleState
-from quadpend_sim.ros import adapters as ra
-from quadpend_sim.errors import InputError
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
-from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import wire
-from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.physics import kernels
-from quadpend_sim.physics.rotors import RotorAllocator
-from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from rclpy.node import Node
 
 from quadpend_control.controllers.pd_attitude import AttitudePD
-from quadpend_control.controllers.watchdog import SetpointWatchdog
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
+from quadpend_control.controllers.watchdog import SetpointWatchdog
 from quadpend_control.settings import AttitudePDSettings, PdAttitudeNodeParameters, WatchdogSettings
+from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
+from quadpend_msgs.msg import ControlInputs, VehicleState
+from quadpend_sim.errors import InputError
+from quadpend_sim.physics import kernels
+from quadpend_sim.physics.rotors import RotorAllocator
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros import wire
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
+from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+from quadpend_sim.ros.readiness import MatchReporter
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 
 #: gains, law, watchdog and vehicle are rebuilt at the next tick; the tick and clock mode belong to the graph
 LIVE_PARAMETERS = (*AttitudePDSettings.model_fields, *WatchdogSettings.model_fields, "vehicle.")
@@ -45,7 +45,7 @@ class PdAttitudeNode(Node):
         self.params = ParameterBinding(self, "pd_attitude_node", PdAttitudeNodeParameters, live=LIVE_PARAMETERS)
         self.mode = self.params.settings
         self.lockstep = self.mode.clock_mode == "lockstep"
-        self.tick_ns = int(round(self.mode.tick_s * 1e9))
+        self.tick_ns = round(self.mode.tick_s * 1e9)
         self.params.on_change(self.build_controller)
         self.runs = RunBoundary()
         self.start_new_run()

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import sys
 
-from quadpend_sim.ros.node_support import run_node
-
 from quadpend_control.controllers.outer_loop import PDOuterLoop
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.settings import PdPositionNodeParameters, PositionPDSettings
+from quadpend_sim.ros.node_support import run_node
 
 #: gains, guards and the vehicle rebuild the controller; the tick and clock mode belong to the graph
 LIVE_PARAMETERS = (*PositionPDSettings.model_fields, "vehicle.")

@@ -16,11 +16,10 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.settings import config
-
 from quadpend_control.controllers import registry
 from quadpend_control.controllers.registry import OuterLoopSpec
+from quadpend_sim.errors import ConfigError
+from quadpend_sim.settings import config
 
 # The per-tick topics: each node of the chain must be matched to its readers before tick 0.
 STREAM_TOPICS = (

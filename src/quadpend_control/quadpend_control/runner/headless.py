@@ -16,20 +16,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from quadpend_sim.settings import config
-from quadpend_sim.errors import DivergenceError
-from quadpend_sim.guards import CommandGuard, check_divergence
-from quadpend_sim.metrics import RunMetrics, compute_metrics
-from quadpend_sim.runtime import single_threaded_blas
-from quadpend_sim.reference.preview import run_preview
-from quadpend_sim.settings.schema import (DivergenceLimits, HorizonSettings, SimNodeParameters,
-                                          TrajectoryNodeParameters)
-from quadpend_sim.physics.simulation import SimulationCore
-from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 from quadpend_control.controllers import registry
 from quadpend_control.controllers.pd_attitude import AttitudePD
 from quadpend_control.settings import PdAttitudeNodeParameters
+from quadpend_sim.errors import DivergenceError
+from quadpend_sim.guards import CommandGuard, check_divergence
+from quadpend_sim.metrics import RunMetrics, compute_metrics
+from quadpend_sim.physics.simulation import SimulationCore
+from quadpend_sim.reference.preview import run_preview
+from quadpend_sim.reference.trajectory import ParabolaTrajectory
+from quadpend_sim.runtime import single_threaded_blas
+from quadpend_sim.settings import config
+from quadpend_sim.settings.schema import DivergenceLimits, HorizonSettings, SimNodeParameters, TrajectoryNodeParameters
 
 
 @dataclass
@@ -93,7 +92,7 @@ def run(stack: Stack) -> RunLog:
     single_threaded_blas()  # as every node of the graph does (quadpend_sim.runtime)
     sim, trajectory, outer, inner = stack.sim, stack.trajectory, stack.outer, stack.inner
     tick_s = stack.sim_settings.tick_s
-    final = int(round(stack.sim_settings.duration_s / tick_s))
+    final = round(stack.sim_settings.duration_s / tick_s)
     steps, dt = stack.horizon.steps, stack.horizon.dt_s
     solve_every = getattr(outer, "steps_per_solve", 1)
     needs_preview = getattr(outer, "uses_preview", True)  # only the MPC reads the reference beyond row 0

@@ -30,8 +30,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from quadpend_sim.bag.figures import Curve, FigureSpec, HLine, render_png
-
-from quadpend_sim.settings import config
 from quadpend_sim.bag.reader import RunData, read_run
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError
 from quadpend_sim.metrics import (
@@ -43,6 +41,7 @@ from quadpend_sim.metrics import (
     swing_ratio,
 )
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
+from quadpend_sim.settings import config
 from quadpend_sim.settings.schema import TrajectoryNodeParameters
 
 MPC_PD = "MPC-PD"
@@ -519,7 +518,8 @@ def analyze(
     Returns
     -------
     dict
-        ``out_dir``, ``report``, ``report_html``, ``metrics_json``, ``metrics_csv``, ``figures`` (paths), ``animation`` (path
+        ``out_dir``, ``report``, ``report_html``, ``metrics_json``, ``metrics_csv``, ``figures`` (paths),
+        ``animation`` (path
         or None), ``runs`` ({label: {controller, bag, closed_cleanly, metrics}}), ``table_markdown``,
         ``swing_ratio`` (PD-PD / MPC-PD max |θ2| when the runs hold one of each, else None),
         ``animation_caption`` (span and speed it shows, or "").

@@ -36,9 +36,9 @@ from std_msgs.msg import Bool
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
-from quadpend_sim.settings.schema import RecorderNodeParameters
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
+from quadpend_sim.settings.schema import RecorderNodeParameters
 
 #: bag_writer's profile names -> the profiles the publishers use.
 PROFILES = {"stream": STREAM_QOS, "latched": LATCHED_QOS, "vis": VIS_QOS, "clock": CLOCK_QOS}

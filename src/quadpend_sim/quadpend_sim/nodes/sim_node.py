@@ -27,27 +27,27 @@ import time
 from collections import deque
 
 import numpy as np
-from rclpy.duration import Duration
-from rclpy.task import Future
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
+from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
-from quadpend_sim.ros import adapters as ra
+from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
+from quadpend_sim.physics import kernels
+from quadpend_sim.physics.simulation import SimulationCore
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
-from quadpend_sim.ros import wire
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
-from quadpend_sim.physics import kernels
-from quadpend_sim.physics.simulation import SimulationCore
 
 #: what a running simulation applies when it changes (read every tick); the plant, clock, gate and run
 #: length are fixed once the node is built, so they are read-only
@@ -78,8 +78,8 @@ class SimNode(Node):
         # load every compiled plant kernel before tick 0: numba loads machine code at a kernel's first call
         # (about 0.4 s), which would make the first realtime ticks late
         kernels.compile_all()
-        self.tick_ns = int(round(self.settings.tick_s * 1e9))
-        self.final_tick = int(round(self.settings.duration_s / self.settings.tick_s))
+        self.tick_ns = round(self.settings.tick_s * 1e9)
+        self.final_tick = round(self.settings.duration_s / self.settings.tick_s)
         self.lockstep = self.settings.clock_mode == "lockstep"
 
         self.commands = CommandGuard(vehicle.hover_thrust_n, self.settings.stale_command_ticks)
@@ -118,7 +118,8 @@ class SimNode(Node):
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
         self.get_logger().info(
-            f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at {1 / self.settings.tick_s:.0f} Hz, "
+            f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at "
+            f"{1 / self.settings.tick_s:.0f} Hz, "
             f"{self.core.plant.settings.integrator} integrator")
 
     def apply_settings(self, settings: SimNodeParameters) -> None:

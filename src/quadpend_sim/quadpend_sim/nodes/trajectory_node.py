@@ -13,17 +13,17 @@ import math
 import sys
 
 from nav_msgs.msg import Path
-from quadpend_msgs.msg import ReferenceHorizon, TrajectoryReference, VehicleState
-from quadpend_msgs.srv import SampleTrajectory
 from rclpy.node import Node
 
-from quadpend_sim.ros import adapters as ra
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
+from quadpend_msgs.msg import ReferenceHorizon, TrajectoryReference, VehicleState
+from quadpend_msgs.srv import SampleTrajectory
 from quadpend_sim.reference.preview import preview_samples
-from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
-from quadpend_sim.ros import wire
-from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
+from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros import wire
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
+from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySettings
 
 #: applied at once (the next reference, and a new planned path); the tick and clock belong to the graph
@@ -51,7 +51,7 @@ class TrajectoryNode(Node):
         self.node_settings = settings
         self.horizon = settings.horizon
         self.trajectory = ParabolaTrajectory(settings)
-        self.tick_ns = int(round(self.node_settings.tick_s * 1e9))
+        self.tick_ns = round(self.node_settings.tick_s * 1e9)
         if hasattr(self, "path_pub"):
             self.publish_planned_path()
 

@@ -1,5 +1,6 @@
-"""Compiled per-tick kernels of the plant (numba ``@njit(cache=True, error_model="numpy")``): the one implementation of the
-equations of motion, the rotor allocation, the wind model, the fused RK4 / Euler tick and the link forces.
+"""Compiled per-tick kernels of the plant (numba ``@njit(cache=True, error_model="numpy")``): the one
+implementation of the equations of motion, the rotor allocation, the wind model, the fused RK4 / Euler tick
+and the link forces.
 
 :mod:`quadpend_sim.physics.dynamics` documents the model (paper Eqs. 1-4, corrected) and wraps these
 kernels in numpy-facing functions; :class:`quadpend_sim.physics.plant.Plant` calls :func:`plant_step` once

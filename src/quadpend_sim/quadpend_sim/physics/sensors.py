@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadpend_sim.physics.dynamics import STATE_SIZE, StateIndex
 from quadpend_sim.errors import InputError
+from quadpend_sim.physics.dynamics import STATE_SIZE, StateIndex
 from quadpend_sim.settings.schema import NoiseSettings
 
 _I = StateIndex

@@ -46,8 +46,17 @@ class TickView:
     ``link1_on_quad_n`` is a view of its first three entries.
     """
 
-    __slots__ = ("tick", "time_s", "state", "measurement", "applied_inputs", "rotor_speeds_sq", "saturated",
-                 "link", "link1_on_quad_n")
+    __slots__ = (
+        "applied_inputs",
+        "link",
+        "link1_on_quad_n",
+        "measurement",
+        "rotor_speeds_sq",
+        "saturated",
+        "state",
+        "tick",
+        "time_s",
+    )
 
     def __init__(self, plant: Plant) -> None:
         self.tick = -1

@@ -27,7 +27,6 @@ import numpy as np
 from quadpend_sim.errors import InputError
 from quadpend_sim.settings.schema import TrajectorySettings
 
-
 # Below this |b| (1/m) the closed-form cubic of the foot point would work with apex coordinates beyond
 # ~1e30 m and overflow, so the foot point is found by Newton from the tangent line's foot instead.
 _NEAR_LINE_B = 1e-30

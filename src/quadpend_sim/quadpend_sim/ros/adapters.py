@@ -13,12 +13,11 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
 from nav_msgs.msg import Path
+
 from quadpend_msgs.msg import (
-    AttitudeSetpoint,
     TrajectoryPoint,
     VehicleState,
 )
-
 from quadpend_sim.errors import InputError
 from quadpend_sim.reference.preview import planar_rows
 

@@ -282,7 +282,8 @@ def run_node(factory, name: str, args=None) -> int:
 def run_nodes(factories, args=None) -> int:
     """Several nodes in one process on one executor (``quadpend run --composed``), with :func:`run_node`'s rules.
 
-    ``factories`` is a list of ``(name, factory)``, built in that order. The run ends when the first ``done_future`` of any node completes, or on a stop request
+    ``factories`` is a list of ``(name, factory)``, built in that order. The run ends when the first
+    ``done_future`` of any node completes, or on a stop request
     as in :func:`run_node` (every node with ``request_stop()`` is asked). Then every node's
     ``close(executor)`` runs while all nodes are still on the executor, so the recorder's drain also lets the
     other nodes answer what they were sent. Returns the first nonzero ``exit_code``, the last built node first

@@ -65,8 +65,9 @@ def _stamp_and_frame(data: bytes) -> tuple[int, str]:
 
 
 def _deserialize(data: bytes, type_name: str):
-    import quadpend_msgs.msg
     from rclpy.serialization import deserialize_message
+
+    import quadpend_msgs.msg
 
     return deserialize_message(data, getattr(quadpend_msgs.msg, type_name))
 
