@@ -203,10 +203,14 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
+#: runs of the interrupted sweeps below: enough that a kill lands mid-sweep (a 2 s PD-PD run takes milliseconds)
+INTERRUPTED_SAMPLES = 400
+
+
 def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicates(tmp_path):
     path = write_spec(tmp_path, "resume", {
-        "set": ["duration_s=1.0"], "outer": ["pd"],
-        "monte_carlo": {"samples": 40, "seed": 5, "factors": {
+        "set": ["duration_s=2.0"], "outer": ["pd"],
+        "monte_carlo": {"samples": INTERRUPTED_SAMPLES, "seed": 5, "factors": {
             "sim_node.plant_overrides.mass1_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
     out = tmp_path / "out"
     plan = plan_of(path)
@@ -245,8 +249,8 @@ def test_sweep_killed_with_sigkill_resumes_to_a_complete_table_without_duplicate
 
 def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp_path):
     path = write_spec(tmp_path, "interrupt", {
-        "set": ["duration_s=1.0"], "outer": ["pd"],
-        "monte_carlo": {"samples": 40, "seed": 6, "factors": {
+        "set": ["duration_s=2.0"], "outer": ["pd"],
+        "monte_carlo": {"samples": INTERRUPTED_SAMPLES, "seed": 6, "factors": {
             "sim_node.plant_overrides.mass2_scale": {"distribution": "uniform", "low": 0.8, "high": 1.2}}}})
     out = tmp_path / "out"
     proc = subprocess.Popen(["quadpend", "sweep", str(path), "--out", str(out), "--workers", "2",
@@ -263,9 +267,9 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp
         os.killpg(proc.pid, 0)  # no pool worker outlives the sweep
     kept = rows(out)
     flown = int(stdout.split(" runs flown")[0].rsplit(" ", 1)[-1])
-    assert 0 < len(kept) == flown < 40, "every run reported finished is in the table"
+    assert 0 < len(kept) == flown < INTERRUPTED_SAMPLES, "every run reported finished is in the table"
     summary = run_plan(plan_of(path), out, "local", workers=2)
-    assert summary.skipped == len(kept) and len(rows(out)) == 40
+    assert summary.skipped == len(kept) and len(rows(out)) == INTERRUPTED_SAMPLES
 
 
 def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_path):
