@@ -280,8 +280,14 @@
     host: 127.0.0.1
     # TCP port; 0 = any free port (the URL is logged and written to ready_file)
     port: 8765
-    # 3-D scene every N state ticks (5 = 20 Hz at tick_s 0.01); the plot channel gets every tick
+    # 3-D scene every N state ticks (5 = 20 Hz at tick_s 0.01)
     scene_every_ticks: 5
+    # /quadpend/plot sample every N state ticks (5 = 20 Hz, the scene's ticks: one decode serves both); the
+    # forwarded /state, which the layout plots, carries every tick
+    plot_every_ticks: 5
+    # queued messages are handed to the server together once per period of wall time (s): one wake-up of its
+    # sender per batch instead of per message, which was most of the bridge's CPU (docs/performance.md)
+    send_period_s: 0.05
     # longest trail (flown path of the quadrotor and of m2) kept per body
     trail_max_points: 4000
     # thrust arrow length per newton of U1 (hover, about 16 N, draws 0.8 m)

@@ -12,7 +12,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import REPO_ROOT, allocate_domain_id
+from conftest import REPO_ROOT, allocate_domain_id, paper_section
 from rosutil import stop
 
 foxglove = pytest.importorskip("foxglove")
@@ -26,8 +26,8 @@ RUN_TIMEOUT_S = 170  # below pytest's 180 s timeout, so this one fires first
 
 
 def _settings(**changes) -> fs.BridgeSettings:
-    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, trail_max_points=3, thrust_arrow_m_per_n=0.05,
-                  body_size_m=0.5, ready_file="")
+    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, plot_every_ticks=1, send_period_s=0.05,
+                  trail_max_points=3, thrust_arrow_m_per_n=0.05, body_size_m=0.5, ready_file="")
     values.update(changes)
     return fs.BridgeSettings(**values)
 
@@ -122,13 +122,66 @@ def test_plot_sample_values():
 @pytest.mark.parametrize("change, text", [
     ({"port": 70000}, "got 70000"), ({"port": -1}, "got -1"), ({"port": True}, "got True"),
     ({"scene_every_ticks": 0}, "scene_every_ticks"), ({"thrust_arrow_m_per_n": math.nan}, "thrust_arrow"),
-    ({"host": ""}, "host"),
+    ({"host": ""}, "host"), ({"plot_every_ticks": 0}, "plot_every_ticks"), ({"send_period_s": 0.0}, "send_period_s"),
+    ({"send_period_s": 1.5}, "got 1.5"),
 ])
 def test_bad_bridge_settings_are_named(change, text):
     from quadpend_sim.errors import ConfigError
 
     with pytest.raises(ConfigError, match=text):
         _settings(**change)
+
+
+# ------------------------------------------------------------------------------ bridge node, in process
+
+
+def _state_cdr(tick: int) -> bytes:
+    from quadpend_msgs.msg import VehicleState
+    from rclpy.serialization import serialize_message
+
+    msg = VehicleState(tick=tick, pendulum_angles=[0.01 * tick, -0.02 * tick])
+    msg.header.frame_id = fs.FIXED_FRAME
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(tick * 10_000_000, 1_000_000_000)
+    msg.position.x = 0.1 * tick
+    return serialize_message(msg)
+
+
+def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
+    """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks). With a sink (an
+    MCAP writer on the bridge's Foxglove context stands in for a subscribed client): every state forwarded as
+    received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks, each at its
+    stamp, all queued until the outbox is flushed."""
+    from mcap.reader import make_reader
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+    from rclpy.parameter import Parameter
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("plot_every_ticks", value=3), Parameter("scene_every_ticks", value=4)])
+    try:
+        for tick in range(6):
+            node.on_state(_state_cdr(tick))
+        assert node.outbox.pending == []
+        assert len(node.builder.flown) == 2  # scene ticks 0 and 4
+        path = tmp_path / "sink.mcap"
+        sink = foxglove.open_mcap(path, context=node.context_fg)
+        for tick in range(6, 20):
+            node.on_state(_state_cdr(tick))
+        queued = len(node.outbox.pending)
+        assert node.outbox.flush() == queued and node.outbox.pending == []
+        sink.close()
+    finally:
+        node.destroy_node()
+    logged: dict[str, list] = {}
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            logged.setdefault(channel.topic, []).append((message.log_time, message.data))
+    stamp = 10_000_000
+    assert logged["/state"] == [(tick * stamp, _state_cdr(tick)) for tick in range(6, 20)]
+    plots = [(log_time, json.loads(data)) for log_time, data in logged[fs.PLOT_TOPIC]]
+    assert [(log_time, sample["tick"], sample["theta2_rad"]) for log_time, sample in plots] == [
+        (tick * stamp, tick, -0.02 * tick) for tick in (6, 9, 12, 15, 18)]
+    assert [log_time for log_time, _ in logged[fs.SCENE_TOPIC]] == [tick * stamp for tick in (8, 12, 16)]
+    assert queued == 14 + 5 + 3
 
 
 # ------------------------------------------------------------------------------------------- layout
@@ -277,10 +330,13 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     by_topic: dict[str, list] = {channel["topic"]: [] for channel in subscriptions.values()}
     for sub_id, log_time, payload in live_run["messages"]:
         by_topic[subscriptions[sub_id]["topic"]].append((log_time, payload))
-    assert len(by_topic[fs.PLOT_TOPIC]) > 1000, {t: len(m) for t, m in by_topic.items()}
-    assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC]
+    assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC], {t: len(m) for t, m in by_topic.items()}
 
     st = data.state
+    # every plot_every_ticks-th state from tick 0 to the last (the bridge sees every state of the run)
+    plot_every = paper_section("foxglove_bridge_node")["plot_every_ticks"]
+    assert [json.loads(payload)["tick"] for _, payload in by_topic[fs.PLOT_TOPIC]] == \
+        [int(t) for t in st.tick[::plot_every]]
     for log_time, payload in by_topic[fs.PLOT_TOPIC]:
         sample = json.loads(payload)
         row = row_of_tick[sample["tick"]]
@@ -289,7 +345,6 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         assert sample["pitch_rad"] == st.state[row, 4] and sample["thrust_n"] == st.applied_inputs[row, 0]
         assert sample["t1z_n"] == st.link1_force_on_mass1_n[row, 2]
         assert (sample["m2_x_m"], sample["m2_z_m"]) == tuple(st.mass2_position_m[row, [0, 2]])
-    assert by_topic[fs.PLOT_TOPIC][-1][1] and json.loads(by_topic[fs.PLOT_TOPIC][-1][1])["tick"] == int(st.tick[-1])
 
     stamp_row = {round(s * 1e9): i for i, s in enumerate(st.stamp_s)}
     for log_time, payload in by_topic[fs.SCENE_TOPIC]:
@@ -310,9 +365,9 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     channel = live_run["channels"]["/state"]
     decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=channel["schemaName"], encoding="ros2msg",
                                                         data=channel["schema"].encode()))
-    assert len(by_topic["/state"]) > 1000
-    for log_time, payload in by_topic["/state"]:
-        state = decode(payload)
+    forwarded = [decode(payload) for _, payload in by_topic["/state"]]
+    assert [state.tick for state in forwarded] == [int(t) for t in st.tick]  # every state, the last one too
+    for (log_time, _payload), state in zip(by_topic["/state"], forwarded):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)
         assert list(state.pendulum_angles) == list(st.state[row, 6:8])

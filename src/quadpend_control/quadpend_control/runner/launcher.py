@@ -172,8 +172,9 @@ class GraphRun:
     def _start_viewer(self, timeout_s: float = 30.0) -> None:
         """foxglove_bridge_node, before the graph: a port it cannot bind stops the run before tick 0."""
         marker = self.run_dir / "foxglove_bridge.ready"
-        sim_time = ("-p", "use_sim_time:=true") if self.plan.lockstep else ()
-        viewer = self._spawn(ProcessSpec(VIEWER, ("--params-file", str(self.viewer_params_path), *sim_time)))
+        # no use_sim_time: the bridge logs at header stamps and times its batches on the steady clock, so a
+        # /clock subscription would only cost it a callback per tick
+        viewer = self._spawn(ProcessSpec(VIEWER, ("--params-file", str(self.viewer_params_path))))
         deadline = time.monotonic() + timeout_s
         while not marker.exists():
             if viewer.proc.poll() is not None:

@@ -188,10 +188,11 @@ class _LiveView:
             self.executor.spin_once(timeout_sec=0.05)
 
     def drain(self, published: dict[str, int], timeout_s: float = 5.0) -> None:
-        """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken)."""
+        """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken) and handed
+        its last batch to the server."""
         states = published.get(self.bridge.resolve_topic_name("state"), 0)
         deadline = time.monotonic() + timeout_s
-        while self.bridge.states_seen < states and time.monotonic() < deadline:
+        while (self.bridge.states_seen < states or self.bridge.outbox.pending) and time.monotonic() < deadline:
             time.sleep(0.01)
 
     def close(self) -> None:

@@ -5,14 +5,15 @@ Subscribes ``state`` (quadpend_msgs/VehicleState), ``planned_path`` (nav_msgs/Pa
 graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 
 - ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks;
-- ``/quadpend/plot`` (JSON) every tick: θ1, θ2, pitch, thrust, T1, X-Z positions;
+- ``/quadpend/plot`` (JSON) every ``plot_every_ticks`` ticks: θ1, θ2, pitch, thrust, T1, X-Z positions;
 - ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time;
 - ``/state``, ``/mpc/diagnostics`` and ``/attitude_setpoint`` as received (CDR with the ``ros2msg`` schema a
   bag carries), so that one layout's plots (config/foxglove/quadpend.json) read the same message paths live
   and from a bag.
 
-Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. The
-server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
+Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
+are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
+channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
 reaches the port sees the run. A port that cannot be bound stops the node with one line (exit 1) before it
 writes ``ready_file``; once serving, the file holds the URL (``ws://host:port``).
 """
@@ -26,6 +27,7 @@ import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
@@ -39,6 +41,7 @@ from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 from quadpend_sim.viewer.foxglove_scene import (
     MPC_SCHEMA,
     MPC_TOPIC,
+    Outbox,
     PLOT_SCHEMA,
     PLOT_TOPIC,
     SCENE_TOPIC,
@@ -84,6 +87,7 @@ class FoxgloveBridgeNode(Node):
             raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
                               "does not exist")
         self.builder = SceneBuilder(self.settings)
+        self.outbox = Outbox()
         # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
         self.typestore = make_typestore()
         self.context_fg = foxglove.Context()
@@ -102,6 +106,9 @@ class FoxgloveBridgeNode(Node):
         self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.states_seen = 0
+        # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
+        self.create_timer(self.settings.send_period_s, self.outbox.flush,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
@@ -124,41 +131,48 @@ class FoxgloveBridgeNode(Node):
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
 
+    def _forward(self, channel: foxglove.Channel, data: bytes, msgtype: str) -> None:
+        """Queue received CDR bytes for ``channel``, unless no client subscribes to it."""
+        if channel.has_sinks():
+            self.outbox.put(channel, data, cdr_stamp_ns(data, msgtype))
+
     def on_state(self, data: bytes) -> None:
-        """Forward; plot sample every tick, scene every ``scene_every_ticks``."""
-        self.state_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/VehicleState"))
-        scene_tick = self.states_seen % self.settings.scene_every_ticks == 0
+        """Forward; a plot sample every ``plot_every_ticks`` states, a scene every ``scene_every_ticks``."""
+        index = self.states_seen
         self.states_seen += 1
-        plotting = self.plot_channel.has_sinks()  # nobody watching: nothing to decode or encode
+        self._forward(self.state_channel, data, "quadpend_msgs/msg/VehicleState")
+        scene_tick = index % self.settings.scene_every_ticks == 0
+        plotting = index % self.settings.plot_every_ticks == 0 and self.plot_channel.has_sinks()
         if not (plotting or scene_tick):
             return
         sample = vehicle_sample(self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/VehicleState"))
         if plotting:
-            self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
+            self.outbox.put(self.plot_channel, plot_sample(sample), sample.stamp_ns)
         if scene_tick:
             self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
             if self.scene_channel.has_sinks():
-                self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
+                self.outbox.put(self.scene_channel, self.builder.scene(sample), sample.stamp_ns)
 
     def on_setpoint(self, data: bytes) -> None:
-        self.setpoint_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/AttitudeSetpoint"))
+        self._forward(self.setpoint_channel, data, "quadpend_msgs/msg/AttitudeSetpoint")
 
     def on_planned_path(self, msg: PathMsg) -> None:
         self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
 
     def on_mpc(self, data: bytes) -> None:
-        stamp = cdr_stamp_ns(data, "quadpend_msgs/msg/MpcDiagnostics")
-        self.mpc_raw_channel.log(data, log_time=stamp)
+        self._forward(self.mpc_raw_channel, data, "quadpend_msgs/msg/MpcDiagnostics")
         if not self.mpc_channel.has_sinks():
             return
         msg = self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/MpcDiagnostics")
-        self.mpc_channel.log(mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s, msg.iterations),
-                             log_time=stamp)
+        stamp = _stamp_ns(msg.header)
+        self.outbox.put(self.mpc_channel, mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s,
+                                                     msg.iterations), stamp)
 
     def close(self) -> None:
         """Stop the server (safe to call twice)."""
         server, self.server = getattr(self, "server", None), None
         if server is not None:
+            self.outbox.flush()
             server.stop()
 
     def destroy_node(self) -> None:

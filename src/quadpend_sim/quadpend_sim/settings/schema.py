@@ -825,7 +825,14 @@ class BridgeSettings(Settings):
         description="TCP port of the server, 0 = any free port (0..65535)"
     )
     scene_every_ticks: count(1) = Field(
-        description="send the 3-D scene every N state ticks (count); plots get every tick"
+        description="send the 3-D scene every N state ticks (count)"
+    )
+    plot_every_ticks: count(1) = Field(
+        description="send the plot sample (/quadpend/plot) every N state ticks (count); 1 = every tick"
+    )
+    send_period_s: Annotated[Float, Field(gt=0, le=1), Rule("a finite number in (0, 1]")] = Field(
+        description="queued messages go to the server together once per period of wall time (s, (0, 1]): "
+        "its sender wakes once per batch instead of once per message; a viewer sees them up to this late"
     )
     trail_max_points: count(2) = Field(description="longest flown-path trail kept per body (points)")
     thrust_arrow_m_per_n: FinitePositive = Field(description="length of the thrust arrow per newton of U1 (m/N)")

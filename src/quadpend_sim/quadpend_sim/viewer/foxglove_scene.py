@@ -12,6 +12,7 @@ messages, no rclpy).
   sign of the paper's Fig. 9) and the X-Z positions of the quadrotor and m2 (Figs. 5-6).
 
 :func:`mpc_sample` is the plot sample of one MPC solve (solve time, schema :data:`MPC_SCHEMA`).
+:class:`Outbox` queues messages for the SDK's channels and logs them in batches.
 """
 
 from __future__ import annotations
@@ -223,3 +224,25 @@ def mpc_sample(tick: int, stamp_ns: int, solve_time_s: float, step_time_s: float
     """The plot message of one MPC solve (:data:`MPC_SCHEMA`)."""
     return {"tick": int(tick), "time_s": stamp_ns * 1e-9, "solve_time_ms": 1e3 * float(solve_time_s),
             "step_time_ms": 1e3 * float(step_time_s), "iterations": int(iterations)}
+
+
+class Outbox:
+    """Messages queued for Foxglove channels (anything with the SDK channels' ``log(message, log_time=)``),
+    logged in order by :meth:`flush`.
+
+    The server's sender wakes once per batch of logs instead of once per log: that wake-up, not the Python
+    work, was most of the bridge's CPU per message (docs/performance.md).
+    """
+
+    def __init__(self) -> None:
+        self.pending: list[tuple[object, object, int]] = []
+
+    def put(self, channel, message, log_time_ns: int) -> None:
+        self.pending.append((channel, message, log_time_ns))
+
+    def flush(self) -> int:
+        """Log every queued message; the number logged."""
+        pending, self.pending = self.pending, []
+        for channel, message, log_time_ns in pending:
+            channel.log(message, log_time=log_time_ns)
+        return len(pending)
