@@ -282,6 +282,9 @@
     port: 8765
     # 3-D scene every N state ticks (5 = 20 Hz at tick_s 0.01)
     scene_every_ticks: 5
+    # the planned path and the trails (hundreds of points) go with every Nth scene (4 = 5 Hz); the viewer
+    # keeps them in between, so only the bodies move at the scene rate
+    paths_every_scenes: 4
     # /quadpend/plot sample every N state ticks (5 = 20 Hz, the scene's ticks: one decode serves both); the
     # forwarded /state, which the layout plots, carries every tick
     plot_every_ticks: 5

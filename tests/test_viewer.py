@@ -26,7 +26,8 @@ RUN_TIMEOUT_S = 170  # below pytest's 180 s timeout, so this one fires first
 
 
 def _settings(**changes) -> fs.BridgeSettings:
-    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, plot_every_ticks=1, send_period_s=0.05,
+    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, paths_every_scenes=1, plot_every_ticks=1,
+                  send_period_s=0.05,
                   trail_max_points=3, thrust_arrow_m_per_n=0.05, body_size_m=0.5, ready_file="")
     values.update(changes)
     return fs.BridgeSettings(**values)
@@ -98,6 +99,9 @@ def test_scene_holds_every_body_in_the_fixed_frame():
     assert len(entities["pendulum"].spheres) == 2
     assert len(entities["flown_path"].lines[0].points) == 3  # trail_max_points
     assert len(entities["planned_path"].lines[0].points) == 3
+    moving = cls.FromString(builder.scene(_sample(4), with_paths=False).encode())  # the viewer keeps them
+    assert [e.id for e in moving.entities] == ["quadrotor", "thrust", "pendulum"]
+    assert moving.entities[0].cubes[0] == entities["quadrotor"].cubes[0]
 
 
 def test_thrust_arrow_along_minus_x_and_zero_thrust():
@@ -122,7 +126,9 @@ def test_plot_sample_values():
 @pytest.mark.parametrize("change, text", [
     ({"port": 70000}, "got 70000"), ({"port": -1}, "got -1"), ({"port": True}, "got True"),
     ({"scene_every_ticks": 0}, "scene_every_ticks"), ({"thrust_arrow_m_per_n": math.nan}, "thrust_arrow"),
-    ({"host": ""}, "host"), ({"plot_every_ticks": 0}, "plot_every_ticks"), ({"send_period_s": 0.0}, "send_period_s"),
+    ({"host": ""}, "host"), ({"plot_every_ticks": 0}, "plot_every_ticks"),
+    ({"paths_every_scenes": 0}, "paths_every"),
+    ({"send_period_s": 0.0}, "send_period_s"),
     ({"send_period_s": 1.5}, "got 1.5"),
 ])
 def test_bad_bridge_settings_are_named(change, text):
@@ -149,14 +155,15 @@ def _state_cdr(tick: int) -> bytes:
 def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
     """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks). With a sink (an
     MCAP writer on the bridge's Foxglove context stands in for a subscribed client): every state forwarded as
-    received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks, each at its
-    stamp, all queued until the outbox is flushed."""
+    received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks (with the paths
+    every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed."""
     from mcap.reader import make_reader
     from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
     from rclpy.parameter import Parameter
 
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
-        Parameter("port", value=0), Parameter("plot_every_ticks", value=3), Parameter("scene_every_ticks", value=4)])
+        Parameter("port", value=0), Parameter("plot_every_ticks", value=3),
+        Parameter("scene_every_ticks", value=4), Parameter("paths_every_scenes", value=2)])
     try:
         for tick in range(6):
             node.on_state(_state_cdr(tick))
@@ -181,6 +188,12 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     assert [(log_time, sample["tick"], sample["theta2_rad"]) for log_time, sample in plots] == [
         (tick * stamp, tick, -0.02 * tick) for tick in (6, 9, 12, 15, 18)]
     assert [log_time for log_time, _ in logged[fs.SCENE_TOPIC]] == [tick * stamp for tick in (8, 12, 16)]
+    scene_cls = _protobuf_class("foxglove.SceneUpdate", fs.SceneUpdate.get_schema().data)
+    # scenes 2, 3, 4 of the run (ticks 8, 12, 16): the paths go with 2 and 4; the trail holds ticks 0-16
+    scenes = [{e.id: e for e in scene_cls.FromString(data).entities} for _, data in logged[fs.SCENE_TOPIC]]
+    assert ["flown_path" in entities for entities in scenes] == [True, False, True]
+    trail = scenes[2]["flown_path"].lines[0].points
+    assert [p.x for p in trail] == pytest.approx([0.0, 0.4, 0.8, 1.2, 1.6])
     assert queued == 14 + 5 + 3
 
 
@@ -347,6 +360,7 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         assert (sample["m2_x_m"], sample["m2_z_m"]) == tuple(st.mass2_position_m[row, [0, 2]])
 
     stamp_row = {round(s * 1e9): i for i, s in enumerate(st.stamp_s)}
+    with_paths = 0
     for log_time, payload in by_topic[fs.SCENE_TOPIC]:
         entities = {e.id: e for e in scene_cls.FromString(payload).entities}
         row = stamp_row[log_time]
@@ -356,8 +370,12 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(*st.state[row, 3:6]), atol=1e-15)
         m2 = entities["pendulum"].spheres[1].pose.position
         assert (m2.x, m2.y, m2.z) == tuple(st.mass2_position_m[row])
-        planned = entities["planned_path"].lines[0].points
-        assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
+        if "planned_path" in entities:  # with every paths_every_scenes-th scene
+            planned = entities["planned_path"].lines[0].points
+            assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
+            with_paths += 1
+    assert with_paths == len(range(0, len(by_topic[fs.SCENE_TOPIC]),
+                                   paper_section("foxglove_bridge_node")["paths_every_scenes"]))
 
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory

@@ -4,7 +4,8 @@ Subscribes ``state`` (quadpend_msgs/VehicleState), ``planned_path`` (nav_msgs/Pa
 ``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics); publishes nothing on ROS, so it cannot slow the lockstep
 graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 
-- ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks;
+- ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks, the planned path and
+  the trails with every ``paths_every_scenes``-th of them;
 - ``/quadpend/plot`` (JSON) every ``plot_every_ticks`` ticks: θ1, θ2, pitch, thrust, T1, X-Z positions;
 - ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time;
 - ``/state``, ``/mpc/diagnostics`` and ``/attitude_setpoint`` as received (CDR with the ``ros2msg`` schema a
@@ -13,9 +14,10 @@ graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
 are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
-channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
-reaches the port sees the run. A port that cannot be bound stops the node with one line (exit 1) before it
-writes ``ready_file``; once serving, the file holds the URL (``ws://host:port``).
+channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by
+default). The Foxglove protocol has no authentication: whoever reaches the port sees the run. A port that
+cannot be bound stops the node with one line (exit 1) before it writes ``ready_file``; once serving, the file
+holds the URL (``ws://host:port``).
 """
 
 from __future__ import annotations
@@ -151,7 +153,9 @@ class FoxgloveBridgeNode(Node):
         if scene_tick:
             self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
             if self.scene_channel.has_sinks():
-                self.outbox.put(self.scene_channel, self.builder.scene(sample), sample.stamp_ns)
+                scene = index // self.settings.scene_every_ticks
+                with_paths = scene % self.settings.paths_every_scenes == 0
+                self.outbox.put(self.scene_channel, self.builder.scene(sample, with_paths), sample.stamp_ns)
 
     def on_setpoint(self, data: bytes) -> None:
         self._forward(self.setpoint_channel, data, "quadpend_msgs/msg/AttitudeSetpoint")

@@ -827,6 +827,11 @@ class BridgeSettings(Settings):
     scene_every_ticks: count(1) = Field(
         description="send the 3-D scene every N state ticks (count)"
     )
+    paths_every_scenes: count(1) = Field(
+        description="send the planned path and the two trails with every Nth scene (count); the viewer "
+        "keeps an entity until it is sent again, so the bodies move at the scene rate and the paths follow "
+        "at this one"
+    )
     plot_every_ticks: count(1) = Field(
         description="send the plot sample (/quadpend/plot) every N state ticks (count); 1 = every tick"
     )

@@ -5,9 +5,9 @@ messages, no rclpy).
 
 - a ``foxglove.SceneUpdate`` (protobuf) in the fixed frame :data:`FIXED_FRAME` with the entities
   ``quadrotor`` (the body as a flat box with the vehicle's attitude), ``thrust`` (an arrow along body +z,
-  length proportional to U1), ``pendulum`` (both links and both masses, paper Eq. 1), ``planned_path`` (the
-  parabola z = 2x - 0.066x^2 as published on ``planned_path``), ``flown_path`` and ``m2_path`` (the trails
-  of the quadrotor and of m2);
+  length proportional to U1), ``pendulum`` (both links and both masses, paper Eq. 1) and, unless left out
+  (``with_paths=False``: a viewer keeps the ones it has), ``planned_path`` (the parabola z = 2x - 0.066x^2 as
+  published on ``planned_path``), ``flown_path`` and ``m2_path`` (the trails of the quadrotor and of m2);
 - a plot sample (JSON, schema :data:`PLOT_SCHEMA`): θ1, θ2, pitch, thrust, T1 (force of link 1 on m1, the
   sign of the paper's Fig. 9) and the X-Z positions of the quadrotor and m2 (Figs. 5-6).
 
@@ -167,8 +167,8 @@ class SceneBuilder:
         self._append(self.flown, sample.position_m)
         self._append(self.m2_trail, sample.mass2_m)
 
-    def scene(self, sample: VehicleSample) -> SceneUpdate:
-        """The scene at ``sample``, with the trails so far."""
+    def scene(self, sample: VehicleSample, with_paths: bool = True) -> SceneUpdate:
+        """The scene at ``sample``, with the planned path and the trails so far unless not ``with_paths``."""
         stamp = _timestamp(sample.stamp_ns)
         x, y, z, w = quaternion_zyx(*sample.attitude_rad)
         centre = Vector3(x=sample.position_m[0], y=sample.position_m[1], z=sample.position_m[2])
@@ -191,9 +191,11 @@ class SceneBuilder:
             entity("quadrotor", cubes=[body]),
             entity("thrust", arrows=[arrow]),
             entity("pendulum", lines=[links], spheres=masses),
-            entity("flown_path", lines=[_line(list(self.flown), _FLOWN, 2.0)]),
-            entity("m2_path", lines=[_line(list(self.m2_trail), _M2_TRAIL, 1.5)]),
         ]
+        if not with_paths:
+            return SceneUpdate(entities=entities)
+        entities.append(entity("flown_path", lines=[_line(list(self.flown), _FLOWN, 2.0)]))
+        entities.append(entity("m2_path", lines=[_line(list(self.m2_trail), _M2_TRAIL, 1.5)]))
         if self.planned is not None:
             entities.append(entity("planned_path", lines=[self.planned]))
         return SceneUpdate(entities=entities)
