@@ -121,13 +121,13 @@ def thrust_direction(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def _x_axis_to(direction: np.ndarray) -> Quaternion:
     """The rotation taking +x to the unit vector ``direction`` (Foxglove arrows point along their +x)."""
-    ex = np.array([1.0, 0.0, 0.0])
-    w = 1.0 + float(direction @ ex)
+    dx, dy, dz = (float(c) for c in direction)
+    w = 1.0 + dx
     if w < 1e-9:  # pointing along -x: half a turn about z
         return Quaternion(z=1.0)
-    axis = np.cross(ex, direction)
-    norm = math.sqrt(w * w + float(axis @ axis))
-    return Quaternion(x=axis[0] / norm, y=axis[1] / norm, z=axis[2] / norm, w=w / norm)
+    # axis = e_x x direction = (0, -dz, dy), written out: numpy's cross took about half of a scene's build
+    norm = math.sqrt(w * w + dz * dz + dy * dy)
+    return Quaternion(x=0.0, y=-dz / norm, z=dy / norm, w=w / norm)
 
 
 def _point(p) -> Point3:
