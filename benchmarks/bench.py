@@ -425,17 +425,22 @@ def _drain_live_view(url: str, stop, counts: dict) -> None:
 
 
 def bench_viewer(ctx: BenchContext) -> dict:
-    """Lockstep MPC-PD graph with and without the live view (``quadpend run --foxglove``, a client subscribed
-    to every channel), runs interleaved: tick 0 to the last tick. Target: the view slows the graph < 5 %."""
+    """Lockstep MPC-PD graph without the live view, with it (``quadpend run --foxglove``, a client subscribed
+    to every channel) and with it unwatched (no client), runs interleaved: tick 0 to the last tick, the
+    bridge's CPU seconds (all of its process, and what it had taken when the graph started). Target: the view
+    slows the graph < 5 %."""
     import threading
 
     from quadpend_control.runner.launcher import GraphRun, ViewerOptions
 
     layers = config.load_config()
-    run_s: dict[str, list[float]] = {"without": [], "with": []}
-    frames, bridge_cpu_s, graph_cpu_s = [], [], []
+    run_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": []}
+    frames, graph_cpu_s = [], []
+    bridge_cpu_s: dict[str, list[float]] = {"with": [], "unwatched": []}
+    bridge_startup_cpu_s: list[float] = []
     for _ in range(min(ctx.repeats, 3)):
-        for name, viewer in (("without", None), ("with", ViewerOptions(port=0))):
+        for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
+                             ("unwatched", ViewerOptions(port=0))):
             listener = _listener()
             stop, counts, client, cpu = threading.Event(), {}, None, {}
             try:
@@ -451,9 +456,12 @@ def bench_viewer(ctx: BenchContext) -> dict:
 
                 try:
                     graph.start()
+                    if viewer is not None:  # it served before the other nodes started
+                        bridge = next(n for n in graph.nodes if n.name == "foxglove_bridge_node")
+                        bridge_startup_cpu_s.append(_node_cpu_s(bridge.proc.pid) or float("nan"))
                     watcher = threading.Thread(target=watch_cpu, daemon=True)
                     watcher.start()
-                    if viewer is not None:
+                    if name == "with":
                         client = threading.Thread(target=_drain_live_view, args=(graph.viewer_url, stop, counts),
                                                   daemon=True)
                         client.start()
@@ -476,16 +484,23 @@ def bench_viewer(ctx: BenchContext) -> dict:
             states = listener.state_s
             run_s[name].append(states[max(states)] - states[0])
             if viewer is not None:
+                bridge_cpu_s[name].append(cpu.pop("foxglove_bridge_node", float("nan")))
+            if name == "with":
                 frames.append(counts.get("frames", 0))
-                bridge_cpu_s.append(cpu.pop("foxglove_bridge_node", float("nan")))
                 graph_cpu_s.append(sum(cpu.values()))
     without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
+    unwatched = _stats(run_s["unwatched"])
     # the table printer and --compare take a dict per entry
     return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
+            "graph_lockstep_mpc_foxglove_unwatched_run_s": unwatched,
             "foxglove_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
                                                           "target": "< 1.05"},
+            "foxglove_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
+                                                                "target": "< 1.05"},
             "foxglove_frames_received_per_run": {"value": frames},
-            "foxglove_bridge_cpu_s_per_run": {"value": bridge_cpu_s},
+            "foxglove_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
+            "foxglove_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
+            "foxglove_bridge_cpu_s_at_graph_start": {"value": bridge_startup_cpu_s},
             "other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 
