@@ -153,8 +153,10 @@ def _state_cdr(tick: int) -> bytes:
 
 
 def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
-    """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks). With a sink (an
-    MCAP writer on the bridge's Foxglove context stands in for a subscribed client): every state forwarded as
+    """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks), and the topics
+    shown only on such channels (mpc/diagnostics, attitude_setpoint) are not subscribed. With a sink (an
+    MCAP writer on the bridge's Foxglove context stands in for a subscribed client): those topics are
+    subscribed at the next send period, and every state forwarded as
     received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks (with the paths
     every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed."""
     from mcap.reader import make_reader
@@ -165,17 +167,29 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
         Parameter("port", value=0), Parameter("plot_every_ticks", value=3),
         Parameter("scene_every_ticks", value=4), Parameter("paths_every_scenes", value=2)])
     try:
+        on_demand = {node.resolve_topic_name(t) for t in ("mpc/diagnostics", "attitude_setpoint")}
+
+        def subscribed() -> set[str]:
+            return {topic for topic, _types in node.get_subscriber_names_and_types_by_node(node.get_name(),
+                                                                                            node.get_namespace())}
+
         for tick in range(6):
             node.on_state(_state_cdr(tick))
+        node.on_send_period()
         assert node.outbox.pending == []
         assert len(node.builder.flown) == 2  # scene ticks 0 and 4
+        assert not subscribed() & on_demand and node.resolve_topic_name("state") in subscribed()
         path = tmp_path / "sink.mcap"
         sink = foxglove.open_mcap(path, context=node.context_fg)
+        node.on_send_period()
+        assert subscribed() >= on_demand
         for tick in range(6, 20):
             node.on_state(_state_cdr(tick))
         queued = len(node.outbox.pending)
         assert node.outbox.flush() == queued and node.outbox.pending == []
         sink.close()
+        node.on_send_period()
+        assert not subscribed() & on_demand
     finally:
         node.destroy_node()
     logged: dict[str, list] = {}

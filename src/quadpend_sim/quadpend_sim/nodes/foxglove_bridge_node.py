@@ -1,8 +1,9 @@
 """foxglove_bridge_node: the live view. Serves a Foxglove WebSocket server (foxglove-sdk) and streams the run.
 
-Subscribes ``state`` (quadpend_msgs/VehicleState), ``planned_path`` (nav_msgs/Path, latched) and
-``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics); publishes nothing on ROS, so it cannot slow the lockstep
-graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
+Subscribes ``state`` (quadpend_msgs/VehicleState) and ``planned_path`` (nav_msgs/Path, latched), and
+``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics) and ``attitude_setpoint`` while a client subscribes to a
+channel that shows them; publishes nothing on ROS, so it cannot slow the lockstep graph except by the CPU it
+takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 
 - ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks, the planned path and
   the trails with every ``paths_every_scenes``-th of them;
@@ -108,16 +109,20 @@ class FoxgloveBridgeNode(Node):
         self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.states_seen = 0
-        # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
-        self.create_timer(self.settings.send_period_s, self.outbox.flush,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
-        # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them
+        # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
+        # state (the trails) and planned_path always; the topics below only while a client subscribes to one
+        # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
-        self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS, raw=True)
-        self.create_subscription(AttitudeSetpoint, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS, raw=True)
-        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH,
-                                                             ra.TOPIC_MPC_DIAGNOSTICS, ra.TOPIC_SETPOINT)}
+        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
+        self.on_demand = {
+            ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel)),
+            ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,)),
+        }
+        self.on_demand_subscriptions: dict[str, object] = {}
+        # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
+        self.create_timer(self.settings.send_period_s, self.on_send_period,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
@@ -132,6 +137,18 @@ class FoxgloveBridgeNode(Node):
         schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=definition.encode())
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
+
+    def on_send_period(self) -> None:
+        """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
+        self.outbox.flush()
+        for topic, (msg_class, callback, channels) in self.on_demand.items():
+            watched = any(channel.has_sinks() for channel in channels)
+            subscription = self.on_demand_subscriptions.get(topic)
+            if watched and subscription is None:
+                self.on_demand_subscriptions[topic] = self.create_subscription(msg_class, topic, callback,
+                                                                               STREAM_QOS, raw=True)
+            elif not watched and subscription is not None:
+                self.destroy_subscription(self.on_demand_subscriptions.pop(topic))
 
     def _forward(self, channel: foxglove.Channel, data: bytes, msgtype: str) -> None:
         """Queue received CDR bytes for ``channel``, unless no client subscribes to it."""
