@@ -142,8 +142,9 @@ def test_bad_bridge_settings_are_named(change, text):
 
 
 def _state_cdr(tick: int) -> bytes:
-    from quadpend_msgs.msg import VehicleState
     from rclpy.serialization import serialize_message
+
+    from quadpend_msgs.msg import VehicleState
 
     msg = VehicleState(tick=tick, pendulum_angles=[0.01 * tick, -0.02 * tick])
     msg.header.frame_id = fs.FIXED_FRAME
@@ -160,8 +161,9 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks (with the paths
     every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed."""
     from mcap.reader import make_reader
-    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
     from rclpy.parameter import Parameter
+
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
 
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
         Parameter("port", value=0), Parameter("plot_every_ticks", value=3),
@@ -399,7 +401,7 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
                                                         data=channel["schema"].encode()))
     forwarded = [decode(payload) for _, payload in by_topic["/state"]]
     assert [state.tick for state in forwarded] == [int(t) for t in st.tick]  # every state, the last one too
-    for (log_time, _payload), state in zip(by_topic["/state"], forwarded):
+    for (log_time, _payload), state in zip(by_topic["/state"], forwarded, strict=True):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)
         assert list(state.pendulum_angles) == list(st.state[row, 6:8])
