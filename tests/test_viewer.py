@@ -12,7 +12,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import REPO_ROOT, allocate_domain_id
+from conftest import REPO_ROOT, allocate_domain_id, paper_section
 from rosutil import stop
 
 foxglove = pytest.importorskip("foxglove")
@@ -26,8 +26,9 @@ RUN_TIMEOUT_S = 170  # below pytest's 180 s timeout, so this one fires first
 
 
 def _settings(**changes) -> fs.BridgeSettings:
-    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, trail_max_points=3, thrust_arrow_m_per_n=0.05,
-                  body_size_m=0.5, ready_file="")
+    values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, paths_every_scenes=1, plot_every_ticks=1,
+                  send_period_s=0.05,
+                  trail_max_points=3, thrust_arrow_m_per_n=0.05, body_size_m=0.5, ready_file="")
     values.update(changes)
     return fs.BridgeSettings(**values)
 
@@ -98,6 +99,9 @@ def test_scene_holds_every_body_in_the_fixed_frame():
     assert len(entities["pendulum"].spheres) == 2
     assert len(entities["flown_path"].lines[0].points) == 3  # trail_max_points
     assert len(entities["planned_path"].lines[0].points) == 3
+    moving = cls.FromString(builder.scene(_sample(4), with_paths=False).encode())  # the viewer keeps them
+    assert [e.id for e in moving.entities] == ["quadrotor", "thrust", "pendulum"]
+    assert moving.entities[0].cubes[0] == entities["quadrotor"].cubes[0]
 
 
 def test_thrust_arrow_along_minus_x_and_zero_thrust():
@@ -122,13 +126,91 @@ def test_plot_sample_values():
 @pytest.mark.parametrize("change, text", [
     ({"port": 70000}, "got 70000"), ({"port": -1}, "got -1"), ({"port": True}, "got True"),
     ({"scene_every_ticks": 0}, "scene_every_ticks"), ({"thrust_arrow_m_per_n": math.nan}, "thrust_arrow"),
-    ({"host": ""}, "host"),
+    ({"host": ""}, "host"), ({"plot_every_ticks": 0}, "plot_every_ticks"),
+    ({"paths_every_scenes": 0}, "paths_every"),
+    ({"send_period_s": 0.0}, "send_period_s"),
+    ({"send_period_s": 1.5}, "got 1.5"),
 ])
 def test_bad_bridge_settings_are_named(change, text):
     from quadpend_sim.errors import ConfigError
 
     with pytest.raises(ConfigError, match=text):
         _settings(**change)
+
+
+# ------------------------------------------------------------------------------ bridge node, in process
+
+
+def _state_cdr(tick: int) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from quadpend_msgs.msg import VehicleState
+
+    msg = VehicleState(tick=tick, pendulum_angles=[0.01 * tick, -0.02 * tick])
+    msg.header.frame_id = fs.FIXED_FRAME
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(tick * 10_000_000, 1_000_000_000)
+    msg.position.x = 0.1 * tick
+    return serialize_message(msg)
+
+
+def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
+    """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks), and the topics
+    shown only on such channels (mpc/diagnostics, attitude_setpoint) are not subscribed. With a sink (an
+    MCAP writer on the bridge's Foxglove context stands in for a subscribed client): those topics are
+    subscribed at the next send period, and every state forwarded as
+    received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks (with the paths
+    every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed."""
+    from mcap.reader import make_reader
+    from rclpy.parameter import Parameter
+
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("plot_every_ticks", value=3),
+        Parameter("scene_every_ticks", value=4), Parameter("paths_every_scenes", value=2)])
+    try:
+        on_demand = {node.resolve_topic_name(t) for t in ("mpc/diagnostics", "attitude_setpoint")}
+
+        def subscribed() -> set[str]:
+            return {topic for topic, _types in node.get_subscriber_names_and_types_by_node(node.get_name(),
+                                                                                            node.get_namespace())}
+
+        for tick in range(6):
+            node.on_state(_state_cdr(tick))
+        node.on_send_period()
+        assert node.outbox.pending == []
+        assert len(node.builder.flown) == 2  # scene ticks 0 and 4
+        assert not subscribed() & on_demand and node.resolve_topic_name("state") in subscribed()
+        path = tmp_path / "sink.mcap"
+        sink = foxglove.open_mcap(path, context=node.context_fg)
+        node.on_send_period()
+        assert subscribed() >= on_demand
+        for tick in range(6, 20):
+            node.on_state(_state_cdr(tick))
+        queued = len(node.outbox.pending)
+        assert node.outbox.flush() == queued and node.outbox.pending == []
+        sink.close()
+        node.on_send_period()
+        assert not subscribed() & on_demand
+    finally:
+        node.destroy_node()
+    logged: dict[str, list] = {}
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            logged.setdefault(channel.topic, []).append((message.log_time, message.data))
+    stamp = 10_000_000
+    assert logged["/state"] == [(tick * stamp, _state_cdr(tick)) for tick in range(6, 20)]
+    plots = [(log_time, json.loads(data)) for log_time, data in logged[fs.PLOT_TOPIC]]
+    assert [(log_time, sample["tick"], sample["theta2_rad"]) for log_time, sample in plots] == [
+        (tick * stamp, tick, -0.02 * tick) for tick in (6, 9, 12, 15, 18)]
+    assert [log_time for log_time, _ in logged[fs.SCENE_TOPIC]] == [tick * stamp for tick in (8, 12, 16)]
+    scene_cls = _protobuf_class("foxglove.SceneUpdate", fs.SceneUpdate.get_schema().data)
+    # scenes 2, 3, 4 of the run (ticks 8, 12, 16): the paths go with 2 and 4; the trail holds ticks 0-16
+    scenes = [{e.id: e for e in scene_cls.FromString(data).entities} for _, data in logged[fs.SCENE_TOPIC]]
+    assert ["flown_path" in entities for entities in scenes] == [True, False, True]
+    trail = scenes[2]["flown_path"].lines[0].points
+    assert [p.x for p in trail] == pytest.approx([0.0, 0.4, 0.8, 1.2, 1.6])
+    assert queued == 14 + 5 + 3
 
 
 # ------------------------------------------------------------------------------------------- layout
@@ -277,10 +359,13 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     by_topic: dict[str, list] = {channel["topic"]: [] for channel in subscriptions.values()}
     for sub_id, log_time, payload in live_run["messages"]:
         by_topic[subscriptions[sub_id]["topic"]].append((log_time, payload))
-    assert len(by_topic[fs.PLOT_TOPIC]) > 1000, {t: len(m) for t, m in by_topic.items()}
-    assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC]
+    assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC], {t: len(m) for t, m in by_topic.items()}
 
     st = data.state
+    # every plot_every_ticks-th state from tick 0 to the last (the bridge sees every state of the run)
+    plot_every = paper_section("foxglove_bridge_node")["plot_every_ticks"]
+    assert [json.loads(payload)["tick"] for _, payload in by_topic[fs.PLOT_TOPIC]] == \
+        [int(t) for t in st.tick[::plot_every]]
     for log_time, payload in by_topic[fs.PLOT_TOPIC]:
         sample = json.loads(payload)
         row = row_of_tick[sample["tick"]]
@@ -289,9 +374,9 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         assert sample["pitch_rad"] == st.state[row, 4] and sample["thrust_n"] == st.applied_inputs[row, 0]
         assert sample["t1z_n"] == st.link1_force_on_mass1_n[row, 2]
         assert (sample["m2_x_m"], sample["m2_z_m"]) == tuple(st.mass2_position_m[row, [0, 2]])
-    assert by_topic[fs.PLOT_TOPIC][-1][1] and json.loads(by_topic[fs.PLOT_TOPIC][-1][1])["tick"] == int(st.tick[-1])
 
     stamp_row = {round(s * 1e9): i for i, s in enumerate(st.stamp_s)}
+    with_paths = 0
     for log_time, payload in by_topic[fs.SCENE_TOPIC]:
         entities = {e.id: e for e in scene_cls.FromString(payload).entities}
         row = stamp_row[log_time]
@@ -301,8 +386,12 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(*st.state[row, 3:6]), atol=1e-15)
         m2 = entities["pendulum"].spheres[1].pose.position
         assert (m2.x, m2.y, m2.z) == tuple(st.mass2_position_m[row])
-        planned = entities["planned_path"].lines[0].points
-        assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
+        if "planned_path" in entities:  # with every paths_every_scenes-th scene
+            planned = entities["planned_path"].lines[0].points
+            assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
+            with_paths += 1
+    assert with_paths == len(range(0, len(by_topic[fs.SCENE_TOPIC]),
+                                   paper_section("foxglove_bridge_node")["paths_every_scenes"]))
 
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
@@ -310,9 +399,9 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     channel = live_run["channels"]["/state"]
     decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=channel["schemaName"], encoding="ros2msg",
                                                         data=channel["schema"].encode()))
-    assert len(by_topic["/state"]) > 1000
-    for log_time, payload in by_topic["/state"]:
-        state = decode(payload)
+    forwarded = [decode(payload) for _, payload in by_topic["/state"]]
+    assert [state.tick for state in forwarded] == [int(t) for t in st.tick]  # every state, the last one too
+    for (log_time, _payload), state in zip(by_topic["/state"], forwarded, strict=True):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)
         assert list(state.pendulum_angles) == list(st.state[row, 6:8])

@@ -1,20 +1,24 @@
 """foxglove_bridge_node: the live view. Serves a Foxglove WebSocket server (foxglove-sdk) and streams the run.
 
-Subscribes ``state`` (quadpend_msgs/VehicleState), ``planned_path`` (nav_msgs/Path, latched) and
-``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics); publishes nothing on ROS, so it cannot slow the lockstep
-graph except by the CPU it takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
+Subscribes ``state`` (quadpend_msgs/VehicleState) and ``planned_path`` (nav_msgs/Path, latched), and
+``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics) and ``attitude_setpoint`` while a client subscribes to a
+channel that shows them; publishes nothing on ROS, so it cannot slow the lockstep graph except by the CPU it
+takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 
-- ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks;
-- ``/quadpend/plot`` (JSON) every tick: θ1, θ2, pitch, thrust, T1, X-Z positions;
+- ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks, the planned path and
+  the trails with every ``paths_every_scenes``-th of them;
+- ``/quadpend/plot`` (JSON) every ``plot_every_ticks`` ticks: θ1, θ2, pitch, thrust, T1, X-Z positions;
 - ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time;
 - ``/state``, ``/mpc/diagnostics`` and ``/attitude_setpoint`` as received (CDR with the ``ros2msg`` schema a
   bag carries), so that one layout's plots (config/foxglove/quadpend.json) read the same message paths live
   and from a bag.
 
-Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. The
-server binds to ``host`` (127.0.0.1 by default). The Foxglove protocol has no authentication: whoever
-reaches the port sees the run. A port that cannot be bound stops the node with one line (exit 1) before it
-writes ``ready_file``; once serving, the file holds the URL (``ws://host:port``).
+Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
+are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
+channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by
+default). The Foxglove protocol has no authentication: whoever reaches the port sees the run. A port that
+cannot be bound stops the node with one line (exit 1) before it writes ``ready_file``; once serving, the file
+holds the URL (``ws://host:port``).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
@@ -39,6 +44,7 @@ from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 from quadpend_sim.viewer.foxglove_scene import (
     MPC_SCHEMA,
     MPC_TOPIC,
+    Outbox,
     PLOT_SCHEMA,
     PLOT_TOPIC,
     SCENE_TOPIC,
@@ -84,6 +90,7 @@ class FoxgloveBridgeNode(Node):
             raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
                               "does not exist")
         self.builder = SceneBuilder(self.settings)
+        self.outbox = Outbox()
         # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
         self.typestore = make_typestore()
         self.context_fg = foxglove.Context()
@@ -102,13 +109,20 @@ class FoxgloveBridgeNode(Node):
         self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.states_seen = 0
-        # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them
+        # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
+        # state (the trails) and planned_path always; the topics below only while a client subscribes to one
+        # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
-        self.create_subscription(MpcDiagnostics, ra.TOPIC_MPC_DIAGNOSTICS, self.on_mpc, STREAM_QOS, raw=True)
-        self.create_subscription(AttitudeSetpoint, ra.TOPIC_SETPOINT, self.on_setpoint, STREAM_QOS, raw=True)
-        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH,
-                                                             ra.TOPIC_MPC_DIAGNOSTICS, ra.TOPIC_SETPOINT)}
+        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
+        self.on_demand = {
+            ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel)),
+            ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,)),
+        }
+        self.on_demand_subscriptions: dict[str, object] = {}
+        # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
+        self.create_timer(self.settings.send_period_s, self.on_send_period,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
@@ -124,41 +138,62 @@ class FoxgloveBridgeNode(Node):
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
 
+    def on_send_period(self) -> None:
+        """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
+        self.outbox.flush()
+        for topic, (msg_class, callback, channels) in self.on_demand.items():
+            watched = any(channel.has_sinks() for channel in channels)
+            subscription = self.on_demand_subscriptions.get(topic)
+            if watched and subscription is None:
+                self.on_demand_subscriptions[topic] = self.create_subscription(msg_class, topic, callback,
+                                                                               STREAM_QOS, raw=True)
+            elif not watched and subscription is not None:
+                self.destroy_subscription(self.on_demand_subscriptions.pop(topic))
+
+    def _forward(self, channel: foxglove.Channel, data: bytes, msgtype: str) -> None:
+        """Queue received CDR bytes for ``channel``, unless no client subscribes to it."""
+        if channel.has_sinks():
+            self.outbox.put(channel, data, cdr_stamp_ns(data, msgtype))
+
     def on_state(self, data: bytes) -> None:
-        """Forward; plot sample every tick, scene every ``scene_every_ticks``."""
-        self.state_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/VehicleState"))
-        scene_tick = self.states_seen % self.settings.scene_every_ticks == 0
+        """Forward; a plot sample every ``plot_every_ticks`` states, a scene every ``scene_every_ticks``."""
+        index = self.states_seen
         self.states_seen += 1
-        plotting = self.plot_channel.has_sinks()  # nobody watching: nothing to decode or encode
+        self._forward(self.state_channel, data, "quadpend_msgs/msg/VehicleState")
+        scene_tick = index % self.settings.scene_every_ticks == 0
+        plotting = index % self.settings.plot_every_ticks == 0 and self.plot_channel.has_sinks()
         if not (plotting or scene_tick):
             return
         sample = vehicle_sample(self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/VehicleState"))
         if plotting:
-            self.plot_channel.log(plot_sample(sample), log_time=sample.stamp_ns)
+            self.outbox.put(self.plot_channel, plot_sample(sample), sample.stamp_ns)
         if scene_tick:
             self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
             if self.scene_channel.has_sinks():
-                self.scene_channel.log(self.builder.scene(sample), log_time=sample.stamp_ns)
+                scene = index // self.settings.scene_every_ticks
+                with_paths = scene % self.settings.paths_every_scenes == 0
+                self.outbox.put(self.scene_channel, self.builder.scene(sample, with_paths), sample.stamp_ns)
 
     def on_setpoint(self, data: bytes) -> None:
-        self.setpoint_channel.log(data, log_time=cdr_stamp_ns(data, "quadpend_msgs/msg/AttitudeSetpoint"))
+        self._forward(self.setpoint_channel, data, "quadpend_msgs/msg/AttitudeSetpoint")
 
     def on_planned_path(self, msg: PathMsg) -> None:
         self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
 
     def on_mpc(self, data: bytes) -> None:
-        stamp = cdr_stamp_ns(data, "quadpend_msgs/msg/MpcDiagnostics")
-        self.mpc_raw_channel.log(data, log_time=stamp)
+        self._forward(self.mpc_raw_channel, data, "quadpend_msgs/msg/MpcDiagnostics")
         if not self.mpc_channel.has_sinks():
             return
         msg = self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/MpcDiagnostics")
-        self.mpc_channel.log(mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s, msg.iterations),
-                             log_time=stamp)
+        stamp = _stamp_ns(msg.header)
+        self.outbox.put(self.mpc_channel, mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s,
+                                                     msg.iterations), stamp)
 
     def close(self) -> None:
         """Stop the server (safe to call twice)."""
         server, self.server = getattr(self, "server", None), None
         if server is not None:
+            self.outbox.flush()
             server.stop()
 
     def destroy_node(self) -> None:

@@ -5,13 +5,14 @@ messages, no rclpy).
 
 - a ``foxglove.SceneUpdate`` (protobuf) in the fixed frame :data:`FIXED_FRAME` with the entities
   ``quadrotor`` (the body as a flat box with the vehicle's attitude), ``thrust`` (an arrow along body +z,
-  length proportional to U1), ``pendulum`` (both links and both masses, paper Eq. 1), ``planned_path`` (the
-  parabola z = 2x - 0.066x^2 as published on ``planned_path``), ``flown_path`` and ``m2_path`` (the trails
-  of the quadrotor and of m2);
+  length proportional to U1), ``pendulum`` (both links and both masses, paper Eq. 1) and, unless left out
+  (``with_paths=False``: a viewer keeps the ones it has), ``planned_path`` (the parabola z = 2x - 0.066x^2 as
+  published on ``planned_path``), ``flown_path`` and ``m2_path`` (the trails of the quadrotor and of m2);
 - a plot sample (JSON, schema :data:`PLOT_SCHEMA`): θ1, θ2, pitch, thrust, T1 (force of link 1 on m1, the
   sign of the paper's Fig. 9) and the X-Z positions of the quadrotor and m2 (Figs. 5-6).
 
 :func:`mpc_sample` is the plot sample of one MPC solve (solve time, schema :data:`MPC_SCHEMA`).
+:class:`Outbox` queues messages for the SDK's channels and logs them in batches.
 """
 
 from __future__ import annotations
@@ -120,13 +121,13 @@ def thrust_direction(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def _x_axis_to(direction: np.ndarray) -> Quaternion:
     """The rotation taking +x to the unit vector ``direction`` (Foxglove arrows point along their +x)."""
-    ex = np.array([1.0, 0.0, 0.0])
-    w = 1.0 + float(direction @ ex)
+    dx, dy, dz = (float(c) for c in direction)
+    w = 1.0 + dx
     if w < 1e-9:  # pointing along -x: half a turn about z
         return Quaternion(z=1.0)
-    axis = np.cross(ex, direction)
-    norm = math.sqrt(w * w + float(axis @ axis))
-    return Quaternion(x=axis[0] / norm, y=axis[1] / norm, z=axis[2] / norm, w=w / norm)
+    # axis = e_x x direction = (0, -dz, dy), written out: numpy's cross took about half of a scene's build
+    norm = math.sqrt(w * w + dz * dz + dy * dy)
+    return Quaternion(x=0.0, y=-dz / norm, z=dy / norm, w=w / norm)
 
 
 def _point(p) -> Point3:
@@ -166,8 +167,8 @@ class SceneBuilder:
         self._append(self.flown, sample.position_m)
         self._append(self.m2_trail, sample.mass2_m)
 
-    def scene(self, sample: VehicleSample) -> SceneUpdate:
-        """The scene at ``sample``, with the trails so far."""
+    def scene(self, sample: VehicleSample, with_paths: bool = True) -> SceneUpdate:
+        """The scene at ``sample``, with the planned path and the trails so far unless not ``with_paths``."""
         stamp = _timestamp(sample.stamp_ns)
         x, y, z, w = quaternion_zyx(*sample.attitude_rad)
         centre = Vector3(x=sample.position_m[0], y=sample.position_m[1], z=sample.position_m[2])
@@ -190,9 +191,11 @@ class SceneBuilder:
             entity("quadrotor", cubes=[body]),
             entity("thrust", arrows=[arrow]),
             entity("pendulum", lines=[links], spheres=masses),
-            entity("flown_path", lines=[_line(list(self.flown), _FLOWN, 2.0)]),
-            entity("m2_path", lines=[_line(list(self.m2_trail), _M2_TRAIL, 1.5)]),
         ]
+        if not with_paths:
+            return SceneUpdate(entities=entities)
+        entities.append(entity("flown_path", lines=[_line(list(self.flown), _FLOWN, 2.0)]))
+        entities.append(entity("m2_path", lines=[_line(list(self.m2_trail), _M2_TRAIL, 1.5)]))
         if self.planned is not None:
             entities.append(entity("planned_path", lines=[self.planned]))
         return SceneUpdate(entities=entities)
@@ -223,3 +226,25 @@ def mpc_sample(tick: int, stamp_ns: int, solve_time_s: float, step_time_s: float
     """The plot message of one MPC solve (:data:`MPC_SCHEMA`)."""
     return {"tick": int(tick), "time_s": stamp_ns * 1e-9, "solve_time_ms": 1e3 * float(solve_time_s),
             "step_time_ms": 1e3 * float(step_time_s), "iterations": int(iterations)}
+
+
+class Outbox:
+    """Messages queued for Foxglove channels (anything with the SDK channels' ``log(message, log_time=)``),
+    logged in order by :meth:`flush`.
+
+    The server's sender wakes once per batch of logs instead of once per log: that wake-up, not the Python
+    work, was most of the bridge's CPU per message (docs/performance.md).
+    """
+
+    def __init__(self) -> None:
+        self.pending: list[tuple[object, object, int]] = []
+
+    def put(self, channel, message, log_time_ns: int) -> None:
+        self.pending.append((channel, message, log_time_ns))
+
+    def flush(self) -> int:
+        """Log every queued message; the number logged."""
+        pending, self.pending = self.pending, []
+        for channel, message, log_time_ns in pending:
+            channel.log(message, log_time=log_time_ns)
+        return len(pending)
