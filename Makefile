@@ -27,8 +27,8 @@ bench: build ## run the benchmarks and write results/bench-<time>.json
 	@mkdir -p results
 	@$(ENTER) quadpend bench --json results/bench-$$(date -u +%Y%m%dT%H%M%SZ).json
 
-lint: setup ## ruff over the packages, tests and benchmarks
-	@$(ENTER) ruff check src tests benchmarks
+lint: setup ## ruff over the packages, tests, benchmarks and examples (tests/test_layout.py runs it too)
+	@$(ENTER) ruff check src tests benchmarks examples
 
 clean: ## remove colcon's build, install and log folders
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log

@@ -146,6 +146,7 @@ def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) 
     minus the bare run time; Ray's per-task overhead is also measured with empty tasks (target <= 10 ms).
     """
     import yaml as _yaml
+
     from quadpend_control.experiments import backends as sweep_backends
     from quadpend_control.experiments import spec as sweep_spec
     from quadpend_control.experiments.worker import run_layers
@@ -647,7 +648,7 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
         per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
         if seconds == duration_s:
             states = run["states"]
-            minute = int(round(60.0 / 0.01))
+            minute = round(60.0 / 0.01)
             last = run["final"]
             # wall time per simulated minute between the received ticks nearest the minute's ends (the bench's
             # Python listener may miss some of a fast run's states; the bag has them all)
@@ -741,9 +742,9 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
 def _wire_messages(state: np.ndarray, common: dict) -> dict:
     """The per-tick messages through rclpy's conversion (build + serialize to publish; deserialize + convert
     to take) against ``ros/wire.py``'s bytes (encode; read): VehicleState and the 11-point ReferenceHorizon."""
-    from quadpend_msgs.msg import ReferenceHorizon, VehicleState
     from rclpy.serialization import deserialize_message, serialize_message
 
+    from quadpend_msgs.msg import ReferenceHorizon, VehicleState
     from quadpend_sim.reference.preview import preview_samples
     from quadpend_sim.ros import adapters as ra
     from quadpend_sim.ros import wire
@@ -789,12 +790,12 @@ def _ring_node(index: int, hops: int, kind: str, rounds: int, out_path: str) -> 
     Process 0 closes the ring, sends ``rounds`` messages one after another and writes the elapsed time.
     """
     import rclpy
-    from quadpend_sim.ros.node_support import make_executor
-    from quadpend_sim.ros.qos import STREAM_QOS
     from rclpy.task import Future
     from std_msgs.msg import Int64
 
     from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.qos import STREAM_QOS
 
     msg_type = VehicleState if kind == "state" else Int64
     rclpy.init()

@@ -58,3 +58,13 @@ def test_only_nodes_and_ros_plumbing_build_and_spin_nodes():
                 offenders.append(f"{package}/{relative}")
     assert not offenders, f"modules running nodes outside nodes/ and ros/: {offenders}"
     assert (REPO_ROOT / "src/quadpend_control/quadpend_control/nodes/graph_container.py").exists()
+
+
+def test_ruff_finds_nothing_in_the_code_and_the_tests():
+    """`make lint` (pyproject.toml's ruff settings, the one configuration) stays clean."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "src", "tests", "benchmarks",
+                           "examples"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr

@@ -417,6 +417,7 @@ def test_lockstep_bag_log_time_is_the_stamp(live_run):
     """Playback follows simulated time: every stamped stream message is logged at its header stamp."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
     from quadpend_sim.bag.writer import RUN_TOPICS
 
     stream = {"/" + spec.name for spec in RUN_TOPICS if spec.qos_profile == "stream"}

@@ -17,10 +17,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quadpend_control.runner.graph import RECORDER, SIM, VIEWER, ProcessSpec, outer_loops, plan_run
 from quadpend_sim.errors import ConfigError, QuadpendError
 from quadpend_sim.settings import config
-
-from quadpend_control.runner.graph import RECORDER, SIM, VIEWER, ProcessSpec, outer_loops, plan_run
 
 EXIT_NODE_DIED = 1
 EXIT_INTERRUPTED = 130
@@ -121,7 +120,7 @@ class GraphRun:
         if process.ros_arguments:
             args += ["--ros-args", *process.ros_arguments]
         log_path = self.run_dir / f"{name}.log"
-        log_file = open(log_path, "w")  # noqa: SIM115 (closed in stop())
+        log_file = open(log_path, "w")
         env = dict(os.environ)
         env.setdefault("ROS_LOG_DIR", str(self.run_dir / "ros_log"))
         env["PYTHONUNBUFFERED"] = "1"

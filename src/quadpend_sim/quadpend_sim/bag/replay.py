@@ -21,8 +21,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from quadpend_sim.bag.writer import OFFERED_QOS, QosSpec
 from quadpend_sim.bag.reader import read_raw
+from quadpend_sim.bag.writer import OFFERED_QOS, QosSpec
 from quadpend_sim.errors import BagError, InputError
 from quadpend_sim.nodes.recorder_node import message_class
 

@@ -44,15 +44,16 @@ from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 from quadpend_sim.viewer.foxglove_scene import (
     MPC_SCHEMA,
     MPC_TOPIC,
-    Outbox,
     PLOT_SCHEMA,
     PLOT_TOPIC,
     SCENE_TOPIC,
+    Outbox,
     SceneBuilder,
     VehicleSample,
     mpc_sample,
     plot_sample,
 )
+
 
 def _xyz(v) -> tuple[float, float, float]:
     return (v.x, v.y, v.z)

@@ -176,7 +176,8 @@ class SceneBuilder:
         body = CubePrimitive(pose=Pose(position=centre, orientation=Quaternion(x=x, y=y, z=z, w=w)),
                              size=Vector3(x=size, y=size, z=0.08), color=_BODY)
         length = max(0.0, sample.thrust_n) * self.settings.thrust_arrow_m_per_n
-        arrow = ArrowPrimitive(pose=Pose(position=centre, orientation=_x_axis_to(thrust_direction(*sample.attitude_rad))),
+        along_thrust = _x_axis_to(thrust_direction(*sample.attitude_rad))
+        arrow = ArrowPrimitive(pose=Pose(position=centre, orientation=along_thrust),
                                shaft_length=0.8 * length, shaft_diameter=0.03, head_length=0.2 * length,
                                head_diameter=0.08, color=_THRUST)
         links = _line([_point(sample.position_m), _point(sample.mass1_m), _point(sample.mass2_m)], _LINK, 3.0)
