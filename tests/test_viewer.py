@@ -142,15 +142,17 @@ def test_bad_bridge_settings_are_named(change, text):
 
 
 def _state_cdr(tick: int) -> bytes:
-    from rclpy.serialization import serialize_message
+    """A VehicleState's bytes as sim_node publishes them (ros/wire.py: the same bytes for the same tick; rclpy's
+    serializer leaves the padding bytes unset, so two of its serializations may differ)."""
+    from quadpend_sim.ros import wire
 
-    from quadpend_msgs.msg import VehicleState
-
-    msg = VehicleState(tick=tick, pendulum_angles=[0.01 * tick, -0.02 * tick])
-    msg.header.frame_id = fs.FIXED_FRAME
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(tick * 10_000_000, 1_000_000_000)
-    msg.position.x = 0.1 * tick
-    return serialize_message(msg)
+    state = np.zeros(16)
+    state[0], state[6], state[7] = 0.1 * tick, 0.01 * tick, -0.02 * tick
+    zeros = np.zeros(3)
+    return wire.encode_state(state, tick, tick * 10_000_000, mass1_position=zeros, mass2_position=zeros,
+                             link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros, tension1_n=0.0,
+                             tension2_n=0.0, applied_inputs=np.zeros(4), rotor_speeds_sq=np.zeros(4),
+                             thrust_saturated=False, frame_id=fs.FIXED_FRAME)
 
 
 def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
