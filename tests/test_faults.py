@@ -84,16 +84,23 @@ def _contiguous(ticks: list[int]) -> bool:
     return sorted(ticks) == list(range(min(ticks), max(ticks) + 1)) if ticks else True
 
 
-def _assert_bag_equals_published(bag, listener) -> dict[str, list[int]]:
+def _assert_bag_equals_published(bag, listener, killed: tuple[str, ...] = ()) -> dict[str, list[int]]:
     """The bag holds exactly the messages published: ``state`` tick by tick equal to the listener's.
 
     Every per-tick writer keeps the run's history (transient local, ``qos.RUN_HISTORY_DEPTH``), so even a
     subscriber that DDS matches late receives every message: each topic must be one run of ticks from 0,
-    ending at the same tick on both sides, with no gap and no duplicate.
+    ending at the same tick on both sides, with no gap and no duplicate. The one exception is a topic whose
+    writer was SIGKILLed (``killed``): its last message may have reached one reader and not the other, with no
+    writer left to resend it, so the two ends may differ by that message.
     """
     recorded = _bag_ticks(bag)
+
+    def slack(topic: str) -> int:
+        return 1 if topic in killed else 0
+
     wait_for(lambda: len(listener.ticks["state"]) == len(recorded["state"])
-             and all(max(listener.ticks[t], default=-1) >= max(recorded[t], default=-1) for t in recorded), 10.0,
+             and all(max(listener.ticks[t], default=-1) >= max(recorded[t], default=-1) - slack(t)
+                     for t in recorded), 10.0,
              what=f"listener counts {[len(v) for v in listener.ticks.values()]} vs bag counts "
                   f"{[len(v) for v in recorded.values()]}")
     assert sorted(recorded["state"]) == sorted(listener.ticks["state"]) == list(range(len(recorded["state"])))
@@ -101,7 +108,7 @@ def _assert_bag_equals_published(bag, listener) -> dict[str, list[int]]:
         heard = listener.ticks[topic]
         assert len(set(ticks)) == len(ticks) and _contiguous(ticks), f"{topic}: bag has a gap or a duplicate"
         assert len(set(heard)) == len(heard) and _contiguous(heard), f"{topic}: listener has a gap or a duplicate"
-        assert max(ticks, default=-1) == max(heard, default=-1), f"{topic}: the bag lost the tail"
+        assert abs(max(ticks, default=-1) - max(heard, default=-1)) <= slack(topic), f"{topic}: the bag lost the tail"
         assert min(ticks, default=0) == 0 and min(heard, default=0) == 0, (
             f"{topic}: lost the start of the run (bag from tick {min(ticks, default=0)}, listener from "
             f"{min(heard, default=0)})")
@@ -427,7 +434,7 @@ def test_sigkill_of_a_node_mid_flight_stops_the_run_and_keeps_the_bag(victim, ro
         assert result.message.startswith(f"{victim} died (exit status -9); run stopped"), result.message
         if victim == "mpc_node":  # the recorder outlived the fault: everything published is in the bag
             assert check_bag(tmp_path / "bag").closed_cleanly
-            _assert_bag_equals_published(tmp_path / "bag", listener)
+            _assert_bag_equals_published(tmp_path / "bag", listener, killed=("attitude_setpoint",))
         else:  # the killed recorder's bag is a readable prefix of what was published, up to its last flush
             assert not check_bag(tmp_path / "bag").closed_cleanly
             recorded = _bag_ticks(tmp_path / "bag")
