@@ -763,9 +763,7 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
         return msg
 
     def horizon_rows(msg: ReferenceHorizon):
-        return ra.horizon_to_planar(np.array([[p.time_s, p.position.x, p.position.y, p.position.z, p.velocity.x,
-                                               p.velocity.y, p.velocity.z, p.acceleration.x, p.acceleration.y,
-                                               p.acceleration.z] for p in msg.points]))
+        return ra.horizon_to_planar(wire.points_from_messages(msg.points))
 
     return {
         "msg_state_rclpy_publish_s": _per_call_s(

@@ -155,8 +155,9 @@ def decode_state(data: bytes) -> WireState:
 
 
 def _state_from_message(msg) -> WireState:
-    state = np.array([*_vec(msg.position), *_vec(msg.attitude), *msg.pendulum_angles, *_vec(msg.velocity),
-                      *_vec(msg.body_rates), *msg.pendulum_rates])
+    from quadpend_sim.ros.adapters import msg_to_state
+
+    state = msg_to_state(msg)
     return WireState(
         tick=int(msg.tick), stamp_ns=msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec,
         frame_id=msg.header.frame_id, state=state, mass1_position=np.array(_vec(msg.mass1_position)),
@@ -180,7 +181,8 @@ def points_array(samples) -> np.ndarray:
     return points
 
 
-def _points_from_messages(points) -> np.ndarray:
+def points_from_messages(points) -> np.ndarray:
+    """The :func:`points_array` rows of TrajectoryPoint messages."""
     return np.array([[p.time_s, *_vec(p.position), *_vec(p.velocity), *_vec(p.acceleration)] for p in points],
                     dtype=float).reshape(-1, POINT_FLOATS)
 
@@ -196,7 +198,7 @@ def read_reference(data: bytes) -> tuple[int, np.ndarray]:
     offset = _body_offset(data)
     if offset is None or len(data) != offset + _TICK.size + 8 * POINT_FLOATS:
         msg = _deserialize(data, "TrajectoryReference")
-        return int(msg.tick), _points_from_messages([msg.point])[0]
+        return int(msg.tick), points_from_messages([msg.point])[0]
     point = np.frombuffer(data, "<f8", POINT_FLOATS, offset + _TICK.size).astype(float)
     return _TICK.unpack_from(data, offset)[0], point
 
@@ -220,7 +222,7 @@ def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
             points = np.frombuffer(data, "<f8", POINT_FLOATS * count, start) if count else np.empty(0)
             return tick, points.astype(float).reshape(count, POINT_FLOATS)
     msg = _deserialize(data, "ReferenceHorizon")
-    return int(msg.tick), _points_from_messages(msg.points)
+    return int(msg.tick), points_from_messages(msg.points)
 
 
 # --- ControlInputs --------------------------------------------------------------------------------------
