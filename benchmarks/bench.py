@@ -295,6 +295,7 @@ def _listener():
     """Receive wall times of every ``state`` and ``control_inputs`` tick in this process (own context)."""
     from quadpend_msgs.msg import ControlInputs, VehicleState
     from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
     from quadpend_sim.ros.background_node import BackgroundNode
     from quadpend_sim.ros.qos import STREAM_QOS
 
@@ -304,10 +305,14 @@ def _listener():
             self.inputs_s: dict[int, float] = {}
             super().__init__("bench_listener")
             clock = time.perf_counter
+            # raw, the tick read from the bytes: the observer takes a fifth of the CPU rclpy's conversion would
+            # on the cores the graph runs on
             self.node.create_subscription(VehicleState, ra.TOPIC_STATE,
-                                          lambda m: self.state_s.setdefault(m.tick, clock()), STREAM_QOS)
+                                          lambda data: self.state_s.setdefault(wire.read_tick(data), clock()),
+                                          STREAM_QOS, raw=True)
             self.node.create_subscription(ControlInputs, ra.TOPIC_INPUTS,
-                                          lambda m: self.inputs_s.setdefault(m.tick, clock()), STREAM_QOS)
+                                          lambda data: self.inputs_s.setdefault(wire.read_inputs(data)[0], clock()),
+                                          STREAM_QOS, raw=True)
 
     return TickTimes()
 
@@ -430,6 +435,16 @@ def bench_viewer(ctx: BenchContext) -> dict:
     to every channel) and with it unwatched (no client), runs interleaved: tick 0 to the last tick, the
     bridge's CPU seconds (all of its process, and what it had taken when the graph started). Target: the view
     slows the graph < 5 %."""
+    return _viewer_cost(ctx, composed=False)
+
+
+def bench_viewer_composed(ctx: BenchContext) -> dict:
+    """:func:`bench_viewer` on the composed graph (``quadpend run --composed --foxglove``: the graph in one
+    process, the bridge in its own)."""
+    return _viewer_cost(ctx, composed=True)
+
+
+def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
     import threading
 
     from quadpend_control.runner.launcher import GraphRun, ViewerOptions
@@ -439,13 +454,14 @@ def bench_viewer(ctx: BenchContext) -> dict:
     frames, graph_cpu_s = [], []
     bridge_cpu_s: dict[str, list[float]] = {"with": [], "unwatched": []}
     bridge_startup_cpu_s: list[float] = []
-    for _ in range(min(ctx.repeats, 3)):
+    for _ in range(ctx.repeats):
         for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
                              ("unwatched", ViewerOptions(port=0))):
             listener = _listener()
             stop, counts, client, cpu = threading.Event(), {}, None, {}
             try:
-                graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer)
+                graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer,
+                                 composed=composed)
 
                 def watch_cpu(graph=graph, cpu=cpu, stop=stop) -> None:  # the last reading before each node ends
                     while not stop.is_set():
@@ -491,18 +507,20 @@ def bench_viewer(ctx: BenchContext) -> dict:
                 graph_cpu_s.append(sum(cpu.values()))
     without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
     unwatched = _stats(run_s["unwatched"])
+    graph, fox = (("graph_lockstep_mpc_composed", "foxglove_composed") if composed
+                  else ("graph_lockstep_mpc", "foxglove"))
     # the table printer and --compare take a dict per entry
-    return {"graph_lockstep_mpc_no_view_run_s": without, "graph_lockstep_mpc_foxglove_run_s": with_view,
-            "graph_lockstep_mpc_foxglove_unwatched_run_s": unwatched,
-            "foxglove_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
-                                                          "target": "< 1.05"},
-            "foxglove_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
-                                                                "target": "< 1.05"},
-            "foxglove_frames_received_per_run": {"value": frames},
-            "foxglove_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
-            "foxglove_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
-            "foxglove_bridge_cpu_s_at_graph_start": {"value": bridge_startup_cpu_s},
-            "other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
+    return {f"{graph}_no_view_run_s": without, f"{graph}_foxglove_run_s": with_view,
+            f"{graph}_foxglove_unwatched_run_s": unwatched,
+            f"{fox}_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
+                                                        "target": "< 1.05"},
+            f"{fox}_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
+                                                              "target": "< 1.05"},
+            f"{fox}_frames_received_per_run": {"value": frames},
+            f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
+            f"{fox}_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
+            f"{fox}_bridge_cpu_s_at_graph_start": {"value": bridge_startup_cpu_s},
+            f"{'composed_' if composed else ''}other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 
 def bench_recorded(ctx: BenchContext) -> dict:
@@ -560,16 +578,53 @@ def bench_realtime(ctx: BenchContext) -> dict:
     return _realtime_with_bare_timer(config.load_config())
 
 
+# A bare rclpy 100 Hz timer alone in its own process (rclpy's default executor), beside the run: the peer of
+# sim_node's own tick starts. Writes its callback times (one per line) when SIGTERM ends it.
+_BARE_TIMER_PROCESS = """
+import signal, sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+rclpy.init()
+node = rclpy.create_node("bench_bare_timer_process")
+ticks = []
+node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
+executor = SingleThreadedExecutor()
+executor.add_node(node)
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+print("ready", flush=True)
+while not stop:
+    executor.spin_once(timeout_sec=0.05)
+open(sys.argv[1], "w").write("\\n".join(repr(t) for t in ticks))
+"""
+
+
 def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: bool = False) -> dict:
+    """One realtime run. Period error and latency three ways: at sim_node (its tick starts, and its state's
+    publication to the arrival of the command of that tick: what the plant sees), at this process's listener
+    (receive times, which add the listener's own scheduling), and for bare rclpy 100 Hz timers, one spinning in
+    this process beside the listener and one alone in its own process."""
     from quadpend_sim.ros.background_node import BackgroundNode
 
     bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
     bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
+    process_ticks = Path(tempfile.mkstemp(prefix="quadpend-bare-timer-")[1])
+    alone = subprocess.Popen([sys.executable, "-c", _BARE_TIMER_PROCESS, str(process_ticks)],
+                             stdout=subprocess.PIPE, text=True)
     try:
+        alone.stdout.readline()  # "ready": its timer runs
         run = _graph_run(layers, mode="realtime", composed=composed, allow_failure=allow_failure)
     finally:
         bare.close()
+        alone.terminate()
+        alone.wait(timeout=30)
+    alone_ticks = np.array([float(line) for line in process_ticks.read_text().split()])
+    process_ticks.unlink()
+    # its ticks while the run's states arrived (perf_counter is one system-wide clock on Linux: CLOCK_MONOTONIC)
+    first, last = min(run["states"].values()), max(run["states"].values())
+    alone_error = np.abs(np.diff(alone_ticks[(alone_ticks >= first) & (alone_ticks <= last)]) - 0.01)
+    clock = _summary_numbers(run["log"])
     states, inputs = run["states"], run["inputs"]
     ordered = [states[k] for k in sorted(states)]
     period_error = np.abs(np.diff(ordered) - 0.01)
@@ -577,22 +632,40 @@ def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: boo
     gaps = np.diff(sorted(states))
     latency = [inputs[k] - states[k] for k in states if k in inputs]
     missed = int(np.sum(gaps - 1)) + (run["final"] + 1 - (max(states) - min(states) + 1))
+    at_sim_node = {"tick_period_error_p99_s": clock.get("tick_period_error_p99_s"),
+                   "bare_timer_process_period_error_p99_s": float(np.quantile(alone_error, 0.99)),
+                   "command_latency_p50_s": clock.get("command_latency_p50_s"),
+                   "command_latency_p99_s": clock.get("command_latency_p99_s"),
+                   "targets": "period error p99 <= 1 ms and <= half the bare timer's; latency p50 <= 0.5 ms, "
+                              "p99 <= 2 ms"}
     return {"realtime_state_period_error_s": _stats(period_error),
             "realtime_bare_timer_period_error_s": _stats(bare_error),
+            "realtime_bare_timer_process_period_error_s": _stats(alone_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
             "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
-            "realtime_sim_node_clock": {**_summary_numbers(run["log"]), "exit_code": run["end"]["exit_code"]},
+            "realtime_sim_node_clock": {**clock, "exit_code": run["end"]["exit_code"]},
+            "realtime_at_sim_node": at_sim_node,
             **({"realtime_run_end": run["end"]} if run["end"]["exit_code"] else {})}
 
 
 def _summary_numbers(log: str) -> dict:
-    """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, drift, slips."""
+    """sim_node's closing summary (its log line) as numbers: late ticks, worst lateness, the period error of its
+    tick starts and the latency from a state to its command (p50, p99, worst), drift, slips."""
     import re
 
     found: dict = {}
     for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
                                 ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
                                 ("drift_s", r"drift ([-\d.]+) ms", 1e-3),
+                                ("tick_period_error_p50_s", r"tick period error p50 ([\d.]+)", 1e-3),
+                                ("tick_period_error_p99_s", r"tick period error p50 [\d.]+ p99 ([\d.]+)", 1e-3),
+                                ("worst_tick_period_error_s", r"tick period error p50 [\d.]+ p99 [\d.]+ worst "
+                                 r"([\d.]+) ms", 1e-3),
+                                ("command_latency_p50_s", r"command latency p50 ([\d.]+)", 1e-3),
+                                ("command_latency_p99_s", r"command latency p50 [\d.]+ p99 ([\d.]+)", 1e-3),
+                                ("worst_command_latency_s", r"command latency p50 [\d.]+ p99 [\d.]+ worst "
+                                 r"([\d.]+) ms", 1e-3),
+                                ("answered_ticks", r"\((\d+) ticks answered\)", 1),
                                 ("schedule_slips", r"\((\d+) schedule slips\)", 1)):
         match = re.findall(pattern, log)
         if match:
@@ -978,6 +1051,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
+    ("viewer_composed", bench_viewer_composed, True),
     ("sim_messages", bench_sim_messages, True),
     ("long_lockstep", bench_long_lockstep, True),
     ("long_lockstep_composed", bench_long_lockstep_composed, True),
@@ -1040,10 +1114,16 @@ def _print_summary(results: dict) -> None:
             bare = results[f"realtime_120s_{clock}_bare_timer_period_error_s"]
             ended = "" if not summary.get("exit_code") else \
                 f" (ended early: {results[f'realtime_120s_{clock}_run_end']['message'][-160:]})"
+            alone = results[f"realtime_120s_{clock}_bare_timer_process_period_error_s"]
+            nan = float("nan")
             print(f"120 s realtime ({clock} clock){ended}: {summary.get('late_ticks', 0):.0f} late ticks, worst "
-                  f"{summary.get('worst_lateness_s', float('nan')) * 1e3:.1f} ms, drift "
-                  f"{summary.get('drift_s', float('nan')) * 1e3:.1f} ms; period error p99 "
-                  f"{error['p99'] * 1e3:.2f} ms (bare rclpy timer {bare['p99'] * 1e3:.2f} ms)")
+                  f"{summary.get('worst_lateness_s', nan) * 1e3:.1f} ms, drift "
+                  f"{summary.get('drift_s', nan) * 1e3:.1f} ms; tick period error p99 at sim_node "
+                  f"{summary.get('tick_period_error_p99_s', nan) * 1e3:.2f} ms (bare rclpy timer alone in a "
+                  f"process {alone['p99'] * 1e3:.2f} ms); state -> command latency at sim_node p50 / p99 "
+                  f"{summary.get('command_latency_p50_s', nan) * 1e3:.2f} / "
+                  f"{summary.get('command_latency_p99_s', nan) * 1e3:.2f} ms; received by the bench's listener: "
+                  f"period error p99 {error['p99'] * 1e3:.2f} ms (bare timer beside it {bare['p99'] * 1e3:.2f} ms)")
 
 
 def bench_command(argv: list[str]) -> int:

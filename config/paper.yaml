@@ -286,8 +286,12 @@
     # keeps them in between, so only the bodies move at the scene rate
     paths_every_scenes: 4
     # /quadpend/plot sample every N state ticks (5 = 20 Hz, the scene's ticks: one decode serves both); the
-    # forwarded /state, which the layout plots, carries every tick
+    # forwarded /state, which the layout plots, carries every sampled tick
     plot_every_ticks: 5
+    # the newest state and attitude setpoint are taken this often (wall clock, Hz) instead of every message: a
+    # lockstep run publishes over 1000 states a second, and each one delivered to the bridge costs CPU the
+    # graph needs (docs/performance.md, "Live view cost"); 0 = every message
+    sample_rate_hz: 50.0
     # queued messages are handed to the server together once per period of wall time (s): one wake-up of its
     # sender per batch instead of per message, which was most of the bridge's CPU (docs/performance.md)
     send_period_s: 0.05

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -21,6 +22,28 @@ def test_lateness_counts_ticks_later_than_half_a_period_and_keeps_the_worst_and_
     assert late.late_ticks == 2
     assert late.worst_lateness_s == pytest.approx(0.025)
     assert late.drift_s == pytest.approx(0.0002)  # the last tick's start behind its deadline
+
+
+
+def test_the_period_error_is_each_start_against_the_previous_one_and_its_quantiles_round_up_to_a_bin():
+    late = Lateness(period_s=0.01)
+    assert late.period_error.quantile_s(0.99) == 0.0  # no period before two ticks
+    starts = [0.0]
+    for k in range(1, 100):  # 98 periods 0.25 ms long, one 7 ms long (started late), then back on schedule
+        starts.append(starts[-1] + (0.017 if k == 50 else 0.01025))
+    for k, start in enumerate(starts):
+        late.record(k * 0.01, start)
+    errors = sorted(abs(b - a - 0.01) for a, b in itertools.pairwise(starts))
+    histogram = late.period_error
+    assert histogram.n == len(errors) == 99
+    assert histogram.worst_s == pytest.approx(0.007)
+    assert errors[48] <= histogram.quantile_s(0.5) <= errors[48] + 1e-5
+    assert histogram.quantile_s(0.5) == pytest.approx(0.00025, abs=1e-5)
+    assert histogram.quantile_s(1.0) == pytest.approx(0.007)  # capped at the worst, not the bin's edge
+    assert histogram.quantile_s(0.99) == pytest.approx(0.007)  # the 99th of 99 periods is the long one
+    assert histogram.text() == f"p50 {histogram.quantile_s(0.5) * 1e3:.2f} p99 7.00 worst 7.00 ms"
+    late.record(100 * 0.01, starts[-1] + 5.0)  # beyond the histogram: the last bin, the exact worst
+    assert histogram.counts[-1] == 1 and histogram.worst_s == pytest.approx(4.99)
 
 
 def _run_clock(ticks: int, block_at: int | None = None, period_s: float = 0.002):

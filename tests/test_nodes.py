@@ -73,8 +73,9 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
 
 @pytest.mark.parametrize("clock", ["timer", "deadline"])
 def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flown_path(clock, ros_env, context):
-    """Both realtime clocks count late ticks, worst lateness and drift, in the diagnostics and the summary; the
-    flown path holds at most flown_path_points poses however long the run, the newest last. The deadline clock
+    """Both realtime clocks count late ticks, worst lateness, drift, the period error of the tick starts and the
+    latency from a state to the command answering it, in the diagnostics and the summary; the flown path holds
+    at most flown_path_points poses however long the run, the newest last. The deadline clock
     asks for SCHED_FIFO and says in one line whether it got it."""
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path
@@ -89,6 +90,18 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     node.create_subscription(DiagnosticArray, "diagnostics",
                              lambda m: diagnostics.append({v.key: v.value for v in m.status[0].values}), VIS_QOS)
     node.create_subscription(Path, "flown_path", paths.append, VIS_QOS)
+    # a stand-in controller: hover inputs answering every state's tick, so the node measures its latency
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros import wire
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    answers = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
+
+    def answer(data: bytes) -> None:
+        tick = wire.read_tick(data)
+        answers.publish(wire.encode_inputs([15.696, 0.0, 0.0, 0.0], [0.0] * 4, tick, tick * 10_000_000, "base_link"))
+
+    node.create_subscription(VehicleState, "state", answer, STREAM_QOS, raw=True)
     cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=2.0",
            "-p", f"realtime_clock:={clock}", "-p", f"realtime_fifo_priority:={1 if clock == 'deadline' else 0}",
            "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7",
@@ -111,12 +124,24 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
         assert worst_s > 0.5 * 0.01  # a late tick started more than half a period after its deadline
     if int(final["schedule_slips"]) == 0:
         assert drift_s <= worst_s + 1e-9  # without a slip the drift is the last tick's lateness
-    reported = re.search(r"(\d+) late ticks \(start > 5 ms after the deadline\), worst lateness ([\d.]+) ms, drift "
+    reported = re.search(r"(\d+) late ticks \(start > 5 ms after the deadline\), worst lateness ([\d.]+) ms, tick "
+                         r"period error p50 ([\d.]+) p99 ([\d.]+) worst ([\d.]+) ms, state -> command latency "
+                         r"p50 ([\d.]+) p99 ([\d.]+) worst ([\d.]+) ms \((\d+) ticks answered\), drift "
                          r"(-?[\d.]+) ms behind the wall clock \((\d+) schedule slips\)", output)
     assert reported, output
-    assert int(reported[1]) == late_ticks and int(reported[4]) == int(final["schedule_slips"])
+    assert int(reported[1]) == late_ticks and int(reported[11]) == int(final["schedule_slips"])
     assert float(reported[2]) == pytest.approx(worst_s * 1e3, abs=0.006)
-    assert float(reported[3]) == pytest.approx(drift_s * 1e3, abs=0.006)
+    assert float(reported[10]) == pytest.approx(drift_s * 1e3, abs=0.006)
+    # the period error of the tick starts and the latency from a state to its tick's first command, the same in
+    # the summary and the last diagnostics; 200 periods, and a command answered most of the 201 states
+    keys = ("period_error_p50_s", "period_error_p99_s", "worst_period_error_s", "command_latency_p50_s",
+            "command_latency_p99_s", "worst_command_latency_s")
+    for index, key in enumerate(keys, start=3):
+        assert float(reported[index]) == pytest.approx(float(final[key]) * 1e3, abs=0.006)
+    for first in (3, 6):
+        quantiles = [float(reported[i]) for i in range(first, first + 3)]
+        assert quantiles == sorted(quantiles) and quantiles[-1] > 0  # p50 <= p99 <= worst
+    assert int(reported[9]) == int(final["answered_ticks"]) and 100 <= int(reported[9]) <= 201
     if clock == "timer":
         # the timer's schedule is anchored at tick 0's start, itself late on the timer's own phase: the drift
         # is signed (negative: the later ticks ran ahead of tick 0's schedule)

@@ -9,11 +9,12 @@ import os
 import socket
 import struct
 import subprocess
+import time
 
 import numpy as np
 import pytest
 from conftest import REPO_ROOT, allocate_domain_id, paper_section
-from rosutil import stop
+from rosutil import stop, wait_for
 
 foxglove = pytest.importorskip("foxglove")
 from quadpend_sim.viewer import foxglove_scene as fs  # noqa: E402
@@ -27,7 +28,7 @@ RUN_TIMEOUT_S = 170  # below pytest's 180 s timeout, so this one fires first
 
 def _settings(**changes) -> fs.BridgeSettings:
     values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, paths_every_scenes=1, plot_every_ticks=1,
-                  send_period_s=0.05,
+                  sample_rate_hz=50.0, send_period_s=0.05,
                   trail_max_points=3, thrust_arrow_m_per_n=0.05, body_size_m=0.5, ready_file="")
     values.update(changes)
     return fs.BridgeSettings(**values)
@@ -129,6 +130,7 @@ def test_plot_sample_values():
     ({"host": ""}, "host"), ({"plot_every_ticks": 0}, "plot_every_ticks"),
     ({"paths_every_scenes": 0}, "paths_every"),
     ({"send_period_s": 0.0}, "send_period_s"),
+    ({"sample_rate_hz": -1.0}, "sample_rate_hz"), ({"sample_rate_hz": math.inf}, "sample_rate_hz"),
     ({"send_period_s": 1.5}, "got 1.5"),
 ])
 def test_bad_bridge_settings_are_named(change, text):
@@ -161,14 +163,15 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     MCAP writer on the bridge's Foxglove context stands in for a subscribed client): those topics are
     subscribed at the next send period, and every state forwarded as
     received, a plot sample every plot_every_ticks states and a scene every scene_every_ticks (with the paths
-    every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed."""
+    every paths_every_scenes scenes), each at its stamp, all queued until the outbox is flushed. (A callback per
+    message: sample_rate_hz 0.)"""
     from mcap.reader import make_reader
     from rclpy.parameter import Parameter
 
     from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
 
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
-        Parameter("port", value=0), Parameter("plot_every_ticks", value=3),
+        Parameter("port", value=0), Parameter("plot_every_ticks", value=3), Parameter("sample_rate_hz", value=0.0),
         Parameter("scene_every_ticks", value=4), Parameter("paths_every_scenes", value=2)])
     try:
         on_demand = {node.resolve_topic_name(t) for t in ("mpc/diagnostics", "attitude_setpoint")}
@@ -213,6 +216,53 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     trail = scenes[2]["flown_path"].lines[0].points
     assert [p.x for p in trail] == pytest.approx([0.0, 0.4, 0.8, 1.2, 1.6])
     assert queued == 14 + 5 + 3
+
+
+def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled_ticks(context):
+    """sample_rate_hz > 0: the state reader keeps the newest message only, and each sample period hands that one
+    (if a new one came) to on_state, whose scene slots count the sampled ticks."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("sample_rate_hz", value=10.0), Parameter("scene_every_ticks", value=4)])
+    graph = rclpy.create_node("sampling_test_publisher", context=context)
+    try:
+        # no callback of the bridge's own node takes states: the reader is on its sampler node
+        subscribed = {topic for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(),
+                                                                                           node.get_namespace())}
+        assert node.resolve_topic_name("state") not in subscribed
+        publisher = graph.create_publisher(VehicleState, "state", STREAM_QOS)
+        wait_for(lambda: publisher.get_subscription_count() >= 1, 30.0, lambda: time.sleep(0.05),
+                 "the sampler's reader to match")
+
+        trail_ticks: list[int] = []  # the ticks whose state reached a scene slot (and the trails)
+        extend = node.builder.extend_trails
+        node.builder.extend_trails = lambda sample: (trail_ticks.append(sample.tick), extend(sample))
+
+        def burst(ticks) -> None:
+            for tick in ticks:
+                publisher.publish(_state_cdr(tick))
+            time.sleep(1.0)  # delivered: only the last stays in the reader's history of 1
+            node.on_sample_period()
+
+        node.on_sample_period()
+        assert trail_ticks == []  # nothing came: nothing handed on
+        burst(range(0, 6))
+        assert trail_ticks == [5]  # the newest only
+        node.on_sample_period()
+        assert trail_ticks == [5]  # no new state: the last one is not handed on twice
+        burst(range(6, 8))
+        assert trail_ticks == [5]  # tick 7: still slot 1 of scene_every_ticks 4, no new scene
+        burst(range(8, 13))
+        assert trail_ticks == [5, 12] and node.scenes_seen == 2
+    finally:
+        graph.destroy_node()
+        node.destroy_node()
 
 
 # ------------------------------------------------------------------------------------------- layout
@@ -364,10 +414,13 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     assert by_topic[fs.SCENE_TOPIC] and by_topic[fs.MPC_TOPIC], {t: len(m) for t, m in by_topic.items()}
 
     st = data.state
-    # every plot_every_ticks-th state from tick 0 to the last (the bridge sees every state of the run)
-    plot_every = paper_section("foxglove_bridge_node")["plot_every_ticks"]
-    assert [json.loads(payload)["tick"] for _, payload in by_topic[fs.PLOT_TOPIC]] == \
-        [int(t) for t in st.tick[::plot_every]]
+    # the bridge samples the states (sample_rate_hz): plot ticks in tick order, one per slot of plot_every_ticks
+    # at most, many of them over the run (about 100 in 2-3 s at 50 Hz)
+    bridge = paper_section("foxglove_bridge_node")
+    assert bridge["sample_rate_hz"] > 0
+    plot_ticks = [json.loads(payload)["tick"] for _, payload in by_topic[fs.PLOT_TOPIC]]
+    slots = [tick // bridge["plot_every_ticks"] for tick in plot_ticks]
+    assert len(plot_ticks) >= 20 and slots == sorted(set(slots)), plot_ticks
     for log_time, payload in by_topic[fs.PLOT_TOPIC]:
         sample = json.loads(payload)
         row = row_of_tick[sample["tick"]]
@@ -402,7 +455,8 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=channel["schemaName"], encoding="ros2msg",
                                                         data=channel["schema"].encode()))
     forwarded = [decode(payload) for _, payload in by_topic["/state"]]
-    assert [state.tick for state in forwarded] == [int(t) for t in st.tick]  # every state, the last one too
+    ticks = [state.tick for state in forwarded]  # the sampled states, in order, each as the bag has it
+    assert len(ticks) >= 20 and ticks == sorted(set(ticks)), ticks
     for (log_time, _payload), state in zip(by_topic["/state"], forwarded, strict=True):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)

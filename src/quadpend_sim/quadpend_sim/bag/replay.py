@@ -188,11 +188,22 @@ class _LiveView:
             self.executor.spin_once(timeout_sec=0.05)
 
     def drain(self, published: dict[str, int], timeout_s: float = 5.0) -> None:
-        """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken) and handed
-        its last batch to the server."""
-        states = published.get(self.bridge.resolve_topic_name("state"), 0)
+        """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken), or, sampling,
+        has taken the newest one (two sample periods after the replay's end), and handed its last batch to the
+        server."""
+        bridge = self.bridge
+        if bridge.sampler is None:
+            states = published.get(bridge.resolve_topic_name("state"), 0)
+
+            def shown() -> bool:
+                return bridge.states_handled >= states
+        else:
+            periods = bridge.sample_periods
+
+            def shown() -> bool:
+                return bridge.sample_periods >= periods + 2
         deadline = time.monotonic() + timeout_s
-        while (self.bridge.states_seen < states or self.bridge.outbox.pending) and time.monotonic() < deadline:
+        while (not shown() or bridge.outbox.pending) and time.monotonic() < deadline:
             time.sleep(0.01)
 
     def close(self) -> None:

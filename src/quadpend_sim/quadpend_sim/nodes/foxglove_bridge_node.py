@@ -13,6 +13,11 @@ takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
   bag carries), so that one layout's plots (config/foxglove/quadpend.json) read the same message paths live
   and from a bag.
 
+With ``sample_rate_hz`` > 0 (config/paper.yaml: 50) the state and the attitude setpoint are sampled: their
+readers keep only the newest message (``LATEST_QOS``, best effort) on a node no executor spins, and a steady
+timer takes it at that rate, so the bridge costs the same CPU whether the graph publishes 100 or 1500 states a
+second; the scene and plot decimation counts the ticks sampled. 0 = a callback per message.
+
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
 are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
 channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by
@@ -37,8 +42,9 @@ from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
+from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
-from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
+from quadpend_sim.ros.qos import LATCHED_QOS, LATEST_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 from quadpend_sim.viewer.foxglove_scene import (
@@ -109,11 +115,23 @@ class FoxgloveBridgeNode(Node):
         self.state_channel = self._ros_channel(ra.TOPIC_STATE, "quadpend_msgs/msg/VehicleState")
         self.mpc_raw_channel = self._ros_channel(ra.TOPIC_MPC_DIAGNOSTICS, "quadpend_msgs/msg/MpcDiagnostics")
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
-        self.states_seen = 0
+        self.scene_slot = self.plot_slot = -1  # tick // scene_every_ticks (plot_every_ticks) of the last one
+        self.scenes_seen = 0
+        self.states_handled = 0  # states given to on_state (each one, or each sample)
+        self.sample_periods = 0
+        # sampling: a node that no executor spins holds the sampled readers; their callback is called from
+        # on_sample_period with the newest message, never by an executor per message
+        self.sampler: Node | None = None
+        self.sampled: dict = {}  # subscription -> callback
+        if self.settings.sample_rate_hz > 0:
+            self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
+                                start_parameter_services=False, enable_rosout=False)
+            self.create_timer(1.0 / self.settings.sample_rate_hz, self.on_sample_period,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
         # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
-        self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
+        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
         self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
         self.on_demand = {
@@ -139,6 +157,32 @@ class FoxgloveBridgeNode(Node):
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
 
+    def subscribe(self, msg_class, topic: str, callback):
+        """A raw subscription of ``topic``: sampled at ``sample_rate_hz``, or a callback per message (0)."""
+        if self.sampler is None:
+            return self.create_subscription(msg_class, topic, callback, STREAM_QOS, raw=True)
+        subscription = self.sampler.create_subscription(msg_class, self.resolve_topic_name(topic), callback,
+                                                        LATEST_QOS, raw=True)
+        self.sampled[subscription] = callback
+        return subscription
+
+    def unsubscribe(self, subscription) -> None:
+        if self.sampled.pop(subscription, None) is not None:
+            self.sampler.destroy_subscription(subscription)
+        else:
+            self.destroy_subscription(subscription)
+
+    def on_sample_period(self) -> None:
+        """Hand the newest message of every sampled reader, when one came since the last period, to its callback
+        (the reader keeps one; taking is what rclpy's executors and wait_for_message do)."""
+        self.sample_periods += 1
+        for subscription, callback in list(self.sampled.items()):
+            newest = None
+            while (taken := subscription.handle.take_message(subscription.msg_type, True)) is not None:
+                newest = taken[0]
+            if newest is not None:
+                callback(newest)
+
     def on_send_period(self) -> None:
         """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
         self.outbox.flush()
@@ -146,10 +190,12 @@ class FoxgloveBridgeNode(Node):
             watched = any(channel.has_sinks() for channel in channels)
             subscription = self.on_demand_subscriptions.get(topic)
             if watched and subscription is None:
-                self.on_demand_subscriptions[topic] = self.create_subscription(msg_class, topic, callback,
-                                                                               STREAM_QOS, raw=True)
+                self.on_demand_subscriptions[topic] = (self.subscribe(msg_class, topic, callback)
+                                                       if topic == ra.TOPIC_SETPOINT else
+                                                       self.create_subscription(msg_class, topic, callback,
+                                                                                STREAM_QOS, raw=True))
             elif not watched and subscription is not None:
-                self.destroy_subscription(self.on_demand_subscriptions.pop(topic))
+                self.unsubscribe(self.on_demand_subscriptions.pop(topic))
 
     def _forward(self, channel: foxglove.Channel, data: bytes, msgtype: str) -> None:
         """Queue received CDR bytes for ``channel``, unless no client subscribes to it."""
@@ -157,21 +203,27 @@ class FoxgloveBridgeNode(Node):
             self.outbox.put(channel, data, cdr_stamp_ns(data, msgtype))
 
     def on_state(self, data: bytes) -> None:
-        """Forward; a plot sample every ``plot_every_ticks`` states, a scene every ``scene_every_ticks``."""
-        index = self.states_seen
-        self.states_seen += 1
+        """Forward; a plot sample in every new slot of ``plot_every_ticks`` ticks, a scene in every new slot of
+        ``scene_every_ticks`` (with every state: ticks 0, N, 2N, ...; sampled: the first state taken in each)."""
+        self.states_handled += 1
         self._forward(self.state_channel, data, "quadpend_msgs/msg/VehicleState")
-        scene_tick = index % self.settings.scene_every_ticks == 0
-        plotting = index % self.settings.plot_every_ticks == 0 and self.plot_channel.has_sinks()
+        tick = wire.read_tick(data)
+        scene_slot = tick // self.settings.scene_every_ticks
+        scene_tick = scene_slot != self.scene_slot
+        plot_slot = tick // self.settings.plot_every_ticks
+        plotting = plot_slot != self.plot_slot and self.plot_channel.has_sinks()
         if not (plotting or scene_tick):
             return
         sample = vehicle_sample(self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/VehicleState"))
         if plotting:
+            self.plot_slot = plot_slot
             self.outbox.put(self.plot_channel, plot_sample(sample), sample.stamp_ns)
         if scene_tick:
+            self.scene_slot = scene_slot
+            scene = self.scenes_seen
+            self.scenes_seen += 1
             self.builder.extend_trails(sample)  # also unwatched: a viewer that connects later sees the whole path
             if self.scene_channel.has_sinks():
-                scene = index // self.settings.scene_every_ticks
                 with_paths = scene % self.settings.paths_every_scenes == 0
                 self.outbox.put(self.scene_channel, self.builder.scene(sample, with_paths), sample.stamp_ns)
 
@@ -199,6 +251,8 @@ class FoxgloveBridgeNode(Node):
 
     def destroy_node(self) -> None:
         self.close()
+        if getattr(self, "sampler", None) is not None:  # None too when the server could not start
+            self.sampler.destroy_node()
         super().destroy_node()
 
 

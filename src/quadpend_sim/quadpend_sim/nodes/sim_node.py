@@ -43,7 +43,7 @@ from quadpend_sim.physics import kernels
 from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
-from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness
+from quadpend_sim.ros.deadline_clock import DeadlineClock, DurationHistogram, Lateness
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
@@ -94,6 +94,9 @@ class SimNode(Node):
         self.exit_message = ""
         self.clock: DeadlineClock | None = None
         self.lateness: Lateness | None = None  # realtime: the ticks' start times against t0 + k * tick_s
+        # realtime: from a state's publication to the arrival of the first command answering its tick
+        self.command_latency = DurationHistogram()
+        self.latest_publication: tuple[int, float] = (-1, 0.0)  # (tick, monotonic time) of the last state
         self.first_tick_wall = 0.0
         self.last_publish_wall = time.monotonic()
 
@@ -171,8 +174,12 @@ class SimNode(Node):
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
     def on_command(self, data: bytes) -> None:
+        arrived = time.monotonic()
         tick, inputs = wire.read_inputs(data)
         with self.lock:
+            if not self.lockstep and tick == self.latest_publication[0]:
+                self.command_latency.add(arrived - self.latest_publication[1])
+                self.latest_publication = (-1, 0.0)  # the first answer only
             self.take_command(tick, inputs)
 
     def take_command(self, tick: int, inputs: np.ndarray) -> None:
@@ -296,6 +303,7 @@ class SimNode(Node):
         # serialized here (ros/wire.py): rclpy's conversion of the nested message costs 15 times more
         stamp_ns = out.tick * self.tick_ns
         state_bytes = wire.encode_state(out.state, out.tick, stamp_ns, **common)
+        self.latest_publication = (out.tick, time.monotonic())  # before publish: an answer may come during it
         self.state_pub.publish(state_bytes)
         # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
@@ -359,6 +367,13 @@ class SimNode(Node):
                 KeyValue(key="worst_lateness_s", value=f"{late.worst_lateness_s:.6f}"),
                 KeyValue(key="drift_s", value=f"{late.drift_s:.6f}"),
                 KeyValue(key="schedule_slips", value=str(late.slips)),
+                KeyValue(key="period_error_p50_s", value=f"{late.period_error.quantile_s(0.5):.6f}"),
+                KeyValue(key="period_error_p99_s", value=f"{late.period_error.quantile_s(0.99):.6f}"),
+                KeyValue(key="worst_period_error_s", value=f"{late.period_error.worst_s:.6f}"),
+                KeyValue(key="command_latency_p50_s", value=f"{self.command_latency.quantile_s(0.5):.6f}"),
+                KeyValue(key="command_latency_p99_s", value=f"{self.command_latency.quantile_s(0.99):.6f}"),
+                KeyValue(key="worst_command_latency_s", value=f"{self.command_latency.worst_s:.6f}"),
+                KeyValue(key="answered_ticks", value=str(self.command_latency.n)),
                 KeyValue(key="scheduling", value=self.scheduling()),
             ]
         array = DiagnosticArray(status=[status])
@@ -372,9 +387,10 @@ class SimNode(Node):
         if self.lateness is not None:
             late = self.lateness
             text += (f", {late.late_ticks} late ticks (start > {0.5e3 * self.settings.tick_s:g} ms after the "
-                     f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, drift "
-                     f"{late.drift_s * 1e3:.2f} ms behind the wall clock ({late.slips} schedule slips), "
-                     f"{self.scheduling()}")
+                     f"deadline), worst lateness {late.worst_lateness_s * 1e3:.2f} ms, tick period error "
+                     f"{late.period_error.text()}, state -> command latency {self.command_latency.text()} "
+                     f"({self.command_latency.n} ticks answered), drift {late.drift_s * 1e3:.2f} ms behind the "
+                     f"wall clock ({late.slips} schedule slips), {self.scheduling()}")
         return text
 
     def scheduling(self) -> str:

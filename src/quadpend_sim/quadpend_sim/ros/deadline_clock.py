@@ -16,7 +16,42 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
+
+HISTOGRAM_BIN_S = 1e-5  # resolution of the duration histograms
+HISTOGRAM_BINS = 20000  # up to 0.2 s; longer durations land in the last bin (the exact worst is kept)
+
+
+class DurationHistogram:
+    """Durations (s) counted in ``HISTOGRAM_BIN_S`` bins: quantiles of a run of any length in O(1) memory."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(HISTOGRAM_BINS, dtype=np.int64)
+        self.worst_s = 0.0
+
+    def add(self, duration_s: float) -> None:
+        self.counts[min(max(int(duration_s / HISTOGRAM_BIN_S), 0), HISTOGRAM_BINS - 1)] += 1
+        if duration_s > self.worst_s:
+            self.worst_s = duration_s
+
+    @property
+    def n(self) -> int:
+        return int(self.counts.sum())
+
+    def quantile_s(self, q: float) -> float:
+        """The ``q`` quantile, rounded up to a bin edge and capped at the worst; 0 when empty."""
+        cumulative = np.cumsum(self.counts)
+        if cumulative[-1] == 0:
+            return 0.0
+        index = int(np.searchsorted(cumulative, q * cumulative[-1]))
+        return min((index + 1) * HISTOGRAM_BIN_S, self.worst_s)
+
+    def text(self) -> str:
+        """'p50 A p99 B worst C ms' (the form of sim_node's summary)."""
+        return (f"p50 {self.quantile_s(0.5) * 1e3:.2f} p99 {self.quantile_s(0.99) * 1e3:.2f} worst "
+                f"{self.worst_s * 1e3:.2f} ms")
 
 
 @dataclass
@@ -25,7 +60,7 @@ class Lateness:
 
     A tick is late when it starts more than half a period after its deadline (issue 12's definition).
     ``drift_s`` is the last tick's start minus its deadline on the schedule of tick 0 (slips included): how far the
-    simulated time is behind the wall clock.
+    simulated time is behind the wall clock. The period error of a tick is ``|start - previous start - period|``.
     """
 
     period_s: float
@@ -34,6 +69,8 @@ class Lateness:
     worst_lateness_s: float = 0.0
     drift_s: float = 0.0
     slips: int = 0
+    period_error: DurationHistogram = field(default_factory=DurationHistogram)
+    previous_start_s: float | None = None
 
     def record(self, deadline_s: float, started_s: float, slipped_s: float = 0.0) -> None:
         """Tick started at ``started_s`` for ``deadline_s`` of the current schedule, ``slipped_s`` behind tick 0's."""
@@ -44,6 +81,9 @@ class Lateness:
             self.worst_lateness_s = lateness
         if lateness > 0.5 * self.period_s:
             self.late_ticks += 1
+        if self.previous_start_s is not None:
+            self.period_error.add(abs(started_s - self.previous_start_s - self.period_s))
+        self.previous_start_s = started_s
 
 
 def set_fifo_priority(priority: int) -> str:

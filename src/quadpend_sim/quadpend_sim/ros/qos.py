@@ -71,9 +71,13 @@ TABLE: dict[str, QosSpec] = {
     # /clock: rclpy's time source subscribes best effort, depth 1, which a reliable writer serves; the depth
     # is for the recorder as for the streams
     "clock": QosSpec("keep_last", STREAM_DEPTH, "reliable", "volatile"),
+    # a viewer's reader of a stream it samples (the live view): the newest message only, never acknowledged,
+    # so that the writer neither waits for it nor resends to it
+    "latest": QosSpec("keep_last", 1, "best_effort", "volatile"),
 }
 
-_RCLPY_NAMES = {"STREAM_QOS": "stream", "LATCHED_QOS": "latched", "VIS_QOS": "vis", "CLOCK_QOS": "clock"}
+_RCLPY_NAMES = {"STREAM_QOS": "stream", "LATCHED_QOS": "latched", "VIS_QOS": "vis", "CLOCK_QOS": "clock",
+                "LATEST_QOS": "latest"}
 _built: dict = {}
 
 
@@ -85,7 +89,7 @@ def profile(name: str):
 
 
 def __getattr__(attribute: str):
-    # STREAM_QOS, LATCHED_QOS, VIS_QOS, CLOCK_QOS: built on first access, so the table needs no rclpy
+    # STREAM_QOS, LATCHED_QOS, VIS_QOS, CLOCK_QOS, LATEST_QOS: built on first access, so the table needs no rclpy
     if attribute in _RCLPY_NAMES:
         return profile(_RCLPY_NAMES[attribute])
     raise AttributeError(f"module {__name__!r} has no attribute {attribute!r}")

@@ -835,6 +835,12 @@ class BridgeSettings(Settings):
     plot_every_ticks: count(1) = Field(
         description="send the plot sample (/quadpend/plot) every N state ticks (count); 1 = every tick"
     )
+    sample_rate_hz: Annotated[Float, Field(ge=0, le=1000), Rule("a finite number in [0, 1000]")] = Field(
+        description="take the newest state and attitude setpoint this often (wall clock, Hz) instead of every "
+        "message, so that the bridge's CPU does not grow with the graph's speed (a lockstep run publishes "
+        "1000+ states a second); the scene and plot decimation then applies to the sampled ticks; 0 = every "
+        "message as it arrives (Hz, [0, 1000])"
+    )
     send_period_s: Annotated[Float, Field(gt=0, le=1), Rule("a finite number in (0, 1]")] = Field(
         description="queued messages go to the server together once per period of wall time (s, (0, 1]): "
         "its sender wakes once per batch instead of once per message; a viewer sees them up to this late"
