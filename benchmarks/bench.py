@@ -757,16 +757,23 @@ def bench_long_lockstep_composed(ctx: BenchContext) -> dict:
 
 
 def bench_long_realtime(ctx: BenchContext) -> dict:
-    """120 s realtime MPC-PD runs (composed), one per realtime clock (rclpy timer, absolute-deadline thread),
-    each beside a bare rclpy 100 Hz timer in this process: state period error and state -> control_inputs
-    latency (receive times), and sim_node's own late ticks, worst lateness and drift behind the wall clock
-    (targets: drift <= 1 period, no tick later than one period)."""
+    """120 s realtime MPC-PD runs, composed with each realtime clock (rclpy timer, absolute-deadline thread) and
+    the deadline clock in one process per node, each beside bare rclpy 100 Hz timers: state period error and
+    state -> control_inputs latency (at sim_node, and receive times at a listener), and sim_node's own late
+    ticks, worst lateness and drift behind the wall clock (targets: drift <= 1 period, no tick later than one
+    period)."""
     out: dict = {}
-    for clock in ("timer", "deadline"):
+    for variant, clock, composed in REALTIME_120S_VARIANTS:
         layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
-        result = _realtime_with_bare_timer(layers, composed=True, allow_failure=True)
-        out.update({f"realtime_120s_{clock}_{key.removeprefix('realtime_')}": value for key, value in result.items()})
+        result = _realtime_with_bare_timer(layers, composed=composed, allow_failure=True)
+        out.update({f"realtime_120s_{variant}_{key.removeprefix('realtime_')}": value
+                    for key, value in result.items()})
     return out
+
+
+# (name in the keys, realtime_clock, composed): both clocks composed, and the deadline clock in one process per node
+REALTIME_120S_VARIANTS = (("timer", "timer", True), ("deadline", "deadline", True),
+                          ("deadline_processes", "deadline", False))
 
 
 def bench_sim_messages(ctx: BenchContext) -> dict:
@@ -1107,7 +1114,7 @@ def _print_summary(results: dict) -> None:
                   f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
                   f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
                   f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
-    for clock in ("timer", "deadline"):
+    for clock, _, _ in REALTIME_120S_VARIANTS:
         summary = results.get(f"realtime_120s_{clock}_sim_node_clock")
         if summary:
             error = results[f"realtime_120s_{clock}_state_period_error_s"]
