@@ -454,22 +454,26 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
     frames, graph_cpu_s = [], []
     bridge_cpu_s: dict[str, list[float]] = {"with": [], "unwatched": []}
     bridge_startup_cpu_s: list[float] = []
+    bridge_during_s: dict[str, list[float]] = {"with": [], "unwatched": []}
+    graph_during_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": []}
     for _ in range(ctx.repeats):
         for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
                              ("unwatched", ViewerOptions(port=0))):
             listener = _listener()
-            stop, counts, client, cpu = threading.Event(), {}, None, {}
+            stop, counts, client, cpu, series = threading.Event(), {}, None, {}, {}
             try:
                 graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer,
                                  composed=composed)
 
-                def watch_cpu(graph=graph, cpu=cpu, stop=stop) -> None:  # the last reading before each node ends
+                def watch_cpu(graph=graph, cpu=cpu, stop=stop, series=series) -> None:
+                    # the last reading before each node ends, and the bridge's readings over time
                     while not stop.is_set():
                         for node in graph.nodes:
                             value = _node_cpu_s(node.proc.pid)
                             if value is not None:
                                 cpu[node.name] = value
-                        time.sleep(0.1)
+                                series.setdefault(node.name, []).append((time.perf_counter(), value))
+                        time.sleep(0.05)
 
                 try:
                     graph.start()
@@ -500,8 +504,13 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                 listener.close()
             states = listener.state_s
             run_s[name].append(states[max(states)] - states[0])
+            # CPU from tick 0 to the last tick (readings every 50 ms, interpolated), without start and shutdown
+            during = {node: float(np.diff(np.interp([states[0], states[max(states)]], *np.array(readings).T))[0])
+                      for node, readings in series.items() if len(readings) > 1}
             if viewer is not None:
                 bridge_cpu_s[name].append(cpu.pop("foxglove_bridge_node", float("nan")))
+                bridge_during_s[name].append(during.pop("foxglove_bridge_node", float("nan")))
+            graph_during_s[name].append(sum(during.values()))
             if name == "with":
                 frames.append(counts.get("frames", 0))
                 graph_cpu_s.append(sum(cpu.values()))
@@ -520,6 +529,14 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
             f"{fox}_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
             f"{fox}_bridge_cpu_s_at_graph_start": {"value": bridge_startup_cpu_s},
+            # tick 0 to the last tick: the bridge's CPU against the graph's own (the lever the wall ratio
+            # depends on, and much less on the machine's other load)
+            f"{fox}_bridge_cpu_s_tick0_to_end": {"watched": bridge_during_s["with"],
+                                                 "unwatched": bridge_during_s["unwatched"]},
+            f"{fox}_graph_cpu_s_tick0_to_end": graph_during_s,
+            f"{fox}_bridge_over_graph_cpu_tick0_to_end": {
+                variant: float(np.median(bridge_during_s[variant]) / np.median(graph_during_s[variant]))
+                for variant in ("with", "unwatched")},
             f"{'composed_' if composed else ''}other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 
