@@ -460,18 +460,17 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
         for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
                              ("unwatched", ViewerOptions(port=0))):
             listener = _listener()
-            stop, counts, client, cpu, series = threading.Event(), {}, None, {}, {}
+            stop, counts, client, series = threading.Event(), {}, None, {}
             try:
                 graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer,
                                  composed=composed)
 
-                def watch_cpu(graph=graph, cpu=cpu, stop=stop, series=series) -> None:
-                    # the last reading before each node ends, and the bridge's readings over time
+                def watch_cpu(graph=graph, stop=stop, series=series) -> None:
+                    # every node's (time, CPU s) readings; the last one is from just before it ended
                     while not stop.is_set():
                         for node in graph.nodes:
                             value = _node_cpu_s(node.proc.pid)
                             if value is not None:
-                                cpu[node.name] = value
                                 series.setdefault(node.name, []).append((time.perf_counter(), value))
                         time.sleep(0.05)
 
@@ -504,6 +503,7 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                 listener.close()
             states = listener.state_s
             run_s[name].append(states[max(states)] - states[0])
+            cpu = {node: readings[-1][1] for node, readings in series.items()}
             # CPU from tick 0 to the last tick (readings every 50 ms, interpolated), without start and shutdown
             during = {node: float(np.diff(np.interp([states[0], states[max(states)]], *np.array(readings).T))[0])
                       for node, readings in series.items() if len(readings) > 1}
@@ -649,19 +649,12 @@ def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: boo
     gaps = np.diff(sorted(states))
     latency = [inputs[k] - states[k] for k in states if k in inputs]
     missed = int(np.sum(gaps - 1)) + (run["final"] + 1 - (max(states) - min(states) + 1))
-    at_sim_node = {"tick_period_error_p99_s": clock.get("tick_period_error_p99_s"),
-                   "bare_timer_process_period_error_p99_s": float(np.quantile(alone_error, 0.99)),
-                   "command_latency_p50_s": clock.get("command_latency_p50_s"),
-                   "command_latency_p99_s": clock.get("command_latency_p99_s"),
-                   "targets": "period error p99 <= 1 ms and <= half the bare timer's; latency p50 <= 0.5 ms, "
-                              "p99 <= 2 ms"}
     return {"realtime_state_period_error_s": _stats(period_error),
             "realtime_bare_timer_period_error_s": _stats(bare_error),
             "realtime_bare_timer_process_period_error_s": _stats(alone_error),
             "realtime_state_to_inputs_latency_s": _stats(latency),
             "realtime_missed_ticks": {"count": missed, "of": run["final"] + 1},
             "realtime_sim_node_clock": {**clock, "exit_code": run["end"]["exit_code"]},
-            "realtime_at_sim_node": at_sim_node,
             **({"realtime_run_end": run["end"]} if run["end"]["exit_code"] else {})}
 
 
@@ -674,19 +667,16 @@ def _summary_numbers(log: str) -> dict:
     for key, pattern, scale in (("late_ticks", r"(\d+) late ticks", 1), ("missed_ticks", r"(\d+) missed ticks", 1),
                                 ("worst_lateness_s", r"worst lateness ([-\d.]+) ms", 1e-3),
                                 ("drift_s", r"drift ([-\d.]+) ms", 1e-3),
-                                ("tick_period_error_p50_s", r"tick period error p50 ([\d.]+)", 1e-3),
-                                ("tick_period_error_p99_s", r"tick period error p50 [\d.]+ p99 ([\d.]+)", 1e-3),
-                                ("worst_tick_period_error_s", r"tick period error p50 [\d.]+ p99 [\d.]+ worst "
-                                 r"([\d.]+) ms", 1e-3),
-                                ("command_latency_p50_s", r"command latency p50 ([\d.]+)", 1e-3),
-                                ("command_latency_p99_s", r"command latency p50 [\d.]+ p99 ([\d.]+)", 1e-3),
-                                ("worst_command_latency_s", r"command latency p50 [\d.]+ p99 [\d.]+ worst "
-                                 r"([\d.]+) ms", 1e-3),
                                 ("answered_ticks", r"\((\d+) ticks answered\)", 1),
                                 ("schedule_slips", r"\((\d+) schedule slips\)", 1)):
         match = re.findall(pattern, log)
         if match:
             found[key] = float(match[-1]) * scale
+    for key, label in (("tick_period_error", "tick period error"), ("command_latency", "command latency")):
+        match = re.findall(label + r" p50 ([\d.]+) p99 ([\d.]+) worst ([\d.]+) ms", log)  # DurationHistogram.text
+        if match:
+            p50, p99, worst = (float(value) * 1e-3 for value in match[-1])
+            found.update({f"{key}_p50_s": p50, f"{key}_p99_s": p99, f"worst_{key}_s": worst})
     scheduling = re.findall(r"schedule slips\), (.+)$", log, flags=re.MULTILINE)
     if scheduling:
         found["scheduling"] = scheduling[-1].strip()

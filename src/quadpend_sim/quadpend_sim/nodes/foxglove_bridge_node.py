@@ -131,12 +131,13 @@ class FoxgloveBridgeNode(Node):
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
         # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
-        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state)
+        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state, sampled=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
         self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
+        # topic: (type, callback, the channels that show it, sampled: a per-tick stream, not every MPC solve)
         self.on_demand = {
-            ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel)),
-            ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,)),
+            ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel), False),
+            ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,), True),
         }
         self.on_demand_subscriptions: dict[str, object] = {}
         # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
@@ -157,9 +158,10 @@ class FoxgloveBridgeNode(Node):
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
 
-    def subscribe(self, msg_class, topic: str, callback):
-        """A raw subscription of ``topic``: sampled at ``sample_rate_hz``, or a callback per message (0)."""
-        if self.sampler is None:
+    def subscribe(self, msg_class, topic: str, callback, sampled: bool):
+        """A raw subscription of ``topic``: ``sampled`` at ``sample_rate_hz`` (when > 0), else a callback per
+        message."""
+        if not sampled or self.sampler is None:
             return self.create_subscription(msg_class, topic, callback, STREAM_QOS, raw=True)
         subscription = self.sampler.create_subscription(msg_class, self.resolve_topic_name(topic), callback,
                                                         LATEST_QOS, raw=True)
@@ -186,14 +188,11 @@ class FoxgloveBridgeNode(Node):
     def on_send_period(self) -> None:
         """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
         self.outbox.flush()
-        for topic, (msg_class, callback, channels) in self.on_demand.items():
+        for topic, (msg_class, callback, channels, sampled) in self.on_demand.items():
             watched = any(channel.has_sinks() for channel in channels)
             subscription = self.on_demand_subscriptions.get(topic)
             if watched and subscription is None:
-                self.on_demand_subscriptions[topic] = (self.subscribe(msg_class, topic, callback)
-                                                       if topic == ra.TOPIC_SETPOINT else
-                                                       self.create_subscription(msg_class, topic, callback,
-                                                                                STREAM_QOS, raw=True))
+                self.on_demand_subscriptions[topic] = self.subscribe(msg_class, topic, callback, sampled)
             elif not watched and subscription is not None:
                 self.unsubscribe(self.on_demand_subscriptions.pop(topic))
 

@@ -177,7 +177,7 @@ class SimNode(Node):
         arrived = time.monotonic()
         tick, inputs = wire.read_inputs(data)
         with self.lock:
-            if not self.lockstep and tick == self.latest_publication[0]:
+            if tick == self.latest_publication[0]:  # realtime only (lockstep keeps it at -1)
                 self.command_latency.add(arrived - self.latest_publication[1])
                 self.latest_publication = (-1, 0.0)  # the first answer only
             self.take_command(tick, inputs)
@@ -303,7 +303,8 @@ class SimNode(Node):
         # serialized here (ros/wire.py): rclpy's conversion of the nested message costs 15 times more
         stamp_ns = out.tick * self.tick_ns
         state_bytes = wire.encode_state(out.state, out.tick, stamp_ns, **common)
-        self.latest_publication = (out.tick, time.monotonic())  # before publish: an answer may come during it
+        if not self.lockstep:  # before publish: an answer may come during it
+            self.latest_publication = (out.tick, time.monotonic())
         self.state_pub.publish(state_bytes)
         # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
