@@ -525,6 +525,10 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                                                         "target": "< 1.05"},
             f"{fox}_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
                                                               "target": "< 1.05"},
+            # each repeat's runs ran back to back: their ratios cancel the VM's drift between repeats
+            f"{fox}_slowdown_paired (median of with / without per repeat)": {
+                "value": float(np.median(np.divide(run_s["with"], run_s["without"]))),
+                "unwatched": float(np.median(np.divide(run_s["unwatched"], run_s["without"]))), "target": "< 1.05"},
             f"{fox}_frames_received_per_run": {"value": frames},
             f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
             f"{fox}_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
@@ -987,7 +991,8 @@ def bench_process_start(ctx: BenchContext) -> dict:
 
     ``*_warm`` loads the compiled plant from numba's on-disk cache (every run after the first); ``*_cold``
     starts with an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling the
-    kernels once. The imports are timed one module per process, after numpy, as the bound of the start.
+    kernels once. The imports are timed one module per process, after numpy, as the bound of the start;
+    ``load_filterpy_kalman_filter_alone_*`` is what the Kalman filter loads instead of ``filterpy.kalman``.
     ``*_cpu_s`` are the same processes' CPU times.
     """
     out: dict = {}
@@ -1049,6 +1054,18 @@ def bench_process_start(ctx: BenchContext) -> dict:
         key = f"import_{module.replace('.', '_')}_after_numpy"
         out[f"{key}_s"] = _stats(walls)
         out[f"{key}_cpu_s"] = _stats(cpus)
+    # what a Kalman-filter run loads of filterpy instead of the package above: its kalman_filter module alone
+    # (after scipy.linalg, which filterpy.common imports and an MPC run loads for its linearisation anyway)
+    code = ("import time, scipy.linalg; from quadpend_control.controllers import estimator; "
+            "t, c = time.perf_counter(), time.process_time(); estimator._filterpy_kalman_filter(); "
+            "print(time.perf_counter() - t, time.process_time() - c)")
+    walls, cpus = [], []
+    for _ in range(ctx.repeats):
+        wall, cpu = map(float, _timed_process([sys.executable, "-c", code])[2].split())
+        walls.append(wall)
+        cpus.append(cpu)
+    out["load_filterpy_kalman_filter_alone_s"] = _stats(walls)
+    out["load_filterpy_kalman_filter_alone_cpu_s"] = _stats(cpus)
     return out
 
 

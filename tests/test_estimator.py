@@ -234,3 +234,38 @@ def test_non_finite_measurement_raises(model, estimator):
 def test_kalman_settings_validation_names_the_value(changes, match):
     with pytest.raises(ConfigError, match=match):
         _kalman_settings(**changes)
+
+
+def test_the_kalman_filter_is_filterpys_own_class_loaded_without_scipy_stats():
+    """The estimator loads filterpy's kalman_filter module alone (its package import costs about 0.75 s, mostly
+    scipy.stats). The class must still be filterpy's: a later full import returns the same class object,
+    instances pickle, and the likelihood (which calls filterpy.stats) works."""
+    import json
+    import subprocess
+    import sys
+
+    probe = """
+import json, pickle, sys
+import numpy as np
+from quadpend_control.controllers.estimator import _filterpy_kalman_filter
+cls = _filterpy_kalman_filter()
+before = {"scipy.stats": "scipy.stats" in sys.modules, "filterpy": "filterpy" in sys.modules}
+kf = cls(dim_x=2, dim_z=1)
+kf.F = np.array([[1.0, 0.1], [0.0, 1.0]])
+kf.H = np.array([[1.0, 0.0]])
+kf.predict()
+kf.update(np.array([[0.5]]))
+import filterpy.kalman
+from filterpy.stats import logpdf
+print(json.dumps({**before, "same_class": filterpy.kalman.KalmanFilter is cls,
+                  "same_again": _filterpy_kalman_filter() is cls,
+                  "pickled_x": pickle.loads(pickle.dumps(kf)).x.ravel().tolist(), "x": kf.x.ravel().tolist(),
+                  "log_likelihood": kf.log_likelihood, "expected": float(logpdf(x=kf.y, cov=kf.S))}))
+"""
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["scipy.stats"] is False and result["filterpy"] is False
+    assert result["same_class"] and result["same_again"]
+    assert result["pickled_x"] == result["x"]
+    assert result["log_likelihood"] == result["expected"]

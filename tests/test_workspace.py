@@ -253,11 +253,12 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
 def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_stack():
     """`quadpend headless` starts fast because it imports only what the run uses: never rclpy or
     matplotlib, for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
-    by numba 0.68 itself, for its BLAS check), and for an MPC-PD run with the perfect estimator no filterpy
-    (whose package import loads scipy.stats)."""
+    by numba 0.68 itself, for its BLAS check), for an MPC-PD run with the perfect estimator no filterpy, and
+    for the Kalman filter only filterpy's kalman_filter module, not its package (which loads scipy.stats)."""
     import json
 
-    watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy")
+    watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy",
+               "filterpy.kalman.kalman_filter")
     probe = ("import json, sys; from quadpend_control import cli; "
              "code = cli.main(['headless', *{args!r}]); "
              f"print(json.dumps([code, sorted(m for m in {watched!r} if m in sys.modules)]))")
@@ -273,9 +274,12 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
         loaded[name] = modules
     assert loaded["pd"] == []
     assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
-    assert {"osqp", "filterpy"} <= set(loaded["mpc"])  # the probe sees imports: the MPC run does load them
+    # the probe sees imports: the MPC run does load OSQP and filterpy's Kalman filter
+    assert {"osqp", "filterpy.kalman.kalman_filter"} <= set(loaded["mpc"])
+    assert not {"filterpy", "scipy.stats"} & set(loaded["mpc"])
     assert "osqp" in loaded["mpc_perfect"]
-    assert not {"filterpy", "scipy.stats", "rclpy", "matplotlib"} & set(loaded["mpc_perfect"])
+    assert not {"filterpy", "filterpy.kalman.kalman_filter", "scipy.stats", "rclpy", "matplotlib"} \
+        & set(loaded["mpc_perfect"])
 
 
 def test_a_headless_run_and_a_node_process_run_blas_on_one_thread(ros_env):

@@ -11,11 +11,60 @@ model takes the attitude as an instant input, while the inner loop reaches a com
 noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 """
 
+import importlib.util
+import sys
+import types
+
 import numpy as np
 
 from quadpend_control.settings import PLANAR_INDICES, KalmanSettings
 from quadpend_sim.errors import ConfigError, InputError
 from quadpend_sim.physics.dynamics import PLANAR_STATE_SIZE
+
+
+def _filterpy_kalman_filter() -> type:
+    """filterpy's ``KalmanFilter`` class, loaded without the rest of filterpy.
+
+    filterpy's package ``__init__`` imports all of its subpackages: ``filterpy.stats`` imports scipy.stats and
+    ``discrete_bayes`` scipy.ndimage, about 0.75 s of a process start. ``kalman_filter.py`` itself needs only
+    ``filterpy.common`` and ``filterpy.stats.logpdf``, which it calls only when its likelihood is read. So the
+    module is executed under its own name with a stand-in parent package and a ``logpdf`` that imports the real
+    one on first call. The module and ``filterpy.common`` stay in ``sys.modules``: a later ``import filterpy``
+    reuses them, so the class is filterpy's own (pickling and ``isinstance`` agree); the stand-ins are removed.
+    """
+    name = "filterpy.kalman.kalman_filter"
+    if name in sys.modules:
+        return sys.modules[name].KalmanFilter
+    package = importlib.util.find_spec("filterpy")
+    if package is None or package.submodule_search_locations is None:
+        raise ImportError("filterpy is not installed: make setup installs it (ros2_ws/constraints.txt)")
+    root = list(package.submodule_search_locations)
+    parent = types.ModuleType("filterpy")
+    parent.__path__ = root
+    stats = types.ModuleType("filterpy.stats")
+
+    def logpdf(*args, **kwargs):
+        from filterpy.stats import logpdf as filterpy_logpdf
+
+        return filterpy_logpdf(*args, **kwargs)
+
+    stats.logpdf = logpdf
+    stand_ins = {"filterpy": parent, "filterpy.stats": stats}
+    sys.modules.update(stand_ins)
+    try:
+        spec = importlib.util.spec_from_file_location(name, f"{root[0]}/kalman/kalman_filter.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    finally:
+        for stand_in_name, stand_in in stand_ins.items():
+            if sys.modules.get(stand_in_name) is stand_in:
+                del sys.modules[stand_in_name]
+    return module.KalmanFilter
 
 
 def _check_measurement(measurement: np.ndarray) -> None:
@@ -47,10 +96,8 @@ class PlanarKalmanFilter:
         b_d = np.asarray(b_d, dtype=float)
         if a_d.shape != (PLANAR_STATE_SIZE, PLANAR_STATE_SIZE) or b_d.shape[0] != PLANAR_STATE_SIZE:
             raise ConfigError(f"Kalman model must be A (8, 8) and B (8, m), got {a_d.shape} and {b_d.shape}")
-        # imported here, not at module level: importing filterpy loads all of its subpackages (its
-        # __init__ imports filterpy.stats, hence scipy.stats, and scipy.ndimage), about 0.7 s of a
-        # process start that a run with the perfect estimator does not need
-        from filterpy.kalman import KalmanFilter
+        # loaded here, not at module level: a run with the perfect estimator does not need filterpy
+        kalman_filter_class = _filterpy_kalman_filter()
 
         self.settings = settings
         n_z = len(settings.measured_indices)
@@ -59,7 +106,7 @@ class PlanarKalmanFilter:
         h = np.zeros((n_z, PLANAR_STATE_SIZE))
         h[np.arange(n_z), planar_rows] = 1.0
         self._planar_rows = np.array(planar_rows, dtype=int)
-        self._kf = KalmanFilter(dim_x=PLANAR_STATE_SIZE, dim_z=n_z, dim_u=b_d.shape[1])
+        self._kf = kalman_filter_class(dim_x=PLANAR_STATE_SIZE, dim_z=n_z, dim_u=b_d.shape[1])
         self._kf.F = a_d.copy()
         self._kf.B = b_d.copy()
         self._kf.H = h
