@@ -115,9 +115,19 @@ def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position,
                      b"\x01" if thrust_saturated else b"\x00"))
 
 
+#: bytes of a VehicleState body after ``tick``: the floats and ``thrust_saturated``
+_STATE_TAIL = 8 * STATE_WIRE_FLOATS + 1
+
+
 def _state_offset(data: bytes) -> int | None:
+    """Body offset of serialized VehicleState bytes; None for bytes in another layout.
+
+    A VehicleState ends with a 1-byte bool, so its CDR length is not a multiple of 4. Fast DDS delivers the
+    payload of another process padded to a multiple of 4 (341 bytes sent, 344 taken), without setting the
+    padding count in the encapsulation options; the same process gets the bytes as published. Both are read.
+    """
     offset = _body_offset(data)
-    if offset is None or len(data) != offset + _TICK.size + 8 * STATE_WIRE_FLOATS + 1:
+    if offset is None or not 0 <= len(data) - (offset + _TICK.size + _STATE_TAIL) < 4:
         return None
     return offset
 
@@ -151,7 +161,8 @@ def decode_state(data: bytes) -> WireState:
         tick=_TICK.unpack_from(data, offset)[0], stamp_ns=stamp_ns, frame_id=frame_id, state=floats[STATE_FROM_WIRE],
         mass1_position=floats[16:19], mass2_position=floats[19:22], link1_force_on_quadrotor=floats[22:25],
         link2_force_on_mass2=floats[25:28], tension1_n=float(floats[28]), tension2_n=float(floats[29]),
-        applied_inputs=floats[30:34], rotor_speeds_sq=floats[34:38], thrust_saturated=data[-1] != 0)
+        applied_inputs=floats[30:34], rotor_speeds_sq=floats[34:38],
+        thrust_saturated=data[offset + _TICK.size + _STATE_TAIL - 1] != 0)
 
 
 def _state_from_message(msg) -> WireState:
