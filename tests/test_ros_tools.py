@@ -640,12 +640,14 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
 def test_sigints_that_keep_coming_while_a_node_shuts_down_leave_a_quiet_exit(processes):
     """A second Ctrl-C a moment after the first (or launch's forwarded SIGINT, then its SIGTERM) reaches a
     node while it is already shutting down: it must not kill it by the signal (``ros2 run`` then prints
-    "Interrupt"). SIGINT or SIGTERM goes to each process group every 20 ms until the node has exited."""
+    "Interrupt"). SIGINT or SIGTERM goes to each process group every 20 ms until the node has exited. The live
+    view's bridge, started as ``ros2 run`` would, is one of them."""
     from rclpy.parameter_client import AsyncParameterClient
 
-    nodes = [graph.TRAJECTORY, graph.outer_loop("pd").node, graph.INNER, graph.SIM]
+    nodes = [graph.TRAJECTORY, graph.outer_loop("pd").node, graph.INNER, graph.SIM, graph.VIEWER]
+    arguments = {graph.SIM.name: ("-p", "start_timeout_s:=60.0"), graph.VIEWER.name: ("-p", "port:=0")}
     for node in nodes:
-        processes.start(node, "-p", "start_timeout_s:=60.0") if node is graph.SIM else processes.start(node)
+        processes.start(node, *arguments.get(node.name, ()))
     tool = BackgroundNode("shutdown_prober")
     try:
         for node in nodes:  # every node is up and serving its parameters before the first signal

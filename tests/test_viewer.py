@@ -375,11 +375,20 @@ def live_run(graph_env, tmp_path_factory):
         url = _live_view_url(proc)
         assert url is not None and url.startswith("ws://127.0.0.1:"), "no live-view line on stdout"
         watched = _watch(url, (fs.SCENE_TOPIC, fs.PLOT_TOPIC, fs.MPC_TOPIC, "/state"), RUN_TIMEOUT_S)
-        _out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
     finally:
         stop(proc)
-    return {"bag": bag, **watched}
+    return {"bag": bag, "stdout": out, "logs": base / "logs", **watched}
+
+
+def test_the_bridge_stops_quietly_at_the_run_s_end(live_run):
+    """Stopped by the launcher at the run's end, the bridge exits 0 without a traceback; a node that does not
+    would be named in a line of ``quadpend run``'s output."""
+    log = (live_run["logs"] / "foxglove_bridge_node.log").read_text()
+    assert "live view on ws://127.0.0.1:" in log
+    assert "Traceback" not in log, log
+    assert "exited with status" not in live_run["stdout"], live_run["stdout"]
 
 
 def test_live_view_advertises_its_channels(live_run):

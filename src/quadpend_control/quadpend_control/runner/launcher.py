@@ -201,6 +201,7 @@ class GraphRun:
                 code = sim.proc.poll()
                 if code is not None:
                     self.stop()
+                    self._report_unclean_exits(sim)
                     tail = sim.tail(1)
                     if code == 0:
                         return RunResult(0, "run complete", self.run_dir, self.record_dir)
@@ -224,6 +225,15 @@ class GraphRun:
 
     def _on_signal(self, signum, frame) -> None:
         self._interrupted = True
+
+    def _report_unclean_exits(self, sim) -> None:
+        """One line per node other than sim_node that did not exit with 0 when the run's end stopped it (as
+        ``ros2 launch`` reports "process has died"); the run's own status stays sim_node's."""
+        for node in self.nodes:
+            if node is not sim and node.proc.returncode not in (0, None):
+                tail = node.tail(1)
+                self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} at the run's end"
+                          + (f": {tail}" if tail else ""))
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGINT the nodes in three waves, each after the previous one has exited: sim_node (no new tick

@@ -241,8 +241,9 @@ class FoxgloveBridgeNode(Node):
         self.outbox.put(self.mpc_channel, mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s,
                                                      msg.iterations), stamp)
 
-    def close(self) -> None:
-        """Stop the server (safe to call twice)."""
+    def close(self, executor=None) -> None:
+        """Send what is queued and stop the server (safe to call twice): ``run_node``'s last step (which passes
+        its executor, unused here), ``destroy_node`` and the replay's live view."""
         server, self.server = getattr(self, "server", None), None
         if server is not None:
             self.outbox.flush()
