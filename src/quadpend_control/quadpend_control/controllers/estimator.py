@@ -13,6 +13,7 @@ noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 
 import importlib.util
 import sys
+import threading
 import types
 
 import numpy as np
@@ -32,6 +33,14 @@ def _filterpy_kalman_filter() -> type:
     one on first call. The module and ``filterpy.common`` stay in ``sys.modules``: a later ``import filterpy``
     reuses them, so the class is filterpy's own (pickling and ``isinstance`` agree); the stand-ins are removed.
     """
+    with _FILTERPY_LOAD:  # the stand-ins are process-wide for the moment of the load
+        return _load_filterpy_kalman_filter()
+
+
+_FILTERPY_LOAD = threading.Lock()
+
+
+def _load_filterpy_kalman_filter() -> type:
     name = "filterpy.kalman.kalman_filter"
     if name in sys.modules:
         return sys.modules[name].KalmanFilter
