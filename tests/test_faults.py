@@ -500,10 +500,11 @@ def test_sigint_of_the_whole_run_stops_every_node_and_closes_the_bag(ros_env, tm
             wait_for(lambda: len(listener.ticks["state"]) >= 200 or proc.poll() is not None, 120.0,
                      what="200 ticks")
             os.killpg(proc.pid, signal.SIGINT)
-            _, stderr = proc.communicate(timeout=60)
+            stdout, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 130, stderr
         last = f"quadpend run: interrupted; all nodes stopped; bag: {tmp_path / 'bag'}"
         assert stderr.strip().splitlines()[-1:] == [last], stderr
+        assert "exited with status" not in stdout, stdout  # every node but sim_node stopped with 0
         assert not _processes_using(tmp_path / "logs")  # every node process of the run has ended
         assert check_bag(tmp_path / "bag").closed_cleanly
         recorded = _assert_bag_equals_published(tmp_path / "bag", listener)

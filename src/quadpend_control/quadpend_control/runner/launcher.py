@@ -196,6 +196,7 @@ class GraphRun:
             while True:
                 if self._interrupted:
                     self.stop()
+                    self._report_unclean_exits(sim)
                     return RunResult(EXIT_INTERRUPTED, "interrupted; all nodes stopped", self.run_dir,
                                      self.record_dir)
                 code = sim.proc.poll()
@@ -227,8 +228,8 @@ class GraphRun:
         self._interrupted = True
 
     def _report_unclean_exits(self, sim) -> None:
-        """One line per node other than sim_node that did not exit with 0 when the run's end stopped it (as
-        ``ros2 launch`` reports "process has died"); the run's own status stays sim_node's."""
+        """One line per node other than sim_node that did not exit with 0 when the run's end (or a Ctrl-C)
+        stopped it, as ``ros2 launch`` reports "process has died"; the run's own status stays sim_node's."""
         for node in self.nodes:
             if node is not sim and node.proc.returncode not in (0, None):
                 tail = node.tail(1)
