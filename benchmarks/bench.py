@@ -982,6 +982,21 @@ def _timed_process(argv: list[str], env: dict | None = None) -> tuple[float, flo
     return wall, cpu, done.stdout
 
 
+def _snippet_times(setup: str, statement: str, runs: int,
+                   env_of: Callable[[int], dict] | None = None) -> tuple[dict, dict]:
+    """Wall and CPU seconds of ``statement`` after ``setup``, each run in a fresh interpreter (``env_of(i)``:
+    run i's environment), as the :func:`_stats` of both."""
+    code = (f"import time; {setup}; t, c = time.perf_counter(), time.process_time(); {statement}; "
+            "print(time.perf_counter() - t, time.process_time() - c)")
+    walls, cpus = [], []
+    for i in range(runs):
+        env = env_of(i) if env_of is not None else None
+        wall, cpu = map(float, _timed_process([sys.executable, "-c", code], env)[2].split())
+        walls.append(wall)
+        cpus.append(cpu)
+    return _stats(walls), _stats(cpus)
+
+
 #: modules of a headless run whose import time bounds the process start, each timed after numpy
 _IMPORTS = ("numba", "scipy.linalg", "osqp", "filterpy.kalman", "yaml")
 
@@ -1021,21 +1036,15 @@ def bench_process_start(ctx: BenchContext) -> dict:
     out["numba_compile_once_cpu_s"] = _stats(
         [c - out["process_headless_mpc_warm_cpu_s"]["median"] for c in cold_cpu])
     # kernels.compile_all() alone: from an empty cache (compile and write) and from the warm cache (load)
-    probe = ("import time; from quadpend_sim.physics import kernels; c = time.process_time(); "
-             "w = kernels.compile_all(); print(w, time.process_time() - c)")
-    for label, fresh in (("numba_compile_all_cold", True), ("numba_cache_load", False)):
-        walls, cpus = [], []
-        for i in range(min(ctx.repeats, 3) if fresh else ctx.repeats):
-            env = None
-            if fresh:
-                cache = ctx.tmp / f"numba-compile-{i}"
-                cache.mkdir()
-                env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
-            wall, cpu = map(float, _timed_process([sys.executable, "-c", probe], env)[2].split())
-            walls.append(wall)
-            cpus.append(cpu)
-        out[f"{label}_s"] = _stats(walls)
-        out[f"{label}_cpu_s"] = _stats(cpus)
+    def fresh_cache(i: int) -> dict:
+        cache = ctx.tmp / f"numba-compile-{i}"
+        cache.mkdir()
+        return dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+
+    for label, runs, env_of in (("numba_compile_all_cold", min(ctx.repeats, 3), fresh_cache),
+                                ("numba_cache_load", ctx.repeats, None)):
+        out[f"{label}_s"], out[f"{label}_cpu_s"] = _snippet_times(
+            "from quadpend_sim.physics import kernels", "kernels.compile_all()", runs, env_of)
     floor, floor_cpu = [], []
     for _ in range(ctx.repeats):
         wall, cpu, _ = _timed_process([sys.executable, "-c", "import numpy"])
@@ -1044,28 +1053,13 @@ def bench_process_start(ctx: BenchContext) -> dict:
     out["process_python_numpy_s"] = _stats(floor)
     out["process_python_numpy_cpu_s"] = _stats(floor_cpu)
     for module in _IMPORTS:
-        walls, cpus = [], []
-        for _ in range(ctx.repeats):
-            code = ("import time, numpy; t, c = time.perf_counter(), time.process_time(); import " + module
-                    + "; print(time.perf_counter() - t, time.process_time() - c)")
-            wall, cpu = map(float, _timed_process([sys.executable, "-c", code])[2].split())
-            walls.append(wall)
-            cpus.append(cpu)
         key = f"import_{module.replace('.', '_')}_after_numpy"
-        out[f"{key}_s"] = _stats(walls)
-        out[f"{key}_cpu_s"] = _stats(cpus)
+        out[f"{key}_s"], out[f"{key}_cpu_s"] = _snippet_times("import numpy", f"import {module}", ctx.repeats)
     # what a Kalman-filter run loads of filterpy instead of the package above: its kalman_filter module alone
     # (after scipy.linalg, which filterpy.common imports and an MPC run loads for its linearisation anyway)
-    code = ("import time, scipy.linalg; from quadpend_control.controllers import estimator; "
-            "t, c = time.perf_counter(), time.process_time(); estimator._filterpy_kalman_filter(); "
-            "print(time.perf_counter() - t, time.process_time() - c)")
-    walls, cpus = [], []
-    for _ in range(ctx.repeats):
-        wall, cpu = map(float, _timed_process([sys.executable, "-c", code])[2].split())
-        walls.append(wall)
-        cpus.append(cpu)
-    out["load_filterpy_kalman_filter_alone_s"] = _stats(walls)
-    out["load_filterpy_kalman_filter_alone_cpu_s"] = _stats(cpus)
+    out["load_filterpy_kalman_filter_alone_s"], out["load_filterpy_kalman_filter_alone_cpu_s"] = _snippet_times(
+        "import scipy.linalg; from quadpend_control.controllers import estimator",
+        "estimator._filterpy_kalman_filter()", ctx.repeats)
     return out
 
 

@@ -77,3 +77,23 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
         os.close(write_end)
     assert result.returncode == 128 + signal.SIGPIPE
     assert result.stderr == ""
+
+
+def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_path):
+    """A node stopped at the run's end with a status other than 0 (a traceback on shutdown, a SIGKILL after
+    the grace period) is named in one line with its status and last log line; sim_node's status is the run's."""
+    from types import SimpleNamespace
+
+    from quadpend_control.runner.launcher import GraphRun, NodeProcess
+
+    def node(name: str, code: int, last_line: str) -> NodeProcess:
+        log = tmp_path / f"{name}.log"
+        log.write_text(f"started\n{last_line}\n")
+        return NodeProcess(name, SimpleNamespace(returncode=code), log, None)
+
+    nodes = [node("trajectory_node", 0, "done"), node("foxglove_bridge_node", 1, "TypeError: close()"),
+             node("recorder_node", -9, "draining"), node("sim_node", 130, "stopped by a signal before the end")]
+    lines: list[str] = []
+    GraphRun._report_unclean_exits(SimpleNamespace(echo=lines.append), nodes)
+    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()",
+                     "quadpend run: recorder_node exited with status -9 at the run's end: draining"]

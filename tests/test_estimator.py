@@ -238,8 +238,9 @@ def test_kalman_settings_validation_names_the_value(changes, match):
 
 def test_the_kalman_filter_is_filterpys_own_class_loaded_without_scipy_stats():
     """The estimator loads filterpy's kalman_filter module alone (its package import costs about 0.75 s, mostly
-    scipy.stats). The class must still be filterpy's: a later full import returns the same class object,
-    instances pickle, and the likelihood (which calls filterpy.stats) works."""
+    scipy.stats), and a filter's steps do not load it either. The class must still be filterpy's: a later full
+    import returns the same class object, instances pickle, and the likelihood (which calls filterpy.stats)
+    works."""
     import json
     import subprocess
     import sys
@@ -249,12 +250,12 @@ import json, pickle, sys
 import numpy as np
 from quadpend_control.controllers.estimator import _filterpy_kalman_filter
 cls = _filterpy_kalman_filter()
-before = {"scipy.stats": "scipy.stats" in sys.modules, "filterpy": "filterpy" in sys.modules}
 kf = cls(dim_x=2, dim_z=1)
 kf.F = np.array([[1.0, 0.1], [0.0, 1.0]])
 kf.H = np.array([[1.0, 0.0]])
 kf.predict()
 kf.update(np.array([[0.5]]))
+before = {"scipy.stats": "scipy.stats" in sys.modules, "filterpy": "filterpy" in sys.modules}
 import filterpy.kalman
 from filterpy.stats import logpdf
 print(json.dumps({**before, "same_class": filterpy.kalman.KalmanFilter is cls,

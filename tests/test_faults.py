@@ -10,6 +10,8 @@ import os
 import re
 import signal
 import subprocess
+import sys
+import textwrap
 from typing import ClassVar
 
 import numpy as np
@@ -389,28 +391,6 @@ def test_thrust_pinned_and_position_error_end_the_run():
 
 # --- divergence and process faults through the launcher -----------------------------------------------------
 
-
-def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_path):
-    """A node stopped at the run's end with a status other than 0 (a traceback on shutdown, a SIGKILL after
-    the grace period) is named in one line with its status and last log line; sim_node's status is the run's."""
-    from types import SimpleNamespace
-
-    from quadpend_control.runner.launcher import GraphRun, NodeProcess
-
-    def node(name: str, code: int, last_line: str) -> NodeProcess:
-        log = tmp_path / f"{name}.log"
-        log.write_text(f"started\n{last_line}\n")
-        return NodeProcess(name, SimpleNamespace(returncode=code), log, None)
-
-    sim = node("sim_node", 130, "stopped by a signal before the end")
-    nodes = [node("trajectory_node", 0, "done"), node("foxglove_bridge_node", 1, "TypeError: close()"),
-             node("recorder_node", -9, "draining"), sim]
-    lines: list[str] = []
-    GraphRun._report_unclean_exits(SimpleNamespace(nodes=nodes, echo=lines.append), sim)
-    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()",
-                     "quadpend run: recorder_node exited with status -9 at the run's end: draining"]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("override, what", [("sim_node.divergence.max_pendulum_angle_rad=0.02", "theta"),
                                             ("sim_node.divergence.max_position_error_m=0.01", "position error")])
@@ -627,3 +607,36 @@ def test_an_unwritable_bag_directory_stops_the_run_with_one_line_before_tick_0(t
                      "/proc/quadpend_bag: cannot create the bag: [Errno 2] No such file or directory: "
                      "'/proc/quadpend_bag'"], result.stderr
     assert not list((tmp_path / "logs").glob("sim_node.log")), "no simulation may start without its recorder"
+
+
+def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_env):
+    """node_support.run_nodes: a ``close(executor)`` that raises at shutdown is one stderr line naming the node
+    and exit status 1, and the next node's ``close`` still runs (a recorder's bag would still be closed)."""
+    script = textwrap.dedent(
+        """
+        import sys
+        from rclpy.node import Node
+        from rclpy.task import Future
+        from quadpend_sim.ros.node_support import run_nodes
+
+        class Ending(Node):
+            def __init__(self, name, fails):
+                super().__init__(name)
+                self.fails = fails
+                self.done_future = Future()
+                self.create_timer(0.05, lambda: self.done_future.done() or self.done_future.set_result(True))
+
+            def close(self, executor):
+                if self.fails:
+                    raise RuntimeError("boom")
+                print(f"{self.get_name()} closed", flush=True)
+
+        sys.exit(run_nodes([("failing", lambda: Ending("failing_node", True)),
+                            ("closing", lambda: Ending("closing_node", False))]))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert "failing_node: close failed: RuntimeError: boom" in done.stderr.splitlines(), done.stderr
+    assert "closing_node closed" in done.stdout, done.stdout
+    assert "Traceback" not in done.stderr, done.stderr

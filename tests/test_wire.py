@@ -79,11 +79,12 @@ def _no_rclpy_fallback(monkeypatch) -> None:
     monkeypatch.setattr(wire, "_deserialize", refuse)
 
 
-@pytest.mark.parametrize("padding", [0, 1, 2, 3])
+@pytest.mark.parametrize("padding", [0, 3])
 @pytest.mark.parametrize("saturated", [False, True])
 def test_a_vehicle_state_padded_to_a_multiple_of_4_is_read_without_rclpy(padding, saturated, monkeypatch):
     """Fast DDS hands another process the VehicleState payload (341 bytes, ending with a bool) padded to a
-    multiple of 4: the padding is not part of the message, and the bool is read where it is."""
+    multiple of 4: the padding is not part of the message, and the bool is read where it is
+    (``tests/test_workspace.py`` takes such a payload from another process)."""
     state = np.arange(16, dtype=float) / 3.0
     outputs = np.arange(22, dtype=float) + 0.5
     data = wire.encode_state(state, 9, 9 * TICK_NS, **_fields(outputs, saturated, "world"))
@@ -95,49 +96,6 @@ def test_a_vehicle_state_padded_to_a_multiple_of_4_is_read_without_rclpy(padding
     assert tick == 9 and read.tobytes() == state.tobytes()
     decoded = wire.decode_state(padded)
     assert decoded.thrust_saturated == saturated and decoded.tension2_n == outputs[13]
-
-
-def test_another_process_s_vehicle_state_bytes_are_read_without_rclpy(context, ros_env, monkeypatch):
-    """The bytes a raw subscription takes from another process (padded by Fast DDS) take the fast path."""
-    import sys
-
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rosutil import running, wait_for
-
-    publisher = (
-        "import time, numpy as np, rclpy\n"
-        "from quadpend_msgs.msg import VehicleState\n"
-        "from quadpend_sim.ros import wire\n"
-        "rclpy.init()\n"
-        "node = rclpy.create_node('padded_state_publisher')\n"
-        "pub = node.create_publisher(VehicleState, 'padded_state', 10)\n"
-        "fields = dict(mass1_position=np.zeros(3), mass2_position=np.zeros(3), link1_force_on_quadrotor=np.zeros(3),"
-        " link2_force_on_mass2=np.zeros(3), tension1_n=1.0, tension2_n=2.0, applied_inputs=np.zeros(4),"
-        " rotor_speeds_sq=np.zeros(4), thrust_saturated=True, frame_id='world')\n"
-        "end = time.monotonic() + 60\n"
-        "while time.monotonic() < end:\n"
-        "    pub.publish(wire.encode_state(np.arange(16.0), 4, 40_000_000, **fields))\n"
-        "    time.sleep(0.05)\n"
-    )
-    received: list[bytes] = []
-    node = Node("padded_state_listener", context=context)
-    node.create_subscription(VehicleState, "padded_state", received.append, 10, raw=True)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        with running([sys.executable, "-c", publisher], ros_env) as proc:
-            wait_for(lambda: len(received) >= 3 or proc.poll() is not None, 30.0,
-                     spin=lambda: executor.spin_once(timeout_sec=0.1))
-            assert len(received) >= 3, proc.stderr.read() if proc.poll() is not None else "no message in 30 s"
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-    _no_rclpy_fallback(monkeypatch)
-    for data in received:
-        decoded = wire.decode_state(data)
-        assert decoded.tick == 4 and decoded.state.tobytes() == np.arange(16.0).tobytes()
-        assert decoded.thrust_saturated and decoded.tension1_n == 1.0
 
 
 def _big_endian(state: np.ndarray, tick: int) -> bytes:

@@ -68,22 +68,27 @@ SERVER = textwrap.dedent(
 
 
 @pytest.mark.ros
-def test_vehicle_state_round_trips_between_processes(ros_env, ros_domain):
+def test_vehicle_state_round_trips_between_processes(ros_env, ros_domain, monkeypatch):
+    """A VehicleState from another process arrives whole; its raw bytes, which Fast DDS pads to a multiple of
+    4 (the message is 341 bytes), are read by ``ros/wire.py`` without rclpy's deserializer."""
     from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.ros import wire
 
     received: list[VehicleState] = []
+    raw: list[bytes] = []
     tick_marker = 4_000_000_000 + ros_domain  # a payload only this test publishes
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         node = rclpy.create_node("roundtrip_listener", context=context)
         node.create_subscription(VehicleState, "roundtrip_state", received.append, 10)
+        node.create_subscription(VehicleState, "roundtrip_state", raw.append, 10, raw=True)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
         with running([sys.executable, "-c", PUBLISHER, str(tick_marker)], ros_env) as proc:
-            wait_for(lambda: bool(received) or proc.poll() is not None, 20.0,
+            wait_for(lambda: (received and raw) or proc.poll() is not None, 20.0,
                      lambda: executor.spin_once(timeout_sec=0.05), "a VehicleState from the other process")
-            assert received, f"publisher exited: {proc.stderr.read()}"
+            assert received and raw, f"publisher exited: {proc.stderr.read()}"
         msg = received[0]
         assert msg.tick == tick_marker
         assert (msg.position.x, msg.position.y, msg.position.z) == (1.25, -2.5, 1e-300)
@@ -91,6 +96,16 @@ def test_vehicle_state_round_trips_between_processes(ros_env, ros_domain):
         assert list(msg.applied_inputs) == [15.696, 1e-3, -2e-3, 0.0]
         assert msg.thrust_saturated is True
         assert msg.header.frame_id == "world"
+        assert len(raw[0]) % 4 == 0  # padded: the fast path below reads what other processes really get
+
+        def refuse(data, type_name):
+            raise AssertionError(f"{type_name} of {len(data)} bytes went through rclpy's deserializer")
+
+        monkeypatch.setattr(wire, "_deserialize", refuse)
+        decoded = wire.decode_state(raw[0])
+        assert (decoded.tick, decoded.frame_id, decoded.thrust_saturated) == (tick_marker, "world", True)
+        assert decoded.applied_inputs.tolist() == [15.696, 1e-3, -2e-3, 0.0]
+        assert decoded.state[[0, 1, 2, 6, 7]].tolist() == [1.25, -2.5, 1e-300, 0.1234567890123, -3.0]
     finally:
         rclpy.shutdown(context=context)
 

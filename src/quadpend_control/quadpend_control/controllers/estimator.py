@@ -11,6 +11,7 @@ model takes the attitude as an instant input, while the inner loop reaches a com
 noise, ``Q = diag(q²) + B_d diag(σ_u²) B_d'`` (``kalman.input_noise_std``).
 """
 
+import importlib
 import importlib.util
 import sys
 import threading
@@ -32,6 +33,8 @@ def _filterpy_kalman_filter() -> type:
     module is executed under its own name with a stand-in parent package and a ``logpdf`` that imports the real
     one on first call. The module and ``filterpy.common`` stay in ``sys.modules``: a later ``import filterpy``
     reuses them, so the class is filterpy's own (pickling and ``isinstance`` agree); the stand-ins are removed.
+    Reading a filter's likelihood or ``repr`` then imports ``filterpy.stats`` (scipy.stats) at that moment, and
+    after a full ``import filterpy`` the module is not an attribute of ``filterpy.kalman`` (its names are).
     """
     with _FILTERPY_LOAD:  # the stand-ins are process-wide for the moment of the load
         return _load_filterpy_kalman_filter()
@@ -44,6 +47,8 @@ def _load_filterpy_kalman_filter() -> type:
     name = "filterpy.kalman.kalman_filter"
     if name in sys.modules:
         return sys.modules[name].KalmanFilter
+    if "filterpy" in sys.modules or "filterpy.stats" in sys.modules:  # filterpy is (being) imported: use it
+        return importlib.import_module(name).KalmanFilter
     package = importlib.util.find_spec("filterpy")
     if package is None or package.submodule_search_locations is None:
         raise ImportError("filterpy is not installed: make setup installs it (ros2_ws/constraints.txt)")

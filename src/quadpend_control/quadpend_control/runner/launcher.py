@@ -196,13 +196,11 @@ class GraphRun:
             while True:
                 if self._interrupted:
                     self.stop()
-                    self._report_unclean_exits(sim)
                     return RunResult(EXIT_INTERRUPTED, "interrupted; all nodes stopped", self.run_dir,
                                      self.record_dir)
                 code = sim.proc.poll()
                 if code is not None:
                     self.stop()
-                    self._report_unclean_exits(sim)
                     tail = sim.tail(1)
                     if code == 0:
                         return RunResult(0, "run complete", self.run_dir, self.record_dir)
@@ -227,11 +225,12 @@ class GraphRun:
     def _on_signal(self, signum, frame) -> None:
         self._interrupted = True
 
-    def _report_unclean_exits(self, sim) -> None:
-        """One line per node other than sim_node that did not exit with 0 when the run's end (or a Ctrl-C)
-        stopped it, as ``ros2 launch`` reports "process has died"; the run's own status stays sim_node's."""
-        for node in self.nodes:
-            if node is not sim and node.proc.returncode not in (0, None):
+    def _report_unclean_exits(self, stopped: list[NodeProcess]) -> None:
+        """One line per node in ``stopped`` other than sim_node that did not exit with 0 when the run's end
+        (a Ctrl-C, another node's death) stopped it, as ``ros2 launch`` reports "process has died"; the run's
+        own status stays sim_node's, and a node that ended the run is named by its result already."""
+        for node in stopped:
+            if node.name != SIM.name and node.proc.returncode not in (0, None):
                 tail = node.tail(1)
                 self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} at the run's end"
                           + (f": {tail}" if tail else ""))
@@ -240,6 +239,7 @@ class GraphRun:
         """SIGINT the nodes in three waves, each after the previous one has exited: sim_node (no new tick
         starts), then the controllers (whose answers to its last tick have long been delivered), then the
         recorder (so it records everything); SIGKILL stragglers."""
+        stopped = [n for n in self.nodes if n.proc.poll() is None]
         waves = [[n for n in self.nodes if n.name == SIM.name],
                  [n for n in self.nodes if n.name not in (SIM.name, RECORDER.name)],
                  [n for n in self.nodes if n.name == RECORDER.name]]
@@ -265,6 +265,7 @@ class GraphRun:
             if node.log_file is not None:
                 node.log_file.close()
                 node.log_file = None
+        self._report_unclean_exits(stopped)
 
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,

@@ -343,9 +343,14 @@ def run_nodes(factories, args=None) -> int:
         except ExternalShutdownException:
             pass
         finally:
+            close_failed = False
             for node in nodes:
                 if hasattr(node, "close"):
-                    node.close(executor)
+                    try:  # one node's failing close must not leave the others (a recorder's bag) unclosed
+                        node.close(executor)
+                    except Exception as error:  # reported in one line; the exit status says it
+                        print(f"{node.get_name()}: close failed: {type(error).__name__}: {error}", file=sys.stderr)
+                        close_failed = True
             for node in nodes:
                 executor.remove_node(node)
                 node.destroy_node()
@@ -355,4 +360,4 @@ def run_nodes(factories, args=None) -> int:
             code = int(getattr(node, "exit_code", 0))
             if code:
                 return code
-        return 0
+        return 1 if close_failed else 0

@@ -127,7 +127,10 @@ def _state_offset(data: bytes) -> int | None:
     padding count in the encapsulation options; the same process gets the bytes as published. Both are read.
     """
     offset = _body_offset(data)
-    if offset is None or not 0 <= len(data) - (offset + _TICK.size + _STATE_TAIL) < 4:
+    if offset is None:
+        return None
+    size = offset + _TICK.size + _STATE_TAIL
+    if len(data) not in (size, size + (-size) % 4):
         return None
     return offset
 
