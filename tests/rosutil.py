@@ -15,7 +15,8 @@ from collections.abc import Callable, Iterator
 
 from quadpend_sim.ros.background_node import BackgroundNode
 
-__all__ = ["BackgroundNode", "call_service", "nodes_in_context", "running", "stop", "wait_for"]
+__all__ = ["BackgroundNode", "call_service", "forbid_rclpy_deserializer", "nodes_in_context", "running", "stop",
+           "wait_for"]
 
 
 @contextlib.contextmanager
@@ -89,3 +90,14 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
     for stream in (proc.stdout, proc.stderr):
         if stream is not None:
             stream.close()
+
+
+def forbid_rclpy_deserializer(monkeypatch) -> None:
+    """From here on in this test, a ``ros/wire.py`` reader that falls back to rclpy's deserializer fails it (the
+    bytes were not read on the fast path)."""
+    from quadpend_sim.ros import wire
+
+    def refuse(data, type_name):
+        raise AssertionError(f"{type_name} of {len(data)} bytes went through rclpy's deserializer")
+
+    monkeypatch.setattr(wire, "_deserialize", refuse)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rosutil import forbid_rclpy_deserializer
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -72,13 +73,6 @@ def test_non_finite_values_travel_unchanged_so_the_nodes_can_reject_them():
     assert tick == 3 and np.isnan(read[2]) and read[7] == -np.inf
 
 
-def _no_rclpy_fallback(monkeypatch) -> None:
-    def refuse(data, type_name):
-        raise AssertionError(f"{type_name} of {len(data)} bytes went through rclpy's deserializer")
-
-    monkeypatch.setattr(wire, "_deserialize", refuse)
-
-
 @pytest.mark.parametrize("padding", [0, 3])
 @pytest.mark.parametrize("saturated", [False, True])
 def test_a_vehicle_state_padded_to_a_multiple_of_4_is_read_without_rclpy(padding, saturated, monkeypatch):
@@ -90,7 +84,7 @@ def test_a_vehicle_state_padded_to_a_multiple_of_4_is_read_without_rclpy(padding
     data = wire.encode_state(state, 9, 9 * TICK_NS, **_fields(outputs, saturated, "world"))
     padded = data + b"\x00" * padding
     assert deserialize_message(padded, VehicleState).thrust_saturated == saturated  # rclpy reads it the same
-    _no_rclpy_fallback(monkeypatch)
+    forbid_rclpy_deserializer(monkeypatch)
     assert wire.read_tick(padded) == 9
     tick, read = wire.read_state(padded)
     assert tick == 9 and read.tobytes() == state.tobytes()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from conftest import REPO_ROOT
-from rosutil import call_service, running, wait_for
+from rosutil import call_service, forbid_rclpy_deserializer, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -97,11 +97,7 @@ def test_vehicle_state_round_trips_between_processes(ros_env, ros_domain, monkey
         assert msg.thrust_saturated is True
         assert msg.header.frame_id == "world"
         assert len(raw[0]) % 4 == 0  # padded: the fast path below reads what other processes really get
-
-        def refuse(data, type_name):
-            raise AssertionError(f"{type_name} of {len(data)} bytes went through rclpy's deserializer")
-
-        monkeypatch.setattr(wire, "_deserialize", refuse)
+        forbid_rclpy_deserializer(monkeypatch)
         decoded = wire.decode_state(raw[0])
         assert (decoded.tick, decoded.frame_id, decoded.thrust_saturated) == (tick_marker, "world", True)
         assert decoded.applied_inputs.tolist() == [15.696, 1e-3, -2e-3, 0.0]
