@@ -1132,17 +1132,18 @@ def _print_summary(results: dict) -> None:
                   f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
                   f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
                   f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
-    for clock, _, _ in REALTIME_120S_VARIANTS:
-        summary = results.get(f"realtime_120s_{clock}_sim_node_clock")
+    for variant, clock, composed in REALTIME_120S_VARIANTS:
+        summary = results.get(f"realtime_120s_{variant}_sim_node_clock")
         if summary:
-            error = results[f"realtime_120s_{clock}_state_period_error_s"]
-            bare = results[f"realtime_120s_{clock}_bare_timer_period_error_s"]
+            error = results[f"realtime_120s_{variant}_state_period_error_s"]
+            bare = results[f"realtime_120s_{variant}_bare_timer_period_error_s"]
             ended = "" if not summary.get("exit_code") else \
-                f" (ended early: {results[f'realtime_120s_{clock}_run_end']['message'][-160:]})"
-            alone = results[f"realtime_120s_{clock}_bare_timer_process_period_error_s"]
+                f" (ended early: {results[f'realtime_120s_{variant}_run_end']['message'][-160:]})"
+            alone = results[f"realtime_120s_{variant}_bare_timer_process_period_error_s"]
             nan = float("nan")
-            print(f"120 s realtime ({clock} clock){ended}: {summary.get('late_ticks', 0):.0f} late ticks, worst "
-                  f"{summary.get('worst_lateness_s', nan) * 1e3:.1f} ms, drift "
+            layout = "composed" if composed else "one process per node"
+            print(f"120 s realtime ({clock} clock, {layout}){ended}: {summary.get('late_ticks', 0):.0f} late "
+                  f"ticks, worst {summary.get('worst_lateness_s', nan) * 1e3:.1f} ms, drift "
                   f"{summary.get('drift_s', nan) * 1e3:.1f} ms; tick period error p99 at sim_node "
                   f"{summary.get('tick_period_error_p99_s', nan) * 1e3:.2f} ms (bare rclpy timer alone in a "
                   f"process {alone['p99'] * 1e3:.2f} ms); state -> command latency at sim_node p50 / p99 "
