@@ -630,18 +630,22 @@ def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: boo
     bare = BackgroundNode("bench_bare_timer")
     ticks: list[float] = []
     bare.node.create_timer(0.01, lambda: ticks.append(time.perf_counter()))
-    process_ticks = Path(tempfile.mkstemp(prefix="quadpend-bare-timer-")[1])
+    handle, name = tempfile.mkstemp(prefix="quadpend-bare-timer-")
+    os.close(handle)
+    process_ticks = Path(name)
     alone = subprocess.Popen([sys.executable, "-c", _BARE_TIMER_PROCESS, str(process_ticks)],
                              stdout=subprocess.PIPE, text=True)
     try:
         alone.stdout.readline()  # "ready": its timer runs
         run = _graph_run(layers, mode="realtime", composed=composed, allow_failure=allow_failure)
-    finally:
+    finally:  # also when the run fails: no process, pipe or file of the bare timer is left
         bare.close()
         alone.terminate()
         alone.wait(timeout=30)
-    alone_ticks = np.array([float(line) for line in process_ticks.read_text().split()])
-    process_ticks.unlink()
+        alone.stdout.close()
+        alone_text = process_ticks.read_text()
+        process_ticks.unlink()
+    alone_ticks = np.array([float(line) for line in alone_text.split()])
     # its ticks while the run's states arrived (perf_counter is one system-wide clock on Linux: CLOCK_MONOTONIC)
     first, last = min(run["states"].values()), max(run["states"].values())
     alone_error = np.abs(np.diff(alone_ticks[(alone_ticks >= first) & (alone_ticks <= last)]) - 0.01)
