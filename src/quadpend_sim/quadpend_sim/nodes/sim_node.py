@@ -97,6 +97,9 @@ class SimNode(Node):
         # realtime: from a state's publication to the arrival of the first command answering its tick
         self.command_latency = DurationHistogram()
         self.latest_publication: tuple[int, float] = (-1, 0.0)  # (tick, monotonic time) of the last state
+        # realtime: the visualisation of the latest tick, published once its first command is in (or before the
+        # next tick), so that building markers does not delay the controllers' answer
+        self.pending_visualization = None
         self.first_tick_wall = 0.0
         self.last_publish_wall = time.monotonic()
 
@@ -181,6 +184,7 @@ class SimNode(Node):
                 self.command_latency.add(arrived - self.latest_publication[1])
                 self.latest_publication = (-1, 0.0)  # the first answer only
             self.take_command(tick, inputs)
+            self.publish_pending_visualization()
 
     def take_command(self, tick: int, inputs: np.ndarray) -> None:
         try:
@@ -274,6 +278,7 @@ class SimNode(Node):
         return command
 
     def step_and_publish(self) -> None:
+        self.publish_pending_visualization()  # realtime: the previous tick's, when no command came for it
         if self.stop_if_requested():
             return
         if self.core.tick >= self.final_tick:
@@ -314,9 +319,17 @@ class SimNode(Node):
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks
         if every > 0 and out.tick % every == 0:
-            self.publish_visualization(out, stamp)
+            if self.lockstep:
+                self.publish_visualization(out, stamp)
+            else:
+                self.pending_visualization = (out, stamp)
         if out.tick % 100 == 0:
             self.publish_diagnostics(DiagnosticStatus.OK, "running")
+
+    def publish_pending_visualization(self) -> None:
+        if self.pending_visualization is not None:
+            pending, self.pending_visualization = self.pending_visualization, None
+            self.publish_visualization(*pending)
 
     def publish_visualization(self, out, stamp) -> None:
         pose = ra.pose_from_state(out.state, stamp)
