@@ -640,3 +640,40 @@ def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_
     assert "failing_node: close failed: RuntimeError: boom" in done.stderr.splitlines(), done.stderr
     assert "closing_node closed" in done.stdout, done.stdout
     assert "Traceback" not in done.stderr, done.stderr
+
+
+def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_there_ends_the_run(ros_env):
+    """node_support.run_nodes(own_thread=...): the named nodes' callbacks run on a second thread, the others on
+    the main one; an exception in a callback on that thread ends the run as it would on the main thread (exit 1,
+    its traceback), and every node is still closed."""
+    script = textwrap.dedent(
+        """
+        import sys, threading
+        from rclpy.node import Node
+        from quadpend_sim.ros.node_support import run_nodes
+
+        class Ticking(Node):
+            def __init__(self, name, ticks_until_failure):
+                super().__init__(name)
+                self.threads, self.ticks_until_failure = set(), ticks_until_failure
+                self.create_timer(0.01, self.tick)
+
+            def tick(self):
+                self.threads.add(threading.current_thread().name)
+                if self.ticks_until_failure is not None:
+                    self.ticks_until_failure -= 1
+                    if self.ticks_until_failure == 0:
+                        raise RuntimeError("tick failed")
+
+            def close(self, executor):
+                print(f"{self.get_name()} closed, ran on {sorted(self.threads)}", flush=True)
+
+        sys.exit(run_nodes([("main", lambda: Ticking("main_node", None)),
+                            ("apart", lambda: Ticking("apart_node", 20))], own_thread=["apart"]))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == "RuntimeError: tick failed", done.stderr
+    assert "main_node closed, ran on ['MainThread']" in done.stdout, done.stdout
+    assert "apart_node closed, ran on ['isolated-executor']" in done.stdout, done.stdout

@@ -119,6 +119,20 @@ def test_a_composed_plan_is_one_process_building_the_separate_plans_nodes_with_t
     assert composed.resolved == separate.resolved
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_composed_realtime_plan_gives_the_control_path_its_own_executor_thread(mode, tmp_path):
+    """Realtime: sim_node and pd_attitude_node spin apart from the trajectory and the outer loop (their answer to
+    a state must not queue behind the MPC's callbacks of it); lockstep keeps one executor."""
+    import json
+
+    from quadpend_control.runner.graph import plan_run
+
+    plan_run("mpc", config.load_config(), mode=mode, run_dir=tmp_path, record_dir=tmp_path / "bag", composed=True)
+    entries = json.loads((tmp_path / "composed.json").read_text())
+    own = [entry["name"] for entry in entries if entry["own_thread"]]
+    assert own == ([] if mode == "lockstep" else ["pd_attitude_node", "sim_node"])
+
+
 def test_the_container_refuses_an_unreadable_composition_in_one_line(ros_env, tmp_path):
     bad = tmp_path / "composed.json"
     bad.write_text('[{"name": "sim_node"}]')

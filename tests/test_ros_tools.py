@@ -599,16 +599,18 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
-def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(composed, processes,
+@pytest.mark.parametrize(("composed", "mode"), [(False, "lockstep"), (True, "lockstep"), (True, "realtime")],
+                         ids=["separate", "composed", "composed-realtime"])
+def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(composed, mode, processes,
                                                                                        tmp_path):
     """A terminal's Ctrl-C (SIGINT to the process group) plus the one ros2 launch forwards, mid-flight, to a
-    recorded MPC-PD graph started by hand (or its one composed process): every node exits with a sane status
-    and no traceback, sim_node stops before the end, and the recorder closes its bag."""
+    recorded MPC-PD graph started by hand (or its one composed process, whose realtime control path spins on a
+    thread of its own): every node exits with a sane status and no traceback, sim_node stops before the end,
+    and the recorder closes its bag."""
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
-    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), record_dir=bag,
+    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), mode=mode, record_dir=bag,
                           run_dir=tmp_path / "plan", composed=composed)
     listener = Listener({"state": "VehicleState"})
     try:

@@ -274,9 +274,13 @@ def plan_run(
                               "names no component (module:Class) to build in one process; run it without "
                               "--composed")
         composition = run_path / "composed.json"
+        # realtime: the control path (the plant and the inner loop) spins on its own executor thread, so the
+        # answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
+        own_thread = () if plan.lockstep else (SIM.name, INNER.name)
         composition.write_text(json.dumps(
             [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
-              "ros_arguments": list(p.ros_arguments)} for p in plan.processes], indent=1))
+              "ros_arguments": list(p.ros_arguments), "own_thread": p.name in own_thread}
+             for p in plan.processes], indent=1))
         plan.processes = [ProcessSpec(CONTAINER, (), (str(composition),))]
         plan.composed = True
     return plan

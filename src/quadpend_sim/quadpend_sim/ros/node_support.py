@@ -279,7 +279,7 @@ def run_node(factory, name: str, args=None) -> int:
     return run_nodes([(name, factory)], args)
 
 
-def run_nodes(factories, args=None) -> int:
+def run_nodes(factories, args=None, own_thread: Iterable[str] = ()) -> int:
     """Several nodes in one process on one executor (``quadpend run --composed``), with :func:`run_node`'s rules.
 
     ``factories`` is a list of ``(name, factory)``, built in that order. The run ends when the first
@@ -288,8 +288,14 @@ def run_nodes(factories, args=None) -> int:
     ``close(executor)`` runs while all nodes are still on the executor, so the recorder's drain also lets the
     other nodes answer what they were sent. Returns the first nonzero ``exit_code``, the last built node first
     (sim_node, which ends the run, is built last).
+
+    The nodes named in ``own_thread`` spin on a second executor in a thread of their own (rclcpp's isolated
+    container does this per node): a composed realtime run's control path, so that its answer to a state does
+    not queue behind the outer loop's callbacks of the same state. That thread stops before the nodes close,
+    and each node closes with its own executor.
     """
     import sys
+    import threading
     import time
 
     import rclpy
@@ -306,6 +312,23 @@ def run_nodes(factories, args=None) -> int:
     with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
         nodes = []
         executor = make_executor()
+        own_thread = set(own_thread) & {name for name, _ in factories}
+        if len(own_thread) == len(factories):
+            own_thread = set()  # a second executor for every node would leave this thread nothing to spin
+        isolated = make_executor() if own_thread else None
+        executor_of = {}  # node -> the executor it spins on
+        isolated_stop = threading.Event()
+        isolated_thread = None
+        isolated_error: list[BaseException] = []
+
+        def spin_isolated() -> None:
+            try:
+                while not isolated_stop.is_set():
+                    isolated.spin_once(timeout_sec=_SPIN_SLICE_S)
+            except BaseException as error:  # a callback's exception ends the run, as on the main thread
+                isolated_error.append(error)
+                done.done() or done.set_result(False)
+
         done = Future()
         try:
             for name, factory in factories:
@@ -316,7 +339,8 @@ def run_nodes(factories, args=None) -> int:
                     return 1
                 nodes.append(node)
                 built.append((name, node))
-                executor.add_node(node)
+                executor_of[node] = isolated if name in own_thread else executor
+                executor_of[node].add_node(node)
                 node_done = getattr(node, "done_future", None)
                 if node_done is not None:
                     node_done.add_done_callback(lambda _: done.done() or done.set_result(True))
@@ -335,24 +359,33 @@ def run_nodes(factories, args=None) -> int:
 
             # also from a timer: while callbacks keep coming (a composed lockstep graph), the EventsExecutor's
             # spin_until_future_complete does not return at its timeout
-            stop_timer = nodes[0].create_timer(_SPIN_SLICE_S, act_on_stop_request)
+            timer_node = next(node for node in nodes if executor_of[node] is executor)  # spun by this thread
+            stop_timer = timer_node.create_timer(_SPIN_SLICE_S, act_on_stop_request)
+            if isolated is not None:
+                isolated_thread = threading.Thread(target=spin_isolated, name="isolated-executor", daemon=True)
+                isolated_thread.start()
             while not done.done() and nodes[0].context.ok():
                 act_on_stop_request()
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
-            nodes[0].destroy_timer(stop_timer)
+            timer_node.destroy_timer(stop_timer)
+            if isolated_error:
+                raise isolated_error[0]
         except ExternalShutdownException:
             pass
         finally:
+            if isolated_thread is not None:
+                isolated_stop.set()
+                isolated_thread.join()
             close_failed = False
             for node in nodes:
                 if hasattr(node, "close"):
                     try:  # one node's failing close must not leave the others (a recorder's bag) unclosed
-                        node.close(executor)
+                        node.close(executor_of[node])
                     except Exception as error:  # reported in one line; the exit status says it
                         print(f"{node.get_name()}: close failed: {type(error).__name__}: {error}", file=sys.stderr)
                         close_failed = True
             for node in nodes:
-                executor.remove_node(node)
+                executor_of[node].remove_node(node)
                 node.destroy_node()
             stop.ignore_from_now_on()
         report_unfinished(built)
