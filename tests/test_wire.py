@@ -186,3 +186,47 @@ def test_attitude_setpoint_bytes_are_what_rclpy_would_publish_and_read_back_exac
     assert len(serialize_message(msg)) == len(data)
     for raw in (data, serialize_message(msg)):
         assert wire.read_setpoint(raw) == (tick, fields)
+
+
+@settings(max_examples=100, deadline=None)
+@given(rows=st.integers(0, 12), seed=st.integers(0, 2**31), tick=st.integers(0, 2**31),
+       frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_path_bytes_are_the_path_rclpy_would_publish(rows, seed, tick, frame_id):
+    """The outer loop's predicted path (mpc/predicted_path) reads back as the message adapters.path_msg builds."""
+    from nav_msgs.msg import Path
+
+    points = np.random.default_rng(seed).normal(size=(rows, 3)) * 10.0
+    data = wire.encode_path(points, tick * TICK_NS, frame_id)
+    expected = ra.path_msg(points, ra.tick_stamp(tick, TICK_NS), frame_id)
+    assert deserialize_message(data, Path) == expected
+    assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared
+
+
+@settings(max_examples=100, deadline=None)
+@given(steps=st.integers(0, 12), seed=st.integers(0, 2**31), tick=st.integers(0, 2**31),
+       status=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=30),
+       code=st.integers(-2**31, 2**31 - 1), counts=st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
+       fallback=st.booleans(), frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
+def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, seed, tick, status, code, counts,
+                                                                   fallback, frame_id):
+    """Every field of quadpend_msgs/MpcDiagnostics, whatever the lengths of its strings and sequences (each
+    changes the alignment of the fields after it)."""
+    from quadpend_msgs.msg import MpcDiagnostics
+
+    rng = np.random.default_rng(seed)
+    solve_s, step_s, cost, nis = rng.normal(size=4)
+    estimate, predicted, planned = rng.normal(size=8), rng.normal(size=(steps + 1, 8)), rng.normal(size=(steps, 3))
+    data = wire.encode_mpc_diagnostics(
+        tick=tick, stamp_ns=tick * TICK_NS, frame_id=frame_id, solve_time_s=solve_s, step_time_s=step_s,
+        solver_status=status, solver_status_code=code, iterations=counts[0], cost=cost, used_fallback=fallback,
+        failures=counts[1], estimator_nis=nis, horizon_steps=steps, estimated_state=estimate,
+        predicted_states=predicted, planned_inputs=planned)
+    expected = MpcDiagnostics(
+        tick=tick, solve_time_s=solve_s, step_time_s=step_s, solver_status=status, solver_status_code=code,
+        iterations=counts[0], cost=cost, used_fallback=fallback, failures=counts[1], estimator_nis=nis,
+        horizon_steps=steps, estimated_state=estimate.tolist(), predicted_states=predicted.ravel().tolist(),
+        planned_inputs=planned.ravel().tolist())
+    expected.header.stamp = ra.tick_stamp(tick, TICK_NS)
+    expected.header.frame_id = frame_id
+    assert deserialize_message(data, MpcDiagnostics) == expected
+    assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared

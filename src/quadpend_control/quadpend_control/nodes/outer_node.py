@@ -141,34 +141,25 @@ class OuterLoopNode(Node):
         self.predicted_pub = self.create_publisher(Path, ra.TOPIC_MPC_PREDICTED_PATH, VIS_QOS)
 
     def publish_solve(self, tick: int, result, started: float) -> None:
-        stamp = ra.tick_stamp(tick, self.tick_ns)
+        stamp_ns = tick * self.tick_ns
         if not result.solved:
             self.failures += 1
             self.get_logger().warning(f"MPC solve at tick {tick} ended '{result.status}'; "
                                       f"applying the shifted previous plan ({self.failures} failures)",
                                       throttle_duration_sec=1.0)
             self.publish_status(DiagnosticStatus.WARN, f"solver {result.status}", {"failures": self.failures})
-        msg = MpcDiagnostics()
-        msg.header.stamp = stamp
-        msg.header.frame_id = ra.WORLD_FRAME
-        msg.tick = tick
-        msg.solve_time_s = float(result.solve_time_s)
-        msg.solver_status = str(result.status)
-        msg.solver_status_code = int(getattr(result, "status_code", 0))
-        msg.iterations = int(result.iterations)
-        msg.cost = float(result.cost) if np.isfinite(result.cost) else 0.0
-        msg.used_fallback = not result.solved
-        msg.failures = self.failures
-        msg.estimator_nis = float(self.loop.nis)
-        msg.horizon_steps = int(result.predicted_states.shape[0] - 1)
-        msg.estimated_state = [float(v) for v in self.loop.estimate]
-        msg.predicted_states = result.predicted_states.ravel().tolist()
-        msg.planned_inputs = result.input_sequence.ravel().tolist()
-        msg.step_time_s = time.perf_counter() - started
-        self.diagnostics_mpc_pub.publish(msg)
         predicted = result.predicted_states
+        # serialized here (ros/wire.py): rclpy's conversion of these messages held the interpreter for most of a
+        # millisecond every solve, which a composed realtime run's control thread waited for
+        self.diagnostics_mpc_pub.publish(wire.encode_mpc_diagnostics(
+            tick=tick, stamp_ns=stamp_ns, frame_id=ra.WORLD_FRAME, solve_time_s=float(result.solve_time_s),
+            step_time_s=time.perf_counter() - started, solver_status=str(result.status),
+            solver_status_code=int(getattr(result, "status_code", 0)), iterations=int(result.iterations),
+            cost=float(result.cost) if np.isfinite(result.cost) else 0.0, used_fallback=not result.solved,
+            failures=self.failures, estimator_nis=float(self.loop.nis), horizon_steps=int(predicted.shape[0] - 1),
+            estimated_state=self.loop.estimate, predicted_states=predicted, planned_inputs=result.input_sequence))
         points = np.column_stack([predicted[:, 0], np.zeros(len(predicted)), predicted[:, 1]])
-        self.predicted_pub.publish(ra.path_msg(points, stamp))
+        self.predicted_pub.publish(wire.encode_path(points, stamp_ns, ra.WORLD_FRAME))
 
     def publish_status(self, level: bytes, message: str, values: dict | None = None) -> None:
         status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")

@@ -289,3 +289,73 @@ def read_setpoint(data: bytes) -> tuple[int, dict]:
     tick, *head = _SETPOINT_HEAD.unpack_from(data, offset)
     tail = _SETPOINT_TAIL.unpack_from(data, offset + _SETPOINT_HEAD.size)
     return tick, dict(zip(SETPOINT_FIELDS, (*head, *tail), strict=True))
+
+
+# --- the outer loop's solve outputs (once per solve) ----------------------------------------------------
+
+class _CdrWriter:
+    """Little-endian CDR (XCDR1) bytes, field by field, each aligned to its size from the payload start."""
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = [CDR_LE]
+        self.size = len(CDR_LE)
+
+    def _put(self, alignment: int, data: bytes) -> None:
+        padding = _aligned(self.size, alignment) - self.size
+        if padding:
+            self.parts.append(b"\x00" * padding)
+        self.parts.append(data)
+        self.size += padding + len(data)
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        self._put(4, struct.pack("<iI", stamp_ns // _NS_PER_S, stamp_ns % _NS_PER_S))
+        self.string(frame_id)
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b"\x00"
+        self._put(4, struct.pack("<I", len(data)) + data)
+
+    def pack(self, alignment: int, fmt: str, *values) -> None:
+        self._put(alignment, struct.pack("<" + fmt, *values))
+
+    def doubles(self, values, sequence: bool) -> None:
+        """A float64 array field, with its uint32 length first when it is a sequence (``float64[]``)."""
+        data = np.ascontiguousarray(values, dtype="<f8").tobytes()
+        if sequence:
+            self.pack(4, "I", len(data) // 8)
+        self._put(8, data)
+
+    def getvalue(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def encode_path(points: np.ndarray, stamp_ns: int, frame_id: str) -> bytes:
+    """The serialized nav_msgs/Path through ``points`` (n x 3), each pose stamped like the path, orientation
+    the identity (what ``adapters.path_msg`` builds)."""
+    writer = _CdrWriter()
+    writer.header(stamp_ns, frame_id)
+    writer.pack(4, "I", len(points))
+    for x, y, z in np.asarray(points, dtype=float):
+        writer.header(stamp_ns, frame_id)
+        writer.pack(8, "7d", x, y, z, 0.0, 0.0, 0.0, 1.0)
+    return writer.getvalue()
+
+
+def encode_mpc_diagnostics(*, tick: int, stamp_ns: int, frame_id: str, solve_time_s: float, step_time_s: float,
+                           solver_status: str, solver_status_code: int, iterations: int, cost: float,
+                           used_fallback: bool, failures: int, estimator_nis: float, horizon_steps: int,
+                           estimated_state, predicted_states, planned_inputs) -> bytes:
+    """The serialized quadpend_msgs/MpcDiagnostics of one solve, its fields in the message's order."""
+    writer = _CdrWriter()
+    writer.header(stamp_ns, frame_id)
+    writer.pack(8, "Q2d", int(tick), solve_time_s, step_time_s)
+    writer.string(solver_status)
+    writer.pack(4, "iI", int(solver_status_code), int(iterations))
+    writer.pack(8, "d?", cost, bool(used_fallback))
+    writer.pack(4, "I", int(failures))
+    writer.pack(8, "d", estimator_nis)
+    writer.pack(4, "I", int(horizon_steps))
+    writer.doubles(estimated_state, sequence=False)
+    writer.doubles(np.ravel(predicted_states), sequence=True)
+    writer.doubles(np.ravel(planned_inputs), sequence=True)
+    return writer.getvalue()
