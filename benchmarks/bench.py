@@ -599,6 +599,13 @@ def bench_realtime(ctx: BenchContext) -> dict:
     return _realtime_with_bare_timer(config.load_config())
 
 
+def bench_realtime_composed(ctx: BenchContext) -> dict:
+    """:func:`bench_realtime` with every node in one process (``quadpend run --composed``), where sim_node and
+    pd_attitude_node spin on their own executor thread: keys ``realtime_composed_*``."""
+    result = _realtime_with_bare_timer(config.load_config(), composed=True)
+    return {f"realtime_composed_{key.removeprefix('realtime_')}": value for key, value in result.items()}
+
+
 # A bare rclpy 100 Hz timer alone in its own process (rclpy's default executor), beside the run: the peer of
 # sim_node's own tick starts. Writes its callback times (one per line) when SIGTERM ends it.
 _BARE_TIMER_PROCESS = """
@@ -1078,6 +1085,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("recorded", bench_recorded, True),
     ("swingfree_node", bench_swingfree_node, True),
     ("realtime", bench_realtime, True),
+    ("realtime_composed", bench_realtime_composed, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
     ("viewer_composed", bench_viewer_composed, True),
@@ -1136,6 +1144,15 @@ def _print_summary(results: dict) -> None:
                   f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
                   f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
                   f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
+    for prefix, layout in (("realtime", "one process per node"), ("realtime_composed", "composed")):
+        summary = results.get(f"{prefix}_sim_node_clock")
+        if summary:
+            nan = float("nan")
+            print(f"32 s realtime ({layout}): tick period error p99 at sim_node "
+                  f"{summary.get('tick_period_error_p99_s', nan) * 1e3:.2f} ms (bare rclpy timer alone in a process "
+                  f"{results[f'{prefix}_bare_timer_process_period_error_s']['p99'] * 1e3:.2f} ms); state -> command "
+                  f"latency at sim_node p50 / p99 {summary.get('command_latency_p50_s', nan) * 1e3:.2f} / "
+                  f"{summary.get('command_latency_p99_s', nan) * 1e3:.2f} ms")
     for variant, clock, composed in REALTIME_120S_VARIANTS:
         summary = results.get(f"realtime_120s_{variant}_sim_node_clock")
         if summary:
