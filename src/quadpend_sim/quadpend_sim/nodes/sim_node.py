@@ -423,6 +423,7 @@ class SimNode(Node):
         if self.done:
             return
         self.done = True
+        self.publish_pending_visualization()  # realtime: the last tick's (its command is not waited for)
         if self.clock is not None:
             self.clock.request_stop()  # no join under the lock (finish() joins)
         self.exit_code = code
