@@ -643,7 +643,7 @@ def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_
 
 
 def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_there_ends_the_run(ros_env):
-    """node_support.run_nodes(own_thread=...): the named nodes' callbacks run on a second thread, the others on
+    """node_support.run_nodes(control_path=...): the named nodes' callbacks run on a second thread, the others on
     the main one; an exception in a callback on that thread ends the run as it would on the main thread (exit 1,
     its traceback), and every node is still closed."""
     script = textwrap.dedent(
@@ -669,11 +669,11 @@ def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_ther
                 print(f"{self.get_name()} closed, ran on {sorted(self.threads)}", flush=True)
 
         sys.exit(run_nodes([("main", lambda: Ticking("main_node", None)),
-                            ("apart", lambda: Ticking("apart_node", 20))], own_thread=["apart"]))
+                            ("apart", lambda: Ticking("apart_node", 20))], control_path=["apart"]))
         """
     )
     done = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 1, done.stderr
     assert done.stderr.strip().splitlines()[-1] == "RuntimeError: tick failed", done.stderr
     assert "main_node closed, ran on ['MainThread']" in done.stdout, done.stdout
-    assert "apart_node closed, ran on ['isolated-executor']" in done.stdout, done.stdout
+    assert "apart_node closed, ran on ['control-path']" in done.stdout, done.stdout

@@ -129,8 +129,26 @@ def test_a_composed_realtime_plan_gives_the_control_path_its_own_executor_thread
 
     plan_run("mpc", config.load_config(), mode=mode, run_dir=tmp_path, record_dir=tmp_path / "bag", composed=True)
     entries = json.loads((tmp_path / "composed.json").read_text())
-    own = [entry["name"] for entry in entries if entry["own_thread"]]
-    assert own == ([] if mode == "lockstep" else ["pd_attitude_node", "sim_node"])
+    control_path = [entry["name"] for entry in entries if entry["control_path"]]
+    assert control_path == ([] if mode == "lockstep" else ["pd_attitude_node", "sim_node"])
+
+
+def test_the_container_spins_the_entries_marked_control_path_on_their_own_executor(monkeypatch, tmp_path):
+    """graph_container hands run_nodes the names that composed.json marks ``control_path``, in order."""
+    import json
+
+    from quadpend_control.nodes import graph_container
+    from quadpend_sim.ros import node_support
+
+    composition = tmp_path / "composed.json"
+    composition.write_text(json.dumps([
+        {"name": name, "component": "quadpend_sim.nodes.sim_node:SimNode", "ros_arguments": [],
+         "control_path": name != "trajectory_node"} for name in ("trajectory_node", "pd_attitude_node", "sim_node")]))
+    calls = []
+    monkeypatch.setattr(node_support, "run_nodes", lambda factories, args, control_path: calls.append(
+        ([name for name, _ in factories], control_path)) or 0)
+    assert graph_container.main([str(composition)]) == 0
+    assert calls == [(["trajectory_node", "pd_attitude_node", "sim_node"], ["pd_attitude_node", "sim_node"])]
 
 
 def test_the_container_refuses_an_unreadable_composition_in_one_line(ros_env, tmp_path):

@@ -5,9 +5,9 @@ separate-process graph: each node is built with the arguments and the ROS argume
 from the ``composed.json`` that :func:`quadpend_control.runner.graph.plan_run` writes, so both runs agree bit
 for bit; the ticks just stop crossing process boundaries and the scheduler. The nodes run under
 :func:`quadpend_sim.ros.node_support.run_nodes`, the machinery of every node's own ``main()``. An entry with
-``"own_thread": true`` (sim_node and pd_attitude_node of a realtime run) spins on a second executor in its own
-thread. The container's own ``--ros-args`` (``ros2 launch`` under a pushed namespace, ``-r __ns:=/uav1``) apply
-to every node.
+``"control_path": true`` (sim_node and pd_attitude_node of a realtime run) spins on a second executor, which
+those nodes share on a thread of their own. The container's own ``--ros-args`` (``ros2 launch`` under a pushed
+namespace, ``-r __ns:=/uav1``) apply to every node.
 """
 
 from __future__ import annotations
@@ -66,12 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         factories = [(entry["name"], component_factory(entry["component"], list(entry.get("arguments", ())),
                                                        list(entry["ros_arguments"])))
                      for entry in entries]
-        own_thread = [entry["name"] for entry in entries if entry.get("own_thread", False)]
+        control_path = [entry["name"] for entry in entries if entry.get("control_path", False)]
     except (OSError, ValueError, KeyError, TypeError) as error:
         print(f"graph_container: cannot read {path}: {error}", file=sys.stderr)
         return 2
     # a node stopped before the end says where
-    return run_nodes(factories, args=[sys.argv[0], *shared], own_thread=own_thread)
+    return run_nodes(factories, args=[sys.argv[0], *shared], control_path=control_path)
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ RECORDER = NodeSpec(
     "quadpend_sim", "recorder_node", (), (), component="quadpend_sim.nodes.recorder_node:RecorderNode"
 )  # subscribes what it records (recorder_node.topics)
 # the one process of a composed run (quadpend run --composed): every node above, each with its own arguments
-CONTAINER = NodeSpec("quadpend_control", "graph_container", (), (), "every node of the run on one executor")
+CONTAINER = NodeSpec("quadpend_control", "graph_container", (), (), "every node of the run in one process")
 # the live view (quadpend run --foxglove): optional, started by the launcher before the graph
 VIEWER = NodeSpec(
     "quadpend_sim", "foxglove_bridge_node", (), ("state", "planned_path", "mpc/diagnostics", "attitude_setpoint"),
@@ -274,12 +274,12 @@ def plan_run(
                               "names no component (module:Class) to build in one process; run it without "
                               "--composed")
         composition = run_path / "composed.json"
-        # realtime: the control path (the plant and the inner loop) spins on its own executor thread, so the
-        # answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
-        own_thread = () if plan.lockstep else (SIM.name, INNER.name)
+        # realtime: the control path (the plant and the inner loop) spins on an executor thread of its own, so
+        # the answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
+        control_path = () if plan.lockstep else (SIM.name, INNER.name)
         composition.write_text(json.dumps(
             [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
-              "ros_arguments": list(p.ros_arguments), "own_thread": p.name in own_thread}
+              "ros_arguments": list(p.ros_arguments), "control_path": p.name in control_path}
              for p in plan.processes], indent=1))
         plan.processes = [ProcessSpec(CONTAINER, (), (str(composition),))]
         plan.composed = True

@@ -279,20 +279,21 @@ def run_node(factory, name: str, args=None) -> int:
     return run_nodes([(name, factory)], args)
 
 
-def run_nodes(factories, args=None, own_thread: Iterable[str] = ()) -> int:
-    """Several nodes in one process on one executor (``quadpend run --composed``), with :func:`run_node`'s rules.
+def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
+    """Several nodes in one process (``quadpend run --composed``), with :func:`run_node`'s rules.
 
     ``factories`` is a list of ``(name, factory)``, built in that order. The run ends when the first
     ``done_future`` of any node completes, or on a stop request
     as in :func:`run_node` (every node with ``request_stop()`` is asked). Then every node's
-    ``close(executor)`` runs while all nodes are still on the executor, so the recorder's drain also lets the
+    ``close(executor)`` runs while all nodes are still spinning, so the recorder's drain also lets the
     other nodes answer what they were sent. Returns the first nonzero ``exit_code``, the last built node first
     (sim_node, which ends the run, is built last).
 
-    The nodes named in ``own_thread`` spin on a second executor in a thread of their own (rclcpp's isolated
-    container does this per node): a composed realtime run's control path, so that its answer to a state does
-    not queue behind the outer loop's callbacks of the same state. That thread stops before the nodes close,
-    and each node closes with its own executor.
+    Every node spins on one executor in this thread, except those named in ``control_path``: they share a second
+    executor on a second thread (a composed realtime run's sim_node and pd_attitude_node), so that their answer
+    to a state does not queue behind the outer loop's callbacks of the same state. Those nodes close last, after
+    their thread has stopped, each node with its own executor. An exception in a callback on that thread ends
+    the run as it would on this one.
     """
     import sys
     import threading
@@ -312,21 +313,21 @@ def run_nodes(factories, args=None, own_thread: Iterable[str] = ()) -> int:
     with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
         nodes = []
         executor = make_executor()
-        own_thread = set(own_thread) & {name for name, _ in factories}
-        if len(own_thread) == len(factories):
-            own_thread = set()  # a second executor for every node would leave this thread nothing to spin
-        isolated = make_executor() if own_thread else None
+        control_path = set(control_path) & {name for name, _ in factories}
+        if len(control_path) == len(factories):
+            control_path = set()  # a second executor for every node would leave this thread nothing to spin
+        control = make_executor() if control_path else None
         executor_of = {}  # node -> the executor it spins on
-        isolated_stop = threading.Event()
-        isolated_thread = None
-        isolated_error: list[BaseException] = []
+        control_stop = threading.Event()
+        control_thread = None
+        control_error: list[BaseException] = []
 
-        def spin_isolated() -> None:
+        def spin_control_path() -> None:
             try:
-                while not isolated_stop.is_set():
-                    isolated.spin_once(timeout_sec=_SPIN_SLICE_S)
+                while not control_stop.is_set():
+                    control.spin_once(timeout_sec=_SPIN_SLICE_S)
             except BaseException as error:  # a callback's exception ends the run, as on the main thread
-                isolated_error.append(error)
+                control_error.append(error)
                 done.done() or done.set_result(False)
 
         done = Future()
@@ -339,7 +340,7 @@ def run_nodes(factories, args=None, own_thread: Iterable[str] = ()) -> int:
                     return 1
                 nodes.append(node)
                 built.append((name, node))
-                executor_of[node] = isolated if name in own_thread else executor
+                executor_of[node] = control if name in control_path else executor
                 executor_of[node].add_node(node)
                 node_done = getattr(node, "done_future", None)
                 if node_done is not None:
@@ -361,34 +362,42 @@ def run_nodes(factories, args=None, own_thread: Iterable[str] = ()) -> int:
             # spin_until_future_complete does not return at its timeout
             timer_node = next(node for node in nodes if executor_of[node] is executor)  # spun by this thread
             stop_timer = timer_node.create_timer(_SPIN_SLICE_S, act_on_stop_request)
-            if isolated is not None:
-                isolated_thread = threading.Thread(target=spin_isolated, name="isolated-executor", daemon=True)
-                isolated_thread.start()
+            if control is not None:
+                control_thread = threading.Thread(target=spin_control_path, name="control-path", daemon=True)
+                control_thread.start()
             while not done.done() and nodes[0].context.ok():
                 act_on_stop_request()
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
             timer_node.destroy_timer(stop_timer)
-            if isolated_error:
-                raise isolated_error[0]
         except ExternalShutdownException:
             pass
         finally:
-            if isolated_thread is not None:
-                isolated_stop.set()
-                isolated_thread.join()
             close_failed = False
-            for node in nodes:
-                if hasattr(node, "close"):
-                    try:  # one node's failing close must not leave the others (a recorder's bag) unclosed
-                        node.close(executor_of[node])
-                    except Exception as error:  # reported in one line; the exit status says it
-                        print(f"{node.get_name()}: close failed: {type(error).__name__}: {error}", file=sys.stderr)
-                        close_failed = True
+
+            def close_nodes_of(spinning) -> None:
+                nonlocal close_failed
+                for node in nodes:
+                    if executor_of[node] is spinning and hasattr(node, "close"):
+                        try:  # one node's failing close must not leave the others (a recorder's bag) unclosed
+                            node.close(spinning)
+                        except Exception as error:  # reported in one line; the exit status says it
+                            print(f"{node.get_name()}: close failed: {type(error).__name__}: {error}",
+                                  file=sys.stderr)
+                            close_failed = True
+
+            close_nodes_of(executor)  # while the control path still answers what the recorder drains
+            if control_thread is not None:
+                control_stop.set()
+                control_thread.join()
+            if control is not None:
+                close_nodes_of(control)
             for node in nodes:
                 executor_of[node].remove_node(node)
                 node.destroy_node()
             stop.ignore_from_now_on()
         report_unfinished(built)
+        if control_error:  # also one raised after the run's end, while the nodes closed
+            raise control_error[0]
         for node in reversed(nodes):
             code = int(getattr(node, "exit_code", 0))
             if code:
