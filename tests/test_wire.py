@@ -203,19 +203,21 @@ def test_path_bytes_are_the_path_rclpy_would_publish(rows, seed, tick, frame_id)
 
 
 @settings(max_examples=100, deadline=None)
-@given(steps=st.integers(0, 12), seed=st.integers(0, 2**31), tick=st.integers(0, 2**31),
+@given(steps=st.integers(0, 12), predicted_rows=st.integers(0, 13), seed=st.integers(0, 2**31),
+       tick=st.integers(0, 2**31),
        status=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=30),
        code=st.integers(-2**31, 2**31 - 1), counts=st.tuples(st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
        fallback=st.booleans(), frame_id=st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=12))
-def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, seed, tick, status, code, counts,
-                                                                   fallback, frame_id):
+def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, predicted_rows, seed, tick, status, code,
+                                                                   counts, fallback, frame_id):
     """Every field of quadpend_msgs/MpcDiagnostics, whatever the lengths of its strings and sequences (each
-    changes the alignment of the fields after it)."""
+    changes the alignment of the fields after it; an empty sequence has no padding after its length)."""
     from quadpend_msgs.msg import MpcDiagnostics
 
     rng = np.random.default_rng(seed)
     solve_s, step_s, cost, nis = rng.normal(size=4)
-    estimate, predicted, planned = rng.normal(size=8), rng.normal(size=(steps + 1, 8)), rng.normal(size=(steps, 3))
+    estimate, predicted = rng.normal(size=8), rng.normal(size=(predicted_rows, 8))
+    planned = rng.normal(size=(steps, 3))
     data = wire.encode_mpc_diagnostics(
         tick=tick, stamp_ns=tick * TICK_NS, frame_id=frame_id, solve_time_s=solve_s, step_time_s=step_s,
         solver_status=status, solver_status_code=code, iterations=counts[0], cost=cost, used_fallback=fallback,
@@ -229,4 +231,14 @@ def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, seed, 
     expected.header.stamp = ra.tick_stamp(tick, TICK_NS)
     expected.header.frame_id = frame_id
     assert deserialize_message(data, MpcDiagnostics) == expected
-    assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared
+    if predicted_rows and steps:  # rclpy pads an empty sequence's length (Fast CDR readers skip no padding there)
+        assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared
+
+
+def test_an_estimated_state_of_another_length_is_refused_rather_than_shifting_the_fields_after_it():
+    with pytest.raises(ValueError, match="estimated_state must have 8 values, got 7"):
+        wire.encode_mpc_diagnostics(
+            tick=0, stamp_ns=0, frame_id="world", solve_time_s=0.0, step_time_s=0.0, solver_status="solved",
+            solver_status_code=1, iterations=1, cost=0.0, used_fallback=False, failures=0, estimator_nis=0.0,
+            horizon_steps=0, estimated_state=np.zeros(7), predicted_states=np.zeros((1, 8)),
+            planned_inputs=np.zeros((0, 3)))

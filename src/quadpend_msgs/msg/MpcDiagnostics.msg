@@ -4,7 +4,7 @@ std_msgs/Header header
 uint64 tick
 
 float64 solve_time_s            # wall time of the QP solve alone (s)
-float64 step_time_s             # wall time of estimator update + QP + message building (s)
+float64 step_time_s             # wall time of estimator update + QP + the solve's bookkeeping, up to this message (s)
 string solver_status            # OSQP status text, e.g. "solved"
 int32 solver_status_code        # OSQP status value
 uint32 iterations               # ADMM iterations

@@ -323,7 +323,8 @@ class _CdrWriter:
         data = np.ascontiguousarray(values, dtype="<f8").tobytes()
         if sequence:
             self.pack(4, "I", len(data) // 8)
-        self._put(8, data)
+        if data:  # an empty sequence is its length alone, unpadded (Fast CDR, Cyclone DDS)
+            self._put(8, data)
 
     def getvalue(self) -> bytes:
         return b"".join(self.parts)
@@ -346,6 +347,8 @@ def encode_mpc_diagnostics(*, tick: int, stamp_ns: int, frame_id: str, solve_tim
                            used_fallback: bool, failures: int, estimator_nis: float, horizon_steps: int,
                            estimated_state, predicted_states, planned_inputs) -> bytes:
     """The serialized quadpend_msgs/MpcDiagnostics of one solve, its fields in the message's order."""
+    if np.size(estimated_state) != 8:  # float64[8]: another length would shift every field after it
+        raise ValueError(f"estimated_state must have 8 values, got {np.size(estimated_state)}")
     writer = _CdrWriter()
     writer.header(stamp_ns, frame_id)
     writer.pack(8, "Q2d", int(tick), solve_time_s, step_time_s)
