@@ -71,7 +71,7 @@ def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> tuple[dict[int, 
 
 
 def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_env, tmp_path):
-    """`quadpend run --composed` (every node in one process on one executor, the recorder too) flies the very
+    """`quadpend run --composed` (every node in one process, the recorder too) flies the very
     same run as the default one process per node, == headless to 1e-9, and its recorder loses nothing."""
     from quadpend_sim.bag.reader import check_bag
 

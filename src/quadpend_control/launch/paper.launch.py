@@ -114,8 +114,8 @@ def generate_launch_description():
                 "composed",
                 default_value="false",
                 choices=["true", "false"],
-                description="true: every node in one graph_container process on one executor (as "
-                "quadpend run --composed), bit-identical to the separate processes",
+                description="true: every node in one graph_container process (as quadpend run --composed), "
+                "bit-identical to the separate processes",
             ),
             OpaqueFunction(function=_nodes),
         ]

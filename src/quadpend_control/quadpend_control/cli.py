@@ -71,8 +71,8 @@ def run_command(argv: list[str]) -> int:
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
     parser.add_argument("--composed", action="store_true",
-                        help="every node of the run in one process on one executor (same nodes, same parameters, "
-                        "the same run bit for bit)")
+                        help="every node of the run in one process (same nodes, same parameters, the same run bit "
+                        "for bit; in realtime the plant and the inner loop share an executor thread of their own)")
     parser.add_argument("--outer", default="mpc",
                         help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,

@@ -4,7 +4,8 @@ optional recorder. No rclpy, no launch.
 ``quadpend run`` (:mod:`quadpend_control.runner.launcher`) and ``launch/paper.launch.py`` both turn a
 :class:`RunPlan` into processes, so the two start the same executables with the same arguments and the same
 resolved parameter file. With ``composed`` the same nodes, each with the arguments its own process would get,
-are built in one process (``graph_container``, :mod:`quadpend_control.nodes.graph_container`) on one executor.
+are built in one process (``graph_container``, :mod:`quadpend_control.nodes.graph_container`), on one executor
+in lockstep and with the control path on a second one in realtime.
 sim_node's start gate is derived from the topics the nodes of the plan subscribe to
 (``config/paper.yaml``'s default is the gate of a graph without recorder, which a test checks).
 """
