@@ -97,8 +97,8 @@ class SimNode(Node):
         # realtime: from a state's publication to the arrival of the first command answering its tick
         self.command_latency = DurationHistogram()
         self.latest_publication: tuple[int, float] = (-1, 0.0)  # (tick, monotonic time) of the last state
-        # realtime: the visualisation of the latest tick, published once its first command is in (or before the
-        # next tick), so that building markers does not delay the controllers' answer
+        # realtime: the visualisation of the latest tick, published once a command is in (or before the next
+        # tick, or at the run's end), so that building markers does not delay the controllers' answer
         self.pending_visualization = None
         self.first_tick_wall = 0.0
         self.last_publish_wall = time.monotonic()
