@@ -335,6 +335,36 @@ def test_failure_without_a_previous_plan_holds_the_equilibrium(params, model):
     assert np.isfinite(result.cost)
 
 
+def test_a_sigint_that_interrupts_a_solve_reaches_the_handler_in_force(params, model):
+    """OSQP takes SIGINT for itself while it solves. A solve that cannot converge returns only when a SIGINT
+    interrupts it: it returns the fallback plan, and the handler in force (a node's stop request) still sees the
+    signal. Without the re-raise the handler sees none of the signals that land in the solve."""
+    import os
+    import signal
+    import threading
+
+    mpc = _mpc(params, model, osqp={"eps_abs": 1e-300, "eps_rel": 0.0, "max_iter": 10_000_000})
+    seen = []
+    returned = threading.Event()
+
+    def send_sigints() -> None:  # until the solve returns; the first after the solve has surely started
+        while not returned.wait(0.05):
+            os.kill(os.getpid(), signal.SIGINT)
+
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    sender = threading.Thread(target=send_sigints)
+    try:
+        sender.start()
+        result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
+    finally:
+        returned.set()
+        sender.join(timeout=5)
+        signal.signal(signal.SIGINT, previous)
+    assert result.status_code == osqp.SolverStatus.OSQP_SIGINT, result.status
+    assert not result.solved and np.isfinite(result.input_sequence).all()
+    assert seen and set(seen) == {signal.SIGINT}
+
+
 def test_non_finite_state_or_reference_raises(params, model):
     mpc = _mpc(params, model)
     with pytest.raises(InputError, match="nan"):

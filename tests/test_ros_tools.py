@@ -597,20 +597,32 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 # --- Ctrl-C -------------------------------------------------------------------------------------------------
 
 
+# OSQP never converges to this tolerance: every solve runs its 20 000 iterations (tens of ms)
+_SOLVES_THAT_TAKE_LONG = ["mpc_node.osqp.eps_abs=1e-300", "mpc_node.osqp.eps_rel=0.0", "mpc_node.osqp.max_iter=20000"]
+
+
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize(("composed", "mode"), [(False, "lockstep"), (True, "lockstep"), (True, "realtime")],
-                         ids=["separate", "composed", "composed-realtime"])
-def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(composed, mode, processes,
-                                                                                       tmp_path):
+@pytest.mark.parametrize(("composed", "mode", "in_a_solve"),
+                         [(False, "lockstep", False), (True, "lockstep", False), (True, "realtime", False),
+                          (False, "lockstep", True), (True, "lockstep", True)],
+                         ids=["separate", "composed", "composed-realtime", "separate-in-a-solve",
+                              "composed-in-a-solve"])
+def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_the_bag(composed, mode, in_a_solve,
+                                                                                       processes, tmp_path):
     """A terminal's Ctrl-C (SIGINT to the process group) plus the one ros2 launch forwards, mid-flight, to a
     recorded MPC-PD graph started by hand (or its one composed process, whose realtime control path spins on a
     thread of its own): every node exits with a sane status and no traceback, sim_node stops before the end,
-    and the recorder closes its bag."""
+    and the recorder closes its bag.
+
+    ``in_a_solve``: the MPC's solves take tens of ms and the signals are sent 10 ms after tick 100 (a solve
+    tick) was published, so they land in OSQP, which takes SIGINT for itself while it solves. Before
+    ``LinearMPC.solve`` raised it again, mpc_node (and the composed process) kept running in every such run."""
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
-    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), mode=mode, record_dir=bag,
+    overrides = ["duration_s=600.0", *(_SOLVES_THAT_TAKE_LONG if in_a_solve else ())]
+    plan = graph.plan_run("mpc", config.load_config(overrides=overrides), mode=mode, record_dir=bag,
                           run_dir=tmp_path / "plan", composed=composed)
     listener = Listener({"state": "VehicleState"})
     try:
@@ -618,7 +630,9 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
             processes.start(process.node, *process.ros_arguments, arguments=process.arguments)
             if process.node is graph.RECORDER:
                 wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
-        wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
+        wait_for(lambda: len(listener.messages["state"]) >= (101 if in_a_solve else 100), 90.0, what="100 ticks")
+        if in_a_solve:
+            time.sleep(0.01)
         for _ in range(2):
             for proc in processes.procs.values():
                 os.killpg(proc.pid, signal.SIGINT)

@@ -5,6 +5,7 @@ the dynamics are equality constraints. It is built once; each solve only rewrite
 the first block of ``l = u`` (the current state), and warm-starts from the previous solution.
 """
 
+import signal
 import time
 from dataclasses import dataclass
 
@@ -218,7 +219,9 @@ class LinearMPC:
         -------
         MPCResult
             Never contains NaN: on any status other than ``OSQP_SOLVED`` the previous input sequence is
-            shifted by one step (or the equilibrium input is used) and rolled out from ``x0``.
+            shifted by one step (or the equilibrium input is used) and rolled out from ``x0``. A SIGINT that
+            interrupted the solve (status ``interrupted``) is raised again once the result is built, for the
+            handler in force (a node's stop request; Python's default raises KeyboardInterrupt here).
 
         Raises
         ------
@@ -282,6 +285,11 @@ class LinearMPC:
             cost=float(cost),
         )
         self.last_result = result
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            # OSQP's wheel is built with its interrupt listener: during a solve it takes SIGINT for itself and then
+            # puts the previous handler back, so a Ctrl-C that lands in a solve (a lockstep MPC solves most of the
+            # time) never reached that handler and a node kept running. Deliver it now, once the result is whole.
+            signal.raise_signal(signal.SIGINT)
         return result
 
     def _rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
