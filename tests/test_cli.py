@@ -79,6 +79,29 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     assert result.stderr == ""
 
 
+def test_ctrl_c_of_a_headless_run_ends_it_in_one_line():
+    """SIGINT to a long headless MPC-PD run (most of whose ticks fall in an OSQP solve or next to one): exit 130
+    and one line, no traceback."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(["quadpend", "headless", "--set", "duration_s=3000.0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(4.0)  # past the imports; the run itself takes over 10 s
+        assert proc.poll() is None, proc.communicate()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, (proc.returncode, err)
+    lines = [line for line in err.splitlines() if line != "Solver interrupted"]
+    assert lines == ["quadpend headless: interrupted"], err
+
+
 def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_path):
     """A node stopped at the run's end with a status other than 0 (a traceback on shutdown, a SIGKILL after
     the grace period) is named in one line with its status and last log line; sim_node's status is the run's."""

@@ -196,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         # to /dev/null so that the interpreter's final flush does not report the pipe again
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 128 + signal.SIGPIPE
+    except KeyboardInterrupt:  # Ctrl-C of a command without its own handling (headless, analyze, bench)
+        print(f"quadpend {args.command}: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
     return code
 
 
