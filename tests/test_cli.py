@@ -80,8 +80,8 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
 
 
 def test_ctrl_c_of_a_headless_run_ends_it_in_one_line():
-    """SIGINT to a long headless MPC-PD run (most of whose ticks fall in an OSQP solve or next to one): exit 130
-    and one line, no traceback."""
+    """SIGINT to a long headless MPC-PD run (whether it lands in an OSQP solve or not): exit 130 and one line,
+    no traceback."""
     import os
     import signal
     import time

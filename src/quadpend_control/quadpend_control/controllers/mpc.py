@@ -287,8 +287,8 @@ class LinearMPC:
         self.last_result = result
         if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
             # OSQP's wheel is built with its interrupt listener: during a solve it takes SIGINT for itself and then
-            # puts the previous handler back, so a Ctrl-C that lands in a solve (a lockstep MPC solves most of the
-            # time) never reached that handler and a node kept running. Deliver it now, once the result is whole.
+            # puts the previous handler back, so a Ctrl-C that landed in a solve never reached that handler and the
+            # node kept running. Deliver it now, once the result is whole.
             signal.raise_signal(signal.SIGINT)
         return result
 
