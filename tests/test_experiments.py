@@ -272,6 +272,51 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp
     assert summary.skipped == len(kept) and len(rows(out)) == INTERRUPTED_SAMPLES
 
 
+_LONG_SOLVE_MAX_ITER = 400_000
+_solve_started = None  # a fork context's Event, set before the pool forks its worker
+
+
+def _a_solve_that_never_converges() -> tuple[str, int]:
+    """In a pool worker: an OSQP solve that runs all its iterations unless a SIGINT interrupts it (about 1.5 s)."""
+    from conftest import paper_section
+    from test_mpc import DT_MPC_S, N, _mpc
+
+    from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+    from quadpend_sim.settings.schema import VehicleParams
+
+    params = VehicleParams(**paper_section("/**")["vehicle"])
+    model = discretize_zoh(*linearize_hover(params), DT_MPC_S)
+    mpc = _mpc(params, model, osqp={"eps_abs": 1e-300, "eps_rel": 0.0, "max_iter": _LONG_SOLVE_MAX_ITER})
+    _solve_started.set()
+    result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
+    return result.status, result.iterations
+
+
+def test_a_sigint_to_a_sweep_worker_leaves_its_osqp_solve_alone():
+    """The local pool's workers ignore Ctrl-C (the parent stops the pool and keeps finished runs). OSQP installs
+    its own SIGINT handler while it solves, so an ignored SIGINT that landed in a solve still interrupted it and
+    the run flew on with a fallback plan; the workers block the signal too, and the solve runs to its end."""
+    import multiprocessing
+
+    from quadpend_control.experiments.backends import LocalPool
+
+    global _solve_started
+    _solve_started = multiprocessing.get_context("fork").Event()
+    pool = LocalPool(workers=1)
+    try:
+        pending = pool._pool.apply_async(_a_solve_that_never_converges)
+        assert _solve_started.wait(60), "the worker did not start its solve"
+        time.sleep(0.1)
+        for worker in pool._pool._pool:
+            for _ in range(5):
+                os.kill(worker.pid, signal.SIGINT)
+                time.sleep(0.02)
+        status, iterations = pending.get(timeout=120)
+    finally:
+        pool.close()
+    assert (status, iterations) == ("maximum iterations reached", _LONG_SOLVE_MAX_ITER)
+
+
 def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_path):
     path = write_spec(tmp_path, "fail", {"set": [SHORT], "outer": ["pd"], "grid": {
         "pd_attitude_node.law": ["acceleration", "literal"],

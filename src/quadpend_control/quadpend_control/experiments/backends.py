@@ -20,8 +20,11 @@ BACKENDS = ("local", "ray")
 
 
 def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group: the parent stops the pool and keeps finished runs
+    # Ctrl-C reaches the whole process group: the parent stops the pool and keeps finished runs. Blocked as well
+    # as ignored: OSQP installs its own SIGINT handler while it solves, so an ignored Ctrl-C that landed in a
+    # solve still interrupted it and the run flew on with a fallback plan; a blocked one is never delivered
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
 class LocalPool:
