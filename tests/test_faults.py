@@ -677,3 +677,35 @@ def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_ther
     assert done.stderr.strip().splitlines()[-1] == "RuntimeError: tick failed", done.stderr
     assert "main_node closed, ran on ['MainThread']" in done.stdout, done.stdout
     assert "apart_node closed, ran on ['control-path']" in done.stdout, done.stdout
+
+
+def test_every_node_loads_the_shipped_dds_profile_unless_the_user_chose_one(tmp_path, monkeypatch):
+    """node_support.use_quadpend_dds_profile: config/fastdds.xml (the writers' 100 ms heartbeat) for Fast DDS,
+    and nothing when FASTDDS_DEFAULT_PROFILES_FILE (or its older FASTRTPS_ spelling) is set, when Fast DDS's own
+    ./DEFAULT_FASTDDS_PROFILES.xml exists, or under another RMW."""
+    import xml.etree.ElementTree as ElementTree
+
+    from quadpend_sim.ros.node_support import use_quadpend_dds_profile
+
+    for name in ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.chdir(tmp_path)
+    use_quadpend_dds_profile()
+    profile = os.environ["FASTDDS_DEFAULT_PROFILES_FILE"]
+    assert profile == str(config.default_config_path().parent / "fastdds.xml")
+    period = ElementTree.parse(profile).find(".//{http://www.eprosima.com}heartbeat_period")
+    assert [child.text for child in period] == ["0", "100000000"]
+
+    for chosen in ({"FASTDDS_DEFAULT_PROFILES_FILE": "mine.xml"}, {"FASTRTPS_DEFAULT_PROFILES_FILE": "mine.xml"},
+                   {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}):
+        monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
+        for name, value in chosen.items():
+            monkeypatch.setenv(name, value)
+        use_quadpend_dds_profile()
+        assert os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE") == chosen.get("FASTDDS_DEFAULT_PROFILES_FILE"), chosen
+        for name in chosen:
+            monkeypatch.delenv(name)
+    (tmp_path / "DEFAULT_FASTDDS_PROFILES.xml").write_text("<dds/>")
+    monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
+    use_quadpend_dds_profile()
+    assert "FASTDDS_DEFAULT_PROFILES_FILE" not in os.environ

@@ -597,6 +597,49 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 # --- Ctrl-C -------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_after(processes, tmp_path):
+    """The recorder of a lockstep MPC-PD graph started by hand is paused for 1 s (SIGSTOP: a process that waited
+    that long for a core), resumed, and the whole graph gets its Ctrl-C 50 ms later. Its shared-memory port
+    overflowed meanwhile, and a reliable reader that missed a sample holds back every later one of that topic
+    until the writer repairs it. The bag still has every state, reference, setpoint and command published:
+    the writers' heartbeat is 100 ms (config/fastdds.xml), every node's publishers wait for their readers'
+    acknowledgements before the node is destroyed, and the recorder drains until 0.25 s pass without a message.
+    With Fast DDS's defaults (3 s heartbeat) the bag ended 170-180 messages into each of these topics."""
+    from quadpend_sim.bag.reader import check_bag
+
+    bag = tmp_path / "bag"
+    plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), mode="lockstep", record_dir=bag,
+                          run_dir=tmp_path / "plan")
+    listener = Listener({"state": "VehicleState"})
+    try:
+        for process in plan.processes:
+            started = processes.start(process.node, *process.ros_arguments, arguments=process.arguments)
+            if process.node is graph.RECORDER:
+                recorder = started
+                wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
+        wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
+        os.kill(recorder.pid, signal.SIGSTOP)
+        time.sleep(1.0)
+        os.kill(recorder.pid, signal.SIGCONT)
+        time.sleep(0.05)
+        for proc in processes.procs.values():
+            os.killpg(proc.pid, signal.SIGINT)
+        for proc in processes.procs.values():
+            proc.wait(timeout=30)
+    finally:
+        listener.close()
+    published = len(listener.messages["state"])
+    assert published > 200  # the graph flew on while the recorder was paused
+    report = check_bag(bag)
+    assert report.closed_cleanly
+    counts = {t.name: t.count for t in report.topics}
+    assert counts["/state"] == published, counts
+    for topic in ("/measurement", "/reference", "/reference_horizon", "/attitude_setpoint", "/control_inputs"):
+        assert counts[topic] >= published - 1, (topic, counts)  # the last state may go unanswered
+
+
 # OSQP never converges to this tolerance: every solve runs its 20 000 iterations (tens of ms)
 _SOLVES_THAT_TAKE_LONG = ["mpc_node.osqp.eps_abs=1e-300", "mpc_node.osqp.eps_rel=0.0", "mpc_node.osqp.max_iter=20000"]
 

@@ -44,8 +44,10 @@ from quadpend_sim.settings.schema import RecorderNodeParameters
 PROFILES = {"stream": STREAM_QOS, "latched": LATCHED_QOS, "vis": VIS_QOS, "clock": CLOCK_QOS}
 TOPIC_READY = "recorder/ready"
 TOPIC_STATUS = "recorder/status"
-# After a stop request: keep taking messages until none arrived for this long (or the cap passed).
-_DRAIN_QUIET_S = 0.05
+# After a stop request: keep taking messages until none arrived for this long (or the cap passed). Over two of
+# the writers' 100 ms heartbeat periods (config/fastdds.xml): a sample this reader missed holds back every later
+# one of its topic until the writer's next heartbeat has it repaired.
+_DRAIN_QUIET_S = 0.25
 _DRAIN_MAX_S = 2.0
 EXIT_WRITE_ERROR = 2
 

@@ -256,6 +256,55 @@ class StopRequest:
         gc.freeze()
 
 
+# the RMW implementations that read Fast DDS XML profiles (rmw_fastrtps_cpp is the default of the wheels)
+_FASTDDS_RMWS = ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+#: after a node's run, how long its publishers may wait, together, for every reliable reader to acknowledge
+#: what they sent (a reader that missed a sample gets it repaired before the writer is gone)
+_ACK_WAIT_S = 1.0
+
+
+def use_quadpend_dds_profile() -> None:
+    """Have Fast DDS load ``config/fastdds.xml`` (the writers' 100 ms heartbeat), before ``rclpy.init``.
+
+    Not when the user chose Fast DDS settings (``FASTDDS_DEFAULT_PROFILES_FILE``, its older spelling
+    ``FASTRTPS_DEFAULT_PROFILES_FILE``, or ``DEFAULT_FASTDDS_PROFILES.xml`` in the working directory, which Fast
+    DDS loads by itself) or another RMW implementation.
+    """
+    import os
+
+    if os.environ.get("RMW_IMPLEMENTATION", _FASTDDS_RMWS[0]) not in _FASTDDS_RMWS:
+        return
+    if ("FASTDDS_DEFAULT_PROFILES_FILE" in os.environ or "FASTRTPS_DEFAULT_PROFILES_FILE" in os.environ
+            or os.path.exists("DEFAULT_FASTDDS_PROFILES.xml")):
+        return
+    try:
+        profile = config.default_config_path().parent / "fastdds.xml"
+    except ConfigError:
+        return
+    if profile.is_file():
+        os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+
+
+def wait_for_acknowledgements(nodes, timeout_s: float = _ACK_WAIT_S) -> None:
+    """Let every reliable publisher of ``nodes`` wait, within one shared ``timeout_s``, until its matched
+    readers acknowledged all it sent: a node destroyed at once (a controller on Ctrl-C) took with it the samples a
+    busy reader (the recorder) still had to have repaired."""
+    import time
+
+    from rclpy.duration import Duration
+    from rclpy.qos import ReliabilityPolicy
+
+    deadline = time.monotonic() + timeout_s
+    for node in nodes:
+        for publisher in node.publishers:
+            if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+
+
 def report_unfinished(built) -> None:
     """On stderr, where each ``(name, node)`` with a ``summary()`` that is not ``done`` stopped (a SIGINT/SIGTERM
     before the run's end: sim_node's tick and counts)."""
@@ -307,6 +356,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
     from quadpend_sim.errors import QuadpendError
 
     single_threaded_blas()  # quadpend_sim.runtime: BLAS threads would spin against the other nodes
+    use_quadpend_dds_profile()
     stop = StopRequest()
     stop.install()
     built = []  # (name, node)
@@ -391,6 +441,8 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 control_thread.join()
             if control is not None:
                 close_nodes_of(control)
+            if nodes[0].context.ok():
+                wait_for_acknowledgements(nodes)
             for node in nodes:
                 executor_of[node].remove_node(node)
                 node.destroy_node()
