@@ -280,6 +280,9 @@ def replay(
     selected = _select(raw.topics, raw.namespace, topics, publish_clock)
     own_context = context is None and not rclpy.ok()
     if own_context:
+        from quadpend_sim.ros.node_support import use_quadpend_dds_profile
+
+        use_quadpend_dds_profile()  # its writers repair a reader's missed sample as quickly as the graph's do
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
         node_kwargs = {"context": context} if context is not None else {}
