@@ -441,7 +441,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 control_thread.join()
             if control is not None:
                 close_nodes_of(control)
-            if nodes[0].context.ok():
+            if nodes and nodes[0].context.ok():
                 wait_for_acknowledgements(nodes)
             for node in nodes:
                 executor_of[node].remove_node(node)
