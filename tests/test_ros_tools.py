@@ -61,6 +61,15 @@ class Processes:
         self.procs[label] = proc
         return proc
 
+    def interrupt_all(self, times: int = 1, timeout_s: float = 30.0) -> None:
+        """SIGINT to every process group ``times`` over (a terminal's Ctrl-C, plus the one launch forwards), then
+        wait for each process to exit."""
+        for _ in range(times):
+            for proc in self.procs.values():
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in self.procs.values():
+            proc.wait(timeout=timeout_s)
+
     def log(self, label: str) -> str:
         return (self.log_dir / f"{label}.log").read_text(errors="replace")
 
@@ -624,10 +633,7 @@ def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_af
         time.sleep(1.0)
         os.kill(recorder.pid, signal.SIGCONT)
         time.sleep(0.05)
-        for proc in processes.procs.values():
-            os.killpg(proc.pid, signal.SIGINT)
-        for proc in processes.procs.values():
-            proc.wait(timeout=30)
+        processes.interrupt_all()
     finally:
         listener.close()
     published = len(listener.messages["state"])
@@ -676,11 +682,7 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
         wait_for(lambda: len(listener.messages["state"]) >= (101 if in_a_solve else 100), 90.0, what="100 ticks")
         if in_a_solve:
             time.sleep(0.01)
-        for _ in range(2):
-            for proc in processes.procs.values():
-                os.killpg(proc.pid, signal.SIGINT)
-        for proc in processes.procs.values():
-            proc.wait(timeout=30)
+        processes.interrupt_all(times=2)
     finally:
         listener.close()
     for name, proc in processes.procs.items():
