@@ -322,7 +322,9 @@ def run_node(factory, name: str, args=None) -> int:
     - A node with a ``done_future`` (sim_node, the recorder) returns its ``exit_code`` once the future
       completes; on a stop request its ``request_stop()`` is called (if it has one) and it gets
       ``_STOP_GRACE_S`` to complete the future. A node without one spins until the stop request.
-    - A node's ``close(executor)`` (the recorder: drain and close the bag) runs before it is destroyed.
+    - A node's ``close(executor)`` (the recorder: drain and close the bag) runs before it is destroyed, and then
+      its reliable publishers wait for their readers' acknowledgements (:func:`wait_for_acknowledgements`).
+    - Fast DDS gets ``config/fastdds.xml`` unless the user chose a profile (:func:`use_quadpend_dds_profile`).
     - A node stopped before its run's end says where (:func:`report_unfinished`).
     """
     return run_nodes([(name, factory)], args)
