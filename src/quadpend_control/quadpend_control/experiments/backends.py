@@ -19,7 +19,7 @@ from quadpend_sim.errors import ConfigError
 BACKENDS = ("local", "ray")
 
 
-def _ignore_sigint() -> None:
+def _shield_worker_from_sigint() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the pool and keeps finished runs. Blocked as well
     # as ignored: OSQP installs its own SIGINT handler while it solves, so an ignored Ctrl-C that landed in a
     # solve still interrupted it and the run flew on with a fallback plan; a blocked one is never delivered
@@ -32,7 +32,7 @@ class LocalPool:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
-        self._pool = multiprocessing.get_context("fork").Pool(self.workers, initializer=_ignore_sigint)
+        self._pool = multiprocessing.get_context("fork").Pool(self.workers, initializer=_shield_worker_from_sigint)
 
     def run(self, tasks: Iterable) -> Iterator[tuple[str, RunOutcome]]:
         yield from self._pool.imap_unordered(run_task, tasks, chunksize=1)
