@@ -15,7 +15,7 @@ setup: ## create the venv and install the pinned ROS 2 wheels and Python deps (i
 
 build: setup ## colcon build quadpend_msgs, quadpend_sim and quadpend_control into ros2_ws/install
 	@ros2_ws/build.sh
-	@$(ENTER) python -c "from quadpend_sim.physics import kernels; kernels.compile_all()"  # numba cache
+	@$(ENTER) python -c "from quadpend_sim.physics import kernels; kernels.compile_all()"  # JIT build only: numba cache
 
 demo: build ## run MPC-PD and PD-PD on config/paper.yaml through the node graph, record, analyse
 	@$(ENTER) quadpend demo

@@ -1013,49 +1013,56 @@ _IMPORTS = ("numba", "scipy.linalg", "osqp", "filterpy.kalman", "yaml")
 
 
 def bench_process_start(ctx: BenchContext) -> dict:
-    """``quadpend headless`` as a whole process: start, imports, numba cache load, the 32 s run, exit.
+    """``quadpend headless`` as a whole process: start, imports, the plant's kernels made ready, the 32 s run,
+    exit.
 
-    ``*_warm`` loads the compiled plant from numba's on-disk cache (every run after the first); ``*_cold``
-    starts with an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling the
-    kernels once. The imports are timed one module per process, after numpy, as the bound of the start;
+    ``*_warm`` runs the plant's default build (the ahead-of-time extension of a built workspace);
+    ``*_jit_warm`` the same with ``QUADPEND_PLANT_KERNELS=jit``, numba loading its on-disk cache;
+    ``*_cold`` the JIT from an empty cache (``NUMBA_CACHE_DIR`` in a fresh directory), so it includes compiling
+    the kernels once. The imports are timed one module per process, after numpy, as the bound of the start;
     ``load_filterpy_kalman_filter_alone_*`` is what the Kalman filter loads instead of ``filterpy.kalman``.
     ``*_cpu_s`` are the same processes' CPU times.
     """
     out: dict = {}
     command = _quadpend_command()
+    jit = dict(os.environ, QUADPEND_PLANT_KERNELS="jit")
     for outer in ("mpc", "pd"):
-        walls, cpus, runs = [], [], []
-        for _ in range(ctx.repeats):
-            wall, cpu, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"])
-            walls.append(wall)
-            cpus.append(cpu)
-            runs.append(json.loads(stdout)["wall_time_s"])
-        out[f"process_headless_{outer}_warm_s"] = _stats(walls)
-        out[f"process_headless_{outer}_warm_cpu_s"] = _stats(cpus)
-        out[f"process_headless_{outer}_warm_run_part_s"] = _stats(runs)
+        for label, env in (("warm", None), ("jit_warm", jit)):
+            walls, cpus, runs = [], [], []
+            for _ in range(ctx.repeats):
+                wall, cpu, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"], env)
+                walls.append(wall)
+                cpus.append(cpu)
+                runs.append(json.loads(stdout)["wall_time_s"])
+            out[f"process_headless_{outer}_{label}_s"] = _stats(walls)
+            out[f"process_headless_{outer}_{label}_cpu_s"] = _stats(cpus)
+            out[f"process_headless_{outer}_{label}_run_part_s"] = _stats(runs)
     cold, cold_cpu = [], []
     for i in range(min(ctx.repeats, 3)):
         cache = ctx.tmp / f"numba-cache-{i}"
         cache.mkdir()
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+        env = dict(jit, NUMBA_CACHE_DIR=str(cache))
         wall, cpu, _ = _timed_process([*command, "headless", "--outer", "mpc", "--json"], env)
         cold.append(wall)
         cold_cpu.append(cpu)
     out["process_headless_mpc_cold_s"] = _stats(cold)
     out["process_headless_mpc_cold_cpu_s"] = _stats(cold_cpu)
-    out["numba_compile_once_s"] = _stats([c - out["process_headless_mpc_warm_s"]["median"] for c in cold])
+    out["numba_compile_once_s"] = _stats([c - out["process_headless_mpc_jit_warm_s"]["median"] for c in cold])
     out["numba_compile_once_cpu_s"] = _stats(
-        [c - out["process_headless_mpc_warm_cpu_s"]["median"] for c in cold_cpu])
-    # kernels.compile_all() alone: from an empty cache (compile and write) and from the warm cache (load)
+        [c - out["process_headless_mpc_jit_warm_cpu_s"]["median"] for c in cold_cpu])
+    # kernels.compile_all() alone under the JIT: from an empty cache (compile and write) and from the warm cache
+    # (load); and the import of the kernels from the ahead-of-time extension
     def fresh_cache(i: int) -> dict:
         cache = ctx.tmp / f"numba-compile-{i}"
         cache.mkdir()
-        return dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+        return dict(jit, NUMBA_CACHE_DIR=str(cache))
 
     for label, runs, env_of in (("numba_compile_all_cold", min(ctx.repeats, 3), fresh_cache),
-                                ("numba_cache_load", ctx.repeats, None)):
+                                ("numba_cache_load", ctx.repeats, lambda i: jit)):
         out[f"{label}_s"], out[f"{label}_cpu_s"] = _snippet_times(
             "from quadpend_sim.physics import kernels", "kernels.compile_all()", runs, env_of)
+    out["load_aot_kernels_after_numpy_s"], out["load_aot_kernels_after_numpy_cpu_s"] = _snippet_times(
+        "import numpy", "from quadpend_sim.physics import kernels; assert kernels.BUILD == 'aot'", ctx.repeats)
     floor, floor_cpu = [], []
     for _ in range(ctx.repeats):
         wall, cpu, _ = _timed_process([sys.executable, "-c", "import numpy"])

@@ -77,8 +77,9 @@ def vehicle(request, params):
     return params if request.param == "paper" else params.replace(**ASYMMETRIC_PENDULUM)
 @pytest.fixture(scope="session", autouse=True)
 def compiled_plant() -> None:
-    """Compile the plant's numba kernels (or load them from their cache) once, before any test starts
-    a node: a node process then loads machine code instead of compiling inside its first tick."""
+    """Ready the plant's kernels once, before any test starts a node. With the JIT build (no compiled
+    extension) that compiles them into numba's cache, so a node process loads machine code instead of compiling
+    inside its first tick."""
     from quadpend_sim.physics import kernels
 
     kernels.compile_all()

@@ -262,14 +262,14 @@ def test_no_wait_in_a_test_outlasts_the_pytest_timeout():
                 too_long.append(f"{path.name}:{node.value.lineno} {node.arg}={node.value.value}")
     assert not too_long, f"timeouts >= pytest's {limit} s: {too_long}"
 def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_stack():
-    """`quadpend headless` starts fast because it imports only what the run uses: never rclpy or
-    matplotlib, for PD-PD neither OSQP, scipy.sparse, scipy.stats nor filterpy (scipy.linalg is loaded
-    by numba 0.68 itself, for its BLAS check), for an MPC-PD run with the perfect estimator no filterpy, and
-    for the Kalman filter only filterpy's kalman_filter module, not its package (which loads scipy.stats)."""
+    """`quadpend headless` starts fast because it imports only what the run uses: never rclpy, matplotlib or
+    numba (the plant runs from its ahead-of-time build), for PD-PD neither OSQP, scipy.linalg, scipy.sparse,
+    scipy.stats nor filterpy, for an MPC-PD run with the perfect estimator no filterpy, and for the Kalman
+    filter only filterpy's kalman_filter module, not its package (which loads scipy.stats)."""
     import json
 
-    watched = ("rclpy", "matplotlib", "osqp", "scipy.sparse", "scipy.stats", "filterpy",
-               "filterpy.kalman.kalman_filter")
+    watched = ("rclpy", "matplotlib", "numba", "llvmlite", "osqp", "scipy.linalg", "scipy.sparse", "scipy.stats",
+               "filterpy", "filterpy.kalman.kalman_filter")
     probe = ("import json, sys; from quadpend_control import cli; "
              "code = cli.main(['headless', *{args!r}]); "
              f"print(json.dumps([code, sorted(m for m in {watched!r} if m in sys.modules)]))")
@@ -284,12 +284,12 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
         assert code == 0
         loaded[name] = modules
     assert loaded["pd"] == []
-    assert "rclpy" not in loaded["mpc"] and "matplotlib" not in loaded["mpc"]
+    assert not {"rclpy", "matplotlib", "numba", "llvmlite"} & set(loaded["mpc"])
     # the probe sees imports: the MPC run does load OSQP and filterpy's Kalman filter
     assert {"osqp", "filterpy.kalman.kalman_filter"} <= set(loaded["mpc"])
     assert not {"filterpy", "scipy.stats"} & set(loaded["mpc"])
     assert "osqp" in loaded["mpc_perfect"]
-    assert not {"filterpy", "filterpy.kalman.kalman_filter", "scipy.stats", "rclpy", "matplotlib"} \
+    assert not {"filterpy", "filterpy.kalman.kalman_filter", "scipy.stats", "rclpy", "matplotlib", "numba"} \
         & set(loaded["mpc_perfect"])
 
 

@@ -1,8 +1,25 @@
+import os
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = "quadpend_sim"
+
+
+def compiled_extensions() -> list:
+    """The plant's kernels compiled ahead of time (quadpend_sim.physics.aot). Without numba at build time the
+    package builds without it, and the kernels run under numba's JIT (quadpend_sim.physics.kernels)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    try:
+        from quadpend_sim.physics.aot import plant_kernels_extension
+    except ImportError as error:
+        print(f"quadpend_sim: the plant kernels are not compiled ahead of time ({error})", file=sys.stderr)
+        return []
+    finally:
+        sys.path.pop(0)
+    return [plant_kernels_extension()]
+
 
 setup(
     name=package_name,
@@ -15,8 +32,9 @@ setup(
         ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml") + glob("../../config/*.xml"))),
         ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
+    ext_modules=compiled_extensions(),
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="quadpend developers",
     maintainer_email="quadpend@example.org",
     description="Quadrotor + double pendulum simulator, trajectory and recording nodes",

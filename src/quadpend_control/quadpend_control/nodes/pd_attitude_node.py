@@ -49,8 +49,8 @@ class PdAttitudeNode(Node):
         self.params.on_change(self.build_controller)
         self.runs = RunBoundary()
         self.start_new_run()
-        # load the compiled rotor kernels now: numba loads machine code at a kernel's first call (about 0.4 s),
-        # which inside the first tick makes a realtime run fly its first 50 ticks on the fail-safe
+        # ready the rotor kernels now: numba's JIT build loads machine code at a kernel's first call (about
+        # 0.4 s), which inside the first tick makes a realtime run fly its first 50 ticks on the fail-safe
         kernels.compile_all()
         self.rejected_inputs = 0
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)

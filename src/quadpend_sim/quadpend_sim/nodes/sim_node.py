@@ -75,8 +75,8 @@ class SimNode(Node):
         self.core = SimulationCore(vehicle, self.settings.plant, self.settings.noise, self.settings.wind,
                                    np.asarray(self.settings.initial_state, dtype=float), self.settings.tick_s,
                                    self.settings.plant_overrides.thrust_coefficient_scale)
-        # load every compiled plant kernel before tick 0: numba loads machine code at a kernel's first call
-        # (about 0.4 s), which would make the first realtime ticks late
+        # ready every plant kernel before tick 0: numba's JIT build loads machine code at a kernel's first
+        # call (about 0.4 s), which would make the first realtime ticks late
         kernels.compile_all()
         self.tick_ns = round(self.settings.tick_s * 1e9)
         self.final_tick = round(self.settings.duration_s / self.settings.tick_s)

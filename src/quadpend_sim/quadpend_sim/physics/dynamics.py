@@ -40,7 +40,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from quadpend_sim.physics import kernels
+from quadpend_sim.physics import kernels, layout
 from quadpend_sim.settings.schema import VehicleParams
 
 STATE_SIZE = 16
@@ -85,7 +85,7 @@ _CONSTANTS_CACHE: dict[int, tuple[VehicleParams, np.ndarray]] = {}
 
 
 def constants_vector(params: VehicleParams) -> np.ndarray:
-    """The packed parameter products the kernels use (layout ``kernels.C_*``), cached by identity.
+    """The packed parameter products the kernels use (``layout.C_*``), cached by identity.
 
     The cache holds the parameter object, so its id stays valid. The array is shared: do not write into it
     (it stays writeable because numba compiles read-only arrays as a separate type).
@@ -96,25 +96,25 @@ def constants_vector(params: VehicleParams) -> np.ndarray:
     m, m1, m2 = params.quad_mass_kg, params.mass1_kg, params.mass2_kg
     l1, l2, g = params.link1_length_m, params.link2_length_m, params.gravity_m_s2
     mu = m1 + m2
-    consts = np.empty(kernels.CONSTANTS_SIZE)
-    consts[kernels.C_M] = m
-    consts[kernels.C_M1] = m1
-    consts[kernels.C_M2] = m2
-    consts[kernels.C_TOTAL] = params.total_mass_kg
-    consts[kernels.C_L1] = l1
-    consts[kernels.C_L2] = l2
-    consts[kernels.C_G] = g
-    consts[kernels.C_MU_L1] = mu * l1
-    consts[kernels.C_M2_L2] = m2 * l2
-    consts[kernels.C_MU_L1_SQ] = mu * l1 * l1
-    consts[kernels.C_M2_L1_L2] = m2 * l1 * l2
-    consts[kernels.C_M2_L2_SQ] = m2 * l2 * l2
-    consts[kernels.C_WEIGHT] = params.hover_thrust_n
-    consts[kernels.C_MU_G_L1] = mu * g * l1
-    consts[kernels.C_M2_G_L2] = m2 * g * l2
-    consts[kernels.C_IXX] = params.inertia_xx_kg_m2
-    consts[kernels.C_IYY] = params.inertia_yy_kg_m2
-    consts[kernels.C_IZZ] = params.inertia_zz_kg_m2
+    consts = np.empty(layout.CONSTANTS_SIZE)
+    consts[layout.C_M] = m
+    consts[layout.C_M1] = m1
+    consts[layout.C_M2] = m2
+    consts[layout.C_TOTAL] = params.total_mass_kg
+    consts[layout.C_L1] = l1
+    consts[layout.C_L2] = l2
+    consts[layout.C_G] = g
+    consts[layout.C_MU_L1] = mu * l1
+    consts[layout.C_M2_L2] = m2 * l2
+    consts[layout.C_MU_L1_SQ] = mu * l1 * l1
+    consts[layout.C_M2_L1_L2] = m2 * l1 * l2
+    consts[layout.C_M2_L2_SQ] = m2 * l2 * l2
+    consts[layout.C_WEIGHT] = params.hover_thrust_n
+    consts[layout.C_MU_G_L1] = mu * g * l1
+    consts[layout.C_M2_G_L2] = m2 * g * l2
+    consts[layout.C_IXX] = params.inertia_xx_kg_m2
+    consts[layout.C_IYY] = params.inertia_yy_kg_m2
+    consts[layout.C_IZZ] = params.inertia_zz_kg_m2
     if len(_CONSTANTS_CACHE) > 64:  # parameter objects are few; bound the cache anyway
         _CONSTANTS_CACHE.clear()
     _CONSTANTS_CACHE[id(params)] = (params, consts)
@@ -134,7 +134,7 @@ def planar_mass_matrix(theta1_rad: float, theta2_rad: float, params: VehiclePara
     b11, b12, b21, b22, d11, d12, d22 = kernels.mass_matrix_entries(
         c, math.sin(theta1_rad), math.cos(theta1_rad), math.sin(theta2_rad), math.cos(theta2_rad), math.cos(d)
     )
-    total = c[kernels.C_TOTAL]
+    total = c[layout.C_TOTAL]
     return np.array(
         [
             [total, 0.0, b11, b12],
@@ -352,19 +352,19 @@ class LinkForces:
 
     @classmethod
     def from_packed(cls, link: np.ndarray) -> LinkForces:
-        """From the packed layout ``kernels.LINK_*`` (copies, so ``link`` may be reused)."""
-        link1_on_quad = link[kernels.LINK1_ON_QUAD].copy()
+        """From the packed layout ``layout.LINK_*`` (copies, so ``link`` may be reused)."""
+        link1_on_quad = link[layout.LINK1_ON_QUAD].copy()
         return cls(
             link1_on_quad_n=link1_on_quad,
             link1_on_mass1_n=-link1_on_quad,
-            link2_on_mass2_n=link[kernels.LINK2_ON_MASS2].copy(),
-            tension1_n=float(link[kernels.LINK_TENSION1]),
-            tension2_n=float(link[kernels.LINK_TENSION2]),
-            mass1_position_m=link[kernels.LINK_MASS1_POSITION].copy(),
-            mass2_position_m=link[kernels.LINK_MASS2_POSITION].copy(),
-            quad_acceleration_m_s2=link[kernels.LINK_QUAD_ACCELERATION].copy(),
-            mass1_acceleration_m_s2=link[kernels.LINK_MASS1_ACCELERATION].copy(),
-            mass2_acceleration_m_s2=link[kernels.LINK_MASS2_ACCELERATION].copy(),
+            link2_on_mass2_n=link[layout.LINK2_ON_MASS2].copy(),
+            tension1_n=float(link[layout.LINK_TENSION1]),
+            tension2_n=float(link[layout.LINK_TENSION2]),
+            mass1_position_m=link[layout.LINK_MASS1_POSITION].copy(),
+            mass2_position_m=link[layout.LINK_MASS2_POSITION].copy(),
+            quad_acceleration_m_s2=link[layout.LINK_QUAD_ACCELERATION].copy(),
+            mass1_acceleration_m_s2=link[layout.LINK_MASS1_ACCELERATION].copy(),
+            mass2_acceleration_m_s2=link[layout.LINK_MASS2_ACCELERATION].copy(),
         )
 
 
@@ -378,7 +378,7 @@ def link_forces_from_derivative(
 
     ``T2_vec = m2 (a2 - g_vec) - W2`` and ``T1_vec = m1 (a1 - g_vec) - W1 + T2_vec``, ``g_vec = [0, 0, -g]``.
     """
-    link = np.empty(kernels.LINK_SIZE)
+    link = np.empty(layout.LINK_SIZE)
     wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
     kernels.link_forces_into(constants_vector(params), np.ascontiguousarray(state, dtype=float),
                              np.ascontiguousarray(derivative, dtype=float), wind, link)

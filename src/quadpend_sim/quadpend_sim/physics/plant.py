@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from quadpend_sim.errors import DivergenceError, InputError
-from quadpend_sim.physics import kernels
+from quadpend_sim.physics import kernels, layout
 from quadpend_sim.physics.dynamics import (
     STATE_SIZE,
     LinkForces,
@@ -150,21 +150,21 @@ class Plant:
         euler = settings.integrator == "euler"
         # the plant's whole state, updated in place by kernels.plant_step (no per-tick allocation); the
         # attributes below are views of it
-        self._buf = kernels.new_plant_buffer(constants_vector(params), self._allocator.packed,
+        self._buf = layout.new_plant_buffer(constants_vector(params), self._allocator.packed,
                                              1 if euler else int(settings.rk4_substeps), euler)
         buf = self._buf
-        self._state = buf[kernels.ROW_STATE, :STATE_SIZE]
-        self._rotor_sq = buf[kernels.ROW_ROTOR_STATE, 0:4]
-        self._rotor_inputs = buf[kernels.ROW_ROTOR_STATE, 4:8]
-        self._allocation = buf[kernels.ROW_ROTOR_STATE, 8:16]
-        self._work = buf[kernels.ROW_WORK:kernels.ROW_WORK + kernels.WORK_ROWS, :STATE_SIZE]
-        self._link = buf[kernels.ROW_LINK, :kernels.LINK_SIZE]
+        self._state = buf[layout.ROW_STATE, :STATE_SIZE]
+        self._rotor_sq = buf[layout.ROW_ROTOR_STATE, 0:4]
+        self._rotor_inputs = buf[layout.ROW_ROTOR_STATE, 4:8]
+        self._allocation = buf[layout.ROW_ROTOR_STATE, 8:16]
+        self._work = buf[layout.ROW_WORK:layout.ROW_WORK + layout.WORK_ROWS, :STATE_SIZE]
+        self._link = buf[layout.ROW_LINK, :layout.LINK_SIZE]
         self.reset(initial_state)
 
     def reset(self, state: np.ndarray) -> None:
         """Set the state, time 0, and the rotors to the speeds whose thrust holds the plant's weight."""
         self._state[:] = _checked_state(state)
-        self._buf[kernels.ROW_ROTOR, kernels.P_TIME] = 0.0
+        self._buf[layout.ROW_ROTOR, layout.P_TIME] = 0.0
         # the command whose allocation (nominal b) the rotors (scale * b) turn into M_tot g
         hover_command = self.params.hover_thrust_n / self.thrust_coefficient_scale
         hover = self._allocator.allocate(np.array([hover_command, 0.0, 0.0, 0.0]))
@@ -185,7 +185,7 @@ class Plant:
     @property
     def time_s(self) -> float:
         """Simulated time since the last reset (s)."""
-        return float(self._buf[kernels.ROW_ROTOR, kernels.P_TIME])
+        return float(self._buf[layout.ROW_ROTOR, layout.P_TIME])
 
     @property
     def rotor_speeds_sq(self) -> np.ndarray:
@@ -209,7 +209,7 @@ class Plant:
 
     @property
     def link_view(self) -> np.ndarray:
-        """Link forces at the current state and rotor inputs, layout ``kernels.LINK_*`` (the plant's own
+        """Link forces at the current state and rotor inputs, layout ``layout.LINK_*`` (the plant's own
         array, refreshed by every step)."""
         return self._link
 
@@ -242,17 +242,17 @@ class Plant:
         if not 0.0 < dt_s < math.inf:
             raise InputError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         status = kernels.plant_step(self._buf, self._wind_packed, command, dt_s)
-        if status & kernels.STATUS_BAD_COMMAND:
+        if status & layout.STATUS_BAD_COMMAND:
             for name, value in zip(_INPUT_NAMES, command.tolist(), strict=True):
                 if not math.isfinite(value):
                     raise InputError(f"commanded_inputs {name} must be finite, got {value!r}")
-        if status & kernels.STATUS_NOT_FINITE:
-            new = self._work[kernels.W_NEW_STATE]
+        if status & layout.STATUS_NOT_FINITE:
+            new = self._work[layout.W_NEW_STATE]
             bad = [StateIndex(i).name for i, v in enumerate(new.tolist()) if not math.isfinite(v)]
             raise DivergenceError(
                 f"plant state became non-finite at t = {self.time_s + dt_s:.6g} s in {', '.join(bad)}"
             )
-        return bool(status & kernels.STATUS_SATURATED)
+        return bool(status & layout.STATUS_SATURATED)
 
     def step(self, commanded_inputs: np.ndarray, dt_s: float) -> StepResult:
         """:meth:`advance`, returning what the step applied (:class:`StepResult`; allocates, for tests and
@@ -277,7 +277,7 @@ class Plant:
             rotor_speeds_sq=rotor_start if lag else self._allocation[0:4].copy(),
             saturated=saturated,
             _state=start_state,
-            _derivative=self._work[kernels.W_START_DERIVATIVE].copy(),
+            _derivative=self._work[layout.W_START_DERIVATIVE].copy(),
             _params=self.params,
             _wind_forces=self.wind_forces(t0),
         )

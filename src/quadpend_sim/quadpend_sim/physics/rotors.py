@@ -118,7 +118,7 @@ class RotorAllocator:
         self.max_rotor_speed_sq = params.max_thrust_n / (4.0 * params.thrust_coefficient_n_s2)
         #: thrust per Omega^2 of the rotors the allocation drives (N s^2)
         self.rotor_thrust_coefficient_n_s2 = thrust_coefficient_scale * params.thrust_coefficient_n_s2
-        #: the rotor constants in the kernels' layout (``kernels.R_*``), shared with the plant's tick
+        #: the rotor constants in the kernels' layout (``layout.R_*`` of quadpend_sim.physics), shared with the tick
         self.packed = np.array([params.thrust_coefficient_n_s2, params.drag_coefficient_n_m_s2,
                                 params.arm_length_m, params.max_thrust_n, self.max_rotor_speed_sq,
                                 params.motor_time_constant_s, self.rotor_thrust_coefficient_n_s2])

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.physics import kernels
+from quadpend_sim.physics import layout
 from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
@@ -42,7 +42,7 @@ class TickView:
 
     The per-tick path of the headless runner: nothing is allocated, and every array is overwritten by the
     next :meth:`SimulationCore.advance`, so copy what you keep (:meth:`SimulationCore.outputs` does).
-    Fields as :class:`TickOutputs`; ``link`` holds the link forces in the layout ``kernels.LINK_*`` and
+    Fields as :class:`TickOutputs`; ``link`` holds the link forces in the layout ``layout.LINK_*`` and
     ``link1_on_quad_n`` is a view of its first three entries.
     """
 
@@ -67,7 +67,7 @@ class TickView:
         self.rotor_speeds_sq = plant.rotor_speeds_sq_view
         self.saturated = False
         self.link = plant.link_view
-        self.link1_on_quad_n = self.link[kernels.LINK1_ON_QUAD]
+        self.link1_on_quad_n = self.link[layout.LINK1_ON_QUAD]
 
 
 class SimulationCore:
