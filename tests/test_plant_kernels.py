@@ -144,3 +144,15 @@ def test_without_the_extension_the_jit_runs_quietly_and_aot_says_it_is_missing(c
 def test_a_bad_build_choice_is_one_line_that_names_it():
     done = _run(_WHICH_BUILD, build="fast")
     assert done.stdout.strip() == "error: QUADPEND_PLANT_KERNELS must be one of auto, aot, jit, got 'fast'"
+
+
+def test_a_build_compiles_the_extension_again_after_an_edit_of_any_file_of_its_digest():
+    """setuptools relinks an extension only when a file it depends on is newer than it: every file of the
+    digest must be among them, or the build would keep a stale extension that the JIT then replaces."""
+    from quadpend_sim.physics import aot
+
+    extension = aot.plant_kernels_extension()
+    assert extension.name == "quadpend_sim.physics._plant_kernels"
+    assert extension.optional
+    depends = {Path(path) for path in extension.depends}
+    assert {Path(aot.__file__).with_name(name) for name in aot._SOURCES} <= depends

@@ -87,5 +87,8 @@ def plant_kernels_compiler():
 
 def plant_kernels_extension():
     """The setuptools extension of :func:`plant_kernels_compiler`, optional: without a C compiler the build
-    goes on and the kernels run under numba's JIT."""
-    return plant_kernels_compiler().distutils_extension(optional=True)
+    goes on and the kernels run under numba's JIT. It depends on every file of the digest, so a build after
+    an edit of any of them compiles again."""
+    directory = Path(__file__).parent
+    return plant_kernels_compiler().distutils_extension(
+        optional=True, depends=[str(directory / name) for name in _SOURCES])
