@@ -13,12 +13,13 @@ def compiled_extensions() -> list:
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     try:
         from quadpend_sim.physics.aot import plant_kernels_extension
-    except ImportError as error:
+
+        return [plant_kernels_extension()]
+    except ImportError as error:  # no numba, or a numba without numba.pycc
         print(f"quadpend_sim: the plant kernels are not compiled ahead of time ({error})", file=sys.stderr)
         return []
     finally:
         sys.path.pop(0)
-    return [plant_kernels_extension()]
 
 
 setup(

@@ -15,6 +15,7 @@ This module imports numba only inside :func:`plant_kernels_compiler`, so reading
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 #: the module name of the compiled extension, inside this package
@@ -59,7 +60,11 @@ def plant_kernels_compiler():
     function's own body with Python's error model (a division by zero raises), while a called ``@njit``
     function keeps its ``error_model="numpy"`` (IEEE inf/NaN), the model of the JIT build.
     """
-    from numba.pycc import CC
+    with warnings.catch_warnings():
+        # pycc is "pending deprecation" since numba 0.57, until numba ships its replacement; the pinned numba
+        # has it, and without it the package builds with the JIT only (src/quadpend_sim/setup.py)
+        warnings.filterwarnings("ignore", message="The 'pycc' module is pending deprecation")
+        from numba.pycc import CC
 
     from quadpend_sim.physics import numba_kernels as k
 
