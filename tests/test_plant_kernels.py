@@ -90,6 +90,25 @@ def test_the_ahead_of_time_and_the_jit_build_give_the_same_bits(params):
     assert results["aot"][2:] == results["jit"][2:]
 
 
+_DIVIDE_BY_ZERO = ("import json, numpy as np; from quadpend_sim.physics import kernels, layout; "
+                   "out = np.zeros(16); consts = np.zeros(layout.CONSTANTS_SIZE); "
+                   "kernels.derivative_into(np.zeros(16), np.array([1.0, 0.1, 0.1, 0.1]), consts, np.zeros(6), "
+                   "False, out); print(json.dumps([kernels.BUILD, int(np.isfinite(out).sum())]))")
+
+
+@pytest.mark.parametrize("build", ["aot", "jit"])
+def test_a_division_by_zero_in_a_kernel_gives_ieee_inf_or_nan_in_both_builds(build):
+    """numpy's error model in both builds: a degenerate vehicle (zero masses and inertias) makes the
+    derivative non-finite, which the plant reports as a divergence, instead of raising ZeroDivisionError
+    from compiled code (the ahead-of-time build compiles an exported function's own body with Python's model,
+    hence the wrappers in quadpend_sim.physics.aot)."""
+    done = _run(_DIVIDE_BY_ZERO, build=build)
+    assert done.returncode == 0, done.stderr
+    reported_build, finite = json.loads(done.stdout)
+    assert reported_build == build
+    assert finite < 16
+
+
 @pytest.fixture
 def copied_package(tmp_path) -> Path:
     """A copy of the installed quadpend_sim package (with its compiled extension), first on PYTHONPATH."""
