@@ -4,7 +4,7 @@
 ``colcon build`` builds it (``src/quadpend_sim/setup.py`` adds :func:`plant_kernels_extension` to
 ``ext_modules``). A process that loads it imports neither numba nor LLVM: numba's import and its CPU target's
 set-up at the first call of a cached JIT kernel cost about 1 s of a ``quadpend headless`` process
-(docs/performance.md, "What bounds the process start").
+(docs/performance.md, "The plant compiled ahead of time").
 
 The extension records :func:`source_digest` of the files it was compiled from. :mod:`quadpend_sim.physics.kernels`
 uses it only when that digest is the one of the files installed beside it, so an edited kernel is never run
