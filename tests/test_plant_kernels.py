@@ -129,10 +129,12 @@ _WHICH_BUILD = ("import quadpend_sim.errors as e\n"
                 "    print('error:', error)\n")
 
 
-def test_an_extension_built_from_other_kernel_sources_is_never_run(copied_package):
-    """An edited kernel source (a symlink install, a hand edit) makes the compiled extension stale: the default
-    falls back to the JIT with one line on stderr, and ``QUADPEND_PLANT_KERNELS=aot`` refuses in one line."""
-    source = copied_package / "quadpend_sim" / "physics" / "numba_kernels.py"
+@pytest.mark.parametrize("edited", ["numba_kernels.py", "layout.py", "aot.py"])
+def test_an_extension_built_from_other_kernel_sources_is_never_run(copied_package, edited):
+    """An edited kernel source, layout or signature (a symlink install, a hand edit) makes the compiled
+    extension stale: the default falls back to the JIT with one line on stderr, and
+    ``QUADPEND_PLANT_KERNELS=aot`` refuses in one line."""
+    source = copied_package / "quadpend_sim" / "physics" / edited
     assert list(source.parent.glob("_plant_kernels.*")), "the copy has the compiled extension"
     env = _env_first(copied_package)
     assert _run(_WHICH_BUILD, env=env).stdout.strip() == "aot"
@@ -147,6 +149,34 @@ def test_an_extension_built_from_other_kernel_sources_is_never_run(copied_packag
     refused = _run(_WHICH_BUILD, build="aot", env=env)
     assert refused.stdout.startswith("error: QUADPEND_PLANT_KERNELS=aot: the compiled extension _plant_kernels "
                                      "was built from other kernel sources")
+
+
+def test_the_digest_covers_every_module_of_the_package_that_the_kernels_import():
+    """numba freezes the globals a kernel reads (the layout's indices) into its machine code, so every
+    quadpend_sim module that numba_kernels.py imports must be in the digest."""
+    import ast
+
+    from quadpend_sim.physics import aot
+
+    source = Path(aot.__file__).with_name("numba_kernels.py")
+    imported = {node.module for node in ast.walk(ast.parse(source.read_text()))
+                if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("quadpend_sim")}
+    assert imported == {"quadpend_sim.physics.layout"}
+    assert {module.rsplit(".", 1)[1] + ".py" for module in imported} <= set(aot._SOURCES)
+    assert {"numba_kernels.py", "aot.py"} <= set(aot._SOURCES)
+
+
+def test_an_extension_that_does_not_load_falls_back_to_the_jit_with_one_line(copied_package):
+    for extension in (copied_package / "quadpend_sim" / "physics").glob("_plant_kernels.*"):
+        extension.write_bytes(b"\0" * 64)
+    env = _env_first(copied_package)
+    damaged = _run(_WHICH_BUILD, env=env)
+    assert damaged.stdout.strip() == "jit"
+    lines = damaged.stderr.strip().splitlines()
+    assert len(lines) == 1 and "the compiled extension _plant_kernels does not load" in lines[0]
+    refused = _run(_WHICH_BUILD, build="aot", env=env)
+    assert refused.stdout.startswith("error: QUADPEND_PLANT_KERNELS=aot: the compiled extension _plant_kernels "
+                                     "does not load")
 
 
 def test_without_the_extension_the_jit_runs_quietly_and_aot_says_it_is_missing(copied_package):
@@ -167,11 +197,14 @@ def test_a_bad_build_choice_is_one_line_that_names_it():
 
 def test_a_build_compiles_the_extension_again_after_an_edit_of_any_file_of_its_digest():
     """setuptools relinks an extension only when a file it depends on is newer than it: every file of the
-    digest must be among them, or the build would keep a stale extension that the JIT then replaces."""
-    from quadpend_sim.physics import aot
-
-    extension = aot.plant_kernels_extension()
-    assert extension.name == "quadpend_sim.physics._plant_kernels"
-    assert extension.optional
-    depends = {Path(path) for path in extension.depends}
-    assert {Path(aot.__file__).with_name(name) for name in aot._SOURCES} <= depends
+    digest must be among them, or the build would keep a stale extension that the JIT then replaces. (In a
+    subprocess: building the extension object patches setuptools' build_ext.)"""
+    probe = ("import json; from pathlib import Path; from quadpend_sim.physics import aot; "
+             "e = aot.plant_kernels_extension(); "
+             "print(json.dumps([e.name, e.optional, sorted(Path(p).name for p in e.depends "
+             "if Path(p).parent == Path(aot.__file__).parent), sorted(aot._SOURCES)]))")
+    done = _run(probe)
+    assert done.returncode == 0, done.stderr
+    name, optional, depends, sources = json.loads(done.stdout.strip().splitlines()[-1])
+    assert (name, optional) == ("quadpend_sim.physics._plant_kernels", True)
+    assert set(sources) <= set(depends)

@@ -8,18 +8,24 @@ package_name = "quadpend_sim"
 
 
 def compiled_extensions() -> list:
-    """The plant's kernels compiled ahead of time (quadpend_sim.physics.aot). Without numba at build time the
-    package builds without it, and the kernels run under numba's JIT (quadpend_sim.physics.kernels)."""
+    """The plant's kernels compiled ahead of time (quadpend_sim.physics.aot). Without numba.pycc or a working
+    C compiler the package builds without them, and the kernels run under numba's JIT
+    (quadpend_sim.physics.kernels); any other error stops the build."""
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     try:
         from quadpend_sim.physics.aot import plant_kernels_extension
 
         return [plant_kernels_extension()]
-    except ImportError as error:  # no numba, or a numba without numba.pycc
-        print(f"quadpend_sim: the plant kernels are not compiled ahead of time ({error})", file=sys.stderr)
-        return []
+    except ModuleNotFoundError as error:
+        if error.name not in ("numba", "numba.pycc"):
+            raise
+        reason = f"no {error.name}"
+    except RuntimeError as error:  # numba's toolchain check: no working C compiler
+        reason = str(error)
     finally:
         sys.path.pop(0)
+    print(f"quadpend_sim: the plant kernels are not compiled ahead of time ({reason})", file=sys.stderr)
+    return []
 
 
 setup(

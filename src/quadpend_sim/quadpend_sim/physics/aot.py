@@ -42,15 +42,17 @@ SIGNATURES = {
 
 
 def source_digest(directory: Path | None = None) -> int:
-    """A 56-bit digest of the kernel sources in ``directory`` (default: this package's directory)."""
-    import hashlib
+    """A 32-bit CRC of the kernel sources in ``directory`` (default: this package's directory).
+
+    It tells a stale build from a current one, which a CRC does as well as a cryptographic hash, and zlib is
+    loaded already where ``hashlib`` would add about 5 ms to every process."""
+    import zlib
 
     directory = Path(__file__).parent if directory is None else directory
-    digest = hashlib.sha256()
+    digest = 0
     for name in _SOURCES:
-        digest.update(name.encode())
-        digest.update((directory / name).read_bytes())
-    return int.from_bytes(digest.digest()[:7], "big")
+        digest = zlib.crc32((directory / name).read_bytes(), zlib.crc32(name.encode(), digest))
+    return digest
 
 
 def plant_kernels_compiler():
@@ -62,7 +64,7 @@ def plant_kernels_compiler():
     """
     with warnings.catch_warnings():
         # pycc is "pending deprecation" since numba 0.57, until numba ships its replacement; the pinned numba
-        # has it, and without it the package builds with the JIT only (src/quadpend_sim/setup.py)
+        # has it; without it the package builds with the JIT only (src/quadpend_sim/setup.py)
         warnings.filterwarnings("ignore", message="The 'pycc' module is pending deprecation")
         from numba.pycc import CC
 
@@ -91,9 +93,10 @@ def plant_kernels_compiler():
 
 
 def plant_kernels_extension():
-    """The setuptools extension of :func:`plant_kernels_compiler`, optional: without a C compiler the build
-    goes on and the kernels run under numba's JIT. It depends on every file of the digest, so a build after
-    an edit of any of them compiles again."""
+    """The setuptools extension of :func:`plant_kernels_compiler`. It depends on every file of the digest, so
+    a build after an edit of any of them compiles again. Raises ``ModuleNotFoundError`` without numba.pycc and
+    ``RuntimeError`` without a working C compiler (numba's toolchain check); ``src/quadpend_sim/setup.py``
+    then builds the package without it, and the kernels run under numba's JIT."""
     directory = Path(__file__).parent
     return plant_kernels_compiler().distutils_extension(
         optional=True, depends=[str(directory / name) for name in _SOURCES])

@@ -163,8 +163,8 @@ def planar_bias_forces(
             math.sin(theta2_rad),
             math.cos(theta2_rad),
             math.sin(d),
-            theta1_rate_rad_s,
-            theta2_rate_rad_s,
+            float(theta1_rate_rad_s),  # float64 whatever the caller's type, as the compiled signature
+            float(theta2_rate_rad_s),
         )
     )
 
@@ -217,7 +217,7 @@ def state_derivative(
     if x.shape != (STATE_SIZE,) or u.shape != (4,):
         raise ValueError(f"state must have shape (16,) and applied_inputs (4,), got {x.shape} and {u.shape}")
     wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
-    direct = (out is not None and out.dtype == np.float64 and out.flags.c_contiguous
+    direct = (out is not None and out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
               and out.shape == (STATE_SIZE,))
     target = out if direct else np.empty(STATE_SIZE)
     kernels.derivative_into(x, u, constants_vector(params), wind, wind_forces is not None, target)
@@ -378,10 +378,13 @@ def link_forces_from_derivative(
 
     ``T2_vec = m2 (a2 - g_vec) - W2`` and ``T1_vec = m1 (a1 - g_vec) - W1 + T2_vec``, ``g_vec = [0, 0, -g]``.
     """
+    x = np.ascontiguousarray(state, dtype=float)
+    d = np.ascontiguousarray(derivative, dtype=float)
+    if x.shape != (STATE_SIZE,) or d.shape != (STATE_SIZE,):
+        raise ValueError(f"state and derivative must have shape (16,), got {x.shape} and {d.shape}")
     link = np.empty(layout.LINK_SIZE)
     wind = _NO_WIND if wind_forces is None else wind_vector(wind_forces)
-    kernels.link_forces_into(constants_vector(params), np.ascontiguousarray(state, dtype=float),
-                             np.ascontiguousarray(derivative, dtype=float), wind, link)
+    kernels.link_forces_into(constants_vector(params), x, d, wind, link)
     return LinkForces.from_packed(link)
 
 

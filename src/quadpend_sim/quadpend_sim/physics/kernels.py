@@ -3,13 +3,14 @@
 The kernels are written once, in :mod:`quadpend_sim.physics.numba_kernels`, and compiled two ways:
 
 - ``aot``: ahead of time by ``colcon build`` into ``quadpend_sim.physics._plant_kernels``
-  (:mod:`quadpend_sim.physics.aot`); loading it takes under a millisecond and imports no numba;
+  (:mod:`quadpend_sim.physics.aot`); importing this module then takes a few milliseconds (the extension and
+  the digest of the sources) and loads no numba;
 - ``jit``: by numba at the first call, its machine code cached on disk next to ``numba_kernels.py``.
 
 :data:`BUILD` is chosen once, at import, by ``QUADPEND_PLANT_KERNELS``:
 
 - ``auto`` (the default): ``aot`` when the extension is installed and was compiled from the sources installed
-  beside it, else ``jit`` (with one line on stderr when the extension is there but stale);
+  beside it, else ``jit`` (with one line on stderr when the extension is there but stale or does not load);
 - ``aot``: the extension, or a :class:`~quadpend_sim.errors.ConfigError` saying why it cannot be used;
 - ``jit``: numba's JIT, whatever is installed.
 
@@ -19,6 +20,7 @@ in :mod:`quadpend_sim.physics.layout`.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from types import ModuleType
@@ -34,15 +36,24 @@ BUILDS = ("auto", "aot", "jit")
 def _ahead_of_time_build() -> tuple[ModuleType | None, bool, str]:
     """The compiled extension if it is installed and current, else ``None``; whether it is installed at
     all; why it cannot be used."""
+    name = f"{__package__}.{aot.EXTENSION_NAME}"
     try:
-        from quadpend_sim.physics import _plant_kernels
-    except ImportError as error:
-        return None, False, f"the compiled extension {aot.EXTENSION_NAME} is not installed ({error})"
-    built_from, installed = _plant_kernels.source_digest(), aot.source_digest()
+        extension = importlib.import_module(name)
+    except ModuleNotFoundError as error:
+        if error.name != name:
+            raise
+        return None, False, f"the compiled extension {aot.EXTENSION_NAME} is not installed"
+    except ImportError as error:  # there, but it does not load (a damaged file, another numpy ABI)
+        return None, True, f"the compiled extension {aot.EXTENSION_NAME} does not load: {error}"
+    try:
+        installed = aot.source_digest()
+    except OSError as error:  # e.g. an install without the .py sources
+        return None, True, f"the kernel sources of the compiled extension cannot be read ({error})"
+    built_from = extension.source_digest()
     if built_from != installed:
         return None, True, (f"the compiled extension {aot.EXTENSION_NAME} was built from other kernel sources "
                             f"(digest {built_from:x}, installed {installed:x}); rebuild with colcon build")
-    return _plant_kernels, True, ""
+    return extension, True, ""
 
 
 def _load() -> tuple[ModuleType, str]:
