@@ -20,8 +20,8 @@ def compiled_extensions() -> list:
         if error.name not in ("numba", "numba.pycc"):
             raise
         reason = f"no {error.name}"
-    except RuntimeError as error:  # numba's toolchain check: no working C compiler
-        reason = str(error)
+    except RuntimeError:  # numba's toolchain check (its message spans lines and suggests conda)
+        reason = "no working C compiler"
     finally:
         sys.path.pop(0)
     print(f"quadpend_sim: the plant kernels are not compiled ahead of time ({reason})", file=sys.stderr)
