@@ -365,6 +365,41 @@ def test_a_sigint_that_interrupts_a_solve_reaches_the_handler_in_force(params, m
     assert seen and set(seen) == {signal.SIGINT}
 
 
+def test_a_sigint_that_osqp_took_after_its_last_check_still_reaches_the_handler(params, model):
+    """OSQP checks its interrupt listener once per iteration, so a SIGINT that lands after the last check (as
+    the solve converges) leaves the status 'solved' and never reaches the handler in force: a Ctrl-C that a node
+    lost (a CI run's mpc_node flew on for 30 s after it). Made deterministic here: right after a real solve, the
+    SIGINT is taken by OSQP's listener the way it is during one. The handler must still see it."""
+    import ctypes
+    import os
+    import signal
+
+    from osqp import ext_builtin
+
+    listener = ctypes.CDLL(ext_builtin.__file__)
+    mpc = _mpc(params, model)
+    solve = mpc._solver.solve
+
+    def solve_then_a_late_sigint(*args, **kwargs):
+        result = solve(*args, **kwargs)
+        listener.osqp_start_interrupt_listener()  # as inside the solve: OSQP's handler for SIGINT, flag cleared
+        os.kill(os.getpid(), signal.SIGINT)
+        listener.osqp_end_interrupt_listener()  # the previous handler back; it never saw the signal
+        return result
+
+    seen = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        mpc._solver.solve = solve_then_a_late_sigint
+        result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
+        mpc._solver.solve = solve
+        quiet = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))  # the next solve clears OSQP's flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert result.solved and quiet.solved
+    assert seen == [signal.SIGINT]
+
+
 def test_non_finite_state_or_reference_raises(params, model):
     mpc = _mpc(params, model)
     with pytest.raises(InputError, match="nan"):

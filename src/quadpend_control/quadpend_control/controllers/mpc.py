@@ -5,8 +5,10 @@ the dynamics are equality constraints. It is built once; each solve only rewrite
 the first block of ``l = u`` (the current state), and warm-starts from the previous solution.
 """
 
+import functools
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +18,30 @@ import scipy.sparse as sparse
 
 from quadpend_control.settings import MPCSettings
 from quadpend_sim.errors import ConfigError, InputError
+
+
+@functools.cache
+def _osqp_interrupt_flag() -> Callable[[], int] | None:
+    """``osqp_is_interrupted`` of the osqp extension the solver runs in (the default, builtin algebra): nonzero
+    when OSQP's interrupt listener took a SIGINT during the last solve (reset when a solve starts). None if the
+    extension does not export it (an osqp built without the listener, or another layout)."""
+    import ctypes
+
+    try:
+        from osqp import ext_builtin
+
+        flag = ctypes.CDLL(ext_builtin.__file__).osqp_is_interrupted
+    except (ImportError, OSError, AttributeError):
+        return None
+    flag.restype = ctypes.c_int
+    flag.argtypes = []
+    return flag
+
+
+def _osqp_took_sigint() -> bool:
+    """Whether OSQP's listener took a SIGINT during the last solve of this process."""
+    flag = _osqp_interrupt_flag()
+    return flag is not None and flag() != 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,10 +311,12 @@ class LinearMPC:
             cost=float(cost),
         )
         self.last_result = result
-        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT or _osqp_took_sigint():
             # OSQP's wheel is built with its interrupt listener: during a solve it takes SIGINT for itself and then
             # puts the previous handler back, so a Ctrl-C that landed in a solve never reached that handler and the
-            # node kept running. Deliver it now, once the result is whole.
+            # node kept running. Deliver it now, once the result is whole. The listener is checked once per
+            # iteration, so a SIGINT after the last check (the solve converging) leaves the status 'solved': OSQP's
+            # own flag still records it.
             signal.raise_signal(signal.SIGINT)
         return result
 
