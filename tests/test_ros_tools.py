@@ -609,8 +609,9 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_after(processes, tmp_path):
-    """The recorder of a lockstep MPC-PD graph started by hand is paused for 1 s (SIGSTOP: a process that waited
-    that long for a core), resumed, and the whole graph gets its Ctrl-C 50 ms later. Its shared-memory port
+    """The recorder of a lockstep MPC-PD graph started by hand is paused (SIGSTOP: a process that waited that long
+    for a core) for 1 s and until 200 more states were published, resumed, and the whole graph gets its Ctrl-C
+    50 ms later. Its shared-memory port
     overflowed meanwhile, and a reliable reader that missed a sample holds back every later one of that topic
     until the writer repairs it. The bag still has every state, reference, setpoint and command published:
     the writers' heartbeat is 100 ms (config/fastdds.xml), every node's publishers wait for their readers'
@@ -629,8 +630,13 @@ def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_af
                 recorder = started
                 wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
         wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
+        paused_at = len(listener.messages["state"])
         os.kill(recorder.pid, signal.SIGSTOP)
         time.sleep(1.0)
+        # the backlog the test is about: at least 200 states published past the recorder (one local run in 26
+        # had only 29 after the second)
+        wait_for(lambda: len(listener.messages["state"]) >= paused_at + 200, 30.0,
+                 what="200 states published while the recorder is paused")
         os.kill(recorder.pid, signal.SIGCONT)
         time.sleep(0.05)
         processes.interrupt_all()
