@@ -61,6 +61,14 @@ class Processes:
         self.procs[label] = proc
         return proc
 
+    def start_plan(self, plan, run_dir: Path) -> None:
+        """Every process of a ``graph.plan_run`` plan, started by hand; after the recorder, wait for its ready file
+        (it subscribes before the graph flies)."""
+        for process in plan.processes:
+            self.start(process.node, *process.ros_arguments, arguments=process.arguments)
+            if process.node is graph.RECORDER:
+                wait_for(lambda: (run_dir / "recorder.ready").exists(), 60.0, what="the recorder")
+
     def interrupt_all(self, times: int = 1, timeout_s: float = 30.0) -> None:
         """SIGINT to every process group ``times`` over (a terminal's Ctrl-C, plus the one launch forwards), then
         wait for each process to exit."""
@@ -611,12 +619,12 @@ def test_the_start_gate_follows_remaps_and_namespaces(processes):
 def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_after(processes, tmp_path):
     """The recorder of a lockstep MPC-PD graph started by hand is paused (SIGSTOP: a process that waited that long
     for a core) for 1 s and until 200 more states were published, resumed, and the whole graph gets its Ctrl-C
-    50 ms later. Its shared-memory port
-    overflowed meanwhile, and a reliable reader that missed a sample holds back every later one of that topic
-    until the writer repairs it. The bag still has every state, reference, setpoint and command published:
-    the writers' heartbeat is 100 ms (config/fastdds.xml), every node's publishers wait for their readers'
-    acknowledgements before the node is destroyed, and the recorder drains until 0.25 s pass without a message.
-    With Fast DDS's defaults (3 s heartbeat) the bag ended 170-180 messages into each of these topics."""
+    50 ms later. Its shared-memory port overflowed meanwhile, and a reliable reader that missed a sample holds
+    back every later one of that topic until the writer repairs it. The bag still has every state, reference,
+    setpoint and command published: the writers' heartbeat is 100 ms (config/fastdds.xml), every node's
+    publishers wait for their readers' acknowledgements before the node is destroyed, and the recorder drains
+    until 0.25 s pass without a message. With Fast DDS's defaults (3 s heartbeat) the bag ended 170-180 messages
+    into each of these topics."""
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
@@ -624,11 +632,8 @@ def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_af
                           run_dir=tmp_path / "plan")
     listener = Listener({"state": "VehicleState"})
     try:
-        for process in plan.processes:
-            started = processes.start(process.node, *process.ros_arguments, arguments=process.arguments)
-            if process.node is graph.RECORDER:
-                recorder = started
-                wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
+        processes.start_plan(plan, tmp_path / "plan")
+        recorder = processes.procs[graph.RECORDER.name]
         wait_for(lambda: len(listener.messages["state"]) >= 100, 90.0, what="100 ticks")
         paused_at = len(listener.messages["state"])
         os.kill(recorder.pid, signal.SIGSTOP)
@@ -681,10 +686,7 @@ def test_two_sigints_to_every_process_group_stop_every_node_quietly_and_close_th
                           run_dir=tmp_path / "plan", composed=composed)
     listener = Listener({"state": "VehicleState"})
     try:
-        for process in plan.processes:
-            processes.start(process.node, *process.ros_arguments, arguments=process.arguments)
-            if process.node is graph.RECORDER:
-                wait_for(lambda: (tmp_path / "plan" / "recorder.ready").exists(), 60.0, what="the recorder")
+        processes.start_plan(plan, tmp_path / "plan")
         wait_for(lambda: len(listener.messages["state"]) >= (101 if in_a_solve else 100), 90.0, what="100 ticks")
         if in_a_solve:
             time.sleep(0.01)
