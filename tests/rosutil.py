@@ -37,12 +37,13 @@ def nodes_in_context(context) -> Iterator[None]:
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, spin: Callable[[], None] | None = None,
-             what: str = "condition") -> None:
-    """Spin (if given) until ``condition()`` holds; AssertionError naming ``what`` after ``timeout_s``."""
+             what: str | Callable[[], str] = "condition") -> None:
+    """Spin (if given) until ``condition()`` holds; AssertionError naming ``what`` after ``timeout_s`` (a callable
+    ``what`` is asked then, so it can tell what had happened by the deadline)."""
     deadline = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what() if callable(what) else what}")
         if spin is not None:
             spin()
         else:

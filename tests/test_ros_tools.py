@@ -456,34 +456,40 @@ def test_a_realtime_graph_started_by_hand_in_any_order_flies_from_tick_0(order, 
         "trajectory_node": graph.TRAJECTORY,
         "outer": graph.outer_loop("pd").node,
     }
-    listener = Listener(
-        {"state": "VehicleState", "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"}
-    )
+    listener = Listener({"state": "VehicleState", "reference_horizon": "ReferenceHorizon",
+                         "attitude_setpoint": "AttitudeSetpoint", "control_inputs": "ControlInputs"})
     try:
         for name in ORDERS[order]:
             gate = _gate("pd", *listener.messages) if name == "sim_node" else []
             processes.start(nodes[name], *_short_run(duration_s, "realtime"), *gate)
         sim = processes.procs["sim_node"]
         sim.wait(timeout=90)
+        log = processes.log("sim_node")
+        assert sim.returncode == 0, log
         final = round(duration_s / 0.01)
-        wait_for(lambda: final in listener.messages["state"], 10.0, what="the last state")
+        heard = listener.messages["state"]
+        wait_for(lambda: final in heard, 10.0,
+                 what=lambda: f"the last state: heard {len(heard)} states, newest {max(heard, default=None)}; "
+                              f"sim_node:\n{log}")
     finally:
         listener.close()
-    log = processes.log("sim_node")
-    assert sim.returncode == 0, log
     assert "0 fail-safe ticks" in log, log
-    # the outer loop answered tick 0, from the initial state exactly as the headless run did, and every tick
-    # after it: the graph was ready at tick 0
-    assert set(range(final)) <= set(listener.messages["attitude_setpoint"])
+    # the graph was ready at tick 0: trajectory_node answered every state from tick 0 on; the outer and the inner
+    # loop answer from the first tick whose inputs they both have, every tick from then on. A loaded machine may
+    # deliver the first horizon (or setpoint) after the next state, so a loop's first answer may be a few ticks
+    # late (sim_node holds its starting hover until then); a clock started before the graph was ready has it
+    # start a second or more late.
+    assert set(range(final)) <= set(listener.messages["reference_horizon"])
     reference = _headless(duration_s, "pd")
-    setpoint = listener.messages["attitude_setpoint"][0]
-    np.testing.assert_allclose([setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad], reference.setpoint[0, 1:],
-                               rtol=1e-12, atol=1e-12)
-    # the inner loop flies the newest setpoint from the first one it has, every tick from then on (a loaded
-    # machine may deliver the first setpoint a few ticks late; sim_node holds its starting hover until then)
-    answered = sorted(listener.messages["control_inputs"])
-    assert set(range(answered[0], final)) <= set(answered)
-    if answered[0] == 0:  # answered from the tick-0 setpoint and the initial state, as headless
+    for topic in ("attitude_setpoint", "control_inputs"):
+        answered = sorted(listener.messages[topic])
+        assert answered[0] <= 20, f"{topic} starts at tick {answered[0]}"
+        assert set(range(answered[0], final)) <= set(answered), topic
+    if 0 in listener.messages["attitude_setpoint"]:  # from the initial state exactly as the headless run did
+        setpoint = listener.messages["attitude_setpoint"][0]
+        np.testing.assert_allclose([setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad],
+                                   reference.setpoint[0, 1:], rtol=1e-12, atol=1e-12)
+    if 0 in listener.messages["control_inputs"]:  # from the tick-0 setpoint and the initial state, as headless
         inputs = listener.messages["control_inputs"][0]
         np.testing.assert_allclose([inputs.thrust_n, inputs.roll_torque_n_m, inputs.pitch_torque_n_m,
                                     inputs.yaw_torque_n_m], reference.command[0], rtol=1e-12, atol=1e-12)

@@ -39,6 +39,17 @@ def test_latest_mode_answers_each_trigger_with_the_latest_of_the_others():
     assert sync.add("measurement", 2, "m2") == (2, {"measurement": "m2", "setpoint": "s0 again"})
 
 
+def test_latest_mode_answers_the_newest_trigger_when_the_other_input_comes_after_two_of_them():
+    """A loaded machine: measurements 0 and 1 came before setpoint 0. Tick 1 is answered when setpoint 0 comes
+    (the newest of each, as every later tick is), not only at measurement 2; tick 0 is past."""
+    sync = TickSynchronizer(("measurement", "setpoint"), "latest", trigger="measurement")
+    assert sync.add("measurement", 0, "m0") is None
+    assert sync.add("measurement", 1, "m1") is None
+    assert sync.add("setpoint", 0, "s0") == (1, {"measurement": "m1", "setpoint": "s0"})
+    assert sync.add("setpoint", 1, "s1") is None  # tick 1 is served
+    assert sync.add("measurement", 2, "m2") == (2, {"measurement": "m2", "setpoint": "s1"})
+
+
 def test_an_unknown_mode_is_refused():
     with pytest.raises(ValueError, match="mode must be 'lockstep' or 'latest', got 'sometimes'"):
         TickSynchronizer(("a", "b"), "sometimes")

@@ -10,7 +10,8 @@ class TickSynchronizer:
 
     In ``lockstep`` mode :meth:`add` returns the tick and the matched messages once every input of that
     tick has arrived (older partial ticks are dropped); in ``latest`` mode it returns as soon as the
-    ``trigger`` input arrives and every other input has arrived at least once (their latest values).
+    ``trigger`` input arrives and every other input has arrived at least once (their latest values), and once
+    when the last missing input first arrives (the trigger's newest tick, with the latest of each).
     """
 
     def __init__(self, inputs: Sequence[str], mode: str, trigger: str | None = None) -> None:
@@ -32,9 +33,10 @@ class TickSynchronizer:
             if len(self._latest) < len(self._inputs):
                 return None
             trigger_tick = self._latest_tick[self._trigger]
-            # the trigger serves its tick; another input serves the trigger's tick if that went unserved for
-            # want of this input (the first tick of a run: the reference follows the measurement it answers)
-            if name == self._trigger or (tick == trigger_tick and trigger_tick > self.last_tick):
+            # the trigger serves its tick; another input serves the trigger's newest tick if that went unserved
+            # for want of this input (the first ticks of a run: the reference follows the measurement it answers,
+            # and on a loaded machine may come after the next measurement, which then is the one to answer)
+            if name == self._trigger or trigger_tick > self.last_tick:
                 self.last_tick = trigger_tick
                 return trigger_tick, dict(self._latest)
             return None
