@@ -448,7 +448,7 @@ ORDERS = {
 @pytest.mark.parametrize("order", list(ORDERS))
 def test_a_realtime_graph_started_by_hand_in_any_order_flies_from_tick_0(order, processes):
     """Realtime, default start gate: whatever the start order, tick 0 is published only once every node is
-    ready, so every node answers tick 0 and the run tracks the path as the headless run does."""
+    ready, so every node answers from the first ticks on and the run tracks the path as the headless run does."""
     duration_s = 3.0
     nodes = {
         "sim_node": graph.SIM,
@@ -661,6 +661,41 @@ def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_af
     assert counts["/state"] == published, counts
     for topic in ("/measurement", "/reference", "/reference_horizon", "/attitude_setpoint", "/control_inputs"):
         assert counts[topic] >= published - 1, (topic, counts)  # the last state may go unanswered
+
+
+_STATE_READER = """
+import rclpy
+from rclpy.node import Node
+from quadpend_msgs.msg import VehicleState
+from quadpend_sim.ros.qos import STREAM_QOS
+rclpy.init()
+node = Node("stalled_state_reader")
+node.create_subscription(VehicleState, "state", lambda msg: print(msg.tick, flush=True), STREAM_QOS)
+rclpy.spin(node)
+"""
+
+
+@pytest.mark.ros
+def test_sim_node_names_the_topics_whose_readers_did_not_acknowledge_the_end_of_the_run(processes, tmp_path):
+    """A reader of `state` is paused (SIGSTOP) once it has heard tick 0: it acknowledges nothing more. sim_node
+    ends its run normally, and its log names `state`, and only it, as not acknowledged by every reader: the
+    reader may never get the last samples."""
+    reader_log = tmp_path / "reader.log"
+    with open(reader_log, "w") as out:
+        reader = subprocess.Popen([sys.executable, "-c", _STATE_READER], env=processes.env, stdout=out,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
+    processes.procs["stalled_state_reader"] = reader
+    try:
+        sim = processes.start(graph.SIM, *_short_run(1.0, "realtime"), "-p", "start_gate:=['state:subscribers:1']")
+        wait_for(lambda: reader_log.read_text().strip() != "", 60.0, what=lambda: f"tick 0: {reader_log.read_text()}")
+        os.kill(reader.pid, signal.SIGSTOP)
+        sim.wait(timeout=60)
+    finally:
+        os.kill(reader.pid, signal.SIGCONT)  # so that the fixture's SIGINT stops it
+    log = processes.log("sim_node")
+    assert sim.returncode == 0, log
+    warnings = [line for line in log.splitlines() if "not every reader acknowledged" in line]
+    assert len(warnings) == 1 and warnings[0].endswith("the last samples of /state within 2 s"), log
 
 
 # OSQP never converges to this tolerance: every solve runs its 20 000 iterations (tens of ms)

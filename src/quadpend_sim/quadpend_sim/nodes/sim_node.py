@@ -56,6 +56,9 @@ LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "
 
 EXIT_DIVERGED = 3
 EXIT_SIGNALLED = 130
+#: at the run's end, how long each of the per-tick publishers waits for its readers to acknowledge the last
+#: samples (a repair takes one 100 ms heartbeat, config/fastdds.xml; a loaded machine takes longer)
+_END_ACK_WAIT_S = 2.0
 
 
 class SimNode(Node):
@@ -434,8 +437,11 @@ class SimNode(Node):
             self.get_logger().info(summary)
         else:
             self.get_logger().error(summary)
-        for pub in (self.state_pub, self.measurement_pub, self.diagnostics_pub):
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+        unacknowledged = [pub.topic_name for pub in (self.state_pub, self.measurement_pub, self.diagnostics_pub)
+                          if not pub.wait_for_all_acked(Duration(seconds=_END_ACK_WAIT_S))]
+        if unacknowledged:  # a reader that missed the last samples may never get them: say which topics
+            self.get_logger().warning(f"not every reader acknowledged the last samples of "
+                                      f"{', '.join(unacknowledged)} within {_END_ACK_WAIT_S:g} s")
         self.done_future.set_result(code)
 
 
