@@ -709,3 +709,30 @@ def test_every_node_loads_the_shipped_dds_profile_unless_the_user_chose_one(tmp_
     monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
     use_quadpend_dds_profile()
     assert "FASTDDS_DEFAULT_PROFILES_FILE" not in os.environ
+
+
+def test_a_listener_whose_callback_fails_says_so_when_it_is_closed(ros_domain):
+    """An in-process listener (BackgroundNode) whose callback raises stops hearing anything: close() raises,
+    naming the node and the error, so a test never mistakes a deaf listener for a silent graph."""
+    from std_msgs.msg import String
+
+    listener = BackgroundNode("failing_listener")
+    heard: list[str] = []
+
+    def fail_on_the_third(msg: String) -> None:
+        heard.append(msg.data)
+        if len(heard) == 3:
+            raise ValueError(f"bad message {msg.data!r}")
+
+    listener.node.create_subscription(String, "chatter", fail_on_the_third, 10)
+    publisher = listener.node.create_publisher(String, "chatter", 10)
+    try:
+        wait_for(lambda: publisher.get_subscription_count() == 1, 10.0, what="the subscription's match")
+        for k in range(5):
+            publisher.publish(String(data=str(k)))
+        wait_for(lambda: not listener.thread.is_alive(), 10.0, what="the spinning thread to stop")
+    finally:
+        with pytest.raises(RuntimeError, match=r"^failing_listener stopped spinning: ValueError: bad message '2'$"):
+            listener.close()
+    assert heard == ["0", "1", "2"]
+    listener.close()  # once raised, a second close is quiet

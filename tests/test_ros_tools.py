@@ -104,16 +104,14 @@ def processes(ros_env, tmp_path):
 
 class Listener(BackgroundNode):
     """Collects messages of a few topics by tick (stream QoS: a busy test process loses nothing). It reports
-    its matches as the graph's nodes do, so a start gate that names its topics waits until every publisher
-    reached it too (a volatile reader matched late misses what was sent before)."""
+    its matches as the graph's nodes do (BackgroundNode's MatchReporter), so a start gate that names its topics
+    waits until every publisher reached it too (a volatile reader matched late misses what was sent before)."""
 
     def __init__(self, topics: dict[str, str]) -> None:
         import quadpend_msgs.msg as msgs
         from quadpend_sim.ros.qos import STREAM_QOS
-        from quadpend_sim.ros.readiness import MatchReporter
 
         super().__init__("ros_tools_listener")
-        self.match_reporter = MatchReporter(self.node)  # first, as in every node
         self.messages: dict[str, dict[int, object]] = {topic: {} for topic in topics}
         for topic, type_name in topics.items():
             self.node.create_subscription(
