@@ -58,7 +58,9 @@ def test_lockstep_graph_reproduces_the_headless_run(outer, ros_env, tmp_path):
 
 def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> tuple[dict[int, np.ndarray], Path]:
     """Every `state` of one `quadpend run --outer mpc --record`, from its bag (the recorder loses nothing; an
-    in-process listener can miss messages under load), and the bag."""
+    in-process listener can miss messages under load), and the bag. The run must have been lockstep throughout:
+    no tick flown on a held command (a missed tick) and no controller restarted, which a comparison with the
+    headless run would otherwise report only as a difference."""
     from quadpend_sim.bag.reader import read_run
 
     bag = tmp_path / f"{name}_bag"
@@ -66,6 +68,12 @@ def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> tuple[dict[int, 
                              "--record", str(bag), *extra],
                             env=ros_env, capture_output=True, text=True, timeout=170)
     assert result.returncode == 0, result.stderr + result.stdout
+    logs = {path.name: path.read_text() for path in (tmp_path / name).glob("*.log")}
+    summaries = [line for text in logs.values() for line in text.splitlines() if "run complete" in line]
+    assert len(summaries) == 1 and "0 missed ticks" in summaries[0], summaries
+    restarted = {log: [line for line in text.splitlines() if "controller restarted" in line]
+                 for log, text in logs.items()}
+    assert not any(restarted.values()), restarted
     states = read_run(bag).state
     return dict(zip(states.tick.tolist(), states.state, strict=True)), bag
 
