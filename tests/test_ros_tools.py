@@ -48,16 +48,13 @@ class Processes:
 
     def start(self, node: graph.NodeSpec, *ros_args: str, label: str | None = None,
               arguments: tuple[str, ...] = ()) -> subprocess.Popen:
-        label = label or node.name
-        log = open(self.log_dir / f"{label}.log", "w")
-        proc = subprocess.Popen(
-            [_exe(node), *arguments, "--ros-args", *ros_args],
-            env=self.env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        log.close()
+        return self.start_command(label or node.name, [_exe(node), *arguments, "--ros-args", *ros_args])
+
+    def start_command(self, label: str, command: list[str]) -> subprocess.Popen:
+        """Any process of the test (a node, or a script standing in for a tool), kept as ``label``."""
+        with open(self.log_dir / f"{label}.log", "w") as log:
+            proc = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
         self.procs[label] = proc
         return proc
 
@@ -674,18 +671,15 @@ rclpy.spin(node)
 
 
 @pytest.mark.ros
-def test_sim_node_names_the_topics_whose_readers_did_not_acknowledge_the_end_of_the_run(processes, tmp_path):
+def test_sim_node_names_the_topics_whose_readers_did_not_acknowledge_the_end_of_the_run(processes):
     """A reader of `state` is paused (SIGSTOP) once it has heard tick 0: it acknowledges nothing more. sim_node
     ends its run normally, and its log names `state`, and only it, as not acknowledged by every reader: the
     reader may never get the last samples."""
-    reader_log = tmp_path / "reader.log"
-    with open(reader_log, "w") as out:
-        reader = subprocess.Popen([sys.executable, "-c", _STATE_READER], env=processes.env, stdout=out,
-                                  stderr=subprocess.STDOUT, start_new_session=True)
-    processes.procs["stalled_state_reader"] = reader
+    reader = processes.start_command("stalled_state_reader", [sys.executable, "-c", _STATE_READER])
     try:
         sim = processes.start(graph.SIM, *_short_run(1.0, "realtime"), "-p", "start_gate:=['state:subscribers:1']")
-        wait_for(lambda: reader_log.read_text().strip() != "", 60.0, what=lambda: f"tick 0: {reader_log.read_text()}")
+        wait_for(lambda: processes.log("stalled_state_reader").strip() != "", 60.0,
+                 what=lambda: f"tick 0: {processes.log('stalled_state_reader')}")
         os.kill(reader.pid, signal.SIGSTOP)
         sim.wait(timeout=60)
     finally:

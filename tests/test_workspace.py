@@ -276,8 +276,8 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
     runs = {"pd": ["--outer", "pd"], "mpc": ["--outer", "mpc"],
             "mpc_perfect": ["--outer", "mpc", "--set", "mpc_node.estimator=perfect"]}
     loaded = {}
+    env = {key: value for key, value in os.environ.items() if key != "QUADPEND_PLANT_KERNELS"}
     for name, args in runs.items():
-        env = {key: value for key, value in os.environ.items() if key != "QUADPEND_PLANT_KERNELS"}
         done = subprocess.run([sys.executable, "-c", probe.format(args=args)], capture_output=True,
                               text=True, timeout=170, env=env)
         assert done.returncode == 0, done.stderr
