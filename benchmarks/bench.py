@@ -407,34 +407,90 @@ def bench_graph(ctx: BenchContext) -> dict:
     return out
 
 
-def _drain_live_view(url: str, stop, counts: dict) -> None:
-    """A Foxglove client subscribed to every channel of ``url`` until ``stop`` is set (counts the frames)."""
-    from websockets.exceptions import ConnectionClosed
-    from websockets.sync.client import connect
+# A Foxglove client subscribed to every channel, in its own process as a viewer is (in a thread of the bench's
+# process it would share the interpreter lock with the listener that times the run). It waits for the bridge's
+# ready file (argv[1]) and connects while the other nodes start, so its own start-up is not in the run; prints
+# "subscribed", then, when terminated, the frames it received.
+_LIVE_VIEW_CLIENT = """
+import json, signal, sys, time
+from pathlib import Path
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+ready, deadline = Path(sys.argv[1]), time.monotonic() + 60
+while not (ready.exists() and ready.read_text().strip()):
+    if stop:
+        sys.exit(0)
+    if time.monotonic() > deadline:
+        sys.exit(f"no live view was served within 60 s ({ready} not written)")
+    time.sleep(0.02)
+frames = 0
+with connect(ready.read_text().strip(), subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+             max_size=None) as ws:
+    while True:
+        message = json.loads(ws.recv(timeout=30))
+        if message.get("op") == "advertise":
+            break
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+        {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])]}))
+    print("subscribed", flush=True)
+    try:
+        while not stop:
+            try:
+                frames += isinstance(ws.recv(timeout=0.2), bytes)
+            except TimeoutError:
+                pass
+    except ConnectionClosed:
+        pass
+print(frames, flush=True)
+"""
 
-    with connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], max_size=None) as ws:
-        while True:
-            message = json.loads(ws.recv(timeout=30))
-            if message.get("op") == "advertise":
-                break
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])]}))
-        try:
-            while not stop.is_set():
-                try:
-                    frame = ws.recv(timeout=0.2)
-                except TimeoutError:
-                    continue
-                counts["frames"] = counts.get("frames", 0) + isinstance(frame, bytes)
-        except ConnectionClosed:
-            pass
+
+# The floor of any live view: a process whose reader of `state` keeps the newest message, as the bridge's does,
+# and takes nothing (Fast DDS still delivers every state to it); prints "ready" once it matched, exits on SIGTERM.
+_STATE_READER_PROCESS = """
+import signal, sys, time
+import rclpy
+from quadpend_msgs.msg import VehicleState
+from quadpend_sim.ros.qos import LATEST_QOS
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+rclpy.init()
+node = rclpy.create_node("bench_state_reader")
+reader = node.create_subscription(VehicleState, "state", lambda data: None, LATEST_QOS, raw=True)
+print("ready", flush=True)
+while True:
+    time.sleep(1.0)
+"""
+
+
+def _start_live_view_client(ready_file: Path) -> subprocess.Popen:
+    """:data:`_LIVE_VIEW_CLIENT` for the bridge that will write ``ready_file``."""
+    return subprocess.Popen([sys.executable, "-c", _LIVE_VIEW_CLIENT, str(ready_file)], stdout=subprocess.PIPE,
+                            text=True)
+
+
+def _wait_live_view_client(client: subprocess.Popen) -> None:
+    """Return once ``client`` has subscribed."""
+    if client.stdout.readline().strip() != "subscribed":
+        client.kill()
+        client.communicate(timeout=30)
+        raise RuntimeError(f"the live-view client did not subscribe (exit status {client.returncode})")
+
+
+def _stop_live_view_client(client: subprocess.Popen) -> int:
+    """Terminate the client; the frames it received."""
+    client.terminate()
+    out, _ = client.communicate(timeout=30)
+    return int(out.split()[-1]) if out.split() and out.split()[-1].isdigit() else 0
 
 
 def bench_viewer(ctx: BenchContext) -> dict:
     """Lockstep MPC-PD graph without the live view, with it (``quadpend run --foxglove``, a client subscribed
-    to every channel) and with it unwatched (no client), runs interleaved: tick 0 to the last tick, the
-    bridge's CPU seconds (all of its process, and what it had taken when the graph started). Target: the view
-    slows the graph < 5 %."""
+    to every channel, in its own process) and with it unwatched (no client), runs interleaved: tick 0 to the
+    last tick, the bridge's CPU seconds (all of its process, and what it had taken when the graph started).
+    Target: the view slows the graph < 5 %. The bound, in the same invocation: the graph with a process that
+    only receives every state (no bridge)."""
     return _viewer_cost(ctx, composed=False)
 
 
@@ -450,20 +506,21 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
     from quadpend_control.runner.launcher import GraphRun, ViewerOptions
 
     layers = config.load_config()
-    run_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": []}
+    run_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": [], "reader": []}
     frames, graph_cpu_s = [], []
     bridge_cpu_s: dict[str, list[float]] = {"with": [], "unwatched": []}
     bridge_startup_cpu_s: list[float] = []
     bridge_during_s: dict[str, list[float]] = {"with": [], "unwatched": []}
-    graph_during_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": []}
+    graph_during_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": [], "reader": []}
     for _ in range(ctx.repeats):
         for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
-                             ("unwatched", ViewerOptions(port=0))):
+                             ("unwatched", ViewerOptions(port=0)), ("reader", None)):
             listener = _listener()
-            stop, counts, client, series = threading.Event(), {}, None, {}
+            stop, client, reader, series = threading.Event(), None, None, {}
             try:
-                graph = GraphRun("mpc", layers, echo=lambda text: None, extra_subscribers=("state",), viewer=viewer,
-                                 composed=composed)
+                # the start gate counts the state reader too: matched by it alone, the run could start unheard
+                graph = GraphRun("mpc", layers, echo=lambda text: None, viewer=viewer, composed=composed,
+                                 extra_subscribers=("state", "state") if name == "reader" else ("state",))
 
                 def watch_cpu(graph=graph, stop=stop, series=series) -> None:
                     # every node's (time, CPU s) readings; the last one is from just before it ended
@@ -475,16 +532,20 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                         time.sleep(0.05)
 
                 try:
+                    if name == "with":
+                        client = _start_live_view_client(graph.viewer_ready_file)
+                    if name == "reader":
+                        reader = subprocess.Popen([sys.executable, "-c", _STATE_READER_PROCESS],
+                                                  stdout=subprocess.PIPE, text=True)
+                        reader.stdout.readline()
                     graph.start()
                     if viewer is not None:  # it served before the other nodes started
                         bridge = next(n for n in graph.nodes if n.name == "foxglove_bridge_node")
                         bridge_startup_cpu_s.append(_node_cpu_s(bridge.proc.pid) or float("nan"))
                     watcher = threading.Thread(target=watch_cpu, daemon=True)
                     watcher.start()
-                    if name == "with":
-                        client = threading.Thread(target=_drain_live_view, args=(graph.viewer_url, stop, counts),
-                                                  daemon=True)
-                        client.start()
+                    if client is not None:
+                        _wait_live_view_client(client)
                     result = graph.supervise()
                 except BaseException:
                     graph.stop()
@@ -499,7 +560,10 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             finally:
                 stop.set()
                 if client is not None:
-                    client.join(timeout=10)
+                    received = _stop_live_view_client(client)
+                if reader is not None:
+                    reader.terminate()
+                    reader.communicate(timeout=30)
                 listener.close()
             states = listener.state_s
             run_s[name].append(states[max(states)] - states[0])
@@ -512,15 +576,15 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                 bridge_during_s[name].append(during.pop("foxglove_bridge_node", float("nan")))
             graph_during_s[name].append(sum(during.values()))
             if name == "with":
-                frames.append(counts.get("frames", 0))
+                frames.append(received)
                 graph_cpu_s.append(sum(cpu.values()))
     without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
-    unwatched = _stats(run_s["unwatched"])
+    unwatched, reader_only = _stats(run_s["unwatched"]), _stats(run_s["reader"])
     graph, fox = (("graph_lockstep_mpc_composed", "foxglove_composed") if composed
                   else ("graph_lockstep_mpc", "foxglove"))
     # the table printer and --compare take a dict per entry
     return {f"{graph}_no_view_run_s": without, f"{graph}_foxglove_run_s": with_view,
-            f"{graph}_foxglove_unwatched_run_s": unwatched,
+            f"{graph}_foxglove_unwatched_run_s": unwatched, f"{graph}_state_reader_run_s": reader_only,
             f"{fox}_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
                                                         "target": "< 1.05"},
             f"{fox}_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
@@ -529,6 +593,10 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             f"{fox}_slowdown_paired (median of with / without per repeat)": {
                 "value": float(np.median(np.divide(run_s["with"], run_s["without"]))),
                 "unwatched": float(np.median(np.divide(run_s["unwatched"], run_s["without"]))), "target": "< 1.05"},
+            # the bound: what one more process receiving every state costs the graph, with no bridge at all
+            f"{fox}_state_reader_slowdown (median / without)": {
+                "value": reader_only["median"] / without["median"],
+                "paired": float(np.median(np.divide(run_s["reader"], run_s["without"])))},
             f"{fox}_frames_received_per_run": {"value": frames},
             f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
             f"{fox}_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},

@@ -218,6 +218,30 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     assert queued == 14 + 5 + 3
 
 
+def test_the_bridge_generates_its_decoders_before_the_first_message(context, monkeypatch):
+    """rosbags generates a type's CDR decoder at its first use, 60 ms for a VehicleState: the bridge does it when
+    it starts (before the graph), so decoding the run's first state and MPC solve generates nothing."""
+    import rosbags.typesys.store
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from quadpend_msgs.msg import MpcDiagnostics
+    from quadpend_sim.nodes.foxglove_bridge_node import DECODED_TYPES, FoxgloveBridgeNode
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[Parameter("port", value=0)])
+    try:
+        generated = []
+        real = rosbags.typesys.store.generate_deserialize_cdr
+        monkeypatch.setattr(rosbags.typesys.store, "generate_deserialize_cdr",
+                            lambda *args: generated.append(args) or real(*args))
+        node.on_state(_state_cdr(0))  # tick 0: a scene tick, decoded
+        diagnostics = node.typestore.deserialize_cdr(serialize_message(MpcDiagnostics(
+            tick=3, solver_status="solved", predicted_states=[0.0] * 88, planned_inputs=[0.0] * 30)), DECODED_TYPES[1])
+        assert node.scenes_seen == 1 and diagnostics.tick == 3 and generated == []
+    finally:
+        node.destroy_node()
+
+
 def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled_ticks(context):
     """sample_rate_hz > 0: the state reader keeps the newest message only, and each sample period hands that one
     (if a new one came) to on_state, whose scene slots count the sampled ticks."""

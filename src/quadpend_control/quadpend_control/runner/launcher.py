@@ -105,6 +105,8 @@ class GraphRun:
         self.params_path = self.plan.params_path
         self.viewer = viewer
         self.viewer_url: str | None = None
+        #: the bridge writes its URL here once it serves (a client may wait for it before the graph starts)
+        self.viewer_ready_file = self.run_dir / "foxglove_bridge.ready"
         if viewer is not None:
             self.viewer_params_path = self._write_viewer_params(layers, viewer)
         self.timeout_s = timeout_s
@@ -162,7 +164,7 @@ class GraphRun:
 
         params = config.node_parameters(layers, VIEWER.executable)
         params.update(host=viewer.host, port=viewer.port, clock_mode=self.plan.clock_mode,
-                      ready_file=str(self.run_dir / "foxglove_bridge.ready"))
+                      ready_file=str(self.viewer_ready_file))
         FoxgloveBridgeNodeParameters.from_params(params)
         path = self.run_dir / "foxglove_bridge_params.yaml"
         path.write_text(config.params_yaml({VIEWER.executable: params}))
@@ -170,7 +172,7 @@ class GraphRun:
 
     def _start_viewer(self, timeout_s: float = 30.0) -> None:
         """foxglove_bridge_node, before the graph: a port it cannot bind stops the run before tick 0."""
-        marker = self.run_dir / "foxglove_bridge.ready"
+        marker = self.viewer_ready_file
         # no use_sim_time: the bridge logs at header stamps and times its batches on the steady clock, so a
         # /clock subscription would only cost it a callback per tick
         viewer = self._spawn(ProcessSpec(VIEWER, ("--params-file", str(self.viewer_params_path))))

@@ -60,6 +60,9 @@ from quadpend_sim.viewer.foxglove_scene import (
     plot_sample,
 )
 
+#: The types the bridge decodes (the others it forwards as received).
+DECODED_TYPES = ("quadpend_msgs/msg/VehicleState", "quadpend_msgs/msg/MpcDiagnostics")
+
 
 def _xyz(v) -> tuple[float, float, float]:
     return (v.x, v.y, v.z)
@@ -100,6 +103,8 @@ class FoxgloveBridgeNode(Node):
         self.outbox = Outbox()
         # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
         self.typestore = make_typestore()
+        for msgtype in DECODED_TYPES:  # rosbags generates a decoder at its type's first use (VehicleState:
+            self.typestore.get_msgdef(msgtype)  # 60 ms): here, before the graph starts, not at tick 0
         self.context_fg = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="quadpend", host=self.settings.host, port=self.settings.port,
