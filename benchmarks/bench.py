@@ -448,7 +448,8 @@ print(frames, flush=True)
 
 
 # The floor of any live view: a process whose reader of `state` keeps the newest message, as the bridge's does,
-# and takes nothing (Fast DDS still delivers every state to it); prints "ready" once it matched, exits on SIGTERM.
+# and takes nothing (Fast DDS still delivers every state to it); prints "ready" once its reader exists, exits
+# on SIGTERM (the run's start gate waits for it to match).
 _STATE_READER_PROCESS = """
 import signal, sys, time
 import rclpy
@@ -537,7 +538,8 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                     if name == "reader":
                         reader = subprocess.Popen([sys.executable, "-c", _STATE_READER_PROCESS],
                                                   stdout=subprocess.PIPE, text=True)
-                        reader.stdout.readline()
+                        if reader.stdout.readline().strip() != "ready":
+                            raise RuntimeError(f"the state reader did not start (exit status {reader.wait()})")
                     graph.start()
                     if viewer is not None:  # it served before the other nodes started
                         bridge = next(n for n in graph.nodes if n.name == "foxglove_bridge_node")
