@@ -103,8 +103,10 @@ class FoxgloveBridgeNode(Node):
         self.outbox = Outbox()
         # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
         self.typestore = make_typestore()
-        for msgtype in DECODED_TYPES:  # rosbags generates a decoder at its type's first use (VehicleState:
-            self.typestore.get_msgdef(msgtype)  # 60 ms): here, before the graph starts, not at tick 0
+        # rosbags generates a type's decoder at its first use (VehicleState: 60 ms): here, before the graph
+        # starts, not at tick 0
+        for msgtype in DECODED_TYPES:
+            self.typestore.get_msgdef(msgtype)
         self.context_fg = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="quadpend", host=self.settings.host, port=self.settings.port,
