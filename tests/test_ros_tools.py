@@ -26,6 +26,7 @@ from rosutil import BackgroundNode, wait_for
 rclpy = pytest.importorskip("rclpy")
 
 from quadpend_control.runner import graph, headless  # noqa: E402
+from quadpend_sim.errors import ConfigError  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 INSTALL = REPO_ROOT / "ros2_ws" / "install"
@@ -208,12 +209,15 @@ def _load_launch_file():
     return module
 
 
-@pytest.mark.parametrize("outer, mode, record, composed",
-                         [("mpc", "", False, False), ("pd", "realtime", True, False), ("mpc", "", True, True)])
-def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, record, composed, monkeypatch,
+@pytest.mark.parametrize("outer, mode, record, composed, foxglove",
+                         [("mpc", "", False, False, False), ("pd", "realtime", True, False, False),
+                          ("mpc", "", True, True, False), ("pd", "", False, False, True),
+                          ("mpc", "", True, True, True)])
+def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, record, composed, foxglove, monkeypatch,
                                                                tmp_path):
-    """paper.launch.py's node list, arguments and parameters are those of `quadpend run` (GraphRun)."""
-    from quadpend_control.runner.launcher import GraphRun
+    """paper.launch.py's node list, arguments and parameters are those of `quadpend run` (GraphRun); with
+    foxglove:=true, the live view of `quadpend run --foxglove` first."""
+    from quadpend_control.runner.launcher import GraphRun, ViewerOptions
 
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
@@ -221,7 +225,10 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     declared = {
         a.args[0]: a.kwargs for a in description.args[0] if type(a).__name__ == "DeclareLaunchArgument"
     }
-    assert set(declared) == {"outer", "mode", "record", "overlay", "composed"}
+    assert set(declared) == {"outer", "mode", "record", "overlay", "composed", "foxglove", "foxglove_host",
+                             "foxglove_port"}
+    assert declared["foxglove"]["choices"] == ["true", "false"] and declared["foxglove"]["default_value"] == "false"
+    assert declared["foxglove_host"]["default_value"] == "127.0.0.1"
     assert declared["outer"]["choices"] == list(graph.outer_loops())
     assert declared["composed"]["choices"] == ["true", "false"] and declared["composed"]["default_value"] == "false"
     opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
@@ -237,12 +244,15 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
             "overlay": str(overlay),
             "record": str(tmp_path / "launch_bag") if record else "",
             "composed": "true" if composed else "false",
+            "foxglove": "true" if foxglove else "false",
+            "foxglove_host": "127.0.0.1",
+            "foxglove_port": "0",
         }
     )
     actions = opaque.kwargs["function"](context)
     launched = [a for a in actions if type(a).__name__ == "Node"]
     handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
-    assert len(handlers) == len(launched)  # every process' exit is watched
+    assert len(handlers) == len(launched)  # every process' exit is watched (the live view's too)
 
     run = GraphRun(
         outer,
@@ -251,8 +261,19 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
         record_dir=tmp_path / "run_bag" if record else None,
         run_dir=tmp_path / "run",
         composed=composed,
+        viewer=ViewerOptions(port=0) if foxglove else None,
     )
     expected = run.plan.processes
+    if foxglove:  # the same bridge parameters; only quadpend run waits for a ready file
+        viewer, *launched = launched
+        assert (viewer.kwargs["package"], viewer.kwargs["executable"]) == (graph.VIEWER.package,
+                                                                            graph.VIEWER.executable)
+
+        def bridge_params(ros_arguments) -> dict:
+            (section,) = yaml.safe_load(Path(ros_arguments[1]).read_text()).values()
+            return {**section["ros__parameters"], "ready_file": None}
+
+        assert bridge_params(viewer.kwargs["ros_arguments"]) == bridge_params(run.viewer_process.ros_arguments)
     assert [(n.kwargs["package"], n.kwargs["executable"]) for n in launched] == [
         (p.node.package, p.node.executable) for p in expected
     ]
@@ -361,12 +382,41 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
     """outer/mode/record/overlay/composed give the processes of `quadpend run` with the same options."""
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
-    separate = launch_file.plan_from_arguments("pd", "realtime", str(tmp_path / "bag"), "", "false")
-    assert [p.name for p in separate.processes] == [graph.RECORDER.name, *(n.name for n in graph.graph_nodes("pd"))]
+    separate, processes = launch_file.plan_from_arguments("pd", "realtime", str(tmp_path / "bag"), "", "false")
+    assert [p.name for p in processes] == [graph.RECORDER.name, *(n.name for n in graph.graph_nodes("pd"))]
+    assert processes == separate.processes
     assert separate.sim_process.name == graph.SIM.name and not separate.lockstep
-    composed = launch_file.plan_from_arguments("mpc", "", "", "", "true")
-    assert [p.name for p in composed.processes] == [graph.CONTAINER.name] == [composed.sim_process.name]
+    composed, processes = launch_file.plan_from_arguments("mpc", "", "", "", "true")
+    assert [p.name for p in processes] == [graph.CONTAINER.name] == [composed.sim_process.name]
     assert composed.lockstep
+    # foxglove:=true: the bridge first, and sim_node waits for one more reader of state
+    watched, processes = launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", "8765")
+    assert [p.name for p in processes] == [graph.VIEWER.name, *(n.name for n in graph.graph_nodes("pd"))]
+    gate = {entry.split(":")[0]: entry for entry in watched.resolved[graph.SIM.name]["start_gate"]}
+    plain, _ = launch_file.plan_from_arguments("pd", "", "", "", "false")
+    unwatched = {entry.split(":")[0]: entry for entry in plain.resolved[graph.SIM.name]["start_gate"]}
+    assert int(gate["state"].rsplit(":", 1)[1]) == int(unwatched["state"].rsplit(":", 1)[1]) + 1
+    for port in ("80x", "70000", "-1"):
+        with pytest.raises(ConfigError, match=rf"^foxglove port must be an integer in 0\.\.65535, got '?{port}'?$"):
+            launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", port)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node_name", ["foxglove_bridge_node", "viewer"])
+def test_a_live_view_renamed_as_ros2_launch_names_it_lets_sim_node_start(node_name, processes, tmp_path):
+    """ros2 launch passes `-r __node:=NAME` to every node it names, which renames each node of the process. The
+    bridge's state reader sits on a second node of its process (the sampler): renamed too, it took the bridge's
+    name, the gate took the reader for the bridge's own and waited for a report that never came, and the run
+    never started. sim_node must start once the renamed bridge reads its state."""
+    plan = graph.plan_run("pd", config.load_config(), run_dir=tmp_path / "plan")
+    bridge = graph.viewer_process(config.load_config(), plan, "127.0.0.1", 0)
+    processes.start(bridge.node, *bridge.ros_arguments, "-r", f"__node:={node_name}")
+    sim = processes.start(graph.SIM, *_short_run(0.5, "realtime"), "-p", "start_gate:=['state:subscribers:1']",
+                          "-p", "start_timeout_s:=20.0")
+    sim.wait(timeout=60)
+    log = processes.log("sim_node")
+    assert sim.returncode == 0, log + processes.log(graph.VIEWER.name)
+    assert "run complete" in log, log
 
 
 # --- restarts and the first tick (pure) ------------------------------------------------------------------------
@@ -780,7 +830,9 @@ def test_sigints_that_keep_coming_while_a_node_shuts_down_leave_a_quiet_exit(pro
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(ros_env, tmp_path):
+@pytest.mark.parametrize("viewer", [(), ("foxglove:=true", "foxglove_port:=0")], ids=["plain", "foxglove"])
+def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(viewer, ros_env, tmp_path):
+    """The real `ros2 launch`, recorded, with and without the live view (which it names `-r __node:=...`)."""
     pytest.importorskip("launch_ros")  # only on a full ROS 2 install
     if shutil.which("ros2") is None:
         pytest.skip("no ros2 command")
@@ -795,6 +847,7 @@ def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(ros_env, tmp_path):
             "outer:=pd",
             f"overlay:={overlay}",
             f"record:={tmp_path / 'bag'}",
+            *viewer,
         ],
         env=ros_env,
         capture_output=True,
@@ -802,6 +855,7 @@ def test_ros2_launch_runs_the_paper_graph_and_ends_with_it(ros_env, tmp_path):
         timeout=170,
     )
     assert result.returncode == 0, result.stderr[-2000:]
+    assert ("live view on ws://127.0.0.1:" in result.stdout + result.stderr) == bool(viewer)
     from quadpend_sim.bag.reader import check_bag
 
     assert {t.name: t.count for t in check_bag(tmp_path / "bag").topics}["/state"] == 201

@@ -5,11 +5,14 @@ PyPI; ``quadpend run`` is the equivalent on the wheel underlay).
     ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag \
         overlay:=/path/to/paper_literal.yaml
     ros2 launch quadpend_control paper.launch.py composed:=true    # every node in one process
+    ros2 launch quadpend_control paper.launch.py foxglove:=true    # + the live view on ws://127.0.0.1:8765
 
 Both start the processes of one :class:`quadpend_control.runner.graph.RunPlan`: the same executables with the
 same resolved parameter file, start gate and recorder (with ``composed:=true``, the one ``graph_container``
-process of ``quadpend run --composed``). The launch ends when sim_node ends the run; its exit status is 0 only
-when sim_node completed the run and no other node died first.
+process of ``quadpend run --composed``; with ``foxglove:=true``, the foxglove_bridge_node of ``quadpend run
+--foxglove``, which sim_node waits for, so a port it cannot bind stops the launch before tick 0). The launch
+ends when sim_node ends the run; its exit status is 0 only when sim_node completed the run and no other node
+died first.
 """
 
 from launch import LaunchDescription
@@ -19,7 +22,8 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from quadpend_control.runner.graph import outer_loops, plan_run
+from quadpend_control.runner.graph import outer_loops, plan_run, viewer_process
+from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
 
@@ -30,14 +34,25 @@ class RunFailedError(RuntimeError):
 def _arguments(context) -> dict:
     return {
         name: LaunchConfiguration(name).perform(context)
-        for name in ("outer", "mode", "record", "overlay", "composed")
+        for name in ("outer", "mode", "record", "overlay", "composed", "foxglove", "foxglove_host", "foxglove_port")
     }
 
 
-def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, composed: str):
-    """The run plan of the launch arguments ('' = not given), as ``quadpend run`` builds it."""
+def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, composed: str, foxglove: str = "false",
+                        foxglove_host: str = "127.0.0.1", foxglove_port: str = "8765"):
+    """The run plan of the launch arguments ('' = not given), as ``quadpend run`` builds it, and its processes in
+    start order (the live view first, when asked for)."""
     layers = config.load_config([overlay] if overlay else [])
-    return plan_run(outer, layers, mode or None, record or None, composed=composed == "true")
+    viewer = foxglove == "true"
+    plan = plan_run(outer, layers, mode or None, record or None, composed=composed == "true",
+                    extra_subscribers=("state",) if viewer else ())
+    if not viewer:
+        return plan, list(plan.processes)
+    try:
+        port = int(foxglove_port)
+    except ValueError:
+        raise ConfigError(f"foxglove port must be an integer in 0..65535, got {foxglove_port!r}") from None
+    return plan, [viewer_process(layers, plan, foxglove_host, port), *plan.processes]
 
 
 def exit_handler(name: str, run_process: str, ending: dict):
@@ -62,10 +77,10 @@ def exit_handler(name: str, run_process: str, ending: dict):
 
 
 def _nodes(context):
-    plan = plan_from_arguments(**_arguments(context))
+    plan, processes = plan_from_arguments(**_arguments(context))
     ending = {"now": False}
     actions = []
-    for process in plan.processes:
+    for process in processes:
         node = Node(
             package=process.node.package,
             executable=process.node.executable,
@@ -117,6 +132,17 @@ def generate_launch_description():
                 description="true: every node in one graph_container process (as quadpend run --composed), "
                 "bit-identical to the separate processes",
             ),
+            DeclareLaunchArgument(
+                "foxglove",
+                default_value="false",
+                choices=["true", "false"],
+                description="true: add the live view (foxglove_bridge_node, as quadpend run --foxglove); the "
+                "Foxglove protocol has no authentication",
+            ),
+            DeclareLaunchArgument("foxglove_host", default_value="127.0.0.1",
+                                  description="address the live view binds to (anyone who reaches it sees the run)"),
+            DeclareLaunchArgument("foxglove_port", default_value="8765",
+                                  description="port of the live view (0 = any free one)"),
             OpaqueFunction(function=_nodes),
         ]
     )

@@ -229,6 +229,34 @@ def params_file_text(resolved: dict) -> str:
     return config.params_yaml(resolved)
 
 
+def check_viewer_port(port) -> int:
+    """``port`` of the live view (0 = any free one); a ConfigError naming it otherwise."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ConfigError(f"foxglove port must be an integer in 0..65535, got {port!r}")
+    return port
+
+
+def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int,
+                   ready_file: Path | None = None) -> ProcessSpec:
+    """foxglove_bridge_node for ``plan`` (``quadpend run --foxglove``, ``ros2 launch ... foxglove:=true``): its
+    section of ``layers`` with the run's clock mode, ``host``, ``port`` and ``ready_file`` (where it writes its
+    URL once it serves), validated and written to ``plan.run_dir`` before any node starts.
+
+    The plan must count the viewer among the readers of ``state`` (``extra_subscribers``), so that sim_node
+    waits for it and it sees tick 0. No use_sim_time: the bridge logs at header stamps and times its batches on
+    the steady clock, so a /clock subscription would only cost it a callback per tick.
+    """
+    from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
+
+    params = config.node_parameters(layers, VIEWER.executable)
+    params.update(host=host, port=check_viewer_port(port), clock_mode=plan.clock_mode,
+                  ready_file=str(ready_file) if ready_file is not None else "")
+    FoxgloveBridgeNodeParameters.from_params(params)
+    path = plan.run_dir / "foxglove_bridge_params.yaml"
+    path.write_text(config.params_yaml({VIEWER.executable: params}))
+    return ProcessSpec(VIEWER, ("--params-file", str(path)))
+
+
 def plan_run(
     outer: str,
     layers: config.Layers,

@@ -17,8 +17,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quadpend_control.runner.graph import RECORDER, SIM, VIEWER, ProcessSpec, outer_loops, plan_run
-from quadpend_sim.errors import ConfigError, QuadpendError
+from quadpend_control.runner.graph import (
+    RECORDER,
+    SIM,
+    ProcessSpec,
+    check_viewer_port,
+    outer_loops,
+    plan_run,
+    viewer_process,
+)
+from quadpend_sim.errors import QuadpendError
 from quadpend_sim.settings import config
 
 EXIT_NODE_DIED = 1
@@ -93,8 +101,7 @@ class GraphRun:
                  echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
                  composed: bool = False) -> None:
         if viewer is not None:
-            if isinstance(viewer.port, bool) or not isinstance(viewer.port, int) or not 0 <= viewer.port <= 65535:
-                raise ConfigError(f"foxglove port must be an integer in 0..65535, got {viewer.port!r}")
+            check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, "state")  # sim_node waits for the viewer too: it sees tick 0
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
@@ -108,7 +115,7 @@ class GraphRun:
         #: the bridge writes its URL here once it serves (a client may wait for it before the graph starts)
         self.viewer_ready_file = self.run_dir / "foxglove_bridge.ready"
         if viewer is not None:
-            self.viewer_params_path = self._write_viewer_params(layers, viewer)
+            self.viewer_process = viewer_process(layers, self.plan, viewer.host, viewer.port, self.viewer_ready_file)
         self.timeout_s = timeout_s
         self.echo = echo
         self.nodes: list[NodeProcess] = []
@@ -157,25 +164,10 @@ class GraphRun:
             time.sleep(0.05)
         raise LaunchError(f"recorder_node was not ready within {timeout_s} s")
 
-    def _write_viewer_params(self, layers: config.Layers, viewer: ViewerOptions) -> Path:
-        """The viewer's params file: its section with the run's clock mode, --host/--port and its ready file
-        (validated here, so a bad value stops the run before any node starts)."""
-        from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
-
-        params = config.node_parameters(layers, VIEWER.executable)
-        params.update(host=viewer.host, port=viewer.port, clock_mode=self.plan.clock_mode,
-                      ready_file=str(self.viewer_ready_file))
-        FoxgloveBridgeNodeParameters.from_params(params)
-        path = self.run_dir / "foxglove_bridge_params.yaml"
-        path.write_text(config.params_yaml({VIEWER.executable: params}))
-        return path
-
     def _start_viewer(self, timeout_s: float = 30.0) -> None:
         """foxglove_bridge_node, before the graph: a port it cannot bind stops the run before tick 0."""
         marker = self.viewer_ready_file
-        # no use_sim_time: the bridge logs at header stamps and times its batches on the steady clock, so a
-        # /clock subscription would only cost it a callback per tick
-        viewer = self._spawn(ProcessSpec(VIEWER, ("--params-file", str(self.viewer_params_path))))
+        viewer = self._spawn(self.viewer_process)
         deadline = time.monotonic() + timeout_s
         while not marker.exists():
             if viewer.proc.poll() is not None:

@@ -127,12 +127,16 @@ class FoxgloveBridgeNode(Node):
         self.states_handled = 0  # states given to on_state (each one, or each sample)
         self.sample_periods = 0
         # sampling: a node that no executor spins holds the sampled readers; their callback is called from
-        # on_sample_period with the newest message, never by an executor per message
+        # on_sample_period with the newest message, never by an executor per message. It ignores the process's
+        # --ros-args: `-r __node:=NAME` (ros2 launch names each node so) renames every node of the process, and a
+        # sampler with the bridge's name would have its readers taken for the bridge's own, which the bridge's
+        # MatchReporter does not report (sim_node's start gate then waits for them for ever). Its namespace is
+        # the bridge's, and its topics are resolved by the bridge (remaps included).
         self.sampler: Node | None = None
         self.sampled: dict = {}  # subscription -> callback
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
-                                start_parameter_services=False, enable_rosout=False)
+                                start_parameter_services=False, enable_rosout=False, use_global_arguments=False)
             self.create_timer(1.0 / self.settings.sample_rate_hz, self.on_sample_period,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
