@@ -342,6 +342,26 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
         rclpy.shutdown(context=context)
 
 
+def test_both_nodes_of_the_live_view_s_process_answer_the_parameter_services(ros_env):
+    """`ros2 param list` asks every node of the graph. The bridge's process holds two, the bridge and the
+    sampler that holds its sampled readers (foxglove_bridge_node), and each must answer; a node without
+    parameter services makes the tool wait and warn."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    bridge = str(INSTALL / "quadpend_sim" / "lib" / "quadpend_sim" / "foxglove_bridge_node")
+    context, tool, executor = _client_node()
+    try:
+        with running([bridge, "--ros-args", "-p", "port:=0", "-r", "__node:=viewer"], ros_env):
+            for name, own in (("/viewer", "sample_rate_hz"), ("/viewer_sampler", "use_sim_time")):
+                client = AsyncParameterClient(tool, name)
+                assert client.wait_for_services(timeout_sec=60.0), f"{name} parameter services"
+                names = _call(executor, lambda client=client: client.list_parameters(), f"{name} list").result.names
+                assert own in names, (name, names)
+    finally:
+        tool.destroy_node()
+        rclpy.shutdown(context=context)
+
+
 # ------------------------------------------------------------------------ -p and --params-file
 
 

@@ -127,16 +127,17 @@ class FoxgloveBridgeNode(Node):
         self.states_handled = 0  # states given to on_state (each one, or each sample)
         self.sample_periods = 0
         # sampling: a node that no executor spins holds the sampled readers; their callback is called from
-        # on_sample_period with the newest message, never by an executor per message. It ignores the process's
-        # --ros-args: `-r __node:=NAME` (ros2 launch names each node so) renames every node of the process, and a
-        # sampler with the bridge's name would have its readers taken for the bridge's own, which the bridge's
-        # MatchReporter does not report (sim_node's start gate then waits for them for ever). Its namespace is
-        # the bridge's, and its topics are resolved by the bridge (remaps included).
+        # on_sample_period with the newest message, never by an executor per message, and the requests to its
+        # parameter services (`ros2 param list` asks every node) are answered there too. It ignores the
+        # process's --ros-args: `-r __node:=NAME` (ros2 launch names each node so) renames every node of the
+        # process, and a sampler with the bridge's name would have its readers taken for the bridge's own, which
+        # the bridge's MatchReporter does not report (sim_node's start gate then waits for them for ever). Its
+        # namespace is the bridge's, and its topics are resolved by the bridge (remaps included).
         self.sampler: Node | None = None
         self.sampled: dict = {}  # subscription -> callback
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
-                                start_parameter_services=False, enable_rosout=False, use_global_arguments=False)
+                                enable_rosout=False, use_global_arguments=False)
             self.create_timer(1.0 / self.settings.sample_rate_hz, self.on_sample_period,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
@@ -187,7 +188,8 @@ class FoxgloveBridgeNode(Node):
 
     def on_sample_period(self) -> None:
         """Hand the newest message of every sampled reader, when one came since the last period, to its callback
-        (the reader keeps one; taking is what rclpy's executors and wait_for_message do)."""
+        (the reader keeps one; taking is what rclpy's executors and wait_for_message do), and answer the
+        sampler's service requests as an executor would."""
         self.sample_periods += 1
         for subscription, callback in list(self.sampled.items()):
             newest = None
@@ -195,6 +197,14 @@ class FoxgloveBridgeNode(Node):
                 newest = taken[0]
             if newest is not None:
                 callback(newest)
+        for service in self.sampler.services:
+            while True:
+                with service.handle:
+                    taken = service.handle.service_take_request(service.srv_type.Request)
+                if taken is None or taken[1] is None:
+                    break
+                request, header = taken
+                service.send_response(service.callback(request, service.srv_type.Response()), header)
 
     def on_send_period(self) -> None:
         """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
