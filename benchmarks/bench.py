@@ -465,18 +465,17 @@ while True:
 """
 
 
-def _start_live_view_client(ready_file: Path) -> subprocess.Popen:
-    """:data:`_LIVE_VIEW_CLIENT` for the bridge that will write ``ready_file``."""
-    return subprocess.Popen([sys.executable, "-c", _LIVE_VIEW_CLIENT, str(ready_file)], stdout=subprocess.PIPE,
-                            text=True)
+def _script_process(script: str, *args: str) -> subprocess.Popen:
+    """``python -c script args``, its standard output a text pipe (the helper processes of the benchmarks)."""
+    return subprocess.Popen([sys.executable, "-c", script, *args], stdout=subprocess.PIPE, text=True)
 
 
-def _wait_live_view_client(client: subprocess.Popen) -> None:
-    """Return once ``client`` has subscribed."""
-    if client.stdout.readline().strip() != "subscribed":
-        client.kill()
-        client.communicate(timeout=30)
-        raise RuntimeError(f"the live-view client did not subscribe (exit status {client.returncode})")
+def _wait_for_line(process: subprocess.Popen, line: str, what: str) -> None:
+    """Return once ``process`` printed ``line``; RuntimeError naming ``what`` (and its exit status) otherwise."""
+    if process.stdout.readline().strip() != line:
+        process.kill()
+        process.communicate(timeout=30)
+        raise RuntimeError(f"{what} did not start (exit status {process.returncode})")
 
 
 def _stop_live_view_client(client: subprocess.Popen) -> int:
@@ -534,12 +533,10 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
 
                 try:
                     if name == "with":
-                        client = _start_live_view_client(graph.viewer_ready_file)
+                        client = _script_process(_LIVE_VIEW_CLIENT, str(graph.viewer_ready_file))
                     if name == "reader":
-                        reader = subprocess.Popen([sys.executable, "-c", _STATE_READER_PROCESS],
-                                                  stdout=subprocess.PIPE, text=True)
-                        if reader.stdout.readline().strip() != "ready":
-                            raise RuntimeError(f"the state reader did not start (exit status {reader.wait()})")
+                        reader = _script_process(_STATE_READER_PROCESS)
+                        _wait_for_line(reader, "ready", "the state reader")
                     graph.start()
                     if viewer is not None:  # it served before the other nodes started
                         bridge = next(n for n in graph.nodes if n.name == "foxglove_bridge_node")
@@ -547,7 +544,7 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                     watcher = threading.Thread(target=watch_cpu, daemon=True)
                     watcher.start()
                     if client is not None:
-                        _wait_live_view_client(client)
+                        _wait_for_line(client, "subscribed", "the live-view client")
                     result = graph.supervise()
                 except BaseException:
                     graph.stop()
@@ -710,8 +707,7 @@ def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: boo
     handle, name = tempfile.mkstemp(prefix="quadpend-bare-timer-")
     os.close(handle)
     process_ticks = Path(name)
-    alone = subprocess.Popen([sys.executable, "-c", _BARE_TIMER_PROCESS, str(process_ticks)],
-                             stdout=subprocess.PIPE, text=True)
+    alone = _script_process(_BARE_TIMER_PROCESS, str(process_ticks))
     try:
         alone.stdout.readline()  # "ready": its timer runs
         run = _graph_run(layers, mode="realtime", composed=composed, allow_failure=allow_failure)

@@ -23,7 +23,6 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from quadpend_control.runner.graph import outer_loops, plan_run, viewer_process
-from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
 
@@ -48,11 +47,7 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, compos
                     extra_subscribers=("state",) if viewer else ())
     if not viewer:
         return plan, list(plan.processes)
-    try:
-        port = int(foxglove_port)
-    except ValueError:
-        raise ConfigError(f"foxglove port must be an integer in 0..65535, got {foxglove_port!r}") from None
-    return plan, [viewer_process(layers, plan, foxglove_host, port), *plan.processes]
+    return plan, [viewer_process(layers, plan, foxglove_host, foxglove_port), *plan.processes]
 
 
 def exit_handler(name: str, run_process: str, ending: dict):

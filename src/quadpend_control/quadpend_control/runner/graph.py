@@ -229,14 +229,21 @@ def params_file_text(resolved: dict) -> str:
     return config.params_yaml(resolved)
 
 
-def check_viewer_port(port) -> int:
-    """``port`` of the live view (0 = any free one); a ConfigError naming it otherwise."""
-    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+def check_viewer_port(port: int | str) -> int:
+    """``port`` of the live view as an int (0 = any free one), also from a launch argument's text; a ConfigError
+    naming it otherwise."""
+    value = port
+    if isinstance(port, str):
+        try:
+            value = int(port)
+        except ValueError:
+            value = None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65535:
         raise ConfigError(f"foxglove port must be an integer in 0..65535, got {port!r}")
-    return port
+    return value
 
 
-def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int,
+def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int | str,
                    ready_file: Path | None = None) -> ProcessSpec:
     """foxglove_bridge_node for ``plan`` (``quadpend run --foxglove``, ``ros2 launch ... foxglove:=true``): its
     section of ``layers`` with the run's clock mode, ``host``, ``port`` and ``ready_file`` (where it writes its
