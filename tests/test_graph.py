@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 from pathlib import Path
 
@@ -346,7 +347,18 @@ def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
         wait_for(lambda: "realtime simulation" in (logs / "sim_node.log").read_text(), 30.0, what="sim_node up")
         os.kill(launcher.pid, signal.SIGKILL)
         launcher.wait(timeout=10)
-        wait_for(lambda: not _processes_mentioning(params), 20.0, what="the orphaned nodes to exit")
+
+        def survivors() -> str:  # which nodes, in which state, and what their logs say
+            lines = []
+            for pid in _processes_mentioning(params):
+                with contextlib.suppress(OSError):
+                    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                    executable = Path(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode()).name
+                    lines.append(f"{executable} (pid {pid}, state {stat[0]}): "
+                                 f"{(logs / f'{executable}.log').read_text()[-500:]!r}")
+            return "the orphaned nodes to exit; still running: " + "; ".join(lines)
+
+        wait_for(lambda: not _processes_mentioning(params), 20.0, what=survivors)
     finally:
         for pid in _processes_mentioning(str(logs / "params.yaml")):
             os.kill(pid, signal.SIGKILL)
