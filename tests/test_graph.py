@@ -351,11 +351,14 @@ def test_nodes_do_not_outlive_a_killed_launcher(ros_env, tmp_path):
         def survivors() -> str:  # which nodes, in which state, and what their logs say
             lines = []
             for pid in _processes_mentioning(params):
-                with contextlib.suppress(OSError):
-                    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-                    executable = Path(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode()).name
-                    lines.append(f"{executable} (pid {pid}, state {stat[0]}): "
-                                 f"{(logs / f'{executable}.log').read_text()[-500:]!r}")
+                with contextlib.suppress(OSError):  # it may end meanwhile
+                    state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+                    # argv: the interpreter, then the node's script (named like its log)
+                    names = [Path(arg).name for arg in Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")]
+                    name = next((n for n in names if (logs / f"{n}.log").exists()), " ".join(names[:2]))
+                    log = logs / f"{name}.log"
+                    lines.append(f"{name} (pid {pid}, state {state}): "
+                                 f"{log.read_text()[-500:] if log.exists() else 'no log'!r}")
             return "the orphaned nodes to exit; still running: " + "; ".join(lines)
 
         wait_for(lambda: not _processes_mentioning(params), 20.0, what=survivors)
