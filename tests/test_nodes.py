@@ -281,3 +281,39 @@ def test_a_node_stopped_before_the_end_of_its_run_says_where_it_stopped(capsys):
         ("mpc_node", types.SimpleNamespace()),  # no run of its own to report
     ])
     assert capsys.readouterr().err == "sim_node: stopped by a signal before the end: tick 200, 201 states published\n"
+
+
+def test_a_timer_callback_answers_the_executor_s_signature_lookup_and_is_called(context, monkeypatch):
+    """rclpy's executors look up a timer callback's signature on every call; ``timer_callback`` hands them one
+    ready-made (no parameters: no TimerInfo is passed), and the timer calls the method it wraps."""
+    import inspect
+
+    import rclpy
+    from rclpy.experimental import EventsExecutor  # what the nodes spin in (node_support.make_executor)
+
+    from quadpend_sim.ros.node_support import timer_callback
+
+    class Counter:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def on_timer(self) -> None:
+            self.calls += 1
+
+    counter = Counter()
+    wrapped = timer_callback(counter.on_timer)
+    assert inspect.signature(wrapped) is wrapped.__signature__ and not inspect.signature(wrapped).parameters
+    inspected = []
+    real = inspect._signature_from_function
+    monkeypatch.setattr(inspect, "_signature_from_function", lambda *a, **k: inspected.append(a) or real(*a, **k))
+    node = rclpy.create_node("timer_callback_probe", context=context)
+    executor = EventsExecutor(context=context)
+    try:
+        node.create_timer(0.01, wrapped)
+        executor.add_node(node)
+        wait_for(lambda: counter.calls >= 5, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "five calls of the timer")
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert inspected == []  # the executor found the signature without building one

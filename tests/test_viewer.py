@@ -218,37 +218,55 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
     assert queued == 14 + 5 + 3
 
 
-def test_the_bridge_generates_its_decoders_before_the_first_message(context, monkeypatch):
-    """rosbags generates a type's CDR decoder at its first use, 60 ms for a VehicleState: the bridge does it when
-    it starts (before the graph), so decoding the run's first state and MPC solve generates nothing."""
-    import rosbags.typesys.store
+def test_the_bridge_reads_the_states_and_solves_it_shows_without_decoding_them(context, tmp_path, monkeypatch):
+    """A scene, a plot sample and an MPC sample come from the fields read where they lie in the bytes
+    (``wire.read_state_values``, ``wire.read_mpc_timing``): neither rclpy's deserializer nor rosbags' decodes a
+    message, and the values are the message's."""
+    from mcap.reader import make_reader
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
+    from rosutil import forbid_rclpy_deserializer
 
     from quadpend_msgs.msg import MpcDiagnostics
-    from quadpend_sim.nodes.foxglove_bridge_node import DECODED_TYPES, FoxgloveBridgeNode
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+    from quadpend_sim.ros import adapters as ra
 
-    node = FoxgloveBridgeNode(context=context, parameter_overrides=[Parameter("port", value=0)])
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("sample_rate_hz", value=0.0)])
     try:
-        generated = []
-        real = rosbags.typesys.store.generate_deserialize_cdr
-        monkeypatch.setattr(rosbags.typesys.store, "generate_deserialize_cdr",
-                            lambda *args: generated.append(args) or real(*args))
-        node.on_state(_state_cdr(0))  # tick 0: a scene tick, decoded
-        diagnostics = node.typestore.deserialize_cdr(serialize_message(MpcDiagnostics(
-            tick=3, solver_status="solved", predicted_states=[0.0] * 88, planned_inputs=[0.0] * 30)), DECODED_TYPES[1])
-        assert node.scenes_seen == 1 and diagnostics.tick == 3 and generated == []
+        sink = foxglove.open_mcap(tmp_path / "sink.mcap", context=node.context_fg)
+        forbid_rclpy_deserializer(monkeypatch)
+        monkeypatch.setattr(node.typestore, "deserialize_cdr", lambda *args: pytest.fail("decoded by rosbags"))
+        solve = MpcDiagnostics(tick=30, solve_time_s=0.002, step_time_s=0.004, iterations=27, solver_status="solved",
+                               predicted_states=[0.0] * 88, planned_inputs=[0.0] * 30)
+        solve.header.stamp = ra.tick_stamp(30, 10_000_000)
+        node.on_state(_state_cdr(30))
+        node.on_mpc(serialize_message(solve))
+        node.outbox.flush()
+        sink.close()
     finally:
         node.destroy_node()
+    logged: dict[str, list] = {}
+    with (tmp_path / "sink.mcap").open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            logged.setdefault(channel.topic, []).append((message.log_time, message.data))
+    (plot_time, plot), = [(t, json.loads(data)) for t, data in logged[fs.PLOT_TOPIC]]
+    assert plot_time == 300_000_000 and (plot["tick"], plot["x_m"], plot["theta1_rad"], plot["theta2_rad"]) == (
+        30, 0.1 * 30, 0.01 * 30, -0.02 * 30)
+    assert [t for t, _ in logged[fs.SCENE_TOPIC]] == [300_000_000]
+    (mpc_time, mpc), = [(t, json.loads(data)) for t, data in logged[fs.MPC_TOPIC]]
+    assert mpc_time == 300_000_000 and mpc == {"tick": 30, "time_s": 300_000_000 * 1e-9, "solve_time_ms": 2.0,
+                                               "step_time_ms": 4.0, "iterations": 27}
 
 
-def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled_ticks(context):
+def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled_ticks(context, tmp_path):
     """sample_rate_hz > 0: the state reader keeps the newest message only, and each sample period hands that one
-    (if a new one came) to on_state, whose scene slots count the sampled ticks."""
+    (if a new one came) to on_state, whose scene slots count the sampled ticks. The MPC diagnostics reader is
+    taken at the same periods, each message in order."""
     import rclpy
     from rclpy.parameter import Parameter
 
-    from quadpend_msgs.msg import VehicleState
+    from quadpend_msgs.msg import MpcDiagnostics, VehicleState
     from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
     from quadpend_sim.ros.qos import STREAM_QOS
 
@@ -284,6 +302,24 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
         assert trail_ticks == [5]  # tick 7: still slot 1 of scene_every_ticks 4, no new scene
         burst(range(8, 13))
         assert trail_ticks == [5, 12] and node.scenes_seen == 2
+
+        # every MPC solve is shown: watched, its reader (on the sampler too) hands each message that came
+        sink = foxglove.open_mcap(tmp_path / "sink.mcap", context=node.context_fg)
+        node.on_send_period()
+        assert node.resolve_topic_name("mpc/diagnostics") not in set(
+            topic for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(), node.get_namespace()))
+        solves = graph.create_publisher(MpcDiagnostics, "mpc/diagnostics", STREAM_QOS)
+        wait_for(lambda: solves.get_subscription_count() >= 1, 30.0, lambda: time.sleep(0.05),
+                 "the sampler's MPC reader to match")
+        node.outbox.flush()
+        for tick in (10, 20, 30):
+            solves.publish(MpcDiagnostics(tick=tick, solver_status="solved", predicted_states=[0.0] * 8,
+                                          planned_inputs=[0.0] * 3))
+        time.sleep(1.0)
+        node.on_sample_period()
+        assert [message["tick"] for channel, message, _ in node.outbox.pending if channel is node.mpc_channel] == [
+            10, 20, 30]
+        sink.close()
     finally:
         graph.destroy_node()
         node.destroy_node()

@@ -63,6 +63,10 @@ def test_encoded_bytes_are_the_message_rclpy_would_publish_and_read_back_exactly
                             decoded.link2_force_on_mass2, [decoded.tension1_n, decoded.tension2_n],
                             decoded.applied_inputs,
                             decoded.rotor_speeds_sq]), outputs)
+        values_tick, values_stamp_ns, values = wire.read_state_values(raw)
+        assert (values_tick, values_stamp_ns) == (tick, tick * TICK_NS)
+        assert all(type(v) is float for v in values)
+        assert np.array(values).tobytes() == np.concatenate([state[wire.WIRE_FROM_STATE], outputs]).tobytes()
 
 
 def test_non_finite_values_travel_unchanged_so_the_nodes_can_reject_them():
@@ -90,6 +94,7 @@ def test_a_vehicle_state_padded_to_a_multiple_of_4_is_read_without_rclpy(padding
     assert tick == 9 and read.tobytes() == state.tobytes()
     decoded = wire.decode_state(padded)
     assert decoded.thrust_saturated == saturated and decoded.tension2_n == outputs[13]
+    assert wire.read_state_values(padded)[2][16 + 13] == outputs[13]
 
 
 def _big_endian(state: np.ndarray, tick: int) -> bytes:
@@ -110,6 +115,8 @@ def test_bytes_in_another_encapsulation_are_read_through_rclpy():
     tick, read = wire.read_state(data)
     assert tick == 5 and read.tobytes() == state.tobytes()
     assert wire.decode_state(data).frame_id == "world"
+    values_tick, stamp_ns, values = wire.read_state_values(data)
+    assert (values_tick, stamp_ns) == (5, 5 * TICK_NS) and values[:16] == tuple(state[wire.WIRE_FROM_STATE])
 
 
 def _point_message(row) -> TrajectoryPoint:
@@ -231,8 +238,31 @@ def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, predic
     expected.header.stamp = ra.tick_stamp(tick, TICK_NS)
     expected.header.frame_id = frame_id
     assert deserialize_message(data, MpcDiagnostics) == expected
+    # the live view's reader, on the bytes above and on rclpy's own
+    timing = (tick, tick * TICK_NS, solve_s, step_s, counts[0])
+    assert wire.read_mpc_timing(data) == timing
+    assert wire.read_mpc_timing(serialize_message(expected)) == timing
     if predicted_rows and steps:  # rclpy pads an empty sequence's length (Fast CDR readers skip no padding there)
         assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared
+
+
+def test_the_mpc_timing_is_read_without_rclpy_and_other_bytes_through_it(monkeypatch):
+    """The live view reads every MPC solve's timing from the bytes (the arrays after it are not decoded); bytes in
+    another encapsulation go through rclpy's deserializer, as the other readers' do."""
+    from quadpend_msgs.msg import MpcDiagnostics
+
+    message = MpcDiagnostics(tick=7, solve_time_s=0.0012, step_time_s=0.0031, solver_status="solved",
+                             iterations=25, horizon_steps=10, predicted_states=[0.5] * 88, planned_inputs=[0.1] * 30)
+    message.header.stamp = ra.tick_stamp(7, TICK_NS)
+    data = serialize_message(message)
+    big_endian = b"\x00\x00" + data[2:]  # encapsulation CDR_BE: no longer the layout the reader knows
+    read_through_rclpy = []
+    real = wire._deserialize
+    monkeypatch.setattr(wire, "_deserialize", lambda raw, name: read_through_rclpy.append(name) or real(data, name))
+    assert wire.read_mpc_timing(big_endian) == (7, 7 * TICK_NS, 0.0012, 0.0031, 25)
+    assert read_through_rclpy == ["MpcDiagnostics"]
+    forbid_rclpy_deserializer(monkeypatch)
+    assert wire.read_mpc_timing(data) == (7, 7 * TICK_NS, 0.0012, 0.0031, 25)
 
 
 def test_an_estimated_state_of_another_length_is_refused_rather_than_shifting_the_fields_after_it():

@@ -16,7 +16,8 @@ takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 With ``sample_rate_hz`` > 0 (config/paper.yaml: 50) the state and the attitude setpoint are sampled: their
 readers keep only the newest message (``LATEST_QOS``, best effort) on a node no executor spins, and a steady
 timer takes it at that rate, so the bridge costs the same CPU whether the graph publishes 100 or 1500 states a
-second; the scene and plot decimation counts the ticks sampled. 0 = a callback per message.
+second; the scene and plot decimation counts the ticks sampled. The MPC diagnostics (every solve is shown) are
+taken by the same timer, each message that came since the last period. 0 = a callback per message.
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
 are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
@@ -43,7 +44,7 @@ from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
 from quadpend_sim.ros.qos import LATCHED_QOS, LATEST_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
@@ -60,30 +61,30 @@ from quadpend_sim.viewer.foxglove_scene import (
     plot_sample,
 )
 
-#: The types the bridge decodes (the others it forwards as received).
-DECODED_TYPES = ("quadpend_msgs/msg/VehicleState", "quadpend_msgs/msg/MpcDiagnostics")
+#: How often the sampler's parameter services are answered: each answer costs a take per service (7), and
+#: ``ros2 param`` waits for its reply this long at most.
+SERVICE_PERIOD_S = 0.2
 
 
 def _xyz(v) -> tuple[float, float, float]:
     return (v.x, v.y, v.z)
 
 
-def _stamp_ns(header) -> int:
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
-def vehicle_sample(msg) -> VehicleSample:
-    """What the viewer shows of one VehicleState (an rclpy message or rosbags' decoded one: same fields)."""
+def vehicle_sample(data: bytes) -> VehicleSample:
+    """What the viewer shows of one serialized VehicleState. The floats are read where they lie
+    (``wire.read_state_values``, the message's field order): a full decode took 6 times as long, and this runs
+    at the sample rate."""
+    tick, stamp_ns, v = wire.read_state_values(data)
     return VehicleSample(
-        tick=msg.tick,
-        stamp_ns=_stamp_ns(msg.header),
-        position_m=_xyz(msg.position),
-        attitude_rad=_xyz(msg.attitude),
-        pendulum_rad=(msg.pendulum_angles[0], msg.pendulum_angles[1]),
-        mass1_m=_xyz(msg.mass1_position),
-        mass2_m=_xyz(msg.mass2_position),
-        thrust_n=msg.applied_inputs[0],
-        link1_force_on_quadrotor_n=_xyz(msg.link1_force_on_quadrotor),
+        tick=tick,
+        stamp_ns=stamp_ns,
+        position_m=v[0:3],
+        attitude_rad=v[6:9],
+        pendulum_rad=v[12:14],
+        mass1_m=v[16:19],
+        mass2_m=v[19:22],
+        thrust_n=v[30],
+        link1_force_on_quadrotor_n=v[22:25],
     )
 
 
@@ -101,12 +102,7 @@ class FoxgloveBridgeNode(Node):
                               "does not exist")
         self.builder = SceneBuilder(self.settings)
         self.outbox = Outbox()
-        # rosbags' generated CDR decoder: half the time of rclpy's deserialize_message for a VehicleState
-        self.typestore = make_typestore()
-        # rosbags generates a type's decoder at its first use (VehicleState: 60 ms): here, before the graph
-        # starts, not at tick 0
-        for msgtype in DECODED_TYPES:
-            self.typestore.get_msgdef(msgtype)
+        self.typestore = make_typestore()  # the message definitions the forwarded channels carry
         self.context_fg = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="quadpend", host=self.settings.host, port=self.settings.port,
@@ -127,33 +123,34 @@ class FoxgloveBridgeNode(Node):
         self.states_handled = 0  # states given to on_state (each one, or each sample)
         self.sample_periods = 0
         # sampling: a node that no executor spins holds the sampled readers; their callback is called from
-        # on_sample_period with the newest message, never by an executor per message, and the requests to its
+        # on_sample_period with what they received, never by an executor per message, and the requests to its
         # parameter services (`ros2 param list` asks every node) are answered there too. It ignores the
         # process's --ros-args: `-r __node:=NAME` (ros2 launch names each node so) renames every node of the
         # process, and a sampler with the bridge's name would have its readers taken for the bridge's own, which
         # the bridge's MatchReporter does not report (sim_node's start gate then waits for them for ever). Its
         # namespace is the bridge's, and its topics are resolved by the bridge (remaps included).
         self.sampler: Node | None = None
-        self.sampled: dict = {}  # subscription -> callback
+        self.sampled: dict = {}  # subscription -> (callback, newest_only)
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
                                 enable_rosout=False, use_global_arguments=False)
-            self.create_timer(1.0 / self.settings.sample_rate_hz, self.on_sample_period,
+            self.service_every_periods = max(1, round(SERVICE_PERIOD_S * self.settings.sample_rate_hz))
+            self.create_timer(1.0 / self.settings.sample_rate_hz, timer_callback(self.on_sample_period),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
         # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
-        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state, sampled=True)
+        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state, newest_only=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
         self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
-        # topic: (type, callback, the channels that show it, sampled: a per-tick stream, not every MPC solve)
+        # topic: (type, callback, the channels that show it, newest_only: a per-tick stream, not every solve)
         self.on_demand = {
             ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel), False),
             ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,), True),
         }
         self.on_demand_subscriptions: dict[str, object] = {}
         # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
-        self.create_timer(self.settings.send_period_s, self.on_send_period,
+        self.create_timer(self.settings.send_period_s, timer_callback(self.on_send_period),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
@@ -170,14 +167,16 @@ class FoxgloveBridgeNode(Node):
         return foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr",
                                 context=self.context_fg)
 
-    def subscribe(self, msg_class, topic: str, callback, sampled: bool):
-        """A raw subscription of ``topic``: ``sampled`` at ``sample_rate_hz`` (when > 0), else a callback per
-        message."""
-        if not sampled or self.sampler is None:
+    def subscribe(self, msg_class, topic: str, callback, newest_only: bool):
+        """A raw subscription of ``topic``. With ``sample_rate_hz`` > 0 it is taken at that rate: only its newest
+        message (``newest_only``: a per-tick stream, from a reader that keeps one) or each message that came
+        (a reliable reader: every MPC solve, in batches instead of an executor's dispatch per message);
+        ``sample_rate_hz`` 0: a callback per message."""
+        if self.sampler is None:
             return self.create_subscription(msg_class, topic, callback, STREAM_QOS, raw=True)
         subscription = self.sampler.create_subscription(msg_class, self.resolve_topic_name(topic), callback,
-                                                        LATEST_QOS, raw=True)
-        self.sampled[subscription] = callback
+                                                        LATEST_QOS if newest_only else STREAM_QOS, raw=True)
+        self.sampled[subscription] = (callback, newest_only)
         return subscription
 
     def unsubscribe(self, subscription) -> None:
@@ -187,16 +186,21 @@ class FoxgloveBridgeNode(Node):
             self.destroy_subscription(subscription)
 
     def on_sample_period(self) -> None:
-        """Hand the newest message of every sampled reader, when one came since the last period, to its callback
-        (the reader keeps one; taking is what rclpy's executors and wait_for_message do), and answer the
-        sampler's service requests as an executor would."""
+        """Hand what every sampled reader received since the last period to its callback: the newest message
+        only, when one came, or each one in order (taking is what rclpy's executors and wait_for_message do);
+        and every ``SERVICE_PERIOD_S`` answer the sampler's service requests as an executor would."""
         self.sample_periods += 1
-        for subscription, callback in list(self.sampled.items()):
+        for subscription, (callback, newest_only) in list(self.sampled.items()):
             newest = None
             while (taken := subscription.handle.take_message(subscription.msg_type, True)) is not None:
-                newest = taken[0]
+                if newest_only:
+                    newest = taken[0]
+                else:
+                    callback(taken[0])
             if newest is not None:
                 callback(newest)
+        if self.sample_periods % self.service_every_periods:
+            return
         for service in self.sampler.services:
             while True:
                 with service.handle:
@@ -209,11 +213,11 @@ class FoxgloveBridgeNode(Node):
     def on_send_period(self) -> None:
         """Hand the queued messages to the server; (un)subscribe the on-demand topics as clients come and go."""
         self.outbox.flush()
-        for topic, (msg_class, callback, channels, sampled) in self.on_demand.items():
+        for topic, (msg_class, callback, channels, newest_only) in self.on_demand.items():
             watched = any(channel.has_sinks() for channel in channels)
             subscription = self.on_demand_subscriptions.get(topic)
             if watched and subscription is None:
-                self.on_demand_subscriptions[topic] = self.subscribe(msg_class, topic, callback, sampled)
+                self.on_demand_subscriptions[topic] = self.subscribe(msg_class, topic, callback, newest_only)
             elif not watched and subscription is not None:
                 self.unsubscribe(self.on_demand_subscriptions.pop(topic))
 
@@ -234,7 +238,7 @@ class FoxgloveBridgeNode(Node):
         plotting = plot_slot != self.plot_slot and self.plot_channel.has_sinks()
         if not (plotting or scene_tick):
             return
-        sample = vehicle_sample(self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/VehicleState"))
+        sample = vehicle_sample(data)
         if plotting:
             self.plot_slot = plot_slot
             self.outbox.put(self.plot_channel, plot_sample(sample), sample.stamp_ns)
@@ -257,10 +261,9 @@ class FoxgloveBridgeNode(Node):
         self._forward(self.mpc_raw_channel, data, "quadpend_msgs/msg/MpcDiagnostics")
         if not self.mpc_channel.has_sinks():
             return
-        msg = self.typestore.deserialize_cdr(data, "quadpend_msgs/msg/MpcDiagnostics")
-        stamp = _stamp_ns(msg.header)
-        self.outbox.put(self.mpc_channel, mpc_sample(msg.tick, stamp, msg.solve_time_s, msg.step_time_s,
-                                                     msg.iterations), stamp)
+        tick, stamp_ns, solve_time_s, step_time_s, iterations = wire.read_mpc_timing(data)
+        self.outbox.put(self.mpc_channel, mpc_sample(tick, stamp_ns, solve_time_s, step_time_s, iterations),
+                        stamp_ns)
 
     def close(self, executor=None) -> None:
         """Send what is queued and stop the server (safe to call twice): ``run_node``'s last step (which passes

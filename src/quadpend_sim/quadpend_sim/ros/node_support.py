@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import array
 import gc
+import inspect
 import math
 import signal
 from collections.abc import Callable, Iterable
@@ -200,6 +201,22 @@ def make_executor():
             return SingleThreadedExecutor()
         return EventsExecutor()
     return SingleThreadedExecutor()
+
+
+def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
+    """``callback`` for ``Node.create_timer``, wrapped so that the executor finds its signature at once.
+
+    rclpy's executors look up a timer callback's signature on every call (``inspect.signature``: a callback
+    with a ``TimerInfo`` parameter gets one), which for a bound method was half of a timer call's CPU in the
+    EventsExecutor (100-126 us against 51-62 us per call with this wrapper, docs/performance.md). A function
+    that carries its ``__signature__`` answers that lookup without inspecting anything.
+    """
+
+    def call() -> Any:
+        return callback()
+
+    call.__signature__ = inspect.Signature()
+    return call
 
 
 # EventsExecutor.spin() and spin_until_future_complete(future) WITHOUT a timeout busy-loop on clock_gettime
@@ -413,7 +430,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             # also from a timer: while callbacks keep coming (a composed lockstep graph), the EventsExecutor's
             # spin_until_future_complete does not return at its timeout
             timer_node = next(node for node in nodes if executor_of[node] is executor)  # spun by this thread
-            stop_timer = timer_node.create_timer(_SPIN_SLICE_S, act_on_stop_request)
+            stop_timer = timer_node.create_timer(_SPIN_SLICE_S, timer_callback(act_on_stop_request))
             if control is not None:
                 control_thread = threading.Thread(target=spin_control_path, name="control-path", daemon=True)
                 control_thread.start()

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from quadpend_sim.ros import qos
+from quadpend_sim.ros.node_support import timer_callback
 
 TOPIC_MATCHES = "graph/matches"
 _POLL_PERIOD_S = 0.05
@@ -42,7 +43,7 @@ class MatchReporter:
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
         self._last: dict[str, int] | None = None
         # a steady-clock timer: the node's clock may be /clock, which stands still before tick 0
-        node.create_timer(_POLL_PERIOD_S, self.poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        node.create_timer(_POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def counts(self) -> dict[str, int]:
         """``publisher:<topic>`` -> matched subscriptions, ``subscription:<topic>`` -> matched publishers

@@ -168,6 +168,25 @@ def decode_state(data: bytes) -> WireState:
         thrust_saturated=data[offset + _TICK.size + _STATE_TAIL - 1] != 0)
 
 
+_STATE_BODY = struct.Struct(f"<Q{STATE_WIRE_FLOATS}d")
+
+
+def read_state_values(data: bytes) -> tuple[int, int, tuple[float, ...]]:
+    """``(tick, stamp_ns, values)`` of serialized VehicleState bytes: ``values`` are the
+    :data:`STATE_WIRE_FLOATS` floats after ``tick`` in the message's order (position, velocity, attitude,
+    body_rates, pendulum_angles, pendulum_rates, mass1_position, ..., rotor_speeds_sq), as Python floats and no
+    array: a reader of a few fields (the live view) pays for neither numpy nor a message object."""
+    offset = _state_offset(data)
+    if offset is None:
+        w = decode_state(data)
+        values = np.concatenate([w.state[WIRE_FROM_STATE], w.mass1_position, w.mass2_position,
+                                 w.link1_force_on_quadrotor, w.link2_force_on_mass2, [w.tension1_n, w.tension2_n],
+                                 w.applied_inputs, w.rotor_speeds_sq])
+        return w.tick, w.stamp_ns, tuple(values.tolist())
+    tick, *values = _STATE_BODY.unpack_from(data, offset)
+    return tick, _stamp_and_frame(data)[0], tuple(values)
+
+
 def _state_from_message(msg) -> WireState:
     from quadpend_sim.ros.adapters import msg_to_state
 
@@ -340,6 +359,27 @@ def encode_path(points: np.ndarray, stamp_ns: int, frame_id: str) -> bytes:
         writer.header(stamp_ns, frame_id)
         writer.pack(8, "7d", x, y, z, 0.0, 0.0, 0.0, 1.0)
     return writer.getvalue()
+
+
+_MPC_TIMES = struct.Struct("<Q2d")  # tick, solve_time_s, step_time_s
+_MPC_STATUS = struct.Struct("<iI")  # solver_status_code, iterations (after the solver_status string)
+
+
+def read_mpc_timing(data: bytes) -> tuple[int, int, float, float, int]:
+    """``(tick, stamp_ns, solve_time_s, step_time_s, iterations)`` of serialized MpcDiagnostics bytes, read
+    without its arrays (the live view's MPC plot, once per solve)."""
+    offset = _body_offset(data)
+    if offset is not None:
+        tick, solve_time_s, step_time_s = _MPC_TIMES.unpack_from(data, offset)
+        status_at = _aligned(offset + _MPC_TIMES.size, 4)
+        (status_length,) = struct.unpack_from("<I", data, status_at)
+        counts_at = _aligned(status_at + 4 + status_length, 4)
+        if counts_at + _MPC_STATUS.size <= len(data):
+            _, iterations = _MPC_STATUS.unpack_from(data, counts_at)
+            return tick, _stamp_and_frame(data)[0], solve_time_s, step_time_s, iterations
+    msg = _deserialize(data, "MpcDiagnostics")
+    stamp_ns = msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec
+    return int(msg.tick), stamp_ns, msg.solve_time_s, msg.step_time_s, int(msg.iterations)
 
 
 def encode_mpc_diagnostics(*, tick: int, stamp_ns: int, frame_id: str, solve_time_s: float, step_time_s: float,
