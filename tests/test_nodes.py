@@ -1,4 +1,5 @@
-"""Single nodes as subprocesses: the trajectory service, and sim_node rejecting bad commands."""
+"""Single nodes as subprocesses (the trajectory service, sim_node rejecting bad commands), and node pieces in this
+process (the measurement message, the flown path, the tick thread, the timer wrapper)."""
 
 from __future__ import annotations
 
@@ -308,12 +309,18 @@ def test_a_timer_callback_answers_the_executor_s_signature_lookup_and_is_called(
     monkeypatch.setattr(inspect, "_signature_from_function", lambda *a, **k: inspected.append(a) or real(*a, **k))
     node = rclpy.create_node("timer_callback_probe", context=context)
     executor = EventsExecutor(context=context)
+    bare = Counter()  # the control: a bound method, whose signature the executor builds at each call
     try:
-        node.create_timer(0.01, wrapped)
+        timer = node.create_timer(0.01, wrapped)
         executor.add_node(node)
         wait_for(lambda: counter.calls >= 5, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                  "five calls of the timer")
+        assert inspected == []  # the executor found the signature without building one
+        node.destroy_timer(timer)
+        node.create_timer(0.01, bare.on_timer)
+        wait_for(lambda: bare.calls >= 2, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "two calls of the bare timer")
+        assert inspected  # the lookup the wrapper saves
     finally:
         executor.shutdown()
         node.destroy_node()
-    assert inspected == []  # the executor found the signature without building one

@@ -224,12 +224,30 @@ def test_the_bridge_reads_the_states_and_solves_it_shows_without_decoding_them(c
     message, and the values are the message's."""
     from mcap.reader import make_reader
     from rclpy.parameter import Parameter
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message, serialize_message
     from rosutil import forbid_rclpy_deserializer
 
-    from quadpend_msgs.msg import MpcDiagnostics
-    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+    from quadpend_msgs.msg import MpcDiagnostics, VehicleState
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode, vehicle_sample
     from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
+
+    # every field a value of its own, so that a field read from the wrong place shows
+    values = np.arange(1.0, 39.0) / 8.0
+    distinct = wire.encode_state(
+        values[:16][wire.STATE_FROM_WIRE], 12, 120_000_000, mass1_position=values[16:19],
+        mass2_position=values[19:22], link1_force_on_quadrotor=values[22:25], link2_force_on_mass2=values[25:28],
+        tension1_n=values[28], tension2_n=values[29], applied_inputs=values[30:34], rotor_speeds_sq=values[34:38],
+        thrust_saturated=False, frame_id=fs.FIXED_FRAME)
+    msg = deserialize_message(distinct, VehicleState)
+
+    def xyz(v) -> tuple:
+        return (v.x, v.y, v.z)
+
+    assert vehicle_sample(distinct) == fs.VehicleSample(
+        tick=12, stamp_ns=120_000_000, position_m=xyz(msg.position), attitude_rad=xyz(msg.attitude),
+        pendulum_rad=tuple(msg.pendulum_angles), mass1_m=xyz(msg.mass1_position), mass2_m=xyz(msg.mass2_position),
+        thrust_n=msg.applied_inputs[0], link1_force_on_quadrotor_n=xyz(msg.link1_force_on_quadrotor))
 
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
         Parameter("port", value=0), Parameter("sample_rate_hz", value=0.0)])
@@ -273,6 +291,7 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
         Parameter("port", value=0), Parameter("sample_rate_hz", value=10.0), Parameter("scene_every_ticks", value=4)])
     graph = rclpy.create_node("sampling_test_publisher", context=context)
+    sink = None
     try:
         # no callback of the bridge's own node takes states: the reader is on its sampler node
         subscribed = {topic for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(),
@@ -315,12 +334,16 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
         for tick in (10, 20, 30):
             solves.publish(MpcDiagnostics(tick=tick, solver_status="solved", predicted_states=[0.0] * 8,
                                           planned_inputs=[0.0] * 3))
-        time.sleep(1.0)
-        node.on_sample_period()
-        assert [message["tick"] for channel, message, _ in node.outbox.pending if channel is node.mpc_channel] == [
-            10, 20, 30]
-        sink.close()
+
+        def shown() -> list[int]:
+            return [message["tick"] for channel, message, _ in node.outbox.pending if channel is node.mpc_channel]
+
+        wait_for(lambda: len(shown()) >= 3, 30.0, lambda: (time.sleep(0.05), node.on_sample_period()),
+                 "the three MPC solves to be handed on")
+        assert shown() == [10, 20, 30]
     finally:
+        if sink is not None:
+            sink.close()
         graph.destroy_node()
         node.destroy_node()
 

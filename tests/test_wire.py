@@ -63,7 +63,9 @@ def test_encoded_bytes_are_the_message_rclpy_would_publish_and_read_back_exactly
                             decoded.link2_force_on_mass2, [decoded.tension1_n, decoded.tension2_n],
                             decoded.applied_inputs,
                             decoded.rotor_speeds_sq]), outputs)
-        values_tick, values_stamp_ns, values = wire.read_state_values(raw)
+        with pytest.MonkeyPatch.context() as patch:
+            forbid_rclpy_deserializer(patch)
+            values_tick, values_stamp_ns, values = wire.read_state_values(raw)
         assert (values_tick, values_stamp_ns) == (tick, tick * TICK_NS)
         assert all(type(v) is float for v in values)
         assert np.array(values).tobytes() == np.concatenate([state[wire.WIRE_FROM_STATE], outputs]).tobytes()
@@ -240,8 +242,10 @@ def test_mpc_diagnostics_bytes_are_the_message_rclpy_would_publish(steps, predic
     assert deserialize_message(data, MpcDiagnostics) == expected
     # the live view's reader, on the bytes above and on rclpy's own
     timing = (tick, tick * TICK_NS, solve_s, step_s, counts[0])
-    assert wire.read_mpc_timing(data) == timing
-    assert wire.read_mpc_timing(serialize_message(expected)) == timing
+    with pytest.MonkeyPatch.context() as patch:
+        forbid_rclpy_deserializer(patch)
+        assert wire.read_mpc_timing(data) == timing
+        assert wire.read_mpc_timing(serialize_message(expected)) == timing
     if predicted_rows and steps:  # rclpy pads an empty sequence's length (Fast CDR readers skip no padding there)
         assert len(data) == len(serialize_message(expected))  # rclpy leaves its padding bytes unset: not compared
 

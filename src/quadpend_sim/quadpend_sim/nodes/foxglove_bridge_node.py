@@ -61,8 +61,8 @@ from quadpend_sim.viewer.foxglove_scene import (
     plot_sample,
 )
 
-#: How often the sampler's parameter services are answered: each answer costs a take per service (7), and
-#: ``ros2 param`` waits for its reply this long at most.
+#: How often the sampler's parameter services are answered (or every sample period, if that is longer): each
+#: answer costs a take per service (7), and a ``ros2 param`` request waits this much longer at most.
 SERVICE_PERIOD_S = 0.2
 
 
@@ -78,13 +78,13 @@ def vehicle_sample(data: bytes) -> VehicleSample:
     return VehicleSample(
         tick=tick,
         stamp_ns=stamp_ns,
-        position_m=v[0:3],
-        attitude_rad=v[6:9],
-        pendulum_rad=v[12:14],
-        mass1_m=v[16:19],
-        mass2_m=v[19:22],
-        thrust_n=v[30],
-        link1_force_on_quadrotor_n=v[22:25],
+        position_m=v[wire.WIRE_POSITION],
+        attitude_rad=v[wire.WIRE_ATTITUDE],
+        pendulum_rad=v[wire.WIRE_PENDULUM_ANGLES],
+        mass1_m=v[wire.WIRE_MASS1_POSITION],
+        mass2_m=v[wire.WIRE_MASS2_POSITION],
+        thrust_n=v[wire.WIRE_APPLIED_INPUTS][0],
+        link1_force_on_quadrotor_n=v[wire.WIRE_LINK1_FORCE],
     )
 
 
@@ -134,7 +134,7 @@ class FoxgloveBridgeNode(Node):
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
                                 enable_rosout=False, use_global_arguments=False)
-            self.service_every_periods = max(1, round(SERVICE_PERIOD_S * self.settings.sample_rate_hz))
+            self.service_every_periods = max(1, int(SERVICE_PERIOD_S * self.settings.sample_rate_hz + 1e-9))
             self.create_timer(1.0 / self.settings.sample_rate_hz, timer_callback(self.on_sample_period),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.

@@ -204,7 +204,8 @@ def make_executor():
 
 
 def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
-    """``callback`` for ``Node.create_timer``, wrapped so that the executor finds its signature at once.
+    """``callback`` (a plain function, not a coroutine function) for ``Node.create_timer``, wrapped so that the
+    executor finds its signature at once.
 
     rclpy's executors look up a timer callback's signature on every call (``inspect.signature``: a callback
     with a ``TimerInfo`` parameter gets one), which for a bound method was half of a timer call's CPU in the

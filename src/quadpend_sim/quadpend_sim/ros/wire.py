@@ -33,6 +33,12 @@ STATE_WIRE_FLOATS = 38
 #: outputs); the 16-element state is position, attitude, pendulum angles, velocity, body rates, pendulum rates
 STATE_FROM_WIRE = np.array([0, 1, 2, 6, 7, 8, 12, 13, 3, 4, 5, 9, 10, 11, 14, 15])
 WIRE_FROM_STATE = np.argsort(STATE_FROM_WIRE)
+#: where the plant outputs and some state fields lie among those floats
+WIRE_POSITION, WIRE_ATTITUDE, WIRE_PENDULUM_ANGLES = slice(0, 3), slice(6, 9), slice(12, 14)
+WIRE_MASS1_POSITION, WIRE_MASS2_POSITION = slice(16, 19), slice(19, 22)
+WIRE_LINK1_FORCE, WIRE_LINK2_FORCE = slice(22, 25), slice(25, 28)
+WIRE_TENSION1, WIRE_TENSION2 = 28, 29
+WIRE_APPLIED_INPUTS, WIRE_ROTOR_SPEEDS_SQ = slice(30, 34), slice(34, 38)
 #: TrajectoryPoint: time_s, position, velocity, acceleration
 POINT_FLOATS = 10
 
@@ -103,14 +109,14 @@ def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position,
     (the stamp given as integer nanoseconds)."""
     floats = np.empty(STATE_WIRE_FLOATS)
     floats[:16] = state[WIRE_FROM_STATE]
-    floats[16:19] = mass1_position
-    floats[19:22] = mass2_position
-    floats[22:25] = link1_force_on_quadrotor
-    floats[25:28] = link2_force_on_mass2
-    floats[28] = tension1_n
-    floats[29] = tension2_n
-    floats[30:34] = applied_inputs
-    floats[34:38] = rotor_speeds_sq
+    floats[WIRE_MASS1_POSITION] = mass1_position
+    floats[WIRE_MASS2_POSITION] = mass2_position
+    floats[WIRE_LINK1_FORCE] = link1_force_on_quadrotor
+    floats[WIRE_LINK2_FORCE] = link2_force_on_mass2
+    floats[WIRE_TENSION1] = tension1_n
+    floats[WIRE_TENSION2] = tension2_n
+    floats[WIRE_APPLIED_INPUTS] = applied_inputs
+    floats[WIRE_ROTOR_SPEEDS_SQ] = rotor_speeds_sq
     return b"".join((_header(stamp_ns, frame_id), _TICK.pack(int(tick)), floats.astype("<f8", copy=False).tobytes(),
                      b"\x01" if thrust_saturated else b"\x00"))
 
@@ -162,9 +168,10 @@ def decode_state(data: bytes) -> WireState:
     floats = np.frombuffer(data, "<f8", STATE_WIRE_FLOATS, offset + _TICK.size).astype(float)
     return WireState(
         tick=_TICK.unpack_from(data, offset)[0], stamp_ns=stamp_ns, frame_id=frame_id, state=floats[STATE_FROM_WIRE],
-        mass1_position=floats[16:19], mass2_position=floats[19:22], link1_force_on_quadrotor=floats[22:25],
-        link2_force_on_mass2=floats[25:28], tension1_n=float(floats[28]), tension2_n=float(floats[29]),
-        applied_inputs=floats[30:34], rotor_speeds_sq=floats[34:38],
+        mass1_position=floats[WIRE_MASS1_POSITION], mass2_position=floats[WIRE_MASS2_POSITION],
+        link1_force_on_quadrotor=floats[WIRE_LINK1_FORCE], link2_force_on_mass2=floats[WIRE_LINK2_FORCE],
+        tension1_n=float(floats[WIRE_TENSION1]), tension2_n=float(floats[WIRE_TENSION2]),
+        applied_inputs=floats[WIRE_APPLIED_INPUTS], rotor_speeds_sq=floats[WIRE_ROTOR_SPEEDS_SQ],
         thrust_saturated=data[offset + _TICK.size + _STATE_TAIL - 1] != 0)
 
 
@@ -174,8 +181,9 @@ _STATE_BODY = struct.Struct(f"<Q{STATE_WIRE_FLOATS}d")
 def read_state_values(data: bytes) -> tuple[int, int, tuple[float, ...]]:
     """``(tick, stamp_ns, values)`` of serialized VehicleState bytes: ``values`` are the
     :data:`STATE_WIRE_FLOATS` floats after ``tick`` in the message's order (position, velocity, attitude,
-    body_rates, pendulum_angles, pendulum_rates, mass1_position, ..., rotor_speeds_sq), as Python floats and no
-    array: a reader of a few fields (the live view) pays for neither numpy nor a message object."""
+    body_rates, pendulum_angles, pendulum_rates, mass1_position, ..., rotor_speeds_sq; the ``WIRE_*`` slices), as
+    Python floats and no array: a reader of a few fields (the live view) pays for neither numpy nor a message
+    object."""
     offset = _state_offset(data)
     if offset is None:
         w = decode_state(data)
@@ -369,9 +377,9 @@ def read_mpc_timing(data: bytes) -> tuple[int, int, float, float, int]:
     """``(tick, stamp_ns, solve_time_s, step_time_s, iterations)`` of serialized MpcDiagnostics bytes, read
     without its arrays (the live view's MPC plot, once per solve)."""
     offset = _body_offset(data)
-    if offset is not None:
+    status_at = None if offset is None else _aligned(offset + _MPC_TIMES.size, 4)
+    if status_at is not None and status_at + 4 <= len(data):
         tick, solve_time_s, step_time_s = _MPC_TIMES.unpack_from(data, offset)
-        status_at = _aligned(offset + _MPC_TIMES.size, 4)
         (status_length,) = struct.unpack_from("<I", data, status_at)
         counts_at = _aligned(status_at + 4 + status_length, 4)
         if counts_at + _MPC_STATUS.size <= len(data):
