@@ -72,8 +72,8 @@ def _xyz(v) -> tuple[float, float, float]:
 
 def vehicle_sample(data: bytes) -> VehicleSample:
     """What the viewer shows of one serialized VehicleState. The floats are read where they lie
-    (``wire.read_state_values``, the message's field order): a full decode took 6 times as long, and this runs
-    at the sample rate."""
+    (``wire.read_state_values``, the message's field order): rosbags' full decode took 3.5 times as long, and
+    this runs at the sample rate."""
     tick, stamp_ns, v = wire.read_state_values(data)
     return VehicleSample(
         tick=tick,
