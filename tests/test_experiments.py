@@ -491,3 +491,42 @@ def test_tune_rejects_a_non_numeric_parameter(tmp_path, capsys):
     assert experiments_cli.tune_command([str(path), "--out", str(tmp_path / "s")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "'trajectory_node.time_law' is not a numeric key" in err
+
+
+@pytest.mark.parametrize("interrupted_at", ["after the rename", "while writing"])
+def test_a_flush_interrupted_by_ctrl_c_writes_each_row_once(tmp_path, monkeypatch, interrupted_at):
+    """Ctrl-C during a flush: once the part is renamed into place its rows are not written again by the next
+    flush, and before that they stay buffered for it; either way each row is in the table once, and the
+    summary counts read back from the table agree."""
+    from quadpend_control.experiments import store as store_module
+    from quadpend_control.experiments.store import ResultStore, row
+    from quadpend_control.experiments.worker import RunOutcome
+
+    plan = plan_of(write_spec(tmp_path, "flush", {"set": [SHORT], "outer": ["pd", "mpc"]}))
+    store = ResultStore(tmp_path / "out", plan)
+    try:
+        for task, status in zip(plan.tasks, ("ok", "diverged"), strict=True):
+            store.append(row(task, RunOutcome(status, "", {}, 0.1), plan.metrics, "test"))
+        real_replace, real_write = os.replace, store_module.pq.write_table
+
+        def replace_then_interrupt(source, target):
+            real_replace(source, target)
+            raise KeyboardInterrupt
+
+        def interrupt_writing(*args, **kwargs):
+            raise KeyboardInterrupt
+
+        if interrupted_at == "after the rename":
+            monkeypatch.setattr(store_module.os, "replace", replace_then_interrupt)
+        else:
+            monkeypatch.setattr(store_module.pq, "write_table", interrupt_writing)
+        with pytest.raises(KeyboardInterrupt):
+            store.flush()
+        monkeypatch.setattr(store_module.os, "replace", real_replace)
+        monkeypatch.setattr(store_module.pq, "write_table", real_write)
+        store.flush()
+        assert sorted(r["config_hash"] for r in rows(tmp_path / "out")) == sorted(t.config_hash for t in plan.tasks)
+        assert store.status_counts(excluding=set()) == (1, 1)
+        assert store.status_counts(excluding={plan.tasks[0].config_hash}) == (0, 1)
+    finally:
+        store.close()

@@ -140,14 +140,30 @@ class ResultStore:
         """Write the buffered rows as one new part (atomically: temporary file, fsync, rename)."""
         if not self._buffer:
             return
-        table = pa.Table.from_pylist(self._buffer, schema=self.schema)
+        # the rows leave the buffer before the part exists, and come back only if it was not written: a Ctrl-C
+        # between the rename and clearing the buffer wrote them twice
+        rows, self._buffer = self._buffer, []
         name = f"part-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{uuid.uuid4().hex[:12]}.parquet"
         temporary = self.runs_dir / f".tmp-{name}"
-        pq.write_table(table, temporary)
-        with open(temporary, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(temporary, self.runs_dir / name)
-        self._buffer.clear()
+        try:
+            pq.write_table(pa.Table.from_pylist(rows, schema=self.schema), temporary)
+            with open(temporary, "rb") as handle:
+                os.fsync(handle.fileno())
+            os.replace(temporary, self.runs_dir / name)
+        except BaseException:
+            if not (self.runs_dir / name).exists():
+                self._buffer[:0] = rows
+            raise
+
+    def status_counts(self, excluding: set[str]) -> tuple[int, int]:
+        """``(ok, not ok)`` of the written rows whose ``config_hash`` is not in ``excluding``."""
+        if not self.parts():
+            return 0, 0
+        columns = self.table().select(["config_hash", "status"]).to_pydict()
+        statuses = [status for config_hash, status in zip(columns["config_hash"], columns["status"], strict=True)
+                    if config_hash not in excluding]
+        ok = statuses.count("ok")
+        return ok, len(statuses) - ok
 
     def close(self) -> None:
         """Release the directory (safe to call twice); unflushed rows are dropped, call flush first."""

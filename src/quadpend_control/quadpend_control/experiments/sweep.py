@@ -70,7 +70,7 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
     directory.mkdir(parents=True, exist_ok=True)
     store = ResultStore(directory, plan)
     console = console or Console(stderr=True)
-    ok = failed = 0
+    failed = 0
     interrupted = False
     try:
         write_plan(directory, plan)
@@ -90,10 +90,7 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
                     last_flush = time.monotonic()
                     for run_id, outcome in runner.run(todo):
                         store.append(row(by_id[run_id], outcome, plan.metrics, version))
-                        if outcome.status == "ok":
-                            ok += 1
-                        else:
-                            failed += 1
+                        failed += outcome.status != "ok"
                         progress.update(bar, advance=1, failed=failed)
                         if time.monotonic() - last_flush >= flush_every_s:
                             store.flush()
@@ -103,6 +100,9 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
             finally:
                 runner.close()
         store.flush()
+        # counted from the table, so that a Ctrl-C between keeping a run and counting it cannot make the summary
+        # disagree with what was written
+        ok, failed = store.status_counts(excluding=done)
     finally:
         store.close()
     return SweepSummary(len(plan.tasks), skipped, ok, failed, interrupted)
