@@ -22,7 +22,7 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from quadpend_control.runner.graph import outer_loops, plan_run, viewer_process
+from quadpend_control.runner.graph import VIEWER_GATED_TOPICS, outer_loops, plan_run, viewer_process
 from quadpend_sim.settings import config
 
 
@@ -44,7 +44,7 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, compos
     layers = config.load_config([overlay] if overlay else [])
     viewer = foxglove == "true"
     plan = plan_run(outer, layers, mode or None, record or None, composed=composed == "true",
-                    extra_subscribers=("state",) if viewer else ())
+                    extra_subscribers=VIEWER_GATED_TOPICS if viewer else ())
     if not viewer:
         return plan, list(plan.processes)
     return plan, [viewer_process(layers, plan, foxglove_host, foxglove_port), *plan.processes]

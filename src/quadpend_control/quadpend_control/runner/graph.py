@@ -110,6 +110,8 @@ VIEWER = NodeSpec(
     "quadpend_sim", "foxglove_bridge_node", (), ("state", "planned_path", "mpc/diagnostics", "attitude_setpoint"),
     "Foxglove WebSocket live view",
 )
+# what sim_node's start gate counts the viewer among the readers of (extra_subscribers): it sees tick 0
+VIEWER_GATED_TOPICS = ("state",)
 
 
 def outer_loop(name: str) -> OuterLoop:
@@ -249,9 +251,9 @@ def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int | 
     section of ``layers`` with the run's clock mode, ``host``, ``port`` and ``ready_file`` (where it writes its
     URL once it serves), validated and written to ``plan.run_dir`` before any node starts.
 
-    The plan must count the viewer among the readers of ``state`` (``extra_subscribers``), so that sim_node
-    waits for it and it sees tick 0. No use_sim_time: the bridge logs at header stamps and times its batches on
-    the steady clock, so a /clock subscription would only cost it a callback per tick.
+    The plan must count the viewer among the readers of :data:`VIEWER_GATED_TOPICS` (``extra_subscribers``), so
+    that sim_node waits for it and it sees tick 0. No use_sim_time: the bridge logs at header stamps and times
+    its batches on the steady clock, so a /clock subscription would only cost it a callback per tick.
     """
     from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from quadpend_control.runner.graph import (
     RECORDER,
     SIM,
+    VIEWER_GATED_TOPICS,
     ProcessSpec,
     check_viewer_port,
     outer_loops,
@@ -102,7 +103,7 @@ class GraphRun:
                  composed: bool = False) -> None:
         if viewer is not None:
             check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
-            extra_subscribers = (*extra_subscribers, "state")  # sim_node waits for the viewer too: it sees tick 0
+            extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
         self.outer = outer

@@ -78,6 +78,11 @@ def _deserialize(data: bytes, type_name: str):
     return deserialize_message(data, getattr(quadpend_msgs.msg, type_name))
 
 
+def _message_stamp_ns(msg) -> int:
+    """The header stamp of an rclpy message, in integer nanoseconds."""
+    return msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec
+
+
 def _vec(v) -> list[float]:
     return [v.x, v.y, v.z]
 
@@ -102,11 +107,9 @@ class WireState(NamedTuple):
     thrust_saturated: bool
 
 
-def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position, mass2_position,
-                 link1_force_on_quadrotor, link2_force_on_mass2, tension1_n: float, tension2_n: float,
-                 applied_inputs, rotor_speeds_sq, thrust_saturated: bool, frame_id: str) -> bytes:
-    """The serialized VehicleState that ``adapters.state_to_msg`` with the same arguments would publish
-    (the stamp given as integer nanoseconds)."""
+def _state_floats(state, mass1_position, mass2_position, link1_force_on_quadrotor, link2_force_on_mass2,
+                  tension1_n, tension2_n, applied_inputs, rotor_speeds_sq) -> np.ndarray:
+    """The :data:`STATE_WIRE_FLOATS` floats of a VehicleState after ``tick``, in the message's order."""
     floats = np.empty(STATE_WIRE_FLOATS)
     floats[:16] = state[WIRE_FROM_STATE]
     floats[WIRE_MASS1_POSITION] = mass1_position
@@ -117,6 +120,16 @@ def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position,
     floats[WIRE_TENSION2] = tension2_n
     floats[WIRE_APPLIED_INPUTS] = applied_inputs
     floats[WIRE_ROTOR_SPEEDS_SQ] = rotor_speeds_sq
+    return floats
+
+
+def encode_state(state: np.ndarray, tick: int, stamp_ns: int, *, mass1_position, mass2_position,
+                 link1_force_on_quadrotor, link2_force_on_mass2, tension1_n: float, tension2_n: float,
+                 applied_inputs, rotor_speeds_sq, thrust_saturated: bool, frame_id: str) -> bytes:
+    """The serialized VehicleState that ``adapters.state_to_msg`` with the same arguments would publish
+    (the stamp given as integer nanoseconds)."""
+    floats = _state_floats(state, mass1_position, mass2_position, link1_force_on_quadrotor, link2_force_on_mass2,
+                           tension1_n, tension2_n, applied_inputs, rotor_speeds_sq)
     return b"".join((_header(stamp_ns, frame_id), _TICK.pack(int(tick)), floats.astype("<f8", copy=False).tobytes(),
                      b"\x01" if thrust_saturated else b"\x00"))
 
@@ -187,9 +200,9 @@ def read_state_values(data: bytes) -> tuple[int, int, tuple[float, ...]]:
     offset = _state_offset(data)
     if offset is None:
         w = decode_state(data)
-        values = np.concatenate([w.state[WIRE_FROM_STATE], w.mass1_position, w.mass2_position,
-                                 w.link1_force_on_quadrotor, w.link2_force_on_mass2, [w.tension1_n, w.tension2_n],
-                                 w.applied_inputs, w.rotor_speeds_sq])
+        values = _state_floats(w.state, w.mass1_position, w.mass2_position, w.link1_force_on_quadrotor,
+                               w.link2_force_on_mass2, w.tension1_n, w.tension2_n, w.applied_inputs,
+                               w.rotor_speeds_sq)
         return w.tick, w.stamp_ns, tuple(values.tolist())
     tick, *values = _STATE_BODY.unpack_from(data, offset)
     return tick, _stamp_and_frame(data)[0], tuple(values)
@@ -200,7 +213,7 @@ def _state_from_message(msg) -> WireState:
 
     state = msg_to_state(msg)
     return WireState(
-        tick=int(msg.tick), stamp_ns=msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec,
+        tick=int(msg.tick), stamp_ns=_message_stamp_ns(msg),
         frame_id=msg.header.frame_id, state=state, mass1_position=np.array(_vec(msg.mass1_position)),
         mass2_position=np.array(_vec(msg.mass2_position)),
         link1_force_on_quadrotor=np.array(_vec(msg.link1_force_on_quadrotor)),
@@ -386,8 +399,7 @@ def read_mpc_timing(data: bytes) -> tuple[int, int, float, float, int]:
             _, iterations = _MPC_STATUS.unpack_from(data, counts_at)
             return tick, _stamp_and_frame(data)[0], solve_time_s, step_time_s, iterations
     msg = _deserialize(data, "MpcDiagnostics")
-    stamp_ns = msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec
-    return int(msg.tick), stamp_ns, msg.solve_time_s, msg.step_time_s, int(msg.iterations)
+    return int(msg.tick), _message_stamp_ns(msg), msg.solve_time_s, msg.step_time_s, int(msg.iterations)
 
 
 def encode_mpc_diagnostics(*, tick: int, stamp_ns: int, frame_id: str, solve_time_s: float, step_time_s: float,
