@@ -151,7 +151,11 @@ def test_offered_qos_mirrors_the_qos_module_and_the_topic_table_covers_the_graph
     for name, profile in PROFILES.items():
         assert qos_spec(profile) == OFFERED_QOS[name], name
     constants = {getattr(ra, n) for n in dir(ra) if n.startswith("TOPIC_")}
-    assert {spec.name for spec in RUN_TOPICS} == constants | {"/clock"}
+    # the viewer feeds copy state and attitude_setpoint at a rate of wall time: not the run, not recorded
+    feeds = {ra.TOPIC_VIEWER_STATE, ra.TOPIC_VIEWER_SETPOINT}
+    assert {spec.name for spec in RUN_TOPICS} == constants - feeds | {"/clock"}
+    with pytest.raises(ConfigError, match="unknown topic 'viewer/state'"):
+        select_topics(["viewer/state"])
     by_name = {spec.name: spec for spec in RUN_TOPICS}
     assert by_name["planned_path"].qos_profile == "latched"
     for spec in RUN_TOPICS:

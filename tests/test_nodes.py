@@ -1,5 +1,5 @@
 """Single nodes as subprocesses (the trajectory service, sim_node rejecting bad commands), and node pieces in this
-process (the measurement message, the flown path, the tick thread, the timer wrapper)."""
+process (the measurement message, the viewer feeds, the flown path, the tick thread, the timer wrapper)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import itertools
 import math
 import re
 
+import numpy as np
 import pytest
 from conftest import installed_executable
 from rosutil import call_service, running, wait_for
@@ -192,6 +193,40 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
     assert state.tick == 0 and state.header.frame_id == "world"
     assert (state.position.x, state.position.z, state.pendulum_angles[0]) == (initial[0], initial[2], initial[6])
     assert (measurement.position.x != state.position.x) is noisy
+
+
+@pytest.mark.parametrize("rate_hz", [0.0, 1.0])
+def test_the_viewer_feeds_carry_the_tick_s_own_bytes_at_most_at_their_rate(rate_hz, context, monkeypatch):
+    """sim_node's viewer/state and the outer loop's viewer/attitude_setpoint are the very bytes of state and
+    attitude_setpoint: every tick with viewer_feed_rate_hz 0, and only the first of ticks that come within a
+    period (here within a second, at 1 Hz)."""
+    from rclpy.parameter import Parameter
+
+    from quadpend_control.nodes.pd_position_node import PdPositionNode
+    from quadpend_sim.nodes.sim_node import SimNode
+
+    rate = [Parameter("viewer_feed_rate_hz", value=rate_hz)]
+    sim, outer = SimNode(context=context, parameter_overrides=rate), PdPositionNode(context=context,
+                                                                                    parameter_overrides=rate)
+    published: dict[str, list] = {"state": [], "viewer/state": [], "setpoint": [], "viewer/setpoint": []}
+    for name, publisher in (("state", sim.state_pub), ("viewer/state", sim.viewer_feed.publisher),
+                            ("setpoint", outer.setpoint_pub), ("viewer/setpoint", outer.viewer_feed.publisher)):
+        monkeypatch.setattr(publisher, "publish", published[name].append)
+    try:
+        assert (sim.viewer_feed.publisher.topic_name, outer.viewer_feed.publisher.topic_name) == (
+            "/viewer/state", "/viewer/attitude_setpoint")
+        for tick in range(5):
+            sim.core.advance(sim.applied_command())
+            sim.publish_tick()
+            outer.process(tick, {"measurement": sim.core.outputs().state, "horizon": np.zeros((11, 10))})
+    finally:
+        sim.destroy_node()
+        outer.destroy_node()
+    assert len(published["state"]) == len(published["setpoint"]) == 5
+    fed = 5 if rate_hz == 0 else 1
+    for topic, feed in (("state", "viewer/state"), ("setpoint", "viewer/setpoint")):
+        assert len(published[feed]) == fed
+        assert all(copy is data for copy, data in zip(published[feed], published[topic][:fed], strict=True))
 
 
 class _RecordingLock:

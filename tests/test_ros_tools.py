@@ -389,13 +389,14 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
     composed, processes = launch_file.plan_from_arguments("mpc", "", "", "", "true")
     assert [p.name for p in processes] == [graph.CONTAINER.name] == [composed.sim_process.name]
     assert composed.lockstep
-    # foxglove:=true: the bridge first, and sim_node waits for one more reader of state
+    # foxglove:=true: the bridge first, and sim_node waits for a reader of the viewer feed
     watched, processes = launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", "8765")
     assert [p.name for p in processes] == [graph.VIEWER.name, *(n.name for n in graph.graph_nodes("pd"))]
     gate = {entry.split(":")[0]: entry for entry in watched.resolved[graph.SIM.name]["start_gate"]}
     plain, _ = launch_file.plan_from_arguments("pd", "", "", "", "false")
     unwatched = {entry.split(":")[0]: entry for entry in plain.resolved[graph.SIM.name]["start_gate"]}
-    assert int(gate["state"].rsplit(":", 1)[1]) == int(unwatched["state"].rsplit(":", 1)[1]) + 1
+    assert gate.pop("viewer/state") == "viewer/state:subscribers:1" and "viewer/state" not in unwatched
+    assert gate == unwatched
     for port in ("80x", "70000", "-1"):
         with pytest.raises(ConfigError, match=rf"^foxglove port must be an integer in 0\.\.65535, got '?{port}'?$"):
             launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", port)
@@ -405,13 +406,13 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
 @pytest.mark.parametrize("node_name", ["foxglove_bridge_node", "viewer"])
 def test_a_live_view_renamed_as_ros2_launch_names_it_lets_sim_node_start(node_name, processes, tmp_path):
     """ros2 launch passes `-r __node:=NAME` to every node it names, which renames each node of the process. The
-    bridge's state reader sits on a second node of its process (the sampler): renamed too, it took the bridge's
+    bridge's feed reader sits on a second node of its process (the sampler): renamed too, it took the bridge's
     name, the gate took the reader for the bridge's own and waited for a report that never came, and the run
-    never started. sim_node must start once the renamed bridge reads its state."""
+    never started. sim_node must start once the renamed bridge reads its viewer feed."""
     plan = graph.plan_run("pd", config.load_config(), run_dir=tmp_path / "plan")
     bridge = graph.viewer_process(config.load_config(), plan, "127.0.0.1", 0)
     processes.start(bridge.node, *bridge.ros_arguments, "-r", f"__node:={node_name}")
-    sim = processes.start(graph.SIM, *_short_run(0.5, "realtime"), "-p", "start_gate:=['state:subscribers:1']",
+    sim = processes.start(graph.SIM, *_short_run(0.5, "realtime"), "-p", "start_gate:=['viewer/state:subscribers:1']",
                           "-p", "start_timeout_s:=20.0")
     sim.wait(timeout=60)
     log = processes.log("sim_node")

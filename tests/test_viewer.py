@@ -26,6 +26,39 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 RUN_TIMEOUT_S = 170  # below pytest's 180 s timeout, so this one fires first
 
 
+def test_a_feed_rate_passes_every_other_tick_of_a_jittered_100_hz_stream_at_50_hz():
+    from quadpend_sim.viewer.feed import FeedRate
+
+    rate = FeedRate(50.0)
+    jitter = np.random.default_rng(3).uniform(-0.002, 0.002, 1000)
+    passed = [k for k, now in enumerate(np.arange(1000) * 0.01 + jitter) if rate.due(now)]
+    assert passed == list(range(0, 1000, 2))
+
+
+def test_a_feed_rate_holds_its_rate_on_a_fast_stream_and_bursts_no_catch_up_after_a_stall():
+    """A lockstep graph's 0.7 ms ticks pass at 50 Hz (no two within 15 ms, none more than 20.7 ms apart), and
+    after a 1 s stall the first tick passes, then the schedule restarts from it."""
+    from quadpend_sim.viewer.feed import FeedRate
+
+    rate = FeedRate(50.0)
+    times = np.concatenate([np.arange(0.0, 2.0, 0.0007), 3.0 + np.arange(0.0, 0.1, 0.0007)])
+    passed = np.array([now for now in times if rate.due(now)])
+    gaps = np.diff(passed)
+    assert 0.015 <= gaps.min() and np.sum(passed < 2.0) == 101  # 0 s, then from 15 ms every 20 ms
+    assert passed[passed >= 3.0][0] == 3.0 and gaps[passed[1:] > 2.9].max() == pytest.approx(1.0, abs=0.03)
+    assert gaps[passed[1:] > 3.0].min() >= 0.015 and gaps[gaps < 0.5].max() <= 0.0207 + 1e-12
+
+
+def test_a_feed_rate_of_zero_passes_every_call_and_a_bad_rate_is_named():
+    from quadpend_sim.viewer.feed import FeedRate
+
+    rate = FeedRate(0.0)
+    assert all(rate.due(now) for now in (0.0, 0.0, 1e-9, 5.0))
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match=f"^viewer feed rate must be >= 0 Hz, got {bad}$"):
+            FeedRate(bad)
+
+
 def _settings(**changes) -> fs.BridgeSettings:
     values = dict(host="127.0.0.1", port=0, scene_every_ticks=5, paths_every_scenes=1, plot_every_ticks=1,
                   sample_rate_hz=50.0, send_period_s=0.05,
@@ -174,7 +207,7 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
         Parameter("port", value=0), Parameter("plot_every_ticks", value=3), Parameter("sample_rate_hz", value=0.0),
         Parameter("scene_every_ticks", value=4), Parameter("paths_every_scenes", value=2)])
     try:
-        on_demand = {node.resolve_topic_name(t) for t in ("mpc/diagnostics", "attitude_setpoint")}
+        on_demand = {node.resolve_topic_name(t) for t in ("mpc/diagnostics", "viewer/attitude_setpoint")}
 
         def subscribed() -> set[str]:
             return {topic for topic, _types in node.get_subscriber_names_and_types_by_node(node.get_name(),
@@ -185,7 +218,7 @@ def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, 
         node.on_send_period()
         assert node.outbox.pending == []
         assert len(node.builder.flown) == 2  # scene ticks 0 and 4
-        assert not subscribed() & on_demand and node.resolve_topic_name("state") in subscribed()
+        assert not subscribed() & on_demand and node.resolve_topic_name("viewer/state") in subscribed()
         path = tmp_path / "sink.mcap"
         sink = foxglove.open_mcap(path, context=node.context_fg)
         node.on_send_period()
@@ -296,8 +329,8 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
         # no callback of the bridge's own node takes states: the reader is on its sampler node
         subscribed = {topic for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(),
                                                                                            node.get_namespace())}
-        assert node.resolve_topic_name("state") not in subscribed
-        publisher = graph.create_publisher(VehicleState, "state", STREAM_QOS)
+        assert node.resolve_topic_name("viewer/state") not in subscribed
+        publisher = graph.create_publisher(VehicleState, "viewer/state", STREAM_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 30.0, lambda: time.sleep(0.05),
                  "the sampler's reader to match")
 

@@ -25,9 +25,9 @@ GENERIC_NODE = ("quadpend_control", "outer_loop_node")
 #: The node class of the generic node (``quadpend run --composed`` builds it in one process with the others).
 GENERIC_COMPONENT = "quadpend_control.nodes.outer_loop_node:RegisteredOuterLoopNode"
 #: Topics every outer-loop node publishes.
-OUTER_OUTPUTS = ("attitude_setpoint", "diagnostics")
+OUTER_OUTPUTS = ("attitude_setpoint", "viewer/attitude_setpoint", "diagnostics")
 #: Shared keys that belong to the graph, not to a loop: never changed at runtime.
-GRAPH_KEYS = ("tick_s", "clock_mode", "duration_s")
+GRAPH_KEYS = ("tick_s", "clock_mode", "duration_s", "viewer_feed_rate_hz")
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ class OuterLoopSpec:
     package, executable : str
         The node that runs the loop; the default is the generic ``outer_loop_node``, started with the name.
     recorded_topics : sequence of str
-        Topics the node publishes besides ``attitude_setpoint`` and ``diagnostics`` (a recording captures
+        Topics the node publishes besides :data:`OUTER_OUTPUTS` (a recording captures
         them from tick 0).
     description : str
         One line for the graph description.

@@ -4,7 +4,7 @@ setpoint output and, for a loop that solves an optimisation, the solve diagnosti
 ``mpc_node``, ``pd_position_node`` and ``outer_loop_node`` (any registered loop) are drop-in replacements
 for each other: each subscribes to ``measurement`` (quadpend_msgs/VehicleState) and ``reference_horizon``
 (quadpend_msgs/ReferenceHorizon) and publishes ``attitude_setpoint`` (quadpend_msgs/AttitudeSetpoint) once
-per tick.
+per tick, and a copy on ``viewer/attitude_setpoint`` at most ``viewer_feed_rate_hz`` of wall time (live views).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.errors import InputError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
-from quadpend_sim.ros.node_support import ParameterBinding, node_options
+from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
@@ -77,6 +77,8 @@ class OuterLoopNode(Node):
         self.runs = RunBoundary()
         self.rejected_inputs = 0
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
+        self.viewer_feed = ViewerFeed(self, AttitudeSetpointMsg, ra.TOPIC_VIEWER_SETPOINT,
+                                      self.mode.viewer_feed_rate_hz)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         # raw: the state and the horizon are read from the bytes, without converting the messages (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT,
@@ -117,7 +119,9 @@ class OuterLoopNode(Node):
             self.publish_status(DiagnosticStatus.WARN, str(error))
             return
         setpoint = self.compute(tick, measurement, horizon, accel)
-        self.setpoint_pub.publish(wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME))
+        data = wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME)
+        self.setpoint_pub.publish(data)
+        self.viewer_feed.offer(data, time.monotonic())
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:

@@ -85,7 +85,7 @@ def outer_loops() -> dict[str, OuterLoop]:
 SIM = NodeSpec(
     "quadpend_sim",
     "sim_node",
-    ("state", "measurement", "pose", "markers", "flown_path", "diagnostics"),
+    ("state", "measurement", "viewer/state", "pose", "markers", "flown_path", "diagnostics"),
     ("control_inputs", "reference"),
     component="quadpend_sim.nodes.sim_node:SimNode",
 )
@@ -107,11 +107,12 @@ RECORDER = NodeSpec(
 CONTAINER = NodeSpec("quadpend_control", "graph_container", (), (), "every node of the run in one process")
 # the live view (quadpend run --foxglove): optional, started by the launcher before the graph
 VIEWER = NodeSpec(
-    "quadpend_sim", "foxglove_bridge_node", (), ("state", "planned_path", "mpc/diagnostics", "attitude_setpoint"),
+    "quadpend_sim", "foxglove_bridge_node", (),
+    ("viewer/state", "planned_path", "mpc/diagnostics", "viewer/attitude_setpoint"),
     "Foxglove WebSocket live view",
 )
 # what sim_node's start gate counts the viewer among the readers of (extra_subscribers): it sees tick 0
-VIEWER_GATED_TOPICS = ("state",)
+VIEWER_GATED_TOPICS = ("viewer/state",)
 
 
 def outer_loop(name: str) -> OuterLoop:

@@ -25,6 +25,7 @@ from quadpend_sim.bag.reader import read_raw
 from quadpend_sim.bag.writer import OFFERED_QOS, QosSpec
 from quadpend_sim.errors import BagError, InputError
 from quadpend_sim.nodes.recorder_node import message_class
+from quadpend_sim.ros import adapters as ra
 
 CLOCK_TOPIC = "/clock"
 _ACK_TIMEOUT = Duration(seconds=2.0)
@@ -166,6 +167,10 @@ class _LiveView:
         from quadpend_sim.ros.node_support import make_executor
 
         host, port = viewer
+        # the bag has the per-tick topics, not the viewer feeds a graph publishes (its bridge reads those)
+        remaps = ["--ros-args", "-r", f"{ra.TOPIC_VIEWER_STATE}:={ra.TOPIC_STATE}",
+                  "-r", f"{ra.TOPIC_VIEWER_SETPOINT}:={ra.TOPIC_SETPOINT}"]
+        node_kwargs = {**node_kwargs, "cli_args": [*node_kwargs.get("cli_args", ()), *remaps]}
         self.bridge = FoxgloveBridgeNode(parameter_overrides=[Parameter("host", value=host),
                                                               Parameter("port", value=int(port))], **node_kwargs)
         self.executor = make_executor()
@@ -193,7 +198,7 @@ class _LiveView:
         server."""
         bridge = self.bridge
         if bridge.sampler is None:
-            states = published.get(bridge.resolve_topic_name("state"), 0)
+            states = published.get(bridge.resolve_topic_name(ra.TOPIC_VIEWER_STATE), 0)
 
             def shown() -> bool:
                 return bridge.states_handled >= states

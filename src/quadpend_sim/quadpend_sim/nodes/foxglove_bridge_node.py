@@ -1,17 +1,21 @@
 """foxglove_bridge_node: the live view. Serves a Foxglove WebSocket server (foxglove-sdk) and streams the run.
 
-Subscribes ``state`` (quadpend_msgs/VehicleState) and ``planned_path`` (nav_msgs/Path, latched), and
-``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics) and ``attitude_setpoint`` while a client subscribes to a
-channel that shows them; publishes nothing on ROS, so it cannot slow the lockstep graph except by the CPU it
-takes. Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
+Subscribes ``viewer/state`` (quadpend_msgs/VehicleState) and ``planned_path`` (nav_msgs/Path, latched), and
+``mpc/diagnostics`` (quadpend_msgs/MpcDiagnostics) and ``viewer/attitude_setpoint`` while a client subscribes to
+a channel that shows them; publishes nothing on ROS, so it cannot slow the lockstep graph except by the CPU it
+and its deliveries take. The ``viewer/`` topics are the viewer feeds: sim_node and the outer loop copy the state
+and the setpoint there at most ``viewer_feed_rate_hz`` times a second of wall time, where ``state`` and
+``attitude_setpoint`` carry every tick (1000+ a second in lockstep). For a bag played by other tools, remap them
+(``-r viewer/state:=state -r viewer/attitude_setpoint:=attitude_setpoint``; ``quadpend replay --foxglove`` does).
+Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
 
 - ``/quadpend/scene`` (foxglove.SceneUpdate, protobuf) every ``scene_every_ticks`` ticks, the planned path and
   the trails with every ``paths_every_scenes``-th of them;
 - ``/quadpend/plot`` (JSON) every ``plot_every_ticks`` ticks: θ1, θ2, pitch, thrust, T1, X-Z positions;
 - ``/quadpend/mpc`` (JSON) every MPC solve: solve and step time;
 - ``/state``, ``/mpc/diagnostics`` and ``/attitude_setpoint`` as received (CDR with the ``ros2msg`` schema a
-  bag carries), so that one layout's plots (config/foxglove/quadpend.json) read the same message paths live
-  and from a bag.
+  bag carries; the feeds under the names of the topics they copy), so that one layout's plots
+  (config/foxglove/quadpend.json) read the same message paths live and from a bag.
 
 With ``sample_rate_hz`` > 0 (config/paper.yaml: 50) the state and the attitude setpoint are sampled: their
 readers keep only the newest message (``LATEST_QOS``, best effort) on a node no executor spins, and a steady
@@ -140,13 +144,13 @@ class FoxgloveBridgeNode(Node):
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
         # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)
-        self.subscribe(VehicleState, ra.TOPIC_STATE, self.on_state, newest_only=True)
+        self.subscribe(VehicleState, ra.TOPIC_VIEWER_STATE, self.on_state, newest_only=True)
         self.create_subscription(PathMsg, ra.TOPIC_PLANNED_PATH, self.on_planned_path, LATCHED_QOS)
-        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_STATE, ra.TOPIC_PLANNED_PATH)}
+        self.topics = {self.resolve_topic_name(t) for t in (ra.TOPIC_VIEWER_STATE, ra.TOPIC_PLANNED_PATH)}
         # topic: (type, callback, the channels that show it, newest_only: a per-tick stream, not every solve)
         self.on_demand = {
             ra.TOPIC_MPC_DIAGNOSTICS: (MpcDiagnostics, self.on_mpc, (self.mpc_raw_channel, self.mpc_channel), False),
-            ra.TOPIC_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,), True),
+            ra.TOPIC_VIEWER_SETPOINT: (AttitudeSetpoint, self.on_setpoint, (self.setpoint_channel,), True),
         }
         self.on_demand_subscriptions: dict[str, object] = {}
         # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)

@@ -11,7 +11,8 @@ Clock modes (parameter ``clock_mode``):
 
 Subscribes ``control_inputs`` (quadpend_msgs/ControlInputs) and ``reference`` (quadpend_msgs/TrajectoryReference,
 for the position-error divergence limit). Publishes ``state`` and ``measurement``
-(quadpend_msgs/VehicleState), ``pose`` (geometry_msgs/PoseStamped), ``markers``
+(quadpend_msgs/VehicleState), ``viewer/state`` (the state at most ``viewer_feed_rate_hz`` of wall time, for live
+views), ``pose`` (geometry_msgs/PoseStamped), ``markers``
 (visualization_msgs/MarkerArray), ``flown_path`` (nav_msgs/Path), ``diagnostics`` and, in lockstep,
 ``/clock``. The flown path is a trail of the last ``flown_path_points`` visualised points, so every message
 costs the same however long the run. Without noise the measurement is the state, and the same message is
@@ -44,7 +45,7 @@ from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
 from quadpend_sim.ros.deadline_clock import DeadlineClock, DurationHistogram, Lateness
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
+from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options, run_node, timer_callback
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
@@ -112,6 +113,7 @@ class SimNode(Node):
         self.markers_pub = self.create_publisher(MarkerArray, ra.TOPIC_MARKERS, VIS_QOS)
         self.path_pub = self.create_publisher(Path, ra.TOPIC_FLOWN_PATH, VIS_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
+        self.viewer_feed = ViewerFeed(self, VehicleState, ra.TOPIC_VIEWER_STATE, self.settings.viewer_feed_rate_hz)
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.lockstep else None
         # raw: the commands and references are read from the bytes (ros/wire.py)
         self.create_subscription(ControlInputs, ra.TOPIC_INPUTS, self.on_command, STREAM_QOS, raw=True)
@@ -314,6 +316,7 @@ class SimNode(Node):
         if not self.lockstep:  # before publish: an answer may come during it
             self.latest_publication = (out.tick, time.monotonic())
         self.state_pub.publish(state_bytes)
+        self.viewer_feed.offer(state_bytes, time.monotonic())
         # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
         self.measurement_pub.publish(state_bytes if same else wire.encode_state(out.measurement, out.tick,

@@ -23,8 +23,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from quadpend_sim.errors import ConfigError
+from quadpend_sim.ros import qos
 from quadpend_sim.runtime import single_threaded_blas
 from quadpend_sim.settings import config, schema
+from quadpend_sim.viewer.feed import FeedRate
 
 #: keyword arguments every quadpend node passes to ``Node.__init__``: the overrides given with ``-p`` or
 #: ``--params-file`` are declared as given, so :class:`ParameterBinding` sees each of them (a misspelt key
@@ -218,6 +220,20 @@ def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
 
     call.__signature__ = inspect.Signature()
     return call
+
+
+class ViewerFeed:
+    """A copy of a per-tick stream for live views: the same serialized message on ``topic``, at most ``rate_hz``
+    times a second of wall time (:class:`quadpend_sim.viewer.feed.FeedRate`; 0 = every message)."""
+
+    def __init__(self, node: Node, msg_type, topic: str, rate_hz: float) -> None:
+        self.publisher = node.create_publisher(msg_type, topic, qos.STREAM_QOS)  # ros2 topic echo's default
+        self.rate = FeedRate(rate_hz)
+
+    def offer(self, data: bytes, now_s: float) -> None:
+        """Publish ``data`` (CDR bytes) if the feed is due at monotonic time ``now_s``."""
+        if self.rate.due(now_s):
+            self.publisher.publish(data)
 
 
 # EventsExecutor.spin() and spin_until_future_complete(future) WITHOUT a timeout busy-loop on clock_gettime

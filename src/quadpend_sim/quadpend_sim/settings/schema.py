@@ -486,6 +486,12 @@ class SharedParameters(RunModeSettings, PathSettings):
     vehicle: VehicleParams = Field(description="quadrotor and pendulum (Tables 1-2)")
     duration_s: FinitePositive = Field(description="simulated time of one run (s); the paper's 32 s")
     horizon: HorizonSettings = Field(description="MPC preview (Section 4.1: 10 steps of 0.1 s)")
+    viewer_feed_rate_hz: Annotated[Float, Field(ge=0, le=1000), Rule("a finite number in [0, 1000]")] = Field(
+        description="sim_node and the outer loop copy the state and the attitude setpoint to viewer/state and "
+        "viewer/attitude_setpoint at most this often (wall clock, Hz), for live views, so that what a view "
+        "costs the graph does not grow with its speed; the other nodes ignore it; 0 = every tick (Hz, "
+        "[0, 1000])"
+    )
 
     @model_validator(mode="after")
     def _bounded_run(self):
