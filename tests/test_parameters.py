@@ -380,6 +380,18 @@ def test_a_bad_value_through_p_is_one_line(ros_env):
     assert line == "sim_node: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"
 
 
+def test_an_empty_list_through_p_is_one_line_that_names_it(ros_env, tmp_path):
+    """rcl reads `-p start_gate:=[]` as an unset value, and rclpy refuses to declare it with a ValueError that
+    names no parameter; a params file's `[]` the same, named in general."""
+    line = _fails_with_one_line([_exe("sim_node"), "--ros-args", "-p", "start_gate:=[]"], ros_env)
+    assert line == ("sim_node: parameter start_gate has no type: rcl reads '[]' as unset (an empty list has no "
+                    "element type); give it a typed value or leave it out")
+    path = tmp_path / "empty.yaml"
+    path.write_text("/**/sim_node:\n  ros__parameters:\n    start_gate: []\n")
+    line = _fails_with_one_line([_exe("sim_node"), "--ros-args", "--params-file", str(path)], ros_env)
+    assert line.startswith("sim_node: a parameter override has no type (rcl reads an empty list or a null as unset")
+
+
 def test_a_misspelt_key_in_a_params_file_is_named_with_a_suggestion(ros_env, tmp_path):
     path = tmp_path / "typo.yaml"
     path.write_text("/**/mpc_node:\n  ros__parameters:\n    input_weight: [1.0, 2.0, 3.0]\n")

@@ -364,6 +364,26 @@ def run_node(factory, name: str, args=None) -> int:
     return run_nodes([(name, factory)], args)
 
 
+def untyped_parameter_reason(argv: Iterable[str]) -> str:
+    """Why rclpy refused to declare a parameter override whose value has no type (its ValueError names none):
+    rcl reads ``-p name:=[]``, an empty list, as unset, and every override is declared with its value."""
+    import yaml
+
+    given = list(argv)
+    for flag, value in zip(given, given[1:]):
+        name, separator, text = value.partition(":=")
+        if flag in ("-p", "--param") and separator:
+            try:
+                parsed = yaml.safe_load(text)
+            except yaml.YAMLError:
+                continue
+            if parsed is None or parsed == []:
+                return (f"parameter {name} has no type: rcl reads {text!r} as unset (an empty list has no element "
+                        "type); give it a typed value or leave it out")
+    return ("a parameter override has no type (rcl reads an empty list or a null as unset, from -p or a "
+            "parameter file); give it a typed value or leave it out")
+
+
 def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
     """Several nodes in one process (``quadpend run --composed``), with :func:`run_node`'s rules.
 
@@ -423,6 +443,11 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                     node = factory()
                 except QuadpendError as error:
                     print(f"{name}: {error}", file=sys.stderr)
+                    return 1
+                except ValueError as error:
+                    if "PARAMETER_NOT_SET" not in str(error):
+                        raise
+                    print(f"{name}: {untyped_parameter_reason(sys.argv if args is None else args)}", file=sys.stderr)
                     return 1
                 nodes.append(node)
                 built.append((name, node))
