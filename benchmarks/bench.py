@@ -447,9 +447,10 @@ print(frames, flush=True)
 """
 
 
-# The floor of any live view: a process whose reader of `state` keeps the newest message, as the bridge's does,
-# and takes nothing (Fast DDS still delivers every state to it); prints "ready" once its reader exists, exits
-# on SIGTERM (the run's start gate waits for it to match).
+# What any view of the per-tick `state` topic costs at least: a process whose reader keeps the newest message, as
+# the bridge's reader of its feed does, and takes nothing (Fast DDS still delivers every state to it; the bridge
+# reads viewer/state, at most viewer_feed_rate_hz); prints "ready" once its reader exists, exits on SIGTERM (the
+# run's start gate waits for it to match).
 _STATE_READER_PROCESS = """
 import signal, sys, time
 import rclpy
@@ -489,8 +490,8 @@ def bench_viewer(ctx: BenchContext) -> dict:
     """Lockstep MPC-PD graph without the live view, with it (``quadpend run --foxglove``, a client subscribed
     to every channel, in its own process) and with it unwatched (no client), runs interleaved: tick 0 to the
     last tick, the bridge's CPU seconds (all of its process, and what it had taken when the graph started).
-    Target: the view slows the graph < 5 %. The bound, in the same invocation: the graph with a process that
-    only receives every state (no bridge)."""
+    Target: the view slows the graph < 5 %. In the same invocation, what a view of the per-tick topic would cost
+    (the bridge reads the viewer feed): the graph with a process that only receives every state (no bridge)."""
     return _viewer_cost(ctx, composed=False)
 
 
@@ -592,7 +593,7 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             f"{fox}_slowdown_paired (median of with / without per repeat)": {
                 "value": float(np.median(np.divide(run_s["with"], run_s["without"]))),
                 "unwatched": float(np.median(np.divide(run_s["unwatched"], run_s["without"]))), "target": "< 1.05"},
-            # the bound: what one more process receiving every state costs the graph, with no bridge at all
+            # what one more process receiving every state costs the graph (no bridge; the bridge reads the feed)
             f"{fox}_state_reader_slowdown (median / without)": {
                 "value": reader_only["median"] / without["median"],
                 "paired": float(np.median(np.divide(run_s["reader"], run_s["without"])))},

@@ -43,8 +43,10 @@
     end_x_m: 15.15151515151515
     # the live view reads viewer/state and viewer/attitude_setpoint, which sim_node and the outer loop
     # publish at most this often of wall time (Hz; 0 = every tick): a lockstep run publishes 1000+ states
-    # a second, and each delivery to one more reader costs the graph CPU
-    viewer_feed_rate_hz: 50.0
+    # a second, and each delivery to one more reader costs the graph CPU. Twice the bridge's sample rate
+    # (foxglove_bridge_node.sample_rate_hz: 50), so that every sample period holds a new one; in realtime,
+    # every tick
+    viewer_feed_rate_hz: 100.0
 /**/trajectory_node:
   ros__parameters:
     # The time law x_d(t) is our assumption (the paper gives none; docs/trajectory.md): trapezoidal

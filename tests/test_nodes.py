@@ -196,18 +196,18 @@ def test_the_measurement_reuses_the_state_message_when_noise_is_off(noisy, conte
 
 
 @pytest.mark.parametrize("rate_hz", [0.0, 1.0])
-def test_the_viewer_feeds_carry_the_tick_s_own_bytes_at_most_at_their_rate(rate_hz, context, monkeypatch):
+def test_the_viewer_feeds_carry_the_tick_s_own_bytes_at_their_rate_and_the_run_s_last(rate_hz, context, monkeypatch):
     """sim_node's viewer/state and the outer loop's viewer/attitude_setpoint are the very bytes of state and
-    attitude_setpoint: every tick with viewer_feed_rate_hz 0, and only the first of ticks that come within a
-    period (here within a second, at 1 Hz)."""
+    attitude_setpoint: every tick with viewer_feed_rate_hz 0; at 1 Hz, of ticks that come within a second, the
+    first, and the run's last: the outer loop's final tick, and the state held back when sim_node ends early."""
     from rclpy.parameter import Parameter
 
     from quadpend_control.nodes.pd_position_node import PdPositionNode
     from quadpend_sim.nodes.sim_node import SimNode
 
-    rate = [Parameter("viewer_feed_rate_hz", value=rate_hz)]
-    sim, outer = SimNode(context=context, parameter_overrides=rate), PdPositionNode(context=context,
-                                                                                    parameter_overrides=rate)
+    overrides = [Parameter("viewer_feed_rate_hz", value=rate_hz), Parameter("duration_s", value=0.1)]  # 10 ticks
+    sim = SimNode(context=context, parameter_overrides=overrides)
+    outer = PdPositionNode(context=context, parameter_overrides=overrides)
     published: dict[str, list] = {"state": [], "viewer/state": [], "setpoint": [], "viewer/setpoint": []}
     for name, publisher in (("state", sim.state_pub), ("viewer/state", sim.viewer_feed.publisher),
                             ("setpoint", outer.setpoint_pub), ("viewer/setpoint", outer.viewer_feed.publisher)):
@@ -215,18 +215,21 @@ def test_the_viewer_feeds_carry_the_tick_s_own_bytes_at_most_at_their_rate(rate_
     try:
         assert (sim.viewer_feed.publisher.topic_name, outer.viewer_feed.publisher.topic_name) == (
             "/viewer/state", "/viewer/attitude_setpoint")
-        for tick in range(5):
-            sim.core.advance(sim.applied_command())
-            sim.publish_tick()
+        for tick in [*range(1, 6), 10]:  # the outer loop answers ticks 1-5 and the final tick 10
+            if tick <= 5:
+                sim.core.advance(sim.applied_command())
+                sim.publish_tick()
             outer.process(tick, {"measurement": sim.core.outputs().state, "horizon": np.zeros((11, 10))})
+        sim.finish(0, "stopped at tick 5")  # before the end of its run
     finally:
         sim.destroy_node()
         outer.destroy_node()
-    assert len(published["state"]) == len(published["setpoint"]) == 5
-    fed = 5 if rate_hz == 0 else 1
+    assert len(published["state"]) == 5 and len(published["setpoint"]) == 6
+    fed = {"state": [0, 4], "setpoint": [0, 5]} if rate_hz else {"state": range(5), "setpoint": range(6)}
     for topic, feed in (("state", "viewer/state"), ("setpoint", "viewer/setpoint")):
-        assert len(published[feed]) == fed
-        assert all(copy is data for copy, data in zip(published[feed], published[topic][:fed], strict=True))
+        expected = [published[topic][i] for i in fed[topic]]
+        assert len(published[feed]) == len(expected)
+        assert all(copy is data for copy, data in zip(published[feed], expected, strict=True)), topic
 
 
 class _RecordingLock:

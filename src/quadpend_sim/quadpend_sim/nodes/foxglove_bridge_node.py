@@ -232,7 +232,8 @@ class FoxgloveBridgeNode(Node):
 
     def on_state(self, data: bytes) -> None:
         """Forward; a plot sample in every new slot of ``plot_every_ticks`` ticks, a scene in every new slot of
-        ``scene_every_ticks`` (with every state: ticks 0, N, 2N, ...; sampled: the first state taken in each)."""
+        ``scene_every_ticks`` (with every state, ``sample_rate_hz`` and ``viewer_feed_rate_hz`` 0: ticks 0, N, 2N,
+        ...; otherwise the first state taken in each)."""
         self.states_handled += 1
         self._forward(self.state_channel, data, "quadpend_msgs/msg/VehicleState")
         tick = wire.read_tick(data)

@@ -316,11 +316,12 @@ class SimNode(Node):
         if not self.lockstep:  # before publish: an answer may come during it
             self.latest_publication = (out.tick, time.monotonic())
         self.state_pub.publish(state_bytes)
-        self.viewer_feed.offer(state_bytes, time.monotonic())
         # without noise the measurement is the state: the same bytes, not a second serialization
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
         self.measurement_pub.publish(state_bytes if same else wire.encode_state(out.measurement, out.tick,
                                                                                 stamp_ns, **common))
+        # after the measurement, which the controllers answer
+        self.viewer_feed.offer(state_bytes, time.monotonic(), last=out.tick >= self.final_tick)
         self.published_states += 1
         self.last_publish_wall = time.monotonic()
         every = self.settings.visualization_every_ticks
@@ -430,6 +431,7 @@ class SimNode(Node):
             return
         self.done = True
         self.publish_pending_visualization()  # realtime: the last tick's (its command is not waited for)
+        self.viewer_feed.flush()  # a run that ended early: its last state
         if self.clock is not None:
             self.clock.request_stop()  # no join under the lock (finish() joins)
         self.exit_code = code

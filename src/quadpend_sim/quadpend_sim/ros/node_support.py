@@ -224,16 +224,28 @@ def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
 
 class ViewerFeed:
     """A copy of a per-tick stream for live views: the same serialized message on ``topic``, at most ``rate_hz``
-    times a second of wall time (:class:`quadpend_sim.viewer.feed.FeedRate`; 0 = every message)."""
+    times a second of wall time (:class:`quadpend_sim.viewer.feed.FeedRate`; 0 = every message), and the run's
+    last message whenever it comes, so that a view ends where the run did."""
 
     def __init__(self, node: Node, msg_type, topic: str, rate_hz: float) -> None:
         self.publisher = node.create_publisher(msg_type, topic, qos.STREAM_QOS)  # ros2 topic echo's default
         self.rate = FeedRate(rate_hz)
+        self.held: bytes | None = None  # the newest message not published
 
-    def offer(self, data: bytes, now_s: float) -> None:
-        """Publish ``data`` (CDR bytes) if the feed is due at monotonic time ``now_s``."""
-        if self.rate.due(now_s):
+    def offer(self, data: bytes, now_s: float, last: bool = False) -> None:
+        """Publish ``data`` (CDR bytes) if the feed is due at monotonic time ``now_s`` or it is the run's ``last``;
+        hold it otherwise (:meth:`flush`)."""
+        if self.rate.due(now_s) or last:
             self.publisher.publish(data)
+            self.held = None
+        else:
+            self.held = data
+
+    def flush(self) -> None:
+        """Publish the held message, if any: a run that ends before its last tick (a divergence, a stop)."""
+        if self.held is not None:
+            self.publisher.publish(self.held)
+            self.held = None
 
 
 # EventsExecutor.spin() and spin_until_future_complete(future) WITHOUT a timeout busy-loop on clock_gettime
@@ -367,10 +379,11 @@ def run_node(factory, name: str, args=None) -> int:
 def untyped_parameter_reason(argv: Iterable[str]) -> str:
     """Why rclpy refused to declare a parameter override whose value has no type (its ValueError names none):
     rcl reads ``-p name:=[]``, an empty list, as unset, and every override is declared with its value."""
+    import itertools
+
     import yaml
 
-    given = list(argv)
-    for flag, value in zip(given, given[1:]):
+    for flag, value in itertools.pairwise(argv):
         name, separator, text = value.partition(":=")
         if flag in ("-p", "--param") and separator:
             try:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 
 class FeedRate:
-    """Passes at most ``rate_hz`` calls a second of a monotonic clock; 0 = every call.
+    """Passes ``rate_hz`` calls a second of a monotonic clock on average, no two closer than 0.75 of a period;
+    0 = every call.
 
     Call k + 1 is due a period after call k was due, less a quarter period of slack, so that a 100 Hz stream with
     jitter fed at 50 Hz passes every other message rather than every third. After a stall the next call passes at
