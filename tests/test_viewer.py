@@ -556,9 +556,11 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         assert (sample["m2_x_m"], sample["m2_z_m"]) == tuple(st.mass2_position_m[row, [0, 2]])
 
     stamp_row = {round(s * 1e9): i for i, s in enumerate(st.stamp_s)}
-    with_paths = 0
-    for log_time, payload in by_topic[fs.SCENE_TOPIC]:
+    with_paths, with_planned = [], []  # indices of the scenes that carry the trails, and the planned path
+    for index, (log_time, payload) in enumerate(by_topic[fs.SCENE_TOPIC]):
         entities = {e.id: e for e in scene_cls.FromString(payload).entities}
+        if "flown_path" in entities:
+            with_paths.append(index)
         row = stamp_row[log_time]
         p = entities["quadrotor"].cubes[0].pose.position
         assert (p.x, p.y, p.z) == tuple(st.state[row, 0:3])
@@ -566,12 +568,16 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
         np.testing.assert_allclose([o.x, o.y, o.z, o.w], fs.quaternion_zyx(*st.state[row, 3:6]), atol=1e-15)
         m2 = entities["pendulum"].spheres[1].pose.position
         assert (m2.x, m2.y, m2.z) == tuple(st.mass2_position_m[row])
-        if "planned_path" in entities:  # with every paths_every_scenes-th scene
+        if "planned_path" in entities:
             planned = entities["planned_path"].lines[0].points
             assert [(q.x, q.z) for q in planned] == [tuple(v) for v in data.planned_path_m[:, [0, 2]]]
-            with_paths += 1
-    assert with_paths == len(range(0, len(by_topic[fs.SCENE_TOPIC]),
-                                   paper_section("foxglove_bridge_node")["paths_every_scenes"]))
+            with_planned.append(index)
+    # the paths go with every paths_every_scenes-th scene the bridge builds; it counts the scenes built before
+    # the client subscribed too, so the first one the client sees is any of the first paths_every_scenes
+    every = paper_section("foxglove_bridge_node")["paths_every_scenes"]
+    assert with_paths == list(range(with_paths[0], len(by_topic[fs.SCENE_TOPIC]), every)) and with_paths[0] < every
+    # and the planned path with each of them once the bridge has it (latched, it may come after the first scene)
+    assert with_planned and with_planned == with_paths[len(with_paths) - len(with_planned):]
 
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
