@@ -56,7 +56,6 @@ class OuterLoopNode(Node):
         self.params = ParameterBinding(self, section, model, live=live, layers=layers)
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only
         self.tick_ns = round(self.mode.tick_s * 1e9)
-        self.final_tick = round(self.mode.duration_s / self.mode.tick_s)
         self.failures = 0
         self.build_loop(self.params.settings)
         self.params.on_change(self.build_loop)
@@ -122,7 +121,7 @@ class OuterLoopNode(Node):
         setpoint = self.compute(tick, measurement, horizon, accel)
         data = wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME)
         self.setpoint_pub.publish(data)
-        self.viewer_feed.offer(data, time.monotonic(), last=tick >= self.final_tick)
+        self.viewer_feed.offer(data, time.monotonic(), last=tick >= self.mode.final_tick)
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:

@@ -92,7 +92,7 @@ def run(stack: Stack) -> RunLog:
     single_threaded_blas()  # as every node of the graph does (quadpend_sim.runtime)
     sim, trajectory, outer, inner = stack.sim, stack.trajectory, stack.outer, stack.inner
     tick_s = stack.sim_settings.tick_s
-    final = round(stack.sim_settings.duration_s / tick_s)
+    final = stack.sim_settings.final_tick
     steps, dt = stack.horizon.steps, stack.horizon.dt_s
     solve_every = getattr(outer, "steps_per_solve", 1)
     needs_preview = getattr(outer, "uses_preview", True)  # only the MPC reads the reference beyond row 0

@@ -83,7 +83,7 @@ class SimNode(Node):
         # call (about 0.4 s), which would make the first realtime ticks late
         kernels.compile_all()
         self.tick_ns = round(self.settings.tick_s * 1e9)
-        self.final_tick = round(self.settings.duration_s / self.settings.tick_s)
+        self.final_tick = self.settings.final_tick
         self.lockstep = self.settings.clock_mode == "lockstep"
 
         self.commands = CommandGuard(vehicle.hover_thrust_n, self.settings.stale_command_ticks)
@@ -320,10 +320,10 @@ class SimNode(Node):
         same = out.measurement.tobytes() == out.state.tobytes()  # bit for bit (signed zeros too)
         self.measurement_pub.publish(state_bytes if same else wire.encode_state(out.measurement, out.tick,
                                                                                 stamp_ns, **common))
-        # after the measurement, which the controllers answer
-        self.viewer_feed.offer(state_bytes, time.monotonic(), last=out.tick >= self.final_tick)
         self.published_states += 1
         self.last_publish_wall = time.monotonic()
+        # after the measurement, which the controllers answer
+        self.viewer_feed.offer(state_bytes, self.last_publish_wall, last=out.tick >= self.final_tick)
         every = self.settings.visualization_every_ticks
         if every > 0 and out.tick % every == 0:
             if self.lockstep:

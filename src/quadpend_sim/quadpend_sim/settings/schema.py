@@ -503,6 +503,11 @@ class SharedParameters(RunModeSettings, PathSettings):
             )
         return self
 
+    @property
+    def final_tick(self) -> int:
+        """The run's last tick, ``duration_s / tick_s`` rounded (its state is the run's last)."""
+        return round(self.duration_s / self.tick_s)
+
 
 # ===================================================================================== sim_node
 
