@@ -407,10 +407,10 @@ def bench_graph(ctx: BenchContext) -> dict:
     return out
 
 
-# A Foxglove client subscribed to every channel, in its own process as a viewer is (in a thread of the bench's
-# process it would share the interpreter lock with the listener that times the run). It waits for the bridge's
-# ready file (argv[1]) and connects while the other nodes start, so its own start-up is not in the run; prints
-# "subscribed", then, when terminated, the frames it received.
+# A Foxglove client subscribed to every channel, or to those named in argv[2] (comma-separated), in its own process
+# as a viewer is (in a thread of the bench's process it would share the interpreter lock with the listener that
+# times the run). It waits for the bridge's ready file (argv[1]) and connects while the other nodes start, so its
+# own start-up is not in the run; prints "subscribed", then, when terminated, the frames it received.
 _LIVE_VIEW_CLIENT = """
 import json, signal, sys, time
 from pathlib import Path
@@ -432,8 +432,10 @@ with connect(ready.read_text().strip(), subprotocols=["foxglove.sdk.v1", "foxglo
         message = json.loads(ws.recv(timeout=30))
         if message.get("op") == "advertise":
             break
+    wanted = set(sys.argv[2].split(",")) if len(sys.argv) > 2 else None
     ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-        {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])]}))
+        {"id": i, "channelId": channel["id"]} for i, channel in enumerate(message["channels"])
+        if wanted is None or channel["topic"] in wanted]}))
     print("subscribed", flush=True)
     try:
         while not stop:
@@ -466,6 +468,18 @@ while True:
 """
 
 
+def _layout_topics() -> list[str]:
+    """The topics the panels of the shipped Foxglove layout (config/foxglove/quadpend.json) show: those a viewer
+    that opens it subscribes to (the 3-D panel's visible topics, the plots' message paths)."""
+    layout = json.loads((Path(__file__).resolve().parents[1] / "config" / "foxglove" / "quadpend.json").read_text())
+    topics = set()
+    for panel in layout["configById"].values():
+        topics |= {topic for topic, shown in panel.get("topics", {}).items() if shown.get("visible")}
+        paths = [p["value"] for p in panel.get("paths", [])] + [panel.get("xAxisPath", {}).get("value", "")]
+        topics |= {path.split(".")[0] for path in paths if path}
+    return sorted(topics)
+
+
 def _script_process(script: str, *args: str) -> subprocess.Popen:
     """``python -c script args``, its standard output a text pipe (the helper processes of the benchmarks)."""
     return subprocess.Popen([sys.executable, "-c", script, *args], stdout=subprocess.PIPE, text=True)
@@ -488,8 +502,9 @@ def _stop_live_view_client(client: subprocess.Popen) -> int:
 
 def bench_viewer(ctx: BenchContext) -> dict:
     """Lockstep MPC-PD graph without the live view, with it (``quadpend run --foxglove``, a client subscribed
-    to every channel, in its own process) and with it unwatched (no client), runs interleaved: tick 0 to the
-    last tick, the bridge's CPU seconds (all of its process, and what it had taken when the graph started).
+    to every channel, in its own process), with a client subscribed to what the shipped layout shows (as Foxglove
+    with it open is) and with it unwatched (no client), runs interleaved: tick 0 to the last tick, the bridge's CPU
+    seconds (all of its process, and what it had taken when the graph started).
     Target: the view slows the graph < 5 %. In the same invocation, what a view of the per-tick topic would cost
     (the bridge reads the viewer feed): the graph with a process that only receives every state (no bridge)."""
     return _viewer_cost(ctx, composed=False)
@@ -507,14 +522,16 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
     from quadpend_control.runner.launcher import GraphRun, ViewerOptions
 
     layers = config.load_config()
-    run_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": [], "reader": []}
-    frames, graph_cpu_s = [], []
-    bridge_cpu_s: dict[str, list[float]] = {"with": [], "unwatched": []}
+    layout_topics = ",".join(_layout_topics())
+    run_s: dict[str, list[float]] = {"without": [], "with": [], "layout": [], "unwatched": [], "reader": []}
+    frames: dict[str, list[int]] = {"with": [], "layout": []}
+    graph_cpu_s = []
+    bridge_cpu_s: dict[str, list[float]] = {"with": [], "layout": [], "unwatched": []}
     bridge_startup_cpu_s: list[float] = []
-    bridge_during_s: dict[str, list[float]] = {"with": [], "unwatched": []}
-    graph_during_s: dict[str, list[float]] = {"without": [], "with": [], "unwatched": [], "reader": []}
+    bridge_during_s: dict[str, list[float]] = {"with": [], "layout": [], "unwatched": []}
+    graph_during_s: dict[str, list[float]] = {name: [] for name in run_s}
     for _ in range(ctx.repeats):
-        for name, viewer in (("without", None), ("with", ViewerOptions(port=0)),
+        for name, viewer in (("without", None), ("with", ViewerOptions(port=0)), ("layout", ViewerOptions(port=0)),
                              ("unwatched", ViewerOptions(port=0)), ("reader", None)):
             listener = _listener()
             stop, client, reader, series = threading.Event(), None, None, {}
@@ -535,6 +552,8 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                 try:
                     if name == "with":
                         client = _script_process(_LIVE_VIEW_CLIENT, str(graph.viewer_ready_file))
+                    if name == "layout":  # what Foxglove subscribes to with the shipped layout open
+                        client = _script_process(_LIVE_VIEW_CLIENT, str(graph.viewer_ready_file), layout_topics)
                     if name == "reader":
                         reader = _script_process(_STATE_READER_PROCESS)
                         _wait_for_line(reader, "ready", "the state reader")
@@ -575,16 +594,18 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                 bridge_cpu_s[name].append(cpu.pop("foxglove_bridge_node", float("nan")))
                 bridge_during_s[name].append(during.pop("foxglove_bridge_node", float("nan")))
             graph_during_s[name].append(sum(during.values()))
+            if name in frames:
+                frames[name].append(received)
             if name == "with":
-                frames.append(received)
                 graph_cpu_s.append(sum(cpu.values()))
-    without, with_view = _stats(run_s["without"]), _stats(run_s["with"])
+    without, with_view, with_layout = _stats(run_s["without"]), _stats(run_s["with"]), _stats(run_s["layout"])
     unwatched, reader_only = _stats(run_s["unwatched"]), _stats(run_s["reader"])
     graph, fox = (("graph_lockstep_mpc_composed", "foxglove_composed") if composed
                   else ("graph_lockstep_mpc", "foxglove"))
     # the table printer and --compare take a dict per entry
     return {f"{graph}_no_view_run_s": without, f"{graph}_foxglove_run_s": with_view,
             f"{graph}_foxglove_unwatched_run_s": unwatched, f"{graph}_state_reader_run_s": reader_only,
+            f"{graph}_foxglove_layout_run_s": with_layout,
             f"{fox}_slowdown (median with / without)": {"value": with_view["median"] / without["median"],
                                                         "target": "< 1.05"},
             f"{fox}_unwatched_slowdown (median / without)": {"value": unwatched["median"] / without["median"],
@@ -593,22 +614,28 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             f"{fox}_slowdown_paired (median of with / without per repeat)": {
                 "value": float(np.median(np.divide(run_s["with"], run_s["without"]))),
                 "unwatched": float(np.median(np.divide(run_s["unwatched"], run_s["without"]))), "target": "< 1.05"},
+            # a client subscribed to the channels the shipped layout shows, as Foxglove with it open is
+            f"{fox}_layout_slowdown (median / without)": {"value": with_layout["median"] / without["median"],
+                                                          "paired": float(np.median(np.divide(run_s["layout"],
+                                                                                              run_s["without"]))),
+                                                          "topics": layout_topics, "target": "< 1.05"},
             # what one more process receiving every state costs the graph (no bridge; the bridge reads the feed)
             f"{fox}_state_reader_slowdown (median / without)": {
                 "value": reader_only["median"] / without["median"],
                 "paired": float(np.median(np.divide(run_s["reader"], run_s["without"])))},
-            f"{fox}_frames_received_per_run": {"value": frames},
-            f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"]},
+            f"{fox}_frames_received_per_run": {"value": frames["with"], "layout": frames["layout"]},
+            f"{fox}_bridge_cpu_s_per_run": {"value": bridge_cpu_s["with"], "layout": bridge_cpu_s["layout"]},
             f"{fox}_unwatched_bridge_cpu_s_per_run": {"value": bridge_cpu_s["unwatched"]},
             f"{fox}_bridge_cpu_s_at_graph_start": {"value": bridge_startup_cpu_s},
             # tick 0 to the last tick: the bridge's CPU against the graph's own (the lever the wall ratio
             # depends on, and much less on the machine's other load)
             f"{fox}_bridge_cpu_s_tick0_to_end": {"watched": bridge_during_s["with"],
+                                                 "layout": bridge_during_s["layout"],
                                                  "unwatched": bridge_during_s["unwatched"]},
             f"{fox}_graph_cpu_s_tick0_to_end": graph_during_s,
             f"{fox}_bridge_over_graph_cpu_tick0_to_end": {
                 variant: float(np.median(bridge_during_s[variant]) / np.median(graph_during_s[variant]))
-                for variant in ("with", "unwatched")},
+                for variant in ("with", "layout", "unwatched")},
             f"{'composed_' if composed else ''}other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 

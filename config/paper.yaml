@@ -299,7 +299,8 @@
     # graph needs (docs/performance.md, "Live view cost"); 0 = every message
     sample_rate_hz: 50.0
     # queued messages are handed to the server together once per period of wall time (s): one wake-up of its
-    # sender per batch instead of per message, which was most of the bridge's CPU (docs/performance.md)
+    # sender per batch instead of per message, which was most of the bridge's CPU (docs/performance.md);
+    # sampling, every whole number of sample periods that fits (0.05 s at 50 Hz: every 2nd, 40 ms)
     send_period_s: 0.05
     # longest trail (flown path of the quadrotor and of m2) kept per body
     trail_max_points: 4000

@@ -44,3 +44,11 @@ def test_headless_benchmark_writes_the_keys_the_reference_file_compares(tmp_path
         assert results[key]["n"] >= 1 and results[key]["median"] > 0
     printed = capsys.readouterr().out.splitlines()
     assert any(line.startswith("headless_mpc_rk4_s") and "new/old median" in line for line in printed)
+
+
+def test_the_viewer_benchmark_s_layout_client_subscribes_to_what_the_shipped_layout_shows():
+    """The "layout" client of the viewer benchmark stands for Foxglove with config/foxglove/quadpend.json open: the
+    live channels its panels show, not the JSON plot channels only a client subscribing to everything takes."""
+    topics = BENCH["_layout_topics"]()
+    assert {"/quadpend/scene", "/state", "/attitude_setpoint", "/mpc/diagnostics"} <= set(topics)
+    assert not {"/quadpend/plot", "/quadpend/mpc"} & set(topics)

@@ -323,6 +323,7 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
 
     node = FoxgloveBridgeNode(context=context, parameter_overrides=[
         Parameter("port", value=0), Parameter("sample_rate_hz", value=10.0), Parameter("scene_every_ticks", value=4)])
+    node.clock_thread.stop()  # the test hands out the periods itself
     graph = rclpy.create_node("sampling_test_publisher", context=context)
     sink = None
     try:
@@ -378,6 +379,41 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
         if sink is not None:
             sink.close()
         graph.destroy_node()
+        node.destroy_node()
+
+
+def test_a_sampling_bridge_s_clock_thread_sends_and_reports_at_their_periods_and_ends_the_node_on_an_error(
+        context):
+    """Sampling, one thread does the bridge's periodic work: each period samples, every send_period_s (whole
+    periods) hands the batch to the server, every match-report period polls the report; the executor gets no
+    timer of the bridge's. An exception there ends the node (exit 1) through its done future."""
+    from rclpy.parameter import Parameter
+
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("sample_rate_hz", value=50.0), Parameter("send_period_s", value=0.07)])
+    try:
+        assert list(node.timers) == []
+        wait_for(lambda: node.sample_periods >= 3, 30.0, lambda: time.sleep(0.05), "the clock thread's periods")
+        node.clock_thread.stop()
+        calls = []
+        node.on_send_period = lambda: calls.append("send")
+        node.match_reporter.poll = lambda: calls.append("report")
+        node.sample_periods = 0
+        for _ in range(6):
+            node.on_clock_period()
+            calls.append("|")
+        # 0.07 s holds 3 whole periods of 20 ms; the report's 50 ms, 2
+        assert "".join(c[0] for c in calls) == "|r|s|r||sr|"
+
+        def fail() -> None:
+            raise RuntimeError("scene builder broke")
+
+        node.on_sample_period = fail
+        assert node.on_clock_period() is False
+        assert node.done_future.done() and node.exit_code == 1
+    finally:
         node.destroy_node()
 
 
@@ -588,6 +624,7 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     forwarded = [decode(payload) for _, payload in by_topic["/state"]]
     ticks = [state.tick for state in forwarded]  # the sampled states, in order, each as the bag has it
     assert len(ticks) >= 20 and ticks == sorted(set(ticks)), ticks
+    assert ticks[-1] == int(st.tick[-1])  # the feed's last tick, taken when the bridge stops: the view ends there
     for (log_time, _payload), state in zip(by_topic["/state"], forwarded, strict=True):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)

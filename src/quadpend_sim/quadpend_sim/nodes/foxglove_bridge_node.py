@@ -18,14 +18,18 @@ Channels on the WebSocket (quadpend_sim.viewer.foxglove_scene):
   (config/foxglove/quadpend.json) read the same message paths live and from a bag.
 
 With ``sample_rate_hz`` > 0 (config/paper.yaml: 50) the state and the attitude setpoint are sampled: their
-readers keep only the newest message (``LATEST_QOS``, best effort) on a node no executor spins, and a steady
-timer takes it at that rate, so the bridge costs the same CPU whether the graph publishes 100 or 1500 states a
-second; the scene and plot decimation counts the ticks sampled. The MPC diagnostics (every solve is shown) are
-taken by the same timer, each message that came since the last period. 0 = a callback per message.
+readers keep only the newest message (``LATEST_QOS``, best effort) on a node no executor spins, and the
+bridge's own clock thread (``DeadlineClock``) takes it at that rate, so the bridge costs the same CPU whether
+the graph publishes 100 or 1500 states a second; the scene and plot decimation counts the ticks sampled. The
+MPC diagnostics (every solve is shown) are taken in the same period, each message that came since the last.
+That thread also sends the batches and polls the matched-endpoint report: one wake-up per period where the
+executor's timers took three, each costing more CPU than a thread's sleep (docs/performance.md, "The bridge's
+clock thread"). 0 = a callback per message, and executor timers.
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
-are queued and handed to the server together every ``send_period_s`` of wall time (a steady timer), and a
-channel no client subscribes to costs no decoding or encoding. The server binds to ``host`` (127.0.0.1 by
+are queued and handed to the server together every ``send_period_s`` of wall time (sampling: every whole number
+of sample periods that fits in it, at least one), and a channel no client subscribes to costs no decoding or
+encoding. The server binds to ``host`` (127.0.0.1 by
 default). The Foxglove protocol has no authentication: whoever reaches the port sees the run. A port that
 cannot be bound stops the node with one line (exit 1) before it writes ``ready_file``; once serving, the file
 holds the URL (``ws://host:port``).
@@ -34,6 +38,8 @@ holds the URL (``ws://host:port``).
 from __future__ import annotations
 
 import sys
+import threading
+import traceback
 from pathlib import Path
 
 import foxglove
@@ -42,15 +48,17 @@ from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.task import Future
 
 from quadpend_msgs.msg import AttitudeSetpoint, MpcDiagnostics, VehicleState
 from quadpend_sim.bag.writer import cdr_stamp_ns, make_typestore
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
+from quadpend_sim.ros.deadline_clock import DeadlineClock
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
 from quadpend_sim.ros.qos import LATCHED_QOS, LATEST_QOS, STREAM_QOS
-from quadpend_sim.ros.readiness import MatchReporter
+from quadpend_sim.ros.readiness import POLL_PERIOD_S, MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 from quadpend_sim.viewer.foxglove_scene import (
     MPC_SCHEMA,
@@ -97,10 +105,15 @@ class FoxgloveBridgeNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__("foxglove_bridge_node", **node_options(**node_kwargs))
-        self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
+        # first: see quadpend_sim.ros.readiness. Sampling, the clock thread polls it (no timer of its own)
+        self.match_reporter = MatchReporter(self, timer=False)
         # every parameter is read once, when the server starts, so all are read-only
         self.params = ParameterBinding(self, "foxglove_bridge_node", FoxgloveBridgeNodeParameters, live=())
         self.settings = self.params.settings
+        self.clock_thread: DeadlineClock | None = None
+        self.lock = threading.Lock()  # the clock thread's period against the executor's callbacks
+        self.done_future = Future()  # completed only when the clock thread fails (run_node then ends the node)
+        self.exit_code = 0
         if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
             raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
                               "does not exist")
@@ -138,8 +151,15 @@ class FoxgloveBridgeNode(Node):
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
                                 enable_rosout=False, use_global_arguments=False)
-            self.service_every_periods = max(1, int(SERVICE_PERIOD_S * self.settings.sample_rate_hz + 1e-9))
-            self.create_timer(1.0 / self.settings.sample_rate_hz, timer_callback(self.on_sample_period),
+            rate_hz = self.settings.sample_rate_hz
+            self.service_every_periods = max(1, int(SERVICE_PERIOD_S * rate_hz + 1e-9))
+            self.send_every_periods = max(1, int(self.settings.send_period_s * rate_hz + 1e-9))
+            self.report_every_periods = max(1, int(POLL_PERIOD_S * rate_hz + 1e-9))
+            # no catch-up: after a stall the next period takes the newest state, as one late period would
+            self.clock_thread = DeadlineClock(1.0 / rate_hz, self.on_clock_period, name="foxglove-sampler",
+                                              max_catchup_ticks=0)
+        else:
+            self.create_timer(POLL_PERIOD_S, timer_callback(self.match_reporter.poll),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
@@ -154,8 +174,11 @@ class FoxgloveBridgeNode(Node):
         }
         self.on_demand_subscriptions: dict[str, object] = {}
         # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
-        self.create_timer(self.settings.send_period_s, timer_callback(self.on_send_period),
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.clock_thread is None:
+            self.create_timer(self.settings.send_period_s, timer_callback(self.on_send_period),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.clock_thread.start()
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
@@ -188,6 +211,25 @@ class FoxgloveBridgeNode(Node):
             self.sampler.destroy_subscription(subscription)
         else:
             self.destroy_subscription(subscription)
+
+    def on_clock_period(self) -> bool:
+        """One period of the clock thread: sample; every ``send_every_periods`` send, every
+        ``report_every_periods`` poll the match report. An exception ends the node (exit 1), as one raised in an
+        executor's callback would, with its traceback in the log."""
+        try:
+            with self.lock:
+                self.on_sample_period()
+                if self.sample_periods % self.send_every_periods == 0:
+                    self.on_send_period()
+                if self.sample_periods % self.report_every_periods == 0:
+                    self.match_reporter.poll()
+        except Exception as error:
+            self.get_logger().error(f"live view stopped: {type(error).__name__}: {error}\n"
+                                    f"{traceback.format_exc()}")
+            self.exit_code = 1
+            self.done_future.done() or self.done_future.set_result(True)
+            return False
+        return True
 
     def on_sample_period(self) -> None:
         """Hand what every sampled reader received since the last period to its callback: the newest message
@@ -260,7 +302,9 @@ class FoxgloveBridgeNode(Node):
         self._forward(self.setpoint_channel, data, "quadpend_msgs/msg/AttitudeSetpoint")
 
     def on_planned_path(self, msg: PathMsg) -> None:
-        self.builder.set_planned_path(np.array([_xyz(p.pose.position) for p in msg.poses]))
+        path = np.array([_xyz(p.pose.position) for p in msg.poses])
+        with self.lock:
+            self.builder.set_planned_path(path)
 
     def on_mpc(self, data: bytes) -> None:
         self._forward(self.mpc_raw_channel, data, "quadpend_msgs/msg/MpcDiagnostics")
@@ -271,10 +315,16 @@ class FoxgloveBridgeNode(Node):
                         stamp_ns)
 
     def close(self, executor=None) -> None:
-        """Send what is queued and stop the server (safe to call twice): ``run_node``'s last step (which passes
-        its executor, unused here), ``destroy_node`` and the replay's live view."""
+        """Take what the sampled readers hold, send what is queued and stop the server (safe to call twice):
+        ``run_node``'s last step (which passes its executor, unused here), ``destroy_node`` and the replay's live
+        view."""
+        clock_thread = getattr(self, "clock_thread", None)
+        if clock_thread is not None:
+            clock_thread.stop()  # its last period has run: nothing is queued after the flush below
         server, self.server = getattr(self, "server", None), None
         if server is not None:
+            if clock_thread is not None and not self.exit_code:  # (not again after it failed)
+                self.on_sample_period()  # what came after the last period: a view ends where the run did
             self.outbox.flush()
             server.stop()
 

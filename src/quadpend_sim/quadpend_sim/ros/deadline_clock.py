@@ -1,4 +1,6 @@
 """The realtime tick: a dedicated thread that sleeps to absolute deadlines, and the lateness it measured. No rclpy.
+(foxglove_bridge_node's sample period runs on one too, with no catch-up: a thread's sleep costs less CPU than an
+executor's timer event.)
 
 An rclpy timer re-arms from the executor's wake-up, so every late callback delays the ones after it, and the run
 drifts behind the wall clock (a 120 s run ended 2.2 s behind). Here deadline k is ``t0 + k * period`` on the

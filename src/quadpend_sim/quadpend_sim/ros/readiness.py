@@ -26,7 +26,7 @@ from quadpend_sim.ros import qos
 from quadpend_sim.ros.node_support import timer_callback
 
 TOPIC_MATCHES = "graph/matches"
-_POLL_PERIOD_S = 0.05
+POLL_PERIOD_S = 0.05
 _IGNORED = ("/rosout", "/parameter_events")
 
 
@@ -36,14 +36,16 @@ def _fully_qualified(node: Node) -> str:
 
 
 class MatchReporter:
-    """Publishes ``node``'s matched-endpoint counts on ``graph/matches`` whenever they change."""
+    """Publishes ``node``'s matched-endpoint counts on ``graph/matches`` whenever they change: polled every
+    ``POLL_PERIOD_S`` by a timer of the node, or, with ``timer=False``, by whoever calls :meth:`poll` that often
+    (a node with its own clock thread, which spares its executor a timer event per poll)."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, timer: bool = True) -> None:
         self._node = node
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
         self._last: dict[str, int] | None = None
-        # a steady-clock timer: the node's clock may be /clock, which stands still before tick 0
-        node.create_timer(_POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if timer:  # steady clock: the node's clock may be /clock, which stands still before tick 0
+            node.create_timer(POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def counts(self) -> dict[str, int]:
         """``publisher:<topic>`` -> matched subscriptions, ``subscription:<topic>`` -> matched publishers

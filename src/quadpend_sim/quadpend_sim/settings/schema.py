@@ -854,7 +854,8 @@ class BridgeSettings(Settings):
     )
     send_period_s: Annotated[Float, Field(gt=0, le=1), Rule("a finite number in (0, 1]")] = Field(
         description="queued messages go to the server together once per period of wall time (s, (0, 1]): "
-        "its sender wakes once per batch instead of once per message; a viewer sees them up to this late"
+        "its sender wakes once per batch instead of once per message; a viewer sees them up to this late; "
+        "sampling, every whole number of sample periods that fits in it (at least one)"
     )
     trail_max_points: count(2) = Field(description="longest flown-path trail kept per body (points)")
     thrust_arrow_m_per_n: FinitePositive = Field(description="length of the thrust arrow per newton of U1 (m/N)")
