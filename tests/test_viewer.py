@@ -327,6 +327,7 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
     graph = rclpy.create_node("sampling_test_publisher", context=context)
     sink = None
     try:
+        assert len(list(node.timers)) == 1  # below 20 Hz, the match report's own poll timer
         # no callback of the bridge's own node takes states: the reader is on its sampler node
         subscribed = {topic for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(),
                                                                                            node.get_namespace())}
@@ -375,6 +376,12 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
         wait_for(lambda: len(shown()) >= 3, 30.0, lambda: (time.sleep(0.05), node.on_sample_period()),
                  "the three MPC solves to be handed on")
         assert shown() == [10, 20, 30]
+
+        # stopping, the bridge takes what came after its last period: a view ends where the run did
+        publisher.publish(_state_cdr(40))
+        time.sleep(1.0)
+        node.close()
+        assert trail_ticks[-1] == 40
     finally:
         if sink is not None:
             sink.close()
@@ -624,7 +631,7 @@ def test_live_view_matches_the_bag_of_the_same_run(live_run):
     forwarded = [decode(payload) for _, payload in by_topic["/state"]]
     ticks = [state.tick for state in forwarded]  # the sampled states, in order, each as the bag has it
     assert len(ticks) >= 20 and ticks == sorted(set(ticks)), ticks
-    assert ticks[-1] == int(st.tick[-1])  # the feed's last tick, taken when the bridge stops: the view ends there
+    assert ticks[-1] == int(st.tick[-1])  # the view ends at the run's last tick (the feed always carries it)
     for (log_time, _payload), state in zip(by_topic["/state"], forwarded, strict=True):
         row = row_of_tick[state.tick]
         assert log_time == round(st.stamp_s[row] * 1e9)

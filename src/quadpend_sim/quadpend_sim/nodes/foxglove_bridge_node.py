@@ -22,9 +22,9 @@ readers keep only the newest message (``LATEST_QOS``, best effort) on a node no 
 bridge's own clock thread (``DeadlineClock``) takes it at that rate, so the bridge costs the same CPU whether
 the graph publishes 100 or 1500 states a second; the scene and plot decimation counts the ticks sampled. The
 MPC diagnostics (every solve is shown) are taken in the same period, each message that came since the last.
-That thread also sends the batches and polls the matched-endpoint report: one wake-up per period where the
-executor's timers took three, each costing more CPU than a thread's sleep (docs/performance.md, "The bridge's
-clock thread"). 0 = a callback per message, and executor timers.
+That thread also sends the batches and polls the matched-endpoint report (at 20 Hz or more; a timer at lower
+rates): one wake-up per period where the executor's timers took three, each costing more CPU than a thread's sleep
+(docs/performance.md, "The bridge's clock thread"). 0 = a callback per message, and executor timers.
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
 are queued and handed to the server together every ``send_period_s`` of wall time (sampling: every whole number
@@ -154,11 +154,12 @@ class FoxgloveBridgeNode(Node):
             rate_hz = self.settings.sample_rate_hz
             self.service_every_periods = max(1, int(SERVICE_PERIOD_S * rate_hz + 1e-9))
             self.send_every_periods = max(1, int(self.settings.send_period_s * rate_hz + 1e-9))
-            self.report_every_periods = max(1, int(POLL_PERIOD_S * rate_hz + 1e-9))
+            # the report's poll period holds at least one sample period: polled by the thread, else by a timer
+            self.report_every_periods = int(POLL_PERIOD_S * rate_hz + 1e-9)
             # no catch-up: after a stall the next period takes the newest state, as one late period would
             self.clock_thread = DeadlineClock(1.0 / rate_hz, self.on_clock_period, name="foxglove-sampler",
                                               max_catchup_ticks=0)
-        else:
+        if self.clock_thread is None or self.report_every_periods == 0:
             self.create_timer(POLL_PERIOD_S, timer_callback(self.match_reporter.poll),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
@@ -177,8 +178,6 @@ class FoxgloveBridgeNode(Node):
         if self.clock_thread is None:
             self.create_timer(self.settings.send_period_s, timer_callback(self.on_send_period),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        else:
-            self.clock_thread.start()
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")
@@ -186,6 +185,8 @@ class FoxgloveBridgeNode(Node):
             tmp.replace(ready)
         self.get_logger().info(f"live view on {self.url} (Foxglove: Open connection, Foxglove WebSocket; "
                                "no authentication)")
+        if self.clock_thread is not None:
+            self.clock_thread.start()  # last: a node whose construction failed leaves no thread behind
 
     def _ros_channel(self, topic: str, msgtype: str) -> foxglove.Channel:
         """A channel carrying a ROS topic's CDR bytes, with the message definition a bag stores for it."""
@@ -221,7 +222,7 @@ class FoxgloveBridgeNode(Node):
                 self.on_sample_period()
                 if self.sample_periods % self.send_every_periods == 0:
                     self.on_send_period()
-                if self.sample_periods % self.report_every_periods == 0:
+                if self.report_every_periods and self.sample_periods % self.report_every_periods == 0:
                     self.match_reporter.poll()
         except Exception as error:
             self.get_logger().error(f"live view stopped: {type(error).__name__}: {error}\n"
@@ -319,14 +320,16 @@ class FoxgloveBridgeNode(Node):
         ``run_node``'s last step (which passes its executor, unused here), ``destroy_node`` and the replay's live
         view."""
         clock_thread = getattr(self, "clock_thread", None)
-        if clock_thread is not None:
-            clock_thread.stop()  # its last period has run: nothing is queued after the flush below
+        if clock_thread is not None:  # its last period has run: nothing is queued after the flush below
+            clock_thread.stop(timeout_s=2.0 + clock_thread.period_s)
         server, self.server = getattr(self, "server", None), None
         if server is not None:
-            if clock_thread is not None and not self.exit_code:  # (not again after it failed)
-                self.on_sample_period()  # what came after the last period: a view ends where the run did
-            self.outbox.flush()
-            server.stop()
+            try:
+                if clock_thread is not None and not self.exit_code:  # (not again after it failed)
+                    self.on_sample_period()  # what came after the last period: a view ends where the run did
+            finally:
+                self.outbox.flush()
+                server.stop()
 
     def destroy_node(self) -> None:
         self.close()
