@@ -750,6 +750,24 @@ def test_replay_serves_the_live_view_of_a_bag(live_run, graph_env):
     assert plots[-1]["tick"] == int(st.tick[-1])
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_replay_whose_live_view_fails_says_so(live_run, context, monkeypatch):
+    """The bridge's sampling thread failing during `quadpend replay --foxglove` ends the replay with a BagError
+    that names the failure, instead of a success with a view that stopped. In a context of the caller's (not
+    rclpy's default), the view's executor spins in that context: no thread of the replay raises."""
+    from quadpend_sim.bag.replay import replay
+    from quadpend_sim.errors import BagError
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+
+    def fail(self) -> None:
+        raise RuntimeError("scene builder broke")
+
+    monkeypatch.setattr(FoxgloveBridgeNode, "on_sample_period", fail)
+    with pytest.raises(BagError, match="replay: the live view stopped: RuntimeError: scene builder broke"):
+        replay(live_run["bag"], rate=20.0, topics=["/state"], publish_clock=False, context=context,
+               viewer=("127.0.0.1", 0))
+
+
 def test_paper_yaml_section_builds_the_bridge_settings(paper_config_path):
     from quadpend_sim.settings import config
 

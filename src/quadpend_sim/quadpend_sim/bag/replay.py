@@ -173,7 +173,7 @@ class _LiveView:
         node_kwargs = {**node_kwargs, "cli_args": [*node_kwargs.get("cli_args", ()), *remaps]}
         self.bridge = FoxgloveBridgeNode(parameter_overrides=[Parameter("host", value=host),
                                                               Parameter("port", value=int(port))], **node_kwargs)
-        self.executor = make_executor()
+        self.executor = make_executor(self.bridge.context)  # the replay's context, which may not be rclpy's default
         self.executor.add_node(self.bridge)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -195,7 +195,7 @@ class _LiveView:
     def drain(self, published: dict[str, int], timeout_s: float = 5.0) -> None:
         """Until the bridge has shown every replayed state (acknowledged by DDS is not yet taken), or, sampling,
         has taken the newest one (two sample periods after the replay's end), and handed its last batch to the
-        server."""
+        server. BagError if the bridge's sampling thread failed."""
         bridge = self.bridge
         if bridge.sampler is None:
             states = published.get(bridge.resolve_topic_name(ra.TOPIC_VIEWER_STATE), 0)
@@ -208,8 +208,10 @@ class _LiveView:
             def shown() -> bool:
                 return bridge.sample_periods >= periods + 2
         deadline = time.monotonic() + timeout_s
-        while (not shown() or bridge.outbox.pending) and time.monotonic() < deadline:
+        while (not shown() or bridge.outbox.pending) and time.monotonic() < deadline and not bridge.exit_code:
             time.sleep(0.01)
+        if bridge.exit_code:  # its sampling thread failed: the replay played, the view did not show it
+            raise BagError(f"replay: the live view stopped: {bridge.failure}")
 
     def close(self) -> None:
         self._stop.set()

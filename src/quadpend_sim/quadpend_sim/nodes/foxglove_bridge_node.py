@@ -114,6 +114,7 @@ class FoxgloveBridgeNode(Node):
         self.lock = threading.Lock()  # the clock thread's period against the executor's callbacks
         self.done_future = Future()  # completed only when the clock thread fails (run_node then ends the node)
         self.exit_code = 0
+        self.failure = ""  # why the clock thread stopped, when it failed
         if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
             raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
                               "does not exist")
@@ -225,8 +226,8 @@ class FoxgloveBridgeNode(Node):
                 if self.report_every_periods and self.sample_periods % self.report_every_periods == 0:
                     self.match_reporter.poll()
         except Exception as error:
-            self.get_logger().error(f"live view stopped: {type(error).__name__}: {error}\n"
-                                    f"{traceback.format_exc()}")
+            self.failure = f"{type(error).__name__}: {error}"
+            self.get_logger().error(f"live view stopped: {self.failure}\n{traceback.format_exc()}")
             self.exit_code = 1
             self.done_future.done() or self.done_future.set_result(True)
             return False

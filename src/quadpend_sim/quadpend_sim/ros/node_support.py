@@ -184,8 +184,9 @@ class ParameterBinding:
             listener(self.settings)
 
 
-def make_executor():
-    """The executor every quadpend node spins in (run_node, the recorder's drain, bench).
+def make_executor(context=None):
+    """The executor every quadpend node spins in (run_node, the recorder's drain, the replay's live view, bench),
+    of ``context`` (rclpy's default context if None: an executor spins only while its own context is ok).
 
     rclpy's EventsExecutor (rclpy.experimental, the default) dispatches from native code and makes a
     lockstep graph run 1.4x faster than the SingleThreadedExecutor (docs/performance.md), and takes a raw
@@ -200,9 +201,9 @@ def make_executor():
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:  # older distros
-            return SingleThreadedExecutor()
-        return EventsExecutor()
-    return SingleThreadedExecutor()
+            return SingleThreadedExecutor(context=context)
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
