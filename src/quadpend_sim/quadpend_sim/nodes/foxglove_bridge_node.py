@@ -152,17 +152,18 @@ class FoxgloveBridgeNode(Node):
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
                                 enable_rosout=False, use_global_arguments=False)
-            rate_hz = self.settings.sample_rate_hz
-            self.service_every_periods = max(1, int(SERVICE_PERIOD_S * rate_hz + 1e-9))
-            self.send_every_periods = max(1, int(self.settings.send_period_s * rate_hz + 1e-9))
+            def periods_in(seconds: float) -> int:  # whole sample periods
+                return int(seconds * self.settings.sample_rate_hz + 1e-9)
+
+            self.service_every_periods = max(1, periods_in(SERVICE_PERIOD_S))
+            self.send_every_periods = max(1, periods_in(self.settings.send_period_s))
             # the report's poll period holds at least one sample period: polled by the thread, else by a timer
-            self.report_every_periods = int(POLL_PERIOD_S * rate_hz + 1e-9)
+            self.report_every_periods = periods_in(POLL_PERIOD_S)
             # no catch-up: after a stall the next period takes the newest state, as one late period would
-            self.clock_thread = DeadlineClock(1.0 / rate_hz, self.on_clock_period, name="foxglove-sampler",
-                                              max_catchup_ticks=0)
+            self.clock_thread = DeadlineClock(1.0 / self.settings.sample_rate_hz, self.on_clock_period,
+                                              name="foxglove-sampler", max_catchup_ticks=0)
         if self.clock_thread is None or self.report_every_periods == 0:
-            self.create_timer(POLL_PERIOD_S, timer_callback(self.match_reporter.poll),
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.match_reporter.start_timer()
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
         # of their channels (a subscription's callbacks cost the bridge CPU even when it forwards nothing)

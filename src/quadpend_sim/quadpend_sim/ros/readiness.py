@@ -44,8 +44,14 @@ class MatchReporter:
         self._node = node
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
         self._last: dict[str, int] | None = None
-        if timer:  # steady clock: the node's clock may be /clock, which stands still before tick 0
-            node.create_timer(POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if timer:
+            self.start_timer()
+
+    def start_timer(self) -> None:
+        """Poll from a timer of the node, every ``POLL_PERIOD_S`` (the default; for a ``timer=False`` reporter
+        whose node cannot poll it that often after all)."""
+        # steady clock: the node's clock may be /clock, which stands still before tick 0
+        self._node.create_timer(POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def counts(self) -> dict[str, int]:
         """``publisher:<topic>`` -> matched subscriptions, ``subscription:<topic>`` -> matched publishers
