@@ -362,3 +362,77 @@ def test_a_timer_callback_answers_the_executor_s_signature_lookup_and_is_called(
     finally:
         executor.shutdown()
         node.destroy_node()
+
+
+def test_the_match_reports_slow_down_once_sim_node_s_report_says_the_run_started(ros_env, context):
+    """Only sim_node's start gate reads the matched-endpoint reports, before tick 0: sim_node's report says
+    ``run:started`` once its gate opens, and a reporter that reads it polls every RUNNING_POLL_PERIOD_S instead of
+    every POLL_PERIOD_S. The reporter's own reader of the reports is not one of the node's counted endpoints."""
+    from quadpend_msgs.msg import ControlInputs
+    from quadpend_sim.ros.qos import STREAM_QOS
+    from quadpend_sim.ros.readiness import (
+        POLL_PERIOD_S,
+        RUN_STARTED_KEY,
+        RUNNING_POLL_PERIOD_S,
+        MatchReporter,
+        StartGate,
+    )
+
+    node = rclpy.create_node("reports_test", context=context)
+    watcher = rclpy.create_node("reports_watcher", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(watcher)
+    reporter = MatchReporter(node)
+    gate = StartGate(watcher, [])  # reads every node's report
+    assert reporter.poll_period_s == POLL_PERIOD_S and reporter._timer.timer_period_ns == int(POLL_PERIOD_S * 1e9)
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=1.0",
+           "-p", "start_gate:=['control_inputs:publishers:1']"]
+    with running(cmd, ros_env) as proc:
+        wait_for(lambda: "/sim_node" in gate._reports, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "sim_node's first report")
+        for _ in range(20):  # its gate waits for a control_inputs publisher: no run yet
+            executor.spin_once(timeout_sec=0.05)
+        assert RUN_STARTED_KEY not in gate._reports["/sim_node"] and not reporter.running
+        node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)  # the gate opens
+        wait_for(lambda: reporter.running, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "sim_node's report that the run started")
+        assert gate._reports["/sim_node"][RUN_STARTED_KEY] == 1
+        assert reporter.poll_period_s == RUNNING_POLL_PERIOD_S
+        assert reporter._timer.timer_period_ns == int(RUNNING_POLL_PERIOD_S * 1e9)
+        assert reporter.counts() == {"publisher:/control_inputs": 1}  # sim_node's reader; not the reports
+        wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "the 1 s realtime run to end")
+    assert proc.returncode == 0, proc.stderr.read()
+
+
+def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context):
+    """A companion outlives sim_node (a restarted simulator starts a new run, docs/architecture.md): the new
+    sim_node's first report has no ``run:started``, so its start gate gets the companions' reports at
+    POLL_PERIOD_S again, and the first of them at once."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from quadpend_sim.ros.readiness import POLL_PERIOD_S, RUN_STARTED_KEY, RUNNING_POLL_PERIOD_S, MatchReporter
+
+    node = rclpy.create_node("restart_test", context=context)
+    reporter = MatchReporter(node)
+    polls = []
+    reporter.poll = lambda: polls.append(True)
+
+    def report(name: str, started: bool) -> DiagnosticArray:
+        values = [KeyValue(key="publisher:/state", value="3")]
+        values += [KeyValue(key=RUN_STARTED_KEY, value="1")] if started else []
+        return DiagnosticArray(status=[DiagnosticStatus(name=name, values=values)])
+
+    def period_s() -> float:
+        return reporter._timer.timer_period_ns * 1e-9
+
+    reporter._on_report(report("/trajectory_node", False))
+    assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S)
+    reporter._on_report(report("/sim_node", True))
+    assert reporter.running and period_s() == pytest.approx(RUNNING_POLL_PERIOD_S)
+    reporter._on_report(report("/trajectory_node", False))  # another node's report changes nothing
+    assert reporter.running and not polls
+    reporter._on_report(report("/sim_node", False))  # the restarted sim_node, waiting at its gate
+    assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S) and polls == [True]
+    node.destroy_node()

@@ -392,8 +392,9 @@ def test_a_sampling_bridge_takes_only_the_newest_state_and_decimates_the_sampled
 def test_a_sampling_bridge_s_clock_thread_sends_and_reports_at_their_periods_and_ends_the_node_on_an_error(
         context):
     """Sampling, one thread does the bridge's periodic work: each period samples, every send_period_s (whole
-    periods) hands the batch to the server, every match-report period polls the report; the executor gets no
-    timer of the bridge's. An exception there ends the node (exit 1) through its done future."""
+    periods) hands the batch to the server, every match-report period polls the report (a second, once the run
+    has started); the executor gets no timer of the bridge's. An exception there ends the node (exit 1) through
+    its done future."""
     from rclpy.parameter import Parameter
 
     from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
@@ -413,6 +414,12 @@ def test_a_sampling_bridge_s_clock_thread_sends_and_reports_at_their_periods_and
             calls.append("|")
         # 0.07 s holds 3 whole periods of 20 ms; the report's 50 ms, 2
         assert "".join(c[0] for c in calls) == "|r|s|r||sr|"
+        node.match_reporter._started_by.add("/sim_node")  # its report said the run started: a poll a second
+        calls.clear()
+        node.sample_periods = 0
+        for _ in range(100):
+            node.on_clock_period()
+        assert calls.count("report") == 2 and calls.count("send") == 33
 
         def fail() -> None:
             raise RuntimeError("scene builder broke")

@@ -22,9 +22,10 @@ readers keep only the newest message (``LATEST_QOS``, best effort) on a node no 
 bridge's own clock thread (``DeadlineClock``) takes it at that rate, so the bridge costs the same CPU whether
 the graph publishes 100 or 1500 states a second; the scene and plot decimation counts the ticks sampled. The
 MPC diagnostics (every solve is shown) are taken in the same period, each message that came since the last.
-That thread also sends the batches and polls the matched-endpoint report (at 20 Hz or more; a timer at lower
-rates): one wake-up per period where the executor's timers took three, each costing more CPU than a thread's sleep
-(docs/performance.md, "The bridge's clock thread"). 0 = a callback per message, and executor timers.
+That thread also sends the batches and polls the matched-endpoint report (at 20 Hz or more until the run has
+started, then once a second; a timer below 20 Hz): one wake-up per period where the executor's timers took
+three, each costing more CPU than a thread's sleep (docs/performance.md, "The bridge's clock thread"). 0 = a
+callback per message, and executor timers.
 
 Each message is logged at its header stamp (simulated time in lockstep), like the recorder's bags. Messages
 are queued and handed to the server together every ``send_period_s`` of wall time (sampling: every whole number
@@ -152,17 +153,14 @@ class FoxgloveBridgeNode(Node):
         if self.settings.sample_rate_hz > 0:
             self.sampler = Node(f"{self.get_name()}_sampler", namespace=self.get_namespace(), context=self.context,
                                 enable_rosout=False, use_global_arguments=False)
-            def periods_in(seconds: float) -> int:  # whole sample periods
-                return int(seconds * self.settings.sample_rate_hz + 1e-9)
-
-            self.service_every_periods = max(1, periods_in(SERVICE_PERIOD_S))
-            self.send_every_periods = max(1, periods_in(self.settings.send_period_s))
+            self.service_every_periods = max(1, self.periods_in(SERVICE_PERIOD_S))
+            self.send_every_periods = max(1, self.periods_in(self.settings.send_period_s))
             # the report's poll period holds at least one sample period: polled by the thread, else by a timer
-            self.report_every_periods = periods_in(POLL_PERIOD_S)
+            self.report_on_thread = self.periods_in(POLL_PERIOD_S) > 0
             # no catch-up: after a stall the next period takes the newest state, as one late period would
             self.clock_thread = DeadlineClock(1.0 / self.settings.sample_rate_hz, self.on_clock_period,
                                               name="foxglove-sampler", max_catchup_ticks=0)
-        if self.clock_thread is None or self.report_every_periods == 0:
+        if self.clock_thread is None or not self.report_on_thread:
             self.match_reporter.start_timer()
         # raw: the bytes are forwarded as they are, and decoded here only when a scene or plot needs them.
         # state (the trails) and planned_path always; the topics below only while a client subscribes to one
@@ -215,16 +213,21 @@ class FoxgloveBridgeNode(Node):
         else:
             self.destroy_subscription(subscription)
 
+    def periods_in(self, seconds: float) -> int:
+        """The whole sample periods in ``seconds``."""
+        return int(seconds * self.settings.sample_rate_hz + 1e-9)
+
     def on_clock_period(self) -> bool:
-        """One period of the clock thread: sample; every ``send_every_periods`` send, every
-        ``report_every_periods`` poll the match report. An exception ends the node (exit 1), as one raised in an
-        executor's callback would, with its traceback in the log."""
+        """One period of the clock thread: sample; every ``send_every_periods`` send, every whole number of
+        periods in the match report's poll period poll it. An exception ends the node (exit 1), as one raised in
+        an executor's callback would, with its traceback in the log."""
         try:
             with self.lock:
                 self.on_sample_period()
                 if self.sample_periods % self.send_every_periods == 0:
                     self.on_send_period()
-                if self.report_every_periods and self.sample_periods % self.report_every_periods == 0:
+                if (self.report_on_thread
+                        and self.sample_periods % self.periods_in(self.match_reporter.poll_period_s) == 0):
                     self.match_reporter.poll()
         except Exception as error:
             self.failure = f"{type(error).__name__}: {error}"

@@ -153,6 +153,7 @@ class SimNode(Node):
     def try_start(self) -> None:
         if self.gate_open():
             self.started = True
+            self.match_reporter.mark_started()  # the graph's reports slow down: nothing waits on them now
             if self.lockstep:
                 self.publish_tick()
             elif self.settings.realtime_clock == "deadline":  # tick 0 is the clock's first deadline

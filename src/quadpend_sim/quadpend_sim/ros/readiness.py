@@ -13,6 +13,12 @@ had matched it already. sim_node's own endpoints count directly; those of a node
 tool, ``ros2 topic pub``) by graph discovery. Every node creates its reporter first, so a graph view that
 shows a node's endpoints shows its reporter too (one node-entities update), and its endpoints are never
 mistaken for a tool's.
+
+Only the start gate reads the reports, and only before tick 0. So sim_node marks its report
+``run:started`` once the gate has opened (:meth:`MatchReporter.mark_started`), and every reporter that reads
+that mark polls every ``RUNNING_POLL_PERIOD_S`` from then on instead of every ``POLL_PERIOD_S``: each poll is an
+executor timer event, which costs more CPU than the poll (docs/performance.md, "The bridge's clock thread"), and
+a graph's reporters took 20 of them a second per node for the whole run.
 """
 
 from __future__ import annotations
@@ -27,7 +33,19 @@ from quadpend_sim.ros.node_support import timer_callback
 
 TOPIC_MATCHES = "graph/matches"
 POLL_PERIOD_S = 0.05
+#: once the run has started: nothing waits on the reports, which still follow a change within this period
+RUNNING_POLL_PERIOD_S = 1.0
+#: the key of sim_node's report that says its start gate opened
+RUN_STARTED_KEY = "run:started"
 _IGNORED = ("/rosout", "/parameter_events")
+
+
+def reports_qos() -> QoSProfile:
+    """A reader of ``graph/matches``: latched, with one sample per reporting node (a history as deep as the graph
+    is large), so that reports arriving together are all read."""
+    profile = qos.TABLE["latched"].to_rclpy()
+    return QoSProfile(history=profile.history, depth=100, reliability=profile.reliability,
+                      durability=profile.durability)
 
 
 def _fully_qualified(node: Node) -> str:
@@ -37,21 +55,62 @@ def _fully_qualified(node: Node) -> str:
 
 class MatchReporter:
     """Publishes ``node``'s matched-endpoint counts on ``graph/matches`` whenever they change: polled every
-    ``POLL_PERIOD_S`` by a timer of the node, or, with ``timer=False``, by whoever calls :meth:`poll` that often
-    (a node with its own clock thread, which spares its executor a timer event per poll)."""
+    :attr:`poll_period_s` by a timer of the node, or, with ``timer=False``, by whoever calls :meth:`poll` that
+    often (a node with its own clock thread, which spares its executor a timer event per poll). The period is
+    ``POLL_PERIOD_S`` until a report says the run has started, ``RUNNING_POLL_PERIOD_S`` after."""
 
     def __init__(self, node: Node, timer: bool = True) -> None:
         self._node = node
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
+        self._reports = node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, reports_qos())
         self._last: dict[str, int] | None = None
+        self._started = False  # this node's own report carries the mark (sim_node's)
+        self._started_by: set[str] = set()  # the nodes whose newest report carries it
+        self._timer = None
         if timer:
             self.start_timer()
 
+    @property
+    def running(self) -> bool:
+        """A report (this node's own, or the newest of the node that marked it) says the run has started."""
+        return self._started or bool(self._started_by)
+
+    @property
+    def poll_period_s(self) -> float:
+        return RUNNING_POLL_PERIOD_S if self.running else POLL_PERIOD_S
+
     def start_timer(self) -> None:
-        """Poll from a timer of the node, every ``POLL_PERIOD_S`` (the default; for a ``timer=False`` reporter
+        """Poll from a timer of the node, every :attr:`poll_period_s` (the default; for a ``timer=False`` reporter
         whose node cannot poll it that often after all)."""
         # steady clock: the node's clock may be /clock, which stands still before tick 0
-        self._node.create_timer(POLL_PERIOD_S, timer_callback(self.poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._timer = self._node.create_timer(self.poll_period_s, timer_callback(self.poll),
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def mark_started(self) -> None:
+        """The start gate has opened (sim_node): the report says ``run:started``, and the polls slow down."""
+        self._started = True
+        self._follow_period()
+        self.poll()
+
+    def _on_report(self, msg: DiagnosticArray) -> None:
+        """A node's newest report: with the mark, its run has started; without it (a restarted sim_node's first
+        report), its start gate waits again, and the polls go back to ``POLL_PERIOD_S`` at once."""
+        was_running = self.running
+        for status in msg.status:
+            if any(item.key == RUN_STARTED_KEY for item in status.values):
+                self._started_by.add(status.name)
+            else:
+                self._started_by.discard(status.name)
+        if self.running != was_running:
+            self._follow_period()
+            if not self.running:
+                self.poll()
+
+    def _follow_period(self) -> None:
+        """The timer (if any) polls at :attr:`poll_period_s`, from now on."""
+        if self._timer is not None:
+            self._timer.timer_period_ns = int(self.poll_period_s * 1e9)
+            self._timer.reset()  # else the next call keeps the old period's schedule
 
     def counts(self) -> dict[str, int]:
         """``publisher:<topic>`` -> matched subscriptions, ``subscription:<topic>`` -> matched publishers
@@ -63,7 +122,7 @@ class MatchReporter:
             key = f"publisher:{publisher.topic_name}"
             counts[key] = min(counts.get(key, 1 << 30), publisher.get_subscription_count())
         for subscription in self._node.subscriptions:
-            if subscription.topic_name.startswith(_IGNORED):
+            if subscription is self._reports or subscription.topic_name.startswith(_IGNORED):
                 continue
             key = f"subscription:{subscription.topic_name}"
             counts[key] = min(counts.get(key, 1 << 30), subscription.get_publisher_count())
@@ -71,6 +130,8 @@ class MatchReporter:
 
     def poll(self) -> None:
         counts = self.counts()
+        if self._started:
+            counts[RUN_STARTED_KEY] = 1
         if counts == self._last:
             return
         self._last = counts
@@ -101,12 +162,7 @@ class StartGate:
             topic, kind, count = entry.rsplit(":", 2)
             self._entries.append((entry, node.resolve_topic_name(topic), kind, int(count)))
         self._reports: dict[str, dict[str, int]] = {}
-        # one latched sample per reporting node: a history as deep as the graph is large
-        profile = qos.TABLE["latched"].to_rclpy()
-        depth_profile = QoSProfile(
-            history=profile.history, depth=100, reliability=profile.reliability, durability=profile.durability
-        )
-        node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, depth_profile)
+        node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, reports_qos())
 
     def _on_report(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
