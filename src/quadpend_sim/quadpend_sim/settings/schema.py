@@ -89,7 +89,9 @@ class Settings(BaseModel):
     of a directly built group names the full key.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # defer_build: a model's validator is built when first used, so a process pays only for the models it
+    # validates (a headless run builds 4 of the node models; building every one at import took 0.05-0.1 s)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, defer_build=True)
     key_prefix: ClassVar[str] = ""
 
     def __init__(self, *args: Any, **data: Any) -> None:
