@@ -639,6 +639,111 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             f"{'composed_' if composed else ''}other_nodes_cpu_s_per_run": {"value": graph_cpu_s}}
 
 
+def _thread_cpu_s() -> dict[int, tuple[str, float]]:
+    """Thread id -> (name, CPU seconds) of each live thread of this process (Linux ``/proc``, nanoseconds:
+    ``schedstat``'s time on a CPU)."""
+    out: dict[int, tuple[str, float]] = {}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+            on_cpu_ns = int(Path(f"/proc/self/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):  # the thread ended between the listing and the read
+            continue
+        out[int(tid)] = (name, on_cpu_ns * 1e-9)
+    return out
+
+
+#: the names of the foxglove-sdk server's threads (its tokio runtime's workers)
+_SERVER_THREADS = "tokio"
+#: what the viewer-frames benchmark logs per batch: (name, frames per batch); a batch per send period
+_FRAME_PATTERNS = (("cdr_one_per_batch", 1), ("cdr_10_per_batch", 10), ("scene_10_per_batch", 10))
+
+
+def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float = 0.01) -> dict:
+    """What one frame to a live-view client costs the bridge's process, without ROS: a foxglove-sdk server in this
+    process, the bench's Foxglove client (subscribed to every channel) in its own, and frames logged in batches
+    of 1 or 10 a ``period_s`` apart, as the bridge's send period hands them over: 300-byte CDR payloads (the
+    forwarded ROS channels) and the bridge's bodies-only 3-D scene (``SceneBuilder.scene``, protobuf). CPU per
+    frame of this process's Python thread (for a scene, building it too) and of the server's threads, after what
+    the same sleeps cost with nothing logged (``viewer_frames_idle_batch_cpu_s``: those sleeps' own cost per
+    batch); ``viewer_frames_scene_build_cpu_s`` is building one scene, not logged."""
+    import foxglove
+    from foxglove.channels import SceneUpdateChannel
+
+    from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
+    from quadpend_sim.viewer.foxglove_scene import SceneBuilder, VehicleSample
+
+    settings = FoxgloveBridgeNodeParameters.from_params(config.node_parameters(config.load_config(),
+                                                                               "foxglove_bridge_node"))
+    builder = SceneBuilder(settings)
+    sample = VehicleSample(tick=1200, stamp_ns=12_000_000_000, position_m=(14.0, 0.0, 15.1),
+                           attitude_rad=(0.0, -0.05, 0.0), pendulum_rad=(0.04, -0.02), mass1_m=(14.02, 0.0, 14.6),
+                           mass2_m=(14.03, 0.0, 14.1), thrust_n=17.8, link1_force_on_quadrotor_n=(0.3, 0.0, -4.0))
+    payload = bytes(range(256)) + bytes(44)
+    context = foxglove.Context()
+    server = foxglove.start_server(name="quadpend-bench", host="127.0.0.1", port=0, context=context)
+    cdr = foxglove.Channel("/bench/cdr", schema=foxglove.Schema(name="bench/Bytes", encoding="ros2msg", data=b""),
+                           message_encoding="cdr", context=context)
+    scenes = SceneUpdateChannel("/bench/scene", context=context)
+    ready = ctx.tmp / "viewer-frames.url"
+    ready.write_text(f"ws://127.0.0.1:{server.port}\n")
+    client = _script_process(_LIVE_VIEW_CLIENT, str(ready))
+    main_thread = os.getpid()  # this thread: the bench runs benchmarks in its main thread
+    per_frame: dict[str, dict[str, list[float]]] = {name: {"python": [], "server": []} for name, _ in _FRAME_PATTERNS}
+    idle_per_batch_s: list[float] = []
+    logged = 0
+    try:
+        _wait_for_line(client, "subscribed", "the live-view client")
+        time.sleep(0.2)  # its subscriptions reach the server
+
+        def spend(batches: int, log) -> tuple[float, float]:
+            """CPU seconds of this thread and of the server's threads over ``batches`` batches."""
+            before = _thread_cpu_s()
+            for batch in range(batches):
+                log(batch)
+                time.sleep(period_s)
+            after = _thread_cpu_s()
+            spent = {tid: (name, cpu - before.get(tid, (name, 0.0))[1]) for tid, (name, cpu) in after.items()}
+            return (spent[main_thread][1],
+                    sum(cpu for name, cpu in spent.values() if name.startswith(_SERVER_THREADS)))
+
+        for _ in range(ctx.repeats):
+            idle_python, idle_server = (cpu / (frames // 10) for cpu in spend(frames // 10, lambda batch: None))
+            idle_per_batch_s.append(idle_python + idle_server)
+            for name, per_batch in _FRAME_PATTERNS:
+                batches = frames // per_batch if per_batch > 1 else frames // 4  # a wake per frame: fewer
+                if name.startswith("scene"):
+                    def log(batch, per_batch=per_batch):
+                        for _ in range(per_batch):
+                            scenes.log(builder.scene(sample, with_paths=False), log_time=batch)
+                else:
+                    def log(batch, per_batch=per_batch):
+                        for _ in range(per_batch):
+                            cdr.log(payload, log_time=batch)
+                python_s, server_s = spend(batches, log)
+                n = batches * per_batch
+                logged += n
+                per_frame[name]["python"].append((python_s - idle_python * batches) / n)
+                per_frame[name]["server"].append((server_s - idle_server * batches) / n)
+        builds = []
+        for _ in range(ctx.repeats):
+            started = time.thread_time()
+            for _ in range(500):
+                builder.scene(sample, with_paths=False)
+            builds.append((time.thread_time() - started) / 500)
+    finally:
+        time.sleep(0.5)  # the frames still in flight reach the client before it counts them
+        received = _stop_live_view_client(client)
+        server.stop()
+    out: dict = {"viewer_frames_idle_batch_cpu_s": _stats(idle_per_batch_s),
+                 "viewer_frames_scene_build_cpu_s": _stats(builds),
+                 "viewer_frames_received": {"value": received, "logged": logged}}
+    for name, _ in _FRAME_PATTERNS:
+        out[f"viewer_frames_{name}_python_cpu_s"] = _stats(per_frame[name]["python"])
+        out[f"viewer_frames_{name}_server_cpu_s"] = _stats(per_frame[name]["server"])
+    return out
+
+
 def bench_recorded(ctx: BenchContext) -> dict:
     """A recorded lockstep run: mpc_node's step time (from the bag), messages lost, recorder CPU share."""
     from quadpend_sim.bag import reader as bagtools
@@ -1190,6 +1295,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
     ("viewer_composed", bench_viewer_composed, True),
+    ("viewer_frames", bench_viewer_frames, False),
     ("sim_messages", bench_sim_messages, True),
     ("long_lockstep", bench_long_lockstep, True),
     ("long_lockstep_composed", bench_long_lockstep_composed, True),

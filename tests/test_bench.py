@@ -52,3 +52,16 @@ def test_the_viewer_benchmark_s_layout_client_subscribes_to_what_the_shipped_lay
     topics = BENCH["_layout_topics"]()
     assert {"/quadpend/scene", "/state", "/attitude_setpoint", "/mpc/diagnostics"} <= set(topics)
     assert not {"/quadpend/plot", "/quadpend/mpc"} & set(topics)
+
+
+def test_the_viewer_frames_benchmark_s_client_receives_every_frame_it_times(tmp_path):
+    """bench_viewer_frames times frames a real client took: the client in its own process receives every frame
+    logged, and each pattern reports the bridge process's Python thread and the server's threads."""
+    results = BENCH["bench_viewer_frames"](BENCH["BenchContext"](1, tmp_path), frames=40, period_s=0.002)
+    received = results["viewer_frames_received"]
+    assert received["logged"] == 40 // 4 + 40 + 40  # a frame per batch: a quarter as many
+    assert received["value"] == received["logged"]
+    for name, _ in BENCH["_FRAME_PATTERNS"]:
+        for part in ("python", "server"):
+            assert results[f"viewer_frames_{name}_{part}_cpu_s"]["n"] == 1
+    assert results["viewer_frames_scene_build_cpu_s"]["median"] > 0
