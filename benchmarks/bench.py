@@ -656,17 +656,23 @@ def _thread_cpu_s() -> dict[int, tuple[str, float]]:
 #: the names of the foxglove-sdk server's threads (its tokio runtime's workers)
 _SERVER_THREADS = "tokio"
 #: what the viewer-frames benchmark logs per batch: (name, frames per batch); a batch per send period
-_FRAME_PATTERNS = (("cdr_one_per_batch", 1), ("cdr_10_per_batch", 10), ("scene_10_per_batch", 10))
+_FRAME_PATTERNS = (("cdr_one_per_batch", 1), ("cdr_10_per_batch", 10), ("scene_10_per_batch", 10),
+                   ("scene_with_paths_10_per_batch", 10))
+#: the trails and the planned path of the scenes with paths (points each): a 32 s lockstep run's trails near its
+#: end, and about the planned parabola's
+_BENCH_TRAIL_POINTS, _BENCH_PLANNED_POINTS = 200, 300
 
 
-def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float = 0.01) -> dict:
+def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float = 0.04) -> dict:
     """What one frame to a live-view client costs the bridge's process, without ROS: a foxglove-sdk server in this
     process, the bench's Foxglove client (subscribed to every channel) in its own, and frames logged in batches
-    of 1 or 10 a ``period_s`` apart, as the bridge's send period hands them over: 300-byte CDR payloads (the
-    forwarded ROS channels) and the bridge's bodies-only 3-D scene (``SceneBuilder.scene``, protobuf). CPU per
-    frame of this process's Python thread (for a scene, building it too) and of the server's threads, after what
-    the same sleeps cost with nothing logged (``viewer_frames_idle_batch_cpu_s``: those sleeps' own cost per
-    batch); ``viewer_frames_scene_build_cpu_s`` is building one scene, not logged."""
+    of 1 or 10 a ``period_s`` apart (the bridge's send period: 2 sample periods of 20 ms): 300-byte CDR payloads
+    (the forwarded ROS channels), the bridge's bodies-only 3-D scene (``SceneBuilder.scene``, protobuf) and the
+    scene with the planned path and both trails, as every ``paths_every_scenes``-th scene is. CPU per frame of
+    this process's Python thread (for a scene, building it too) and of the server's threads, after what the same
+    sleeps cost with nothing logged (``viewer_frames_idle_batch_cpu_s``: those sleeps' own cost per batch);
+    ``viewer_frames_scene_build_cpu_s`` is building one bodies-only scene, not logged. A RuntimeError if the
+    client did not receive every frame or no server thread was found."""
     import foxglove
     from foxglove.channels import SceneUpdateChannel
 
@@ -679,6 +685,10 @@ def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float =
     sample = VehicleSample(tick=1200, stamp_ns=12_000_000_000, position_m=(14.0, 0.0, 15.1),
                            attitude_rad=(0.0, -0.05, 0.0), pendulum_rad=(0.04, -0.02), mass1_m=(14.02, 0.0, 14.6),
                            mass2_m=(14.03, 0.0, 14.1), thrust_n=17.8, link1_force_on_quadrotor_n=(0.3, 0.0, -4.0))
+    x = np.linspace(0.0, 15.2, _BENCH_PLANNED_POINTS)
+    builder.set_planned_path(np.column_stack([x, np.zeros_like(x), 2 * x - 0.066 * x * x]))
+    for _ in range(_BENCH_TRAIL_POINTS):
+        builder.extend_trails(sample)
     payload = bytes(range(256)) + bytes(44)
     context = foxglove.Context()
     server = foxglove.start_server(name="quadpend-bench", host="127.0.0.1", port=0, context=context)
@@ -692,30 +702,34 @@ def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float =
     per_frame: dict[str, dict[str, list[float]]] = {name: {"python": [], "server": []} for name, _ in _FRAME_PATTERNS}
     idle_per_batch_s: list[float] = []
     logged = 0
+    server_total_s = 0.0
     try:
         _wait_for_line(client, "subscribed", "the live-view client")
         time.sleep(0.2)  # its subscriptions reach the server
 
         def spend(batches: int, log) -> tuple[float, float]:
             """CPU seconds of this thread and of the server's threads over ``batches`` batches."""
+            nonlocal server_total_s
             before = _thread_cpu_s()
             for batch in range(batches):
                 log(batch)
                 time.sleep(period_s)
             after = _thread_cpu_s()
             spent = {tid: (name, cpu - before.get(tid, (name, 0.0))[1]) for tid, (name, cpu) in after.items()}
-            return (spent[main_thread][1],
-                    sum(cpu for name, cpu in spent.values() if name.startswith(_SERVER_THREADS)))
+            server_s = sum(cpu for name, cpu in spent.values() if name.startswith(_SERVER_THREADS))
+            server_total_s += server_s
+            return spent[main_thread][1], server_s
 
         for _ in range(ctx.repeats):
             idle_python, idle_server = (cpu / (frames // 10) for cpu in spend(frames // 10, lambda batch: None))
             idle_per_batch_s.append(idle_python + idle_server)
             for name, per_batch in _FRAME_PATTERNS:
-                batches = frames // per_batch if per_batch > 1 else frames // 4  # a wake per frame: fewer
+                batches = frames // per_batch if per_batch > 1 else frames // 8  # a wake per frame: fewer
+                with_paths = name.startswith("scene_with_paths")
                 if name.startswith("scene"):
-                    def log(batch, per_batch=per_batch):
+                    def log(batch, per_batch=per_batch, with_paths=with_paths):
                         for _ in range(per_batch):
-                            scenes.log(builder.scene(sample, with_paths=False), log_time=batch)
+                            scenes.log(builder.scene(sample, with_paths=with_paths), log_time=batch)
                 else:
                     def log(batch, per_batch=per_batch):
                         for _ in range(per_batch):
@@ -735,6 +749,10 @@ def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float =
         time.sleep(0.5)  # the frames still in flight reach the client before it counts them
         received = _stop_live_view_client(client)
         server.stop()
+    if received != logged:
+        raise RuntimeError(f"the live-view client received {received} of the {logged} frames logged")
+    if server_total_s <= 0.0:
+        raise RuntimeError(f"no CPU on a foxglove server thread ({_SERVER_THREADS}*): its threads were not found")
     out: dict = {"viewer_frames_idle_batch_cpu_s": _stats(idle_per_batch_s),
                  "viewer_frames_scene_build_cpu_s": _stats(builds),
                  "viewer_frames_received": {"value": received, "logged": logged}}

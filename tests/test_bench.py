@@ -56,10 +56,11 @@ def test_the_viewer_benchmark_s_layout_client_subscribes_to_what_the_shipped_lay
 
 def test_the_viewer_frames_benchmark_s_client_receives_every_frame_it_times(tmp_path):
     """bench_viewer_frames times frames a real client took: the client in its own process receives every frame
-    logged, and each pattern reports the bridge process's Python thread and the server's threads."""
+    logged (the benchmark raises otherwise, or when it finds no server thread), and each pattern reports the
+    bridge process's Python thread and the server's threads."""
     results = BENCH["bench_viewer_frames"](BENCH["BenchContext"](1, tmp_path), frames=40, period_s=0.002)
     received = results["viewer_frames_received"]
-    assert received["logged"] == 40 // 4 + 40 + 40  # a frame per batch: a quarter as many
+    assert received["logged"] == 40 // 8 + 3 * 40  # a frame per batch: an eighth as many
     assert received["value"] == received["logged"]
     for name, _ in BENCH["_FRAME_PATTERNS"]:
         for part in ("python", "server"):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -394,22 +395,31 @@ def test_the_match_reports_slow_down_once_sim_node_s_report_says_the_run_started
         for _ in range(20):  # its gate waits for a control_inputs publisher: no run yet
             executor.spin_once(timeout_sec=0.05)
         assert RUN_STARTED_KEY not in gate._reports["/sim_node"] and not reporter.running
-        node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)  # the gate opens
-        wait_for(lambda: reporter.running, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
-                 "sim_node's report that the run started")
+        publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)  # the gate opens
+        # (each reader gets the report in its own time)
+        wait_for(lambda: reporter.running and RUN_STARTED_KEY in gate._reports["/sim_node"], 30.0,
+                 lambda: executor.spin_once(timeout_sec=0.05), "sim_node's report that the run started")
         assert gate._reports["/sim_node"][RUN_STARTED_KEY] == 1
         assert reporter.poll_period_s == RUNNING_POLL_PERIOD_S
         assert reporter._timer.timer_period_ns == int(RUNNING_POLL_PERIOD_S * 1e9)
-        assert reporter.counts() == {"publisher:/control_inputs": 1}  # sim_node's reader; not the reports
+        # (the gate asked for a publisher only: sim_node's reader may match it after the start)
+        wait_for(lambda: publisher.get_subscription_count() == 1, 30.0,
+                 lambda: executor.spin_once(timeout_sec=0.05), "sim_node's reader of control_inputs")
+        assert reporter.counts() == {"publisher:/control_inputs": 1}  # sim_node's reader; not the reports' reader
         wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                  "the 1 s realtime run to end")
+        # sim_node left: the next one's gate must read fresh counts, so the reports are fast again
+        wait_for(lambda: not reporter.running, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "the fast polls back once sim_node left")
+        assert reporter._timer.timer_period_ns == int(POLL_PERIOD_S * 1e9)
     assert proc.returncode == 0, proc.stderr.read()
 
 
 def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context):
     """A companion outlives sim_node (a restarted simulator starts a new run, docs/architecture.md): the new
     sim_node's first report has no ``run:started``, so its start gate gets the companions' reports at
-    POLL_PERIOD_S again, and the first of them at once."""
+    POLL_PERIOD_S again, and the first of them at once; so does a reporter that leaves (the old sim_node), and a
+    latched report under the reporter's own name (a killed predecessor's) is not read as a mark."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     from quadpend_sim.ros.readiness import POLL_PERIOD_S, RUN_STARTED_KEY, RUNNING_POLL_PERIOD_S, MatchReporter
@@ -435,4 +445,11 @@ def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context)
     assert reporter.running and not polls
     reporter._on_report(report("/sim_node", False))  # the restarted sim_node, waiting at its gate
     assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S) and polls == [True]
+    reporter._on_report(report("/restart_test", True))  # its own name: a predecessor's latched report
+    assert not reporter.running
+    reporter._on_report(report("/sim_node", True))
+    reporter._on_reporters_matched(SimpleNamespace(current_count_change=1))  # a node joined: nothing changes
+    assert reporter.running
+    reporter._on_reporters_matched(SimpleNamespace(current_count_change=-1))  # a reporter left
+    assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S) and polls == [True, True]
     node.destroy_node()

@@ -121,6 +121,45 @@ def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
         headless.build_stack(config.load_config(), "nope")
 
 
+def test_a_plug_in_whose_settings_model_cannot_be_built_names_itself_when_the_loops_are_read(monkeypatch):
+    """Settings models build on first use; a plug-in's is built when the registry reads the loops, so a model that
+    pydantic cannot build is a ConfigError naming the plug-in, as a plug-in that fails to import is."""
+    from importlib import metadata
+
+    from pydantic import field_validator
+
+    from quadpend_sim.settings.schema import SharedParameters
+
+    class BrokenParameters(SharedParameters):
+        gain: float = 1.0
+
+        @field_validator("gian")  # a misspelt field: pydantic refuses the model when it builds it
+        @classmethod
+        def _positive(cls, value):
+            return value
+
+    spec = registry.OuterLoopSpec(name="broken", section="broken_node", model=BrokenParameters, build=lambda s: None)
+
+    class Distribution:
+        name = "quadpend-broken-plugin"
+
+    class Entry:
+        name, value, dist = "broken", "quadpend_broken:spec", Distribution()
+
+        def load(self):
+            return spec
+
+    monkeypatch.setattr(metadata, "entry_points", lambda group: [Entry()])
+    registry._registered_loops.cache_clear()
+    try:
+        with pytest.raises(ConfigError, match=r"outer loop plug-in 'broken' \(quadpend_broken:spec\) failed to load: "
+                                              r"PydanticUserError: Decorators defined with incorrect fields") as error:
+            registry.outer_loops()
+        assert "\n" not in str(error.value)
+    finally:
+        registry._registered_loops.cache_clear()
+
+
 def _max_theta2(outer, overlays=(), overrides=()):
     log = headless.run(headless.build_stack(config.load_config(list(overlays), list(overrides)), outer))
     return float(np.max(np.abs(log.state[:, 7])))

@@ -20,6 +20,8 @@ from quadpend_sim.settings import config
 from quadpend_sim.settings.schema import Settings
 
 ENTRY_POINT_GROUP = "quadpend.outer_loops"
+#: the distribution of the built-in loops (their settings models are this package's own)
+OWN_DISTRIBUTION = "quadpend-control"
 #: The generic node that runs any registered loop (``outer_loop_node NAME --ros-args ...``).
 GENERIC_NODE = ("quadpend_control", "outer_loop_node")
 #: The node class of the generic node (``quadpend run --composed`` builds it in one process with the others).
@@ -112,11 +114,16 @@ def _registered_loops() -> dict[str, OuterLoopSpec]:
     for entry in metadata.entry_points(group=ENTRY_POINT_GROUP):
         try:
             spec = entry.load()
+            if callable(spec) and not isinstance(spec, OuterLoopSpec):
+                spec = spec()
+            # settings models build on first use (schema.Settings): a plug-in's broken model is built here, so
+            # that it names itself as a load failure would; this package's own stay deferred
+            if isinstance(spec, OuterLoopSpec) and getattr(entry.dist, "name", None) != OWN_DISTRIBUTION:
+                spec.model.model_rebuild(raise_errors=True)
         except Exception as error:  # a broken plug-in names itself instead of breaking every command
+            first_line = next(iter(str(error).splitlines()), "")  # (pydantic appends a line with a link)
             raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) failed to load: "
-                              f"{type(error).__name__}: {error}") from None
-        if callable(spec) and not isinstance(spec, OuterLoopSpec):
-            spec = spec()
+                              f"{type(error).__name__}: {first_line}") from None
         if not isinstance(spec, OuterLoopSpec):
             raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) is not an OuterLoopSpec, "
                               f"got {type(spec).__name__}")

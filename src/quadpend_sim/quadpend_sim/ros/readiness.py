@@ -17,14 +17,17 @@ mistaken for a tool's.
 Only the start gate reads the reports, and only before tick 0. So sim_node marks its report
 ``run:started`` once the gate has opened (:meth:`MatchReporter.mark_started`), and every reporter that reads
 that mark polls every ``RUNNING_POLL_PERIOD_S`` from then on instead of every ``POLL_PERIOD_S``: each poll is an
-executor timer event, which costs more CPU than the poll (docs/performance.md, "The bridge's clock thread"), and
-a graph's reporters took 20 of them a second per node for the whole run.
+executor timer event, which costs more CPU than the poll (docs/performance.md, "The match reports after tick 0"),
+and a graph's reporters took 20 of them a second per node for the whole run. When any reporter leaves the graph
+(the sim_node whose run ended, most often), the others poll at once and every ``POLL_PERIOD_S`` again, so that the
+next sim_node's gate reads counts without the one that left, not a second-old report that still has it.
 """
 
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -62,7 +65,9 @@ class MatchReporter:
     def __init__(self, node: Node, timer: bool = True) -> None:
         self._node = node
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
-        self._reports = node.create_subscription(DiagnosticArray, TOPIC_MATCHES, self._on_report, reports_qos())
+        self._reports = node.create_subscription(
+            DiagnosticArray, TOPIC_MATCHES, self._on_report, reports_qos(),
+            event_callbacks=SubscriptionEventCallbacks(matched=self._on_reporters_matched))
         self._last: dict[str, int] | None = None
         self._started = False  # this node's own report carries the mark (sim_node's)
         self._started_by: set[str] = set()  # the nodes whose newest report carries it
@@ -94,9 +99,13 @@ class MatchReporter:
 
     def _on_report(self, msg: DiagnosticArray) -> None:
         """A node's newest report: with the mark, its run has started; without it (a restarted sim_node's first
-        report), its start gate waits again, and the polls go back to ``POLL_PERIOD_S`` at once."""
+        report), its start gate waits again, and the polls go back to ``POLL_PERIOD_S`` at once. This node's own
+        name is skipped: its own mark is ``_started`` (a report of that name is a predecessor's, still latched)."""
         was_running = self.running
+        me = _fully_qualified(self._node)
         for status in msg.status:
+            if status.name == me:
+                continue
             if any(item.key == RUN_STARTED_KEY for item in status.values):
                 self._started_by.add(status.name)
             else:
@@ -104,7 +113,21 @@ class MatchReporter:
         if self.running != was_running:
             self._follow_period()
             if not self.running:
-                self.poll()
+                self._poll_soon()
+
+    def _on_reporters_matched(self, info) -> None:
+        """A reporter joined or left ``graph/matches``. One that left may have taken matches of this node's
+        endpoints with it: report them fresh and fast, until a report marks a run again."""
+        if info.current_count_change < 0 and self._started_by:
+            self._started_by.clear()
+            self._follow_period()
+            self._poll_soon()
+
+    def _poll_soon(self) -> None:
+        """Poll now if a timer of the node polls (this is its executor's thread); a ``timer=False`` reporter's
+        owner polls it at :attr:`poll_period_s` from its own thread."""
+        if self._timer is not None:
+            self.poll()
 
     def _follow_period(self) -> None:
         """The timer (if any) polls at :attr:`poll_period_s`, from now on."""
