@@ -387,7 +387,7 @@ def test_the_match_reports_slow_down_once_sim_node_s_report_says_the_run_started
     reporter = MatchReporter(node)
     gate = StartGate(watcher, [])  # reads every node's report
     assert reporter.poll_period_s == POLL_PERIOD_S and reporter._timer.timer_period_ns == int(POLL_PERIOD_S * 1e9)
-    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=1.0",
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=3.0",
            "-p", "start_gate:=['control_inputs:publishers:1']"]
     with running(cmd, ros_env) as proc:
         wait_for(lambda: "/sim_node" in gate._reports, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
@@ -407,7 +407,7 @@ def test_the_match_reports_slow_down_once_sim_node_s_report_says_the_run_started
                  lambda: executor.spin_once(timeout_sec=0.05), "sim_node's reader of control_inputs")
         assert reporter.counts() == {"publisher:/control_inputs": 1}  # sim_node's reader; not the reports' reader
         wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
-                 "the 1 s realtime run to end")
+                 "the 3 s realtime run to end")
         # sim_node left: the next one's gate must read fresh counts, so the reports are fast again
         wait_for(lambda: not reporter.running, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                  "the fast polls back once sim_node left")
@@ -415,13 +415,16 @@ def test_the_match_reports_slow_down_once_sim_node_s_report_says_the_run_started
     assert proc.returncode == 0, proc.stderr.read()
 
 
-def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context):
+def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context, monkeypatch):
     """A companion outlives sim_node (a restarted simulator starts a new run, docs/architecture.md): the new
     sim_node's first report has no ``run:started``, so its start gate gets the companions' reports at
-    POLL_PERIOD_S again, and the first of them at once; so does a reporter that leaves (the old sim_node), and a
-    latched report under the reporter's own name (a killed predecessor's) is not read as a mark."""
+    POLL_PERIOD_S again, and the first of them at once. So does a reporter that leaves (the old sim_node, even
+    when another joined in the same event), until DEPARTURE_CHECK_S shows which marking nodes are still on the
+    graph. A latched report under the reporter's own name (a killed predecessor's) is not read as a mark, and a
+    ``timer=False`` reporter is polled only by its owner."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+    from quadpend_sim.ros import readiness
     from quadpend_sim.ros.readiness import POLL_PERIOD_S, RUN_STARTED_KEY, RUNNING_POLL_PERIOD_S, MatchReporter
 
     node = rclpy.create_node("restart_test", context=context)
@@ -447,9 +450,31 @@ def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context)
     assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S) and polls == [True]
     reporter._on_report(report("/restart_test", True))  # its own name: a predecessor's latched report
     assert not reporter.running
+
     reporter._on_report(report("/sim_node", True))
-    reporter._on_reporters_matched(SimpleNamespace(current_count_change=1))  # a node joined: nothing changes
+    reporter._on_reporters_matched(SimpleNamespace(current_count_change=1, total_count_change=1))  # a join
     assert reporter.running
-    reporter._on_reporters_matched(SimpleNamespace(current_count_change=-1))  # a reporter left
+    # a departure and an arrival in one event: the net current change is 0
+    reporter._on_reporters_matched(SimpleNamespace(current_count_change=0, total_count_change=1))
     assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S) and polls == [True, True]
+    on_graph: list[str] = []
+    monkeypatch.setattr(node, "get_publishers_info_by_topic", lambda topic: [
+        SimpleNamespace(node_name=name, node_namespace="/") for name in on_graph])
+    reporter._check_departure()  # too soon: still waiting
+    assert not reporter.running
+    reporter._departure_s -= readiness.DEPARTURE_CHECK_S
+    on_graph.append("sim_node")  # the one that marked the run is still there (another node left)
+    reporter._check_departure()
+    assert reporter.running and period_s() == pytest.approx(RUNNING_POLL_PERIOD_S)
+    reporter._on_reporters_matched(SimpleNamespace(current_count_change=-1, total_count_change=0))
+    reporter._departure_s -= readiness.DEPARTURE_CHECK_S
+    on_graph.clear()  # now it left
+    reporter._check_departure()
+    assert not reporter.running and period_s() == pytest.approx(POLL_PERIOD_S)
+
+    owned = MatchReporter(rclpy.create_node("restart_test_owned", context=context), timer=False)
+    owned.poll = lambda: polls.append("owned")
+    owned._on_report(report("/sim_node", True))
+    owned._on_report(report("/sim_node", False))
+    assert not owned.running and "owned" not in polls  # its owner's thread polls it, at its period
     node.destroy_node()

@@ -10,6 +10,7 @@ package adds a loop without editing quadpend (docs/controllers.md has the worked
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -118,12 +119,14 @@ def _registered_loops() -> dict[str, OuterLoopSpec]:
                 spec = spec()
             # settings models build on first use (schema.Settings): a plug-in's broken model is built here, so
             # that it names itself as a load failure would; this package's own stay deferred
-            if isinstance(spec, OuterLoopSpec) and getattr(entry.dist, "name", None) != OWN_DISTRIBUTION:
+            if isinstance(spec, OuterLoopSpec) and _distribution(entry) != OWN_DISTRIBUTION:
                 spec.model.model_rebuild(raise_errors=True)
         except Exception as error:  # a broken plug-in names itself instead of breaking every command
-            first_line = next(iter(str(error).splitlines()), "")  # (pydantic appends a line with a link)
+            # one line: pydantic's messages span several and end with a link
+            reason = " ".join(line.strip() for line in str(error).splitlines()
+                              if line.strip() and not line.startswith("For further information visit"))
             raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) failed to load: "
-                              f"{type(error).__name__}: {first_line}") from None
+                              f"{type(error).__name__}: {reason}") from None
         if not isinstance(spec, OuterLoopSpec):
             raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) is not an OuterLoopSpec, "
                               f"got {type(spec).__name__}")
@@ -135,6 +138,12 @@ def _registered_loops() -> dict[str, OuterLoopSpec]:
         raise ConfigError(f"no outer loops registered under entry point group {ENTRY_POINT_GROUP!r}; "
                           "build and source the workspace (make build; source ros2_ws/activate.sh)")
     return specs
+
+
+def _distribution(entry) -> str:
+    """The normalised name of the distribution that declares ``entry`` (PEP 503: '' when unknown)."""
+    name = getattr(getattr(entry, "dist", None), "name", None) or ""
+    return re.sub(r"[-_.]+", "-", name).lower()
 
 
 def get(name: str) -> OuterLoopSpec:

@@ -20,10 +20,13 @@ that mark polls every ``RUNNING_POLL_PERIOD_S`` from then on instead of every ``
 executor timer event, which costs more CPU than the poll (docs/performance.md, "The match reports after tick 0"),
 and a graph's reporters took 20 of them a second per node for the whole run. When any reporter leaves the graph
 (the sim_node whose run ended, most often), the others poll at once and every ``POLL_PERIOD_S`` again, so that the
-next sim_node's gate reads counts without the one that left, not a second-old report that still has it.
+next sim_node's gate reads counts without the one that left, not a second-old report that still has it; after
+``DEPARTURE_CHECK_S`` the marks of nodes still on the graph count again (another node left mid-run).
 """
 
 from __future__ import annotations
+
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -40,6 +43,9 @@ POLL_PERIOD_S = 0.05
 RUNNING_POLL_PERIOD_S = 1.0
 #: the key of sim_node's report that says its start gate opened
 RUN_STARTED_KEY = "run:started"
+#: after a reporter left, how long the polls stay fast before a mark whose node is still on the graph counts
+#: again (graph discovery follows a departure within milliseconds)
+DEPARTURE_CHECK_S = 1.0
 _IGNORED = ("/rosout", "/parameter_events")
 
 
@@ -71,14 +77,16 @@ class MatchReporter:
         self._last: dict[str, int] | None = None
         self._started = False  # this node's own report carries the mark (sim_node's)
         self._started_by: set[str] = set()  # the nodes whose newest report carries it
+        self._departure_s: float | None = None  # monotonic time a reporter left; the marks wait for a check
         self._timer = None
         if timer:
             self.start_timer()
 
     @property
     def running(self) -> bool:
-        """A report (this node's own, or the newest of the node that marked it) says the run has started."""
-        return self._started or bool(self._started_by)
+        """A report (this node's own, or the newest of the node that marked it) says the run has started, and no
+        reporter has left since (until ``DEPARTURE_CHECK_S`` tells whether the one that marked it is still there)."""
+        return self._started or (bool(self._started_by) and self._departure_s is None)
 
     @property
     def poll_period_s(self) -> float:
@@ -117,11 +125,26 @@ class MatchReporter:
 
     def _on_reporters_matched(self, info) -> None:
         """A reporter joined or left ``graph/matches``. One that left may have taken matches of this node's
-        endpoints with it: report them fresh and fast, until a report marks a run again."""
-        if info.current_count_change < 0 and self._started_by:
-            self._started_by.clear()
+        endpoints with it: report them fresh and fast, and check after ``DEPARTURE_CHECK_S`` which marks are of
+        nodes still on the graph. (The counts' changes are net since the last event: a departure and an arrival
+        together leave ``current_count_change`` 0, and only ``total - current`` shows the departure.)"""
+        if info.total_count_change - info.current_count_change > 0 and self._started_by:
+            was_running = self.running
+            self._departure_s = time.monotonic()
+            if was_running:
+                self._follow_period()
+                self._poll_soon()
+
+    def _check_departure(self) -> None:
+        """``DEPARTURE_CHECK_S`` after a reporter left: only the marks of nodes still reporting count."""
+        if self._departure_s is None or time.monotonic() - self._departure_s < DEPARTURE_CHECK_S:
+            return
+        reporting = {_owner(info) for info in
+                     self._node.get_publishers_info_by_topic(self._node.resolve_topic_name(TOPIC_MATCHES))}
+        self._started_by &= reporting
+        self._departure_s = None
+        if self.running:
             self._follow_period()
-            self._poll_soon()
 
     def _poll_soon(self) -> None:
         """Poll now if a timer of the node polls (this is its executor's thread); a ``timer=False`` reporter's
@@ -152,6 +175,7 @@ class MatchReporter:
         return counts
 
     def poll(self) -> None:
+        self._check_departure()
         counts = self.counts()
         if self._started:
             counts[RUN_STARTED_KEY] = 1
