@@ -658,9 +658,8 @@ _SERVER_THREADS = "tokio"
 #: what the viewer-frames benchmark logs per batch: (name, frames per batch); a batch per send period
 _FRAME_PATTERNS = (("cdr_one_per_batch", 1), ("cdr_10_per_batch", 10), ("scene_10_per_batch", 10),
                    ("scene_with_paths_10_per_batch", 10))
-#: the trails and the planned path of the scenes with paths (points each): a 32 s lockstep run's trails near its
-#: end, and about the planned parabola's
-_BENCH_TRAIL_POINTS, _BENCH_PLANNED_POINTS = 200, 300
+#: the trails of the scenes with paths (points each): a 32 s lockstep run's near its end
+_BENCH_TRAIL_POINTS = 200
 
 
 def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float = 0.04) -> dict:
@@ -676,17 +675,19 @@ def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float =
     import foxglove
     from foxglove.channels import SceneUpdateChannel
 
-    from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
+    from quadpend_sim.reference.trajectory import ParabolaTrajectory
+    from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters, TrajectoryNodeParameters
     from quadpend_sim.viewer.foxglove_scene import SceneBuilder, VehicleSample
 
-    settings = FoxgloveBridgeNodeParameters.from_params(config.node_parameters(config.load_config(),
-                                                                               "foxglove_bridge_node"))
+    layers = config.load_config()
+    settings = FoxgloveBridgeNodeParameters.from_params(config.node_parameters(layers, "foxglove_bridge_node"))
+    trajectory = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     builder = SceneBuilder(settings)
     sample = VehicleSample(tick=1200, stamp_ns=12_000_000_000, position_m=(14.0, 0.0, 15.1),
                            attitude_rad=(0.0, -0.05, 0.0), pendulum_rad=(0.04, -0.02), mass1_m=(14.02, 0.0, 14.6),
                            mass2_m=(14.03, 0.0, 14.1), thrust_n=17.8, link1_force_on_quadrotor_n=(0.3, 0.0, -4.0))
-    x = np.linspace(0.0, 15.2, _BENCH_PLANNED_POINTS)
-    builder.set_planned_path(np.column_stack([x, np.zeros_like(x), 2 * x - 0.066 * x * x]))
+    # the planned path trajectory_node publishes
+    builder.set_planned_path(ParabolaTrajectory(trajectory).planned_path(trajectory.planned_path_points))
     for _ in range(_BENCH_TRAIL_POINTS):
         builder.extend_trails(sample)
     payload = bytes(range(256)) + bytes(44)
