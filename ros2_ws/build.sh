@@ -15,3 +15,7 @@ if ! colcon build "$@" > "$WS_DIR/log/colcon-build.out" 2>&1; then
   exit 1
 fi
 grep -E '^Summary:' "$WS_DIR/log/colcon-build.out" || true
+# setuptools skips byte-compiling when PYTHONDONTWRITEBYTECODE is set, and then every process of the graph
+# compiles the modules it imports again (docs/performance.md, "Bytecode compiled at build time").
+python -m compileall -q -j 0 "$WS_DIR"/install/*/lib/python*/site-packages > "$WS_DIR/log/compileall.out" 2>&1 \
+  || { tail -n 20 "$WS_DIR/log/compileall.out" >&2; echo "quadpend build: byte-compiling ros2_ws/install failed" >&2; exit 1; }

@@ -411,7 +411,7 @@ def test_recorder_settings_come_from_paper_yaml_and_reject_bad_values(tmp_path, 
     params = config.node_parameters(config.load_layers([PAPER_CONFIG]), "recorder_node")
     settings = RecorderNodeParameters.from_params(params)
     assert settings.topics == ("all",) and settings.queue_depth >= 50
-    with pytest.raises(ConfigError, match="queue_depth must be an integer >= 1, got 0"):
+    with pytest.raises(ConfigError, match=r"queue_depth must be an integer in 1\.\.1000000, got 0"):
         RecorderNodeParameters.from_params({**params, "queue_depth": 0})
     with pytest.raises(ConfigError, match="not both"):
         RecorderNodeParameters.from_params({**params, "run_info": "a: 1", "run_info_path": "/x"})

@@ -117,6 +117,12 @@ def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_pat
     nodes = [node("trajectory_node", 0, "done"), node("foxglove_bridge_node", 1, "TypeError: close()"),
              node("recorder_node", -9, "draining"), node("sim_node", 130, "stopped by a signal before the end")]
     lines: list[str] = []
-    GraphRun._report_unclean_exits(SimpleNamespace(echo=lines.append), nodes)
+    GraphRun._report_unclean_exits(SimpleNamespace(echo=lines.append, sim_executable="sim_node"), nodes)
     assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()",
                      "quadpend run: recorder_node exited with status -9 at the run's end: draining"]
+    # composed: the container holds sim_node, and its 130 after a Ctrl-C is the run's status, not a line
+    lines.clear()
+    container = node("graph_container", 130, "recorder_node closed the bag")
+    GraphRun._report_unclean_exits(SimpleNamespace(echo=lines.append, sim_executable="graph_container"),
+                                   [container, node("foxglove_bridge_node", 1, "TypeError: close()")])
+    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()"]

@@ -507,7 +507,7 @@ def test_parameter_leaves_carry_description_and_range():
 
 @pytest.mark.parametrize("override, message", [
     ("duration_s=1e9", "duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"),
-    ("horizon.steps=100000", "horizon.steps must be an integer >= 1, got 100000"),
+    ("horizon.steps=100000", "horizon.steps must be an integer in 1..1000, got 100000"),
     ("sim_node.plant.rk4_substeps=100000000", "plant.rk4_substeps must be <= 1000, got 100000000"),
 ])
 def test_absurd_values_get_a_clean_error(override, message):
@@ -556,7 +556,7 @@ def test_a_bad_value_in_a_nested_group_names_its_file_line_and_section(tmp_path)
     # a shared key set in a node's own section: that section's line
     layers = load_config([overlay], ["vehicle.quad_mass_kg=1.0", "mpc_node.osqp.max_iter=10"])
     assert _node_error(layers, "mpc_node") == (
-        f"{overlay}:8: mpc_node: horizon.steps must be an integer >= 1, got 0")
+        f"{overlay}:8: mpc_node: horizon.steps must be an integer in 1..1000, got 0")
 
 
 def test_a_bad_value_in_the_base_file_names_its_line(tmp_path):

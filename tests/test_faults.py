@@ -23,6 +23,7 @@ from rosutil import BackgroundNode, running, wait_for
 rclpy = pytest.importorskip("rclpy")
 
 from quadpend_sim.errors import DivergenceError  # noqa: E402
+from quadpend_sim.reference.trajectory import ParabolaTrajectory  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -190,6 +191,53 @@ def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_contex
             node.destroy_node()
 
 
+def test_an_mpc_node_fed_another_horizon_than_its_own_resamples_it_and_keeps_flying(default_context):
+    """`ros2 param set /mpc_node horizon.steps 20` while trajectory_node still publishes 10 steps: the MPC used to
+    raise on the reference of the wrong size at its next solve, and the node died. It now resamples the horizon
+    to its own (the last point held), says so once, and takes a matching horizon as it is; an empty horizon is
+    rejected and counted."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_sim.reference.preview import preview_samples
+    from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
+    from quadpend_sim.settings.schema import TrajectoryNodeParameters
+
+    trajectory = ParabolaTrajectory(TrajectoryNodeParameters.from_params(
+        config.node_parameters(config.load_config(), "trajectory_node")))
+    zeros = (0.0, 0.0, 0.0)
+
+    def feed(node, tick: int, steps: int) -> None:  # one lockstep tick's inputs, as the raw subscriptions take them
+        points = wire.points_array(preview_samples(trajectory, tick * 0.01, 0.1, steps)) if steps else np.empty((0, 10))
+        node.on_horizon(wire.encode_horizon(tick, tick * 10_000_000, 0.1, points, ra.WORLD_FRAME))
+        state = ra.state_to_msg(np.zeros(16), tick, ra.tick_stamp(tick, 10_000_000), mass1_position=zeros,
+                                mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros,
+                                tension1_n=0.0, tension2_n=0.0, applied_inputs=(15.696, 0.0, 0.0, 0.0),
+                                rotor_speeds_sq=(0.0,) * 4, thrust_saturated=False)
+        node.on_input("measurement", *wire.read_state(serialize_message(state)))
+
+    mpc = MpcNode()
+    try:
+        published: list[bytes] = []
+        mpc.setpoint_pub.publish = published.append
+        feed(mpc, 0, 10)
+        assert len(published) == 1 and not mpc.horizon_fitted
+        assert mpc.set_parameters([Parameter("horizon.steps", value=20)])[0].successful
+        assert mpc.loop.horizon_steps == 20
+        feed(mpc, 10, 10)  # a solve tick: the MPC's reference has 21 rows
+        assert len(published) == 2 and mpc.horizon_fitted
+        feed(mpc, 20, 20)  # trajectory_node's horizon.steps set too
+        assert len(published) == 3 and not mpc.horizon_fitted
+        feed(mpc, 30, 0)
+        assert len(published) == 3 and mpc.rejected_inputs == 1
+        feed(mpc, 40, 20)
+        assert len(published) == 4
+    finally:
+        mpc.destroy_node()
+
+
 @pytest.mark.parametrize("override, message", [
     ("sim_node.divergence.max_tilt_rad=-1", "divergence.max_tilt_rad must be a finite number > 0, got -1.0"),
     ("sim_node.divergence.max_saturated_ticks=-3", "divergence.max_saturated_ticks must be an integer >= 0, got -3"),
@@ -239,6 +287,36 @@ def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env
     assert fail_safe_ticks >= 150 - 10 - 1  # every tick after the first 10 (none was ever valid)
     # the fail-safe holds hover: the vehicle never fell more than a few millimetres
     assert states and min(s.position.z for s in states) > -0.01
+
+
+@pytest.mark.parametrize("realtime_clock", ["timer", "deadline"])
+def test_a_realtime_sim_node_keeps_its_tick_under_use_sim_time(ros_env, realtime_clock):
+    """`ros2 param set /sim_node use_sim_time true` (or `-p use_sim_time:=true`) in realtime, where nothing
+    publishes /clock: the tick, the start gate and the stop requests run on the steady clock, so the run still
+    flies and ends, instead of standing still without a word."""
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("sim_time_test", context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        states: list = []
+        node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
+        cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=0.5",
+               "-p", f"realtime_clock:={realtime_clock}", "-p", "use_sim_time:=true",
+               "-p", "start_gate:=['state:subscribers:1']"]
+        with running(cmd, ros_env) as proc:
+            wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                     "the 0.5 s realtime run to end")
+            output = proc.stderr.read() + proc.stdout.read()
+    finally:
+        rclpy.shutdown(context=context)
+    assert proc.returncode == 0, output
+    assert "run complete: tick 50, 51 states published" in output, output
+    assert len(states) == 51
 
 
 def _state_msg(tick: int, z: float = 1.0, nan: bool = False):

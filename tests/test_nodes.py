@@ -220,7 +220,7 @@ def test_the_viewer_feeds_carry_the_tick_s_own_bytes_at_their_rate_and_the_run_s
             if tick <= 5:
                 sim.core.advance(sim.applied_command())
                 sim.publish_tick()
-            outer.process(tick, {"measurement": sim.core.outputs().state, "horizon": np.zeros((11, 10))})
+            outer.process(tick, {"measurement": sim.core.outputs().state, "horizon": (0.1, np.zeros((11, 10)))})
         sim.finish(0, "stopped at tick 5")  # before the end of its run
     finally:
         sim.destroy_node()

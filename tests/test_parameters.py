@@ -375,9 +375,32 @@ def _fails_with_one_line(args: list[str], env: dict) -> str:
 
 def test_a_bad_value_through_p_is_one_line(ros_env):
     line = _fails_with_one_line([_exe("mpc_node"), "--ros-args", "-p", "horizon.steps:=abc"], ros_env)
-    assert line == "mpc_node: horizon.steps must be an integer >= 1, got 'abc'"
+    assert line == "mpc_node: horizon.steps must be an integer in 1..1000, got 'abc'"
     line = _fails_with_one_line([_exe("sim_node"), "--ros-args", "-p", "duration_s:=1e9"], ros_env)
     assert line == "sim_node: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"
+
+
+def test_ros_args_that_rcl_cannot_read_are_one_line(ros_env, tmp_path):
+    """A missing or malformed ``--params-file`` and a ``-p`` without ``:=``: rcl refuses the command line in
+    rclpy.init, which raised a 20-line traceback. The node now says what rcl could not read in one line, after
+    rcl's own log line, without the C source locations."""
+    import re
+
+    malformed = tmp_path / "malformed.yaml"
+    malformed.write_text("a: [\n")
+    missing = tmp_path / "missing.yaml"
+    cases = [(["--params-file", str(missing)],
+              f"Couldn't parse params file: '--params-file {missing}'. Error: Error opening YAML file"),
+             (["--params-file", str(malformed)], f"Couldn't parse params file: '--params-file {malformed}'"),
+             (["-p", "horizon.steps"], "Couldn't parse parameter override rule: '-p horizon.steps'")]
+    for arguments, reason in cases:
+        result = subprocess.run([_exe("mpc_node"), "--ros-args", *arguments], env=ros_env, capture_output=True,
+                                text=True, timeout=120, check=False)
+        assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+        ours = [line for line in result.stderr.splitlines() if not re.match(r"\[ERROR\] \[[\d.]+\] \[rcl\]: ", line)]
+        assert len(ours) == 1, result.stderr
+        assert ours[0].startswith(f"mpc_node: cannot read --ros-args: {reason}"), ours[0]
+        assert ", at /" not in ours[0], ours[0]
 
 
 def test_an_empty_list_through_p_is_one_line_that_names_it(ros_env, tmp_path):

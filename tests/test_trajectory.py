@@ -242,6 +242,39 @@ def test_the_reference_horizon_message_gives_the_same_rows_as_the_headless_previ
     np.testing.assert_array_equal(accel, [samples[0][3][0], samples[0][3][2]])
 
 
+def test_a_horizon_fitted_to_another_loop_s_preview_is_sliced_or_resampled_in_time():
+    """fit_horizon: a loop previewing N steps of dt gets the first N + 1 points of a horizon with that spacing,
+    unchanged; one with fewer points or another spacing is interpolated at t_0 + j dt, the last point held."""
+    pytest.importorskip("quadpend_msgs")
+    from quadpend_sim.reference.preview import fit_horizon, preview_samples
+    from quadpend_sim.ros import wire
+
+    traj = ParabolaTrajectory(paper_settings())
+    ten = wire.points_array(preview_samples(traj, 3.0, 0.1, 10))
+    twenty = wire.points_array(preview_samples(traj, 3.0, 0.1, 20))
+
+    same, changed = fit_horizon(twenty, 0.1, 10, 0.1)
+    assert not changed
+    np.testing.assert_array_equal(same, ten)  # a longer horizon of the same spacing: its first 11 points
+    assert fit_horizon(ten, 0.1, 10, 0.1)[1] is False
+
+    longer, changed = fit_horizon(ten, 0.1, 20, 0.1)  # the loop previews 20 steps, the horizon has 10
+    assert changed and longer.shape == (21, wire.POINT_FLOATS)
+    np.testing.assert_allclose(longer[:11], ten, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(longer[:, 0], 3.0 + 0.1 * np.arange(21), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(longer[11:, 1:], np.repeat(ten[-1:, 1:], 10, axis=0))  # the last one held
+
+    fine = wire.points_array(preview_samples(traj, 3.0, 0.05, 20))  # the same 1 s at half the spacing
+    coarse, changed = fit_horizon(fine, 0.05, 10, 0.1)
+    assert changed
+    np.testing.assert_allclose(coarse, ten, rtol=0, atol=1e-9)  # every other point, up to rounding of t
+    between, _ = fit_horizon(ten, 0.1, 20, 0.05)  # and the midpoints interpolated
+    np.testing.assert_allclose(between[1::2][:10, 1:], (ten[:-1, 1:] + ten[1:, 1:]) / 2, rtol=0, atol=1e-12)
+
+    empty = np.empty((0, wire.POINT_FLOATS))
+    assert fit_horizon(empty, 0.1, 10, 0.1)[0].shape == (0, wire.POINT_FLOATS)
+
+
 # -------------------------------------------------------------------------------- path geometry
 
 def test_planned_path():

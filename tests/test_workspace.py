@@ -11,7 +11,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from conftest import REPO_ROOT
+from conftest import INSTALL_DIR, REPO_ROOT
 from rosutil import call_service, forbid_rclpy_deserializer, running, wait_for
 
 rclpy = pytest.importorskip("rclpy")
@@ -292,6 +292,30 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
     assert "osqp" in loaded["mpc_perfect"]
     assert not {"filterpy", "filterpy.kalman.kalman_filter", "scipy.stats", "rclpy", "matplotlib", "numba"} \
         & set(loaded["mpc_perfect"])
+
+
+def test_the_built_workspace_carries_current_bytecode_for_every_module():
+    """ros2_ws/build.sh byte-compiles ros2_ws/install: setuptools skips it under PYTHONDONTWRITEBYTECODE, and
+    every node process would compile its modules again at each start. Each installed module's cached file
+    passes the import system's own check (magic number, then the source's mtime and size)."""
+    import importlib.util
+    import struct
+
+    sources = sorted(INSTALL_DIR.glob("quadpend_*/lib/python*/site-packages/quadpend_*/**/*.py"))
+    assert len(sources) > 50, INSTALL_DIR
+    stale = []
+    for source in sources:
+        cached = Path(importlib.util.cache_from_source(str(source)))
+        if not cached.is_file():
+            stale.append(f"{source}: no {cached.name}")
+            continue
+        header = cached.read_bytes()[:16]
+        flags, mtime, size = struct.unpack("<3I", header[4:16])
+        stat = source.stat()
+        if header[:4] != importlib.util.MAGIC_NUMBER or flags != 0 \
+                or (mtime, size) != (int(stat.st_mtime) & 0xFFFFFFFF, stat.st_size & 0xFFFFFFFF):
+            stale.append(f"{source}: {cached.name} is not current")
+    assert not stale, "\n".join(stale[:10])
 
 
 def test_a_headless_run_and_a_node_process_run_blas_on_one_thread(ros_env):

@@ -20,6 +20,7 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.errors import InputError
+from quadpend_sim.reference.preview import fit_horizon
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options
@@ -84,9 +85,12 @@ class OuterLoopNode(Node):
         self.create_subscription(VehicleState, ra.TOPIC_MEASUREMENT,
                                  lambda data: self.on_input("measurement", *wire.read_state(data)),
                                  STREAM_QOS, raw=True)
-        self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON,
-                                 lambda data: self.on_input("horizon", *wire.read_horizon(data)), STREAM_QOS,
-                                 raw=True)
+        self.create_subscription(ReferenceHorizon, ra.TOPIC_HORIZON, self.on_horizon, STREAM_QOS, raw=True)
+        self.horizon_fitted = False  # whether the last horizon was resampled to the loop's (a warning's edge)
+
+    def on_horizon(self, data: bytes) -> None:
+        tick, points = wire.read_horizon(data)
+        self.on_input("horizon", tick, (wire.read_horizon_dt(data), points))
 
     def on_input(self, name: str, tick: int, value) -> None:
         if self.runs.new_run(name, tick):
@@ -111,7 +115,7 @@ class OuterLoopNode(Node):
             measurement = msgs["measurement"]
             if not np.isfinite(measurement).all():
                 raise InputError(f"measurement of tick {tick} has a non-finite value")
-            horizon, accel = ra.horizon_to_planar(msgs["horizon"])
+            horizon, accel = ra.horizon_to_planar(self.fit_horizon(*msgs["horizon"]))
         except InputError as error:
             self.rejected_inputs += 1
             self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
@@ -122,6 +126,28 @@ class OuterLoopNode(Node):
         data = wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME)
         self.setpoint_pub.publish(data)
         self.viewer_feed.offer(data, time.monotonic(), last=tick >= self.mode.final_tick)
+
+    def fit_horizon(self, dt_s: float, points: np.ndarray) -> np.ndarray:
+        """The received preview as the loop previews it (``fit_horizon``). A loop with ``horizon_steps`` and
+        ``horizon.*`` settings gets that many steps of ``horizon.dt_s``, so that trajectory_node's ``horizon.*``
+        set apart from this node's (two ``ros2 param set`` calls) neither stops it nor feeds the MPC a reference
+        of the wrong size. A warning says so when it starts; an empty horizon is rejected."""
+        if len(points) == 0:
+            raise InputError("reference_horizon has no points; rejected")
+        steps = getattr(self.loop, "horizon_steps", None)
+        horizon = getattr(self.params.settings, "horizon", None)
+        if steps is None or horizon is None:
+            return points
+        want_dt_s = horizon.dt_s
+        received = len(points)
+        points, fitted = fit_horizon(points, dt_s, steps, want_dt_s)
+        if fitted and not self.horizon_fitted:
+            self.get_logger().warning(
+                f"reference_horizon has {received} points {dt_s:g} s apart, {self.get_name()} previews "
+                f"{steps + 1} {want_dt_s:g} s apart: resampled, the last point held; set horizon.steps and "
+                "horizon.dt_s alike on trajectory_node")
+        self.horizon_fitted = fitted
+        return points
 
     def compute(self, tick: int, measurement: np.ndarray, horizon: np.ndarray,
                 accel: np.ndarray) -> AttitudeSetpoint:

@@ -19,7 +19,6 @@ from pathlib import Path
 
 from quadpend_control.runner.graph import (
     RECORDER,
-    SIM,
     VIEWER_GATED_TOPICS,
     ProcessSpec,
     check_viewer_port,
@@ -107,6 +106,8 @@ class GraphRun:
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
         self.outer = outer
+        #: the process that holds sim_node and ends the run: sim_node, or the composed graph's container
+        self.sim_executable = self.plan.sim_process.node.executable
         self.record_dir = self.plan.record_dir
         self.resolved = self.plan.resolved
         self.run_dir = self.plan.run_dir
@@ -183,7 +184,7 @@ class GraphRun:
 
     def supervise(self) -> RunResult:
         """Wait for sim_node to end the run; any other node ending first stops the run."""
-        sim = next(n for n in self.nodes if n.name == self.plan.sim_process.node.executable)
+        sim = next(n for n in self.nodes if n.name == self.sim_executable)
         started = time.monotonic()
         previous = signal.signal(signal.SIGINT, self._on_signal)
         previous_term = signal.signal(signal.SIGTERM, self._on_signal)
@@ -221,22 +222,23 @@ class GraphRun:
         self._interrupted = True
 
     def _report_unclean_exits(self, stopped: list[NodeProcess]) -> None:
-        """One line per node in ``stopped`` other than sim_node that did not exit with 0 when the run's end
-        (a Ctrl-C, another node's death) stopped it, as ``ros2 launch`` reports "process has died"; the run's
-        own status stays sim_node's, and a node that ended the run is named by its result already."""
+        """One line per process in ``stopped`` other than sim_node's (the composed graph's container holds it)
+        that did not exit with 0 when the run's end (a Ctrl-C, another node's death) stopped it, as ``ros2
+        launch`` reports "process has died"; the run's own status stays sim_node's, and a node that ended the run
+        is named by its result already."""
         for node in stopped:
-            if node.name != SIM.name and node.proc.returncode not in (0, None):
+            if node.name != self.sim_executable and node.proc.returncode not in (0, None):
                 tail = node.tail(1)
                 self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} at the run's end"
                           + (f": {tail}" if tail else ""))
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGINT the nodes in three waves, each after the previous one has exited: sim_node (no new tick
+        """SIGINT the nodes in three waves, each after the previous one has exited: sim_node's process (no new tick
         starts), then the controllers (whose answers to its last tick have long been delivered), then the
         recorder (so it records everything); SIGKILL stragglers."""
         stopped = [n for n in self.nodes if n.proc.poll() is None]
-        waves = [[n for n in self.nodes if n.name == SIM.name],
-                 [n for n in self.nodes if n.name not in (SIM.name, RECORDER.name)],
+        waves = [[n for n in self.nodes if n.name == self.sim_executable],
+                 [n for n in self.nodes if n.name not in (self.sim_executable, RECORDER.name)],
                  [n for n in self.nodes if n.name == RECORDER.name]]
         for group in (wave for wave in waves if wave):
             for node in group:

@@ -47,7 +47,6 @@ import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from nav_msgs.msg import Path as PathMsg
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -57,7 +56,7 @@ from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
 from quadpend_sim.ros.deadline_clock import DeadlineClock
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, steady_timer
 from quadpend_sim.ros.qos import LATCHED_QOS, LATEST_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import POLL_PERIOD_S, MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
@@ -176,8 +175,7 @@ class FoxgloveBridgeNode(Node):
         self.on_demand_subscriptions: dict[str, object] = {}
         # wall time, so that a batch also goes out while simulated time stands still (a run's end, a replay)
         if self.clock_thread is None:
-            self.create_timer(self.settings.send_period_s, timer_callback(self.on_send_period),
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            steady_timer(self, self.settings.send_period_s, self.on_send_period)
         if self.settings.ready_file:
             ready = Path(self.settings.ready_file)
             tmp = ready.with_name(ready.name + ".tmp")

@@ -45,7 +45,7 @@ from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
 from quadpend_sim.ros.deadline_clock import DeadlineClock, DurationHistogram, Lateness
-from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options, run_node, timer_callback
+from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options, run_node, steady_timer
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
 from quadpend_sim.settings.schema import SimNodeParameters
@@ -120,11 +120,11 @@ class SimNode(Node):
         self.create_subscription(TrajectoryReference, ra.TOPIC_REFERENCE, self.on_reference, STREAM_QOS, raw=True)
 
         if self.lockstep:
-            self.create_timer(0.02, timer_callback(self.lockstep_watchdog))
+            steady_timer(self, 0.02, self.lockstep_watchdog)
         elif self.settings.realtime_clock == "deadline":
-            self.create_timer(0.02, timer_callback(self.realtime_supervisor))
+            steady_timer(self, 0.02, self.realtime_supervisor)
         else:
-            self.create_timer(self.settings.tick_s, timer_callback(self.realtime_timer_tick))
+            steady_timer(self, self.settings.tick_s, self.realtime_timer_tick)
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False

@@ -44,6 +44,28 @@ def planar_rows(samples, out: np.ndarray | None = None) -> np.ndarray:
     return rows
 
 
+def fit_horizon(points: np.ndarray, dt_s: float, steps: int, want_dt_s: float) -> tuple[np.ndarray, bool]:
+    """A received preview made to fit a loop that previews ``steps`` steps of ``want_dt_s``.
+
+    ``points`` are ``(n, 10)`` rows ``[time_s, position(3), velocity(3), acceleration(3)]`` spaced ``dt_s``.
+    Returns the rows and whether they were changed. The same spacing and enough points: the first ``steps + 1``
+    rows, unchanged. Otherwise each column is interpolated linearly in time at ``time_s[0] + j want_dt_s`` and the
+    last row is held past the end. That is the case while trajectory_node and an outer loop disagree on
+    ``horizon.*``, between two ``ros2 param set`` calls, and a loop then flies on the reference it can see.
+    """
+    if len(points) >= steps + 1 and dt_s == want_dt_s:
+        return points[: steps + 1], False
+    if len(points) == 0:
+        return points, False  # nothing to fit; the caller rejects an empty horizon
+    times = points[0, 0] + np.arange(steps + 1) * want_dt_s
+    fitted = np.empty((steps + 1, points.shape[1]))
+    fitted[:, 0] = times
+    given = points[:, 0]
+    for column in range(1, points.shape[1]):
+        fitted[:, column] = np.interp(times, given, points[:, column])
+    return fitted, True
+
+
 @dataclass
 class RunPreview:
     """The references of every tick of a run, sampled at once (the headless runner's per-tick path only

@@ -14,11 +14,13 @@ import array
 import gc
 import inspect
 import math
+import re
 import signal
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -223,6 +225,17 @@ def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
     return call
 
 
+def steady_timer(node: Node, period_s: float, callback: Callable[[], Any]):
+    """A timer of ``node`` on the steady clock that calls ``callback`` (through :func:`timer_callback`).
+
+    A node's own clock is /clock once ``use_sim_time`` is set (``ros2 param set`` can set it on any node), and
+    /clock stands still before tick 0, after the run, and all through a realtime run, which nothing publishes it
+    in. The simulator's tick and supervision, the recorder's flushes, the match reports and the stop requests
+    run on wall time whatever ``use_sim_time`` says.
+    """
+    return node.create_timer(period_s, timer_callback(callback), clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 class ViewerFeed:
     """A copy of a per-tick stream for live views: the same serialized message on ``topic``, at most ``rate_hz``
     times a second of wall time (:class:`quadpend_sim.viewer.feed.FeedRate`; 0 = every message), and the run's
@@ -398,6 +411,14 @@ def untyped_parameter_reason(argv: Iterable[str]) -> str:
             "parameter file); give it a typed value or leave it out")
 
 
+def ros_arguments_reason(error: Exception) -> str:
+    """rcl's refusal of the command line's ``--ros-args`` in one line, without the C source locations it appends
+    (``..., at /project/src/rcl/arguments.c:415``)."""
+    text = " ".join(str(error).split())
+    text = re.sub(r"(, at \S+:\d+)+", "", text).removeprefix("failed to initialize rcl: ")
+    return f"cannot read --ros-args: {text}"
+
+
 def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
     """Several nodes in one process (``quadpend run --composed``), with :func:`run_node`'s rules.
 
@@ -420,6 +441,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
@@ -430,7 +452,12 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
     stop = StopRequest()
     stop.install()
     built = []  # (name, node)
-    with rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO):
+    try:
+        initialized = rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as error:  # rcl could not read --ros-args (a params file, a rule)
+        print(f"{', '.join(name for name, _ in factories)}: {ros_arguments_reason(error)}", file=sys.stderr)
+        return 1
+    with initialized:
         nodes = []
         executor = make_executor()
         control_path = set(control_path) & {name for name, _ in factories}
@@ -486,7 +513,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             # also from a timer: while callbacks keep coming (a composed lockstep graph), the EventsExecutor's
             # spin_until_future_complete does not return at its timeout
             timer_node = next(node for node in nodes if executor_of[node] is executor)  # spun by this thread
-            stop_timer = timer_node.create_timer(_SPIN_SLICE_S, timer_callback(act_on_stop_request))
+            stop_timer = steady_timer(timer_node, _SPIN_SLICE_S, act_on_stop_request)
             if control is not None:
                 control_thread = threading.Thread(target=spin_control_path, name="control-path", daemon=True)
                 control_thread.start()

@@ -29,13 +29,12 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from quadpend_sim.ros import qos
-from quadpend_sim.ros.node_support import timer_callback
+from quadpend_sim.ros.node_support import steady_timer
 
 TOPIC_MATCHES = "graph/matches"
 POLL_PERIOD_S = 0.05
@@ -95,9 +94,7 @@ class MatchReporter:
     def start_timer(self) -> None:
         """Poll from a timer of the node, every :attr:`poll_period_s` (the default; for a ``timer=False`` reporter
         whose node cannot poll it that often after all)."""
-        # steady clock: the node's clock may be /clock, which stands still before tick 0
-        self._timer = self._node.create_timer(self.poll_period_s, timer_callback(self.poll),
-                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._timer = steady_timer(self._node, self.poll_period_s, self.poll)
 
     def mark_started(self) -> None:
         """The start gate has opened (sim_node): the report says ``run:started``, and the polls slow down."""

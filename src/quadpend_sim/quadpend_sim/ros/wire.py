@@ -279,6 +279,14 @@ def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
     return int(msg.tick), points_from_messages(msg.points)
 
 
+def read_horizon_dt(data: bytes) -> float:
+    """``dt_s`` of serialized ReferenceHorizon bytes: the spacing of its points (s)."""
+    offset = _body_offset(data)
+    if offset is not None and len(data) >= offset + _TICK_AND_DT.size:
+        return float(_TICK_AND_DT.unpack_from(data, offset)[1])
+    return float(_deserialize(data, "ReferenceHorizon").dt_s)
+
+
 # --- ControlInputs --------------------------------------------------------------------------------------
 
 def encode_inputs(inputs, rotor_speeds_sq, tick: int, stamp_ns: int, frame_id: str) -> bytes:

@@ -65,9 +65,12 @@ def require_tick_s(tick_s: Any) -> float:
     return float(tick_s)
 
 
-def count(minimum: int) -> Any:
-    """An int >= ``minimum`` whose errors read "must be an integer >= N"."""
-    return Annotated[Int, Field(ge=minimum), Rule(f"an integer >= {minimum}")]
+def count(minimum: int, maximum: int | None = None) -> Any:
+    """An int >= ``minimum`` (and <= ``maximum`` when given) whose errors state the whole rule: "must be an
+    integer >= N" or "must be an integer in N..M"."""
+    if maximum is None:
+        return Annotated[Int, Field(ge=minimum), Rule(f"an integer >= {minimum}")]
+    return Annotated[Int, Field(ge=minimum, le=maximum), Rule(f"an integer in {minimum}..{maximum}")]
 
 
 def floats(length: int | None = None, **item_bounds: float) -> Any:
@@ -449,8 +452,8 @@ class HorizonSettings(Settings):
 
     key_prefix: ClassVar[str] = "horizon"
 
-    steps: count(1) = Field(
-        description="N, number of MPC steps; the preview has N + 1 points (count); the paper's 10", le=1000
+    steps: count(1, 1000) = Field(
+        description="N, number of MPC steps; the preview has N + 1 points (count); the paper's 10"
     )
     dt_s: FinitePositive = Field(
         description="spacing of the preview points = MPC step (s); the paper's 0.1 s"
@@ -774,8 +777,8 @@ class TrajectorySettings(PathSettings):
 class TrajectoryNodeParameters(SharedParameters, TrajectorySettings):
     """Everything ``trajectory_node`` declares."""
 
-    planned_path_points: count(2) = Field(
-        le=100_000, description="number of poses in the published planned path (count)"
+    planned_path_points: count(2, 100_000) = Field(
+        description="number of poses in the published planned path (count)"
     )
 
 
@@ -797,9 +800,7 @@ class RecorderSettings(Settings):
         description="file holding the run's resolved configuration; at most one of "
         "run_info, run_info_path (path)"
     )
-    queue_depth: count(1) = Field(
-        le=1_000_000, description="history depth of each subscription, >= 1 (messages)"
-    )
+    queue_depth: count(1, 1_000_000) = Field(description="history depth of each subscription (messages)")
     flush_period_s: FinitePositive = Field(
         description="close the MCAP chunk and flush the file this often; bounds the loss when killed (s)"
     )
