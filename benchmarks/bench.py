@@ -1065,7 +1065,7 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
     from rclpy.serialization import deserialize_message, serialize_message
 
     from quadpend_msgs.msg import ReferenceHorizon, VehicleState
-    from quadpend_sim.reference.preview import preview_samples
+    from quadpend_sim.reference.preview import fit_horizon, preview_samples
     from quadpend_sim.ros import adapters as ra
     from quadpend_sim.ros import wire
 
@@ -1098,7 +1098,10 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
                                         ra.WORLD_FRAME)),
         "msg_horizon_rclpy_take_s": _per_call_s(
             lambda: horizon_rows(deserialize_message(horizon_bytes, ReferenceHorizon)), calls=100),
-        "msg_horizon_wire_read_s": _per_call_s(lambda: ra.horizon_to_planar(wire.read_horizon(horizon_bytes)[1])),
+        # what the outer-loop node does: the points, their spacing, the fit to the loop's horizon, the rows
+        "msg_horizon_wire_read_s": _per_call_s(lambda: ra.horizon_to_planar(fit_horizon(
+            wire.read_horizon(horizon_bytes)[1], wire.read_horizon_dt(horizon_bytes), stack.horizon.steps,
+            stack.horizon.dt_s)[0])),
     }
 
 

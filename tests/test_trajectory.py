@@ -273,6 +273,10 @@ def test_a_horizon_fitted_to_another_loop_s_preview_is_sliced_or_resampled_in_ti
 
     empty = np.empty((0, wire.POINT_FLOATS))
     assert fit_horizon(empty, 0.1, 10, 0.1)[0].shape == (0, wire.POINT_FLOATS)
+    with pytest.raises(InputError, match="increasing time"):  # np.interp would answer anything
+        fit_horizon(ten[::-1].copy(), 0.1, 20, 0.1)
+    with pytest.raises(InputError, match="dt_s nan"):
+        fit_horizon(ten, math.nan, 10, 0.1)
 
 
 # -------------------------------------------------------------------------------- path geometry

@@ -301,6 +301,10 @@ def test_the_built_workspace_carries_current_bytecode_for_every_module():
     import importlib.util
     import struct
 
+    import quadpend_sim
+
+    if not Path(quadpend_sim.__file__).resolve().is_relative_to(INSTALL_DIR.resolve()):
+        pytest.skip("a --symlink-install workspace imports the sources themselves")
     sources = sorted(INSTALL_DIR.glob("quadpend_*/lib/python*/site-packages/quadpend_*/**/*.py"))
     assert len(sources) > 50, INSTALL_DIR
     stale = []
@@ -310,10 +314,14 @@ def test_the_built_workspace_carries_current_bytecode_for_every_module():
             stale.append(f"{source}: no {cached.name}")
             continue
         header = cached.read_bytes()[:16]
-        flags, mtime, size = struct.unpack("<3I", header[4:16])
-        stat = source.stat()
-        if header[:4] != importlib.util.MAGIC_NUMBER or flags != 0 \
-                or (mtime, size) != (int(stat.st_mtime) & 0xFFFFFFFF, stat.st_size & 0xFFFFFFFF):
+        flags = struct.unpack("<I", header[4:8])[0]
+        if flags & 0b1:  # hash-based (compileall under SOURCE_DATE_EPOCH): the source's hash
+            current = header[8:16] == importlib.util.source_hash(source.read_bytes())
+        else:  # timestamp-based: the source's mtime and size
+            mtime, size = struct.unpack("<2I", header[8:16])
+            stat = source.stat()
+            current = (mtime, size) == (int(stat.st_mtime) & 0xFFFFFFFF, stat.st_size & 0xFFFFFFFF)
+        if header[:4] != importlib.util.MAGIC_NUMBER or not current:
             stale.append(f"{source}: {cached.name} is not current")
     assert not stale, "\n".join(stale[:10])
 

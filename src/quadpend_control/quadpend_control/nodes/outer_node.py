@@ -128,16 +128,17 @@ class OuterLoopNode(Node):
         self.viewer_feed.offer(data, time.monotonic(), last=tick >= self.mode.final_tick)
 
     def fit_horizon(self, dt_s: float, points: np.ndarray) -> np.ndarray:
-        """The received preview as the loop previews it (``fit_horizon``). A loop with ``horizon_steps`` and
-        ``horizon.*`` settings gets that many steps of ``horizon.dt_s``, so that trajectory_node's ``horizon.*``
-        set apart from this node's (two ``ros2 param set`` calls) neither stops it nor feeds the MPC a reference
-        of the wrong size. A warning says so when it starts; an empty horizon is rejected."""
+        """The received preview as the loop previews it (``fit_horizon``). A loop that reads the preview, with
+        ``horizon_steps`` and ``horizon.*`` settings, gets that many steps of ``horizon.dt_s``, so that
+        trajectory_node's ``horizon.*`` set apart from this node's (two ``ros2 param set`` calls) neither stops it
+        nor feeds the MPC a reference of the wrong size. A warning says so when it starts; an empty horizon, or
+        one whose times do not increase, is rejected."""
         if len(points) == 0:
             raise InputError("reference_horizon has no points; rejected")
         steps = getattr(self.loop, "horizon_steps", None)
         horizon = getattr(self.params.settings, "horizon", None)
-        if steps is None or horizon is None:
-            return points
+        if steps is None or horizon is None or not getattr(self.loop, "uses_preview", True):
+            return points  # a loop that reads row 0 only (PD-PD, the swing-free loop's own time law)
         want_dt_s = horizon.dt_s
         received = len(points)
         points, fitted = fit_horizon(points, dt_s, steps, want_dt_s)

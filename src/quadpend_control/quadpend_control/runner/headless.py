@@ -20,7 +20,7 @@ import numpy as np
 from quadpend_control.controllers import registry
 from quadpend_control.controllers.pd_attitude import AttitudePD
 from quadpend_control.settings import PdAttitudeNodeParameters
-from quadpend_sim.errors import DivergenceError
+from quadpend_sim.errors import ConfigError, DivergenceError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.physics.simulation import SimulationCore
@@ -67,7 +67,9 @@ class Stack:
 
 def build_stack(layers: config.Layers, outer: str) -> Stack:
     """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
-    loop: Any = registry.build_loop(layers, outer)  # an unknown name stops here, listing the registered ones
+    spec = registry.get(outer)  # an unknown name stops here, listing the registered ones
+    outer_settings = registry.settings(layers, outer)
+    loop: Any = spec.build(outer_settings)
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
     # model mismatch: the plant flies plant_overrides applied to vehicle.*, the controllers the nominal vehicle
     sim = SimulationCore(sim_settings.plant_vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
@@ -77,6 +79,14 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     trajectory = ParabolaTrajectory(trajectory_settings)
     horizon = trajectory_settings.horizon
+    outer_horizon = getattr(outer_settings, "horizon", None)
+    if getattr(loop, "uses_preview", True) and outer_horizon is not None and outer_horizon != horizon:
+        # a running graph fits the preview while the two differ (``ros2 param set`` on one node); a configuration
+        # that sets them apart is a mistake, refused here and so before any node of a graph starts
+        raise ConfigError(
+            f"{spec.section} previews horizon.steps {outer_horizon.steps}, horizon.dt_s {outer_horizon.dt_s} but "
+            f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: set horizon.* once for every node "
+            "(--set horizon.steps=N) or alike in both sections")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)

@@ -222,12 +222,14 @@ class GraphRun:
         self._interrupted = True
 
     def _report_unclean_exits(self, stopped: list[NodeProcess]) -> None:
-        """One line per process in ``stopped`` other than sim_node's (the composed graph's container holds it)
-        that did not exit with 0 when the run's end (a Ctrl-C, another node's death) stopped it, as ``ros2
-        launch`` reports "process has died"; the run's own status stays sim_node's, and a node that ended the run
-        is named by its result already."""
+        """One line per process in ``stopped`` that did not exit with 0 when the run's end (a Ctrl-C, another
+        node's death) stopped it, as ``ros2 launch`` reports "process has died". sim_node's process (the composed
+        graph's container holds it) exits 130 when stopped so, which is the run's status and not a line; any other
+        status of it (a SIGKILL after the grace period, a close that failed) is one. A node that ended the run is
+        named by its result already."""
         for node in stopped:
-            if node.name != self.sim_executable and node.proc.returncode not in (0, None):
+            expected = (0, None, EXIT_INTERRUPTED) if node.name == self.sim_executable else (0, None)
+            if node.proc.returncode not in expected:
                 tail = node.tail(1)
                 self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} at the run's end"
                           + (f": {tail}" if tail else ""))

@@ -35,7 +35,7 @@ from std_msgs.msg import Bool
 
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, steady_timer
+from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import RecorderNodeParameters
@@ -126,8 +126,10 @@ class RecorderNode(Node):
             raise
         self.ready_pub = self.create_publisher(Bool, TOPIC_READY, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticArray, TOPIC_STATUS, VIS_QOS)
-        self.flush_timer = steady_timer(self, self.settings.flush_period_s, self._flush)
-        self.status_timer = steady_timer(self, self.settings.status_period_s, self.publish_status)
+        # the node's clock: in lockstep (use_sim_time) a flush period counts simulated seconds, so a killed
+        # recorder loses at most that much of the run however fast the graph flies
+        self.flush_timer = self.create_timer(self.settings.flush_period_s, timer_callback(self._flush))
+        self.status_timer = self.create_timer(self.settings.status_period_s, timer_callback(self.publish_status))
         self.params.on_change(self.apply_periods)
         self.ready_pub.publish(Bool(data=True))
         if self.settings.ready_file:
@@ -142,10 +144,10 @@ class RecorderNode(Node):
         old, self.settings = self.settings, settings
         if settings.flush_period_s != old.flush_period_s:
             self.destroy_timer(self.flush_timer)
-            self.flush_timer = steady_timer(self, settings.flush_period_s, self._flush)
+            self.flush_timer = self.create_timer(settings.flush_period_s, timer_callback(self._flush))
         if settings.status_period_s != old.status_period_s:
             self.destroy_timer(self.status_timer)
-            self.status_timer = steady_timer(self, settings.status_period_s, self.publish_status)
+            self.status_timer = self.create_timer(settings.status_period_s, timer_callback(self.publish_status))
 
     def _run_info(self) -> tuple[str, str]:
         if self.settings.run_info:

@@ -9,10 +9,12 @@ bit-identical references in the node graph and in-process.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from quadpend_sim.errors import InputError
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 
 
@@ -48,21 +50,25 @@ def fit_horizon(points: np.ndarray, dt_s: float, steps: int, want_dt_s: float) -
     """A received preview made to fit a loop that previews ``steps`` steps of ``want_dt_s``.
 
     ``points`` are ``(n, 10)`` rows ``[time_s, position(3), velocity(3), acceleration(3)]`` spaced ``dt_s``.
-    Returns the rows and whether they were changed. The same spacing and enough points: the first ``steps + 1``
+    Returns the rows and whether they were changed. A horizon to resample whose times do not increase, or whose
+    spacing is not a finite number > 0, is an InputError. The same spacing and enough points: the first ``steps + 1``
     rows, unchanged. Otherwise each column is interpolated linearly in time at ``time_s[0] + j want_dt_s`` and the
     last row is held past the end. That is the case while trajectory_node and an outer loop disagree on
     ``horizon.*``, between two ``ros2 param set`` calls, and a loop then flies on the reference it can see.
     """
-    if len(points) >= steps + 1 and dt_s == want_dt_s:
+    if len(points) >= steps + 1 and dt_s == want_dt_s:  # every tick of a graph whose nodes agree: no checks
         return points[: steps + 1], False
     if len(points) == 0:
         return points, False  # nothing to fit; the caller rejects an empty horizon
-    times = points[0, 0] + np.arange(steps + 1) * want_dt_s
+    times = points[:, 0]
+    if not (math.isfinite(dt_s) and dt_s > 0) or not np.all(np.diff(times) > 0):  # np.interp needs them so
+        raise InputError(f"reference_horizon must have points in increasing time, dt_s > 0 apart; got dt_s {dt_s!r}, "
+                         f"times {times[:3].tolist()}{' ...' if len(times) > 3 else ''}; rejected")
+    wanted = times[0] + np.arange(steps + 1) * want_dt_s
     fitted = np.empty((steps + 1, points.shape[1]))
-    fitted[:, 0] = times
-    given = points[:, 0]
+    fitted[:, 0] = wanted
     for column in range(1, points.shape[1]):
-        fitted[:, column] = np.interp(times, given, points[:, column])
+        fitted[:, column] = np.interp(wanted, times, points[:, column])
     return fitted, True
 
 

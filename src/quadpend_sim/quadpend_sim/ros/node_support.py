@@ -230,8 +230,9 @@ def steady_timer(node: Node, period_s: float, callback: Callable[[], Any]):
 
     A node's own clock is /clock once ``use_sim_time`` is set (``ros2 param set`` can set it on any node), and
     /clock stands still before tick 0, after the run, and all through a realtime run, which nothing publishes it
-    in. The simulator's tick and supervision, the recorder's flushes, the match reports and the stop requests
-    run on wall time whatever ``use_sim_time`` says.
+    in. The simulator's tick and supervision, the match reports, the live view's batches and the stop requests
+    run on wall time whatever ``use_sim_time`` says. (The recorder's flushes follow its node's clock on purpose:
+    in lockstep a flush period is simulated time.)
     """
     return node.create_timer(period_s, timer_callback(callback), clock=Clock(clock_type=ClockType.STEADY_TIME))
 
