@@ -5,6 +5,7 @@ published up to the fault (counts compared against an independent listener on th
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -257,18 +258,30 @@ def test_graph_only_guards_are_validated_before_any_node_starts(override, messag
 
 # --- messages: stale commands, silent outer loop, bad inputs -----------------------------------------------
 
-def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env):
-    from quadpend_msgs.msg import ControlInputs, VehicleState
+@contextlib.contextmanager
+def _state_probe(name: str):
+    """``(node, executor, states)``: a probe node in a context of its own that collects every ``state``."""
+    from quadpend_msgs.msg import VehicleState
     from quadpend_sim.ros.qos import STREAM_QOS
 
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        node = rclpy.create_node("stale_test", context=context)
+        node = rclpy.create_node(name, context=context)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
         states: list = []
         node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
+        yield node, executor, states
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env):
+    from quadpend_msgs.msg import ControlInputs
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    with _state_probe("stale_test") as (node, executor, states):
         publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
         cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=1.5",
                "-p", "stale_command_ticks:=10", "-p", "start_gate:=['control_inputs:publishers:1']"]
@@ -280,8 +293,6 @@ def test_stale_commands_put_the_vehicle_in_the_fail_safe_and_log_it_once(ros_env
             wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                      "the 1.5 s realtime run to end")
             output = proc.stderr.read() + proc.stdout.read()
-    finally:
-        rclpy.shutdown(context=context)
     assert proc.returncode == 0, output
     assert output.count("fail-safe (hover thrust, zero torques)") == 1, output
     assert "thrust_n is -5.0 < 0; rejected" in output and "2 rejected commands" in output
@@ -296,17 +307,7 @@ def test_a_realtime_sim_node_keeps_its_tick_under_use_sim_time(ros_env, realtime
     """`ros2 param set /sim_node use_sim_time true` (or `-p use_sim_time:=true`) in realtime, where nothing
     publishes /clock: the tick, the start gate and the stop requests run on the steady clock, so the run still
     flies and ends, instead of standing still without a word."""
-    from quadpend_msgs.msg import VehicleState
-    from quadpend_sim.ros.qos import STREAM_QOS
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        node = rclpy.create_node("sim_time_test", context=context)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        states: list = []
-        node.create_subscription(VehicleState, "state", states.append, STREAM_QOS)
+    with _state_probe("sim_time_test") as (_, executor, states):
         cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=0.5",
                "-p", f"realtime_clock:={realtime_clock}", "-p", "use_sim_time:=true",
                "-p", "start_gate:=['state:subscribers:1']"]
@@ -314,8 +315,6 @@ def test_a_realtime_sim_node_keeps_its_tick_under_use_sim_time(ros_env, realtime
             wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
                      "the 0.5 s realtime run to end")
             output = proc.stderr.read() + proc.stdout.read()
-    finally:
-        rclpy.shutdown(context=context)
     assert proc.returncode == 0, output
     assert "run complete: tick 50, 51 states published" in output, output
     assert len(states) == 51
