@@ -244,7 +244,8 @@ def test_an_mpc_node_fed_another_horizon_than_its_own_resamples_it_and_keeps_fly
     ("sim_node.divergence.max_saturated_ticks=-3", "divergence.max_saturated_ticks must be an integer >= 0, got -3"),
     ("mpc_node.kalman_nis_limit=nan", "kalman_nis_limit must be a finite number > 0, got nan"),
     ("mpc_node.horizon.steps=20", "mpc_node previews horizon.steps 20, horizon.dt_s 0.1 but trajectory_node "
-     "publishes 10, 0.1: set horizon.* once for every node (--set horizon.steps=N) or alike in both sections"),
+     "publishes 10, 0.1: give both nodes the same horizon.* (set it once for every node, --set horizon.steps=N, "
+     "with no per-node horizon keys)"),
 ])
 def test_graph_only_guards_are_validated_before_any_node_starts(override, message, tmp_path):
     from quadpend_control.runner.launcher import GraphRun

@@ -297,7 +297,7 @@ def test_a_headless_run_imports_neither_ros_nor_plotting_and_pd_pd_not_the_mpc_s
 def test_the_built_workspace_carries_current_bytecode_for_every_module():
     """ros2_ws/build.sh byte-compiles ros2_ws/install: setuptools skips it under PYTHONDONTWRITEBYTECODE, and
     every node process would compile its modules again at each start. Each installed module's cached file
-    passes the import system's own check (magic number, then the source's mtime and size)."""
+    passes the import system's own check (magic number, then the source's mtime and size, or its hash)."""
     import importlib.util
     import struct
 

@@ -177,11 +177,6 @@ def settings(layers: config.Layers, name: str) -> Any:
     return spec.model.from_params(config.node_parameters(with_defaults(layers, spec), spec.section))
 
 
-def build_loop(layers: config.Layers, name: str) -> Any:
-    """Build outer loop ``name`` from its section of ``layers`` (what headless and the node both do)."""
-    return get(name).build(settings(layers, name))
-
-
 # --------------------------------------------------------------------------- the built-in outer loops
 
 

@@ -80,13 +80,15 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     trajectory = ParabolaTrajectory(trajectory_settings)
     horizon = trajectory_settings.horizon
     outer_horizon = getattr(outer_settings, "horizon", None)
-    if getattr(loop, "uses_preview", True) and outer_horizon is not None and outer_horizon != horizon:
-        # a running graph fits the preview while the two differ (``ros2 param set`` on one node); a configuration
-        # that sets them apart is a mistake, refused here and so before any node of a graph starts
+    if (getattr(loop, "uses_preview", True) and hasattr(loop, "horizon_steps") and outer_horizon is not None
+            and outer_horizon != horizon):
+        # the rule of the outer-loop node's fit_horizon: a running graph fits the preview while the two differ
+        # (``ros2 param set`` on one node); a configuration that sets them apart is a mistake, refused here and
+        # so before any node of a graph starts
         raise ConfigError(
             f"{spec.section} previews horizon.steps {outer_horizon.steps}, horizon.dt_s {outer_horizon.dt_s} but "
-            f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: set horizon.* once for every node "
-            "(--set horizon.steps=N) or alike in both sections")
+            f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: give both nodes the same horizon.* (set it "
+            "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)

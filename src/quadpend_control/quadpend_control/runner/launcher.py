@@ -225,7 +225,7 @@ class GraphRun:
         """One line per process in ``stopped`` that did not exit with 0 when the run's end (a Ctrl-C, another
         node's death) stopped it, as ``ros2 launch`` reports "process has died". sim_node's process (the composed
         graph's container holds it) exits 130 when stopped so, which is the run's status and not a line; any other
-        status of it (a SIGKILL after the grace period, a close that failed) is one. A node that ended the run is
+        status of it (a SIGKILL after the grace period) is one. A node that ended the run is
         named by its result already."""
         for node in stopped:
             expected = (0, None, EXIT_INTERRUPTED) if node.name == self.sim_executable else (0, None)

@@ -127,7 +127,8 @@ class RecorderNode(Node):
         self.ready_pub = self.create_publisher(Bool, TOPIC_READY, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticArray, TOPIC_STATUS, VIS_QOS)
         # the node's clock: in lockstep (use_sim_time) a flush period counts simulated seconds, so a killed
-        # recorder loses at most that much of the run however fast the graph flies
+        # recorder loses at most that much of the run however fast the graph flies (use_sim_time set in realtime,
+        # where nothing publishes /clock, leaves the flushes to close())
         self.flush_timer = self.create_timer(self.settings.flush_period_s, timer_callback(self._flush))
         self.status_timer = self.create_timer(self.settings.status_period_s, timer_callback(self.publish_status))
         self.params.on_change(self.apply_periods)
