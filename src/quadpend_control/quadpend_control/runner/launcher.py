@@ -225,8 +225,8 @@ class GraphRun:
         """One line per process in ``stopped`` that did not exit with 0 when the run's end (a Ctrl-C, another
         node's death) stopped it, as ``ros2 launch`` reports "process has died". sim_node's process (the composed
         graph's container holds it) exits 130 when stopped so, which is the run's status and not a line; any other
-        status of it (a SIGKILL after the grace period) is one. A node that ended the run is
-        named by its result already."""
+        status of it (a SIGKILL after the grace period) is one. A node that ended the run is named by its result
+        already."""
         for node in stopped:
             expected = (0, None, EXIT_INTERRUPTED) if node.name == self.sim_executable else (0, None)
             if node.proc.returncode not in expected:
@@ -235,8 +235,8 @@ class GraphRun:
                           + (f": {tail}" if tail else ""))
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGINT the nodes in three waves, each after the previous one has exited: sim_node's process (no new tick
-        starts), then the controllers (whose answers to its last tick have long been delivered), then the
+        """SIGINT the nodes in three waves, each after the previous one has exited: sim_node's process (no new
+        tick starts), then the controllers (whose answers to its last tick have long been delivered), then the
         recorder (so it records everything); SIGKILL stragglers."""
         stopped = [n for n in self.nodes if n.proc.poll() is None]
         waves = [[n for n in self.nodes if n.name == self.sim_executable],

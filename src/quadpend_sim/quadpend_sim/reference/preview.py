@@ -50,11 +50,11 @@ def fit_horizon(points: np.ndarray, dt_s: float, steps: int, want_dt_s: float) -
     """A received preview made to fit a loop that previews ``steps`` steps of ``want_dt_s``.
 
     ``points`` are ``(n, 10)`` rows ``[time_s, position(3), velocity(3), acceleration(3)]`` spaced ``dt_s``.
-    Returns the rows and whether they were changed. A horizon to resample whose times do not increase, or whose
-    spacing is not a finite number > 0, is an InputError. The same spacing and enough points: the first ``steps + 1``
-    rows, unchanged. Otherwise each column is interpolated linearly in time at ``time_s[0] + j want_dt_s`` and the
-    last row is held past the end. That is the case while trajectory_node and an outer loop disagree on
-    ``horizon.*``, between two ``ros2 param set`` calls, and a loop then flies on the reference it can see.
+    Returns the rows and whether they were changed. The same spacing and enough points: the first ``steps + 1``
+    rows, unchanged. Otherwise, as while trajectory_node and an outer loop disagree on ``horizon.*`` (between two
+    ``ros2 param set`` calls), each column is interpolated linearly in time at ``time_s[0] + j want_dt_s`` and the
+    last row is held past the end, so that the loop flies on the reference it can see; times that do not
+    increase, or a spacing that is not a finite number > 0, are then an InputError.
     """
     if len(points) >= steps + 1 and dt_s == want_dt_s:  # every tick of a graph whose nodes agree: no checks
         return points[: steps + 1], False
