@@ -1085,6 +1085,11 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
     def horizon_rows(msg: ReferenceHorizon):
         return ra.horizon_to_planar(wire.points_from_messages(msg.points))
 
+    def read_horizon_as_the_outer_node():
+        """The points and their spacing, the fit to the loop's horizon, the MPC rows."""
+        _, dt_s, points = wire.read_spaced_horizon(horizon_bytes)
+        return ra.horizon_to_planar(fit_horizon(points, dt_s, stack.horizon.steps, stack.horizon.dt_s)[0])
+
     return {
         "msg_state_rclpy_publish_s": _per_call_s(
             lambda: serialize_message(ra.state_to_msg(state, 100, stamp, **common)), calls=300),
@@ -1098,10 +1103,7 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
                                         ra.WORLD_FRAME)),
         "msg_horizon_rclpy_take_s": _per_call_s(
             lambda: horizon_rows(deserialize_message(horizon_bytes, ReferenceHorizon)), calls=100),
-        # what the outer-loop node does: the points, their spacing, the fit to the loop's horizon, the rows
-        "msg_horizon_wire_read_s": _per_call_s(lambda: ra.horizon_to_planar(fit_horizon(
-            wire.read_horizon(horizon_bytes)[1], wire.read_horizon_dt(horizon_bytes), stack.horizon.steps,
-            stack.horizon.dt_s)[0])),
+        "msg_horizon_wire_read_s": _per_call_s(read_horizon_as_the_outer_node),
     }
 
 

@@ -177,6 +177,18 @@ def settings(layers: config.Layers, name: str) -> Any:
     return spec.model.from_params(config.node_parameters(with_defaults(layers, spec), spec.section))
 
 
+def previewed_horizon(loop: Any, settings: Any) -> Any:
+    """The ``horizon`` settings on which ``loop`` reads the reference preview, or None.
+
+    None for a loop that reads row 0 only (``uses_preview = False``: PD-PD, the swing-free loop's own time law),
+    one without ``horizon_steps``, or node settings without ``horizon``. The outer-loop node fits the preview it
+    receives to this horizon, and ``headless.build_stack`` refuses a trajectory_node horizon that differs from it.
+    """
+    if not getattr(loop, "uses_preview", True) or not hasattr(loop, "horizon_steps"):
+        return None
+    return getattr(settings, "horizon", None)
+
+
 # --------------------------------------------------------------------------- the built-in outer loops
 
 

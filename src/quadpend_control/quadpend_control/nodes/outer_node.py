@@ -16,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
+from quadpend_control.controllers.registry import previewed_horizon
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
@@ -71,6 +72,7 @@ class OuterLoopNode(Node):
     def build_loop(self, settings) -> None:
         """(Re)build the loop; an accepted runtime change restarts it at the next tick."""
         self.loop = self.make_loop(settings)
+        self.preview_horizon = previewed_horizon(self.loop, settings)  # what fit_horizon fits the preview to
 
     def setup_io(self, clock_mode: str) -> None:
         self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"
@@ -89,8 +91,8 @@ class OuterLoopNode(Node):
         self.horizon_fitted = False  # whether the last horizon was resampled to the loop's (a warning's edge)
 
     def on_horizon(self, data: bytes) -> None:
-        tick, points = wire.read_horizon(data)
-        self.on_input("horizon", tick, (wire.read_horizon_dt(data), points))
+        tick, dt_s, points = wire.read_spaced_horizon(data)
+        self.on_input("horizon", tick, (dt_s, points))
 
     def on_input(self, name: str, tick: int, value) -> None:
         if self.runs.new_run(name, tick):
@@ -128,18 +130,16 @@ class OuterLoopNode(Node):
         self.viewer_feed.offer(data, time.monotonic(), last=tick >= self.mode.final_tick)
 
     def fit_horizon(self, dt_s: float, points: np.ndarray) -> np.ndarray:
-        """The received preview as the loop previews it (``fit_horizon``). A loop that reads the preview, with
-        ``horizon_steps`` and ``horizon.*`` settings, gets that many steps of ``horizon.dt_s``, so that
-        trajectory_node's ``horizon.*`` set apart from this node's (two ``ros2 param set`` calls) neither stops it
-        nor feeds the MPC a reference of the wrong size. A warning says so when it starts; an empty horizon, or
-        one whose times do not increase, is rejected."""
+        """The received preview as the loop previews it (``fit_horizon``). A loop that reads the preview
+        (``previewed_horizon``) gets ``horizon_steps`` steps of ``horizon.dt_s``, so that trajectory_node's
+        ``horizon.*`` set apart from this node's (two ``ros2 param set`` calls) neither stops it nor feeds the MPC
+        a reference of the wrong size. A warning says so when it starts; an empty horizon, or one whose times do
+        not increase, is rejected."""
         if len(points) == 0:
             raise InputError("reference_horizon has no points; rejected")
-        steps = getattr(self.loop, "horizon_steps", None)
-        horizon = getattr(self.params.settings, "horizon", None)
-        if steps is None or horizon is None or not getattr(self.loop, "uses_preview", True):
+        if self.preview_horizon is None:
             return points  # a loop that reads row 0 only (PD-PD, the swing-free loop's own time law)
-        want_dt_s = horizon.dt_s
+        steps, want_dt_s = self.loop.horizon_steps, self.preview_horizon.dt_s
         received = len(points)
         points, fitted = fit_horizon(points, dt_s, steps, want_dt_s)
         if fitted and not self.horizon_fitted:

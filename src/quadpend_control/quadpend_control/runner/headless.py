@@ -79,12 +79,10 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     trajectory = ParabolaTrajectory(trajectory_settings)
     horizon = trajectory_settings.horizon
-    outer_horizon = getattr(outer_settings, "horizon", None)
-    if (getattr(loop, "uses_preview", True) and hasattr(loop, "horizon_steps") and outer_horizon is not None
-            and outer_horizon != horizon):
-        # the rule of the outer-loop node's fit_horizon: a running graph fits the preview while the two differ
-        # (``ros2 param set`` on one node); a configuration that sets them apart is a mistake, refused here and
-        # so before any node of a graph starts
+    outer_horizon = registry.previewed_horizon(loop, outer_settings)
+    if outer_horizon is not None and outer_horizon != horizon:
+        # a running graph fits the preview while the two differ (``ros2 param set`` on one node); a configuration
+        # that sets them apart is a mistake, refused here and so before any node of a graph starts
         raise ConfigError(
             f"{spec.section} previews horizon.steps {outer_horizon.steps}, horizon.dt_s {outer_horizon.dt_s} but "
             f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: give both nodes the same horizon.* (set it "

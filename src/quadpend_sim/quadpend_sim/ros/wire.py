@@ -268,23 +268,22 @@ def encode_horizon(tick: int, stamp_ns: int, dt_s: float, points: np.ndarray, fr
 
 def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
     """``(tick, points)`` of serialized ReferenceHorizon bytes; ``points`` is a new ``(n, 10)`` array."""
+    tick, _, points = read_spaced_horizon(data)
+    return tick, points
+
+
+def read_spaced_horizon(data: bytes) -> tuple[int, float, np.ndarray]:
+    """``(tick, dt_s, points)`` of serialized ReferenceHorizon bytes: :func:`read_horizon` with the spacing of the
+    points (s), which an outer loop checks against its own."""
     offset = _body_offset(data)
     if offset is not None and len(data) >= offset + _TICK_AND_DT.size:
-        tick, _, count = _TICK_AND_DT.unpack_from(data, offset)
+        tick, dt_s, count = _TICK_AND_DT.unpack_from(data, offset)
         start = _aligned(offset + _TICK_AND_DT.size, 8)
         if len(data) == (start + 8 * POINT_FLOATS * count if count else offset + _TICK_AND_DT.size):
             points = np.frombuffer(data, "<f8", POINT_FLOATS * count, start) if count else np.empty(0)
-            return tick, points.astype(float).reshape(count, POINT_FLOATS)
+            return tick, dt_s, points.astype(float).reshape(count, POINT_FLOATS)
     msg = _deserialize(data, "ReferenceHorizon")
-    return int(msg.tick), points_from_messages(msg.points)
-
-
-def read_horizon_dt(data: bytes) -> float:
-    """``dt_s`` of serialized ReferenceHorizon bytes: the spacing of its points (s)."""
-    offset = _body_offset(data)
-    if offset is not None and len(data) >= offset + _TICK_AND_DT.size:
-        return float(_TICK_AND_DT.unpack_from(data, offset)[1])
-    return float(_deserialize(data, "ReferenceHorizon").dt_s)
+    return int(msg.tick), float(msg.dt_s), points_from_messages(msg.points)
 
 
 # --- ControlInputs --------------------------------------------------------------------------------------
