@@ -689,9 +689,12 @@ def test_an_unwritable_bag_directory_stops_the_run_with_one_line_before_tick_0(t
     assert not list((tmp_path / "logs").glob("sim_node.log")), "no simulation may start without its recorder"
 
 
-def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_env):
+@pytest.mark.parametrize("interrupted", [False, True], ids=["run-complete", "sim-node-interrupted"])
+def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_env, interrupted):
     """node_support.run_nodes: a ``close(executor)`` that raises at shutdown is one stderr line naming the node
-    and exit status 1, and the next node's ``close`` still runs (a recorder's bag would still be closed)."""
+    and exit status 1, and the next node's ``close`` still runs (a recorder's bag would still be closed). The 1
+    stands also when the node that ends the run was interrupted (sim_node's 130 on Ctrl-C): a failure outranks
+    the interruption."""
     script = textwrap.dedent(
         """
         import sys
@@ -700,9 +703,10 @@ def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_
         from quadpend_sim.ros.node_support import run_nodes
 
         class Ending(Node):
-            def __init__(self, name, fails):
+            def __init__(self, name, fails, exit_code=0):
                 super().__init__(name)
                 self.fails = fails
+                self.exit_code = exit_code
                 self.done_future = Future()
                 self.create_timer(0.05, lambda: self.done_future.done() or self.done_future.set_result(True))
 
@@ -711,15 +715,43 @@ def test_a_node_whose_close_raises_is_named_and_the_others_are_still_closed(ros_
                     raise RuntimeError("boom")
                 print(f"{self.get_name()} closed", flush=True)
 
+        ending_code = int(sys.argv[1])
         sys.exit(run_nodes([("failing", lambda: Ending("failing_node", True)),
-                            ("closing", lambda: Ending("closing_node", False))]))
+                            ("closing", lambda: Ending("closing_node", False, ending_code))]))
         """
     )
-    done = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run([sys.executable, "-c", script, "130" if interrupted else "0"], env=ros_env,
+                          capture_output=True, text=True, timeout=60)
     assert done.returncode == 1, done.stderr
     assert "failing_node: close failed: RuntimeError: boom" in done.stderr.splitlines(), done.stderr
     assert "closing_node closed" in done.stdout, done.stdout
     assert "Traceback" not in done.stderr, done.stderr
+
+
+def test_a_failed_node_outranks_an_interrupted_one_in_the_exit_status(ros_env):
+    """node_support.run_nodes: the composed graph's status is the failure (a recorder's 2) rather than the
+    interruption of sim_node (130, built last), and 130 when nothing failed."""
+    script = textwrap.dedent(
+        """
+        import sys
+        from rclpy.node import Node
+        from rclpy.task import Future
+        from quadpend_sim.ros.node_support import run_nodes
+
+        class Ending(Node):
+            def __init__(self, name, exit_code):
+                super().__init__(name)
+                self.exit_code = exit_code
+                self.done_future = Future()
+                self.create_timer(0.05, lambda: self.done_future.done() or self.done_future.set_result(True))
+
+        sys.exit(run_nodes([("recorder", lambda: Ending("recorder_node", int(sys.argv[1]))),
+                            ("sim", lambda: Ending("sim_node", 130))]))
+        """
+    )
+    statuses = [subprocess.run([sys.executable, "-c", script, code], env=ros_env, capture_output=True, text=True,
+                               timeout=60).returncode for code in ("2", "0")]
+    assert statuses == [2, 130]
 
 
 def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_there_ends_the_run(ros_env):

@@ -272,6 +272,7 @@ def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context)
     """A tick thread waiting for the lock would otherwise make the join run out its timeout (shutdown stalls)."""
     import threading
 
+    from quadpend_sim.errors import EXIT_INTERRUPTED
     from quadpend_sim.nodes import sim_node
 
     node = sim_node.SimNode(context=context)
@@ -302,7 +303,7 @@ def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context)
 
     node.clock = Clock()
     try:
-        node.finish(sim_node.EXIT_SIGNALLED, "stopped by a signal before the end")
+        node.finish(EXIT_INTERRUPTED, "stopped by a signal before the end")
     finally:
         node.destroy_node()
     assert node.clock.requested and node.done_future.done()

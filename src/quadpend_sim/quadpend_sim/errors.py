@@ -11,6 +11,9 @@ import functools
 import sys
 from collections.abc import Callable
 
+#: the exit status of a command or node stopped by SIGINT/SIGTERM before its end (a shell's 128 + SIGINT)
+EXIT_INTERRUPTED = 130
+
 
 class QuadpendError(Exception):
     """Base class of every error the quadpend packages raise on purpose."""

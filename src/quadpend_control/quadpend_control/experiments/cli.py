@@ -13,7 +13,7 @@ from pathlib import Path
 
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import BACKENDS
-from quadpend_sim.errors import QuadpendError, reports_errors
+from quadpend_sim.errors import EXIT_INTERRUPTED, QuadpendError, reports_errors
 
 
 def _execution_args(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +60,7 @@ def _run_sweep(argv: list[str]) -> int:
     print(f"quadpend sweep: {flown} runs flown ({summary.ok} ok, {summary.failed} failed), "
           f"{summary.skipped} already in {args.out}, {summary.total} in the spec"
           + ("; interrupted, rerun the same command to resume" if summary.interrupted else ""))
-    return 130 if summary.interrupted else 0
+    return EXIT_INTERRUPTED if summary.interrupted else 0
 
 
 @reports_errors("sweep show")

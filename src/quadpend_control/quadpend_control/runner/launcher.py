@@ -26,11 +26,10 @@ from quadpend_control.runner.graph import (
     plan_run,
     viewer_process,
 )
-from quadpend_sim.errors import QuadpendError
+from quadpend_sim.errors import EXIT_INTERRUPTED, QuadpendError
 from quadpend_sim.settings import config
 
 EXIT_NODE_DIED = 1
-EXIT_INTERRUPTED = 130
 
 
 def _die_with_parent() -> None:

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadpend_sim.errors import QuadpendError, report_error
+from quadpend_sim.errors import EXIT_INTERRUPTED, QuadpendError, report_error
 from quadpend_sim.settings import config
 
 
@@ -110,7 +110,7 @@ def replay_command(argv: list[str]) -> int:
         return report_error("replay", error)
     except KeyboardInterrupt:
         print("quadpend replay: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     print(
         f"quadpend replay: published {sum(counts.values())} messages ("
         + ", ".join(f"{topic} {count}" for topic, count in counts.items())

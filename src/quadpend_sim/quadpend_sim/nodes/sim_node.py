@@ -38,7 +38,7 @@ from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
-from quadpend_sim.errors import DivergenceError, InputError
+from quadpend_sim.errors import EXIT_INTERRUPTED, DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.simulation import SimulationCore
@@ -56,7 +56,6 @@ LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "
                    "flown_path_points")
 
 EXIT_DIVERGED = 3
-EXIT_SIGNALLED = 130
 #: at the run's end, how long each of the per-tick publishers waits for its readers to acknowledge the last
 #: samples (a repair takes one 100 ms heartbeat, config/fastdds.xml; a loaded machine takes longer)
 _END_ACK_WAIT_S = 2.0
@@ -216,7 +215,7 @@ class SimNode(Node):
 
     def stop_if_requested(self) -> bool:
         if self.stop_requested and not self.done:
-            self.finish(EXIT_SIGNALLED, "stopped by a signal before the end")
+            self.finish(EXIT_INTERRUPTED, "stopped by a signal before the end")
         return self.done
 
     def lockstep_watchdog(self) -> None:
@@ -439,7 +438,7 @@ class SimNode(Node):
         self.exit_message = message
         self.publish_diagnostics(DiagnosticStatus.OK if code == 0 else DiagnosticStatus.ERROR, message)
         summary = f"{message}: {self.summary()}"
-        if code in (0, EXIT_SIGNALLED):
+        if code in (0, EXIT_INTERRUPTED):
             self.get_logger().info(summary)
         else:
             self.get_logger().error(summary)

@@ -24,7 +24,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from quadpend_sim.errors import ConfigError
+from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError
 from quadpend_sim.ros import qos
 from quadpend_sim.runtime import single_threaded_blas
 from quadpend_sim.settings import config, schema
@@ -553,8 +553,12 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
         report_unfinished(built)
         if control_error:  # also one raised after the run's end, while the nodes closed
             raise control_error[0]
-        for node in reversed(nodes):
-            code = int(getattr(node, "exit_code", 0))
-            if code:
-                return code
-        return 1 if close_failed else 0
+        codes = [int(getattr(node, "exit_code", 0)) for node in reversed(nodes)]
+        # a failure outranks an interruption: Ctrl-C's 130 (sim_node's) must not hide a node that failed, or a
+        # recorder whose bag did not close
+        failed = [code for code in codes if code not in (0, EXIT_INTERRUPTED)]
+        if failed:
+            return failed[0]
+        if close_failed:
+            return 1
+        return EXIT_INTERRUPTED if EXIT_INTERRUPTED in codes else 0
