@@ -4,6 +4,7 @@ the settings schema built on it (quadpend_sim.settings.schema, quadpend_control.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -516,7 +517,22 @@ def test_absurd_values_get_a_clean_error(override, message):
 
     with pytest.raises(ConfigError) as info:
         headless.build_stack(load_config(overrides=[override]), "mpc")
-    assert str(info.value) == message
+    assert str(info.value) == f"--set {override!r}: {message}"
+
+
+def test_a_bad_value_in_a_section_the_run_does_not_read_still_stops_it(tmp_path):
+    """An MPC-PD run reads no pd_position_node section, but a bad value set there is a mistake all the same: the
+    --set item or the overlay's line is named, as for a section the run reads."""
+    from quadpend_control.runner import headless
+
+    with pytest.raises(ConfigError) as info:
+        headless.build_stack(load_config(overrides=["pd_position_node.thrust_mass=x"]), "mpc")
+    assert str(info.value) == ("--set 'pd_position_node.thrust_mass=x': thrust_mass must be one of 'total', "
+                               "'quadrotor', got 'x'")
+    overlay = write(tmp_path, "deep.yaml", "recorder_node:\n  ros__parameters:\n    queue_depth: 0\n")
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(overlay))}:3: recorder_node: queue_depth must be"):
+        headless.build_stack(load_config([overlay]), "pd")
+    headless.build_stack(load_config(overrides=["pd_position_node.thrust_mass=quadrotor"]), "mpc")  # valid: runs
 
 
 def _node_error(layers, node: str) -> str:
@@ -568,11 +584,11 @@ def test_a_bad_value_in_the_base_file_names_its_line(tmp_path):
         f"{base}:{number}: trajectory_node: ramp_time_s must be >= 0, got -0.5")
 
 
-def test_a_bad_set_value_has_no_file_line_and_keeps_its_message():
+def test_a_bad_set_value_is_named_by_its_set_item():
     assert _node_error(load_config(overrides=["mpc_node.osqp.max_iter=0"]), "mpc_node") == (
-        "osqp.max_iter must be >= 1, got 0")
+        "--set 'mpc_node.osqp.max_iter=0': osqp.max_iter must be >= 1, got 0")
     assert _node_error(load_config(overrides=["horizon.dt_s=-0.1"]), "trajectory_node") == (
-        "horizon.dt_s must be a finite number > 0, got -0.1")
+        "--set 'horizon.dt_s=-0.1': horizon.dt_s must be a finite number > 0, got -0.1")
 
 
 def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
@@ -586,12 +602,13 @@ def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
     assert _node_error(layers, "trajectory_node") == (
         f"{overlay}:3: trajectory_node: ramp_time_s must be in (0, motion_duration_s/2 = 6.0] for time_law "
         "trapezoid, got 100.0")
-    # a later --set of a key the rule names is the change that broke it: no file line to name
+    # a later --set of a key the rule names is the change that broke it: that item is named
     layers = load_config([overlay], ["trajectory_node.motion_duration_s=20"])
     assert _node_error(layers, "trajectory_node") == (
-        "ramp_time_s must be in (0, motion_duration_s/2 = 10.0] for time_law trapezoid, got 100.0")
+        "--set 'trajectory_node.motion_duration_s=20': ramp_time_s must be in (0, motion_duration_s/2 = 10.0] for "
+        "time_law trapezoid, got 100.0")
     assert _node_error(load_config(overrides=["vehicle.max_thrust_n=1"]), "sim_node").startswith(
-        "cannot hover: limit 1 N < required")
+        "--set 'vehicle.max_thrust_n=1': cannot hover: limit 1 N < required")
     # the rule names only vehicle.max_thrust_n (from the base file): the overlay's heavier m2 broke it
     overlay = write(tmp_path, "heavy.yaml", "/**:\n  ros__parameters:\n    vehicle:\n      mass2_kg: 100.0\n")
     assert _node_error(load_config([overlay], ["mpc_node.osqp.max_iter=10"]), "sim_node").startswith(
@@ -685,7 +702,8 @@ def test_config_show_refuses_a_bad_value_with_one_line(capsys):
 
     assert config_command(["show", "--set", "duration_s=1e9"]) == 1
     err = capsys.readouterr().err
-    assert err == "quadpend config: duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11\n"
+    assert err == ("quadpend config: --set 'duration_s=1e9': duration_s / tick_s must be <= 1000000 ticks, got "
+                   "1000000000.0 / 0.01 = 1e+11\n")
 
 
 def test_config_schema_is_a_json_schema_that_accepts_the_config_files_and_names_bad_keys(capsys):

@@ -59,7 +59,8 @@ def test_a_plugin_outer_loop_flies_headless_with_its_own_parameters(plugin_env):
     bad = subprocess.run(["quadpend", "headless", "--outer", "gentle",
                           "--set", "gentle_node.kp=-1"],
                          env=plugin_env, capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
-    assert bad.returncode == 1 and bad.stderr.strip() == "quadpend headless: kp must be a number > 0, got -1.0"
+    assert bad.returncode == 1 and bad.stderr.strip() == (
+        "quadpend headless: --set 'gentle_node.kp=-1': kp must be a number > 0, got -1.0")
 
 
 @pytest.mark.ros

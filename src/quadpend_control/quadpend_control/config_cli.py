@@ -2,7 +2,9 @@
 
 ``quadpend config show [--config FILE]... [--set KEY=VALUE]...`` prints config/paper.yaml with the overlays
 and overrides applied, validated by every node's settings model, as a ROS 2 params file (usable with
-``--params-file``; node sections are ``/**/<node>`` so they apply in any namespace).
+``--params-file``; node sections are ``/**/<node>`` so they apply in any namespace). Each section is validated on
+its own: the rules between the sections of one run (an MPC's horizon equal to trajectory_node's) need its outer
+loop, and ``quadpend run`` and ``quadpend headless`` check them.
 ``quadpend config schema`` prints the JSON Schema of those files (quadpend_control.settings), which YAML
 editors use to complete and check config/*.yaml.
 """

@@ -89,7 +89,23 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
             "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
+    check_changed_sections(layers, used=("sim_node", "trajectory_node", "pd_attitude_node", spec.section))
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
+
+
+def check_changed_sections(layers: config.Layers, used: tuple[str, ...]) -> None:
+    """Validate each section outside ``used`` that an overlay or a ``--set`` item changed (ConfigError naming it):
+    a bad value there is a mistake even when this run does not read it (``--set pd_position_node.thrust_mass=x``
+    in an MPC-PD run). The base file's own sections are valid and stay unbuilt (schema.Settings builds a model on
+    first use)."""
+    from quadpend_control.settings import NODE_MODELS
+
+    models = {**NODE_MODELS, **{spec.section: spec.model for spec in registry.outer_loops().values()}}
+    for name, section in layers.items():
+        if name in used or name not in models:
+            continue
+        if any(origin.layer > 0 for origin in config.origins_of(section).values()):
+            models[name].from_params(config.node_parameters(layers, name))
 
 
 def run(stack: Stack) -> RunLog:

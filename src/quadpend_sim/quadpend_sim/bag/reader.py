@@ -318,7 +318,8 @@ class TopicReport:
 
 @dataclass(frozen=True)
 class BagReport:
-    """What :func:`check_bag` found. Times are the bag's receive timestamps (ns)."""
+    """What :func:`check_bag` found. Times are the bag's log times (ns): header stamps in lockstep, receive times
+    in realtime (docs/recording.md)."""
 
     path: Path
     mcap_path: Path
@@ -365,7 +366,7 @@ class BagReport:
             f"bag:        {self.path} ({self.mcap_path.name}, {self.size_bytes / 1e6:.2f} MB)",
             f"state:      {state}",
             f"messages:   {self.message_count} in {self.duration_s:.3f} s "
-            f"(receive time {self.start_ns * 1e-9:.3f} .. {self.end_ns * 1e-9:.3f} s)",
+            f"(log time {self.start_ns * 1e-9:.3f} .. {self.end_ns * 1e-9:.3f} s)",
             f"namespace:  {self.namespace or '(no run state topic)'}",
             f"run info:   {'present' if self.run_info_present else 'missing'}"
             + (f" (software: {self.software_version})" if self.software_version else ""),
@@ -770,7 +771,7 @@ class RawTopic:
 
 @dataclass(frozen=True)
 class RawBag:
-    """Undecoded messages of a bag, ordered by receive timestamp (for replay)."""
+    """Undecoded messages of a bag, ordered by log time (for replay)."""
 
     path: Path
     closed_cleanly: bool

@@ -258,7 +258,7 @@ def run_info_document(config_yaml: str, software_version_text: str, config_sourc
 
 
 class BagWriter:
-    """A new rosbag2/MCAP bag: topics, raw CDR messages with receive timestamps, run info, flushing.
+    """A new rosbag2/MCAP bag: topics, raw CDR messages with their log times, run info, flushing.
 
     Parameters
     ----------

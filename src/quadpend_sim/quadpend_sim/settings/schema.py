@@ -125,7 +125,8 @@ class Settings(BaseModel):
         parameters); every one of them must be a field (a misspelt key is named, with a suggestion). When
         ``params`` come from the configuration files (a :class:`~quadpend_sim.settings.config.Section`),
         the error starts with the file, line and section where the bad value was set
-        (``config/x.yaml:12: mpc_node: ...``); a value from ``--set`` has no line, and its message is unchanged.
+        (``config/x.yaml:12: mpc_node: ...``), or with the ``--set`` item that set it (``--set
+        'mpc_node.terminal_weight=foo': ...``).
         """
         data = unflatten(
             {key[len(prefix) :]: value for key, value in params.items() if key.startswith(prefix)}
@@ -136,9 +137,8 @@ class Settings(BaseModel):
         except ValidationError as error:
             message = describe_error(cls, error, data, prefix)
             where = _origin(error, message, prefix, params)
-            # a file names its line; a --set item has none, and the message already names its key
-            in_file = where and not where.startswith("--set")
-            raise ConfigError(f"{where}: {message}" if in_file else message) from None
+            # a file names its line and section, a --set item itself (as its type errors do)
+            raise ConfigError(f"{where}: {message}" if where else message) from None
         finally:
             _NESTING.reset(token)
 
