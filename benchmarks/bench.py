@@ -317,10 +317,11 @@ def _listener():
     return TickTimes()
 
 
-def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool = False,
+def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool | str = False,
                allow_failure: bool = False) -> dict:
     """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds
-    (``composed``: every node in one process, ``quadpend run --composed``). ``allow_failure``: a run that ends
+    (``composed``: every node in one process, ``quadpend run --composed``; ``"control"``: sim_node and
+    pd_attitude_node in one, ``--composed control``). ``allow_failure``: a run that ends
     early (a realtime run that diverged) is measured up to its end and its exit recorded, instead of raised."""
     import threading
 
@@ -825,6 +826,13 @@ def bench_realtime_composed(ctx: BenchContext) -> dict:
     return {f"realtime_composed_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
+def bench_realtime_control(ctx: BenchContext) -> dict:
+    """:func:`bench_realtime` with the control path in one process and the trajectory and the outer loop in their
+    own (``quadpend run --composed control``): keys ``realtime_control_*``."""
+    result = _realtime_with_bare_timer(config.load_config(), composed="control")
+    return {f"realtime_control_{key.removeprefix('realtime_')}": value for key, value in result.items()}
+
+
 # A bare rclpy 100 Hz timer alone in its own process (rclpy's default executor), beside the run: the peer of
 # sim_node's own tick starts. Writes its callback times (one per line) when SIGTERM ends it.
 _BARE_TIMER_PROCESS = """
@@ -846,7 +854,7 @@ open(sys.argv[1], "w").write("\\n".join(repr(t) for t in ticks))
 """
 
 
-def _realtime_with_bare_timer(layers, composed: bool = False, allow_failure: bool = False) -> dict:
+def _realtime_with_bare_timer(layers, composed: bool | str = False, allow_failure: bool = False) -> dict:
     """One realtime run. Period error and latency three ways: at sim_node (its tick starts, and its state's
     publication to the arrival of the command of that tick: what the plant sees), at this process's listener
     (receive times, which add the listener's own scheduling), and for bare rclpy 100 Hz timers, one spinning in
@@ -1316,6 +1324,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("swingfree_node", bench_swingfree_node, True),
     ("realtime", bench_realtime, True),
     ("realtime_composed", bench_realtime_composed, True),
+    ("realtime_control", bench_realtime_control, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
     ("viewer_composed", bench_viewer_composed, True),
@@ -1375,7 +1384,8 @@ def _print_summary(results: dict) -> None:
                   f"{speed['last_minute_x_real_time']:.1f}x real time (last/first wall "
                   f"{speed['last_over_first_wall']:.2f}); bag {bag['32s']:.2f} -> {bag['300s']:.2f} MB per "
                   f"simulated minute (300 s / 32 s = {bag['long_over_short']:.2f})")
-    for prefix, layout in (("realtime", "one process per node"), ("realtime_composed", "composed")):
+    for prefix, layout in (("realtime", "one process per node"), ("realtime_composed", "composed"),
+                           ("realtime_control", "control path composed")):
         summary = results.get(f"{prefix}_sim_node_clock")
         if summary:
             nan = float("nan")

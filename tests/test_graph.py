@@ -15,6 +15,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from quadpend_control.runner import headless  # noqa: E402
 from quadpend_control.runner.launcher import GraphRun  # noqa: E402
+from quadpend_sim.errors import ConfigError  # noqa: E402
 from quadpend_sim.settings import config  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -80,17 +81,23 @@ def _graph_states(ros_env, tmp_path, name: str, *extra: str) -> tuple[dict[int, 
 
 
 def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_env, tmp_path):
-    """`quadpend run --composed` (every node in one process, the recorder too) flies the very
-    same run as the default one process per node, == headless to 1e-9, and its recorder loses nothing."""
+    """`quadpend run --composed` (every node in one process, the recorder too) and `--composed control` (sim_node
+    and pd_attitude_node in one, the others in theirs) fly the very same run as the default one process per node,
+    == headless to 1e-9, and their recorder loses nothing."""
     from quadpend_sim.bag.reader import check_bag
 
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
     separate, _ = _graph_states(ros_env, tmp_path, "separate")
     composed, bag = _graph_states(ros_env, tmp_path, "composed", "--composed")
-    assert sorted(composed) == sorted(separate) == list(range(3201))
+    control, _ = _graph_states(ros_env, tmp_path, "control", "--composed", "control")
+    assert sorted(composed) == sorted(control) == sorted(separate) == list(range(3201))
     a = np.array([separate[k] for k in range(3201)])
     b = np.array([composed[k] for k in range(3201)])
+    c = np.array([control[k] for k in range(3201)])
     assert np.array_equal(a, b), f"composed and separate differ by {np.abs(a - b).max():.3e}"
+    assert np.array_equal(a, c), f"the composed control path and separate differ by {np.abs(a - c).max():.3e}"
+    assert sorted(p.name for p in (tmp_path / "control").glob("*.log")) == [
+        "graph_container.log", "mpc_node.log", "recorder_node.log", "trajectory_node.log"]
     assert np.abs(b - log.state).max() <= 1e-9, f"composed and headless differ by {np.abs(b - log.state).max():.3e}"
     logs = sorted(p.name for p in (tmp_path / "composed").glob("*.log"))
     assert logs == ["graph_container.log"], logs  # one process
@@ -126,6 +133,38 @@ def test_a_composed_plan_is_one_process_building_the_separate_plans_nodes_with_t
         assert got == expected, entry["name"]
         assert entry["arguments"] == list(process.arguments), entry["name"]
     assert composed.resolved == separate.resolved
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_control_path_plan_composes_the_plant_and_the_inner_loop_and_starts_them_last(mode, tmp_path):
+    """`--composed control`: the recorder, trajectory_node and the outer loop keep their processes, arguments and
+    order; the container after them holds sim_node's and pd_attitude_node's entries of the separate plan (one
+    executor: both are the control path); the same resolved parameters."""
+    import json
+
+    from quadpend_control.runner.graph import plan_run
+
+    layers = config.load_config()
+    separate = plan_run("mpc", layers, mode=mode, run_dir=tmp_path / "separate", record_dir=tmp_path / "bag1")
+    control = plan_run("mpc", layers, mode=mode, run_dir=tmp_path / "control", record_dir=tmp_path / "bag2",
+                       composed="control")
+    assert [p.name for p in control.processes] == ["recorder_node", "trajectory_node", "mpc_node", "graph_container"]
+    assert control.sim_process.name == "graph_container" and control.composed
+    for kept in control.processes[:3]:
+        before = separate.process(kept.name)
+        assert [a.replace(str(tmp_path / "control"), "RUN").replace(str(tmp_path / "bag2"), "BAG")
+                for a in kept.ros_arguments] == [
+                    a.replace(str(tmp_path / "separate"), "RUN").replace(str(tmp_path / "bag1"), "BAG")
+                    for a in before.ros_arguments]
+    entries = json.loads((tmp_path / "control" / "composed.json").read_text())
+    assert [e["name"] for e in entries] == ["pd_attitude_node", "sim_node"]
+    assert not any(e["control_path"] for e in entries)
+    for entry in entries:
+        expected = [a.replace(str(tmp_path / "separate"), "RUN") for a in separate.process(entry["name"]).ros_arguments]
+        assert [a.replace(str(tmp_path / "control"), "RUN") for a in entry["ros_arguments"]] == expected
+    assert control.resolved == separate.resolved
+    with pytest.raises(ConfigError, match="composed must be one of 'all', 'control', got 'most'"):
+        plan_run("mpc", layers, run_dir=tmp_path / "bad", composed="most")
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])

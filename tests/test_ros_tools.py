@@ -230,7 +230,8 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     assert declared["foxglove"]["choices"] == ["true", "false"] and declared["foxglove"]["default_value"] == "false"
     assert declared["foxglove_host"]["default_value"] == "127.0.0.1"
     assert declared["outer"]["choices"] == list(graph.outer_loops())
-    assert declared["composed"]["choices"] == ["true", "false"] and declared["composed"]["default_value"] == "false"
+    assert declared["composed"]["choices"] == ["true", "false", "control"]
+    assert declared["composed"]["default_value"] == "false"
     opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
 
     overlay = tmp_path / "overlay.yaml"
@@ -389,6 +390,10 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
     composed, processes = launch_file.plan_from_arguments("mpc", "", "", "", "true")
     assert [p.name for p in processes] == [graph.CONTAINER.name] == [composed.sim_process.name]
     assert composed.lockstep
+    # composed:=control: the plant and the inner loop in the container, which starts last and ends the run
+    control, processes = launch_file.plan_from_arguments("mpc", "realtime", "", "", "control")
+    assert [p.name for p in processes] == [graph.TRAJECTORY.name, "mpc_node", graph.CONTAINER.name]
+    assert control.sim_process.name == graph.CONTAINER.name and control.composition == "control"
     # foxglove:=true: the bridge first, and sim_node waits for a reader of the viewer feed
     watched, processes = launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", "8765")
     assert [p.name for p in processes] == [graph.VIEWER.name, *(n.name for n in graph.graph_nodes("pd"))]

@@ -5,6 +5,7 @@ PyPI; ``quadpend run`` is the equivalent on the wheel underlay).
     ros2 launch quadpend_control paper.launch.py outer:=mpc mode:=realtime record:=/tmp/bag \
         overlay:=/path/to/paper_literal.yaml
     ros2 launch quadpend_control paper.launch.py composed:=true    # every node in one process
+    ros2 launch quadpend_control paper.launch.py composed:=control # sim_node + pd_attitude_node in one process
     ros2 launch quadpend_control paper.launch.py foxglove:=true    # + the live view on ws://127.0.0.1:8765
 
 Both start the processes of one :class:`quadpend_control.runner.graph.RunPlan`: the same executables with the
@@ -43,7 +44,8 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, compos
     start order (the live view first, when asked for)."""
     layers = config.load_config([overlay] if overlay else [])
     viewer = foxglove == "true"
-    plan = plan_run(outer, layers, mode or None, record or None, composed=composed == "true",
+    plan = plan_run(outer, layers, mode or None, record or None,
+                    composed={"true": "all", "control": "control"}.get(composed, ""),
                     extra_subscribers=VIEWER_GATED_TOPICS if viewer else ())
     if not viewer:
         return plan, list(plan.processes)
@@ -123,9 +125,10 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 "composed",
                 default_value="false",
-                choices=["true", "false"],
+                choices=["true", "false", "control"],
                 description="true: every node in one graph_container process (as quadpend run --composed), "
-                "bit-identical to the separate processes",
+                "bit-identical to the separate processes; control: only sim_node and pd_attitude_node in it "
+                "(quadpend run --composed control)",
             ),
             DeclareLaunchArgument(
                 "foxglove",

@@ -62,17 +62,20 @@ def _layers(args, outer: str | None = None):
 
 
 def run_command(argv: list[str]) -> int:
-    """quadpend run: the node graph, one process per node (or every node in one process: --composed)."""
-    from quadpend_control.runner.graph import outer_loops
+    """quadpend run: the node graph, one process per node (or every node in one process: --composed; the plant and
+    the inner loop in one: --composed control)."""
+    from quadpend_control.runner.graph import COMPOSITIONS, outer_loops
     from quadpend_control.runner.launcher import run_graph
     from quadpend_sim.errors import QuadpendError, report_error
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
         "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
         "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
-    parser.add_argument("--composed", action="store_true",
-                        help="every node of the run in one process (same nodes, same parameters, the same run bit "
-                        "for bit; in realtime the plant and the inner loop share an executor thread of their own)")
+    parser.add_argument("--composed", nargs="?", const="all", default="", choices=COMPOSITIONS,
+                        help="every node of the run in one process (all, the default: same nodes, same parameters, "
+                        "the same run bit for bit; in realtime the plant and the inner loop share an executor "
+                        "thread of their own), or only the plant and the inner loop (control), the other nodes "
+                        "in their own processes")
     parser.add_argument("--outer", default="mpc",
                         help=f"registered outer loop: {', '.join(outer_loops())} (default mpc)")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None,

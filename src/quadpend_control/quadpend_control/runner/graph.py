@@ -5,7 +5,9 @@ optional recorder. No rclpy, no launch.
 :class:`RunPlan` into processes, so the two start the same executables with the same arguments and the same
 resolved parameter file. With ``composed`` the same nodes, each with the arguments its own process would get,
 are built in one process (``graph_container``, :mod:`quadpend_control.nodes.graph_container`), on one executor
-in lockstep and with the control path on a second one in realtime.
+in lockstep and with the control path on a second one in realtime. With ``composed="control"`` only the control
+path (sim_node and pd_attitude_node, what a flight controller runs) shares that process, and the other nodes
+keep theirs.
 sim_node's start gate is derived from the topics the nodes of the plan subscribe to
 (``config/paper.yaml``'s default is the gate of a graph without recorder, which a test checks).
 """
@@ -113,6 +115,10 @@ VIEWER = NodeSpec(
 )
 # what sim_node's start gate counts the viewer among the readers of (extra_subscribers): it sees tick 0
 VIEWER_GATED_TOPICS = ("viewer/state",)
+#: the compositions of ``plan_run(composed=...)``: every node in one process, or the control path only
+COMPOSITIONS = ("all", "control")
+# the control path: the plant and the inner loop, which answer every state within the tick
+CONTROL_PATH = (SIM.name, INNER.name)
 
 
 def outer_loop(name: str) -> OuterLoop:
@@ -178,7 +184,12 @@ class RunPlan:
     params_path: Path
     record_dir: Path | None
     processes: list[ProcessSpec] = field(default_factory=list)
-    composed: bool = False
+    composition: str = ""  # "" (one process per node) or one of COMPOSITIONS
+
+    @property
+    def composed(self) -> bool:
+        """Whether sim_node runs in the ``graph_container`` process."""
+        return bool(self.composition)
 
     @property
     def sim_process(self) -> ProcessSpec:
@@ -275,14 +286,19 @@ def plan_run(
     run_dir: Path | str | None = None,
     run_info: str = "",
     extra_subscribers: tuple[str, ...] = (),
-    composed: bool = False,
+    composed: bool | str = False,
 ) -> RunPlan:
     """Resolve and validate the run's parameters, write them to ``run_dir`` and list its processes in start
     order: the recorder first (when recording), then the graph nodes with sim_node last.
 
-    ``composed``: one ``graph_container`` process instead, which builds those nodes in that order from
-    ``run_dir/composed.json`` (each node's component, its arguments and the ROS arguments of its own process).
+    ``composed`` (True or ``"all"``): one ``graph_container`` process instead, which builds those nodes in that
+    order from ``run_dir/composed.json`` (each node's component, its arguments and the ROS arguments of its own
+    process). ``"control"``: the container holds only the control path (:data:`CONTROL_PATH`); the recorder,
+    trajectory_node and the outer loop keep their processes and start before it.
     """
+    composition = "all" if composed is True else (composed or "")
+    if composition not in ("", *COMPOSITIONS):
+        raise ConfigError(f"composed must be one of {', '.join(map(repr, COMPOSITIONS))}, got {composed!r}")
     if record_dir is not None and Path(record_dir).exists():
         raise ConfigError(f"record directory {record_dir}: already exists; choose a new directory")
     record = Path(record_dir) if record_dir is not None else None
@@ -306,20 +322,23 @@ def plan_run(
     for node in graph_nodes(outer):
         node_args = outer_loop(outer).arguments if node == outer_node else ()
         plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ()), node_args))
-    if composed:
-        missing = [p.node for p in plan.processes if not p.node.component]
+    if composition:
+        held = [p for p in plan.processes if composition == "all" or p.name in CONTROL_PATH]
+        missing = [p.node for p in held if not p.node.component]
         if missing:
             raise ConfigError(f"--composed: node {missing[0].name} ({missing[0].package}/{missing[0].executable}) "
                               "names no component (module:Class) to build in one process; run it without "
                               "--composed")
-        composition = run_path / "composed.json"
-        # realtime: the control path (the plant and the inner loop) spins on an executor thread of its own, so
-        # the answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
-        control_path = () if plan.lockstep else (SIM.name, INNER.name)
-        composition.write_text(json.dumps(
+        composition_path = run_path / "composed.json"
+        # realtime, every node in one process: the control path spins on an executor thread of its own, so the
+        # answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
+        control_path = CONTROL_PATH if composition == "all" and not plan.lockstep else ()
+        composition_path.write_text(json.dumps(
             [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
               "ros_arguments": list(p.ros_arguments), "control_path": p.name in control_path}
-             for p in plan.processes], indent=1))
-        plan.processes = [ProcessSpec(CONTAINER, (), (str(composition),))]
-        plan.composed = True
+             for p in held], indent=1))
+        # the container holds sim_node, so it starts last, as sim_node does (it waits for the others)
+        plan.processes = [p for p in plan.processes if p not in held] + [
+            ProcessSpec(CONTAINER, (), (str(composition_path),))]
+        plan.composition = composition
     return plan

@@ -98,7 +98,7 @@ class GraphRun:
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
                  echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
-                 composed: bool = False) -> None:
+                 composed: bool | str = False) -> None:
         if viewer is not None:
             check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
@@ -147,7 +147,9 @@ class GraphRun:
             self._spawn(process)
             if process.node is RECORDER:
                 self._wait_recorder_ready()  # an unwritable bag stops the run before any other node starts
-        shape = "1 process (composed)" if self.plan.composed else f"{len(self.nodes)} nodes"
+        shape = {"all": "1 process (composed)",
+                 "control": f"{len(self.nodes)} processes (sim_node and pd_attitude_node composed)"}.get(
+            self.plan.composition, f"{len(self.nodes)} nodes")
         self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
                   f"{shape} (logs: {self.run_dir})")
 
@@ -269,7 +271,7 @@ class GraphRun:
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
               run_dir: Path | None = None, timeout_s: float | None = None, echo=print,
               extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
-              composed: bool = False) -> RunResult:
+              composed: bool | str = False) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
                      extra_subscribers=extra_subscribers, viewer=viewer, composed=composed)
     try:
