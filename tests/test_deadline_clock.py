@@ -9,7 +9,7 @@ import time
 import pytest
 
 from quadpend_sim.errors import ConfigError
-from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness, set_fifo_priority
+from quadpend_sim.ros.deadline_clock import DeadlineClock, Lateness, TimerSchedule, set_fifo_priority
 
 
 def test_lateness_counts_ticks_later_than_half_a_period_and_keeps_the_worst_and_the_drift():
@@ -23,6 +23,25 @@ def test_lateness_counts_ticks_later_than_half_a_period_and_keeps_the_worst_and_
     assert late.worst_lateness_s == pytest.approx(0.025)
     assert late.drift_s == pytest.approx(0.0002)  # the last tick's start behind its deadline
 
+
+
+def test_an_rcl_timers_skipped_periods_slip_its_schedule_instead_of_making_every_later_tick_late():
+    """rcl keeps a timer's phase and runs no backlog: a stall that delays tick 3's call by 22 ms makes the timer
+    skip two periods, and tick 4 comes at the next phase point, 1.06 s. That is one slip of two periods (in the
+    drift), not two periods of lateness for every later tick: a 120 s run used to count 13 919 late ticks after
+    one stall."""
+    schedule = TimerSchedule(period_s=0.01, start_s=1.0, lateness=Lateness(period_s=0.01))
+    starts = [1.0, 1.0101, 1.0201, 1.0523]  # ticks 0-2 on time, tick 3 called 22.3 ms after its deadline
+    starts += [1.0601 + 0.01 * k for k in range(10)]  # ticks 4-13 on the timer's phase again
+    for tick, start in enumerate(starts):
+        schedule.record(tick, start)
+    late = schedule.lateness
+    assert late.slips == 1 and schedule.slipped_s == pytest.approx(0.02)
+    assert late.late_ticks == 0  # tick 3 is 2.3 ms behind the slipped schedule, the others 0.1 ms
+    assert late.worst_lateness_s == pytest.approx(0.0023)
+    assert late.drift_s == pytest.approx(0.0201)  # the run is two periods behind the wall clock, as it is
+    schedule.record(14, 1.1661)  # 6.1 ms behind the slipped schedule: late
+    assert late.late_ticks == 1 and late.slips == 1
 
 
 def test_the_period_error_is_each_start_against_the_previous_one_and_its_quantiles_round_up_to_a_bin():

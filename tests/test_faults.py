@@ -239,10 +239,88 @@ def test_an_mpc_node_fed_another_horizon_than_its_own_resamples_it_and_keeps_fly
         mpc.destroy_node()
 
 
+def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_node(default_context):
+    """`ros2 topic pub --once /measurement ... '{tick: 18446744073709551615}'` killed trajectory_node, mpc_node and
+    pd_attitude_node (the tick's stamp overflowed a header), and a rejected input still read as a new run's first
+    tick and restarted the controller. A tick no run has, a non-finite measurement and an empty horizon are now
+    rejected and counted first; the nodes keep flying the run, unrestarted. In realtime sim_node rejects a command
+    older than the one it holds or for a tick it has not published."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from quadpend_control.controllers.setpoint import AttitudeSetpoint
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_control.nodes.pd_attitude_node import PdAttitudeNode
+    from quadpend_sim.nodes.sim_node import SimNode
+    from quadpend_sim.nodes.trajectory_node import TrajectoryNode
+    from quadpend_sim.reference.preview import preview_samples
+    from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros import wire
+    from quadpend_sim.settings.schema import TrajectoryNodeParameters
+
+    trajectory = ParabolaTrajectory(TrajectoryNodeParameters.from_params(
+        config.node_parameters(config.load_config(), "trajectory_node")))
+    zeros, huge = (0.0, 0.0, 0.0), 2**64 - 1
+
+    def state_bytes(tick: int, value: float = 0.0) -> bytes:
+        return serialize_message(ra.state_to_msg(
+            np.full(16, value), tick, ra.tick_stamp(min(tick, 10**6), 10_000_000), mass1_position=zeros,
+            mass2_position=zeros, link1_force_on_quadrotor=zeros, link2_force_on_mass2=zeros, tension1_n=0.0,
+            tension2_n=0.0, applied_inputs=(15.696, 0.0, 0.0, 0.0), rotor_speeds_sq=(0.0,) * 4,
+            thrust_saturated=False))
+
+    def horizon_bytes(tick: int, steps: int = 10) -> bytes:
+        points = wire.points_array(preview_samples(trajectory, tick * 0.01, 0.1, steps)) if steps else np.empty((0, 10))
+        return wire.encode_horizon(tick, min(tick, 10**6) * 10_000_000, 0.1, points, ra.WORLD_FRAME)
+
+    mpc, inner, traj = MpcNode(), PdAttitudeNode(), TrajectoryNode()
+    sim = SimNode(parameter_overrides=[Parameter("clock_mode", value="realtime")])
+    try:
+        published: list[bytes] = []
+        mpc.setpoint_pub.publish = published.append
+        for tick in range(3):
+            mpc.on_horizon(horizon_bytes(tick))
+            mpc.on_input("measurement", *wire.read_state(state_bytes(tick)))
+        loop = mpc.loop
+        mpc.on_input("measurement", *wire.read_state(state_bytes(huge)))
+        mpc.on_input("measurement", *wire.read_state(state_bytes(0, math.nan)))
+        mpc.on_horizon(horizon_bytes(0, steps=0))
+        assert mpc.rejected_inputs == 3 and mpc.loop is loop and len(published) == 3  # not restarted
+        mpc.on_horizon(horizon_bytes(3))
+        mpc.on_input("measurement", *wire.read_state(state_bytes(3)))
+        assert len(published) == 4 and mpc.loop is loop
+
+        answered: list[bytes] = []
+        inner.inputs_pub.publish = answered.append
+        inner.on_measurement(state_bytes(huge))
+        level = AttitudeSetpoint(15.696, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0)
+        inner.on_setpoint(wire.encode_setpoint(level, huge, 0, ra.WORLD_FRAME))
+        assert inner.rejected_inputs == 2 and not answered
+
+        sent: list[bytes] = []
+        traj.reference_pub.publish = sent.append
+        traj.on_state(state_bytes(huge))
+        assert traj.rejected_states == 1 and not sent
+        traj.on_state(state_bytes(0))
+        assert len(sent) == 1
+
+        before = sim.commands.rejected
+        sim.take_command(5, np.array([15.696, 0.0, 0.0, 0.0]))  # a tick sim_node has not published
+        assert sim.commands.rejected == before + 1 and sim.commands.command_tick == -1
+        sim.take_command(0, np.array([15.696, 0.0, 0.0, 0.0]))
+        assert sim.commands.command_tick == 0
+    finally:
+        for node in (mpc, inner, traj, sim):
+            node.destroy_node()
+
+
 @pytest.mark.parametrize("override, message", [
-    ("sim_node.divergence.max_tilt_rad=-1", "divergence.max_tilt_rad must be a finite number > 0, got -1.0"),
-    ("sim_node.divergence.max_saturated_ticks=-3", "divergence.max_saturated_ticks must be an integer >= 0, got -3"),
-    ("mpc_node.kalman_nis_limit=nan", "kalman_nis_limit must be a finite number > 0, got nan"),
+    ("sim_node.divergence.max_tilt_rad=-1",
+     "--set 'sim_node.divergence.max_tilt_rad=-1': divergence.max_tilt_rad must be a finite number > 0, got -1.0"),
+    ("sim_node.divergence.max_saturated_ticks=-3", "--set 'sim_node.divergence.max_saturated_ticks=-3': "
+     "divergence.max_saturated_ticks must be an integer >= 0, got -3"),
+    ("mpc_node.kalman_nis_limit=nan",
+     "--set 'mpc_node.kalman_nis_limit=nan': kalman_nis_limit must be a finite number > 0, got nan"),
     ("mpc_node.horizon.steps=20", "mpc_node previews horizon.steps 20, horizon.dt_s 0.1 but trajectory_node "
      "publishes 10, 0.1: give both nodes the same horizon.* (set it once for every node, --set horizon.steps=N, "
      "with no per-node horizon keys)"),

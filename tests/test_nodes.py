@@ -268,6 +268,28 @@ def test_a_live_flown_path_points_change_rebuilds_the_trail_under_the_node_lock(
     assert held == ("release", 3)  # the deque was replaced while the lock was held
 
 
+def test_a_second_simulator_on_the_state_topic_is_named_when_the_run_starts(context):
+    """Two runs in one ROS domain mix their states and commands (a second `quadpend run` made the first diverge and
+    the second hang): sim_node says so in one warning at tick 0, naming the topic, and still flies."""
+    from quadpend_sim.nodes import sim_node
+
+    first = sim_node.SimNode(context=context)
+    second = sim_node.SimNode(context=context)
+    warnings: list[str] = []
+    try:
+        second.get_logger = lambda: SimpleNamespace(warning=warnings.append, info=lambda *a, **k: None,
+                                                    error=lambda *a, **k: None)
+        second.gate_open = lambda: True
+        wait_for(lambda: second.count_publishers("/state") == 2, 10.0, what="both publishers of /state")
+        second.try_start()
+        assert second.started
+        assert warnings == ["1 other publisher(s) on /state: another simulator in this ROS domain and namespace? Its "
+                            "states and these would mix (give each run its own ROS_DOMAIN_ID)"], warnings
+    finally:
+        for node in (first, second):
+            node.destroy_node()
+
+
 def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context):
     """A tick thread waiting for the lock would otherwise make the join run out its timeout (shutdown stalls)."""
     import threading

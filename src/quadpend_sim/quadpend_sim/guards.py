@@ -5,6 +5,8 @@
   without a valid command it flies the fail-safe (hover thrust, zero torques). sim_node, headless runner.
 - :func:`check_divergence`: ends the run when the state goes beyond :class:`DivergenceLimits` (non-finite
   state, swing, tilt, position error, thrust pinned at a rotor limit). sim_node, headless runner.
+- :func:`check_tick`: a received message's tick must be one a run can have, else it came from outside the run
+  (a stray ``ros2 topic pub``). Every node, before the tick is used.
 - :class:`EstimatorGuard`: declares the Kalman filter diverged after consecutive inconsistent updates (NIS
   above a limit, Eqs. 21-22), so its owner re-initialises it. ``MPCOuterLoop``, hence mpc_node and the
   headless runner.
@@ -19,9 +21,17 @@ import numpy as np
 
 from quadpend_sim.errors import DivergenceError, InputError
 from quadpend_sim.physics.simulation import SimulationCore
-from quadpend_sim.settings.schema import DivergenceLimits
+from quadpend_sim.settings.schema import MAX_RUN_TICKS, DivergenceLimits
 
 INPUT_NAMES = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_m")
+
+
+def check_tick(topic: str, tick: int) -> int:
+    """``tick`` of a received ``topic`` message; InputError when no run has it (beyond ``MAX_RUN_TICKS``, the
+    longest run: a message from outside the run, whose stamp would not even fit a header's int32 seconds)."""
+    if not 0 <= tick <= MAX_RUN_TICKS:
+        raise InputError(f"{topic} of tick {tick} is beyond any run ({MAX_RUN_TICKS} ticks at most)")
+    return tick
 
 
 class CommandGuard:

@@ -21,6 +21,7 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.errors import InputError
+from quadpend_sim.guards import check_tick
 from quadpend_sim.reference.preview import fit_horizon
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
@@ -29,6 +30,9 @@ from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
+
+#: the topics of the synchronised inputs, for the rejection messages
+_TOPICS = {"measurement": ra.TOPIC_MEASUREMENT, "horizon": ra.TOPIC_HORIZON}
 
 
 class OuterLoopNode(Node):
@@ -95,6 +99,18 @@ class OuterLoopNode(Node):
         self.on_input("horizon", tick, (dt_s, points))
 
     def on_input(self, name: str, tick: int, value) -> None:
+        """A measurement or horizon of ``tick``: checked first, so that a message from outside the run (a stray
+        ``ros2 topic pub``: a tick no run has, a non-finite state, an empty horizon) is rejected before its tick
+        can read as a new run's and restart the controller."""
+        try:
+            check_tick(_TOPICS[name], tick)
+            if name == "measurement" and not np.isfinite(value).all():
+                raise InputError(f"measurement of tick {tick} has a non-finite value")
+            if name == "horizon" and len(value[1]) == 0:
+                raise InputError("reference_horizon has no points; rejected")
+        except InputError as error:
+            self.reject(error)
+            return
         if self.runs.new_run(name, tick):
             self.start_new_run(tick)
         ready = self.sync.add(name, tick, value)
@@ -112,17 +128,18 @@ class OuterLoopNode(Node):
         self.build_loop(self.params.settings)
         self.failures = 0
 
+    def reject(self, error: InputError) -> None:
+        self.rejected_inputs += 1
+        self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
+                                  throttle_duration_sec=1.0)
+        self.publish_status(DiagnosticStatus.WARN, str(error))
+
     def process(self, tick: int, msgs: dict) -> None:
+        measurement = msgs["measurement"]  # finite: on_input checked it
         try:
-            measurement = msgs["measurement"]
-            if not np.isfinite(measurement).all():
-                raise InputError(f"measurement of tick {tick} has a non-finite value")
             horizon, accel = ra.horizon_to_planar(self.fit_horizon(*msgs["horizon"]))
         except InputError as error:
-            self.rejected_inputs += 1
-            self.get_logger().warning(f"{error}; input rejected ({self.rejected_inputs} so far)",
-                                      throttle_duration_sec=1.0)
-            self.publish_status(DiagnosticStatus.WARN, str(error))
+            self.reject(error)
             return
         setpoint = self.compute(tick, measurement, horizon, accel)
         data = wire.encode_setpoint(setpoint, tick, tick * self.tick_ns, ra.WORLD_FRAME)

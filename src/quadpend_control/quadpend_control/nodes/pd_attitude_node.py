@@ -23,6 +23,7 @@ from quadpend_control.settings import AttitudePDSettings, PdAttitudeNodeParamete
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import ControlInputs, VehicleState
 from quadpend_sim.errors import InputError
+from quadpend_sim.guards import check_tick
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.rotors import RotorAllocator
 from quadpend_sim.ros import adapters as ra
@@ -85,7 +86,8 @@ class PdAttitudeNode(Node):
 
     def on_setpoint(self, data: bytes) -> None:
         tick, fields = wire.read_setpoint(data)
-        try:
+        try:  # before the new-run rule: a message from outside the run must not restart the loop
+            check_tick(ra.TOPIC_SETPOINT, tick)
             setpoint = AttitudeSetpoint(**ra.checked_setpoint_fields(fields))
         except InputError as error:
             self.reject(error)
@@ -99,10 +101,14 @@ class PdAttitudeNode(Node):
 
     def on_measurement(self, data: bytes) -> None:
         tick, measurement = wire.read_state(data)
-        self.check_new_run("measurement", tick)
-        if not np.isfinite(measurement).all():
-            self.reject(InputError(f"measurement of tick {tick} has a non-finite value"))
+        try:  # before the new-run rule: a message from outside the run must not restart the loop
+            check_tick(ra.TOPIC_MEASUREMENT, tick)
+            if not np.isfinite(measurement).all():
+                raise InputError(f"measurement of tick {tick} has a non-finite value")
+        except InputError as error:
+            self.reject(error)
             return
+        self.check_new_run("measurement", tick)
         if self.watchdog.outer_loop_silent(tick):
             setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)
             if self.watchdog.just_tripped:

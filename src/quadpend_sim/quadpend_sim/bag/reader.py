@@ -24,6 +24,7 @@ import yaml
 
 from quadpend_sim.bag.writer import CUSTOM_DATA_RUN_INFO, RUN_INFO_TOPIC, QosSpec
 from quadpend_sim.errors import BagError
+from quadpend_sim.settings.schema import MAX_RUN_TICKS
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STATE_TYPE = "quadpend_msgs/msg/VehicleState"
@@ -654,8 +655,13 @@ _MPC_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "solve_time_s": _SCALAR, "step
                 "failures": _INT, "estimator_nis": _SCALAR, "estimated_state": (float, (8,))}
 
 
-def _columns(times: list[float], rows: list[dict], spec: dict) -> dict[str, np.ndarray]:
-    """``receive_time_s`` and one array per column of ``spec`` from the decoded rows."""
+def _columns(times: list[float], rows: list[dict], spec: dict, where: str) -> dict[str, np.ndarray]:
+    """``receive_time_s`` and one array per column of ``spec`` from the decoded rows (``where``: the bag and topic,
+    for a BagError naming a tick that no run has: the field is a uint64, the column an int64)."""
+    stray = next((row["tick"] for row in rows if not 0 <= row["tick"] <= MAX_RUN_TICKS), None)
+    if stray is not None:
+        raise BagError(f"{where}: a message of tick {stray}, beyond any run: a message from outside the run on "
+                       "this topic")
     out = {"receive_time_s": np.asarray(times, dtype=float)}
     for name, (dtype, shape) in spec.items():
         if rows:
@@ -681,7 +687,7 @@ def _mpc_series(path: Path, times: list[float], rows: list[dict]) -> MpcSeries:
             )
         predicted[i] = row["predicted_states"].reshape(n + 1, 8)
         planned[i] = row["planned_inputs"].reshape(n, 3)
-    columns = _columns(times, rows, _MPC_COLUMNS)
+    columns = _columns(times, rows, _MPC_COLUMNS, f"{path}: mpc/diagnostics")
     return MpcSeries(**columns, predicted_states=predicted, planned_inputs=planned)
 
 
@@ -747,12 +753,13 @@ def read_run(bag_dir, namespace: str | None = None) -> RunData:
         namespace=prefix,
         counts=counts,
         run_info=run_info,
-        state=StateSeries(**_columns(times["state"], rows["state"], _STATE_COLUMNS)),
-        reference=ReferenceSeries(**_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS)),
-        setpoint=SetpointSeries(
-            **_columns(times["attitude_setpoint"], rows["attitude_setpoint"], _SETPOINT_COLUMNS)
-        ),
-        inputs=InputSeries(**_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS)),
+        state=StateSeries(**_columns(times["state"], rows["state"], _STATE_COLUMNS, f"{layout.path}: state")),
+        reference=ReferenceSeries(**_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS,
+                                             f"{layout.path}: reference")),
+        setpoint=SetpointSeries(**_columns(times["attitude_setpoint"], rows["attitude_setpoint"],
+                                           _SETPOINT_COLUMNS, f"{layout.path}: attitude_setpoint")),
+        inputs=InputSeries(**_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS,
+                                      f"{layout.path}: control_inputs")),
         mpc=_mpc_series(layout.path, times["mpc/diagnostics"], rows["mpc/diagnostics"]),
         planned_path_m=planned,
     )

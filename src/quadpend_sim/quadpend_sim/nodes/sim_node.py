@@ -44,7 +44,7 @@ from quadpend_sim.physics import kernels
 from quadpend_sim.physics.simulation import SimulationCore
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
-from quadpend_sim.ros.deadline_clock import DeadlineClock, DurationHistogram, Lateness
+from quadpend_sim.ros.deadline_clock import DeadlineClock, DurationHistogram, Lateness, TimerSchedule
 from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options, run_node, steady_timer
 from quadpend_sim.ros.qos import CLOCK_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter, StartGate
@@ -103,7 +103,7 @@ class SimNode(Node):
         # realtime: the visualisation of the latest tick, published once a command is in (or before the next
         # tick, or at the run's end), so that building markers does not delay the controllers' answer
         self.pending_visualization = None
-        self.first_tick_wall = 0.0
+        self.timer_schedule: TimerSchedule | None = None  # realtime_clock 'timer': set when tick 0 starts
         self.last_publish_wall = time.monotonic()
 
         self.state_pub = self.create_publisher(VehicleState, ra.TOPIC_STATE, STREAM_QOS)
@@ -153,6 +153,11 @@ class SimNode(Node):
         if self.gate_open():
             self.started = True
             self.match_reporter.mark_started()  # the graph's reports slow down: nothing waits on them now
+            others = self.count_publishers(self.state_pub.topic_name) - 1
+            if others > 0:  # two runs in one ROS domain mix their states and commands: the user should know
+                self.get_logger().warning(
+                    f"{others} other publisher(s) on {self.state_pub.topic_name}: another simulator in this ROS "
+                    "domain and namespace? Its states and these would mix (give each run its own ROS_DOMAIN_ID)")
             if self.lockstep:
                 self.publish_tick()
             elif self.settings.realtime_clock == "deadline":  # tick 0 is the clock's first deadline
@@ -163,8 +168,8 @@ class SimNode(Node):
                 self.clock.start()
             else:
                 self.lateness = Lateness(self.settings.tick_s)
-                self.first_tick_wall = time.monotonic()
-                self.lateness.record(self.first_tick_wall, self.first_tick_wall)
+                self.timer_schedule = TimerSchedule(self.settings.tick_s, time.monotonic(), self.lateness)
+                self.timer_schedule.record(0, self.timer_schedule.start_s)
                 self.publish_tick()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
@@ -206,6 +211,14 @@ class SimNode(Node):
                 return  # late (after a timeout) or foreign
             self.commands.take(tick, command)
             self.step_and_publish()
+        elif not self.commands.command_tick <= tick <= self.core.tick:
+            # older than the command held, or for a tick not yet published: from outside the run (a stray
+            # ros2 topic pub), which would otherwise trip the stale-command fail-safe or keep it from engaging
+            self.commands.rejected += 1
+            self.get_logger().warning(
+                f"control_inputs of tick {tick} outside {self.commands.command_tick}..{self.core.tick} (the held "
+                f"command's tick to the current one): rejected ({self.commands.rejected} rejected)",
+                throttle_duration_sec=1.0)
         else:
             self.commands.take(tick, command)
 
@@ -236,14 +249,14 @@ class SimNode(Node):
             self.step_and_publish()
 
     def realtime_timer_tick(self) -> None:
-        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured against t0 + k * tick_s."""
+        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured on the timer's own schedule,
+        t0 + k * tick_s with its skipped periods as slips (deadline_clock.TimerSchedule)."""
         if self.stop_if_requested():
             return
         if not self.started:
             self.try_start()
             return
-        deadline = self.first_tick_wall + (self.core.tick + 1) * self.settings.tick_s
-        self.lateness.record(deadline, time.monotonic())
+        self.timer_schedule.record(self.core.tick + 1, time.monotonic())
         self.step_and_publish()
 
     def realtime_supervisor(self) -> None:

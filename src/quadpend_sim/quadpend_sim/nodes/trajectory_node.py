@@ -17,6 +17,8 @@ from rclpy.node import Node
 
 from quadpend_msgs.msg import ReferenceHorizon, TrajectoryReference, VehicleState
 from quadpend_msgs.srv import SampleTrajectory
+from quadpend_sim.errors import InputError
+from quadpend_sim.guards import check_tick
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 from quadpend_sim.ros import adapters as ra
@@ -41,6 +43,7 @@ class TrajectoryNode(Node):
         self.rebuild(self.params.settings)
         self.reference_pub = self.create_publisher(TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
         self.horizon_pub = self.create_publisher(ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
+        self.rejected_states = 0
         self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
         # raw: only the tick is read, without converting the whole message (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
@@ -60,7 +63,12 @@ class TrajectoryNode(Node):
         return ra.trajectory_point(t_s, position, velocity, acceleration)
 
     def on_state(self, data: bytes) -> None:
-        tick = wire.read_tick(data)
+        try:
+            tick = check_tick(ra.TOPIC_STATE, wire.read_tick(data))
+        except InputError as error:
+            self.rejected_states += 1
+            self.get_logger().warning(f"{error}; rejected ({self.rejected_states} so far)", throttle_duration_sec=1.0)
+            return
         t_s = tick * self.node_settings.tick_s
         samples = preview_samples(self.trajectory, t_s, self.horizon.dt_s, self.horizon.steps)
         points = wire.points_array(samples)

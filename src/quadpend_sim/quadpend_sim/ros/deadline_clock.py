@@ -88,6 +88,32 @@ class Lateness:
         self.previous_start_s = started_s
 
 
+@dataclass
+class TimerSchedule:
+    """The schedule of an rcl timer, on which ``lateness`` records each tick (sim_node's ``timer`` clock).
+
+    Tick k is due at ``start_s + k * period_s``. rcl keeps a timer's phase and runs no backlog: a callback a whole
+    period or more behind its tick's deadline means the timer skipped those periods, so the schedule slips by them,
+    counted in ``lateness.slips`` and in the drift, as the deadline clock's slips are. Without that, one skip made
+    every later tick of the run count as late.
+    """
+
+    period_s: float
+    start_s: float
+    lateness: Lateness
+    slipped_s: float = 0.0  # how far skipped periods moved the schedule behind tick 0's
+
+    def record(self, tick: int, started_s: float) -> None:
+        """Tick ``tick`` started at ``started_s``."""
+        deadline = self.start_s + self.slipped_s + tick * self.period_s
+        skipped = int((started_s - deadline) / self.period_s)
+        if skipped > 0:
+            self.lateness.slips += 1
+            self.slipped_s += skipped * self.period_s
+            deadline += skipped * self.period_s
+        self.lateness.record(deadline, started_s, self.slipped_s)
+
+
 def set_fifo_priority(priority: int) -> str:
     """Put the calling thread under SCHED_FIFO at ``priority`` (1-99); '' on success, else the reason.
 
