@@ -729,8 +729,10 @@ def write_synthetic_run(
     with_mpc: bool,
     with_clock: bool = True,
     config_yaml: str | None = None,
+    stray_command: bool = False,
 ) -> dict:
-    """A run that flies its reference exactly, with a known swing, thrust, T1z and MPC solve times."""
+    """A run that flies its reference exactly, with a known swing, thrust, T1z and MPC solve times
+    (``stray_command``: plus one control_inputs of tick 2⁶⁴ − 1 mid-run, as ``ros2 topic pub`` sends it)."""
     ts = make_typestore()
     T = ts.types
     sig = synthetic_signals(theta2_amplitude)
@@ -874,8 +876,28 @@ def write_synthetic_run(
                 ),
                 40,
             )
+        if stray_command and k == SYNTHETIC_TICKS // 2:
+            put("control_inputs", k, T["quadpend_msgs/msg/ControlInputs"](
+                header=header(0), tick=2**64 - 1, thrust_n=1.0e308, roll_torque_n_m=0.0, pitch_torque_n_m=0.0,
+                yaw_torque_n_m=0.0, rotor_speeds_sq=np.zeros(4)), 35)
     writer.close()
     return sig
+
+
+def test_a_message_from_outside_the_run_is_left_out_of_the_analysis_and_named(tmp_path):
+    """A bag recorded while someone ran `ros2 topic pub --once /control_inputs ... '{tick: 18446744073709551615}'`:
+    reading it raised an OverflowError traceback (the tick column is an int64). The message is left out of the
+    series, counted, and named in the report's notes; the metrics are those of the run without it."""
+    clean, stray = tmp_path / "clean", tmp_path / "stray"
+    write_synthetic_run(clean, 0.1, with_mpc=False)
+    write_synthetic_run(stray, 0.1, with_mpc=False, stray_command=True)
+    run = read_run(stray)
+    assert run.stray_messages == {"/control_inputs": 1}
+    assert np.array_equal(run.inputs.tick, read_run(clean).inputs.tick)
+    result = analyze([clean, stray], tmp_path / "out", labels=["clean", "stray"], animation=False)
+    assert result["runs"]["stray"]["metrics"] == result["runs"]["clean"]["metrics"]
+    text = Path(result["report"]).read_text()
+    assert "left out messages of a tick beyond any run, from outside it (1 on /control_inputs)" in text
 
 
 def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):

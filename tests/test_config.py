@@ -613,6 +613,9 @@ def test_a_broken_cross_field_rule_names_where_its_keys_were_last_set(tmp_path):
     overlay = write(tmp_path, "heavy.yaml", "/**:\n  ros__parameters:\n    vehicle:\n      mass2_kg: 100.0\n")
     assert _node_error(load_config([overlay], ["mpc_node.osqp.max_iter=10"]), "sim_node").startswith(
         f"{overlay}:4: /**: cannot hover: limit 20 N < required")
+    # a later --set of another key of the group, which the rule does not name, is not blamed for it
+    assert _node_error(load_config([overlay], ["vehicle.motor_time_constant_s=0.0"]), "sim_node").startswith(
+        "cannot hover: limit 20 N < required")
     # a key the rule names changed after loading (a node's -p override): its origin is not known
     params = node_parameters(load_config(), "trajectory_node")
     params["ramp_time_s"] = 100.0

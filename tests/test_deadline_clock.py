@@ -26,22 +26,22 @@ def test_lateness_counts_ticks_later_than_half_a_period_and_keeps_the_worst_and_
 
 
 def test_an_rcl_timers_skipped_periods_slip_its_schedule_instead_of_making_every_later_tick_late():
-    """rcl keeps a timer's phase and runs no backlog: a stall that delays tick 3's call by 22 ms makes the timer
-    skip two periods, and tick 4 comes at the next phase point, 1.06 s. That is one slip of two periods (in the
-    drift), not two periods of lateness for every later tick: a 120 s run used to count 13 919 late ticks after
-    one stall."""
+    """rcl keeps a timer's phase and runs no backlog: a stall that delays tick 3's call by 22.3 ms makes the timer
+    skip two periods, and tick 4 is due at the next phase point, 1.06 s. Tick 3 is late; the later ticks are not:
+    the skip is one schedule slip of two periods, in the drift (a 150 s run had counted 13 919 late ticks after
+    one stall). The deadlines are rcl's, so the measure does not depend on where the first call landed."""
     schedule = TimerSchedule(period_s=0.01, start_s=1.0, lateness=Lateness(period_s=0.01))
-    starts = [1.0, 1.0101, 1.0201, 1.0523]  # ticks 0-2 on time, tick 3 called 22.3 ms after its deadline
-    starts += [1.0601 + 0.01 * k for k in range(10)]  # ticks 4-13 on the timer's phase again
-    for tick, start in enumerate(starts):
-        schedule.record(tick, start)
+    deadlines = [1.0, 1.01, 1.02, 1.03] + [1.06 + 0.01 * k for k in range(10)]  # what TimerInfo says
+    starts = [1.0004, 1.0101, 1.0201, 1.0523] + [1.0601 + 0.01 * k for k in range(10)]
+    for tick, (deadline, start) in enumerate(zip(deadlines, starts, strict=True)):
+        schedule.record(tick, deadline, start)
     late = schedule.lateness
-    assert late.slips == 1 and schedule.slipped_s == pytest.approx(0.02)
-    assert late.late_ticks == 0  # tick 3 is 2.3 ms behind the slipped schedule, the others 0.1 ms
-    assert late.worst_lateness_s == pytest.approx(0.0023)
+    assert late.slips == 1 and schedule.skipped == 2
+    assert late.late_ticks == 1  # tick 3, 22.3 ms after its deadline
+    assert late.worst_lateness_s == pytest.approx(0.0223)
     assert late.drift_s == pytest.approx(0.0201)  # the run is two periods behind the wall clock, as it is
-    schedule.record(14, 1.1661)  # 6.1 ms behind the slipped schedule: late
-    assert late.late_ticks == 1 and late.slips == 1
+    schedule.record(14, 1.16, 1.1661)  # 6.1 ms after its deadline: late, no new slip
+    assert late.late_ticks == 2 and late.slips == 1
 
 
 def test_the_period_error_is_each_start_against_the_previous_one_and_its_quantiles_round_up_to_a_bin():

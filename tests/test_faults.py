@@ -309,6 +309,11 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         assert sim.commands.rejected == before + 1 and sim.commands.command_tick == -1
         sim.take_command(0, np.array([15.696, 0.0, 0.0, 0.0]))
         assert sim.commands.command_tick == 0
+        for _ in range(3):
+            sim.core.advance(np.array([15.696, 0.0, 0.0, 0.0]))
+        sim.take_command(3, np.array([15.696, 0.0, 0.0, 0.0]))
+        sim.take_command(1, np.array([15.696, 0.0, 0.0, 0.0]))  # older than the command held
+        assert sim.commands.command_tick == 3 and sim.commands.rejected == before + 2
     finally:
         for node in (mpc, inner, traj, sim):
             node.destroy_node()

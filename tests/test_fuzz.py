@@ -111,8 +111,8 @@ def test_random_yaml_overlays_stop_quadpend_run_with_one_line_or_resolve(node, k
         assert str(error).startswith(f"{path}:"), str(error)  # the overlay's line (the base is valid)
         _count("rejected YAML overlays")
     else:
-        # accepted: the value reaches every node of the run that declares the key (nothing dropped); a section
-        # of a node outside this run (pd_position_node beside mpc_node) is not the run's to check
+        # accepted: the value reaches every node of the run that declares the key (nothing dropped); a valid value
+        # in a section of a node outside this run (pd_position_node beside mpc_node) is accepted and unused
         targets = [name for name in resolved if node in ("/**", name) and key in resolved[name]]
         assert targets or node not in ("/**", *resolved), f"{node}: {key} = {value!r} accepted, undeclared"
         for name in targets:

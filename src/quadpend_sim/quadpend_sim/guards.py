@@ -6,7 +6,8 @@
 - :func:`check_divergence`: ends the run when the state goes beyond :class:`DivergenceLimits` (non-finite
   state, swing, tilt, position error, thrust pinned at a rotor limit). sim_node, headless runner.
 - :func:`check_tick`: a received message's tick must be one a run can have, else it came from outside the run
-  (a stray ``ros2 topic pub``). Every node, before the tick is used.
+  (a stray ``ros2 topic pub``). trajectory_node, the outer-loop nodes and pd_attitude_node, before they use the
+  tick (sim_node takes only the command of a tick it published).
 - :class:`EstimatorGuard`: declares the Kalman filter diverged after consecutive inconsistent updates (NIS
   above a limit, Eqs. 21-22), so its owner re-initialises it. ``MPCOuterLoop``, hence mpc_node and the
   headless runner.
@@ -27,8 +28,9 @@ INPUT_NAMES = ("thrust_n", "roll_torque_n_m", "pitch_torque_n_m", "yaw_torque_n_
 
 
 def check_tick(topic: str, tick: int) -> int:
-    """``tick`` of a received ``topic`` message; InputError when no run has it (beyond ``MAX_RUN_TICKS``, the
-    longest run: a message from outside the run, whose stamp would not even fit a header's int32 seconds)."""
+    """``tick`` of a received ``topic`` message; InputError when no run has it: beyond ``MAX_RUN_TICKS``, the
+    longest run the settings allow, it came from outside the run (a tick near 2⁶⁴, as ``ros2 topic pub`` sends
+    one, also gives a stamp whose seconds overflow a header's int32)."""
     if not 0 <= tick <= MAX_RUN_TICKS:
         raise InputError(f"{topic} of tick {tick} is beyond any run ({MAX_RUN_TICKS} ticks at most)")
     return tick

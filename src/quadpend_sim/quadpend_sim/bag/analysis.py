@@ -127,6 +127,9 @@ def _prepare(label: str, data: RunData, default_layers: config.Layers) -> _RunCo
     notes = [note] if note else []
     if not data.closed_cleanly:
         notes.append(f"{data.path} was not closed cleanly; analysed up to its last complete chunk")
+    if data.stray_messages:
+        left_out = ", ".join(f"{count} on {topic}" for topic, count in data.stray_messages.items())
+        notes.append(f"{data.path}: left out messages of a tick beyond any run, from outside it ({left_out})")
     trajectory = ParabolaTrajectory(
         TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     )

@@ -16,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -549,6 +549,8 @@ class RunData:
     inputs: InputSeries
     mpc: MpcSeries
     planned_path_m: np.ndarray | None  # (m, 3) last planned_path message, None if not recorded
+    #: per topic, the messages left out of the series: a tick beyond any run (from outside it, _without_stray_ticks)
+    stray_messages: dict[str, int] = field(default_factory=dict)
 
     @property
     def config_yaml(self) -> str | None:
@@ -655,13 +657,18 @@ _MPC_COLUMNS = {"stamp_s": _SCALAR, "tick": _INT, "solve_time_s": _SCALAR, "step
                 "failures": _INT, "estimator_nis": _SCALAR, "estimated_state": (float, (8,))}
 
 
-def _columns(times: list[float], rows: list[dict], spec: dict, where: str) -> dict[str, np.ndarray]:
-    """``receive_time_s`` and one array per column of ``spec`` from the decoded rows (``where``: the bag and topic,
-    for a BagError naming a tick that no run has: the field is a uint64, the column an int64)."""
-    stray = next((row["tick"] for row in rows if not 0 <= row["tick"] <= MAX_RUN_TICKS), None)
-    if stray is not None:
-        raise BagError(f"{where}: a message of tick {stray}, beyond any run: a message from outside the run on "
-                       "this topic")
+def _without_stray_ticks(times: list[float], rows: list[dict]) -> tuple[list[float], list[dict], int]:
+    """The rows (and their times) whose tick a run can have, and how many were left out: a message from outside
+    the run (a stray ``ros2 topic pub``, which the nodes rejected) has a tick beyond ``MAX_RUN_TICKS``, up to the
+    uint64 field's 2⁶⁴ − 1, which the int64 columns cannot hold."""
+    kept = [i for i, row in enumerate(rows) if 0 <= row["tick"] <= MAX_RUN_TICKS]
+    if len(kept) == len(rows):
+        return times, rows, 0
+    return [times[i] for i in kept], [rows[i] for i in kept], len(rows) - len(kept)
+
+
+def _columns(times: list[float], rows: list[dict], spec: dict) -> dict[str, np.ndarray]:
+    """``receive_time_s`` and one array per column of ``spec`` from the decoded rows."""
     out = {"receive_time_s": np.asarray(times, dtype=float)}
     for name, (dtype, shape) in spec.items():
         if rows:
@@ -687,7 +694,7 @@ def _mpc_series(path: Path, times: list[float], rows: list[dict]) -> MpcSeries:
             )
         predicted[i] = row["predicted_states"].reshape(n + 1, 8)
         planned[i] = row["planned_inputs"].reshape(n, 3)
-    columns = _columns(times, rows, _MPC_COLUMNS, f"{path}: mpc/diagnostics")
+    columns = _columns(times, rows, _MPC_COLUMNS)
     return MpcSeries(**columns, predicted_states=predicted, planned_inputs=planned)
 
 
@@ -741,6 +748,11 @@ def read_run(bag_dir, namespace: str | None = None) -> RunData:
             f"{layout.path}: empty bag: no messages"
             + (" besides the run info" if counts.get(RUN_INFO_TOPIC) else "")
         )
+    stray: dict[str, int] = {}
+    for relative in rows:
+        times[relative], rows[relative], left_out = _without_stray_ticks(times[relative], rows[relative])
+        if left_out:
+            stray[_full_name(prefix, relative)] = left_out
     for relative in RUN_REQUIRED_TOPICS:
         if not rows[relative]:
             raise BagError(
@@ -753,15 +765,15 @@ def read_run(bag_dir, namespace: str | None = None) -> RunData:
         namespace=prefix,
         counts=counts,
         run_info=run_info,
-        state=StateSeries(**_columns(times["state"], rows["state"], _STATE_COLUMNS, f"{layout.path}: state")),
-        reference=ReferenceSeries(**_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS,
-                                             f"{layout.path}: reference")),
-        setpoint=SetpointSeries(**_columns(times["attitude_setpoint"], rows["attitude_setpoint"],
-                                           _SETPOINT_COLUMNS, f"{layout.path}: attitude_setpoint")),
-        inputs=InputSeries(**_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS,
-                                      f"{layout.path}: control_inputs")),
+        state=StateSeries(**_columns(times["state"], rows["state"], _STATE_COLUMNS)),
+        reference=ReferenceSeries(**_columns(times["reference"], rows["reference"], _REFERENCE_COLUMNS)),
+        setpoint=SetpointSeries(
+            **_columns(times["attitude_setpoint"], rows["attitude_setpoint"], _SETPOINT_COLUMNS)
+        ),
+        inputs=InputSeries(**_columns(times["control_inputs"], rows["control_inputs"], _INPUT_COLUMNS)),
         mpc=_mpc_series(layout.path, times["mpc/diagnostics"], rows["mpc/diagnostics"]),
         planned_path_m=planned,
+        stray_messages=stray,
     )
 
 

@@ -34,6 +34,7 @@ from nav_msgs.msg import Path
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
+from rclpy.timer import TimerInfo
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -123,7 +124,7 @@ class SimNode(Node):
         elif self.settings.realtime_clock == "deadline":
             steady_timer(self, 0.02, self.realtime_supervisor)
         else:
-            steady_timer(self, self.settings.tick_s, self.realtime_timer_tick)
+            steady_timer(self, self.settings.tick_s, self.realtime_timer_tick, timer_info=True)
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
@@ -149,7 +150,9 @@ class SimNode(Node):
         """Every publisher of the graph is matched to the readers ``start_gate`` expects."""
         return not self.unmet_gate()
 
-    def try_start(self) -> None:
+    def try_start(self, timer_deadline_s: float | None = None) -> None:
+        """Tick 0 once the start gate is open (``timer_deadline_s``: rcl's deadline of the timer call that asks, the
+        ``timer`` clock's tick 0)."""
         if self.gate_open():
             self.started = True
             self.match_reporter.mark_started()  # the graph's reports slow down: nothing waits on them now
@@ -167,9 +170,11 @@ class SimNode(Node):
                 self.lateness = self.clock.lateness
                 self.clock.start()
             else:
+                started = time.monotonic()
+                deadline = started if timer_deadline_s is None else timer_deadline_s
                 self.lateness = Lateness(self.settings.tick_s)
-                self.timer_schedule = TimerSchedule(self.settings.tick_s, time.monotonic(), self.lateness)
-                self.timer_schedule.record(0, self.timer_schedule.start_s)
+                self.timer_schedule = TimerSchedule(self.settings.tick_s, deadline, self.lateness)
+                self.timer_schedule.record(0, deadline, started)
                 self.publish_tick()
         elif time.monotonic() > self.start_deadline:
             self.finish(1, f"start gate not met within {self.settings.start_timeout_s} s: "
@@ -248,15 +253,16 @@ class SimNode(Node):
                 f"holding the last command ({self.missed_ticks} missed)", throttle_duration_sec=1.0)
             self.step_and_publish()
 
-    def realtime_timer_tick(self) -> None:
-        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured on the timer's own schedule,
-        t0 + k * tick_s with its skipped periods as slips (deadline_clock.TimerSchedule)."""
+    def realtime_timer_tick(self, info: TimerInfo) -> None:
+        """realtime_clock 'timer': the rclpy timer ticks; lateness is measured against rcl's deadline of each call,
+        its skipped periods counted as slips (deadline_clock.TimerSchedule)."""
         if self.stop_if_requested():
             return
+        deadline_s = info.expected_call_time.nanoseconds * 1e-9  # the steady clock: time.monotonic's
         if not self.started:
-            self.try_start()
+            self.try_start(deadline_s)
             return
-        self.timer_schedule.record(self.core.tick + 1, time.monotonic())
+        self.timer_schedule.record(self.core.tick + 1, deadline_s, time.monotonic())
         self.step_and_publish()
 
     def realtime_supervisor(self) -> None:

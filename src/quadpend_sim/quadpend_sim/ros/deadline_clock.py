@@ -92,26 +92,26 @@ class Lateness:
 class TimerSchedule:
     """The schedule of an rcl timer, on which ``lateness`` records each tick (sim_node's ``timer`` clock).
 
-    Tick k is due at ``start_s + k * period_s``. rcl keeps a timer's phase and runs no backlog: a callback a whole
-    period or more behind its tick's deadline means the timer skipped those periods, so the schedule slips by them,
-    counted in ``lateness.slips`` and in the drift, as the deadline clock's slips are. Without that, one skip made
+    Each tick is measured against rcl's own deadline for its call (``TimerInfo.expected_call_time``), and tick 0's
+    deadline is ``start_s``. rcl keeps a timer's phase and runs no backlog: after a call a period or more late it
+    skips the periods missed, so tick k's deadline is ``start_s + (k + skipped) * period_s``. A call whose deadline
+    shows more skipped periods than the one before is a schedule slip, counted in ``lateness.slips`` and in the
+    drift, as the deadline clock's slips are; measured against ``start_s + k * period_s`` instead, one skip made
     every later tick of the run count as late.
     """
 
     period_s: float
     start_s: float
     lateness: Lateness
-    slipped_s: float = 0.0  # how far skipped periods moved the schedule behind tick 0's
+    skipped: int = 0  # the periods rcl skipped so far
 
-    def record(self, tick: int, started_s: float) -> None:
-        """Tick ``tick`` started at ``started_s``."""
-        deadline = self.start_s + self.slipped_s + tick * self.period_s
-        skipped = int((started_s - deadline) / self.period_s)
-        if skipped > 0:
+    def record(self, tick: int, deadline_s: float, started_s: float) -> None:
+        """Tick ``tick``, due at rcl's ``deadline_s`` (the steady clock, s), started at ``started_s``."""
+        skipped = round((deadline_s - self.start_s) / self.period_s) - tick
+        if skipped > self.skipped:
             self.lateness.slips += 1
-            self.slipped_s += skipped * self.period_s
-            deadline += skipped * self.period_s
-        self.lateness.record(deadline, started_s, self.slipped_s)
+            self.skipped = skipped
+        self.lateness.record(deadline_s, started_s, self.skipped * self.period_s)
 
 
 def set_fifo_priority(priority: int) -> str:

@@ -23,6 +23,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.timer import TimerInfo
 
 from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError
 from quadpend_sim.ros import qos
@@ -208,15 +209,25 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
+def timer_callback(callback: Callable[..., Any], timer_info: bool = False) -> Callable[..., Any]:
     """``callback`` (a plain function, not a coroutine function) for ``Node.create_timer``, wrapped so that the
-    executor finds its signature at once.
+    executor finds its signature at once. ``timer_info``: the executor passes the call's ``TimerInfo`` (rcl's
+    expected and actual call time) to ``callback``.
 
     rclpy's executors look up a timer callback's signature on every call (``inspect.signature``: a callback
     with a ``TimerInfo`` parameter gets one), which for a bound method was half of a timer call's CPU in the
     EventsExecutor (100-126 us against 51-62 us per call with this wrapper, docs/performance.md). A function
     that carries its ``__signature__`` answers that lookup without inspecting anything.
     """
+
+    if timer_info:
+        def call_with_info(info: TimerInfo) -> Any:
+            return callback(info)
+
+        # the executors pass TimerInfo to the parameter annotated with that class
+        call_with_info.__signature__ = inspect.Signature(
+            [inspect.Parameter("info", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=TimerInfo)])
+        return call_with_info
 
     def call() -> Any:
         return callback()
@@ -225,8 +236,9 @@ def timer_callback(callback: Callable[[], Any]) -> Callable[[], Any]:
     return call
 
 
-def steady_timer(node: Node, period_s: float, callback: Callable[[], Any]):
-    """A timer of ``node`` on the steady clock that calls ``callback`` (through :func:`timer_callback`).
+def steady_timer(node: Node, period_s: float, callback: Callable[..., Any], timer_info: bool = False):
+    """A timer of ``node`` on the steady clock that calls ``callback`` (through :func:`timer_callback`, with the
+    call's ``TimerInfo`` when ``timer_info``).
 
     A node's own clock is /clock once ``use_sim_time`` is set (``ros2 param set`` can set it on any node), and
     /clock stands still before tick 0, after the run, and all through a realtime run, which nothing publishes it
@@ -234,7 +246,8 @@ def steady_timer(node: Node, period_s: float, callback: Callable[[], Any]):
     run on wall time whatever ``use_sim_time`` says. (The recorder's flushes follow its node's clock on purpose:
     in lockstep a flush period is simulated time.)
     """
-    return node.create_timer(period_s, timer_callback(callback), clock=Clock(clock_type=ClockType.STEADY_TIME))
+    return node.create_timer(period_s, timer_callback(callback, timer_info),
+                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 class ViewerFeed:

@@ -324,7 +324,8 @@ def _origin(error: ValidationError, message: str, prefix: str, params: Mapping[s
     A field's error points at that field's key. A rule over a group (a model validator) points at the most
     recently set of the keys its message names; when those all come from the base file, the most recently
     set key of the group is the change that broke the rule (the hover rule names vehicle.max_thrust_n, an
-    overlay may have raised a mass). Nothing is named when one of these keys changed after loading.
+    overlay may have raised a mass), unless that is a ``--set`` item, which is named only for a key the message
+    names. Nothing is named when one of these keys changed after loading.
     """
     origin_of = getattr(params, "origin", None)
     if origin_of is None:
@@ -344,7 +345,11 @@ def _origin(error: ValidationError, message: str, prefix: str, params: Mapping[s
         return ""
     latest = max(origins, key=lambda origin: origin.layer)
     named_latest = max((origin_of(name) for name in named), key=lambda origin: origin.layer, default=None)
-    return (latest if named_latest is None or named_latest.layer == 0 else named_latest).where
+    if named_latest is not None and named_latest.layer > 0:
+        return named_latest.where
+    # no key the message names changed: the group's latest change is a guess, which a --set item of an unnamed key
+    # (always the latest layer) is too often wrong about to be named
+    return "" if latest.where.startswith("--set") else latest.where
 
 
 def describe_error(model: type[BaseModel], error: ValidationError, data: Any, prefix: str = "") -> str:
