@@ -132,7 +132,7 @@ SIM_BAD = [
     ("divergence.max_saturated_ticks", -1, "max_saturated_ticks"),
     ("divergence.max_tilt_rad", 0.0, "divergence.max_tilt_rad must be a finite number > 0"),
     ("lockstep_timeout_s", math.nan, ""),  # outside the declared range: refused by ROS' own range check
-    ("stale_command_ticks", "many", ""),  # wrong type: rejected by ROS' own type check
+    ("stale_command_ticks", "many", "got 'many'"),  # wrong type: the model's reason, not rclpy's type number
     # what a running simulation cannot apply is refused as read-only (value rules: MPC_BAD, on a live node)
     ("vehicle.quad_mass_kg", 2.0, "read-only"),
     ("tick_s", 0.02, "read-only"),
@@ -190,6 +190,32 @@ def test_running_nodes_reject_bad_parameter_changes_with_a_reason(default_contex
     finally:
         for node in (sim, mpc, inner):
             node.destroy_node()
+
+
+def test_a_value_of_the_wrong_type_is_refused_with_the_models_reason_naming_key_and_value(default_context):
+    """`ros2 param set /mpc_node horizon.steps abc` got rclpy's "Wrong parameter type, expected '2' got '4'",
+    naming neither. The node now refuses it with its settings model's reason; in a request of several parameters
+    (`ros2 param load`) the others are judged on their own, and the refused one keeps its value."""
+    from rclpy.parameter import Parameter
+
+    from quadpend_control.nodes.mpc_node import MpcNode
+
+    mpc = MpcNode()
+    try:
+        (alone,) = mpc.set_parameters([Parameter("horizon.steps", value="abc")])
+        assert not alone.successful and alone.reason == "horizon.steps must be an integer in 1..1000, got 'abc'"
+        good, bad, flag = mpc.set_parameters([Parameter("input_weights", value=[1.0, 10.0, 10.0]),
+                                              Parameter("terminal_weight", value=3),
+                                              Parameter("lateral.kp", value="fast")])
+        assert good.successful, good.reason
+        assert not bad.successful and bad.reason == "terminal_weight must be one of 'q', 'dare', got 3", bad.reason
+        assert not flag.successful and "lateral.kp" in flag.reason and "'fast'" in flag.reason, flag.reason
+        assert list(mpc.get_parameter("input_weights").value) == [1.0, 10.0, 10.0]
+        assert mpc.get_parameter("horizon.steps").value == 10 and mpc.get_parameter("terminal_weight").value == "q"
+        assert mpc.get_parameter("lateral.kp").value == config.node_parameters(config.load_config(),
+                                                                               "mpc_node")["lateral.kp"]
+    finally:
+        mpc.destroy_node()
 
 
 def test_an_mpc_node_fed_another_horizon_than_its_own_resamples_it_and_keeps_flying(default_context):

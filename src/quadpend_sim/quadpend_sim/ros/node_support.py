@@ -111,6 +111,7 @@ class ParameterBinding:
         self._model = model
         self._live = tuple(live)
         self._listeners: list[Callable[[Any], None]] = []
+        self._mistyped: dict[str, Any] = {}  # this request's values of another type than declared (_convert)
         self.leaves = {leaf.name: leaf for leaf in schema.leaves(model)}
         if layers is None:
             layers = config.load_layers([config.default_config_path()])
@@ -146,7 +147,12 @@ class ParameterBinding:
 
         So is a string that rcl's YAML parser reads as a number: rclpy's own params-file reader
         (``parameter_dict_from_yaml_file``, used by ``ros2 param load``) turns ``1e-05`` into a string.
+
+        Any other value of another type than declared is held back: rclpy would refuse it before the checks with
+        ``Wrong parameter type, expected '2' got '4'``, naming neither the key nor the value, so it passes on the
+        value in force and :meth:`_on_set` refuses the request with the model's reason for the value given.
         """
+        self._mistyped = {}
         converted = []
         for p in parameters:
             current = self.values.get(p.name)
@@ -159,6 +165,10 @@ class ParameterBinding:
                   and isinstance(value, list) and value
                   and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
                 p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            if (p.name in self.leaves and current is not None and current != [] and p.type_ != Parameter.Type.NOT_SET
+                    and p.type_ != Parameter.Type.from_parameter_value(current)):
+                self._mistyped[p.name] = value
+                p = Parameter(p.name, Parameter.Type.from_parameter_value(current), current)
             converted.append(p)
         return converted
 
@@ -170,6 +180,15 @@ class ParameterBinding:
         return candidate
 
     def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        mistyped = [p.name for p in parameters if p.name in self._mistyped]
+        if mistyped:  # rclpy calls this once per parameter of a set_parameters request, once for an atomic one
+            name, value = mistyped[0], self._mistyped.pop(mistyped[0])
+            try:
+                self._model.from_params({**self.values, name: value})
+            except ConfigError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+            declared = type(self.values[name]).__name__
+            return SetParametersResult(successful=False, reason=f"{name} must be a {declared}, got {value!r}")
         if not any(p.name in self.leaves for p in parameters):
             return SetParametersResult(successful=True)  # rclpy's own (use_sim_time)
         try:
