@@ -145,13 +145,13 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
         quantiles = [float(reported[i]) for i in range(first, first + 3)]
         assert quantiles == sorted(quantiles) and quantiles[-1] > 0  # p50 <= p99 <= worst
     assert int(reported[9]) == int(final["answered_ticks"]) and 100 <= int(reported[9]) <= 201
+    # no tick starts before its deadline: the thread's, or rcl's for each of the timer's calls
+    assert float(final["drift_s"]) >= 0.0
     if clock == "timer":
-        # the timer's schedule is anchored at tick 0's start, itself late on the timer's own phase: the drift
-        # is signed (negative: the later ticks ran ahead of tick 0's schedule)
+        # a period rcl skipped (a loaded machine) is a slip, and the drift holds it
         assert " schedule slips), rclpy timer" in output and final["scheduling"] == "rclpy timer"
-        assert int(final["schedule_slips"]) == 0
+        assert float(final["drift_s"]) >= 0.01 * int(final["schedule_slips"]) - 1e-9
     else:
-        assert float(final["drift_s"]) >= 0.0  # the thread never starts a tick before its deadline
         notice = [line for line in output.splitlines() if "tick thread: " in line]
         assert len(notice) == 1, output
         granted = notice[0].endswith("tick thread: SCHED_FIFO 1")
