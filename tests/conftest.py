@@ -54,12 +54,13 @@ _domain_counter = itertools.count()
 
 
 def allocate_domain_id() -> int:
-    """A domain id that differs between tests of this run and, likely, between runs.
+    """A domain id that differs between consecutive tests of this run and, likely, between runs.
 
     Drawn from 1..100, or from ``QUADPEND_TEST_DOMAINS=LO-HI`` (inclusive, within 0..232) so that test
     sessions running side by side on one machine can be given disjoint ranges. Not above 101 by default: the
-    DDS ports of higher ids fall in Linux's ephemeral port range, where another socket may hold them. A session
-    uses about 90 ids, so no two of its tests share a domain.
+    DDS ports of higher ids fall in Linux's ephemeral port range, where another socket may hold them. A whole
+    session uses about 106 ids, so its last few tests take the ids of its first ones again, in order, minutes
+    after those tests stopped their processes.
     """
     low, high = 1, 100
     spec = os.environ.get("QUADPEND_TEST_DOMAINS")
