@@ -231,7 +231,7 @@ def test_random_reference_horizons_are_parsed_or_rejected(points):
 
     msg = ReferenceHorizon(points=[ra.trajectory_point(0.0, p[0:3], p[3:6], (0.0, 0.0, 0.0)) for p in points]
                            or [TrajectoryPoint()])
-    _, horizon = wire.read_horizon(serialize_message(msg))  # as the outer loop's raw subscription reads it
+    _, _, horizon = wire.read_spaced_horizon(serialize_message(msg))  # as the outer loop's raw subscription reads it
     try:
         rows, accel = ra.horizon_to_planar(horizon)
     except InputError as error:

@@ -235,8 +235,8 @@ def test_the_reference_horizon_message_gives_the_same_rows_as_the_headless_previ
     traj = ParabolaTrajectory(paper_settings())
     samples = preview_samples(traj, 3.0, 0.1, 10)
     data = wire.encode_horizon(300, 3_000_000_000, 0.1, wire.points_array(samples), ra.WORLD_FRAME)
-    tick, points = wire.read_horizon(data)
-    assert tick == 300
+    tick, dt_s, points = wire.read_spaced_horizon(data)
+    assert tick == 300 and dt_s == 0.1
     rows, accel = ra.horizon_to_planar(points)
     np.testing.assert_array_equal(rows, planar_rows(samples))
     np.testing.assert_array_equal(accel, [samples[0][3][0], samples[0][3][2]])

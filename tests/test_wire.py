@@ -141,8 +141,9 @@ def test_horizon_and_reference_bytes_are_what_rclpy_would_publish_and_read_back_
     assert msg.points == [_point_message(row) for row in points]
     assert len(serialize_message(msg)) == len(data)
     for raw in (data, serialize_message(msg)):
-        read_tick, read = wire.read_horizon(raw)
+        read_tick, read_dt_s, read = wire.read_spaced_horizon(raw)
         assert read_tick == tick and read.shape == points.shape and read.tobytes() == points.tobytes()
+        assert read_dt_s == dt_s
     if len(points):
         data = wire.encode_reference(tick, stamp_ns, points[0], frame_id)
         msg = deserialize_message(data, TrajectoryReference)

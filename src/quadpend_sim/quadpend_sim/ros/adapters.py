@@ -193,7 +193,7 @@ def trajectory_point(time_s: float, position, velocity, acceleration) -> Traject
 def horizon_to_planar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N+1, 8) planar reference rows [x, z, 0, 0, vx, vz, 0, 0] (built by :func:`planar_rows`, as in the
     headless runner) and the first point's (ax, az), from the ``(N+1, 10)`` point rows of a horizon
-    (``wire.read_horizon``)."""
+    (``wire.read_spaced_horizon``)."""
     rows = planar_rows([(p[0], p[1:4], p[4:7], None) for p in points])
     accel = points[0, [7, 9]] if len(points) else np.zeros(2)
     if not np.all(np.isfinite(rows)) or not np.all(np.isfinite(accel)):

@@ -266,15 +266,9 @@ def encode_horizon(tick: int, stamp_ns: int, dt_s: float, points: np.ndarray, fr
                      np.ascontiguousarray(points, dtype="<f8").tobytes()))
 
 
-def read_horizon(data: bytes) -> tuple[int, np.ndarray]:
-    """``(tick, points)`` of serialized ReferenceHorizon bytes; ``points`` is a new ``(n, 10)`` array."""
-    tick, _, points = read_spaced_horizon(data)
-    return tick, points
-
-
 def read_spaced_horizon(data: bytes) -> tuple[int, float, np.ndarray]:
-    """``(tick, dt_s, points)`` of serialized ReferenceHorizon bytes: :func:`read_horizon` with the spacing of the
-    points (s), which an outer loop checks against its own."""
+    """``(tick, dt_s, points)`` of serialized ReferenceHorizon bytes: ``points`` is a new ``(n, 10)`` array, spaced
+    ``dt_s`` (s), which an outer loop checks against its own."""
     offset = _body_offset(data)
     if offset is not None and len(data) >= offset + _TICK_AND_DT.size:
         tick, dt_s, count = _TICK_AND_DT.unpack_from(data, offset)
