@@ -7,7 +7,8 @@
   state, swing, tilt, position error, thrust pinned at a rotor limit). sim_node, headless runner.
 - :func:`check_tick`: a received message's tick must be one a run can have, else it came from outside the run
   (a stray ``ros2 topic pub``). trajectory_node, the outer-loop nodes and pd_attitude_node, before they use the
-  tick (sim_node takes only the command of a tick it published).
+  tick (sim_node takes only the command of a tick it published); :func:`check_measurement` adds a finite state
+  for the controllers' measurement.
 - :class:`EstimatorGuard`: declares the Kalman filter diverged after consecutive inconsistent updates (NIS
   above a limit, Eqs. 21-22), so its owner re-initialises it. ``MPCOuterLoop``, hence mpc_node and the
   headless runner.
@@ -34,6 +35,14 @@ def check_tick(topic: str, tick: int) -> int:
     if not 0 <= tick <= MAX_RUN_TICKS:
         raise InputError(f"{topic} of tick {tick} is beyond any run ({MAX_RUN_TICKS} ticks at most)")
     return tick
+
+
+def check_measurement(topic: str, tick: int, measurement: np.ndarray) -> None:
+    """:func:`check_tick`, and every value of the received state finite (InputError otherwise): what a controller
+    checks of a measurement before its tick may start a new run."""
+    check_tick(topic, tick)
+    if not np.isfinite(measurement).all():
+        raise InputError(f"{topic} of tick {tick} has a non-finite value")
 
 
 class CommandGuard:

@@ -21,7 +21,7 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.errors import InputError
-from quadpend_sim.guards import check_tick
+from quadpend_sim.guards import check_measurement, check_tick
 from quadpend_sim.reference.preview import fit_horizon
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
@@ -30,9 +30,6 @@ from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
-
-#: the topics of the synchronised inputs, for the rejection messages
-_TOPICS = {"measurement": ra.TOPIC_MEASUREMENT, "horizon": ra.TOPIC_HORIZON}
 
 
 class OuterLoopNode(Node):
@@ -103,11 +100,12 @@ class OuterLoopNode(Node):
         ``ros2 topic pub``: a tick no run has, a non-finite state, an empty horizon) is rejected before its tick
         can read as a new run's and restart the controller."""
         try:
-            check_tick(_TOPICS[name], tick)
-            if name == "measurement" and not np.isfinite(value).all():
-                raise InputError(f"measurement of tick {tick} has a non-finite value")
-            if name == "horizon" and len(value[1]) == 0:
-                raise InputError("reference_horizon has no points; rejected")
+            if name == "measurement":
+                check_measurement(ra.TOPIC_MEASUREMENT, tick, value)
+            else:
+                check_tick(ra.TOPIC_HORIZON, tick)
+                if len(value[1]) == 0:
+                    raise InputError("reference_horizon has no points; rejected")
         except InputError as error:
             self.reject(error)
             return
@@ -150,10 +148,8 @@ class OuterLoopNode(Node):
         """The received preview as the loop previews it (``fit_horizon``). A loop that reads the preview
         (``previewed_horizon``) gets ``horizon_steps`` steps of ``horizon.dt_s``, so that trajectory_node's
         ``horizon.*`` set apart from this node's (two ``ros2 param set`` calls) neither stops it nor feeds the MPC
-        a reference of the wrong size. A warning says so when it starts; an empty horizon, or one whose times do
-        not increase, is rejected."""
-        if len(points) == 0:
-            raise InputError("reference_horizon has no points; rejected")
+        a reference of the wrong size. A warning says so when it starts; one whose times do not increase is
+        rejected (an empty one was, in :meth:`on_input`)."""
         if self.preview_horizon is None:
             return points  # a loop that reads row 0 only (PD-PD, the swing-free loop's own time law)
         steps, want_dt_s = self.loop.horizon_steps, self.preview_horizon.dt_s

@@ -23,7 +23,7 @@ from quadpend_control.settings import AttitudePDSettings, PdAttitudeNodeParamete
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import ControlInputs, VehicleState
 from quadpend_sim.errors import InputError
-from quadpend_sim.guards import check_tick
+from quadpend_sim.guards import check_measurement, check_tick
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.rotors import RotorAllocator
 from quadpend_sim.ros import adapters as ra
@@ -102,9 +102,7 @@ class PdAttitudeNode(Node):
     def on_measurement(self, data: bytes) -> None:
         tick, measurement = wire.read_state(data)
         try:  # before the new-run rule: a message from outside the run must not restart the loop
-            check_tick(ra.TOPIC_MEASUREMENT, tick)
-            if not np.isfinite(measurement).all():
-                raise InputError(f"measurement of tick {tick} has a non-finite value")
+            check_measurement(ra.TOPIC_MEASUREMENT, tick, measurement)
         except InputError as error:
             self.reject(error)
             return
