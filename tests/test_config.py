@@ -369,6 +369,18 @@ def test_bad_yaml_is_one_line_with_file_and_line(tmp_path, base):
     assert info.value.__cause__ is None and info.value.__suppress_context__
 
 
+@pytest.mark.parametrize("name", sorted(path.name for path in CONFIG_DIR.glob("*.yaml")))
+def test_libyaml_and_the_python_parser_read_every_shipped_file_alike(monkeypatch, name):
+    fast = config_module._parse_file(CONFIG_DIR / name)
+    monkeypatch.setattr(config_module, "_FAST_LOADER", config_module.yaml.SafeLoader)
+    assert config_module._parse_file(CONFIG_DIR / name) == fast
+
+
+def test_a_file_libyaml_refuses_gets_the_python_parsers_message(tmp_path):
+    path = write(tmp_path, "alias.yaml", "/**:\n  ros__parameters:\n    a: &x 1\n    b: *y\n")
+    with pytest.raises(ConfigError, match=r"alias\.yaml:4: invalid YAML: found undefined alias 'y'$"):
+        load_layers([path])
+
 def test_missing_or_empty_files(tmp_path, base):
     with pytest.raises(ConfigError, match=r"nope\.yaml: cannot read configuration file"):
         load_layers([base, tmp_path / "nope.yaml"])

@@ -350,3 +350,23 @@ def test_a_headless_run_and_a_node_process_run_blas_on_one_thread(ros_env):
                           timeout=60)
     threads = json.loads(done.stdout.strip().splitlines()[0])
     assert threads and set(threads) == {1}, (threads, done.stderr)
+
+
+def test_the_quadpend_command_loads_openblas_with_one_thread_unless_told_otherwise():
+    """quadpend_sim.runtime.one_blas_thread_from_the_start: the command's process (and so the nodes it starts)
+    has OpenBLAS start no worker threads; a user's OPENBLAS_NUM_THREADS is kept. Counted in /proc: the threads
+    of the process after a headless run."""
+    probe = ("import contextlib, io, os, sys; from quadpend_control import cli; "
+             "out = io.StringIO(); contextlib.redirect_stdout(out).__enter__(); "
+             "code = cli.main(['headless', '--outer', 'pd', '--set', 'duration_s=0.5']); "
+             "print(code, len(os.listdir('/proc/self/task')), os.environ.get('OPENBLAS_NUM_THREADS'), "
+             "file=sys.stderr)")
+    env = {key: value for key, value in os.environ.items() if key != "OPENBLAS_NUM_THREADS"}
+    results = {}
+    for told in (None, "2"):
+        done = subprocess.run([sys.executable, "-c", probe], env=env if told is None else
+                              {**env, "OPENBLAS_NUM_THREADS": told}, capture_output=True, text=True, timeout=120)
+        results[told] = done.stderr.split()[-3:]
+    assert results[None] == ["0", "1", "1"], results  # one thread: numpy's and scipy's OpenBLAS started none
+    code, threads, told = results["2"]
+    assert (code, told) == ("0", "2") and int(threads) > 1, results

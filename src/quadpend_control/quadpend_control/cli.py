@@ -189,6 +189,9 @@ def load_command(name: str) -> Callable[[list[str]], int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from quadpend_sim.runtime import one_blas_thread_from_the_start
+
+    one_blas_thread_from_the_start()  # before any command imports numpy
     argv = list(sys.argv[1:] if argv is None else argv)
     args, rest = build_parser().parse_known_args(argv)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 
 
 @functools.cache
@@ -18,3 +19,15 @@ def single_threaded_blas() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
+
+
+def one_blas_thread_from_the_start() -> None:
+    """Ask OpenBLAS for one thread before it loads, in this process and the processes it starts (the nodes of
+    ``quadpend run``, sweep workers); a value the user set is kept.
+
+    numpy and scipy each load their own OpenBLAS, which starts a worker thread per core as it loads, before
+    :func:`single_threaded_blas` can stop them. Called by the ``quadpend`` command before it imports numpy.
+    Measured (docs/performance.md, "BLAS threads"): 0.05-0.07 s of CPU less per process that imports numpy and
+    scipy.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -243,6 +243,22 @@ def _node_name(path: Path, key_node: yaml.Node) -> str:
     return bare
 
 
+#: libyaml's parser where PyYAML was built with it: it composes config/paper.yaml in about 1 ms, the Python parser
+#: in 20 ms, a tenth of a headless run's configuration time
+_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _compose(text: str) -> yaml.Node | None:
+    """The YAML node tree of ``text``. A document libyaml refuses is composed again by the Python parser, whose
+    messages name more (the offending character, the undefined alias), so an error reads the same either way."""
+    try:
+        return yaml.compose(text, Loader=_FAST_LOADER)
+    except yaml.YAMLError:
+        if _FAST_LOADER is yaml.SafeLoader:
+            raise
+    return yaml.compose(text, Loader=yaml.SafeLoader)
+
+
 def _parse_file(path: Path) -> dict[str, _Section]:
     """Read one params file into ``{node: _Section}``; every problem is a one-line ConfigError."""
     try:
@@ -251,7 +267,7 @@ def _parse_file(path: Path) -> dict[str, _Section]:
         reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
         raise ConfigError(f"{path}: cannot read configuration file: {reason}") from None
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = _compose(text)
     except yaml.MarkedYAMLError as error:
         mark = error.problem_mark or error.context_mark
         line = f":{mark.line + 1}" if mark is not None else ""
