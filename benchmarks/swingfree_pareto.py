@@ -36,6 +36,11 @@ class PlanAsReference:
         row, xdd, zdd = self.plan.sample(t_s)
         return (np.array([row[0], 0.0, row[1]]), np.array([row[4], 0.0, row[5]]), np.array([xdd, 0.0, zdd]))
 
+    def sample_many(self, times_s):
+        """The headless runner samples every tick's reference at once (``reference.preview.run_preview``)."""
+        samples = [self.sample(float(t)) for t in np.asarray(times_s, dtype=float).reshape(-1)]
+        return tuple(np.array([sample[i] for sample in samples]).reshape(-1, 3) for i in range(3))
+
 
 def fly(outer: str, overrides=(), reference_from_plan: bool = False):
     layers = config.load_config((), list(overrides))

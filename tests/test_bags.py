@@ -13,6 +13,7 @@ import math
 import os
 import re
 import signal
+import subprocess
 import threading
 from pathlib import Path
 
@@ -466,6 +467,21 @@ def _recorder_command(**parameters) -> list[str]:
     return command
 
 
+@pytest.mark.parametrize("executable", ["recorder_node", "foxglove_bridge_node"])
+def test_a_ready_file_that_is_a_directory_stops_the_node_with_one_line_before_its_work(tmp_path, ros_env,
+                                                                                       executable):
+    """The recorder opens no bag (one would be left without its summary, and a rerun refused), the bridge
+    serves nothing: both say which parameter is wrong, exit 1, no traceback."""
+    ready, bag = tmp_path / "ready", tmp_path / "bag"
+    ready.mkdir()
+    command = [str(installed_executable("quadpend_sim", executable)), "--ros-args", "-p", f"ready_file:={ready}"]
+    command += ["-p", f"output_dir:={bag}"] if executable == "recorder_node" else ["-p", "port:=0"]
+    done = subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert f"{executable}.ready_file: {ready} is a directory" in done.stderr and "Traceback" not in done.stderr
+    assert not bag.exists()
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, context, executor, signum):
     from std_msgs.msg import Bool
@@ -694,6 +710,14 @@ def test_analyze_refuses_an_existing_out_dir_and_touches_nothing(tmp_path, capsy
     assert [p.name for p in out.iterdir()] == ["report.md"] and (out / "report.md").read_text() == "old"
     with pytest.raises(InputError, match="2 labels for 1 bags"):
         analyze([bag], tmp_path / "new", labels=["a", "b"])
+    # two labels that name the same figure files, and an output directory beneath a file: refused before
+    # any bag is read (the bags here do not exist)
+    with pytest.raises(InputError, match=r"^labels 'run a' and 'run_a' name the same figure files \(run_a_\*"):
+        analyze([tmp_path / "x", tmp_path / "y"], tmp_path / "new", labels=["run a", "run_a"])
+    assert bag_cli.analyze_command([str(bag), "--out", str(out / "report.md" / "figures")]) == 1
+    assert capsys.readouterr().err.strip() == (f"quadpend analyze: {out / 'report.md' / 'figures'}: cannot create the "
+                                               f"directory: {out / 'report.md'} is not a directory")
+    assert not (tmp_path / "new").exists()
 
 
 # --------------------------------------------------------------------------- synthetic runs
@@ -1089,6 +1113,12 @@ def test_replay_and_record_commands_reject_bad_arguments(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == "quadpend replay: rate must be a finite number > 0, got 0.0"
     assert bag_cli.replay_command([str(bag), "--topics", "nope"]) == 1
     assert capsys.readouterr().err.strip().startswith("quadpend replay: no topic 'nope' in the bag")
+    assert bag_cli.replay_command([str(bag), "--topics", "state", "--start", "1"]) == 1  # 20 states: 0.19 s
+    assert capsys.readouterr().err.strip() == ("quadpend replay: start_s 1.0 is beyond the end of the replayed "
+                                               "messages (0.190 s)")
+    assert bag_cli.replay_command([str(bag), "--topics", "state", "--start", "0.19", "--loop"]) == 1  # no pause
+    assert capsys.readouterr().err.strip() == ("quadpend replay: nothing to loop: the replayed messages from "
+                                               "start_s 0.19 on span 0 s")
     assert bag_cli.replay_command([str(tmp_path / "missing")]) == 1
     assert (
         capsys.readouterr().err.strip() == f"quadpend replay: {tmp_path / 'missing'}: no such bag directory"

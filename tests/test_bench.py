@@ -66,3 +66,16 @@ def test_the_viewer_frames_benchmark_s_client_receives_every_frame_it_times(tmp_
         for part in ("python", "server"):
             assert results[f"viewer_frames_{name}_{part}_cpu_s"]["n"] == 1
     assert results["viewer_frames_scene_build_cpu_s"]["median"] > 0
+
+
+def test_the_swing_free_study_reproduces_the_tables_docs_quote(tmp_path):
+    """benchmarks/swingfree_pareto.py (headless runs only, deterministic) writes the tables of
+    docs/swingfree_pareto.md that docs/controllers.md and the README quote, digit for digit."""
+    study = runpy.run_path(str(REPO_ROOT / "benchmarks" / "swingfree_pareto.py"))
+    assert study["main"](["--out", str(tmp_path)]) == 0
+
+    def tables(text: str) -> list[str]:
+        return [line for line in text.splitlines() if line.startswith("|")]
+
+    written = tables((tmp_path / "swingfree_pareto.md").read_text())
+    assert written and written == tables((REPO_ROOT / "docs" / "swingfree_pareto.md").read_text())

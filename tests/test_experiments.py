@@ -28,6 +28,7 @@ from quadpend_sim.settings import config
 
 # Short runs keep the suite fast; every comparison below is exact, so the length does not matter.
 SHORT = "duration_s=3.0"
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 # the only columns that differ between two flights of a run: wall-clock times
 VOLATILE = {"wall_time_s", "finished_utc", *specs.TIMING_METRICS}
 
@@ -142,6 +143,21 @@ def test_ray_address_that_does_not_answer_fails_fast(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and f"Ray does not answer at 127.0.0.1:{port}" in err, err
     assert not (tmp_path / "o" / "runs").exists() or not list((tmp_path / "o" / "runs").iterdir())
+
+
+@pytest.mark.parametrize("address, fragment", [
+    ("ray://[::1", "expected HOST:PORT, ray://HOST:PORT or auto"),
+    ("auto", "Could not find any running Ray instance"),  # no `ray start` on this machine
+])
+def test_a_malformed_or_absent_ray_address_is_one_line(tmp_path, address, fragment):
+    # in a process of its own: this one must not import ray before a local instance is started (it reads the
+    # setting that binds it to the loopback address at import)
+    env = {key: value for key, value in os.environ.items() if key != "RAY_ADDRESS"}
+    path = write_spec(tmp_path, "ray", {"set": [SHORT], "outer": ["pd"]})
+    done = subprocess.run(["quadpend", "sweep", str(path), "--out", str(tmp_path / "o"), "--backend", "ray",
+                           "--address", address], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and done.stderr.count("\n") == 1, done.stderr
+    assert f"quadpend sweep: --address {address!r}: {fragment}" in done.stderr, done.stderr
 
 
 # ------------------------------------------------------------------------------------------ sweeps
@@ -454,11 +470,42 @@ def test_report_has_every_section_and_figure(tmp_path):
     for heading in ("## Outcome per outer loop", "## Distributions", "## Success rate per factor level",
                     "## Swing vs tracking", "## Sensitivity"):
         assert heading in report
-    for figure in ("distribution_all", "distribution_motion_duration_s", "distribution_mass2_scale",
+    for figure in ("distribution_all", "distribution_trajectory_node.motion_duration_s",
+                   "distribution_sim_node.plant_overrides.mass2_scale",
                    "success_rate", "pareto", "sensitivity"):
         assert (out / "figures" / f"{figure}.png").stat().st_size > 1000
         assert f"figures/{figure}.png" in report
     assert "| PD-PD | 4 | 4 | 0 | 0 | 100.0 % |" in report
+
+
+def test_two_specs_in_one_directory_keep_their_overlays_factors_figures_and_report_axes(tmp_path, capsys):
+    """Factors that end alike get a figure each; a spec whose metrics omit the report's axes still records them;
+    `sweep show` names each run's own overlays when a second spec with other overlays shares the directory."""
+    noisy, literal = (str(CONFIG_DIR / name) for name in ("noisy_sensors.yaml", "paper_literal.yaml"))
+    body = {"set": ["duration_s=0.5"], "outer": ["pd"], "metrics": ["final_position_error_m"],
+            "grid": {"sim_node.noise.seed": [0, 1], "sim_node.wind.seed": [1, 2]}}
+    first = write_spec(tmp_path, "seeds", {"overlays": [noisy], **body})
+    second = write_spec(tmp_path, "literal", {"overlays": [literal], **body})
+    out = tmp_path / "out"
+    for spec in (first, second):
+        assert experiments_cli.sweep_command([str(spec), "--out", str(out), "--workers", "1"]) == 0
+    table = rows(out)
+    assert len(table) == 8 and all(row["path_rmse_m"] is not None for row in table)
+    first_ids = {task.run_id for task in plan_of(first).tasks}
+    capsys.readouterr()
+    for row in table:
+        assert experiments_cli.sweep_command(["show", str(out), row["run_id"]]) == 0
+        command = shlex.split(capsys.readouterr().out)
+        overlay = command[command.index("--config") + 1]
+        assert overlay == (noisy if row["run_id"] in first_ids else literal), (row, command)
+    # the report of the first spec alone: its two seed factors, one figure each
+    alone = tmp_path / "alone"
+    assert experiments_cli.sweep_command([str(first), "--out", str(alone), "--workers", "1"]) == 0
+    assert experiments_cli.sweep_command(["report", str(alone)]) == 0
+    report = (alone / "report.md").read_text()
+    for factor in ("sim_node.noise.seed", "sim_node.wind.seed"):
+        assert (alone / "figures" / f"distribution_{factor}.png").stat().st_size > 1000
+        assert f"figures/distribution_{factor}.png" in report
 
 
 def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, capsys):
@@ -484,6 +531,60 @@ def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, caps
     more = ["--workers", "2", "--trials", "2"]
     assert experiments_cli.tune_command([str(path), "--out", str(out), *more]) == 0
     assert "6 trials in the study" in capsys.readouterr().out
+    import optuna
+
+    study = optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}")
+    points = [tuple(sorted(trial.params.items())) for trial in study.trials]
+    assert len(set(points)) == 6, points  # the second invocation drew new points, not the first two again
+    # the same study name and --out with other ranges (or keys, objectives, base configuration): refused
+    other = write_spec(tmp_path, "tune", {
+        "set": [SHORT], "outer": "mpc", "trials": 1,
+        "parameters": {"mpc_node.input_weights[1]": {"low": 10.0, "high": 100.0}}})
+    assert experiments_cli.tune_command([str(other), "--out", str(out), *more]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "study 'tune' in 'sqlite:///" in err, err
+    assert "was made by a spec with other parameters; give this spec another name or --out" in err
+    assert len(optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}").trials) == 6
+
+
+def test_tune_draws_integers_for_an_integer_key(tmp_path, capsys):
+    import optuna
+
+    spec = {"set": ["duration_s=0.5"], "outer": "pd", "trials": 2, "objectives": ["path_rmse_m"],
+            "parameters": {"sim_node.plant.rk4_substeps": {"low": 1, "high": 3}}}
+    path = write_spec(tmp_path, "ints", spec)
+    assert experiments_cli.tune_command([str(path), "--out", str(tmp_path / "s"), "--workers", "1"]) == 0
+    study = optuna.load_study(study_name="ints", storage=f"sqlite:///{tmp_path / 's' / 'study.db'}")
+    assert {trial.state for trial in study.trials} == {optuna.trial.TrialState.COMPLETE}
+    assert all(trial.params["sim_node.plant.rk4_substeps"] in (1, 2, 3) for trial in study.trials)
+    capsys.readouterr()
+    path = write_spec(tmp_path, "halves", {**spec, "parameters": {
+        "sim_node.plant.rk4_substeps": {"low": 1, "high": 2.5}}})
+    assert experiments_cli.tune_command([str(path), "--out", str(tmp_path / "h")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'sim_node.plant.rk4_substeps' is an integer key: low and high must be" in err
+
+
+@pytest.mark.parametrize("command, body, fragment", [
+    ("tune", {"parameters": {"vehicle.mass2_kg": {"low": 0.1, "high": ".inf"}}},
+     "parameters.vehicle.mass2_kg.high: Input should be a finite number"),
+    ("tune", {"parameters": {"vehicle.mass2_kg": {"low": 0.1, "high": 1.0}}, "objectives": []},
+     "objectives: List should have at least 1 item"),
+    ("sweep", {"monte_carlo": {"samples": 2, "factors": {"vehicle.mass2_kg": {
+        "distribution": "uniform", "low": 0.1, "high": ".inf"}}}}, "Input should be a finite number"),
+    ("sweep", {"monte_carlo": {"samples": 2, "factors": {"sim_node.plant.rk4_substeps": {
+        "distribution": "uniform", "low": 1, "high": 3}}}},
+     "'sim_node.plant.rk4_substeps' is an integer key (its value is 1) and a distribution draws real numbers"),
+])
+def test_bad_ranges_are_one_line_before_any_run(tmp_path, capsys, command, body, fragment):
+    text = yaml.safe_dump({"name": "bad", **body}, sort_keys=False).replace("'.inf'", ".inf")
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    run = experiments_cli.tune_command if command == "tune" else experiments_cli.sweep_command
+    assert run([str(path), "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and fragment in err, err
+    assert not (tmp_path / "out" / "runs").exists()
 
 
 def test_tune_rejects_a_non_numeric_parameter(tmp_path, capsys):

@@ -190,6 +190,22 @@ def _state_cdr(tick: int) -> bytes:
                              thrust_saturated=False, frame_id=fs.FIXED_FRAME)
 
 
+def test_a_new_run_starts_its_own_trails(context):
+    """States whose tick goes back (sim_node restarted, a looping replay): the trails drawn are the new run's only."""
+    from rclpy.parameter import Parameter
+
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+
+    node = FoxgloveBridgeNode(context=context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("sample_rate_hz", value=0.0), Parameter("scene_every_ticks", value=4)])
+    try:
+        for tick in [*range(10), *range(6)]:
+            node.on_state(_state_cdr(tick))
+        assert len(node.builder.flown) == len(node.builder.m2_trail) == 2  # ticks 0 and 4 of the second run
+    finally:
+        node.destroy_node()
+
+
 def test_bridge_sends_nothing_unwatched_and_decimates_plots_and_scenes(context, tmp_path):
     """No sink on a channel: nothing is queued for it (the trail still grows on scene ticks), and the topics
     shown only on such channels (mpc/diagnostics, attitude_setpoint) are not subscribed. With a sink (an
@@ -773,6 +789,31 @@ def test_a_replay_whose_live_view_fails_says_so(live_run, context, monkeypatch):
     with pytest.raises(BagError, match="replay: the live view stopped: RuntimeError: scene builder broke"):
         replay(live_run["bag"], rate=20.0, topics=["/state"], publish_clock=False, context=context,
                viewer=("127.0.0.1", 0))
+
+
+def test_the_live_view_of_a_namespaced_bag_shows_its_states(live_run, context, tmp_path, monkeypatch):
+    """A run recorded under /uav1: the replay's bridge runs in that namespace, so it reads /uav1/state (in the
+    root namespace it read /state, and showed nothing)."""
+    from quadpend_sim.bag.reader import read_raw
+    from quadpend_sim.bag.replay import replay
+    from quadpend_sim.bag.writer import RUN_INFO_TOPIC, BagWriter
+    from quadpend_sim.nodes.foxglove_bridge_node import FoxgloveBridgeNode
+
+    raw = read_raw(live_run["bag"])
+    writer = BagWriter(tmp_path / "uav1", config_yaml="", config_source="test", start_time_ns=0)
+    connections = {name: writer.add_topic("/uav1" + name, info.msgtype, info.qos)
+                   for name, info in raw.topics.items() if name not in (RUN_INFO_TOPIC, "/clock")}
+    first = raw.messages[0][0]
+    for timestamp, topic, data in raw.messages:
+        if topic in connections and timestamp < first + 2_000_000_000:
+            writer.write(connections[topic], timestamp, data)
+    writer.close()
+    shown: list[int] = []
+    on_state = FoxgloveBridgeNode.on_state
+    monkeypatch.setattr(FoxgloveBridgeNode, "on_state", lambda self, data: shown.append(1) or on_state(self, data))
+    counts = replay(tmp_path / "uav1", rate=4.0, topics=["state"], publish_clock=False, context=context,
+                    viewer=("127.0.0.1", 0))
+    assert counts["/uav1/state"] > 100 and len(shown) > 10, (counts, len(shown))
 
 
 def test_paper_yaml_section_builds_the_bridge_settings(paper_config_path):

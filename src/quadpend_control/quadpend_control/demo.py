@@ -10,7 +10,7 @@ from pathlib import Path
 
 from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
-from quadpend_sim.errors import QuadpendError, reports_errors
+from quadpend_sim.errors import QuadpendError, make_directory, reports_errors
 from quadpend_sim.metrics import format_metrics_table, swing_ratio
 from quadpend_sim.settings import config
 
@@ -77,7 +77,7 @@ def demo_command(argv: list[str]) -> int:
     if out.exists():
         raise QuadpendError(f"{out} already exists; choose a new --out directory")
     layers = config.load_config(args.config, args.overrides)
-    out.mkdir(parents=True)
+    make_directory(out, exist_ok=False)
     bags = []
     for outer, label in VARIANTS:
         bag = out / f"bag_{outer}"

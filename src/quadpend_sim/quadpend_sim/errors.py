@@ -8,8 +8,10 @@ print ``str(error)`` and exit 1 without a traceback (:func:`reports_errors`).
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 #: the exit status of a command or node stopped by SIGINT/SIGTERM before its end (a shell's 128 + SIGINT)
 EXIT_INTERRUPTED = 130
@@ -33,6 +35,31 @@ class BagError(QuadpendError):
 
 class DivergenceError(QuadpendError):
     """The simulated state blew up (non-finite, swing beyond its limit)."""
+
+
+def check_creatable(directory: Path) -> None:
+    """ConfigError (one line) unless ``directory`` could be made: its nearest existing ancestor is a directory
+    this process may write. A command checks its output directory so before its work, not after."""
+    target = ancestor = Path(os.path.abspath(directory))
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f"{directory}: cannot create the directory: {ancestor} is not a directory")
+    if ancestor != target and not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigError(f"{directory}: cannot create the directory: {ancestor} is not writable")
+
+
+def make_directory(directory: Path, *, exist_ok: bool = True) -> Path:
+    """``directory`` made with its parents; a ConfigError (one line) when it cannot be."""
+    try:
+        Path(directory).mkdir(parents=True, exist_ok=exist_ok)
+    except FileExistsError:
+        if not exist_ok:
+            raise ConfigError(f"{directory} already exists; choose a new directory") from None
+        raise ConfigError(f"{directory}: cannot create the directory: a file has its name") from None
+    except OSError as error:
+        raise ConfigError(f"{directory}: cannot create the directory: {error.strerror or error}") from None
+    return Path(directory)
 
 
 def report_error(command: str, error: Exception) -> int:

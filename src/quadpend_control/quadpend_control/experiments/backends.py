@@ -48,10 +48,10 @@ def check_ray_address(address: str, timeout_s: float = 3.0) -> None:
     """ConfigError (one line) unless a TCP connection to the Ray address's host:port opens."""
     if address == "auto":
         return  # Ray's own discovery of a cluster started on this machine with `ray start`
-    parts = urlsplit(address if "://" in address else f"ray://{address}")
     try:
+        parts = urlsplit(address if "://" in address else f"ray://{address}")
         host, port = parts.hostname, parts.port
-    except ValueError:
+    except ValueError:  # a malformed host ("ray://[::1") or port
         host, port = None, None
     if not host or not port:
         raise ConfigError(f"--address {address!r}: expected HOST:PORT, ray://HOST:PORT or auto")
@@ -85,7 +85,10 @@ class RayBackend:
             self.context = ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
                                     log_to_driver=False, configure_logging=False)
         else:
-            self.context = ray.init(address=address, log_to_driver=False, configure_logging=False)
+            try:
+                self.context = ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except ConnectionError as error:  # `auto` with no cluster on this machine, a node that went away
+                raise ConfigError(f"--address {address!r}: {str(error).splitlines()[0]}") from None
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         self._pending: list = []
 

@@ -77,7 +77,8 @@ def _show(argv: list[str]) -> int:
         what = "no run" if not matches else f"{len(matches)} runs"
         raise QuadpendError(f"{what} in {args.directory} with id {args.run_id!r}")
     run = plan["runs"][matches[0]]
-    print(specs.replay_command(run["outer"], plan["overlays"], run["overrides"]))
+    # each run's own overlays: a directory may hold the runs of several specs
+    print(specs.replay_command(run["outer"], run.get("overlays", plan["overlays"]), run["overrides"]))
     return 0
 
 

@@ -9,6 +9,7 @@ each Monte-Carlo factor. Monte-Carlo factors are binned into quartiles of their 
 from __future__ import annotations
 
 import math
+import re
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,11 +22,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
+from quadpend_control.experiments.spec import REPORTED_METRICS
 from quadpend_control.experiments.store import ResultStore, read_plan
 from quadpend_control.experiments.worker import run_layers
+from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
-SWING, TRACKING = "max_abs_theta2_rad", "path_rmse_m"
+SWING, TRACKING = REPORTED_METRICS
 LABELS = {SWING: "max |θ2| (rad)", TRACKING: "path RMSE (m)", "pd": "PD-PD", "mpc": "MPC-PD"}
 COLOURS = {"pd": "tab:orange", "mpc": "tab:blue"}
 QUANTILE_BINS = 4
@@ -75,8 +78,19 @@ def levels(runs: Runs, factor: str) -> tuple[list[str], np.ndarray]:
     return labels, np.array([labels.index(str(v)) for v in values])
 
 
-def _short(factor: str) -> str:
-    return factor.rsplit(".", 1)[-1]
+def _short(factor: str, factors: list[str] | None = None) -> str:
+    """The factor's last key segment for a label, or its whole key when another of ``factors`` ends alike
+    (``sim_node.noise.seed`` and ``sim_node.wind.seed``)."""
+    short = factor.rsplit(".", 1)[-1]
+    if factors is not None and sum(other.rsplit(".", 1)[-1] == short for other in factors) > 1:
+        return factor
+    return short
+
+
+def _file_stem(factor: str) -> str:
+    """The factor's whole key as a file name (``mpc_node.input_weights[1]`` -> ``mpc_node.input_weights_1``):
+    distinct factors, distinct figures."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", factor).strip("_")
 
 
 def figure_distributions(runs: Runs, factor: str | None, path: Path) -> None:
@@ -100,7 +114,7 @@ def figure_distributions(runs: Runs, factor: str | None, path: Path) -> None:
             ax.plot([], [], "s", color=COLOURS.get(outer, "grey"), label=LABELS.get(outer, outer))
         ax.set_xticks(range(len(labels)), labels, rotation=20 if len(labels) > 3 else 0, fontsize=8)
         ax.set_ylabel(LABELS[metric])
-        ax.set_xlabel(_short(factor) if factor else "")
+        ax.set_xlabel(factor or "")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
@@ -133,7 +147,7 @@ def figure_success(runs: Runs, factors: list[str], path: Path) -> None:
                    label=LABELS.get(outer, outer))
         ax.set_xticks(range(len(labels)), labels, rotation=30, fontsize=7)
         ax.set_ylim(0, 105)
-        ax.set_title(_short(factor) if factor else "all runs", fontsize=9)
+        ax.set_title(_short(factor, factors) if factor else "all runs", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     axes[0][0].set_ylabel("success rate (%)")
     axes[0][0].legend(fontsize=8, loc="lower left")
@@ -215,7 +229,8 @@ def figure_sensitivity(runs: Runs, table: dict[str, dict[tuple[str, str], float]
     for ax, outer in zip(axes[0], runs.outers, strict=True):
         grid = np.array([[table[outer][(m, f)] for f in runs.mc_factors] for m in metrics])
         image = ax.imshow(grid, cmap="RdBu_r", vmin=-1, vmax=1)
-        ax.set_xticks(range(len(runs.mc_factors)), [_short(f) for f in runs.mc_factors], rotation=30,
+        ax.set_xticks(range(len(runs.mc_factors)), [_short(f, runs.mc_factors) for f in runs.mc_factors],
+                      rotation=30,
                       fontsize=7)
         ax.set_yticks(range(len(metrics)), metrics if ax is axes[0][0] else [""] * len(metrics), fontsize=7)
         ax.set_title(LABELS.get(outer, outer), fontsize=9)
@@ -260,6 +275,10 @@ def write_report(directory: Path) -> Path:
     directory = Path(directory)
     runs = load_runs(directory)
     plan = read_plan(directory)
+    missing = [name for name in (SWING, TRACKING) if name not in runs.columns]
+    if missing and len(runs):
+        raise ConfigError(f"{directory}: the runs hold no {' or '.join(map(repr, missing))} column (the spec's "
+                          f"metrics left it out); the report plots {SWING} against {TRACKING}")
     figures = directory / "figures"
     figures.mkdir(exist_ok=True)
     factors = runs.grid_factors + runs.mc_factors
@@ -276,7 +295,7 @@ def write_report(directory: Path) -> Path:
     lines += ["", "## Distributions", "", "![all runs](figures/distribution_all.png)", ""]
     figure_distributions(runs, None, figures / "distribution_all.png")
     for factor in factors:
-        name = f"distribution_{_short(factor)}.png"
+        name = f"distribution_{_file_stem(factor)}.png"
         figure_distributions(runs, factor, figures / name)
         kind = " (Monte-Carlo, quartile bins)" if factor in runs.mc_factors else ""
         lines += [f"### {factor}{kind}", "",
@@ -297,7 +316,7 @@ def write_report(directory: Path) -> Path:
         figure_sensitivity(runs, table, metrics, figures / "sensitivity.png")
         lines += ["## Sensitivity (Spearman rank correlation, ok runs)", "",
                   "![sensitivity](figures/sensitivity.png)", "",
-                  "| outer loop | metric | " + " | ".join(_short(f) for f in runs.mc_factors) + " |",
+                  "| outer loop | metric | " + " | ".join(_short(f, runs.mc_factors) for f in runs.mc_factors) + " |",
                   "|---|---|" + "---:|" * len(runs.mc_factors)]
         for outer in runs.outers:
             for metric in metrics:

@@ -27,7 +27,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pydantic
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, FiniteFloat, model_validator
 
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.metrics import RunMetrics
@@ -37,6 +37,8 @@ from quadpend_sim.settings import config
 OUTER_LOOPS = ("mpc", "pd")
 #: Metrics a run reports: the fields of RunMetrics (what ``quadpend headless --json`` prints) + MPC failures.
 METRICS = (*RunMetrics.__dataclass_fields__, "mpc_failures")
+#: Metrics every sweep records, whatever its ``metrics``: ``sweep report`` plots swing against tracking.
+REPORTED_METRICS = ("max_abs_theta2_rad", "path_rmse_m")
 #: Metrics that are wall-clock measurements: they differ between two flights of the same run.
 TIMING_METRICS = ("mpc_solve_time_mean_s", "mpc_solve_time_p99_s", "mpc_solve_time_max_s")
 #: Default cap on the number of runs one spec may expand to (``max_runs`` in the spec changes it).
@@ -50,8 +52,8 @@ class _Strict(BaseModel):
 class _Interval(_Strict):
     """A distribution on [low, high), high > low."""
 
-    low: float
-    high: float
+    low: FiniteFloat
+    high: FiniteFloat
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -73,8 +75,8 @@ class Normal(_Strict):
     """Normal with mean and standard deviation."""
 
     distribution: Literal["normal"]
-    mean: float
-    std: float = Field(gt=0)
+    mean: FiniteFloat
+    std: FiniteFloat = Field(gt=0)
 
     def draw(self, rng: np.random.Generator) -> float:
         return float(rng.normal(self.mean, self.std))
@@ -84,8 +86,8 @@ class LogUniform(_Interval):
     """log(value) uniform on [log low, log high)."""
 
     distribution: Literal["log_uniform"]
-    low: float = Field(gt=0)
-    high: float = Field(gt=0)
+    low: FiniteFloat = Field(gt=0)
+    high: FiniteFloat = Field(gt=0)
 
     def draw(self, rng: np.random.Generator) -> float:
         return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
@@ -131,8 +133,8 @@ class SweepSpec(_BaseSpec):
 
 
 class TuneParameter(_Strict):
-    low: float
-    high: float
+    low: FiniteFloat
+    high: FiniteFloat
     log: bool = False
 
     @model_validator(mode="after")
@@ -149,7 +151,7 @@ class TuneSpec(_BaseSpec):
 
     outer: OuterName = "mpc"
     parameters: dict[str, TuneParameter] = Field(min_length=1)
-    objectives: list[str] = ["max_abs_theta2_rad", "path_rmse_m"]
+    objectives: list[str] = Field(default=["max_abs_theta2_rad", "path_rmse_m"], min_length=1)
     trials: int = Field(default=32, ge=1)
     seed: int = Field(default=0, ge=0)
 
@@ -334,9 +336,13 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
     mc_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.factors")
                     for text in (mc.factors if mc else {}))
     for key in mc_keys:
-        if not is_numeric(_value(base, key)):
+        value = _value(base, key)
+        if not is_numeric(value):
             raise ConfigError(f"{spec_path}: monte_carlo.factors: {key.text!r} is not a numeric key "
-                              f"(its value is {_value(base, key)!r}); a distribution needs a number")
+                              f"(its value is {value!r}); a distribution needs a number")
+        if isinstance(value, int):
+            raise ConfigError(f"{spec_path}: monte_carlo.factors: {key.text!r} is an integer key (its value is "
+                              f"{value!r}) and a distribution draws real numbers; give its values in grid")
     seed_keys = tuple(resolve_key(base, text, f"{spec_path}: monte_carlo.seed_keys")
                       for text in (mc.seed_keys if mc else ()))
     for key in seed_keys:
@@ -354,6 +360,8 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
     for name in metrics:
         if name not in METRICS:
             raise ConfigError(f"{spec_path}: metrics: unknown metric {name!r} (one of {', '.join(METRICS)})")
+    # the two that `sweep report` plots against each other are always recorded
+    metrics += tuple(name for name in REPORTED_METRICS if name not in metrics)
     samples = mc.samples if mc else 1
     total = len(spec.outer) * math.prod(len(v) for v in spec.grid.values()) * samples
     if total > spec.max_runs:

@@ -178,7 +178,8 @@ def write_plan(directory: Path, plan: Plan) -> None:
             "overlays": [str(p) for p in plan.overlays], "grid_factors": [k.text for k in plan.grid_keys],
             "monte_carlo_factors": [k.text for k in plan.mc_keys], "metrics": list(plan.metrics),
             "outer": list(plan.spec.outer),
-            "runs": {t.run_id: {"outer": t.outer, "overrides": list(t.overrides)} for t in plan.tasks}}
+            "runs": {t.run_id: {"outer": t.outer, "overlays": [str(p) for p in plan.overlays],
+                                "overrides": list(t.overrides)} for t in plan.tasks}}
     path = Path(directory) / PLAN_FILE
     old = json.loads(path.read_text()) if path.is_file() else None
     if old is not None:  # a different spec into the same DIR: keep replay data of the earlier runs

@@ -27,6 +27,7 @@ import quadpend_control
 from quadpend_control.experiments.backends import make_backend
 from quadpend_control.experiments.spec import Plan
 from quadpend_control.experiments.store import ResultStore, row, write_plan
+from quadpend_sim.errors import make_directory
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
         Busy or incompatible directory, bad backend options, a Ray address that does not answer.
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    make_directory(directory)
     store = ResultStore(directory, plan)
     console = console or Console(stderr=True)
     failed = 0

@@ -26,7 +26,7 @@ import yaml
 
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import make_backend
-from quadpend_sim.errors import ConfigError
+from quadpend_sim.errors import ConfigError, make_directory
 from quadpend_sim.settings import config
 
 
@@ -65,6 +65,43 @@ def knee(values: list[list[float]]) -> int:
                                                            zip(values[i], low, span, strict=True)))
 
 
+def _distribution(spec_path: Path, text: str, parameter: specs.TuneParameter, integer: bool):
+    """The Optuna distribution of one tuned key: integers for an integer key, whose bounds must be integers."""
+    if not integer:
+        return optuna.distributions.FloatDistribution(parameter.low, parameter.high, log=parameter.log)
+    if not (parameter.low.is_integer() and parameter.high.is_integer()):
+        raise ConfigError(f"{spec_path}: parameters: {text!r} is an integer key: low and high must be integers, "
+                          f"got low={parameter.low!r} high={parameter.high!r}")
+    return optuna.distributions.IntDistribution(int(parameter.low), int(parameter.high), log=parameter.log)
+
+
+def _fingerprint(spec: specs.TuneSpec, base: config.Layers, distributions: dict) -> dict[str, Any]:
+    """What makes two invocations the same study: the base configuration (paper.yaml + overlays + ``set``, by
+    value, so machines with other paths agree), the outer loop, the tuned keys' ranges and the objectives."""
+    return {"config": specs.config_hash(spec.outer, base), "outer": spec.outer,
+            "parameters": {text: optuna.distributions.distribution_to_json(d) for text, d in distributions.items()},
+            "objectives": list(spec.objectives)}
+
+
+def _claim(study: optuna.Study, storage: str, fingerprint: dict[str, Any]) -> None:
+    """Mark a new study as this spec's; refuse one that another spec (other keys, ranges, objectives or base
+    configuration) began: its trials would be mixed with these, and ``best.yaml`` could pair this spec's ``set``
+    with a trial flown under another configuration."""
+    theirs = study.user_attrs.get("spec")
+    if theirs is None and not study.trials:
+        study.set_user_attr("spec", fingerprint)
+        return
+    if theirs == fingerprint:
+        return
+    if theirs is None:
+        differs = "has trials of an unknown spec"
+    else:
+        field = next(name for name in fingerprint if theirs.get(name) != fingerprint[name])
+        differs = f"was made by a spec with other {'base configuration' if field == 'config' else field}"
+    raise ConfigError(f"study {study.study_name!r} in {storage!r} {differs}; give this spec another name "
+                      "or --out")
+
+
 def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | None = None,
               trials: int | None = None, backend: str = "local", workers: int | None = None,
               address: str | None = None) -> TuneResult:
@@ -77,10 +114,13 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     """
     overlays, base = specs.base_layers(spec, spec_path)
     keys = [specs.resolve_key(base, text, f"{spec_path}: parameters") for text in spec.parameters]
-    for key in keys:
-        if not specs.is_numeric(specs._value(base, key)):
+    distributions = {}
+    for key, parameter in zip(keys, spec.parameters.values(), strict=True):
+        value = specs._value(base, key)
+        if not specs.is_numeric(value):
             raise ConfigError(f"{spec_path}: parameters: {key.text!r} is not a numeric key "
-                              f"(its value is {specs._value(base, key)!r})")
+                              f"(its value is {value!r})")
+        distributions[key.text] = _distribution(spec_path, key.text, parameter, integer=isinstance(value, int))
     for name in spec.objectives:
         if name not in specs.METRICS:
             raise ConfigError(f"{spec_path}: objectives: unknown metric {name!r}")
@@ -88,17 +128,20 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
         raise ConfigError(f"--trials must be >= 1, got {trials}")
     count = trials if trials is not None else spec.trials
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_directory(out)
     storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
         study = optuna.create_study(study_name=spec.name, storage=storage, load_if_exists=True,
-                                    directions=["minimize"] * len(spec.objectives),
-                                    sampler=optuna.samplers.TPESampler(seed=spec.seed))
+                                    directions=["minimize"] * len(spec.objectives))
     except (ValueError, ImportError, RuntimeError) as error:
         raise ConfigError(f"--storage {storage!r}: {str(error).splitlines()[0]}") from None
-    distributions = {key.text: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
-                     for key, p in zip(keys, spec.parameters.values(), strict=True)}
+    _claim(study, storage, _fingerprint(spec, base, distributions))
+    # seeded by the spec's seed, and once the study holds trials by the number of them too: a study resumed (or
+    # joined by a second machine) draws new points instead of the first invocation's again, and the same
+    # sequence of invocations repeats its trials
+    seed = spec.seed if not study.trials else specs.sample_seed(spec.seed, len(study.trials)) % 2**32
+    study.sampler = optuna.samplers.TPESampler(seed=seed)
     runner = make_backend(backend, workers, address)
     batch_size = workers or os.cpu_count() or 1
     pending: dict[str, optuna.trial.Trial] = {}
@@ -108,6 +151,7 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
             tasks = []
             for _ in range(min(batch_size, count - done)):
                 trial = study.ask(distributions)
+                pending[str(trial.number)] = trial  # at once: a failure below must not leave it RUNNING
                 values = [trial.params[key.text] for key in keys]
                 items = specs.set_items(base, keys, values)
                 layers = config.apply_overrides(base, items)
@@ -115,7 +159,6 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                 digest = specs.config_hash(spec.outer, layers)
                 tasks.append(specs.RunTask(str(trial.number), digest, spec.outer, trial.number, spec.seed,
                                            dict(trial.params), tuple(items), layers))
-                pending[str(trial.number)] = trial
             for run_id, outcome in runner.run(tasks):
                 trial = pending.pop(run_id)
                 objectives = [outcome.metrics.get(name) for name in spec.objectives]

@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 
 from quadpend_sim.bag.figures import Curve, FigureSpec, HLine, render_png
 from quadpend_sim.bag.reader import RunData, read_run
-from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError
+from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError, check_creatable, make_directory
 from quadpend_sim.metrics import (
     PAPER_MAX_THETA2_MPC_PD_RAD,
     PAPER_MAX_THETA2_PD_PD_RAD,
@@ -543,6 +543,12 @@ def analyze(
     labels = [p.name for p in bag_dirs] if labels is None else [str(label) for label in labels]
     if len(labels) != len(bag_dirs):
         raise InputError(f"{len(labels)} labels for {len(bag_dirs)} bags")
+    stems: dict[str, str] = {}
+    for label in labels:  # each run's figures are named by its label
+        if (other := stems.setdefault(_safe_stem(label), label)) != label or labels.count(label) > 1:
+            raise InputError(f"labels {other!r} and {label!r} name the same figure files "
+                             f"({_safe_stem(label)}_*.png); give the runs distinct labels")
+    check_creatable(out_dir)
     if len(set(labels)) != len(labels):
         raise InputError(f"labels must be distinct, got {labels}")
     for name, value in (("animation_fps", animation_fps), ("animation_max_frames", animation_max_frames)):
@@ -564,7 +570,7 @@ def analyze(
     table = format_metrics_table(metrics, include_paper=True, ratio_names=ratio_names)
     ratio = swing_ratio(metrics[ratio_names[0]], metrics[ratio_names[1]]) if ratio_names else None
 
-    out_dir.mkdir(parents=True)
+    make_directory(out_dir, exist_ok=False)
     specs = {run.label: _figure_specs(run) for run in runs}
     figures = {label: [render_png(spec, out_dir / f"{_safe_stem(label)}_{spec.name}.png") for spec in run_specs]
                for label, run_specs in specs.items()}

@@ -216,7 +216,8 @@ class _PartialSource:
                         self._schemas[channel.topic] = schema
                         offered = channel.metadata.get("offered_qos_profiles")
                         self.qos[channel.topic] = _qos_from_metadata(offered)
-                    self._messages.append((message.log_time, channel.topic, message.data))
+                    if channel.topic in self.topics:  # a channel without a schema holds no ROS message
+                        self._messages.append((message.log_time, channel.topic, message.data))
             except (McapError, *_MCAP_DAMAGE) as error:
                 reason = f"{type(error).__name__}{': ' + str(error) if str(error) else ''}"
                 self.partial_error = (
@@ -416,14 +417,16 @@ def check_bag(bag_dir, required_topics=CHECK_REQUIRED_TOPICS) -> BagReport:
             + (" besides the run info" if seen.get(RUN_INFO_TOPIC) else "")
         )
     required_topics = tuple(required_topics)
-    try:
-        prefix = _namespace(layout.path, topics_info, None)
-    except BagError:
-        if required_topics:
-            raise
-        prefix = None  # not a quadpend run, but nothing was required of it
+    prefix = None  # not a quadpend run: nothing required, or only other topics (an open-loop re-evaluation's)
+    has_run_state = any(t == STATE_TYPE and name.endswith("/state") for name, t in topics_info.items())
+    if has_run_state or "state" in required_topics:
+        try:
+            prefix = _namespace(layout.path, topics_info, None)
+        except BagError:
+            if required_topics:
+                raise
     for relative in required_topics:
-        name = _full_name(prefix, relative)
+        name = _full_name(prefix or "/", relative)
         if not seen.get(name):
             raise BagError(f"{layout.path}: bag without the expected topic {name} (no messages on it)")
     topics = tuple(TopicReport(name, topics_info[name], seen.get(name, 0)) for name in sorted(topics_info))

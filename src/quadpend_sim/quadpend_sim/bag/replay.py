@@ -31,6 +31,10 @@ CLOCK_TOPIC = "/clock"
 _ACK_TIMEOUT = Duration(seconds=2.0)
 
 
+#: The longest single sleep between two messages: a slow ``rate`` (1e-12) may space them further apart than
+#: ``time.sleep`` accepts
+_LONGEST_SLEEP_S = 3600.0
+
 #: Writer history of replayed volatile topics: at a high --rate a reliable keep-last-1 writer (/clock)
 #: overwrites samples before a busy reader acknowledged them; depth does not affect QoS matching.
 _VOLATILE_DEPTH = 1000
@@ -137,9 +141,9 @@ class ReplayNode(Node):
             wall_start = time.monotonic()
             last_clock = -1
             for timestamp, topic, data in played:
-                delay = wall_start + max(0, timestamp - begin) * 1e-9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                due = wall_start + max(0, timestamp - begin) * 1e-9 / rate
+                while (delay := due - time.monotonic()) > 0:
+                    time.sleep(min(delay, _LONGEST_SLEEP_S))
                 if clock is not None and timestamp > last_clock:
                     last_clock = timestamp
                     msg = Clock()
@@ -170,7 +174,10 @@ class _LiveView:
         # the bag has the per-tick topics, not the viewer feeds a graph publishes (its bridge reads those)
         remaps = ["--ros-args", "-r", f"{ra.TOPIC_VIEWER_STATE}:={ra.TOPIC_STATE}",
                   "-r", f"{ra.TOPIC_VIEWER_SETPOINT}:={ra.TOPIC_SETPOINT}"]
-        node_kwargs = {**node_kwargs, "cli_args": [*node_kwargs.get("cli_args", ()), *remaps]}
+        # in the run's namespace, as the graph's bridge was: its relative topics are then the bag's
+        namespace = (replayer.raw.namespace or "/").rstrip("/") or "/"
+        node_kwargs = {**node_kwargs, "namespace": namespace,
+                       "cli_args": [*node_kwargs.get("cli_args", ()), *remaps]}
         self.bridge = FoxgloveBridgeNode(parameter_overrides=[Parameter("host", value=host),
                                                               Parameter("port", value=int(port))], **node_kwargs)
         self.executor = make_executor(self.bridge.context)  # the replay's context, which may not be rclpy's default
@@ -273,7 +280,7 @@ def replay(
     Raises
     ------
     InputError
-        ``rate`` not finite and > 0, ``start_s`` negative.
+        ``rate`` not finite and > 0, ``start_s`` negative or beyond the replayed messages, a loop of no length.
     BagError
         The bag cannot be read, a topic is not in it, or the subscribers did not appear in time.
     """
@@ -285,6 +292,12 @@ def replay(
     if not raw.messages:
         raise BagError(f"{raw.path}: empty bag: nothing to replay")
     selected = _select(raw.topics, raw.namespace, topics, publish_clock)
+    stamps = [m[0] for m in raw.messages if m[1] in set(selected)]
+    span_ns = max(stamps) - min(stamps) if stamps else 0  # (in ns, as play() counts: 0.19 s is 190 000 000)
+    if round(start_s * 1e9) > span_ns:
+        raise InputError(f"start_s {start_s!r} is beyond the end of the replayed messages ({span_ns * 1e-9:.3f} s)")
+    if loop and round(start_s * 1e9) == span_ns:
+        raise InputError(f"nothing to loop: the replayed messages from start_s {start_s!r} on span 0 s")
     own_context = context is None and not rclpy.ok()
     if own_context:
         from quadpend_sim.ros.node_support import use_quadpend_dds_profile

@@ -41,7 +41,6 @@ from __future__ import annotations
 import sys
 import threading
 import traceback
-from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -56,7 +55,14 @@ from quadpend_sim.errors import ConfigError
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
 from quadpend_sim.ros.deadline_clock import DeadlineClock
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, steady_timer
+from quadpend_sim.ros.node_support import (
+    ParameterBinding,
+    check_ready_file,
+    node_options,
+    run_node,
+    steady_timer,
+    write_ready_file,
+)
 from quadpend_sim.ros.qos import LATCHED_QOS, LATEST_QOS, STREAM_QOS
 from quadpend_sim.ros.readiness import POLL_PERIOD_S, MatchReporter
 from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
@@ -115,9 +121,7 @@ class FoxgloveBridgeNode(Node):
         self.done_future = Future()  # completed only when the clock thread fails (run_node then ends the node)
         self.exit_code = 0
         self.failure = ""  # why the clock thread stopped, when it failed
-        if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
-            raise ConfigError(f"foxglove_bridge_node.ready_file: directory of {self.settings.ready_file} "
-                              "does not exist")
+        check_ready_file("foxglove_bridge_node", self.settings.ready_file)
         self.builder = SceneBuilder(self.settings)
         self.outbox = Outbox()
         self.typestore = make_typestore()  # the message definitions the forwarded channels carry
@@ -138,6 +142,7 @@ class FoxgloveBridgeNode(Node):
         self.setpoint_channel = self._ros_channel(ra.TOPIC_SETPOINT, "quadpend_msgs/msg/AttitudeSetpoint")
         self.scene_slot = self.plot_slot = -1  # tick // scene_every_ticks (plot_every_ticks) of the last one
         self.scenes_seen = 0
+        self.last_tick = -1  # of the newest state handled: a lower tick is a new run
         self.states_handled = 0  # states given to on_state (each one, or each sample)
         self.sample_periods = 0
         # sampling: a node that no executor spins holds the sampled readers; their callback is called from
@@ -177,10 +182,11 @@ class FoxgloveBridgeNode(Node):
         if self.clock_thread is None:
             steady_timer(self, self.settings.send_period_s, self.on_send_period)
         if self.settings.ready_file:
-            ready = Path(self.settings.ready_file)
-            tmp = ready.with_name(ready.name + ".tmp")
-            tmp.write_text(f"{self.url}\n")
-            tmp.replace(ready)
+            try:
+                write_ready_file("foxglove_bridge_node", self.settings.ready_file, self.url)
+            except ConfigError:
+                self.server.stop()
+                raise
         self.get_logger().info(f"live view on {self.url} (Foxglove: Open connection, Foxglove WebSocket; "
                                "no authentication)")
         if self.clock_thread is not None:
@@ -283,6 +289,10 @@ class FoxgloveBridgeNode(Node):
         self.states_handled += 1
         self._forward(self.state_channel, data, "quadpend_msgs/msg/VehicleState")
         tick = wire.read_tick(data)
+        if tick < self.last_tick:  # a new run (sim_node restarted, a replay looping): its own trails
+            self.builder.clear_trails()
+            self.scene_slot = self.plot_slot = -1
+        self.last_tick = tick
         scene_slot = tick // self.settings.scene_every_ticks
         scene_tick = scene_slot != self.scene_slot
         plot_slot = tick // self.settings.plot_every_ticks

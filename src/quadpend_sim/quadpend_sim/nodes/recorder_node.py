@@ -34,8 +34,15 @@ from rclpy.task import Future
 from std_msgs.msg import Bool
 
 from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
-from quadpend_sim.errors import ConfigError
-from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node, timer_callback
+from quadpend_sim.errors import BagError, ConfigError
+from quadpend_sim.ros.node_support import (
+    ParameterBinding,
+    check_ready_file,
+    node_options,
+    run_node,
+    timer_callback,
+    write_ready_file,
+)
 from quadpend_sim.ros.qos import CLOCK_QOS, LATCHED_QOS, STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.settings.schema import RecorderNodeParameters
@@ -100,10 +107,7 @@ class RecorderNode(Node):
         self.settings = self.params.settings
         specs = select_topics(self.settings.topics)
         config_yaml, source = self._run_info()
-        if self.settings.ready_file and not Path(self.settings.ready_file).parent.is_dir():
-            raise ConfigError(
-                f"recorder_node.ready_file: directory of {self.settings.ready_file} does not exist"
-            )
+        check_ready_file("recorder_node", self.settings.ready_file)
         self.bag_path = Path(self.settings.output_dir or default_output_dir())
         clock = self.get_clock()
         self.writer = BagWriter(
@@ -134,10 +138,11 @@ class RecorderNode(Node):
         self.params.on_change(self.apply_periods)
         self.ready_pub.publish(Bool(data=True))
         if self.settings.ready_file:
-            ready = Path(self.settings.ready_file)
-            tmp = ready.with_name(ready.name + ".tmp")
-            tmp.write_text(f"{self.bag_path.resolve()}\n")
-            tmp.replace(ready)
+            try:
+                write_ready_file("recorder_node", self.settings.ready_file, str(self.bag_path.resolve()))
+            except ConfigError:
+                self.writer.close()  # a closed, empty bag rather than one without its summary
+                raise
         self.get_logger().info(f"recording {len(specs)} topics to {self.bag_path}")
 
     def apply_periods(self, settings: RecorderNodeParameters) -> None:
@@ -194,9 +199,9 @@ class RecorderNode(Node):
             except OSError as error:
                 self._failed(error)
 
-    def _failed(self, error: OSError) -> None:
+    def _failed(self, error: Exception) -> None:
         """A full disk or a file-size limit: stop recording; what was flushed before stays readable."""
-        self.write_error = (f"cannot write {self.bag_path}: {error.strerror or error} "
+        self.write_error = (f"cannot write {self.bag_path}: {getattr(error, 'strerror', None) or error} "
                             f"({sum(self.counts.values())} messages recorded before)")
         if not self.done_future.done():
             self.done_future.set_result(EXIT_WRITE_ERROR)
@@ -253,7 +258,7 @@ class RecorderNode(Node):
         counts = self.counts
         try:
             self.writer.close()
-        except OSError as error:
+        except (OSError, BagError) as error:  # BagError: the writer's own report of a failed close
             if self.write_error is None:
                 self._failed(error)
             self.get_logger().error(f"{self.write_error}; the bag is not closed cleanly")

@@ -17,6 +17,7 @@ import math
 import re
 import signal
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -204,6 +205,29 @@ class ParameterBinding:
         self.values = self.settings.to_params()
         for listener in self._listeners:
             listener(self.settings)
+
+
+def check_ready_file(node_name: str, path: str) -> None:
+    """ConfigError (one line) unless a node's ``ready_file`` can be written: its directory exists and the path is
+    not a directory. Checked before the node does its work (the recorder opens its bag after it)."""
+    if not path:
+        return
+    if not Path(path).parent.is_dir():
+        raise ConfigError(f"{node_name}.ready_file: directory of {path} does not exist")
+    if Path(path).is_dir():
+        raise ConfigError(f"{node_name}.ready_file: {path} is a directory")
+
+
+def write_ready_file(node_name: str, path: str, text: str) -> None:
+    """Write ``text`` and a newline to ``path`` at once (a reader never sees half of it); ConfigError naming
+    the file when the disk refuses."""
+    ready = Path(path)
+    tmp = ready.with_name(ready.name + ".tmp")
+    try:
+        tmp.write_text(f"{text}\n")
+        tmp.replace(ready)
+    except OSError as error:
+        raise ConfigError(f"{node_name}.ready_file: cannot write {path}: {error.strerror or error}") from None
 
 
 def make_executor(context=None):

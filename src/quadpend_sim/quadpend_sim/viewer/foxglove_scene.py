@@ -162,6 +162,11 @@ class SceneBuilder:
         if len(trail) > self.settings.trail_max_points:
             del trail[0]
 
+    def clear_trails(self) -> None:
+        """Forget the flown paths: a new run starts its own."""
+        self.flown.clear()
+        self.m2_trail.clear()
+
     def extend_trails(self, sample: VehicleSample) -> None:
         """Add ``sample`` to the flown paths of the quadrotor and of m2."""
         self._append(self.flown, sample.position_m)
