@@ -41,6 +41,42 @@ def test_trajectory_service_samples_the_parabola_and_rejects_nan(ros_env, contex
         request = SampleTrajectory.Request(times_s=[1.0, math.nan])
         bad = call_service(executor, lambda: client.call_async(request), "sample_trajectory with a nan")
         assert not bad.success and bad.message == "times_s must be finite, got nan"
+        # a request too big to answer without holding back the references: refused, and one at the limit answered
+        request = SampleTrajectory.Request(times_s=[0.5] * 1001)
+        big = call_service(executor, lambda: client.call_async(request), "sample_trajectory of 1001 times")
+        assert not big.success and big.message == ("times_s may hold at most 1000 times per request, got 1001; "
+                                                   "ask in several requests")
+        request = SampleTrajectory.Request(times_s=[0.5] * 1000)
+        full = call_service(executor, lambda: client.call_async(request), "sample_trajectory of 1000 times")
+        assert full.success and len(full.points) == 1000 and full.points[-1].time_s == 0.5
+
+
+def test_the_planned_path_is_stamped_in_the_streams_time_base(context):
+    """Realtime (no sim time): the planned path is stamped at the tick it was planned in, tick 0 before any
+    state, as the reference streams are (tick x tick_s), not at the wall clock's time."""
+    from nav_msgs.msg import Path as PathMsg
+
+    from quadpend_sim.nodes.trajectory_node import TrajectoryNode
+    from quadpend_sim.ros.qos import LATCHED_QOS
+
+    node = TrajectoryNode(context=context)
+    listener = rclpy.create_node("path_listener", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    for each in (node, listener):
+        executor.add_node(each)
+    paths = []
+    listener.create_subscription(PathMsg, "planned_path", paths.append, LATCHED_QOS)
+    try:
+        wait_for(lambda: paths, 30.0, lambda: executor.spin_once(timeout_sec=0.05), "the planned path")
+        assert (paths[0].header.stamp.sec, paths[0].header.stamp.nanosec) == (0, 0)
+        node.current_tick = 250  # as after the state of tick 250; a parameter change plans the path again
+        node.publish_planned_path()
+        wait_for(lambda: len(paths) > 1, 30.0, lambda: executor.spin_once(timeout_sec=0.05), "the new path")
+        assert (paths[1].header.stamp.sec, paths[1].header.stamp.nanosec) == (2, 500_000_000)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        listener.destroy_node()
 
 
 def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):

@@ -219,6 +219,30 @@ def test_a_live_gain_change_changes_what_the_controller_commands(default_context
         mpc.destroy_node()
 
 
+def test_loading_many_parameters_rebuilds_the_mpc_once_and_its_own_values_not_at_all(default_context, monkeypatch):
+    """`ros2 param load` sets the parameters one by one (rclpy calls the callbacks per parameter): the node
+    rebuilds its loop once, at the next use, and not at all when no value changed (loading its own dump)."""
+    from quadpend_control.nodes.mpc_node import MpcNode
+
+    mpc = MpcNode()
+    try:
+        builds = []
+        make_loop = MpcNode.make_loop
+        monkeypatch.setattr(MpcNode, "make_loop", lambda self, settings: builds.append(1) or make_loop(self, settings))
+        loop = mpc.loop
+        own = [Parameter(name, value=value) for name, value in mpc.params.values.items()
+               if mpc.params.is_live(name)]
+        assert len(own) > 20 and all(result.successful for result in mpc.set_parameters(own))
+        assert mpc.loop is loop and builds == []
+        changed = [Parameter("pitch_bounds_rad", value=[-0.05, 0.05]), Parameter("roll_bounds_rad", value=[-0.1, 0.1]),
+                   Parameter("input_weights", value=[1.0, 200.0, 200.0])]
+        assert all(result.successful for result in mpc.set_parameters(changed))
+        assert mpc.loop is not loop and list(mpc.loop.mpc.settings.input_weights) == [1.0, 200.0, 200.0]
+        assert builds == [1]
+    finally:
+        mpc.destroy_node()
+
+
 def test_declarations_come_from_the_schema(default_context):
     from quadpend_control.nodes.mpc_node import MpcNode
 
@@ -413,6 +437,26 @@ def test_an_empty_list_through_p_is_one_line_that_names_it(ros_env, tmp_path):
     path.write_text("/**/sim_node:\n  ros__parameters:\n    start_gate: []\n")
     line = _fails_with_one_line([_exe("sim_node"), "--ros-args", "--params-file", str(path)], ros_env)
     assert line.startswith("sim_node: a parameter override has no type (rcl reads an empty list or a null as unset")
+
+
+def test_another_nodes_key_in_a_wildcard_section_is_ignored_and_a_misspelt_one_refused(default_context, tmp_path):
+    """One `/**` section for every node (common with ros2 launch): each node takes its own keys and ignores the
+    others' (a ROS 2 node ignores overrides it does not declare), with one log line; a key of no node stops it."""
+    from quadpend_sim.errors import ConfigError
+    from quadpend_sim.nodes.trajectory_node import TrajectoryNode
+
+    every_node = tmp_path / "every_node.yaml"
+    every_node.write_text("/**:\n  ros__parameters:\n    stale_command_ticks: 20\n    motion_duration_s: 11.0\n")
+    node = TrajectoryNode(cli_args=["--ros-args", "--params-file", str(every_node)])
+    try:
+        assert not node.has_parameter("stale_command_ticks")
+        assert node.get_parameter("motion_duration_s").value == 11.0
+    finally:
+        node.destroy_node()
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/**:\n  ros__parameters:\n    stale_command_tick: 20\n")
+    with pytest.raises(ConfigError, match=r"^stale_command_tick: unknown parameter of trajectory_node"):
+        TrajectoryNode(cli_args=["--ros-args", "--params-file", str(typo)])
 
 
 def test_a_misspelt_key_in_a_params_file_is_named_with_a_suggestion(ros_env, tmp_path):

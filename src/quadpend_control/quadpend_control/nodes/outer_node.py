@@ -61,6 +61,7 @@ class OuterLoopNode(Node):
         self.tick_ns = round(self.mode.tick_s * 1e9)
         self.failures = 0
         self.build_loop(self.params.settings)
+        self._built_loop()  # now, not in the first tick
         self.params.on_change(self.build_loop)
         if solves:
             self.setup_solve_outputs()
@@ -71,9 +72,28 @@ class OuterLoopNode(Node):
         raise NotImplementedError(f"{type(self).__name__} must build its outer loop")
 
     def build_loop(self, settings) -> None:
-        """(Re)build the loop; an accepted runtime change restarts it at the next tick."""
-        self.loop = self.make_loop(settings)
-        self.preview_horizon = previewed_horizon(self.loop, settings)  # what fit_horizon fits the preview to
+        """(Re)build the loop from ``settings`` when it is next used (the next tick): an accepted runtime change
+        restarts it there, and a request that changes many parameters (``ros2 param load`` sets them one by
+        one) builds it once, not once per parameter (an MPC takes milliseconds to build)."""
+        self._loop_settings = settings
+        self._loop = None
+
+    def _built_loop(self):
+        if self._loop is None:
+            self._loop = self.make_loop(self._loop_settings)
+            self._preview_horizon = previewed_horizon(self._loop, self._loop_settings)
+        return self._loop
+
+    @property
+    def loop(self):
+        """The outer loop in force, built from the parameters in force."""
+        return self._built_loop()
+
+    @property
+    def preview_horizon(self):
+        """The horizon the loop reads the preview on (what fit_horizon fits it to), or None."""
+        self._built_loop()
+        return self._preview_horizon
 
     def setup_io(self, clock_mode: str) -> None:
         self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"

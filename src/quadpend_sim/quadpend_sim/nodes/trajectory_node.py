@@ -9,9 +9,9 @@ path once on ``planned_path`` (nav_msgs/Path, transient local: late joiners get 
 
 from __future__ import annotations
 
-import math
 import sys
 
+import numpy as np
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
@@ -30,6 +30,9 @@ from quadpend_sim.settings.schema import TrajectoryNodeParameters, TrajectorySet
 
 #: applied at once (the next reference, and a new planned path); the tick and clock belong to the graph
 LIVE_PARAMETERS = (*TrajectorySettings.model_fields, "horizon.", "planned_path_points")
+#: The most times one ``sample_trajectory`` request may ask for: the answer is built on the executor that
+#: publishes the references (about 30 µs a point), so a bigger one would hold back the stream (1000: 30 ms)
+MAX_SAMPLE_TIMES = 1000
 
 
 class TrajectoryNode(Node):
@@ -44,6 +47,7 @@ class TrajectoryNode(Node):
         self.reference_pub = self.create_publisher(TrajectoryReference, ra.TOPIC_REFERENCE, STREAM_QOS)
         self.horizon_pub = self.create_publisher(ReferenceHorizon, ra.TOPIC_HORIZON, STREAM_QOS)
         self.rejected_states = 0
+        self.current_tick = 0  # of the newest state: the planned path is stamped in the streams' time base
         self.path_pub = self.create_publisher(Path, ra.TOPIC_PLANNED_PATH, LATCHED_QOS)
         # raw: only the tick is read, without converting the whole message (ros/wire.py)
         self.create_subscription(VehicleState, ra.TOPIC_STATE, self.on_state, STREAM_QOS, raw=True)
@@ -58,10 +62,6 @@ class TrajectoryNode(Node):
         if hasattr(self, "path_pub"):
             self.publish_planned_path()
 
-    def point(self, t_s: float) -> ra.TrajectoryPoint:
-        position, velocity, acceleration = self.trajectory.sample(t_s)
-        return ra.trajectory_point(t_s, position, velocity, acceleration)
-
     def on_state(self, data: bytes) -> None:
         try:
             tick = check_tick(ra.TOPIC_STATE, wire.read_tick(data))
@@ -69,6 +69,7 @@ class TrajectoryNode(Node):
             self.rejected_states += 1
             self.get_logger().warning(f"{error}; rejected ({self.rejected_states} so far)", throttle_duration_sec=1.0)
             return
+        self.current_tick = tick
         t_s = tick * self.node_settings.tick_s
         samples = preview_samples(self.trajectory, t_s, self.horizon.dt_s, self.horizon.steps)
         points = wire.points_array(samples)
@@ -78,15 +79,23 @@ class TrajectoryNode(Node):
 
     def publish_planned_path(self) -> None:
         points = self.trajectory.planned_path(self.node_settings.planned_path_points)
-        self.path_pub.publish(ra.path_msg(points, self.get_clock().now().to_msg()))
+        # the tick's time, as every stream's stamp (the clock would give wall time in realtime)
+        self.path_pub.publish(ra.path_msg(points, ra.tick_stamp(self.current_tick, self.tick_ns)))
 
     def on_sample(self, request, response):
-        bad = [t for t in request.times_s if not math.isfinite(t)]
-        if bad:
+        times = np.asarray(request.times_s, dtype=float)
+        if times.size > MAX_SAMPLE_TIMES:
             response.success = False
-            response.message = f"times_s must be finite, got {bad[0]!r}"
+            response.message = (f"times_s may hold at most {MAX_SAMPLE_TIMES} times per request, got {times.size}; "
+                                "ask in several requests")
             return response
-        response.points = [self.point(t) for t in request.times_s]
+        if not np.all(np.isfinite(times)):
+            response.success = False
+            response.message = f"times_s must be finite, got {float(times[~np.isfinite(times)][0])!r}"
+            return response
+        position, velocity, acceleration = self.trajectory.sample_many(times)
+        response.points = [ra.trajectory_point(t, position[i], velocity[i], acceleration[i])
+                           for i, t in enumerate(times.tolist())]
         response.success = True
         return response
 

@@ -102,8 +102,9 @@ class ParameterBinding:
     Raises
     ------
     ConfigError
-        An override that is no parameter of the node (with a close-match suggestion), or a value the
-        model refuses (key, value and rule named).
+        An override that is no parameter of any node (with a close-match suggestion), or a value the
+        model refuses (key, value and rule named). A parameter of another node (``layers`` names its
+        sections) is ignored, with one log line.
     """
 
     def __init__(self, node: Node, node_name: str, model: type[schema.Settings],
@@ -117,14 +118,24 @@ class ParameterBinding:
         if layers is None:
             layers = config.load_layers([config.default_config_path()])
         values = config.node_parameters(layers, node_name)
+        others: list[str] = []
         for name, parameter in node.get_parameters_by_prefix("").items():
             if not _own(name):
                 continue
-            if name not in self.leaves:
-                raise ConfigError(f"{name}: unknown parameter of {node_name}"
-                                  f"{config.suggestion(name, list(self.leaves))}")
-            values[name] = _plain(parameter.value)
             node.undeclare_parameter(name)  # declared again below, typed and described by the schema
+            if name not in self.leaves:
+                owners = sorted(section for section, params in layers.items()
+                                if section != node_name and name in params)
+                if not owners:  # a misspelt key
+                    raise ConfigError(f"{name}: unknown parameter of {node_name}"
+                                      f"{config.suggestion(name, list(self.leaves))}")
+                # another node's key, from a params file with one `/**` section for every node: ignored, as a
+                # ROS 2 node ignores overrides it does not declare
+                others.append(f"{name} ({', '.join(owners)})")
+                continue
+            values[name] = _plain(parameter.value)
+        if others:
+            node.get_logger().info(f"ignoring parameters of other nodes: {', '.join(others)}")
         self.settings = model.from_params(values)
         self.values = self.settings.to_params()
         for name, value in self.values.items():
@@ -201,8 +212,11 @@ class ParameterBinding:
     def _after_set(self, parameters: list[Parameter]) -> None:
         if not any(p.name in self.leaves for p in parameters):
             return
-        self.settings = self._model.from_params(self._candidate(parameters))
-        self.values = self.settings.to_params()
+        settings = self._model.from_params(self._candidate(parameters))
+        values = settings.to_params()
+        if values == self.values:  # nothing changed (`ros2 param load` of the node's own dump): no rebuild
+            return
+        self.settings, self.values = settings, values
         for listener in self._listeners:
             listener(self.settings)
 
@@ -348,10 +362,15 @@ class StopRequest:
     def __init__(self) -> None:
         self.requested = False
         self.signals = 0
+        #: called at the signal (each sets a flag only): sim_node ends its run at its next tick, not a spin
+        #: slice later, when the controllers that ``ros2 launch`` signalled with it may have gone
+        self.listeners: list[Callable[[], None]] = []
 
     def __call__(self, signum, frame) -> None:
         self.requested = True
         self.signals += 1
+        for listener in self.listeners:
+            listener()
 
     def install(self) -> None:
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -555,6 +574,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 if node_done is not None:
                     node_done.add_done_callback(lambda _: done.done() or done.set_result(True))
             stoppable = [node for node in nodes if hasattr(node, "request_stop")]
+            stop.listeners = [node.request_stop for node in stoppable]
             stop_seen_at = None
 
             def act_on_stop_request() -> None:
