@@ -27,7 +27,7 @@ def one_blas_thread_from_the_start() -> None:
 
     numpy and scipy each load their own OpenBLAS, which starts a worker thread per core as it loads, before
     :func:`single_threaded_blas` can stop them. Called by the ``quadpend`` command before it imports numpy.
-    Measured (docs/performance.md, "BLAS threads"): 0.05-0.07 s of CPU less per process that imports numpy and
-    scipy.
+    Measured (docs/performance.md, "OpenBLAS's threads from the start"): a headless MPC-PD process takes 0.95 s
+    of CPU instead of 1.36 s.
     """
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
