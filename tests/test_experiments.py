@@ -547,6 +547,31 @@ def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, caps
     assert len(optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}").trials) == 6
 
 
+def test_a_study_s_record_of_its_spec_is_compared_field_by_field_and_any_other_record_refused():
+    """The ranges compare as distributions (not as Optuna's JSON text); a record with a field this version does
+    not write, or no dict at all, is refused with one line, not a traceback."""
+    import optuna
+
+    from quadpend_control.experiments import tune
+
+    ranges = {"k": optuna.distributions.FloatDistribution(1.0, 2.0)}
+    ours = {"config": "c", "outer": "mpc", "parameters": {"k": '{"name": "FloatDistribution", "attributes": '
+                                                              '{"log": false, "high": 2.0, "low": 1.0, "step": null}}'},
+            "objectives": ["path_rmse_m"]}
+    assert tune._same("parameters", ours["parameters"],
+                      {"k": optuna.distributions.distribution_to_json(ranges["k"])})
+    for theirs, fragment in [({**ours, "seed": 3}, "other fields"), ("old", "no record of the spec"),
+                             ({**ours, "outer": "pd"}, "other outer")]:
+        study = optuna.create_study(directions=["minimize"])
+        study.set_user_attr("spec", theirs)
+        study.add_trial(optuna.trial.create_trial(params={}, distributions={}, values=[1.0]))
+        with pytest.raises(ConfigError, match=fragment):
+            tune._claim(study, "memory", ours)
+    study = optuna.create_study(directions=["minimize"])
+    study.set_user_attr("spec", ours)
+    tune._claim(study, "memory", ours)  # the same spec: taken
+
+
 def test_tune_draws_integers_for_an_integer_key(tmp_path, capsys):
     import optuna
 

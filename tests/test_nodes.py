@@ -55,9 +55,11 @@ def test_the_planned_path_is_stamped_in_the_streams_time_base(context):
     """Realtime (no sim time): the planned path is stamped at the tick it was planned in, tick 0 before any
     state, as the reference streams are (tick x tick_s), not at the wall clock's time."""
     from nav_msgs.msg import Path as PathMsg
+    from rclpy.parameter import Parameter
 
+    from quadpend_msgs.msg import VehicleState
     from quadpend_sim.nodes.trajectory_node import TrajectoryNode
-    from quadpend_sim.ros.qos import LATCHED_QOS
+    from quadpend_sim.ros.qos import LATCHED_QOS, STREAM_QOS
 
     node = TrajectoryNode(context=context)
     listener = rclpy.create_node("path_listener", context=context)
@@ -69,9 +71,15 @@ def test_the_planned_path_is_stamped_in_the_streams_time_base(context):
     try:
         wait_for(lambda: paths, 30.0, lambda: executor.spin_once(timeout_sec=0.05), "the planned path")
         assert (paths[0].header.stamp.sec, paths[0].header.stamp.nanosec) == (0, 0)
-        node.current_tick = 250  # as after the state of tick 250; a parameter change plans the path again
-        node.publish_planned_path()
+        state_pub = listener.create_publisher(VehicleState, "state", STREAM_QOS)
+        wait_for(lambda: state_pub.get_subscription_count() > 0, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "trajectory_node's state subscription")
+        state_pub.publish(VehicleState(tick=250))
+        wait_for(lambda: node.current_tick == 250, 30.0, lambda: executor.spin_once(timeout_sec=0.05), "tick 250")
+        # a parameter change plans the path again
+        assert node.set_parameters([Parameter("planned_path_points", value=50)])[0].successful
         wait_for(lambda: len(paths) > 1, 30.0, lambda: executor.spin_once(timeout_sec=0.05), "the new path")
+        assert len(paths[1].poses) == 50
         assert (paths[1].header.stamp.sec, paths[1].header.stamp.nanosec) == (2, 500_000_000)
     finally:
         executor.shutdown()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import sys
 import typing
 
 import numpy as np
@@ -439,24 +440,41 @@ def test_an_empty_list_through_p_is_one_line_that_names_it(ros_env, tmp_path):
     assert line.startswith("sim_node: a parameter override has no type (rcl reads an empty list or a null as unset")
 
 
-def test_another_nodes_key_in_a_wildcard_section_is_ignored_and_a_misspelt_one_refused(default_context, tmp_path):
+def test_another_nodes_key_in_a_wildcard_section_is_ignored_and_one_given_by_name_refused(default_context, tmp_path,
+                                                                                          monkeypatch):
     """One `/**` section for every node (common with ros2 launch): each node takes its own keys and ignores the
-    others' (a ROS 2 node ignores overrides it does not declare), with one log line; a key of no node stops it."""
+    others' (a ROS 2 node ignores overrides it does not declare), with one log line. Another node's key given to
+    this node by name (`-p`, its own section) and a key of no node stop it."""
     from quadpend_sim.errors import ConfigError
     from quadpend_sim.nodes.trajectory_node import TrajectoryNode
 
+    def start(*ros_args: str) -> TrajectoryNode:
+        argv = ["--ros-args", *ros_args]
+        monkeypatch.setattr(sys, "argv", ["trajectory_node", *argv])  # as `ros2 run` passes them
+        return TrajectoryNode(cli_args=argv)
+
     every_node = tmp_path / "every_node.yaml"
     every_node.write_text("/**:\n  ros__parameters:\n    stale_command_ticks: 20\n    motion_duration_s: 11.0\n")
-    node = TrajectoryNode(cli_args=["--ros-args", "--params-file", str(every_node)])
+    node = start("--params-file", str(every_node))
     try:
         assert not node.has_parameter("stale_command_ticks")
         assert node.get_parameter("motion_duration_s").value == 11.0
     finally:
         node.destroy_node()
+    by_name = tmp_path / "by_name.yaml"
+    by_name.write_text("/**/trajectory_node:\n  ros__parameters:\n    stale_command_ticks: 20\n")
     typo = tmp_path / "typo.yaml"
     typo.write_text("/**:\n  ros__parameters:\n    stale_command_tick: 20\n")
-    with pytest.raises(ConfigError, match=r"^stale_command_tick: unknown parameter of trajectory_node"):
-        TrajectoryNode(cli_args=["--ros-args", "--params-file", str(typo)])
+    for ros_args, message in [
+            (["-p", "stale_command_ticks:=20"], "stale_command_ticks: unknown parameter of trajectory_node (it is a "
+                                                "parameter of sim_node)"),
+            (["--params-file", str(by_name)], "stale_command_ticks: unknown parameter of trajectory_node (it is a "
+                                              "parameter of sim_node)"),
+            (["--params-file", str(typo)], "stale_command_tick: unknown parameter of trajectory_node (did you mean "
+                                           "'stale_command_ticks', a parameter of sim_node?)")]:
+        with pytest.raises(ConfigError) as error:
+            start(*ros_args)
+        assert str(error.value).startswith(message), str(error.value)
 
 
 def test_a_misspelt_key_in_a_params_file_is_named_with_a_suggestion(ros_env, tmp_path):

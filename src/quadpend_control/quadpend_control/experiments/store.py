@@ -183,7 +183,8 @@ def write_plan(directory: Path, plan: Plan) -> None:
     path = Path(directory) / PLAN_FILE
     old = json.loads(path.read_text()) if path.is_file() else None
     if old is not None:  # a different spec into the same DIR: keep replay data of the earlier runs
-        data["runs"] = {**old.get("runs", {}), **data["runs"]}
+        earlier = {run_id: {"overlays": old.get("overlays", []), **run} for run_id, run in old.get("runs", {}).items()}
+        data["runs"] = {**earlier, **data["runs"]}
     temporary = path.with_name(f".tmp-{PLAN_FILE}")
     temporary.write_text(json.dumps(data, indent=1))
     os.replace(temporary, path)

@@ -83,6 +83,18 @@ def _fingerprint(spec: specs.TuneSpec, base: config.Layers, distributions: dict)
             "objectives": list(spec.objectives)}
 
 
+def _same(field: str, theirs: Any, ours: Any) -> bool:
+    """One field of two fingerprints alike; the ranges compared as distributions, not as JSON text (whose key
+    order is Optuna's own)."""
+    if field != "parameters" or not isinstance(theirs, dict) or set(theirs) != set(ours):
+        return theirs == ours
+    try:
+        return all(optuna.distributions.json_to_distribution(theirs[text])
+                   == optuna.distributions.json_to_distribution(ours[text]) for text in ours)
+    except (TypeError, ValueError, KeyError):
+        return False
+
+
 def _claim(study: optuna.Study, storage: str, fingerprint: dict[str, Any]) -> None:
     """Mark a new study as this spec's; refuse one that another spec (other keys, ranges, objectives or base
     configuration) began: its trials would be mixed with these, and ``best.yaml`` could pair this spec's ``set``
@@ -91,13 +103,14 @@ def _claim(study: optuna.Study, storage: str, fingerprint: dict[str, Any]) -> No
     if theirs is None and not study.trials:
         study.set_user_attr("spec", fingerprint)
         return
-    if theirs == fingerprint:
-        return
-    if theirs is None:
-        differs = "has trials of an unknown spec"
+    if not isinstance(theirs, dict):
+        differs = "has trials but no record of the spec that began them"
     else:
-        field = next(name for name in fingerprint if theirs.get(name) != fingerprint[name])
-        differs = f"was made by a spec with other {'base configuration' if field == 'config' else field}"
+        field = next((name for name in fingerprint if not _same(name, theirs.get(name), fingerprint[name])), None)
+        if field is None and set(theirs) <= set(fingerprint):
+            return
+        differs = ("was made by a spec with other "
+                   + {"config": "base configuration", None: "fields"}.get(field, str(field)))
     raise ConfigError(f"study {study.study_name!r} in {storage!r} {differs}; give this spec another name "
                       "or --out")
 

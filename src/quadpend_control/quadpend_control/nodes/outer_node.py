@@ -74,7 +74,9 @@ class OuterLoopNode(Node):
     def build_loop(self, settings) -> None:
         """(Re)build the loop from ``settings`` when it is next used (the next tick): an accepted runtime change
         restarts it there, and a request that changes many parameters (``ros2 param load`` sets them one by
-        one) builds it once, not once per parameter (an MPC takes milliseconds to build)."""
+        one) builds it once, not once per parameter (an MPC takes milliseconds to build). The parameter services
+        and the inputs are served by one thread (no layout puts this node on the control path's), so a tick
+        never sees a rebuild half done."""
         self._loop_settings = settings
         self._loop = None
 
@@ -187,9 +189,10 @@ class OuterLoopNode(Node):
                 accel: np.ndarray) -> AttitudeSetpoint:
         """The loop's setpoint; a new solve of the loop (its ``last_result``) is published."""
         started = time.perf_counter()
-        before = getattr(self.loop, "last_result", None)
-        setpoint = self.loop.step(tick, measurement, horizon, accel)
-        result = getattr(self.loop, "last_result", None)
+        loop = self.loop
+        before = getattr(loop, "last_result", None)
+        setpoint = loop.step(tick, measurement, horizon, accel)
+        result = getattr(loop, "last_result", None)
         if result is not None and result is not before:
             self.publish_solve(tick, result, started)
             self.after_solve(tick)

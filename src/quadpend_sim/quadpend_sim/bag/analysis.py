@@ -543,14 +543,14 @@ def analyze(
     labels = [p.name for p in bag_dirs] if labels is None else [str(label) for label in labels]
     if len(labels) != len(bag_dirs):
         raise InputError(f"{len(labels)} labels for {len(bag_dirs)} bags")
+    if len(set(labels)) != len(labels):
+        raise InputError(f"labels must be distinct, got {labels}")
     stems: dict[str, str] = {}
     for label in labels:  # each run's figures are named by its label
-        if (other := stems.setdefault(_safe_stem(label), label)) != label or labels.count(label) > 1:
+        if (other := stems.setdefault(_safe_stem(label), label)) != label:
             raise InputError(f"labels {other!r} and {label!r} name the same figure files "
                              f"({_safe_stem(label)}_*.png); give the runs distinct labels")
     check_creatable(out_dir)
-    if len(set(labels)) != len(labels):
-        raise InputError(f"labels must be distinct, got {labels}")
     for name, value in (("animation_fps", animation_fps), ("animation_max_frames", animation_max_frames)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 2:
             raise InputError(f"{name} must be an int >= 2, got {value!r}")

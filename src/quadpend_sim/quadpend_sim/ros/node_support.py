@@ -11,11 +11,13 @@ by the model; a bad value is refused with the model's one-line reason.
 from __future__ import annotations
 
 import array
+import difflib
 import gc
 import inspect
 import math
 import re
 import signal
+import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -126,13 +128,13 @@ class ParameterBinding:
             if name not in self.leaves:
                 owners = sorted(section for section, params in layers.items()
                                 if section != node_name and name in params)
-                if not owners:  # a misspelt key
-                    raise ConfigError(f"{name}: unknown parameter of {node_name}"
-                                      f"{config.suggestion(name, list(self.leaves))}")
-                # another node's key, from a params file with one `/**` section for every node: ignored, as a
-                # ROS 2 node ignores overrides it does not declare
-                others.append(f"{name} ({', '.join(owners)})")
-                continue
+                # another node's key from a params-file section for every node (`/**`): ignored, as a ROS 2 node
+                # ignores overrides it does not declare; one given to this node by name is a mistake
+                if owners and config.set_only_for_every_node(sys.argv, name, node.get_name()):
+                    others.append(f"{name} ({', '.join(owners)})")
+                    continue
+                raise ConfigError(f"{name}: unknown parameter of {node_name}"
+                                  f"{_unknown_parameter_hint(name, owners, list(self.leaves), layers)}")
             values[name] = _plain(parameter.value)
         if others:
             node.get_logger().info(f"ignoring parameters of other nodes: {', '.join(others)}")
@@ -219,6 +221,17 @@ class ParameterBinding:
         self.settings, self.values = settings, values
         for listener in self._listeners:
             listener(self.settings)
+
+
+def _unknown_parameter_hint(name: str, owners: list[str], own: list[str], layers: config.Layers) -> str:
+    """`` (it is a parameter of X)``, else the closest of the node's own keys, else of the other nodes' keys."""
+    if owners:
+        return f" (it is a parameter of {', '.join(owners)})"
+    if hint := config.suggestion(name, own):
+        return hint
+    elsewhere = {key: section for section, params in layers.items() for key in params}
+    close = difflib.get_close_matches(name, list(elsewhere), n=1, cutoff=0.8)
+    return f" (did you mean {close[0]!r}, a parameter of {elsewhere[close[0]]}?)" if close else ""
 
 
 def check_ready_file(node_name: str, path: str) -> None:

@@ -337,6 +337,53 @@ def _coerce(value: Any, reference: Any, where: str) -> Any:
     raise ConfigError(f"{where} must be {_type_phrase(reference)}, got {value!r} ({_type_name(value)})")
 
 
+def set_only_for_every_node(argv: Sequence[str], key: str, node_name: str) -> bool:
+    """Whether ``argv``'s ``--ros-args`` give ``key`` only in params-file sections for many nodes (``/**``), not in
+    a section of the node's own name (``node``, ``/**/node``, ``/ns/node``) or by ``-p`` (``key:=v``,
+    ``node:key:=v``). False when a params file cannot be read here (then nothing is assumed).
+
+    A node ignores such a key of another node's, as a ROS 2 node ignores overrides it does not declare; one given
+    to it by name is a mistake to report."""
+    rules, files, in_ros_args = [], [], False
+    words = iter(argv)
+    for word in words:
+        if word == "--ros-args":
+            in_ros_args = True
+        elif word == "--":
+            in_ros_args = False
+        elif in_ros_args and word in ("-p", "--param"):
+            rules.append(next(words, ""))
+        elif in_ros_args and word == "--params-file":
+            files.append(next(words, ""))
+    for rule in rules:
+        name = rule.partition(":=")[0]
+        if name == key or name == f"{node_name}:{key}":
+            return False
+    found = False
+    for path in files:
+        try:
+            document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, yaml.YAMLError):
+            return False
+        for section, body in (document.items() if isinstance(document, dict) else ()):
+            params = body.get(PARAMS_KEY) if isinstance(body, dict) else None
+            if not isinstance(params, dict) or not _holds(params, key.split(".")):
+                continue
+            last = str(section).rstrip("/").rsplit("/", 1)[-1]
+            if last == node_name:
+                return False
+            found = True
+    return found
+
+
+def _holds(params: Mapping[str, Any], parts: list[str]) -> bool:
+    """Whether the nested (or dotted) mapping ``params`` holds the key ``parts``."""
+    if ".".join(parts) in params:
+        return True
+    head, *rest = parts
+    return bool(rest) and isinstance(params.get(head), dict) and _holds(params[head], rest)
+
+
 def suggestion(word: str, candidates: Sequence[str]) -> str:
     """`` (did you mean 'x'?)`` for the closest of ``candidates`` to ``word``, or ``""``."""
     close = difflib.get_close_matches(word, list(candidates), n=1, cutoff=0.6)
