@@ -118,15 +118,17 @@ def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_pat
              node("recorder_node", -9, "draining"), node("sim_node", 130, "stopped by a signal before the end")]
     lines: list[str] = []
     GraphRun._report_unclean_exits(SimpleNamespace(echo=lines.append, sim_executable="sim_node"), nodes)
-    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()",
-                     "quadpend run: recorder_node exited with status -9 at the run's end: draining"]
+    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 when the run was stopped: "
+                     "TypeError: close()",
+                     "quadpend run: recorder_node exited with status -9 when the run was stopped: draining"]
     # composed: the container holds sim_node, and its 130 after a Ctrl-C is the run's status, not a line; a
     # container SIGKILLed after the grace period (the recorder in it, its bag unclosed) is named
     lines.clear()
     composed = SimpleNamespace(echo=lines.append, sim_executable="graph_container")
     GraphRun._report_unclean_exits(composed, [node("graph_container", 130, "recorder_node closed the bag"),
                                               node("foxglove_bridge_node", 1, "TypeError: close()")])
-    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 at the run's end: TypeError: close()"]
+    assert lines == ["quadpend run: foxglove_bridge_node exited with status 1 when the run was stopped: "
+                     "TypeError: close()"]
     lines.clear()
     GraphRun._report_unclean_exits(composed, [node("graph_container", -9, "draining")])
-    assert lines == ["quadpend run: graph_container exited with status -9 at the run's end: draining"]
+    assert lines == ["quadpend run: graph_container exited with status -9 when the run was stopped: draining"]

@@ -232,8 +232,8 @@ class GraphRun:
             expected = (0, None, EXIT_INTERRUPTED) if node.name == self.sim_executable else (0, None)
             if node.proc.returncode not in expected:
                 tail = node.tail(1)
-                self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} at the run's end"
-                          + (f": {tail}" if tail else ""))
+                self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} when the run was "
+                          f"stopped{': ' + tail if tail else ''}")
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGINT the nodes in three waves, each after the previous one has exited: sim_node's process (no new

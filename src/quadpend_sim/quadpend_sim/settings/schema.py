@@ -494,7 +494,8 @@ class SharedParameters(RunModeSettings, PathSettings):
     """The ``/**`` section: what every node declares besides its own section."""
 
     vehicle: VehicleParams = Field(description="quadrotor and pendulum (Tables 1-2)")
-    duration_s: FinitePositive = Field(description="simulated time of one run (s); the paper's 32 s")
+    duration_s: FinitePositive = Field(description=f"simulated time of one run (s), at most {MAX_RUN_TICKS} "
+                                                   "ticks (duration_s / tick_s); the paper's 32 s")
     horizon: HorizonSettings = Field(description="MPC preview (Section 4.1: 10 steps of 0.1 s)")
     viewer_feed_rate_hz: Annotated[Float, Field(ge=0, le=1000), Rule("a finite number in [0, 1000]")] = Field(
         description="sim_node and the outer loop copy the state and the attitude setpoint to viewer/state and "
