@@ -1107,6 +1107,28 @@ def test_replay_republishes_the_recorded_messages_with_clock(tmp_path, context, 
     )
 
 
+@pytest.mark.parametrize("loop", [False, True])
+def test_a_ctrl_c_of_replay_exits_130_unless_it_ends_a_loop(tmp_path, ros_env, loop):
+    """A replay cut short says so (130, one line); a loop, which only Ctrl-C ends, ends with 0 and its counts."""
+    import time
+
+    bag = _good_bag(tmp_path / "bag")  # 20 states over 0.19 s: 19 s at --rate 0.01
+    command = ["quadpend", "replay", str(bag), "--topics", "state", "--rate", "0.01", *(["--loop"] if loop else [])]
+    proc = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        time.sleep(4.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    if loop:
+        assert proc.returncode == 0 and out.startswith("quadpend replay: published "), (out, err)
+    else:
+        assert proc.returncode == 130 and err.strip().splitlines()[-1] == "quadpend replay: interrupted", (out, err)
+
+
 def test_replay_and_record_commands_reject_bad_arguments(tmp_path, capsys):
     bag = _good_bag(tmp_path / "bag")
     assert bag_cli.replay_command([str(bag), "--rate", "0"]) == 1
@@ -1119,6 +1141,12 @@ def test_replay_and_record_commands_reject_bad_arguments(tmp_path, capsys):
     assert bag_cli.replay_command([str(bag), "--topics", "state", "--start", "0.19", "--loop"]) == 1  # no pause
     assert capsys.readouterr().err.strip() == ("quadpend replay: nothing to loop: the replayed messages from "
                                                "start_s 0.19 on span 0 s")
+    assert bag_cli.replay_command([str(bag), "--wait-for-subscribers", "-1"]) == 1
+    assert capsys.readouterr().err.strip() == "quadpend replay: wait_for_subscribers must be an integer >= 0, got -1"
+    assert bag_cli.replay_command([str(bag), "--port", "9000"]) == 1
+    assert capsys.readouterr().err.strip() == "quadpend replay: --port needs --foxglove"
+    assert bag_cli.record_command(["--out", str(tmp_path / "ns"), "--namespace", "1bad"]) == 1
+    assert capsys.readouterr().err.strip().startswith("quadpend record: --namespace '1bad': a ROS namespace is")
     assert bag_cli.replay_command([str(tmp_path / "missing")]) == 1
     assert (
         capsys.readouterr().err.strip() == f"quadpend replay: {tmp_path / 'missing'}: no such bag directory"

@@ -132,3 +132,15 @@ def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_pat
     lines.clear()
     GraphRun._report_unclean_exits(composed, [node("graph_container", -9, "draining")])
     assert lines == ["quadpend run: graph_container exited with status -9 when the run was stopped: draining"]
+
+
+def test_results_refuses_an_output_it_cannot_write_before_any_run(tmp_path, capsys):
+    from quadpend_control.demo import results_command
+
+    (tmp_path / "afile").write_text("")
+    assert results_command(["--out", str(tmp_path)]) == 1
+    assert capsys.readouterr().err.strip() == (f"quadpend results: --out {tmp_path}: is a directory; name the "
+                                               "markdown file to write")
+    assert results_command(["--out", str(tmp_path / "afile" / "results.md")]) == 1
+    assert capsys.readouterr().err.strip() == (f"quadpend results: {tmp_path / 'afile'}: cannot create the "
+                                               f"directory: {tmp_path / 'afile'} is not a directory")

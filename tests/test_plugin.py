@@ -10,6 +10,7 @@ import subprocess
 
 import numpy as np
 import pytest
+import yaml
 from conftest import REPO_ROOT
 
 EXAMPLE = REPO_ROOT / "examples" / "quadpend_example_outer"
@@ -61,6 +62,11 @@ def test_a_plugin_outer_loop_flies_headless_with_its_own_parameters(plugin_env):
                          env=plugin_env, capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
     assert bad.returncode == 1 and bad.stderr.strip() == (
         "quadpend headless: --set 'gentle_node.kp=-1': kp must be a number > 0, got -1.0")
+    # `config show` resolves the same --set: the plug-in's section with its defaults and the value given
+    shown = subprocess.run(["quadpend", "config", "show", "--set", "gentle_node.kp=0.5"], env=plugin_env,
+                           capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
+    assert shown.returncode == 0, shown.stderr
+    assert yaml.safe_load(shown.stdout)["/**/gentle_node"]["ros__parameters"]["kp"] == 0.5
 
 
 @pytest.mark.ros

@@ -786,7 +786,7 @@ def test_a_replay_whose_live_view_fails_says_so(live_run, context, monkeypatch):
         raise RuntimeError("scene builder broke")
 
     monkeypatch.setattr(FoxgloveBridgeNode, "on_sample_period", fail)
-    with pytest.raises(BagError, match="replay: the live view stopped: RuntimeError: scene builder broke"):
+    with pytest.raises(BagError, match=r"^the live view stopped: RuntimeError: scene builder broke"):
         replay(live_run["bag"], rate=20.0, topics=["/state"], publish_clock=False, context=context,
                viewer=("127.0.0.1", 0))
 

@@ -102,7 +102,9 @@ def run_command(argv: list[str]) -> int:
     except QuadpendError as error:
         return report_error("run", error)
     stream = sys.stdout if result.exit_code == 0 else sys.stderr
-    print(f"quadpend run: {result.message}" + (f"; bag: {result.bag_dir}" if result.bag_dir else ""), file=stream)
+    # no bag to name when the run was stopped before the recorder opened it
+    bag = f"; bag: {result.bag_dir}" if result.bag_dir and Path(result.bag_dir).exists() else ""
+    print(f"quadpend run: {result.message}{bag}", file=stream)
     return result.exit_code
 
 

@@ -23,8 +23,17 @@ from quadpend_sim.settings import config
 
 def resolved_yaml(overlays: list[Path], overrides: list[str]) -> str:
     """The validated configuration as params-file YAML (ConfigError on a bad file, key or value)."""
-    layers = config.load_config(overlays, overrides)
-    for node, model in NODE_MODELS.items():
+    from quadpend_control.controllers import registry
+
+    layers = config.load_config(overlays)
+    models = dict(NODE_MODELS)
+    named = {item.partition("=")[0].partition(".")[0] for item in overrides}
+    for spec in registry.outer_loops().values():  # a plug-in's section, with its defaults, when --set names it
+        if spec.section in named and spec.section not in layers:
+            layers = registry.with_defaults(layers, spec)
+            models[spec.section] = spec.model
+    layers = config.apply_overrides(layers, overrides)
+    for node, model in models.items():
         if node in layers:
             model.from_params(config.node_parameters(layers, node))
     return config.params_yaml(layers)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
-from quadpend_sim.errors import QuadpendError, make_directory, reports_errors
+from quadpend_sim.errors import QuadpendError, check_creatable, make_directory, reports_errors
 from quadpend_sim.metrics import format_metrics_table, swing_ratio
 from quadpend_sim.settings import config
 
@@ -133,9 +133,13 @@ def scenario_tables(config_dir: Path) -> list[tuple[str, str, dict]]:
 def results_command(argv: list[str]) -> int:
     """Write docs/results.md from headless runs (which the graph reproduces exactly, see tests)."""
     parser = argparse.ArgumentParser(prog="quadpend results", description=results_command.__doc__)
-    parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    parser.add_argument("--out", type=Path, default=Path("docs/results.md"), metavar="FILE",
+                        help="the markdown file to write (default docs/results.md)")
     parser.add_argument("--config-dir", type=Path, default=config.default_config_path().parent)
     args = parser.parse_args(argv)
+    if args.out.is_dir():
+        raise QuadpendError(f"--out {args.out}: is a directory; name the markdown file to write")
+    check_creatable(args.out.parent)  # before the runs, not after
     sections = scenario_tables(args.config_dir)
     lines = [
         "# Results",
@@ -185,7 +189,10 @@ def results_command(argv: list[str]) -> int:
     ]
     for title, table, _ in sections:
         lines += [f"## {title}", "", table, ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
+    make_directory(args.out.parent)
+    try:
+        args.out.write_text("\n".join(lines))
+    except OSError as error:
+        raise QuadpendError(f"--out {args.out}: cannot write it: {error.strerror or error}") from None
     print(f"quadpend results: wrote {args.out}")
     return 0

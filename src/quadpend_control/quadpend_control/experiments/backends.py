@@ -108,11 +108,16 @@ class RayBackend:
         self._ray = None
 
 
-def make_backend(name: str, workers: int | None = None, address: str | None = None):
+def check_backend(name: str, workers: int | None = None, address: str | None = None) -> None:
+    """ConfigError (one line) for backend options that cannot work, before anything is started or written."""
     if name not in BACKENDS:
         raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {name!r}")
     if address is not None and name != "ray":
         raise ConfigError("--address needs --backend ray")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+
+
+def make_backend(name: str, workers: int | None = None, address: str | None = None):
+    check_backend(name, workers, address)
     return RayBackend(workers, address) if name == "ray" else LocalPool(workers)

@@ -24,7 +24,7 @@ from rich.progress import (
 from rich.text import Text
 
 import quadpend_control
-from quadpend_control.experiments.backends import make_backend
+from quadpend_control.experiments.backends import check_backend, make_backend
 from quadpend_control.experiments.spec import Plan
 from quadpend_control.experiments.store import ResultStore, row, write_plan
 from quadpend_sim.errors import make_directory
@@ -68,6 +68,7 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
         Busy or incompatible directory, bad backend options, a Ray address that does not answer.
     """
     directory = Path(directory)
+    check_backend(backend, workers, address)  # before the directory is made
     make_directory(directory)
     store = ResultStore(directory, plan)
     console = console or Console(stderr=True)

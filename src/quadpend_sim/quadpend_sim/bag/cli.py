@@ -7,6 +7,7 @@ success, 1 with one line ``quadpend <command>: <problem>`` on stderr for anythin
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -75,24 +76,29 @@ def replay_command(argv: list[str]) -> int:
     parser.add_argument("bag", type=Path, metavar="BAG")
     parser.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     parser.add_argument(
-        "--topics", nargs="+", default=None, metavar="TOPIC", help="topics to replay (default all)"
+        "--topics", nargs="+", default=None, metavar="TOPIC", help="topics to replay (default all; 'all' too)"
     )
     parser.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
-    parser.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    parser.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C (then exit 0)")
     parser.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     parser.add_argument(
         "--wait-for-subscribers",
         type=int,
         default=0,
         metavar="N",
-        help="wait until every topic has N subscribers before starting",
+        help="wait until every topic but /clock has N subscribers before starting (at most 10 s)",
     )
     parser.add_argument("--foxglove", action="store_true",
                         help="serve the live view of the replay (Foxglove WebSocket, no authentication: see --host)")
-    parser.add_argument("--port", type=int, default=8765, help="--foxglove: TCP port (default 8765, 0 = any free)")
-    parser.add_argument("--host", default="127.0.0.1",
+    parser.add_argument("--port", type=int, default=None, help="--foxglove: TCP port (default 8765, 0 = any free)")
+    parser.add_argument("--host", default=None,
                         help="--foxglove: address to bind (default 127.0.0.1; others expose the run to the network)")
     args = parser.parse_args(argv)
+    if not args.foxglove and (args.port is not None or args.host is not None):
+        option = "--port" if args.port is not None else "--host"
+        return report_error("replay", QuadpendError(f"{option} needs --foxglove"))
+    args.port = 8765 if args.port is None else args.port
+    args.host = "127.0.0.1" if args.host is None else args.host
     try:
         counts = replay(
             args.bag,
@@ -117,6 +123,10 @@ def replay_command(argv: list[str]) -> int:
         + ")"
     )
     return 0
+
+
+#: a namespace as rcl reads one: tokens of letters, digits and '_', none starting with a digit, joined by '/'
+_NAMESPACE = re.compile(r"/?([A-Za-z_][A-Za-z0-9_]*)(/[A-Za-z_][A-Za-z0-9_]*)*/?")
 
 
 def record_command(argv: list[str]) -> int:
@@ -144,6 +154,12 @@ def record_command(argv: list[str]) -> int:
     parser.add_argument("--namespace", default=None, metavar="NS", help="namespace of the run's topics")
     parser.add_argument("--use-sim-time", action="store_true", help="timestamps from /clock (lockstep runs)")
     args = parser.parse_args(argv)
+    if args.namespace is not None and not _NAMESPACE.fullmatch(args.namespace):
+        return report_error("record", QuadpendError(
+            f"--namespace {args.namespace!r}: a ROS namespace is names of letters, digits and '_' (not starting "
+            "with a digit) joined by '/'"))
+    if str(args.out) in ("", "."):
+        return report_error("record", QuadpendError(f"--out {str(args.out)!r}: name a new bag directory"))
     if args.out.exists():
         return report_error(
             "record",

@@ -103,13 +103,16 @@ class ReplayNode(Node):
         return publishers + ([self.synthetic_clock] if self.synthetic_clock is not None else [])
 
     def wait_for_subscribers(self, count: int, timeout_s: float) -> None:
-        """Until every publisher has ``count`` matched subscriptions; BagError naming a topic on timeout."""
+        """Until every publisher but ``/clock``'s (read by sim-time nodes, not by whom the replay is for) has
+        ``count`` matched subscriptions; BagError naming a topic on timeout."""
         deadline = time.monotonic() + timeout_s
         for publisher in self.all_publishers():
+            if publisher.topic_name == CLOCK_TOPIC:
+                continue
             while publisher.get_subscription_count() < count:
                 if time.monotonic() > deadline:
                     raise BagError(
-                        f"replay: {publisher.topic_name} has {publisher.get_subscription_count()} "
+                        f"{publisher.topic_name} has {publisher.get_subscription_count()} "
                         f"subscribers after {timeout_s} s, waited for {count}"
                     )
                 time.sleep(0.005)
@@ -191,7 +194,7 @@ class _LiveView:
             while publisher.get_subscription_count() < 1:
                 if time.monotonic() > deadline:
                     self.close()
-                    raise BagError(f"replay: the live view did not subscribe to {publisher.topic_name} "
+                    raise BagError(f"the live view did not subscribe to {publisher.topic_name} "
                                    f"within {timeout_s} s")
                 time.sleep(0.005)
 
@@ -218,7 +221,7 @@ class _LiveView:
         while (not shown() or bridge.outbox.pending) and time.monotonic() < deadline and not bridge.exit_code:
             time.sleep(0.01)
         if bridge.exit_code:  # its sampling thread failed: the replay played, the view did not show it
-            raise BagError(f"replay: the live view stopped: {bridge.failure}")
+            raise BagError(f"the live view stopped: {bridge.failure}")
 
     def close(self) -> None:
         self._stop.set()
@@ -288,6 +291,10 @@ def replay(
         raise InputError(f"rate must be a finite number > 0, got {rate!r}")
     if not isinstance(start_s, (int, float)) or not math.isfinite(start_s) or start_s < 0:
         raise InputError(f"start_s must be a finite number >= 0, got {start_s!r}")
+    if isinstance(wait_for_subscribers, bool) or not isinstance(wait_for_subscribers, int) or wait_for_subscribers < 0:
+        raise InputError(f"wait_for_subscribers must be an integer >= 0, got {wait_for_subscribers!r}")
+    if topics is not None and list(topics) == ["all"]:
+        topics = None  # as the recorder's topics: every recorded topic
     raw = read_raw(Path(bag_dir))
     if not raw.messages:
         raise BagError(f"{raw.path}: empty bag: nothing to replay")
@@ -315,12 +322,15 @@ def replay(
                     on_viewer_ready(live_view.bridge.url)
             if wait_for_subscribers > 0:
                 node.wait_for_subscribers(wait_for_subscribers, wait_timeout_s)
+            interrupted = False
             try:
                 node.play(float(rate), float(start_s), loop)
-            except KeyboardInterrupt:
-                pass
-            if live_view is not None:
+            except KeyboardInterrupt:  # the end of a loop; any other replay stopped before its end
+                interrupted = not loop
+            if live_view is not None and not interrupted:
                 live_view.drain(node.counts)
+            if interrupted:
+                raise KeyboardInterrupt
             return dict(node.counts)
         finally:
             if live_view is not None:

@@ -84,6 +84,8 @@ def select_topics(names) -> tuple[TopicSpec, ...]:
         raise ConfigError("topics must name at least one topic (or 'all')")
     if names == ["all"]:
         return RUN_TOPICS
+    if "all" in names:
+        raise ConfigError(f"topics: 'all' stands alone (every run topic), got {names}")
     selected = []
     for name in names:
         spec = _BY_NAME.get(name) or _BY_NAME.get(str(name).lstrip("/"))
