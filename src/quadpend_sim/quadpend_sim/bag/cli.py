@@ -154,7 +154,7 @@ def record_command(argv: list[str]) -> int:
     parser.add_argument("--namespace", default=None, metavar="NS", help="namespace of the run's topics")
     parser.add_argument("--use-sim-time", action="store_true", help="timestamps from /clock (lockstep runs)")
     args = parser.parse_args(argv)
-    if args.namespace is not None and not _NAMESPACE.fullmatch(args.namespace):
+    if args.namespace is not None and args.namespace.strip("/") and not _NAMESPACE.fullmatch(args.namespace):
         return report_error("record", QuadpendError(
             f"--namespace {args.namespace!r}: a ROS namespace is names of letters, digits and '_' (not starting "
             "with a digit) joined by '/'"))
