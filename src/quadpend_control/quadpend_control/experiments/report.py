@@ -9,7 +9,6 @@ each Monte-Carlo factor. Monte-Carlo factors are binned into quartiles of their 
 from __future__ import annotations
 
 import math
-import re
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from scipy import stats
 from quadpend_control.experiments.spec import REPORTED_METRICS
 from quadpend_control.experiments.store import ResultStore, read_plan
 from quadpend_control.experiments.worker import run_layers
+from quadpend_sim.bag.figures import file_stem
 from quadpend_sim.errors import ConfigError
 from quadpend_sim.settings import config
 
@@ -85,12 +85,6 @@ def _short(factor: str, factors: list[str] | None = None) -> str:
     if factors is not None and sum(other.rsplit(".", 1)[-1] == short for other in factors) > 1:
         return factor
     return short
-
-
-def _file_stem(factor: str) -> str:
-    """The factor's whole key as a file name (``mpc_node.input_weights[1]`` -> ``mpc_node.input_weights_1``):
-    distinct factors, distinct figures."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", factor).strip("_")
 
 
 def figure_distributions(runs: Runs, factor: str | None, path: Path) -> None:
@@ -230,8 +224,7 @@ def figure_sensitivity(runs: Runs, table: dict[str, dict[tuple[str, str], float]
         grid = np.array([[table[outer][(m, f)] for f in runs.mc_factors] for m in metrics])
         image = ax.imshow(grid, cmap="RdBu_r", vmin=-1, vmax=1)
         ax.set_xticks(range(len(runs.mc_factors)), [_short(f, runs.mc_factors) for f in runs.mc_factors],
-                      rotation=30,
-                      fontsize=7)
+                      rotation=30, fontsize=7)
         ax.set_yticks(range(len(metrics)), metrics if ax is axes[0][0] else [""] * len(metrics), fontsize=7)
         ax.set_title(LABELS.get(outer, outer), fontsize=9)
         for i in range(len(metrics)):
@@ -295,7 +288,7 @@ def write_report(directory: Path) -> Path:
     lines += ["", "## Distributions", "", "![all runs](figures/distribution_all.png)", ""]
     figure_distributions(runs, None, figures / "distribution_all.png")
     for factor in factors:
-        name = f"distribution_{_file_stem(factor)}.png"
+        name = f"distribution_{file_stem(factor)}.png"  # the whole key: distinct factors, distinct figures
         figure_distributions(runs, factor, figures / name)
         kind = " (Monte-Carlo, quartile bins)" if factor in runs.mc_factors else ""
         lines += [f"### {factor}{kind}", "",

@@ -20,7 +20,6 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import re
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,7 +28,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from quadpend_sim.bag.figures import Curve, FigureSpec, HLine, render_png
+from quadpend_sim.bag.figures import Curve, FigureSpec, HLine, file_stem, render_png
 from quadpend_sim.bag.reader import RunData, read_run
 from quadpend_sim.errors import BagError, ConfigError, InputError, QuadpendError, check_creatable, make_directory
 from quadpend_sim.metrics import (
@@ -420,10 +419,6 @@ def _animation(runs: Sequence[_RunContext], path: Path, frame_times: np.ndarray,
 # ------------------------------------------------------------------------------------------ report
 
 
-def _safe_stem(label: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("_") or "run"
-
-
 def _report(
     out_dir: Path,
     runs: Sequence[_RunContext],
@@ -547,9 +542,9 @@ def analyze(
         raise InputError(f"labels must be distinct, got {labels}")
     stems: dict[str, str] = {}
     for label in labels:  # each run's figures are named by its label
-        if (other := stems.setdefault(_safe_stem(label), label)) != label:
+        if (other := stems.setdefault(file_stem(label), label)) != label:
             raise InputError(f"labels {other!r} and {label!r} name the same figure files "
-                             f"({_safe_stem(label)}_*.png); give the runs distinct labels")
+                             f"({file_stem(label)}_*.png); give the runs distinct labels")
     check_creatable(out_dir)
     for name, value in (("animation_fps", animation_fps), ("animation_max_frames", animation_max_frames)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 2:
@@ -572,7 +567,7 @@ def analyze(
 
     make_directory(out_dir, exist_ok=False)
     specs = {run.label: _figure_specs(run) for run in runs}
-    figures = {label: [render_png(spec, out_dir / f"{_safe_stem(label)}_{spec.name}.png") for spec in run_specs]
+    figures = {label: [render_png(spec, out_dir / f"{file_stem(label)}_{spec.name}.png") for spec in run_specs]
                for label, run_specs in specs.items()}
     comparison_spec = _theta2_comparison_spec(runs) if len(runs) > 1 else None
     comparison = render_png(comparison_spec, out_dir / "theta2_all_runs.png") if comparison_spec else None

@@ -4,6 +4,7 @@ report.md and an interactive plotly figure for report.html. Pure: no rclpy.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,6 +54,12 @@ class FigureSpec:
     equal_aspect: bool = False
     size_in: tuple[float, float] = (7.0, 3.6)
     legend_loc: str = "best"
+
+
+def file_stem(name: str) -> str:
+    """``name`` (a run's label, a sweep factor's key) as a figure's file name: runs of other characters than
+    letters, digits, ``_ . -`` become one ``_`` (``mpc_node.input_weights[1]`` -> ``mpc_node.input_weights_1``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "run"
 
 
 def render_png(spec: FigureSpec, path: Path) -> Path:

@@ -287,11 +287,7 @@ def _namespace(path: Path, topics: dict[str, str], namespace: str | None) -> str
         if topics.get(prefix + "state") != STATE_TYPE:
             raise BagError(f"{path}: no {STATE_TYPE} topic {prefix}state in the bag")
         return prefix
-    prefixes = sorted(
-        name[: -len("state")]
-        for name, msgtype in topics.items()
-        if msgtype == STATE_TYPE and name.endswith("/state")
-    )
+    prefixes = _run_prefixes(topics)
     if not prefixes:
         raise BagError(
             f"{path}: bag without the run topics: no {STATE_TYPE} 'state' topic "
@@ -302,6 +298,12 @@ def _namespace(path: Path, topics: dict[str, str], namespace: str | None) -> str
             f"{path}: several runs in one bag (namespaces {', '.join(prefixes)}); pass a namespace"
         )
     return prefixes[0]
+
+
+def _run_prefixes(topics: dict[str, str]) -> list[str]:
+    """The namespace prefixes of the bag's VehicleState ``state`` topics (one per run)."""
+    return sorted(name[: -len("state")] for name, msgtype in topics.items()
+                  if msgtype == STATE_TYPE and name.endswith("/state"))
 
 
 def _full_name(prefix: str, relative: str) -> str:
@@ -418,8 +420,7 @@ def check_bag(bag_dir, required_topics=CHECK_REQUIRED_TOPICS) -> BagReport:
         )
     required_topics = tuple(required_topics)
     prefix = None  # not a quadpend run: nothing required, or only other topics (an open-loop re-evaluation's)
-    has_run_state = any(t == STATE_TYPE and name.endswith("/state") for name, t in topics_info.items())
-    if has_run_state or "state" in required_topics:
+    if _run_prefixes(topics_info) or "state" in required_topics:
         try:
             prefix = _namespace(layout.path, topics_info, None)
         except BagError:

@@ -299,7 +299,8 @@ def replay(
     if not raw.messages:
         raise BagError(f"{raw.path}: empty bag: nothing to replay")
     selected = _select(raw.topics, raw.namespace, topics, publish_clock)
-    stamps = [m[0] for m in raw.messages if m[1] in set(selected)]
+    replayed = set(selected)
+    stamps = [m[0] for m in raw.messages if m[1] in replayed]
     span_ns = max(stamps) - min(stamps) if stamps else 0  # (in ns, as play() counts: 0.19 s is 190 000 000)
     if round(start_s * 1e9) > span_ns:
         raise InputError(f"start_s {start_s!r} is beyond the end of the replayed messages ({span_ns * 1e-9:.3f} s)")

@@ -121,6 +121,7 @@ class ParameterBinding:
             layers = config.load_layers([config.default_config_path()])
         values = config.node_parameters(layers, node_name)
         others: list[str] = []
+        for_every_node = None  # the keys the process's params files give only to every node, read once if needed
         for name, parameter in node.get_parameters_by_prefix("").items():
             if not _own(name):
                 continue
@@ -130,11 +131,13 @@ class ParameterBinding:
                                 if section != node_name and name in params)
                 # another node's key from a params-file section for every node (`/**`): ignored, as a ROS 2 node
                 # ignores overrides it does not declare; one given to this node by name is a mistake
-                if owners and config.set_only_for_every_node(sys.argv, name, node.get_name()):
+                if owners and for_every_node is None:
+                    for_every_node = config.keys_only_for_every_node(sys.argv, node.get_name())
+                if owners and name in for_every_node:
                     others.append(f"{name} ({', '.join(owners)})")
                     continue
                 raise ConfigError(f"{name}: unknown parameter of {node_name}"
-                                  f"{_unknown_parameter_hint(name, owners, list(self.leaves), layers)}")
+                                  f"{_unknown_parameter_hint(name, node_name, layers)}")
             values[name] = _plain(parameter.value)
         if others:
             node.get_logger().info(f"ignoring parameters of other nodes: {', '.join(others)}")
@@ -223,11 +226,9 @@ class ParameterBinding:
             listener(self.settings)
 
 
-def _unknown_parameter_hint(name: str, owners: list[str], own: list[str], layers: config.Layers) -> str:
-    """`` (it is a parameter of X)``, else the closest of the node's own keys, else of the other nodes' keys."""
-    if owners:
-        return f" (it is a parameter of {', '.join(owners)})"
-    if hint := config.suggestion(name, own):
+def _unknown_parameter_hint(name: str, node_name: str, layers: config.Layers) -> str:
+    """:func:`config.unknown_key_hint`, else the closest of the other nodes' keys (a typo of another node's key)."""
+    if hint := config.unknown_key_hint(layers, node_name, name):
         return hint
     elsewhere = {key: section for section, params in layers.items() for key in params}
     close = difflib.get_close_matches(name, list(elsewhere), n=1, cutoff=0.8)

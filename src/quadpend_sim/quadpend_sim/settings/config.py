@@ -33,7 +33,7 @@ import difflib
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -337,10 +337,10 @@ def _coerce(value: Any, reference: Any, where: str) -> Any:
     raise ConfigError(f"{where} must be {_type_phrase(reference)}, got {value!r} ({_type_name(value)})")
 
 
-def set_only_for_every_node(argv: Sequence[str], key: str, node_name: str) -> bool:
-    """Whether ``argv``'s ``--ros-args`` give ``key`` only in params-file sections for many nodes (``/**``), not in
-    a section of the node's own name (``node``, ``/**/node``, ``/ns/node``) or by ``-p`` (``key:=v``,
-    ``node:key:=v``). False when a params file cannot be read here (then nothing is assumed).
+def keys_only_for_every_node(argv: Sequence[str], node_name: str) -> frozenset[str]:
+    """The keys that ``argv``'s ``--ros-args`` give only in params-file sections for many nodes (``/**``), not in a
+    section of the node's own name (``node``, ``/**/node``, ``/ns/node``) or by ``-p`` (``key:=v``, ``node:key:=v``).
+    Empty when a params file cannot be read here (then nothing is assumed).
 
     A node ignores such a key of another node's, as a ROS 2 node ignores overrides it does not declare; one given
     to it by name is a mistake to report."""
@@ -355,33 +355,28 @@ def set_only_for_every_node(argv: Sequence[str], key: str, node_name: str) -> bo
             rules.append(next(words, ""))
         elif in_ros_args and word == "--params-file":
             files.append(next(words, ""))
-    for rule in rules:
-        name = rule.partition(":=")[0]
-        if name == key or name == f"{node_name}:{key}":
-            return False
-    found = False
+    by_name = {name.removeprefix(f"{node_name}:") for name in (rule.partition(":=")[0] for rule in rules)}
+    for_every_node: set[str] = set()
     for path in files:
         try:
-            document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+            document = yaml.load(Path(path).read_text(encoding="utf-8"), Loader=_FAST_LOADER)
         except (OSError, UnicodeDecodeError, yaml.YAMLError):
-            return False
+            return frozenset()
         for section, body in (document.items() if isinstance(document, dict) else ()):
             params = body.get(PARAMS_KEY) if isinstance(body, dict) else None
-            if not isinstance(params, dict) or not _holds(params, key.split(".")):
-                continue
-            last = str(section).rstrip("/").rsplit("/", 1)[-1]
-            if last == node_name:
-                return False
-            found = True
-    return found
+            if isinstance(params, dict):
+                own = str(section).rstrip("/").rsplit("/", 1)[-1] == node_name
+                (by_name if own else for_every_node).update(_dotted_keys(params))
+    return frozenset(for_every_node - by_name)
 
 
-def _holds(params: Mapping[str, Any], parts: list[str]) -> bool:
-    """Whether the nested (or dotted) mapping ``params`` holds the key ``parts``."""
-    if ".".join(parts) in params:
-        return True
-    head, *rest = parts
-    return bool(rest) and isinstance(params.get(head), dict) and _holds(params[head], rest)
+def _dotted_keys(params: Mapping[str, Any], prefix: str = "") -> Iterator[str]:
+    """The leaf keys of a nested ``ros__parameters`` mapping, dotted (``horizon.steps``)."""
+    for key, value in params.items():
+        if isinstance(value, dict):
+            yield from _dotted_keys(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
 
 
 def suggestion(word: str, candidates: Sequence[str]) -> str:
@@ -390,7 +385,9 @@ def suggestion(word: str, candidates: Sequence[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _unknown_key_hint(layers: Mapping[str, Mapping[str, Any]], node: str, key: str) -> str:
+def unknown_key_hint(layers: Mapping[str, Mapping[str, Any]], node: str, key: str) -> str:
+    """`` (it is a parameter of X)`` when another section of ``layers`` has ``key``, else the closest of
+    ``node``'s keys (its own and the shared ones), else ``""``."""
     elsewhere = sorted(n for n, params in layers.items() if n != node and key in params)
     if elsewhere:
         return f" (it is a parameter of {', '.join(elsewhere)})"
@@ -462,7 +459,7 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
                 where = f"{overlay_path}:{param.line}: {node}: {key}"
                 if not known:
                     raise ConfigError(f"{where}: unknown parameter (not in {base_path})"
-                                      f"{_unknown_key_hint(base, node, key)}")
+                                      f"{unknown_key_hint(base, node, key)}")
                 layers[node].set(key, _coerce(param.value, reference, where),
                                  f"{overlay_path}:{param.line}: {node}", layer)
     return layers
@@ -503,7 +500,7 @@ def apply_overrides(layers: Mapping[str, Mapping[str, Any]], overrides: Sequence
             node, key = SHARED, lhs
         known, reference = _reference(result, node, key)
         if not known:
-            hint = _unknown_key_hint(result, node, key)
+            hint = unknown_key_hint(result, node, key)
             if not hint:
                 qualified = [f"{n}.{k}" if n != SHARED else k for n, params in result.items() for k in params]
                 hint = suggestion(lhs, qualified)
