@@ -161,7 +161,8 @@
     # guards of Eq. 23 (the paper has none): |roll_d|, |pitch_d| <= 30 deg, thrust estimate U1 >= 1 N
     max_tilt_rad: 0.5235987755982988
     min_thrust_n: 1.0
-    # measured velocity (default) or consecutive positions / tick ("numerical differentiation", Section 3.2)
+    # measured velocity (default) or consecutive positions / tick (Section 3.2's "numerical integration",
+    # read as differentiation; docs/control.md)
     velocity_source: measurement
     # mass in Eq. 23's arcsin: 'total' M = m + m1 + m2 (the thrust moves the whole system; docs/control.md)
     # or 'quadrotor' m (the paper's literal Eq. 23)
@@ -175,7 +176,8 @@
     input_weights: [1.0, 100.0, 100.0]
     # P_m of Eq. 13: q (= Q) or dare (infinite-horizon LQR cost-to-go)
     terminal_weight: q
-    # Eqs. 16-17: +-10 deg (Eq. 16's upper bound "1" read as 10; degrees, the paper's units)
+    # Eqs. 16-17: +-10 deg (Eq. 16's upper bound "1" read as 10, and the bounds as degrees, since the paper
+    # gives no unit and +-10 rad would be meaningless; docs/control.md)
     roll_bounds_rad: [-0.17453292519943295, 0.17453292519943295]
     pitch_bounds_rad: [-0.17453292519943295, 0.17453292519943295]
     # Eq. 18: 0 <= U1 <= vehicle.max_thrust_n
@@ -194,12 +196,12 @@
       kd: 4.0
       max_roll_rad: 0.17453292519943295
     kalman:
-      # the paper gives no Q, R. Measure the whole planar state the measurement carries (positions, angles
-      # and their rates; Eq. 8 without the attitude, which the planar model does not carry); R models a
+      # the paper gives no Q, R. Measure the whole planar state (positions, angles and their rates), where
+      # Eq. 8 measures positions and angles only (config/kalman_eq8.yaml flies that filter); R models a
       # 1 mm / 1 mrad sensor (the paper's sensors are exact); Q per 0.1 s MPC step covers the unmodelled
       # inner-loop lag and is set large against R, so with exact sensors the estimate is the measurement
       # and the Kalman run equals the true-state run (0.2271 vs 0.2271 rad); measuring only
-      # [x, z, theta1, theta2] with Q 10x smaller swung 0.240 (docs/results.md). config/noisy_sensors.yaml
+      # [x, z, theta1, theta2] swings 0.240 (docs/results.md). config/noisy_sensors.yaml
       # is the noisy case.
       measured_indices: [0, 2, 6, 7, 8, 10, 14, 15]
       measurement_noise_std: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]

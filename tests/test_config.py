@@ -318,8 +318,6 @@ def test_ints_accepted_for_floats_in_lists_and_scalars(tmp_path, base):
      ["o.yaml:1", "unknown node section 'mpc_nod'", "did you mean 'mpc_node'"]),
     ("/**:\n  ros__parameters:\n    tick_s: fast\n",
      ["o.yaml:3", "tick_s must be a float", "'fast'"]),
-    ("mpc_node:\n  ros__parameters:\n    input_weights: [1.0, 2.0]\n",
-     ["o.yaml:3", "input_weights must be a list of 3 floats", "[1.0, 2.0]"]),
     ("/**:\n  ros__parameters:\n    horizon:\n      steps: 10.0\n",
      ["o.yaml:4", "horizon.steps must be an int", "10.0"]),
     ("/**:\n  ros__parameters:\n    tick_s: true\n",
@@ -422,7 +420,7 @@ def test_overrides_set_node_and_shared_keys(base):
     ("mpc_nod.input_weights=[1,1,1]", ["unknown parameter mpc_nod.input_weights",
                                        "did you mean 'mpc_node.input_weights'"]),
     ("input_weights=[1,1,1]", ["unknown parameter input_weights", "it is a parameter of mpc_node"]),
-    ("mpc_node.input_weights=[1,1]", ["mpc_node.input_weights must be a list of 3 floats", "[1, 1]"]),
+    ("mpc_node.input_weights=[1,x,1]", ["mpc_node.input_weights must be a list of floats", "[1, 'x', 1]"]),
     ("tick_s=abc", ["tick_s must be a float", "'abc'"]),
     ("horizon.steps=2.5", ["horizon.steps must be an int", "2.5"]),
     ("tick_s", ["expected key=value"]),
@@ -594,6 +592,36 @@ def test_a_bad_value_in_the_base_file_names_its_line(tmp_path):
     base = write(tmp_path, "paper.yaml", "\n".join(lines) + "\n")
     assert _node_error(load_config(base=base), "trajectory_node").startswith(
         f"{base}:{number}: trajectory_node: ramp_time_s must be >= 0, got -0.5")
+
+
+def test_a_list_of_another_length_is_checked_by_the_model_and_named_by_its_line(tmp_path):
+    # the file's layer takes lists of any length: only the model knows which lists are fixed
+    overlay = write(tmp_path, "x.yaml", """\
+        mpc_node:
+          ros__parameters:
+            input_weights: [1.0, 2.0]
+        """)
+    assert _node_error(load_config([overlay]), "mpc_node") == (
+        f"{overlay}:3: mpc_node: input_weights must have 3 entries, got 2: [1.0, 2.0]")
+    assert _node_error(load_config(overrides=["mpc_node.input_weights=[1,1]"]), "mpc_node") == (
+        "--set 'mpc_node.input_weights=[1,1]': input_weights must have 3 entries, got 2: [1.0, 1.0]")
+
+
+def test_the_kalman_filter_can_measure_fewer_channels_than_the_shipped_eight(tmp_path):
+    # Eq. 8's positions and angles without their rates: both lists of the channels change length together
+    overlay = write(tmp_path, "x.yaml", """\
+        mpc_node:
+          ros__parameters:
+            kalman:
+              measured_indices: [0, 2, 6, 7]
+              measurement_noise_std: [0.001, 0.001, 0.001, 0.001]
+        """)
+    settings = NODE_MODELS["mpc_node"].from_params(node_parameters(load_config([overlay]), "mpc_node"))
+    assert settings.kalman.measured_indices == (0, 2, 6, 7)
+    alone = load_config(overrides=["mpc_node.kalman.measured_indices=[0,2,6,7]"])
+    assert _node_error(alone, "mpc_node") == (
+        "kalman.measurement_noise_std must have 4 entries (one per measured index), got 8: "
+        "[0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]")
 
 
 def test_a_bad_set_value_is_named_by_its_set_item():

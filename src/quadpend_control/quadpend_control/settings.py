@@ -180,7 +180,7 @@ class KalmanSettings(Settings):
         description="initial estimate std of the 8 planar states, > 0; unmeasured ones start at 0 (SI units)"
     )
     rate: Literal["mpc_step", "tick"] = Field(
-        description="when the filter runs: 'mpc_step' (once per horizon.dt_s, on the MPC model; the paper's) or "
+        description="when the filter runs: 'mpc_step' (once per horizon.dt_s, on the MPC model) or "
         "'tick' (every measurement, on the model discretised at tick_s)"
     )
     model_input: Literal["command", "measured_attitude"] = Field(

@@ -92,7 +92,8 @@ def compute_metrics(*, time_s, x_m, z_m, pitch_rad, theta1_rad, theta2_rad, thru
     saturated : array_like of bool, shape (n,)
         Whether the thrust command was clipped on that tick.
     t1z_n : array_like, shape (n,)
-        z component of the link tension T1 acting on the quadrotor (N, paper Eq. 4's T1Z).
+        z component of the force of link 1 on m1 (N): the paper's Fig. 9 sign, about +(m1 + m2) g at hover;
+        the force on the quadrotor (Eq. 4's T1) is its negative.
     x_ref_m, z_ref_m : array_like, shape (n,)
         Reference point of each tick (m).
     path : ParabolaTrajectory

@@ -2,7 +2,8 @@
 
 The planar model of paper Eqs. 5-11 has no y: its roll input column is zero, so an MPC leaves y open-loop
 and the vehicle drifts once rotor saturation yaws it (the pitch then pushes partly along y). A PD on y
-closes the channel through the roll setpoint, inverting ``ÿ = -U1 sin φ / M`` (paper Eq. 4 at ψ = 0)::
+closes the channel through the roll setpoint, inverting ``ÿ = -U1 sin φ / M`` (paper Eq. 4 at ψ = 0, with
+the whole mass M = m + m1 + m2 where Eq. 4 has the quadrotor's m)::
 
     u_y = -kp y - kd ẏ,     φ_d = -arcsin(M u_y / U1)
 

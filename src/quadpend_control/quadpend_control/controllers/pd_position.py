@@ -9,14 +9,14 @@ z is held by the inner z loop, which receives ``z_d, ż_d, z̈_d``)::
 
     φ_d = -arcsin(u_y M / U1),     θ_d = arcsin(u_x M / (U1 cos φ_d))
 
-from ``ẍ = U1 cos φ sin θ / M`` and ``ÿ = -U1 sin φ / M`` (Eq. 4 at ψ = 0), M = m + m1 + m2 (the thrust moves
-the whole system horizontally at small swing). ``U1`` is the thrust the inner loop is producing,
-estimated as ``M (g + u_z) / (cos φ cos θ)`` from the measured attitude and Eq. 24's ``u_z`` (the vertical
-command at the outer gains), bounded to ``[min_thrust_n, max_thrust_n]`` so the arcsin never divides by ~0.
-The arcsin arguments are clipped to [-1, 1] and the angles to ``±max_tilt_rad``. The paper's "derivatives
-are obtained by the numerical integration" means differentiation: ``velocity_source: difference`` takes
-``(x_k - x_{k-1}) / dt``; the default ``measurement`` reads the measured velocity. Reference derivatives
-come from the trajectory.
+from ``ẍ = U1 cos φ sin θ / M`` and ``ÿ = -U1 sin φ / M``: Eq. 4 at ψ = 0 with M = m + m1 + m2 where Eq. 4 has
+the quadrotor's m (the thrust moves the whole system horizontally at small swing). ``U1`` is the thrust the
+inner loop is producing, estimated as ``M (g + u_z) / (cos φ cos θ)`` from the measured attitude and Eq. 24's
+``u_z`` (the vertical command at the outer gains), bounded to ``[min_thrust_n, max_thrust_n]`` so the arcsin
+never divides by ~0. The arcsin arguments are clipped to [-1, 1] and the angles to ``±max_tilt_rad``. The
+paper's "derivatives are obtained by the numerical integration" means differentiation: ``velocity_source:
+difference`` takes ``(x_k - x_{k-1}) / dt``; the default ``measurement`` reads the measured velocity. Reference
+derivatives come from the trajectory.
 """
 
 import math

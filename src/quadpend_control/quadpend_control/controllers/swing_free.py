@@ -2,7 +2,8 @@
 implies, and an error-state MPC that tracks it (the third outer loop, ``swingfree``; docs/controllers.md
 explains the choice).
 
-1. **Time law** (:class:`SwingFreePlan`). The task is the path, not the paper's 12 s trapezoid in time, so
+1. **Time law** (:class:`SwingFreePlan`). The task is the path, not the reference's 12 s trapezoid in time
+   (quadpend's, since the paper gives no time law), so
    the loop plans its own x(t) of the lower mass m2 from ``start_x_m`` to ``end_x_m`` in
    ``motion_duration_s``: a smooth bang-bang acceleration, ``+A`` for the first half and ``-A`` for the
    second, with transitions of ``jerk_time_s`` (2 ``jerk_time_s`` through zero in the middle) shaped by a

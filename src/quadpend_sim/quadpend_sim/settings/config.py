@@ -309,7 +309,7 @@ def _type_phrase(reference: Any) -> str:
     kind = _type_name(reference)
     if kind != "list":
         return f"{_ARTICLE[kind]} {kind}"
-    return f"a list of {len(reference)} {_type_name(reference[0])}s"
+    return f"a list of {_type_name(reference[0])}s"
 
 
 def _coerce_scalar(value: Any, reference: Any) -> tuple[bool, Any]:
@@ -324,9 +324,11 @@ def _coerce_scalar(value: Any, reference: Any) -> tuple[bool, Any]:
 
 
 def _coerce(value: Any, reference: Any, where: str) -> Any:
-    """``value`` converted to the type of ``reference`` (int -> float allowed), else a ConfigError."""
+    """``value`` converted to the type of ``reference`` (int -> float allowed), else a ConfigError. A list may have
+    another length than ``reference``'s: the settings models check the lengths (``kalman.measured_indices`` and
+    its noise list have as many entries as the channels measured)."""
     if isinstance(reference, list):
-        if isinstance(value, list) and len(value) == len(reference):
+        if isinstance(value, list) and value:
             converted = [_coerce_scalar(item, reference[0]) for item in value]
             if all(ok for ok, _ in converted):
                 return [item for _, item in converted]
