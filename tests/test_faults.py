@@ -786,7 +786,10 @@ def test_a_full_disk_stops_the_recorder_with_one_line_and_keeps_what_was_flushed
 
 
 def test_an_unwritable_bag_directory_stops_the_run_with_one_line_before_tick_0(tmp_path, ros_env):
-    """--record into a place nobody can write (the tests run as root, so chmod cannot forbid it; /proc can)."""
+    """--record into a place nobody can write (the tests run as root, so chmod cannot forbid it; /proc can). The run
+    directory of an earlier run (``--logs`` again) holds its recorder's marker: it must not pass for this one's."""
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "recorder.ready").write_text("ok\n")
     result = subprocess.run(["quadpend", "run", "--outer", "pd", "--record", "/proc/quadpend_bag",
                              "--logs", str(tmp_path / "logs")], env=ros_env, capture_output=True, text=True,
                             timeout=120)
@@ -861,6 +864,87 @@ def test_a_failed_node_outranks_an_interrupted_one_in_the_exit_status(ros_env):
     statuses = [subprocess.run([sys.executable, "-c", script, code], env=ros_env, capture_output=True, text=True,
                                timeout=60).returncode for code in ("2", "0")]
     assert statuses == [2, 130]
+
+
+@pytest.mark.parametrize("clock", ["timer", "deadline"])
+def test_a_composed_run_ended_by_another_node_stops_sim_node_with_that_reason(ros_env, clock):
+    """node_support.run_nodes: when another node ends the run (a recorder's write error: its done_future, exit 2),
+    sim_node is stopped as on a signal and ends its run before the nodes are destroyed: no tick thread left on
+    destroyed publishers, its summary names the cause, and the status is the failure."""
+    script = textwrap.dedent(
+        """
+        import sys
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.task import Future
+        from quadpend_sim.nodes.sim_node import SimNode
+        from quadpend_sim.ros.node_support import run_nodes
+
+        class Failing(Node):
+            def __init__(self):
+                super().__init__("recorder_node")
+                self.exit_code = 0
+                self.done_future = Future()
+                self.create_timer(1.0, self.fail)
+
+            def fail(self):
+                self.exit_code = 2
+                self.done_future.done() or self.done_future.set_result(2)
+
+        built = []
+
+        def sim():
+            built.append(SimNode(parameter_overrides=[
+                Parameter("clock_mode", value="realtime"), Parameter("realtime_clock", value=sys.argv[1]),
+                Parameter("start_gate", value=["state:publishers:1"]), Parameter("duration_s", value=20.0)]))
+            return built[0]
+
+        code = run_nodes([("recorder_node", Failing), ("sim_node", sim)])
+        node = built[0]
+        alive = node.clock is not None and node.clock._thread.is_alive()
+        print("done", node.done, "code", node.exit_code, "thread", alive)
+        sys.exit(code)
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script, clock], env=ros_env, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert "done True code 130 thread False" in done.stdout, (done.stdout, done.stderr)
+    assert "stopped before the end: another node of the run ended it: tick " in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and "by a signal" not in done.stderr, done.stderr
+
+
+def test_an_exception_on_sim_node_s_deadline_thread_ends_the_run_with_status_1(ros_env):
+    """The deadline clock's thread would die alone and leave the node waiting for ever; the run ends instead, with
+    the traceback in the log and the reason in the summary."""
+    script = textwrap.dedent(
+        """
+        import sys
+        from rclpy.parameter import Parameter
+        from quadpend_sim.nodes.sim_node import SimNode
+        from quadpend_sim.ros.node_support import run_nodes
+
+        def sim():
+            node = SimNode(parameter_overrides=[
+                Parameter("clock_mode", value="realtime"), Parameter("realtime_clock", value="deadline"),
+                Parameter("start_gate", value=["state:publishers:1"]), Parameter("duration_s", value=20.0)])
+            advance = node.core.advance
+
+            def failing_advance(command):
+                if node.core.tick == 20:
+                    raise RuntimeError("boom in the plant")
+                return advance(command)
+
+            node.core.advance = failing_advance
+            return node
+
+        sys.exit(run_nodes([("sim_node", sim)]))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done.stderr
+    assert "RuntimeError: boom in the plant" in done.stderr
+    assert "tick thread failed: RuntimeError: boom in the plant: tick 20, " in done.stderr, done.stderr
 
 
 def test_nodes_on_their_own_executor_thread_spin_apart_and_a_callback_error_there_ends_the_run(ros_env):

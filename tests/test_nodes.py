@@ -118,6 +118,21 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     assert min(s.position.z for s in states) > -0.05
 
 
+def test_a_rejected_lockstep_command_before_the_start_gate_opens_moves_nothing(context):
+    """A stray invalid command for tick 0 must not step the plant past the start gate: tick 1 would go out before
+    tick 0, and the companions would read the gate's tick 0 as a new run."""
+    from quadpend_sim.nodes.sim_node import SimNode
+    from quadpend_sim.ros import wire
+
+    node = SimNode(context=context)  # lockstep; nobody else on the graph, so the gate stays closed
+    try:
+        node.on_command(wire.encode_inputs([math.nan, 0.0, 0.0, 0.0], np.zeros(4), 0, 0, "base_link"))
+        node.on_command(wire.encode_inputs([15.0, 0.0, 0.0, 0.0], np.zeros(4), 0, 0, "base_link"))
+        assert (node.started, node.core.tick, node.published_states, node.commands.rejected) == (False, 0, 0, 1)
+    finally:
+        node.destroy_node()
+
+
 @pytest.mark.parametrize("clock", ["timer", "deadline"])
 def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flown_path(clock, ros_env, context):
     """Both realtime clocks count late ticks, worst lateness, drift, the period error of the tick starts and the

@@ -105,6 +105,8 @@ def _applied(node, name: str):
             return getattr(node.limits, key)
         if name == "flown_path_points":
             return node.flown.maxlen  # the trail the next visualisation tick publishes
+        if name == "stale_command_ticks":
+            return node.commands.stale_command_ticks  # the fail-safe's guard
         return getattr(node.settings, name)  # read from the node's settings every tick
     if kind == "trajectory_node":
         if group == "horizon":
@@ -183,6 +185,32 @@ def test_every_declared_parameter_is_applied_or_refused_as_read_only(name, defau
     finally:
         if name == "recorder_node":
             node.finish()
+        node.destroy_node()
+
+
+def test_a_change_the_mpc_cannot_be_built_from_is_refused_or_undone_and_the_loop_flies_on(default_context):
+    """A horizon.dt_s that is no multiple of tick_s is refused by the model; a DARE terminal weight without a finite
+    solution is only found by building: the loop in force stays, and the parameters say its values again. The
+    number of Kalman channels changes in one atomic request (two lists of one length)."""
+    from quadpend_control.nodes.mpc_node import MpcNode
+
+    node = MpcNode()
+    try:
+        before = node.loop
+        result = node.set_parameters([Parameter("horizon.dt_s", value=0.105)])[0]
+        assert not result.successful and "must be an integer multiple >= 1 of tick_s" in result.reason
+        results = node.set_parameters([Parameter("terminal_weight", value="dare"),
+                                       Parameter("state_weights", value=[0.0] * 8)])
+        assert all(r.successful for r in results)
+        assert node.loop is before
+        assert node.get_parameter("terminal_weight").value == "q"
+        assert list(node.get_parameter("state_weights").value) == list(before.mpc.settings.state_weights)
+        assert node.params.settings.terminal_weight == "q"
+        result = node.set_parameters_atomically([Parameter("kalman.measured_indices", value=[0, 2, 6, 7]),
+                                                 Parameter("kalman.measurement_noise_std", value=[0.001] * 4)])
+        assert result.successful, result.reason
+        assert node.loop.estimator.settings.measured_indices == (0, 2, 6, 7)
+    finally:
         node.destroy_node()
 
 

@@ -284,8 +284,24 @@ class LateralHoldGroup(Settings):
     lateral: LateralHoldSettings = Field(description="lateral y hold (group)")
 
 
+def solve_period_ticks(horizon_dt_s: float, tick_s: float) -> int:
+    """``horizon_dt_s / tick_s``, the ticks between two solves of an MPC that steps at ``horizon_dt_s``; a
+    ValueError unless it is an integer >= 1 (within 1e-9)."""
+    ratio = horizon_dt_s / tick_s
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
+        raise ValueError(f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
+                         f"({tick_s!r}), got ratio {ratio!r}")
+    return int(steps)
+
+
 class MpcNodeParameters(SharedParameters, MPCSettings, EstimatorGuardSettings, LateralHoldGroup):
     """Everything ``mpc_node`` declares."""
+
+    @model_validator(mode="after")
+    def _solves_on_ticks(self):
+        solve_period_ticks(self.horizon.dt_s, self.tick_s)
+        return self
 
 
 # ============================================================================== swingfree_node
@@ -332,6 +348,11 @@ class SwingFreeSettings(PlanarMPCSettings, LateralHoldGroup):
 
 class SwingfreeNodeParameters(SharedParameters, SwingFreeSettings):
     """Everything ``swingfree_node`` declares."""
+
+    @model_validator(mode="after")
+    def _solves_on_ticks(self):
+        solve_period_ticks(self.horizon.dt_s, self.tick_s)
+        return self
 
 
 #: every section of config/paper.yaml -> the model of what that node declares

@@ -16,7 +16,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sparse
 
-from quadpend_control.settings import MPCSettings
+from quadpend_control.settings import MPCSettings, solve_period_ticks
 from quadpend_sim.errors import ConfigError, InputError
 
 
@@ -83,13 +83,11 @@ class MPCResult:
 
 def ticks_per_solve(horizon_dt_s: float, tick_s: float) -> int:
     """Ticks between two MPC solves, ``horizon_dt_s / tick_s``: an outer loop solves on every tick that is a
-    multiple of it; a ConfigError unless it is an integer >= 1 (within 1e-9)."""
-    ratio = horizon_dt_s / tick_s
-    steps = round(ratio)
-    if steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
-        raise ConfigError(f"horizon.dt_s ({horizon_dt_s!r}) must be an integer multiple >= 1 of tick_s "
-                          f"({tick_s!r}), got ratio {ratio!r}")
-    return int(steps)
+    multiple of it; a ConfigError unless it is an integer >= 1 (within 1e-9; the MPC nodes' models check it)."""
+    try:
+        return solve_period_ticks(horizon_dt_s, tick_s)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
 
 
 class LinearMPC:
@@ -158,7 +156,14 @@ class LinearMPC:
         q_diag = np.array(settings.state_weights)
         r_diag = np.array(settings.input_weights)
         if settings.terminal_weight == "dare":
-            p_term = scipy.linalg.solve_discrete_are(a_d, b_d, np.diag(q_diag), np.diag(r_diag))
+            try:
+                p_term = scipy.linalg.solve_discrete_are(a_d, b_d, np.diag(q_diag), np.diag(r_diag))
+            except (np.linalg.LinAlgError, ValueError) as error:  # Q leaves an unstable mode unweighted, ...
+                raise ConfigError(
+                    f"terminal_weight 'dare': the Riccati equation of state_weights "
+                    f"{list(settings.state_weights)!r} and input_weights {list(settings.input_weights)!r} has no "
+                    f"finite solution ({str(error).rstrip('.')}); weigh the states the inputs move, or use "
+                    "terminal_weight 'q'") from None
             p_term = 0.5 * (p_term + p_term.T)
         else:
             p_term = np.diag(q_diag)

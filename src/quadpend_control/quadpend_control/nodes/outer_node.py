@@ -20,7 +20,7 @@ from quadpend_control.controllers.registry import previewed_horizon
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
-from quadpend_sim.errors import InputError
+from quadpend_sim.errors import ConfigError, InputError
 from quadpend_sim.guards import check_measurement, check_tick
 from quadpend_sim.reference.preview import fit_horizon
 from quadpend_sim.ros import adapters as ra
@@ -60,6 +60,7 @@ class OuterLoopNode(Node):
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only
         self.tick_ns = round(self.mode.tick_s * 1e9)
         self.failures = 0
+        self._in_force = None  # (settings, loop, preview horizon) of the last loop built
         self.build_loop(self.params.settings)
         self._built_loop()  # now, not in the first tick
         self.params.on_change(self.build_loop)
@@ -82,8 +83,21 @@ class OuterLoopNode(Node):
 
     def _built_loop(self):
         if self._loop is None:
-            self._loop = self.make_loop(self._loop_settings)
+            try:
+                self._loop = self.make_loop(self._loop_settings)
+            except ConfigError as error:
+                if self._in_force is None:
+                    raise  # at start: the node cannot run (one line, run_node)
+                # a change the settings model took but the loop cannot be built from (a DARE without a finite
+                # solution, a hover thrust outside the MPC's bounds): the loop in force flies on, and the
+                # parameters say its values again
+                settings, self._loop, self._preview_horizon = self._in_force
+                self._loop_settings = settings
+                self.params.restore(settings)
+                self.get_logger().error(f"parameter change not applied: {error}; the loop keeps its settings")
+                return self._loop
             self._preview_horizon = previewed_horizon(self._loop, self._loop_settings)
+            self._in_force = (self._loop_settings, self._loop, self._preview_horizon)
         return self._loop
 
     @property
@@ -102,6 +116,7 @@ class OuterLoopNode(Node):
         self.sync = TickSynchronizer(("measurement", "horizon"), self.sync_mode, trigger="measurement")
         self.runs = RunBoundary()
         self.rejected_inputs = 0
+        self.latest_tick = 0  # of the newest inputs processed: what the diagnostics are stamped with
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
         self.viewer_feed = ViewerFeed(self, AttitudeSetpointMsg, ra.TOPIC_VIEWER_SETPOINT,
                                       self.mode.viewer_feed_rate_hz)
@@ -155,6 +170,7 @@ class OuterLoopNode(Node):
         self.publish_status(DiagnosticStatus.WARN, str(error))
 
     def process(self, tick: int, msgs: dict) -> None:
+        self.latest_tick = tick
         measurement = msgs["measurement"]  # finite: on_input checked it
         try:
             horizon, accel = ra.horizon_to_planar(self.fit_horizon(*msgs["horizon"]))
@@ -233,5 +249,7 @@ class OuterLoopNode(Node):
         items = {"rejected_inputs": self.rejected_inputs, **(values or {})}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in items.items()]
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        # the tick's time, as every stream of the run (realtime's node clock is the wall clock); a rejected
+        # input's own tick may be anything, so the newest tick processed
+        array.header.stamp = ra.tick_stamp(self.latest_tick, self.tick_ns)
         self.diagnostics_pub.publish(array)

@@ -54,6 +54,7 @@ class PdAttitudeNode(Node):
         # 0.4 s), which inside the first tick makes a realtime run fly its first 50 ticks on the fail-safe
         kernels.compile_all()
         self.rejected_inputs = 0
+        self.latest_tick = 0  # of the newest measurement: what the diagnostics are stamped with
         self.inputs_pub = self.create_publisher(ControlInputs, ra.TOPIC_INPUTS, STREAM_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, ra.TOPIC_DIAGNOSTICS, VIS_QOS)
         # raw: the state and the setpoint are read from the bytes, without converting the messages (ros/wire.py)
@@ -107,6 +108,7 @@ class PdAttitudeNode(Node):
             self.reject(error)
             return
         self.check_new_run("measurement", tick)
+        self.latest_tick = tick
         if self.watchdog.outer_loop_silent(tick):
             setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)
             if self.watchdog.just_tripped:
@@ -133,7 +135,9 @@ class PdAttitudeNode(Node):
         status.values = [KeyValue(key="rejected_inputs", value=str(self.rejected_inputs)),
                          KeyValue(key="safe_setpoint_ticks", value=str(self.watchdog.safe_ticks))]
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        # the tick's time, as every stream of the run (realtime's node clock is the wall clock); a rejected
+        # input's own tick may be anything, so the newest measurement's
+        array.header.stamp = ra.tick_stamp(self.latest_tick, self.tick_ns)
         self.diagnostics_pub.publish(array)
 
 

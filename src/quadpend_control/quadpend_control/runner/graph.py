@@ -34,6 +34,9 @@ STREAM_TOPICS = (
     "control_inputs",
 )
 
+#: the file in a run's directory the recorder writes once its bag is open and every reader is made
+RECORDER_READY_FILE = "recorder.ready"
+
 
 @dataclass(frozen=True)
 class NodeSpec:
@@ -316,7 +319,7 @@ def plan_run(
         info_path.write_text(run_info or params_path.read_text())
         recorder_args = ("-p", config.string_argument("output_dir", record),
                          "-p", config.string_argument("run_info_path", info_path),
-                         "-p", config.string_argument("ready_file", run_path / "recorder.ready"))
+                         "-p", config.string_argument("ready_file", run_path / RECORDER_READY_FILE))
         plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
     outer_node = outer_loop(outer).node
     for node in graph_nodes(outer):

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from quadpend_control.runner.graph import (
     RECORDER,
+    RECORDER_READY_FILE,
     VIEWER_GATED_TOPICS,
     ProcessSpec,
     check_viewer_port,
@@ -141,6 +142,9 @@ class GraphRun:
         return node
 
     def start(self) -> None:
+        # a directory of an earlier run (--logs DIR again) holds its markers: they would pass for this run's
+        for marker in (self.run_dir / RECORDER_READY_FILE, self.viewer_ready_file):
+            marker.unlink(missing_ok=True)
         if self.viewer is not None:
             self._start_viewer()
         for process in self.plan.processes:
@@ -155,7 +159,7 @@ class GraphRun:
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
         """The recorder has opened its bag and created every subscription (it then writes ``ready_file``)."""
-        marker = self.run_dir / "recorder.ready"
+        marker = self.run_dir / RECORDER_READY_FILE
         deadline = time.monotonic() + timeout_s
         recorder = self.nodes[-1]
         while time.monotonic() < deadline:

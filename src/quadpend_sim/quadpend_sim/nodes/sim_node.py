@@ -25,6 +25,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 
 import numpy as np
@@ -128,6 +129,7 @@ class SimNode(Node):
         self.gate = StartGate(self, self.settings.start_gate)
         self.start_deadline = time.monotonic() + self.settings.start_timeout_s
         self.stop_requested = False
+        self.stop_reason = ""
         self.get_logger().info(
             f"{self.settings.clock_mode} simulation of {self.settings.duration_s} s at "
             f"{1 / self.settings.tick_s:.0f} Hz, "
@@ -138,6 +140,8 @@ class SimNode(Node):
         with self.lock:  # never mid-tick: the tick thread reads the settings and appends to the trail
             self.settings = settings
             self.limits = settings.divergence
+            if hasattr(self, "commands"):  # (built after the first call) the guard counts with its own copy
+                self.commands.stale_command_ticks = settings.stale_command_ticks
             if self.flown.maxlen != settings.flown_path_points:
                 self.flown = deque(self.flown, maxlen=settings.flown_path_points)
 
@@ -208,8 +212,8 @@ class SimNode(Node):
             self.get_logger().warning(
                 f"{error} (holding the last valid command; {self.commands.rejected} rejected)",
                 throttle_duration_sec=1.0)
-            if self.lockstep and tick == self.core.tick:
-                self.step_and_publish()  # a rejected command still answers its tick
+            if self.lockstep and self.started and not self.done and tick == self.core.tick:
+                self.step_and_publish()  # a rejected command still answers its tick (once the run has begun)
             return
         if self.lockstep:
             if tick != self.core.tick or not self.started or self.done:
@@ -227,13 +231,15 @@ class SimNode(Node):
         else:
             self.commands.take(tick, command)
 
-    def request_stop(self) -> None:
-        """SIGINT/SIGTERM (run_node): only a flag, the timers end the run between ticks, after the last acks."""
+    def request_stop(self, reason: str = "stopped by a signal before the end") -> None:
+        """SIGINT/SIGTERM (run_node), or another node of a composed run that ended it (``reason``): only a flag,
+        the timers end the run between ticks, after the last acks."""
+        self.stop_reason = reason
         self.stop_requested = True
 
     def stop_if_requested(self) -> bool:
         if self.stop_requested and not self.done:
-            self.finish(EXIT_INTERRUPTED, "stopped by a signal before the end")
+            self.finish(EXIT_INTERRUPTED, self.stop_reason)
         return self.done
 
     def lockstep_watchdog(self) -> None:
@@ -274,19 +280,25 @@ class SimNode(Node):
                 self.try_start()
 
     def realtime_tick(self) -> bool:
-        """One deadline of the clock thread: tick 0 is published, every later one advances; False ends it."""
+        """One deadline of the clock thread: tick 0 is published, every later one advances; False ends it. An
+        exception ends the run (exit 1, its traceback in the log), as one raised in an executor's callback ends
+        the node: the thread alone would die, and the node wait for ever."""
         with self.lock:
             if self.done:
                 return False
-            if self.published_states == 0:
-                self.publish_tick()
-                if self.settings.realtime_fifo_priority > 0:
-                    scheduling = self.clock.scheduling  # set by the clock thread before its first deadline
-                    granted = scheduling.startswith("SCHED_FIFO ")
-                    (self.get_logger().info if granted else self.get_logger().warning)(
-                        f"tick thread: {scheduling}")
-            else:
-                self.step_and_publish()
+            try:
+                if self.published_states == 0:
+                    self.publish_tick()
+                    if self.settings.realtime_fifo_priority > 0:
+                        scheduling = self.clock.scheduling  # set by the clock thread before its first deadline
+                        granted = scheduling.startswith("SCHED_FIFO ")
+                        (self.get_logger().info if granted else self.get_logger().warning)(
+                            f"tick thread: {scheduling}")
+                else:
+                    self.step_and_publish()
+            except Exception as error:
+                self.get_logger().error(f"tick thread failed:\n{traceback.format_exc()}")
+                self.finish_locked(1, f"tick thread failed: {type(error).__name__}: {error}")
             return not self.done
 
     # --- integration -----------------------------------------------------------------------------------

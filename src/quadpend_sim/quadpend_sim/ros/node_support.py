@@ -214,6 +214,15 @@ class ParameterBinding:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
+    def restore(self, settings) -> None:
+        """Make ``settings`` (valid, from this binding) the ones in force again, and the node's parameters say
+        so, without calling the listeners: a node that could not apply an accepted change keeps what it runs."""
+        self.settings, self.values = settings, settings.to_params()
+        changed = [Parameter(name, value=value) for name, value in self.values.items()
+                   if _plain(self._node.get_parameter(name).value) != value]
+        if changed:  # _after_set finds nothing changed against the values restored: no listener is called
+            self._node.set_parameters(changed)
+
     def _after_set(self, parameters: list[Parameter]) -> None:
         if not any(p.name in self.leaves for p in parameters):
             return
@@ -455,14 +464,14 @@ def wait_for_acknowledgements(nodes, timeout_s: float = _ACK_WAIT_S) -> None:
             publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
 
 
-def report_unfinished(built) -> None:
+def report_unfinished(built, reason: str = "stopped by a signal before the end") -> None:
     """On stderr, where each ``(name, node)`` with a ``summary()`` that is not ``done`` stopped (a SIGINT/SIGTERM
-    before the run's end: sim_node's tick and counts)."""
+    before the run's end, or ``reason``: sim_node's tick and counts)."""
     import sys
 
     for name, node in built:
         if getattr(node, "done", True) is False and hasattr(node, "summary"):
-            print(f"{name}: stopped by a signal before the end: {node.summary()}", file=sys.stderr, flush=True)
+            print(f"{name}: {reason}: {node.summary()}", file=sys.stderr, flush=True)
 
 
 def run_node(factory, name: str, args=None) -> int:
@@ -611,6 +620,23 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             while not done.done() and nodes[0].context.ok():
                 act_on_stop_request()
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
+            # a node that ended the run on its own (a recorder's write error, a failed bridge) leaves sim_node
+            # mid-run: it is stopped as on a signal, with the reason, and gets the same grace to end its run
+            running = [node for node in stoppable
+                       if getattr(node, "done", True) is False and getattr(node, "done_future", None) is not None]
+            if running and not stop.requested and nodes[0].context.ok():
+                ended = Future()
+
+                def on_node_end(_) -> None:
+                    if not ended.done() and all(node.done_future.done() for node in running):
+                        ended.set_result(True)
+
+                for node in running:
+                    node.request_stop("stopped before the end: another node of the run ended it")
+                    node.done_future.add_done_callback(on_node_end)
+                grace_ends = time.monotonic() + _STOP_GRACE_S
+                while not ended.done() and nodes[0].context.ok() and time.monotonic() < grace_ends:
+                    executor.spin_until_future_complete(ended, timeout_sec=_SPIN_SLICE_S)
             timer_node.destroy_timer(stop_timer)
         except ExternalShutdownException:
             pass
@@ -640,7 +666,8 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 executor_of[node].remove_node(node)
                 node.destroy_node()
             stop.ignore_from_now_on()
-        report_unfinished(built)
+        report_unfinished(built, "stopped by a signal before the end" if stop.requested
+                          else "stopped before the end: another node of the run ended it")
         if control_error:  # also one raised after the run's end, while the nodes closed
             raise control_error[0]
         codes = [int(getattr(node, "exit_code", 0)) for node in reversed(nodes)]
