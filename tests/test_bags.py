@@ -1107,6 +1107,29 @@ def test_replay_republishes_the_recorded_messages_with_clock(tmp_path, context, 
     )
 
 
+def test_the_replay_waits_for_subscribers_of_its_volatile_topics_only(tmp_path, context):
+    """--wait-for-subscribers: a latched topic (planned_path, the run info, which quadpend's recorder takes from its
+    own run and never subscribes) reaches a later subscriber anyway, so the wait is for the volatile ones; a
+    recorder started first then gets tick 0."""
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.bag.replay import ReplayNode
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    bag = tmp_path / "bag"
+    write_synthetic_run(bag, 0.3, with_mpc=False, with_clock=True)
+    raw = read_raw(bag, ["/state", "/planned_path"])
+    listener = rclpy.create_node("replay_listener", context=context)
+    node = ReplayNode(raw, ["/state", "/planned_path"], publish_clock=True, context=context)
+    try:
+        listener.create_subscription(VehicleState, "state", lambda _: None, STREAM_QOS)
+        node.wait_for_subscribers(1, 5.0)  # nobody reads planned_path (or /clock)
+        with pytest.raises(BagError, match=r"/state has 1 subscribers after 0\.2 s, waited for 2"):
+            node.wait_for_subscribers(2, 0.2)
+    finally:
+        node.destroy_node()
+        listener.destroy_node()
+
+
 @pytest.mark.parametrize("loop", [False, True])
 def test_a_ctrl_c_of_replay_exits_130_unless_it_ends_a_loop(tmp_path, ros_env, loop):
     """A replay cut short says so (130, one line); a loop, which only Ctrl-C ends, ends with 0 and its counts."""

@@ -270,7 +270,9 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
     pd_attitude_node (the tick's stamp overflowed a header), and a rejected input still read as a new run's first
     tick and restarted the controller. A tick no run has, a non-finite measurement and an empty horizon are now
     rejected and counted first; the nodes keep flying the run, unrestarted. In realtime sim_node rejects a command
-    older than the one it holds or for a tick it has not published."""
+    older than the one it holds or for a tick it has not published, and a reference outside the held one's tick to
+    the current one; trajectory_node answers no non-finite state, and an outer loop restarts for no horizon it
+    cannot read."""
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
 
@@ -311,7 +313,13 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         mpc.on_input("measurement", *wire.read_state(state_bytes(huge)))
         mpc.on_input("measurement", *wire.read_state(state_bytes(0, math.nan)))
         mpc.on_horizon(horizon_bytes(0, steps=0))
-        assert mpc.rejected_inputs == 3 and mpc.loop is loop and len(published) == 3  # not restarted
+        # a horizon of an older tick that no loop can read: non-finite, or its times not increasing
+        bad = wire.points_array(preview_samples(trajectory, 1.0, 0.1, 10))
+        bad[0, 1] = math.nan
+        mpc.on_horizon(wire.encode_horizon(1, 10_000_000, 0.1, bad, ra.WORLD_FRAME))
+        backwards = wire.points_array(preview_samples(trajectory, 1.0, 0.1, 10))[::-1].copy()
+        mpc.on_horizon(wire.encode_horizon(1, 10_000_000, -0.1, backwards, ra.WORLD_FRAME))
+        assert mpc.rejected_inputs == 5 and mpc.loop is loop and len(published) == 3  # not restarted
         mpc.on_horizon(horizon_bytes(3))
         mpc.on_input("measurement", *wire.read_state(state_bytes(3)))
         assert len(published) == 4 and mpc.loop is loop
@@ -326,7 +334,8 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         sent: list[bytes] = []
         traj.reference_pub.publish = sent.append
         traj.on_state(state_bytes(huge))
-        assert traj.rejected_states == 1 and not sent
+        traj.on_state(state_bytes(1, math.nan))  # answered, its horizon would restart the outer loop
+        assert traj.rejected_states == 2 and not sent
         traj.on_state(state_bytes(0))
         assert len(sent) == 1
 
@@ -340,6 +349,13 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         sim.take_command(3, np.array([15.696, 0.0, 0.0, 0.0]))
         sim.take_command(1, np.array([15.696, 0.0, 0.0, 0.0]))  # older than the command held
         assert sim.commands.command_tick == 3 and sim.commands.rejected == before + 2
+        # a reference of a tick not yet published (a stray far from the path) would end the run as diverged
+        far = np.array([0.0, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        sim.on_reference(wire.encode_reference(10**6, 0, far, ra.WORLD_FRAME))
+        near = wire.points_array(preview_samples(trajectory, 0.03, 0.1, 0))[0]
+        sim.on_reference(wire.encode_reference(3, 30_000_000, near, ra.WORLD_FRAME))
+        sim.on_reference(wire.encode_reference(2, 20_000_000, far, ra.WORLD_FRAME))  # older than the one held
+        assert sim.rejected_references == 2 and sim.reference_xz == (near[1], near[3])
     finally:
         for node in (mpc, inner, traj, sim):
             node.destroy_node()

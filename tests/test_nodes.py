@@ -342,8 +342,29 @@ def test_a_second_simulator_on_the_state_topic_is_named_when_the_run_starts(cont
         wait_for(lambda: second.count_publishers("/state") == 2, 10.0, what="both publishers of /state")
         second.try_start()
         assert second.started
+        clock = ("1 other publisher(s) on /clock: another lockstep simulator in this ROS domain? The use_sim_time "
+                 "nodes and the recorders of both runs follow both clocks (give each run its own ROS_DOMAIN_ID)")
         assert warnings == ["1 other publisher(s) on /state: another simulator in this ROS domain and namespace? Its "
-                            "states and these would mix (give each run its own ROS_DOMAIN_ID)"], warnings
+                            "states and these would mix (give each run its own ROS_DOMAIN_ID)", clock], warnings
+    finally:
+        for node in (first, second):
+            node.destroy_node()
+
+
+def test_a_second_lockstep_simulator_in_another_namespace_is_named_for_the_clock_they_share(context):
+    """Namespaces keep the runs' topics apart, but /clock is global: a recorder of each run records both clocks."""
+    from quadpend_sim.nodes import sim_node
+
+    first = sim_node.SimNode(context=context, namespace="/uav1")
+    second = sim_node.SimNode(context=context, namespace="/uav2")
+    warnings: list[str] = []
+    try:
+        second.get_logger = lambda: SimpleNamespace(warning=warnings.append, info=lambda *a, **k: None,
+                                                    error=lambda *a, **k: None)
+        second.gate_open = lambda: True
+        wait_for(lambda: second.count_publishers("/clock") == 2, 10.0, what="both publishers of /clock")
+        second.try_start()
+        assert len(warnings) == 1 and warnings[0].startswith("1 other publisher(s) on /clock: "), warnings
     finally:
         for node in (first, second):
             node.destroy_node()

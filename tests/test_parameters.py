@@ -188,24 +188,34 @@ def test_every_declared_parameter_is_applied_or_refused_as_read_only(name, defau
         node.destroy_node()
 
 
-def test_a_change_the_mpc_cannot_be_built_from_is_refused_or_undone_and_the_loop_flies_on(default_context):
-    """A horizon.dt_s that is no multiple of tick_s is refused by the model; a DARE terminal weight without a finite
-    solution is only found by building: the loop in force stays, and the parameters say its values again. The
-    number of Kalman channels changes in one atomic request (two lists of one length)."""
+def test_a_change_the_mpc_cannot_be_built_from_is_refused_or_undone_and_the_loop_flies_on(default_context,
+                                                                                         monkeypatch):
+    """A horizon.dt_s that is no multiple of tick_s is refused by the model; a thrust floor above the hover thrust
+    and a DARE terminal weight without a finite solution by the loop's check (OuterLoopSpec.check), with the
+    reason. A change the check lets through whose build fails is undone: the loop in force stays, and the
+    parameters say its values again. The number of Kalman channels changes in one atomic request."""
     from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_sim.errors import ConfigError
 
     node = MpcNode()
     try:
         before = node.loop
         result = node.set_parameters([Parameter("horizon.dt_s", value=0.105)])[0]
         assert not result.successful and "must be an integer multiple >= 1 of tick_s" in result.reason
-        results = node.set_parameters([Parameter("terminal_weight", value="dare"),
-                                       Parameter("state_weights", value=[0.0] * 8)])
-        assert all(r.successful for r in results)
+        result = node.set_parameters([Parameter("min_thrust_n", value=18.0)])[0]
+        assert not result.successful and "hover thrust" in result.reason and "min_thrust_n" in result.reason
+        assert node.set_parameters([Parameter("terminal_weight", value="dare")])[0].successful
+        result = node.set_parameters([Parameter("state_weights", value=[0.0] * 8)])[0]
+        assert not result.successful and "has no finite solution" in result.reason, result.reason
+        assert node.set_parameters([Parameter("terminal_weight", value="q")])[0].successful
+        before = node.loop
+        # a build that fails past the check (a plug-in's loop without one)
+        monkeypatch.setattr(MpcNode, "make_loop", lambda self, settings: (_ for _ in ()).throw(ConfigError("no")))
+        assert node.set_parameters([Parameter("input_weights", value=[1.0, 50.0, 50.0])])[0].successful
         assert node.loop is before
-        assert node.get_parameter("terminal_weight").value == "q"
-        assert list(node.get_parameter("state_weights").value) == list(before.mpc.settings.state_weights)
-        assert node.params.settings.terminal_weight == "q"
+        assert list(node.get_parameter("input_weights").value) == list(before.mpc.settings.input_weights)
+        assert node.params.settings.input_weights == before.mpc.settings.input_weights
+        monkeypatch.undo()
         result = node.set_parameters_atomically([Parameter("kalman.measured_indices", value=[0, 2, 6, 7]),
                                                  Parameter("kalman.measurement_noise_std", value=[0.001] * 4)])
         assert result.successful, result.reason

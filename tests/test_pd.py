@@ -423,3 +423,32 @@ def test_position_settings_validation_names_the_value(changes, match):
 def test_position_pd_rejects_min_thrust_above_limit(params):
     with pytest.raises(ConfigError, match=r"25\.0"):
         PositionPD(_position_settings(min_thrust_n=25.0), params, TICK_S)
+
+
+def test_the_setpoint_watchdog_trips_once_per_outage_however_many_late_setpoints_arrive(params):
+    """pd_attitude_node logs the outage when it trips: the backlog of late setpoints that a stalled outer loop
+    sends when it resumes, each still older than the timeout, is the same outage (it was logged again per
+    setpoint); fresh setpoints end it, and a later outage trips anew."""
+    from quadpend_control.controllers.watchdog import SetpointWatchdog
+    from quadpend_control.settings import WatchdogSettings
+
+    watchdog = SetpointWatchdog(WatchdogSettings(setpoint_timeout_ticks=5))
+    measurement = np.zeros(16)
+    trips = []
+
+    def tick(measurement_tick: int, *setpoint_ticks: int) -> None:
+        for setpoint_tick in setpoint_ticks:
+            watchdog.setpoint_received(setpoint_tick)
+        if watchdog.outer_loop_silent(measurement_tick):
+            watchdog.safe_setpoint(measurement, params)
+            trips.append(watchdog.just_tripped)
+
+    tick(0, 0)
+    for t in range(1, 30):  # the outer loop stalls after tick 0, then sends its backlog one by one
+        tick(t, *([t - 20] if t >= 20 else []))
+    assert trips.count(True) == 1
+    for t in range(30, 35):  # fresh again, then silent anew
+        tick(t, t)
+    for t in range(35, 45):
+        tick(t)
+    assert trips.count(True) == 2

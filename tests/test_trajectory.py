@@ -145,6 +145,20 @@ def test_derivatives_match_finite_differences(traj):
 
 
 @pytest.mark.parametrize("traj", all_law_trajectories(), ids=TIME_LAWS)
+def test_times_far_outside_the_motion_sample_its_ends_without_numpy_warnings(traj):
+    """The vectorised law evaluates every branch at every time; 1e300 s must not print overflow warnings
+    (trajectory_node's service answered such a request with them on stderr)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        many = traj.sample_many(np.array([-1e300, 1e300]))
+    for i, t in enumerate((-1e3, 1e3)):
+        for k in range(3):
+            np.testing.assert_allclose(many[k][i], traj.sample(t)[k], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("traj", all_law_trajectories(), ids=TIME_LAWS)
 def test_scalar_and_vectorised_sampling_agree(traj):
     rng = np.random.default_rng(3)
     # include the knots exactly: the branch conventions must agree there too

@@ -7,8 +7,9 @@
   state, swing, tilt, position error, thrust pinned at a rotor limit). sim_node, headless runner.
 - :func:`check_tick`: a received message's tick must be one a run can have, else it came from outside the run
   (a stray ``ros2 topic pub``). trajectory_node, the outer-loop nodes and pd_attitude_node, before they use the
-  tick (sim_node takes only the command of a tick it published); :func:`check_measurement` adds a finite state
-  for the controllers' measurement.
+  tick (sim_node takes only the command of a tick it published, and only a reference of a tick between the one
+  it holds and the current one); :func:`check_measurement` adds a finite state (trajectory_node's state, the
+  controllers' measurement), :func:`check_horizon` a preview the outer loops can read.
 - :class:`EstimatorGuard`: declares the Kalman filter diverged after consecutive inconsistent updates (NIS
   above a limit, Eqs. 21-22), so its owner re-initialises it. ``MPCOuterLoop``, hence mpc_node and the
   headless runner.
@@ -35,6 +36,21 @@ def check_tick(topic: str, tick: int) -> int:
     if not 0 <= tick <= MAX_RUN_TICKS:
         raise InputError(f"{topic} of tick {tick} is beyond any run ({MAX_RUN_TICKS} ticks at most)")
     return tick
+
+
+def check_horizon(topic: str, tick: int, dt_s: float, points: np.ndarray) -> None:
+    """:func:`check_tick`, and a preview an outer loop can read (InputError otherwise): at least one point, every
+    value finite, points in increasing time ``dt_s`` > 0 apart. What an outer loop checks of a received
+    ``reference_horizon`` (``(n, 10)`` rows ``[time_s, position, velocity, acceleration]``) before its tick may
+    start a new run."""
+    check_tick(topic, tick)
+    if len(points) == 0:
+        raise InputError(f"{topic} has no points; rejected")
+    if not (math.isfinite(dt_s) and np.isfinite(points).all()):
+        raise InputError(f"{topic} of tick {tick} carries a non-finite value; rejected")
+    if not dt_s > 0 or not np.all(np.diff(points[:, 0]) > 0):
+        raise InputError(f"{topic} of tick {tick} must have points in increasing time, dt_s > 0 apart; got dt_s "
+                         f"{dt_s!r}; rejected")
 
 
 def check_measurement(topic: str, tick: int, measurement: np.ndarray) -> None:

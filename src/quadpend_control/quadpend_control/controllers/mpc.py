@@ -90,6 +90,32 @@ def ticks_per_solve(horizon_dt_s: float, tick_s: float) -> int:
         raise ConfigError(str(error)) from None
 
 
+def check_thrust_bounds(min_thrust_n: float, hover_thrust_n: float, max_thrust_n: float) -> None:
+    """ConfigError unless ``min_thrust_n < max_thrust_n`` and the hover thrust lies between them (the MPC's input is
+    the thrust's deviation from hover, Eq. 18)."""
+    if not min_thrust_n < max_thrust_n:
+        raise ConfigError(f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), got {min_thrust_n!r}")
+    if not min_thrust_n <= hover_thrust_n <= max_thrust_n:
+        raise ConfigError(f"hover thrust {hover_thrust_n!r} N must lie in [min_thrust_n, max_thrust_n] = "
+                          f"[{min_thrust_n!r}, {max_thrust_n!r}]")
+
+
+def terminal_weight_matrix(kind: str, state_weights, input_weights, a_d: np.ndarray, b_d: np.ndarray) -> np.ndarray:
+    """P_m of Eq. 13: Q (``kind`` 'q') or the DARE solution of (A_d, B_d, Q, R) ('dare'); a ConfigError when the
+    Riccati equation has no finite solution."""
+    q_diag, r_diag = np.array(state_weights, dtype=float), np.array(input_weights, dtype=float)
+    if kind != "dare":
+        return np.diag(q_diag)
+    try:
+        p_term = scipy.linalg.solve_discrete_are(a_d, b_d, np.diag(q_diag), np.diag(r_diag))
+    except (np.linalg.LinAlgError, ValueError) as error:  # Q leaves an unstable mode unweighted, ...
+        raise ConfigError(
+            f"terminal_weight 'dare': the Riccati equation of state_weights {list(state_weights)!r} and "
+            f"input_weights {list(input_weights)!r} has no finite solution ({str(error).rstrip('.')}); "
+            "weigh the states the inputs move, or use terminal_weight 'q'") from None
+    return 0.5 * (p_term + p_term.T)
+
+
 class LinearMPC:
     """Reference-tracking linear MPC (paper Eq. 13 subject to Eqs. 14-18) solved by OSQP.
 
@@ -138,16 +164,7 @@ class LinearMPC:
             )
         if not (np.isfinite(a_d).all() and np.isfinite(b_d).all()):
             raise ConfigError("MPC model A, B must be finite")
-        if not settings.min_thrust_n < max_thrust_n:
-            raise ConfigError(
-                f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), "
-                f"got {settings.min_thrust_n!r}"
-            )
-        if not settings.min_thrust_n <= hover_thrust_n <= max_thrust_n:
-            raise ConfigError(
-                f"hover thrust {hover_thrust_n!r} N must lie in [min_thrust_n, max_thrust_n] = "
-                f"[{settings.min_thrust_n!r}, {max_thrust_n!r}]"
-            )
+        check_thrust_bounds(settings.min_thrust_n, hover_thrust_n, max_thrust_n)
         n = int(horizon_steps)
         self.horizon_steps = n
         self.settings = settings
@@ -155,19 +172,8 @@ class LinearMPC:
         self._nx, self._nu = nx, nu
         q_diag = np.array(settings.state_weights)
         r_diag = np.array(settings.input_weights)
-        if settings.terminal_weight == "dare":
-            try:
-                p_term = scipy.linalg.solve_discrete_are(a_d, b_d, np.diag(q_diag), np.diag(r_diag))
-            except (np.linalg.LinAlgError, ValueError) as error:  # Q leaves an unstable mode unweighted, ...
-                raise ConfigError(
-                    f"terminal_weight 'dare': the Riccati equation of state_weights "
-                    f"{list(settings.state_weights)!r} and input_weights {list(settings.input_weights)!r} has no "
-                    f"finite solution ({str(error).rstrip('.')}); weigh the states the inputs move, or use "
-                    "terminal_weight 'q'") from None
-            p_term = 0.5 * (p_term + p_term.T)
-        else:
-            p_term = np.diag(q_diag)
-        self.terminal_weight_matrix = p_term
+        self.terminal_weight_matrix = terminal_weight_matrix(settings.terminal_weight, settings.state_weights,
+                                                             settings.input_weights, a_d, b_d)
         self.input_lower = np.array(
             [
                 settings.min_thrust_n - hover_thrust_n,
@@ -187,7 +193,7 @@ class LinearMPC:
         p_matrix = sparse.block_diag(
             [
                 sparse.kron(sparse.eye(n), sparse.diags(q_diag)),
-                sparse.csc_matrix(p_term),
+                sparse.csc_matrix(self.terminal_weight_matrix),
                 sparse.kron(sparse.eye(n), sparse.diags(r_diag)),
             ],
             format="csc",

@@ -33,6 +33,12 @@ def _clip(value: float, bound: float) -> float:
     return min(max(value, -bound), bound)
 
 
+def check_thrust_floor(min_thrust_n: float, max_thrust_n: float) -> None:
+    """ConfigError unless the thrust estimate's floor lies below the vehicle's maximum thrust."""
+    if not min_thrust_n < max_thrust_n:
+        raise ConfigError(f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), got {min_thrust_n!r}")
+
+
 class PositionPD:
     """PD-PD outer loop (Eqs. 23-24): position error -> attitude setpoint with altitude reference.
 
@@ -46,11 +52,7 @@ class PositionPD:
 
     def __init__(self, settings: PositionPDSettings, params: VehicleParams, dt_s: float) -> None:
         require_tick_s(dt_s)
-        if settings.min_thrust_n >= params.max_thrust_n:
-            raise ConfigError(
-                f"min_thrust_n must be < vehicle.max_thrust_n ({params.max_thrust_n!r}), "
-                f"got {settings.min_thrust_n!r}"
-            )
+        check_thrust_floor(settings.min_thrust_n, params.max_thrust_n)
         self.settings = settings
         self.params = params
         self.dt_s = float(dt_s)

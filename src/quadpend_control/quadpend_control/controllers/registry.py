@@ -57,6 +57,10 @@ class OuterLoopSpec:
         them from tick 0).
     description : str
         One line for the graph description.
+    check : callable(model instance) -> None, optional
+        Raises ConfigError for validated parameters the loop cannot be built from (a rule beyond the model's),
+        at a fraction of a build's cost: a node runs it on every runtime change, which ``ros2 param set`` then
+        refuses with the reason. A change it lets through whose build fails is undone by the node.
     component : str
         ``module:Class`` of the node that ``executable`` runs, so ``quadpend run --composed`` can build it in
         the one process of the run (called with the ``node_argv`` arguments and node keyword arguments);
@@ -73,6 +77,7 @@ class OuterLoopSpec:
     recorded_topics: Sequence[str] = ()
     description: str = ""
     component: str = ""
+    check: Callable[[Any], None] | None = None
 
     @property
     def node_component(self) -> str:
@@ -192,6 +197,27 @@ def previewed_horizon(loop: Any, settings: Any) -> Any:
 # --------------------------------------------------------------------------- the built-in outer loops
 
 
+def check_planar_mpc(settings, terminal_weight: str | None = None) -> None:
+    """What an MPC outer loop (mpc_node, swingfree_node: ``terminal_weight`` 'dare') checks of its parameters
+    beyond the model: the thrust bounds around hover, and a DARE terminal weight with a finite solution."""
+    from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
+    from quadpend_control.controllers.mpc import check_thrust_bounds, terminal_weight_matrix
+
+    vehicle = settings.vehicle
+    check_thrust_bounds(settings.min_thrust_n, vehicle.hover_thrust_n, vehicle.max_thrust_n)
+    kind = terminal_weight or settings.terminal_weight
+    if kind == "dare":
+        model = discretize_zoh(*linearize_hover(vehicle), settings.horizon.dt_s)
+        terminal_weight_matrix(kind, settings.state_weights, settings.input_weights, *model)
+
+
+def check_position_pd(settings) -> None:
+    """What the PD-PD outer loop checks of its parameters beyond the model (PositionPD's thrust floor)."""
+    from quadpend_control.controllers.pd_position import check_thrust_floor
+
+    check_thrust_floor(settings.min_thrust_n, settings.vehicle.max_thrust_n)
+
+
 def _build_mpc(settings):
     from quadpend_control.controllers.outer_loop import MPCOuterLoop
     from quadpend_sim.guards import EstimatorGuard
@@ -221,7 +247,7 @@ def mpc_spec() -> OuterLoopSpec:
     return OuterLoopSpec("mpc", "mpc_node", MpcNodeParameters, _build_mpc, package="quadpend_control",
                          executable="mpc_node", recorded_topics=("mpc/diagnostics", "mpc/predicted_path"),
                          description="MPC + Kalman estimate (paper Sec. 3.1)",
-                         component="quadpend_control.nodes.mpc_node:MpcNode")
+                         component="quadpend_control.nodes.mpc_node:MpcNode", check=check_planar_mpc)
 
 
 def pd_spec() -> OuterLoopSpec:
@@ -231,7 +257,8 @@ def pd_spec() -> OuterLoopSpec:
     return OuterLoopSpec("pd", "pd_position_node", PdPositionNodeParameters, _build_pd,
                          package="quadpend_control", executable="pd_position_node",
                          description="PD-PD baseline (paper Sec. 3.2)",
-                         component="quadpend_control.nodes.pd_position_node:PdPositionNode")
+                         component="quadpend_control.nodes.pd_position_node:PdPositionNode",
+                         check=check_position_pd)
 
 
 def swingfree_spec() -> OuterLoopSpec:
@@ -240,4 +267,5 @@ def swingfree_spec() -> OuterLoopSpec:
 
     return OuterLoopSpec("swingfree", "swingfree_node", SwingfreeNodeParameters, _build_swingfree,
                          recorded_topics=("mpc/diagnostics", "mpc/predicted_path"),
-                         description="swing-free planned reference + error-state MPC (docs/controllers.md)")
+                         description="swing-free planned reference + error-state MPC (docs/controllers.md)",
+                         check=functools.partial(check_planar_mpc, terminal_weight="dare"))

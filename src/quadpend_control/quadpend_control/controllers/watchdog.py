@@ -22,11 +22,16 @@ class SetpointWatchdog:
 
     def setpoint_received(self, tick: int) -> None:
         self.last_tick = max(self.last_tick, int(tick))
-        self.tripped = False
 
     def outer_loop_silent(self, tick: int) -> bool:
+        """Whether the newest setpoint is more than ``setpoint_timeout_ticks`` older than the measurement of
+        ``tick``. An outage ends (and a later one trips anew) only when the setpoints are fresh again at a
+        measurement: the late setpoints of a backlog, each still stale, are one outage."""
         reference = self.last_tick if self.last_tick >= 0 else 0
-        return tick - reference > self.settings.setpoint_timeout_ticks
+        silent = tick - reference > self.settings.setpoint_timeout_ticks
+        if not silent:
+            self.tripped = False
+        return silent
 
     def safe_setpoint(self, measurement: np.ndarray, vehicle: VehicleParams) -> AttitudeSetpoint:
         self.just_tripped = not self.tripped

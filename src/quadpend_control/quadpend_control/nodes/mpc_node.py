@@ -12,6 +12,7 @@ import sys
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
+from quadpend_control.controllers.registry import check_planar_mpc
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.settings import EstimatorGuardSettings, MpcNodeParameters, MPCSettings
 from quadpend_sim.guards import EstimatorGuard
@@ -27,7 +28,8 @@ class MpcNode(OuterLoopNode):
     """MPC-PD outer loop node."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("mpc_node", MpcNodeParameters, LIVE_PARAMETERS, solves=True, **node_kwargs)
+        super().__init__("mpc_node", MpcNodeParameters, LIVE_PARAMETERS, solves=True, check=check_planar_mpc,
+                         **node_kwargs)
 
     def make_loop(self, settings: MpcNodeParameters) -> MPCOuterLoop:
         """The MPC; an accepted runtime change of weights or bounds restarts the controller."""

@@ -25,7 +25,7 @@ class RegisteredOuterLoopNode(OuterLoopNode):
         self.spec = registry.get(name)
         layers = registry.with_defaults(config.load_layers([config.default_config_path()]), self.spec)
         super().__init__(self.spec.section, self.spec.model, self.spec.live_parameters, solves=True,
-                         layers=layers, **node_kwargs)
+                         layers=layers, check=self.spec.check, **node_kwargs)
 
     def make_loop(self, settings):
         return self.spec.build(settings)

@@ -21,7 +21,7 @@ from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
 from quadpend_msgs.msg import MpcDiagnostics, ReferenceHorizon, VehicleState
 from quadpend_sim.errors import ConfigError, InputError
-from quadpend_sim.guards import check_measurement, check_tick
+from quadpend_sim.guards import check_horizon, check_measurement
 from quadpend_sim.reference.preview import fit_horizon
 from quadpend_sim.ros import adapters as ra
 from quadpend_sim.ros import wire
@@ -50,13 +50,15 @@ class OuterLoopNode(Node):
         published after each solve (a loop's ``last_result``).
     layers : config layers, optional
         Where the defaults come from (a plug-in's own section); default config/paper.yaml.
+    check : callable, optional
+        The loop's ``OuterLoopSpec.check``: a runtime change it refuses is refused (``ros2 param set`` says why).
     """
 
     def __init__(self, section: str, model: type, live: tuple[str, ...], solves: bool,
-                 layers: config.Layers | None = None, **node_kwargs) -> None:
+                 layers: config.Layers | None = None, check=None, **node_kwargs) -> None:
         super().__init__(section, **node_options(**node_kwargs))  # node_kwargs: the composed container's
         self.match_reporter = MatchReporter(self)  # first: see quadpend_sim.ros.readiness
-        self.params = ParameterBinding(self, section, model, live=live, layers=layers)
+        self.params = ParameterBinding(self, section, model, live=live, layers=layers, check=check)
         self.mode = self.params.settings  # the tick and clock mode belong to the graph: read-only
         self.tick_ns = round(self.mode.tick_s * 1e9)
         self.failures = 0
@@ -140,9 +142,7 @@ class OuterLoopNode(Node):
             if name == "measurement":
                 check_measurement(ra.TOPIC_MEASUREMENT, tick, value)
             else:
-                check_tick(ra.TOPIC_HORIZON, tick)
-                if len(value[1]) == 0:
-                    raise InputError("reference_horizon has no points; rejected")
+                check_horizon(ra.TOPIC_HORIZON, tick, *value)
         except InputError as error:
             self.reject(error)
             return

@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 
 from quadpend_control.controllers.outer_loop import PDOuterLoop
+from quadpend_control.controllers.registry import check_position_pd
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.settings import PdPositionNodeParameters, PositionPDSettings
 from quadpend_sim.ros.node_support import run_node
@@ -21,7 +22,8 @@ class PdPositionNode(OuterLoopNode):
     """PD-PD outer loop node."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__("pd_position_node", PdPositionNodeParameters, LIVE_PARAMETERS, solves=False, **node_kwargs)
+        super().__init__("pd_position_node", PdPositionNodeParameters, LIVE_PARAMETERS, solves=False,
+                         check=check_position_pd, **node_kwargs)
 
     def make_loop(self, settings: PdPositionNodeParameters) -> PDOuterLoop:
         """Accepted runtime gain changes take effect from the next tick."""

@@ -86,7 +86,8 @@ def replay_command(argv: list[str]) -> int:
         type=int,
         default=0,
         metavar="N",
-        help="wait until every topic but /clock has N subscribers before starting (at most 10 s)",
+        help="wait until every topic but /clock and the latched ones has N subscribers before starting (at most "
+        "10 s)",
     )
     parser.add_argument("--foxglove", action="store_true",
                         help="serve the live view of the replay (Foxglove WebSocket, no authentication: see --host)")

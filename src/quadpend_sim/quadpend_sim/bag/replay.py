@@ -103,11 +103,13 @@ class ReplayNode(Node):
         return publishers + ([self.synthetic_clock] if self.synthetic_clock is not None else [])
 
     def wait_for_subscribers(self, count: int, timeout_s: float) -> None:
-        """Until every publisher but ``/clock``'s (read by sim-time nodes, not by whom the replay is for) has
-        ``count`` matched subscriptions; BagError naming a topic on timeout."""
+        """Until every volatile publisher but ``/clock``'s (read by sim-time nodes, not by whom the replay is for)
+        has ``count`` matched subscriptions; BagError naming a topic on timeout. A latched topic (``planned_path``,
+        the run info, which quadpend's recorder takes from its own run) reaches a later subscriber anyway."""
         deadline = time.monotonic() + timeout_s
         for publisher in self.all_publishers():
-            if publisher.topic_name == CLOCK_TOPIC:
+            latched = publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            if publisher.topic_name == CLOCK_TOPIC or latched:
                 continue
             while publisher.get_subscription_count() < count:
                 if time.monotonic() > deadline:

@@ -91,6 +91,7 @@ class SimNode(Node):
         self.rejected_references = 0
         self.published_states = 0
         self.reference_xz: tuple[float, float] | None = None  # latest valid reference, for the divergence check
+        self.reference_tick = 0  # its tick
         self.missed_ticks = 0
         self.started = False
         self.done = False
@@ -165,6 +166,12 @@ class SimNode(Node):
                 self.get_logger().warning(
                     f"{others} other publisher(s) on {self.state_pub.topic_name}: another simulator in this ROS "
                     "domain and namespace? Its states and these would mix (give each run its own ROS_DOMAIN_ID)")
+            clocks = self.count_publishers("/clock") - 1 if self.clock_pub is not None else 0
+            if clocks > 0:  # /clock is global: namespaced lockstep runs in one domain share it
+                self.get_logger().warning(
+                    f"{clocks} other publisher(s) on /clock: another lockstep simulator in this ROS domain? The "
+                    "use_sim_time nodes and the recorders of both runs follow both clocks (give each run its own "
+                    "ROS_DOMAIN_ID)")
             if self.lockstep:
                 self.publish_tick()
             elif self.settings.realtime_clock == "deadline":  # tick 0 is the clock's first deadline
@@ -188,11 +195,18 @@ class SimNode(Node):
     def on_reference(self, data: bytes) -> None:
         tick, point = wire.read_reference(data)
         x, z = float(point[1]), float(point[3])
-        if math.isfinite(x) and math.isfinite(z):
-            self.reference_xz = (x, z)
+        if not (math.isfinite(x) and math.isfinite(z)):
+            reason = f"is not finite ({x!r}, {z!r})"
+        elif not self.reference_tick <= tick <= self.core.tick:
+            # older than the reference held, or for a tick not yet published: from outside the run (a stray ros2
+            # topic pub), whose position would otherwise end the run as diverged
+            reason = (f"is outside {self.reference_tick}..{self.core.tick} (the held reference's tick to the "
+                      "current one)")
+        else:
+            self.reference_xz, self.reference_tick = (x, z), tick
             return
         self.rejected_references += 1
-        self.get_logger().warning(f"reference of tick {tick} is not finite ({x!r}, {z!r}); rejected "
+        self.get_logger().warning(f"reference of tick {tick} {reason}; rejected "
                                   f"({self.rejected_references} so far)", throttle_duration_sec=1.0)
 
     def on_command(self, data: bytes) -> None:

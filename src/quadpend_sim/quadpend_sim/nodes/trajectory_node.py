@@ -18,7 +18,7 @@ from rclpy.node import Node
 from quadpend_msgs.msg import ReferenceHorizon, TrajectoryReference, VehicleState
 from quadpend_msgs.srv import SampleTrajectory
 from quadpend_sim.errors import InputError
-from quadpend_sim.guards import check_tick
+from quadpend_sim.guards import check_measurement
 from quadpend_sim.reference.preview import preview_samples
 from quadpend_sim.reference.trajectory import ParabolaTrajectory
 from quadpend_sim.ros import adapters as ra
@@ -64,7 +64,8 @@ class TrajectoryNode(Node):
 
     def on_state(self, data: bytes) -> None:
         try:
-            tick = check_tick(ra.TOPIC_STATE, wire.read_tick(data))
+            tick, state = wire.read_state(data)
+            check_measurement(ra.TOPIC_STATE, tick, state)  # a state from outside the run is answered by nobody
         except InputError as error:
             self.rejected_states += 1
             self.get_logger().warning(f"{error}; rejected ({self.rejected_states} so far)", throttle_duration_sec=1.0)

@@ -255,7 +255,10 @@ class ParabolaTrajectory:
         t = np.asarray(times_s, dtype=float).reshape(-1)
         if not np.all(np.isfinite(t)):
             raise InputError(f"times_s must be finite, got {t[~np.isfinite(t)][0]!r}")
-        x, xd, xdd = self._law_many(t)
+        # every branch is evaluated at every time: one far outside the motion (1e300 s) overflows in the branches
+        # that np.where then discards, and its sample is the end's
+        with np.errstate(over="ignore", invalid="ignore"):
+            x, xd, xdd = self._law_many(t)
         slope = self._a + 2.0 * self._b * x
         pos = np.zeros((t.size, 3))
         vel = np.zeros((t.size, 3))

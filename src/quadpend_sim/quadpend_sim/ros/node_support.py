@@ -93,6 +93,9 @@ class ParameterBinding:
         ``"."`` (``"kalman."``). Every other key is declared ``read_only``.
     layers : config layers, optional
         Where the defaults come from; default config/paper.yaml (a plug-in outer loop adds its own section).
+    check : callable(settings) -> None, optional
+        Rules beyond the model's (an outer loop's ``OuterLoopSpec.check``): a runtime change whose settings it
+        refuses with a ConfigError is refused with that reason.
 
     Attributes
     ----------
@@ -110,9 +113,11 @@ class ParameterBinding:
     """
 
     def __init__(self, node: Node, node_name: str, model: type[schema.Settings],
-                 live: Iterable[str] = (), layers: config.Layers | None = None) -> None:
+                 live: Iterable[str] = (), layers: config.Layers | None = None,
+                 check: Callable[[Any], None] | None = None) -> None:
         self._node = node
         self._model = model
+        self._check = check
         self._live = tuple(live)
         self._listeners: list[Callable[[Any], None]] = []
         self._mistyped: dict[str, Any] = {}  # this request's values of another type than declared (_convert)
@@ -209,7 +214,9 @@ class ParameterBinding:
         if not any(p.name in self.leaves for p in parameters):
             return SetParametersResult(successful=True)  # rclpy's own (use_sim_time)
         try:
-            self._model.from_params(self._candidate(parameters))
+            settings = self._model.from_params(self._candidate(parameters))
+            if self._check is not None and settings.to_params() != self.values:
+                self._check(settings)
         except ConfigError as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
