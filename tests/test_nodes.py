@@ -581,3 +581,34 @@ def test_a_restarted_sim_node_s_first_report_brings_the_fast_polls_back(context,
     owned._on_report(report("/sim_node", False))
     assert not owned.running and "owned" not in polls  # its owner's thread polls it, at its period
     node.destroy_node()
+
+
+def test_a_reporter_that_leaves_while_the_clock_thread_polls_is_checked_later(context):
+    """The bridge polls its MatchReporter from its own clock thread while the executor runs the reporter's
+    callbacks: a departure reported between the poll's check and its reset was lost (the node then kept the slow
+    polls with a departed simulator's mark). The reporter's lock makes the callback wait for the poll."""
+    import threading
+    import time
+
+    from quadpend_sim.ros.readiness import MatchReporter
+
+    node = rclpy.create_node("reporter_test", context=context)
+    try:
+        reporter = MatchReporter(node, timer=False)
+        reporter._started_by = {"/sim_node"}
+        reporter._departure_s = time.monotonic() - 60.0  # an earlier departure, due for its check
+        left = SimpleNamespace(total_count_change=1, current_count_change=0)
+        callbacks: list[threading.Thread] = []
+
+        def endpoints_during_the_check(topic):  # the executor's callback comes in the middle of the check
+            callbacks.append(threading.Thread(target=reporter._on_reporters_matched, args=(left,)))
+            callbacks[0].start()
+            callbacks[0].join(0.2)
+            return [SimpleNamespace(node_name="sim_node", node_namespace="/")]  # still on the graph
+
+        node.get_publishers_info_by_topic = endpoints_during_the_check
+        reporter.poll()
+        callbacks[0].join(5.0)
+        assert reporter._departure_s is not None, "the second departure was lost"
+    finally:
+        node.destroy_node()

@@ -26,6 +26,8 @@ next sim_node's gate reads counts without the one that left, not a second-old re
 
 from __future__ import annotations
 
+import functools
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -61,6 +63,16 @@ def _fully_qualified(node: Node) -> str:
     return f"{namespace}/{node.get_name()}"
 
 
+def _locked(method):
+    """``method`` under the reporter's lock: a reporter polled from its node's own thread (``timer=False``) has its
+    callbacks run on the executor's meanwhile, and a departure marked between a check and its reset was lost."""
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked
+
+
 class MatchReporter:
     """Publishes ``node``'s matched-endpoint counts on ``graph/matches`` whenever they change: polled every
     :attr:`poll_period_s` by a timer of the node, or, with ``timer=False``, by whoever calls :meth:`poll` that
@@ -69,6 +81,7 @@ class MatchReporter:
 
     def __init__(self, node: Node, timer: bool = True) -> None:
         self._node = node
+        self._lock = threading.RLock()  # (reentrant: a callback may poll)
         self._publisher = node.create_publisher(DiagnosticArray, TOPIC_MATCHES, qos.profile("latched"))
         self._reports = node.create_subscription(
             DiagnosticArray, TOPIC_MATCHES, self._on_report, reports_qos(),
@@ -96,12 +109,14 @@ class MatchReporter:
         whose node cannot poll it that often after all)."""
         self._timer = steady_timer(self._node, self.poll_period_s, self.poll)
 
+    @_locked
     def mark_started(self) -> None:
         """The start gate has opened (sim_node): the report says ``run:started``, and the polls slow down."""
         self._started = True
         self._follow_period()
         self.poll()
 
+    @_locked
     def _on_report(self, msg: DiagnosticArray) -> None:
         """A node's newest report: with the mark, its run has started; without it (a restarted sim_node's first
         report), its start gate waits again, and the polls go back to ``POLL_PERIOD_S`` at once. This node's own
@@ -120,6 +135,7 @@ class MatchReporter:
             if not self.running:
                 self._poll_soon()
 
+    @_locked
     def _on_reporters_matched(self, info) -> None:
         """A reporter joined or left ``graph/matches``. One that left may have taken matches of this node's
         endpoints with it: report them fresh and fast, and check after ``DEPARTURE_CHECK_S`` which marks are of
@@ -171,6 +187,7 @@ class MatchReporter:
             counts[key] = min(counts.get(key, 1 << 30), subscription.get_publisher_count())
         return counts
 
+    @_locked
     def poll(self) -> None:
         self._check_departure()
         counts = self.counts()
