@@ -190,7 +190,7 @@ def _stub_launch_modules(monkeypatch) -> None:
             name: type(name, (Recorded,), {})
             for name in ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler")
         },
-        "launch.event_handlers": {"OnProcessExit": type("OnProcessExit", (Recorded,), {})},
+        "launch.event_handlers": {name: type(name, (Recorded,), {}) for name in ("OnProcessExit", "OnShutdown")},
         "launch.events": {"Shutdown": type("Shutdown", (Recorded,), {})},
         "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
         "launch_ros": {},
@@ -253,7 +253,9 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     actions = opaque.kwargs["function"](context)
     launched = [a for a in actions if type(a).__name__ == "Node"]
     handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
-    assert len(handlers) == len(launched)  # every process' exit is watched (the live view's too)
+    exits = [h for h in handlers if type(h.args[0]).__name__ == "OnProcessExit"]
+    (shutdown,) = [h.args[0] for h in handlers if type(h.args[0]).__name__ == "OnShutdown"]
+    assert len(exits) == len(launched)  # every process' exit is watched (the live view's too)
 
     run = GraphRun(
         outer,
@@ -302,8 +304,10 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
                 process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
         params = yaml.safe_load((launch_dir / "params.yaml").read_text())
         assert params == yaml.safe_load(run.params_path.read_text())
+        shutdown.kwargs["on_shutdown"](None, context)  # the launch's end leaves no directory behind
+        assert not launch_dir.exists()
     finally:
-        shutil.rmtree(launch_dir)
+        shutil.rmtree(launch_dir, ignore_errors=True)
     recorded = [n.kwargs["executable"] for n in launched] if not composed else [e["name"] for e in entries[:half]]
     assert ("recorder_node" in recorded) == record
 
