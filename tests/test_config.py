@@ -620,8 +620,9 @@ def test_the_kalman_filter_can_measure_fewer_channels_than_the_shipped_eight(tmp
     assert settings.kalman.measured_indices == (0, 2, 6, 7)
     alone = load_config(overrides=["mpc_node.kalman.measured_indices=[0,2,6,7]"])
     assert _node_error(alone, "mpc_node") == (
-        "kalman.measurement_noise_std must have 4 entries (one per measured index), got 8: "
-        "[0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]")
+        "--set 'mpc_node.kalman.measured_indices=[0,2,6,7]': kalman.measurement_noise_std must have one entry per "
+        "kalman.measured_indices entry (4: [0, 2, 6, 7]), got 8: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, "
+        "0.001]")
 
 
 def test_a_bad_set_value_is_named_by_its_set_item():

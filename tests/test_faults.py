@@ -563,6 +563,9 @@ def test_command_guard_rejects_holds_and_falls_back_to_hover_after_stale_ticks()
     assert held == [[16.0, 0.1, 0.0, 0.0]] * 3 and not guard.failsafe_active
     np.testing.assert_array_equal(guard.applied(4), [HOVER_N, 0.0, 0.0, 0.0])  # 4 ticks old: stale
     assert guard.transition == "engaged" and guard.stale_ticks == 1
+    guard.stale_command_ticks = 50  # raised live (sim_node): the refused old command must not come back
+    np.testing.assert_array_equal(guard.applied(5), [HOVER_N, 0.0, 0.0, 0.0])
+    assert guard.transition is None and guard.failsafe_active
     guard.offer(5, [17.0, 0.0, 0.0, 0.0])
     np.testing.assert_array_equal(guard.applied(5), [17.0, 0.0, 0.0, 0.0])
     assert guard.transition == "released" and not guard.failsafe_active

@@ -210,11 +210,22 @@ def test_a_change_the_mpc_cannot_be_built_from_is_refused_or_undone_and_the_loop
         assert node.set_parameters([Parameter("terminal_weight", value="q")])[0].successful
         before = node.loop
         # a build that fails past the check (a plug-in's loop without one)
-        monkeypatch.setattr(MpcNode, "make_loop", lambda self, settings: (_ for _ in ()).throw(ConfigError("no")))
+        make_loop = MpcNode.make_loop
+
+        def failing(self, settings):
+            if settings.input_weights == (1.0, 50.0, 50.0):
+                raise ConfigError("no")
+            return make_loop(self, settings)
+
+        monkeypatch.setattr(MpcNode, "make_loop", failing)
         assert node.set_parameters([Parameter("input_weights", value=[1.0, 50.0, 50.0])])[0].successful
         assert node.loop is before
         assert list(node.get_parameter("input_weights").value) == list(before.mpc.settings.input_weights)
         assert node.params.settings.input_weights == before.mpc.settings.input_weights
+        # the same, when a new run begins before the next tick: a fresh loop of the settings in force
+        assert node.set_parameters([Parameter("input_weights", value=[1.0, 50.0, 50.0])])[0].successful
+        node.start_new_run(0)
+        assert node.loop is not before and node.loop.mpc.settings.input_weights == before.mpc.settings.input_weights
         monkeypatch.undo()
         result = node.set_parameters_atomically([Parameter("kalman.measured_indices", value=[0, 2, 6, 7]),
                                                  Parameter("kalman.measurement_noise_std", value=[0.001] * 4)])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import subprocess
 import time
 from pathlib import Path
 
@@ -12,6 +11,7 @@ from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
 from quadpend_sim.errors import QuadpendError, check_creatable, make_directory, reports_errors
 from quadpend_sim.metrics import format_metrics_table, swing_ratio
+from quadpend_sim.provenance import source_revision
 from quadpend_sim.settings import config
 
 VARIANTS = (("mpc", "MPC-PD"), ("pd", "PD-PD"))
@@ -52,16 +52,14 @@ SCENARIOS = (
 
 
 def _software_version() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent)
-        if rev.returncode == 0:
-            return rev.stdout.strip()
-    except OSError:
-        pass
-    from quadpend_control import __version__
+    """The commit docs/results.md was generated from (``-modified``: a tree with uncommitted changes, whose numbers
+    are not that commit's), or the package version outside a checkout."""
+    revision = source_revision()
+    if revision is None:
+        from quadpend_control import __version__
 
-    return __version__
+        return __version__
+    return revision.commit + ("-modified" if revision.modified else "")
 
 
 @reports_errors("demo")

@@ -200,8 +200,9 @@ class KalmanSettings(Settings):
             raise ValueError(f"kalman.measured_indices must not repeat a channel, got {indices!r}")
         if len(self.measurement_noise_std) != len(indices):
             raise ValueError(
-                f"kalman.measurement_noise_std must have {len(indices)} entries (one per measured "
-                f"index), got {len(self.measurement_noise_std)}: {list(self.measurement_noise_std)!r}"
+                f"kalman.measurement_noise_std must have one entry per kalman.measured_indices entry "
+                f"({len(indices)}: {indices!r}), got {len(self.measurement_noise_std)}: "
+                f"{list(self.measurement_noise_std)!r}"
             )
         return self
 
@@ -257,9 +258,8 @@ class EstimatorGuardSettings(Settings):
     """When mpc_node declares its Kalman filter diverged (innovation test on the NIS of Eqs. 21-22)."""
 
     kalman_nis_limit: FinitePositive = Field(
-        description="NIS above which a Kalman update counts as inconsistent; chi2(4) 99.99 % is "
-        "23.5, the paper "
-        "run peaks at 124 during the take-off transient (-)"
+        description="NIS above which a Kalman update counts as inconsistent; chi2(k) 99.99 % for k measured "
+        "channels is 23.5 (k = 4) or 31.8 (k = 8); the paper run peaks at 124 during the take-off transient (-)"
     )
     kalman_nis_solves: count(1) = Field(
         description="consecutive inconsistent updates that declare the filter diverged and "

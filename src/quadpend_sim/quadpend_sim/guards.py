@@ -48,9 +48,13 @@ def check_horizon(topic: str, tick: int, dt_s: float, points: np.ndarray) -> Non
         raise InputError(f"{topic} has no points; rejected")
     if not (math.isfinite(dt_s) and np.isfinite(points).all()):
         raise InputError(f"{topic} of tick {tick} carries a non-finite value; rejected")
-    if not dt_s > 0 or not np.all(np.diff(points[:, 0]) > 0):
-        raise InputError(f"{topic} of tick {tick} must have points in increasing time, dt_s > 0 apart; got dt_s "
-                         f"{dt_s!r}; rejected")
+    if not dt_s > 0:
+        raise InputError(f"{topic} of tick {tick} has dt_s {dt_s!r}; it must be > 0; rejected")
+    steps = np.diff(points[:, 0])
+    if not np.all(steps > 0):
+        k = int(np.argmax(~(steps > 0)))
+        raise InputError(f"{topic} of tick {tick} must have points in increasing time; got time_s "
+                         f"{points[k, 0]!r} then {points[k + 1, 0]!r} (points {k} and {k + 1}); rejected")
 
 
 def check_measurement(topic: str, tick: int, measurement: np.ndarray) -> None:
@@ -80,6 +84,7 @@ class CommandGuard:
         self.rejected = 0
         self.stale_ticks = 0
         self.failsafe_active = False
+        self._engaged_at_command_tick = -1  # the held command's tick when the fail-safe engaged
         self.transition: str | None = None  # "engaged" / "released" when the last applied() changed it
 
     def validate(self, command) -> np.ndarray:
@@ -113,10 +118,13 @@ class CommandGuard:
         """The command in force at ``tick``: the held one, or the fail-safe once commands went stale."""
         age = tick - self.command_tick
         stale = age > self.stale_command_ticks if self.command_tick >= 0 else tick > self.stale_command_ticks
+        if self.failsafe_active and self.command_tick == self._engaged_at_command_tick:
+            stale = True  # only a command that came since releases it (not stale_command_ticks raised meanwhile)
         self.transition = None
         if stale != self.failsafe_active:
             self.failsafe_active = stale
             self.transition = "engaged" if stale else "released"
+            self._engaged_at_command_tick = self.command_tick
         if stale:
             self.stale_ticks += 1
             return self.hover.copy()

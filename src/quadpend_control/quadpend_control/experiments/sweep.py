@@ -6,7 +6,6 @@ and on Ctrl-C, so a kill -9 loses at most the runs finished in that window; a re
 
 from __future__ import annotations
 
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from quadpend_control.experiments.backends import check_backend, make_backend
 from quadpend_control.experiments.spec import Plan
 from quadpend_control.experiments.store import ResultStore, row, write_plan
 from quadpend_sim.errors import make_directory
+from quadpend_sim.provenance import source_revision
 
 
 @dataclass(frozen=True)
@@ -42,13 +42,10 @@ class SweepSummary:
 def software_version() -> str:
     """quadpend_control's version and, from a git checkout, the commit (``0.1.0+g1a2b3c4[.dirty]``)."""
     version = quadpend_control.__version__
-    try:
-        commit = subprocess.run(["git", "describe", "--always", "--dirty=.dirty", "--abbrev=12"],
-                                cwd=Path(quadpend_control.__file__).resolve().parent, capture_output=True,
-                                text=True, timeout=5, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
+    revision = source_revision()
+    if revision is None:
         return version
-    return f"{version}+g{commit}" if commit else version
+    return f"{version}+g{revision.commit}{'.dirty' if revision.modified else ''}"
 
 
 class _RateColumn(ProgressColumn):

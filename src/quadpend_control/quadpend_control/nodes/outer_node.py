@@ -63,6 +63,7 @@ class OuterLoopNode(Node):
         self.tick_ns = round(self.mode.tick_s * 1e9)
         self.failures = 0
         self._in_force = None  # (settings, loop, preview horizon) of the last loop built
+        self._fresh_loop_due = False
         self.build_loop(self.params.settings)
         self._built_loop()  # now, not in the first tick
         self.params.on_change(self.build_loop)
@@ -87,19 +88,23 @@ class OuterLoopNode(Node):
         if self._loop is None:
             try:
                 self._loop = self.make_loop(self._loop_settings)
-            except ConfigError as error:
+            except Exception as error:
                 if self._in_force is None:
-                    raise  # at start: the node cannot run (one line, run_node)
-                # a change the settings model took but the loop cannot be built from (a DARE without a finite
-                # solution, a hover thrust outside the MPC's bounds): the loop in force flies on, and the
+                    raise  # at start: the node cannot run (a ConfigError is one line, run_node)
+                # a change that passed the loop's check but that it cannot be built from (a plug-in without a
+                # check): the loop in force flies on (a fresh one of its settings for a new run), and the
                 # parameters say its values again
                 settings, self._loop, self._preview_horizon = self._in_force
+                if self._fresh_loop_due:
+                    self._loop = self.make_loop(settings)
                 self._loop_settings = settings
                 self.params.restore(settings)
-                self.get_logger().error(f"parameter change not applied: {error}; the loop keeps its settings")
-                return self._loop
-            self._preview_horizon = previewed_horizon(self._loop, self._loop_settings)
+                reason = str(error) if isinstance(error, ConfigError) else f"{type(error).__name__}: {error}"
+                self.get_logger().error(f"parameter change not applied: {reason}; the loop keeps its settings")
+            else:
+                self._preview_horizon = previewed_horizon(self._loop, self._loop_settings)
             self._in_force = (self._loop_settings, self._loop, self._preview_horizon)
+            self._fresh_loop_due = False
         return self._loop
 
     @property
@@ -161,6 +166,7 @@ class OuterLoopNode(Node):
     def reset_loop(self) -> None:
         """Rebuild the loop and the solve-failure count from the parameters, as for a fresh node."""
         self.build_loop(self.params.settings)
+        self._fresh_loop_due = True  # a new run: not even a failed rebuild's fallback may keep the old loop's state
         self.failures = 0
 
     def reject(self, error: InputError) -> None:

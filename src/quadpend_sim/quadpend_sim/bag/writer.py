@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import functools
 import json
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -205,24 +204,12 @@ def software_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
     from quadpend_sim import __version__
+    from quadpend_sim.provenance import source_revision
 
     text = f"quadpend_sim {__version__}"
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
-        )
-        if rev.returncode == 0 and rev.stdout.strip():
-            dirty = subprocess.run(
-                ["git", "status", "--porcelain", "--untracked-files=no"],
-                cwd=here,
-                capture_output=True,
-                text=True,
-                timeout=5,
-            )
-            text += f" (git {rev.stdout.strip()}{', modified' if dirty.stdout.strip() else ''})"
-    except (OSError, subprocess.SubprocessError):
-        pass
+    revision = source_revision()
+    if revision is not None:
+        text += f" (git {revision.commit}{', modified' if revision.modified else ''})"
     try:
         text += f"; rosbags {version('rosbags')}"
     except PackageNotFoundError:

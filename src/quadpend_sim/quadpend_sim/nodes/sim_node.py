@@ -312,7 +312,12 @@ class SimNode(Node):
                     self.step_and_publish()
             except Exception as error:
                 self.get_logger().error(f"tick thread failed:\n{traceback.format_exc()}")
-                self.finish_locked(1, f"tick thread failed: {type(error).__name__}: {error}")
+                try:
+                    self.finish_locked(1, f"tick thread failed: {type(error).__name__}: {error}")
+                finally:  # finishing may fail the same way (its last publications): the run ends all the same
+                    if not self.done_future.done():
+                        self.done, self.exit_code = True, 1
+                        self.done_future.set_result(1)
             return not self.done
 
     # --- integration -----------------------------------------------------------------------------------

@@ -228,7 +228,10 @@ class ParameterBinding:
         changed = [Parameter(name, value=value) for name, value in self.values.items()
                    if _plain(self._node.get_parameter(name).value) != value]
         if changed:  # _after_set finds nothing changed against the values restored: no listener is called
-            self._node.set_parameters(changed)
+            refused = [f"{p.name} ({r.reason})" for p, r in zip(changed, self._node.set_parameters(changed),
+                                                                  strict=True) if not r.successful]
+            if refused:
+                self._node.get_logger().error(f"parameters show values not in force: {', '.join(refused)}")
 
     def _after_set(self, parameters: list[Parameter]) -> None:
         if not any(p.name in self.leaves for p in parameters):
@@ -631,7 +634,8 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             # mid-run: it is stopped as on a signal, with the reason, and gets the same grace to end its run
             running = [node for node in stoppable
                        if getattr(node, "done", True) is False and getattr(node, "done_future", None) is not None]
-            if running and not stop.requested and nodes[0].context.ok():
+            # (not after a callback's exception on the control path: its nodes are spun no more)
+            if running and not stop.requested and not control_error and nodes[0].context.ok():
                 ended = Future()
 
                 def on_node_end(_) -> None:
@@ -674,7 +678,8 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 node.destroy_node()
             stop.ignore_from_now_on()
         report_unfinished(built, "stopped by a signal before the end" if stop.requested
-                          else "stopped before the end: another node of the run ended it")
+                          else f"stopped before the end: {type(control_error[0]).__name__} on the control path"
+                          if control_error else "stopped before the end: another node of the run ended it")
         if control_error:  # also one raised after the run's end, while the nodes closed
             raise control_error[0]
         codes = [int(getattr(node, "exit_code", 0)) for node in reversed(nodes)]
