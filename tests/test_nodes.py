@@ -327,47 +327,40 @@ def test_a_live_flown_path_points_change_rebuilds_the_trail_under_the_node_lock(
     assert held == ("release", 3)  # the deque was replaced while the lock was held
 
 
-def test_a_second_simulator_on_the_state_topic_is_named_when_the_run_starts(context):
-    """Two runs in one ROS domain mix their states and commands (a second `quadpend run` made the first diverge and
-    the second hang): sim_node says so in one warning at tick 0, naming the topic, and still flies."""
+def _warnings_of_a_second_simulator(context, namespaces: tuple[str, str], topic: str) -> list[str]:
+    """The warnings of the second of two lockstep sim_nodes (in ``namespaces``) as its run starts, once both
+    publish ``topic``."""
     from quadpend_sim.nodes import sim_node
 
-    first = sim_node.SimNode(context=context)
-    second = sim_node.SimNode(context=context)
+    first, second = (sim_node.SimNode(context=context, namespace=namespace) for namespace in namespaces)
     warnings: list[str] = []
     try:
         second.get_logger = lambda: SimpleNamespace(warning=warnings.append, info=lambda *a, **k: None,
                                                     error=lambda *a, **k: None)
         second.gate_open = lambda: True
-        wait_for(lambda: second.count_publishers("/state") == 2, 10.0, what="both publishers of /state")
+        wait_for(lambda: second.count_publishers(topic) == 2, 10.0, what=f"both publishers of {topic}")
         second.try_start()
         assert second.started
-        clock = ("1 other publisher(s) on /clock: another lockstep simulator in this ROS domain? The use_sim_time "
-                 "nodes and the recorders of both runs follow both clocks (give each run its own ROS_DOMAIN_ID)")
-        assert warnings == ["1 other publisher(s) on /state: another simulator in this ROS domain and namespace? Its "
-                            "states and these would mix (give each run its own ROS_DOMAIN_ID)", clock], warnings
     finally:
         for node in (first, second):
             node.destroy_node()
+    return warnings
+
+
+def test_a_second_simulator_on_the_state_topic_is_named_when_the_run_starts(context):
+    """Two runs in one ROS domain mix their states and commands (a second `quadpend run` made the first diverge and
+    the second hang): sim_node says so in one warning at tick 0, naming the topic, and still flies."""
+    clock = ("1 other publisher(s) on /clock: another lockstep simulator in this ROS domain? The use_sim_time "
+             "nodes and the recorders of both runs follow both clocks (give each run its own ROS_DOMAIN_ID)")
+    assert _warnings_of_a_second_simulator(context, ("", ""), "/state") == [
+        "1 other publisher(s) on /state: another simulator in this ROS domain and namespace? Its states and these "
+        "would mix (give each run its own ROS_DOMAIN_ID)", clock]
 
 
 def test_a_second_lockstep_simulator_in_another_namespace_is_named_for_the_clock_they_share(context):
     """Namespaces keep the runs' topics apart, but /clock is global: a recorder of each run records both clocks."""
-    from quadpend_sim.nodes import sim_node
-
-    first = sim_node.SimNode(context=context, namespace="/uav1")
-    second = sim_node.SimNode(context=context, namespace="/uav2")
-    warnings: list[str] = []
-    try:
-        second.get_logger = lambda: SimpleNamespace(warning=warnings.append, info=lambda *a, **k: None,
-                                                    error=lambda *a, **k: None)
-        second.gate_open = lambda: True
-        wait_for(lambda: second.count_publishers("/clock") == 2, 10.0, what="both publishers of /clock")
-        second.try_start()
-        assert len(warnings) == 1 and warnings[0].startswith("1 other publisher(s) on /clock: "), warnings
-    finally:
-        for node in (first, second):
-            node.destroy_node()
+    warnings = _warnings_of_a_second_simulator(context, ("/uav1", "/uav2"), "/clock")
+    assert len(warnings) == 1 and warnings[0].startswith("1 other publisher(s) on /clock: "), warnings
 
 
 def test_finish_waits_for_the_tick_thread_only_after_releasing_the_lock(context):
