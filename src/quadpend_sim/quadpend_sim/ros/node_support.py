@@ -118,6 +118,7 @@ class ParameterBinding:
         self._node = node
         self._model = model
         self._check = check
+        self._accepted: tuple[dict, Any] | None = None  # (candidate values, settings) _on_set last accepted
         self._live = tuple(live)
         self._listeners: list[Callable[[Any], None]] = []
         self._mistyped: dict[str, Any] = {}  # this request's values of another type than declared (_convert)
@@ -213,12 +214,16 @@ class ParameterBinding:
             return SetParametersResult(successful=False, reason=f"{name} must be a {declared}, got {value!r}")
         if not any(p.name in self.leaves for p in parameters):
             return SetParametersResult(successful=True)  # rclpy's own (use_sim_time)
+        candidate = self._candidate(parameters)
         try:
-            settings = self._model.from_params(self._candidate(parameters))
-            if self._check is not None and settings.to_params() != self.values:
+            settings = self._model.from_params(candidate)
+            if self._check is not None and candidate != self.values:  # (the request's values, as _convert typed them)
                 self._check(settings)
         except ConfigError as error:
             return SetParametersResult(successful=False, reason=str(error))
+        # _after_set takes these settings instead of validating the same values again: `ros2 param load` sets
+        # dozens of parameters one by one, on the executor that also runs the node's ticks
+        self._accepted = (candidate, settings)
         return SetParametersResult(successful=True)
 
     def restore(self, settings) -> None:
@@ -236,7 +241,12 @@ class ParameterBinding:
     def _after_set(self, parameters: list[Parameter]) -> None:
         if not any(p.name in self.leaves for p in parameters):
             return
-        settings = self._model.from_params(self._candidate(parameters))
+        candidate = self._candidate(parameters)
+        accepted, self._accepted = self._accepted, None
+        if accepted is not None and accepted[0] == candidate:
+            settings = accepted[1]
+        else:
+            settings = self._model.from_params(candidate)
         values = settings.to_params()
         if values == self.values:  # nothing changed (`ros2 param load` of the node's own dump): no rebuild
             return
