@@ -15,6 +15,7 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import AfterValidator, Field, model_validator
 from pydantic_core import PydanticCustomError
 
+from quadpend_sim.errors import ConfigError
 from quadpend_sim.physics.dynamics import StateIndex
 from quadpend_sim.settings.schema import (
     SIM_NODE_MODELS,
@@ -130,6 +131,17 @@ class PositionPDSettings(Settings):
         description="mass in Eq. 23: 'total' M = m + m1 + m2 (the thrust moves the whole system) or "
         "'quadrotor' m (the paper's literal Eq. 23)"
     )
+
+
+def check_thrust_bounds(min_thrust_n: float, max_thrust_n: float, hover_thrust_n: float | None = None) -> None:
+    """ConfigError unless an outer loop's thrust floor ``min_thrust_n`` lies below ``vehicle.max_thrust_n`` and,
+    given ``hover_thrust_n`` (an MPC's input is the thrust's deviation from hover, Eq. 18), the hover thrust lies
+    between them. The vehicle is a shared key, so no single model sees both halves of the rule."""
+    if not min_thrust_n < max_thrust_n:
+        raise ConfigError(f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), got {min_thrust_n!r}")
+    if hover_thrust_n is not None and not min_thrust_n <= hover_thrust_n <= max_thrust_n:
+        raise ConfigError(f"hover thrust {hover_thrust_n!r} N must lie in [min_thrust_n, max_thrust_n] = "
+                          f"[{min_thrust_n!r}, {max_thrust_n!r}]")
 
 
 class PdPositionNodeParameters(SharedParameters, PositionPDSettings):

@@ -16,7 +16,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sparse
 
-from quadpend_control.settings import MPCSettings, solve_period_ticks
+from quadpend_control.settings import MPCSettings, check_thrust_bounds, solve_period_ticks
 from quadpend_sim.errors import ConfigError, InputError
 
 
@@ -90,16 +90,6 @@ def ticks_per_solve(horizon_dt_s: float, tick_s: float) -> int:
         raise ConfigError(str(error)) from None
 
 
-def check_thrust_bounds(min_thrust_n: float, hover_thrust_n: float, max_thrust_n: float) -> None:
-    """ConfigError unless ``min_thrust_n < max_thrust_n`` and the hover thrust lies between them (the MPC's input is
-    the thrust's deviation from hover, Eq. 18)."""
-    if not min_thrust_n < max_thrust_n:
-        raise ConfigError(f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), got {min_thrust_n!r}")
-    if not min_thrust_n <= hover_thrust_n <= max_thrust_n:
-        raise ConfigError(f"hover thrust {hover_thrust_n!r} N must lie in [min_thrust_n, max_thrust_n] = "
-                          f"[{min_thrust_n!r}, {max_thrust_n!r}]")
-
-
 def terminal_weight_matrix(kind: str, state_weights, input_weights, a_d: np.ndarray, b_d: np.ndarray) -> np.ndarray:
     """P_m of Eq. 13: Q (``kind`` 'q') or the DARE solution of (A_d, B_d, Q, R) ('dare'); a ConfigError when the
     Riccati equation has no finite solution."""
@@ -164,7 +154,7 @@ class LinearMPC:
             )
         if not (np.isfinite(a_d).all() and np.isfinite(b_d).all()):
             raise ConfigError("MPC model A, B must be finite")
-        check_thrust_bounds(settings.min_thrust_n, hover_thrust_n, max_thrust_n)
+        check_thrust_bounds(settings.min_thrust_n, max_thrust_n, hover_thrust_n)
         n = int(horizon_steps)
         self.horizon_steps = n
         self.settings = settings

@@ -13,7 +13,7 @@ import numpy as np
 from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.pd_position import PositionPD
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.settings import LateralHoldSettings, PositionPDSettings
+from quadpend_control.settings import LateralHoldSettings, MpcNodeParameters, PositionPDSettings
 from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
@@ -112,6 +112,13 @@ class MPCOuterLoop:
         self.guard = guard
         self.estimator_reset = False
         self._nis = 0.0
+
+    @classmethod
+    def from_settings(cls, settings: MpcNodeParameters) -> MPCOuterLoop:
+        """The loop mpc_node flies, headless or in the graph: ``settings``' vehicle, tick, horizon, Kalman guard and
+        y hold."""
+        return cls(settings.vehicle, settings, settings.tick_s, settings.horizon.steps, settings.horizon.dt_s,
+                   EstimatorGuard(settings), lateral=settings.lateral)
 
     def reset(self) -> None:
         """Forget the estimate, the previous plan and the held setpoint."""

@@ -24,19 +24,13 @@ import math
 import numpy as np
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.settings import PositionPDSettings
-from quadpend_sim.errors import ConfigError, InputError
+from quadpend_control.settings import PositionPDSettings, check_thrust_bounds
+from quadpend_sim.errors import InputError
 from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 
 def _clip(value: float, bound: float) -> float:
     return min(max(value, -bound), bound)
-
-
-def check_thrust_floor(min_thrust_n: float, max_thrust_n: float) -> None:
-    """ConfigError unless the thrust estimate's floor lies below the vehicle's maximum thrust."""
-    if not min_thrust_n < max_thrust_n:
-        raise ConfigError(f"min_thrust_n must be < vehicle.max_thrust_n ({max_thrust_n!r}), got {min_thrust_n!r}")
 
 
 class PositionPD:
@@ -52,7 +46,7 @@ class PositionPD:
 
     def __init__(self, settings: PositionPDSettings, params: VehicleParams, dt_s: float) -> None:
         require_tick_s(dt_s)
-        check_thrust_floor(settings.min_thrust_n, params.max_thrust_n)
+        check_thrust_bounds(settings.min_thrust_n, params.max_thrust_n)
         self.settings = settings
         self.params = params
         self.dt_s = float(dt_s)

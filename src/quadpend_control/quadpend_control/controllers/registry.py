@@ -201,10 +201,11 @@ def check_planar_mpc(settings, terminal_weight: str | None = None) -> None:
     """What an MPC outer loop (mpc_node, swingfree_node: ``terminal_weight`` 'dare') checks of its parameters
     beyond the model: the thrust bounds around hover, and a DARE terminal weight with a finite solution."""
     from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
-    from quadpend_control.controllers.mpc import check_thrust_bounds, terminal_weight_matrix
+    from quadpend_control.controllers.mpc import terminal_weight_matrix
+    from quadpend_control.settings import check_thrust_bounds
 
     vehicle = settings.vehicle
-    check_thrust_bounds(settings.min_thrust_n, vehicle.hover_thrust_n, vehicle.max_thrust_n)
+    check_thrust_bounds(settings.min_thrust_n, vehicle.max_thrust_n, vehicle.hover_thrust_n)
     kind = terminal_weight or settings.terminal_weight
     if kind == "dare":
         model = discretize_zoh(*linearize_hover(vehicle), settings.horizon.dt_s)
@@ -213,17 +214,15 @@ def check_planar_mpc(settings, terminal_weight: str | None = None) -> None:
 
 def check_position_pd(settings) -> None:
     """What the PD-PD outer loop checks of its parameters beyond the model (PositionPD's thrust floor)."""
-    from quadpend_control.controllers.pd_position import check_thrust_floor
+    from quadpend_control.settings import check_thrust_bounds
 
-    check_thrust_floor(settings.min_thrust_n, settings.vehicle.max_thrust_n)
+    check_thrust_bounds(settings.min_thrust_n, settings.vehicle.max_thrust_n)
 
 
 def _build_mpc(settings):
     from quadpend_control.controllers.outer_loop import MPCOuterLoop
-    from quadpend_sim.guards import EstimatorGuard
 
-    return MPCOuterLoop(settings.vehicle, settings, settings.tick_s, settings.horizon.steps,
-                        settings.horizon.dt_s, EstimatorGuard(settings), lateral=settings.lateral)
+    return MPCOuterLoop.from_settings(settings)
 
 
 def _build_pd(settings):

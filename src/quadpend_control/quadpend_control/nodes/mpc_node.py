@@ -15,7 +15,6 @@ from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.controllers.registry import check_planar_mpc
 from quadpend_control.nodes.outer_node import OuterLoopNode
 from quadpend_control.settings import EstimatorGuardSettings, MpcNodeParameters, MPCSettings
-from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.ros.node_support import run_node
 
 #: a change of any of these restarts the MPC and its estimator at the next tick; the tick and clock mode
@@ -33,8 +32,7 @@ class MpcNode(OuterLoopNode):
 
     def make_loop(self, settings: MpcNodeParameters) -> MPCOuterLoop:
         """The MPC; an accepted runtime change of weights or bounds restarts the controller."""
-        return MPCOuterLoop(settings.vehicle, settings, self.mode.tick_s, settings.horizon.steps,
-                            settings.horizon.dt_s, EstimatorGuard(settings), lateral=settings.lateral)
+        return MPCOuterLoop.from_settings(settings)
 
     def after_solve(self, tick: int) -> None:
         if self.loop.estimator_reset:
