@@ -394,7 +394,8 @@ def spin_until_done(executor, future) -> None:
 
 
 class StopRequest:
-    """SIGINT/SIGTERM handler that only records the request.
+    """SIGINT/SIGTERM handler that only records the request; also the request of a node that ended a composed
+    run on its own (:meth:`request` with its reason).
 
     rclpy's own handler raises KeyboardInterrupt wherever the main thread happens to be, which may be inside
     a callback that native code (pybind11) called: "Unable to convert call argument", or an abort in
@@ -405,15 +406,24 @@ class StopRequest:
     def __init__(self) -> None:
         self.requested = False
         self.signals = 0
-        #: called at the signal (each sets a flag only): sim_node ends its run at its next tick, not a spin
-        #: slice later, when the controllers that ``ros2 launch`` signalled with it may have gone
-        self.listeners: list[Callable[[], None]] = []
+        #: what the nodes asked to stop say in their summaries (the first request's)
+        self.reason = "stopped by a signal before the end"
+        #: called with the reason at the request (each sets a flag only): sim_node ends its run at its next tick,
+        #: not a spin slice later, when the controllers that ``ros2 launch`` signalled with it may have gone
+        self.listeners: list[Callable[[str], None]] = []
 
     def __call__(self, signum, frame) -> None:
-        self.requested = True
         self.signals += 1
+        self.request()
+
+    def request(self, reason: str | None = None) -> None:
+        """Record a stop request (a signal's, without ``reason``) and tell the listeners; a later one keeps the
+        first one's reason."""
+        if not self.requested:
+            self.requested = True
+            self.reason = reason or self.reason
         for listener in self.listeners:
-            listener()
+            listener(self.reason)
 
     def install(self) -> None:
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -597,6 +607,16 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 done.done() or done.set_result(False)
 
         done = Future()
+
+        def on_node_done() -> None:
+            """A node's run ended. The run ends with it once no node that can be stopped is mid-run; a node that
+            ended a composed run on its own (a recorder's write error, a failed bridge) leaves sim_node mid-run,
+            which is then stopped as on a signal, with the reason, and gets the same grace to end its run."""
+            if any(getattr(node, "done", True) is False for node in nodes if hasattr(node, "request_stop")):
+                stop.request("stopped before the end: another node of the run ended it")
+            else:
+                done.done() or done.set_result(True)
+
         try:
             for name, factory in factories:
                 try:
@@ -615,7 +635,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 executor_of[node].add_node(node)
                 node_done = getattr(node, "done_future", None)
                 if node_done is not None:
-                    node_done.add_done_callback(lambda _: done.done() or done.set_result(True))
+                    node_done.add_done_callback(lambda _: on_node_done())
             stoppable = [node for node in nodes if hasattr(node, "request_stop")]
             stop.listeners = [node.request_stop for node in stoppable]
             stop_seen_at = None
@@ -625,7 +645,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 if stop.requested and stop_seen_at is None:
                     stop_seen_at = time.monotonic()
                     for node in stoppable:
-                        node.request_stop()
+                        node.request_stop(stop.reason)
                 if stop_seen_at is not None and (not stoppable
                                                  or time.monotonic() - stop_seen_at > _STOP_GRACE_S):
                     done.done() or done.set_result(False)
@@ -640,24 +660,6 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             while not done.done() and nodes[0].context.ok():
                 act_on_stop_request()
                 executor.spin_until_future_complete(done, timeout_sec=_SPIN_SLICE_S)
-            # a node that ended the run on its own (a recorder's write error, a failed bridge) leaves sim_node
-            # mid-run: it is stopped as on a signal, with the reason, and gets the same grace to end its run
-            running = [node for node in stoppable
-                       if getattr(node, "done", True) is False and getattr(node, "done_future", None) is not None]
-            # (not after a callback's exception on the control path: its nodes are spun no more)
-            if running and not stop.requested and not control_error and nodes[0].context.ok():
-                ended = Future()
-
-                def on_node_end(_) -> None:
-                    if not ended.done() and all(node.done_future.done() for node in running):
-                        ended.set_result(True)
-
-                for node in running:
-                    node.request_stop("stopped before the end: another node of the run ended it")
-                    node.done_future.add_done_callback(on_node_end)
-                grace_ends = time.monotonic() + _STOP_GRACE_S
-                while not ended.done() and nodes[0].context.ok() and time.monotonic() < grace_ends:
-                    executor.spin_until_future_complete(ended, timeout_sec=_SPIN_SLICE_S)
             timer_node.destroy_timer(stop_timer)
         except ExternalShutdownException:
             pass
@@ -687,9 +689,9 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 executor_of[node].remove_node(node)
                 node.destroy_node()
             stop.ignore_from_now_on()
-        report_unfinished(built, "stopped by a signal before the end" if stop.requested
-                          else f"stopped before the end: {type(control_error[0]).__name__} on the control path"
-                          if control_error else "stopped before the end: another node of the run ended it")
+        report_unfinished(built, f"stopped before the end: {type(control_error[0]).__name__} on the control path"
+                          if control_error else stop.reason if stop.requested
+                          else "stopped before the end: another node of the run ended it")
         if control_error:  # also one raised after the run's end, while the nodes closed
             raise control_error[0]
         codes = [int(getattr(node, "exit_code", 0)) for node in reversed(nodes)]
