@@ -6,10 +6,12 @@ both in this process (for in-process nodes) and in the environment handed to sub
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import itertools
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -88,10 +90,61 @@ def compiled_plant() -> None:
     kernels.compile_all()
 
 
+SHM_DIR = Path("/dev/shm")
+
+
+def _shm_files_in_use() -> set[str]:
+    """Names of the files in /dev/shm that a live process has mapped or open."""
+    names = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            for line in (proc / "maps").read_text().splitlines():
+                if "/dev/shm/" in line:
+                    names.add(line.rsplit("/", 1)[1].removesuffix(" (deleted)"))
+            for fd in (proc / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("/dev/shm/"):
+                    names.add(target.rsplit("/", 1)[1])
+        except OSError:  # the process ended meanwhile, or is not ours to read
+            continue
+    return names
+
+
+def clear_stale_shm_ports(domain: int) -> int:
+    """Remove the Fast DDS shared-memory port files of ``domain`` that no live process uses; returns how many.
+
+    A port's files are named by its number, which follows the domain id (7400 + 250 domain + offset, as the UDP
+    ports), so a domain a test takes again reuses the ports of an earlier test's processes. Tests SIGKILL nodes
+    on purpose, and a process killed while it held a port's interprocess mutex (``sem.fastdds_port<N>_mutex``, not
+    robust) leaves it locked for the next participant on that port to block on; with this removed, that
+    participant creates the port afresh.
+    """
+    if not SHM_DIR.is_dir():
+        return 0
+    first = 7400 + 250 * domain
+    pattern = re.compile(r"(?:sem\.)?fastdds_port(\d+)(?:_el|_mutex)?")
+    stale = [path for path in SHM_DIR.iterdir()
+             if (match := pattern.fullmatch(path.name)) and first <= int(match.group(1)) < first + 250]
+    if not stale:
+        return 0
+    in_use = _shm_files_in_use()
+    ports_in_use = {pattern.fullmatch(name).group(1) for name in in_use if pattern.fullmatch(name)}
+    removed = 0
+    for path in stale:
+        if pattern.fullmatch(path.name).group(1) not in ports_in_use:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+                removed += 1
+    return removed
+
+
 @pytest.fixture
 def ros_domain(tmp_path, monkeypatch) -> int:
     """Isolate this test's ROS 2 traffic and logs; returns the domain id (also set in os.environ)."""
     domain = allocate_domain_id()
+    clear_stale_shm_ports(domain)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)

@@ -15,6 +15,7 @@ import re
 import signal
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -512,6 +513,26 @@ def test_signal_finalises_the_bag_of_a_recorder_process(tmp_path, ros_env, conte
     got = read_with_mcap(bag)
     assert [state_fields(m) for m in got["/state"]] == [state_fields(m) for m in sent]
     assert yaml.safe_load(got[RUN_INFO_TOPIC][0].data)["config_yaml"] == PAPER_CONFIG.read_text()
+
+
+def test_a_node_process_writes_its_stacks_on_the_dump_signal_and_runs_on(tmp_path, ros_env):
+    """Every node process (node_support.run_nodes, here the recorder's) answers STACK_DUMP_SIGNAL with every
+    thread's stack on stderr, main thread in its spin loop included, and goes on: a SIGINT then stops it with 0
+    after closing its bag."""
+    from quadpend_sim.runtime import STACK_DUMP_SIGNAL
+
+    bag, ready = tmp_path / "bag", tmp_path / "recorder.ready"
+    with running(_recorder_command(output_dir=bag, ready_file=ready, topics="[state]"), ros_env) as proc:
+        wait_for(lambda: ready.exists() or proc.poll() is not None, SPIN_TIMEOUT_S, what="recorder.ready")
+        assert proc.poll() is None, proc.stderr.read()
+        os.kill(proc.pid, STACK_DUMP_SIGNAL)
+        time.sleep(1.0)
+        assert proc.poll() is None
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=SPIN_TIMEOUT_S)
+    assert proc.returncode == 0, err
+    assert "Current thread" in err and "(most recent call first)" in err and "in run_nodes" in err, err
+    assert "closed" in out + err
 
 
 def test_sigkill_leaves_a_partial_bag_readable_up_to_the_last_chunk(tmp_path, ros_env, context, executor):

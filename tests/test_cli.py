@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -132,6 +133,43 @@ def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_pat
     lines.clear()
     GraphRun._report_unclean_exits(composed, [node("graph_container", -9, "draining")])
     assert lines == ["quadpend run: graph_container exited with status -9 when the run was stopped: draining"]
+
+
+def test_the_launcher_asks_a_node_that_does_not_stop_where_it_hangs_before_it_kills_it(tmp_path):
+    """A node that ignored its SIGINT for the grace period gets STACK_DUMP_SIGNAL first: its threads' stacks
+    (faulthandler, from inside a sleep in native code) land in its log, and the run says where that is."""
+    from types import SimpleNamespace
+
+    from quadpend_control.runner.launcher import GraphRun, NodeProcess
+
+    script = ("import signal, time\n"
+              "from quadpend_sim.runtime import dump_stacks_on_signal\n"
+              "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+              "dump_stacks_on_signal()\n"
+              "def stuck_in_teardown():\n"
+              "    print('ready', flush=True)\n"
+              "    time.sleep(600)\n"
+              "stuck_in_teardown()\n")
+    log_path = tmp_path / "stuck_node.log"
+    with log_path.open("w") as log:
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while "ready" not in log_path.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, log_path.read_text()
+        lines: list[str] = []
+        GraphRun._kill_straggler(SimpleNamespace(echo=lines.append), NodeProcess("stuck_node", proc, log_path))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -9
+    text = log_path.read_text()
+    assert "most recent call first" in text and "stuck_in_teardown" in text, text
+    assert lines == [f"quadpend run: stuck_node did not stop within its grace period; its threads' stacks at "
+                     f"the kill are in {log_path}"]
 
 
 def test_results_refuses_an_output_it_cannot_write_before_any_run(tmp_path, capsys):

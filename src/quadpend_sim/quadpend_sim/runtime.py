@@ -4,6 +4,21 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
+
+#: a node that gets this signal writes every thread's Python stack to its stderr (its log under ``quadpend run``),
+#: whatever its main thread is doing, native code included: ``kill -USR1 <pid>`` shows where a node hangs, and the
+#: launcher sends it before it SIGKILLs a node that did not stop
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+
+
+def dump_stacks_on_signal() -> None:
+    """Have :data:`STACK_DUMP_SIGNAL` dump every thread's stack in this process (``faulthandler``'s handler is a C
+    one: it does not wait, as a Python handler does, for the main thread to come back from native code)."""
+    import faulthandler
+    import sys
+
+    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
 
 
 @functools.cache

@@ -28,9 +28,12 @@ from quadpend_control.runner.graph import (
     viewer_process,
 )
 from quadpend_sim.errors import EXIT_INTERRUPTED, QuadpendError
+from quadpend_sim.runtime import STACK_DUMP_SIGNAL
 from quadpend_sim.settings import config
 
 EXIT_NODE_DIED = 1
+#: how long a node that did not stop gets to write its stacks before the SIGKILL (a dump takes milliseconds)
+_STACK_DUMP_WAIT_S = 1.0
 
 
 def _die_with_parent() -> None:
@@ -260,16 +263,32 @@ class GraphRun:
                 try:
                     node.proc.wait(timeout=remaining)
                 except subprocess.TimeoutExpired:
-                    try:
-                        os.killpg(node.proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                    node.proc.wait(timeout=5)
+                    self._kill_straggler(node)
         for node in self.nodes:
             if node.log_file is not None:
                 node.log_file.close()
                 node.log_file = None
         self._report_unclean_exits(stopped)
+
+
+    def _kill_straggler(self, node: NodeProcess) -> None:
+        """SIGKILL a node that did not stop, after asking it where it is stuck: its threads' stacks go to its log
+        (quadpend_sim.runtime.STACK_DUMP_SIGNAL)."""
+        try:
+            os.kill(node.proc.pid, STACK_DUMP_SIGNAL)
+            node.proc.wait(timeout=_STACK_DUMP_WAIT_S)
+            return  # it ended meanwhile (the signal is fatal to a process that has not installed the dump yet)
+        except subprocess.TimeoutExpired:
+            pass
+        except ProcessLookupError:
+            return
+        try:
+            os.killpg(node.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        node.proc.wait(timeout=5)
+        self.echo(f"quadpend run: {node.name} did not stop within its grace period; its threads' stacks at the "
+                  f"kill are in {node.log_path}")
 
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,

@@ -30,7 +30,7 @@ from rclpy.timer import TimerInfo
 
 from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError
 from quadpend_sim.ros import qos
-from quadpend_sim.runtime import single_threaded_blas
+from quadpend_sim.runtime import dump_stacks_on_signal, single_threaded_blas
 from quadpend_sim.settings import config, schema
 from quadpend_sim.viewer.feed import FeedRate
 
@@ -580,6 +580,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
     use_quadpend_dds_profile()
     stop = StopRequest()
     stop.install()
+    dump_stacks_on_signal()
     built = []  # (name, node)
     try:
         initialized = rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
