@@ -112,28 +112,30 @@ def _shm_files_in_use() -> set[str]:
     return names
 
 
-def clear_stale_shm_ports(domain: int) -> int:
-    """Remove the Fast DDS shared-memory port files of ``domain`` that no live process uses; returns how many.
+_FASTDDS_PORT_FILE = re.compile(r"(?:sem\.)?fastdds_port(\d+)(?:_el|_sl|_mutex)?")
 
-    A port's files are named by its number, which follows the domain id (7400 + 250 domain + offset, as the UDP
-    ports), so a domain a test takes again reuses the ports of an earlier test's processes. Tests SIGKILL nodes
-    on purpose, and a process killed while it held a port's interprocess mutex (``sem.fastdds_port<N>_mutex``, not
-    robust) leaves it locked for the next participant on that port to block on; with this removed, that
+
+def clear_stale_shm_ports() -> int:
+    """Remove the Fast DDS shared-memory port files that no live process uses; returns how many.
+
+    A port's files are named by its number, and the numbers repeat: the participants' ports follow the domain id
+    (7400 + 250 domain + offset, as the UDP ports), and participants of every domain also open ports numbered from
+    7000 (as /dev/shm shows here). So a test reuses the ports of an earlier test's processes. Tests SIGKILL nodes on
+    purpose, and a process killed while it held a port's interprocess mutex (``sem.fastdds_port<N>_mutex``, a named
+    semaphore) leaves it taken for the next participant on that port to wait on; with the files gone, that
     participant creates the port afresh.
     """
     if not SHM_DIR.is_dir():
         return 0
-    first = 7400 + 250 * domain
-    pattern = re.compile(r"(?:sem\.)?fastdds_port(\d+)(?:_el|_mutex)?")
-    stale = [path for path in SHM_DIR.iterdir()
-             if (match := pattern.fullmatch(path.name)) and first <= int(match.group(1)) < first + 250]
+    stale = [(path, match.group(1)) for path in SHM_DIR.iterdir()
+             if (match := _FASTDDS_PORT_FILE.fullmatch(path.name))]
     if not stale:
         return 0
-    in_use = _shm_files_in_use()
-    ports_in_use = {pattern.fullmatch(name).group(1) for name in in_use if pattern.fullmatch(name)}
+    ports_in_use = {match.group(1) for name in _shm_files_in_use()
+                    if (match := _FASTDDS_PORT_FILE.fullmatch(name))}
     removed = 0
-    for path in stale:
-        if pattern.fullmatch(path.name).group(1) not in ports_in_use:
+    for path, port in stale:
+        if port not in ports_in_use:
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
                 removed += 1
@@ -143,8 +145,8 @@ def clear_stale_shm_ports(domain: int) -> int:
 @pytest.fixture
 def ros_domain(tmp_path, monkeypatch) -> int:
     """Isolate this test's ROS 2 traffic and logs; returns the domain id (also set in os.environ)."""
+    clear_stale_shm_ports()
     domain = allocate_domain_id()
-    clear_stale_shm_ports(domain)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)

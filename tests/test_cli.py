@@ -135,21 +135,30 @@ def test_the_launcher_names_a_node_that_exits_uncleanly_at_the_run_s_end(tmp_pat
     assert lines == ["quadpend run: graph_container exited with status -9 when the run was stopped: draining"]
 
 
-def test_the_launcher_asks_a_node_that_does_not_stop_where_it_hangs_before_it_kills_it(tmp_path):
+@pytest.mark.parametrize("stuck_in", ["a sleep", "exit-time code"])
+def test_the_launcher_asks_a_node_that_does_not_stop_where_it_hangs_before_it_kills_it(tmp_path, stuck_in):
     """A node that ignored its SIGINT for the grace period gets STACK_DUMP_SIGNAL first: its threads' stacks
-    (faulthandler, from inside a sleep in native code) land in its log, and the run says where that is."""
+    (faulthandler, from inside a sleep in native code) land in its log, and the run's one line for it keeps its
+    last output from before the dump and says where the stacks are. Stuck in exit-time native code (after Python's
+    finalisation, an atexit handler of the C library), the request for its stacks does not end it (SIGUSR1's
+    default action would): the SIGKILL does."""
     from types import SimpleNamespace
 
     from quadpend_control.runner.launcher import GraphRun, NodeProcess
 
+    stuck = ("def stuck_in_teardown():\n"
+             "    print('ready', flush=True)\n"
+             "    time.sleep(600)\n"
+             "stuck_in_teardown()\n") if stuck_in == "a sleep" else (
+             "import ctypes\n"
+             "libc = ctypes.CDLL(None)\n"
+             # pause() until a signal ends the process, from the C library's exit handlers
+             "libc.__cxa_atexit(ctypes.cast(libc.pause, ctypes.c_void_p), None, None)\n"
+             "print('ready', flush=True)\n")
     script = ("import signal, time\n"
               "from quadpend_sim.runtime import dump_stacks_on_signal\n"
               "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
-              "dump_stacks_on_signal()\n"
-              "def stuck_in_teardown():\n"
-              "    print('ready', flush=True)\n"
-              "    time.sleep(600)\n"
-              "stuck_in_teardown()\n")
+              "dump_stacks_on_signal()\n" + stuck)
     log_path = tmp_path / "stuck_node.log"
     with log_path.open("w") as log:
         proc = subprocess.Popen([sys.executable, "-c", script], stdout=log, stderr=subprocess.STDOUT,
@@ -158,18 +167,23 @@ def test_the_launcher_asks_a_node_that_does_not_stop_where_it_hangs_before_it_ki
         deadline = time.monotonic() + 60
         while "ready" not in log_path.read_text() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
+        time.sleep(0.5)  # past the end of the script, into the C library's exit handlers
         assert proc.poll() is None, log_path.read_text()
+        node = NodeProcess("stuck_node", proc, log_path)
         lines: list[str] = []
-        GraphRun._kill_straggler(SimpleNamespace(echo=lines.append), NodeProcess("stuck_node", proc, log_path))
+        launcher = SimpleNamespace(echo=lines.append, sim_executable="sim_node")
+        GraphRun._kill_straggler(launcher, node)
+        GraphRun._report_unclean_exits(launcher, [node])
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == -9
     text = log_path.read_text()
-    assert "most recent call first" in text and "stuck_in_teardown" in text, text
-    assert lines == [f"quadpend run: stuck_node did not stop within its grace period; its threads' stacks at "
-                     f"the kill are in {log_path}"]
+    if stuck_in == "a sleep":  # (after finalisation no Python frame is left to show)
+        assert "most recent call first" in text and "stuck_in_teardown" in text, text
+    assert lines == ["quadpend run: stuck_node exited with status -9 when the run was stopped: ready (it did not "
+                     f"stop within its grace period; its threads' stacks at the kill are in {log_path})"]
 
 
 def test_results_refuses_an_output_it_cannot_write_before_any_run(tmp_path, capsys):

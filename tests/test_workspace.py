@@ -372,9 +372,9 @@ def test_the_quadpend_command_loads_openblas_with_one_thread_unless_told_otherwi
     assert (code, told) == ("0", "2") and int(threads) > 1, results
 
 
-def test_a_test_domain_s_stale_shared_memory_ports_are_removed_and_live_ones_kept(tmp_path, monkeypatch):
-    """conftest.clear_stale_shm_ports (run before every ROS test): a port of the domain that no process uses goes
-    with its lock and mutex files; one this process holds open stays, and so do other domains' ports."""
+def test_stale_shared_memory_ports_are_removed_and_live_ones_kept(tmp_path, monkeypatch):
+    """conftest.clear_stale_shm_ports (run before every ROS test): a Fast DDS port that no process uses goes with
+    its lock and mutex files, whatever its number; one a process holds stays, and so do other files."""
     import conftest
 
     if conftest.SHM_DIR.is_dir():  # the scan of /proc sees a file this process holds open
@@ -383,12 +383,12 @@ def test_a_test_domain_s_stale_shared_memory_ports_are_removed_and_live_ones_kep
             assert held.name in conftest._shm_files_in_use()
         held.unlink()
     monkeypatch.setattr(conftest, "SHM_DIR", tmp_path)
-    first = 7400 + 250 * 42  # domain 42
-    stale = [f"fastdds_port{first + 13}", f"fastdds_port{first + 13}_el", f"sem.fastdds_port{first + 13}_mutex"]
-    live = [f"fastdds_port{first + 15}", f"sem.fastdds_port{first + 15}_mutex"]
-    others = [f"fastdds_port{first + 250}", "fastdds_0123456789abcdef", "sem.mp-abc"]
+    stale = ["fastdds_port7003", "sem.fastdds_port7003_mutex", "fastdds_port17913", "fastdds_port17913_el",
+             "fastdds_port17913_sl", "sem.fastdds_port17913_mutex"]
+    live = ["fastdds_port7001", "sem.fastdds_port7001_mutex", "fastdds_port17915"]
+    others = ["fastdds_0123456789abcdef", "fastdds_0123456789abcdef_el", "sem.mp-abc", "fastdds_port7001x"]
     for name in stale + live + others:
         (tmp_path / name).write_bytes(b"")
-    monkeypatch.setattr(conftest, "_shm_files_in_use", lambda: {live[0]})
-    assert conftest.clear_stale_shm_ports(42) == len(stale)
+    monkeypatch.setattr(conftest, "_shm_files_in_use", lambda: {"sem.fastdds_port7001_mutex", "fastdds_port17915_el"})
+    assert conftest.clear_stale_shm_ports() == len(stale)
     assert sorted(path.name for path in tmp_path.iterdir()) == sorted(live + others)

@@ -13,12 +13,18 @@ STACK_DUMP_SIGNAL = signal.SIGUSR1
 
 
 def dump_stacks_on_signal() -> None:
-    """Have :data:`STACK_DUMP_SIGNAL` dump every thread's stack in this process (``faulthandler``'s handler is a C
-    one: it does not wait, as a Python handler does, for the main thread to come back from native code)."""
-    import faulthandler
-    import sys
+    """Have :data:`STACK_DUMP_SIGNAL` dump every thread's stack in this process to file descriptor 2
+    (``faulthandler``'s handler is a C one: it does not wait, as a Python handler does, for the main thread to come
+    back from native code).
 
-    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
+    Ignored first: faulthandler puts back the handler it replaced when Python finalises, and the default action
+    of SIGUSR1 ends the process, so a node stuck in exit-time native code (DDS teardown) would die of the
+    launcher's request for its stacks instead of waiting for the SIGKILL.
+    """
+    import faulthandler
+
+    signal.signal(STACK_DUMP_SIGNAL, signal.SIG_IGN)
+    faulthandler.register(STACK_DUMP_SIGNAL, file=2, all_threads=True)
 
 
 @functools.cache

@@ -79,6 +79,9 @@ class NodeProcess:
     proc: subprocess.Popen
     log_path: Path
     log_file: object = field(repr=False, default=None)
+    #: SIGKILLed after it outlived its grace period at the run's end, and its last log line before the stack dump
+    killed_after_grace: bool = False
+    tail_at_kill: str = ""
 
     def tail(self, lines: int = 5) -> str:
         try:
@@ -238,9 +241,15 @@ class GraphRun:
         for node in stopped:
             expected = (0, None, EXIT_INTERRUPTED) if node.name == self.sim_executable else (0, None)
             if node.proc.returncode not in expected:
-                tail = node.tail(1)
-                self.echo(f"quadpend run: {node.name} exited with status {node.proc.returncode} when the run was "
-                          f"stopped{': ' + tail if tail else ''}")
+                tail = node.tail_at_kill if node.killed_after_grace else node.tail(1)
+                line = (f"quadpend run: {node.name} exited with status {node.proc.returncode} when the run was "
+                        f"stopped{': ' + tail if tail else ''}")
+                if node.proc.returncode == -STACK_DUMP_SIGNAL:
+                    line += " (it did not stop within its grace period, and the stack-dump signal ended it)"
+                elif node.killed_after_grace:
+                    line += (" (it did not stop within its grace period; its threads' stacks at the kill are in "
+                             f"{node.log_path})")
+                self.echo(line)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGINT the nodes in three waves, each after the previous one has exited: sim_node's process (no new
@@ -273,11 +282,13 @@ class GraphRun:
 
     def _kill_straggler(self, node: NodeProcess) -> None:
         """SIGKILL a node that did not stop, after asking it where it is stuck: its threads' stacks go to its log
-        (quadpend_sim.runtime.STACK_DUMP_SIGNAL)."""
+        (quadpend_sim.runtime.STACK_DUMP_SIGNAL). :meth:`_report_unclean_exits` says so."""
+        node.killed_after_grace = True
+        node.tail_at_kill = node.tail(1)  # the stacks will follow it
         try:
             os.kill(node.proc.pid, STACK_DUMP_SIGNAL)
             node.proc.wait(timeout=_STACK_DUMP_WAIT_S)
-            return  # it ended meanwhile (the signal is fatal to a process that has not installed the dump yet)
+            return  # it ended meanwhile
         except subprocess.TimeoutExpired:
             pass
         except ProcessLookupError:
@@ -287,8 +298,6 @@ class GraphRun:
         except ProcessLookupError:
             pass
         node.proc.wait(timeout=5)
-        self.echo(f"quadpend run: {node.name} did not stop within its grace period; its threads' stacks at the "
-                  f"kill are in {node.log_path}")
 
 
 def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,

@@ -420,8 +420,8 @@ class StopRequest:
         """Record a stop request (a signal's, without ``reason``) and tell the listeners; a later one keeps the
         first one's reason."""
         if not self.requested:
+            self.reason = reason or self.reason  # before the flag: another thread may act on the flag at once
             self.requested = True
-            self.reason = reason or self.reason
         for listener in self.listeners:
             listener(self.reason)
 
