@@ -228,7 +228,7 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
     assert set(declared) == {"outer", "mode", "record", "overlay", "composed", "foxglove", "foxglove_host",
                              "foxglove_port"}
     assert declared["foxglove"]["choices"] == ["true", "false"] and declared["foxglove"]["default_value"] == "false"
-    assert declared["foxglove_host"]["default_value"] == "127.0.0.1"
+    assert declared["foxglove_host"]["default_value"] == declared["foxglove_port"]["default_value"] == ""
     assert declared["outer"]["choices"] == list(graph.outer_loops())
     assert declared["composed"]["choices"] == ["true", "false", "control"]
     assert declared["composed"]["default_value"] == "false"
@@ -409,6 +409,34 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
     for port in ("80x", "70000", "-1"):
         with pytest.raises(ConfigError, match=rf"^foxglove port must be an integer in 0\.\.65535, got '?{port}'?$"):
             launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", port)
+
+
+def test_the_live_view_binds_where_the_configuration_says_unless_the_command_line_says_otherwise(monkeypatch,
+                                                                                                  tmp_path):
+    """foxglove_bridge_node.host/port of the configuration (an overlay, --set) reach the bridge of `quadpend run
+    --foxglove` and of `ros2 launch ... foxglove:=true`; --host/--port and foxglove_host/foxglove_port win."""
+    from quadpend_control.runner.launcher import GraphRun, ViewerOptions
+
+    def bound(spec) -> tuple[str, int]:
+        path = spec.ros_arguments[spec.ros_arguments.index("--params-file") + 1]
+        params = yaml.safe_load(Path(path).read_text())[f"/**/{graph.VIEWER.executable}"]["ros__parameters"]
+        return params["host"], params["port"]
+
+    overlay = tmp_path / "overlay.yaml"
+    overlay.write_text(yaml.safe_dump({"foxglove_bridge_node": {"ros__parameters": {"host": "0.0.0.0", "port": 9001}}}))
+    layers = config.load_config([overlay])
+    plan = graph.plan_run("pd", layers, run_dir=tmp_path / "plan")
+    assert bound(graph.viewer_process(layers, plan)) == ("0.0.0.0", 9001)
+    assert bound(graph.viewer_process(layers, plan, "127.0.0.1", 0)) == ("127.0.0.1", 0)
+    run = GraphRun("pd", config.load_config(overrides=["foxglove_bridge_node.port=9002"]), run_dir=tmp_path / "run",
+                   viewer=ViewerOptions())
+    assert bound(run.viewer_process) == ("127.0.0.1", 9002)
+    _stub_launch_modules(monkeypatch)
+    launch_file = _load_launch_file()
+    _, processes = launch_file.plan_from_arguments("pd", "", "", str(overlay), "false", "true")
+    assert bound(processes[0]) == ("0.0.0.0", 9001)
+    _, processes = launch_file.plan_from_arguments("pd", "", "", str(overlay), "false", "true", "127.0.0.2", "0")
+    assert bound(processes[0]) == ("127.0.0.2", 0)
 
 
 @pytest.mark.ros

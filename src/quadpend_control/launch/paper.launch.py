@@ -41,7 +41,7 @@ def _arguments(context) -> dict:
 
 
 def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, composed: str, foxglove: str = "false",
-                        foxglove_host: str = "127.0.0.1", foxglove_port: str = "8765"):
+                        foxglove_host: str = "", foxglove_port: str = ""):
     """The run plan of the launch arguments ('' = not given), as ``quadpend run`` builds it, and its processes in
     start order (the live view first, when asked for)."""
     layers = config.load_config([overlay] if overlay else [])
@@ -51,7 +51,7 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, compos
                     extra_subscribers=VIEWER_GATED_TOPICS if viewer else ())
     if not viewer:
         return plan, list(plan.processes)
-    return plan, [viewer_process(layers, plan, foxglove_host, foxglove_port), *plan.processes]
+    return plan, [viewer_process(layers, plan, foxglove_host or None, foxglove_port or None), *plan.processes]
 
 
 def exit_handler(name: str, run_process: str, ending: dict):
@@ -143,10 +143,12 @@ def generate_launch_description():
                 description="true: add the live view (foxglove_bridge_node, as quadpend run --foxglove); the "
                 "Foxglove protocol has no authentication",
             ),
-            DeclareLaunchArgument("foxglove_host", default_value="127.0.0.1",
-                                  description="address the live view binds to (anyone who reaches it sees the run)"),
-            DeclareLaunchArgument("foxglove_port", default_value="8765",
-                                  description="port of the live view (0 = any free one)"),
+            DeclareLaunchArgument("foxglove_host", default_value="",
+                                  description="address the live view binds to ('' = foxglove_bridge_node.host of "
+                                  "the config, 127.0.0.1; anyone who reaches it sees the run)"),
+            DeclareLaunchArgument("foxglove_port", default_value="",
+                                  description="port of the live view ('' = foxglove_bridge_node.port of the config, "
+                                  "8765; 0 = any free one)"),
             OpaqueFunction(function=_nodes),
         ]
     )

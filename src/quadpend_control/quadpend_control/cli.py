@@ -88,9 +88,12 @@ def run_command(argv: list[str]) -> int:
                         help="lockstep: start only once one more subscriber (e.g. a visualiser) is on TOPIC")
     parser.add_argument("--foxglove", action="store_true",
                         help="add the live view: a Foxglove WebSocket server (no authentication: see --host)")
-    parser.add_argument("--port", type=int, default=8765, help="--foxglove: TCP port (default 8765, 0 = any free)")
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="--foxglove: address to bind (default 127.0.0.1; others expose the run to the network)")
+    parser.add_argument("--port", type=int, default=None,
+                        help="--foxglove: TCP port (default foxglove_bridge_node.port of the config, 8765; 0 = any "
+                        "free)")
+    parser.add_argument("--host", default=None,
+                        help="--foxglove: address to bind (default foxglove_bridge_node.host of the config, "
+                        "127.0.0.1; others expose the run to the network)")
     config_args(parser)
     args = parser.parse_args(argv)
     try:

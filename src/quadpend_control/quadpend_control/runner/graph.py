@@ -260,11 +260,12 @@ def check_viewer_port(port: int | str) -> int:
     return value
 
 
-def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int | str,
+def viewer_process(layers: config.Layers, plan: RunPlan, host: str | None = None, port: int | str | None = None,
                    ready_file: Path | None = None) -> ProcessSpec:
     """foxglove_bridge_node for ``plan`` (``quadpend run --foxglove``, ``ros2 launch ... foxglove:=true``): its
-    section of ``layers`` with the run's clock mode, ``host``, ``port`` and ``ready_file`` (where it writes its
-    URL once it serves), validated and written to ``plan.run_dir`` before any node starts.
+    section of ``layers`` with the run's clock mode, ``host`` and ``port`` where given (the command line's, over
+    the configuration's) and ``ready_file`` (where it writes its URL once it serves), validated and written to
+    ``plan.run_dir`` before any node starts.
 
     The plan must count the viewer among the readers of :data:`VIEWER_GATED_TOPICS` (``extra_subscribers``), so
     that sim_node waits for it and it sees tick 0. No use_sim_time: the bridge logs at header stamps and times
@@ -273,8 +274,11 @@ def viewer_process(layers: config.Layers, plan: RunPlan, host: str, port: int | 
     from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters
 
     params = config.node_parameters(layers, VIEWER.executable)
-    params.update(host=host, port=check_viewer_port(port), clock_mode=plan.clock_mode,
-                  ready_file=str(ready_file) if ready_file is not None else "")
+    if host is not None:
+        params["host"] = host
+    if port is not None:
+        params["port"] = check_viewer_port(port)
+    params.update(clock_mode=plan.clock_mode, ready_file=str(ready_file) if ready_file is not None else "")
     FoxgloveBridgeNodeParameters.from_params(params)
     path = plan.run_dir / "foxglove_bridge_params.yaml"
     path.write_text(config.params_yaml({VIEWER.executable: params}))

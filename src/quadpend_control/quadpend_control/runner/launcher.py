@@ -67,10 +67,11 @@ def executable(package: str, name: str) -> str:
 
 @dataclass(frozen=True)
 class ViewerOptions:
-    """``quadpend run --foxglove [--host H] [--port P]``: add the live view (foxglove_bridge_node)."""
+    """``quadpend run --foxglove [--host H] [--port P]``: add the live view (foxglove_bridge_node); None keeps the
+    configuration's ``foxglove_bridge_node.host`` / ``port``."""
 
-    host: str = "127.0.0.1"
-    port: int = 8765
+    host: str | None = None
+    port: int | None = None
 
 
 @dataclass
@@ -107,7 +108,8 @@ class GraphRun:
                  echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
                  composed: bool | str = False) -> None:
         if viewer is not None:
-            check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
+            if viewer.port is not None:
+                check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
