@@ -36,12 +36,14 @@ Two readings of the output ``u``:
   ``dt = 0.01 s`` the discrete attitude loop has ``KD dt / I = 78 >> 2`` and is unstable (docs/control.md).
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
 
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
-from quadpend_control.settings import AttitudePDSettings
+from quadpend_control.settings import AttitudePDSettings, PdAttitudeNodeParameters
 from quadpend_sim.errors import InputError
 from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
@@ -100,6 +102,12 @@ class AttitudePD:
         self._alpha = tau / (tau + self.dt_s)
         self._prev: list[float] | None = None
         self._filtered = [0.0, 0.0, 0.0, 0.0]
+
+    @classmethod
+    def from_settings(cls, settings: PdAttitudeNodeParameters) -> AttitudePD:
+        """The inner loop pd_attitude_node flies, headless or in the graph: its gains on the nominal vehicle, at the
+        shared tick."""
+        return cls(settings, settings.vehicle, settings.tick_s)
 
     def reset(self) -> None:
         """Forget the previous errors: the next step has zero derivative."""

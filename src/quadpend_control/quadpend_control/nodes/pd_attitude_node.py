@@ -77,7 +77,7 @@ class PdAttitudeNode(Node):
         """The controller, allocator and watchdog limit of ``settings`` (at start and after a runtime change)."""
         self.vehicle = settings.vehicle
         self.allocator = RotorAllocator(self.vehicle)
-        self.controller = AttitudePD(settings, self.vehicle, self.mode.tick_s)
+        self.controller = AttitudePD.from_settings(settings)
         self.watchdog.settings = settings  # keeps the watchdog's count of silent ticks
 
     def reject(self, error: Exception) -> None:

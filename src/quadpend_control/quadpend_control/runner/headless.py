@@ -71,10 +71,7 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     outer_settings = registry.settings(layers, outer)
     loop: Any = spec.build(outer_settings)
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
-    # model mismatch: the plant flies plant_overrides applied to vehicle.*, the controllers the nominal vehicle
-    sim = SimulationCore(sim_settings.plant_vehicle, sim_settings.plant, sim_settings.noise, sim_settings.wind,
-                         np.asarray(sim_settings.initial_state), sim_settings.tick_s,
-                         sim_settings.plant_overrides.thrust_coefficient_scale)
+    sim = SimulationCore.from_settings(sim_settings)
     divergence = sim_settings.divergence
     trajectory_settings = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     trajectory = ParabolaTrajectory(trajectory_settings)
@@ -88,7 +85,7 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
             f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: give both nodes the same horizon.* (set it "
             "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
-    inner = AttitudePD(inner_settings, inner_settings.vehicle, inner_settings.tick_s)
+    inner = AttitudePD.from_settings(inner_settings)
     check_changed_sections(layers, used=("sim_node", "trajectory_node", "pd_attitude_node", spec.section))
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
 

@@ -76,10 +76,8 @@ class SimNode(Node):
         self.params = ParameterBinding(self, "sim_node", SimNodeParameters, live=LIVE_PARAMETERS)
         self.params.on_change(self.apply_settings)
         self.apply_settings(self.params.settings)
-        vehicle = self.settings.plant_vehicle  # model mismatch: plant_overrides apply to the plant only
-        self.core = SimulationCore(vehicle, self.settings.plant, self.settings.noise, self.settings.wind,
-                                   np.asarray(self.settings.initial_state, dtype=float), self.settings.tick_s,
-                                   self.settings.plant_overrides.thrust_coefficient_scale)
+        self.core = SimulationCore.from_settings(self.settings)
+        vehicle = self.core.vehicle  # model mismatch: plant_overrides apply to the plant only
         # ready every plant kernel before tick 0: numba's JIT build loads machine code at a kernel's first
         # call (about 0.4 s), which would make the first realtime ticks late
         kernels.compile_all()

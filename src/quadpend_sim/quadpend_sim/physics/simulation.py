@@ -15,7 +15,14 @@ from quadpend_sim.physics import layout
 from quadpend_sim.physics.dynamics import STATE_SIZE, LinkForces
 from quadpend_sim.physics.plant import Plant
 from quadpend_sim.physics.sensors import MeasurementModel
-from quadpend_sim.settings.schema import NoiseSettings, PlantSettings, VehicleParams, WindSettings, require_tick_s
+from quadpend_sim.settings.schema import (
+    NoiseSettings,
+    PlantSettings,
+    SimNodeParameters,
+    VehicleParams,
+    WindSettings,
+    require_tick_s,
+)
 
 
 @dataclass(frozen=True)
@@ -102,6 +109,14 @@ class SimulationCore:
         # forces of its state and rotor inputs up to date
         self._view = TickView(self._plant)
         self.reset()
+
+    @classmethod
+    def from_settings(cls, settings: SimNodeParameters) -> SimulationCore:
+        """The simulation sim_node flies, headless or in the graph: the plant of ``plant_overrides`` applied to
+        ``vehicle.*`` (model mismatch: the controllers keep the nominal vehicle), its sensors, wind and start."""
+        return cls(settings.plant_vehicle, settings.plant, settings.noise, settings.wind,
+                   np.asarray(settings.initial_state, dtype=float), settings.tick_s,
+                   settings.plant_overrides.thrust_coefficient_scale)
 
     def reset(self) -> None:
         self._plant.reset(self._initial)
