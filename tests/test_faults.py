@@ -1,4 +1,4 @@
-"""Fault injection (issue 7): bad parameters at runtime, stale and bad inputs, controller faults, divergence,
+"""Fault injection: bad parameters at runtime, stale and bad inputs, controller faults, divergence,
 killed and failing processes, and two runs side by side. Each test injects one fault and checks what the
 stack does about it: the exit status and message, the fail-safe, and that the bag holds exactly what was
 published up to the fault (counts compared against an independent listener on the same topics)."""

@@ -1,4 +1,4 @@
-"""Fuzzing (issue 7) with hypothesis: random parameter sets and message contents.
+"""Fuzzing with hypothesis: random parameter sets and message contents.
 
 The property everywhere: no crash and no hang (a per-example deadline); a value is either accepted (and
 then the object built from it is usable: finite outputs) or rejected with a one-line message naming what

@@ -1,4 +1,4 @@
-"""The graph driven the way the ROS 2 tools drive it (issue 10), with only what is on PyPI: nodes started by
+"""The graph driven the way the ROS 2 tools drive it, with only what is on PyPI: nodes started by
 hand in any order, default-QoS endpoints (what ``ros2 topic echo/pub`` use), Ctrl-C delivered to process
 groups, remapped and namespaced graphs, a restarted simulator, and the launch file built from the graph
 description."""

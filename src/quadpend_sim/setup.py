@@ -37,7 +37,6 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         # config/ lives at the repository root, shared by every package; install it with this one
         ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml") + glob("../../config/*.xml"))),
-        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
     ext_modules=compiled_extensions(),
     install_requires=["setuptools"],

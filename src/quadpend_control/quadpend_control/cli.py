@@ -69,8 +69,9 @@ def run_command(argv: list[str]) -> int:
     from quadpend_sim.errors import QuadpendError, report_error
 
     parser = argparse.ArgumentParser(prog="quadpend run", description=(
-        "Start sim_node, trajectory_node, the outer loop (mpc_node or pd_position_node) and pd_attitude_node "
-        "as separate processes, supervise them, and stop them all when the run ends or on Ctrl-C."))
+        "Start sim_node, trajectory_node, the outer loop (--outer: mpc_node, pd_position_node, the swing-free "
+        "loop or a plug-in) and pd_attitude_node, as separate processes or composed, supervise them, and stop "
+        "them all when the run ends or on Ctrl-C."))
     parser.add_argument("--composed", nargs="?", const="all", default="", choices=COMPOSITIONS,
                         help="every node of the run in one process (all, the default: same nodes, same parameters, "
                         "the same run bit for bit; in realtime the plant and the inner loop share an executor "
@@ -111,7 +112,6 @@ def run_command(argv: list[str]) -> int:
     return result.exit_code
 
 
-EXIT_DIVERGED = 3  # as sim_node's exit status for a run that went beyond its divergence limits
 
 
 def headless_command(argv: list[str]) -> int:
@@ -128,7 +128,7 @@ def headless_command(argv: list[str]) -> int:
     import json
 
     from quadpend_control.runner import headless
-    from quadpend_sim.errors import QuadpendError, report_error
+    from quadpend_sim.errors import EXIT_DIVERGED, QuadpendError, report_error
 
     try:
         layers = _layers(args, args.outer)

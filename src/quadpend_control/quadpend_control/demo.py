@@ -10,7 +10,7 @@ from pathlib import Path
 from quadpend_control.cli import config_args
 from quadpend_control.runner import headless
 from quadpend_sim.errors import QuadpendError, check_creatable, make_directory, reports_errors
-from quadpend_sim.metrics import format_metrics_table, swing_ratio
+from quadpend_sim.metrics import ARRIVAL_RADIUS_M, format_metrics_table, swing_ratio
 from quadpend_sim.provenance import source_revision
 from quadpend_sim.settings import config
 
@@ -27,7 +27,7 @@ ESTIMATOR_ROWS = (
     ("path RMSE, every tick (m)", "path_rmse_m", "{:.4f}"),
     ("path RMSE, over the motion (m)", "path_rmse_motion_m", "{:.4f}"),
     ("max \\|θ2\\|, last 3 s (rad)", "final_max_abs_theta2_rad", "{:.4f}"),
-    ("arrival within 0.05 m of the end point (s)", "arrival_time_s", "{:.2f}"),
+    (f"arrival within {ARRIVAL_RADIUS_M:g} m of the end point (s)", "arrival_time_s", "{:.2f}"),
     ("final position error (m)", "final_position_error_m", "{:.4f}"),
     ("saturated ticks (share of the run)", "saturated_share", "{:.3f}"),
 )
@@ -153,7 +153,8 @@ def results_command(argv: list[str]) -> int:
         "",
         "Path error is the distance from the quadrotor to the planned segment of the parabola (start point to",
         "end point), over every tick of the run, so every controller is measured on the same 3201 samples; the",
-        "\"over the motion\" rows average from the start of the motion to the arrival (settled within 0.05 m of",
+        "\"over the motion\" rows average from the start of the motion to the arrival (settled within "
+        f"{ARRIVAL_RADIUS_M:g} m of",
         "the end point for the rest of the run), so they do not dilute with the hover that follows.",
         "Time-tracking RMSE is the RMS of ‖p(t) − p_d(t)‖ in X–Z against trajectory_node's 12 s trapezoid; the",
         "swing-free loop flies its own time law along the same path (13.6 s), so its time-tracking RMSE is",

@@ -15,6 +15,8 @@ from pathlib import Path
 
 #: the exit status of a command or node stopped by SIGINT/SIGTERM before its end (a shell's 128 + SIGINT)
 EXIT_INTERRUPTED = 130
+#: sim_node's exit status (and `quadpend headless`'s) for a run that went beyond its divergence limits
+EXIT_DIVERGED = 3
 
 
 class QuadpendError(Exception):

@@ -27,7 +27,7 @@ PAPER_CLAIMED_SWING_RATIO = 3.0
 TRANSIENT_S = 3.0
 #: Window at the end over which the residual swing is measured (s).
 FINAL_WINDOW_S = 3.0
-#: Radius around the end point inside which the vehicle counts as arrived (m; issue 14: 0.05 m of the apex).
+#: Radius around the end point inside which the vehicle counts as arrived (m).
 ARRIVAL_RADIUS_M = 0.05
 
 
@@ -206,7 +206,7 @@ _ROWS: Sequence[tuple[str, str, str]] = (
     ("parabola_rmse_m", "RMS distance to the whole parabola, every tick (m)", "{:.4f}"),
     ("tracking_rmse_m", "time-tracking RMSE, ‖p − p_d‖ in XZ, every tick (m)", "{:.4f}"),
     ("tracking_rmse_motion_m", "time-tracking RMSE, over the motion (m)", "{:.4f}"),
-    ("arrival_time_s", "arrival: within 0.05 m of the end point from (s)", "{:.2f}"),
+    ("arrival_time_s", f"arrival: within {ARRIVAL_RADIUS_M:g} m of the end point from (s)", "{:.2f}"),
     ("final_position_error_m", "final position error (m)", "{:.4f}"),
     ("max_abs_pitch_rad", "max \\|pitch\\| (rad)", "{:.3f}"),
     ("max_abs_pitch_deg", "max \\|pitch\\| (deg)", "{:.1f}"),

@@ -40,7 +40,7 @@ from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
 from quadpend_msgs.msg import ControlInputs, TrajectoryReference, VehicleState
-from quadpend_sim.errors import EXIT_INTERRUPTED, DivergenceError, InputError
+from quadpend_sim.errors import EXIT_DIVERGED, EXIT_INTERRUPTED, DivergenceError, InputError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.physics import kernels
 from quadpend_sim.physics.simulation import SimulationCore
@@ -57,7 +57,6 @@ from quadpend_sim.settings.schema import SimNodeParameters
 LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "visualization_every_ticks",
                    "flown_path_points")
 
-EXIT_DIVERGED = 3
 #: at the run's end, how long each of the per-tick publishers waits for its readers to acknowledge the last
 #: samples (a repair takes one 100 ms heartbeat, config/fastdds.xml; a loaded machine takes longer)
 _END_ACK_WAIT_S = 2.0

@@ -60,7 +60,7 @@ class DurationHistogram:
 class Lateness:
     """What the ticks' start times say against their deadlines (s).
 
-    A tick is late when it starts more than half a period after its deadline (issue 12's definition).
+    A tick is late when it starts more than half a period after its deadline.
     ``drift_s`` is the last tick's start minus its deadline on the schedule of tick 0 (slips included): how far the
     simulated time is behind the wall clock. The period error of a tick is ``|start - previous start - period|``.
     """
