@@ -63,6 +63,8 @@
     initial_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     lockstep_timeout_s: 1.0
     visualization_every_ticks: 10
+    # the running status on /diagnostics (tick, rejected and missed counts, realtime lateness) every N ticks
+    diagnostics_every_ticks: 100
     # the flown path is a trail of the last N visualised points (10 s at the default rate): a whole-run path
     # republished every visualisation tick would cost O(run length) per tick and grow the bag quadratically
     flown_path_points: 100

@@ -166,7 +166,7 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     node.create_subscription(VehicleState, "state", answer, STREAM_QOS, raw=True)
     cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-p", "clock_mode:=realtime", "-p", "duration_s:=2.0",
            "-p", f"realtime_clock:={clock}", "-p", f"realtime_fifo_priority:={1 if clock == 'deadline' else 0}",
-           "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7",
+           "-p", "visualization_every_ticks:=5", "-p", "flown_path_points:=7", "-p", "diagnostics_every_ticks:=40",
            "-p", "start_gate:=['diagnostics:subscribers:1', 'flown_path:subscribers:1']"]
     with running(cmd, ros_env) as proc:
         wait_for(lambda: proc.poll() is not None, 60.0, lambda: executor.spin_once(timeout_sec=0.05),
@@ -178,6 +178,7 @@ def test_realtime_sim_node_reports_late_ticks_and_drift_and_keeps_a_bounded_flow
     assert "201 states published" in output  # every tick ran, late or not
     assert " late ticks (start > 5 ms after the deadline), worst lateness " in output, output
     final = [d for d in diagnostics if d.get("tick") == "200"][-1]
+    assert {int(d["tick"]) for d in diagnostics} <= set(range(0, 201, 40))  # diagnostics_every_ticks
     # the accounting itself is unit-tested with injected overruns (test_deadline_clock.py); here: the node reports
     # one consistent account of its 201 ticks, in the diagnostics and the summary alike
     late_ticks, worst_s, drift_s = int(final["late_ticks"]), float(final["worst_lateness_s"]), float(final["drift_s"])

@@ -55,7 +55,7 @@ from quadpend_sim.settings.schema import SimNodeParameters
 #: what a running simulation applies when it changes (read every tick); the plant, clock, gate and run
 #: length are fixed once the node is built, so they are read-only
 LIVE_PARAMETERS = ("divergence.", "stale_command_ticks", "lockstep_timeout_s", "visualization_every_ticks",
-                   "flown_path_points")
+                   "diagnostics_every_ticks", "flown_path_points")
 
 #: at the run's end, how long each of the per-tick publishers waits for its readers to acknowledge the last
 #: samples (a repair takes one 100 ms heartbeat, config/fastdds.xml; a loaded machine takes longer)
@@ -377,7 +377,8 @@ class SimNode(Node):
                 self.publish_visualization(out, stamp)
             else:
                 self.pending_visualization = (out, stamp)
-        if out.tick % 100 == 0:
+        status_every = self.settings.diagnostics_every_ticks
+        if status_every > 0 and out.tick % status_every == 0:
             self.publish_diagnostics(DiagnosticStatus.OK, "running")
 
     def publish_pending_visualization(self) -> None:

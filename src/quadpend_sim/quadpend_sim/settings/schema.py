@@ -697,6 +697,10 @@ class SimNodeParameters(SharedParameters):
     visualization_every_ticks: count(0) = Field(
         description="publish pose, markers and flown path every N ticks; 0 = never (count)"
     )
+    diagnostics_every_ticks: count(0) = Field(
+        description="publish the running status on diagnostics every N ticks (100 = 1 Hz at tick_s 0.01); 0 = "
+        "only at the run's end (count)"
+    )
     flown_path_points: count(1) = Field(
         description="the flown path holds the last N visualised points, so each message costs O(1) per tick "
         "however long the run (count)"
