@@ -114,6 +114,13 @@ def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct
      ["200 runs", "max_runs = 150"]),
     ({"grid": {"trajectory_node.motion_duration_s": ["fast"]}}, ["motion_duration_s", "'fast'"]),
     ({"grid": {"mpc_node.input_weights[5]": [1.0]}}, ["input_weights[5]", "index 5 outside 0..2"]),
+    # values of the right type that one run's settings refuse: the grid's, and a draw's
+    ({"grid": {"trajectory_node.motion_duration_s": [8.0, -5.0]}},
+     ["the run ", "'trajectory_node.motion_duration_s': -5.0", "motion_duration_s must be > 0, got -5.0"]),
+    ({"set": ["tick_s=-0.01"]}, ["tick_s", "-0.01"]),
+    ({"monte_carlo": {"samples": 3, "seed": 1, "factors": {
+        "vehicle.mass2_kg": {"distribution": "uniform", "low": -1.0, "high": -0.5}}}},
+     ["the run sample 0 ", "vehicle.mass2_kg must be > 0"]),
 ])
 def test_bad_spec_fails_before_any_run_with_one_line(tmp_path, capsys, body, expected):
     path = write_spec(tmp_path, "bad", body)
@@ -131,6 +138,10 @@ def test_grid_cap_is_configurable_on_the_command_line(tmp_path, capsys):
                                         "grid": {"trajectory_node.motion_duration_s": [8, 12, 20]}})
     assert experiments_cli.sweep_command([str(path), "--out", str(tmp_path / "o"), "--max-runs", "2"]) == 1
     assert "3 runs, more than max_runs = 2" in capsys.readouterr().err
+    for bad in ("0", "-1"):
+        assert experiments_cli.sweep_command([str(path), "--out", str(tmp_path / "o"), "--max-runs", bad]) == 1
+        assert capsys.readouterr().err == f"quadpend sweep: --max-runs must be >= 1, got {bad}\n"
+    assert not (tmp_path / "o").exists()
 
 
 def test_ray_address_that_does_not_answer_fails_fast(tmp_path, capsys):
@@ -331,6 +342,27 @@ def test_a_sigint_to_a_sweep_worker_leaves_its_osqp_solve_alone():
     finally:
         pool.close()
     assert (status, iterations) == ("maximum iterations reached", _LONG_SOLVE_MAX_ITER)
+
+
+def test_a_resume_after_the_configuration_changed_says_that_the_old_runs_are_not_in_the_plan(tmp_path):
+    """A run's identity is its resolved configuration, so the same spec after a change of the defaults (here an
+    overlay's changed duration) flies every run again: the sweep says how many runs in DIR its plan does not hold."""
+    import io
+
+    from rich.console import Console
+
+    path = write_spec(tmp_path, "changed", {"set": [SHORT], "outer": ["pd"]})
+    out = tmp_path / "out"
+    first = run_plan(plan_of(path), out, "local", workers=1, console=Console(file=io.StringIO()))
+    assert first.ok == 1
+    same = io.StringIO()
+    assert run_plan(plan_of(path), out, "local", workers=1, console=Console(file=same)).skipped == 1
+    assert "not in this plan" not in same.getvalue()
+    write_spec(tmp_path, "changed", {"set": [SHORT, "trajectory_node.motion_duration_s=11.0"], "outer": ["pd"]})
+    changed = io.StringIO()
+    summary = run_plan(plan_of(path), out, "local", workers=1, console=Console(file=changed, width=300))
+    assert (summary.skipped, summary.ok) == (0, 1) and len(rows(out)) == 2
+    assert f"{out} holds 1 runs that are not in this plan" in changed.getvalue(), changed.getvalue()
 
 
 def test_diverging_and_invalid_runs_give_failure_rows_and_the_sweep_goes_on(tmp_path):
@@ -656,3 +688,15 @@ def test_a_flush_interrupted_by_ctrl_c_writes_each_row_once(tmp_path, monkeypatc
         assert store.status_counts(excluding={plan.tasks[0].config_hash}) == (0, 1)
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("storage, fragment", [
+    ("bogus://x", "Can't load plugin: sqlalchemy.dialects:bogus"),
+    ("sqlite:////nonexistent-quadpend-dir/x.db", "unable to open database file"),
+])
+def test_a_storage_optuna_cannot_open_is_one_line(tmp_path, capsys, storage, fragment):
+    path = write_spec(tmp_path, "tune", {"parameters": {"vehicle.mass2_kg": {"low": 0.2, "high": 0.4}}})
+    assert experiments_cli.tune_command([str(path), "--out", str(tmp_path / "s"), "--storage", storage]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"quadpend tune: --storage {storage!r}: ") and err.count("\n") == 1, err
+    assert fragment in err, err

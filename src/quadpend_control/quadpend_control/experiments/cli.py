@@ -51,6 +51,8 @@ def _run_sweep(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if not args.flush_every > 0:
         raise QuadpendError(f"--flush-every must be > 0, got {args.flush_every}")
+    if args.max_runs is not None and args.max_runs < 1:
+        raise QuadpendError(f"--max-runs must be >= 1, got {args.max_runs}")
     spec = specs.load_spec(args.spec, specs.SweepSpec)
     if args.max_runs is not None:
         spec = spec.model_copy(update={"max_runs": args.max_runs})

@@ -329,7 +329,10 @@ def base_layers(spec: _BaseSpec, spec_path: Path) -> tuple[tuple[Path, ...], con
 
 
 def expand(spec: SweepSpec, spec_path: Path) -> Plan:
-    """Validate ``spec`` against the configuration and expand it into runs (ConfigError before any run)."""
+    """Validate ``spec`` against the configuration and expand it into runs (ConfigError before any run: also for
+    a value one run's settings refuse)."""
+    from quadpend_control.runner.headless import check_settings
+
     overlays, base = base_layers(spec, spec_path)
     grid_keys = tuple(resolve_key(base, text, f"{spec_path}: grid") for text in spec.grid)
     mc = spec.monte_carlo
@@ -387,6 +390,11 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
             for outer in spec.outer:
                 digest = config_hash(outer, layers)
                 label = f"{outer} {factors}"
+                try:  # a value no run can fly (a negative mass drawn, a grid's bad duration) stops the sweep here
+                    check_settings(layers, outer)
+                except ConfigError as error:
+                    where = f"sample {i} " if mc else ""
+                    raise ConfigError(f"{spec_path}: the run {where}{label}: {error}") from None
                 if digest in seen:
                     raise ConfigError(f"{spec_path}: two runs resolve to the same configuration "
                                       f"({seen[digest]}); add a factor or seed_keys that tells them apart")

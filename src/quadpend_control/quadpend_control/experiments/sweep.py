@@ -74,6 +74,11 @@ def run_plan(plan: Plan, directory: Path, backend: str = "local", workers: int |
     try:
         write_plan(directory, plan)
         done = store.done_hashes()
+        others = len(done - {t.config_hash for t in plan.tasks})
+        if others:  # a run's identity is its resolved configuration: changed defaults make every run new
+            console.print(f"quadpend sweep: {directory} holds {others} runs that are not in this plan (flown by "
+                          "another spec, or before the spec, its configuration or the defaults changed); sweep "
+                          "report counts them too", markup=False, highlight=False)
         todo = [t for t in plan.tasks if t.config_hash not in done]
         skipped = len(plan.tasks) - len(todo)
         by_id = {t.run_id: t for t in todo}

@@ -144,10 +144,12 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     make_directory(out)
     storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    from sqlalchemy.exc import SQLAlchemyError  # Optuna's RDB storage: an unknown dialect, a database it cannot open
+
     try:
         study = optuna.create_study(study_name=spec.name, storage=storage, load_if_exists=True,
                                     directions=["minimize"] * len(spec.objectives))
-    except (ValueError, ImportError, RuntimeError) as error:
+    except (ValueError, ImportError, RuntimeError, SQLAlchemyError) as error:
         raise ConfigError(f"--storage {storage!r}: {str(error).splitlines()[0]}") from None
     _claim(study, storage, _fingerprint(spec, base, distributions))
     # seeded by the spec's seed, and once the study holds trials by the number of them too: a study resumed (or

@@ -86,8 +86,24 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
             "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     inner = AttitudePD.from_settings(inner_settings)
-    check_changed_sections(layers, used=("sim_node", "trajectory_node", "pd_attitude_node", spec.section))
+    check_changed_sections(layers, used=(*_RUN_SECTIONS, spec.section))
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
+
+
+#: the sections a run reads besides its outer loop's, with their models (:func:`build_stack` builds them)
+_RUN_SECTIONS = {"sim_node": SimNodeParameters, "trajectory_node": TrajectoryNodeParameters,
+                 "pd_attitude_node": PdAttitudeNodeParameters}
+
+
+def check_settings(layers: config.Layers, outer: str) -> None:
+    """ConfigError naming the bad value unless every section a run of ``outer`` reads passes its model, and the
+    changed sections it does not read too (as :func:`build_stack` checks them), without building anything (about
+    0.4 ms): what a sweep checks of each of its runs before it flies any."""
+    spec = registry.get(outer)
+    registry.settings(layers, outer)
+    for name, model in _RUN_SECTIONS.items():
+        model.from_params(config.node_parameters(layers, name))
+    check_changed_sections(layers, used=(*_RUN_SECTIONS, spec.section))
 
 
 def check_changed_sections(layers: config.Layers, used: tuple[str, ...]) -> None:
