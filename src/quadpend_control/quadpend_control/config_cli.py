@@ -16,6 +16,7 @@ import json
 import sys
 from pathlib import Path
 
+from quadpend_control.cli import config_args
 from quadpend_control.settings import NODE_MODELS, config_json_schema
 from quadpend_sim.errors import QuadpendError, report_error
 from quadpend_sim.settings import config
@@ -49,22 +50,7 @@ def config_command(argv: list[str]) -> int:
     )
     commands = parser.add_subparsers(dest="what", required=True, metavar="show|schema")
     show = commands.add_parser("show", help="config/paper.yaml with overlays and --set applied, validated")
-    show.add_argument(
-        "--config",
-        action="append",
-        default=[],
-        type=Path,
-        metavar="FILE",
-        help="overlay YAML on top of config/paper.yaml (repeatable)",
-    )
-    show.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="overrides",
-        help="override one parameter: node.key=value, or key=value for a shared key",
-    )
+    config_args(show)
     commands.add_parser("schema", help="JSON Schema of config/*.yaml, for editors")
     args = parser.parse_args(argv)
     if args.what == "schema":
