@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import re
 import subprocess
 from pathlib import Path
 
@@ -452,3 +453,26 @@ def test_graph_and_headless_agree_on_a_run_where_the_guards_trip(ros_env, tmp_pa
     assert recorded.tick.tolist() == list(range(len(log.time_s) - 1))
     difference = np.abs(recorded.state - log.state[:-1])
     assert difference.max() <= 1e-9, f"graph and headless differ by {difference.max():.3e}"
+
+
+@pytest.mark.parametrize("ending", ["complete", "diverged"])
+def test_a_run_without_logs_removes_its_temporary_directory_unless_it_failed(ros_env, tmp_path, ending):
+    """`quadpend run` without --logs writes its parameters and node logs to a temporary directory: removed once the
+    run ends cleanly (its first line says so), kept where that line said when the run failed (here sim_node's
+    divergence, exit 3)."""
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    overrides = ["duration_s=1.0"] + (["sim_node.divergence.max_position_error_m=0.001"] if ending == "diverged"
+                                      else [])
+    command = ["quadpend", "run", "--outer", "pd"] + [arg for o in overrides for arg in ("--set", o)]
+    result = subprocess.run(command, env={**ros_env, "TMPDIR": str(temporary)}, capture_output=True, text=True,
+                            timeout=120)
+    (run_dir,) = re.findall(r"\(logs: (\S+), removed when the run ends cleanly; --logs DIR keeps them\)",
+                            result.stdout)
+    assert Path(run_dir).parent == temporary, result.stdout
+    if ending == "complete":
+        assert result.returncode == 0, result.stderr + result.stdout
+        assert not list(temporary.iterdir())
+    else:
+        assert result.returncode == 3, result.stderr + result.stdout
+        assert (Path(run_dir) / "sim_node.log").is_file()

@@ -118,6 +118,48 @@ def test_sim_node_rejects_nan_commands_and_keeps_integrating(ros_env, context):
     assert min(s.position.z for s in states) > -0.05
 
 
+def test_sim_node_s_status_carries_its_own_name_and_warns_while_it_flies_the_fail_safe(ros_env, context):
+    """The running status on diagnostics is named as `ros2 node list` names the node (here renamed, as ros2 launch
+    renames), and is a WARN while no valid command came for stale_command_ticks (the fail-safe flies), so that a
+    monitor sees it; OK while commands come."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from quadpend_msgs.msg import ControlInputs
+    from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
+
+    node = rclpy.create_node("sim_status_test", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    statuses: list = []
+    node.create_subscription(DiagnosticArray, "diagnostics", lambda m: statuses.extend(m.status), VIS_QOS)
+    publisher = node.create_publisher(ControlInputs, "control_inputs", STREAM_QOS)
+    cmd = [_exe("quadpend_sim", "sim_node"), "--ros-args", "-r", "__node:=plant", "-p", "clock_mode:=realtime",
+           "-p", "duration_s:=2.0", "-p", "stale_command_ticks:=5", "-p", "diagnostics_every_ticks:=10",
+           "-p", "start_gate:=['control_inputs:publishers:1', 'diagnostics:subscribers:1']"]
+    with running(cmd, ros_env) as proc:
+        wait_for(lambda: publisher.get_subscription_count() > 0, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "sim_node to subscribe")
+        # hover commands for the first half second (the ticks are read from the status), then silence
+        started = None
+        while proc.poll() is None and (started is None or started < 50):
+            publisher.publish(ControlInputs(thrust_n=15.696))
+            executor.spin_once(timeout_sec=0.005)
+            ticks = [int(v.value) for st in statuses for v in st.values if v.key == "tick"]
+            started = max(ticks) if ticks else None
+        wait_for(lambda: proc.poll() is not None, 30.0, lambda: executor.spin_once(timeout_sec=0.05),
+                 "the 2 s realtime run to end")
+        output = proc.stderr.read() + proc.stdout.read()
+    assert proc.returncode == 0, output
+    running_statuses = [st for st in statuses if st.message.startswith("running")]
+    assert running_statuses and {st.name for st in statuses} == {"plant"}, {st.name for st in statuses}
+    levels = {(st.level, st.message.split(" (")[0].split(":")[0]) for st in running_statuses}
+    assert (DiagnosticStatus.OK, "running") in levels, levels
+    assert (DiagnosticStatus.WARN, "running on the fail-safe") in levels, levels
+    warned = [st for st in running_statuses if st.level == DiagnosticStatus.WARN]
+    assert all({v.key: v.value for v in st.values}["failsafe_active"] == "true" for st in warned)
+    assert warned[-1].message.startswith("running on the fail-safe (hover thrust): no valid command since tick ")
+
+
 def test_a_rejected_lockstep_command_before_the_start_gate_opens_moves_nothing(context):
     """A stray invalid command for tick 0 must not step the plant past the start gate: tick 1 would go out before
     tick 0, and the companions would read the gate's tick 0 as a new run."""

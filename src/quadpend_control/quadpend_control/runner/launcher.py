@@ -10,6 +10,7 @@ resolved parameters go to every node through one params file.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -111,6 +112,8 @@ class GraphRun:
             if viewer.port is not None:
                 check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
+        #: the run directory is a temporary one of plan_run's (no ``--logs DIR``)
+        self.temporary_run_dir = run_dir is None
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
         self.outer = outer
@@ -162,8 +165,9 @@ class GraphRun:
         shape = {"all": "1 process (composed)",
                  "control": f"{len(self.nodes)} processes (sim_node and pd_attitude_node composed)"}.get(
             self.plan.composition, f"{len(self.nodes)} nodes")
+        kept = ", removed when the run ends cleanly; --logs DIR keeps them" if self.temporary_run_dir else ""
         self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
-                  f"{shape} (logs: {self.run_dir})")
+                  f"{shape} (logs: {self.run_dir}{kept})")
 
     def _wait_recorder_ready(self, timeout_s: float = 30.0) -> None:
         """The recorder has opened its bag and created every subscription (it then writes ``ready_file``)."""
@@ -313,7 +317,11 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
     except BaseException:
         graph.stop()
         raise
-    return graph.supervise()
+    result = graph.supervise()
+    if graph.temporary_run_dir and result.exit_code in (0, EXIT_INTERRUPTED):
+        # nothing failed, so nothing in the logs to read; a failed run keeps them where its first line said
+        shutil.rmtree(graph.run_dir, ignore_errors=True)
+    return result
 
 
 def outer_names() -> list[str]:

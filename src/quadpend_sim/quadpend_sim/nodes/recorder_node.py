@@ -224,7 +224,7 @@ class RecorderNode(Node):
     def publish_status(self) -> None:
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK,
-            name="recorder_node",
+            name=self.get_name(),
             message=f"recording to {self.bag_path}",
             hardware_id="quadpend_sim",
         )

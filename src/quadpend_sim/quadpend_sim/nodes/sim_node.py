@@ -379,7 +379,12 @@ class SimNode(Node):
                 self.pending_visualization = (out, stamp)
         status_every = self.settings.diagnostics_every_ticks
         if status_every > 0 and out.tick % status_every == 0:
-            self.publish_diagnostics(DiagnosticStatus.OK, "running")
+            if self.commands.failsafe_active:  # a monitor (rqt_robot_monitor, an aggregator) must see it
+                since = self.commands.command_tick
+                self.publish_diagnostics(DiagnosticStatus.WARN, "running on the fail-safe (hover thrust): no valid "
+                                         + (f"command since tick {since}" if since >= 0 else "command yet"))
+            else:
+                self.publish_diagnostics(DiagnosticStatus.OK, "running")
 
     def publish_pending_visualization(self) -> None:
         if self.pending_visualization is not None:
@@ -420,7 +425,7 @@ class SimNode(Node):
         return MarkerArray(markers=result)
 
     def publish_diagnostics(self, level: bytes, message: str) -> None:
-        status = DiagnosticStatus(level=level, name="sim_node", message=message, hardware_id="quadpend_sim")
+        status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_sim")
         status.values = [
             KeyValue(key="tick", value=str(self.core.tick)),
             KeyValue(key="rejected_commands", value=str(self.commands.rejected)),
