@@ -3,8 +3,8 @@
 # This file is the single source of parameter defaults: every node declares exactly the keys of its
 # section (plus the shared "/**" section) with these values as defaults, and the headless runner reads the
 # same file. Other files in config/ are overlays that change a few keys on top of this one.
-# Units are SI and radians; a key with a unit names it (mass1_kg, tick_s); gains are in the unit their
-# description gives.
+# Units are SI and radians; a scalar key with a unit names it (mass1_kg, tick_s); vectors, coefficients and
+# gains give their units in their descriptions.
 /**:
   ros__parameters:
     vehicle:

@@ -186,6 +186,30 @@ def test_the_launcher_asks_a_node_that_does_not_stop_where_it_hangs_before_it_ki
                      f"stop within its grace period; its threads' stacks at the kill are in {log_path})"]
 
 
+def test_a_clean_run_s_temporary_directory_goes_and_one_with_a_reported_exit_stays(tmp_path):
+    """GraphRun.remove_run_dir_if_clean: only a run that ended with 0 or 130 and whose nodes all stopped as expected
+    loses its run directory; a line that named a node's log (a straggler's stacks) keeps it, as a failure does."""
+    from types import SimpleNamespace
+
+    from quadpend_control.runner.launcher import GraphRun, NodeProcess, RunResult
+
+    def outcome(code: int, node_status: int) -> bool:
+        run_dir = tmp_path / f"run-{code}-{node_status}"
+        run_dir.mkdir()
+        graph = SimpleNamespace(echo=lambda line: None, sim_executable="sim_node", remove_clean_run_dir=True,
+                                unclean_exits=False, run_dir=run_dir)
+        log = run_dir / "pd_attitude_node.log"
+        log.write_text("last line\n")
+        node = NodeProcess("pd_attitude_node", SimpleNamespace(returncode=node_status), log)
+        GraphRun._report_unclean_exits(graph, [node])
+        GraphRun.remove_run_dir_if_clean(graph, RunResult(code, "", run_dir, None))
+        return run_dir.exists()
+
+    assert outcome(0, 0) is False and outcome(130, 0) is False
+    assert outcome(0, -9) is True  # the run completed, but a node was killed at its end
+    assert outcome(1, 0) is True and outcome(3, 0) is True
+
+
 def test_results_refuses_an_output_it_cannot_write_before_any_run(tmp_path, capsys):
     from quadpend_control.demo import results_command
 

@@ -112,8 +112,6 @@ def run_command(argv: list[str]) -> int:
     return result.exit_code
 
 
-
-
 def headless_command(argv: list[str]) -> int:
     """quadpend headless: one run in-process, metrics to stdout (exit 3 when the run diverged)."""
     from quadpend_control.runner.graph import outer_loops

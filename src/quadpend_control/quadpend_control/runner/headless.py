@@ -98,7 +98,8 @@ _RUN_SECTIONS = {"sim_node": SimNodeParameters, "trajectory_node": TrajectoryNod
 def check_settings(layers: config.Layers, outer: str) -> None:
     """ConfigError naming the bad value unless every section a run of ``outer`` reads passes its model, and the
     changed sections it does not read too (as :func:`build_stack` checks them), without building anything (about
-    0.4 ms): what a sweep checks of each of its runs before it flies any."""
+    0.4 ms): what a sweep checks of each of its runs before it flies any. What only a build finds (the plant of
+    ``plant_overrides``, the outer loop's preview against trajectory_node's horizon) is left to the run."""
     spec = registry.get(outer)
     registry.settings(layers, outer)
     for name, model in _RUN_SECTIONS.items():

@@ -107,13 +107,15 @@ class GraphRun:
     def __init__(self, outer: str, layers: config.Layers, mode: str | None = None, record_dir: Path | None = None,
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
                  echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
-                 composed: bool | str = False) -> None:
+                 composed: bool | str = False, remove_clean_run_dir: bool = False) -> None:
         if viewer is not None:
             if viewer.port is not None:
                 check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
-        #: the run directory is a temporary one of plan_run's (no ``--logs DIR``)
-        self.temporary_run_dir = run_dir is None
+        #: remove the run directory (a temporary one of plan_run's: no ``--logs DIR``) once the run has ended
+        #: cleanly, every node with its expected status (:meth:`remove_run_dir_if_clean`)
+        self.remove_clean_run_dir = remove_clean_run_dir and run_dir is None
+        self.unclean_exits = False
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
         self.outer = outer
@@ -165,7 +167,7 @@ class GraphRun:
         shape = {"all": "1 process (composed)",
                  "control": f"{len(self.nodes)} processes (sim_node and pd_attitude_node composed)"}.get(
             self.plan.composition, f"{len(self.nodes)} nodes")
-        kept = ", removed when the run ends cleanly; --logs DIR keeps them" if self.temporary_run_dir else ""
+        kept = ", removed when the run ends cleanly; --logs DIR keeps them" if self.remove_clean_run_dir else ""
         self.echo(f"quadpend run: {self.outer} outer loop, {self.plan.clock_mode} clock, "
                   f"{shape} (logs: {self.run_dir}{kept})")
 
@@ -250,6 +252,7 @@ class GraphRun:
                 tail = node.tail_at_kill if node.killed_after_grace else node.tail(1)
                 line = (f"quadpend run: {node.name} exited with status {node.proc.returncode} when the run was "
                         f"stopped{': ' + tail if tail else ''}")
+                self.unclean_exits = True  # its log is where the line points: keep the run directory
                 if node.proc.returncode == -STACK_DUMP_SIGNAL:
                     line += " (it did not stop within its grace period, and the stack-dump signal ended it)"
                 elif node.killed_after_grace:
@@ -286,6 +289,12 @@ class GraphRun:
         self._report_unclean_exits(stopped)
 
 
+    def remove_run_dir_if_clean(self, result: RunResult) -> None:
+        """With ``remove_clean_run_dir``: remove the run directory after a complete or interrupted run in which every
+        node stopped as expected (nothing in the logs to read); a failed run keeps it where its first line said."""
+        if self.remove_clean_run_dir and result.exit_code in (0, EXIT_INTERRUPTED) and not self.unclean_exits:
+            shutil.rmtree(self.run_dir, ignore_errors=True)
+
     def _kill_straggler(self, node: NodeProcess) -> None:
         """SIGKILL a node that did not stop, after asking it where it is stuck: its threads' stacks go to its log
         (quadpend_sim.runtime.STACK_DUMP_SIGNAL). :meth:`_report_unclean_exits` says so."""
@@ -311,16 +320,14 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
               extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
               composed: bool | str = False) -> RunResult:
     graph = GraphRun(outer, layers, mode, record_dir, run_dir, timeout_s=timeout_s, echo=echo,
-                     extra_subscribers=extra_subscribers, viewer=viewer, composed=composed)
+                     extra_subscribers=extra_subscribers, viewer=viewer, composed=composed, remove_clean_run_dir=True)
     try:
         graph.start()
     except BaseException:
         graph.stop()
         raise
     result = graph.supervise()
-    if graph.temporary_run_dir and result.exit_code in (0, EXIT_INTERRUPTED):
-        # nothing failed, so nothing in the logs to read; a failed run keeps them where its first line said
-        shutil.rmtree(graph.run_dir, ignore_errors=True)
+    graph.remove_run_dir_if_clean(result)
     return result
 
 
