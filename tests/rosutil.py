@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 from quadpend_sim.ros.background_node import BackgroundNode
 
 __all__ = ["BackgroundNode", "call_service", "forbid_rclpy_deserializer", "nodes_in_context", "running", "stop",
-           "wait_for"]
+           "wait_for", "where_is"]
 
 
 @contextlib.contextmanager
@@ -78,7 +78,25 @@ def running(cmd: list[str], env: dict, **kwargs) -> Iterator[subprocess.Popen]:
         stop(proc)
 
 
-def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+def where_is(proc: subprocess.Popen, lines: int = 40) -> str:
+    """For a failed wait on a node process: how it ended and the tail of its output; a process still running is
+    first asked for its threads' stacks (quadpend_sim.runtime.STACK_DUMP_SIGNAL) and then stopped."""
+    from quadpend_sim.runtime import STACK_DUMP_SIGNAL
+
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, STACK_DUMP_SIGNAL)
+        time.sleep(0.5)
+        how = "was still running (its stacks follow)"
+    else:
+        how = f"had exited with status {proc.returncode}"
+    stop(proc, close_streams=False)
+    streams = [stream for stream in (proc.stdout, proc.stderr) if stream is not None and not stream.closed]
+    output = "".join(stream.read() for stream in streams)
+    return f"{proc.args[0]} {how}:\n" + "\n".join(output.splitlines()[-lines:])
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 5.0, close_streams: bool = True) -> None:
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGINT)
@@ -88,7 +106,7 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=timeout_s)
-    for stream in (proc.stdout, proc.stderr):
+    for stream in (proc.stdout, proc.stderr) if close_streams else ():
         if stream is not None:
             stream.close()
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 from conftest import CONFIG_DIR, REPO_ROOT
-from rosutil import call_service, running
+from rosutil import call_service, running, where_is
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -364,11 +364,10 @@ def test_parameter_client_sets_arrays_use_sim_time_and_loads_a_dump_of_every_nod
     context, tool, executor = _client_node()
     try:
         with ExitStack() as stack:
-            for name in NODES:
-                stack.enter_context(running(_start_args(name, tmp_path), ros_env))
+            procs = {name: stack.enter_context(running(_start_args(name, tmp_path), ros_env)) for name in NODES}
             clients = {name: AsyncParameterClient(tool, name) for name in NODES}
             for name, client in clients.items():
-                assert client.wait_for_services(timeout_sec=60.0), f"{name} parameter services"
+                assert client.wait_for_services(timeout_sec=60.0), f"{name} parameter services; {where_is(procs[name])}"
             mpc = clients["mpc_node"]
             # an array through the SetParameters service arrives as array.array('d')
             response = _call(
