@@ -288,7 +288,6 @@ class GraphRun:
                 node.log_file = None
         self._report_unclean_exits(stopped)
 
-
     def remove_run_dir_if_clean(self, result: RunResult) -> None:
         """With ``remove_clean_run_dir``: remove the run directory after a complete or interrupted run in which every
         node stopped as expected (nothing in the logs to read); a failed run keeps it where its first line said."""

@@ -405,7 +405,6 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.requested = False
-        self.signals = 0
         #: what the nodes asked to stop say in their summaries (the first request's)
         self.reason = "stopped by a signal before the end"
         #: called with the reason at the request (each sets a flag only): sim_node ends its run at its next tick,
@@ -413,7 +412,6 @@ class StopRequest:
         self.listeners: list[Callable[[str], None]] = []
 
     def __call__(self, signum, frame) -> None:
-        self.signals += 1
         self.request()
 
     def request(self, reason: str | None = None) -> None:
@@ -608,12 +606,13 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                 done.done() or done.set_result(False)
 
         done = Future()
+        stoppable = []  # the built nodes with request_stop (sim_node)
 
         def on_node_done() -> None:
             """A node's run ended. The run ends with it once no node that can be stopped is mid-run; a node that
             ended a composed run on its own (a recorder's write error, a failed bridge) leaves sim_node mid-run,
             which is then stopped as on a signal, with the reason, and gets the same grace to end its run."""
-            if any(getattr(node, "done", True) is False for node in nodes if hasattr(node, "request_stop")):
+            if any(getattr(node, "done", True) is False for node in stoppable):
                 stop.request("stopped before the end: another node of the run ended it")
             else:
                 done.done() or done.set_result(True)
@@ -632,12 +631,13 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                     return 1
                 nodes.append(node)
                 built.append((name, node))
+                if hasattr(node, "request_stop"):
+                    stoppable.append(node)
                 executor_of[node] = control if name in control_path else executor
                 executor_of[node].add_node(node)
                 node_done = getattr(node, "done_future", None)
                 if node_done is not None:
                     node_done.add_done_callback(lambda _: on_node_done())
-            stoppable = [node for node in nodes if hasattr(node, "request_stop")]
             stop.listeners = [node.request_stop for node in stoppable]
             stop_seen_at = None
 
