@@ -226,6 +226,30 @@ def test_flush_makes_everything_written_so_far_readable_without_closing(tmp_path
     assert report.run_info_present and report.software_version == "test"
 
 
+def test_a_recorder_whose_clock_nobody_publishes_writes_no_clock_topic(tmp_path, context, executor):
+    """A realtime run publishes no /clock: its bag has no /clock topic (as rosbag2 records only topics that have
+    a publisher), so that `ros2 bag play --clock` is seen to be needed, not an empty recorded clock."""
+    from quadpend_msgs.msg import VehicleState
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    node = rclpy.create_node("bag_test_publisher", context=context)
+    executor.add_node(node)
+    bag = tmp_path / "bag"
+    recorder = recorder_node(context, bag, topics=["state", "/clock"])
+    executor.add_node(recorder)
+    state = node.create_publisher(VehicleState, "state", STREAM_QOS)
+    spin = spinner(executor)
+    wait_for(lambda: state.get_subscription_count() >= 1, SPIN_TIMEOUT_S, spin, "the recorder's subscription")
+    for k in range(5):
+        state.publish(VehicleState(tick=k))
+    wait_for(lambda: recorder.counts == {"/state": 5}, SPIN_TIMEOUT_S, spin, "5 recorded states")
+    assert recorder.finish() == {"/state": 5}
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert {t["topic_metadata"]["name"] for t in info["topics_with_message_count"]} == {"/state", RUN_INFO_TOPIC}
+    assert set(read_with_mcap(bag)) == {"/state", RUN_INFO_TOPIC}
+    assert check_bag(bag, required_topics=()).counts == {"/state": 5, RUN_INFO_TOPIC: 1}
+
+
 # --------------------------------------------------------------------- in-process round trip
 
 
@@ -278,6 +302,7 @@ def test_round_trip_from_rclpy_publishers_checked_by_two_readers(tmp_path, conte
         "recorder subscriptions and recorder/ready",
     )
     wait_for(lambda: recorder.counts["/planned_path"] == 1, SPIN_TIMEOUT_S, spin, "the latched planned_path")
+    assert "/clock" not in recorder.counts  # /clock joins the bag with its first message
 
     states = [vehicle_state(rng, k) for k in range(300)]
     references, diagnostics = [], []

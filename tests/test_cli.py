@@ -202,7 +202,8 @@ def test_a_clean_run_s_temporary_directory_goes_and_one_with_a_reported_exit_sta
         log.write_text("last line\n")
         node = NodeProcess("pd_attitude_node", SimpleNamespace(returncode=node_status), log)
         GraphRun._report_unclean_exits(graph, [node])
-        GraphRun.remove_run_dir_if_clean(graph, RunResult(code, "", run_dir, None))
+        result = GraphRun.remove_run_dir_if_clean(graph, RunResult(code, "", run_dir, None))
+        assert result.run_dir == (run_dir if run_dir.exists() else None)  # the result never names a removed directory
         return run_dir.exists()
 
     assert outcome(0, 0) is False and outcome(130, 0) is False

@@ -579,6 +579,59 @@ def test_tune_smoke_study_writes_an_overlay_that_quadpend_accepts(tmp_path, caps
     assert len(optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}").trials) == 6
 
 
+def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once_their_heartbeat_is_stale(
+        tmp_path, capsys):
+    """A trial in flight records a heartbeat from the moment it is asked; after a kill -9 its trial stays RUNNING
+    until a later invocation finds the heartbeat older than the grace period and fails it (and says so). A RUNNING
+    trial whose heartbeat is fresh (another machine's, alive) is left alone."""
+    import sqlite3
+
+    import optuna
+
+    from quadpend_control.experiments.tune import HEARTBEAT_GRACE_S
+
+    path = write_spec(tmp_path, "tune", {
+        "set": ["duration_s=600.0"], "outer": "pd", "trials": 4, "seed": 3,
+        "parameters": {"pd_position_node.kp1": {"low": 0.2, "high": 0.3}}})
+    out = tmp_path / "study"
+    storage = f"sqlite:///{out / 'study.db'}"
+    proc = subprocess.Popen(["quadpend", "tune", str(path), "--out", str(out), "--workers", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+
+    def running() -> list[optuna.trial.FrozenTrial]:
+        if not (out / "study.db").exists():
+            return []
+        try:
+            study = optuna.load_study(study_name="tune", storage=storage)
+        except (KeyError, ValueError, RuntimeError):
+            return []  # not created yet
+        return study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+
+    deadline = time.monotonic() + 120
+    while not running() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read().decode()
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-trial: a 600 s run is in flight
+    proc.wait(timeout=30)
+    (killed,) = running()
+    with sqlite3.connect(out / "study.db") as db:
+        beats = dict(db.execute("SELECT trial_id, heartbeat FROM trial_heartbeats").fetchall())
+        assert killed._trial_id in beats  # recorded at the ask, before the heartbeat thread's first beat
+        # the killed invocation's heartbeat goes stale; a second RUNNING trial beats as if alive elsewhere
+        db.execute("UPDATE trial_heartbeats SET heartbeat = datetime('now', ?) WHERE trial_id = ?",
+                   (f"-{HEARTBEAT_GRACE_S + 5} seconds", killed._trial_id))
+    alive = optuna.load_study(study_name="tune", storage=storage).ask()
+    optuna.storages.RDBStorage(storage, heartbeat_interval=5).record_heartbeat(alive._trial_id)
+
+    assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "1", "--trials", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert (f"failed trial(s) {killed.number}, left RUNNING by an invocation that stopped without telling them "
+            f"(no heartbeat for {HEARTBEAT_GRACE_S} s)") in printed, printed
+    states = {t.number: t.state for t in optuna.load_study(study_name="tune", storage=storage).trials}
+    assert states[killed.number] == optuna.trial.TrialState.FAIL
+    assert states[alive.number] == optuna.trial.TrialState.RUNNING
+
+
 def test_a_study_s_record_of_its_spec_is_compared_field_by_field_and_any_other_record_refused():
     """The ranges compare as distributions (not as Optuna's JSON text); a record with a field this version does
     not write, or no dict at all, is refused with one line, not a traceback."""

@@ -109,7 +109,7 @@ def sweep_command(argv: list[str]) -> int:
 @reports_errors("tune")
 def tune_command(argv: list[str]) -> int:
     """quadpend tune SPEC: Optuna multi-objective search; writes the best configuration as an overlay."""
-    from quadpend_control.experiments.tune import run_study
+    from quadpend_control.experiments.tune import HEARTBEAT_GRACE_S, run_study
 
     parser = _parser("tune", (
         "Search the spec's parameter ranges for the Pareto set of (max |theta2|, path RMSE) with Optuna; "
@@ -127,6 +127,9 @@ def tune_command(argv: list[str]) -> int:
     out = args.out or Path(f"tune-{spec.name}")
     result = run_study(spec, args.spec, out, args.storage, args.trials, args.backend, args.workers,
                        args.address)
+    if result.stale_failed:
+        print(f"quadpend tune: failed trial(s) {', '.join(map(str, result.stale_failed))}, left RUNNING by an "
+              f"invocation that stopped without telling them (no heartbeat for {HEARTBEAT_GRACE_S} s)")
     print(f"quadpend tune: {result.trials} trials in the study, {len(result.pareto)} on the Pareto front; "
           f"best: {result.best_values}; overlay: {result.overlay_path}")
     return 0

@@ -5,7 +5,10 @@ Trials are asked from the study in batches of the backend's size, flown by the s
 Optuna's thread-based ``n_jobs`` (no help for CPU-bound Python) is not used. The study lives in an RDB
 storage: by default ``sqlite:///DIR/study.db`` (embedded, no server); several machines can work on one
 study by giving each the same ``--storage`` URL (e.g. PostgreSQL) and spec. A run that diverges or fails
-is told as a failed trial.
+is told as a failed trial. Every trial in flight records a heartbeat in the storage, so a trial whose invocation
+was killed (kill -9, a lost machine) is failed by the next invocation once its heartbeat is older than
+:data:`HEARTBEAT_GRACE_S` (Optuna's ``fail_stale_trials``; ``Study.optimize`` runs the same heartbeat for its
+one trial, ask-and-tell has none of its own).
 
 The best configuration is the Pareto-optimal trial closest to the utopia point after scaling each
 objective to [0, 1] over the Pareto set (the knee of the front); it is written as an overlay YAML that
@@ -14,10 +17,13 @@ objective to [0, 1] over the Pareto set (the knee of the front); it is written a
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
-from dataclasses import dataclass
+import threading
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +35,11 @@ from quadpend_control.experiments.backends import make_backend
 from quadpend_sim.errors import ConfigError, make_directory
 from quadpend_sim.settings import config
 
+#: How often a trial in flight records its heartbeat (s), and how old a RUNNING trial's heartbeat must be for
+#: another invocation to fail it: far above any pause of the heartbeat thread, so a live trial is never failed.
+HEARTBEAT_S = 5
+HEARTBEAT_GRACE_S = 30
+
 
 @dataclass(frozen=True)
 class TuneResult:
@@ -36,6 +47,46 @@ class TuneResult:
     pareto: list[dict[str, Any]]     # {"number", "params", "values"} of each Pareto-optimal trial
     best_values: dict[str, float]    # objectives of the chosen trial
     overlay_path: Path
+    #: numbers of the trials a killed invocation left RUNNING that this one failed (stale heartbeat)
+    stale_failed: list[int] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def _heartbeat_api():
+    """Optuna's heartbeat API without its warnings: it is experimental (pinned in ros2_ws/constraints.txt, so its
+    interface is this version's), and ``ask`` warns that heartbeats are meant for ``Study.optimize``, whose thread
+    :class:`Heartbeats` replaces."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+        yield
+
+
+class Heartbeats:
+    """Record the heartbeat of every trial in ``pending`` (the trials in flight) every :data:`HEARTBEAT_S`, from
+    a thread of its own: a batch of runs blocks the main thread for longer than the grace period may allow."""
+
+    def __init__(self, storage: optuna.storages.RDBStorage, pending: dict[str, optuna.trial.Trial]) -> None:
+        self.storage = storage
+        self.pending = pending
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, name="tune-heartbeat", daemon=True)
+        self._thread.start()
+
+    def record(self, trial: optuna.trial.Trial) -> None:
+        self.storage.record_heartbeat(trial._trial_id)  # Trial has no public id; Optuna's own thread uses this one
+
+    def _beat(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S):
+            for trial in tuple(self.pending.values()):
+                try:
+                    self.record(trial)
+                except Exception:  # a storage hiccup (a locked sqlite file): the next beat tries again
+                    pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def _overlay(layers: config.Layers, items: list[str]) -> dict[str, Any]:
@@ -146,12 +197,19 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     from sqlalchemy.exc import SQLAlchemyError  # Optuna's RDB storage: an unknown dialect, a database it cannot open
 
+    stale_failed: list[int] = []
     try:
-        study = optuna.create_study(study_name=spec.name, storage=storage, load_if_exists=True,
+        with _heartbeat_api():
+            rdb = optuna.storages.RDBStorage(
+                storage, heartbeat_interval=HEARTBEAT_S, grace_period=HEARTBEAT_GRACE_S,
+                heartbeat_stale_trial_callback=lambda _study, trial: stale_failed.append(trial.number))
+        study = optuna.create_study(study_name=spec.name, storage=rdb, load_if_exists=True,
                                     directions=["minimize"] * len(spec.objectives))
     except (ValueError, ImportError, RuntimeError, SQLAlchemyError) as error:
         raise ConfigError(f"--storage {storage!r}: {str(error).splitlines()[0]}") from None
     _claim(study, storage, _fingerprint(spec, base, distributions))
+    with _heartbeat_api():
+        optuna.storages.fail_stale_trials(study)
     # seeded by the spec's seed, and once the study holds trials by the number of them too: a study resumed (or
     # joined by a second machine) draws new points instead of the first invocation's again, and the same
     # sequence of invocations repeats its trials
@@ -160,13 +218,16 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     runner = make_backend(backend, workers, address)
     batch_size = workers or os.cpu_count() or 1
     pending: dict[str, optuna.trial.Trial] = {}
+    heartbeats = Heartbeats(rdb, pending)
     try:
         done = 0
         while done < count:
             tasks = []
             for _ in range(min(batch_size, count - done)):
-                trial = study.ask(distributions)
+                with _heartbeat_api():
+                    trial = study.ask(distributions)
                 pending[str(trial.number)] = trial  # at once: a failure below must not leave it RUNNING
+                heartbeats.record(trial)  # a kill before the thread's first beat must leave it stale, not beatless
                 values = [trial.params[key.text] for key in keys]
                 items = specs.set_items(base, keys, values)
                 layers = config.apply_overrides(base, items)
@@ -183,7 +244,10 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                     trial.set_user_attr("reason", outcome.reason or "no metric")
                     study.tell(trial, state=optuna.trial.TrialState.FAIL)
             done += len(tasks)
+            with _heartbeat_api():
+                optuna.storages.fail_stale_trials(study)  # a killed invocation's trials that went stale meanwhile
     finally:
+        heartbeats.close()
         for trial in pending.values():  # Ctrl-C: nothing stays RUNNING in the storage
             study.tell(trial, state=optuna.trial.TrialState.FAIL)
         runner.close()
@@ -210,4 +274,5 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
     config.load_config([*overlays, overlay_path])  # the overlay must load exactly as quadpend run will
     completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
-    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path)
+    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path,
+                      sorted(stale_failed))

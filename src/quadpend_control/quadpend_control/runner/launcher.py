@@ -9,6 +9,7 @@ resolved parameters go to every node through one params file.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -97,7 +98,8 @@ class NodeProcess:
 class RunResult:
     exit_code: int
     message: str
-    run_dir: Path
+    #: the run's logs and parameter files; None once run_graph removed a clean run's temporary directory
+    run_dir: Path | None
     bag_dir: Path | None
 
 
@@ -288,11 +290,14 @@ class GraphRun:
                 node.log_file = None
         self._report_unclean_exits(stopped)
 
-    def remove_run_dir_if_clean(self, result: RunResult) -> None:
+    def remove_run_dir_if_clean(self, result: RunResult) -> RunResult:
         """With ``remove_clean_run_dir``: remove the run directory after a complete or interrupted run in which every
-        node stopped as expected (nothing in the logs to read); a failed run keeps it where its first line said."""
+        node stopped as expected (nothing in the logs to read); a failed run keeps it where its first line said.
+        Returns the result, with no ``run_dir`` once it is removed."""
         if self.remove_clean_run_dir and result.exit_code in (0, EXIT_INTERRUPTED) and not self.unclean_exits:
             shutil.rmtree(self.run_dir, ignore_errors=True)
+            return dataclasses.replace(result, run_dir=None)
+        return result
 
     def _kill_straggler(self, node: NodeProcess) -> None:
         """SIGKILL a node that did not stop, after asking it where it is stuck: its threads' stacks go to its log
@@ -325,9 +330,7 @@ def run_graph(outer: str, layers: config.Layers, mode: str | None = None, record
     except BaseException:
         graph.stop()
         raise
-    result = graph.supervise()
-    graph.remove_run_dir_if_clean(result)
-    return result
+    return graph.remove_run_dir_if_clean(graph.supervise())
 
 
 def outer_names() -> list[str]:

@@ -22,12 +22,11 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from quadpend_sim.bag.reader import read_raw
-from quadpend_sim.bag.writer import OFFERED_QOS, QosSpec
+from quadpend_sim.bag.writer import CLOCK_TOPIC, OFFERED_QOS, QosSpec
 from quadpend_sim.errors import BagError, InputError
 from quadpend_sim.nodes.recorder_node import message_class
 from quadpend_sim.ros import adapters as ra
 
-CLOCK_TOPIC = "/clock"
 _ACK_TIMEOUT = Duration(seconds=2.0)
 
 

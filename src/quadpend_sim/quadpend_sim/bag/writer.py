@@ -56,6 +56,8 @@ class TopicSpec:
     qos_profile: str
 
 
+CLOCK_TOPIC = "/clock"
+
 #: Every topic of a run (docs/recording.md), in the order of the recorder's "all".
 RUN_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("state", "quadpend_msgs/msg/VehicleState", "stream"),
@@ -71,7 +73,7 @@ RUN_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("pose", "geometry_msgs/msg/PoseStamped", "vis"),
     TopicSpec("markers", "visualization_msgs/msg/MarkerArray", "vis"),
     TopicSpec("diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "vis"),
-    TopicSpec("/clock", "rosgraph_msgs/msg/Clock", "clock"),
+    TopicSpec(CLOCK_TOPIC, "rosgraph_msgs/msg/Clock", "clock"),
 )
 _BY_NAME = {spec.name: spec for spec in RUN_TOPICS}
 

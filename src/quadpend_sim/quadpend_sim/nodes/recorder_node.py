@@ -22,6 +22,7 @@ closes the bag (summary, footer, metadata.yaml), logs the per-topic counts, publ
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import importlib
 import sys
 import time
@@ -33,7 +34,15 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.task import Future
 from std_msgs.msg import Bool
 
-from quadpend_sim.bag.writer import BagWriter, QosSpec, TopicSpec, cdr_stamp_ns, is_stamped, select_topics
+from quadpend_sim.bag.writer import (
+    CLOCK_TOPIC,
+    BagWriter,
+    QosSpec,
+    TopicSpec,
+    cdr_stamp_ns,
+    is_stamped,
+    select_topics,
+)
 from quadpend_sim.errors import BagError, ConfigError
 from quadpend_sim.ros.node_support import (
     ParameterBinding,
@@ -171,15 +180,21 @@ class RecorderNode(Node):
     def _subscribe(self, spec: TopicSpec, clock) -> None:
         profile = PROFILES[spec.qos_profile]
         topic = self.resolve_topic_name(spec.name)
-        connection = self.writer.add_topic(topic, spec.msgtype, qos_spec(profile))
+        add_topic = functools.partial(self.writer.add_topic, topic, spec.msgtype, qos_spec(profile))
+        # /clock joins the bag with its first message, as rosbag2 adds a topic once it has a publisher: nothing
+        # publishes it in a realtime run, and an empty /clock would read as a recorded clock (ros2 bag play --clock)
+        connection = None if spec.name == CLOCK_TOPIC else add_topic()
         write = self.writer.write
         msgtype = spec.msgtype if self._log_at_stamp and is_stamped(spec.msgtype) else None
 
         def on_message(data: bytes) -> None:
+            nonlocal connection
             if self.write_error is not None:
                 return
             stamp_ns = cdr_stamp_ns(data, msgtype) if msgtype is not None else None
             try:
+                if connection is None:
+                    connection = add_topic()
                 write(connection, clock.now().nanoseconds if stamp_ns is None else stamp_ns, data)
             except OSError as error:
                 self._failed(error)
@@ -231,7 +246,7 @@ class RecorderNode(Node):
         counts = self.counts
         values = []
         for topic, subscription in self._recorded.items():
-            values.append(KeyValue(key=f"{topic}:count", value=str(counts[topic])))
+            values.append(KeyValue(key=f"{topic}:count", value=str(counts.get(topic, 0))))
             values.append(KeyValue(key=f"{topic}:publishers", value=str(subscription.get_publisher_count())))
         status.values = values
         array = DiagnosticArray(status=[status])
