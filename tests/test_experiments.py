@@ -9,6 +9,7 @@ import shlex
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -169,6 +170,35 @@ def test_a_malformed_or_absent_ray_address_is_one_line(tmp_path, address, fragme
                            "--address", address], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and done.stderr.count("\n") == 1, done.stderr
     assert f"quadpend sweep: --address {address!r}: {fragment}" in done.stderr, done.stderr
+
+
+def test_a_driver_that_joins_a_ray_cluster_flies_as_many_runs_at_once_as_the_cluster_has_cpus(tmp_path):
+    """RayBackend.workers, a tuning batch: one run per CPU of the cluster it joined (here a one-machine cluster
+    started with `ray start --num-cpus 3` on a 2-core machine), not this machine's core count; --workers wins."""
+    import tempfile
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    ray_dir = Path(tempfile.mkdtemp(prefix="qpray"))  # short: Ray's socket paths live under it
+    token = ray_dir / "token"
+    token.write_text("0" * 64 + "\n")
+    env = {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}, "RAY_AUTH_TOKEN_PATH": str(token),
+           "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    started = subprocess.run(["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}",
+                              "--num-cpus=3", "--include-dashboard=false", "--disable-usage-stats",
+                              f"--temp-dir={ray_dir / 'r'}"], env=env, capture_output=True, text=True, timeout=120)
+    try:
+        assert started.returncode == 0, started.stderr
+        probe = ("import sys; from quadpend_control.experiments.backends import RayBackend\n"
+                 "for workers in (None, 2):\n"
+                 f"    backend = RayBackend(workers, address='127.0.0.1:{port}')\n"
+                 "    print(backend.workers); backend.close()\n")
+        done = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.split() == ["3", "2"]
+    finally:
+        subprocess.run(["ray", "stop", "--force"], env=env, capture_output=True, timeout=120)
 
 
 # ------------------------------------------------------------------------------------------ sweeps

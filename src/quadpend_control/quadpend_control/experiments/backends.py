@@ -31,6 +31,7 @@ class LocalPool:
     """One worker process per core (``workers``), no server; ``close()`` terminates unfinished runs."""
 
     def __init__(self, workers: int | None = None) -> None:
+        #: runs that fly at once (a tuning batch)
         self.workers = workers or os.cpu_count() or 1
         self._pool = multiprocessing.get_context("fork").Pool(self.workers, initializer=_shield_worker_from_sigint)
 
@@ -91,6 +92,8 @@ class RayBackend:
                 raise ConfigError(f"--address {address!r}: {str(error).splitlines()[0]}") from None
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         self._pending: list = []
+        #: runs that fly at once (a tuning batch): ``workers``, else one per CPU of the instance or cluster
+        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def run(self, tasks: Iterable) -> Iterator[tuple[str, RunOutcome]]:
         self._pending = [self._remote.remote(task) for task in tasks]

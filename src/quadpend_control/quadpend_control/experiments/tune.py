@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
-import os
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -216,7 +215,7 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     seed = spec.seed if not study.trials else specs.sample_seed(spec.seed, len(study.trials)) % 2**32
     study.sampler = optuna.samplers.TPESampler(seed=seed)
     runner = make_backend(backend, workers, address)
-    batch_size = workers or os.cpu_count() or 1
+    batch_size = runner.workers
     pending: dict[str, optuna.trial.Trial] = {}
     heartbeats = Heartbeats(rdb, pending)
     try:
