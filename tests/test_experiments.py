@@ -638,7 +638,9 @@ def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once
         return study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
 
     deadline = time.monotonic() + 120
-    while not running() and proc.poll() is None and time.monotonic() < deadline:
+    # in flight: its configuration is recorded (after the ask and its heartbeat) and its run is on its way
+    while (not any("overrides" in t.user_attrs for t in running()) and proc.poll() is None
+           and time.monotonic() < deadline):
         time.sleep(0.05)
     assert proc.poll() is None, proc.stderr.read().decode()
     os.killpg(proc.pid, signal.SIGKILL)  # mid-trial: a 600 s run is in flight
