@@ -94,3 +94,39 @@ def test_a_plugin_outer_loop_runs_as_a_node_and_matches_headless(plugin_env, ros
     expected = np.load(tmp_path / "headless.npy")
     assert data.state.state.shape == expected.shape
     assert np.max(np.abs(data.state.state - expected)) <= 1e-9
+
+
+def test_a_sweep_and_a_tune_vary_a_plugin_s_own_parameters(plugin_env, tmp_path):
+    """A spec names the plug-in's keys as it names a built-in loop's: in ``set``, a grid and the tuned
+    parameters (the plug-in's section comes with its defaults, as for --set)."""
+    import pyarrow.dataset as ds
+
+    spec = tmp_path / "gentle.yaml"
+    spec.write_text(yaml.safe_dump({"name": "gentle", "outer": ["gentle"],
+                                    "set": ["duration_s=20.0", "gentle_node.kp=1.0"],
+                                    "grid": {"gentle_node.kp": [0.5, 1.0]}}))
+    swept = subprocess.run(["quadpend", "sweep", str(spec), "--out", str(tmp_path / "sweep"), "--workers", "1"],
+                           env=plugin_env, capture_output=True, text=True, timeout=170, cwd=REPO_ROOT)
+    assert swept.returncode == 0, swept.stderr
+    rows = ds.dataset(tmp_path / "sweep" / "runs", format="parquet").to_table().to_pylist()
+    by_gain = {row["gentle_node.kp"]: row for row in rows}
+    assert set(by_gain) == {0.5, 1.0} and all(row["status"] == "ok" for row in rows)
+    # the grid's value reached the loop: each row is the headless run of its gain
+    for gain, row in by_gain.items():
+        alone = _headless(plugin_env, "--outer", "gentle", "--set", "duration_s=20.0",
+                          "--set", f"gentle_node.kp={gain}")
+        assert row["path_rmse_m"] == alone["path_rmse_m"] and row["max_abs_theta2_rad"] == alone["max_abs_theta2_rad"]
+    assert by_gain[0.5]["path_rmse_m"] != by_gain[1.0]["path_rmse_m"]
+    tune = tmp_path / "tune.yaml"
+    tune.write_text(yaml.safe_dump({"name": "gentle_tune", "outer": "gentle", "trials": 2, "set": ["duration_s=20.0"],
+                                    "parameters": {"gentle_node.kp": {"low": 0.5, "high": 1.5}}}))
+    tuned = subprocess.run(["quadpend", "tune", str(tune), "--out", str(tmp_path / "tune"), "--workers", "1"],
+                           env=plugin_env, capture_output=True, text=True, timeout=170, cwd=REPO_ROOT)
+    assert tuned.returncode == 0, tuned.stderr
+    best = yaml.safe_load((tmp_path / "tune" / "best.yaml").read_text())
+    gain = best["gentle_node"]["ros__parameters"]["kp"]
+    assert 0.5 <= gain <= 1.5
+    # an overlay names the plug-in's section as it names a built-in one: best.yaml flies the chosen gain
+    overlay = _headless(plugin_env, "--outer", "gentle", "--config", str(tmp_path / "tune" / "best.yaml"))
+    alone = _headless(plugin_env, "--outer", "gentle", "--set", "duration_s=20.0", "--set", f"gentle_node.kp={gain!r}")
+    assert {**overlay, "wall_time_s": None} == {**alone, "wall_time_s": None}

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -121,11 +123,39 @@ def test_registry_lists_the_built_in_loops_and_rejects_unknown_names():
         headless.build_stack(config.load_config(), "nope")
 
 
-def test_a_plug_in_whose_settings_model_cannot_be_built_names_itself_when_the_loops_are_read(monkeypatch):
-    """Settings models build on first use; a plug-in's is built when the registry reads the loops, so a model that
-    pydantic cannot build is a ConfigError naming the plug-in, as a plug-in that fails to import is."""
+class _Distribution:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+class _Entry:
+    """An entry point of group quadpend.outer_loops, as importlib.metadata gives it."""
+
+    def __init__(self, name: str, value: str, distribution: str, load) -> None:
+        self.name, self.value, self.dist, self._load = name, value, _Distribution(distribution), load
+
+    def load(self):
+        return self._load()
+
+
+@pytest.fixture
+def installed_loops(monkeypatch):
+    """Replace the installed entry points with the built-in loops plus the given ones (the registry re-read)."""
     from importlib import metadata
 
+    real = list(metadata.entry_points(group=registry.ENTRY_POINT_GROUP))
+
+    def install(*extra: _Entry) -> None:
+        monkeypatch.setattr(metadata, "entry_points", lambda group: [*real, *extra])
+        registry._registered_loops.cache_clear()
+
+    yield install
+    registry._registered_loops.cache_clear()
+
+
+def test_a_plug_in_whose_settings_model_cannot_be_built_names_itself_when_it_is_asked_for(installed_loops):
+    """Settings models build on first use; a plug-in's is built when the registry reads the loops, so a model that
+    pydantic cannot build is a ConfigError naming the plug-in, as a plug-in that fails to import is."""
     from pydantic import field_validator
 
     from quadpend_sim.settings.schema import SharedParameters
@@ -139,25 +169,52 @@ def test_a_plug_in_whose_settings_model_cannot_be_built_names_itself_when_the_lo
             return value
 
     spec = registry.OuterLoopSpec(name="broken", section="broken_node", model=BrokenParameters, build=lambda s: None)
+    installed_loops(_Entry("broken", "quadpend_broken:spec", "quadpend-broken-plugin", lambda: spec))
+    with pytest.raises(ConfigError, match=r"outer loop plug-in 'broken' \(quadpend_broken:spec\) failed to load: "
+                                          r"PydanticUserError: Decorators defined with incorrect fields") as error:
+        registry.get("broken")
+    assert "\n" not in str(error.value)
 
-    class Distribution:
-        name = "quadpend-broken-plugin"
 
-    class Entry:
-        name, value, dist = "broken", "quadpend_broken:spec", Distribution()
+def _import_error():
+    raise ModuleNotFoundError("No module named 'myouter.nonexistent'")
 
-        def load(self):
-            return spec
 
-    monkeypatch.setattr(metadata, "entry_points", lambda group: [Entry()])
-    registry._registered_loops.cache_clear()
-    try:
-        with pytest.raises(ConfigError, match=r"outer loop plug-in 'broken' \(quadpend_broken:spec\) failed to load: "
-                                              r"PydanticUserError: Decorators defined with incorrect fields") as error:
-            registry.outer_loops()
-        assert "\n" not in str(error.value)
-    finally:
-        registry._registered_loops.cache_clear()
+@pytest.mark.parametrize("entry, reason", [
+    (_Entry("gone", "myouter.nonexistent:spec", "myouter", _import_error),
+     "outer loop plug-in 'gone' (myouter.nonexistent:spec) failed to load: ModuleNotFoundError: No module named "
+     "'myouter.nonexistent'"),
+    (_Entry("number", "myouter.mine:three", "myouter", lambda: 3),
+     "outer loop plug-in 'number' (myouter.mine:three) is not an OuterLoopSpec, got int"),
+])
+def test_a_broken_plug_in_fails_only_the_runs_that_ask_for_it(installed_loops, entry, reason):
+    """The built-in loops fly beside a plug-in that does not load; --outer of that plug-in (headless, a sweep
+    spec) is one line with the reason, and the lists of loops (--help, the sweep default) leave it out."""
+    from quadpend_control.experiments import spec as specs
+
+    installed_loops(entry)
+    assert {"mpc", "pd", "swingfree"} <= set(registry.outer_loops()) and entry.name not in registry.outer_loops()
+    assert headless.build_stack(config.load_config((), ["duration_s=0.5"]), "pd").outer is not None
+    with pytest.raises(ConfigError) as error:
+        headless.build_stack(config.load_config(), entry.name)
+    assert str(error.value) == reason
+    assert specs.SweepSpec.model_validate({"name": "s", "outer": ["pd", "mpc"]}).outer == ["pd", "mpc"]
+    with pytest.raises(ValueError, match=re.escape(reason)):
+        specs.SweepSpec.model_validate({"name": "s", "outer": ["pd", entry.name]})
+
+
+def test_a_plug_in_that_takes_a_built_in_loop_s_name_is_refused_not_flown_instead(installed_loops):
+    """Two packages that declare one name: that name is refused, naming both, instead of flying whichever
+    entry point came first; the other names fly."""
+    impostor = dataclasses.replace(registry.pd_spec(), description="someone else's pd")
+    installed_loops(_Entry("pd", "myouter.mine:spec_pd", "myouter", lambda: impostor))
+    with pytest.raises(ConfigError) as error:
+        registry.get("pd")
+    assert str(error.value) == (
+        "outer loop 'pd' is declared by more than one installed package: quadpend-control "
+        "(quadpend_control.controllers.registry:pd_spec), myouter (myouter.mine:spec_pd); remove or rename all but "
+        "one")
+    assert "pd" not in registry.outer_loops() and registry.get("mpc").section == "mpc_node"
 
 
 def _max_theta2(outer, overlays=(), overrides=()):

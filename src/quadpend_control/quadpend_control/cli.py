@@ -57,8 +57,7 @@ def _layers(args, outer: str | None = None):
         return config.load_config(args.config, args.overrides)
     from quadpend_control.controllers import registry
 
-    layers = registry.with_defaults(config.load_config(args.config), registry.get(outer))
-    return config.apply_overrides(layers, args.overrides)
+    return config.load_config(args.config, args.overrides, extra_sections=registry.default_sections([outer]))
 
 
 def run_command(argv: list[str]) -> int:

@@ -108,16 +108,20 @@ class OuterLoopSpec:
 
 
 def outer_loops() -> dict[str, OuterLoopSpec]:
-    """Every registered outer loop, by name (read from the installed packages' entry points once per
+    """Every registered outer loop that loads, by name (read from the installed packages' entry points once per
     process: a scan of every installed distribution's metadata takes 10-20 ms, and one command asks
-    several times)."""
-    return dict(_registered_loops())
+    several times). A plug-in that fails to load is left out; :func:`get` names it with its reason."""
+    return dict(_registered_loops()[0])
 
 
 @functools.cache
-def _registered_loops() -> dict[str, OuterLoopSpec]:
-    specs: dict[str, OuterLoopSpec] = {}
+def _registered_loops() -> tuple[dict[str, OuterLoopSpec], dict[str, str]]:
+    """The loops that load, and for each name that does not, why (a broken plug-in names itself instead of
+    breaking every command; a name two packages declare is refused rather than one of them flown)."""
+    loaded: dict[str, list[tuple[Any, OuterLoopSpec]]] = {}
+    broken: dict[str, str] = {}
     for entry in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        where = f"outer loop plug-in {entry.name!r} ({entry.value})"
         try:
             spec = entry.load()
             if callable(spec) and not isinstance(spec, OuterLoopSpec):
@@ -126,23 +130,39 @@ def _registered_loops() -> dict[str, OuterLoopSpec]:
             # that it names itself as a load failure would; this package's own stay deferred
             if isinstance(spec, OuterLoopSpec) and _distribution(entry) != OWN_DISTRIBUTION:
                 spec.model.model_rebuild(raise_errors=True)
-        except Exception as error:  # a broken plug-in names itself instead of breaking every command
+        except Exception as error:
             # one line: pydantic's messages span several and end with a link
             reason = " ".join(line.strip() for line in str(error).splitlines()
                               if line.strip() and not line.startswith("For further information visit"))
-            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) failed to load: "
-                              f"{type(error).__name__}: {reason}") from None
+            broken[entry.name] = f"{where} failed to load: {type(error).__name__}: {reason}"
+            continue
         if not isinstance(spec, OuterLoopSpec):
-            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) is not an OuterLoopSpec, "
-                              f"got {type(spec).__name__}")
-        if spec.name != entry.name:
-            raise ConfigError(f"outer loop plug-in {entry.name!r} ({entry.value}) declares name "
-                              f"{spec.name!r}")
-        specs.setdefault(spec.name, spec)
-    if not specs:
+            broken[entry.name] = f"{where} is not an OuterLoopSpec, got {type(spec).__name__}"
+        elif spec.name != entry.name:
+            broken[entry.name] = f"{where} declares name {spec.name!r}"
+        else:
+            loaded.setdefault(spec.name, []).append((entry, spec))
+    loops = {}
+    for name, declared in loaded.items():
+        if len(declared) > 1 or name in broken:
+            packages = ", ".join(f"{_distribution(entry) or '?'} ({entry.value})" for entry, _ in declared)
+            broken[name] = (f"outer loop {name!r} is declared by more than one installed package: {packages}"
+                            + (f", and {broken[name]}" if name in broken else "") + "; remove or rename all but one")
+        else:
+            loops[name] = declared[0][1]
+    if not loops and not broken:
         raise ConfigError(f"no outer loops registered under entry point group {ENTRY_POINT_GROUP!r}; "
                           "build and source the workspace (make build; source ros2_ws/activate.sh)")
-    return specs
+    return loops, broken
+
+
+def outer_problem(name: str) -> str | None:
+    """Why ``--outer name`` cannot fly (a plug-in that fails to load, a name two packages declare, an unknown
+    name), or None."""
+    loops, broken = _registered_loops()
+    if name in loops:
+        return None
+    return broken.get(name) or f"outer must be one of {', '.join(map(repr, sorted(loops)))}, got {name!r}"
 
 
 def _distribution(entry) -> str:
@@ -152,28 +172,38 @@ def _distribution(entry) -> str:
 
 
 def get(name: str) -> OuterLoopSpec:
-    """The spec of ``name``; a ConfigError lists the registered names otherwise."""
-    specs = outer_loops()
-    if name not in specs:
-        raise ConfigError(f"outer must be one of {', '.join(map(repr, sorted(specs)))}, got {name!r}")
-    return specs[name]
+    """The spec of ``name``; a ConfigError says why otherwise (:func:`outer_problem`)."""
+    problem = outer_problem(name)
+    if problem is not None:
+        raise ConfigError(problem)
+    return _registered_loops()[0][name]
+
+
+def default_sections(names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``{section: {dotted_key: default}}`` of the outer loops ``names`` (ConfigError: why one cannot fly):
+    ``config.load_config(extra_sections=...)`` takes them, so that an overlay, ``--set``, a sweep or a tune can
+    name a plug-in's keys; a built-in loop's section, in config/paper.yaml, wins over these."""
+    sections: dict[str, dict[str, Any]] = {}
+    for name in names:
+        spec = get(name)
+        flat = sections.setdefault(spec.section, {})
+
+        def walk(prefix: str, mapping: Mapping[str, Any], flat=flat) -> None:
+            for key, value in mapping.items():
+                if isinstance(value, Mapping):
+                    walk(f"{prefix}{key}.", value)
+                else:
+                    flat[prefix + key] = value
+
+        walk("", spec.defaults)
+    return sections
 
 
 def with_defaults(layers: config.Layers, spec: OuterLoopSpec) -> config.Layers:
     """``layers`` with ``spec.section`` added from ``spec.defaults`` when the configuration has none."""
     if spec.section in layers:
         return layers
-    flat: dict[str, Any] = {}
-
-    def walk(prefix: str, mapping: Mapping[str, Any]) -> None:
-        for key, value in mapping.items():
-            if isinstance(value, Mapping):
-                walk(f"{prefix}{key}.", value)
-            else:
-                flat[prefix + key] = value
-
-    walk("", spec.defaults)
-    return {**layers, spec.section: flat}
+    return {**layers, **default_sections([spec.name])}
 
 
 def settings(layers: config.Layers, name: str) -> Any:

@@ -106,9 +106,9 @@ class MonteCarlo(_Strict):
 def _registered_outer(name: str) -> str:
     from quadpend_control.controllers import registry
 
-    registered = registry.outer_loops()  # built-in and plug-in loops (entry points)
-    if name not in registered:
-        raise ValueError(f"must be one of {', '.join(map(repr, sorted(registered)))}")
+    problem = registry.outer_problem(name)  # built-in and plug-in loops (entry points)
+    if problem is not None:
+        raise ValueError(problem)
     return name
 
 
@@ -318,12 +318,21 @@ def sample_seed(seed: int, sample: int) -> int:
     return int(np.random.SeedSequence([seed, sample]).generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
-def base_layers(spec: _BaseSpec, spec_path: Path) -> tuple[tuple[Path, ...], config.Layers]:
-    """Overlays (relative paths are relative to the spec file) and paper.yaml + overlays + ``set``."""
+def plugin_sections(spec: SweepSpec | TuneSpec) -> dict[str, dict[str, Any]]:
+    """The default sections of the spec's outer loops (``config.load_config``'s ``extra_sections``)."""
+    from quadpend_control.controllers import registry
+
+    return registry.default_sections([spec.outer] if isinstance(spec.outer, str) else spec.outer)
+
+
+def base_layers(spec: SweepSpec | TuneSpec, spec_path: Path) -> tuple[tuple[Path, ...], config.Layers]:
+    """Overlays (relative paths are relative to the spec file) and paper.yaml + overlays + the sections of the
+    spec's outer loops that these lack (a plug-in's, with its defaults, so that ``set``, a grid, the factors and
+    the tuned parameters can name its keys) + ``set``."""
     overlays = tuple((spec_path.parent / p).resolve() if not Path(p).is_absolute() else Path(p)
                      for p in spec.overlays)
     try:
-        return overlays, config.load_config(overlays, spec.overrides)
+        return overlays, config.load_config(overlays, spec.overrides, extra_sections=plugin_sections(spec))
     except ConfigError as error:
         raise ConfigError(f"{spec_path}: {error}") from None
 

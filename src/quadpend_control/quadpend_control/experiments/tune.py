@@ -269,9 +269,11 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
               + f"\n# use: quadpend run --outer {spec.outer} --config {overlay_path}"
               + "".join(f" --config {p}" for p in overlays) + "\n")
     # the spec's own `set` keys and the tuned ones: the whole difference from paper.yaml + overlays
-    document = _overlay(config.load_config(overlays), [*spec.overrides, *chosen.user_attrs["overrides"]])
+    plugins = specs.plugin_sections(spec)
+    document = _overlay(config.load_config(overlays, extra_sections=plugins),
+                        [*spec.overrides, *chosen.user_attrs["overrides"]])
     overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
-    config.load_config([*overlays, overlay_path])  # the overlay must load exactly as quadpend run will
+    config.load_config([*overlays, overlay_path], extra_sections=plugins)  # it must load as quadpend run will
     completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
     return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path,
                       sorted(stale_failed))

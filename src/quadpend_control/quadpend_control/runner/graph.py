@@ -125,10 +125,8 @@ CONTROL_PATH = (SIM.name, INNER.name)
 
 
 def outer_loop(name: str) -> OuterLoop:
-    loops = outer_loops()
-    if name not in loops:
-        raise ConfigError(f"outer must be one of {', '.join(map(repr, sorted(loops)))}, got {name!r}")
-    return loops[name]
+    registry.get(name)  # ConfigError: why the name cannot fly
+    return outer_loops()[name]
 
 
 def graph_nodes(outer: str) -> list[NodeSpec]:

@@ -410,7 +410,7 @@ def _reference(base: Mapping[str, Mapping[str, Any]], node: str, key: str) -> tu
 
 # ------------------------------------------------------------------------------------------ loading
 
-def load_layers(paths: Sequence[Path | str]) -> Layers:
+def load_layers(paths: Sequence[Path | str], extra_sections: Mapping[str, Mapping[str, Any]] | None = None) -> Layers:
     """Load the base parameter file and apply overlays in order.
 
     Parameters
@@ -419,6 +419,9 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
         ``paths[0]`` is the base (normally :func:`default_config_path`); later files are overlays that may
         only set keys that exist in the base (in the same node section, or in ``/**``), each with a value of
         the base's type.
+    extra_sections : mapping, optional
+        ``{node: {dotted_key: default}}`` of node sections the base file lacks, taken as part of the base: an
+        outer-loop plug-in's defaults, so that an overlay can set its keys (a section the file has wins).
 
     Returns
     -------
@@ -443,6 +446,9 @@ def load_layers(paths: Sequence[Path | str]) -> Layers:
                       {key: Origin(f"{base_path}:{p.line}: {node}", 0, p.value)
                        for key, p in section.params.items()})
         for node, section in base_sections.items()}
+    for node, defaults in (extra_sections or {}).items():
+        base.setdefault(node, Section(dict(defaults), {key: Origin(f"the defaults of {node}", 0, value)
+                                                       for key, value in defaults.items()}))
     for node, section in base_sections.items():
         if node == SHARED:
             continue
@@ -533,10 +539,12 @@ def node_parameters(layers: Mapping[str, Mapping[str, Any]], node_name: str) -> 
 
 
 def load_config(overlays: Sequence[Path | str] = (), overrides: Sequence[str] = (),
-                base: Path | str | None = None) -> Layers:
-    """:func:`load_layers` on ``[base or default_config_path(), *overlays]``, then :func:`apply_overrides`."""
+                base: Path | str | None = None, extra_sections: Mapping[str, Mapping[str, Any]] | None = None
+                ) -> Layers:
+    """:func:`load_layers` on ``[base or default_config_path(), *overlays]`` (with ``extra_sections``), then
+    :func:`apply_overrides`."""
     base_path = Path(base) if base is not None else default_config_path()
-    return apply_overrides(load_layers([base_path, *overlays]), overrides)
+    return apply_overrides(load_layers([base_path, *overlays], extra_sections), overrides)
 
 
 def default_config_path() -> Path:
