@@ -143,10 +143,14 @@ def installed_loops(monkeypatch):
     """Replace the installed entry points with the built-in loops plus the given ones (the registry re-read)."""
     from importlib import metadata
 
-    real = list(metadata.entry_points(group=registry.ENTRY_POINT_GROUP))
+    original = metadata.entry_points
+    real = list(original(group=registry.ENTRY_POINT_GROUP))
 
     def install(*extra: _Entry) -> None:
-        monkeypatch.setattr(metadata, "entry_points", lambda group: [*real, *extra])
+        def entry_points(**selection):  # other groups (pydantic's plug-ins) as installed
+            return [*real, *extra] if selection == {"group": registry.ENTRY_POINT_GROUP} else original(**selection)
+
+        monkeypatch.setattr(metadata, "entry_points", entry_points)
         registry._registered_loops.cache_clear()
 
     yield install
@@ -215,6 +219,46 @@ def test_a_plug_in_that_takes_a_built_in_loop_s_name_is_refused_not_flown_instea
         "(quadpend_control.controllers.registry:pd_spec), myouter (myouter.mine:spec_pd); remove or rename all but "
         "one")
     assert "pd" not in registry.outer_loops() and registry.get("mpc").section == "mpc_node"
+
+
+class _Loop:
+    """An outer loop whose step misbehaves at tick 5: it raises, or returns something else than a setpoint."""
+
+    def __init__(self, returns) -> None:
+        self.returns = returns
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, tick, measurement, reference_horizon, reference_accel_m_s2):
+        from quadpend_control.controllers.setpoint import AttitudeSetpoint
+
+        if tick < 5:
+            return AttitudeSetpoint(9.81 * 1.5, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0)
+        return self.returns()
+
+
+def _boom():
+    raise RuntimeError("boom")
+
+
+@pytest.mark.parametrize("build, message", [
+    (lambda settings: _boom(), "outer loop 'odd' could not be built: RuntimeError: boom"),
+    (lambda settings: _Loop(_boom), "outer loop 'odd' raised in its step at tick 5: RuntimeError: boom"),
+    (lambda settings: _Loop(lambda: np.array([1.0, 2.0])),
+     "outer loop 'odd' returned ndarray array([1., 2.]) from its step at tick 5; a step returns a "
+     "quadpend_control.controllers.setpoint.AttitudeSetpoint"),
+])
+def test_a_plug_in_that_fails_in_its_build_or_step_is_one_line_naming_it(installed_loops, build, message):
+    """headless (and so a sweep's row, and quadpend run before any node starts for a build) names the loop,
+    the tick and what it raised or returned."""
+    from quadpend_sim.errors import OuterLoopError
+
+    odd = dataclasses.replace(registry.pd_spec(), name="odd", build=build)
+    installed_loops(_Entry("odd", "myouter.mine:odd", "myouter", lambda: odd))
+    with pytest.raises(OuterLoopError) as error:
+        headless.run(headless.build_stack(config.load_config((), ["duration_s=0.5"]), "odd"))
+    assert str(error.value) == message
 
 
 def _max_theta2(outer, overlays=(), overrides=()):

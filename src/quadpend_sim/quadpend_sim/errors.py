@@ -39,6 +39,11 @@ class DivergenceError(QuadpendError):
     """The simulated state blew up (non-finite, swing beyond its limit)."""
 
 
+class OuterLoopError(QuadpendError):
+    """An outer loop (a plug-in's, typically) could not be built, raised in its step, or returned something
+    other than an AttitudeSetpoint (message names the loop, the tick and what it raised or returned)."""
+
+
 def check_creatable(directory: Path) -> None:
     """ConfigError (one line) unless ``directory`` could be made: its nearest existing ancestor is a directory
     this process may write. A command checks its output directory so before its work, not after."""

@@ -14,12 +14,29 @@ from quadpend_control.controllers.lateral import LateralHold
 from quadpend_control.controllers.pd_position import PositionPD
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import LateralHoldSettings, MpcNodeParameters, PositionPDSettings
+from quadpend_sim.errors import OuterLoopError
 from quadpend_sim.guards import EstimatorGuard
 from quadpend_sim.settings.schema import VehicleParams, require_tick_s
 
 if TYPE_CHECKING:  # the MPC's modules import OSQP, scipy and filterpy: only MPCOuterLoop loads them
     from quadpend_control.controllers.estimator import PerfectEstimator, PlanarKalmanFilter
     from quadpend_control.controllers.mpc import MPCResult, MPCSettings
+
+
+def build_failure(name: str, error: Exception) -> OuterLoopError:
+    """The one-line error of an outer loop whose build raised ``error`` (not a ConfigError: that names its value)."""
+    return OuterLoopError(f"outer loop {name!r} could not be built: {type(error).__name__}: {error}")
+
+
+def step_failure(name: str, tick: int, error: Exception) -> OuterLoopError:
+    """The one-line error of an outer loop whose step raised ``error`` at ``tick``."""
+    return OuterLoopError(f"outer loop {name!r} raised in its step at tick {tick}: {type(error).__name__}: {error}")
+
+
+def bad_setpoint(name: str, tick: int, setpoint: object) -> OuterLoopError:
+    """The one-line error of an outer loop whose step returned ``setpoint``, not an AttitudeSetpoint."""
+    return OuterLoopError(f"outer loop {name!r} returned {type(setpoint).__name__} {setpoint!r:.80} from its step at "
+                          f"tick {tick}; a step returns a quadpend_control.controllers.setpoint.AttitudeSetpoint")
 
 
 class OuterLoop(Protocol):

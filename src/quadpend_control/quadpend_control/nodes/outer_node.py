@@ -16,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
+from quadpend_control.controllers.outer_loop import bad_setpoint
 from quadpend_control.controllers.registry import previewed_horizon
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
@@ -214,6 +215,8 @@ class OuterLoopNode(Node):
         loop = self.loop
         before = getattr(loop, "last_result", None)
         setpoint = loop.step(tick, measurement, horizon, accel)
+        if type(setpoint) is not AttitudeSetpoint:
+            raise bad_setpoint(self.get_name(), tick, setpoint)
         result = getattr(loop, "last_result", None)
         if result is not None and result is not before:
             self.publish_solve(tick, result, started)

@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from quadpend_control.controllers import registry
+from quadpend_control.controllers.outer_loop import bad_setpoint, build_failure, step_failure
 from quadpend_control.controllers.pd_attitude import AttitudePD
+from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_control.settings import PdAttitudeNodeParameters
-from quadpend_sim.errors import ConfigError, DivergenceError
+from quadpend_sim.errors import ConfigError, DivergenceError, QuadpendError
 from quadpend_sim.guards import CommandGuard, check_divergence
 from quadpend_sim.metrics import RunMetrics, compute_metrics
 from quadpend_sim.physics.simulation import SimulationCore
@@ -69,7 +71,12 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
     """Build the run's objects exactly as the nodes do from their sections of ``layers``."""
     spec = registry.get(outer)  # an unknown name stops here, listing the registered ones
     outer_settings = registry.settings(layers, outer)
-    loop: Any = spec.build(outer_settings)
+    try:
+        loop: Any = spec.build(outer_settings)
+    except QuadpendError:
+        raise
+    except Exception as error:  # a plug-in's bug: one line naming the loop, not a traceback
+        raise build_failure(outer, error) from error
     sim_settings = SimNodeParameters.from_params(config.node_parameters(layers, "sim_node"))
     sim = SimulationCore.from_settings(sim_settings)
     divergence = sim_settings.divergence
@@ -169,7 +176,12 @@ def run(stack: Stack) -> RunLog:
             rows[:] = horizon[tick // solve_every]
         else:
             rows[0] = row0[tick]
-        setpoint = outer_step(tick, out.measurement, rows, accel_xz[tick])
+        try:
+            setpoint = outer_step(tick, out.measurement, rows, accel_xz[tick])
+        except Exception as error:  # a plug-in's bug: one line naming the loop and the tick, not a traceback
+            raise step_failure(stack.outer_name, tick, error) from error
+        if type(setpoint) is not AttitudeSetpoint:
+            raise bad_setpoint(stack.outer_name, tick, setpoint)
         result = getattr(outer, "last_result", None)
         if result is not before:
             solve_times[tick] = result.solve_time_s
