@@ -371,6 +371,12 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
     ("mpc_node.horizon.steps=20", "mpc_node previews horizon.steps 20, horizon.dt_s 0.1 but trajectory_node "
      "publishes 10, 0.1: give both nodes the same horizon.* (set it once for every node, --set horizon.steps=N, "
      "with no per-node horizon keys)"),
+    ("pd_attitude_node.tick_s=0.02", "tick_s differs between the nodes of the run (sim_node 0.01, trajectory_node "
+     "0.01, mpc_node 0.01, pd_attitude_node 0.02): set it once for every node (--set tick_s=...), with no per-node "
+     "tick_s"),
+    ("sim_node.clock_mode=realtime", "clock_mode differs between the nodes of the run (sim_node 'realtime', "
+     "trajectory_node 'lockstep', mpc_node 'lockstep', pd_attitude_node 'lockstep'): set it once for every node "
+     "(--set clock_mode=...), with no per-node clock_mode"),
 ])
 def test_graph_only_guards_are_validated_before_any_node_starts(override, message, tmp_path):
     from quadpend_control.runner.launcher import GraphRun

@@ -92,6 +92,8 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
             f"trajectory_node publishes {horizon.steps}, {horizon.dt_s}: give both nodes the same horizon.* (set it "
             "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
+    check_one_clock({"sim_node": sim_settings, "trajectory_node": trajectory_settings,
+                             spec.section: outer_settings, "pd_attitude_node": inner_settings})
     inner = AttitudePD.from_settings(inner_settings)
     check_changed_sections(layers, used=(*_RUN_SECTIONS, spec.section))
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
@@ -108,10 +110,23 @@ def check_settings(layers: config.Layers, outer: str) -> None:
     0.4 ms): what a sweep checks of each of its runs before it flies any. What only a build finds (the plant of
     ``plant_overrides``, the outer loop's preview against trajectory_node's horizon) is left to the run."""
     spec = registry.get(outer)
-    registry.settings(layers, outer)
+    settings = {spec.section: registry.settings(layers, outer)}
     for name, model in _RUN_SECTIONS.items():
-        model.from_params(config.node_parameters(layers, name))
+        settings[name] = model.from_params(config.node_parameters(layers, name))
+    check_one_clock(settings)
     check_changed_sections(layers, used=(*_RUN_SECTIONS, spec.section))
+
+
+def check_one_clock(settings: dict[str, Any]) -> None:
+    """ConfigError unless every node of the run has the same ``tick_s`` and ``clock_mode``: a per-node value
+    (``--set pd_attitude_node.tick_s=0.02``) would differentiate or end the run on another clock than the
+    plant's, so it is refused as a per-node horizon is."""
+    for key in ("tick_s", "clock_mode"):
+        values = {node: getattr(model, key) for node, model in settings.items()}
+        if len(set(values.values())) > 1:
+            given = ", ".join(f"{node} {value!r}" for node, value in values.items())
+            raise ConfigError(f"{key} differs between the nodes of the run ({given}): set it once for every "
+                              f"node (--set {key}=...), with no per-node {key}")
 
 
 def check_changed_sections(layers: config.Layers, used: tuple[str, ...]) -> None:
