@@ -1451,6 +1451,12 @@ def bench_command(argv: list[str]) -> int:
     results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
                            "cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg()),
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
+    if args.json is not None:  # before any benchmark: a file that cannot be written stops it, not its end
+        try:
+            args.json.write_text(json.dumps(results, indent=2))
+        except OSError as error:
+            print(f"quadpend bench: cannot write --json {args.json}: {error.strerror or error}", file=sys.stderr)
+            return 1
     with tempfile.TemporaryDirectory(prefix="quadpend-bench-") as tmp:
         for name, function, needs_graph in BENCHMARKS:
             if name in selected and not (needs_graph and args.no_graph):

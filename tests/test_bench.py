@@ -22,6 +22,8 @@ def test_benchmark_names_are_unique_and_selectable():
     (["--only", ","], "--only must name benchmarks among"),
     (["--repeats", "0"], "--repeats must be >= 1, got 0"),
     (["--json", "/nonexistent-dir/b.json"], "the directory of --json /nonexistent-dir/b.json does not exist"),
+    # a directory that exists but takes no file: refused before the benchmarks run, not after
+    (["--only", "headless", "--json", "/proc/b.json"], "cannot write --json /proc/b.json: No such file or directory"),
 ])
 def test_bad_arguments_get_one_line_naming_the_value(argv, message, capsys):
     assert BENCH["bench_command"](argv) == 1

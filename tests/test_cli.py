@@ -211,6 +211,19 @@ def test_a_clean_run_s_temporary_directory_goes_and_one_with_a_reported_exit_sta
     assert outcome(1, 0) is True and outcome(3, 0) is True
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--timeout", "0"], "--timeout must be a finite number of seconds > 0, got 0.0"),
+    (["--timeout", "-1"], "--timeout must be a finite number of seconds > 0, got -1.0"),
+    (["--timeout", "nan"], "--timeout must be a finite number of seconds > 0, got nan"),
+    (["--logs", "/proc/quadpend-logs"], "/proc/quadpend-logs: cannot create the directory: No such file or directory"),
+])
+def test_quadpend_run_refuses_a_bad_timeout_or_logs_directory_before_any_node_starts(argv, message, capsys):
+    from quadpend_control.cli import run_command
+
+    assert run_command(["--outer", "pd", *argv]) == 1
+    assert capsys.readouterr().err == f"quadpend run: {message}\n"
+
+
 def test_results_refuses_an_output_it_cannot_write_before_any_run(tmp_path, capsys):
     from quadpend_control.demo import results_command
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from quadpend_control.controllers import registry
 from quadpend_control.controllers.registry import OuterLoopSpec
-from quadpend_sim.errors import ConfigError
+from quadpend_sim.errors import ConfigError, make_directory
 from quadpend_sim.settings import config
 
 # The per-tick topics: each node of the chain must be matched to its readers before tick 0.
@@ -308,8 +308,7 @@ def plan_run(
         raise ConfigError(f"record directory {record_dir}: already exists; choose a new directory")
     record = Path(record_dir) if record_dir is not None else None
     resolved = resolve(layers, outer, mode, record is not None, tuple(extra_subscribers))
-    run_path = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
-    run_path.mkdir(parents=True, exist_ok=True)
+    run_path = make_directory(Path(run_dir)) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
     params_path = run_path / "params.yaml"
     params_path.write_text(params_file_text(resolved))
     clock_mode = resolved[SIM.name]["clock_mode"]

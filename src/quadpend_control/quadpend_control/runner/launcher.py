@@ -10,6 +10,7 @@ resolved parameters go to every node through one params file.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import shutil
 import signal
@@ -29,7 +30,7 @@ from quadpend_control.runner.graph import (
     plan_run,
     viewer_process,
 )
-from quadpend_sim.errors import EXIT_INTERRUPTED, QuadpendError
+from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError, QuadpendError
 from quadpend_sim.runtime import STACK_DUMP_SIGNAL
 from quadpend_sim.settings import config
 
@@ -110,6 +111,8 @@ class GraphRun:
                  run_dir: Path | None = None, run_info: str = "", timeout_s: float | None = None,
                  echo=print, extra_subscribers: tuple[str, ...] = (), viewer: ViewerOptions | None = None,
                  composed: bool | str = False, remove_clean_run_dir: bool = False) -> None:
+        if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ConfigError(f"--timeout must be a finite number of seconds > 0, got {timeout_s}")
         if viewer is not None:
             if viewer.port is not None:
                 check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
