@@ -970,6 +970,27 @@ def test_a_message_from_outside_the_run_is_left_out_of_the_analysis_and_named(tm
     assert "left out messages of a tick beyond any run, from outside it (1 on /control_inputs)" in text
 
 
+def test_analysis_names_a_plugin_s_run_by_its_section_and_notes_a_run_that_ended_early(tmp_path):
+    """A run's configuration holds the sections of the nodes it flew: one outer-loop section that is none of the
+    paper's names the controller (no paper reference for it). A bag whose states stop before duration_s is
+    noted; the same bag with the matching duration is not."""
+    layers = config.load_layers([PAPER_CONFIG])
+    own = {name: layers[name] for name in (config.SHARED, "trajectory_node", "sim_node", "pd_attitude_node")}
+    seconds = (SYNTHETIC_TICKS - 1) * TICK_NS / 1e9
+    for duration, early in ((32.0, True), (seconds, False)):
+        run_layers = {**own, "gentle_node": {"kp": 1.0}, config.SHARED: {**own[config.SHARED], "duration_s": duration}}
+        bag = tmp_path / f"bag_{duration:g}"
+        write_synthetic_run(bag, 0.1, with_mpc=False, config_yaml=config.params_yaml(run_layers))
+        result = analyze([bag], tmp_path / f"out_{duration:g}", labels=["gentle"], animation=False)
+        entry = result["runs"]["gentle"]
+        assert entry["controller"] == "gentle_node" and entry["paper_max_abs_theta2_rad"] is None
+        text = Path(result["report"]).read_text()
+        note = (f"the run ended early: its last state is tick {SYNTHETIC_TICKS - 1} ({seconds:.2f} s) of 3200 (32 s); "
+                "the metrics cover that part only")
+        assert (note in text) is early, text
+        assert "| gentle | gentle_node |" in text
+
+
 def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):
     pd_bag, mpc_bag = tmp_path / "bag_pd", tmp_path / "bag_mpc"
     sig_pd = write_synthetic_run(pd_bag, 0.6, with_mpc=False)

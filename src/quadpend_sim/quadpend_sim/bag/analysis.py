@@ -121,6 +121,34 @@ def _parameter(layers: config.Layers, key: str, default_layers: config.Layers):
     raise ConfigError(f"parameter {key} not found in the run's configuration")
 
 
+#: the sections of a run's configuration that are not its outer loop's
+_NOT_OUTER = {config.SHARED, "trajectory_node", "sim_node", "pd_attitude_node", "recorder_node", "foxglove_bridge_node"}
+_CONTROLLERS = {"mpc_node": MPC_PD, "pd_position_node": PD_PD, "swingfree_node": SWING_FREE}
+
+
+def _controller(data: RunData, layers: config.Layers | None) -> str:
+    """The run's controller: named by the one outer-loop section of its own configuration (``layers``; a
+    plug-in's section name for a plug-in), else MPC-PD when the bag has MPC diagnostics and PD-PD otherwise."""
+    outer = [section for section in layers or () if section not in _NOT_OUTER]
+    if len(outer) == 1:
+        return _CONTROLLERS.get(outer[0], outer[0])
+    return MPC_PD if data.has_mpc else PD_PD
+
+
+def _ended_early(data: RunData, layers: config.Layers) -> list[str]:
+    """A note when the recorded states stop before the run's last tick (``duration_s / tick_s``): a node died,
+    the run diverged or was stopped, so the metrics cover only part of the run."""
+    sim = config.node_parameters(layers, "sim_node")
+    if "duration_s" not in sim or "tick_s" not in sim or data.state.tick.size == 0:
+        return []
+    final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
+    last = int(data.state.tick.max())
+    if last >= final:
+        return []
+    return [f"the run ended early: its last state is tick {last} ({last * float(sim['tick_s']):.2f} s) of "
+            f"{final} ({float(sim['duration_s']):g} s); the metrics cover that part only"]
+
+
 def _prepare(label: str, data: RunData, default_layers: config.Layers) -> _RunContext:
     layers, note = _layers_from_run(data)
     notes = [note] if note else []
@@ -132,12 +160,9 @@ def _prepare(label: str, data: RunData, default_layers: config.Layers) -> _RunCo
     trajectory = ParabolaTrajectory(
         TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     )
-    # the MPC publishes diagnostics every solve; without them, a run config naming only mpc_node still
-    # says MPC
-    only_mpc_configured = "mpc_node" in layers and "pd_position_node" not in layers
-    controller = MPC_PD if data.has_mpc or (only_mpc_configured and note is None) else PD_PD
-    if "swingfree_node" in layers and not {"mpc_node", "pd_position_node"} & set(layers):
-        controller = SWING_FREE  # the run's outer node (it publishes mpc/diagnostics too)
+    controller = _controller(data, layers if note is None else None)
+    if note is None:
+        notes.extend(_ended_early(data, layers))
     max_thrust = float(_parameter(layers, "vehicle.max_thrust_n", default_layers))
     arm_length = float(_parameter(layers, "vehicle.arm_length_m", default_layers))
     bounds = tuple(float(v) for v in _parameter(layers, "pitch_bounds_rad", default_layers))
