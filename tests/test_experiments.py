@@ -617,6 +617,7 @@ def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once
     import sqlite3
 
     import optuna
+    from sqlalchemy.exc import OperationalError
 
     from quadpend_control.experiments.tune import HEARTBEAT_GRACE_S
 
@@ -633,8 +634,8 @@ def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once
             return []
         try:
             study = optuna.load_study(study_name="tune", storage=storage)
-        except (KeyError, ValueError, RuntimeError):
-            return []  # not created yet
+        except (KeyError, ValueError, RuntimeError, OperationalError):  # not created yet, or being created
+            return []
         return study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
 
     deadline = time.monotonic() + 120
@@ -662,6 +663,47 @@ def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once
     states = {t.number: t.state for t in optuna.load_study(study_name="tune", storage=storage).trials}
     assert states[killed.number] == optuna.trial.TrialState.FAIL
     assert states[alive.number] == optuna.trial.TrialState.RUNNING
+
+
+def test_ctrl_c_of_a_tune_fails_every_trial_in_flight_and_writes_the_front_of_the_completed_ones(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole group) at three moments of a tune: no trial stays RUNNING (the
+    ask, and a tell with the trial's removal from those in flight, are never cut in two), the completed trials'
+    front is written, and the line says it was interrupted, exit 130."""
+    import optuna
+    from sqlalchemy.exc import OperationalError
+
+    path = write_spec(tmp_path, "tune", {
+        "set": ["duration_s=2.0"], "outer": "pd", "trials": 400, "seed": 3,
+        "parameters": {"pd_position_node.kp1": {"low": 0.2, "high": 0.3}}})
+    out = tmp_path / "study"
+    storage = f"sqlite:///{out / 'study.db'}"
+
+    def states() -> dict[str, int]:
+        if not (out / "study.db").exists():
+            return {}
+        try:
+            trials = optuna.load_study(study_name="tune", storage=storage).trials
+        except (KeyError, ValueError, RuntimeError, OperationalError):  # not created yet, or being created
+            return {}
+        return {state: sum(t.state.name == state for t in trials) for state in ("COMPLETE", "RUNNING", "FAIL")}
+
+    completed = 0
+    for more in (2, 5, 9):  # each interrupt after that many more completed trials
+        proc = subprocess.Popen(["quadpend", "tune", str(path), "--out", str(out), "--workers", "2"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while states().get("COMPLETE", 0) < completed + more and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert proc.poll() is None, "the tune ended before it could be interrupted; give it more trials"
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 130, stderr
+        now = states()
+        assert now["RUNNING"] == 0, now
+        completed = now["COMPLETE"]
+        assert stdout.startswith(f"quadpend tune: interrupted; {completed} trials in the study, "), stdout
+        assert stdout.rstrip().endswith("; rerun the same command to add trials"), stdout
+        assert len((out / "pareto.csv").read_text().splitlines()) >= 2 and (out / "best.yaml").is_file()
 
 
 def test_a_study_s_record_of_its_spec_is_compared_field_by_field_and_any_other_record_refused():

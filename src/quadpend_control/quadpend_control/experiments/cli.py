@@ -130,6 +130,8 @@ def tune_command(argv: list[str]) -> int:
     if result.stale_failed:
         print(f"quadpend tune: failed trial(s) {', '.join(map(str, result.stale_failed))}, left RUNNING by an "
               f"invocation that stopped without telling them (no heartbeat for {HEARTBEAT_GRACE_S} s)")
-    print(f"quadpend tune: {result.trials} trials in the study, {len(result.pareto)} on the Pareto front; "
-          f"best: {result.best_values}; overlay: {result.overlay_path}")
-    return 0
+    stopped = "interrupted; " if result.interrupted else ""
+    print(f"quadpend tune: {stopped}{result.trials} trials in the study, {len(result.pareto)} on the Pareto front; "
+          f"best: {result.best_values}; overlay: {result.overlay_path}"
+          + ("; rerun the same command to add trials" if result.interrupted else ""))
+    return EXIT_INTERRUPTED if result.interrupted else 0

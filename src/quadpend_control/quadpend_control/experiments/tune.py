@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import signal
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -48,6 +49,8 @@ class TuneResult:
     overlay_path: Path
     #: numbers of the trials a killed invocation left RUNNING that this one failed (stale heartbeat)
     stale_failed: list[int] = field(default_factory=list)
+    #: Ctrl-C stopped it: the outputs are those of the trials completed by then
+    interrupted: bool = False
 
 
 @contextlib.contextmanager
@@ -59,6 +62,50 @@ def _heartbeat_api():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
         yield
+
+
+class CtrlC:
+    """Ctrl-C (SIGINT) while a tune runs, made reliable.
+
+    It raises KeyboardInterrupt as usual, except inside :meth:`deferred` blocks (an ask, a tell with the trial's
+    removal from those in flight), which it never cuts in two: there it is held until the block ends. And it is
+    remembered, so that one raised inside a finaliser, where Python prints it and drops it (sqlalchemy's session
+    clean-up runs in such callbacks), still stops the tune at the next :meth:`check`. Installed only in the main
+    thread, where Python runs signal handlers.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._deferring = 0
+        self._previous = None
+
+    def __enter__(self) -> CtrlC:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def _handler(self, signum, frame) -> None:
+        self.seen = True
+        if not self._deferring:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.seen:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self, check: bool = True):
+        self._deferring += 1
+        try:
+            yield
+        finally:
+            self._deferring -= 1
+        if check:
+            self.check()
 
 
 class Heartbeats:
@@ -218,42 +265,65 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     batch_size = runner.workers
     pending: dict[str, optuna.trial.Trial] = {}
     heartbeats = Heartbeats(rdb, pending)
-    try:
-        done = 0
-        while done < count:
-            tasks = []
-            for _ in range(min(batch_size, count - done)):
-                with _heartbeat_api():
-                    trial = study.ask(distributions)
-                pending[str(trial.number)] = trial  # at once: a failure below must not leave it RUNNING
-                heartbeats.record(trial)  # a kill before the thread's first beat must leave it stale, not beatless
-                values = [trial.params[key.text] for key in keys]
-                items = specs.set_items(base, keys, values)
-                layers = config.apply_overrides(base, items)
-                trial.set_user_attr("overrides", items)
-                digest = specs.config_hash(spec.outer, layers)
-                tasks.append(specs.RunTask(str(trial.number), digest, spec.outer, trial.number, spec.seed,
-                                           dict(trial.params), tuple(items), layers))
-            for run_id, outcome in runner.run(tasks):
-                trial = pending.pop(run_id)
-                objectives = [outcome.metrics.get(name) for name in spec.objectives]
-                if outcome.status == "ok" and all(v is not None for v in objectives):
-                    study.tell(trial, objectives)
-                else:
-                    trial.set_user_attr("reason", outcome.reason or "no metric")
+    interrupted = False
+    with CtrlC() as ctrl_c:
+        try:
+            done = 0
+            while done < count:
+                tasks = []
+                for _ in range(min(batch_size, count - done)):
+                    with ctrl_c.deferred(), _heartbeat_api():  # a trial asked is in pending: the finally fails it
+                        trial = study.ask(distributions)
+                        pending[str(trial.number)] = trial
+                        heartbeats.record(trial)  # a kill before the thread's first beat: stale, not beatless
+                    values = [trial.params[key.text] for key in keys]
+                    items = specs.set_items(base, keys, values)
+                    layers = config.apply_overrides(base, items)
+                    trial.set_user_attr("overrides", items)
+                    digest = specs.config_hash(spec.outer, layers)
+                    tasks.append(specs.RunTask(str(trial.number), digest, spec.outer, trial.number, spec.seed,
+                                               dict(trial.params), tuple(items), layers))
+                for run_id, outcome in runner.run(tasks):
+                    trial = pending[run_id]
+                    objectives = [outcome.metrics.get(name) for name in spec.objectives]
+                    with ctrl_c.deferred():  # told and out of pending together
+                        if outcome.status == "ok" and all(v is not None for v in objectives):
+                            study.tell(trial, objectives)
+                        else:
+                            missing = [n for n, v in zip(spec.objectives, objectives, strict=True) if v is None]
+                            reason = outcome.reason if outcome.status != "ok" else f"no value of {', '.join(missing)}"
+                            trial.set_user_attr("reason", reason or "no metric")
+                            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                        del pending[run_id]
+                done += len(tasks)
+                with ctrl_c.deferred(), _heartbeat_api():
+                    optuna.storages.fail_stale_trials(study)  # a killed invocation's trials that went stale
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            with ctrl_c.deferred(check=False):  # a second Ctrl-C must not leave the trials in flight RUNNING
+                heartbeats.close()
+                for trial in pending.values():
                     study.tell(trial, state=optuna.trial.TrialState.FAIL)
-            done += len(tasks)
-            with _heartbeat_api():
-                optuna.storages.fail_stale_trials(study)  # a killed invocation's trials that went stale meanwhile
-    finally:
-        heartbeats.close()
-        for trial in pending.values():  # Ctrl-C: nothing stays RUNNING in the storage
-            study.tell(trial, state=optuna.trial.TrialState.FAIL)
-        runner.close()
+                runner.close()
+    if interrupted and not study.best_trials:
+        raise KeyboardInterrupt
     best = study.best_trials
     if not best:
-        raise ConfigError(f"no trial of study {spec.name!r} completed (every run failed); see the trials' "
-                          f"'reason' attribute")
+        reasons = sorted({t.user_attrs.get("reason", "?") for t in study.get_trials(
+            states=(optuna.trial.TrialState.FAIL,))})
+        raise ConfigError(f"no trial of study {spec.name!r} completed; the failed trials' reasons: "
+                          + "; ".join(reasons[:3]) + (f" (and {len(reasons) - 3} more)" if len(reasons) > 3 else ""))
+    # after Ctrl-C too: the completed trials' front, as an interrupted sweep keeps its finished runs
+    pareto, best_values, overlay_path = _write_outputs(study, spec, spec_path, out, keys, overlays)
+    completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
+    return TuneResult(completed, pareto, best_values, overlay_path, sorted(stale_failed), interrupted)
+
+
+def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, out: Path, keys: list,
+                   overlays: tuple[Path, ...]) -> tuple[list[dict[str, Any]], dict[str, float], Path]:
+    """DIR/pareto.csv and DIR/best.yaml from the study's completed trials (it has at least one)."""
+    best = study.best_trials
     pareto = [{"number": t.number, "params": t.params,
                "values": dict(zip(spec.objectives, t.values, strict=True))} for t in best]
     with open(out / "pareto.csv", "w", newline="") as handle:
@@ -274,6 +344,4 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                         [*spec.overrides, *chosen.user_attrs["overrides"]])
     overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
     config.load_config([*overlays, overlay_path], extra_sections=plugins)  # it must load as quadpend run will
-    completed = len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
-    return TuneResult(completed, pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path,
-                      sorted(stale_failed))
+    return pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path
