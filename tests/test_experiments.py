@@ -113,7 +113,8 @@ def test_expansion_is_grid_times_samples_times_outer_with_deterministic_distinct
      ["monte_carlo.factors.vehicle.mass1_kg", "gamma"]),
     ({"grid": {"trajectory_node.motion_duration_s": list(range(1, 101))}, "max_runs": 150},
      ["200 runs", "max_runs = 150"]),
-    ({"grid": {"trajectory_node.motion_duration_s": ["fast"]}}, ["motion_duration_s", "'fast'"]),
+    ({"grid": {"trajectory_node.motion_duration_s": ["fast"]}},
+     ["the run {'trajectory_node.motion_duration_s': 'fast'}: ", "motion_duration_s must be a float, got 'fast'"]),
     ({"grid": {"mpc_node.input_weights[5]": [1.0]}}, ["input_weights[5]", "index 5 outside 0..2"]),
     # values of the right type that one run's settings refuse: the grid's, and a draw's
     ({"grid": {"trajectory_node.motion_duration_s": [8.0, -5.0]}},
@@ -131,6 +132,7 @@ def test_bad_spec_fails_before_any_run_with_one_line(tmp_path, capsys, body, exp
     assert err.startswith("quadpend sweep: ") and err.count("\n") == 1, err
     for text in expected:
         assert text in err, err
+    assert "set" in body or "--set" not in err, err  # a factor's bad value is not named as a --set
     assert not out.exists(), "nothing may start for a bad spec"
 
 
@@ -754,6 +756,9 @@ def test_tune_draws_integers_for_an_integer_key(tmp_path, capsys):
      "parameters.vehicle.mass2_kg.high: Input should be a finite number"),
     ("tune", {"parameters": {"vehicle.mass2_kg": {"low": 0.1, "high": 1.0}}, "objectives": []},
      "objectives: List should have at least 1 item"),
+    ("tune", {"parameters": {"vehicle.mass2_kg": {"low": 0.1, "high": 1.0}},
+              "objectives": ["path_rmse_m", "max_abs_theta2_rad", "path_rmse_m"]},
+     "objectives: names 'path_rmse_m' more than once"),
     ("sweep", {"monte_carlo": {"samples": 2, "factors": {"vehicle.mass2_kg": {
         "distribution": "uniform", "low": 0.1, "high": ".inf"}}}}, "Input should be a finite number"),
     ("sweep", {"monte_carlo": {"samples": 2, "factors": {"sim_node.plant.rk4_substeps": {

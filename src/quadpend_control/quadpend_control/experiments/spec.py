@@ -116,6 +116,13 @@ def _registered_outer(name: str) -> str:
 OuterName = Annotated[str, AfterValidator(_registered_outer)]
 
 
+def _distinct(names: list[str]) -> list[str]:
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise ValueError(f"names {', '.join(map(repr, repeated))} more than once")
+    return names
+
+
 class _BaseSpec(_Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     overlays: list[str] = []
@@ -151,7 +158,8 @@ class TuneSpec(_BaseSpec):
 
     outer: OuterName = "mpc"
     parameters: dict[str, TuneParameter] = Field(min_length=1)
-    objectives: list[str] = Field(default=["max_abs_theta2_rad", "path_rmse_m"], min_length=1)
+    objectives: Annotated[list[str], AfterValidator(_distinct)] = Field(
+        default=["max_abs_theta2_rad", "path_rmse_m"], min_length=1)
     trials: int = Field(default=32, ge=1)
     seed: int = Field(default=0, ge=0)
 
@@ -394,7 +402,9 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
             try:
                 layers = config.apply_overrides(base, run_items)
             except ConfigError as error:
-                raise ConfigError(f"{spec_path}: {error}") from None
+                given = dict(zip((k.text for k in grid_keys + mc_keys), list(point) + draws[i], strict=False))
+                where = f"sample {i} " if mc else ""
+                raise ConfigError(f"{spec_path}: the run {where}{given}: {_reason(error, run_items)}") from None
             factors = {k.text: _value(layers, k) for k in grid_keys + mc_keys}
             for outer in spec.outer:
                 digest = config_hash(outer, layers)
@@ -403,7 +413,7 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
                     check_settings(layers, outer)
                 except ConfigError as error:
                     where = f"sample {i} " if mc else ""
-                    raise ConfigError(f"{spec_path}: the run {where}{label}: {error}") from None
+                    raise ConfigError(f"{spec_path}: the run {where}{label}: {_reason(error, run_items)}") from None
                 if digest in seen:
                     raise ConfigError(f"{spec_path}: two runs resolve to the same configuration "
                                       f"({seen[digest]}); add a factor or seed_keys that tells them apart")
@@ -412,6 +422,15 @@ def expand(spec: SweepSpec, spec_path: Path) -> Plan:
                                      tuple(spec.overrides) + tuple(run_items), layers))
     tasks.sort(key=lambda t: (spec.outer.index(t.outer), t.sample))  # stable: keeps the grid order
     return Plan(spec, spec_path, overlays, base, grid_keys, mc_keys, metrics, tuple(tasks))
+
+
+def _reason(error: ConfigError, run_items: list[str]) -> str:
+    """``error`` without the ``--set 'ITEM': `` that names one of a run's own items: the spec's user wrote a
+    factor, not that ``--set``, and the run the message is about already names its value."""
+    text = str(error)
+    for item in run_items:
+        text = text.removeprefix(f"--set {item!r}: ")
+    return text
 
 
 def replay_command(outer: str, overlays: Sequence[str], overrides: Sequence[str]) -> str:
