@@ -216,6 +216,10 @@ def test_a_clean_run_s_temporary_directory_goes_and_one_with_a_reported_exit_sta
     (["--timeout", "-1"], "--timeout must be a finite number of seconds > 0, got -1.0"),
     (["--timeout", "nan"], "--timeout must be a finite number of seconds > 0, got nan"),
     (["--logs", "/proc/quadpend-logs"], "/proc/quadpend-logs: cannot create the directory: No such file or directory"),
+    (["--wait-subscriber", ""], "--wait-subscriber '': not a ROS topic name (letters, digits, _ and /, not starting "
+     "with a digit)"),
+    (["--wait-subscriber", "state/"], "--wait-subscriber 'state/': not a ROS topic name (letters, digits, _ and /, "
+     "not starting with a digit)"),
 ])
 def test_quadpend_run_refuses_a_bad_timeout_or_logs_directory_before_any_node_starts(argv, message, capsys):
     from quadpend_control.cli import run_command

@@ -518,6 +518,7 @@ def test_parameter_leaves_carry_description_and_range():
 
 @pytest.mark.parametrize("override, message", [
     ("duration_s=1e9", "duration_s / tick_s must be <= 1000000 ticks, got 1000000000.0 / 0.01 = 1e+11"),
+    ("duration_s=0.001", "duration_s / tick_s must be at least 1 tick, got 0.001 / 0.01 = 0.1"),
     ("horizon.steps=100000", "horizon.steps must be an integer in 1..1000, got 100000"),
     ("sim_node.plant.rk4_substeps=100000000", "plant.rk4_substeps must be <= 1000, got 100000000"),
 ])

@@ -507,6 +507,9 @@ class SharedParameters(RunModeSettings, PathSettings):
     @model_validator(mode="after")
     def _bounded_run(self):
         ticks = self.duration_s / self.tick_s
+        if round(ticks) < 1:  # a run of tick 0 alone: nothing is flown
+            raise ValueError(f"duration_s / tick_s must be at least 1 tick, got {self.duration_s!r} / "
+                             f"{self.tick_s!r} = {ticks:.6g}")
         if ticks > MAX_RUN_TICKS:
             raise ValueError(
                 f"duration_s / tick_s must be <= {MAX_RUN_TICKS} ticks, got {self.duration_s!r} / "
