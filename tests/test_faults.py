@@ -324,12 +324,32 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         mpc.on_input("measurement", *wire.read_state(state_bytes(3)))
         assert len(published) == 4 and mpc.loop is loop
 
+        # `ros2 topic pub --once /reference_horizon` of tick 0 (or far ahead) in the middle of a run: held and
+        # dropped, not a restart; the run's next tick is answered
+        for tick in range(4, 300):
+            mpc.on_horizon(horizon_bytes(tick))
+            mpc.on_input("measurement", *wire.read_state(state_bytes(tick)))
+        flown = len(published)
+        mpc.on_horizon(horizon_bytes(0))
+        mpc.on_horizon(horizon_bytes(999_999))
+        mpc.on_horizon(horizon_bytes(300))
+        mpc.on_input("measurement", *wire.read_state(state_bytes(300)))
+        assert mpc.loop is loop and mpc.rejected_inputs == 7 and len(published) == flown + 1
+
         answered: list[bytes] = []
         inner.inputs_pub.publish = answered.append
         inner.on_measurement(state_bytes(huge))
         level = AttitudeSetpoint(15.696, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0)
         inner.on_setpoint(wire.encode_setpoint(level, huge, 0, ra.WORLD_FRAME))
         assert inner.rejected_inputs == 2 and not answered
+        for tick in range(300):
+            inner.on_setpoint(wire.encode_setpoint(level, tick, 0, ra.WORLD_FRAME))
+            inner.on_measurement(state_bytes(tick))
+        controller = inner.controller
+        inner.on_setpoint(wire.encode_setpoint(level, 0, 0, ra.WORLD_FRAME))  # a stray of tick 0: not a restart
+        inner.on_setpoint(wire.encode_setpoint(level, 300, 0, ra.WORLD_FRAME))
+        inner.on_measurement(state_bytes(300))
+        assert inner.controller is controller and inner.rejected_inputs == 3 and len(answered) == 301
 
         sent: list[bytes] = []
         traj.reference_pub.publish = sent.append

@@ -88,9 +88,9 @@ def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_e
     from quadpend_sim.bag.reader import check_bag
 
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
-    separate, _ = _graph_states(ros_env, tmp_path, "separate")
+    separate, separate_bag = _graph_states(ros_env, tmp_path, "separate")
     composed, bag = _graph_states(ros_env, tmp_path, "composed", "--composed")
-    control, _ = _graph_states(ros_env, tmp_path, "control", "--composed", "control")
+    control, control_bag = _graph_states(ros_env, tmp_path, "control", "--composed", "control")
     assert sorted(composed) == sorted(control) == sorted(separate) == list(range(3201))
     a = np.array([separate[k] for k in range(3201)])
     b = np.array([composed[k] for k in range(3201)])
@@ -104,9 +104,13 @@ def test_the_composed_graph_agrees_bit_for_bit_with_the_separate_processes(ros_e
     assert logs == ["graph_container.log"], logs  # one process
     text = (tmp_path / "composed" / "graph_container.log").read_text()
     assert "run complete" in text and "0 missed ticks" in text, text[-800:]
-    counts = {t.name.lstrip("/"): t.count for t in check_bag(bag).topics}
-    for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint", "control_inputs"):
-        assert counts[topic] == 3201, (topic, counts[topic])
+    # every stream topic of every tick, the last tick's command too (sim_node ends on that tick's state, which the
+    # inner loop beside it in the composed control process still answers)
+    for recorded in (bag, separate_bag, control_bag):
+        counts = {t.name.lstrip("/"): t.count for t in check_bag(recorded).topics}
+        for topic in ("state", "measurement", "reference", "reference_horizon", "attitude_setpoint",
+                      "control_inputs"):
+            assert counts[topic] == 3201, (recorded.name, topic, counts[topic])
 
 
 @pytest.mark.parametrize("outer", ["mpc", "swingfree"])

@@ -305,7 +305,7 @@ def test_declarations_come_from_the_schema(default_context):
         assert mass.description == "quadrotor mass m, Table 1 (kg)" and not mass.read_only
         assert (mass.floating_point_range[0].from_value, mass.floating_point_range[0].to_value) == (
             0.0,
-            math.inf,
+            sys.float_info.max,  # every float parameter is finite: describe shows no inf as allowed
         )
         assert node.describe_parameter("tick_s").read_only and node.describe_parameter("clock_mode").read_only
         assert not node.describe_parameter("estimator").floating_point_range

@@ -5,6 +5,7 @@ description."""
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import importlib.util
 import json
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import PAPER_CONFIG, REPO_ROOT
+from conftest import PAPER_CONFIG, REPO_ROOT, installed_executable
 from rosutil import BackgroundNode, wait_for
 
 rclpy = pytest.importorskip("rclpy")
@@ -250,12 +251,13 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
             "foxglove_port": "0",
         }
     )
+    at_exit: list = []  # the launch process's exit: after launch has waited for every process it started
+    monkeypatch.setattr(atexit, "register", lambda function, *args: at_exit.append((function, args)))
     actions = opaque.kwargs["function"](context)
     launched = [a for a in actions if type(a).__name__ == "Node"]
     handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
     exits = [h for h in handlers if type(h.args[0]).__name__ == "OnProcessExit"]
-    (shutdown,) = [h.args[0] for h in handlers if type(h.args[0]).__name__ == "OnShutdown"]
-    assert len(exits) == len(launched)  # every process' exit is watched (the live view's too)
+    assert len(exits) == len(launched) == len(handlers)  # every process' exit is watched (the live view's too)
 
     run = GraphRun(
         outer,
@@ -304,7 +306,9 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
                 process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
         params = yaml.safe_load((launch_dir / "params.yaml").read_text())
         assert params == yaml.safe_load(run.params_path.read_text())
-        shutdown.kwargs["on_shutdown"](None, context)  # the launch's end leaves no directory behind
+        assert launch_dir.exists()  # not at launch's shutdown, while a node may still be reading its files
+        for function, args in at_exit:  # the launch process's end leaves no directory behind
+            function(*args)
         assert not launch_dir.exists()
     finally:
         shutil.rmtree(launch_dir, ignore_errors=True)
@@ -457,17 +461,50 @@ def test_a_live_view_renamed_as_ros2_launch_names_it_lets_sim_node_start(node_na
     assert "run complete" in log, log
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize("package, executable", [("quadpend_sim", "sim_node"),
+                                                 ("quadpend_control", "pd_attitude_node")])
+def test_a_ctrl_c_while_a_node_s_modules_import_ends_it_quietly(package, executable, ros_env):
+    """A terminal's Ctrl-C in a node's first second (numpy, rclpy and the kernels importing; over 2 s for a launch's
+    five processes on two cores) printed a KeyboardInterrupt traceback and ended it with -2: it now ends with 130
+    and no traceback, at every moment of its start."""
+    for delay_s in (0.2, 0.4, 0.7, 1.2):
+        proc = subprocess.Popen([installed_executable(package, executable)], env=ros_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        time.sleep(delay_s)
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        assert proc.returncode in (0, 130), (delay_s, proc.returncode, err)
+        assert "Traceback" not in err + out, (delay_s, err)
+
+
 # --- restarts and the first tick (pure) ------------------------------------------------------------------------
 
 
-def test_a_tick_not_above_the_newest_on_an_input_starts_a_new_run():
-    from quadpend_sim.ros.tick_sync import RunBoundary
+def test_a_measurement_tick_not_above_the_newest_starts_a_new_run_and_another_input_far_from_it_is_held():
+    from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary
 
-    runs = RunBoundary()
-    assert not any(runs.new_run(name, tick) for tick in range(3) for name in ("measurement", "horizon"))
-    assert runs.new_run("horizon", 0)  # a restarted simulator: its first reference arrived first
-    assert not runs.new_run("measurement", 0)  # the other input of the new run does not restart it again
-    assert not runs.new_run("measurement", 1) and not runs.new_run("horizon", 1)
+    runs = RunBoundary("measurement")
+    assert not any(runs.new_run(name, tick) for tick in range(300) for name in ("measurement", "horizon"))
+    taken: list[int] = []
+    # a restarted simulator whose first reference came before its first measurement: held, then taken by the run
+    assert runs.new_run("horizon", 0, lambda: taken.append(0)) is None
+    assert runs.new_run("measurement", 0) is True
+    for replay in runs.take_held(0):
+        replay()
+    assert taken == [0] and runs.new_run("horizon", 0) is False and runs.new_run("measurement", 1) is False
+    # messages from outside the run (ros2 topic pub --once: tick 0 mid-run, or a tick far ahead): held, and
+    # dropped when the next measurement continues the run; neither restarts it
+    for tick in range(2, 400):
+        runs.new_run("measurement", tick)
+    assert runs.new_run("horizon", 0, lambda: taken.append(-1)) is None
+    assert runs.new_run("horizon", 399 + RUN_WINDOW_TICKS + 1, lambda: taken.append(-2)) is None
+    assert runs.new_run("horizon", 399 - RUN_WINDOW_TICKS) is False  # a late one of the run still belongs to it
+    assert runs.new_run("measurement", 400) is False and runs.take_held(400) == [] and taken == [0]
 
 
 def test_realtime_synchronisation_answers_the_first_tick_when_its_second_input_arrives():

@@ -21,11 +21,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "pd_attitude_node = quadpend_control.nodes.pd_attitude_node:main",
-            "mpc_node = quadpend_control.nodes.mpc_node:main",
-            "pd_position_node = quadpend_control.nodes.pd_position_node:main",
-            "outer_loop_node = quadpend_control.nodes.outer_loop_node:main",
-            "graph_container = quadpend_control.nodes.graph_container:main",
+            "pd_attitude_node = quadpend_control.executables:pd_attitude_node",
+            "mpc_node = quadpend_control.executables:mpc_node",
+            "pd_position_node = quadpend_control.executables:pd_position_node",
+            "outer_loop_node = quadpend_control.executables:outer_loop_node",
+            "graph_container = quadpend_control.executables:graph_container",
             "quadpend = quadpend_control.cli:main",
         ],
         # the outer-loop registry (controllers/registry.py); a user's package adds its own loops here

@@ -47,10 +47,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "sim_node = quadpend_sim.nodes.sim_node:main",
-            "trajectory_node = quadpend_sim.nodes.trajectory_node:main",
-            "recorder_node = quadpend_sim.nodes.recorder_node:main",
-            "foxglove_bridge_node = quadpend_sim.nodes.foxglove_bridge_node:main",
+            "sim_node = quadpend_sim.executables:sim_node",
+            "trajectory_node = quadpend_sim.executables:trajectory_node",
+            "recorder_node = quadpend_sim.executables:recorder_node",
+            "foxglove_bridge_node = quadpend_sim.executables:foxglove_bridge_node",
         ],
     },
 )

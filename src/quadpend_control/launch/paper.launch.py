@@ -16,11 +16,12 @@ ends when sim_node ends the run; its exit status is 0 only when sim_node complet
 died first.
 """
 
+import atexit
 import shutil
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit, OnShutdown
+from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -91,10 +92,11 @@ def _nodes(context):
         handler = OnProcessExit(target_action=node,
                                 on_exit=exit_handler(process.name, plan.sim_process.name, ending))
         actions += [node, RegisterEventHandler(handler)]
-    # the plan's files (params.yaml, run_info.yaml, composed.json) are read when the processes start: a launch
-    # that ends, however it ends, leaves no directory behind
-    actions.append(RegisterEventHandler(OnShutdown(
-        on_shutdown=lambda event, context: shutil.rmtree(plan.run_dir, ignore_errors=True))))
+    # the plan's files (params.yaml, run_info.yaml, composed.json) are read when the processes start, which a
+    # Ctrl-C in the first seconds can still be doing when launch shuts down: the directory goes when the launch
+    # process exits, after launch has waited for every process it started, so that a launch that ends, however
+    # it ends, leaves no directory behind and no node finds its files gone
+    atexit.register(shutil.rmtree, plan.run_dir, True)
     return actions
 
 

@@ -152,8 +152,16 @@ class OuterLoopNode(Node):
         except InputError as error:
             self.reject(error)
             return
-        if self.runs.new_run(name, tick):
+        started = self.runs.new_run(name, tick, lambda: self.on_input(name, tick, value))
+        if started is None:
+            self.reject(InputError(f"{name} of tick {tick} is outside this run (its measurement is at tick "
+                                   f"{self.latest_tick}); held until the next measurement, taken if it starts a "
+                                   "new run"))
+            return
+        if started:
             self.start_new_run(tick)
+            for replay in self.runs.take_held(tick):  # a restarted simulator's first inputs that came earlier
+                replay()
         ready = self.sync.add(name, tick, value)
         if ready is not None:
             self.process(*ready)

@@ -11,6 +11,7 @@ silent) and says so once.
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -34,6 +35,8 @@ from quadpend_sim.ros.readiness import MatchReporter
 from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 
 #: gains, law, watchdog and vehicle are rebuilt at the next tick; the tick and clock mode belong to the graph
+#: how long a closing node waits for the setpoint of the last measurement it received (s)
+LAST_SETPOINT_WAIT_S = 0.5
 LIVE_PARAMETERS = (*AttitudePDSettings.model_fields, *WatchdogSettings.model_fields, "vehicle.")
 
 
@@ -64,14 +67,26 @@ class PdAttitudeNode(Node):
     def start_new_run(self) -> None:
         """The state one run accumulates, fresh (at start, and when a restarted simulator begins a new run)."""
         self.watchdog = SetpointWatchdog(self.params.settings)
+        self.answered_tick = -1  # of the run's newest control_inputs
         self.sync = TickSynchronizer(("measurement", "setpoint"), "lockstep" if self.lockstep else "latest",
                                      trigger="measurement")
         self.build_controller(self.params.settings)
 
-    def check_new_run(self, name: str, tick: int) -> None:
-        if self.runs.new_run(name, tick):
+    def check_new_run(self, name: str, tick: int, replay=None) -> bool:
+        """False when the input is held, outside the run (:class:`RunBoundary`); a new run restarts the controller
+        and takes the held inputs that belong to it."""
+        started = self.runs.new_run(name, tick, replay)
+        if started is None:
+            self.reject(InputError(f"{name} of tick {tick} is outside this run (its measurement is at tick "
+                                   f"{self.latest_tick}); held until the next measurement, taken if it starts a "
+                                   "new run"))
+            return False
+        if started:
             self.get_logger().info(f"new run from tick {tick}: controller restarted")
             self.start_new_run()
+            for held in self.runs.take_held(tick):  # a restarted simulator's first setpoints that came earlier
+                held()
+        return True
 
     def build_controller(self, settings: PdAttitudeNodeParameters) -> None:
         """The controller, allocator and watchdog limit of ``settings`` (at start and after a runtime change)."""
@@ -93,7 +108,8 @@ class PdAttitudeNode(Node):
         except InputError as error:
             self.reject(error)
             return
-        self.check_new_run("attitude_setpoint", tick)
+        if not self.check_new_run("attitude_setpoint", tick, lambda: self.on_setpoint(data)):
+            return
         self.watchdog.setpoint_received(tick)
         ready = self.sync.add("setpoint", tick, setpoint)
         if ready is not None:
@@ -125,10 +141,21 @@ class PdAttitudeNode(Node):
             self.respond(tick, inputs["measurement"], inputs["setpoint"])
 
     def respond(self, tick: int, measurement: np.ndarray, setpoint: AttitudeSetpoint) -> None:
+        self.answered_tick = tick
         inputs = self.controller.step(setpoint, measurement)
         allocation = self.allocator.allocate(inputs)
         self.inputs_pub.publish(wire.encode_inputs(inputs, allocation.rotor_speeds_sq, tick, tick * self.tick_ns,
                                                    ra.BODY_FRAME))
+
+    def close(self, executor) -> None:
+        """Before the node goes (the run ended, or a stop request), in lockstep: answer the run's last tick, for at
+        most :data:`LAST_SETPOINT_WAIT_S`. sim_node ends the run as it publishes that tick's state, without waiting
+        for its command, so in a process shared with sim_node (``--composed control``) its measurement and
+        setpoint may still be on their way; a process of its own outlives sim_node's end and answers it."""
+        deadline = time.monotonic() + LAST_SETPOINT_WAIT_S
+        while (self.lockstep and self.answered_tick < self.mode.final_tick and time.monotonic() < deadline
+               and self.context.ok()):
+            executor.spin_once(timeout_sec=0.01)
 
     def publish_status(self, level: bytes, message: str) -> None:
         status = DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="quadpend_control")

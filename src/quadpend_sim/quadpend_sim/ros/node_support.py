@@ -65,11 +65,12 @@ def _descriptor(leaf: schema.Leaf, read_only: bool) -> ParameterDescriptor:
     if low is None and high is None:
         return descriptor
     # ROS ranges are inclusive: an exclusive schema bound (gt=0) is declared as its edge, and the schema
-    # refuses the edge itself with its own reason
+    # refuses the edge itself with its own reason; an open side is the largest finite float, as every float
+    # parameter is finite (schema.Float): ros2 param describe must not show inf as allowed
     if leaf.info.annotation is float:
         descriptor.floating_point_range = [FloatingPointRange(
-            from_value=-math.inf if low is None else float(low),
-            to_value=math.inf if high is None else float(high), step=0.0)]
+            from_value=-sys.float_info.max if low is None else float(low),
+            to_value=sys.float_info.max if high is None else float(high), step=0.0)]
     elif leaf.info.annotation is int:
         descriptor.integer_range = [IntegerRange(
             from_value=_INT64_MIN if low is None else math.ceil(low),

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+
+#: inputs a RunBoundary holds at most while the leader has not said whether a new run began
+HELD_MAX = 16
+#: how far (ticks) an input other than the leader may be from the leader's newest tick and belong to its run: far
+#: above what a node's inputs drift apart by (a tick in lockstep, a few behind a slow solve in realtime)
+RUN_WINDOW_TICKS = 100
 
 
 class TickSynchronizer:
@@ -62,20 +68,41 @@ class TickSynchronizer:
 
 
 class RunBoundary:
-    """Notices that a new run began: an input's tick not above the newest tick seen on that input.
+    """Notices that a new run began, and holds back inputs from outside the run.
 
     A simulator restarted while its companions keep running starts again at tick 0; a companion that kept the
-    old run's state would answer it from there (old pending ticks, a warm MPC, a primed filter). Each input of
-    one run is a strictly increasing sequence (one reliable publisher, one message per tick).
+    old run's state would answer it from there (old pending ticks, a warm MPC, a primed filter). The ``leader``
+    input (the simulator's measurement, which every other input of a tick follows from) is one strictly
+    increasing sequence per run: a tick not above its newest starts a new run.
+
+    Another input belongs to the run when its tick is within :data:`RUN_WINDOW_TICKS` of the leader's newest.
+    One outside is held (at most :data:`HELD_MAX`): either a restarted simulator's first tick overtook its
+    measurement on that input, and the leader's new run takes it (:meth:`take_held`), or it came from outside
+    the run (``ros2 topic pub --once`` of tick 0, or of a tick far ahead), and it is dropped when the leader
+    moves on, instead of restarting the node mid-run or standing in for a tick to come.
     """
 
-    def __init__(self) -> None:
-        self._newest: dict[str, int] = {}
+    def __init__(self, leader: str = "measurement") -> None:
+        self.leader = leader
+        self._newest: int | None = None  # the leader's
+        self._held: list[tuple[int, Callable[[], None]]] = []
 
-    def new_run(self, name: str, tick: int) -> bool:
-        """Record ``tick`` on input ``name``; True when it starts a new run (the other inputs start over too)."""
-        if name in self._newest and tick <= self._newest[name]:
-            self._newest = {name: tick}
-            return True
-        self._newest[name] = tick
-        return False
+    def new_run(self, name: str, tick: int, replay: Callable[[], None] | None = None) -> bool | None:
+        """Record ``tick`` on input ``name``: True when it starts a new run, False when it belongs to the run,
+        None when it is held (``replay`` handles it again if the leader's new run takes it)."""
+        if name == self.leader:
+            started = self._newest is not None and tick <= self._newest
+            if not started:
+                self._held = []  # the run goes on: what was held came from outside it
+            self._newest = tick
+            return started
+        if self._newest is None or abs(tick - self._newest) <= RUN_WINDOW_TICKS:
+            return False
+        if replay is not None and len(self._held) < HELD_MAX:
+            self._held.append((tick, replay))
+        return None
+
+    def take_held(self, start_tick: int) -> list[Callable[[], None]]:
+        """The held inputs that belong to the new run from ``start_tick``, to handle again (the rest dropped)."""
+        held, self._held = self._held, []
+        return [replay for tick, replay in held if abs(tick - start_tick) <= RUN_WINDOW_TICKS]

@@ -1,0 +1,39 @@
+"""The console scripts of the node executables (``ros2 run quadpend_sim sim_node``).
+
+A node's SIGINT/SIGTERM handling starts in ``run_nodes``, after its modules have imported (numpy, rclpy, the
+plant's kernels: 0.5 s alone, over 2 s with a graph's five processes starting on two cores). A terminal's Ctrl-C
+in that window raised KeyboardInterrupt inside an import and printed its traceback. Each script here first makes
+such a signal end the process quietly with 128 + the signal, as the node does once it runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+
+
+def _end_quietly(signum: int, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def run(module: str) -> int:
+    """``module``'s ``main()``, with SIGINT and SIGTERM ending the process quietly until it takes them over."""
+    signal.signal(signal.SIGINT, _end_quietly)
+    signal.signal(signal.SIGTERM, _end_quietly)
+    return importlib.import_module(module).main()
+
+
+def sim_node() -> int:
+    return run("quadpend_sim.nodes.sim_node")
+
+
+def trajectory_node() -> int:
+    return run("quadpend_sim.nodes.trajectory_node")
+
+
+def recorder_node() -> int:
+    return run("quadpend_sim.nodes.recorder_node")
+
+
+def foxglove_bridge_node() -> int:
+    return run("quadpend_sim.nodes.foxglove_bridge_node")
