@@ -800,6 +800,7 @@ def write_synthetic_run(
     with_clock: bool = True,
     config_yaml: str | None = None,
     stray_command: bool = False,
+    state_from_tick: int = 0,
 ) -> dict:
     """A run that flies its reference exactly, with a known swing, thrust, T1z and MPC solve times
     (``stray_command``: plus one control_inputs of tick 2⁶⁴ − 1 mid-run, as ``ros2 topic pub`` sends it)."""
@@ -833,6 +834,8 @@ def write_synthetic_run(
         return T[f"geometry_msgs/msg/{kind}"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     def put(name, k, msg, offset_ns=0):
+        if name is None:  # a message the recording missed
+            return
         receive = 5_000_000_000 + k * TICK_NS + offset_ns  # receive time != stamp, as in a real run
         writer.write(conns[name], receive, bytes(ts.serialize_cdr(msg, specs[name].msgtype)))
 
@@ -857,7 +860,7 @@ def write_synthetic_run(
         if with_clock:
             put("/clock", k, T["rosgraph_msgs/msg/Clock"](clock=header(k).stamp), -10)
         put(
-            "state",
+            "state" if k >= state_from_tick else None,
             k,
             T["quadpend_msgs/msg/VehicleState"](
                 header=header(k),
@@ -989,6 +992,26 @@ def test_analysis_names_a_plugin_s_run_by_its_section_and_notes_a_run_that_ended
                 "the metrics cover that part only")
         assert (note in text) is early, text
         assert "| gentle | gentle_node |" in text
+
+
+def test_bag_check_warns_of_a_stream_whose_first_ticks_the_recording_missed(tmp_path, capsys):
+    """A recorder started by hand after tick 0 (outside sim_node's start gate) lost the first states: bag check
+    says which streams start late, and --strict exits 1 for it; a complete recording has no warning."""
+    complete, late = tmp_path / "complete", tmp_path / "late"
+    write_synthetic_run(complete, 0.1, with_mpc=False)
+    write_synthetic_run(late, 0.1, with_mpc=False, state_from_tick=106)
+    assert check_bag(complete).late_streams == {} and "warning" not in check_bag(complete).format()
+    report = check_bag(late)
+    assert report.late_streams == {"/state": pytest.approx(1.06)}
+    assert set(report.stream_start_s) == {"/state", "/reference"}  # the streams of every tick from tick 0
+    message = ("the recording missed the first ticks of some streams (/state from 1.060 s; the others from "
+               "0.000 s): a recorder started by hand after tick 0 needs its place in sim_node's start_gate")
+    assert f"warning:    {message}" in report.format()
+    assert bag_cli.bag_check_command([str(complete), "--strict"]) == 0
+    assert bag_cli.bag_check_command([str(late)]) == 0
+    capsys.readouterr()
+    assert bag_cli.bag_check_command([str(late), "--strict"]) == 1
+    assert capsys.readouterr().err == f"quadpend bag check: {late}: {message}\n"
 
 
 def test_analysis_of_synthetic_runs_matches_their_known_metrics(tmp_path):

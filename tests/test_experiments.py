@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -656,9 +657,21 @@ def test_a_tune_killed_with_sigkill_leaves_trials_the_next_invocation_fails_once
         db.execute("UPDATE trial_heartbeats SET heartbeat = datetime('now', ?) WHERE trial_id = ?",
                    (f"-{HEARTBEAT_GRACE_S + 5} seconds", killed._trial_id))
     alive = optuna.load_study(study_name="tune", storage=storage).ask()
-    optuna.storages.RDBStorage(storage, heartbeat_interval=5).record_heartbeat(alive._trial_id)
+    beating = threading.Event()
 
-    assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "1", "--trials", "1"]) == 0
+    def beat() -> None:  # another machine's invocation, alive: its trial beats all along
+        beats = optuna.storages.RDBStorage(storage, heartbeat_interval=5)
+        while not beating.wait(1.0):
+            beats.record_heartbeat(alive._trial_id)
+
+    optuna.storages.RDBStorage(storage, heartbeat_interval=5).record_heartbeat(alive._trial_id)
+    beater = threading.Thread(target=beat, daemon=True)
+    beater.start()
+    try:
+        assert experiments_cli.tune_command([str(path), "--out", str(out), "--workers", "1", "--trials", "1"]) == 0
+    finally:
+        beating.set()
+        beater.join()
     printed = capsys.readouterr().out
     assert (f"failed trial(s) {killed.number}, left RUNNING by an invocation that stopped without telling them "
             f"(no heartbeat for {HEARTBEAT_GRACE_S} s)") in printed, printed

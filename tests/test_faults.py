@@ -265,6 +265,36 @@ def test_an_mpc_node_fed_another_horizon_than_its_own_resamples_it_and_keeps_fly
         mpc.destroy_node()
 
 
+def test_an_outer_loop_node_whose_step_raises_or_returns_no_setpoint_ends_with_one_line_naming_it(default_context):
+    """In the graph as headless: a loop's exception in its step, or a step that returns something else than an
+    AttitudeSetpoint, is an OuterLoopError naming the node and the tick, which run_nodes prints as one line."""
+    from quadpend_control.nodes.mpc_node import MpcNode
+    from quadpend_sim.errors import OuterLoopError
+
+    class Broken:
+        def __init__(self, returns):
+            self.returns = returns
+
+        def step(self, tick, measurement, horizon, accel):
+            return self.returns()
+
+    def boom():
+        raise RuntimeError("boom")
+
+    node = MpcNode()
+    try:
+        for returns, message in ((boom, "outer loop 'mpc_node' raised in its step at tick 5: RuntimeError: boom"),
+                                 (lambda: (15.0, 0.0), "outer loop 'mpc_node' returned tuple (15.0, 0.0) from its "
+                                  "step at tick 5; a step returns a quadpend_control.controllers.setpoint."
+                                  "AttitudeSetpoint")):
+            node._loop = Broken(returns)  # the built loop the node flies
+            with pytest.raises(OuterLoopError) as error:
+                node.compute(5, np.zeros(16), np.zeros((11, 8)), np.zeros(2))
+            assert str(error.value) == message
+    finally:
+        node.destroy_node()
+
+
 def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_node(default_context):
     """`ros2 topic pub --once /measurement ... '{tick: 18446744073709551615}'` killed trajectory_node, mpc_node and
     pd_attitude_node (the tick's stamp overflowed a header), and a rejected input still read as a new run's first

@@ -315,6 +315,14 @@ def test_declarations_come_from_the_schema(default_context):
             node.set_parameters([Parameter("vehicle.quad_mass_kg", value=0.0)])[0].reason
             == "vehicle.quad_mass_kg must be > 0, got 0.0"
         )
+        # inf is outside the declared range (every float is finite), and refused with the model's reason
+        for value in (math.inf, -math.inf, math.nan):
+            assert (node.set_parameters([Parameter("kalman_nis_limit", value=value)])[0].reason
+                    == f"kalman_nis_limit must be a finite number > 0, got {value}")
+        assert (node.set_parameters([Parameter("input_weights", value=[1.0, math.inf, 1.0])])[0].reason
+                .startswith("input_weights"))
+        assert math.isfinite(node.get_parameter("kalman_nis_limit").value)  # the value in force stayed
+        assert node.set_parameters([Parameter("kalman_nis_limit", value=1e308)])[0].successful
     finally:
         node.destroy_node()
 

@@ -130,3 +130,10 @@ def test_a_sweep_and_a_tune_vary_a_plugin_s_own_parameters(plugin_env, tmp_path)
     overlay = _headless(plugin_env, "--outer", "gentle", "--config", str(tmp_path / "tune" / "best.yaml"))
     alone = _headless(plugin_env, "--outer", "gentle", "--set", "duration_s=20.0", "--set", f"gentle_node.kp={gain!r}")
     assert {**overlay, "wall_time_s": None} == {**alone, "wall_time_s": None}
+    shown = subprocess.run(["quadpend", "config", "show", "--config", str(tmp_path / "tune" / "best.yaml")],
+                           env=plugin_env, capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
+    assert shown.returncode == 0, shown.stderr
+    assert yaml.safe_load(shown.stdout)["/**/gentle_node"]["ros__parameters"]["kp"] == gain
+    plain = subprocess.run(["quadpend", "config", "show"], env=plugin_env, capture_output=True, text=True,
+                           timeout=120, cwd=REPO_ROOT)
+    assert "/**/gentle_node" not in yaml.safe_load(plain.stdout)  # only when an overlay or --set names it

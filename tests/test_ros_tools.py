@@ -306,7 +306,7 @@ def test_the_launch_file_starts_the_processes_of_quadpend_run(outer, mode, recor
                 process.ros_arguments, run.run_dir, tmp_path / "run_bag"), process.name
         params = yaml.safe_load((launch_dir / "params.yaml").read_text())
         assert params == yaml.safe_load(run.params_path.read_text())
-        assert launch_dir.exists()  # not at launch's shutdown, while a node may still be reading its files
+        assert [function for function, _ in at_exit] == [shutil.rmtree]  # no removal before the process exits
         for function, args in at_exit:  # the launch process's end leaves no directory behind
             function(*args)
         assert not launch_dir.exists()
@@ -504,7 +504,29 @@ def test_a_measurement_tick_not_above_the_newest_starts_a_new_run_and_another_in
     assert runs.new_run("horizon", 0, lambda: taken.append(-1)) is None
     assert runs.new_run("horizon", 399 + RUN_WINDOW_TICKS + 1, lambda: taken.append(-2)) is None
     assert runs.new_run("horizon", 399 - RUN_WINDOW_TICKS) is False  # a late one of the run still belongs to it
+    assert runs.new_run("horizon", 399) is False
+    assert runs.new_run("horizon", 398, lambda: taken.append(-3)) is None  # not above its newest: not the run's
     assert runs.new_run("measurement", 400) is False and runs.take_held(400) == [] and taken == [0]
+
+
+@pytest.mark.parametrize("ticks", [3, 150])
+def test_a_restart_after_a_run_of_any_length_takes_the_new_run_s_first_input_that_came_before_its_measurement(
+        ticks):
+    """sim_node publishes state before measurement, so trajectory_node's horizon of a new run's tick 0 can reach
+    the outer loop before that measurement, after a short run (3 ticks: within the window of tick 0) as after a
+    long one: it is held, and the new run takes it."""
+    from quadpend_sim.ros.tick_sync import RunBoundary
+
+    runs = RunBoundary("measurement")
+    for tick in range(ticks):
+        assert runs.new_run("measurement", tick) is False and runs.new_run("horizon", tick) is False
+    taken: list[int] = []
+    assert runs.new_run("horizon", 0, lambda: taken.append(runs.new_run("horizon", 0))) is None
+    assert runs.new_run("horizon", 0, lambda: taken.append(runs.new_run("horizon", 0))) is None  # a duplicate
+    assert runs.new_run("measurement", 0) is True
+    for replay in runs.take_held(0):
+        replay()
+    assert taken == [False, None]  # the first belongs to the new run, its duplicate does not
 
 
 def test_realtime_synchronisation_answers_the_first_tick_when_its_second_input_arrives():

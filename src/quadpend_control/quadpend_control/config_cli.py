@@ -26,13 +26,15 @@ def resolved_yaml(overlays: list[Path], overrides: list[str]) -> str:
     """The validated configuration as params-file YAML (ConfigError on a bad file, key or value)."""
     from quadpend_control.controllers import registry
 
-    layers = config.load_config(overlays)
-    models = dict(NODE_MODELS)
+    loops = registry.outer_loops()
+    plugins = registry.default_sections([name for name, spec in loops.items() if spec.section not in NODE_MODELS])
+    layers = config.load_config(overlays, extra_sections=plugins)
     named = {item.partition("=")[0].partition(".")[0] for item in overrides}
-    for spec in registry.outer_loops().values():  # a plug-in's section, with its defaults, when --set names it
-        if spec.section in named and spec.section not in layers:
-            layers = registry.with_defaults(layers, spec)
-            models[spec.section] = spec.model
+    # a plug-in's section, with its defaults, when an overlay or --set names it
+    layers = {node: section for node, section in layers.items()
+              if node not in plugins or node in named
+              or any(origin.layer > 0 for origin in config.origins_of(section).values())}
+    models = {**NODE_MODELS, **{spec.section: spec.model for spec in loops.values() if spec.section in layers}}
     layers = config.apply_overrides(layers, overrides)
     for node, model in models.items():
         if node in layers:

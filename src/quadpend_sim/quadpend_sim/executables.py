@@ -9,11 +9,15 @@ such a signal end the process quietly with 128 + the signal, as the node does on
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 
 
 def _end_quietly(signum: int, frame) -> None:
-    raise SystemExit(128 + signum)
+    # at once, not by raising: an exception raised in the middle of an import can come out as another one
+    # (Python 3.11 wraps one raised in a class body's __set_name__ in a RuntimeError, which pydantic models
+    # meet), and before run_nodes takes the signal over nothing is open that must be closed
+    os._exit(128 + signum)
 
 
 def run(module: str) -> int:

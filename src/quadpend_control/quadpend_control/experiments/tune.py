@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import math
+import os
 import signal
 import threading
 import warnings
@@ -77,16 +79,18 @@ class CtrlC:
     def __init__(self) -> None:
         self.seen = False
         self._deferring = 0
+        self._installed = False
         self._previous = None
 
     def __enter__(self) -> CtrlC:
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handler)
+            self._installed = True
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        if self._installed:  # None: a handler set from C, which Python can only put back as the default
+            signal.signal(signal.SIGINT, signal.SIG_DFL if self._previous is None else self._previous)
 
     def _handler(self, signum, frame) -> None:
         self.seen = True
@@ -276,10 +280,9 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                         trial = study.ask(distributions)
                         pending[str(trial.number)] = trial
                         heartbeats.record(trial)  # a kill before the thread's first beat: stale, not beatless
-                    values = [trial.params[key.text] for key in keys]
-                    items = specs.set_items(base, keys, values)
+                        items = specs.set_items(base, keys, [trial.params[key.text] for key in keys])
+                        trial.set_user_attr("overrides", items)
                     layers = config.apply_overrides(base, items)
-                    trial.set_user_attr("overrides", items)
                     digest = specs.config_hash(spec.outer, layers)
                     tasks.append(specs.RunTask(str(trial.number), digest, spec.outer, trial.number, spec.seed,
                                                dict(trial.params), tuple(items), layers))
@@ -287,13 +290,14 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
                     trial = pending[run_id]
                     objectives = [outcome.metrics.get(name) for name in spec.objectives]
                     with ctrl_c.deferred():  # told and out of pending together
+                        # skip_if_finished: another invocation may have failed it (a heartbeat it saw stale)
                         if outcome.status == "ok" and all(v is not None for v in objectives):
-                            study.tell(trial, objectives)
+                            study.tell(trial, objectives, skip_if_finished=True)
                         else:
                             missing = [n for n, v in zip(spec.objectives, objectives, strict=True) if v is None]
                             reason = outcome.reason if outcome.status != "ok" else f"no value of {', '.join(missing)}"
                             trial.set_user_attr("reason", reason or "no metric")
-                            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                            study.tell(trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
                         del pending[run_id]
                 done += len(tasks)
                 with ctrl_c.deferred(), _heartbeat_api():
@@ -302,10 +306,13 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
             interrupted = True
         finally:
             with ctrl_c.deferred(check=False):  # a second Ctrl-C must not leave the trials in flight RUNNING
-                heartbeats.close()
-                for trial in pending.values():
-                    study.tell(trial, state=optuna.trial.TrialState.FAIL)
-                runner.close()
+                try:
+                    heartbeats.close()
+                    for trial in pending.values():
+                        study.tell(trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+                finally:
+                    runner.close()
+        interrupted = interrupted or ctrl_c.seen  # one that came during the clean-up
     if interrupted and not study.best_trials:
         raise KeyboardInterrupt
     best = study.best_trials
@@ -320,18 +327,25 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     return TuneResult(completed, pareto, best_values, overlay_path, sorted(stale_failed), interrupted)
 
 
+def _write_whole(path: Path, text: str) -> None:
+    """``path`` holds ``text`` or what it held before, never part of it (a Ctrl-C while writing)."""
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(text)
+    os.replace(partial, path)
+
+
 def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, out: Path, keys: list,
                    overlays: tuple[Path, ...]) -> tuple[list[dict[str, Any]], dict[str, float], Path]:
     """DIR/pareto.csv and DIR/best.yaml from the study's completed trials (it has at least one)."""
     best = study.best_trials
     pareto = [{"number": t.number, "params": t.params,
                "values": dict(zip(spec.objectives, t.values, strict=True))} for t in best]
-    with open(out / "pareto.csv", "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["trial", *[k.text for k in keys], *spec.objectives])
-        for entry in pareto:
-            writer.writerow([entry["number"], *[entry["params"][k.text] for k in keys],
-                             *entry["values"].values()])
+    rows = io.StringIO()
+    writer = csv.writer(rows)
+    writer.writerow(["trial", *[k.text for k in keys], *spec.objectives])
+    for entry in pareto:
+        writer.writerow([entry["number"], *[entry["params"][k.text] for k in keys], *entry["values"].values()])
+    _write_whole(out / "pareto.csv", rows.getvalue())
     chosen = best[knee([list(t.values) for t in best])]
     overlay_path = out / "best.yaml"
     header = (f"# quadpend tune {spec_path}: trial {chosen.number} of study {spec.name!r}, "
@@ -342,6 +356,6 @@ def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, o
     plugins = specs.plugin_sections(spec)
     document = _overlay(config.load_config(overlays, extra_sections=plugins),
                         [*spec.overrides, *chosen.user_attrs["overrides"]])
-    overlay_path.write_text(header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
+    _write_whole(overlay_path, header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
     config.load_config([*overlays, overlay_path], extra_sections=plugins)  # it must load as quadpend run will
     return pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path

@@ -16,7 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
-from quadpend_control.controllers.outer_loop import bad_setpoint
+from quadpend_control.controllers.outer_loop import bad_setpoint, step_failure
 from quadpend_control.controllers.registry import previewed_horizon
 from quadpend_control.controllers.setpoint import AttitudeSetpoint
 from quadpend_msgs.msg import AttitudeSetpoint as AttitudeSetpointMsg
@@ -29,7 +29,7 @@ from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
+from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
 
 
@@ -154,9 +154,9 @@ class OuterLoopNode(Node):
             return
         started = self.runs.new_run(name, tick, lambda: self.on_input(name, tick, value))
         if started is None:
-            self.reject(InputError(f"{name} of tick {tick} is outside this run (its measurement is at tick "
-                                   f"{self.latest_tick}); held until the next measurement, taken if it starts a "
-                                   "new run"))
+            self.reject(InputError(f"{name} of tick {tick} is not this run's (a repeated or older tick, or one "
+                                   f"more than {RUN_WINDOW_TICKS} ticks from the newest measurement's): held, and "
+                                   "dropped at the next measurement unless that starts a new run"))
             return
         if started:
             self.start_new_run(tick)
@@ -222,8 +222,11 @@ class OuterLoopNode(Node):
         started = time.perf_counter()
         loop = self.loop
         before = getattr(loop, "last_result", None)
-        setpoint = loop.step(tick, measurement, horizon, accel)
-        if type(setpoint) is not AttitudeSetpoint:
+        try:
+            setpoint = loop.step(tick, measurement, horizon, accel)
+        except Exception as error:  # a plug-in's bug: the node ends with one line naming the loop and the tick
+            raise step_failure(self.get_name(), tick, error) from error
+        if not isinstance(setpoint, AttitudeSetpoint):
             raise bad_setpoint(self.get_name(), tick, setpoint)
         result = getattr(loop, "last_result", None)
         if result is not None and result is not before:

@@ -32,11 +32,11 @@ from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
+from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary, TickSynchronizer
 
-#: gains, law, watchdog and vehicle are rebuilt at the next tick; the tick and clock mode belong to the graph
-#: how long a closing node waits for the setpoint of the last measurement it received (s)
+#: how long a closing node waits for the run's last setpoint (s)
 LAST_SETPOINT_WAIT_S = 0.5
+#: gains, law, watchdog and vehicle are rebuilt at the next tick; the tick and clock mode belong to the graph
 LIVE_PARAMETERS = (*AttitudePDSettings.model_fields, *WatchdogSettings.model_fields, "vehicle.")
 
 
@@ -77,9 +77,9 @@ class PdAttitudeNode(Node):
         and takes the held inputs that belong to it."""
         started = self.runs.new_run(name, tick, replay)
         if started is None:
-            self.reject(InputError(f"{name} of tick {tick} is outside this run (its measurement is at tick "
-                                   f"{self.latest_tick}); held until the next measurement, taken if it starts a "
-                                   "new run"))
+            self.reject(InputError(f"{name} of tick {tick} is not this run's (a repeated or older tick, or one "
+                                   f"more than {RUN_WINDOW_TICKS} ticks from the newest measurement's): held, and "
+                                   "dropped at the next measurement unless that starts a new run"))
             return False
         if started:
             self.get_logger().info(f"new run from tick {tick}: controller restarted")
@@ -148,13 +148,15 @@ class PdAttitudeNode(Node):
                                                    ra.BODY_FRAME))
 
     def close(self, executor) -> None:
-        """Before the node goes (the run ended, or a stop request), in lockstep: answer the run's last tick, for at
-        most :data:`LAST_SETPOINT_WAIT_S`. sim_node ends the run as it publishes that tick's state, without waiting
-        for its command, so in a process shared with sim_node (``--composed control``) its measurement and
-        setpoint may still be on their way; a process of its own outlives sim_node's end and answers it."""
+        """Before the node goes, in a lockstep run that reached its last tick: answer that tick, for at most
+        :data:`LAST_SETPOINT_WAIT_S`. sim_node ends the run as it publishes the last state, without waiting for
+        its command, so in a process shared with sim_node (``--composed control``) its measurement and setpoint
+        may still be on their way; a process of its own outlives sim_node's end and answers it. A run stopped
+        before (Ctrl-C, a divergence) has no last tick coming, and closes at once."""
+        final = self.mode.final_tick
         deadline = time.monotonic() + LAST_SETPOINT_WAIT_S
-        while (self.lockstep and self.answered_tick < self.mode.final_tick and time.monotonic() < deadline
-               and self.context.ok()):
+        while (self.lockstep and final - 1 <= self.latest_tick and self.answered_tick < final
+               and time.monotonic() < deadline and self.context.ok()):
             executor.spin_once(timeout_sec=0.01)
 
     def publish_status(self, level: bytes, message: str) -> None:

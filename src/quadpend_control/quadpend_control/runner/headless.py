@@ -93,7 +93,7 @@ def build_stack(layers: config.Layers, outer: str) -> Stack:
             "once for every node, --set horizon.steps=N, with no per-node horizon keys)")
     inner_settings = PdAttitudeNodeParameters.from_params(config.node_parameters(layers, "pd_attitude_node"))
     check_one_clock({"sim_node": sim_settings, "trajectory_node": trajectory_settings,
-                             spec.section: outer_settings, "pd_attitude_node": inner_settings})
+                     spec.section: outer_settings, "pd_attitude_node": inner_settings})
     inner = AttitudePD.from_settings(inner_settings)
     check_changed_sections(layers, used=(*_RUN_SECTIONS, spec.section))
     return Stack(outer, sim, sim_settings, divergence, trajectory, horizon, loop, inner)
@@ -195,7 +195,7 @@ def run(stack: Stack) -> RunLog:
             setpoint = outer_step(tick, out.measurement, rows, accel_xz[tick])
         except Exception as error:  # a plug-in's bug: one line naming the loop and the tick, not a traceback
             raise step_failure(stack.outer_name, tick, error) from error
-        if type(setpoint) is not AttitudeSetpoint:
+        if not isinstance(setpoint, AttitudeSetpoint):
             raise bad_setpoint(stack.outer_name, tick, setpoint)
         result = getattr(outer, "last_result", None)
         if result is not before:

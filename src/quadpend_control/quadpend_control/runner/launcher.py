@@ -35,8 +35,8 @@ from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError, QuadpendError
 from quadpend_sim.runtime import STACK_DUMP_SIGNAL
 from quadpend_sim.settings import config
 
-#: a relative or absolute ROS topic name (each token: letters, digits and _, not starting with a digit)
-_TOPIC_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+#: a relative, absolute or private (~/) ROS topic name (each token: letters, digits and _, not starting with a digit)
+_TOPIC_NAME = re.compile(r"(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 EXIT_NODE_DIED = 1
 #: how long a node that did not stop gets to write its stacks before the SIGKILL (a dump takes milliseconds)
 _STACK_DUMP_WAIT_S = 1.0
@@ -117,7 +117,7 @@ class GraphRun:
         if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
             raise ConfigError(f"--timeout must be a finite number of seconds > 0, got {timeout_s}")
         for topic in extra_subscribers:  # rcl's rule for a topic name, checked before any node is started
-            if not _TOPIC_NAME.fullmatch(topic) or "//" in topic or topic.endswith("/"):
+            if not _TOPIC_NAME.fullmatch(topic):
                 raise ConfigError(f"--wait-subscriber {topic!r}: not a ROS topic name (letters, digits, _ and /, "
                                   "not starting with a digit)")
         if viewer is not None:

@@ -121,7 +121,8 @@ def _parameter(layers: config.Layers, key: str, default_layers: config.Layers):
     raise ConfigError(f"parameter {key} not found in the run's configuration")
 
 
-#: the sections of a run's configuration that are not its outer loop's
+#: the sections of a run's configuration that are not its outer loop's: the graph's other nodes
+#: (quadpend_control.runner.graph names them; this package cannot import it) and the shared section
 _NOT_OUTER = {config.SHARED, "trajectory_node", "sim_node", "pd_attitude_node", "recorder_node", "foxglove_bridge_node"}
 _CONTROLLERS = {"mpc_node": MPC_PD, "pd_position_node": PD_PD, "swingfree_node": SWING_FREE}
 

@@ -28,7 +28,8 @@ def bag_check_command(argv: list[str]) -> int:
         metavar="TOPIC",
         help="topics (relative to the run's namespace) that must hold messages (default: state)",
     )
-    parser.add_argument("--strict", action="store_true", help="exit 1 if the bag was not closed cleanly")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 if the bag was not closed cleanly or missed the first ticks of a stream topic")
     args = parser.parse_args(argv)
     try:
         report = check_bag(args.bag, required_topics=tuple(args.require))
@@ -37,6 +38,9 @@ def bag_check_command(argv: list[str]) -> int:
     print(report.format())
     if args.strict and not report.closed_cleanly:
         print(f"quadpend bag check: {args.bag} was not closed cleanly", file=sys.stderr)
+        return 1
+    if args.strict and report.late_streams:
+        print(f"quadpend bag check: {args.bag}: {report.late_streams_text()}", file=sys.stderr)
         return 1
     return 0
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from quadpend_sim.bag.writer import CUSTOM_DATA_RUN_INFO, RUN_INFO_TOPIC, QosSpec
+from quadpend_sim.bag.writer import CUSTOM_DATA_RUN_INFO, RUN_INFO_TOPIC, QosSpec, cdr_stamp_ns
 from quadpend_sim.errors import BagError
 from quadpend_sim.settings.schema import MAX_RUN_TICKS
 
@@ -320,6 +320,12 @@ class TopicReport:
     count: int
 
 
+#: the types of the streams that carry every tick from tick 0 in any run (sim_node's states, trajectory_node's
+#: answer to each); in realtime the controllers' outputs may begin a tick or two later, by design
+TICK_STREAM_TYPES = frozenset({"quadpend_msgs/msg/VehicleState", "quadpend_msgs/msg/TrajectoryReference",
+                               "quadpend_msgs/msg/ReferenceHorizon"})
+
+
 @dataclass(frozen=True)
 class BagReport:
     """What :func:`check_bag` found. Times are the bag's log times (ns): header stamps in lockstep, receive times
@@ -339,6 +345,17 @@ class BagReport:
     run_info_present: bool
     software_version: str | None
     problem: str | None
+    #: the earliest header stamp (s) of each topic of :data:`TICK_STREAM_TYPES` (state, reference...)
+    stream_start_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def late_streams(self) -> dict[str, float]:
+        """The stream topics whose first message is later than the earliest stream's: the recording missed the
+        run's first ticks on them (a recorder started after tick 0 by hand, outside sim_node's start gate)."""
+        if not self.stream_start_s:
+            return {}
+        first = min(self.stream_start_s.values())
+        return {topic: start for topic, start in self.stream_start_s.items() if start > first}
 
     @property
     def duration_s(self) -> float:
@@ -377,7 +394,15 @@ class BagReport:
             "topics:",
         ]
         lines += [f"  {t.name:<{width}}  {t.msgtype:<{type_width}}  {t.count:>7d}" for t in self.topics]
+        if self.late_streams:
+            lines.append(f"warning:    {self.late_streams_text()}")
         return "\n".join(lines)
+
+    def late_streams_text(self) -> str:
+        first = min(self.stream_start_s.values())
+        late = ", ".join(f"{topic} from {start:.3f} s" for topic, start in sorted(self.late_streams.items()))
+        return (f"the recording missed the first ticks of some streams ({late}; the others from {first:.3f} s): "
+                "a recorder started by hand after tick 0 needs its place in sim_node's start_gate")
 
 
 def check_bag(bag_dir, required_topics=CHECK_REQUIRED_TOPICS) -> BagReport:
@@ -401,10 +426,16 @@ def check_bag(bag_dir, required_topics=CHECK_REQUIRED_TOPICS) -> BagReport:
         layout = source.layout
         seen: dict[str, int] = {}
         start, end = None, None
-        for topic, timestamp, _ in source.messages():
+        streams = {topic: msgtype for topic, msgtype in source.topics.items() if msgtype in TICK_STREAM_TYPES}
+        stream_start: dict[str, int] = {}
+        for topic, timestamp, data in source.messages():
             seen[topic] = seen.get(topic, 0) + 1
             start = timestamp if start is None or timestamp < start else start
             end = timestamp if end is None or timestamp > end else end
+            if topic in streams:
+                stamp = cdr_stamp_ns(data, streams[topic])
+                if stamp is not None and stamp < stream_start.get(topic, stamp + 1):
+                    stream_start[topic] = stamp
         for topic, count in source.counts.items():
             if isinstance(source, _ClosedSource) and seen.get(topic, 0) != count:
                 raise BagError(
@@ -446,6 +477,7 @@ def check_bag(bag_dir, required_topics=CHECK_REQUIRED_TOPICS) -> BagReport:
         run_info_present=run_info is not None,
         software_version=run_info.get("software_version") if run_info else None,
         problem=source.partial_error,
+        stream_start_s={topic: stamp * 1e-9 for topic, stamp in stream_start.items()},
     )
 
 

@@ -172,9 +172,10 @@ class ParameterBinding:
         So is a string that rcl's YAML parser reads as a number: rclpy's own params-file reader
         (``parameter_dict_from_yaml_file``, used by ``ros2 param load``) turns ``1e-05`` into a string.
 
-        Any other value of another type than declared is held back: rclpy would refuse it before the checks with
-        ``Wrong parameter type, expected '2' got '4'``, naming neither the key nor the value, so it passes on the
-        value in force and :meth:`_on_set` refuses the request with the model's reason for the value given.
+        Any other value of another type than declared, and a non-finite float, is held back: rclpy would refuse it
+        before the checks with ``Wrong parameter type, expected '2' got '4'`` or a bare "out of range", naming
+        neither the key nor the value, so it passes on the value in force and :meth:`_on_set` refuses the request
+        with the model's reason for the value given.
         """
         self._mistyped = {}
         converted = []
@@ -189,8 +190,12 @@ class ParameterBinding:
                   and isinstance(value, list) and value
                   and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
                 p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            non_finite = any(isinstance(v, float) and not math.isfinite(v)
+                             for v in (p.value if isinstance(p.value, (list, tuple, array.array)) else [p.value]))
             if (p.name in self.leaves and current is not None and current != [] and p.type_ != Parameter.Type.NOT_SET
-                    and p.type_ != Parameter.Type.from_parameter_value(current)):
+                    and (p.type_ != Parameter.Type.from_parameter_value(current) or non_finite)):
+                # a non-finite float too: every float is finite (schema.Float), and the declared range, whose open
+                # side is the largest float, would have rclpy refuse it with its generic "out of range"
                 self._mistyped[p.name] = value
                 p = Parameter(p.name, Parameter.Type.from_parameter_value(current), current)
             converted.append(p)
@@ -597,6 +602,7 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
         control_stop = threading.Event()
         control_thread = None
         control_error: list[BaseException] = []
+        callback_error: list[QuadpendError] = []
 
         def spin_control_path() -> None:
             try:
@@ -665,6 +671,8 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
             timer_node.destroy_timer(stop_timer)
         except ExternalShutdownException:
             pass
+        except QuadpendError as error:  # raised on purpose in a callback (an outer loop's OuterLoopError): one line
+            callback_error.append(error)
         finally:
             close_failed = False
 
@@ -696,6 +704,9 @@ def run_nodes(factories, args=None, control_path: Iterable[str] = ()) -> int:
                           else "stopped before the end: another node of the run ended it")
         if control_error:  # also one raised after the run's end, while the nodes closed
             raise control_error[0]
+        if callback_error:
+            print(f"{', '.join(name for name, _ in built)}: {callback_error[0]}", file=sys.stderr)
+            return 1
         codes = [int(getattr(node, "exit_code", 0)) for node in reversed(nodes)]
         # a failure outranks an interruption: Ctrl-C's 130 (sim_node's) must not hide a node that failed, or a
         # recorder whose bag did not close

@@ -75,28 +75,34 @@ class RunBoundary:
     input (the simulator's measurement, which every other input of a tick follows from) is one strictly
     increasing sequence per run: a tick not above its newest starts a new run.
 
-    Another input belongs to the run when its tick is within :data:`RUN_WINDOW_TICKS` of the leader's newest.
-    One outside is held (at most :data:`HELD_MAX`): either a restarted simulator's first tick overtook its
-    measurement on that input, and the leader's new run takes it (:meth:`take_held`), or it came from outside
-    the run (``ros2 topic pub --once`` of tick 0, or of a tick far ahead), and it is dropped when the leader
-    moves on, instead of restarting the node mid-run or standing in for a tick to come.
+    Another input belongs to the run when its tick is above its own newest in the run and within
+    :data:`RUN_WINDOW_TICKS` of the leader's newest. One that is not is held (at most :data:`HELD_MAX`): either a
+    restarted simulator's first tick overtook its measurement on that input, and the leader's new run takes it
+    (:meth:`take_held`), or it came from outside the run (``ros2 topic pub --once`` of tick 0, or of a tick far
+    ahead), and it is dropped when the leader moves on, instead of restarting the node mid-run or standing in
+    for a tick to come.
     """
 
     def __init__(self, leader: str = "measurement") -> None:
         self.leader = leader
-        self._newest: int | None = None  # the leader's
+        self._newest: dict[str, int] = {}  # per input, in the current run
         self._held: list[tuple[int, Callable[[], None]]] = []
 
     def new_run(self, name: str, tick: int, replay: Callable[[], None] | None = None) -> bool | None:
         """Record ``tick`` on input ``name``: True when it starts a new run, False when it belongs to the run,
         None when it is held (``replay`` handles it again if the leader's new run takes it)."""
+        newest = self._newest.get(name)
         if name == self.leader:
-            started = self._newest is not None and tick <= self._newest
-            if not started:
+            started = newest is not None and tick <= newest
+            if started:
+                self._newest = {}  # every input starts over
+            else:
                 self._held = []  # the run goes on: what was held came from outside it
-            self._newest = tick
+            self._newest[name] = tick
             return started
-        if self._newest is None or abs(tick - self._newest) <= RUN_WINDOW_TICKS:
+        leader = self._newest.get(self.leader)
+        if (newest is None or tick > newest) and (leader is None or abs(tick - leader) <= RUN_WINDOW_TICKS):
+            self._newest[name] = tick
             return False
         if replay is not None and len(self._held) < HELD_MAX:
             self._held.append((tick, replay))
