@@ -197,10 +197,13 @@ def test_random_setpoints_and_measurements_never_crash_the_attitude_node(nodes, 
 
     from quadpend_msgs.msg import AttitudeSetpoint, ControlInputs
     from quadpend_sim.ros import adapters as ra
+    from quadpend_sim.ros.tick_sync import RunBoundary
 
     inner = nodes["inner"]
     sent: list[ControlInputs] = []
     inner.inputs_pub.publish = sent.append  # capture what it would publish
+    inner.runs = RunBoundary()  # each example is the first tick of a run (a repeated tick 1 would be held)
+    inner.start_new_run()
     before = inner.rejected_inputs
     names = ("thrust_n", "roll_rad", "pitch_rad", "yaw_rad", "z_ref_m", "z_rate_ref_m_s", "z_accel_ref_m_s2")
     setpoint = AttitudeSetpoint(tick=1, has_z_reference=has_z, **dict(zip(names, fields, strict=True)))
