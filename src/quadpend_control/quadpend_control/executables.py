@@ -3,24 +3,10 @@ Ctrl-C that comes while its modules import (:mod:`quadpend_sim.executables`)."""
 
 from __future__ import annotations
 
-from quadpend_sim.executables import run
+from quadpend_sim.executables import entry
 
-
-def pd_attitude_node() -> int:
-    return run("quadpend_control.nodes.pd_attitude_node")
-
-
-def mpc_node() -> int:
-    return run("quadpend_control.nodes.mpc_node")
-
-
-def pd_position_node() -> int:
-    return run("quadpend_control.nodes.pd_position_node")
-
-
-def outer_loop_node() -> int:
-    return run("quadpend_control.nodes.outer_loop_node")
-
-
-def graph_container() -> int:
-    return run("quadpend_control.nodes.graph_container")
+pd_attitude_node = entry("quadpend_control.nodes.pd_attitude_node")
+mpc_node = entry("quadpend_control.nodes.mpc_node")
+pd_position_node = entry("quadpend_control.nodes.pd_position_node")
+outer_loop_node = entry("quadpend_control.nodes.outer_loop_node")
+graph_container = entry("quadpend_control.nodes.graph_container")

@@ -69,6 +69,15 @@ def make_directory(directory: Path, *, exist_ok: bool = True) -> Path:
     return Path(directory)
 
 
+def write_whole(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary sibling replaced into place, so that a reader (or a Ctrl-C
+    while writing) never leaves part of it: ``path`` holds the new text or what it held before. OSError as raised."""
+    path = Path(path)
+    temporary = path.with_name(f".tmp-{path.name}")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
 def report_error(command: str, error: Exception) -> int:
     """Print ``quadpend <command>: <error>`` (one line) on stderr; returns the exit status 1."""
     print(f"quadpend {command}: {error}", file=sys.stderr)

@@ -2,15 +2,17 @@
 
 A node's SIGINT/SIGTERM handling starts in ``run_nodes``, after its modules have imported (numpy, rclpy, the
 plant's kernels: 0.5 s alone, over 2 s with a graph's five processes starting on two cores). A terminal's Ctrl-C
-in that window raised KeyboardInterrupt inside an import and printed its traceback. Each script here first makes
+in that window would raise KeyboardInterrupt inside an import and print its traceback. Each script here first makes
 such a signal end the process quietly with 128 + the signal, as the node does once it runs.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import signal
+from collections.abc import Callable
 
 
 def _end_quietly(signum: int, frame) -> None:
@@ -27,17 +29,12 @@ def run(module: str) -> int:
     return importlib.import_module(module).main()
 
 
-def sim_node() -> int:
-    return run("quadpend_sim.nodes.sim_node")
+def entry(module: str) -> Callable[[], int]:
+    """The console script of the node ``module``: :func:`run` of it."""
+    return functools.partial(run, module)
 
 
-def trajectory_node() -> int:
-    return run("quadpend_sim.nodes.trajectory_node")
-
-
-def recorder_node() -> int:
-    return run("quadpend_sim.nodes.recorder_node")
-
-
-def foxglove_bridge_node() -> int:
-    return run("quadpend_sim.nodes.foxglove_bridge_node")
+sim_node = entry("quadpend_sim.nodes.sim_node")
+trajectory_node = entry("quadpend_sim.nodes.trajectory_node")
+recorder_node = entry("quadpend_sim.nodes.recorder_node")
+foxglove_bridge_node = entry("quadpend_sim.nodes.foxglove_bridge_node")

@@ -26,7 +26,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from quadpend_control.experiments.spec import Plan, RunTask, is_numeric
-from quadpend_sim.errors import ConfigError
+from quadpend_sim.errors import ConfigError, write_whole
 
 RUNS_DIR = "runs"
 PLAN_FILE = "sweep.json"
@@ -185,9 +185,7 @@ def write_plan(directory: Path, plan: Plan) -> None:
     if old is not None:  # a different spec into the same DIR: keep replay data of the earlier runs
         earlier = {run_id: {"overlays": old.get("overlays", []), **run} for run_id, run in old.get("runs", {}).items()}
         data["runs"] = {**earlier, **data["runs"]}
-    temporary = path.with_name(f".tmp-{PLAN_FILE}")
-    temporary.write_text(json.dumps(data, indent=1))
-    os.replace(temporary, path)
+    write_whole(path, json.dumps(data, indent=1))
 
 
 def read_plan(directory: Path) -> dict[str, Any]:

@@ -21,7 +21,6 @@ import contextlib
 import csv
 import io
 import math
-import os
 import signal
 import threading
 import warnings
@@ -34,7 +33,7 @@ import yaml
 
 from quadpend_control.experiments import spec as specs
 from quadpend_control.experiments.backends import make_backend
-from quadpend_sim.errors import ConfigError, make_directory
+from quadpend_sim.errors import ConfigError, make_directory, write_whole
 from quadpend_sim.settings import config
 
 #: How often a trial in flight records its heartbeat (s), and how old a RUNNING trial's heartbeat must be for
@@ -327,13 +326,6 @@ def run_study(spec: specs.TuneSpec, spec_path: Path, out: Path, storage: str | N
     return TuneResult(completed, pareto, best_values, overlay_path, sorted(stale_failed), interrupted)
 
 
-def _write_whole(path: Path, text: str) -> None:
-    """``path`` holds ``text`` or what it held before, never part of it (a Ctrl-C while writing)."""
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(text)
-    os.replace(partial, path)
-
-
 def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, out: Path, keys: list,
                    overlays: tuple[Path, ...]) -> tuple[list[dict[str, Any]], dict[str, float], Path]:
     """DIR/pareto.csv and DIR/best.yaml from the study's completed trials (it has at least one)."""
@@ -345,7 +337,7 @@ def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, o
     writer.writerow(["trial", *[k.text for k in keys], *spec.objectives])
     for entry in pareto:
         writer.writerow([entry["number"], *[entry["params"][k.text] for k in keys], *entry["values"].values()])
-    _write_whole(out / "pareto.csv", rows.getvalue())
+    write_whole(out / "pareto.csv", rows.getvalue())
     chosen = best[knee([list(t.values) for t in best])]
     overlay_path = out / "best.yaml"
     header = (f"# quadpend tune {spec_path}: trial {chosen.number} of study {spec.name!r}, "
@@ -356,6 +348,6 @@ def _write_outputs(study: optuna.Study, spec: specs.TuneSpec, spec_path: Path, o
     plugins = specs.plugin_sections(spec)
     document = _overlay(config.load_config(overlays, extra_sections=plugins),
                         [*spec.overrides, *chosen.user_attrs["overrides"]])
-    _write_whole(overlay_path, header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
+    write_whole(overlay_path, header + yaml.safe_dump(document, default_flow_style=None, sort_keys=False))
     config.load_config([*overlays, overlay_path], extra_sections=plugins)  # it must load as quadpend run will
     return pareto, dict(zip(spec.objectives, chosen.values, strict=True)), overlay_path

@@ -29,7 +29,7 @@ from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, ViewerFeed, node_options
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary, TickSynchronizer
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 from quadpend_sim.settings import config
 
 
@@ -152,16 +152,10 @@ class OuterLoopNode(Node):
         except InputError as error:
             self.reject(error)
             return
-        started = self.runs.new_run(name, tick, lambda: self.on_input(name, tick, value))
-        if started is None:
-            self.reject(InputError(f"{name} of tick {tick} is not this run's (a repeated or older tick, or one "
-                                   f"more than {RUN_WINDOW_TICKS} ticks from the newest measurement's): held, and "
-                                   "dropped at the next measurement unless that starts a new run"))
+        held = self.runs.admit(name, tick, lambda: self.on_input(name, tick, value), self.start_new_run)
+        if held is not None:
+            self.reject(InputError(held))
             return
-        if started:
-            self.start_new_run(tick)
-            for replay in self.runs.take_held(tick):  # a restarted simulator's first inputs that came earlier
-                replay()
         ready = self.sync.add(name, tick, value)
         if ready is not None:
             self.process(*ready)

@@ -32,7 +32,7 @@ from quadpend_sim.ros import wire
 from quadpend_sim.ros.node_support import ParameterBinding, node_options, run_node
 from quadpend_sim.ros.qos import STREAM_QOS, VIS_QOS
 from quadpend_sim.ros.readiness import MatchReporter
-from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary, TickSynchronizer
+from quadpend_sim.ros.tick_sync import RunBoundary, TickSynchronizer
 
 #: how long a closing node waits for the run's last setpoint (s)
 LAST_SETPOINT_WAIT_S = 0.5
@@ -72,21 +72,17 @@ class PdAttitudeNode(Node):
                                      trigger="measurement")
         self.build_controller(self.params.settings)
 
-    def check_new_run(self, name: str, tick: int, replay=None) -> bool:
-        """False when the input is held, outside the run (:class:`RunBoundary`); a new run restarts the controller
-        and takes the held inputs that belong to it."""
-        started = self.runs.new_run(name, tick, replay)
-        if started is None:
-            self.reject(InputError(f"{name} of tick {tick} is not this run's (a repeated or older tick, or one "
-                                   f"more than {RUN_WINDOW_TICKS} ticks from the newest measurement's): held, and "
-                                   "dropped at the next measurement unless that starts a new run"))
-            return False
-        if started:
-            self.get_logger().info(f"new run from tick {tick}: controller restarted")
-            self.start_new_run()
-            for held in self.runs.take_held(tick):  # a restarted simulator's first setpoints that came earlier
-                held()
-        return True
+    def check_new_run(self, name: str, tick: int, replay) -> bool:
+        """False when the input is held, outside the run (:meth:`RunBoundary.admit`); a new run restarts the
+        controller and takes the held inputs that belong to it."""
+        held = self.runs.admit(name, tick, replay, self.restart)
+        if held is not None:
+            self.reject(InputError(held))
+        return held is None
+
+    def restart(self, tick: int) -> None:
+        self.get_logger().info(f"new run from tick {tick}: controller restarted")
+        self.start_new_run()
 
     def build_controller(self, settings: PdAttitudeNodeParameters) -> None:
         """The controller, allocator and watchdog limit of ``settings`` (at start and after a runtime change)."""
@@ -123,7 +119,7 @@ class PdAttitudeNode(Node):
         except InputError as error:
             self.reject(error)
             return
-        self.check_new_run("measurement", tick)
+        self.check_new_run("measurement", tick, lambda: self.on_measurement(data))  # the leader: never held
         self.latest_tick = tick
         if self.watchdog.outer_loop_silent(tick):
             setpoint = self.watchdog.safe_setpoint(measurement, self.vehicle)

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.timer import TimerInfo
 
-from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError
+from quadpend_sim.errors import EXIT_INTERRUPTED, ConfigError, write_whole
 from quadpend_sim.ros import qos
 from quadpend_sim.runtime import dump_stacks_on_signal, single_threaded_blas
 from quadpend_sim.settings import config, schema
@@ -284,11 +284,8 @@ def check_ready_file(node_name: str, path: str) -> None:
 def write_ready_file(node_name: str, path: str, text: str) -> None:
     """Write ``text`` and a newline to ``path`` at once (a reader never sees half of it); ConfigError naming
     the file when the disk refuses."""
-    ready = Path(path)
-    tmp = ready.with_name(ready.name + ".tmp")
     try:
-        tmp.write_text(f"{text}\n")
-        tmp.replace(ready)
+        write_whole(Path(path), f"{text}\n")
     except OSError as error:
         raise ConfigError(f"{node_name}.ready_file: cannot write {path}: {error.strerror or error}") from None
 

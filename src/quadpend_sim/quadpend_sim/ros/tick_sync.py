@@ -112,3 +112,19 @@ class RunBoundary:
         """The held inputs that belong to the new run from ``start_tick``, to handle again (the rest dropped)."""
         held, self._held = self._held, []
         return [replay for tick, replay in held if abs(tick - start_tick) <= RUN_WINDOW_TICKS]
+
+    def admit(self, name: str, tick: int, replay: Callable[[], None],
+              restart: Callable[[int], None]) -> str | None:
+        """A node's use of the rule for one input: None when the input is to be handled now, after
+        ``restart(tick)`` and the replay of the held inputs the new run takes when it starts one; the reason (one
+        line, for the node's rejection count) when it is held."""
+        started = self.new_run(name, tick, replay)
+        if started is None:
+            return (f"{name} of tick {tick} is not this run's (a repeated or older tick, or one more than "
+                    f"{RUN_WINDOW_TICKS} ticks from the newest measurement's): held, and dropped at the next "
+                    "measurement unless that starts a new run")
+        if started:
+            restart(tick)
+            for held in self.take_held(tick):  # a restarted simulator's first inputs that came earlier
+                held()
+        return None
