@@ -42,24 +42,30 @@ class BenchContext:
 
 def bench_headless(ctx: BenchContext) -> dict:
     """In-process headless 32 s paper runs, tick 0 to the end (``RunLog.wall_time_s``), the process CPU time
-    of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts."""
-    repeats = ctx.repeats
-    out = {}
-    for name, outer, overrides in (("headless_mpc_rk4_s", "mpc", ()),
-                                   ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
-                                   ("headless_pd_rk4_s", "pd", ())):
-        layers = config.load_config((), overrides)
-        times, cpu = [], []
-        headless.run(headless.build_stack(layers, outer))  # loads the compiled plant; not counted
-        for _ in range(repeats):
-            stack = headless.build_stack(layers, outer)
+    of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts. The runs
+    alternate within each repeat, so a slow phase of the machine weighs on every configuration alike;
+    ``headless_mpc_sparse_qp_rk4_s`` is the MPC-PD run with the sparse QP layout to eps 1e-5, the peer of the
+    default's condensed layout to 1e-8 (docs/control.md, "Why condensed")."""
+    sparse_qp = ("mpc_node.osqp.formulation=sparse", "mpc_node.osqp.eps_abs=1e-5", "mpc_node.osqp.eps_rel=1e-5")
+    runs = (("headless_mpc_rk4_s", "mpc", ()),
+            ("headless_mpc_sparse_qp_rk4_s", "mpc", sparse_qp),
+            ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
+            ("headless_pd_rk4_s", "pd", ()))
+    layers = {name: config.load_config((), overrides) for name, _, overrides in runs}
+    for name, outer, _ in runs:
+        headless.run(headless.build_stack(layers[name], outer))  # loads the compiled plant; not counted
+    times: dict[str, list[float]] = {name: [] for name, _, _ in runs}
+    cpu: list[float] = []
+    for _ in range(ctx.repeats):
+        for name, outer, _ in runs:
+            stack = headless.build_stack(layers[name], outer)
             started = time.process_time()
             log = headless.run(stack)
-            cpu.append(time.process_time() - started)
-            times.append(log.wall_time_s)
-        out[name] = _stats(times)
-        if name == "headless_mpc_rk4_s":
-            out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
+            if name == "headless_mpc_rk4_s":
+                cpu.append(time.process_time() - started)
+            times[name].append(log.wall_time_s)
+    out = {name: _stats(values) for name, values in times.items()}
+    out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
     out.update(_tick_parts())
     out.update(_run_parts(ctx.repeats))
     return out
@@ -227,36 +233,18 @@ def _captured_qps(layers) -> tuple:
     return mpc, captured
 
 
-def _condensed(mpc) -> tuple:
-    """Dense condensed form of Eq. 13: u = argmin 1/2 u'Hu + g'u, g = G (Phi x0 - r); H, G, Phi."""
-    n, nx, nu = mpc.horizon_steps, mpc.a_d.shape[0], mpc.b_d.shape[1]
-    phi = np.zeros(((n + 1) * nx, nx))
-    gamma = np.zeros(((n + 1) * nx, n * nu))
-    power = np.eye(nx)
-    for k in range(n + 1):
-        phi[k * nx:(k + 1) * nx] = power
-        power = mpc.a_d @ power
-    for k in range(1, n + 1):
-        for j in range(k):
-            block = np.linalg.matrix_power(mpc.a_d, k - 1 - j) @ mpc.b_d
-            gamma[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = block
-    q_bar = np.zeros(((n + 1) * nx, (n + 1) * nx))
-    for k in range(n):
-        q_bar[k * nx:(k + 1) * nx, k * nx:(k + 1) * nx] = np.diag(mpc.settings.state_weights)
-    q_bar[n * nx:, n * nx:] = mpc.terminal_weight_matrix
-    r_bar = np.kron(np.eye(n), np.diag(mpc.settings.input_weights))
-    hessian = gamma.T @ q_bar @ gamma + r_bar
-    return hessian, gamma.T @ q_bar, phi
-
-
 def bench_mpc_peers(ctx: BenchContext) -> dict:
     """Peers of the OSQP solve on the very QPs of the paper run: unconstrained + clip, dense scipy."""
     repeats = ctx.repeats
     import scipy.linalg
     import scipy.optimize
 
+    from quadpend_control.controllers.mpc import CondensedQP
+
     mpc, qps = _captured_qps(config.load_config())
-    hessian, g_map, phi = _condensed(mpc)
+    condensed = CondensedQP.build(mpc.a_d, mpc.b_d, mpc.horizon_steps, mpc.settings.state_weights,
+                                  mpc.terminal_weight_matrix, mpc.settings.input_weights)
+    hessian = condensed.hessian
     factor = scipy.linalg.cho_factor(hessian)
     n, nu = mpc.horizon_steps, mpc.b_d.shape[1]
     lower, upper = np.tile(mpc.input_lower, n), np.tile(mpc.input_upper, n)
@@ -264,7 +252,7 @@ def bench_mpc_peers(ctx: BenchContext) -> dict:
     for _ in range(repeats):
         for x0, reference in qps:
             started = time.perf_counter()
-            u = -scipy.linalg.cho_solve(factor, g_map @ (phi @ x0 - reference.ravel()))
+            u = -scipy.linalg.cho_solve(factor, condensed.gradient(x0, reference))
             np.clip(u, lower, upper, out=u)
             unconstrained.append(time.perf_counter() - started)
     dense: list[float] = []
@@ -272,7 +260,7 @@ def bench_mpc_peers(ctx: BenchContext) -> dict:
     bounds = list(zip(lower, upper, strict=True))
     for x0, reference in qps:  # one pass: ~100x slower than OSQP
         started = time.perf_counter()
-        g = g_map @ (phi @ x0 - reference.ravel())
+        g = condensed.gradient(x0, reference)
         result = scipy.optimize.minimize(lambda u, g=g: 0.5 * u @ hessian @ u + g @ u, np.zeros(n * nu),
                                          jac=lambda u, g=g: hessian @ u + g, bounds=bounds, method="SLSQP")
         dense.append(time.perf_counter() - started)
@@ -1359,7 +1347,8 @@ def _print_summary(results: dict) -> None:
     if rk4 is not None:
         euler = median["headless_mpc_euler_s"]
         print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), "
-              f"{32.0 / euler:.0f}x (Euler plant)")
+              f"{32.0 / euler:.0f}x (Euler plant), "
+              f"{32.0 / median['headless_mpc_sparse_qp_rk4_s']:.0f}x (sparse QP layout to eps 1e-5)")
     warm = median.get("mpc_solve_warm_s")
     if warm is not None and "mpc_solve_unconstrained_clip_s" in median:
         print(f"MPC solve medians / OSQP warm: cold {median['mpc_solve_cold_s'] / warm:.2f}, "

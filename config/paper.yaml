@@ -217,13 +217,16 @@
       model_input: command
       input_noise_std: [0.0, 0.0, 0.0]
     osqp:
-      # accurate enough for the LQR-equivalence test at 1e-4, median solve ~0.1 ms (docs/control.md)
-      eps_abs: 1.0e-5
-      eps_rel: 1.0e-5
+      # 'auto' takes the QP of the states eliminated at N = 10 (30 variables instead of 118); to eps 1e-8 the
+      # closed loop flies within 2e-5 of the exact optimum's, each solve in under half the time of the sparse
+      # layout to 1e-5 (docs/control.md, docs/qp_layouts.md)
+      eps_abs: 1.0e-8
+      eps_rel: 1.0e-8
       max_iter: 4000
       check_termination: 10
       polishing: false
       warm_starting: true
+      formulation: auto
 /**/swingfree_node:
   ros__parameters:
     # The swing-free outer loop (controllers/swing_free.py, docs/controllers.md): its own time law for m2 (the
@@ -261,12 +264,13 @@
       kd: 4.0
       max_roll_rad: 0.17453292519943295
     osqp:
-      eps_abs: 1.0e-5
-      eps_rel: 1.0e-5
+      eps_abs: 1.0e-8
+      eps_rel: 1.0e-8
       max_iter: 4000
       check_termination: 10
       polishing: false
       warm_starting: true
+      formulation: auto
 /**/recorder_node:
   ros__parameters:
     # bag directory to create (must not exist); "" = quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory

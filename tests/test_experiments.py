@@ -332,12 +332,12 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_keeps_every_finished_run(tmp
     assert summary.skipped == len(kept) and len(rows(out)) == INTERRUPTED_SAMPLES
 
 
-_LONG_SOLVE_MAX_ITER = 400_000
+_LONG_SOLVE_MAX_ITER = 1_200_000
 _solve_started = None  # a fork context's Event, set before the pool forks its worker
 
 
 def _a_solve_that_never_converges() -> tuple[str, int]:
-    """In a pool worker: an OSQP solve that runs all its iterations unless a SIGINT interrupts it (about 1.5 s)."""
+    """In a pool worker: an OSQP solve that runs all its iterations unless a SIGINT interrupts it (about 2 s)."""
     from conftest import paper_section
     from test_mpc import DT_MPC_S, N, _mpc
 

@@ -10,7 +10,7 @@ import yaml
 from conftest import CONFIG_DIR, paper_yaml
 
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
-from quadpend_control.controllers.mpc import LinearMPC
+from quadpend_control.controllers.mpc import AUTO_CONDENSED_MAX_STEPS, LinearMPC, prediction_matrices
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.settings import MPCSettings
@@ -56,6 +56,13 @@ def _section(**changes) -> dict:
 
 def _settings(**changes) -> MPCSettings:
     return MPCSettings(**_section(**changes))
+
+
+FORMULATIONS = ("condensed", "sparse")
+
+
+def _tight(formulation: str) -> dict:
+    return {**TIGHT_OSQP, "formulation": formulation}
 
 
 def _mpc(params, model, horizon=N, **changes) -> LinearMPC:
@@ -172,8 +179,9 @@ def _batch_least_squares(a_d, b_d, q_diag, r_diag, p_terminal, x0, reference, ho
     return u.reshape(horizon, nu), x.reshape(horizon + 1, nx), cost
 
 
-def test_unconstrained_mpc_equals_batch_least_squares(params, model):
-    mpc = _mpc(params, model, osqp=TIGHT_OSQP)
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_unconstrained_mpc_equals_batch_least_squares(params, model, formulation):
+    mpc = _mpc(params, model, osqp=_tight(formulation))
     settings = mpc.settings
     rng = np.random.default_rng(7)
     x0 = np.array([0.05, -0.03, 0.02, -0.01, 0.01, 0.0, -0.02, 0.01])
@@ -214,9 +222,10 @@ def _infinite_horizon_gain(a_d, b_d, q, r, iterations=5000):
     return np.linalg.solve(r + b_d.T @ p @ b_d, b_d.T @ p @ a_d)
 
 
+@pytest.mark.parametrize("formulation", FORMULATIONS)
 @pytest.mark.parametrize(("terminal", "horizon"), [("dare", N), ("q", 150)])
-def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horizon):
-    mpc = _mpc(params, model, horizon=horizon, terminal_weight=terminal, osqp=TIGHT_OSQP)
+def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horizon, formulation):
+    mpc = _mpc(params, model, horizon=horizon, terminal_weight=terminal, osqp=_tight(formulation))
     q, r = np.diag(mpc.settings.state_weights), np.diag(mpc.settings.input_weights)
     gain = _infinite_horizon_gain(*model, q, r)
     x0 = np.array([0.1, -0.05, 0.02, -0.03, 0.0, 0.02, 0.0, 0.01])
@@ -231,8 +240,9 @@ def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horiz
 # ------------------------------------------------------------------------------------- constraints
 
 
-def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, model):
-    mpc = _mpc(params, model)
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, model, formulation):
+    mpc = _mpc(params, model, osqp={"formulation": formulation})
     a_d, b_d = model
     low, high = mpc.input_lower, mpc.input_upper
     reference = np.zeros((N + 1, 8))
@@ -254,6 +264,53 @@ def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, mode
     assert inputs[:, :, 2].max() > high[2] - tol and inputs[:, :, 2].min() < low[2] + tol
     assert inputs[:, :, 0].max() > high[0] - tol and inputs[:, :, 0].min() < low[0] + tol
     assert abs(x[0] - 8.0) < 0.1 and abs(x[1] + 6.0) < 0.1, x
+
+
+def test_both_layouts_solve_the_same_constrained_qp(params, model):
+    """The condensed and the sparse QP have one optimum, also with bounds active: a step of 8 m forward and 6 m
+    up saturates the pitch and the thrust; at tight tolerances the plans, states and costs agree."""
+    condensed, sparse = (_mpc(params, model, osqp=_tight(f)) for f in FORMULATIONS)
+    a_d, b_d = model
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0], reference[:, 1] = 8.0, 6.0
+    x = np.zeros(8)
+    active = 0
+    for _ in range(40):
+        first, second = condensed.solve(x, reference), sparse.solve(x, reference)
+        assert first.solved and second.solved, (first.status, second.status)
+        np.testing.assert_allclose(first.input_sequence, second.input_sequence, atol=1e-6)
+        np.testing.assert_allclose(first.predicted_states, second.predicted_states, atol=1e-6)
+        assert first.cost == pytest.approx(second.cost, rel=1e-6)
+        active += int(np.sum(np.isclose(first.input_sequence, condensed.input_upper, atol=1e-9)
+                             | np.isclose(first.input_sequence, condensed.input_lower, atol=1e-9)))
+        x = a_d @ x + b_d @ first.first_input
+    assert active > 0  # the test has teeth: bounds were active
+
+
+@pytest.mark.parametrize(("horizon", "layout"), [(10, "condensed"), (AUTO_CONDENSED_MAX_STEPS, "condensed"),
+                                                (AUTO_CONDENSED_MAX_STEPS + 1, "sparse")])
+def test_auto_takes_the_condensed_layout_for_short_horizons_only(params, model, horizon, layout):
+    """'auto' solves exactly as the layout it picks for the horizon: the same plans, bit for bit."""
+    chosen, explicit = (_mpc(params, model, horizon=horizon, osqp={"formulation": f}) for f in ("auto", layout))
+    x0 = np.array([0.3, 0.1, 0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
+    reference = np.zeros((horizon + 1, 8))
+    reference[:, 0] = 2.0
+    for _ in range(3):
+        first, second = chosen.solve(x0, reference), explicit.solve(x0, reference)
+        np.testing.assert_array_equal(first.input_sequence, second.input_sequence)
+        assert first.iterations == second.iterations
+        x0 = model[0] @ x0 + model[1] @ first.first_input
+
+
+def test_prediction_matrices_roll_out_eq_14(params, model):
+    a_d, b_d = model
+    phi, gamma = prediction_matrices(a_d, b_d, N)
+    rng = np.random.default_rng(3)
+    x0, inputs = rng.standard_normal(8), rng.standard_normal((N, 3))
+    states = [x0]
+    for k in range(N):
+        states.append(a_d @ states[-1] + b_d @ inputs[k])
+    np.testing.assert_allclose(phi @ x0 + gamma @ inputs.ravel(), np.concatenate(states), rtol=1e-12, atol=1e-12)
 
 
 def test_distinct_roll_and_pitch_bounds_each_bind_their_own_input(params, model):
@@ -295,8 +352,9 @@ def test_bounds_follow_the_paper(params, model):
 # ------------------------------------------------------------------------------------- failure path
 
 
-def test_solver_failure_returns_the_shifted_previous_plan(params, model):
-    mpc = _mpc(params, model)
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_solver_failure_returns_the_shifted_previous_plan(params, model, formulation):
+    mpc = _mpc(params, model, osqp={"formulation": formulation})
     x0 = np.array([0.3, 0.1, 0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
     reference = np.zeros((N + 1, 8))
     reference[:, 0] = 2.0

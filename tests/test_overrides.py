@@ -22,7 +22,8 @@ STRING_ALTERNATIVES = {"rk4": "euler", "euler": "rk4", "trapezoid": "minimum_jer
                        "total": "quadrotor", "quadrotor": "total", "error_difference": "measured_rate",
                        "measured_rate": "error_difference", "mpc_step": "tick", "tick": "mpc_step",
                        "command": "measured_attitude", "measured_attitude": "command",
-                       "timer": "deadline", "deadline": "timer"}
+                       "timer": "deadline", "deadline": "timer", "auto": "sparse", "condensed": "sparse",
+                       "sparse": "condensed"}
 
 
 def _changed(value):

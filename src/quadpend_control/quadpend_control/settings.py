@@ -164,6 +164,12 @@ class OSQPSettings(Settings):
     )
     polishing: Bool = Field(description="polish the ADMM solution by an extra active-set solve (bool)")
     warm_starting: Bool = Field(description="start each solve from the previous solution (bool)")
+    formulation: Literal["auto", "condensed", "sparse"] = Field(
+        description="QP layout, the same optimum: 'condensed' (the inputs are the only variables, the states "
+        "eliminated through Eq. 14; the faster for short horizons), 'sparse' (states and inputs, Eq. 14 as "
+        "equality constraints; the faster for long ones) or 'auto' (condensed up to 50 horizon steps, sparse "
+        "beyond: docs/qp_layouts.md)"
+    )
 
 
 class KalmanSettings(Settings):

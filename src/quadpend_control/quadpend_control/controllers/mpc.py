@@ -1,9 +1,18 @@
 """Linear MPC of the planar quadrotor + double pendulum on OSQP (paper §3.1, Eqs. 13-20).
 
-The QP is the sparse formulation of OSQP's MPC example: states and inputs are both decision variables and
-the dynamics are equality constraints. It is built once; each solve only rewrites ``q`` (the reference) and
-the first block of ``l = u`` (the current state), and warm-starts from the previous solution.
+The QP has one of two layouts (``osqp.formulation``), with the same optimum:
+
+- ``condensed``: the states are eliminated through Eq. 14, ``X = Φ x_0 + Γ U``, so the inputs are the only
+  variables (3 N) and the constraints are their bounds; the Hessian is dense.
+- ``sparse``: the layout of OSQP's MPC example, states and inputs both variables (8 (N + 1) + 3 N) and the
+  dynamics equality constraints.
+- ``auto`` (config/paper.yaml) picks condensed up to :data:`AUTO_CONDENSED_MAX_STEPS` steps, sparse beyond.
+
+Either is built once; a solve rewrites only the vectors that depend on the current state and the reference,
+and warm-starts from the previous solution.
 """
+
+from __future__ import annotations
 
 import functools
 import signal
@@ -106,6 +115,82 @@ def terminal_weight_matrix(kind: str, state_weights, input_weights, a_d: np.ndar
     return 0.5 * (p_term + p_term.T)
 
 
+#: the longest horizon that ``formulation: auto`` solves condensed: the condensed QP's iterations grow with N
+#: (its Hessian's conditioning), and on the paper's model it is the slower beyond about 55 steps
+#: (docs/qp_layouts.md)
+AUTO_CONDENSED_MAX_STEPS = 50
+
+
+def uses_condensed_layout(formulation: str, horizon_steps: int) -> bool:
+    """Whether ``osqp.formulation`` ('auto', 'condensed' or 'sparse') solves a horizon of N steps condensed."""
+    if formulation == "auto":
+        return horizon_steps <= AUTO_CONDENSED_MAX_STEPS
+    return formulation == "condensed"
+
+
+def prediction_matrices(a_d: np.ndarray, b_d: np.ndarray, horizon_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Φ and Γ of the batch form of Eq. 14, ``[x_0; ..; x_N] = Φ x_0 + Γ [u_0; ..; u_{N-1}]``.
+
+    Returns
+    -------
+    phi : ndarray, shape (nx (N + 1), nx)
+        ``A_d^k`` in block row k.
+    gamma : ndarray, shape (nx (N + 1), nu N)
+        ``A_d^(k-1-j) B_d`` in block (k, j) for j < k, zero elsewhere.
+    """
+    nx, nu = b_d.shape
+    n = int(horizon_steps)
+    phi = np.empty(((n + 1) * nx, nx))
+    gamma = np.zeros(((n + 1) * nx, n * nu))
+    power = np.eye(nx)
+    for k in range(n + 1):
+        phi[k * nx:(k + 1) * nx] = power
+        power = a_d @ power
+    for k in range(1, n + 1):
+        # block row k is block row k - 1 advanced by A_d, plus B_d for the newest input
+        gamma[k * nx:(k + 1) * nx, :(k - 1) * nu] = a_d @ gamma[(k - 1) * nx:k * nx, :(k - 1) * nu]
+        gamma[k * nx:(k + 1) * nx, (k - 1) * nu:k * nu] = b_d
+    return phi, gamma
+
+
+@dataclass(frozen=True, slots=True)
+class CondensedQP:
+    """Eq. 13 over ``U = [u_0; ..; u_{N-1}]`` with the states eliminated, ``X = Φ x_0 + Γ U`` (Eq. 14).
+
+    With ``Q̄ = blkdiag(Q, .., Q, P_m)`` and ``R̄ = blkdiag(R, .., R)``, ``J = U'HU + 2 g'U + c`` where
+    ``H = Γ'Q̄Γ + R̄``, ``g = G_x x_0 - G_r r`` (``G_r = Γ'Q̄``, ``G_x = Γ'Q̄Φ``, ``r = [r_0; ..; r_N]``) and c
+    does not depend on U. H is dense and its conditioning worsens with N, so an ADMM iteration grows with N² and
+    the iterations with N: on the paper's model the sparse layout solves faster beyond about 55 steps
+    (docs/qp_layouts.md).
+    """
+
+    phi: np.ndarray
+    gamma: np.ndarray
+    hessian: np.ndarray
+    state_to_gradient: np.ndarray
+    reference_to_gradient: np.ndarray
+
+    @classmethod
+    def build(cls, a_d: np.ndarray, b_d: np.ndarray, horizon_steps: int, state_weights,
+              terminal_weight: np.ndarray, input_weights) -> CondensedQP:
+        n, nx = int(horizon_steps), a_d.shape[0]
+        phi, gamma = prediction_matrices(a_d, b_d, n)
+        # Γ'Q̄ block-column by block-column: Q̄ is diagonal but for its last block, so it is never formed
+        weighted = np.empty((gamma.shape[1], gamma.shape[0]))
+        weighted[:, : n * nx] = gamma[: n * nx].T * np.tile(np.asarray(state_weights, dtype=float), n)
+        weighted[:, n * nx:] = gamma[n * nx:].T @ terminal_weight
+        hessian = weighted @ gamma + np.diag(np.tile(np.asarray(input_weights, dtype=float), n))
+        return cls(phi, gamma, 0.5 * (hessian + hessian.T), weighted @ phi, weighted)
+
+    def gradient(self, x0: np.ndarray, reference: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """g of the state ``x0`` and the reference rows ``reference`` (shape (N + 1, nx))."""
+        return np.subtract(self.state_to_gradient @ x0, self.reference_to_gradient @ reference.ravel(), out=out)
+
+    def states(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """The predicted states ``x_0 .. x_N`` of ``inputs`` (shape (N, nu)), one per row."""
+        return (self.phi @ x0 + self.gamma @ inputs.ravel()).reshape(-1, self.phi.shape[1])
+
+
 class LinearMPC:
     """Reference-tracking linear MPC (paper Eq. 13 subject to Eqs. 14-18) solved by OSQP.
 
@@ -126,8 +211,10 @@ class LinearMPC:
 
         J = (x_N - r_N)' P_m (x_N - r_N) + Σ_{i<N} (x_i - r_i)' Q (x_i - r_i) + u_i' R u_i
 
-    OSQP minimises ``½ z'Pz + q'z``; with ``P = blkdiag(Q, .., Q, P_m, R, .., R)`` and ``q = -W r``,
-    ``J = 2 (½ z'Pz + q'z) + r'W r``.
+    OSQP minimises ``½ z'Pz + q'z``: see :meth:`_condensed_layout` and :meth:`_sparse_layout` for the two
+    layouts of ``osqp.formulation``. The reported cost is J of the returned (clipped) inputs and their states;
+    in the sparse layout, ``P = blkdiag(Q, .., Q, P_m, R, .., R)`` and ``q = -W r`` give
+    ``J = 2 (½ z'Pz + q'z) + r'W r`` of OSQP's iterate.
     """
 
     def __init__(
@@ -175,29 +262,12 @@ class LinearMPC:
             [max_thrust_n - hover_thrust_n, settings.roll_bounds_rad[1], settings.pitch_bounds_rad[1]]
         )
 
-        # Decision vector z = [x_0, x_1, ..., x_N, u_0, ..., u_{N-1}]   (nx (N+1) + nu N entries)
-        # Constraint rows:
-        #   nx (N+1) equalities   -x_0 = -x_init;   A x_k + B u_k - x_{k+1} = 0   (l = u)
-        #   nu N     bounds       u_min <= u_k <= u_max
-        self._n_x_vars = nx * (n + 1)
-        p_matrix = sparse.block_diag(
-            [
-                sparse.kron(sparse.eye(n), sparse.diags(q_diag)),
-                sparse.csc_matrix(self.terminal_weight_matrix),
-                sparse.kron(sparse.eye(n), sparse.diags(r_diag)),
-            ],
-            format="csc",
-        )
-        a_x = sparse.kron(sparse.eye(n + 1), -sparse.eye(nx)) + sparse.kron(sparse.eye(n + 1, k=-1), a_d)
-        b_u = sparse.kron(sparse.vstack([sparse.csc_matrix((1, n)), sparse.eye(n)]), b_d)
-        a_eq = sparse.hstack([a_x, b_u])
-        a_ineq = sparse.hstack([sparse.csc_matrix((nu * n, self._n_x_vars)), sparse.eye(nu * n)])
-        a_con = sparse.vstack([a_eq, a_ineq], format="csc")
-        self._lower = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_lower, n)])
-        self._upper = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_upper, n)])
-        self._q = np.zeros(self._n_x_vars + nu * n)
-        self._w_state = q_diag
-        self._w_all_state = np.concatenate([np.tile(q_diag, n), np.zeros(nx)])
+        self._condensed = uses_condensed_layout(settings.osqp.formulation, n)
+        if self._condensed:
+            p_matrix, a_con = self._condensed_layout(q_diag, r_diag)
+        else:
+            p_matrix, a_con = self._sparse_layout(q_diag, r_diag)
+        self._w_stages, self._w_inputs = np.tile(q_diag, n), np.tile(r_diag, n)  # Q, R of every step, flat
         self._solver = osqp.OSQP()
         s = settings.osqp
         self._solver.setup(
@@ -219,6 +289,46 @@ class LinearMPC:
         )
         self._previous_inputs: np.ndarray | None = None
         self.last_result: MPCResult | None = None
+
+    def _condensed_layout(self, q_diag: np.ndarray, r_diag: np.ndarray) -> tuple[sparse.csc_matrix, sparse.csc_matrix]:
+        """P and A of the condensed QP (:class:`CondensedQP`): OSQP's ``½ U'HU + g'U`` is Eq. 13's J / 2 up
+        to a constant; the constraint rows are the bounds ``u_min <= u_k <= u_max``. Sets the QP's vectors
+        ``_q``, ``_lower``, ``_upper`` and ``_condensed_qp``."""
+        n, nu = self.horizon_steps, self._nu
+        self._condensed_qp = CondensedQP.build(self.a_d, self.b_d, n, q_diag, self.terminal_weight_matrix, r_diag)
+        self._lower = np.tile(self.input_lower, n)
+        self._upper = np.tile(self.input_upper, n)
+        self._q = np.zeros(n * nu)
+        return sparse.csc_matrix(np.triu(self._condensed_qp.hessian)), sparse.eye(n * nu, format="csc")
+
+    def _sparse_layout(self, q_diag: np.ndarray, r_diag: np.ndarray) -> tuple[sparse.csc_matrix, sparse.csc_matrix]:
+        """P and A of the sparse QP, decision vector ``z = [x_0, .., x_N, u_0, .., u_{N-1}]``.
+
+        Constraint rows: ``nx (N+1)`` equalities ``-x_0 = -x_init`` and ``A x_k + B u_k - x_{k+1} = 0``
+        (``l = u``), then ``nu N`` bounds ``u_min <= u_k <= u_max``. Sets the QP's vectors ``_q``, ``_lower``,
+        ``_upper``, the state weights ``_w_state`` that ``q`` takes and ``_n_x_vars``.
+        """
+        n, nx, nu = self.horizon_steps, self._nx, self._nu
+        a_d, b_d = self.a_d, self.b_d
+        self._n_x_vars = nx * (n + 1)
+        p_matrix = sparse.block_diag(
+            [
+                sparse.kron(sparse.eye(n), sparse.diags(q_diag)),
+                sparse.csc_matrix(self.terminal_weight_matrix),
+                sparse.kron(sparse.eye(n), sparse.diags(r_diag)),
+            ],
+            format="csc",
+        )
+        a_x = sparse.kron(sparse.eye(n + 1), -sparse.eye(nx)) + sparse.kron(sparse.eye(n + 1, k=-1), a_d)
+        b_u = sparse.kron(sparse.vstack([sparse.csc_matrix((1, n)), sparse.eye(n)]), b_d)
+        a_eq = sparse.hstack([a_x, b_u])
+        a_ineq = sparse.hstack([sparse.csc_matrix((nu * n, self._n_x_vars)), sparse.eye(nu * n)])
+        a_con = sparse.vstack([a_eq, a_ineq], format="csc")
+        self._lower = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_lower, n)])
+        self._upper = np.concatenate([np.zeros(self._n_x_vars), np.tile(self.input_upper, n)])
+        self._q = np.zeros(self._n_x_vars + nu * n)
+        self._w_state = q_diag
+        return p_matrix, a_con
 
     def set_max_iter(self, max_iter: int) -> None:
         """Change the OSQP iteration limit at run time (a parameter update; also used to force failures)."""
@@ -266,25 +376,33 @@ class LinearMPC:
             )
         start = time.perf_counter()
         q = self._q
-        q[: nx * n] = -(reference[:n] * self._w_state).ravel()
-        q[nx * n : self._n_x_vars] = -(self.terminal_weight_matrix @ reference[n])
-        self._lower[:nx] = -x0
-        self._upper[:nx] = -x0
-        self._solver.update(q=q, l=self._lower, u=self._upper)
+        if self._condensed:
+            self._condensed_qp.gradient(x0, reference, out=q)
+            self._solver.update(q=q)
+        else:
+            q[: nx * n] = -(reference[:n] * self._w_state).ravel()
+            q[nx * n : self._n_x_vars] = -(self.terminal_weight_matrix @ reference[n])
+            self._lower[:nx] = -x0
+            self._upper[:nx] = -x0
+            self._solver.update(q=q, l=self._lower, u=self._upper)
         res = self._solver.solve(raise_error=False)
         elapsed = time.perf_counter() - start
         info = res.info
         solved = info.status_val == osqp.SolverStatus.OSQP_SOLVED and np.isfinite(res.x).all()
-        if solved:
+        if solved and self._condensed:
+            # ADMM meets the bounds only to the primal tolerance (~eps_abs + eps_rel |z|, 2e-7 here): clip so
+            # the applied input respects Eqs. 16-18 exactly, and predict the states of the clipped inputs
+            inputs = np.clip(res.x.reshape(n, nu), self.input_lower, self.input_upper)
+            states = self._condensed_qp.states(x0, inputs)
+            cost = self._cost(states, inputs, reference)
+        elif solved:
             z = res.x
             states = z[: self._n_x_vars].reshape(n + 1, nx).copy()
-            # ADMM meets the bounds only to the primal tolerance (~eps_abs + eps_rel |z|, 1e-4 here): clip so
-            # the applied input respects Eqs. 16-18 exactly
             inputs = np.clip(z[self._n_x_vars :].reshape(n, nu), self.input_lower, self.input_upper)
-            r_flat = reference.ravel()
+            stages = reference[:n].ravel()
             cost = (
                 2.0 * info.obj_val
-                + float(self._w_all_state @ (r_flat * r_flat))
+                + float(self._w_stages @ np.square(stages))
                 + float(reference[n] @ self.terminal_weight_matrix @ reference[n])
             )
         else:
@@ -296,9 +414,8 @@ class LinearMPC:
             states = self._rollout(x0, inputs)
             cost = self._cost(states, inputs, reference)
             # the last ADMM iterate may be poor (or NaN): restart the next solve from the fallback plan
-            self._solver.warm_start(
-                x=np.concatenate([states.ravel(), inputs.ravel()]), y=np.zeros(self._lower.size)
-            )
+            plan = inputs.ravel() if self._condensed else np.concatenate([states.ravel(), inputs.ravel()])
+            self._solver.warm_start(x=plan, y=np.zeros(self._lower.size))
         self._previous_inputs = inputs
         result = MPCResult(
             first_input=inputs[0].copy(),
@@ -332,7 +449,8 @@ class LinearMPC:
         """Eq. 13 for a given plan."""
         n = self.horizon_steps
         err = states - reference
-        stage = float(np.sum(err[:n] ** 2 * self._w_state))
-        terminal = float(err[n] @ self.terminal_weight_matrix @ err[n])
-        effort = float(np.sum(inputs**2 * np.array(self.settings.input_weights)))
-        return stage + terminal + effort
+        stage = err[:n].ravel()
+        terminal = err[n]
+        effort = inputs.ravel()
+        return float(stage @ (self._w_stages * stage) + terminal @ self.terminal_weight_matrix @ terminal
+                     + effort @ (self._w_inputs * effort))

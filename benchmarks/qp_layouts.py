@@ -1,0 +1,156 @@
+"""The MPC's two QP layouts (``osqp.formulation``) against the exact optimum: how close each flies and what a
+solve costs (docs/control.md, "Why condensed"). Run: ``python benchmarks/qp_layouts.py [--out FILE]`` (writes
+docs/qp_layouts.md).
+
+- **Accuracy**: for each case, headless 32 s runs with the sparse and the condensed layout to eps 1e-5 and 1e-8,
+  against the same case solved by the sparse layout to eps 1e-10 (``max_iter`` 200 000), the closed loop of the
+  exact optimum: the largest difference of any state at any tick, max |θ2|, and the mean solve time in the run.
+  Cases: the paper run, the nine weight pairs of docs/swingfree_pareto.md, ``terminal_weight: dare``, the paper's
+  literal R, and the swing-free loop with and without wind.
+- **Horizon**: the set-up time of a :class:`LinearMPC` and its warm solve time on a closed loop of 40 solves (a
+  step of 8 m forward and 6 m up, the linear model as plant), for N = 10 to 200, both layouts to eps 1e-8.
+- **Warm start**: the 320 QPs of the paper run replayed from a fresh MPC with and without OSQP's warm start.
+
+Times depend on the machine and its load; the file records the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quadpend_control.runner import headless
+from quadpend_sim.settings import config
+
+WEIGHT_PAIRS = [(w, r) for w in (100.0, 300.0, 1000.0) for r in (30.0, 100.0, 300.0)]
+ARMS = (("sparse", 1e-5), ("condensed", 1e-5), ("sparse", 1e-8), ("condensed", 1e-8))
+EXACT = ("sparse", 1e-10)
+HORIZONS = (10, 30, 50, 60, 100, 200)
+
+
+def cases():
+    """(name, outer, overlays, overrides) of every accuracy case."""
+    yield "paper MPC-PD", "mpc", [], []
+    for w, r in WEIGHT_PAIRS:
+        yield (f"MPC-PD, θ weights {w:g}, pitch cost {r:g}", "mpc", [],
+               [f"mpc_node.state_weights=[50,50,{w},{w},1,1,10,10]", f"mpc_node.input_weights=[1,{r},{r}]"])
+    yield "MPC-PD, terminal_weight dare", "mpc", [], ["mpc_node.terminal_weight=dare"]
+    yield "MPC-PD, literal R", "mpc", [config.default_config_path().parent / "paper_literal.yaml"], []
+    yield "swing-free", "swingfree", [], []
+    yield "swing-free, wind", "swingfree", [], ["sim_node.wind.enabled=true"]
+
+
+def solver_overrides(node: str, formulation: str, eps: float) -> list[str]:
+    return [f"{node}.osqp.formulation={formulation}", f"{node}.osqp.eps_abs={eps:g}", f"{node}.osqp.eps_rel={eps:g}",
+            f"{node}.osqp.max_iter=200000"]
+
+
+def fly(outer: str, overlays, overrides) -> tuple[np.ndarray, float]:
+    """The states of a headless run and its mean solve time (s)."""
+    log = headless.run(headless.build_stack(config.load_config(overlays, overrides), outer))
+    solves = log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)]
+    return log.state, float(solves.mean())
+
+
+def accuracy_rows() -> list[str]:
+    header = ("| case | exact: max \\|θ2\\| (rad) | "
+              + " | ".join(f"{f} {e:g}: max state difference / max \\|θ2\\| (rad) / mean solve (µs)" for f, e in ARMS)
+              + " |")
+    rows = [header, "|---|---:|" + "---|" * len(ARMS)]
+    for name, outer, overlays, overrides in cases():
+        node = "mpc_node" if outer == "mpc" else "swingfree_node"
+        exact, _ = fly(outer, overlays, overrides + solver_overrides(node, *EXACT))
+        cells = []
+        for formulation, eps in ARMS:
+            states, solve_s = fly(outer, overlays, overrides + solver_overrides(node, formulation, eps))
+            cells.append(f"{np.abs(states - exact).max():.1e} / {np.abs(states[:, 7]).max():.4f} / {solve_s * 1e6:.0f}")
+        rows.append(f"| {name} | {np.abs(exact[:, 7]).max():.4f} | " + " | ".join(cells) + " |")
+        print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def horizon_rows() -> list[str]:
+    from quadpend_control.controllers.mpc import LinearMPC
+
+    outer = headless.build_stack(config.load_config(), "mpc").outer  # the paper's model, weights and bounds
+    a_d, b_d = outer.model
+    rows = ["| N | condensed: set-up (ms) | condensed: warm solve, median / max (ms) | sparse: set-up (ms) | "
+            "sparse: warm solve, median / max (ms) |", "|---:|---:|---:|---:|---:|"]
+    for n in HORIZONS:
+        cells = []
+        for formulation in ("condensed", "sparse"):
+            osqp = outer.settings.osqp.model_copy(update={"formulation": formulation})
+            settings = outer.settings.model_copy(update={"osqp": osqp})
+            started = time.perf_counter()
+            mpc = LinearMPC(a_d, b_d, n, settings, outer.params.hover_thrust_n, outer.params.max_thrust_n)
+            setup_s = time.perf_counter() - started
+            reference = np.zeros((n + 1, 8))
+            reference[:, 0], reference[:, 1] = 8.0, 6.0
+            x, solves = np.zeros(8), []
+            for _ in range(40):
+                result = mpc.solve(x, reference)
+                solves.append(result.solve_time_s)
+                x = a_d @ x + b_d @ result.first_input
+            warm = np.array(solves[1:])
+            cells += [f"{setup_s * 1e3:.1f}", f"{np.median(warm) * 1e3:.3f} / {warm.max() * 1e3:.3f}"]
+        rows.append(f"| {n} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def warm_start_rows() -> list[str]:
+    layers = config.load_config()
+    stack = headless.build_stack(layers, "mpc")
+    captured = []
+    solve = stack.outer.mpc.solve
+
+    def recording_solve(x0, reference):
+        captured.append((np.array(x0), np.array(reference)))
+        return solve(x0, reference)
+
+    stack.outer.mpc.solve = recording_solve
+    headless.run(stack)
+    rows = ["| warm start | solve, median / p99 (ms, best of 10 replays per QP) | ADMM iterations, median / max |",
+            "|---|---:|---:|"]
+    for warm in (True, False):
+        replay_layers = config.load_config((), [f"mpc_node.osqp.warm_starting={str(warm).lower()}"])
+        times = np.full((10, len(captured)), np.nan)
+        iterations = []
+        for replay in range(10):
+            mpc = headless.build_stack(replay_layers, "mpc").outer.mpc
+            for i, (x0, reference) in enumerate(captured):
+                result = mpc.solve(x0, reference)
+                times[replay, i] = result.solve_time_s
+                if replay == 0:
+                    iterations.append(result.iterations)
+        best = times.min(axis=0)
+        rows.append(f"| {'on' if warm else 'off'} | {np.median(best) * 1e3:.3f} / {np.percentile(best, 99) * 1e3:.3f} "
+                    f"| {np.median(iterations):.0f} / {max(iterations)} |")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "qp_layouts.md")
+    args = parser.parse_args(argv)
+    load_before = os.getloadavg()[0]
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    sections = [("Closed loop against the exact optimum", accuracy_rows()),
+                ("Set-up and solve time against the horizon N (eps 1e-8)", horizon_rows()),
+                ("Warm start, the paper run's QPs (condensed, eps 1e-8)", warm_start_rows())]
+    lines = ["Generated by `python benchmarks/qp_layouts.py`; do not edit by hand.", "",
+             f"Measured {started}, load average {load_before:.2f} before and {os.getloadavg()[0]:.2f} after "
+             "(the times depend on the machine and its load; the differences do not).", ""]
+    for title, rows in sections:
+        lines += [f"## {title}", "", *rows, ""]
+    args.out.write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
