@@ -320,7 +320,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
     cpu_series: list[tuple[float, float]] = []  # (perf_counter, CPU s of all the run's processes)
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
-                         extra_subscribers=("state", "control_inputs"), composed=composed)
+                         extra_subscribers=("state", "control_inputs"), composed=composed, remove_clean_run_dir=True)
         started = time.perf_counter()
         try:
             graph.start()
@@ -354,10 +354,11 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
     finally:
         listener.close()
     states, inputs = dict(listener.state_s), dict(listener.inputs_s)
+    log = (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()
+    graph.remove_run_dir_if_clean(result)  # as quadpend run does: a failed run keeps its logs
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
             "end": {"exit_code": result.exit_code, "message": result.message}, "cpu_series": cpu_series,
-            "run_s": states[max(states)] - states[0] if states else float("nan"),
-            "log": (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()}
+            "run_s": states[max(states)] - states[0] if states else float("nan"), "log": log}
 
 
 def bench_graph(ctx: BenchContext) -> dict:
@@ -527,7 +528,8 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
             try:
                 # the start gate counts the state reader too: matched by it alone, the run could start unheard
                 graph = GraphRun("mpc", layers, echo=lambda text: None, viewer=viewer, composed=composed,
-                                 extra_subscribers=("state", "state") if name == "reader" else ("state",))
+                                 extra_subscribers=("state", "state") if name == "reader" else ("state",),
+                                 remove_clean_run_dir=True)
 
                 def watch_cpu(graph=graph, stop=stop, series=series) -> None:
                     # every node's (time, CPU s) readings; the last one is from just before it ended
@@ -560,6 +562,7 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
                     raise
                 if result.exit_code != 0:
                     raise RuntimeError(result.message)
+                graph.remove_run_dir_if_clean(result)
                 sim = graph.resolved["sim_node"]
                 final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
                 deadline = time.monotonic() + 5.0
@@ -785,7 +788,7 @@ def bench_swingfree_node(ctx: BenchContext) -> dict:
     stack = headless.build_stack(layers, "swingfree")
     log = headless.run(stack)
     bag = ctx.tmp / "bench_swingfree_bag"
-    graph = GraphRun("swingfree", layers, record_dir=bag, echo=lambda text: None)
+    graph = GraphRun("swingfree", layers, record_dir=bag, echo=lambda text: None, remove_clean_run_dir=True)
     try:
         graph.start()
     except BaseException:
@@ -794,6 +797,7 @@ def bench_swingfree_node(ctx: BenchContext) -> dict:
     result = graph.supervise()
     if result.exit_code != 0:
         raise RuntimeError(result.message)
+    graph.remove_run_dir_if_clean(result)
     data = bagtools.read_run(bag)
     return {"swingfree_node_step_s (bag)": _stats(data.mpc.step_time_s),
             "swingfree_node_solve_s (bag)": _stats(data.mpc.solve_time_s),

@@ -14,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import types
 from pathlib import Path
@@ -388,9 +389,11 @@ def test_the_launch_ends_with_the_run_and_fails_when_it_fails(monkeypatch):
 
 
 def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_path):
-    """outer/mode/record/overlay/composed give the processes of `quadpend run` with the same options."""
+    """outer/mode/record/overlay/composed give the processes of `quadpend run` with the same options; a launch
+    refused for its arguments leaves no run directory behind (a launch that starts removes its own at exit)."""
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the plans make their run directories
     separate, processes = launch_file.plan_from_arguments("pd", "realtime", str(tmp_path / "bag"), "", "false")
     assert [p.name for p in processes] == [graph.RECORDER.name, *(n.name for n in graph.graph_nodes("pd"))]
     assert processes == separate.processes
@@ -410,9 +413,12 @@ def test_the_launch_arguments_plan_the_run_quadpend_run_plans(monkeypatch, tmp_p
     unwatched = {entry.split(":")[0]: entry for entry in plain.resolved[graph.SIM.name]["start_gate"]}
     assert gate.pop("viewer/state") == "viewer/state:subscribers:1" and "viewer/state" not in unwatched
     assert gate == unwatched
+    planned = {plan.run_dir for plan in (separate, composed, control, watched, plain)}
+    assert set(tmp_path.glob("quadpend-run-*")) == planned
     for port in ("80x", "70000", "-1"):
         with pytest.raises(ConfigError, match=rf"^foxglove port must be an integer in 0\.\.65535, got '?{port}'?$"):
             launch_file.plan_from_arguments("pd", "", "", "", "false", "true", "127.0.0.1", port)
+    assert set(tmp_path.glob("quadpend-run-*")) == planned
 
 
 def test_the_live_view_binds_where_the_configuration_says_unless_the_command_line_says_otherwise(monkeypatch,
@@ -437,6 +443,7 @@ def test_the_live_view_binds_where_the_configuration_says_unless_the_command_lin
     assert bound(run.viewer_process) == ("127.0.0.1", 9002)
     _stub_launch_modules(monkeypatch)
     launch_file = _load_launch_file()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the plans make their run directories
     _, processes = launch_file.plan_from_arguments("pd", "", "", str(overlay), "false", "true")
     assert bound(processes[0]) == ("0.0.0.0", 9001)
     _, processes = launch_file.plan_from_arguments("pd", "", "", str(overlay), "false", "true", "127.0.0.2", "0")

@@ -52,7 +52,8 @@ def plan_from_arguments(outer: str, mode: str, record: str, overlay: str, compos
                     extra_subscribers=VIEWER_GATED_TOPICS if viewer else ())
     if not viewer:
         return plan, list(plan.processes)
-    return plan, [viewer_process(layers, plan, foxglove_host or None, foxglove_port or None), *plan.processes]
+    with plan.removed_if_it_fails():  # a bad foxglove_port or bridge section is refused here
+        return plan, [viewer_process(layers, plan, foxglove_host or None, foxglove_port or None), *plan.processes]
 
 
 def exit_handler(name: str, run_process: str, ending: dict):

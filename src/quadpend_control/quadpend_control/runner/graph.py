@@ -14,8 +14,11 @@ sim_node's start gate is derived from the topics the nodes of the plan subscribe
 
 from __future__ import annotations
 
+import contextlib
 import json
+import shutil
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -186,6 +189,18 @@ class RunPlan:
     record_dir: Path | None
     processes: list[ProcessSpec] = field(default_factory=list)
     composition: str = ""  # "" (one process per node) or one of COMPOSITIONS
+    temporary: bool = False  # run_dir is plan_run's own temporary directory (no --logs DIR)
+
+    @contextlib.contextmanager
+    def removed_if_it_fails(self) -> Iterator[RunPlan]:
+        """Remove a temporary run directory when the block raises, so that a run refused before any node started
+        leaves no directory behind; a ``--logs DIR`` stays."""
+        try:
+            yield self
+        except BaseException:
+            if self.temporary:
+                shutil.rmtree(self.run_dir, ignore_errors=True)
+            raise
 
     @property
     def composed(self) -> bool:
@@ -310,39 +325,40 @@ def plan_run(
     resolved = resolve(layers, outer, mode, record is not None, tuple(extra_subscribers))
     run_path = make_directory(Path(run_dir)) if run_dir else Path(tempfile.mkdtemp(prefix="quadpend-run-"))
     params_path = run_path / "params.yaml"
-    params_path.write_text(params_file_text(resolved))
-    clock_mode = resolved[SIM.name]["clock_mode"]
-    plan = RunPlan(outer, clock_mode, resolved, run_path, params_path, record)
-    common = ("--params-file", str(params_path))
-    sim_time = ("-p", "use_sim_time:=true") if plan.lockstep else ()
-    if record is not None:
-        info_path = run_path / "run_info.yaml"
-        info_path.write_text(run_info or params_path.read_text())
-        recorder_args = ("-p", config.string_argument("output_dir", record),
-                         "-p", config.string_argument("run_info_path", info_path),
-                         "-p", config.string_argument("ready_file", run_path / RECORDER_READY_FILE))
-        plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
-    outer_node = outer_loop(outer).node
-    for node in graph_nodes(outer):
-        node_args = outer_loop(outer).arguments if node == outer_node else ()
-        plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ()), node_args))
-    if composition:
-        held = [p for p in plan.processes if composition == "all" or p.name in CONTROL_PATH]
-        missing = [p.node for p in held if not p.node.component]
-        if missing:
-            raise ConfigError(f"--composed: node {missing[0].name} ({missing[0].package}/{missing[0].executable}) "
-                              "names no component (module:Class) to build in one process; run it without "
-                              "--composed")
-        composition_path = run_path / "composed.json"
-        # realtime, every node in one process: the control path spins on an executor thread of its own, so the
-        # answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
-        control_path = CONTROL_PATH if composition == "all" and not plan.lockstep else ()
-        composition_path.write_text(json.dumps(
-            [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
-              "ros_arguments": list(p.ros_arguments), "control_path": p.name in control_path}
-             for p in held], indent=1))
-        # the container holds sim_node, so it starts last, as sim_node does (it waits for the others)
-        plan.processes = [p for p in plan.processes if p not in held] + [
-            ProcessSpec(CONTAINER, (), (str(composition_path),))]
-        plan.composition = composition
+    plan = RunPlan(outer, resolved[SIM.name]["clock_mode"], resolved, run_path, params_path, record,
+                   temporary=not run_dir)
+    with plan.removed_if_it_fails():
+        params_path.write_text(params_file_text(resolved))
+        common = ("--params-file", str(params_path))
+        sim_time = ("-p", "use_sim_time:=true") if plan.lockstep else ()
+        if record is not None:
+            info_path = run_path / "run_info.yaml"
+            info_path.write_text(run_info or params_path.read_text())
+            recorder_args = ("-p", config.string_argument("output_dir", record),
+                             "-p", config.string_argument("run_info_path", info_path),
+                             "-p", config.string_argument("ready_file", run_path / RECORDER_READY_FILE))
+            plan.processes.append(ProcessSpec(RECORDER, (*common, *recorder_args, *sim_time)))
+        outer_node = outer_loop(outer).node
+        for node in graph_nodes(outer):
+            node_args = outer_loop(outer).arguments if node == outer_node else ()
+            plan.processes.append(ProcessSpec(node, common + (sim_time if node is not SIM else ()), node_args))
+        if composition:
+            held = [p for p in plan.processes if composition == "all" or p.name in CONTROL_PATH]
+            missing = [p.node for p in held if not p.node.component]
+            if missing:
+                raise ConfigError(f"--composed: node {missing[0].name} ({missing[0].package}/{missing[0].executable}) "
+                                  "names no component (module:Class) to build in one process; run it without "
+                                  "--composed")
+            composition_path = run_path / "composed.json"
+            # realtime, every node in one process: the control path spins on an executor thread of its own, so the
+            # answer to a state does not wait for the trajectory's and the outer loop's callbacks of that state
+            control_path = CONTROL_PATH if composition == "all" and not plan.lockstep else ()
+            composition_path.write_text(json.dumps(
+                [{"name": p.name, "component": p.node.component, "arguments": list(p.arguments),
+                  "ros_arguments": list(p.ros_arguments), "control_path": p.name in control_path}
+                 for p in held], indent=1))
+            # the container holds sim_node, so it starts last, as sim_node does (it waits for the others)
+            plan.processes = [p for p in plan.processes if p not in held] + [
+                ProcessSpec(CONTAINER, (), (str(composition_path),))]
+            plan.composition = composition
     return plan

@@ -142,7 +142,9 @@ class GraphRun:
         #: the bridge writes its URL here once it serves (a client may wait for it before the graph starts)
         self.viewer_ready_file = self.run_dir / "foxglove_bridge.ready"
         if viewer is not None:
-            self.viewer_process = viewer_process(layers, self.plan, viewer.host, viewer.port, self.viewer_ready_file)
+            with self.plan.removed_if_it_fails():  # the bridge's section of the configuration is checked here
+                self.viewer_process = viewer_process(layers, self.plan, viewer.host, viewer.port,
+                                                     self.viewer_ready_file)
         self.timeout_s = timeout_s
         self.echo = echo
         self.nodes: list[NodeProcess] = []
