@@ -308,7 +308,12 @@ def test_declarations_come_from_the_schema(default_context):
             sys.float_info.max,  # every float parameter is finite: describe shows no inf as allowed
         )
         assert node.describe_parameter("tick_s").read_only and node.describe_parameter("clock_mode").read_only
-        assert not node.describe_parameter("estimator").floating_point_range
+        estimator = node.describe_parameter("estimator")
+        assert not estimator.floating_point_range
+        assert estimator.additional_constraints == "one of 'kalman', 'perfect'"  # an enumeration names its values
+        assert node.describe_parameter("osqp.formulation").additional_constraints == (
+            "one of 'auto', 'condensed', 'sparse'")
+        assert not steps.additional_constraints
         # a value outside the declared range is refused by ROS itself, inside it by the schema
         assert "out of range" in node.set_parameters([Parameter("horizon.steps", value=0)])[0].reason
         assert (

@@ -61,6 +61,8 @@ def _plain(value: Any) -> Any:
 
 def _descriptor(leaf: schema.Leaf, read_only: bool) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(name=leaf.name, description=leaf.description, read_only=read_only)
+    if leaf.choices:  # ros2 param describe prints them under "Constraints"
+        descriptor.additional_constraints = "one of " + ", ".join(repr(choice) for choice in leaf.choices)
     low, high, _ = leaf.bounds
     if low is None and high is None:
         return descriptor

@@ -25,7 +25,7 @@ import math
 import re
 from collections.abc import Iterator, Mapping
 from contextvars import ContextVar
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args, get_origin
 
 from annotated_types import Ge, Gt, Le, Lt, MaxLen, MinLen
 from pydantic import AllowInfNan, BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
@@ -197,6 +197,11 @@ class Leaf:
         self.name = name
         self.info = info
         self.description = info.description or ""
+
+    @property
+    def choices(self) -> tuple[Any, ...]:
+        """The allowed values of an enumerated (``Literal``) field, empty for any other."""
+        return get_args(self.info.annotation) if get_origin(self.info.annotation) is Literal else ()
 
     @property
     def bounds(self) -> tuple[float | None, float | None, bool]:
