@@ -124,12 +124,12 @@ class GraphRun:
             if viewer.port is not None:
                 check_viewer_port(viewer.port)  # before the run's parameters are resolved and written
             extra_subscribers = (*extra_subscribers, *VIEWER_GATED_TOPICS)
-        #: remove the run directory (a temporary one of plan_run's: no ``--logs DIR``) once the run has ended
-        #: cleanly, every node with its expected status (:meth:`remove_run_dir_if_clean`)
-        self.remove_clean_run_dir = remove_clean_run_dir and run_dir is None
         self.unclean_exits = False
         self.plan = plan_run(outer, layers, mode, record_dir, run_dir, run_info, tuple(extra_subscribers),
                              composed=composed)
+        #: remove the run directory (a temporary one of plan_run's: no ``--logs DIR``) once the run has ended
+        #: cleanly, every node with its expected status (:meth:`remove_run_dir_if_clean`)
+        self.remove_clean_run_dir = remove_clean_run_dir and self.plan.temporary
         self.outer = outer
         #: the process that holds sim_node and ends the run: sim_node, or the composed graph's container
         self.sim_executable = self.plan.sim_process.node.executable
