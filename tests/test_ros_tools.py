@@ -783,8 +783,9 @@ def test_a_recorder_that_was_paused_records_everything_of_a_run_stopped_right_af
     from quadpend_sim.bag.reader import check_bag
 
     bag = tmp_path / "bag"
+    # the start gate counts the listener, so it hears tick 0 as the recorder does (a late match misses ticks)
     plan = graph.plan_run("mpc", config.load_config(overrides=["duration_s=600.0"]), mode="lockstep", record_dir=bag,
-                          run_dir=tmp_path / "plan")
+                          run_dir=tmp_path / "plan", extra_subscribers=("state",))
     listener = Listener({"state": "VehicleState"})
     try:
         processes.start_plan(plan, tmp_path / "plan")
