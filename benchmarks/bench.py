@@ -43,11 +43,15 @@ class BenchContext:
 def bench_headless(ctx: BenchContext) -> dict:
     """In-process headless 32 s paper runs, tick 0 to the end (``RunLog.wall_time_s``), the process CPU time
     of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts. The runs
-    alternate within each repeat, so a slow phase of the machine weighs on every configuration alike;
-    ``headless_mpc_sparse_qp_rk4_s`` is the MPC-PD run with the sparse QP layout to eps 1e-5, the peer of the
-    default's condensed layout to 1e-8 (docs/control.md, "Why condensed")."""
-    sparse_qp = ("mpc_node.osqp.formulation=sparse", "mpc_node.osqp.eps_abs=1e-5", "mpc_node.osqp.eps_rel=1e-5")
+    alternate within each repeat, so a slow phase of the machine weighs on every configuration alike. The peers of
+    the default (the closed form where no bound is active, else OSQP condensed to eps 1e-8: docs/control.md) are
+    the MPC-PD run with OSQP on every solve, ``headless_mpc_osqp_every_solve_rk4_s`` condensed to 1e-8 and
+    ``headless_mpc_sparse_qp_rk4_s`` sparse to 1e-5 (docs/control.md, "Why condensed")."""
+    osqp_every_solve = ("mpc_node.osqp.try_unconstrained_first=false",)
+    sparse_qp = (*osqp_every_solve, "mpc_node.osqp.formulation=sparse", "mpc_node.osqp.eps_abs=1e-5",
+                 "mpc_node.osqp.eps_rel=1e-5")
     runs = (("headless_mpc_rk4_s", "mpc", ()),
+            ("headless_mpc_osqp_every_solve_rk4_s", "mpc", osqp_every_solve),
             ("headless_mpc_sparse_qp_rk4_s", "mpc", sparse_qp),
             ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
             ("headless_pd_rk4_s", "pd", ()))
@@ -202,19 +206,20 @@ def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) 
 
 
 def bench_mpc_solves(ctx: BenchContext) -> dict:
-    """QP solve times of the paper run's MPC (warm start, as flown) and the same QPs solved cold."""
-    repeats = ctx.repeats
+    """Solve times of the paper run's MPC: as flown (``mpc_solve_closed_form_first_s``: the closed form where no
+    bound is active, else OSQP), and with OSQP on every solve, warm-started (``mpc_solve_warm_s``) and cold."""
     layers = config.load_config()
-    warm: list[float] = []
-    for _ in range(repeats):
-        log = headless.run(headless.build_stack(layers, "mpc"))
-        warm.extend(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)].tolist())
-    cold_layers = config.apply_overrides(layers, ["mpc_node.osqp.warm_starting=false"])
-    cold: list[float] = []
-    for _ in range(repeats):
-        log = headless.run(headless.build_stack(cold_layers, "mpc"))
-        cold.extend(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)].tolist())
-    return {"mpc_solve_warm_s": _stats(warm), "mpc_solve_cold_s": _stats(cold)}
+    osqp_every_solve = config.apply_overrides(layers, ["mpc_node.osqp.try_unconstrained_first=false"])
+    arms = {"mpc_solve_closed_form_first_s": layers, "mpc_solve_warm_s": osqp_every_solve,
+            "mpc_solve_cold_s": config.apply_overrides(osqp_every_solve, ["mpc_node.osqp.warm_starting=false"])}
+    out = {}
+    for name, arm_layers in arms.items():
+        times: list[float] = []
+        for _ in range(ctx.repeats):
+            log = headless.run(headless.build_stack(arm_layers, "mpc"))
+            times.extend(log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)].tolist())
+        out[name] = _stats(times)
+    return out
 
 
 def _captured_qps(layers) -> tuple:
@@ -1352,8 +1357,13 @@ def _print_summary(results: dict) -> None:
         euler = median["headless_mpc_euler_s"]
         print(f"headless MPC-PD 32 s run: {32.0 / rk4:.0f}x real time (RK4), "
               f"{32.0 / euler:.0f}x (Euler plant), "
-              f"{32.0 / median['headless_mpc_sparse_qp_rk4_s']:.0f}x (sparse QP layout to eps 1e-5)")
+              f"{32.0 / median['headless_mpc_osqp_every_solve_rk4_s']:.0f}x (OSQP on every solve), "
+              f"{32.0 / median['headless_mpc_sparse_qp_rk4_s']:.0f}x (OSQP on every solve, sparse to eps 1e-5)")
     warm = median.get("mpc_solve_warm_s")
+    if warm is not None:
+        as_flown = median["mpc_solve_closed_form_first_s"]
+        print(f"MPC solve median, as flown (closed form first): {as_flown * 1e6:.1f} us, "
+              f"OSQP on every solve: {warm * 1e6:.1f} us")
     if warm is not None and "mpc_solve_unconstrained_clip_s" in median:
         print(f"MPC solve medians / OSQP warm: cold {median['mpc_solve_cold_s'] / warm:.2f}, "
               f"unconstrained+clip {median['mpc_solve_unconstrained_clip_s'] / warm:.2f}, "

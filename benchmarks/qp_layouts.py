@@ -1,15 +1,19 @@
-"""The MPC's two QP layouts (``osqp.formulation``) against the exact optimum: how close each flies and what a
-solve costs (docs/control.md, "Why condensed"). Run: ``python benchmarks/qp_layouts.py [--out FILE]`` (writes
-docs/qp_layouts.md).
+"""The MPC's two QP layouts (``osqp.formulation``) and its closed form (``osqp.try_unconstrained_first``) against
+the exact optimum: how close each flies and what a solve costs (docs/control.md, "Why condensed"). Run:
+``python benchmarks/qp_layouts.py [--out FILE]`` (writes docs/qp_layouts.md).
 
-- **Accuracy**: for each case, headless 32 s runs with the sparse and the condensed layout to eps 1e-5 and 1e-8,
-  against the same case solved by the sparse layout to eps 1e-10 (``max_iter`` 200 000), the closed loop of the
-  exact optimum: the largest difference of any state at any tick, max |θ2|, and the mean solve time in the run.
+- **Accuracy**: for each case, headless 32 s runs with OSQP on every solve, in the sparse and the condensed layout
+  to eps 1e-5 and 1e-8, and with the default (the closed form where no bound is active, OSQP condensed to 1e-8
+  elsewhere), against the same case solved by OSQP in the sparse layout to eps 1e-10 (``max_iter`` 200 000) on
+  every solve, the closed loop of the exact optimum: the largest difference of any state at any tick, max |θ2|,
+  the mean solve time in the run, and for the default the share of its solves in closed form.
   Cases: the paper run, the nine weight pairs of docs/swingfree_pareto.md, ``terminal_weight: dare``, the paper's
   literal R, and the swing-free loop with and without wind.
 - **Horizon**: the set-up time of a :class:`LinearMPC` and its warm solve time on a closed loop of 40 solves (a
-  step of 8 m forward and 6 m up, the linear model as plant), for N = 10 to 200, both layouts to eps 1e-8.
-- **Warm start**: the 320 QPs of the paper run replayed from a fresh MPC with and without OSQP's warm start.
+  step of 8 m forward and 6 m up, the linear model as plant), for N = 10 to 200, both layouts to eps 1e-8 with OSQP
+  on every solve, and the default (``auto`` with the closed form first).
+- **Warm start**: the 320 QPs of the paper run replayed from a fresh MPC with and without OSQP's warm start (OSQP
+  on every solve).
 
 Times depend on the machine and its load; the file records the load average before and after.
 """
@@ -28,8 +32,10 @@ from quadpend_control.runner import headless
 from quadpend_sim.settings import config
 
 WEIGHT_PAIRS = [(w, r) for w in (100.0, 300.0, 1000.0) for r in (30.0, 100.0, 300.0)]
-ARMS = (("sparse", 1e-5), ("condensed", 1e-5), ("sparse", 1e-8), ("condensed", 1e-8))
-EXACT = ("sparse", 1e-10)
+#: (formulation, eps, closed form first) of each accuracy arm; the last is the default of config/paper.yaml
+ARMS = (("sparse", 1e-5, False), ("condensed", 1e-5, False), ("sparse", 1e-8, False), ("condensed", 1e-8, False),
+        ("auto", 1e-8, True))
+EXACT = ("sparse", 1e-10, False)
 HORIZONS = (10, 30, 50, 60, 100, 200)
 
 
@@ -45,30 +51,48 @@ def cases():
     yield "swing-free, wind", "swingfree", [], ["sim_node.wind.enabled=true"]
 
 
-def solver_overrides(node: str, formulation: str, eps: float) -> list[str]:
+def solver_overrides(node: str, formulation: str, eps: float, closed_form_first: bool) -> list[str]:
     return [f"{node}.osqp.formulation={formulation}", f"{node}.osqp.eps_abs={eps:g}", f"{node}.osqp.eps_rel={eps:g}",
-            f"{node}.osqp.max_iter=200000"]
+            f"{node}.osqp.max_iter=200000", f"{node}.osqp.try_unconstrained_first={str(closed_form_first).lower()}"]
 
 
-def fly(outer: str, overlays, overrides) -> tuple[np.ndarray, float]:
-    """The states of a headless run and its mean solve time (s)."""
-    log = headless.run(headless.build_stack(config.load_config(overlays, overrides), outer))
+def arm_name(formulation: str, eps: float, closed_form_first: bool) -> str:
+    return f"closed form first, else {formulation} {eps:g}" if closed_form_first else f"{formulation} {eps:g}"
+
+
+def fly(outer: str, overlays, overrides) -> tuple[np.ndarray, float, float]:
+    """The states of a headless run, its mean solve time (s) and the share of its solves in closed form."""
+    from quadpend_control.controllers.mpc import CLOSED_FORM_STATUS
+
+    stack = headless.build_stack(config.load_config(overlays, overrides), outer)
+    statuses = []
+    solve = stack.outer.mpc.solve
+
+    def counted_solve(x0, reference):
+        result = solve(x0, reference)
+        statuses.append(result.status)
+        return result
+
+    stack.outer.mpc.solve = counted_solve
+    log = headless.run(stack)
     solves = log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)]
-    return log.state, float(solves.mean())
+    return log.state, float(solves.mean()), statuses.count(CLOSED_FORM_STATUS) / len(statuses)
 
 
 def accuracy_rows() -> list[str]:
     header = ("| case | exact: max \\|θ2\\| (rad) | "
-              + " | ".join(f"{f} {e:g}: max state difference / max \\|θ2\\| (rad) / mean solve (µs)" for f, e in ARMS)
+              + " | ".join(f"{arm_name(*arm)}: max state difference / max \\|θ2\\| (rad) / mean solve (µs)"
+                           + (" / closed form" if arm[2] else "") for arm in ARMS)
               + " |")
     rows = [header, "|---|---:|" + "---|" * len(ARMS)]
     for name, outer, overlays, overrides in cases():
         node = "mpc_node" if outer == "mpc" else "swingfree_node"
-        exact, _ = fly(outer, overlays, overrides + solver_overrides(node, *EXACT))
+        exact = fly(outer, overlays, overrides + solver_overrides(node, *EXACT))[0]
         cells = []
-        for formulation, eps in ARMS:
-            states, solve_s = fly(outer, overlays, overrides + solver_overrides(node, formulation, eps))
-            cells.append(f"{np.abs(states - exact).max():.1e} / {np.abs(states[:, 7]).max():.4f} / {solve_s * 1e6:.0f}")
+        for arm in ARMS:
+            states, solve_s, closed_form = fly(outer, overlays, overrides + solver_overrides(node, *arm))
+            cells.append(f"{np.abs(states - exact).max():.1e} / {np.abs(states[:, 7]).max():.4f} / {solve_s * 1e6:.0f}"
+                         + (f" / {closed_form:.0%}" if arm[2] else ""))
         rows.append(f"| {name} | {np.abs(exact[:, 7]).max():.4f} | " + " | ".join(cells) + " |")
         print(rows[-1], file=sys.stderr, flush=True)
     return rows
@@ -79,12 +103,14 @@ def horizon_rows() -> list[str]:
 
     outer = headless.build_stack(config.load_config(), "mpc").outer  # the paper's model, weights and bounds
     a_d, b_d = outer.model
-    rows = ["| N | condensed: set-up (ms) | condensed: warm solve, median / max (ms) | sparse: set-up (ms) | "
-            "sparse: warm solve, median / max (ms) |", "|---:|---:|---:|---:|---:|"]
+    arms = (("condensed", False), ("sparse", False), ("auto", True))
+    rows = ["| N | " + " | ".join(f"{arm_name(f, 1e-8, first)}: set-up (ms) | {arm_name(f, 1e-8, first)}: warm solve, "
+                                  "median / max (ms)" for f, first in arms) + " |", "|---:|" + "---:|" * 2 * len(arms)]
     for n in HORIZONS:
         cells = []
-        for formulation in ("condensed", "sparse"):
-            osqp = outer.settings.osqp.model_copy(update={"formulation": formulation})
+        for formulation, closed_form_first in arms:
+            osqp = outer.settings.osqp.model_copy(update={"formulation": formulation,
+                                                          "try_unconstrained_first": closed_form_first})
             settings = outer.settings.model_copy(update={"osqp": osqp})
             started = time.perf_counter()
             mpc = LinearMPC(a_d, b_d, n, settings, outer.params.hover_thrust_n, outer.params.max_thrust_n)
@@ -117,7 +143,8 @@ def warm_start_rows() -> list[str]:
     rows = ["| warm start | solve, median / p99 (ms, best of 10 replays per QP) | ADMM iterations, median / max |",
             "|---|---:|---:|"]
     for warm in (True, False):
-        replay_layers = config.load_config((), [f"mpc_node.osqp.warm_starting={str(warm).lower()}"])
+        replay_layers = config.load_config((), [f"mpc_node.osqp.warm_starting={str(warm).lower()}",
+                                                "mpc_node.osqp.try_unconstrained_first=false"])
         times = np.full((10, len(captured)), np.nan)
         iterations = []
         for replay in range(10):
@@ -141,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     sections = [("Closed loop against the exact optimum", accuracy_rows()),
                 ("Set-up and solve time against the horizon N (eps 1e-8)", horizon_rows()),
-                ("Warm start, the paper run's QPs (condensed, eps 1e-8)", warm_start_rows())]
+                ("Warm start, the paper run's QPs (OSQP condensed on every solve, eps 1e-8)", warm_start_rows())]
     lines = ["Generated by `python benchmarks/qp_layouts.py`; do not edit by hand.", "",
              f"Measured {started}, load average {load_before:.2f} before and {os.getloadavg()[0]:.2f} after "
              "(the times depend on the machine and its load; the differences do not).", ""]

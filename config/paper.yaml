@@ -219,7 +219,8 @@
     osqp:
       # 'auto' takes the QP of the states eliminated at N = 10 (30 variables instead of 118); to eps 1e-8 the
       # closed loop flies within 2e-5 of the exact optimum's, each solve in under half the time of the sparse
-      # layout to 1e-5 (docs/control.md, docs/qp_layouts.md)
+      # layout to 1e-5 (docs/control.md, docs/qp_layouts.md). With try_unconstrained_first a solve whose
+      # unconstrained optimum is within the bounds takes it, exactly, without OSQP: 307 of the paper run's 320
       eps_abs: 1.0e-8
       eps_rel: 1.0e-8
       max_iter: 4000
@@ -227,6 +228,7 @@
       polishing: false
       warm_starting: true
       formulation: auto
+      try_unconstrained_first: true
 /**/swingfree_node:
   ros__parameters:
     # The swing-free outer loop (controllers/swing_free.py, docs/controllers.md): its own time law for m2 (the
@@ -271,6 +273,7 @@
       polishing: false
       warm_starting: true
       formulation: auto
+      try_unconstrained_first: true
 /**/recorder_node:
   ros__parameters:
     # bag directory to create (must not exist); "" = quadpend_<YYYY_MM_DD-HH_MM_SS> in the working directory

@@ -42,7 +42,8 @@ def test_headless_benchmark_writes_the_keys_the_reference_file_compares(tmp_path
     old = json.loads(reference.read_text())
     for key in ("headless_mpc_rk4_s", "headless_mpc_euler_s", "headless_pd_rk4_s"):
         assert key in old and set(results[key]) == set(old[key])
-    for key in ("headless_mpc_rk4_cpu_s", "headless_mpc_sparse_qp_rk4_s", "sim_tick_s", "mpc_hold_tick_s"):
+    for key in ("headless_mpc_rk4_cpu_s", "headless_mpc_osqp_every_solve_rk4_s", "headless_mpc_sparse_qp_rk4_s",
+                "sim_tick_s", "mpc_hold_tick_s"):
         assert results[key]["n"] >= 1 and results[key]["median"] > 0
     printed = capsys.readouterr().out.splitlines()
     assert any(line.startswith("headless_mpc_rk4_s") and "new/old median" in line for line in printed)
@@ -88,10 +89,10 @@ def test_the_qp_layout_study_reproduces_the_paper_row_docs_quote():
     exact optimum (and max |θ2|) that docs/control.md quotes are what the script's own runs give now."""
     study = runpy.run_path(str(REPO_ROOT / "benchmarks" / "qp_layouts.py"))
     name, outer, overlays, overrides = next(iter(study["cases"]()))
-    exact, _ = study["fly"](outer, overlays, overrides + study["solver_overrides"]("mpc_node", *study["EXACT"]))
+    exact = study["fly"](outer, overlays, overrides + study["solver_overrides"]("mpc_node", *study["EXACT"]))[0]
     cells = []
-    for formulation, eps in study["ARMS"]:
-        states, _ = study["fly"](outer, overlays, overrides + study["solver_overrides"]("mpc_node", formulation, eps))
+    for arm in study["ARMS"]:
+        states = study["fly"](outer, overlays, overrides + study["solver_overrides"]("mpc_node", *arm))[0]
         cells.append(f"{abs(states - exact).max():.1e} / {abs(states[:, 7]).max():.4f}")
     row = next(line for line in (REPO_ROOT / "docs" / "qp_layouts.md").read_text().splitlines()
                if line.startswith(f"| {name} |"))

@@ -339,14 +339,15 @@ _solve_started = None  # a fork context's Event, set before the pool forks its w
 def _a_solve_that_never_converges() -> tuple[str, int]:
     """In a pool worker: an OSQP solve that runs all its iterations unless a SIGINT interrupts it (about 2 s)."""
     from conftest import paper_section
-    from test_mpc import DT_MPC_S, N, _mpc
+    from test_mpc import DT_MPC_S, OSQP_EVERY_SOLVE, N, _mpc
 
     from quadpend_control.controllers.linearize import discretize_zoh, linearize_hover
     from quadpend_sim.settings.schema import VehicleParams
 
     params = VehicleParams(**paper_section("/**")["vehicle"])
     model = discretize_zoh(*linearize_hover(params), DT_MPC_S)
-    mpc = _mpc(params, model, osqp={"eps_abs": 1e-300, "eps_rel": 0.0, "max_iter": _LONG_SOLVE_MAX_ITER})
+    mpc = _mpc(params, model, osqp={**OSQP_EVERY_SOLVE, "eps_abs": 1e-300, "eps_rel": 0.0,
+                                    "max_iter": _LONG_SOLVE_MAX_ITER})
     _solve_started.set()
     result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
     return result.status, result.iterations

@@ -10,7 +10,12 @@ import yaml
 from conftest import CONFIG_DIR, paper_yaml
 
 from quadpend_control.controllers.linearize import discretize_zoh, hover_input, linearize_hover
-from quadpend_control.controllers.mpc import AUTO_CONDENSED_MAX_STEPS, LinearMPC, prediction_matrices
+from quadpend_control.controllers.mpc import (
+    AUTO_CONDENSED_MAX_STEPS,
+    CLOSED_FORM_STATUS,
+    LinearMPC,
+    prediction_matrices,
+)
 from quadpend_control.controllers.outer_loop import MPCOuterLoop
 from quadpend_control.controllers.pd_attitude import AttitudePD, AttitudePDSettings
 from quadpend_control.settings import MPCSettings
@@ -59,10 +64,26 @@ def _settings(**changes) -> MPCSettings:
 
 
 FORMULATIONS = ("condensed", "sparse")
+#: the ways a QP is solved: OSQP in either layout on every solve, and the closed form of an unconstrained
+#: optimum within the bounds (OSQP for the rest)
+SOLVERS = {
+    "osqp_condensed": {"formulation": "condensed", "try_unconstrained_first": False},
+    "osqp_sparse": {"formulation": "sparse", "try_unconstrained_first": False},
+    "closed_form": {"formulation": "condensed", "try_unconstrained_first": True},
+}
+OSQP_EVERY_SOLVE = {"try_unconstrained_first": False}
 
 
-def _tight(formulation: str) -> dict:
-    return {**TIGHT_OSQP, "formulation": formulation}
+def _tight(solver: str) -> dict:
+    return {**TIGHT_OSQP, **SOLVERS[solver]}
+
+
+def _check_solver_path(result, solver: str) -> None:
+    """The solve took the path ``solver`` names: the closed form (no OSQP iteration) or OSQP."""
+    if solver == "closed_form":
+        assert (result.status, result.iterations) == (CLOSED_FORM_STATUS, 0)
+    else:
+        assert result.status == "solved" and result.iterations > 0, (result.status, result.iterations)
 
 
 def _mpc(params, model, horizon=N, **changes) -> LinearMPC:
@@ -179,9 +200,9 @@ def _batch_least_squares(a_d, b_d, q_diag, r_diag, p_terminal, x0, reference, ho
     return u.reshape(horizon, nu), x.reshape(horizon + 1, nx), cost
 
 
-@pytest.mark.parametrize("formulation", FORMULATIONS)
-def test_unconstrained_mpc_equals_batch_least_squares(params, model, formulation):
-    mpc = _mpc(params, model, osqp=_tight(formulation))
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_unconstrained_mpc_equals_batch_least_squares(params, model, solver):
+    mpc = _mpc(params, model, osqp=_tight(solver))
     settings = mpc.settings
     rng = np.random.default_rng(7)
     x0 = np.array([0.05, -0.03, 0.02, -0.01, 0.01, 0.0, -0.02, 0.01])
@@ -200,6 +221,7 @@ def test_unconstrained_mpc_equals_batch_least_squares(params, model, formulation
         N,
     )
     assert result.solved, result.status
+    _check_solver_path(result, solver)
     # no constraint active, so the QP is the unconstrained problem
     assert np.all(np.abs(u_ref[:, 2]) < 0.5 * settings.pitch_bounds_rad[1])
     err = np.abs(result.input_sequence - u_ref).max()
@@ -222,16 +244,17 @@ def _infinite_horizon_gain(a_d, b_d, q, r, iterations=5000):
     return np.linalg.solve(r + b_d.T @ p @ b_d, b_d.T @ p @ a_d)
 
 
-@pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize(("terminal", "horizon"), [("dare", N), ("q", 150)])
-def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horizon, formulation):
-    mpc = _mpc(params, model, horizon=horizon, terminal_weight=terminal, osqp=_tight(formulation))
+def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horizon, solver):
+    mpc = _mpc(params, model, horizon=horizon, terminal_weight=terminal, osqp=_tight(solver))
     q, r = np.diag(mpc.settings.state_weights), np.diag(mpc.settings.input_weights)
     gain = _infinite_horizon_gain(*model, q, r)
     x0 = np.array([0.1, -0.05, 0.02, -0.03, 0.0, 0.02, 0.0, 0.01])
     result = mpc.solve(x0, np.zeros((horizon + 1, 8)))
     expected = -gain @ x0
     assert result.solved, result.status
+    _check_solver_path(result, solver)
     assert abs(expected[2]) < 0.5 * mpc.settings.pitch_bounds_rad[1]  # unconstrained
     err = np.abs(result.first_input - expected).max()
     assert err <= 1e-4 * np.abs(expected).max(), f"first input {result.first_input} vs -K x0 {expected}"
@@ -240,9 +263,9 @@ def test_first_input_matches_infinite_horizon_lqr(params, model, terminal, horiz
 # ------------------------------------------------------------------------------------- constraints
 
 
-@pytest.mark.parametrize("formulation", FORMULATIONS)
-def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, model, formulation):
-    mpc = _mpc(params, model, osqp={"formulation": formulation})
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, model, solver):
+    mpc = _mpc(params, model, osqp=SOLVERS[solver])
     a_d, b_d = model
     low, high = mpc.input_lower, mpc.input_upper
     reference = np.zeros((N + 1, 8))
@@ -269,7 +292,7 @@ def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, mode
 def test_both_layouts_solve_the_same_constrained_qp(params, model):
     """The condensed and the sparse QP have one optimum, also with bounds active: a step of 8 m forward and 6 m
     up saturates the pitch and the thrust; at tight tolerances the plans, states and costs agree."""
-    condensed, sparse = (_mpc(params, model, osqp=_tight(f)) for f in FORMULATIONS)
+    condensed, sparse = (_mpc(params, model, osqp=_tight(f"osqp_{f}")) for f in FORMULATIONS)
     a_d, b_d = model
     reference = np.zeros((N + 1, 8))
     reference[:, 0], reference[:, 1] = 8.0, 6.0
@@ -287,11 +310,57 @@ def test_both_layouts_solve_the_same_constrained_qp(params, model):
     assert active > 0  # the test has teeth: bounds were active
 
 
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_the_closed_form_and_osqp_fly_the_same_closed_loop(params, model, formulation):
+    """With ``try_unconstrained_first`` a solve whose unconstrained optimum is within the bounds takes it without
+    OSQP, and OSQP solves the others from the previous plan: on a step that saturates the thrust and the pitch and
+    then settles, the plans agree with OSQP's on every solve (both to 1e-10), and both paths were taken."""
+    first_path, osqp_every = (_mpc(params, model, osqp={**TIGHT_OSQP, "formulation": formulation,
+                                                        "try_unconstrained_first": shortcut})
+                              for shortcut in (True, False))
+    a_d, b_d = model
+    reference = np.zeros((N + 1, 8))
+    reference[:, 0], reference[:, 1] = 8.0, 6.0
+    x = np.zeros(8)
+    closed_form = 0
+    for k in range(150):
+        if k == 100:
+            reference[:, 1] = -6.0  # down again: the lower thrust bound, OSQP after 50 solves in closed form
+        first, second = first_path.solve(x, reference), osqp_every.solve(x, reference)
+        assert first.solved and second.solved, (k, first.status, second.status)
+        np.testing.assert_allclose(first.input_sequence, second.input_sequence, atol=1e-7)
+        np.testing.assert_allclose(first.predicted_states, second.predicted_states, atol=1e-7)
+        assert first.cost == pytest.approx(second.cost, rel=1e-7)
+        closed_form += first.iterations == 0
+        inside = np.all(first.input_sequence > first_path.input_lower + 1e-6) and np.all(
+            first.input_sequence < first_path.input_upper - 1e-6)
+        assert (first.status == CLOSED_FORM_STATUS) == inside, (k, first.status)  # OSQP exactly where bounds bind
+        x = a_d @ x + b_d @ first.first_input
+    assert 0 < closed_form < 150, closed_form  # the test has teeth: both paths were taken
+
+
+def test_the_closed_form_never_fails_and_osqp_failures_still_fall_back(params, model):
+    """OSQP's iteration limit does not reach a solve in closed form; a solve with a bound active still fails
+    to the shifted previous plan."""
+    mpc = _mpc(params, model, osqp={"max_iter": 1})
+    near = np.zeros((N + 1, 8))
+    near[:, 0] = 0.05
+    unconstrained = mpc.solve(np.zeros(8), near)
+    assert (unconstrained.status, unconstrained.solved) == (CLOSED_FORM_STATUS, True)
+    far = near.copy()
+    far[:, 0] = 8.0
+    failed = mpc.solve(np.zeros(8), far)
+    assert failed.status == "maximum iterations reached" and not failed.solved
+    np.testing.assert_array_equal(failed.input_sequence, np.vstack([unconstrained.input_sequence[1:],
+                                                                    unconstrained.input_sequence[-1:]]))
+
+
 @pytest.mark.parametrize(("horizon", "layout"), [(10, "condensed"), (AUTO_CONDENSED_MAX_STEPS, "condensed"),
                                                 (AUTO_CONDENSED_MAX_STEPS + 1, "sparse")])
 def test_auto_takes_the_condensed_layout_for_short_horizons_only(params, model, horizon, layout):
     """'auto' solves exactly as the layout it picks for the horizon: the same plans, bit for bit."""
-    chosen, explicit = (_mpc(params, model, horizon=horizon, osqp={"formulation": f}) for f in ("auto", layout))
+    chosen, explicit = (_mpc(params, model, horizon=horizon, osqp={**OSQP_EVERY_SOLVE, "formulation": f})
+                        for f in ("auto", layout))
     x0 = np.array([0.3, 0.1, 0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
     reference = np.zeros((horizon + 1, 8))
     reference[:, 0] = 2.0
@@ -354,7 +423,7 @@ def test_bounds_follow_the_paper(params, model):
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 def test_solver_failure_returns_the_shifted_previous_plan(params, model, formulation):
-    mpc = _mpc(params, model, osqp={"formulation": formulation})
+    mpc = _mpc(params, model, osqp={**OSQP_EVERY_SOLVE, "formulation": formulation})
     x0 = np.array([0.3, 0.1, 0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
     reference = np.zeros((N + 1, 8))
     reference[:, 0] = 2.0
@@ -386,7 +455,7 @@ def test_solver_failure_returns_the_shifted_previous_plan(params, model, formula
 
 
 def test_failure_without_a_previous_plan_holds_the_equilibrium(params, model):
-    mpc = _mpc(params, model, osqp={"max_iter": 1})
+    mpc = _mpc(params, model, osqp={**OSQP_EVERY_SOLVE, "max_iter": 1})
     result = mpc.solve(np.full(8, 0.1), np.ones((N + 1, 8)))
     assert not result.solved
     np.testing.assert_array_equal(result.input_sequence, np.zeros((N, 3)))
@@ -401,7 +470,7 @@ def test_a_sigint_that_interrupts_a_solve_reaches_the_handler_in_force(params, m
     import signal
     import threading
 
-    mpc = _mpc(params, model, osqp={"eps_abs": 1e-300, "eps_rel": 0.0, "max_iter": 10_000_000})
+    mpc = _mpc(params, model, osqp={**OSQP_EVERY_SOLVE, "eps_abs": 1e-300, "eps_rel": 0.0, "max_iter": 10_000_000})
     seen = []
     returned = threading.Event()
 
@@ -435,7 +504,7 @@ def test_a_sigint_that_osqp_took_after_its_last_check_still_reaches_the_handler(
     from osqp import ext_builtin
 
     listener = ctypes.CDLL(ext_builtin.__file__)
-    mpc = _mpc(params, model)
+    mpc = _mpc(params, model, osqp=OSQP_EVERY_SOLVE)
     solve = mpc._solver.solve
 
     def solve_then_a_late_sigint(*args, **kwargs):

@@ -845,8 +845,10 @@ def test_sim_node_names_the_topics_whose_readers_did_not_acknowledge_the_end_of_
     assert len(warnings) == 1 and warnings[0].endswith("the last samples of /state within 2 s"), log
 
 
-# OSQP never converges to this tolerance: every solve runs its 60 000 iterations (about 0.1 s)
-_SOLVES_THAT_TAKE_LONG = ["mpc_node.osqp.eps_abs=1e-300", "mpc_node.osqp.eps_rel=0.0", "mpc_node.osqp.max_iter=60000"]
+# OSQP never converges to this tolerance: every solve runs its 60 000 iterations (about 0.1 s); OSQP solves every
+# QP, also those whose unconstrained optimum is within the bounds
+_SOLVES_THAT_TAKE_LONG = ["mpc_node.osqp.eps_abs=1e-300", "mpc_node.osqp.eps_rel=0.0", "mpc_node.osqp.max_iter=60000",
+                          "mpc_node.osqp.try_unconstrained_first=false"]
 
 
 @pytest.mark.ros

@@ -170,6 +170,11 @@ class OSQPSettings(Settings):
         "equality constraints; the faster for long ones) or 'auto' (condensed up to 50 horizon steps, sparse "
         "beyond: docs/qp_layouts.md)"
     )
+    try_unconstrained_first: Bool = Field(
+        description="first take the unconstrained optimum -H⁻¹g (two products with gains built once); when it "
+        "lies within the input bounds it is the QP's exact optimum and OSQP is not called (status 'solved in "
+        "closed form (no bound active)', 0 iterations); false: OSQP solves every QP (bool)"
+    )
 
 
 class KalmanSettings(Settings):

@@ -10,6 +10,11 @@ The QP has one of two layouts (``osqp.formulation``), with the same optimum:
 
 Either is built once; a solve rewrites only the vectors that depend on the current state and the reference,
 and warm-starts from the previous solution.
+
+With ``osqp.try_unconstrained_first`` (config/paper.yaml), a solve first takes the unconstrained optimum
+``U = -H⁻¹ g`` of the condensed QP, linear in the state and the reference and so two products with gains built
+once; when it lies within the bounds it is the bounded QP's optimum too, exactly, and OSQP is not called. OSQP
+solves the solves where a bound is active (13 of the paper run's 320, docs/qp_layouts.md).
 """
 
 from __future__ import annotations
@@ -65,16 +70,17 @@ class MPCResult:
     predicted_states : ndarray, shape (N + 1, 8)
         Predicted planar states ``x_0 .. x_N`` under ``input_sequence`` (row 0 is the estimate).
     status : str
-        OSQP status text ("solved", "maximum iterations reached", ...).
+        OSQP status text ("solved", "maximum iterations reached", ...), or :data:`CLOSED_FORM_STATUS`.
     status_code : int
-        OSQP's status value (``osqp.SolverStatus``: 1 solved, 7 maximum iterations reached, ...).
+        OSQP's status value (``osqp.SolverStatus``: 1 solved, 7 maximum iterations reached, ...); 1 for a
+        solve in closed form.
     solved : bool
         True when OSQP reported ``OSQP_SOLVED``; false means the inputs are the previous sequence shifted
         by one step (last input repeated), or the equilibrium input if there is none yet.
     iterations : int
-        ADMM iterations used.
+        ADMM iterations used (0 in closed form).
     solve_time_s : float
-        Wall time of the vector update plus the solve (s).
+        Wall time of the vector update plus the solve (s), or of the closed form and its bound check.
     cost : float
         Eq. 13 evaluated on the returned inputs and predicted states.
     """
@@ -114,6 +120,9 @@ def terminal_weight_matrix(kind: str, state_weights, input_weights, a_d: np.ndar
             "weigh the states the inputs move, or use terminal_weight 'q'") from None
     return 0.5 * (p_term + p_term.T)
 
+
+#: ``MPCResult.status`` of a solve whose unconstrained optimum lay within the bounds (OSQP not called)
+CLOSED_FORM_STATUS = "solved in closed form (no bound active)"
 
 #: the longest horizon that ``formulation: auto`` solves condensed: the condensed QP's iterations grow with N
 #: (its Hessian's conditioning), and on the paper's model it is the slower beyond about 55 steps
@@ -169,6 +178,8 @@ class CondensedQP:
     hessian: np.ndarray
     state_to_gradient: np.ndarray
     reference_to_gradient: np.ndarray
+    state_to_optimum: np.ndarray
+    reference_to_optimum: np.ndarray
 
     @classmethod
     def build(cls, a_d: np.ndarray, b_d: np.ndarray, horizon_steps: int, state_weights,
@@ -180,11 +191,24 @@ class CondensedQP:
         weighted[:, : n * nx] = gamma[: n * nx].T * np.tile(np.asarray(state_weights, dtype=float), n)
         weighted[:, n * nx:] = gamma[n * nx:].T @ terminal_weight
         hessian = weighted @ gamma + np.diag(np.tile(np.asarray(input_weights, dtype=float), n))
-        return cls(phi, gamma, 0.5 * (hessian + hessian.T), weighted @ phi, weighted)
+        hessian = 0.5 * (hessian + hessian.T)
+        state_to_gradient = weighted @ phi
+        # H is positive definite (R > 0, Q̄ >= 0): the unconstrained optimum -H⁻¹g is linear in x0 and r
+        factor = scipy.linalg.cho_factor(hessian)
+        return cls(phi, gamma, hessian, state_to_gradient, weighted,
+                   -scipy.linalg.cho_solve(factor, state_to_gradient), scipy.linalg.cho_solve(factor, weighted))
 
     def gradient(self, x0: np.ndarray, reference: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """g of the state ``x0`` and the reference rows ``reference`` (shape (N + 1, nx))."""
         return np.subtract(self.state_to_gradient @ x0, self.reference_to_gradient @ reference.ravel(), out=out)
+
+    def unconstrained_optimum(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """``-H⁻¹ g``, the inputs that minimise J without bounds, flat (shape (nu N,)); when they lie within the
+        bounds they are also the bounded QP's optimum (no bound is active, so the KKT conditions hold with zero
+        multipliers)."""
+        optimum = self.state_to_optimum @ x0
+        optimum += self.reference_to_optimum @ reference.ravel()
+        return optimum
 
     def states(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The predicted states ``x_0 .. x_N`` of ``inputs`` (shape (N, nu)), one per row."""
@@ -268,6 +292,13 @@ class LinearMPC:
         else:
             p_matrix, a_con = self._sparse_layout(q_diag, r_diag)
         self._w_stages, self._w_inputs = np.tile(q_diag, n), np.tile(r_diag, n)  # Q, R of every step, flat
+        self._closed_form: CondensedQP | None = None
+        if settings.osqp.try_unconstrained_first:
+            self._closed_form = self._condensed_qp if self._condensed else CondensedQP.build(
+                a_d, b_d, n, q_diag, self.terminal_weight_matrix, r_diag)
+        self._inputs_lower, self._inputs_upper = np.tile(self.input_lower, n), np.tile(self.input_upper, n)
+        # whether OSQP's iterate is older than the previous plan (that plan came in closed form)
+        self._osqp_iterate_stale = False
         self._solver = osqp.OSQP()
         s = settings.osqp
         self._solver.setup(
@@ -340,6 +371,7 @@ class LinearMPC:
         """Forget the previous solution (the fallback of the next failed solve is then the equilibrium)."""
         self._previous_inputs = None
         self.last_result = None
+        self._osqp_iterate_stale = False
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._lower.size))
 
     def solve(self, x0: np.ndarray, reference: np.ndarray) -> MPCResult:
@@ -375,6 +407,22 @@ class LinearMPC:
                 f"MPC reference must be finite with shape {(n + 1, nx)}, got shape {reference.shape}"
             )
         start = time.perf_counter()
+        if self._closed_form is not None:
+            optimum = self._closed_form.unconstrained_optimum(x0, reference)
+            if (optimum >= self._inputs_lower).all() and (optimum <= self._inputs_upper).all():
+                elapsed = time.perf_counter() - start
+                inputs = optimum.reshape(n, nu)
+                states = self._closed_form.states(x0, inputs)
+                self._osqp_iterate_stale = True
+                return self._result(inputs, states, self._cost(states, inputs, reference), CLOSED_FORM_STATUS,
+                                    osqp.SolverStatus.OSQP_SOLVED, True, 0, elapsed)
+        if self._osqp_iterate_stale and self.settings.osqp.warm_starting:
+            # start from the previous plan, as after a solve of OSQP's own: its multipliers are zero (no bound
+            # was active)
+            previous = self.last_result
+            self._solver.warm_start(x=self._plan_vector(previous.predicted_states, previous.input_sequence),
+                                    y=np.zeros(self._lower.size))
+        self._osqp_iterate_stale = False
         q = self._q
         if self._condensed:
             self._condensed_qp.gradient(x0, reference, out=q)
@@ -414,21 +462,8 @@ class LinearMPC:
             states = self._rollout(x0, inputs)
             cost = self._cost(states, inputs, reference)
             # the last ADMM iterate may be poor (or NaN): restart the next solve from the fallback plan
-            plan = inputs.ravel() if self._condensed else np.concatenate([states.ravel(), inputs.ravel()])
-            self._solver.warm_start(x=plan, y=np.zeros(self._lower.size))
-        self._previous_inputs = inputs
-        result = MPCResult(
-            first_input=inputs[0].copy(),
-            input_sequence=inputs,
-            predicted_states=states,
-            status=str(info.status),
-            status_code=int(info.status_val),
-            solved=bool(solved),
-            iterations=int(info.iter),
-            solve_time_s=elapsed,
-            cost=float(cost),
-        )
-        self.last_result = result
+            self._solver.warm_start(x=self._plan_vector(states, inputs), y=np.zeros(self._lower.size))
+        result = self._result(inputs, states, cost, str(info.status), info.status_val, solved, info.iter, elapsed)
         if info.status_val == osqp.SolverStatus.OSQP_SIGINT or _osqp_took_sigint():
             # OSQP's wheel is built with its interrupt listener: during a solve it takes SIGINT for itself and then
             # puts the previous handler back, so a Ctrl-C that landed in a solve never reached that handler and the
@@ -437,6 +472,27 @@ class LinearMPC:
             # own flag still records it.
             signal.raise_signal(signal.SIGINT)
         return result
+
+    def _result(self, inputs: np.ndarray, states: np.ndarray, cost: float, status: str, status_code: int,
+                solved: bool, iterations: int, elapsed: float) -> MPCResult:
+        """The solve's MPCResult, kept as ``last_result``; its inputs are the next fallback's plan."""
+        self._previous_inputs = inputs
+        self.last_result = MPCResult(
+            first_input=inputs[0].copy(),
+            input_sequence=inputs,
+            predicted_states=states,
+            status=status,
+            status_code=int(status_code),
+            solved=bool(solved),
+            iterations=int(iterations),
+            solve_time_s=elapsed,
+            cost=float(cost),
+        )
+        return self.last_result
+
+    def _plan_vector(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """A plan as OSQP's decision vector: the inputs (condensed), or the states then the inputs (sparse)."""
+        return inputs.ravel() if self._condensed else np.concatenate([states.ravel(), inputs.ravel()])
 
     def _rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         states = np.empty((self.horizon_steps + 1, self._nx))
