@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from quadpend_control.runner import headless
+from quadpend_sim.errors import QuadpendError
 from quadpend_sim.settings import config
 
 
@@ -34,10 +35,20 @@ def _stats(samples) -> dict:
 
 @dataclass(frozen=True)
 class BenchContext:
-    """What every benchmark function gets: the repeat count and a scratch directory removed afterwards."""
+    """What every benchmark function gets: the repeat count, a scratch directory removed afterwards, and the
+    ``--set`` changes that every benchmark's configuration takes over config/paper.yaml."""
 
     repeats: int
     tmp: Path
+    overrides: tuple[str, ...] = ()
+
+    def layers(self, *extra: str) -> config.Layers:
+        """config/paper.yaml with ``--set``, then ``extra`` (a benchmark's own arm)."""
+        return config.load_config((), (*self.overrides, *extra))
+
+    def set_arguments(self) -> list[str]:
+        """``--set K=V`` of every override, for a ``quadpend`` command a benchmark starts."""
+        return [part for override in self.overrides for part in ("--set", override)]
 
 
 def bench_headless(ctx: BenchContext) -> dict:
@@ -55,7 +66,7 @@ def bench_headless(ctx: BenchContext) -> dict:
             ("headless_mpc_sparse_qp_rk4_s", "mpc", sparse_qp),
             ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
             ("headless_pd_rk4_s", "pd", ()))
-    layers = {name: config.load_config((), overrides) for name, _, overrides in runs}
+    layers = {name: ctx.layers(*overrides) for name, _, overrides in runs}
     for name, outer, _ in runs:
         headless.run(headless.build_stack(layers[name], outer))  # loads the compiled plant; not counted
     times: dict[str, list[float]] = {name: [] for name, _, _ in runs}
@@ -70,8 +81,8 @@ def bench_headless(ctx: BenchContext) -> dict:
             times[name].append(log.wall_time_s)
     out = {name: _stats(values) for name, values in times.items()}
     out["headless_mpc_rk4_cpu_s"] = _stats(cpu)
-    out.update(_tick_parts())
-    out.update(_run_parts(ctx.repeats))
+    out.update(_tick_parts(ctx))
+    out.update(_run_parts(ctx))
     return out
 
 
@@ -85,12 +96,12 @@ def _timed_call(function, name: str, spent: dict[str, float]):
     return call
 
 
-def _run_parts(repeats: int) -> dict:
+def _run_parts(ctx: BenchContext) -> dict:
     """Where the headless MPC-PD run's time goes: each part's total per run, timed by wrapping its call
     (the wrappers add about 0.1 us per call; the rest of ``headless_mpc_rk4_s`` is the loop and logging)."""
-    layers = config.load_config()
+    layers = ctx.layers()
     totals: dict[str, list[float]] = {}
-    for _ in range(repeats):
+    for _ in range(ctx.repeats):
         stack = headless.build_stack(layers, "mpc")
         spent: dict[str, float] = {}
         parts = {"outer_loop": (stack.outer, "step"), "mpc_qp": (stack.outer.mpc, "solve"),
@@ -122,11 +133,11 @@ def _per_call_s(function, calls: int = 2000, blocks: int = 15) -> dict:
     return _stats(samples)
 
 
-def _tick_parts() -> dict:
+def _tick_parts(ctx: BenchContext) -> dict:
     """Per-tick costs of the paper run's pieces: the compiled plant tick as SimulationCore runs it, and a
     hold tick of the MPC outer loop (the 9 of 10 ticks between solves: the held setpoint with the y hold's
     roll of this tick, and without the y hold the held setpoint object itself)."""
-    stack = headless.build_stack(config.load_config(), "mpc")
+    stack = headless.build_stack(ctx.layers(), "mpc")
     sim = stack.sim
     hover = np.array([sim.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
 
@@ -141,7 +152,7 @@ def _tick_parts() -> dict:
     stack.outer.step(0, view.measurement, rows, accel)  # solve tick: the setpoint is held until tick 10
     out["mpc_hold_tick_s"] = _per_call_s(lambda: stack.outer.step(1, view.measurement, rows, accel))
     # the same without the y hold (mpc_node.lateral off): a hold tick then returns the held setpoint object
-    planar = headless.build_stack(config.load_config(), "mpc").outer
+    planar = headless.build_stack(ctx.layers(), "mpc").outer
     planar.lateral = None
     planar.step(0, view.measurement, rows, accel)
     out["mpc_hold_tick_without_lateral_s"] = _per_call_s(lambda: planar.step(1, view.measurement, rows, accel))
@@ -165,7 +176,8 @@ def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) 
     out: dict = {}
     with tempfile.TemporaryDirectory(prefix="quadpend-bench-sweep-") as tmp:
         spec_path = Path(tmp) / "bench.yaml"
-        spec_path.write_text(_yaml.safe_dump({"name": "bench", "outer": ["pd", "mpc"], "monte_carlo": {
+        spec_path.write_text(_yaml.safe_dump({"name": "bench", "outer": ["pd", "mpc"], "set": list(ctx.overrides),
+                                              "monte_carlo": {
             "samples": runs // 2, "seed": 1, "factors": {"sim_node.plant_overrides.mass2_scale": {
                 "distribution": "uniform", "low": 0.8, "high": 1.2}}}}))
         plan = sweep_spec.expand(sweep_spec.load_spec(spec_path, sweep_spec.SweepSpec), spec_path)
@@ -208,7 +220,7 @@ def bench_sweep_backends(ctx: BenchContext, runs: int = 64, bare_runs: int = 8) 
 def bench_mpc_solves(ctx: BenchContext) -> dict:
     """Solve times of the paper run's MPC: as flown (``mpc_solve_closed_form_first_s``: the closed form where no
     bound is active, else OSQP), and with OSQP on every solve, warm-started (``mpc_solve_warm_s``) and cold."""
-    layers = config.load_config()
+    layers = ctx.layers()
     osqp_every_solve = config.apply_overrides(layers, ["mpc_node.osqp.try_unconstrained_first=false"])
     arms = {"mpc_solve_closed_form_first_s": layers, "mpc_solve_warm_s": osqp_every_solve,
             "mpc_solve_cold_s": config.apply_overrides(osqp_every_solve, ["mpc_node.osqp.warm_starting=false"])}
@@ -246,7 +258,7 @@ def bench_mpc_peers(ctx: BenchContext) -> dict:
 
     from quadpend_control.controllers.mpc import CondensedQP
 
-    mpc, qps = _captured_qps(config.load_config())
+    mpc, qps = _captured_qps(ctx.layers())
     condensed = CondensedQP.build(mpc.a_d, mpc.b_d, mpc.horizon_steps, mpc.settings.state_weights,
                                   mpc.terminal_weight_matrix, mpc.settings.input_weights)
     hessian = condensed.hessian
@@ -371,7 +383,7 @@ def bench_graph(ctx: BenchContext) -> dict:
     composed graph (every node in one process on one EventsExecutor, ``quadpend run --composed``)."""
     repeats = min(ctx.repeats, 3)
 
-    layers = config.load_config()
+    layers = ctx.layers()
     out: dict = {}
     previous = os.environ.get("QUADPEND_EXECUTOR")
     try:
@@ -516,7 +528,7 @@ def _viewer_cost(ctx: BenchContext, composed: bool) -> dict:
 
     from quadpend_control.runner.launcher import GraphRun, ViewerOptions
 
-    layers = config.load_config()
+    layers = ctx.layers()
     layout_topics = ",".join(_layout_topics())
     run_s: dict[str, list[float]] = {"without": [], "with": [], "layout": [], "unwatched": [], "reader": []}
     frames: dict[str, list[int]] = {"with": [], "layout": []}
@@ -676,7 +688,7 @@ def bench_viewer_frames(ctx: BenchContext, frames: int = 2000, period_s: float =
     from quadpend_sim.settings.schema import FoxgloveBridgeNodeParameters, TrajectoryNodeParameters
     from quadpend_sim.viewer.foxglove_scene import SceneBuilder, VehicleSample
 
-    layers = config.load_config()
+    layers = ctx.layers()
     settings = FoxgloveBridgeNodeParameters.from_params(config.node_parameters(layers, "foxglove_bridge_node"))
     trajectory = TrajectoryNodeParameters.from_params(config.node_parameters(layers, "trajectory_node"))
     builder = SceneBuilder(settings)
@@ -765,7 +777,7 @@ def bench_recorded(ctx: BenchContext) -> dict:
     from quadpend_sim.bag import reader as bagtools
 
     bag = ctx.tmp / "bench_bag"
-    run = _graph_run(config.load_config(), record_dir=bag)
+    run = _graph_run(ctx.layers(), record_dir=bag)
     data = bagtools.read_run(bag)
     final = run["final"]
     # every node answers every measurement tick, the final one included
@@ -789,7 +801,7 @@ def bench_swingfree_node(ctx: BenchContext) -> dict:
     from quadpend_control.runner.launcher import GraphRun
     from quadpend_sim.bag import reader as bagtools
 
-    layers = config.load_config()
+    layers = ctx.layers()
     stack = headless.build_stack(layers, "swingfree")
     log = headless.run(stack)
     bag = ctx.tmp / "bench_swingfree_bag"
@@ -813,20 +825,20 @@ def bench_realtime(ctx: BenchContext) -> dict:
     """Realtime mode: state period error and state -> control_inputs latency (receive times, one listener),
     against a bare rclpy 100 Hz timer spinning in this process during the same run, and sim_node's own count of
     late ticks, worst lateness and drift (the clock of config/paper.yaml)."""
-    return _realtime_with_bare_timer(config.load_config())
+    return _realtime_with_bare_timer(ctx.layers())
 
 
 def bench_realtime_composed(ctx: BenchContext) -> dict:
     """:func:`bench_realtime` with every node in one process (``quadpend run --composed``), where sim_node and
     pd_attitude_node spin on their own executor thread: keys ``realtime_composed_*``."""
-    result = _realtime_with_bare_timer(config.load_config(), composed=True)
+    result = _realtime_with_bare_timer(ctx.layers(), composed=True)
     return {f"realtime_composed_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
 def bench_realtime_control(ctx: BenchContext) -> dict:
     """:func:`bench_realtime` with the control path in one process and the trajectory and the outer loop in their
     own (``quadpend run --composed control``): keys ``realtime_control_*``."""
-    result = _realtime_with_bare_timer(config.load_config(), composed="control")
+    result = _realtime_with_bare_timer(ctx.layers(), composed="control")
     return {f"realtime_control_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
@@ -962,7 +974,7 @@ def _long_lockstep(ctx: BenchContext, duration_s: float, short_s: float, compose
     per_minute: dict[float, float] = {}
     for seconds in (short_s, duration_s):
         bag = ctx.tmp / f"long_{mode}_{seconds:g}"
-        run = _graph_run(config.load_config(overrides=[f"duration_s={seconds}"]), record_dir=bag, composed=composed)
+        run = _graph_run(ctx.layers(f"duration_s={seconds}"), record_dir=bag, composed=composed)
         per_minute[seconds] = _bag_mb(bag) / (seconds / 60.0)
         if seconds == duration_s:
             states = run["states"]
@@ -1009,7 +1021,7 @@ def bench_long_realtime(ctx: BenchContext) -> dict:
     period)."""
     out: dict = {}
     for variant, clock, composed in REALTIME_120S_VARIANTS:
-        layers = config.load_config(overrides=["duration_s=120", f"sim_node.realtime_clock={clock}"])
+        layers = ctx.layers("duration_s=120", f"sim_node.realtime_clock={clock}")
         result = _realtime_with_bare_timer(layers, composed=composed, allow_failure=True)
         out.update({f"realtime_120s_{variant}_{key.removeprefix('realtime_')}": value
                     for key, value in result.items()})
@@ -1033,7 +1045,7 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
 
     from quadpend_sim.ros import adapters as ra
 
-    trail = config.node_parameters(config.load_config(), "sim_node")["flown_path_points"]
+    trail = config.node_parameters(ctx.layers(), "sim_node")["flown_path_points"]
     rng = np.random.default_rng(0)
     stamp = ra.tick_stamp(100, 10_000_000)
     out: dict = {}
@@ -1060,11 +1072,11 @@ def bench_sim_messages(ctx: BenchContext) -> dict:
     out["sim_measurement_reused_s"] = _per_call_s(
         lambda: (ra.state_to_msg(state, 1, stamp, **common), measurement.tobytes() == state.tobytes()),
         calls=300, blocks=15)
-    out.update(_wire_messages(state, common))
+    out.update(_wire_messages(state, common, ctx.layers()))
     return out
 
 
-def _wire_messages(state: np.ndarray, common: dict) -> dict:
+def _wire_messages(state: np.ndarray, common: dict, layers: config.Layers) -> dict:
     """The per-tick messages through rclpy's conversion (build + serialize to publish; deserialize + convert
     to take) against ``ros/wire.py``'s bytes (encode; read): VehicleState and the 11-point ReferenceHorizon."""
     from rclpy.serialization import deserialize_message, serialize_message
@@ -1077,7 +1089,7 @@ def _wire_messages(state: np.ndarray, common: dict) -> dict:
     stamp = ra.tick_stamp(100, 10_000_000)
     fields = {**common, "frame_id": ra.WORLD_FRAME}
     state_bytes = wire.encode_state(state, 100, 1_000_000_000, **fields)
-    stack = headless.build_stack(config.load_config(), "mpc")
+    stack = headless.build_stack(layers, "mpc")
     samples = preview_samples(stack.trajectory, 1.0, stack.horizon.dt_s, stack.horizon.steps)
     points = wire.points_array(samples)
     horizon_bytes = wire.encode_horizon(100, 1_000_000_000, stack.horizon.dt_s, points, ra.WORLD_FRAME)
@@ -1258,7 +1270,8 @@ def bench_process_start(ctx: BenchContext) -> dict:
         for label, env in (("warm", None), ("jit_warm", jit)):
             walls, cpus, runs = [], [], []
             for _ in range(ctx.repeats):
-                wall, cpu, stdout = _timed_process([*command, "headless", "--outer", outer, "--json"], env)
+                wall, cpu, stdout = _timed_process([*command, "headless", "--outer", outer, "--json",
+                                                    *ctx.set_arguments()], env)
                 walls.append(wall)
                 cpus.append(cpu)
                 runs.append(json.loads(stdout)["wall_time_s"])
@@ -1270,7 +1283,7 @@ def bench_process_start(ctx: BenchContext) -> dict:
         cache = ctx.tmp / f"numba-cache-{i}"
         cache.mkdir()
         env = dict(jit, NUMBA_CACHE_DIR=str(cache))
-        wall, cpu, _ = _timed_process([*command, "headless", "--outer", "mpc", "--json"], env)
+        wall, cpu, _ = _timed_process([*command, "headless", "--outer", "mpc", "--json", *ctx.set_arguments()], env)
         cold.append(wall)
         cold_cpu.append(cpu)
     out["process_headless_mpc_cold_s"] = _stats(cold)
@@ -1337,7 +1350,7 @@ LONG_BENCHMARKS = ("long_lockstep", "long_lockstep_composed", "long_realtime")
 
 def _print(results: dict) -> None:
     for name, value in results.items():
-        if name == "machine":
+        if name in ("machine", "configuration"):
             continue
         if "median" in value:
             scale, unit = (1e6, "us") if value["median"] < 1e-4 else (1e3, "ms")
@@ -1428,6 +1441,9 @@ def bench_command(argv: list[str]) -> int:
                         help=f"run only these benchmarks ({', '.join(names)})")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the raw numbers")
     parser.add_argument("--compare", type=Path, default=None, metavar="OLD", help="print ratios new / OLD")
+    parser.add_argument("--set", action="append", default=[], metavar="K=V", dest="overrides",
+                        help="change a key of every benchmark's configuration (as quadpend run --set); repeatable; "
+                             "recorded in the JSON file")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         print(f"quadpend bench: --repeats must be >= 1, got {args.repeats}", file=sys.stderr)
@@ -1451,9 +1467,15 @@ def bench_command(argv: list[str]) -> int:
     if args.json is not None and not args.json.parent.is_dir():
         print(f"quadpend bench: the directory of --json {args.json} does not exist", file=sys.stderr)
         return 1
+    try:  # every section a --set changes, and the MPC-PD run's, before any benchmark
+        headless.check_settings(config.load_config((), args.overrides), "mpc")
+    except QuadpendError as error:
+        print(f"quadpend bench: {error}", file=sys.stderr)
+        return 1
     results = {"machine": {"python": platform.python_version(), "processor": platform.processor(),
                            "cpus": os.cpu_count(), "load_average_1_5_15": list(os.getloadavg()),
-                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}}
+                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())},
+               "configuration": {"set": list(args.overrides)}}
     if args.json is not None:  # before any benchmark: a file that cannot be written stops it, not its end
         try:
             args.json.write_text(json.dumps(results, indent=2))
@@ -1465,7 +1487,7 @@ def bench_command(argv: list[str]) -> int:
             if name in selected and not (needs_graph and args.no_graph):
                 scratch = Path(tmp) / name
                 scratch.mkdir()
-                results.update(function(BenchContext(args.repeats, scratch)))
+                results.update(function(BenchContext(args.repeats, scratch, tuple(args.overrides))))
                 if args.json is not None:  # after each benchmark: a later one that fails loses nothing
                     args.json.write_text(json.dumps(results, indent=2))
     results["machine"]["load_average_after_1_5_15"] = list(os.getloadavg())

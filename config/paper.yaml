@@ -217,10 +217,10 @@
       model_input: command
       input_noise_std: [0.0, 0.0, 0.0]
     osqp:
-      # 'auto' takes the QP of the states eliminated at N = 10 (30 variables instead of 118); to eps 1e-8 the
-      # closed loop flies within 2e-5 of the exact optimum's, each solve in under half the time of the sparse
-      # layout to 1e-5 (docs/control.md, docs/qp_layouts.md). With try_unconstrained_first a solve whose
-      # unconstrained optimum is within the bounds takes it, exactly, without OSQP: 307 of the paper run's 320
+      # 'auto' takes the QP of the states eliminated at N = 10 (30 variables instead of 118). With
+      # try_unconstrained_first a solve whose unconstrained optimum is within the bounds takes it, exactly,
+      # without OSQP (307 of the paper run's 320 solves), and OSQP solves the others to eps 1e-8: the closed loop
+      # flies within 5e-5 of the exact optimum's (docs/control.md, docs/qp_layouts.md)
       eps_abs: 1.0e-8
       eps_rel: 1.0e-8
       max_iter: 4000

@@ -24,11 +24,32 @@ def test_benchmark_names_are_unique_and_selectable():
     (["--json", "/nonexistent-dir/b.json"], "the directory of --json /nonexistent-dir/b.json does not exist"),
     # a directory that exists but takes no file: refused before the benchmarks run, not after
     (["--only", "headless", "--json", "/proc/b.json"], "cannot write --json /proc/b.json: No such file or directory"),
+    (["--set", "mpc_node.osqp.formulation=dense"], "osqp.formulation must be one of 'auto', 'condensed', 'sparse'"),
+    (["--set", "duration_s"], "duration_s"),
 ])
 def test_bad_arguments_get_one_line_naming_the_value(argv, message, capsys):
     assert BENCH["bench_command"](argv) == 1
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_set_changes_every_benchmark_s_configuration_and_is_recorded(tmp_path):
+    """``--set`` reaches the configuration each benchmark builds (under its own arms) and the quadpend commands it
+    starts, and the JSON file records it."""
+    from quadpend_sim.settings import config
+
+    overrides = ("duration_s=2", "mpc_node.osqp.try_unconstrained_first=false")
+    context = BENCH["BenchContext"](1, tmp_path, overrides)
+    layers = context.layers("sim_node.plant.integrator=euler")
+    sim, mpc = (config.node_parameters(layers, node) for node in ("sim_node", "mpc_node"))
+    assert (sim["duration_s"], sim["plant.integrator"], mpc["osqp.try_unconstrained_first"]) == (2.0, "euler", False)
+    assert context.set_arguments() == ["--set", overrides[0], "--set", overrides[1]]
+    out = tmp_path / "bench.json"
+    assert BENCH["bench_command"](["--only", "mpc_solves", "--repeats", "1", "--set", "duration_s=2",
+                                   "--json", str(out)]) == 0
+    results = json.loads(out.read_text())
+    assert results["configuration"] == {"set": ["duration_s=2"]}
+    assert results["mpc_solve_warm_s"]["n"] == 20  # the solves of a 2 s run, ticks 0, 10, .., 190
 
 
 def test_headless_benchmark_writes_the_keys_the_reference_file_compares(tmp_path, capsys):

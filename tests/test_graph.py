@@ -263,8 +263,10 @@ def test_a_recorded_lockstep_run_loses_nothing_and_analyses_like_headless(ros_en
     assert counts["mpc/diagnostics"] == 321  # a solve every 10 ticks, 0..3200
     assert counts["planned_path"] == 1
     data = read_run(bag)
-    # OSQP's status value reaches the bag (1 = OSQP_SOLVED on every solve of the paper run)
+    # the solver's outcome reaches the bag: every solve of the paper run solved (status value 1), OSQP on the 13 of
+    # the climb (ADMM iterations), the closed form on the others (none)
     assert data.mpc.status_code.tolist() == [1] * 321
+    assert (data.mpc.iterations[:13] > 0).all() and (data.mpc.iterations[13:] == 0).all()
     log = headless.run(headless.build_stack(config.load_config(), "mpc"))
     assert np.abs(data.state.state - log.state).max() <= 1e-9
     _assert_stamps_are_ticks(bag, data, ticks)

@@ -310,12 +310,11 @@ def test_both_layouts_solve_the_same_constrained_qp(params, model):
     assert active > 0  # the test has teeth: bounds were active
 
 
-@pytest.mark.parametrize("formulation", FORMULATIONS)
-def test_the_closed_form_and_osqp_fly_the_same_closed_loop(params, model, formulation):
+def test_the_closed_form_and_osqp_fly_the_same_closed_loop(params, model):
     """With ``try_unconstrained_first`` a solve whose unconstrained optimum is within the bounds takes it without
-    OSQP, and OSQP solves the others from the previous plan: on a step that saturates the thrust and the pitch and
-    then settles, the plans agree with OSQP's on every solve (both to 1e-10), and both paths were taken."""
-    first_path, osqp_every = (_mpc(params, model, osqp={**TIGHT_OSQP, "formulation": formulation,
+    OSQP, and OSQP solves the others: on a step that saturates the thrust and the pitch and then settles, the plans
+    agree with OSQP's on every solve (both to 1e-10), and both paths were taken."""
+    first_path, osqp_every = (_mpc(params, model, osqp={**TIGHT_OSQP, "formulation": "condensed",
                                                         "try_unconstrained_first": shortcut})
                               for shortcut in (True, False))
     a_d, b_d = model
@@ -337,6 +336,39 @@ def test_the_closed_form_and_osqp_fly_the_same_closed_loop(params, model, formul
         assert (first.status == CLOSED_FORM_STATUS) == inside, (k, first.status)  # OSQP exactly where bounds bind
         x = a_d @ x + b_d @ first.first_input
     assert 0 < closed_form < 150, closed_form  # the test has teeth: both paths were taken
+
+
+def test_osqp_after_solves_in_closed_form_starts_from_the_previous_plan(params, model):
+    """OSQP's own iterate is that of its last solve, which may be many solves old when the closed form took the ones
+    since: a solve OSQP takes after one in closed form is warm-started from that plan, with zero multipliers (no
+    bound was active); after one of its own, from its own iterate, as OSQP's warm start does."""
+    mpc = _mpc(params, model)
+    starts = []
+    warm_start = mpc._solver.warm_start
+    mpc._solver.warm_start = lambda **vectors: (starts.append(vectors), warm_start(**vectors))
+    far, near = np.zeros((N + 1, 8)), np.zeros((N + 1, 8))
+    far[:, 0], near[:, 0] = 8.0, 0.05
+    assert mpc.solve(np.zeros(8), far).iterations > 0 and not starts
+    closed_form = mpc.solve(np.zeros(8), near)
+    assert closed_form.status == CLOSED_FORM_STATUS and not starts
+    bounded = mpc.solve(np.zeros(8), far)
+    assert bounded.iterations > 0 and len(starts) == 1
+    np.testing.assert_array_equal(starts[0]["x"], closed_form.input_sequence.ravel())
+    np.testing.assert_array_equal(starts[0]["y"], np.zeros(3 * N))
+    assert mpc.solve(np.zeros(8), far).iterations > 0 and len(starts) == 1
+
+
+def test_the_sparse_layout_solves_every_qp_with_osqp(params, model):
+    """The closed form needs the condensed QP's dense gains, which at the sparse layout's long horizons would cost
+    seconds to build: there OSQP solves every QP, also where no bound is active."""
+    horizon = AUTO_CONDENSED_MAX_STEPS + 1
+    near = np.zeros((horizon + 1, 8))
+    near[:, 0] = 0.05
+    for formulation in ("auto", "sparse"):
+        result = _mpc(params, model, horizon=horizon, osqp={"formulation": formulation}).solve(np.zeros(8), near)
+        assert result.status == "solved" and result.iterations > 0, (formulation, result.status)
+    assert _mpc(params, model, horizon=horizon, osqp={"formulation": "condensed"}).solve(
+        np.zeros(8), near).status == CLOSED_FORM_STATUS
 
 
 def test_the_closed_form_never_fails_and_osqp_failures_still_fall_back(params, model):
@@ -524,6 +556,41 @@ def test_a_sigint_that_osqp_took_after_its_last_check_still_reaches_the_handler(
     finally:
         signal.signal(signal.SIGINT, previous)
     assert result.solved and quiet.solved
+    assert seen == [signal.SIGINT]
+
+
+def test_a_solve_in_closed_form_does_not_deliver_a_sigint_that_an_earlier_osqp_solve_took_again(params, model):
+    """OSQP's flag of a SIGINT it took stays set until its next solve starts. A solve in closed form starts none:
+    the SIGINT that the OSQP solve before it took reaches the handler once, not again."""
+    import ctypes
+    import os
+    import signal
+
+    from osqp import ext_builtin
+
+    listener = ctypes.CDLL(ext_builtin.__file__)
+    mpc = _mpc(params, model)
+    solve = mpc._solver.solve
+
+    def solve_then_a_late_sigint(*args, **kwargs):
+        result = solve(*args, **kwargs)
+        listener.osqp_start_interrupt_listener()
+        os.kill(os.getpid(), signal.SIGINT)
+        listener.osqp_end_interrupt_listener()
+        return result
+
+    far, near = np.zeros((N + 1, 8)), np.zeros((N + 1, 8))
+    far[:, 0], near[:, 0] = 8.0, 0.05
+    seen = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        mpc._solver.solve = solve_then_a_late_sigint
+        bounded = mpc.solve(np.zeros(8), far)
+        mpc._solver.solve = solve
+        closed_form = mpc.solve(np.zeros(8), near)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert bounded.iterations > 0 and closed_form.status == CLOSED_FORM_STATUS
     assert seen == [signal.SIGINT]
 
 

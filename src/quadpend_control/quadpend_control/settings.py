@@ -171,9 +171,10 @@ class OSQPSettings(Settings):
         "beyond: docs/qp_layouts.md)"
     )
     try_unconstrained_first: Bool = Field(
-        description="first take the unconstrained optimum -H⁻¹g (two products with gains built once); when it "
-        "lies within the input bounds it is the QP's exact optimum and OSQP is not called (status 'solved in "
-        "closed form (no bound active)', 0 iterations); false: OSQP solves every QP (bool)"
+        description="in the condensed layout, first take the unconstrained optimum -H⁻¹g (two products with gains "
+        "built once); when it lies within the input bounds it is the QP's exact optimum and OSQP is not called "
+        "(status 'solved in closed form (no bound active)', 0 iterations); false, or the sparse layout: OSQP "
+        "solves every QP (bool)"
     )
 
 

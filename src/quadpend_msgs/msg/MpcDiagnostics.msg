@@ -6,8 +6,8 @@ uint64 tick
 float64 solve_time_s            # wall time of the QP solve alone (s)
 float64 step_time_s             # wall time of estimator update + QP + the solve's bookkeeping, up to this message (s)
 string solver_status            # OSQP status text, e.g. "solved"; "solved in closed form (no bound active)" without OSQP
-int32 solver_status_code        # OSQP status value (1, solved, in closed form)
-uint32 iterations               # ADMM iterations (0 in closed form)
+int32 solver_status_code        # OSQP status value; 1 (solved) also in closed form
+uint32 iterations               # ADMM iterations; 0 in closed form, which is how the two solved kinds differ
 float64 cost                    # optimal cost of Eq. 13 (deviation form)
 bool used_fallback              # true when the shifted previous solution was applied
 uint32 failures                 # solver failures so far in this run

@@ -11,10 +11,10 @@ The QP has one of two layouts (``osqp.formulation``), with the same optimum:
 Either is built once; a solve rewrites only the vectors that depend on the current state and the reference,
 and warm-starts from the previous solution.
 
-With ``osqp.try_unconstrained_first`` (config/paper.yaml), a solve first takes the unconstrained optimum
-``U = -H⁻¹ g`` of the condensed QP, linear in the state and the reference and so two products with gains built
-once; when it lies within the bounds it is the bounded QP's optimum too, exactly, and OSQP is not called. OSQP
-solves the solves where a bound is active (13 of the paper run's 320, docs/qp_layouts.md).
+With ``osqp.try_unconstrained_first`` (config/paper.yaml) and the condensed layout, a solve first takes the
+unconstrained optimum ``U = -H⁻¹ g`` (:class:`UnconstrainedOptimum`), linear in the state and the reference and so
+two products with gains built once; when it lies within the bounds it is the bounded QP's optimum too, exactly, and
+OSQP is not called. OSQP solves the QPs where a bound is active (13 of the paper run's 320, docs/qp_layouts.md).
 """
 
 from __future__ import annotations
@@ -75,7 +75,8 @@ class MPCResult:
         OSQP's status value (``osqp.SolverStatus``: 1 solved, 7 maximum iterations reached, ...); 1 for a
         solve in closed form.
     solved : bool
-        True when OSQP reported ``OSQP_SOLVED``; false means the inputs are the previous sequence shifted
+        True when OSQP reported ``OSQP_SOLVED`` or the solve was in closed form; false means the inputs are the
+        previous sequence shifted
         by one step (last input repeated), or the equilibrium input if there is none yet.
     iterations : int
         ADMM iterations used (0 in closed form).
@@ -178,8 +179,6 @@ class CondensedQP:
     hessian: np.ndarray
     state_to_gradient: np.ndarray
     reference_to_gradient: np.ndarray
-    state_to_optimum: np.ndarray
-    reference_to_optimum: np.ndarray
 
     @classmethod
     def build(cls, a_d: np.ndarray, b_d: np.ndarray, horizon_steps: int, state_weights,
@@ -191,28 +190,38 @@ class CondensedQP:
         weighted[:, : n * nx] = gamma[: n * nx].T * np.tile(np.asarray(state_weights, dtype=float), n)
         weighted[:, n * nx:] = gamma[n * nx:].T @ terminal_weight
         hessian = weighted @ gamma + np.diag(np.tile(np.asarray(input_weights, dtype=float), n))
-        hessian = 0.5 * (hessian + hessian.T)
-        state_to_gradient = weighted @ phi
-        # H is positive definite (R > 0, Q̄ >= 0): the unconstrained optimum -H⁻¹g is linear in x0 and r
-        factor = scipy.linalg.cho_factor(hessian)
-        return cls(phi, gamma, hessian, state_to_gradient, weighted,
-                   -scipy.linalg.cho_solve(factor, state_to_gradient), scipy.linalg.cho_solve(factor, weighted))
+        return cls(phi, gamma, 0.5 * (hessian + hessian.T), weighted @ phi, weighted)
 
     def gradient(self, x0: np.ndarray, reference: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """g of the state ``x0`` and the reference rows ``reference`` (shape (N + 1, nx))."""
         return np.subtract(self.state_to_gradient @ x0, self.reference_to_gradient @ reference.ravel(), out=out)
 
-    def unconstrained_optimum(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """``-H⁻¹ g``, the inputs that minimise J without bounds, flat (shape (nu N,)); when they lie within the
-        bounds they are also the bounded QP's optimum (no bound is active, so the KKT conditions hold with zero
-        multipliers)."""
-        optimum = self.state_to_optimum @ x0
-        optimum += self.reference_to_optimum @ reference.ravel()
-        return optimum
-
     def states(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The predicted states ``x_0 .. x_N`` of ``inputs`` (shape (N, nu)), one per row."""
         return (self.phi @ x0 + self.gamma @ inputs.ravel()).reshape(-1, self.phi.shape[1])
+
+
+@dataclass(frozen=True, slots=True)
+class UnconstrainedOptimum:
+    """``U* = -H⁻¹ g`` of a :class:`CondensedQP`, the inputs that minimise J without bounds: linear in the state
+    and the reference, ``U* = K_x x_0 + K_r r`` with ``K_x = -H⁻¹ G_x`` and ``K_r = H⁻¹ G_r``. When U* lies within
+    the bounds it is also the bounded QP's optimum: H is positive definite and no bound is active, so the KKT
+    conditions hold with zero multipliers."""
+
+    state_gain: np.ndarray
+    reference_gain: np.ndarray
+
+    @classmethod
+    def of(cls, qp: CondensedQP) -> UnconstrainedOptimum:
+        factor = scipy.linalg.cho_factor(qp.hessian)  # positive definite: R > 0, Q̄ >= 0
+        return cls(-scipy.linalg.cho_solve(factor, qp.state_to_gradient),
+                   scipy.linalg.cho_solve(factor, qp.reference_to_gradient))
+
+    def __call__(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """U* of the state ``x0`` and the reference rows ``reference`` (shape (N + 1, nx)), flat (nu N,)."""
+        optimum = self.state_gain @ x0
+        optimum += self.reference_gain @ reference.ravel()
+        return optimum
 
 
 class LinearMPC:
@@ -292,10 +301,10 @@ class LinearMPC:
         else:
             p_matrix, a_con = self._sparse_layout(q_diag, r_diag)
         self._w_stages, self._w_inputs = np.tile(q_diag, n), np.tile(r_diag, n)  # Q, R of every step, flat
-        self._closed_form: CondensedQP | None = None
-        if settings.osqp.try_unconstrained_first:
-            self._closed_form = self._condensed_qp if self._condensed else CondensedQP.build(
-                a_d, b_d, n, q_diag, self.terminal_weight_matrix, r_diag)
+        # the closed form needs the condensed QP's dense gains, (nu N) x (nx (N + 1)), which the long horizons of
+        # the sparse layout never build: a node builds its loop inside a tick when a parameter changes
+        self._closed_form = (UnconstrainedOptimum.of(self._condensed_qp)
+                             if self._condensed and settings.osqp.try_unconstrained_first else None)
         self._inputs_lower, self._inputs_upper = np.tile(self.input_lower, n), np.tile(self.input_upper, n)
         # whether OSQP's iterate is older than the previous plan (that plan came in closed form)
         self._osqp_iterate_stale = False
@@ -408,20 +417,18 @@ class LinearMPC:
             )
         start = time.perf_counter()
         if self._closed_form is not None:
-            optimum = self._closed_form.unconstrained_optimum(x0, reference)
+            optimum = self._closed_form(x0, reference)
             if (optimum >= self._inputs_lower).all() and (optimum <= self._inputs_upper).all():
                 elapsed = time.perf_counter() - start
                 inputs = optimum.reshape(n, nu)
-                states = self._closed_form.states(x0, inputs)
+                states = self._condensed_qp.states(x0, inputs)
                 self._osqp_iterate_stale = True
                 return self._result(inputs, states, self._cost(states, inputs, reference), CLOSED_FORM_STATUS,
                                     osqp.SolverStatus.OSQP_SOLVED, True, 0, elapsed)
         if self._osqp_iterate_stale and self.settings.osqp.warm_starting:
-            # start from the previous plan, as after a solve of OSQP's own: its multipliers are zero (no bound
-            # was active)
-            previous = self.last_result
-            self._solver.warm_start(x=self._plan_vector(previous.predicted_states, previous.input_sequence),
-                                    y=np.zeros(self._lower.size))
+            # start from the previous plan, as after a solve of OSQP's own; its multipliers are zero, since no
+            # bound was active (the closed form is condensed only: its only constraints are the bounds)
+            self._solver.warm_start(x=self.last_result.input_sequence.ravel(), y=np.zeros(self._lower.size))
         self._osqp_iterate_stale = False
         q = self._q
         if self._condensed:
@@ -462,7 +469,8 @@ class LinearMPC:
             states = self._rollout(x0, inputs)
             cost = self._cost(states, inputs, reference)
             # the last ADMM iterate may be poor (or NaN): restart the next solve from the fallback plan
-            self._solver.warm_start(x=self._plan_vector(states, inputs), y=np.zeros(self._lower.size))
+            plan = inputs.ravel() if self._condensed else np.concatenate([states.ravel(), inputs.ravel()])
+            self._solver.warm_start(x=plan, y=np.zeros(self._lower.size))
         result = self._result(inputs, states, cost, str(info.status), info.status_val, solved, info.iter, elapsed)
         if info.status_val == osqp.SolverStatus.OSQP_SIGINT or _osqp_took_sigint():
             # OSQP's wheel is built with its interrupt listener: during a solve it takes SIGINT for itself and then
@@ -489,10 +497,6 @@ class LinearMPC:
             cost=float(cost),
         )
         return self.last_result
-
-    def _plan_vector(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-        """A plan as OSQP's decision vector: the inputs (condensed), or the states then the inputs (sparse)."""
-        return inputs.ravel() if self._condensed else np.concatenate([states.ravel(), inputs.ravel()])
 
     def _rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         states = np.empty((self.horizon_steps + 1, self._nx))
