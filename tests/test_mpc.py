@@ -289,21 +289,31 @@ def test_constraints_hold_at_every_step_of_a_large_step_closed_loop(params, mode
     assert abs(x[0] - 8.0) < 0.1 and abs(x[1] + 6.0) < 0.1, x
 
 
+def _step_reference(horizon: int = N) -> np.ndarray:
+    """Reference rows of a step 8 m forward and 6 m up, which saturates the pitch and the thrust."""
+    reference = np.zeros((horizon + 1, 8))
+    reference[:, 0], reference[:, 1] = 8.0, 6.0
+    return reference
+
+
+def _assert_same_plan(first, second, tolerance: float) -> None:
+    """Two solves of one QP both solved it, to the same inputs, predicted states and cost."""
+    assert first.solved and second.solved, (first.status, second.status)
+    np.testing.assert_allclose(first.input_sequence, second.input_sequence, atol=tolerance)
+    np.testing.assert_allclose(first.predicted_states, second.predicted_states, atol=tolerance)
+    assert first.cost == pytest.approx(second.cost, rel=tolerance)
+
+
 def test_both_layouts_solve_the_same_constrained_qp(params, model):
     """The condensed and the sparse QP have one optimum, also with bounds active: a step of 8 m forward and 6 m
     up saturates the pitch and the thrust; at tight tolerances the plans, states and costs agree."""
     condensed, sparse = (_mpc(params, model, osqp=_tight(f"osqp_{f}")) for f in FORMULATIONS)
     a_d, b_d = model
-    reference = np.zeros((N + 1, 8))
-    reference[:, 0], reference[:, 1] = 8.0, 6.0
-    x = np.zeros(8)
+    reference, x = _step_reference(), np.zeros(8)
     active = 0
     for _ in range(40):
-        first, second = condensed.solve(x, reference), sparse.solve(x, reference)
-        assert first.solved and second.solved, (first.status, second.status)
-        np.testing.assert_allclose(first.input_sequence, second.input_sequence, atol=1e-6)
-        np.testing.assert_allclose(first.predicted_states, second.predicted_states, atol=1e-6)
-        assert first.cost == pytest.approx(second.cost, rel=1e-6)
+        first = condensed.solve(x, reference)
+        _assert_same_plan(first, sparse.solve(x, reference), 1e-6)
         active += int(np.sum(np.isclose(first.input_sequence, condensed.input_upper, atol=1e-9)
                              | np.isclose(first.input_sequence, condensed.input_lower, atol=1e-9)))
         x = a_d @ x + b_d @ first.first_input
@@ -318,18 +328,13 @@ def test_the_closed_form_and_osqp_fly_the_same_closed_loop(params, model):
                                                         "try_unconstrained_first": shortcut})
                               for shortcut in (True, False))
     a_d, b_d = model
-    reference = np.zeros((N + 1, 8))
-    reference[:, 0], reference[:, 1] = 8.0, 6.0
-    x = np.zeros(8)
+    reference, x = _step_reference(), np.zeros(8)
     closed_form = 0
     for k in range(150):
         if k == 100:
             reference[:, 1] = -6.0  # down again: the lower thrust bound, OSQP after 50 solves in closed form
-        first, second = first_path.solve(x, reference), osqp_every.solve(x, reference)
-        assert first.solved and second.solved, (k, first.status, second.status)
-        np.testing.assert_allclose(first.input_sequence, second.input_sequence, atol=1e-7)
-        np.testing.assert_allclose(first.predicted_states, second.predicted_states, atol=1e-7)
-        assert first.cost == pytest.approx(second.cost, rel=1e-7)
+        first = first_path.solve(x, reference)
+        _assert_same_plan(first, osqp_every.solve(x, reference), 1e-7)
         closed_form += first.iterations == 0
         inside = np.all(first.input_sequence > first_path.input_lower + 1e-6) and np.all(
             first.input_sequence < first_path.input_upper - 1e-6)
