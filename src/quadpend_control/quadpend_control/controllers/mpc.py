@@ -76,8 +76,8 @@ class MPCResult:
         solve in closed form.
     solved : bool
         True when OSQP reported ``OSQP_SOLVED`` or the solve was in closed form; false means the inputs are the
-        previous sequence shifted
-        by one step (last input repeated), or the equilibrium input if there is none yet.
+        previous sequence shifted by one step (last input repeated), or the equilibrium input if there is none
+        yet.
     iterations : int
         ADMM iterations used (0 in closed form).
     solve_time_s : float
