@@ -362,6 +362,7 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
         flown = len(published)
         mpc.on_horizon(horizon_bytes(0))
         mpc.on_horizon(horizon_bytes(999_999))
+        assert mpc.rejected_inputs == 5  # held: counted when the next measurement drops them
         mpc.on_horizon(horizon_bytes(300))
         mpc.on_input("measurement", *wire.read_state(state_bytes(300)))
         assert mpc.loop is loop and mpc.rejected_inputs == 7 and len(published) == flown + 1
@@ -377,6 +378,7 @@ def test_messages_from_outside_the_run_are_rejected_before_they_can_restart_a_no
             inner.on_measurement(state_bytes(tick))
         controller = inner.controller
         inner.on_setpoint(wire.encode_setpoint(level, 0, 0, ra.WORLD_FRAME))  # a stray of tick 0: not a restart
+        assert inner.rejected_inputs == 2  # held, not yet dropped
         inner.on_setpoint(wire.encode_setpoint(level, 300, 0, ra.WORLD_FRAME))
         inner.on_measurement(state_bytes(300))
         assert inner.controller is controller and inner.rejected_inputs == 3 and len(answered) == 301

@@ -536,6 +536,32 @@ def test_a_restart_after_a_run_of_any_length_takes_the_new_run_s_first_input_tha
     assert taken == [False, None]  # the first belongs to the new run, its duplicate does not
 
 
+def test_a_held_input_counts_as_rejected_when_it_is_dropped_and_not_when_a_new_run_takes_it():
+    """A node counts an input from outside the run as rejected once it is dropped, with a line naming it: a stray
+    ``ros2 topic pub --once`` of tick 0 when the run's next measurement comes, one too far from a new run's first
+    tick when that run starts. A restarted simulator's first input, held until its measurement, is taken and not
+    counted."""
+    from quadpend_sim.ros.tick_sync import RUN_WINDOW_TICKS, RunBoundary
+
+    reasons: list[str] = []
+    runs = RunBoundary("measurement", dropped=reasons.append)
+    for tick in range(5):
+        assert runs.new_run("measurement", tick) is False and runs.new_run("horizon", tick) is False
+    assert runs.new_run("horizon", 0, lambda: None) is None and reasons == []  # held
+    assert runs.new_run("measurement", 5) is False
+    assert reasons == ["horizon of tick 0 was not this run's: dropped (the measurement of tick 5 goes on with the run)"]
+    taken: list[int] = []
+    far = 2 * RUN_WINDOW_TICKS
+    assert runs.new_run("horizon", 0, lambda: taken.append(0)) is None
+    assert runs.new_run("horizon", far, lambda: taken.append(far)) is None
+    assert runs.new_run("measurement", 0) is True  # a restarted simulator's first measurement
+    for replay in runs.take_held(0):
+        replay()
+    assert taken == [0] and reasons[1:] == [
+        f"horizon of tick {far} was not this run's: dropped (more than {RUN_WINDOW_TICKS} ticks from the new run's "
+        "first, 0)"]
+
+
 def test_realtime_synchronisation_answers_the_first_tick_when_its_second_input_arrives():
     from quadpend_sim.ros.tick_sync import TickSynchronizer
 

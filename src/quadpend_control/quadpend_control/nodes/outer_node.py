@@ -122,7 +122,7 @@ class OuterLoopNode(Node):
     def setup_io(self, clock_mode: str) -> None:
         self.sync_mode = "lockstep" if clock_mode == "lockstep" else "latest"
         self.sync = TickSynchronizer(("measurement", "horizon"), self.sync_mode, trigger="measurement")
-        self.runs = RunBoundary()
+        self.runs = RunBoundary(dropped=lambda reason: self.reject(InputError(reason)))
         self.rejected_inputs = 0
         self.latest_tick = 0  # of the newest inputs processed: what the diagnostics are stamped with
         self.setpoint_pub = self.create_publisher(AttitudeSetpointMsg, ra.TOPIC_SETPOINT, STREAM_QOS)
@@ -153,8 +153,8 @@ class OuterLoopNode(Node):
             self.reject(error)
             return
         held = self.runs.admit(name, tick, lambda: self.on_input(name, tick, value), self.start_new_run)
-        if held is not None:
-            self.reject(InputError(held))
+        if held is not None:  # counted as rejected when it is dropped, not if a new run takes it
+            self.get_logger().warning(held, throttle_duration_sec=1.0)
             return
         ready = self.sync.add(name, tick, value)
         if ready is not None:

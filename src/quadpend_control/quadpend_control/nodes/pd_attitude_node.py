@@ -51,7 +51,7 @@ class PdAttitudeNode(Node):
         self.lockstep = self.mode.clock_mode == "lockstep"
         self.tick_ns = round(self.mode.tick_s * 1e9)
         self.params.on_change(self.build_controller)
-        self.runs = RunBoundary()
+        self.runs = RunBoundary(dropped=lambda reason: self.reject(InputError(reason)))
         self.start_new_run()
         # ready the rotor kernels now: numba's JIT build loads machine code at a kernel's first call (about
         # 0.4 s), which inside the first tick makes a realtime run fly its first 50 ticks on the fail-safe
@@ -76,8 +76,8 @@ class PdAttitudeNode(Node):
         """False when the input is held, outside the run (:meth:`RunBoundary.admit`); a new run restarts the
         controller and takes the held inputs that belong to it."""
         held = self.runs.admit(name, tick, replay, self.restart)
-        if held is not None:
-            self.reject(InputError(held))
+        if held is not None:  # counted as rejected when it is dropped, not if a new run takes it
+            self.get_logger().warning(held, throttle_duration_sec=1.0)
         return held is None
 
     def restart(self, tick: int) -> None:

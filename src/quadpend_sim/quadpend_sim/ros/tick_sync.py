@@ -80,13 +80,15 @@ class RunBoundary:
     restarted simulator's first tick overtook its measurement on that input, and the leader's new run takes it
     (:meth:`take_held`), or it came from outside the run (``ros2 topic pub --once`` of tick 0, or of a tick far
     ahead), and it is dropped when the leader moves on, instead of restarting the node mid-run or standing in
-    for a tick to come.
+    for a tick to come. ``dropped(reason)`` is called for each input dropped (one line naming it: what a node
+    counts as rejected), so an input held and then taken is not counted.
     """
 
-    def __init__(self, leader: str = "measurement") -> None:
+    def __init__(self, leader: str = "measurement", dropped: Callable[[str], None] | None = None) -> None:
         self.leader = leader
+        self._dropped = dropped or (lambda reason: None)
         self._newest: dict[str, int] = {}  # per input, in the current run
-        self._held: list[tuple[int, Callable[[], None]]] = []
+        self._held: list[tuple[str, int, Callable[[], None]]] = []
 
     def new_run(self, name: str, tick: int, replay: Callable[[], None] | None = None) -> bool | None:
         """Record ``tick`` on input ``name``: True when it starts a new run, False when it belongs to the run,
@@ -97,7 +99,8 @@ class RunBoundary:
             if started:
                 self._newest = {}  # every input starts over
             else:
-                self._held = []  # the run goes on: what was held came from outside it
+                self._drop(self._held, f"the measurement of tick {tick} goes on with the run")
+                self._held = []
             self._newest[name] = tick
             return started
         leader = self._newest.get(self.leader)
@@ -105,19 +108,29 @@ class RunBoundary:
             self._newest[name] = tick
             return False
         if replay is not None and len(self._held) < HELD_MAX:
-            self._held.append((tick, replay))
+            self._held.append((name, tick, replay))
+        else:
+            why = f"{HELD_MAX} inputs are held already" if replay is not None else "it cannot be handled again"
+            self._drop([(name, tick, replay)], why)
         return None
 
     def take_held(self, start_tick: int) -> list[Callable[[], None]]:
         """The held inputs that belong to the new run from ``start_tick``, to handle again (the rest dropped)."""
         held, self._held = self._held, []
-        return [replay for tick, replay in held if abs(tick - start_tick) <= RUN_WINDOW_TICKS]
+        belongs = [abs(tick - start_tick) <= RUN_WINDOW_TICKS for _, tick, _ in held]
+        self._drop([item for item, taken in zip(held, belongs, strict=True) if not taken],
+                   f"more than {RUN_WINDOW_TICKS} ticks from the new run's first, {start_tick}")
+        return [replay for (_, _, replay), taken in zip(held, belongs, strict=True) if taken]
+
+    def _drop(self, held: list[tuple[str, int, Callable[[], None] | None]], why: str) -> None:
+        for name, tick, _ in held:
+            self._dropped(f"{name} of tick {tick} was not this run's: dropped ({why})")
 
     def admit(self, name: str, tick: int, replay: Callable[[], None],
               restart: Callable[[int], None]) -> str | None:
         """A node's use of the rule for one input: None when the input is to be handled now, after
         ``restart(tick)`` and the replay of the held inputs the new run takes when it starts one; the reason (one
-        line, for the node's rejection count) when it is held."""
+        line, for the node's log) when it is held. ``dropped`` is told when a held input is dropped."""
         started = self.new_run(name, tick, replay)
         if started is None:
             return (f"{name} of tick {tick} is not this run's (a repeated or older tick, or one more than "
