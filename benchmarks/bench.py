@@ -51,6 +51,10 @@ class BenchContext:
         return [part for override in self.overrides for part in ("--set", override)]
 
 
+#: the MPC-PD run's peer configuration: OSQP solves every QP (no closed form where no bound is active)
+OSQP_EVERY_SOLVE = ("mpc_node.osqp.try_unconstrained_first=false",)
+
+
 def bench_headless(ctx: BenchContext) -> dict:
     """In-process headless 32 s paper runs, tick 0 to the end (``RunLog.wall_time_s``), the process CPU time
     of the MPC-PD run (less sensitive to other jobs than the wall time), and the per-tick parts. The runs
@@ -58,11 +62,10 @@ def bench_headless(ctx: BenchContext) -> dict:
     the default (the closed form where no bound is active, else OSQP condensed to eps 1e-8: docs/control.md) are
     the MPC-PD run with OSQP on every solve, ``headless_mpc_osqp_every_solve_rk4_s`` condensed to 1e-8 and
     ``headless_mpc_sparse_qp_rk4_s`` sparse to 1e-5 (docs/control.md, "Why condensed")."""
-    osqp_every_solve = ("mpc_node.osqp.try_unconstrained_first=false",)
-    sparse_qp = (*osqp_every_solve, "mpc_node.osqp.formulation=sparse", "mpc_node.osqp.eps_abs=1e-5",
+    sparse_qp = (*OSQP_EVERY_SOLVE, "mpc_node.osqp.formulation=sparse", "mpc_node.osqp.eps_abs=1e-5",
                  "mpc_node.osqp.eps_rel=1e-5")
     runs = (("headless_mpc_rk4_s", "mpc", ()),
-            ("headless_mpc_osqp_every_solve_rk4_s", "mpc", osqp_every_solve),
+            ("headless_mpc_osqp_every_solve_rk4_s", "mpc", OSQP_EVERY_SOLVE),
             ("headless_mpc_sparse_qp_rk4_s", "mpc", sparse_qp),
             ("headless_mpc_euler_s", "mpc", ("sim_node.plant.integrator=euler",)),
             ("headless_pd_rk4_s", "pd", ()))
@@ -221,7 +224,7 @@ def bench_mpc_solves(ctx: BenchContext) -> dict:
     """Solve times of the paper run's MPC: as flown (``mpc_solve_closed_form_first_s``: the closed form where no
     bound is active, else OSQP), and with OSQP on every solve, warm-started (``mpc_solve_warm_s``) and cold."""
     layers = ctx.layers()
-    osqp_every_solve = config.apply_overrides(layers, ["mpc_node.osqp.try_unconstrained_first=false"])
+    osqp_every_solve = config.apply_overrides(layers, list(OSQP_EVERY_SOLVE))
     arms = {"mpc_solve_closed_form_first_s": layers, "mpc_solve_warm_s": osqp_every_solve,
             "mpc_solve_cold_s": config.apply_overrides(osqp_every_solve, ["mpc_node.osqp.warm_starting=false"])}
     out = {}

@@ -60,23 +60,28 @@ def arm_name(formulation: str, eps: float, closed_form_first: bool) -> str:
     return f"closed form first, else {formulation} {eps:g}" if closed_form_first else f"{formulation} {eps:g}"
 
 
+def run_recording_solves(stack) -> tuple[headless.RunLog, list[tuple[np.ndarray, np.ndarray, object]]]:
+    """A headless run of ``stack`` and every solve of its MPC: (x0, reference, MPCResult)."""
+    solves = []
+    solve = stack.outer.mpc.solve
+
+    def recording_solve(x0, reference):
+        result = solve(x0, reference)
+        solves.append((np.array(x0, dtype=float), np.array(reference, dtype=float), result))
+        return result
+
+    stack.outer.mpc.solve = recording_solve
+    return headless.run(stack), solves
+
+
 def fly(outer: str, overlays, overrides) -> tuple[np.ndarray, float, float]:
     """The states of a headless run, its mean solve time (s) and the share of its solves in closed form."""
     from quadpend_control.controllers.mpc import CLOSED_FORM_STATUS
 
-    stack = headless.build_stack(config.load_config(overlays, overrides), outer)
-    statuses = []
-    solve = stack.outer.mpc.solve
-
-    def counted_solve(x0, reference):
-        result = solve(x0, reference)
-        statuses.append(result.status)
-        return result
-
-    stack.outer.mpc.solve = counted_solve
-    log = headless.run(stack)
-    solves = log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)]
-    return log.state, float(solves.mean()), statuses.count(CLOSED_FORM_STATUS) / len(statuses)
+    log, solves = run_recording_solves(headless.build_stack(config.load_config(overlays, overrides), outer))
+    times = log.mpc_solve_time_s[np.isfinite(log.mpc_solve_time_s)]
+    closed_form = sum(result.status == CLOSED_FORM_STATUS for _, _, result in solves)
+    return log.state, float(times.mean()), closed_form / len(solves)
 
 
 def accuracy_rows() -> list[str]:
@@ -129,17 +134,8 @@ def horizon_rows() -> list[str]:
 
 
 def warm_start_rows() -> list[str]:
-    layers = config.load_config()
-    stack = headless.build_stack(layers, "mpc")
-    captured = []
-    solve = stack.outer.mpc.solve
-
-    def recording_solve(x0, reference):
-        captured.append((np.array(x0), np.array(reference)))
-        return solve(x0, reference)
-
-    stack.outer.mpc.solve = recording_solve
-    headless.run(stack)
+    captured = [(x0, reference) for x0, reference, _ in
+                run_recording_solves(headless.build_stack(config.load_config(), "mpc"))[1]]
     rows = ["| warm start | solve, median / p99 (ms, best of 10 replays per QP) | ADMM iterations, median / max |",
             "|---|---:|---:|"]
     for warm in (True, False):

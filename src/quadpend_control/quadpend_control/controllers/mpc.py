@@ -305,9 +305,6 @@ class LinearMPC:
         # the sparse layout never build: a node builds its loop inside a tick when a parameter changes
         self._closed_form = (UnconstrainedOptimum.of(self._condensed_qp)
                              if self._condensed and settings.osqp.try_unconstrained_first else None)
-        self._inputs_lower, self._inputs_upper = np.tile(self.input_lower, n), np.tile(self.input_upper, n)
-        # whether OSQP's iterate is older than the previous plan (that plan came in closed form)
-        self._osqp_iterate_stale = False
         self._solver = osqp.OSQP()
         s = settings.osqp
         self._solver.setup(
@@ -380,7 +377,6 @@ class LinearMPC:
         """Forget the previous solution (the fallback of the next failed solve is then the equilibrium)."""
         self._previous_inputs = None
         self.last_result = None
-        self._osqp_iterate_stale = False
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._lower.size))
 
     def solve(self, x0: np.ndarray, reference: np.ndarray) -> MPCResult:
@@ -418,18 +414,18 @@ class LinearMPC:
         start = time.perf_counter()
         if self._closed_form is not None:
             optimum = self._closed_form(x0, reference)
-            if (optimum >= self._inputs_lower).all() and (optimum <= self._inputs_upper).all():
+            # the condensed QP's constraint rows are the bounds alone: l and u are the bounds of every step
+            if (optimum >= self._lower).all() and (optimum <= self._upper).all():
                 elapsed = time.perf_counter() - start
                 inputs = optimum.reshape(n, nu)
                 states = self._condensed_qp.states(x0, inputs)
-                self._osqp_iterate_stale = True
                 return self._result(inputs, states, self._cost(states, inputs, reference), CLOSED_FORM_STATUS,
                                     osqp.SolverStatus.OSQP_SOLVED, True, 0, elapsed)
-        if self._osqp_iterate_stale and self.settings.osqp.warm_starting:
-            # start from the previous plan, as after a solve of OSQP's own; its multipliers are zero, since no
-            # bound was active (the closed form is condensed only: its only constraints are the bounds)
-            self._solver.warm_start(x=self.last_result.input_sequence.ravel(), y=np.zeros(self._lower.size))
-        self._osqp_iterate_stale = False
+        previous = self.last_result
+        if previous is not None and previous.status == CLOSED_FORM_STATUS and self.settings.osqp.warm_starting:
+            # OSQP's own iterate is older than the previous plan: start from that plan, as after a solve of its own;
+            # its multipliers are zero, since no bound was active (the condensed QP's only constraints)
+            self._solver.warm_start(x=previous.input_sequence.ravel(), y=np.zeros(self._lower.size))
         q = self._q
         if self._condensed:
             self._condensed_qp.gradient(x0, reference, out=q)
