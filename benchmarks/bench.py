@@ -845,6 +845,138 @@ def bench_realtime_control(ctx: BenchContext) -> dict:
     return {f"realtime_control_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
+#: The readers of the control path's topics in a realtime graph, besides the two nodes of the path: trajectory_node
+#: (state), the outer loop (measurement), recorder_node (all three) and the realtime benchmark's listener.
+_FLOOR_READERS = (("state",), ("measurement",), ("state", "measurement", "control_inputs"), ("state", "control_inputs"))
+
+
+def _floor_reader(topics: str) -> None:
+    """A process of ``bench_realtime_floor`` that subscribes to ``topics`` (comma separated, under ``bench_floor/``)
+    and does nothing with what it receives, until SIGTERM."""
+    import signal
+
+    import rclpy
+
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_floor_reader")
+    for topic in topics.split(","):
+        kind = ControlInputs if topic == "control_inputs" else VehicleState
+        node.create_subscription(kind, f"bench_floor/{topic}", lambda data: None, STREAM_QOS, raw=True)
+    executor = make_executor()
+    executor.add_node(node)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    print("ready", flush=True)
+    while not stop:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _floor_loop(ticks: int, readers: int, out_path: str) -> None:
+    """The process of ``bench_realtime_floor``: sim_node's and pd_attitude_node's exchange with no work in it.
+
+    Two nodes on one executor, as ``--composed control`` holds them. A 100 Hz rclpy timer encodes the tick's
+    VehicleState (``wire.encode_state``, all zeros but the tick) and publishes its bytes on ``state``, then on
+    ``measurement``; the other node reads the measurement's tick and answers with a ControlInputs' bytes. The
+    latency is taken as sim_node takes it, from before the state's publication to the arrival of the answer.
+    Starts once ``readers`` other readers of ``state`` are matched, publishes ``ticks`` ticks and writes one latency a
+    line.
+    """
+    import rclpy
+
+    from quadpend_msgs.msg import ControlInputs, VehicleState
+    from quadpend_sim.ros import wire
+    from quadpend_sim.ros.adapters import BODY_FRAME, WORLD_FRAME
+    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.qos import STREAM_QOS
+
+    rclpy.init()
+    plant, controller = rclpy.create_node("bench_floor_plant"), rclpy.create_node("bench_floor_controller")
+    state_pub = plant.create_publisher(VehicleState, "bench_floor/state", STREAM_QOS)
+    measurement_pub = plant.create_publisher(VehicleState, "bench_floor/measurement", STREAM_QOS)
+    inputs_pub = controller.create_publisher(ControlInputs, "bench_floor/control_inputs", STREAM_QOS)
+    vector = np.zeros(3)
+    fields = dict(mass1_position=vector, mass2_position=vector, link1_force_on_quadrotor=vector,
+                  link2_force_on_mass2=vector, tension1_n=0.0, tension2_n=0.0, applied_inputs=np.zeros(4),
+                  rotor_speeds_sq=np.zeros(4), thrust_saturated=False, frame_id=WORLD_FRAME)
+    latencies: list[float] = []
+    published = {"tick": -1, "at": 0.0, "start_at": None, "answered": -1}
+
+    def answer(data: bytes) -> None:
+        tick, _ = wire.read_state(data)
+        inputs_pub.publish(wire.encode_inputs(np.zeros(4), np.zeros(4), tick, 0, BODY_FRAME))
+
+    def arrived(data: bytes) -> None:
+        at = time.monotonic()
+        tick, _ = wire.read_inputs(data)
+        if tick == published["tick"]:  # as sim_node counts: an answer after the next state is not
+            latencies.append(at - published["at"])
+            published["answered"] = tick
+
+    controller.create_subscription(VehicleState, "bench_floor/measurement", answer, STREAM_QOS, raw=True)
+    plant.create_subscription(ControlInputs, "bench_floor/control_inputs", arrived, STREAM_QOS, raw=True)
+
+    def tick() -> None:
+        if published["start_at"] is None:
+            # every reader matched (the controller reads only the measurement), then a second for the rest
+            if state_pub.get_subscription_count() >= readers and measurement_pub.get_subscription_count() >= 1:
+                published["start_at"] = time.monotonic() + 1.0
+            return
+        if time.monotonic() < published["start_at"] or published["tick"] == ticks - 1:
+            return
+        published["tick"] += 1
+        state = wire.encode_state(np.zeros(16), published["tick"], 0, **fields)  # as sim_node: before the clock
+        published["at"] = time.monotonic()
+        state_pub.publish(state)
+        measurement_pub.publish(state)
+
+    plant.create_timer(0.01, tick)
+    executor = make_executor()
+    executor.add_node(plant)
+    executor.add_node(controller)
+    deadline = time.monotonic() + ticks * 0.01 + 60
+    # until the last tick's answer came, or half a second after its publication
+    while time.monotonic() < deadline and not (published["tick"] == ticks - 1 and (
+            published["answered"] == ticks - 1 or time.monotonic() > published["at"] + 0.5)):
+        executor.spin_once(timeout_sec=0.05)
+    Path(out_path).write_text("\n".join(repr(value) for value in latencies))
+
+
+def bench_realtime_floor(ctx: BenchContext, ticks: int = 3200) -> dict:
+    """The floor of the realtime latency at sim_node: the control path's exchange with no work in it
+    (:func:`_floor_loop`), alone and with a process for each of the graph's other readers of its topics
+    (:data:`_FLOOR_READERS`), each doing nothing; ``ticks`` ticks at 100 Hz each, as many as a 32 s run."""
+    out: dict = {}
+    for name, readers in (("realtime_floor_alone", ()), ("realtime_floor_with_readers", _FLOOR_READERS)):
+        procs = [_script_process(f"import runpy; runpy.run_path({__file__!r})['_floor_reader']({','.join(topics)!r})")
+                 for topics in readers]
+        with tempfile.TemporaryDirectory(prefix="quadpend-floor-") as tmp:
+            result = Path(tmp) / "latencies"
+            try:
+                for proc in procs:
+                    _wait_for_line(proc, "ready", "a reader of the latency floor")
+                state_readers = sum("state" in topics for topics in readers)
+                subprocess.run([sys.executable, "-c", f"import runpy; runpy.run_path({__file__!r})['_floor_loop']"
+                                f"({ticks}, {state_readers}, {str(result)!r})"], check=True, timeout=ticks * 0.01 + 120)
+            finally:
+                for proc in procs:
+                    proc.terminate()
+                for proc in procs:
+                    try:
+                        proc.communicate(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+                        proc.communicate()
+            latencies = [float(line) for line in result.read_text().split()]
+        if len(latencies) < ticks // 2:
+            raise RuntimeError(f"{name}: {len(latencies)} answers of {ticks} ticks")
+        out[f"{name}_state_to_inputs_latency_s"] = _stats(latencies)
+    return out
+
+
 # A bare rclpy 100 Hz timer alone in its own process (rclpy's default executor), beside the run: the peer of
 # sim_node's own tick starts. Writes its callback times (one per line) when SIGTERM ends it.
 _BARE_TIMER_PROCESS = """
@@ -1338,6 +1470,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("realtime_composed", bench_realtime_composed, True),
     ("realtime_control", bench_realtime_control, True),
+    ("realtime_floor", bench_realtime_floor, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
     ("viewer_composed", bench_viewer_composed, True),
@@ -1413,6 +1546,11 @@ def _print_summary(results: dict) -> None:
                   f"{results[f'{prefix}_bare_timer_process_period_error_s']['p99'] * 1e3:.2f} ms); state -> command "
                   f"latency at sim_node p50 / p99 {summary.get('command_latency_p50_s', nan) * 1e3:.2f} / "
                   f"{summary.get('command_latency_p99_s', nan) * 1e3:.2f} ms")
+    floor = [results.get(f"realtime_floor_{arm}_state_to_inputs_latency_s") for arm in ("alone", "with_readers")]
+    if all(floor):
+        print("latency floor (the exchange with no work in it), p50 / p99: alone "
+              f"{floor[0]['median'] * 1e3:.2f} / {floor[0]['p99'] * 1e3:.2f} ms, with the graph's other readers "
+              f"{floor[1]['median'] * 1e3:.2f} / {floor[1]['p99'] * 1e3:.2f} ms")
     for variant, clock, composed in REALTIME_120S_VARIANTS:
         summary = results.get(f"realtime_120s_{variant}_sim_node_clock")
         if summary:
