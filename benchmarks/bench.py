@@ -239,18 +239,12 @@ def bench_mpc_solves(ctx: BenchContext) -> dict:
 
 def _captured_qps(layers) -> tuple:
     """The (x0, reference) of every QP of one paper run, and the run's LinearMPC (for the peers)."""
+    import runpy
+
+    run_recording_solves = runpy.run_path(str(Path(__file__).with_name("qp_layouts.py")))["run_recording_solves"]
     stack = headless.build_stack(layers, "mpc")
-    mpc = stack.outer.mpc
-    captured: list[tuple[np.ndarray, np.ndarray]] = []
-    solve = mpc.solve
-
-    def recording_solve(x0, reference):
-        captured.append((np.array(x0, dtype=float), np.array(reference, dtype=float)))
-        return solve(x0, reference)
-
-    mpc.solve = recording_solve
-    headless.run(stack)
-    return mpc, captured
+    _, solves = run_recording_solves(stack)
+    return stack.outer.mpc, [(x0, reference) for x0, reference, _ in solves]
 
 
 def bench_mpc_peers(ctx: BenchContext) -> dict:
