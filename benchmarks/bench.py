@@ -320,21 +320,23 @@ def _listener():
 
 
 def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, composed: bool | str = False,
-               allow_failure: bool = False) -> dict:
+               allow_failure: bool = False, listen: bool = True) -> dict:
     """One MPC-PD graph run with a listener; wall time incl. start, tick-0-to-end time, node CPU seconds
     (``composed``: every node in one process, ``quadpend run --composed``; ``"control"``: sim_node and
     pd_attitude_node in one, ``--composed control``). ``allow_failure``: a run that ends
-    early (a realtime run that diverged) is measured up to its end and its exit recorded, instead of raised."""
+    early (a realtime run that diverged) is measured up to its end and its exit recorded, instead of raised.
+    ``listen=False``: no listener, as ``quadpend run`` starts the graph (no states, inputs or tick-0-to-end time)."""
     import threading
 
     from quadpend_control.runner.launcher import GraphRun
 
-    listener = _listener()
+    listener = _listener() if listen else None
     cpu: dict[str, float] = {}
     cpu_series: list[tuple[float, float]] = []  # (perf_counter, CPU s of all the run's processes)
     try:
         graph = GraphRun("mpc", layers, mode, record_dir, echo=lambda text: None,
-                         extra_subscribers=("state", "control_inputs"), composed=composed, remove_clean_run_dir=True)
+                         extra_subscribers=("state", "control_inputs") if listen else (), composed=composed,
+                         remove_clean_run_dir=True)
         started = time.perf_counter()
         try:
             graph.start()
@@ -363,11 +365,12 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
         deadline = time.monotonic() + (5.0 if result.exit_code == 0 else 1.0)
         sim = graph.resolved["sim_node"]
         final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
-        while time.monotonic() < deadline and len(listener.state_s) < final + 1:
+        while listen and time.monotonic() < deadline and len(listener.state_s) < final + 1:
             time.sleep(0.05)
     finally:
-        listener.close()
-    states, inputs = dict(listener.state_s), dict(listener.inputs_s)
+        if listener is not None:
+            listener.close()
+    states, inputs = (dict(listener.state_s), dict(listener.inputs_s)) if listener is not None else ({}, {})
     log = (graph.run_dir / f"{graph.plan.sim_process.node.executable}.log").read_text()
     graph.remove_run_dir_if_clean(result)  # as quadpend run does: a failed run keeps its logs
     return {"wall_s": wall, "states": states, "inputs": inputs, "final": final, "cpu_s": cpu,
@@ -839,9 +842,22 @@ def bench_realtime_control(ctx: BenchContext) -> dict:
     return {f"realtime_control_{key.removeprefix('realtime_')}": value for key, value in result.items()}
 
 
+def bench_realtime_unobserved(ctx: BenchContext) -> dict:
+    """The three realtime layouts as ``quadpend run`` starts them, with no listener of the benchmark's (which is one
+    more reader of the state and the U1-U4, in one more process) and no bare timers: sim_node's own figures (its
+    closing summary), one 32 s MPC-PD run each: keys ``realtime_unobserved_{processes,composed,control}_*``."""
+    out: dict = {}
+    for layout, composed in (("processes", False), ("composed", True), ("control", "control")):
+        run = _graph_run(ctx.layers(), mode="realtime", composed=composed, listen=False)
+        out[f"realtime_unobserved_{layout}_sim_node_clock"] = {**_summary_numbers(run["log"]),
+                                                              "exit_code": run["end"]["exit_code"]}
+    return out
+
+
 #: The readers of the control path's topics in a realtime graph, besides the two nodes of the path: trajectory_node
-#: (state), the outer loop (measurement), recorder_node (all three) and the realtime benchmark's listener.
-_FLOOR_READERS = (("state",), ("measurement",), ("state", "measurement", "control_inputs"), ("state", "control_inputs"))
+#: (state) and the outer loop (measurement); the realtime benchmarks' listener (state, U1-U4) besides.
+_FLOOR_READERS = (("state",), ("measurement",))
+_FLOOR_LISTENER = ("state", "control_inputs")
 
 
 def _floor_reader(topics: str) -> None:
@@ -941,10 +957,12 @@ def _floor_loop(ticks: int, readers: int, out_path: str) -> None:
 
 def bench_realtime_floor(ctx: BenchContext, ticks: int = 3200) -> dict:
     """The floor of the realtime latency at sim_node: the control path's exchange with no work in it
-    (:func:`_floor_loop`), alone and with a process for each of the graph's other readers of its topics
-    (:data:`_FLOOR_READERS`), each doing nothing; ``ticks`` ticks at 100 Hz each, as many as a 32 s run."""
+    (:func:`_floor_loop`), alone, with a process for each of the graph's other readers of its topics
+    (:data:`_FLOOR_READERS`), and with the realtime benchmarks' listener besides, each reader doing nothing;
+    ``ticks`` ticks at 100 Hz each, as many as a 32 s run."""
     out: dict = {}
-    for name, readers in (("realtime_floor_alone", ()), ("realtime_floor_with_readers", _FLOOR_READERS)):
+    for name, readers in (("realtime_floor_alone", ()), ("realtime_floor_with_readers", _FLOOR_READERS),
+                          ("realtime_floor_with_readers_and_listener", (*_FLOOR_READERS, _FLOOR_LISTENER))):
         procs = [_script_process(f"import runpy; runpy.run_path({__file__!r})['_floor_reader']({','.join(topics)!r})")
                  for topics in readers]
         with tempfile.TemporaryDirectory(prefix="quadpend-floor-") as tmp:
@@ -1464,6 +1482,7 @@ BENCHMARKS: list[tuple[str, Callable[[BenchContext], dict], bool]] = [
     ("realtime", bench_realtime, True),
     ("realtime_composed", bench_realtime_composed, True),
     ("realtime_control", bench_realtime_control, True),
+    ("realtime_unobserved", bench_realtime_unobserved, True),
     ("realtime_floor", bench_realtime_floor, True),
     ("sweep_backends", bench_sweep_backends, False),
     ("viewer", bench_viewer, True),
@@ -1540,11 +1559,21 @@ def _print_summary(results: dict) -> None:
                   f"{results[f'{prefix}_bare_timer_process_period_error_s']['p99'] * 1e3:.2f} ms); state -> command "
                   f"latency at sim_node p50 / p99 {summary.get('command_latency_p50_s', nan) * 1e3:.2f} / "
                   f"{summary.get('command_latency_p99_s', nan) * 1e3:.2f} ms")
-    floor = [results.get(f"realtime_floor_{arm}_state_to_inputs_latency_s") for arm in ("alone", "with_readers")]
+    for layout in ("processes", "composed", "control"):
+        summary = results.get(f"realtime_unobserved_{layout}_sim_node_clock")
+        if summary:
+            nan = float("nan")
+            print(f"32 s realtime ({layout}, no listener): state -> command latency at sim_node p50 / p99 "
+                  f"{summary.get('command_latency_p50_s', nan) * 1e3:.2f} / "
+                  f"{summary.get('command_latency_p99_s', nan) * 1e3:.2f} ms, tick period error p99 "
+                  f"{summary.get('tick_period_error_p99_s', nan) * 1e3:.2f} ms")
+    arms = ("alone", "with_readers", "with_readers_and_listener")
+    floor = [results.get(f"realtime_floor_{arm}_state_to_inputs_latency_s") for arm in arms]
     if all(floor):
         print("latency floor (the exchange with no work in it), p50 / p99: alone "
               f"{floor[0]['median'] * 1e3:.2f} / {floor[0]['p99'] * 1e3:.2f} ms, with the graph's other readers "
-              f"{floor[1]['median'] * 1e3:.2f} / {floor[1]['p99'] * 1e3:.2f} ms")
+              f"{floor[1]['median'] * 1e3:.2f} / {floor[1]['p99'] * 1e3:.2f} ms, and the listener besides "
+              f"{floor[2]['median'] * 1e3:.2f} / {floor[2]['p99'] * 1e3:.2f} ms")
     for variant, clock, composed in REALTIME_120S_VARIANTS:
         summary = results.get(f"realtime_120s_{variant}_sim_node_clock")
         if summary:

@@ -94,9 +94,9 @@ def test_the_viewer_frames_benchmark_s_client_receives_every_frame_it_times(tmp_
 
 def test_the_latency_floor_benchmark_times_every_answered_tick(tmp_path, ros_domain):
     """bench_realtime_floor times the answers to the ticks it publishes, alone and with the graph's other readers
-    in their own processes."""
+    (and the listener) in their own processes."""
     results = BENCH["bench_realtime_floor"](BENCH["BenchContext"](1, tmp_path), ticks=60)
-    for name in ("realtime_floor_alone", "realtime_floor_with_readers"):
+    for name in ("realtime_floor_alone", "realtime_floor_with_readers", "realtime_floor_with_readers_and_listener"):
         latency = results[f"{name}_state_to_inputs_latency_s"]
         assert 30 <= latency["n"] <= 60  # as sim_node counts, an answer that comes after the next tick is not
         assert 0 < latency["min"] <= latency["median"] <= latency["max"] < 1.0
