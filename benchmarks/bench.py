@@ -868,9 +868,10 @@ def _floor_reader(topics: str) -> None:
     import rclpy
 
     from quadpend_msgs.msg import ControlInputs, VehicleState
-    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.node_support import make_executor, use_quadpend_dds_profile
     from quadpend_sim.ros.qos import STREAM_QOS
 
+    use_quadpend_dds_profile()  # the Fast DDS settings of every quadpend node
     rclpy.init()
     node = rclpy.create_node("bench_floor_reader")
     for topic in topics.split(","):
@@ -885,24 +886,25 @@ def _floor_reader(topics: str) -> None:
         executor.spin_once(timeout_sec=0.05)
 
 
-def _floor_loop(ticks: int, readers: int, out_path: str) -> None:
+def _floor_loop(ticks: int, readers: tuple[tuple[str, ...], ...], out_path: str) -> None:
     """The process of ``bench_realtime_floor``: sim_node's and pd_attitude_node's exchange with no work in it.
 
     Two nodes on one executor, as ``--composed control`` holds them. A 100 Hz rclpy timer encodes the tick's
     VehicleState (``wire.encode_state``, all zeros but the tick) and publishes its bytes on ``state``, then on
     ``measurement``; the other node reads the measurement's tick and answers with a ControlInputs' bytes. The
     latency is taken as sim_node takes it, from before the state's publication to the arrival of the answer.
-    Starts once ``readers`` other readers of ``state`` are matched, publishes ``ticks`` ticks and writes one latency a
-    line.
+    Starts once the other readers (``readers``: the topics of each) are matched, publishes ``ticks`` ticks and writes
+    one latency a line.
     """
     import rclpy
 
     from quadpend_msgs.msg import ControlInputs, VehicleState
     from quadpend_sim.ros import wire
     from quadpend_sim.ros.adapters import BODY_FRAME, WORLD_FRAME
-    from quadpend_sim.ros.node_support import make_executor
+    from quadpend_sim.ros.node_support import make_executor, use_quadpend_dds_profile
     from quadpend_sim.ros.qos import STREAM_QOS
 
+    use_quadpend_dds_profile()
     rclpy.init()
     plant, controller = rclpy.create_node("bench_floor_plant"), rclpy.create_node("bench_floor_controller")
     state_pub = plant.create_publisher(VehicleState, "bench_floor/state", STREAM_QOS)
@@ -929,17 +931,20 @@ def _floor_loop(ticks: int, readers: int, out_path: str) -> None:
     controller.create_subscription(VehicleState, "bench_floor/measurement", answer, STREAM_QOS, raw=True)
     plant.create_subscription(ControlInputs, "bench_floor/control_inputs", arrived, STREAM_QOS, raw=True)
 
+    matched = [(state_pub, sum("state" in topics for topics in readers)),
+               (measurement_pub, 1 + sum("measurement" in topics for topics in readers)),
+               (inputs_pub, 1 + sum("control_inputs" in topics for topics in readers))]
+
     def tick() -> None:
         if published["start_at"] is None:
-            # every reader matched (the controller reads only the measurement), then a second for the rest
-            if state_pub.get_subscription_count() >= readers and measurement_pub.get_subscription_count() >= 1:
+            # every reader matched (the controller reads the measurement, the plant the U1-U4), then a second more
+            if all(pub.get_subscription_count() >= expected for pub, expected in matched):
                 published["start_at"] = time.monotonic() + 1.0
             return
         if time.monotonic() < published["start_at"] or published["tick"] == ticks - 1:
             return
-        published["tick"] += 1
-        state = wire.encode_state(np.zeros(16), published["tick"], 0, **fields)  # as sim_node: before the clock
-        published["at"] = time.monotonic()
+        state = wire.encode_state(np.zeros(16), published["tick"] + 1, 0, **fields)  # as sim_node: before the clock
+        published["tick"], published["at"] = published["tick"] + 1, time.monotonic()
         state_pub.publish(state)
         measurement_pub.publish(state)
 
@@ -963,16 +968,17 @@ def bench_realtime_floor(ctx: BenchContext, ticks: int = 3200) -> dict:
     out: dict = {}
     for name, readers in (("realtime_floor_alone", ()), ("realtime_floor_with_readers", _FLOOR_READERS),
                           ("realtime_floor_with_readers_and_listener", (*_FLOOR_READERS, _FLOOR_LISTENER))):
-        procs = [_script_process(f"import runpy; runpy.run_path({__file__!r})['_floor_reader']({','.join(topics)!r})")
-                 for topics in readers]
+        procs: list[subprocess.Popen] = []
         with tempfile.TemporaryDirectory(prefix="quadpend-floor-") as tmp:
             result = Path(tmp) / "latencies"
             try:
+                for topics in readers:
+                    procs.append(_script_process(
+                        f"import runpy; runpy.run_path({__file__!r})['_floor_reader']({','.join(topics)!r})"))
                 for proc in procs:
                     _wait_for_line(proc, "ready", "a reader of the latency floor")
-                state_readers = sum("state" in topics for topics in readers)
                 subprocess.run([sys.executable, "-c", f"import runpy; runpy.run_path({__file__!r})['_floor_loop']"
-                                f"({ticks}, {state_readers}, {str(result)!r})"], check=True, timeout=ticks * 0.01 + 120)
+                                f"({ticks}, {readers!r}, {str(result)!r})"], check=True, timeout=ticks * 0.01 + 120)
             finally:
                 for proc in procs:
                     proc.terminate()
