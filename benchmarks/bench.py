@@ -365,7 +365,7 @@ def _graph_run(layers, mode: str | None = None, record_dir: Path | None = None, 
         deadline = time.monotonic() + (5.0 if result.exit_code == 0 else 1.0)
         sim = graph.resolved["sim_node"]
         final = round(float(sim["duration_s"]) / float(sim["tick_s"]))
-        while listen and time.monotonic() < deadline and len(listener.state_s) < final + 1:
+        while listener is not None and time.monotonic() < deadline and len(listener.state_s) < final + 1:
             time.sleep(0.05)
     finally:
         if listener is not None:
@@ -498,6 +498,18 @@ def _wait_for_line(process: subprocess.Popen, line: str, what: str) -> None:
         process.kill()
         process.communicate(timeout=30)
         raise RuntimeError(f"{what} did not start (exit status {process.returncode})")
+
+
+def _stop_processes(processes: list[subprocess.Popen]) -> None:
+    """Terminate every process, then wait for each (and read its pipes) for up to 10 s, killing one that stays."""
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        try:
+            process.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.communicate()
 
 
 def _stop_live_view_client(client: subprocess.Popen) -> int:
@@ -980,14 +992,7 @@ def bench_realtime_floor(ctx: BenchContext, ticks: int = 3200) -> dict:
                 subprocess.run([sys.executable, "-c", f"import runpy; runpy.run_path({__file__!r})['_floor_loop']"
                                 f"({ticks}, {readers!r}, {str(result)!r})"], check=True, timeout=ticks * 0.01 + 120)
             finally:
-                for proc in procs:
-                    proc.terminate()
-                for proc in procs:
-                    try:
-                        proc.communicate(timeout=10)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
-                        proc.communicate()
+                _stop_processes(procs)
             latencies = [float(line) for line in result.read_text().split()]
         if len(latencies) < ticks // 2:
             raise RuntimeError(f"{name}: {len(latencies)} answers of {ticks} ticks")
@@ -1352,14 +1357,7 @@ def bench_ring(ctx: BenchContext, hops: int = 4, rounds: int = 3200) -> dict:
                 try:
                     procs[0].wait(timeout=150)
                 finally:
-                    for proc in procs[1:]:
-                        proc.terminate()
-                    for proc in procs[1:]:
-                        try:
-                            proc.wait(timeout=10)
-                        except subprocess.TimeoutExpired:
-                            proc.kill()
-                            proc.wait()
+                    _stop_processes(procs[1:])
                 if result.exists():
                     out[f"ring_{hops}_hops_{kind}_{executor}_per_round_s"] = \
                         _stats([float(result.read_text()) / rounds])
